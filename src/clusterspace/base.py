@@ -1,0 +1,132 @@
+"""Conventions and small numerics shared by every layer.
+
+The project keeps one convention everywhere (REP-103 / ENU): x east, y north, z up, yaw
+counter-clockwise from +x, in radians. The paper (Kitts & Mas, 2009) uses compass heading,
+clockwise from north; convert only at the edges with :func:`compass_to_yaw` and
+:func:`yaw_to_compass`. Relative orientations and signed shape angles change sign between the
+two conventions.
+
+This module knows nothing about robots or clusters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "SingularConfigurationError",
+    "as_vector_batch",
+    "compass_to_yaw",
+    "wrap_angle",
+    "yaw_to_compass",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+class SingularConfigurationError(ValueError):
+    """A kinematic function was evaluated at (or numerically at) a singular configuration.
+
+    Raised instead of returning NaN or inf. ``indices`` holds the batch indices that failed.
+    """
+
+    def __init__(self, message: str, indices: Sequence[tuple[int, ...]] = ()):
+        super().__init__(message)
+        self.indices = list(indices)
+
+
+def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
+    """Wrap angles to the interval (-pi, pi].
+
+    Parameters
+    ----------
+    a : array_like
+        Angles in radians, any shape.
+
+    Returns
+    -------
+    ndarray or float
+        The same angles, wrapped; a float for a scalar input.
+
+    Examples
+    --------
+    >>> from clusterspace.base import wrap_angle
+    >>> round(wrap_angle(3 * 3.141592653589793 / 2), 6)
+    -1.570796
+    >>> float(wrap_angle(-3.141592653589793))
+    3.141592653589793
+    """
+    arr = np.asarray(a, dtype=float)
+    # pi - mod(pi - a, 2 pi) maps onto (-pi, pi] (mod returns [0, 2 pi)).
+    out = np.pi - np.mod(np.pi - arr, TWO_PI)
+    if out.ndim == 0:
+        return float(out)
+    return out
+
+
+def compass_to_yaw(compass: ArrayLike) -> NDArray[np.float64] | float:
+    """Convert compass heading (clockwise from north, rad) to ENU yaw (CCW from east, rad).
+
+    Examples
+    --------
+    >>> from clusterspace.base import compass_to_yaw
+    >>> round(compass_to_yaw(0.0), 6)  # north
+    1.570796
+    """
+    return wrap_angle(np.pi / 2 - np.asarray(compass, dtype=float))
+
+
+def yaw_to_compass(yaw: ArrayLike) -> NDArray[np.float64] | float:
+    """Convert ENU yaw (CCW from east, rad) to compass heading (clockwise from north, rad).
+
+    The map is its own inverse: ``yaw_to_compass(compass_to_yaw(h)) == wrap_angle(h)``.
+
+    Examples
+    --------
+    >>> from clusterspace.base import yaw_to_compass
+    >>> round(yaw_to_compass(0.0), 6)  # east is compass 90 deg
+    1.570796
+    """
+    return wrap_angle(np.pi / 2 - np.asarray(yaw, dtype=float))
+
+
+def as_vector_batch(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
+    """Validate an array whose last axis has ``size`` entries and whose values are finite.
+
+    Parameters
+    ----------
+    value : array_like
+        Candidate input, shape ``(..., size)``.
+    size : int
+        Required length of the last axis.
+    name : str
+        Name used in error messages (for example ``"R"`` or ``"dC"``).
+
+    Returns
+    -------
+    ndarray
+        A float64 array of the same shape.
+
+    Raises
+    ------
+    ValueError
+        If the shape is wrong, or any value is NaN or infinite.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected an array of numbers, got {type(value).__name__}") from exc
+    if arr.ndim == 0 or arr.shape[-1] != size:
+        raise ValueError(
+            f"{name}: expected shape (..., {size}), got {arr.shape}"
+        )
+    if not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(
+            f"{name}: expected finite values, got {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}"
+        )
+    return arr

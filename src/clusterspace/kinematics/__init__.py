@@ -1,0 +1,32 @@
+"""Cluster space kinematics: cluster definitions, KIN/INVKIN, Jacobians, DOF accounting.
+
+This layer holds no time and no state: a cluster is a fixed model evaluated by pure functions.
+"""
+
+from clusterspace.kinematics.builtins import cluster, cluster_names, cluster_summaries
+from clusterspace.kinematics.cluster import Cluster, Variable
+from clusterspace.kinematics.dof import DOF, KINDS, TABLE_I, dof
+from clusterspace.kinematics.planar import PlanarCluster
+from clusterspace.kinematics.symbolic import (
+    ClusterVariable,
+    ConvergenceError,
+    GeneratedCluster,
+    define_cluster,
+)
+
+__all__ = [
+    "DOF",
+    "KINDS",
+    "TABLE_I",
+    "Cluster",
+    "ClusterVariable",
+    "ConvergenceError",
+    "GeneratedCluster",
+    "PlanarCluster",
+    "Variable",
+    "cluster",
+    "cluster_names",
+    "cluster_summaries",
+    "define_cluster",
+    "dof",
+]

@@ -1,0 +1,453 @@
+"""The built-in clusters, defined in sympy exactly as a user would define one.
+
+Each fixed-size built-in is a sympy definition passed through
+:func:`~clusterspace.kinematics.symbolic.define_cluster`'s machinery. The generated numeric
+source is stored in ``_generated/<name>.py`` so that loading a built-in needs numpy only;
+``python -m clusterspace.kinematics.builtins --write`` regenerates it, and the test suite checks
+the stored files against a fresh generation.
+
+All definitions use the project's ENU convention (design.md §2): x east, y north, angles
+counter-clockwise from +x. Robot vectors are per-robot blocks ``(x1, y1, th1, x2, ...)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from clusterspace.kinematics.cluster import Cluster, Variable, default_compass_rule
+from clusterspace.kinematics.planar import PlanarCluster
+
+__all__ = ["BUILTINS", "cluster", "cluster_names"]
+
+_GENERATED = Path(__file__).with_name("_generated")
+
+
+@dataclass(frozen=True)
+class Builtin:
+    """A fixed-size built-in cluster: metadata plus its sympy definition."""
+
+    name: str
+    n: int
+    summary: str
+    doc: str
+    singularities: tuple[str, ...]
+    # (name, kind, unit, doc) per cluster variable
+    variables: tuple[tuple[str, str, str, str], ...]
+    sympy_definition: Callable[[], tuple[list[Any], list[Any], list[Any]]]
+
+    def cluster_variables(self) -> tuple[Variable, ...]:
+        return tuple(
+            Variable(nm, kind, unit, default_compass_rule(kind, unit), doc)
+            for nm, kind, unit, doc in self.variables
+        )
+
+    def define_args(self) -> dict[str, Any]:
+        """Arguments of ``define_cluster`` for this built-in (imports sympy)."""
+        robot, fwd, inv = self.sympy_definition()
+        return dict(
+            name=self.name,
+            robot_vars=robot,
+            cluster_vars=[
+                (nm, kind, e, unit, None, doc)
+                for (nm, kind, unit, doc), e in zip(self.variables, fwd, strict=True)
+            ],
+            inverse=inv,
+            doc=self.doc,
+            singularities=self.singularities,
+        )
+
+
+def _robot_symbols(n: int):
+    import sympy as sp
+
+    syms = []
+    for i in range(1, n + 1):
+        syms += list(sp.symbols(f"x{i} y{i} th{i}", real=True))
+    return syms
+
+
+def _cluster_symbols(b: str):
+    import sympy as sp
+
+    return sp.symbols(b, real=True)
+
+
+# ---------------------------------------------------------------------------- line2
+def _line2():
+    import sympy as sp
+
+    x1, y1, t1, x2, y2, t2 = R = _robot_symbols(2)
+    thc_f = sp.atan2(y1 - y2, x1 - x2)
+    fwd = [
+        (x1 + x2) / 2,
+        (y1 + y2) / 2,
+        thc_f,
+        t1 - thc_f,
+        t2 - thc_f,
+        sp.sqrt((x1 - x2) ** 2 + (y1 - y2) ** 2) / 2,
+    ]
+    xc, yc, thc, phi1, phi2, d = _cluster_symbols("xc yc thc phi1 phi2 d")
+    inv = [
+        xc + d * sp.cos(thc), yc + d * sp.sin(thc), thc + phi1,
+        xc - d * sp.cos(thc), yc - d * sp.sin(thc), thc + phi2,
+    ]
+    return R, fwd, inv
+
+
+LINE2 = Builtin(
+    name="line2",
+    n=2,
+    summary="2 planar robots as a line segment (paper appendix)",
+    doc=(
+        "Two planar robots as a line segment (paper Sec. V-A and appendix, in ENU).\n"
+        "Frame {C} at the midpoint, x axis pointing at robot 1."
+    ),
+    singularities=("d = 0: the robots coincide (thc undefined, J^-1 loses rank)",),
+    variables=(
+        ("xc", "position", "m", "midpoint, east"),
+        ("yc", "position", "m", "midpoint, north"),
+        ("thc", "orientation", "rad", "direction from robot 2 to robot 1"),
+        ("phi1", "relative", "rad", "heading of robot 1 minus thc"),
+        ("phi2", "relative", "rad", "heading of robot 2 minus thc"),
+        ("d", "shape", "m", "half the distance between the robots"),
+    ),
+    sympy_definition=_line2,
+)
+
+
+# ---------------------------------------------------------------------------- triangle3
+def _triangle_centroid(R):
+    x1, y1, _, x2, y2, _, x3, y3, _ = R
+    return (x1 + x2 + x3) / 3, (y1 + y2 + y3) / 3
+
+
+def _triangle3():
+    import sympy as sp
+
+    R = _robot_symbols(3)
+    x1, y1, t1, x2, y2, t2, x3, y3, t3 = R
+    xc_f, yc_f = _triangle_centroid(R)
+    thc_f = sp.atan2(y1 - yc_f, x1 - xc_f)
+    u2x, u2y, u3x, u3y = x2 - x1, y2 - y1, x3 - x1, y3 - y1
+    fwd = [
+        xc_f, yc_f, thc_f, t1 - thc_f, t2 - thc_f, t3 - thc_f,
+        sp.sqrt(u2x**2 + u2y**2),
+        sp.sqrt(u3x**2 + u3y**2),
+        # signed: positive when robot 3 is counter-clockwise of robot 2 seen from robot 1
+        sp.atan2(u2x * u3y - u2y * u3x, u2x * u3x + u2y * u3y),
+    ]
+    xc, yc, thc, phi1, phi2, phi3, p, q, beta = _cluster_symbols(
+        "xc yc thc phi1 phi2 phi3 p q beta"
+    )
+    rr = sp.sqrt(p**2 + q**2 + 2 * p * q * sp.cos(beta))  # |u2 + u3| = 3 |r1 - c|
+    a2 = sp.atan2(q * sp.sin(beta), p + q * sp.cos(beta))
+    X1 = xc + rr / 3 * sp.cos(thc)
+    Y1 = yc + rr / 3 * sp.sin(thc)
+    inv = [
+        X1, Y1, thc + phi1,
+        X1 - p * sp.cos(thc - a2), Y1 - p * sp.sin(thc - a2), thc + phi2,
+        X1 - q * sp.cos(thc - a2 + beta), Y1 - q * sp.sin(thc - a2 + beta), thc + phi3,
+    ]
+    return R, fwd, inv
+
+
+TRIANGLE3 = Builtin(
+    name="triangle3",
+    n=3,
+    summary="3 planar robots as a triangle (p, q, beta), exact",
+    doc=(
+        "Three planar robots as a triangle (paper Sec. V-B), exact for any side lengths.\n"
+        "Frame {C} at the centroid, x axis pointing at robot 1. p = |r2 - r1|, q = |r3 - r1|;\n"
+        "beta is the signed angle at robot 1 from side 1-2 to side 1-3, positive when robot 3\n"
+        "is counter-clockwise of robot 2 seen from robot 1 (so a triangle and its mirror image\n"
+        "differ in the sign of beta). The paper's printed inverse is exact only for p = q."
+    ),
+    singularities=(
+        "p = 0 or q = 0: two robots coincide",
+        "p = q and beta = +-pi: robots in a line with robot 1 in the middle, at the centroid "
+        "(thc undefined); use beta near 0 (robot 1 at an end) for a line instead",
+        "condition(C) of J^-1 at p = q = 10 m: about 17 at beta = 90 deg, 2.5e3 at 179 deg",
+    ),
+    variables=(
+        ("xc", "position", "m", "centroid, east"),
+        ("yc", "position", "m", "centroid, north"),
+        ("thc", "orientation", "rad", "direction from centroid to robot 1"),
+        ("phi1", "relative", "rad", "heading of robot 1 minus thc"),
+        ("phi2", "relative", "rad", "heading of robot 2 minus thc"),
+        ("phi3", "relative", "rad", "heading of robot 3 minus thc"),
+        ("p", "shape", "m", "side length robot 1 to robot 2"),
+        ("q", "shape", "m", "side length robot 1 to robot 3"),
+        ("beta", "shape", "rad", "signed angle at robot 1 from side 1-2 to side 1-3"),
+    ),
+    sympy_definition=_triangle3,
+)
+
+
+# ---------------------------------------------------------------------------- triangle3_skew
+def _triangle3_skew():
+    import sympy as sp
+
+    R = _robot_symbols(3)
+    x1, y1, t1, x2, y2, t2, x3, y3, t3 = R
+    xc_f, yc_f = _triangle_centroid(R)
+    mx, my = xc_f - x1, yc_f - y1  # the median from robot 1, toward the centroid
+    u2x, u2y, u3x, u3y = x2 - x1, y2 - y1, x3 - x1, y3 - y1
+    a2 = sp.atan2(mx * u2y - my * u2x, mx * u2x + my * u2y)
+    a3 = sp.atan2(mx * u3y - my * u3x, mx * u3x + my * u3y)
+    thc_f = sp.atan2(-my, -mx)
+    fwd = [
+        xc_f, yc_f, thc_f, t1 - thc_f, t2 - thc_f, t3 - thc_f,
+        sp.sqrt(mx**2 + my**2),
+        a3 - a2,
+        (a2 + a3) / 2,
+    ]
+    xc, yc, thc, phi1, phi2, phi3, d, beta, xi = _cluster_symbols(
+        "xc yc thc phi1 phi2 phi3 d beta xi"
+    )
+    # Side lengths from the centroid condition (r2 - r1) + (r3 - r1) = 3 (c - r1).
+    p = 3 * d * sp.sin(xi + beta / 2) / sp.sin(beta)
+    q = 3 * d * sp.sin(beta / 2 - xi) / sp.sin(beta)
+    X1 = xc + d * sp.cos(thc)
+    Y1 = yc + d * sp.sin(thc)
+    inv = [
+        X1, Y1, thc + phi1,
+        X1 - p * sp.cos(thc + xi - beta / 2), Y1 - p * sp.sin(thc + xi - beta / 2), thc + phi2,
+        X1 - q * sp.cos(thc + xi + beta / 2), Y1 - q * sp.sin(thc + xi + beta / 2), thc + phi3,
+    ]
+    return R, fwd, inv
+
+
+TRIANGLE3_SKEW = Builtin(
+    name="triangle3_skew",
+    n=3,
+    summary="3 planar robots as a triangle with Table I's (d, beta, xi): size, lead angle, skew",
+    doc=(
+        "Three planar robots as a triangle with the paper's Table I shape variables.\n"
+        "Frame {C} at the centroid, x axis pointing at robot 1 (the lead robot).\n"
+        "d (size): distance from the centroid to robot 1.\n"
+        "beta (lead angle): signed interior angle at robot 1 from side 1-2 to side 1-3, the same\n"
+        "  angle as triangle3's beta.\n"
+        "xi (skew): angle from the median through robot 1 to the bisector of the lead angle,\n"
+        "  i.e. the mean of the angles that sides 1-2 and 1-3 make with the median; 0 for an\n"
+        "  isosceles triangle (p = q), in (-|beta|/2, |beta|/2) for any proper triangle.\n"
+        "Side lengths: p = 3 d sin(xi + beta/2) / sin(beta), q = 3 d sin(beta/2 - xi) / sin(beta)."
+    ),
+    singularities=(
+        "beta = 0 or +-pi: robots in a line (the triangle is flat; sin(beta) = 0)",
+        "d = 0: robot 1 at the centroid (thc undefined)",
+        "xi = +-beta/2: robot 2 or robot 3 on top of robot 1",
+    ),
+    variables=(
+        ("xc", "position", "m", "centroid, east"),
+        ("yc", "position", "m", "centroid, north"),
+        ("thc", "orientation", "rad", "direction from centroid to robot 1"),
+        ("phi1", "relative", "rad", "heading of robot 1 minus thc"),
+        ("phi2", "relative", "rad", "heading of robot 2 minus thc"),
+        ("phi3", "relative", "rad", "heading of robot 3 minus thc"),
+        ("d", "shape", "m", "size: distance from centroid to robot 1"),
+        ("beta", "shape", "rad", "lead angle: signed interior angle at robot 1"),
+        ("xi", "shape", "rad", "skew: bisector of the lead angle relative to the median"),
+    ),
+    sympy_definition=_triangle3_skew,
+)
+
+
+# ---------------------------------------------------------------------------- cross4
+def _cross4():
+    import sympy as sp
+
+    R = _robot_symbols(4)
+    x1, y1, t1, x2, y2, t2, x3, y3, t3, x4, y4, t4 = R
+    xc_f, yc_f = (x1 + x2 + x3 + x4) / 4, (y1 + y2 + y3 + y4) / 4
+    hx, hy = x1 - x3, y1 - y3  # height bar, robot 3 to robot 1
+    wx, wy = x2 - x4, y2 - y4  # width bar, robot 4 to robot 2
+    o_f = sp.sqrt(hx**2 + hy**2)
+    p_f = sp.sqrt(wx**2 + wy**2)
+    thc_f = sp.atan2(hy, hx)
+    cross_hw = hx * wy - hy * wx
+    beta_f = sp.atan2(cross_hw, hx * wx + hy * wy)
+    # w = mid24 - mid13 = q e_h - r e_w; solve with cross products (e_h x e_w = sin beta).
+    gx = (x2 + x4 - x1 - x3) / 2
+    gy = (y2 + y4 - y1 - y3) / 2
+    q_f = (gx * wy - gy * wx) * o_f / cross_hw
+    r_f = (gx * hy - gy * hx) * p_f / cross_hw
+    fwd = [xc_f, yc_f, thc_f, t1 - thc_f, t2 - thc_f, t3 - thc_f, t4 - thc_f,
+           o_f, p_f, q_f, r_f, beta_f]
+    xc, yc, thc, phi1, phi2, phi3, phi4, o, p, q, r, beta = _cluster_symbols(
+        "xc yc thc phi1 phi2 phi3 phi4 o p q r beta"
+    )
+    ehx, ehy = sp.cos(thc), sp.sin(thc)
+    ewx, ewy = sp.cos(thc + beta), sp.sin(thc + beta)
+    Xx = xc + (q * ehx + r * ewx) / 2  # the crossing point of the two bars
+    Xy = yc + (q * ehy + r * ewy) / 2
+    inv = [
+        Xx + (o / 2 - q) * ehx, Xy + (o / 2 - q) * ehy, thc + phi1,
+        Xx + (p / 2 - r) * ewx, Xy + (p / 2 - r) * ewy, thc + phi2,
+        Xx - (o / 2 + q) * ehx, Xy - (o / 2 + q) * ehy, thc + phi3,
+        Xx - (p / 2 + r) * ewx, Xy - (p / 2 + r) * ewy, thc + phi4,
+    ]
+    return R, fwd, inv
+
+
+CROSS4 = Builtin(
+    name="cross4",
+    n=4,
+    summary="4 planar robots as a cross (o, p, q, r, beta), Table I",
+    doc=(
+        "Four planar robots as a cross of two bars (paper Table I): the height bar joins robot 3\n"
+        "to robot 1, the width bar robot 4 to robot 2. Frame {C} at the centroid of the four\n"
+        "robots, x axis along the height bar, pointing toward robot 1.\n"
+        "o (height) = |r1 - r3|; p (width) = |r2 - r4|;\n"
+        "beta (skew): signed angle from the height bar (3->1) to the width bar (4->2); pi/2 for\n"
+        "  a right-angled cross;\n"
+        "q (height offset): where the bars' lines cross, measured from the height bar's\n"
+        "  midpoint toward robot 1; r (width offset): the same along the width bar, toward\n"
+        "  robot 2. q = r = 0 and beta = pi/2 is a symmetric plus sign."
+    ),
+    singularities=(
+        "beta = 0 or +-pi: the bars are parallel and never cross (q, r undefined)",
+        "o = 0 or p = 0: the two robots of a bar coincide",
+    ),
+    variables=(
+        ("xc", "position", "m", "centroid, east"),
+        ("yc", "position", "m", "centroid, north"),
+        ("thc", "orientation", "rad", "direction of the height bar, robot 3 to robot 1"),
+        ("phi1", "relative", "rad", "heading of robot 1 minus thc"),
+        ("phi2", "relative", "rad", "heading of robot 2 minus thc"),
+        ("phi3", "relative", "rad", "heading of robot 3 minus thc"),
+        ("phi4", "relative", "rad", "heading of robot 4 minus thc"),
+        ("o", "shape", "m", "height: length of the bar 3-1"),
+        ("p", "shape", "m", "width: length of the bar 4-2"),
+        ("q", "shape", "m", "height offset: crossing point from the middle of bar 3-1"),
+        ("r", "shape", "m", "width offset: crossing point from the middle of bar 4-2"),
+        ("beta", "shape", "rad", "skew: signed angle from bar 3-1 to bar 4-2"),
+    ),
+    sympy_definition=_cross4,
+)
+
+BUILTINS: dict[str, Builtin] = {b.name: b for b in (LINE2, TRIANGLE3, TRIANGLE3_SKEW, CROSS4)}
+
+_PLANAR_SUMMARY = "any n >= 2 planar robots: centroid frame, O(n) maps (parameter n)"
+
+
+def cluster_names() -> tuple[str, ...]:
+    """Names of the built-in clusters.
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> cs.cluster_names()
+    ('line2', 'triangle3', 'triangle3_skew', 'cross4', 'planar')
+    """
+    return (*BUILTINS, "planar")
+
+
+def cluster_summaries() -> dict[str, str]:
+    """One line per built-in cluster."""
+    return {**{k: b.summary for k, b in BUILTINS.items()}, "planar": _PLANAR_SUMMARY}
+
+
+_CACHE: dict[tuple[str, str], Cluster] = {}
+
+
+def _load_generated(b: Builtin, convention: str) -> Cluster:
+    from clusterspace.kinematics.symbolic import GeneratedCluster, robot_variables
+
+    mod = importlib.import_module(f"clusterspace.kinematics._generated.{b.name}")
+    kernels = {k: getattr(mod, k) for k in dir(mod) if k.endswith(("1", "n"))}
+    robot_names = [f"{a}{i}" for i in range(1, b.n + 1) for a in ("x", "y", "th")]
+    return GeneratedCluster(
+        b.name, robot_variables(robot_names, 3, 2), b.cluster_variables(), kernels,
+        n=b.n, m=3, p=2, r=1, doc=b.doc, singularities=b.singularities, convention=convention,
+    )
+
+
+def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
+    """A built-in cluster by name.
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`cluster_names`.
+    convention : {"enu", "compass"}
+        Angle convention of inputs and outputs (ENU / REP-103 by default).
+    **params
+        Parameters of parameterised clusters: ``n`` for ``planar``.
+
+    Returns
+    -------
+    Cluster
+
+    Raises
+    ------
+    ValueError
+        Unknown name, or parameters the cluster does not take.
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> cl = cs.cluster("triangle3")
+    >>> cl.cluster_vars
+    ('xc', 'yc', 'thc', 'phi1', 'phi2', 'phi3', 'p', 'q', 'beta')
+    >>> cs.cluster("planar", n=10).size
+    30
+    """
+    if name == "planar":
+        unknown = set(params) - {"n"}
+        if unknown or "n" not in params:
+            raise ValueError(
+                f"planar: expected the parameter n (number of robots), got {sorted(params)}"
+            )
+        return PlanarCluster(params["n"], convention=convention)
+    if name not in BUILTINS:
+        raise ValueError(f"unknown cluster {name!r}; expected one of {list(cluster_names())}")
+    if params:
+        raise ValueError(f"{name}: takes no parameters, got {sorted(params)}")
+    key = (name, convention)
+    if key not in _CACHE:
+        _CACHE[key] = _load_generated(BUILTINS[name], convention)
+    return _CACHE[key]
+
+
+def generated_source(name: str) -> str:
+    """Generate (with sympy) the numeric source of a built-in, as stored in ``_generated``."""
+    from clusterspace.kinematics.symbolic import analyse_definition
+
+    args = BUILTINS[name].define_args()
+    spec, *_ = analyse_definition(
+        args["name"], args["robot_vars"], args["cluster_vars"], args["inverse"], 3, 2, 1
+    )
+    return spec.source
+
+
+def stored_source(name: str) -> str:
+    """The stored generated source of a built-in."""
+    return (_GENERATED / f"{name}.py").read_text()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Regenerate or check the built-in kernels.")
+    parser.add_argument("--write", action="store_true", help="write _generated/*.py")
+    args = parser.parse_args(argv)
+    stale = []
+    for name in BUILTINS:
+        src = generated_source(name)
+        path = _GENERATED / f"{name}.py"
+        if args.write:
+            path.write_text(src)
+            print(f"wrote {path}")
+        elif not path.exists() or path.read_text() != src:
+            stale.append(name)
+    if stale:
+        print("stale generated kernels: " + ", ".join(stale))
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,517 @@
+"""The cluster type: a fixed kinematic *model* of robot space and cluster space.
+
+A :class:`Cluster` holds no state. It names the robot variables ``R`` and the cluster variables
+``C`` and evaluates the paper's transforms between them (Sec. III, Eq. 6-11):
+
+=========================  ==========================================  ===================
+method                     meaning                                      shape
+=========================  ==========================================  ===================
+``forward(R)``             KIN: cluster pose from robot poses           (..., N) -> (..., N)
+``inverse(C)``             INVKIN: robot poses from cluster pose        (..., N) -> (..., N)
+``jacobian(R)``            J = dC/dR                                    (..., N, N)
+``inverse_jacobian(C)``    J^-1 = dR/dC                                 (..., N, N)
+``cluster_velocity(R,dR)`` J(R) dR                                      (..., N)
+``robot_velocity(C, dC)``  J^-1(C) dC                                   (..., N)
+``condition(C)``           2-norm condition number of J^-1(C)           (...)
+=========================  ==========================================  ===================
+
+with ``N = n m``. Every method accepts leading batch dimensions; a 1-D input takes a fast
+scalar path.
+
+Behaviour at singular configurations: ``condition`` returns ``inf`` there (it is the monitor).
+Every other method raises :class:`~clusterspace.base.SingularConfigurationError` (a
+``ValueError``) rather than return NaN or inf; near (not at) a singularity the values are finite
+and exact but large, and ``condition`` says how large.
+
+Conventions: ENU / REP-103 by default. ``convention="compass"`` makes every input and output use
+the paper's compass convention instead (headings clockwise from north; relative orientations and
+signed shape angles change sign); positions are unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.base import SingularConfigurationError, as_vector_batch
+from clusterspace.kinematics.dof import DOF, KINDS, dof
+
+__all__ = ["CONVENTIONS", "Cluster", "Variable"]
+
+CONVENTIONS = ("enu", "compass")
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A named robot or cluster variable.
+
+    Attributes
+    ----------
+    name : str
+        Name, for example ``"xc"`` or ``"theta2"``.
+    kind : str
+        For cluster variables one of ``position``, ``orientation``, ``relative``, ``shape``;
+        for robot variables ``translation`` or ``rotation``.
+    unit : str
+        ``"m"`` or ``"rad"``. Angles (``"rad"``) are wrapped to (-pi, pi] on output.
+    compass : str
+        How the variable maps to the paper's compass convention: ``"heading"``
+        (``pi/2 - value``), ``"negate"`` (``-value``) or ``"same"``.
+    doc : str
+        Geometric meaning, for documentation and ``clusterspace info``.
+    """
+
+    name: str
+    kind: str
+    unit: str
+    compass: str = "same"
+    doc: str = ""
+
+    @property
+    def is_angle(self) -> bool:
+        """True for angles (unit ``rad``)."""
+        return self.unit == "rad"
+
+
+def default_compass_rule(kind: str, unit: str) -> str:
+    """The compass mapping implied by a variable's kind and unit."""
+    if unit != "rad":
+        return "same"
+    if kind in ("orientation", "rotation"):
+        return "heading"
+    return "negate"
+
+
+@dataclass(frozen=True)
+class _Convention:
+    # x_other = offset + slope * x_enu, and the same map back (slope is +-1).
+    r_slope: NDArray[np.float64]
+    r_offset: NDArray[np.float64]
+    c_slope: NDArray[np.float64]
+    c_offset: NDArray[np.float64]
+
+
+def _wrap_list(values: list[float], idx: tuple[int, ...]) -> list[float]:
+    for i in idx:
+        values[i] = _PI - ((_PI - values[i]) % _TWO_PI)
+    return values
+
+
+def _wrap_array(arr: NDArray[np.float64], idx: tuple[int, ...]) -> NDArray[np.float64]:
+    if idx:
+        arr[..., idx] = _PI - np.mod(_PI - arr[..., idx], _TWO_PI)
+    return arr
+
+
+def _check_finite(
+    arr: NDArray[np.float64], what: str, cluster: str, matrix: bool = False
+) -> NDArray[np.float64]:
+    ok = np.isfinite(arr)
+    if not ok.all():
+        core = 2 if matrix else 1
+        if arr.ndim > core:
+            bad = np.argwhere(~ok.all(axis=tuple(range(arr.ndim - core, arr.ndim))))
+            idx = [tuple(int(i) for i in b) for b in bad]
+        else:
+            idx = [()]
+        where = f" at batch indices {idx[:5]}" if idx and idx[0] != () else ""
+        raise SingularConfigurationError(
+            f"{cluster}: {what} is undefined at a singular configuration{where}; "
+            "use condition(C) to monitor and keep away from it",
+            idx,
+        )
+    return arr
+
+
+class Cluster:
+    """Base class of every cluster definition: validation, conventions, batching.
+
+    Subclasses implement the private numeric kernels ``_forward1``/``_forwardn`` (and the like)
+    on validated ENU input; see :class:`~clusterspace.kinematics.symbolic.GeneratedCluster` and
+    :class:`~clusterspace.kinematics.planar.PlanarCluster`.
+
+    Parameters
+    ----------
+    name : str
+        Cluster name.
+    robot_vars : sequence of Variable
+        Robot variables, per-robot blocks ``(x1, y1, theta1, x2, ...)``.
+    cluster_vars : sequence of Variable
+        Cluster variables in cluster-vector order.
+    n, m, p, r : int
+        Robots, DOFs per robot, translational and rotational DOFs per robot.
+    doc : str
+        Description of the cluster, its variables' geometry and frame.
+    singularities : sequence of str
+        Known singular configurations, in words.
+    convention : {"enu", "compass"}
+        Angle convention of every input and output.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        robot_vars: tuple[Variable, ...],
+        cluster_vars: tuple[Variable, ...],
+        *,
+        n: int,
+        m: int,
+        p: int,
+        r: int,
+        doc: str = "",
+        singularities: tuple[str, ...] = (),
+        convention: str = "enu",
+    ) -> None:
+        self.name = name
+        self.n, self.m, self.p, self.r = n, m, p, r
+        self.dof: DOF = dof(n, m, p, r)
+        self.size = n * m
+        self.robot_variables = tuple(robot_vars)
+        self.cluster_variables = tuple(cluster_vars)
+        if len(self.robot_variables) != self.size or len(self.cluster_variables) != self.size:
+            raise ValueError(
+                f"{name}: expected {self.size} robot and cluster variables, got "
+                f"{len(self.robot_variables)} and {len(self.cluster_variables)}"
+            )
+        self.doc = doc
+        self.singularities = tuple(singularities)
+        if convention not in CONVENTIONS:
+            raise ValueError(f"convention: expected one of {CONVENTIONS}, got {convention!r}")
+        self.convention = convention
+        self._r_angles = tuple(i for i, v in enumerate(self.robot_variables) if v.is_angle)
+        self._c_angles = tuple(i for i, v in enumerate(self.cluster_variables) if v.is_angle)
+        self._conv = None if convention == "enu" else self._make_convention()
+
+    # ------------------------------------------------------------------ metadata
+    @property
+    def robot_vars(self) -> tuple[str, ...]:
+        """Names of the robot variables, in robot-vector order."""
+        return tuple(v.name for v in self.robot_variables)
+
+    @property
+    def cluster_vars(self) -> tuple[str, ...]:
+        """Names of the cluster variables, in cluster-vector order (design.md §2)."""
+        return tuple(v.name for v in self.cluster_variables)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """Kind of each cluster variable: position, orientation, relative or shape."""
+        return tuple(v.kind for v in self.cluster_variables)
+
+    @property
+    def units(self) -> tuple[str, ...]:
+        """Unit of each cluster variable (``"m"`` or ``"rad"``)."""
+        return tuple(v.unit for v in self.cluster_variables)
+
+    @property
+    def angle_mask(self) -> NDArray[np.bool_]:
+        """Boolean mask of the cluster variables that are angles (wrapped in errors)."""
+        return np.array([v.is_angle for v in self.cluster_variables])
+
+    @property
+    def robot_angle_mask(self) -> NDArray[np.bool_]:
+        """Boolean mask of the robot variables that are angles."""
+        return np.array([v.is_angle for v in self.robot_variables])
+
+    def index(self, name: str) -> int:
+        """Position of a cluster variable in the cluster vector.
+
+        Raises
+        ------
+        ValueError
+            If ``name`` is not a cluster variable.
+        """
+        try:
+            return self.cluster_vars.index(name)
+        except ValueError:
+            raise ValueError(
+                f"{self.name}: unknown cluster variable {name!r}; expected one of "
+                f"{list(self.cluster_vars)}"
+            ) from None
+
+    def with_convention(self, convention: str) -> Cluster:
+        """The same cluster with every input and output in another angle convention."""
+        clone = object.__new__(type(self))
+        clone.__dict__.update(self.__dict__)
+        if convention not in CONVENTIONS:
+            raise ValueError(f"convention: expected one of {CONVENTIONS}, got {convention!r}")
+        clone.convention = convention
+        clone._conv = None if convention == "enu" else clone._make_convention()
+        return clone
+
+    def __repr__(self) -> str:
+        return f"<Cluster {self.name!r}: n={self.n}, m={self.m}, convention={self.convention}>"
+
+    # ------------------------------------------------------------------ conventions
+    def _make_convention(self) -> _Convention:
+        def rule_arrays(variables: tuple[Variable, ...]) -> tuple[np.ndarray, np.ndarray]:
+            slope = np.ones(len(variables))
+            offset = np.zeros(len(variables))
+            for i, v in enumerate(variables):
+                if v.compass == "heading":
+                    slope[i], offset[i] = -1.0, _PI / 2
+                elif v.compass == "negate":
+                    slope[i] = -1.0
+            return slope, offset
+
+        rs, ro = rule_arrays(self.robot_variables)
+        cs_, co = rule_arrays(self.cluster_variables)
+        return _Convention(rs, ro, cs_, co)
+
+    def _r_in(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self._conv is None:
+            return R
+        return self._conv.r_offset + self._conv.r_slope * R
+
+    def _c_in(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self._conv is None:
+            return C
+        return self._conv.c_offset + self._conv.c_slope * C
+
+    # The maps are involutions, so "out" is the same affine map, then wrapped.
+    def _r_out(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self._conv is None:
+            return R
+        return _wrap_array(self._conv.r_offset + self._conv.r_slope * R, self._r_angles)
+
+    def _c_out(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self._conv is None:
+            return C
+        return _wrap_array(self._conv.c_offset + self._conv.c_slope * C, self._c_angles)
+
+    # ------------------------------------------------------------------ kernels (subclass)
+    # Each kernel comes in two forms: ``_<name>1`` on plain lists of floats (one configuration,
+    # the fast scalar path, returning a flat list) and ``_<name>n`` on float arrays with leading
+    # batch dimensions. Subclasses without a scalar form leave ``_<name>1`` as None.
+    _forward1 = _inverse1 = _jacobian1 = _inverse_jacobian1 = None
+    _cluster_velocity1 = _robot_velocity1 = None
+
+    def _forwardn(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def _inversen(self, C: NDArray[np.float64], guess: NDArray | None = None) -> NDArray:
+        raise NotImplementedError
+
+    def _jacobiann(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def _inverse_jacobiann(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def _cluster_velocityn(self, R: NDArray, dR: NDArray) -> NDArray[np.float64]:
+        return np.einsum("...ij,...j->...i", self._jacobiann(R), dR)
+
+    def _robot_velocityn(self, C: NDArray, dC: NDArray) -> NDArray[np.float64]:
+        return np.einsum("...ij,...j->...i", self._inverse_jacobiann(C), dC)
+
+    # ------------------------------------------------------------------ evaluation
+    def _arg(self, value: ArrayLike, name: str) -> NDArray[np.float64]:
+        return as_vector_batch(value, self.size, name)
+
+    def _eval(self, kernel: str, what: str, args: tuple, wrap: tuple[int, ...], matrix: bool):
+        """Run a kernel on validated ENU arrays; scalar path for one configuration."""
+        k1 = getattr(self, f"_{kernel}1")
+        if k1 is not None and all(a.ndim == 1 for a in args):
+            try:
+                out = k1(*(a.tolist() for a in args))
+            except (ZeroDivisionError, ValueError, OverflowError):
+                out = None
+            if out is None or not math.isfinite(math.fsum(out)):
+                raise SingularConfigurationError(
+                    f"{self.name}: {what} is undefined at a singular configuration; "
+                    "use condition(C) to monitor and keep away from it"
+                )
+            if wrap:
+                _wrap_list(out, wrap)
+            arr = np.array(out)
+            return arr.reshape(self.size, self.size) if matrix else arr
+        with np.errstate(all="ignore"):
+            arr = getattr(self, f"_{kernel}n")(*args)
+        _check_finite(arr, what, self.name, matrix)
+        return _wrap_array(arr, wrap)
+
+    # ------------------------------------------------------------------ public API
+    def forward(self, R: ArrayLike) -> NDArray[np.float64]:
+        """Forward position kinematics, KIN (paper Eq. 6).
+
+        Parameters
+        ----------
+        R : array_like, shape (..., N)
+            Robot poses, per-robot blocks.
+
+        Returns
+        -------
+        ndarray, shape (..., N)
+            Cluster pose; angles wrapped to (-pi, pi].
+
+        Raises
+        ------
+        ValueError
+            Wrong shape, NaN or inf in ``R``, or (as SingularConfigurationError) a pose at
+            which a cluster variable is undefined.
+        """
+        R = self._r_in(self._arg(R, "R"))
+        return self._c_out(self._eval("forward", "KIN", (R,), self._c_angles, False))
+
+    def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Inverse position kinematics, INVKIN (paper Eq. 7).
+
+        Parameters
+        ----------
+        C : array_like, shape (..., N)
+            Cluster pose.
+        guess : array_like, shape (..., N), optional
+            Starting robot poses for clusters without a closed-form inverse (Newton's
+            method); ignored where a closed form exists.
+
+        Returns
+        -------
+        ndarray, shape (..., N)
+            Robot poses; angles wrapped to (-pi, pi].
+
+        Raises
+        ------
+        ValueError
+            Wrong shape or non-finite ``C``; ``ConvergenceError`` when Newton's method fails.
+        """
+        C = self._c_in(self._arg(C, "C"))
+        if guess is not None:
+            g = self._r_in(self._arg(guess, "guess"))
+            with np.errstate(all="ignore"):
+                out = self._inversen(C, g)
+            _check_finite(out, "INVKIN", self.name)
+            return self._r_out(_wrap_array(out, self._r_angles))
+        return self._r_out(self._eval("inverse", "INVKIN", (C,), self._r_angles, False))
+
+    def jacobian(self, R: ArrayLike) -> NDArray[np.float64]:
+        """Jacobian ``J = dC/dR`` at robot poses ``R`` (paper Eq. 10).
+
+        Parameters
+        ----------
+        R : array_like, shape (..., N)
+            Robot poses.
+
+        Returns
+        -------
+        ndarray, shape (..., N, N)
+        """
+        R = self._r_in(self._arg(R, "R"))
+        J = self._eval("jacobian", "J", (R,), (), True)
+        if self._conv is not None:
+            J = self._conv.c_slope[:, None] * J * self._conv.r_slope
+        return J
+
+    def inverse_jacobian(self, C: ArrayLike) -> NDArray[np.float64]:
+        """Inverse Jacobian ``J^-1 = dR/dC`` at cluster pose ``C`` (paper Eq. 11).
+
+        Parameters
+        ----------
+        C : array_like, shape (..., N)
+            Cluster pose.
+
+        Returns
+        -------
+        ndarray, shape (..., N, N)
+        """
+        C = self._c_in(self._arg(C, "C"))
+        Ji = self._eval("inverse_jacobian", "J^-1", (C,), (), True)
+        if self._conv is not None:
+            Ji = self._conv.r_slope[:, None] * Ji * self._conv.c_slope
+        return Ji
+
+    def cluster_velocity(self, R: ArrayLike, dR: ArrayLike) -> NDArray[np.float64]:
+        """Cluster velocity ``J(R) dR``, without forming J where the cluster has structure.
+
+        Parameters
+        ----------
+        R : array_like, shape (..., N)
+            Robot poses.
+        dR : array_like, shape (..., N)
+            Robot velocities; broadcasts against ``R`` over leading dimensions.
+
+        Returns
+        -------
+        ndarray, shape (..., N)
+        """
+        R = self._r_in(self._arg(R, "R"))
+        dR = self._arg(dR, "dR")
+        if self._conv is not None:
+            dR = self._conv.r_slope * dR
+        if R.shape != dR.shape:
+            R, dR = np.broadcast_arrays(R, dR)
+        out = self._eval("cluster_velocity", "J dR", (R, dR), (), False)
+        return out if self._conv is None else self._conv.c_slope * out
+
+    def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray[np.float64]:
+        """Robot velocity ``J^-1(C) dC``, without forming J^-1 where the cluster has structure.
+
+        Parameters
+        ----------
+        C : array_like, shape (..., N)
+            Cluster pose.
+        dC : array_like, shape (..., N)
+            Cluster velocity; broadcasts against ``C`` over leading dimensions.
+
+        Returns
+        -------
+        ndarray, shape (..., N)
+        """
+        C = self._c_in(self._arg(C, "C"))
+        dC = self._arg(dC, "dC")
+        if self._conv is not None:
+            dC = self._conv.c_slope * dC
+        if C.shape != dC.shape:
+            C, dC = np.broadcast_arrays(C, dC)
+        out = self._eval("robot_velocity", "J^-1 dC", (C, dC), (), False)
+        return out if self._conv is None else self._conv.r_slope * out
+
+    def condition(self, C: ArrayLike) -> NDArray[np.float64] | float:
+        """2-norm condition number of ``J^-1(C)``, the singularity monitor.
+
+        Returns ``inf`` at singular configurations (never raises for them). Large values mean
+        commands and sensor noise are amplified (paper Sec. VIII-B). Conventions do not change
+        it (they only flip signs).
+
+        Returns
+        -------
+        float or ndarray, shape (...)
+        """
+        C = self._c_in(self._arg(C, "C"))
+        with np.errstate(all="ignore"):
+            try:
+                Ji = np.asarray(self._inverse_jacobiann(C), dtype=float)
+            except SingularConfigurationError:
+                return np.inf if C.ndim == 1 else np.full(C.shape[:-1], np.inf)
+        finite = np.isfinite(Ji).all(axis=(-2, -1))
+        safe = np.where(finite[..., None, None], Ji, np.eye(self.size))
+        with np.errstate(all="ignore"):
+            cond = np.linalg.cond(safe)
+        cond = np.where(finite & np.isfinite(cond), cond, np.inf)
+        return float(cond) if cond.ndim == 0 else cond
+
+    def describe(self) -> str:
+        """A multi-line, human-readable description (variables, kinds, DOF, singularities)."""
+        lines = [f"cluster {self.name}: {self.n} robots, m={self.m} (p={self.p}, r={self.r})"]
+        if self.doc:
+            lines += ["", *self.doc.strip().splitlines()]
+        lines += ["", "robot variables: " + ", ".join(self.robot_vars), "", "cluster variables:"]
+        width = max(len(v.name) for v in self.cluster_variables)
+        for v in self.cluster_variables:
+            lines.append(f"  {v.name:<{width}}  {v.kind:<11}  [{v.unit:>3}]  {v.doc}")
+        d = self.dof
+        lines += [
+            "",
+            "DOF (paper Eq. 4-5): "
+            + ", ".join(f"{k} {getattr(d, k)}" for k in KINDS)
+            + f"; total {d.total} = n*m = {self.n}*{self.m}",
+            "",
+            "singular configurations:",
+        ]
+        lines += [f"  - {s}" for s in self.singularities] or ["  (none known)"]
+        return "\n".join(lines)
+
