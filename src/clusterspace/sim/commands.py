@@ -1,0 +1,75 @@
+"""``clusterspace run`` and ``clusterspace demo``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _run(args: argparse.Namespace) -> int:
+    from clusterspace.sim.runner import run
+
+    metrics = run(args.scenario, args.out, progress=not args.quiet, force=args.force,
+                  seed=args.seed)
+    if not args.quiet:
+        summary = {
+            k: {m: v[m] for m in ("mse_true", "mse_estimated") if m in v}
+            for k, v in metrics["variables"].items()
+        }
+        print(json.dumps(summary, indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from clusterspace.sim.runner import demo
+
+    table, folder = demo(args.out, progress=not args.quiet)
+    print(table)
+    print(f"outputs in {folder}")
+    return 0
+
+
+def _list(args: argparse.Namespace) -> int:
+    from clusterspace.sim.scenario import bundled_scenarios, load_scenario
+
+    for name in bundled_scenarios():
+        print(f"{name:<18} {load_scenario(name).description}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``run``, ``demo`` and ``scenarios`` subcommands."""
+    p = sub.add_parser(
+        "run",
+        help="simulate a scenario and write its results folder",
+        description="Simulate SCENARIO (a TOML file or a bundled name: see 'clusterspace "
+        "scenarios') and write timeseries.csv, log.mcap (Foxglove), overhead.png, "
+        "history.png and metrics.json into OUT. The folder appears only when complete.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="TOML file or bundled scenario name")
+    p.add_argument("--out", required=True, metavar="DIR", help="results folder")
+    p.add_argument("--force", action="store_true", help="replace an existing results folder")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=_run)
+
+    p = sub.add_parser(
+        "demo",
+        help="rerun the paper's Fig. 7 experiment, raw and tuned, against its numbers",
+        description="Run paper-fig7 (raw GPS/compass, P control, as the paper) and "
+        "paper-fig7-tuned (fused estimator, PD + feed-forward) and print their mean square "
+        "errors beside the paper's published figures.",
+    )
+    p.add_argument("--out", default="out/demo", metavar="DIR",
+                   help="folder for both runs' results (default ./out/demo; replaced)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_demo)
+
+    p = sub.add_parser("scenarios", help="list the bundled scenarios")
+    p.set_defaults(func=_list)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(0)

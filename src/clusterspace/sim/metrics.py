@@ -1,0 +1,135 @@
+"""``metrics.json``: how well a run held its desired cluster motion.
+
+For every controlled cluster variable (named in a gain dict), in SI units (m^2, rad^2), over
+the scenario's scoring window:
+
+``mse_true``
+    mean of ``(C_true - C_des)^2``: what the robots really did (simulation only);
+``mse_estimated``
+    mean of ``(C_hat - C_des)^2``: what the controller saw. The paper's published "mean square
+    errors" are of this kind (its only measurement was the sensed state: design.md §4).
+
+Angle errors are wrapped to (-pi, pi] before squaring. Variables with a step change in a
+regulation scenario also get
+
+``settling_time``
+    seconds from the (last) step until the true error enters the settle band and stays inside
+    it to the end of that segment; ``null`` if it never does;
+``steady_state_error``
+    signed mean of ``C_true - C_des`` (SI) over the last quarter of that segment
+    (positive: the variable rests above its setpoint); ``steady_state_error_estimated`` the
+    same for ``C_hat``.
+
+Run-wide: ``max_robot_speed_commanded`` (largest world-frame speed ``hypot(xdot, ydot)`` of any
+robot command, m/s), ``compute_time`` (per-tick wall time of estimate, KIN, law, J^-1, limits
+and adapters: ``median`` and ``p99`` in s), ``held_ticks``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from clusterspace.base import wrap_angle
+from clusterspace.sim.record import Recording
+
+__all__ = ["compute_metrics", "step_changes"]
+
+
+def _err(a: np.ndarray, b: np.ndarray, is_angle: bool) -> np.ndarray:
+    e = a - b
+    return np.asarray(wrap_angle(e)) if is_angle else e
+
+
+def step_changes(C_des: np.ndarray, t: np.ndarray, j: int, is_angle: bool) -> list[int]:
+    """Tick indices where the desired value of variable ``j`` jumps (regulation steps)."""
+    d = np.abs(_err(C_des[1:, j], C_des[:-1, j], is_angle))
+    return [int(i) + 1 for i in np.flatnonzero(d > 1e-9)]
+
+
+def _mse(e: np.ndarray) -> float | None:
+    e = e[np.isfinite(e)]
+    return float(np.mean(e**2)) if e.size else None
+
+
+def compute_metrics(
+    rec: Recording,
+    cluster: Any,
+    controlled: tuple[str, ...],
+    window: tuple[float, float],
+    *,
+    stepped: bool = False,
+    settle_band: dict[str, float] | None = None,
+) -> dict[str, Any]:
+    """Compute the metrics dict written to ``metrics.json``.
+
+    Parameters
+    ----------
+    rec : Recording
+        The run.
+    cluster : Cluster
+        Its cluster definition (names, units).
+    controlled : tuple of str
+        Controlled variables.
+    window : (float, float)
+        Scoring window ``[start, end]``, s.
+    stepped : bool
+        True for regulation scenarios: variables whose setpoint jumps get settling metrics.
+    settle_band : dict, optional
+        Settle band per variable in SI (m or rad); default 5% of the step, at least 0.05 m or
+        2 deg.
+    """
+    settle_band = settle_band or {}
+    t = rec.t
+    in_win = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    out: dict[str, Any] = {"variables": {}}
+    for name in controlled:
+        j = cluster.index(name)
+        ang = bool(cluster.angle_mask[j])
+        e_true = _err(rec.C_true[:, j], rec.C_des[:, j], ang)
+        e_hat = _err(rec.C_hat[:, j], rec.C_des[:, j], ang)
+        v: dict[str, Any] = {
+            "unit": "rad" if ang else "m",
+            "mse_true": _mse(e_true[in_win]),
+            "mse_estimated": _mse(e_hat[in_win]),
+        }
+        steps = step_changes(rec.C_des, t, j, ang) if stepped else []
+        if steps:
+            k0 = steps[-1]
+            seg = slice(k0, len(t))
+            size = abs(float(_err(rec.C_des[k0, j], rec.C_des[k0 - 1, j], ang)))
+            band = settle_band.get(name, max(0.05 * size, math.radians(2.0) if ang else 0.05))
+            et = e_true[seg]
+            outside = np.flatnonzero(~(np.abs(et) <= band))
+            if outside.size == 0:
+                settle = 0.0
+            elif outside[-1] == len(et) - 1:
+                settle = None
+            else:
+                settle = float(t[k0 + outside[-1] + 1] - t[k0])
+            q = max(1, len(et) // 4)
+            v.update(
+                step_time=float(t[k0]),
+                settle_band=band,
+                settling_time=settle,
+                steady_state_error=float(np.nanmean(et[-q:])),
+                steady_state_error_estimated=float(np.nanmean(e_hat[seg][-q:])),
+            )
+        out["variables"][name] = v
+    n = cluster.n
+    speeds = np.hypot(rec.dR_cmd[:, 0::3][:, :n], rec.dR_cmd[:, 1::3][:, :n])
+    ct = rec.compute_time[np.isfinite(rec.compute_time)]
+    out.update(
+        scoring_window=[float(window[0]), float(window[1])],
+        ticks=len(t),
+        held_ticks=int(rec.held.sum()),
+        max_robot_speed_commanded=float(np.nanmax(speeds)) if speeds.size else 0.0,
+        compute_time={
+            "median": float(np.median(ct)) if ct.size else None,
+            "p99": float(np.percentile(ct, 99)) if ct.size else None,
+            "unit": "s",
+        },
+    )
+    return out

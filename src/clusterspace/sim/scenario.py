@@ -1,0 +1,447 @@
+"""Scenario files: one TOML file describes one closed-loop experiment.
+
+A scenario names the cluster, the robots and their initial poses, the sensors, the estimator,
+the controller (law, gains, limits), the desired motion, the duration, the scoring window and
+the random seed. Files are validated with pydantic: unknown keys are refused, and every error
+names the offending field (``controller.kp.dd: unknown cluster variable ...``).
+
+Units are SI except angles, which scenario files give in **degrees** (angular rates in deg/s),
+in the convention named by ``heading_convention``:
+
+``"compass"``
+    the paper's: headings clockwise from north; relative orientations and signed shape angles
+    (``phi_i``, ``beta``) change sign against ENU. The paper's numbers are compass.
+``"enu"``
+    REP-103: headings counter-clockwise from east.
+
+:func:`load_scenario` returns a :class:`Scenario` (the validated file, in the file's units);
+``clusterspace.sim.build`` converts it to ENU radians when it builds the parts. Bundled scenarios
+(``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``) ship inside the
+package; :func:`bundled_scenarios` lists them.
+
+Example
+-------
+>>> from clusterspace.sim.scenario import load_scenario
+>>> sc = load_scenario("paper-fig7")
+>>> sc.cluster, sc.servo_rate_hz
+('triangle3', 10.0)
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "bundled_scenarios",
+    "load_scenario",
+    "parse_scenario",
+]
+
+Pair = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
+Triple = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed; the message names every offending field."""
+
+
+class _Strict(BaseModel):
+    # extra="forbid": a misspelt key is an error, never silently ignored. strict: no "5" -> 5.0
+    # coercion (TOML values are typed); ints are still accepted for floats ("duration = 120").
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+# ------------------------------------------------------------------------------- robots
+class RobotsConfig(_Strict):
+    """The robots: one model for all of them (the paper's Amigobots are identical)."""
+
+    model: Literal["differential_drive", "holonomic"] = "differential_drive"
+    max_speed: PosFloat = 1.0
+    """On-board speed limit, m/s."""
+    max_turn_rate: PosFloat = 100.0
+    """On-board turn-rate limit, deg/s."""
+    max_accel: PosFloat = 1.0
+    """Translational acceleration limit, m/s^2."""
+    max_angular_accel: PosFloat = 300.0
+    """Angular acceleration limit, deg/s^2."""
+    velocity_time_constant: PosFloat = 0.2
+    """Time constant of the on-board first-order velocity loop, s."""
+    look_ahead: PosFloat = 0.5
+    """Look-ahead distance of the differential-drive adapter, m."""
+    internal_step: PosFloat = 0.005
+    """Integration step of the simulated plant, s (finer than the servo period)."""
+
+
+# ------------------------------------------------------------------------------ initial
+class InitialConfig(_Strict):
+    """Initial poses: either the cluster pose or every robot's pose (not both)."""
+
+    cluster: dict[str, Finite] | None = None
+    """Cluster variables by name (angles in degrees); missing relative orientations are 0."""
+    poses: list[Triple] | None = None
+    """Per robot ``[x, y, heading]`` (m, m, deg)."""
+
+    @model_validator(mode="after")
+    def _one_of(self) -> InitialConfig:
+        if (self.cluster is None) == (self.poses is None):
+            raise ValueError("give exactly one of 'cluster' or 'poses'")
+        return self
+
+
+# ------------------------------------------------------------------------------ sensors
+class GPSConfig(_Strict):
+    rate_hz: PosFloat = 5.0
+    cep_m: NonNegFloat = 0.95
+    """Circular error probable, m (sigma per axis = CEP / 1.1774)."""
+    latency_s: NonNegFloat = 0.0
+    dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    """Probability that a fix is lost."""
+
+
+class CompassConfig(_Strict):
+    rate_hz: PosFloat = 10.0
+    sigma_deg: NonNegFloat = 5.0
+    """Standard deviation of the heading noise, deg."""
+    latency_s: NonNegFloat = 0.0
+
+
+class OdometryConfig(_Strict):
+    rate_hz: PosFloat = 10.0
+    speed_sigma: NonNegFloat = 0.02
+    """Standard deviation of the measured speed, m/s."""
+    turn_sigma_deg: NonNegFloat = 1.0
+    """Standard deviation of the measured turn rate, deg/s."""
+
+
+class SensorsConfig(_Strict):
+    gps: GPSConfig | None = Field(default_factory=GPSConfig)
+    compass: CompassConfig | None = Field(default_factory=CompassConfig)
+    odometry: OdometryConfig | None = None
+
+
+# ---------------------------------------------------------------------------- estimator
+class EstimatorConfig(_Strict):
+    type: Literal["raw", "fused", "truth"] = "raw"
+    """``raw``: latest fix per robot, as the paper; ``fused``: filter GPS, compass and
+    odometry; ``truth``: the plant's true poses (noise-free studies only)."""
+    timeout_s: PosFloat = 1.0
+    """A robot whose last measurement is older than this has no fresh input: the session
+    commands zero velocity until it is fresh again."""
+    params: dict[str, Finite] = Field(default_factory=dict)
+    """Tuning of the ``fused`` estimator (noise densities), passed to it by name."""
+
+
+# --------------------------------------------------------------------------- controller
+class LimitsConfig(_Strict):
+    robot_speed: PosFloat = 1.0
+    """Bound on every robot's commanded translational speed, m/s."""
+    robot_turn_rate: PosFloat | None = None
+    """Bound on every robot's commanded turn rate, deg/s (None: unbounded)."""
+    cluster: dict[str, PosFloat] = Field(default_factory=dict)
+    """Bound on each cluster-space command by variable (m/s or deg/s)."""
+
+
+class ControllerConfig(_Strict):
+    law: Literal["P", "PD", "PID"] = "P"
+    feedforward: bool = False
+    """Add the desired cluster velocity dC_des to the command."""
+    kp: dict[str, NonNegFloat] = Field(default_factory=dict)
+    """Proportional gains by cluster variable, 1/s. Variables absent from every gain dict are
+    uncontrolled (their cluster-space command is zero)."""
+    kd: dict[str, NonNegFloat] = Field(default_factory=dict)
+    ki: dict[str, NonNegFloat] = Field(default_factory=dict)
+    limits: LimitsConfig = Field(default_factory=LimitsConfig)
+    condition_limit: PosFloat = 1e3
+    inverse: Literal["exact", "dls"] = "exact"
+
+    @model_validator(mode="after")
+    def _law_matches_gains(self) -> ControllerConfig:
+        if self.law == "P" and (self.kd or self.ki):
+            raise ValueError("law 'P' takes only kp; use 'PD' or 'PID' for kd/ki")
+        if self.law == "PD" and self.ki:
+            raise ValueError("law 'PD' takes no ki; use 'PID'")
+        return self
+
+
+# ------------------------------------------------------------------------------ desired
+class StepConfig(_Strict):
+    t: NonNegFloat
+    """Time of the step change, s."""
+    values: dict[str, Finite]
+    """New setpoints by cluster variable (angles in degrees)."""
+
+
+class RegulationConfig(_Strict):
+    type: Literal["regulation"]
+    values: dict[str, Finite] = Field(default_factory=dict)
+    """Setpoints from t = 0 (angles in degrees); variables not named hold their initial value."""
+    steps: list[StepConfig] = Field(default_factory=list)
+
+    @field_validator("steps")
+    @classmethod
+    def _sorted(cls, v: list[StepConfig]) -> list[StepConfig]:
+        if any(b.t <= a.t for a, b in zip(v, v[1:], strict=False)):
+            raise ValueError("step times must increase")
+        return v
+
+
+class CircleConfig(_Strict):
+    type: Literal["circle"]
+    center: Pair = Field(default_factory=lambda: [0.0, 0.0])
+    diameter: PosFloat = 10.0
+    speed: PosFloat = 0.25
+    """Speed of the cluster centroid along the circle, m/s."""
+    direction: Literal["ccw", "cw"] = "ccw"
+    """Direction of travel seen from above (independent of heading_convention)."""
+    start_angle: Finite = 0.0
+    """Where on the circle the centroid starts, deg counter-clockwise from east."""
+    heading: Finite = 0.0
+    """Cluster heading thc at t = 0, deg."""
+    rotation_rate: Finite = 0.0
+    """Rate of the cluster heading, deg/s (in heading_convention)."""
+    shape: dict[str, Finite] = Field(default_factory=dict)
+    """Fixed shape and relative orientations by variable (angles in degrees)."""
+
+
+class WaypointsConfig(_Strict):
+    type: Literal["waypoints"]
+    points: list[dict[str, Finite]] = Field(min_length=2)
+    """Cluster poses (angles in degrees) to pass through in order."""
+    speed: PosFloat = 0.25
+    """Speed of the centroid along the straight segments, m/s."""
+
+
+class TimeTableConfig(_Strict):
+    type: Literal["timetable"]
+    csv: str
+    """CSV with a column ``t`` and one per cluster variable (angles in degrees); a relative path
+    is taken from the scenario file's folder."""
+
+
+Desired = Annotated[
+    RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig,
+    Field(discriminator="type"),
+]
+
+
+class ScoringConfig(_Strict):
+    start: NonNegFloat = 0.0
+    """Start of the scoring window, s."""
+    end: PosFloat | None = None
+    """End of the scoring window, s (None: the end of the run)."""
+    settle_band: dict[str, PosFloat] = Field(default_factory=dict)
+    """Band (m or deg) around a step's setpoint inside which a variable counts as settled;
+    default 5% of the step size, at least 0.05 m or 2 deg."""
+
+
+# ----------------------------------------------------------------------------- scenario
+class Scenario(_Strict):
+    """A validated scenario file (values in the file's units: SI, angles in degrees)."""
+
+    name: str = "scenario"
+    description: str = ""
+    cluster: str
+    """Built-in cluster name (``clusterspace info`` lists them)."""
+    cluster_params: dict[str, int] = Field(default_factory=dict)
+    heading_convention: Literal["compass", "enu"]
+    duration: PosFloat
+    """Simulated time, s."""
+    servo_rate_hz: PosFloat
+    """Fixed rate of the control loop, Hz."""
+    seed: Annotated[int, Field(ge=0)] = 0
+    robots: RobotsConfig = Field(default_factory=RobotsConfig)
+    initial: InitialConfig
+    sensors: SensorsConfig = Field(default_factory=SensorsConfig)
+    estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
+    controller: ControllerConfig
+    desired: Desired
+    scoring: ScoringConfig = Field(default_factory=ScoringConfig)
+    source: str | None = Field(default=None, exclude=True)
+    """Where the file came from (set by :func:`load_scenario`)."""
+
+    @field_validator("cluster")
+    @classmethod
+    def _known_cluster(cls, v: str) -> str:
+        from clusterspace.kinematics import cluster_names
+
+        if v not in cluster_names():
+            raise ValueError(f"unknown cluster {v!r}; expected one of {list(cluster_names())}")
+        return v
+
+    @model_validator(mode="after")
+    def _names_are_cluster_variables(self) -> Scenario:
+        from clusterspace.kinematics import cluster as make_cluster
+
+        try:
+            cl = make_cluster(self.cluster, **self.cluster_params)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"cluster_params: {exc}") from exc
+        names = set(cl.cluster_vars)
+        problems: list[str] = []
+
+        def check(where: str, keys: Any) -> None:
+            for k in keys:
+                if k not in names:
+                    problems.append(
+                        f"{where}.{k}: unknown cluster variable; {self.cluster} has "
+                        f"{list(cl.cluster_vars)}"
+                    )
+
+        c = self.controller
+        check("controller.kp", c.kp)
+        check("controller.kd", c.kd)
+        check("controller.ki", c.ki)
+        check("controller.limits.cluster", c.limits.cluster)
+        check("scoring.settle_band", self.scoring.settle_band)
+        if self.initial.cluster is not None:
+            check("initial.cluster", self.initial.cluster)
+            shape = [v.name for v in cl.cluster_variables if v.kind != "relative"]
+            missing = [k for k in shape if k not in self.initial.cluster]
+            if missing:
+                problems.append(f"initial.cluster: missing {missing}")
+        if self.initial.poses is not None and len(self.initial.poses) != cl.n:
+            problems.append(
+                f"initial.poses: expected {cl.n} poses for {self.cluster}, "
+                f"got {len(self.initial.poses)}"
+            )
+        d = self.desired
+        if isinstance(d, RegulationConfig):
+            check("desired.values", d.values)
+            for i, s in enumerate(d.steps):
+                check(f"desired.steps.{i}.values", s.values)
+        elif isinstance(d, CircleConfig):
+            check("desired.shape", d.shape)
+        elif isinstance(d, WaypointsConfig):
+            for i, p in enumerate(d.points):
+                check(f"desired.points.{i}", p)
+        if not (c.kp or c.kd or c.ki):
+            problems.append("controller: no gains; name at least one variable in kp")
+        if self.scoring.start >= self.duration:
+            problems.append(
+                f"scoring.start: {self.scoring.start} s is not before duration {self.duration} s"
+            )
+        if self.scoring.end is not None and self.scoring.end <= self.scoring.start:
+            problems.append("scoring.end: must be after scoring.start")
+        if self.robots.internal_step > 1.0 / self.servo_rate_hz:
+            problems.append(
+                "robots.internal_step: must not exceed the servo period "
+                f"{1.0 / self.servo_rate_hz:g} s"
+            )
+        if self.estimator.type != "truth" and (
+            self.sensors.gps is None or self.sensors.compass is None
+        ) and self.sensors.odometry is None:
+            problems.append("sensors: the estimator needs gps and compass (or odometry)")
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    @property
+    def controlled(self) -> tuple[str, ...]:
+        """Controlled variables (named in any gain dict), in cluster-vector order."""
+        from clusterspace.kinematics import cluster as make_cluster
+
+        cl = make_cluster(self.cluster, **self.cluster_params)
+        c = self.controller
+        return tuple(v for v in cl.cluster_vars if v in c.kp or v in c.kd or v in c.ki)
+
+    @property
+    def servo_period(self) -> float:
+        return 1.0 / self.servo_rate_hz
+
+    @property
+    def n_ticks(self) -> int:
+        """Number of servo ticks in the run."""
+        return int(math.floor(self.duration * self.servo_rate_hz + 1e-9))
+
+
+# ------------------------------------------------------------------------------ loading
+def _format_error(exc: ValidationError, source: str) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
+        # Discriminated unions insert the tag into the location: keep it readable.
+        msg = err["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"{loc}: {msg}" if loc else msg)
+    return f"scenario {source}: " + "; ".join(lines)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<dict>") -> Scenario:
+    """Validate a scenario given as a dict (as read from TOML).
+
+    Raises
+    ------
+    ScenarioError
+        Naming every offending field.
+    """
+    try:
+        sc = Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_format_error(exc, source)) from None
+    return sc.model_copy(update={"source": source})
+
+
+def bundled_scenarios() -> tuple[str, ...]:
+    """Names of the scenarios shipped inside the package."""
+    root = resources.files("clusterspace.sim") / "scenarios"
+    return tuple(sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml")))
+
+
+def load_scenario(spec: str | Path) -> Scenario:
+    """Load and validate a scenario: a bundled name (``"paper-fig7"``) or a TOML file path.
+
+    Raises
+    ------
+    ScenarioError
+        If the file is missing, is not TOML, or fails validation (naming the field).
+    """
+    spec_s = str(spec)
+    path = Path(spec_s)
+    if not spec_s.endswith(".toml") and not path.exists():
+        if spec_s not in bundled_scenarios():
+            raise ScenarioError(
+                f"scenario: {spec_s!r} is neither a file nor a bundled scenario "
+                f"{list(bundled_scenarios())}"
+            )
+        text = (resources.files("clusterspace.sim") / "scenarios" / f"{spec_s}.toml").read_text()
+        source = spec_s
+        base = None
+    else:
+        if not path.is_file():
+            raise ScenarioError(f"scenario: no such file {spec_s!r}")
+        text = path.read_text()
+        source = str(path)
+        base = path.resolve().parent
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {source}: not valid TOML: {exc}") from None
+    sc = parse_scenario(data, source)
+    if isinstance(sc.desired, TimeTableConfig) and base is not None:
+        csv = Path(sc.desired.csv)
+        if not csv.is_absolute():
+            sc = sc.model_copy(
+                update={"desired": sc.desired.model_copy(update={"csv": str(base / csv)})}
+            )
+    return sc

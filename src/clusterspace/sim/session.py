@@ -1,0 +1,304 @@
+"""The servo loop of the paper's Fig. 2, one tick per :meth:`Session.step`.
+
+Every tick at ``t = t0 + k / servo_rate``::
+
+    measurements = plant.sense(t)                         # sensors, each at its own rate
+    R_hat = estimator.update(t, measurements)             # robot space
+    C_hat = KIN(R_hat)                                    # cluster space
+    C_des, dC_des = session.desired(t)                    # regulation, trajectory or pilot
+    dR_cmd = controller.step(C_hat, C_des, dC_des)        # law -> J^-1 -> limits
+    commands = adapter(R_hat, dR_cmd)                     # (v, omega) per diff-drive robot
+    plant.actuate(t, commands); plant.advance(t + dt)
+
+The session holds no control math: it sequences the control layer's controller, the models
+layer's estimator and adapter, and a :class:`~clusterspace.sim.plant.Plant`.
+
+Safety (used by the pilot station, issue 4, and the ROS 2 plant, issue 5)
+------------------------------------------------------------------------
+- ``session.hold(reason)`` latches zero robot commands from the next tick on, until
+  ``session.release()``; holding twice keeps the first reason. Every :class:`TickRecord`
+  says ``held`` and ``reason``.
+- A controller that loses its inputs commands zero velocity: when the estimator has not seen
+  every robot yet, or any robot's last measurement is older than ``input_timeout``, the tick
+  sends zero commands with reason ``"no fresh input"`` (not latched: control resumes when
+  the inputs are fresh again). The same happens when the estimate is at a singular
+  configuration (``"singular estimate"``).
+- Whenever commands are forced to zero the controller's state (integrator, derivative memory)
+  is reset, so control resumes without a kick or wound-up integral.
+- ``session.desired = motion`` replaces the desired motion live; ``motion`` is a callable
+  ``motion(t) -> (C_des, dC_des)`` (ENU, SI, radians) or a constant ``C_des`` array. It is
+  checked by evaluating it at the current time; a bad one raises ``ValueError`` and the old
+  one stays.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.base import SingularConfigurationError
+from clusterspace.sim.plant import Plant
+from clusterspace.sim.record import TickRecord
+
+__all__ = ["NO_FRESH_INPUT", "SINGULAR_ESTIMATE", "Session"]
+
+NO_FRESH_INPUT = "no fresh input"
+SINGULAR_ESTIMATE = "singular estimate"
+
+Motion = Callable[[float], tuple[ArrayLike, ArrayLike]]
+
+
+class _Constant:
+    """A constant setpoint as a motion (C_des fixed, dC_des zero)."""
+
+    def __init__(self, C: NDArray[np.float64]) -> None:
+        self.C = C
+        self.dC = np.zeros_like(C)
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self.C, self.dC
+
+
+class Session:
+    """One closed loop: controller, estimator, adapter and plant at a fixed servo rate.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        The cluster definition (ENU).
+    controller : ClusterController
+        ``controller.initial_state()`` and
+        ``controller.step(state, C_hat, C_des, dC_des, dt) -> (dR_cmd, state, info)``.
+    estimator : object
+        ``update(t, measurements) -> R_hat``, ``ready``, ``age(t) -> (n,)``.
+    plant : Plant
+        What the commands drive.
+    desired : callable or array_like
+        Desired motion ``motion(t) -> (C_des, dC_des)`` or a constant ``C_des``.
+    servo_rate_hz : float
+        Fixed rate of the loop.
+    adapter : callable
+        ``adapter(poses (n, 3), dR (n, 3)) -> (n, k)`` robot commands (the models layer's
+        robot adapter); zero ``dR`` must give zero commands.
+    command_size : int
+        ``k``, the length of one robot's command.
+    input_timeout : float
+        Seconds after which a robot's estimate is stale (zero commands).
+    t0 : float
+        Time of the first tick.
+    """
+
+    def __init__(
+        self,
+        cluster: Any,
+        controller: Any,
+        estimator: Any,
+        plant: Plant,
+        desired: Motion | ArrayLike,
+        *,
+        servo_rate_hz: float,
+        adapter: Callable[[NDArray, NDArray], NDArray],
+        command_size: int,
+        input_timeout: float = 1.0,
+        t0: float = 0.0,
+    ) -> None:
+        if not servo_rate_hz > 0:
+            raise ValueError(f"servo_rate_hz: expected a positive rate, got {servo_rate_hz}")
+        if not input_timeout > 0:
+            raise ValueError(f"input_timeout: expected a positive time, got {input_timeout}")
+        self.cluster = cluster
+        self.controller = controller
+        self.estimator = estimator
+        self.plant = plant
+        self.adapter = adapter
+        self.command_size = int(command_size)
+        self.servo_rate_hz = float(servo_rate_hz)
+        self.dt = 1.0 / self.servo_rate_hz
+        self.input_timeout = float(input_timeout)
+        self.t0 = float(t0)
+        self.tick = 0
+        self._state = controller.initial_state()
+        self._hold_reason: str | None = None
+        self._closed = False
+        self._zero_cmd = np.zeros((cluster.n, self.command_size))
+        self._zero_dR = np.zeros(cluster.size)
+        self._desired: Motion = self._check_motion(desired)
+        self.scenario: Any = None
+
+    # ---------------------------------------------------------------- construction
+    @classmethod
+    def from_scenario(cls, scenario: Any, plant: Plant | None = None) -> Session:
+        """Build the session a scenario describes.
+
+        Parameters
+        ----------
+        scenario : Scenario or str or Path
+            A validated scenario, a bundled name or a TOML path.
+        plant : Plant, optional
+            The plant to drive; default a :class:`SimulatedPlant` built from the scenario.
+        """
+        from clusterspace.sim.build import build_session
+
+        return build_session(scenario, plant)
+
+    # ---------------------------------------------------------------------- time
+    @property
+    def t(self) -> float:
+        """Time of the next tick, s."""
+        return self.t0 + self.tick * self.dt
+
+    # ------------------------------------------------------------------- desired
+    @property
+    def desired(self) -> Motion:
+        """The desired motion, ``motion(t) -> (C_des, dC_des)``; assign to replace it live."""
+        return self._desired
+
+    @desired.setter
+    def desired(self, motion: Motion | ArrayLike) -> None:
+        self._desired = self._check_motion(motion)
+
+    def _check_motion(self, motion: Motion | ArrayLike) -> Motion:
+        N = self.cluster.size
+        if not callable(motion):
+            C = np.asarray(motion, dtype=float)
+            if C.shape != (N,) or not np.isfinite(C).all():
+                raise ValueError(f"desired: expected a callable or {N} finite values")
+            motion = _Constant(C.copy())
+        self._evaluate(motion, self.t)
+        return motion
+
+    def _evaluate(self, motion: Motion, t: float) -> tuple[NDArray, NDArray]:
+        N = self.cluster.size
+        C_des, dC_des = motion(t)
+        C_des = np.asarray(C_des, dtype=float)
+        dC_des = np.asarray(dC_des, dtype=float)
+        if C_des.shape != (N,) or dC_des.shape != (N,):
+            raise ValueError(
+                f"desired: motion(t) must return two arrays of shape ({N},), got "
+                f"{C_des.shape} and {dC_des.shape}"
+            )
+        if not (np.isfinite(C_des).all() and np.isfinite(dC_des).all()):
+            raise ValueError(f"desired: motion({t:g}) returned non-finite values")
+        return C_des, dC_des
+
+    # ---------------------------------------------------------------------- hold
+    def hold(self, reason: str = "hold") -> None:
+        """Latch zero robot commands until :meth:`release` (e-stop, lost link, pilot)."""
+        if self._hold_reason is None:
+            self._hold_reason = str(reason) or "hold"
+
+    def release(self) -> None:
+        """Clear a latched :meth:`hold`; control resumes from a reset controller state."""
+        self._hold_reason = None
+
+    @property
+    def held(self) -> bool:
+        """True while a :meth:`hold` is latched."""
+        return self._hold_reason is not None
+
+    @property
+    def hold_reason(self) -> str | None:
+        """The latched reason, or None."""
+        return self._hold_reason
+
+    # ---------------------------------------------------------------------- loop
+    def step(self) -> TickRecord:
+        """Run one servo tick and advance the plant to the next; returns its record."""
+        if self._closed:
+            raise RuntimeError("session: closed")
+        t = self.t
+        cl = self.cluster
+        measurements = self.plant.sense(t)
+        true = self.plant.true_poses()
+        R_true = None if true is None else np.asarray(true, dtype=float).reshape(-1)
+        C_des, dC_des = self._evaluate(self._desired, t)
+
+        c0 = time.perf_counter()
+        R_hat = self.estimator.update(t, measurements)
+        reason = ""
+        C_hat = None
+        condition = float("nan")
+        saturated = False
+        dR = self._zero_dR
+        commands = self._zero_cmd
+        fresh = bool(self.estimator.ready) and R_hat is not None
+        if fresh:
+            age = np.asarray(self.estimator.age(t), dtype=float)
+            fresh = bool(np.all(age <= self.input_timeout))
+        if fresh:
+            R_hat = np.asarray(R_hat, dtype=float).reshape(-1)
+            try:
+                C_hat = cl.forward(R_hat)
+            except SingularConfigurationError:
+                reason = SINGULAR_ESTIMATE
+        else:
+            reason = NO_FRESH_INPUT
+            R_hat = None if R_hat is None or not self.estimator.ready else np.asarray(R_hat)
+        if self._hold_reason is not None:
+            reason = self._hold_reason
+        if not reason:
+            dR, self._state, info = self.controller.step(self._state, C_hat, C_des, dC_des, self.dt)
+            condition = float(getattr(info, "condition", float("nan")))
+            saturated = bool(getattr(info, "saturated", False))
+            poses = R_hat.reshape(cl.n, -1)
+            commands = np.asarray(self.adapter(poses, np.asarray(dR).reshape(cl.n, -1)), float)
+        else:
+            # Zero commands; reset the controller so it resumes without a kick.
+            self._state = self.controller.initial_state()
+        compute = time.perf_counter() - c0
+
+        self.plant.actuate(t, commands)
+        self.tick += 1
+        self.plant.advance(self.t)
+        C_true = None
+        if R_true is not None:
+            try:
+                C_true = cl.forward(R_true)
+            except SingularConfigurationError:
+                C_true = None
+        return TickRecord(
+            t=t,
+            R_true=R_true,
+            R_hat=None if R_hat is None else np.array(R_hat, dtype=float).reshape(-1),
+            C_true=C_true,
+            C_hat=C_hat,
+            C_des=C_des.copy(),
+            dC_des=dC_des.copy(),
+            dR_cmd=np.array(dR, dtype=float).reshape(-1),
+            commands=np.array(commands, dtype=float),
+            condition=condition,
+            held=bool(reason),
+            reason=reason,
+            compute_time=compute,
+            saturated=saturated,
+        )
+
+    def run(self, ticks: int, callback: Callable[[TickRecord], None] | None = None) -> list:
+        """Run ``ticks`` servo ticks; returns their records (``callback`` sees each one)."""
+        out = []
+        for _ in range(int(ticks)):
+            rec = self.step()
+            out.append(rec)
+            if callback is not None:
+                callback(rec)
+        return out
+
+    def close(self) -> None:
+        """Send zero commands and close the plant; idempotent."""
+        if self._closed:
+            return
+        try:
+            self.plant.actuate(self.t, self._zero_cmd)
+        finally:
+            self.plant.close()
+            self._closed = True
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,245 @@
+"""The closed loop in simulation: the paper's experiments, faithfully and beaten (issue 3).
+
+Each bundled scenario is simulated once per test session (module-scope fixtures) at its
+natural duration.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from clusterspace.base import wrap_angle
+from clusterspace.sim import PAPER_FIG7_MSE, Session, load_scenario, parse_scenario, simulate
+from clusterspace.sim.session import NO_FRESH_INPUT
+
+
+def _data(name: str) -> dict:
+    text = (resources.files("clusterspace.sim") / "scenarios" / f"{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+@pytest.fixture(scope="module")
+def fig7():
+    return simulate("paper-fig7")
+
+
+@pytest.fixture(scope="module")
+def fig7_tuned():
+    return simulate("paper-fig7-tuned")
+
+
+@pytest.fixture(scope="module")
+def fig6():
+    return simulate("paper-fig6")
+
+
+def _err(rec, cl, name, which="C_true"):
+    j = cl.index(name)
+    e = getattr(rec, which)[:, j] - rec.C_des[:, j]
+    return np.asarray(wrap_angle(e)) if cl.angle_mask[j] else e
+
+
+# ------------------------------------------------------------------------------ regulation
+@pytest.mark.parametrize("model", ["differential_drive", "holonomic"])
+def test_regulation_converges_without_noise(model):
+    d = _data("paper-fig6")
+    d["robots"]["model"] = model
+    d["sensors"]["gps"]["cep_m"] = 0.0
+    d["sensors"]["compass"]["sigma_deg"] = 0.0
+    d["duration"] = 90.0
+    d["servo_rate_hz"] = 10.0
+    sc = parse_scenario(d)
+    rec, metrics, session = simulate(sc)
+    cl = session.cluster
+    late = rec.t >= 80.0
+    for name in ("d", "thc"):
+        assert np.abs(_err(rec, cl, name)[late]).max() < 1e-3, name
+    # It really moved there: d from 4 m to 10 m, thc from compass 90 deg to compass 0 deg.
+    assert rec.C_true[0, cl.index("d")] == pytest.approx(4.0)
+    assert rec.C_true[-1, cl.index("d")] == pytest.approx(10.0, abs=1e-3)
+    assert rec.C_true[-1, cl.index("thc")] == pytest.approx(math.pi / 2, abs=1e-3)
+
+
+def test_paper_fig6_holds_size_within_1m_after_the_transient(fig6):
+    rec, metrics, session = fig6
+    cl = session.cluster
+    after = rec.t >= 40.0
+    e_d = _err(rec, cl, "d")
+    assert np.abs(e_d[after]).max() < 1.0
+    assert np.abs(_err(rec, cl, "thc")[after]).max() < math.radians(15)
+    # Before the step the setpoint was the start: a real transient happened.
+    assert np.abs(e_d[(rec.t > 10) & (rec.t < 12)]).max() > 4.0
+    v = metrics["variables"]["d"]
+    assert v["settling_time"] is not None and 0 < v["settling_time"] < 30
+    assert abs(v["steady_state_error"]) < 0.5
+    assert metrics["max_robot_speed_commanded"] <= 1.0 + 1e-9
+
+
+# ----------------------------------------------------------------------------- trajectory
+def test_paper_fig7_tracking_errors_stay_bounded(fig7):
+    rec, metrics, session = fig7
+    cl = session.cluster
+    scored = rec.t >= 5.0
+    for name, bound in [("xc", 1.5), ("yc", 1.5), ("p", 1.5), ("q", 1.5),
+                        ("thc", math.radians(20)), ("beta", math.radians(20))]:
+        assert np.abs(_err(rec, cl, name)[scored]).max() < bound, name
+    # The cluster went round the circle: the centroid covered every quadrant.
+    ang = np.arctan2(rec.C_true[:, cl.index("yc")], rec.C_true[:, cl.index("xc")])
+    assert np.histogram(ang, bins=4, range=(-math.pi, math.pi))[0].min() > 0
+    assert metrics["max_robot_speed_commanded"] <= 1.0 + 1e-9
+
+
+def test_differential_drive_robots_never_move_sideways(fig7):
+    rec, _, session = fig7
+    n = session.cluster.n
+    for i in range(n):
+        x, y, th = (rec.R_true[:, 3 * i + k] for k in range(3))
+        dx, dy = np.diff(x), np.diff(y)
+        mid = th[:-1] + 0.5 * np.asarray(wrap_angle(np.diff(th)))
+        lateral = -np.sin(mid) * dx + np.cos(mid) * dy
+        forward = np.cos(mid) * dx + np.sin(mid) * dy
+        # Sideways motion per 0.1 s tick is only the chord error of a turning arc.
+        assert np.abs(lateral).max() < 2e-3
+        assert np.abs(forward).max() > 0.01
+
+
+# ------------------------------------------------------------------- faithful and beaten
+def test_faithful_paper_fig7_mse_estimated_within_1_5x_of_the_paper(fig7):
+    _, metrics, _ = fig7
+    for name, paper in PAPER_FIG7_MSE.items():
+        ours = metrics["variables"][name]["mse_estimated"]
+        assert paper / 1.5 <= ours <= paper * 1.5, (name, ours, paper)
+
+
+def test_beat_paper_fig7_tuned_mse_true_at_most_a_tenth_of_the_paper(fig7_tuned, fig7):
+    _, tuned, _ = fig7_tuned
+    _, raw, _ = fig7
+    for name, paper in PAPER_FIG7_MSE.items():
+        ours = tuned["variables"][name]["mse_true"]
+        assert ours <= paper / 10, (name, ours, paper)
+        assert ours < raw["variables"][name]["mse_true"]
+
+
+def test_tuned_scenarios_use_the_same_robots_and_sensors():
+    for base in ("paper-fig6", "paper-fig7"):
+        a, b = load_scenario(base), load_scenario(base + "-tuned")
+        assert a.robots == b.robots and a.sensors == b.sensors and a.initial == b.initial
+        assert a.desired == b.desired and a.servo_rate_hz == b.servo_rate_hz
+        assert b.estimator.type == "fused" and b.controller.feedforward
+
+
+# ---------------------------------------------------------------------------- determinism
+def test_same_seed_gives_identical_results():
+    d = _data("paper-fig7")
+    d["duration"] = 20.0
+    sc = parse_scenario(d)
+    r1, m1, _ = simulate(sc)
+    r2, m2, _ = simulate(sc)
+    r3, _, _ = simulate(sc, seed=sc.seed + 1)
+    for f in ("R_true", "R_hat", "C_hat", "dR_cmd", "commands"):
+        assert np.array_equal(getattr(r1, f), getattr(r2, f), equal_nan=True), f
+    for name in m1["variables"]:
+        assert m1["variables"][name] == m2["variables"][name]
+    assert not np.array_equal(r1.R_hat, r3.R_hat, equal_nan=True)
+
+
+# ------------------------------------------------------------------------ session safety
+def _fig7_session(**edits) -> Session:
+    d = _data("paper-fig7")
+    d["duration"] = 30.0
+    d.update(edits)
+    return Session.from_scenario(parse_scenario(d))
+
+
+def test_hold_latches_zero_commands_until_release():
+    s = _fig7_session()
+    for _ in range(10):
+        rec = s.step()
+    assert not rec.held and np.abs(rec.commands).max() > 0
+    s.hold("e-stop")
+    s.hold("second reason is ignored")
+    recs = s.run(15)
+    assert all(r.held and r.reason == "e-stop" for r in recs)
+    assert all(not np.any(r.commands) and not np.any(r.dR_cmd) for r in recs)
+    # The robots slow to a stop under zero commands (first-order velocity loop).
+    p0, p1 = recs[-2].R_true, recs[-1].R_true
+    assert np.abs(p1 - p0).max() < 0.02
+    s.release()
+    rec = s.step()
+    assert not rec.held and rec.reason == "" and np.abs(rec.commands).max() > 0
+    s.close()
+
+
+def test_desired_is_replaceable_live_and_checked():
+    s = _fig7_session()
+    s.run(5)
+    C = s.step().C_hat.copy()
+    C[s.cluster.index("p")] = 12.0
+    s.desired = C  # a constant setpoint
+    rec = s.step()
+    assert rec.C_des[s.cluster.index("p")] == 12.0 and not np.any(rec.dC_des)
+    old = s.desired
+    with pytest.raises(ValueError, match="desired"):
+        s.desired = lambda t: (np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match="desired"):
+        s.desired = lambda t: (np.full(9, np.nan), np.zeros(9))
+    assert s.desired is old
+    s.close()
+
+
+class _CutLink:
+    """A simulated plant whose sensor link is dead from ``t_from`` to ``t_to`` (a real
+    failure mode: the radio drops; measurements taken meanwhile are lost)."""
+
+    def __init__(self, plant, t_from: float, t_to: float = math.inf) -> None:
+        self.plant, self.t_from, self.t_to, self.n = plant, t_from, t_to, plant.n
+
+    def sense(self, t):
+        got = self.plant.sense(t)
+        return [] if self.t_from <= t < self.t_to else got
+
+    def actuate(self, t, commands):
+        self.plant.actuate(t, commands)
+
+    def advance(self, t_next):
+        self.plant.advance(t_next)
+
+    def true_poses(self):
+        return self.plant.true_poses()
+
+    def close(self):
+        self.plant.close()
+
+
+def test_lost_inputs_command_zero_velocity_then_control_resumes():
+    from clusterspace.sim.build import build_plant
+
+    sc = load_scenario("paper-fig7")
+    timeout = sc.estimator.timeout_s
+    s = Session.from_scenario(sc, plant=_CutLink(build_plant(sc), 5.0, 9.0))
+    recs = s.run(120)
+    live = [r for r in recs if r.t < 5.0]
+    dead = [r for r in recs if 5.0 + timeout + 1e-9 < r.t < 9.0]
+    back = [r for r in recs if r.t >= 9.5]
+    assert live and not any(r.held for r in live)
+    assert dead and all(r.held and r.reason == NO_FRESH_INPUT for r in dead)
+    assert all(not np.any(r.commands) for r in dead)
+    assert back and not any(r.held for r in back)
+    assert max(np.abs(r.commands).max() for r in back) > 0.05
+    s.close()
+
+
+def test_nothing_is_commanded_before_any_measurement():
+    from clusterspace.sim.build import build_plant
+
+    sc = load_scenario("paper-fig7")
+    s = Session.from_scenario(sc, plant=_CutLink(build_plant(sc), 0.0))
+    recs = s.run(20)
+    assert all(r.held and r.reason == NO_FRESH_INPUT and r.R_hat is None for r in recs)
+    assert all(not np.any(r.commands) for r in recs)
+    s.close()
