@@ -1,0 +1,58 @@
+"""Robot plants and adapters, sensors and estimators (the ``models`` layer).
+
+- :mod:`~clusterspace.models.robots`: :class:`HolonomicRobot`, :class:`DifferentialDriveRobot`
+  (with the look-ahead adapter from J^-1's world-frame velocities to ``(v, omega)``).
+- :mod:`~clusterspace.models.sensors`: :class:`GPS`, :class:`Compass`, :class:`Odometry` and
+  the measurement records.
+- :mod:`~clusterspace.models.estimators`: :class:`RawEstimator` (the paper's pass-through)
+  and :class:`FusedEstimator` (per-robot EKF).
+
+Examples
+--------
+>>> import numpy as np
+>>> from clusterspace.models import GPS, RawEstimator
+>>> rng = np.random.default_rng(7)
+>>> gps, est = GPS(cep_m=0.0, stagger=False), RawEstimator(2)
+>>> R = est.update(0.0, gps.poll(0.0, [[1, 2, 0], [3, 4, 0]], None, rng))
+>>> R.tolist()
+[1.0, 2.0, nan, 3.0, 4.0, nan]
+"""
+
+from clusterspace.models.estimators import FusedEstimator, RawEstimator
+from clusterspace.models.robots import (
+    DifferentialDriveRobot,
+    HolonomicRobot,
+    RobotState,
+    uncontrollable_variables,
+)
+from clusterspace.models.sensors import (
+    CEP_TO_SIGMA,
+    GPS,
+    Compass,
+    CompassReading,
+    GPSFix,
+    Measurement,
+    Odometry,
+    OdometryReading,
+    PoseReading,
+    cep_to_sigma,
+)
+
+__all__ = [
+    "CEP_TO_SIGMA",
+    "GPS",
+    "Compass",
+    "CompassReading",
+    "DifferentialDriveRobot",
+    "FusedEstimator",
+    "GPSFix",
+    "HolonomicRobot",
+    "Measurement",
+    "Odometry",
+    "OdometryReading",
+    "PoseReading",
+    "RawEstimator",
+    "RobotState",
+    "cep_to_sigma",
+    "uncontrollable_variables",
+]

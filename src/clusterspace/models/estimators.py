@@ -1,0 +1,488 @@
+"""Robot-space estimators: from measurements to estimated robot poses ``R_hat``.
+
+Both estimators share one interface:
+
+- ``est.update(t, measurements) -> R_hat``: take the measurements that arrived by ``t`` (any
+  order, any mix of :mod:`~clusterspace.models.sensors` records) and return the robot vector
+  ``(x1, y1, th1, ...)`` at time ``t``. Entries of robots not yet seen are NaN (a controller
+  given NaN commands zero velocity).
+- ``est.ready``: every robot has been seen (position and heading).
+- ``est.age(t)``: seconds since each robot's pose was last refreshed by an absolute
+  measurement (GPS fix, compass, pose), the older of position and heading; ``inf`` if never.
+
+:class:`RawEstimator` is what the paper did: the latest fix and the latest compass reading
+of each robot, passed through unfiltered. :class:`FusedEstimator` is a per-robot extended
+Kalman filter on ``(x, y, yaw)`` that predicts with wheel odometry (or with the commanded
+velocities) and corrects with GPS and compass, handling late measurements.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.models.sensors import (
+    CompassReading,
+    GPSFix,
+    Measurement,
+    OdometryReading,
+    PoseReading,
+    cep_to_sigma,
+)
+
+__all__ = ["FusedEstimator", "RawEstimator"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    return _PI - ((_PI - a) % _TWO_PI)
+
+
+def _check_n(n: int) -> int:
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"n: expected a positive number of robots, got {n!r}")
+    return n
+
+
+def _robot(m: Measurement, n: int) -> int:
+    i = m.robot
+    if not (isinstance(i, int | np.integer) and 0 <= i < n):
+        raise ValueError(f"measurement robot: expected an index in [0, {n}), got {i!r}")
+    return int(i)
+
+
+class RawEstimator:
+    """The paper's estimator: the latest GPS fix and compass reading of each robot.
+
+    Parameters
+    ----------
+    n : int
+        Number of robots.
+
+    Examples
+    --------
+    >>> from clusterspace.models.sensors import GPSFix, CompassReading
+    >>> est = RawEstimator(1)
+    >>> est.update(0.0, [GPSFix(0, 0.0, 1.0, 2.0)]).tolist(), est.ready
+    ([1.0, 2.0, nan], False)
+    >>> est.update(0.1, [CompassReading(0, 0.1, 0.5)]).tolist(), est.ready
+    ([1.0, 2.0, 0.5], True)
+    >>> est.age(0.5).round(3).tolist()
+    [0.5]
+    """
+
+    def __init__(self, n: int) -> None:
+        self.n = _check_n(n)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every measurement."""
+        self._R = np.full(3 * self.n, np.nan)
+        self._t_pos = np.full(self.n, -np.inf)
+        self._t_yaw = np.full(self.n, -np.inf)
+
+    def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
+        """Take the latest (by measurement time) of each kind per robot; return ``R_hat``."""
+        R = self._R
+        for m in measurements:
+            i = _robot(m, self.n)
+            if isinstance(m, GPSFix):
+                if m.t >= self._t_pos[i] and math.isfinite(m.x) and math.isfinite(m.y):
+                    R[3 * i], R[3 * i + 1] = m.x, m.y
+                    self._t_pos[i] = m.t
+            elif isinstance(m, CompassReading):
+                if m.t >= self._t_yaw[i] and math.isfinite(m.yaw):
+                    R[3 * i + 2] = _wrap(m.yaw)
+                    self._t_yaw[i] = m.t
+            elif isinstance(m, PoseReading):
+                if m.t >= max(self._t_pos[i], self._t_yaw[i]) and math.isfinite(
+                    m.x + m.y + m.yaw
+                ):
+                    R[3 * i], R[3 * i + 1], R[3 * i + 2] = m.x, m.y, _wrap(m.yaw)
+                    self._t_pos[i] = self._t_yaw[i] = m.t
+            # odometry carries no absolute information: the paper's estimator ignores it
+        return R.copy()
+
+    @property
+    def ready(self) -> bool:
+        """Every robot has a position and a heading."""
+        return bool(np.isfinite(self._R).all())
+
+    def age(self, t: float) -> NDArray[np.float64]:
+        """Seconds since each robot's pose was last refreshed (older of position, heading)."""
+        return t - np.minimum(self._t_pos, self._t_yaw)
+
+    def estimate(self) -> NDArray[np.float64]:
+        """The current ``R_hat`` (no update)."""
+        return self._R.copy()
+
+
+class _RobotEKF:
+    """EKF of one robot on (x, y, yaw) with body-velocity input; plain floats for speed."""
+
+    __slots__ = (
+        "P",
+        "hist",
+        "t",
+        "u",
+        "u_cmd",
+        "u_t",
+        "x",
+    )
+
+    def __init__(self) -> None:
+        self.x: list[float] | None = None  # [x, y, yaw]
+        self.P: list[float] = [0.0] * 6  # symmetric: xx, xy, xth, yy, yth, thth
+        self.t = -math.inf
+        self.u = (0.0, 0.0, 0.0)  # last odometry (v, vy, omega)
+        self.u_t = -math.inf
+        self.u_cmd = (0.0, 0.0, 0.0)
+        self.hist: deque = deque()
+
+
+class FusedEstimator:
+    """Per-robot extended Kalman filter: odometry prediction, GPS and compass corrections.
+
+    State per robot: ``(x, y, yaw)`` and its 3x3 covariance. Between measurements the pose is
+    propagated with the unicycle/holonomic model driven by the latest body velocity
+    ``(v, vy, omega)``: from wheel odometry when the robot has any (recent) odometry, else from
+    the commanded velocity given to :meth:`command` (the paper's robots close their velocity
+    loop on board, so the command is a fair prediction), else zero. GPS fixes correct
+    ``(x, y)``, compass readings (and pose readings) correct ``yaw`` with a wrapped
+    innovation. The coupling through the covariance also lets the GPS track correct the
+    heading of a moving robot.
+
+    **Late measurements** (GPS latency): the filter keeps a short history of its state; a
+    measurement stamped ``t_m`` earlier than the filter time is compared with the state at
+    ``t_m`` (the innovation is formed in the past) and the correction is applied to the
+    present state. This removes the lag a plain filter would take on.
+
+    Noise parameters (all documented in SI; defaults match the paper's sensors and the
+    default :class:`~clusterspace.models.sensors.Odometry`):
+
+    Parameters
+    ----------
+    n : int
+        Number of robots.
+    gps_sigma : float
+        Per-axis GPS noise, m (default: the paper's 0.95 m CEP / 1.1774 = 0.807 m).
+    compass_sigma : float
+        Compass noise, rad (default 5 deg).
+    odometry_sigma_v, odometry_sigma_omega : float
+        Noise of one odometry reading, m/s and rad/s; the prediction adds
+        ``(sigma * dt)^2`` per step of ``dt``.
+    q_xy : float
+        Position process noise density, m^2/s (wheel slip, scale errors; or, without
+        odometry, how far the robots stray from their commands).
+    q_yaw : float
+        Heading process noise density, rad^2/s.
+    initial_sigma_yaw : float
+        Heading uncertainty when a robot is first seen by GPS only, rad.
+    odometry_timeout : float
+        Odometry older than this (s) is no longer used; the command (or zero) is.
+    history_s : float
+        How far back late measurements are accepted, s.
+    gate_sigma : float or None
+        Reject measurements whose normalised innovation exceeds this many sigmas (outliers);
+        None: accept all.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from clusterspace.models.sensors import GPSFix, CompassReading, OdometryReading
+    >>> est = FusedEstimator(1)
+    >>> R = est.update(0.0, [GPSFix(0, 0.0, 0.0, 0.0), CompassReading(0, 0.0, 0.0)])
+    >>> for k in range(1, 11):   # 1 s driving east at 1 m/s, odometry only
+    ...     R = est.update(k * 0.1, [OdometryReading(0, k * 0.1, 1.0, 0.0)])
+    >>> R.round(3).tolist()
+    [0.9, 0.0, 0.0]
+    """
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        gps_sigma: float = cep_to_sigma(0.95),
+        compass_sigma: float = math.radians(5.0),
+        odometry_sigma_v: float = 0.02,
+        odometry_sigma_omega: float = 0.02,
+        q_xy: float = 2e-3,
+        q_yaw: float = 1e-4,
+        initial_sigma_yaw: float = math.pi,
+        odometry_timeout: float = 0.5,
+        history_s: float = 2.0,
+        gate_sigma: float | None = 5.0,
+    ) -> None:
+        self.n = _check_n(n)
+        for name, v in (
+            ("gps_sigma", gps_sigma),
+            ("compass_sigma", compass_sigma),
+            ("initial_sigma_yaw", initial_sigma_yaw),
+        ):
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name}: expected a positive number, got {v!r}")
+        for name, v in (
+            ("odometry_sigma_v", odometry_sigma_v),
+            ("odometry_sigma_omega", odometry_sigma_omega),
+            ("q_xy", q_xy),
+            ("q_yaw", q_yaw),
+            ("odometry_timeout", odometry_timeout),
+            ("history_s", history_s),
+        ):
+            if not (v >= 0 and math.isfinite(v)):
+                raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
+        if gate_sigma is not None and not gate_sigma > 0:
+            raise ValueError(f"gate_sigma: expected a positive number or None, got {gate_sigma!r}")
+        self.gps_var = gps_sigma**2
+        self.compass_var = compass_sigma**2
+        self.sv2 = odometry_sigma_v**2
+        self.sw2 = odometry_sigma_omega**2
+        self.q_xy = q_xy
+        self.q_yaw = q_yaw
+        self.initial_var_yaw = initial_sigma_yaw**2
+        self.odometry_timeout = odometry_timeout
+        self.history_s = history_s
+        self.gate2 = None if gate_sigma is None else gate_sigma**2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every measurement."""
+        self._f = [_RobotEKF() for _ in range(self.n)]
+        self._t_pos = np.full(self.n, -np.inf)
+        self._t_yaw = np.full(self.n, -np.inf)
+        self._has_yaw = [False] * self.n
+        self._has_pos = [False] * self.n
+        self._pending: dict[int, tuple[float, float]] = {}
+
+    # ------------------------------------------------------------------ model
+    def _input(self, f: _RobotEKF, t: float) -> tuple[float, float, float]:
+        if t - f.u_t <= self.odometry_timeout:
+            return f.u
+        return f.u_cmd
+
+    def _predict(self, f: _RobotEKF, t: float) -> None:
+        h = t - f.t
+        if h <= 0 or f.x is None:
+            f.t = max(f.t, t)
+            return
+        v, vy, w = self._input(f, f.t)
+        x, y, th = f.x
+        thm = th + 0.5 * w * h
+        c, s = math.cos(thm), math.sin(thm)
+        dx = (v * c - vy * s) * h
+        dy = (v * s + vy * c) * h
+        f.x = [x + dx, y + dy, _wrap(th + w * h)]
+        # F = I + [[0,0,-dy],[0,0,dx],[0,0,0]]; P <- F P F^T + Q
+        a, b = -dy, dx
+        pxx, pxy, pxt, pyy, pyt, ptt = f.P
+        nxt = pxt + a * ptt
+        nyt = pyt + b * ptt
+        nxx = pxx + 2 * a * pxt + a * a * ptt
+        nxy = pxy + a * pyt + b * pxt + a * b * ptt
+        nyy = pyy + 2 * b * pyt + b * b * ptt
+        h2 = h * h
+        # odometry noise (held reading: error grows with h) plus random-walk densities
+        qv = self.sv2 * h2 + self.q_xy * h
+        qvy = (self.sv2 * h2 if vy != 0.0 else 0.0) + self.q_xy * h
+        qpar, qperp = qv, qvy
+        # speed noise lies along the heading; lateral only the random walk (and vy noise)
+        qxx = qpar * c * c + qperp * s * s
+        qyy = qpar * s * s + qperp * c * c
+        qxy = (qpar - qperp) * c * s
+        qtt = self.sw2 * h2 + self.q_yaw * h
+        f.P = [nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt]
+        f.t = t
+
+    def _remember(self, f: _RobotEKF) -> None:
+        f.hist.append((f.t, f.x[0], f.x[1], f.x[2]))
+        while f.hist and f.hist[0][0] < f.t - self.history_s:
+            f.hist.popleft()
+
+    def _past(self, f: _RobotEKF, t: float) -> tuple[float, float, float] | None:
+        """The state estimate at an earlier time ``t`` (interpolated), or None if too old."""
+        hist = f.hist
+        if not hist or t < hist[0][0]:
+            return None
+        if t >= hist[-1][0]:
+            return hist[-1][1:]
+        prev = hist[0]
+        for rec in hist:
+            if rec[0] >= t:
+                if rec[0] == prev[0]:
+                    return rec[1:]
+                a = (t - prev[0]) / (rec[0] - prev[0])
+                dth = _wrap(rec[3] - prev[3])
+                return (
+                    prev[1] + a * (rec[1] - prev[1]),
+                    prev[2] + a * (rec[2] - prev[2]),
+                    _wrap(prev[3] + a * dth),
+                )
+            prev = rec
+        return prev[1:]
+
+    def _correct_pos(self, f: _RobotEKF, zx: float, zy: float, ref) -> None:
+        r = self.gps_var
+        pxx, pxy, pxt, pyy, pyt, ptt = f.P
+        ex, ey = zx - ref[0], zy - ref[1]
+        sxx, sxy, syy = pxx + r, pxy, pyy + r
+        det = sxx * syy - sxy * sxy
+        ixx, ixy, iyy = syy / det, -sxy / det, sxx / det
+        if self.gate2 is not None:
+            d2 = ex * (ixx * ex + ixy * ey) + ey * (ixy * ex + iyy * ey)
+            if d2 > self.gate2:
+                return
+        # K = P H^T S^-1, H = [I2 0]; rows of P H^T: (pxx, pxy), (pxy, pyy), (pxt, pyt)
+        k00, k01 = pxx * ixx + pxy * ixy, pxx * ixy + pxy * iyy
+        k10, k11 = pxy * ixx + pyy * ixy, pxy * ixy + pyy * iyy
+        k20, k21 = pxt * ixx + pyt * ixy, pxt * ixy + pyt * iyy
+        x = f.x
+        f.x = [x[0] + k00 * ex + k01 * ey, x[1] + k10 * ex + k11 * ey,
+               _wrap(x[2] + k20 * ex + k21 * ey)]
+        # P <- (I - K H) P
+        f.P = [
+            pxx - (k00 * pxx + k01 * pxy),
+            pxy - (k00 * pxy + k01 * pyy),
+            pxt - (k00 * pxt + k01 * pyt),
+            pyy - (k10 * pxy + k11 * pyy),
+            pyt - (k10 * pxt + k11 * pyt),
+            ptt - (k20 * pxt + k21 * pyt),
+        ]
+
+    def _correct_yaw(self, f: _RobotEKF, z: float, ref_yaw: float, r: float) -> None:
+        pxx, pxy, pxt, pyy, pyt, ptt = f.P
+        e = _wrap(z - ref_yaw)
+        s = ptt + r
+        if self.gate2 is not None and e * e / s > self.gate2:
+            return
+        kx, ky, kt = pxt / s, pyt / s, ptt / s
+        x = f.x
+        f.x = [x[0] + kx * e, x[1] + ky * e, _wrap(x[2] + kt * e)]
+        f.P = [pxx - kx * pxt, pxy - kx * pyt, pxt - kx * ptt,
+               pyy - ky * pyt, pyt - ky * ptt, ptt - kt * ptt]
+
+    # ------------------------------------------------------------------ interface
+    def command(self, t: float, body_velocity: ArrayLike) -> None:
+        """Tell the filter the commanded body velocities ``(n, 3)`` (vx, vy, omega) or
+        ``(n, 2)`` (v, omega), used for prediction when a robot has no recent odometry."""
+        V = np.asarray(body_velocity, dtype=float)
+        if V.shape == (self.n, 2):
+            V = np.column_stack([V[:, 0], np.zeros(self.n), V[:, 1]])
+        if V.shape != (self.n, 3):
+            raise ValueError(
+                f"body_velocity: expected shape ({self.n}, 3) or ({self.n}, 2), got {V.shape}"
+            )
+        V = np.where(np.isfinite(V), V, 0.0)
+        for i, f in enumerate(self._f):
+            self._predict(f, t)  # the old command applies up to t
+            f.u_cmd = (float(V[i, 0]), float(V[i, 1]), float(V[i, 2]))
+
+    def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
+        """Fuse the measurements that arrived by ``t``; return ``R_hat`` at ``t``."""
+        ms = sorted(measurements, key=lambda m: m.t)
+        for m in ms:
+            i = _robot(m, self.n)
+            f = self._f[i]
+            tm = min(m.t, t)
+            if isinstance(m, OdometryReading):
+                if tm >= f.u_t:
+                    self._predict(f, max(tm, f.t))
+                    f.u = (m.v, m.vy, m.omega)
+                    f.u_t = tm
+                continue
+            if f.x is None:
+                self._init(f, i, m, tm)
+                continue
+            late = tm < f.t - 1e-9
+            if late:
+                ref = self._past(f, tm)
+                if ref is None:
+                    continue  # older than the history: useless
+            else:
+                self._predict(f, tm)
+                ref = f.x
+            if isinstance(m, GPSFix):
+                self._correct_pos(f, m.x, m.y, ref)
+                self._t_pos[i] = max(self._t_pos[i], tm)
+            elif isinstance(m, CompassReading):
+                if not self._has_yaw[i]:
+                    f.x[2] = _wrap(m.yaw)
+                    f.P[5] = self.compass_var
+                    self._has_yaw[i] = True
+                else:
+                    self._correct_yaw(f, m.yaw, ref[2], self.compass_var)
+                self._t_yaw[i] = max(self._t_yaw[i], tm)
+            elif isinstance(m, PoseReading):
+                self._correct_pos(f, m.x, m.y, ref)
+                ref2 = self._past(f, tm) if late else f.x
+                self._correct_yaw(f, m.yaw, (ref2 or f.x)[2], self.compass_var)
+                self._has_yaw[i] = True
+                self._t_pos[i] = max(self._t_pos[i], tm)
+                self._t_yaw[i] = max(self._t_yaw[i], tm)
+            self._remember(f)
+        return self._predict_all(t)
+
+    def _init(self, f: _RobotEKF, i: int, m: Measurement, tm: float) -> None:
+        if isinstance(m, GPSFix):
+            f.x = [m.x, m.y, 0.0]
+            f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.initial_var_yaw]
+            self._has_pos[i] = True
+            self._t_pos[i] = tm
+        elif isinstance(m, PoseReading):
+            f.x = [m.x, m.y, _wrap(m.yaw)]
+            f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.compass_var]
+            self._has_pos[i] = self._has_yaw[i] = True
+            self._t_pos[i] = self._t_yaw[i] = tm
+        elif isinstance(m, CompassReading):
+            # no position yet: remember the heading for when the first fix arrives
+            f.x = None
+            self._pending_yaw(i, m.yaw, tm)
+            return
+        f.t = tm
+        pend = self._pending.pop(i, None)
+        if pend is not None and not self._has_yaw[i]:
+            f.x[2] = pend[0]
+            f.P[5] = self.compass_var
+            self._has_yaw[i] = True
+            self._t_yaw[i] = pend[1]
+        self._remember(f)
+
+    def _pending_yaw(self, i: int, yaw: float, tm: float) -> None:
+        self._pending[i] = (_wrap(yaw), tm)
+
+    def _predict_all(self, t: float) -> NDArray[np.float64]:
+        out = np.full(3 * self.n, np.nan)
+        for i, f in enumerate(self._f):
+            if f.x is None:
+                continue
+            if t > f.t:
+                self._predict(f, t)
+                self._remember(f)
+            out[3 * i], out[3 * i + 1] = f.x[0], f.x[1]
+            if self._has_yaw[i]:
+                out[3 * i + 2] = f.x[2]
+        return out
+
+    @property
+    def ready(self) -> bool:
+        """Every robot has a position and a heading."""
+        return all(f.x is not None for f in self._f) and all(self._has_yaw)
+
+    def age(self, t: float) -> NDArray[np.float64]:
+        """Seconds since each robot's last absolute measurement (older of position, heading)."""
+        return t - np.minimum(self._t_pos, self._t_yaw)
+
+    def covariance(self) -> NDArray[np.float64]:
+        """Per-robot 3x3 covariances of ``(x, y, yaw)``, shape (n, 3, 3) (NaN if unseen)."""
+        out = np.full((self.n, 3, 3), np.nan)
+        for i, f in enumerate(self._f):
+            if f.x is None:
+                continue
+            a, b, c, d, e, g = f.P
+            out[i] = [[a, b, c], [b, d, e], [c, e, g]]
+        return out

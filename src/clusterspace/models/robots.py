@@ -1,0 +1,362 @@
+"""Robot plants and adapters: holonomic and differential-drive robots, stepped together.
+
+A robot model is a *type* of robot for a whole cluster: every array has shape ``(n, ...)``,
+one row per robot, and the state is explicit (:class:`RobotState`, returned by ``step``).
+Each model has
+
+- ``command(pose, dR)``: the **adapter** from the controller's world-frame robot velocities
+  ``dR = (xdot1, ydot1, thdot1, ...)`` (the output of J^-1) to the robot's own commands;
+- ``step(state, commands, dt)``: the plant, integrated over ``dt`` with small internal steps;
+- ``command_names`` and ``uncontrollable_kinds`` (which cluster-variable kinds the robot type
+  cannot hold independently; see :func:`uncontrollable_variables`).
+
+Poses are ``(x, y, yaw)``, ENU, radians; body velocities are ``(vx, vy, omega)`` in the robot
+frame (x forward, y left), like a ROS ``geometry_msgs/Twist``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.kinematics.cluster import Cluster
+
+__all__ = [
+    "DifferentialDriveRobot",
+    "HolonomicRobot",
+    "RobotState",
+    "uncontrollable_variables",
+]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """State of all robots of a cluster.
+
+    Attributes
+    ----------
+    pose : ndarray, shape (n, 3)
+        ``(x, y, yaw)`` per robot, ENU, yaw wrapped to (-pi, pi].
+    velocity : ndarray, shape (n, 3)
+        Actual body-frame velocity ``(vx, vy, omega)`` per robot (``vy = 0`` for a
+        differential-drive robot).
+    """
+
+    pose: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+
+    def R(self) -> NDArray[np.float64]:
+        """The robot vector ``(x1, y1, th1, x2, ...)`` (paper Eq. 8)."""
+        return self.pose.reshape(-1).copy()
+
+
+def _poses(value: ArrayLike, n: int, name: str = "pose") -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (3 * n,):
+        arr = arr.reshape(n, 3)
+    if arr.shape != (n, 3):
+        raise ValueError(f"{name}: expected shape ({n}, 3) or ({3 * n},), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}: expected finite values")
+    return arr
+
+
+def _limit(value: float | None, name: str) -> float:
+    if value is None:
+        return math.inf
+    if not (value > 0):
+        raise ValueError(f"{name}: expected a positive number or None, got {value!r}")
+    return float(value)
+
+
+def uncontrollable_variables(cluster: Cluster, robot: HolonomicRobot | DifferentialDriveRobot
+                             ) -> tuple[str, ...]:
+    """Cluster variables a robot type cannot hold independently.
+
+    Pass the result as ``ClusterController(..., uncontrolled=...)``. For differential-drive
+    robots these are the relative orientations ``phi_i``: the robot's heading is set by the
+    direction it must travel in, so ``phi_i = th_i - thc`` follows from the motion.
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> uncontrollable_variables(cs.cluster("triangle3"), DifferentialDriveRobot(3))
+    ('phi1', 'phi2', 'phi3')
+    >>> uncontrollable_variables(cs.cluster("triangle3"), HolonomicRobot(3))
+    ()
+    """
+    kinds = set(robot.uncontrollable_kinds)
+    return tuple(v for v, k in zip(cluster.cluster_vars, cluster.kinds, strict=True) if k in kinds)
+
+
+class HolonomicRobot:
+    """A planar holonomic robot (omni wheels, a hovering vehicle): any ``(vx, vy, omega)``.
+
+    Commands are body-frame ``(vx, vy, omega)`` (ROS Twist). The adapter rotates the world-frame
+    ``(xdot, ydot)`` into the body frame and passes ``thdot`` through, so a holonomic cluster
+    can hold every cluster variable, the relative orientations included.
+
+    Parameters
+    ----------
+    n : int
+        Number of robots.
+    tau : float
+        Time constant (s) of the on-board first-order velocity loop; 0 = ideal (the velocity
+        equals the command).
+    max_speed, max_turn_rate, max_accel : float or None
+        Bounds on the translational speed (m/s), ``|omega|`` (rad/s) and translational
+        acceleration (m/s^2); ``None`` = unbounded.
+    max_step : float
+        Largest internal integration step, s.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> robot = HolonomicRobot(1)
+    >>> s = robot.initial_state([[0.0, 0.0, np.pi / 2]])
+    >>> cmd = robot.command(s.pose, [1.0, 0.0, 0.0])   # world east = body -y when facing north
+    >>> cmd.round(6).tolist()
+    [[0.0, -1.0, 0.0]]
+    >>> robot.step(s, cmd, 1.0).pose.round(6).tolist()
+    [[1.0, 0.0, 1.570796]]
+    """
+
+    command_names = ("vx", "vy", "omega")
+    uncontrollable_kinds: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        tau: float = 0.0,
+        max_speed: float | None = None,
+        max_turn_rate: float | None = None,
+        max_accel: float | None = None,
+        max_step: float = 0.01,
+    ) -> None:
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"n: expected a positive integer, got {n!r}")
+        if tau < 0:
+            raise ValueError(f"tau: expected >= 0, got {tau!r}")
+        if not (max_step > 0):
+            raise ValueError(f"max_step: expected > 0, got {max_step!r}")
+        self.n = n
+        self.tau = float(tau)
+        self.max_speed = _limit(max_speed, "max_speed")
+        self.max_turn_rate = _limit(max_turn_rate, "max_turn_rate")
+        self.max_accel = _limit(max_accel, "max_accel")
+        self.max_step = float(max_step)
+
+    def initial_state(self, pose: ArrayLike) -> RobotState:
+        """Robots at ``pose`` ((n, 3) or the robot vector), at rest."""
+        return RobotState(_poses(pose, self.n).copy(), np.zeros((self.n, 3)))
+
+    def command(self, pose: ArrayLike, dR: ArrayLike) -> NDArray[np.float64]:
+        """Adapter: world-frame ``dR`` (N,) to body-frame commands ``(n, 3)``."""
+        P = _poses(pose, self.n)
+        V = np.asarray(dR, dtype=float).reshape(self.n, 3)
+        c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
+        out = np.empty((self.n, 3))
+        out[:, 0] = c * V[:, 0] + s * V[:, 1]
+        out[:, 1] = -s * V[:, 0] + c * V[:, 1]
+        out[:, 2] = V[:, 2]
+        return np.where(np.isfinite(out), out, 0.0)
+
+    def _clip(self, cmd: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = cmd.copy()
+        sp = np.hypot(out[:, 0], out[:, 1])
+        over = sp > self.max_speed
+        if over.any():
+            out[over, :2] *= (self.max_speed / sp[over])[:, None]
+        out[:, 2] = np.clip(out[:, 2], -self.max_turn_rate, self.max_turn_rate)
+        return out
+
+    def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
+        """Integrate all robots over ``dt`` under constant commands ``(n, 3)``.
+
+        Non-finite commands are treated as zero (stop), never integrated.
+        """
+        cmd = np.asarray(commands, dtype=float).reshape(self.n, 3)
+        cmd = self._clip(np.where(np.isfinite(cmd), cmd, 0.0))
+        if not (dt >= 0):
+            raise ValueError(f"dt: expected >= 0, got {dt!r}")
+        k = max(1, math.ceil(dt / self.max_step - 1e-9))
+        h = dt / k
+        pose = state.pose.copy()
+        vel = state.velocity.copy()
+        for _ in range(k):
+            if self.tau > 0:
+                dv = (cmd - vel) * (1.0 - math.exp(-h / self.tau))
+            else:
+                dv = cmd - vel
+            if math.isfinite(self.max_accel):
+                na = np.hypot(dv[:, 0], dv[:, 1])
+                big = na > self.max_accel * h
+                if big.any():
+                    dv[big, :2] *= (self.max_accel * h / na[big])[:, None]
+            vel = self._clip(vel + dv)
+            # world-frame velocity at the mid-step heading (exact for constant omega to O(h^3))
+            thm = pose[:, 2] + 0.5 * h * vel[:, 2]
+            c, s = np.cos(thm), np.sin(thm)
+            pose[:, 0] += h * (c * vel[:, 0] - s * vel[:, 1])
+            pose[:, 1] += h * (s * vel[:, 0] + c * vel[:, 1])
+            pose[:, 2] = _PI - np.mod(_PI - (pose[:, 2] + h * vel[:, 2]), _TWO_PI)
+        return RobotState(pose, vel)
+
+
+class DifferentialDriveRobot:
+    """A differential-drive (unicycle, nonholonomic) robot commanded with ``(v, omega)``.
+
+    Like the paper's Amigobots: an on-board closed-loop velocity controller, modelled as a
+    first-order lag with time constant ``tau`` towards the (clipped) command, then bounded
+    by the acceleration limits, then by the speed and turn-rate limits. The robot never
+    moves sideways: its body-frame lateral velocity is exactly zero and each internal step
+    moves it along a circular arc tangent to its heading.
+
+    **Adapter (look-ahead point).** J^-1 gives each robot a world-frame velocity
+    ``(xdot, ydot, thdot)``, but a unicycle can only move along its heading. The adapter
+    drives a point ``L`` (``lookahead``) ahead of the robot's centre with the translational
+    part of that velocity::
+
+        v     =  xdot cos(th) + ydot sin(th)
+        omega = (-xdot sin(th) + ydot cos(th)) / L
+
+    For the look-ahead point ``(x + L cos th, y + L sin th)`` this is exact (its velocity is
+    then ``(xdot, ydot)``: feedback linearisation). For the centre, ``v`` is the part of the
+    requested velocity along the heading, and the heading turns towards the requested
+    direction at a rate set by ``L``: small ``L`` turns fast (and amplifies noise into
+    ``omega``), large ``L`` turns slowly. The position controller closes around the centre,
+    so the residual lag is corrected like any other error.
+
+    **What becomes of the relative orientations phi_i.** ``thdot`` is ignored: the heading of
+    a unicycle is slaved to its direction of travel, so the relative orientations
+    ``phi_i = th_i - thc`` cannot be held independently of the cluster's motion; they are
+    whatever the motion makes them (and they drift freely while the cluster is at rest).
+    Leave them uncontrolled: :func:`uncontrollable_variables` returns them for this robot type
+    (``uncontrollable_kinds = ("relative",)``), for ``ClusterController(uncontrolled=...)``.
+
+    Parameters
+    ----------
+    n : int
+        Number of robots.
+    lookahead : float
+        Look-ahead distance ``L``, m (> 0).
+    tau : float
+        Time constant of the on-board velocity loop, s (0 = ideal).
+    max_speed : float
+        ``|v|`` bound, m/s (Amigobot: 1 m/s).
+    max_turn_rate : float
+        ``|omega|`` bound, rad/s.
+    max_accel : float or None
+        ``|dv/dt|`` bound, m/s^2.
+    max_angular_accel : float or None
+        ``|domega/dt|`` bound, rad/s^2.
+    max_step : float
+        Largest internal integration step, s.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> robot = DifferentialDriveRobot(1, lookahead=0.5, tau=0.0, max_accel=None)
+    >>> s = robot.initial_state([0.0, 0.0, 0.0])
+    >>> robot.command(s.pose, [0.5, 0.5, 0.0]).tolist()   # ahead and to the left
+    [[0.5, 1.0]]
+    >>> s2 = robot.step(s, [[0.5, 0.0]], 2.0)
+    >>> s2.pose.round(6).tolist(), s2.velocity.tolist()
+    ([[1.0, 0.0, 0.0]], [[0.5, 0.0, 0.0]])
+    """
+
+    command_names = ("v", "omega")
+    uncontrollable_kinds: tuple[str, ...] = ("relative",)
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        lookahead: float = 0.3,
+        tau: float = 0.15,
+        max_speed: float = 1.0,
+        max_turn_rate: float = 2.0,
+        max_accel: float | None = 1.5,
+        max_angular_accel: float | None = None,
+        max_step: float = 0.01,
+    ) -> None:
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"n: expected a positive integer, got {n!r}")
+        if not (lookahead > 0 and math.isfinite(lookahead)):
+            raise ValueError(f"lookahead: expected a positive distance, got {lookahead!r}")
+        if tau < 0:
+            raise ValueError(f"tau: expected >= 0, got {tau!r}")
+        if not (max_step > 0):
+            raise ValueError(f"max_step: expected > 0, got {max_step!r}")
+        self.n = n
+        self.lookahead = float(lookahead)
+        self.tau = float(tau)
+        self.max_speed = _limit(max_speed, "max_speed")
+        self.max_turn_rate = _limit(max_turn_rate, "max_turn_rate")
+        self.max_accel = _limit(max_accel, "max_accel")
+        self.max_angular_accel = _limit(max_angular_accel, "max_angular_accel")
+        self.max_step = float(max_step)
+
+    def initial_state(self, pose: ArrayLike) -> RobotState:
+        """Robots at ``pose`` ((n, 3) or the robot vector), at rest."""
+        return RobotState(_poses(pose, self.n).copy(), np.zeros((self.n, 3)))
+
+    def lookahead_points(self, pose: ArrayLike) -> NDArray[np.float64]:
+        """The look-ahead points ``(x + L cos th, y + L sin th)``, shape (n, 2)."""
+        P = _poses(pose, self.n)
+        L = self.lookahead
+        return np.column_stack([P[:, 0] + L * np.cos(P[:, 2]), P[:, 1] + L * np.sin(P[:, 2])])
+
+    def command(self, pose: ArrayLike, dR: ArrayLike) -> NDArray[np.float64]:
+        """Adapter: world-frame ``dR`` (N,) to ``(v, omega)`` commands, shape ``(n, 2)``.
+
+        ``thdot`` entries are ignored (see the class docstring). Not clipped here: the
+        robot's own limits apply in :meth:`step`.
+        """
+        P = _poses(pose, self.n)
+        V = np.asarray(dR, dtype=float).reshape(self.n, 3)
+        c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
+        out = np.empty((self.n, 2))
+        out[:, 0] = c * V[:, 0] + s * V[:, 1]
+        out[:, 1] = (-s * V[:, 0] + c * V[:, 1]) / self.lookahead
+        return np.where(np.isfinite(out), out, 0.0)
+
+    def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
+        """Integrate all robots over ``dt`` under constant ``(v, omega)`` commands ``(n, 2)``.
+
+        Non-finite commands are treated as zero (stop), never integrated.
+        """
+        cmd = np.asarray(commands, dtype=float).reshape(self.n, 2)
+        cmd = np.where(np.isfinite(cmd), cmd, 0.0)
+        if not (dt >= 0):
+            raise ValueError(f"dt: expected >= 0, got {dt!r}")
+        target_v = np.clip(cmd[:, 0], -self.max_speed, self.max_speed)
+        target_w = np.clip(cmd[:, 1], -self.max_turn_rate, self.max_turn_rate)
+        k = max(1, math.ceil(dt / self.max_step - 1e-9))
+        h = dt / k
+        pose = state.pose.copy()
+        v = state.velocity[:, 0].copy()
+        w = state.velocity[:, 2].copy()
+        gain = 1.0 - math.exp(-h / self.tau) if self.tau > 0 else 1.0
+        a_lim, al_lim = self.max_accel * h, self.max_angular_accel * h
+        for _ in range(k):
+            dv = np.clip((target_v - v) * gain, -a_lim, a_lim)
+            dw = np.clip((target_w - w) * gain, -al_lim, al_lim)
+            v = np.clip(v + dv, -self.max_speed, self.max_speed)
+            w = np.clip(w + dw, -self.max_turn_rate, self.max_turn_rate)
+            # exact arc for constant (v, w) over h: chord along the mid-step heading
+            half = 0.5 * h * w
+            chord = h * v * np.sinc(half / _PI)  # sinc(x) = sin(pi x)/(pi x)
+            thm = pose[:, 2] + half
+            pose[:, 0] += chord * np.cos(thm)
+            pose[:, 1] += chord * np.sin(thm)
+            pose[:, 2] = _PI - np.mod(_PI - (pose[:, 2] + h * w), _TWO_PI)
+        vel = np.column_stack([v, np.zeros(self.n), w])
+        return RobotState(pose, vel)

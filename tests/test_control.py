@@ -1,0 +1,361 @@
+"""Tests of the control layer: laws, limits, guard, desired motion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import clusterspace as cs
+from clusterspace.control import (
+    CircleTrajectory,
+    ClusterController,
+    CommandLimits,
+    ExactInverse,
+    Gains,
+    Regulation,
+    TimeTable,
+    WaypointTrajectory,
+    cluster_term,
+    register_inverse,
+    robot_term,
+)
+from clusterspace.control.controller import INVERSE_STRATEGIES
+
+TRI = cs.cluster("triangle3")
+LINE = cs.cluster("line2")
+ALL_P = {v: 1.0 for v in TRI.cluster_vars}
+
+
+def integrate(cl, ctrl, C0, motion, dt, steps):
+    """Closed loop with ideal holonomic robots (R' = dR): returns the C history."""
+    R = cl.inverse(C0)
+    state = ctrl.initial_state()
+    hist = []
+    for k in range(steps):
+        t = k * dt
+        C = cl.forward(R)
+        C_des, dC_des = motion(t)
+        dR, state, info = ctrl.step(state, C, C_des, dC_des, dt)
+        assert np.isfinite(dR).all()
+        R = R + dR * dt
+        hist.append((t, C, C_des, info))
+    return R, hist
+
+
+def wrapped(e, cl):
+    e = np.array(e, dtype=float)
+    e[cl.angle_mask] = cs.wrap_angle(e[cl.angle_mask])
+    return e
+
+
+def test_regulation_converges_to_1e_3_without_noise():
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P))
+    C0 = np.array([0, 0, 0.2, 0.1, -0.1, 0.3, 8, 9, 1.4])
+    Cd = np.array([3, -2, 2.5, 0, 0, 0, 10, 10, np.pi / 2])
+    R, _ = integrate(TRI, ctrl, C0, Regulation(TRI, Cd), 0.1, 400)
+    err = wrapped(TRI.forward(R) - Cd, TRI)
+    assert np.abs(err).max() < 1e-3
+
+
+def test_regulation_with_step_change_converges_line2():
+    gains = Gains(kp={"xc": 0.5, "yc": 0.5, "thc": 0.8, "d": 0.8})
+    ctrl = ClusterController(LINE, gains, limits=CommandLimits(robot_speed=1.0))
+    reg = Regulation(LINE, {"d": 2.0, "thc": np.pi / 2}, steps=[(10.0, {"d": 5.0, "thc": 0.0})])
+    C0 = np.array([0, 0, np.pi / 2, 0.3, -0.2, 2.0])
+    R, hist = integrate(LINE, ctrl, C0, reg, 1 / 3, 150)
+    C = LINE.forward(R)
+    assert abs(C[LINE.index("d")] - 5.0) < 1e-3
+    assert abs(cs.wrap_angle(C[LINE.index("thc")])) < 1e-3
+    # free variables (phi) were not acted on: their command was zero throughout
+    for _, _, _, info in hist:
+        assert info.dC_cmd[LINE.index("phi1")] == 0.0
+
+
+def test_angle_error_wraps_across_pi():
+    ctrl = ClusterController(LINE, Gains(kp={"thc": 1.0}), limits=CommandLimits(robot_speed=None))
+    C_hat = np.array([0, 0, math.radians(179), 0, 0, 2.0])
+    C_des = np.array([0, 0, math.radians(-179), 0, 0, 2.0])
+    _dR, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, None, 0.1)
+    assert info.error[2] == pytest.approx(math.radians(2), abs=1e-12)
+    assert info.dC_cmd[2] == pytest.approx(math.radians(2), abs=1e-12)
+
+
+def test_uncontrolled_variables_get_zero_command():
+    ctrl = ClusterController(TRI, Gains(kp={"xc": 1.0, "p": 1.0}), feedforward=True,
+                             limits=CommandLimits(robot_speed=None))
+    C_hat = np.array([0, 0, 0.3, 0.2, 0.1, -0.1, 9, 10, 1.5])
+    C_des = np.array([1, 1, 1.0, 1.0, 1.0, 1.0, 10, 11, 1.0])
+    dC_des = np.full(9, 0.1)
+    _, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, dC_des, 0.1)
+    free = [j for j, v in enumerate(TRI.cluster_vars) if v not in ("xc", "p")]
+    assert np.all(info.dC_cmd[free] == 0.0)
+    assert info.dC_cmd[0] == pytest.approx(1.1)
+    assert ctrl.controlled_vars == ("xc", "p")
+
+
+def test_forced_uncontrolled_overrides_gains():
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P), uncontrolled=("phi1", "phi2", "phi3"))
+    assert "phi1" not in ctrl.controlled_vars and "beta" in ctrl.controlled_vars
+
+
+def test_lost_input_commands_zero():
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P))
+    C = np.array([0, 0, 0, 0, 0, 0, 10, 10, 1.5])
+    bad = C.copy()
+    bad[3] = np.nan
+    dR, _state, info = ctrl.step(ctrl.initial_state(), bad, C, None, 0.1)
+    assert np.all(dR == 0.0) and info.reason == "no input"
+
+
+def test_bad_inputs_raise_value_error_naming_field():
+    with pytest.raises(ValueError, match="'zz'"):
+        ClusterController(TRI, Gains(kp={"zz": 1.0}))
+    with pytest.raises(ValueError, match="kp"):
+        ClusterController(TRI, Gains(kp={"xc": -1.0}))
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P))
+    with pytest.raises(ValueError, match="C_hat"):
+        ctrl.step(ctrl.initial_state(), np.zeros(6), np.zeros(9), None, 0.1)
+    with pytest.raises(ValueError, match="dt"):
+        ctrl.step(ctrl.initial_state(), np.zeros(9), np.zeros(9), None, 0.0)
+    with pytest.raises(ValueError, match="inverse"):
+        ClusterController(TRI, Gains(kp=ALL_P), inverse="nope")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    e=st.lists(st.floats(-20, 20), min_size=9, max_size=9),
+    vmax=st.floats(0.1, 2.0),
+    beta=st.floats(0.3, 2.8),
+)
+def test_robot_saturation_bounds_speed_and_keeps_direction(e, vmax, beta):
+    C_hat = np.array([0, 0, 0.3, 0, 0, 0, 10, 7, beta])
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P), limits=CommandLimits(robot_speed=vmax))
+    free = ClusterController(TRI, Gains(kp=ALL_P), limits=CommandLimits(robot_speed=None))
+    C_des = C_hat + np.array(e)
+    dR, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, None, 0.1)
+    dR0, _, _ = free.step(free.initial_state(), C_hat, C_des, None, 0.1)
+    speeds = np.hypot(dR[0::3], dR[1::3])
+    assert speeds.max() <= vmax * (1 + 1e-9)
+    # same direction: dR is a non-negative multiple of the unsaturated command
+    n0 = np.linalg.norm(dR0)
+    if n0 > 1e-9:
+        cosang = dR @ dR0 / (np.linalg.norm(dR) * n0)
+        assert cosang == pytest.approx(1.0, abs=1e-9)
+    assert info.saturated == (np.hypot(dR0[0::3], dR0[1::3]).max() > vmax)
+
+
+def test_cluster_rate_limit_and_turn_rate():
+    lim = CommandLimits(robot_speed=None, robot_turn_rate=0.2, cluster_rate={"xc": 0.3})
+    ctrl = ClusterController(TRI, Gains(kp={"xc": 1.0, "thc": 1.0}), limits=lim)
+    C_hat = np.array([0, 0, 0, 0, 0, 0, 10, 10, 1.5])
+    C_des = C_hat + np.array([5, 0, 0, 0, 0, 0, 0, 0, 0])
+    _, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, None, 0.1)
+    assert info.dC_cmd[0] == pytest.approx(0.3) and info.saturated
+    C_des = C_hat + np.array([0, 0, 2.0, 0, 0, 0, 0, 0, 0])
+    dR, _, _ = ctrl.step(ctrl.initial_state(), C_hat, C_des, None, 0.1)
+    assert np.abs(dR[2::3]).max() == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("beta", [math.pi - 1e-1, math.pi - 1e-3, math.pi - 1e-6, math.pi])
+@pytest.mark.parametrize("speed", [1.0, None])
+def test_guard_never_nan_near_or_at_singularity(beta, speed):
+    # triangle3 with p = q and beta -> pi: robot 1 at the centroid (rr = 0)
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P), limits=CommandLimits(robot_speed=speed))
+    C_hat = np.array([1, 2, 0.5, 0, 0, 0, 10, 10, beta])
+    C_des = np.array([0, 0, 0.0, 0, 0, 0, 10, 10, 1.5])
+    dR, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, np.ones(9), 0.1)
+    assert np.isfinite(dR).all()
+    assert info.guard_active == (info.condition > ctrl.condition_limit)
+    if speed is None:
+        # guard bounds the command: |dR| <= condition_limit/kappa * |J^-1| |u| stays moderate
+        assert np.abs(dR).max() < 1e3
+    else:
+        assert np.hypot(dR[0::3], dR[1::3]).max() <= 1.0 + 1e-9
+
+
+def test_guard_at_exact_singularity_line2():
+    ctrl = ClusterController(LINE, Gains(kp={"d": 1.0, "thc": 1.0}))
+    dR, _, info = ctrl.step(ctrl.initial_state(), np.zeros(6), np.ones(6), None, 0.1)
+    assert np.all(dR == 0) and info.guard_active and info.reason == "singular"
+
+
+@settings(max_examples=50, deadline=None)
+@given(p=st.floats(0.01, 20), q=st.floats(0.01, 20), beta=st.floats(-math.pi, math.pi),
+       e=st.lists(st.floats(-1e3, 1e3), min_size=9, max_size=9))
+def test_command_always_finite_and_bounded(p, q, beta, e):
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P, kd={"p": 0.2}, ki={"q": 0.1}))
+    C_hat = np.array([0, 0, 0, 0, 0, 0, p, q, beta])
+    dR, _, _info = ctrl.step(ctrl.initial_state(), C_hat, C_hat + np.array(e), np.array(e), 0.1)
+    assert np.isfinite(dR).all()
+    assert np.hypot(dR[0::3], dR[1::3]).max() <= 1.0 + 1e-9
+
+
+def test_feedforward_tracks_circle_without_lag():
+    circ = CircleTrajectory(TRI, diameter=10, speed=0.3, rotation_rate=math.radians(1.5),
+                            fixed={"p": 10, "q": 10, "beta": math.pi / 2})
+    gains = Gains(kp={v: 0.5 for v in ("xc", "yc", "thc", "p", "q", "beta")})
+    res = {}
+    for ff in (False, True):
+        ctrl = ClusterController(TRI, gains, feedforward=ff)
+        C0, _ = circ(0.0)
+        _R, hist = integrate(TRI, ctrl, C0, circ, 0.1, 600)
+        errs = [wrapped(C - Cd, TRI)[:2] for t, C, Cd, _ in hist[300:]]
+        res[ff] = float(np.mean(np.square(errs)))
+    assert res[True] < 1e-5 < res[False]
+
+
+def test_pid_integral_removes_constant_disturbance_and_anti_windup():
+    # a constant disturbance velocity on robot 1: P leaves an offset, PI removes it
+    dist = np.array([0.2, 0.0, 0, 0, 0, 0])
+    C_des = np.array([0, 0, 0, 0, 0, 2.0])
+    out = {}
+    for ki in (0.0, 0.5):
+        g = Gains(kp={"xc": 1.0, "yc": 1.0, "thc": 1.0, "d": 1.0},
+                  ki={"xc": ki, "d": ki} if ki else {}, i_limit=0.5)
+        ctrl = ClusterController(LINE, g)
+        R = LINE.inverse(C_des)
+        s = ctrl.initial_state()
+        for _ in range(600):
+            dR, s, _ = ctrl.step(s, LINE.forward(R), C_des, None, 0.05)
+            R = R + (dR + dist) * 0.05
+        out[ki] = np.abs(LINE.forward(R) - C_des)[[0, 5]].max()
+    assert out[0.5] < 1e-3 < out[0.0]
+    # anti-windup: a long saturated push leaves a bounded integral
+    g = Gains(kp={"xc": 1.0}, ki={"xc": 1.0})
+    ctrl = ClusterController(LINE, g, limits=CommandLimits(robot_speed=0.1))
+    s = ctrl.initial_state()
+    C = np.array([0, 0, 0, 0, 0, 2.0])
+    for _ in range(100):
+        _, s, info = ctrl.step(s, C, C + np.array([100, 0, 0, 0, 0, 0]), None, 0.1)
+    assert info.saturated and s.integral[0] == 0.0
+
+
+def test_derivative_term_damps():
+    g = Gains(kp={"xc": 1.0}, kd={"xc": 0.5}, d_filter_s=0.0)
+    ctrl = ClusterController(LINE, g, limits=CommandLimits(robot_speed=None))
+    C = np.array([0, 0, 0, 0, 0, 2.0])
+    s = ctrl.initial_state()
+    _, s, i1 = ctrl.step(s, C, C + np.array([1.0, 0, 0, 0, 0, 0]), None, 0.1)
+    _, s, i2 = ctrl.step(s, C, C + np.array([1.1, 0, 0, 0, 0, 0]), None, 0.1)
+    assert i1.dC_cmd[0] == pytest.approx(1.0)
+    assert i2.dC_cmd[0] == pytest.approx(1.1 + 0.5 * 1.0)
+
+
+def test_jacobian_every_holds_inverse():
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P), jacobian_every=5)
+    calls = []
+
+    class Counting(ExactInverse):
+        name = "counting"
+
+        def evaluate(self, cluster, C):
+            calls.append(1)
+            return super().evaluate(cluster, C)
+
+    register_inverse("counting", Counting)
+    try:
+        ctrl = ClusterController(TRI, Gains(kp=ALL_P), inverse="counting", jacobian_every=5)
+        s = ctrl.initial_state()
+        C = np.array([0, 0, 0, 0, 0, 0, 10, 10, 1.5])
+        for _ in range(12):
+            _, s, _ = ctrl.step(s, C, C + 0.1, None, 0.1)
+        assert len(calls) == 3  # ticks 1, 6, 11
+        assert ctrl.describe()["inverse"] == "counting"
+    finally:
+        del INVERSE_STRATEGIES["counting"]
+
+
+def test_extra_terms_cluster_and_robot_space():
+    C = np.array([0, 0, 0, 0, 0, 2.0])
+    seen = []
+
+    def cterm(ctx):
+        seen.append(ctx.R_hat.copy())
+        return np.array([0.1, 0, 0, 0, 0, 0])
+
+    ctrl = ClusterController(LINE, Gains(kp={"xc": 1.0}),
+                             extra_terms=[cluster_term(cterm),
+                                          robot_term(lambda ctx: np.array([0, 0.2, 0, 0, 0, 0]))])
+    dR, _, info = ctrl.step(ctrl.initial_state(), C, C, None, 0.1)
+    assert np.allclose(seen[0], LINE.inverse(C))
+    assert info.dC_cmd[0] == pytest.approx(0.1)
+    assert dR[0] == pytest.approx(0.1) and dR[3] == pytest.approx(0.1)
+    assert dR[1] == pytest.approx(0.2)
+
+
+# ------------------------------------------------------------------ desired motion
+def test_circle_trajectory_matches_fig7_and_derivative():
+    circ = CircleTrajectory(TRI, center=(1, 2), diameter=10, speed=0.25,
+                            rotation_rate=math.radians(1.5),
+                            fixed={"p": 10, "q": 10, "beta": math.pi / 2})
+    for t in (0.0, 13.0, 100.0):
+        C, dC = circ(t)
+        assert math.hypot(C[0] - 1, C[1] - 2) == pytest.approx(5.0)
+        assert C[6] == 10 and C[8] == pytest.approx(math.pi / 2)
+        h = 1e-5
+        Cp, _ = circ(t + h)
+        Cm, _ = circ(t - h)
+        assert np.allclose(wrapped(Cp - Cm, TRI) / (2 * h), dC, atol=1e-6)
+        assert math.hypot(dC[0], dC[1]) == pytest.approx(0.25)
+        assert dC[2] == pytest.approx(math.radians(1.5))
+
+
+def test_waypoints_and_short_way_round():
+    w = WaypointTrajectory(LINE, [0, 10, 20], [{"xc": 0, "thc": 3.0, "d": 2},
+                                                {"xc": 10, "thc": -3.0}, {"yc": 5}])
+    C, dC = w(5.0)
+    assert C[0] == pytest.approx(5.0) and dC[0] == pytest.approx(1.0)
+    # from 3.0 to -3.0 rad the short way is through pi (+0.283 rad)
+    assert dC[2] == pytest.approx((2 * math.pi - 6.0) / 10)
+    C, dC = w(25.0)
+    assert C[0] == 10 and C[1] == 5 and C[5] == 2 and not dC.any()
+    w2 = WaypointTrajectory.through(LINE, [(0, 0), (3, 4), (3, 0)], speed=0.5, fixed={"d": 2})
+    assert w2.times.tolist() == [0.0, 10.0, 18.0]
+    C, dC = w2(12.0)
+    assert (C[0], C[1]) == pytest.approx((3.0, 3.0)) and dC[1] == pytest.approx(-0.5)
+
+
+def test_timetable_from_csv(tmp_path):
+    p = tmp_path / "table.csv"
+    p.write_text("# cluster moves east\nt,xc,thc_deg,d\n0,0,0,2\n10,5,90,4\n")
+    tt = TimeTable.from_csv(LINE, p)
+    C, dC = tt(5.0)
+    assert C[0] == pytest.approx(2.5) and C[2] == pytest.approx(math.pi / 4)
+    assert dC[5] == pytest.approx(0.2) and tt.columns == ("xc", "thc", "d")
+    step = TimeTable.from_csv(LINE, p, interpolation="previous")
+    assert step(9.9)[0][0] == 0.0 and step(10.0)[0][0] == 5.0
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("xc,d\n0,1\n", "missing column 't'"),
+        ("t,xc,zz\n0,1,2\n", "unknown column 'zz'"),
+        ("t,xc,xc\n0,1,2\n", "duplicate column 'xc'"),
+        ("t,xc\n0,1\n1,abc\n", r"line 3, column 'xc': expected a number, got 'abc'"),
+        ("t,xc\n0,1\n0,2\n", r"line 3, column 't': times must increase"),
+        ("t,xc\n0,1\n1\n", r"line 3: expected 2 cells, got 1"),
+        ("t,xc\n0,inf\n", r"line 2, column 'xc': expected a finite number"),
+        ("t,xc\n", "no data lines"),
+        ("", "empty time table"),
+        ("t,d_deg\n0,1\n", "d is not an angle|unknown column"),
+    ],
+)
+def test_timetable_errors_name_the_problem(tmp_path, text, match):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        TimeTable.from_csv(LINE, p)
+
+
+def test_regulation_validates():
+    with pytest.raises(ValueError, match="'nope'"):
+        Regulation(LINE, {"nope": 1.0})
+    with pytest.raises(ValueError, match="same time"):
+        Regulation(LINE, {}, steps=[(1.0, {"d": 1}), (1.0, {"d": 2})])
+    reg = Regulation(LINE, {"d": 1.0}, steps=[(5.0, {"d": 2.0})])
+    assert reg(4.999)[0][5] == 1.0 and reg(5.0)[0][5] == 2.0 and reg.changed(0) == ("d",)
