@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 
 from clusterspace.sim.build import cluster_rates, cluster_values, initial_poses, make_cluster
-from clusterspace.sim.scenario import ScenarioError, bundled_scenarios, load_scenario, parse_scenario
+from clusterspace.sim.scenario import (
+    ScenarioError,
+    bundled_scenarios,
+    load_scenario,
+    parse_scenario,
+)
 
 
 def _fig7() -> dict:

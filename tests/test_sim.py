@@ -54,7 +54,7 @@ def test_regulation_converges_without_noise(model):
     d["duration"] = 90.0
     d["servo_rate_hz"] = 10.0
     sc = parse_scenario(d)
-    rec, metrics, session = simulate(sc)
+    rec, _metrics, session = simulate(sc)
     cl = session.cluster
     late = rec.t >= 80.0
     for name in ("d", "thc"):

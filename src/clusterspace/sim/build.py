@@ -29,8 +29,8 @@ from clusterspace.sim.scenario import (
 __all__ = [
     "build_plant",
     "build_session",
-    "cluster_values",
     "cluster_rates",
+    "cluster_values",
     "initial_poses",
     "make_cluster",
 ]
@@ -106,3 +106,195 @@ def initial_poses(sc: Scenario, cl: Any) -> np.ndarray:
         return cl.inverse(C0)
     except ValueError as exc:
         raise ValueError(f"initial.cluster: {exc}") from None
+
+
+# ------------------------------------------------------------------------------- parts
+def make_robot(sc: Scenario, n: int) -> Any:
+    """The scenario's robot model for ``n`` robots."""
+    from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
+
+    r = sc.robots
+    if r.model == "differential_drive":
+        return DifferentialDriveRobot(
+            n,
+            lookahead=r.look_ahead,
+            tau=r.velocity_time_constant,
+            max_speed=r.max_speed,
+            max_turn_rate=math.radians(r.max_turn_rate),
+            max_accel=r.max_accel,
+            max_angular_accel=math.radians(r.max_angular_accel),
+            max_step=r.internal_step,
+        )
+    return HolonomicRobot(
+        n,
+        tau=r.velocity_time_constant,
+        max_speed=r.max_speed,
+        max_turn_rate=math.radians(r.max_turn_rate),
+        max_accel=r.max_accel,
+        max_step=r.internal_step,
+    )
+
+
+def make_sensors(sc: Scenario) -> list[Any]:
+    """The scenario's sensor models (GPS, compass, odometry), in that order."""
+    from clusterspace.models import GPS, Compass, Odometry
+
+    s = sc.sensors
+    out: list[Any] = []
+    if s.gps is not None:
+        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout))
+    if s.compass is not None:
+        out.append(
+            Compass(
+                s.compass.rate_hz,
+                math.radians(s.compass.sigma_deg),
+                s.compass.latency_s,
+                s.compass.dropout,
+                bias_rad=math.radians(s.compass.bias_deg),
+            )
+        )
+    if s.odometry is not None:
+        o = s.odometry
+        out.append(
+            Odometry(
+                o.rate_hz,
+                o.speed_sigma,
+                math.radians(o.turn_sigma_deg),
+                scale=o.scale,
+                omega_bias=math.radians(o.turn_bias_deg),
+            )
+        )
+    return out
+
+
+def make_estimator(sc: Scenario, n: int) -> Any:
+    """The scenario's estimator; the fused one is told the scenario's sensor noise."""
+    from clusterspace.models import FusedEstimator, RawEstimator, cep_to_sigma
+
+    if sc.estimator.type == "raw":
+        return RawEstimator(n)
+    s = sc.sensors
+    kw: dict[str, Any] = {}
+    if s.gps is not None and s.gps.cep_m > 0:
+        kw["gps_sigma"] = cep_to_sigma(s.gps.cep_m)
+    if s.compass is not None and s.compass.sigma_deg > 0:
+        kw["compass_sigma"] = math.radians(s.compass.sigma_deg)
+    if s.odometry is not None:
+        kw["odometry_sigma_v"] = s.odometry.speed_sigma
+        kw["odometry_sigma_omega"] = math.radians(s.odometry.turn_sigma_deg)
+    kw.update(sc.estimator.params)
+    return FusedEstimator(n, **kw)
+
+
+def make_controller(sc: Scenario, cl: Any, robot: Any) -> Any:
+    """The scenario's cluster-space controller (gains in 1/s; limits converted to SI)."""
+    from clusterspace.control import ClusterController, CommandLimits, Gains
+    from clusterspace.models import uncontrollable_variables
+
+    c = sc.controller
+    lim = c.limits
+    rates = {}
+    for k, v in lim.cluster.items():
+        rates[k] = math.radians(v) if _var(cl, k).is_angle else float(v)
+    return ClusterController(
+        cl,
+        gains=Gains(kp=dict(c.kp), kd=dict(c.kd), ki=dict(c.ki)),
+        feedforward=c.feedforward,
+        limits=CommandLimits(
+            robot_speed=lim.robot_speed,
+            robot_turn_rate=None if lim.robot_turn_rate is None
+            else math.radians(lim.robot_turn_rate),
+            cluster_rate=rates,
+        ),
+        condition_limit=c.condition_limit,
+        inverse=c.inverse,
+        uncontrolled=uncontrollable_variables(cl, robot),
+    )
+
+
+def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
+    """The scenario's desired motion ``motion(t) -> (C_des, dC_des)``, ENU.
+
+    Variables a regulation scenario does not name keep their initial value ``C0``.
+    """
+    from clusterspace.control import CircleTrajectory, Regulation, TimeTable, WaypointTrajectory
+
+    conv = sc.heading_convention
+    d = sc.desired
+    if isinstance(d, RegulationConfig):
+        base = _vector(cl, cluster_values(cl, d.values, conv), C0)
+        steps = [(s.t, cluster_values(cl, s.values, conv)) for s in d.steps]
+        return Regulation(cl, base, steps)
+    if isinstance(d, CircleConfig):
+        heading = cluster_values(cl, {"thc": d.heading}, conv)["thc"]
+        rate = cluster_rates(cl, {"thc": d.rotation_rate}, conv)["thc"]
+        return CircleTrajectory(
+            cl,
+            center=(d.center[0], d.center[1]),
+            diameter=d.diameter,
+            speed=d.speed,
+            rotation_rate=rate,
+            thc0=heading,
+            phase0=math.radians(d.start_angle),
+            direction=1 if d.direction == "ccw" else -1,
+            fixed=cluster_values(cl, d.shape, conv),
+        )
+    if isinstance(d, WaypointsConfig):
+        fixed = {k: float(C0[cl.index(k)]) for k in cl.cluster_vars}
+        fixed.update(cluster_values(cl, d.fixed, conv))
+        return WaypointTrajectory.through(
+            cl, [tuple(p) for p in d.points], d.speed, start_time=d.start_time, fixed=fixed
+        )
+    assert isinstance(d, TimeTableConfig)
+    defaults = {k: float(C0[cl.index(k)]) for k in cl.cluster_vars}
+    return TimeTable.from_csv(cl, d.csv, interpolation=d.interpolation, defaults=defaults)
+
+
+def build_plant(scenario: Scenario | str, rng: np.random.Generator | None = None) -> Any:
+    """The :class:`~clusterspace.sim.plant.SimulatedPlant` a scenario describes.
+
+    Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given.
+    """
+    from clusterspace.sim.plant import SimulatedPlant
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    cl = make_cluster(sc)
+    robot = make_robot(sc, cl.n)
+    R0 = initial_poses(sc, cl)
+    rng = np.random.default_rng(sc.seed) if rng is None else rng
+    return SimulatedPlant(robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step)
+
+
+def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
+    """The :class:`~clusterspace.sim.session.Session` a scenario describes.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        Validated scenario or a name/path for :func:`load_scenario`.
+    plant : Plant, optional
+        What to drive (default :func:`build_plant`). A real plant must take the robot
+        model's commands (``robot.command_names``).
+    """
+    from clusterspace.sim.session import Session
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    cl = make_cluster(sc)
+    robot = make_robot(sc, cl.n)
+    R0 = initial_poses(sc, cl)
+    if plant is None:
+        plant = build_plant(sc)
+    C0 = cl.forward(R0)
+    session = Session(
+        cl,
+        make_controller(sc, cl, robot),
+        make_estimator(sc, cl.n),
+        plant,
+        make_desired(sc, cl, C0),
+        servo_rate_hz=sc.servo_rate_hz,
+        adapter=robot.command,
+        command_names=robot.command_names,
+        input_timeout=sc.estimator.timeout_s,
+    )
+    session.scenario = sc
+    return session

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -71,5 +70,3 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_list)
 
 
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(0)

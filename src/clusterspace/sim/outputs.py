@@ -365,8 +365,8 @@ def write_plots(
         R = rec.R_true[k]
         if not np.isfinite(R).all():
             continue
-        xs = list(R[0::3][:n]) + [R[0]]
-        ys = list(R[1::3][:n]) + [R[1]]
+        xs = [*list(R[0::3][:n]), R[0]]
+        ys = [*list(R[1::3][:n]), R[1]]
         ax.plot(xs, ys, "-", color="0.35", lw=0.8)
         for i in range(n):
             x, y, th = R[3 * i : 3 * i + 3]

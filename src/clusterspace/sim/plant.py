@@ -4,7 +4,7 @@ A :class:`Plant` is whatever the loop drives: simulated robots here, robots over
 (issue 5), a replay. The :class:`~clusterspace.sim.Session` calls, once per servo tick at time
 ``t``::
 
-    measurements = plant.sense(t)          # everything that arrived up to t
+    measurements = plant.sense(t)          # everything that arrived up to t (each once)
     R_true = plant.true_poses()            # (n, 3) or None
     plant.actuate(t, commands)             # (n, k) robot commands, held until the next call
     plant.advance(t + dt)                  # sim: integrate to t + dt; real: wait until then
@@ -60,26 +60,29 @@ class SimulatedPlant:
 
     Parameters
     ----------
-    robots : object
-        A robot model from ``clusterspace.models.robots`` for all ``n`` robots at once:
-        ``robots.step(commands, dt)`` advances them under ``(n, k)`` commands, ``robots.poses``
-        is the ``(n, 3)`` true pose array and ``robots.velocities`` (optional) their body
-        velocities ``(n, 2)`` (v, omega) used by odometry.
+    robot : HolonomicRobot or DifferentialDriveRobot
+        The robot model of all ``n`` robots (``clusterspace.models.robots``):
+        ``initial_state(pose)``, ``step(state, commands, dt) -> RobotState``,
+        ``command_names``.
+    pose : array_like, shape (n, 3) or (3 n,)
+        Initial true poses (robots at rest).
     sensors : sequence
-        Sensor models from ``clusterspace.models.sensors``: each has ``rate_hz`` and
-        ``measure(t, poses, velocities, rng) -> list`` of measurement records, and an optional
-        ``latency_s``.
+        Sensor models (``clusterspace.models.sensors``): each has
+        ``poll(t, pose, velocity, rng) -> list`` (samples what is due at ``t``, returns what
+        has arrived by ``t``, latency included).
     rng : numpy.random.Generator
         The one source of randomness (seeded by the scenario).
     internal_step : float
-        Integration step, s; each servo period is split into equal steps no longer than this.
+        Integration step, s; each servo period is split into equal steps no longer than this,
+        and the sensors are polled after every step.
     t0 : float
         Start time, s.
     """
 
     def __init__(
         self,
-        robots: Any,
+        robot: Any,
+        pose: Any,
         sensors: Sequence[Any],
         rng: np.random.Generator,
         *,
@@ -88,31 +91,26 @@ class SimulatedPlant:
     ) -> None:
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
-        self.robots = robots
-        self.n = int(np.asarray(robots.poses).shape[0])
+        self.robot = robot
+        self.state = robot.initial_state(pose)
+        self.n = int(self.state.pose.shape[0])
         self.sensors = list(sensors)
         self.rng = rng
         self.internal_step = float(internal_step)
         self.t = float(t0)
-        k = int(getattr(robots, "command_size", 2))
-        self._cmd = np.zeros((self.n, k))
-        # Each sensor samples on its own clock: sample j at t0 + j / rate.
-        self._next_sample = [0 for _ in self.sensors]
-        self._t0 = float(t0)
-        self._queue: list[tuple[float, int, Any]] = []  # (arrival time, order, measurement)
-        self._order = 0
+        self.command_names = tuple(robot.command_names)
+        self._cmd = np.zeros((self.n, len(self.command_names)))
+        self._inbox: list[Any] = []
         self._closed = False
-        self._sample_due(self.t)
+        self._poll()
 
     # -------------------------------------------------------------------- Plant API
     def sense(self, t: float) -> list[Any]:
         self._check_open()
-        ready = [m for m in self._queue if m[0] <= t + 1e-12]
-        if not ready:
-            return []
-        self._queue = [m for m in self._queue if m[0] > t + 1e-12]
-        ready.sort(key=lambda m: (m[0], m[1]))
-        return [m[2] for m in ready]
+        if t > self.t + 1e-9:
+            raise ValueError(f"t: {t} is ahead of the plant's time {self.t}; advance first")
+        out, self._inbox = self._inbox, []
+        return out
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
         self._check_open()
@@ -126,20 +124,23 @@ class SimulatedPlant:
     def advance(self, t_next: float) -> None:
         self._check_open()
         span = t_next - self.t
-        if span < -1e-12:
+        if span < -1e-9:
             raise ValueError(f"t_next: {t_next} is before the plant's time {self.t}")
         if span <= 1e-12:
             return
         steps = max(1, math.ceil(span / self.internal_step - 1e-9))
         h = span / steps
-        for _ in range(steps):
-            self.robots.step(self._cmd, h)
-            self.t += h
-            self._sample_due(self.t)
+        t_start = self.t
+        for k in range(1, steps + 1):
+            # One internal step per model call: the robot model's own sub-stepping is not
+            # needed (h <= its max_step).
+            self.state = self.robot.step(self.state, self._cmd, h)
+            self.t = t_start + k * h
+            self._poll()
         self.t = float(t_next)
 
     def true_poses(self) -> NDArray[np.float64]:
-        return np.array(self.robots.poses, dtype=float, copy=True)
+        return self.state.pose.copy()
 
     def close(self) -> None:
         if not self._closed:
@@ -151,20 +152,7 @@ class SimulatedPlant:
         if self._closed:
             raise RuntimeError("plant: closed")
 
-    def _sample_due(self, t: float) -> None:
-        poses = None
-        for s, sensor in enumerate(self.sensors):
-            rate = float(sensor.rate_hz)
-            while True:
-                ts = self._t0 + self._next_sample[s] / rate
-                if ts > t + 1e-9:
-                    break
-                if poses is None:
-                    poses = np.asarray(self.robots.poses, dtype=float)
-                    vel = getattr(self.robots, "velocities", None)
-                vel_arr = None if vel is None else np.asarray(vel, dtype=float)
-                lat = float(getattr(sensor, "latency_s", 0.0) or 0.0)
-                for m in sensor.measure(ts, poses, vel_arr, self.rng):
-                    self._queue.append((ts + lat, self._order, m))
-                    self._order += 1
-                self._next_sample[s] += 1
+    def _poll(self) -> None:
+        st = self.state
+        for sensor in self.sensors:
+            self._inbox.extend(sensor.poll(self.t, st.pose, st.velocity, self.rng))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import sys
 import tempfile
@@ -110,6 +111,10 @@ def _prepare_out(out: Path, force: bool) -> Path:
 
 def _commit(tmp: Path, out: Path) -> None:
     """Rename a finished temporary folder into place (replacing an old result last)."""
+    # mkdtemp makes the folder private (0700): give it the usual permissions of a new folder.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)
     old = None
     if out.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))

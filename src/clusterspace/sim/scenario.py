@@ -29,6 +29,7 @@ Example
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from importlib import resources
@@ -52,8 +53,9 @@ __all__ = [
     "parse_scenario",
 ]
 
-Pair = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
-Triple = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+_F = Annotated[float, Field(allow_inf_nan=False)]
+Pair = Annotated[list[_F], Field(min_length=2, max_length=2)]
+Triple = Annotated[list[_F], Field(min_length=3, max_length=3)]
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -119,8 +121,11 @@ class GPSConfig(_Strict):
 class CompassConfig(_Strict):
     rate_hz: PosFloat = 10.0
     sigma_deg: NonNegFloat = 5.0
-    """Standard deviation of the heading noise, deg."""
+    """Standard deviation of the heading noise, deg (the paper's +-5 deg read as one sigma)."""
+    bias_deg: Finite = 0.0
+    """Constant offset of every reading, deg (a miscalibrated compass)."""
     latency_s: NonNegFloat = 0.0
+    dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
 
 
 class OdometryConfig(_Strict):
@@ -129,6 +134,10 @@ class OdometryConfig(_Strict):
     """Standard deviation of the measured speed, m/s."""
     turn_sigma_deg: NonNegFloat = 1.0
     """Standard deviation of the measured turn rate, deg/s."""
+    scale: PosFloat = 1.0
+    """Speed scale factor (wheel radius error); 1 = exact."""
+    turn_bias_deg: Finite = 0.0
+    """Turn-rate bias, deg/s (unequal wheels)."""
 
 
 class SensorsConfig(_Strict):
@@ -139,14 +148,30 @@ class SensorsConfig(_Strict):
 
 # ---------------------------------------------------------------------------- estimator
 class EstimatorConfig(_Strict):
-    type: Literal["raw", "fused", "truth"] = "raw"
-    """``raw``: latest fix per robot, as the paper; ``fused``: filter GPS, compass and
-    odometry; ``truth``: the plant's true poses (noise-free studies only)."""
+    type: Literal["raw", "fused"] = "raw"
+    """``raw``: latest fix per robot, as the paper; ``fused``: extended Kalman filter of GPS,
+    compass and odometry (or the commanded velocities)."""
     timeout_s: PosFloat = 1.0
     """A robot whose last measurement is older than this has no fresh input: the session
     commands zero velocity until it is fresh again."""
     params: dict[str, Finite] = Field(default_factory=dict)
-    """Tuning of the ``fused`` estimator (noise densities), passed to it by name."""
+    """Tuning of the ``fused`` estimator, passed by name to
+    :class:`clusterspace.models.FusedEstimator` (``q_xy``, ``q_yaw``, ``gate_sigma``, ...)."""
+
+    @model_validator(mode="after")
+    def _known_params(self) -> EstimatorConfig:
+        if self.params:
+            import inspect
+
+            from clusterspace.models import FusedEstimator
+
+            known = set(inspect.signature(FusedEstimator).parameters) - {"n"}
+            if self.type != "fused":
+                raise ValueError("params: only the 'fused' estimator takes params")
+            bad = sorted(set(self.params) - known)
+            if bad:
+                raise ValueError(f"params: unknown {bad}; expected some of {sorted(known)}")
+        return self
 
 
 # --------------------------------------------------------------------------- controller
@@ -198,7 +223,7 @@ class RegulationConfig(_Strict):
     @field_validator("steps")
     @classmethod
     def _sorted(cls, v: list[StepConfig]) -> list[StepConfig]:
-        if any(b.t <= a.t for a, b in zip(v, v[1:], strict=False)):
+        if any(b.t <= a.t for a, b in itertools.pairwise(v)):
             raise ValueError("step times must increase")
         return v
 
@@ -223,17 +248,24 @@ class CircleConfig(_Strict):
 
 class WaypointsConfig(_Strict):
     type: Literal["waypoints"]
-    points: list[dict[str, Finite]] = Field(min_length=2)
-    """Cluster poses (angles in degrees) to pass through in order."""
+    points: list[Pair] = Field(min_length=2)
+    """Centroid positions ``[xc, yc]`` (m) to pass through in order, on straight segments."""
     speed: PosFloat = 0.25
-    """Speed of the centroid along the straight segments, m/s."""
+    """Speed of the centroid along the segments, m/s."""
+    start_time: NonNegFloat = 0.0
+    """When the centroid leaves the first point, s."""
+    fixed: dict[str, Finite] = Field(default_factory=dict)
+    """Values of the other variables (heading, shape; angles in degrees)."""
 
 
 class TimeTableConfig(_Strict):
     type: Literal["timetable"]
     csv: str
-    """CSV with a column ``t`` and one per cluster variable (angles in degrees); a relative path
-    is taken from the scenario file's folder."""
+    """CSV in :meth:`clusterspace.control.TimeTable.from_csv`'s format: a column ``t`` and one
+    per cluster variable, ENU (angles in rad, or in degrees with a ``_deg`` suffix); a relative
+    path is taken from the scenario file's folder. Variables without a column keep their
+    initial value."""
+    interpolation: Literal["linear", "previous"] = "linear"
 
 
 Desired = Annotated[
@@ -330,8 +362,7 @@ class Scenario(_Strict):
         elif isinstance(d, CircleConfig):
             check("desired.shape", d.shape)
         elif isinstance(d, WaypointsConfig):
-            for i, p in enumerate(d.points):
-                check(f"desired.points.{i}", p)
+            check("desired.fixed", d.fixed)
         if not (c.kp or c.kd or c.ki):
             problems.append("controller: no gains; name at least one variable in kp")
         if self.scoring.start >= self.duration:
@@ -345,10 +376,20 @@ class Scenario(_Strict):
                 "robots.internal_step: must not exceed the servo period "
                 f"{1.0 / self.servo_rate_hz:g} s"
             )
-        if self.estimator.type != "truth" and (
-            self.sensors.gps is None or self.sensors.compass is None
-        ) and self.sensors.odometry is None:
-            problems.append("sensors: the estimator needs gps and compass (or odometry)")
+        if self.sensors.gps is None:
+            problems.append("sensors.gps: every estimator needs position fixes")
+        if self.sensors.compass is None and self.estimator.type == "raw":
+            problems.append("sensors.compass: the raw estimator needs compass headings")
+        if self.robots.model == "differential_drive":
+            rel = {v.name for v in cl.cluster_variables if v.kind == "relative"}
+            for g in ("kp", "kd", "ki"):
+                for k in getattr(c, g):
+                    if k in rel:
+                        problems.append(
+                            f"controller.{g}.{k}: differential-drive robots cannot hold "
+                            "relative orientations (their heading follows their motion); "
+                            "leave it uncontrolled"
+                        )
         if problems:
             raise ValueError("; ".join(problems))
         return self
@@ -369,7 +410,7 @@ class Scenario(_Strict):
     @property
     def n_ticks(self) -> int:
         """Number of servo ticks in the run."""
-        return int(math.floor(self.duration * self.servo_rate_hz + 1e-9))
+        return math.floor(self.duration * self.servo_rate_hz + 1e-9)
 
 
 # ------------------------------------------------------------------------------ loading

@@ -84,8 +84,8 @@ class Session:
     adapter : callable
         ``adapter(poses (n, 3), dR (n, 3)) -> (n, k)`` robot commands (the models layer's
         robot adapter); zero ``dR`` must give zero commands.
-    command_size : int
-        ``k``, the length of one robot's command.
+    command_names : sequence of str
+        Names of one robot's command entries (``("v", "omega")`` for differential drive).
     input_timeout : float
         Seconds after which a robot's estimate is stale (zero commands).
     t0 : float
@@ -102,7 +102,7 @@ class Session:
         *,
         servo_rate_hz: float,
         adapter: Callable[[NDArray, NDArray], NDArray],
-        command_size: int,
+        command_names: tuple[str, ...] | list[str],
         input_timeout: float = 1.0,
         t0: float = 0.0,
     ) -> None:
@@ -115,7 +115,8 @@ class Session:
         self.estimator = estimator
         self.plant = plant
         self.adapter = adapter
-        self.command_size = int(command_size)
+        self.command_names = tuple(command_names)
+        self.command_size = len(self.command_names)
         self.servo_rate_hz = float(servo_rate_hz)
         self.dt = 1.0 / self.servo_rate_hz
         self.input_timeout = float(input_timeout)
@@ -127,6 +128,7 @@ class Session:
         self._zero_cmd = np.zeros((cluster.n, self.command_size))
         self._zero_dR = np.zeros(cluster.size)
         self._desired: Motion = self._check_motion(desired)
+        self._feeds_commands = callable(getattr(estimator, "command", None))
         self.scenario: Any = None
 
     # ---------------------------------------------------------------- construction
@@ -250,6 +252,9 @@ class Session:
             # Zero commands; reset the controller so it resumes without a kick.
             self._state = self.controller.initial_state()
         compute = time.perf_counter() - c0
+        if self._feeds_commands:
+            # Estimators that predict with the commanded velocities (no odometry) hear them.
+            self.estimator.command(t, commands)
 
         self.plant.actuate(t, commands)
         self.tick += 1
