@@ -45,8 +45,12 @@ def _err(rec, cl, name, which="C_true"):
 
 
 # ------------------------------------------------------------------------------ regulation
-@pytest.mark.parametrize("model", ["differential_drive", "holonomic"])
-def test_regulation_converges_without_noise(model):
+@pytest.mark.parametrize(("model", "tol"), [("holonomic", 1e-3), ("differential_drive", 0.05)])
+def test_regulation_converges_without_noise(model, tol):
+    # Holonomic robots converge to the setpoint exactly. Differential-drive robots, whose
+    # look-ahead adapter drives a point ahead of the GPS-tracked centre, end in a small
+    # wiggle instead: no smooth static feedback can stabilise a unicycle's centre at a point
+    # (Brockett's condition), so they are held to a few centimetres, not to 1e-3.
     d = _data("paper-fig6")
     d["robots"]["model"] = model
     d["sensors"]["gps"]["cep_m"] = 0.0
@@ -58,11 +62,11 @@ def test_regulation_converges_without_noise(model):
     cl = session.cluster
     late = rec.t >= 80.0
     for name in ("d", "thc"):
-        assert np.abs(_err(rec, cl, name)[late]).max() < 1e-3, name
+        assert np.abs(_err(rec, cl, name)[late]).max() < tol, name
     # It really moved there: d from 4 m to 10 m, thc from compass 90 deg to compass 0 deg.
     assert rec.C_true[0, cl.index("d")] == pytest.approx(4.0)
-    assert rec.C_true[-1, cl.index("d")] == pytest.approx(10.0, abs=1e-3)
-    assert rec.C_true[-1, cl.index("thc")] == pytest.approx(math.pi / 2, abs=1e-3)
+    assert rec.C_true[-1, cl.index("d")] == pytest.approx(10.0, abs=tol)
+    assert rec.C_true[-1, cl.index("thc")] == pytest.approx(math.pi / 2, abs=tol)
 
 
 def test_paper_fig6_holds_size_within_1m_after_the_transient(fig6):
@@ -223,7 +227,7 @@ def test_lost_inputs_command_zero_velocity_then_control_resumes():
     timeout = sc.estimator.timeout_s
     s = Session.from_scenario(sc, plant=_CutLink(build_plant(sc), 5.0, 9.0))
     recs = s.run(120)
-    live = [r for r in recs if r.t < 5.0]
+    live = [r for r in recs if 0.5 <= r.t < 5.0]  # every robot seen by t = 0.2 s
     dead = [r for r in recs if 5.0 + timeout + 1e-9 < r.t < 9.0]
     back = [r for r in recs if r.t >= 9.5]
     assert live and not any(r.held for r in live)

@@ -198,7 +198,8 @@ def make_controller(sc: Scenario, cl: Any, robot: Any) -> Any:
         rates[k] = math.radians(v) if _var(cl, k).is_angle else float(v)
     return ClusterController(
         cl,
-        gains=Gains(kp=dict(c.kp), kd=dict(c.kd), ki=dict(c.ki)),
+        gains=Gains(kp=dict(c.kp), kd=dict(c.kd), ki=dict(c.ki), i_limit=c.i_limit,
+                    d_filter_s=c.d_filter_s),
         feedforward=c.feedforward,
         limits=CommandLimits(
             robot_speed=lim.robot_speed,

@@ -102,6 +102,9 @@ class SimulatedPlant:
         self._cmd = np.zeros((self.n, len(self.command_names)))
         self._inbox: list[Any] = []
         self._closed = False
+        self._roll_key: tuple | None = None
+        self._roll: Any = None
+        self._next_event = -math.inf
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -131,12 +134,23 @@ class SimulatedPlant:
         steps = max(1, math.ceil(span / self.internal_step - 1e-9))
         h = span / steps
         t_start = self.t
-        for k in range(1, steps + 1):
-            # One internal step per model call: the robot model's own sub-stepping is not
-            # needed (h <= its max_step).
-            self.state = self.robot.step(self.state, self._cmd, h)
-            self.t = t_start + k * h
-            self._poll()
+        roll = self._rollout(h, steps)
+        if roll is None:
+            # No vectorised rollout for this model: one model step per internal step.
+            for k in range(1, steps + 1):
+                self.state = self.robot.step(self.state, self._cmd, h)
+                self.t = t_start + k * h
+                self._poll()
+        else:
+            poses, vels, final = roll(self.state, self._cmd)
+            for k in range(1, steps + 1):
+                tk = t_start + k * h
+                # Poll only at internal steps where some sensor has a sample or an arrival
+                # due (the same measurements as polling every step, far fewer calls).
+                if tk + 1e-9 >= self._next_event:
+                    self.t = tk
+                    self._poll(poses[k - 1], vels[k - 1])
+            self.state = final
         self.t = float(t_next)
 
     def true_poses(self) -> NDArray[np.float64]:
@@ -152,7 +166,40 @@ class SimulatedPlant:
         if self._closed:
             raise RuntimeError("plant: closed")
 
-    def _poll(self) -> None:
-        st = self.state
+    def _rollout(self, h: float, k: int) -> Any:
+        key = (round(h, 12), k)
+        if self._roll_key != key:
+            from clusterspace.models.rollout import Rollout
+
+            try:
+                self._roll = Rollout(self.robot, h, k)
+            except ValueError:
+                self._roll = None
+            self._roll_key = key
+        return self._roll
+
+    def _poll(self, pose: NDArray | None = None, velocity: NDArray | None = None) -> None:
+        if pose is None:
+            pose, velocity = self.state.pose, self.state.velocity
+        nxt = math.inf
         for sensor in self.sensors:
-            self._inbox.extend(sensor.poll(self.t, st.pose, st.velocity, self.rng))
+            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
+            nxt = min(nxt, _next_event(sensor))
+        self._next_event = nxt
+
+
+def _next_event(sensor: Any) -> float:
+    """When a sensor next has a sample or an arrival due (-inf: unknown, poll every step)."""
+    fn = getattr(sensor, "next_event", None)
+    if callable(fn):
+        return float(fn())
+    # clusterspace.models.sensors keep their schedule in _next (per robot) and their
+    # in-flight measurements in a heap _queue of (arrival, seq, measurement).
+    nxt = getattr(sensor, "_next", None)
+    queue = getattr(sensor, "_queue", None)
+    if nxt is None or queue is None:
+        return -math.inf
+    t = float(np.min(nxt))
+    if queue:
+        t = min(t, float(queue[0][0]))
+    return t

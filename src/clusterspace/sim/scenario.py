@@ -193,6 +193,10 @@ class ControllerConfig(_Strict):
     uncontrolled (their cluster-space command is zero)."""
     kd: dict[str, NonNegFloat] = Field(default_factory=dict)
     ki: dict[str, NonNegFloat] = Field(default_factory=dict)
+    i_limit: PosFloat | None = None
+    """Bound on every integral term ``|ki I|`` (m/s or rad/s); None: unbounded."""
+    d_filter_s: NonNegFloat = 0.0
+    """Time constant of the low-pass filter on the derivative of the error, s."""
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
     condition_limit: PosFloat = 1e3
     inverse: Literal["exact", "dls"] = "exact"

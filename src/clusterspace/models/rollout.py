@@ -1,0 +1,157 @@
+"""Vectorised rollouts of the robot models: many internal steps in one numpy pass.
+
+:meth:`DifferentialDriveRobot.step` and :meth:`HolonomicRobot.step` integrate with a Python
+loop over internal steps; a simulated plant that needs the pose after *every* internal step
+(to sample its sensors there) would call them once per step, at tens of microseconds each.
+:class:`Rollout` evaluates the *same* discrete recursion for ``k`` steps of length ``h`` at
+once and returns every intermediate state, so a servo period of 20 internal steps costs about
+as much as one call.
+
+The recursion is the models' own (first-order velocity loop ``gap <- gap (1 - g)`` with
+``g = 1 - exp(-h / tau)``, each step's change bounded by the acceleration limit, exact arcs
+for the differential drive, mid-step headings for the holonomic robot). Because the command is
+constant over the rollout, the velocity gap shrinks monotonically along a fixed direction: it
+first closes at the acceleration limit for ``m`` steps (``m`` in closed form), then
+exponentially; that is what makes the recursion vectorisable. ``tests/test_rollout.py`` checks
+it against ``step`` to 1e-12.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot, RobotState
+
+__all__ = ["Rollout"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+# Stands in for an infinite acceleration bound: with it the saturated phase has 0 steps.
+_BIG = 1e300
+
+
+class Rollout:
+    """``k`` internal steps of length ``h`` of one robot model, vectorised.
+
+    Parameters
+    ----------
+    robot : DifferentialDriveRobot or HolonomicRobot
+        The model; its time constant, limits and look-ahead are read once, here.
+    h : float
+        Internal step, s (at most ``robot.max_step``, so that ``robot.step(state, cmd, h)`` is
+        exactly one internal step of the model).
+    k : int
+        Number of internal steps per call.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from clusterspace.models import DifferentialDriveRobot
+    >>> robot = DifferentialDriveRobot(1, max_step=0.01)
+    >>> poses, vel, state = Rollout(robot, 0.01, 10)(robot.initial_state([0, 0, 0]), [[0.5, 0]])
+    >>> poses.shape, bool(np.allclose(state.pose, robot.step(
+    ...     robot.initial_state([0, 0, 0]), [[0.5, 0]], 0.1).pose))
+    ((10, 1, 3), True)
+    """
+
+    def __init__(self, robot: DifferentialDriveRobot | HolonomicRobot, h: float, k: int) -> None:
+        if not (h > 0 and math.isfinite(h)):
+            raise ValueError(f"h: expected a positive step, got {h!r}")
+        if not (isinstance(k, int) and k >= 1):
+            raise ValueError(f"k: expected a positive integer, got {k!r}")
+        if h > robot.max_step * (1 + 1e-12):
+            raise ValueError(f"h: {h} exceeds the model's max_step {robot.max_step}")
+        if not isinstance(robot, DifferentialDriveRobot | HolonomicRobot):
+            raise ValueError(f"robot: no vectorised rollout for {type(robot).__name__}")
+        self.robot, self.h, self.k = robot, float(h), k
+        self.diff = isinstance(robot, DifferentialDriveRobot)
+        n = robot.n
+        g = 1.0 - math.exp(-h / robot.tau) if robot.tau > 0 else 1.0
+        self.g = g
+        if self.diff:
+            self.lim = np.array([robot.max_speed, robot.max_turn_rate])
+            acc = np.array([robot.max_accel * h, robot.max_angular_accel * h])
+            shape: tuple[int, ...] = (k, 1, 1)
+        else:
+            acc = np.array([robot.max_accel * h])
+            shape = (k, 1)
+        self.acc = np.where(np.isfinite(acc), acc, _BIG)
+        self.limited = bool(np.isfinite(acc).any())
+        self.j = np.arange(1, k + 1, dtype=float).reshape(shape)
+        self.decay = (1.0 - g) ** self.j if g < 1.0 else np.zeros(shape)
+        self.hj = (self.h * self.j).reshape(k, 1)
+        self.n = n
+
+    def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
+        """|gap| after steps 1..k of ``gap <- gap - clip(gap g, -a, a)``."""
+        if not self.limited:
+            return mag0 * self.decay
+        a, g, j = self.acc, self.g, self.j
+        if g >= 1.0:
+            return np.maximum(mag0 - j * a, 0.0)
+        m = np.maximum(0.0, np.ceil((mag0 - a / g) / a - 1e-12))
+        if not m.any():
+            return mag0 * self.decay
+        lin = mag0 - np.minimum(j, m) * a
+        return np.where(j <= m, lin, lin * (1.0 - g) ** (j - m))
+
+    def __call__(
+        self, state: RobotState, commands: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], RobotState]:
+        """Integrate from ``state`` under constant ``commands`` (non-finite = 0, as ``step``).
+
+        Returns
+        -------
+        poses : ndarray, shape (k, n, 3)
+            Pose after each internal step (yaw wrapped).
+        velocities : ndarray, shape (k, n, 3)
+            Body velocity ``(vx, vy, omega)`` after each internal step.
+        state : RobotState
+            The state after the last step.
+        """
+        n, k, h = self.n, self.k, self.h
+        cmd = np.asarray(commands, dtype=float)
+        if not np.isfinite(cmd).all():
+            cmd = np.where(np.isfinite(cmd), cmd, 0.0)
+        pose0 = state.pose
+        poses = np.empty((k, n, 3))
+        vel = np.zeros((k, n, 3))
+        if self.diff:
+            target = np.minimum(np.maximum(cmd.reshape(n, 2), -self.lim), self.lim)
+            gap = target - state.velocity[:, ::2]
+            vw = target - np.sign(gap) * self._profile(np.abs(gap))  # (k, n, 2)
+            v, w = vw[:, :, 0], vw[:, :, 1]
+            half = (0.5 * h) * w
+            # Chord of the arc, h v sinc(half), by its series to half^4: |half| <= h
+            # max_turn_rate / 2 is tiny at internal steps (dropped term half^6/5040, relative).
+            h2 = half * half
+            chord = (h * v) * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0)))
+            th_after = pose0[:, 2] + np.cumsum(h * w, axis=0)
+            thm = th_after - half
+            poses[:, :, 0] = np.cumsum(chord * np.cos(thm), axis=0)
+            poses[:, :, 1] = np.cumsum(chord * np.sin(thm), axis=0)
+            poses[:, :, :2] += pose0[:, :2]
+            vel[:, :, ::2] = vw
+        else:
+            robot = self.robot
+            cmd = robot._clip(cmd.reshape(n, 3))
+            gap = cmd - state.velocity
+            nt = np.hypot(gap[:, 0], gap[:, 1])
+            prof = self._profile(nt)  # (k, n)
+            unit = gap[:, :2] / np.where(nt > 0, nt, 1.0)[:, None]
+            vxy = cmd[:, :2] - prof[:, :, None] * unit
+            # omega has no acceleration limit in this model: a plain first-order lag
+            w = cmd[:, 2] - gap[:, 2] * self.decay
+            th_after = pose0[:, 2] + np.cumsum(h * w, axis=0)
+            thm = th_after - (0.5 * h) * w
+            c, s = np.cos(thm), np.sin(thm)
+            poses[:, :, 0] = np.cumsum(h * (c * vxy[:, :, 0] - s * vxy[:, :, 1]), axis=0)
+            poses[:, :, 1] = np.cumsum(h * (s * vxy[:, :, 0] + c * vxy[:, :, 1]), axis=0)
+            poses[:, :, :2] += pose0[:, :2]
+            vel[:, :, :2] = vxy
+            vel[:, :, 2] = w
+        poses[:, :, 2] = _PI - np.mod(_PI - th_after, _TWO_PI)
+        return poses, vel, RobotState(poses[-1].copy(), vel[-1].copy())

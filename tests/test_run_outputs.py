@@ -1,0 +1,211 @@
+"""``clusterspace run`` / ``demo`` as a user runs them: real files, real subprocesses."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import clusterspace
+from clusterspace.sim.runner import demo_table
+
+SRC = Path(clusterspace.__file__).resolve().parents[1]
+
+
+def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    return subprocess.run([sys.executable, "-m", "clusterspace", *args], env=env,
+                          capture_output=True, text=True, timeout=120, **kw)
+
+
+def _fig7_toml(tmp_path: Path, **edits) -> Path:
+    text = (resources.files("clusterspace.sim") / "scenarios" / "paper-fig7.toml").read_text()
+    for old, new in edits.items():
+        assert old in text
+        text = text.replace(old, new)
+    p = tmp_path / "scenario.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def fig7_out(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "fig7"
+    r = _cli("run", "paper-fig7", "--out", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_run_writes_every_output(fig7_out: Path):
+    names = sorted(p.name for p in fig7_out.iterdir())
+    assert names == ["history.png", "log.mcap", "metrics.json", "overhead.png", "scenario.json",
+                     "timeseries.csv"]
+    # no temporary folder left beside it
+    assert [p.name for p in fig7_out.parent.iterdir()] == ["fig7"]
+
+
+def test_metrics_json_has_what_issue_3_asks(fig7_out: Path):
+    m = json.loads((fig7_out / "metrics.json").read_text())
+    assert set(m["variables"]) == {"xc", "yc", "thc", "p", "q", "beta"}
+    for name, v in m["variables"].items():
+        assert v["unit"] == ("rad" if name in ("thc", "beta") else "m")
+        assert v["mse_true"] > 0 and v["mse_estimated"] > v["mse_true"]
+    assert 0 < m["max_robot_speed_commanded"] <= 1.0 + 1e-9
+    ct = m["compute_time"]
+    assert 0 < ct["median"] <= ct["p99"] < 0.1
+    assert m["scoring_window"] == [5.0, pytest.approx(104.9)]
+
+
+def test_metrics_has_settling_for_step_changes(tmp_path: Path):
+    out = tmp_path / "fig6"
+    r = _cli("run", "paper-fig6", "--out", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["variables"]) == {"thc", "d"}
+    d = m["variables"]["d"]
+    assert d["step_time"] == 10.0 and 0 < d["settling_time"] < 30
+    assert abs(d["steady_state_error"]) < 0.5
+    thc = m["variables"]["thc"]
+    assert 0 < thc["settling_time"] < 30 and abs(thc["steady_state_error"]) < math.radians(5)
+
+
+def test_csv_time_series_matches_the_metrics(fig7_out: Path):
+    with open(fig7_out / "timeseries.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1050
+    cols = rows[0].keys()
+    for c in ("t", "true_x1", "est_th3", "true_xc", "est_p", "des_beta", "des_rate_thc",
+              "cmd_y2", "robot3_v", "robot3_omega", "held", "condition"):
+        assert c in cols
+    t = np.array([float(r["t"]) for r in rows])
+    assert np.allclose(np.diff(t), 0.1)
+    # mse_estimated of p recomputed from the CSV equals metrics.json's
+    win = t >= 5.0
+    # (an empty cell is a robot not yet seen: NaN)
+    e = np.array([float(r["est_p"] or "nan") - float(r["des_p"]) for r in rows])[win]
+    assert np.isfinite(e).all()
+    m = json.loads((fig7_out / "metrics.json").read_text())
+    assert np.mean(e**2) == pytest.approx(m["variables"]["p"]["mse_estimated"], rel=1e-9)
+
+
+def test_mcap_log_reads_back_with_foxglove_schemas(fig7_out: Path):
+    from mcap.reader import make_reader
+
+    with open(fig7_out / "log.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert topics["/scene"].name == "foxglove.SceneUpdate"
+        assert topics["/robots/poses"].name == "foxglove.PosesInFrame"
+        assert all(s.encoding == "jsonschema" for s in topics.values())
+        counts: dict[str, int] = {}
+        states = []
+        for _schema, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/cluster/state":
+                states.append((message.log_time, json.loads(message.data)))
+            if channel.topic == "/scene" and counts["/scene"] == 100:
+                scene = json.loads(message.data)
+                ent = scene["entities"][0]
+                assert len(ent["arrows"]) == 3 and len(ent["lines"][0]["points"]) == 3
+    assert counts["/cluster/state"] == counts["/robots/command"] == 1050
+    assert counts["/scene"] == 1050
+    t0, first = states[0]
+    assert t0 == 0 and first["desired"]["p"] == pytest.approx(10.0)
+    t_last, last = states[-1]
+    assert t_last == pytest.approx(104.9e9, abs=1e3)
+    assert set(last["true"]) == {"xc", "yc", "thc", "phi1", "phi2", "phi3", "p", "q", "beta"}
+
+
+def test_plots_are_real_pngs(fig7_out: Path):
+    import matplotlib.image as mpimg
+
+    for name in ("overhead.png", "history.png"):
+        img = mpimg.imread(fig7_out / name)
+        assert img.shape[0] > 300 and img.shape[1] > 300
+        assert img[..., :3].std() > 0.05  # not a blank canvas
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        ({"[robots]\n": "[robots]\nwheels = 4\n"}, "robots.wheels: unknown key"),
+        ({"servo_rate_hz = 10.0": 'servo_rate_hz = "fast"'}, "servo_rate_hz"),
+        ({'cluster = "triangle3"': 'cluster = "hexagon"'}, "cluster: unknown cluster"),
+        ({"rate_hz = 5.0": "rate_hz = -5.0"}, "sensors.gps.rate_hz"),
+        ({"duration = 105.0": "duration = -1.0"}, "duration"),
+    ],
+)
+def test_malformed_scenario_fails_naming_the_field_and_leaves_nothing(tmp_path, edit, field):
+    scen = _fig7_toml(tmp_path, **edit)
+    out = tmp_path / "results" / "bad"
+    r = _cli("run", str(scen), "--out", str(out))
+    assert r.returncode == 2
+    assert field in r.stderr
+    assert not out.exists() and not (tmp_path / "results").exists()
+
+
+def test_existing_results_are_not_overwritten_without_force(fig7_out: Path, tmp_path: Path):
+    scen = _fig7_toml(tmp_path, **{"duration = 105.0": "duration = 8.0"})
+    before = (fig7_out / "metrics.json").read_text()
+    r = _cli("run", str(scen), "--out", str(fig7_out), "-q")
+    assert r.returncode == 2 and "--force" in r.stderr
+    assert (fig7_out / "metrics.json").read_text() == before
+    out = tmp_path / "short"
+    assert _cli("run", str(scen), "--out", str(out), "-q").returncode == 0
+    assert _cli("run", str(scen), "--out", str(out), "-q", "--force", "--seed", "3").returncode == 0
+    assert json.loads((out / "metrics.json").read_text())["seed"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scenario.toml", "short"]
+
+
+def test_interrupted_run_leaves_no_result(tmp_path: Path):
+    # A long run, interrupted (Ctrl-C) once it has started writing into its temporary folder.
+    scen = _fig7_toml(tmp_path, **{"duration = 105.0": "duration = 100000.0"})
+    out = tmp_path / "results" / "long"
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", str(scen), "--out",
+                             str(out), "-q"], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list((tmp_path / "results").glob(".long.partial-*")):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert not out.exists()
+    assert list((tmp_path / "results").iterdir()) == []
+
+
+def test_demo_table_lists_paper_and_ours():
+    raw = {"controller": "P", "estimator": "raw", "variables": {
+        v: {"unit": "rad" if v in ("thc", "beta") else "m", "mse_estimated": 0.5,
+            "mse_true": 0.2} for v in ("xc", "yc", "thc", "p", "q", "beta")}}
+    table = demo_table(raw, raw)
+    lines = table.splitlines()
+    row = next(ln for ln in lines if ln.startswith("xc"))
+    assert "0.504" in row and "0.5000" in row and "0.2000" in row
+    assert any(ln.startswith("beta") and "rad^2" in ln for ln in lines)
+
+
+def test_bundled_scenarios_are_package_data():
+    names = [p.name for p in (resources.files("clusterspace.sim") / "scenarios").iterdir()]
+    for n in ("paper-fig6", "paper-fig7", "paper-fig6-tuned", "paper-fig7-tuned"):
+        assert f"{n}.toml" in names
+        tomllib.loads((resources.files("clusterspace.sim") / "scenarios" / f"{n}.toml")
+                      .read_text())
