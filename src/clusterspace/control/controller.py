@@ -289,15 +289,38 @@ class ExactInverse:
     def evaluate(
         self, cluster: Cluster, C: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64] | None, float]:
-        try:
-            Ji = cluster.inverse_jacobian(C)
-        except SingularConfigurationError:
+        Ji = _fast_inverse_jacobian(cluster, C)
+        if Ji is None:
             return None, math.inf
+        # 2-norm condition number; the singular values of a 9x9 matrix cost ~10 us
         s = np.linalg.svd(Ji, compute_uv=False)
         kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
         if not math.isfinite(kappa):
             return None, math.inf
         return Ji, kappa
+
+
+def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """J^-1(C), or None at a singular configuration.
+
+    Uses the cluster's generated scalar kernel directly when it has one (ENU convention):
+    the public ``inverse_jacobian`` re-validates its input, which costs more than the
+    kernel itself at servo rates. Falls back to the public method otherwise.
+    """
+    k1 = getattr(cluster, "_inverse_jacobian1", None)
+    if k1 is not None and cluster.convention == "enu":
+        try:
+            out = k1(C.tolist())
+        except (ZeroDivisionError, ValueError, OverflowError):
+            return None
+        if not math.isfinite(math.fsum(out)):
+            return None
+        N = cluster.size
+        return np.array(out).reshape(N, N)
+    try:
+        return cluster.inverse_jacobian(C)
+    except SingularConfigurationError:
+        return None
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
@@ -505,8 +528,19 @@ class ClusterController:
         # robot-vector layout: translational and rotational entries of each robot
         m = cluster.m
         rmask = cluster.robot_angle_mask.reshape(cluster.n, m)
-        self._trans_idx = np.array([np.flatnonzero(~rmask[i]) + i * m for i in range(cluster.n)])
+        # (N, n) matrix summing each robot's squared translational entries
+        self._trans_sum = np.zeros((N, cluster.n))
+        for i in range(cluster.n):
+            self._trans_sum[np.flatnonzero(~rmask[i]) + i * m, i] = 1.0
         self._rot_idx = np.concatenate([np.flatnonzero(rmask[i]) + i * m for i in range(cluster.n)])
+        self._vmax2 = math.inf if self.limits.robot_speed is None else self.limits.robot_speed**2
+        self._ctrl_f = self.controlled.astype(float)
+        self._has_angles = bool(self._angles.any())
+        self._two_pi_mask = _TWO_PI * self._angles.astype(float)
+        self._inv_two_pi = 1.0 / _TWO_PI
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self._ibound = np.where(self.ki > 0, self._ilim / np.where(self.ki > 0, self.ki, 1.0),
+                                    math.inf)
 
     # ------------------------------------------------------------------ state
     @property
@@ -568,27 +602,30 @@ class ClusterController:
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
-        zeros = np.zeros(N)
-        if not (np.isfinite(C_hat).all() and np.isfinite(C_des).all()):
+        # one reduction checks every value (a sum of finite numbers of sane size is finite)
+        if not math.isfinite(float(C_hat.sum() + C_des.sum())):
             # A controller that loses its inputs commands zero velocity (and forgets history).
-            new = ControllerState(tick, state.integral, None, np.zeros(N))
+            zeros = np.zeros(N)
+            new = ControllerState(tick, state.integral, None, zeros)
             return zeros, new, StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input")
-        if not np.isfinite(dC_des).all():
-            dC_des = zeros
+        if not math.isfinite(float(dC_des.sum())):
+            dC_des = np.zeros(N)
 
         e = C_des - C_hat
-        a = self._angles
-        e[a] = _PI - np.mod(_PI - e[a], _TWO_PI)
-        e[~self.controlled] = 0.0
+        if self._has_angles:
+            # wrap angle errors to [-pi, pi] without fancy indexing (speed at servo rates)
+            e -= self._two_pi_mask * np.round(e * self._inv_two_pi)
+        e *= self._ctrl_f
 
         u = self._ff * dC_des + self.kp * e
         de_f = state.de_filtered
         if self._use_d:
             if state.e_prev is None:
-                de_f = zeros
+                de_f = np.zeros(N)
             else:
                 de = e - state.e_prev
-                de[a] = _PI - np.mod(_PI - de[a], _TWO_PI)
+                if self._has_angles:
+                    de -= self._two_pi_mask * np.round(de * self._inv_two_pi)
                 de /= dt
                 tau = self.gains.d_filter_s
                 alpha = dt / (tau + dt) if tau > 0 else 1.0
@@ -596,12 +633,9 @@ class ClusterController:
             u = u + self.kd * de_f
         integral = state.integral
         if self._use_i:
-            i_new = integral + e * dt
-            # bound |ki I| by i_limit
-            with np.errstate(divide="ignore", invalid="ignore"):
-                bound = np.where(self.ki > 0, self._ilim / self.ki, math.inf)
-            i_new = np.clip(i_new, -bound, bound)
             u = u + self.ki * integral
+            # bound |ki I| by i_limit
+            i_new = np.clip(integral + e * dt, -self._ibound, self._ibound)
         else:
             i_new = integral
 
@@ -625,7 +659,7 @@ class ClusterController:
         reason = ""
         scale = 1.0
         if Ji is None:
-            dR = zeros.copy()
+            dR = np.zeros(N)
             guard, reason, scale = True, "singular", 0.0
         else:
             dR = Ji @ u
@@ -641,10 +675,10 @@ class ClusterController:
         s = 1.0
         lim = self.limits
         if lim.robot_speed is not None:
-            tr = dR[self._trans_idx]
-            vmax = float(np.sqrt((tr * tr).sum(axis=1)).max())
-            if vmax > lim.robot_speed:
-                s = lim.robot_speed / vmax
+            d2 = dR * dR
+            v2 = float((d2 @ self._trans_sum).max())
+            if v2 > self._vmax2:
+                s = lim.robot_speed / math.sqrt(v2)
         if lim.robot_turn_rate is not None and self._rot_idx.size:
             wmax = float(np.abs(dR[self._rot_idx]).max())
             if wmax * s > lim.robot_turn_rate:
@@ -652,11 +686,11 @@ class ClusterController:
         if s < 1.0:
             dR *= s
             saturated = True
-        if not np.isfinite(dR).all():
-            dR = zeros.copy()
+        if not math.isfinite(float(dR.sum())):
+            dR = np.zeros(N)
             guard, reason, s = True, reason or "singular", 0.0
         scale *= s
-        dC_cmd = u * scale
+        dC_cmd = u * scale if scale != 1.0 else u
 
         if self._use_i and (saturated or guard):
             # conditional integration: freeze variables whose command was cut while pushing

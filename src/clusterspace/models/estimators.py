@@ -131,6 +131,7 @@ class _RobotEKF:
         "hist",
         "t",
         "u",
+        "has_cmd",
         "u_cmd",
         "u_t",
         "x",
@@ -143,6 +144,7 @@ class _RobotEKF:
         self.u = (0.0, 0.0, 0.0)  # last odometry (v, vy, omega)
         self.u_t = -math.inf
         self.u_cmd = (0.0, 0.0, 0.0)
+        self.has_cmd = False
         self.hist: deque = deque()
 
 
@@ -182,6 +184,9 @@ class FusedEstimator:
         odometry, how far the robots stray from their commands).
     q_yaw : float
         Heading process noise density, rad^2/s.
+    q_xy_no_input, q_yaw_no_input : float
+        The same densities for a robot with neither recent odometry nor a command: the filter
+        then assumes it stands still and lets the fixes pull it along (a plain smoother).
     initial_sigma_yaw : float
         Heading uncertainty when a robot is first seen by GPS only, rad.
     odometry_timeout : float
@@ -214,6 +219,8 @@ class FusedEstimator:
         odometry_sigma_omega: float = 0.02,
         q_xy: float = 2e-3,
         q_yaw: float = 1e-4,
+        q_xy_no_input: float = 0.3,
+        q_yaw_no_input: float = 0.05,
         initial_sigma_yaw: float = math.pi,
         odometry_timeout: float = 0.5,
         history_s: float = 2.0,
@@ -232,6 +239,8 @@ class FusedEstimator:
             ("odometry_sigma_omega", odometry_sigma_omega),
             ("q_xy", q_xy),
             ("q_yaw", q_yaw),
+            ("q_xy_no_input", q_xy_no_input),
+            ("q_yaw_no_input", q_yaw_no_input),
             ("odometry_timeout", odometry_timeout),
             ("history_s", history_s),
         ):
@@ -245,6 +254,8 @@ class FusedEstimator:
         self.sw2 = odometry_sigma_omega**2
         self.q_xy = q_xy
         self.q_yaw = q_yaw
+        self.q_xy_no_input = q_xy_no_input
+        self.q_yaw_no_input = q_yaw_no_input
         self.initial_var_yaw = initial_sigma_yaw**2
         self.odometry_timeout = odometry_timeout
         self.history_s = history_s
@@ -261,17 +272,18 @@ class FusedEstimator:
         self._pending: dict[int, tuple[float, float]] = {}
 
     # ------------------------------------------------------------------ model
-    def _input(self, f: _RobotEKF, t: float) -> tuple[float, float, float]:
+    def _input(self, f: _RobotEKF, t: float) -> tuple[tuple[float, float, float], bool]:
+        """The body velocity to predict with, and whether it is known (odometry or command)."""
         if t - f.u_t <= self.odometry_timeout:
-            return f.u
-        return f.u_cmd
+            return f.u, True
+        return f.u_cmd, f.has_cmd
 
     def _predict(self, f: _RobotEKF, t: float) -> None:
         h = t - f.t
         if h <= 0 or f.x is None:
             f.t = max(f.t, t)
             return
-        v, vy, w = self._input(f, f.t)
+        (v, vy, w), known = self._input(f, f.t)
         x, y, th = f.x
         thm = th + 0.5 * w * h
         c, s = math.cos(thm), math.sin(thm)
@@ -288,14 +300,15 @@ class FusedEstimator:
         nyy = pyy + 2 * b * pyt + b * b * ptt
         h2 = h * h
         # odometry noise (held reading: error grows with h) plus random-walk densities
-        qv = self.sv2 * h2 + self.q_xy * h
-        qvy = (self.sv2 * h2 if vy != 0.0 else 0.0) + self.q_xy * h
+        qxy_density = self.q_xy if known else self.q_xy_no_input
+        qv = self.sv2 * h2 + qxy_density * h
+        qvy = (self.sv2 * h2 if vy != 0.0 else 0.0) + qxy_density * h
         qpar, qperp = qv, qvy
         # speed noise lies along the heading; lateral only the random walk (and vy noise)
         qxx = qpar * c * c + qperp * s * s
         qyy = qpar * s * s + qperp * c * c
         qxy = (qpar - qperp) * c * s
-        qtt = self.sw2 * h2 + self.q_yaw * h
+        qtt = self.sw2 * h2 + (self.q_yaw if known else self.q_yaw_no_input) * h
         f.P = [nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt]
         f.t = t
 
@@ -381,6 +394,7 @@ class FusedEstimator:
         for i, f in enumerate(self._f):
             self._predict(f, t)  # the old command applies up to t
             f.u_cmd = (float(V[i, 0]), float(V[i, 1]), float(V[i, 2]))
+            f.has_cmd = True
 
     def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
         """Fuse the measurements that arrived by ``t``; return ``R_hat`` at ``t``."""
