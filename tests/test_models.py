@@ -141,7 +141,7 @@ def test_robot_input_validation():
 def poll_run(sensor, T, dt, pose, velocity=None, seed=0):
     rng = np.random.default_rng(seed)
     out = []
-    for k in range(int(round(T / dt)) + 1):
+    for k in range(round(T / dt) + 1):
         out += sensor.poll(k * dt, pose, velocity, rng)
     return out
 

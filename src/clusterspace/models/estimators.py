@@ -128,10 +128,10 @@ class _RobotEKF:
 
     __slots__ = (
         "P",
+        "has_cmd",
         "hist",
         "t",
         "u",
-        "has_cmd",
         "u_cmd",
         "u_t",
         "x",
