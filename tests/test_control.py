@@ -359,3 +359,44 @@ def test_regulation_validates():
         Regulation(LINE, {}, steps=[(1.0, {"d": 1}), (1.0, {"d": 2})])
     reg = Regulation(LINE, {"d": 1.0}, steps=[(5.0, {"d": 2.0})])
     assert reg(4.999)[0][5] == 1.0 and reg(5.0)[0][5] == 2.0 and reg.changed(0) == ("d",)
+
+
+@settings(max_examples=100, deadline=None)
+@given(cur=st.floats(-math.pi, math.pi), des=st.floats(-math.pi, math.pi))
+def test_angle_errors_wrapped_for_any_setpoint(cur, des):
+    ctrl = ClusterController(TRI, Gains(kp={"thc": 1.0, "beta": 1.0}),
+                             limits=CommandLimits(robot_speed=None))
+    C_hat = np.array([0, 0, cur, 0, 0, 0, 10, 10, 1.5])
+    C_des = np.array([0, 0, des, 0, 0, 0, 10, 10, 1.5])
+    _, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, None, 0.1)
+    e = info.error[2]
+    assert abs(e) <= math.pi + 1e-12
+    # the wrapped error points the short way: C_hat + e is the setpoint modulo 2 pi
+    assert math.cos(cur + e - des) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_exact_inverse_matches_kinematics_and_condition():
+    C = np.array([1, 2, 0.4, 0.1, 0.2, 0.3, 12, 6, 2.0])
+    M, kappa = ExactInverse().evaluate(TRI, C)
+    assert np.array_equal(M, TRI.inverse_jacobian(C))
+    assert kappa == pytest.approx(TRI.condition(C), rel=1e-9)
+    # a cluster in the compass convention takes the public (slower) path, same numbers
+    comp = TRI.with_convention("compass")
+    Mc, kc = ExactInverse().evaluate(comp, C)
+    assert np.allclose(Mc, comp.inverse_jacobian(C)) and kc == pytest.approx(comp.condition(C))
+    assert ExactInverse().evaluate(LINE, np.zeros(6)) == (None, math.inf)
+
+
+def test_guard_scales_when_ill_conditioned():
+    C = np.array([0, 0, 0, 0, 0, 0, 10, 10, math.pi - 1e-3])
+    kappa = TRI.condition(C)
+    ctrl = ClusterController(TRI, Gains(kp={"beta": 1.0}), condition_limit=kappa / 4,
+                             limits=CommandLimits(robot_speed=None))
+    free = ClusterController(TRI, Gains(kp={"beta": 1.0}), condition_limit=kappa * 4,
+                             limits=CommandLimits(robot_speed=None))
+    C_des = C.copy()
+    C_des[8] = 3.0
+    dR, _, info = ctrl.step(ctrl.initial_state(), C, C_des, None, 0.1)
+    dR0, _, info0 = free.step(free.initial_state(), C, C_des, None, 0.1)
+    assert info.guard_active and info.reason == "ill-conditioned" and not info0.guard_active
+    assert np.allclose(dR, dR0 / 4) and info.scale == pytest.approx(0.25)

@@ -292,12 +292,34 @@ class ExactInverse:
         Ji = _fast_inverse_jacobian(cluster, C)
         if Ji is None:
             return None, math.inf
-        # 2-norm condition number; the singular values of a 9x9 matrix cost ~10 us
-        s = np.linalg.svd(Ji, compute_uv=False)
+        # 2-norm condition number from the singular values
+        s = _singular_values(Ji)
         kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
         if not math.isfinite(kappa):
             return None, math.inf
         return Ji, kappa
+
+
+def _checked_svals_kernel() -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """numpy's singular-value gufunc without the ``np.linalg.svd`` wrapper (half the cost at
+    9x9), if this numpy has it and it agrees with the public function; else the public one."""
+
+    def public(a: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.linalg.svd(a, compute_uv=False)
+
+    try:
+        from numpy.linalg import _umath_linalg
+
+        kernel = _umath_linalg.svd
+        probe = np.array([[3.0, 1.0, 0.0], [0.5, 2.0, 0.1], [0.0, 0.2, 1.0]])
+        if np.allclose(kernel(probe), public(probe), rtol=1e-12, atol=0):
+            return kernel
+    except Exception:  # any failure means: use the public function
+        pass
+    return public
+
+
+_singular_values = _checked_svals_kernel()
 
 
 def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
