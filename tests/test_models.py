@@ -329,3 +329,18 @@ def test_fused_circle_tracking_beats_paper_by_ten():
                 meas += sensor.poll(tj, s.pose, s.velocity, rng)
     mse_true = np.mean(np.square(errs), axis=0)
     assert np.all(mse_true < PAPER / 10)
+
+
+def test_next_event_lets_a_simulator_skip_polls():
+    truth = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    vel = np.zeros((2, 3))
+    full = poll_run(GPS(latency_s=0.13, dropout=0.1), 30.0, 0.01, truth, vel, seed=4)
+    gps = GPS(latency_s=0.13, dropout=0.1)
+    rng = np.random.default_rng(4)
+    skipped, polls = [], 0
+    for k in range(3001):
+        t = k * 0.01
+        if t + 1e-9 >= gps.next_event():
+            skipped += gps.poll(t, truth, vel, rng)
+            polls += 1
+    assert skipped == full and polls < 600

@@ -136,6 +136,30 @@ class _Sampled:
         self._queue = []
         self._seq = 0
 
+    def next_event(self) -> float:
+        """Earliest time at which a sample is due or a measurement arrives.
+
+        ``-inf`` before the first :meth:`poll` (the schedule starts there), so a simulator can
+        skip polling between events: polling earlier than this returns nothing and draws no
+        random numbers.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> gps = GPS(rate_hz=5, latency_s=0.05, stagger=False)
+        >>> gps.next_event()
+        -inf
+        >>> _ = gps.poll(0.0, np.zeros((1, 3)), None, np.random.default_rng(0))
+        >>> gps.next_event()   # the fix taken at 0 arrives at 0.05
+        0.05
+        """
+        if self._next is None:
+            return -math.inf
+        t = float(self._next.min())
+        if self._queue:
+            t = min(t, self._queue[0][0])
+        return t
+
     def _make(self, i: int, t: float, pose, velocity, rng) -> Measurement:
         raise NotImplementedError
 
