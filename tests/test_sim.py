@@ -193,6 +193,13 @@ def test_desired_is_replaceable_live_and_checked():
     with pytest.raises(ValueError, match="desired"):
         s.desired = lambda t: (np.full(9, np.nan), np.zeros(9))
     assert s.desired is old
+    # A motion that is fine when set but turns non-finite later stops the robots.
+    t_bad = s.t + 0.5
+    s.desired = lambda t: (C if t < t_bad else np.full(9, np.nan), np.zeros(9))
+    recs = s.run(10)
+    assert not recs[0].held
+    assert all(r.held and r.reason == "controller: no input" and not np.any(r.commands)
+               for r in recs if r.t >= t_bad)
     s.close()
 
 
@@ -247,3 +254,22 @@ def test_nothing_is_commanded_before_any_measurement():
     assert all(r.held and r.reason == NO_FRESH_INPUT and r.R_hat is None for r in recs)
     assert all(not np.any(r.commands) for r in recs)
     s.close()
+
+
+def test_vectorised_plant_gives_the_same_run_as_stepping_the_models():
+    from clusterspace.sim.build import build_plant
+
+    d = _data("paper-fig7")
+    d["duration"] = 15.0
+    sc = parse_scenario(d)
+    runs = []
+    for vec in (True, False):
+        s = Session.from_scenario(sc, plant=build_plant(sc, vectorised=vec))
+        runs.append(s.run(sc.n_ticks))
+        s.close()
+    for a, b in zip(*runs, strict=True):
+        assert np.allclose(a.R_true, b.R_true, atol=1e-9, rtol=0)
+        # the same measurements at the same times, from the same random draws
+        assert (a.R_hat is None) == (b.R_hat is None)
+        if a.R_hat is not None:
+            assert np.allclose(a.R_hat, b.R_hat, atol=1e-9, rtol=0, equal_nan=True)

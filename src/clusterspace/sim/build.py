@@ -251,10 +251,13 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
     return TimeTable.from_csv(cl, d.csv, interpolation=d.interpolation, defaults=defaults)
 
 
-def build_plant(scenario: Scenario | str, rng: np.random.Generator | None = None) -> Any:
+def build_plant(
+    scenario: Scenario | str, rng: np.random.Generator | None = None, *, vectorised: bool = True
+) -> Any:
     """The :class:`~clusterspace.sim.plant.SimulatedPlant` a scenario describes.
 
-    Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given.
+    Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given;
+    ``vectorised`` is passed to the plant.
     """
     from clusterspace.sim.plant import SimulatedPlant
 
@@ -263,7 +266,10 @@ def build_plant(scenario: Scenario | str, rng: np.random.Generator | None = None
     robot = make_robot(sc, cl.n)
     R0 = initial_poses(sc, cl)
     rng = np.random.default_rng(sc.seed) if rng is None else rng
-    return SimulatedPlant(robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step)
+    return SimulatedPlant(
+        robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step,
+        vectorised=vectorised,
+    )
 
 
 def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:

@@ -77,6 +77,12 @@ class SimulatedPlant:
         and the sensors are polled after every step.
     t0 : float
         Start time, s.
+    vectorised : bool
+        Integrate each servo period in one vectorised pass
+        (:class:`clusterspace.models.rollout.Rollout`) and poll the sensors only at internal
+        steps where one has something due (``next_event()``). Same trajectory and the same
+        measurements as the plain path (``False``: one ``robot.step`` and one poll of every
+        sensor per internal step), many times faster.
     """
 
     def __init__(
@@ -88,6 +94,7 @@ class SimulatedPlant:
         *,
         internal_step: float = 0.005,
         t0: float = 0.0,
+        vectorised: bool = True,
     ) -> None:
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
@@ -102,9 +109,11 @@ class SimulatedPlant:
         self._cmd = np.zeros((self.n, len(self.command_names)))
         self._inbox: list[Any] = []
         self._closed = False
+        self.vectorised = bool(vectorised)
         self._roll_key: tuple | None = None
         self._roll: Any = None
         self._next_event = -math.inf
+        self._due = [-math.inf] * len(self.sensors)
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -134,7 +143,7 @@ class SimulatedPlant:
         steps = max(1, math.ceil(span / self.internal_step - 1e-9))
         h = span / steps
         t_start = self.t
-        roll = self._rollout(h, steps)
+        roll = self._rollout(h, steps) if self.vectorised else None
         if roll is None:
             # No vectorised rollout for this model: one model step per internal step.
             for k in range(1, steps + 1):
@@ -143,13 +152,19 @@ class SimulatedPlant:
                 self._poll()
         else:
             poses, vels, final = roll(self.state, self._cmd)
+            due = self._due
             for k in range(1, steps + 1):
                 tk = t_start + k * h
-                # Poll only at internal steps where some sensor has a sample or an arrival
-                # due (the same measurements as polling every step, far fewer calls).
+                # Poll a sensor only at internal steps where it has a sample or an arrival
+                # due (the same measurements and random draws as polling every step).
                 if tk + 1e-9 >= self._next_event:
                     self.t = tk
-                    self._poll(poses[k - 1], vels[k - 1])
+                    pose, vel = poses[k - 1], vels[k - 1]
+                    for i, sensor in enumerate(self.sensors):
+                        if tk + 1e-9 >= due[i]:
+                            self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
+                            due[i] = _next_event(sensor)
+                    self._next_event = min(due)
             self.state = final
         self.t = float(t_next)
 
@@ -181,25 +196,17 @@ class SimulatedPlant:
     def _poll(self, pose: NDArray | None = None, velocity: NDArray | None = None) -> None:
         if pose is None:
             pose, velocity = self.state.pose, self.state.velocity
-        nxt = math.inf
-        for sensor in self.sensors:
+        for i, sensor in enumerate(self.sensors):
             self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
-            nxt = min(nxt, _next_event(sensor))
-        self._next_event = nxt
+            self._due[i] = _next_event(sensor)
+        self._next_event = min(self._due, default=math.inf)
 
 
 def _next_event(sensor: Any) -> float:
-    """When a sensor next has a sample or an arrival due (-inf: unknown, poll every step)."""
+    """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
+
+    ``clusterspace.models.sensors`` provide ``next_event()``; other sensors are polled at every
+    internal step.
+    """
     fn = getattr(sensor, "next_event", None)
-    if callable(fn):
-        return float(fn())
-    # clusterspace.models.sensors keep their schedule in _next (per robot) and their
-    # in-flight measurements in a heap _queue of (arrival, seq, measurement).
-    nxt = getattr(sensor, "_next", None)
-    queue = getattr(sensor, "_queue", None)
-    if nxt is None or queue is None:
-        return -math.inf
-    t = float(np.min(nxt))
-    if queue:
-        t = min(t, float(queue[0][0]))
-    return t
+    return float(fn()) if callable(fn) else -math.inf

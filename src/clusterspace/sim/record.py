@@ -7,6 +7,7 @@ stacks them into arrays for metrics, CSV, MCAP and plots. Everything is ENU, SI,
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,8 +27,10 @@ class TickRecord:
         True robot poses at ``t`` (None when the plant cannot know them: real robots).
     R_hat : ndarray (N,) or None
         Estimated robot poses (None before every robot has been seen).
-    C_true, C_hat : ndarray (N,) or None
-        ``KIN`` of the above.
+    C_hat : ndarray (N,) or None
+        ``KIN(R_hat)``, what the controller acted on.
+    C_true : ndarray (N,) or None
+        ``KIN(R_true)`` (a property, evaluated on first use: the loop does not pay for it).
     C_des, dC_des : ndarray (N,)
         Desired cluster pose and velocity at ``t``.
     dR_cmd : ndarray (N,)
@@ -53,7 +56,6 @@ class TickRecord:
     t: float
     R_true: NDArray[np.float64] | None
     R_hat: NDArray[np.float64] | None
-    C_true: NDArray[np.float64] | None
     C_hat: NDArray[np.float64] | None
     C_des: NDArray[np.float64]
     dC_des: NDArray[np.float64]
@@ -64,6 +66,44 @@ class TickRecord:
     reason: str
     compute_time: float = 0.0
     saturated: bool = False
+    cluster: Any = field(default=None, repr=False, compare=False)
+    """The cluster definition (for :attr:`C_true`)."""
+
+    @property
+    def C_true(self) -> NDArray[np.float64] | None:
+        """``KIN(R_true)``, or None without true poses (or at a singular configuration)."""
+        cache = self.__dict__.get("_C_true", False)
+        if cache is False:
+            cache = _forward_or_none(self.cluster, self.R_true)
+            object.__setattr__(self, "_C_true", cache)
+        return cache
+
+
+def _forward_or_none(cluster: Any, R: NDArray | None) -> NDArray[np.float64] | None:
+    if R is None or cluster is None or not np.isfinite(R).all():
+        return None
+    try:
+        return cluster.forward(R)
+    except ValueError:  # SingularConfigurationError
+        return None
+
+
+def _true_cluster(ticks: list[TickRecord], size: int) -> NDArray[np.float64]:
+    """KIN of every tick's true poses, in one batched call where possible."""
+    R = _stack([r.R_true for r in ticks], size)
+    out = np.full_like(R, np.nan)
+    cl = ticks[0].cluster
+    ok = np.isfinite(R).all(axis=1)
+    if cl is None or not ok.any():
+        return out
+    try:
+        out[ok] = cl.forward(R[ok])
+    except ValueError:
+        for i in np.flatnonzero(ok):
+            c = _forward_or_none(cl, R[i])
+            if c is not None:
+                out[i] = c
+    return out
 
 
 def _stack(rows: list, size: int) -> NDArray[np.float64]:
@@ -103,7 +143,7 @@ class Recording:
             t=np.array([r.t for r in ticks]),
             R_true=_stack([r.R_true for r in ticks], size),
             R_hat=_stack([r.R_hat for r in ticks], size),
-            C_true=_stack([r.C_true for r in ticks], size),
+            C_true=_true_cluster(ticks, size),
             C_hat=_stack([r.C_hat for r in ticks], size),
             C_des=_stack([r.C_des for r in ticks], size),
             dC_des=_stack([r.dC_des for r in ticks], size),

@@ -22,7 +22,9 @@ Safety (used by the pilot station, issue 4, and the ROS 2 plant, issue 5)
   every robot yet, or any robot's last measurement is older than ``input_timeout``, the tick
   sends zero commands with reason ``"no fresh input"`` (not latched: control resumes when
   the inputs are fresh again). The same happens when the estimate is at a singular
-  configuration (``"singular estimate"``).
+  configuration (``"singular estimate"``) and when the controller itself returns zero
+  (``"controller: no input"`` for a desired motion that turned non-finite,
+  ``"controller: singular"`` for an undefined J^-1).
 - Whenever commands are forced to zero the controller's state (integrator, derivative memory)
   is reset, so control resumes without a kick or wound-up integral.
 - ``session.desired = motion`` replaces the desired motion live; ``motion`` is a callable
@@ -173,7 +175,9 @@ class Session:
         self._evaluate(motion, self.t)
         return motion
 
-    def _evaluate(self, motion: Motion, t: float) -> tuple[NDArray, NDArray]:
+    def _evaluate(
+        self, motion: Motion, t: float, check_finite: bool = True
+    ) -> tuple[NDArray, NDArray]:
         N = self.cluster.size
         C_des, dC_des = motion(t)
         C_des = np.asarray(C_des, dtype=float)
@@ -183,7 +187,7 @@ class Session:
                 f"desired: motion(t) must return two arrays of shape ({N},), got "
                 f"{C_des.shape} and {dC_des.shape}"
             )
-        if not (np.isfinite(C_des).all() and np.isfinite(dC_des).all()):
+        if check_finite and not (np.isfinite(C_des).all() and np.isfinite(dC_des).all()):
             raise ValueError(f"desired: motion({t:g}) returned non-finite values")
         return C_des, dC_des
 
@@ -217,7 +221,9 @@ class Session:
         measurements = self.plant.sense(t)
         true = self.plant.true_poses()
         R_true = None if true is None else np.asarray(true, dtype=float).reshape(-1)
-        C_des, dC_des = self._evaluate(self._desired, t)
+        # Checked in full when set; per tick only the shape (a non-finite C_des later on makes
+        # the controller command zero velocity, reason "no input").
+        C_des, dC_des = self._evaluate(self._desired, t, check_finite=False)
 
         c0 = time.perf_counter()
         R_hat = self.estimator.update(t, measurements)
@@ -246,9 +252,17 @@ class Session:
             dR, self._state, info = self.controller.step(self._state, C_hat, C_des, dC_des, self.dt)
             condition = float(getattr(info, "condition", float("nan")))
             saturated = bool(getattr(info, "saturated", False))
-            poses = R_hat.reshape(cl.n, -1)
-            commands = np.asarray(self.adapter(poses, np.asarray(dR).reshape(cl.n, -1)), float)
-        else:
+            why = getattr(info, "reason", "")
+            if why in ("no input", "singular"):
+                # The controller itself commanded zero (non-finite desired state, singular
+                # J^-1): report it like any other forced stop.
+                reason = f"controller: {why}"
+                dR = self._zero_dR
+            else:
+                poses = R_hat.reshape(cl.n, -1)
+                dR_robot = np.asarray(dR).reshape(cl.n, -1)
+                commands = np.asarray(self.adapter(poses, dR_robot), float)
+        if reason:
             # Zero commands; reset the controller so it resumes without a kick.
             self._state = self.controller.initial_state()
         compute = time.perf_counter() - c0
@@ -259,17 +273,10 @@ class Session:
         self.plant.actuate(t, commands)
         self.tick += 1
         self.plant.advance(self.t)
-        C_true = None
-        if R_true is not None:
-            try:
-                C_true = cl.forward(R_true)
-            except SingularConfigurationError:
-                C_true = None
         return TickRecord(
             t=t,
             R_true=R_true,
             R_hat=None if R_hat is None else np.array(R_hat, dtype=float).reshape(-1),
-            C_true=C_true,
             C_hat=C_hat,
             C_des=C_des.copy(),
             dC_des=dC_des.copy(),
@@ -280,6 +287,7 @@ class Session:
             reason=reason,
             compute_time=compute,
             saturated=saturated,
+            cluster=cl,
         )
 
     def run(self, ticks: int, callback: Callable[[TickRecord], None] | None = None) -> list:
