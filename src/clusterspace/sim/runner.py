@@ -186,16 +186,25 @@ def _fmt(x: float | None) -> str:
 
 
 def demo_table(raw: dict, tuned: dict) -> str:
-    """The demo's table: our mean squares beside the paper's Fig. 7 figures."""
-    head = (
-        f"{'var':<5} {'unit':<6} {'paper':>7} | {'fig7 est':>9} {'x paper':>7} {'fig7 true':>9}"
-        f" | {'tuned est':>9} {'tuned true':>10} {'x paper':>7}"
+    """The demo's table: our mean squares beside the paper's Fig. 7 figures.
+
+    ``sensed`` is ``mse_estimated`` (the estimated state against the desired one: what the
+    paper measured), ``true`` is ``mse_true`` (the simulated robots' real state).
+    """
+    left = f"paper-fig7 ({raw['controller']}, {raw['estimator']})"
+    right = f"paper-fig7-tuned ({tuned['controller']}, {tuned['estimator']})"
+    head1 = f"{'':<12} {'paper':>7} | {left:<28} | {right}"
+    head2 = (
+        f"{'var':<5} {'unit':<6} {'sensed':>7} | {'sensed':>8} {'/paper':>7} {'true':>9}  |"
+        f" {'sensed':>8} {'true':>9} {'true/paper':>10}"
     )
     lines = [
-        "Fig. 7 mean squares over the scoring window (est = sensed state, as the paper measured;",
-        "true = the simulated robots' real state; x paper = ours / paper's):",
-        head,
-        "-" * len(head),
+        "Paper Fig. 7 (3 robots on the 10 m circle): mean squares over the scoring window.",
+        "sensed = estimated state vs desired (what the paper measured); "
+        "true = the simulated robots' real state.",
+        head1,
+        head2,
+        "-" * len(head2),
     ]
     for v, paper in PAPER_FIG7_MSE.items():
         r, u = raw["variables"].get(v, {}), tuned["variables"].get(v, {})
@@ -203,14 +212,10 @@ def demo_table(raw: dict, tuned: dict) -> str:
         ue, ut = u.get("mse_estimated"), u.get("mse_true")
         unit = "m^2" if r.get("unit", "m") == "m" else "rad^2"
         lines.append(
-            f"{v:<5} {unit:<6} {paper:>7.3f} | {_fmt(re_):>9} "
-            f"{_fmt(re_ / paper if re_ is not None else None):>7} {_fmt(rt):>9} | "
-            f"{_fmt(ue):>9} {_fmt(ut):>10} {_fmt(ut / paper if ut is not None else None):>7}"
+            f"{v:<5} {unit:<6} {paper:>7.3f} | {_fmt(re_):>8} "
+            f"{_fmt(re_ / paper if re_ is not None else None):>7} {_fmt(rt):>9}  | "
+            f"{_fmt(ue):>8} {_fmt(ut):>9} {_fmt(ut / paper if ut is not None else None):>10}"
         )
-    lines.append(
-        f"paper-fig7: {raw['controller']} control, {raw['estimator']} estimator; "
-        f"paper-fig7-tuned: {tuned['controller']} control, {tuned['estimator']} estimator."
-    )
     return "\n".join(lines)
 
 
@@ -239,4 +244,4 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return table, out
+    return table, out.resolve()
