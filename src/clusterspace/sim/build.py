@@ -142,7 +142,8 @@ def make_sensors(sc: Scenario) -> list[Any]:
     s = sc.sensors
     out: list[Any] = []
     if s.gps is not None:
-        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout))
+        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout,
+                       stagger=not s.gps.synchronized))
     if s.compass is not None:
         out.append(
             Compass(
@@ -151,6 +152,7 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 s.compass.latency_s,
                 s.compass.dropout,
                 bias_rad=math.radians(s.compass.bias_deg),
+                stagger=not s.compass.synchronized,
             )
         )
     if s.odometry is not None:
@@ -162,6 +164,7 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 math.radians(o.turn_sigma_deg),
                 scale=o.scale,
                 omega_bias=math.radians(o.turn_bias_deg),
+                stagger=not o.synchronized,
             )
         )
     return out

@@ -116,6 +116,9 @@ class GPSConfig(_Strict):
     latency_s: NonNegFloat = 0.0
     dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
     """Probability that a fix is lost."""
+    synchronized: bool = True
+    """All receivers fix at the same instants (GPS receivers output on GPS-time epochs);
+    ``false``: each robot's receiver has its own random phase."""
 
 
 class CompassConfig(_Strict):
@@ -126,6 +129,9 @@ class CompassConfig(_Strict):
     """Constant offset of every reading, deg (a miscalibrated compass)."""
     latency_s: NonNegFloat = 0.0
     dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    synchronized: bool = False
+    """All compasses read at the same instants; ``false`` (default): free-running, each with
+    its own random phase."""
 
 
 class OdometryConfig(_Strict):
@@ -138,6 +144,8 @@ class OdometryConfig(_Strict):
     """Speed scale factor (wheel radius error); 1 = exact."""
     turn_bias_deg: Finite = 0.0
     """Turn-rate bias, deg/s (unequal wheels)."""
+    synchronized: bool = False
+    """All robots' odometry read at the same instants."""
 
 
 class SensorsConfig(_Strict):

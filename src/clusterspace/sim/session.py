@@ -235,8 +235,7 @@ class Session:
         commands = self._zero_cmd
         fresh = bool(self.estimator.ready) and R_hat is not None
         if fresh:
-            age = np.asarray(self.estimator.age(t), dtype=float)
-            fresh = bool(np.all(age <= self.input_timeout))
+            fresh = bool(self.estimator.age(t).max() <= self.input_timeout)
         if fresh:
             R_hat = np.asarray(R_hat, dtype=float).reshape(-1)
             try:
