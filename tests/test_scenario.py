@@ -100,3 +100,49 @@ def test_initial_poses_match_the_papers_fig6_start():
     assert R0[1] == pytest.approx(0.0) and R0[4] == pytest.approx(0.0)
     # Facing north: ENU yaw 90 deg.
     assert np.allclose([R0[2], R0[5]], math.pi / 2)
+
+
+def _base_holonomic() -> dict:
+    d = _fig7()
+    d["robots"]["model"] = "holonomic"
+    d["duration"] = 30.0
+    d["scoring"]["start"] = 1.0
+    return d
+
+
+def test_waypoint_scenario_builds_and_follows_the_segments():
+    from clusterspace.sim import simulate
+
+    d = _base_holonomic()
+    d["desired"] = {"type": "waypoints", "points": [[5.0, 0.0], [5.0, 5.0], [0.0, 5.0]],
+                    "speed": 0.4, "fixed": {"thc": 0.0, "p": 10.0, "q": 10.0, "beta": 90.0}}
+    d["initial"]["cluster"]["phi1"] = 0.0
+    rec, metrics, session = simulate(parse_scenario(d))
+    cl = session.cluster
+    end = rec.C_true[-1]
+    assert end[cl.index("xc")] == pytest.approx(0.0, abs=0.7)
+    assert end[cl.index("yc")] == pytest.approx(5.0, abs=0.7)
+    assert set(metrics["variables"]) == {"xc", "yc", "thc", "p", "q", "beta"}
+
+
+def test_timetable_scenario_reads_its_csv_next_to_the_file(tmp_path):
+    from clusterspace.sim import simulate
+
+    text = (resources.files("clusterspace.sim") / "scenarios" / "paper-fig7.toml").read_text()
+    a, b = text.index("[desired]"), text.index("[scoring]")
+    text = text[:a] + '[desired]\ntype = "timetable"\ncsv = "table.csv"\n\n' + text[b:]
+    text = text.replace('model = "differential_drive"', 'model = "holonomic"')
+    text = text.replace("duration = 105.0", "duration = 30.0")
+    (tmp_path / "table.csv").write_text("t,xc,yc,p\n0,5,0,10\n20,5,3,11\n")
+    (tmp_path / "s.toml").write_text(text)
+    sc = load_scenario(tmp_path / "s.toml")
+    assert sc.desired.csv == str(tmp_path / "table.csv")
+    rec, _, session = simulate(sc)
+    cl = session.cluster
+    k = int(np.searchsorted(rec.t, 25.0))
+    assert rec.C_des[k, cl.index("yc")] == 3.0 and rec.C_des[k, cl.index("p")] == 11.0
+    # variables without a column keep their initial value (here q = 10 m)
+    assert rec.C_des[k, cl.index("q")] == pytest.approx(10.0)
+    # the robots followed it (raw GPS noise jitters the true p by a few tenths)
+    late = rec.t >= 22.0
+    assert abs(rec.C_true[late, cl.index("p")].mean() - 11.0) < 0.4

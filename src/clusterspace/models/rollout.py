@@ -130,9 +130,10 @@ class Rollout:
             h2 = half * half
             chord = (h * v) * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0)))
             th_after = pose0[:, 2] + np.cumsum(h * w, axis=0)
-            thm = th_after - half
-            poses[:, :, 0] = np.cumsum(chord * np.cos(thm), axis=0)
-            poses[:, :, 1] = np.cumsum(chord * np.sin(thm), axis=0)
+            # x + i y: one complex exponential and one running sum for both coordinates
+            z = np.cumsum(chord * np.exp(1j * (th_after - half)), axis=0)
+            poses[:, :, 0] = z.real
+            poses[:, :, 1] = z.imag
             poses[:, :, :2] += pose0[:, :2]
             vel[:, :, ::2] = vw
         else:
