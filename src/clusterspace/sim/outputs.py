@@ -226,6 +226,14 @@ def _scene(t: float, R: np.ndarray, n: int, ident: str, color: dict) -> dict[str
         "id": ident,
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": False,
+        "metadata": [],
+        # Every primitive list present (empty when unused), as Foxglove's schema has them.
+        "cubes": [],
+        "spheres": [],
+        "cylinders": [],
+        "triangles": [],
+        "texts": [],
+        "models": [],
         "arrows": arrows,
         "lines": [
             {
@@ -235,6 +243,8 @@ def _scene(t: float, R: np.ndarray, n: int, ident: str, color: dict) -> dict[str
                 "scale_invariant": False,
                 "points": pts,
                 "color": color,
+                "colors": [],
+                "indices": [],
             }
         ],
     }
