@@ -6,7 +6,7 @@ One servo tick of :class:`ClusterController` does, in order:
    of ``C_hat`` or ``C_des`` is NaN or inf (an estimator that has lost its inputs, a robot not
    yet seen), the command is zero velocity and ``info.reason == "no input"``.
 2. **Error.** ``e = C_des - C_hat``; angle variables (``cluster.angle_mask``) are wrapped to
-   (-pi, pi], so a setpoint of 179 deg reached from -179 deg is a 2 deg error, not 358 deg.
+   [-pi, pi], so a setpoint of 179 deg reached from -179 deg is a 2 deg error, not 358 deg.
 3. **Law.** Per variable ``j``::
 
        u_j = ff * dC_des_j + kp_j e_j + ki_j I_j + kd_j de_j/dt

@@ -44,6 +44,10 @@ def _wrap(a: float) -> float:
     return _PI - ((_PI - a) % _TWO_PI)
 
 
+def _stamp(m: Measurement) -> float:
+    return m.t
+
+
 def _check_n(n: int) -> int:
     if not (isinstance(n, int) and n >= 1):
         raise ValueError(f"n: expected a positive number of robots, got {n!r}")
@@ -84,8 +88,8 @@ class RawEstimator:
     def reset(self) -> None:
         """Forget every measurement."""
         self._R = np.full(3 * self.n, np.nan)
-        self._t_pos = np.full(self.n, -np.inf)
-        self._t_yaw = np.full(self.n, -np.inf)
+        self._t_pos = [-math.inf] * self.n
+        self._t_yaw = [-math.inf] * self.n
 
     def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
         """Take the latest (by measurement time) of each kind per robot; return ``R_hat``."""
@@ -116,7 +120,7 @@ class RawEstimator:
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's pose was last refreshed (older of position, heading)."""
-        return t - np.minimum(self._t_pos, self._t_yaw)
+        return t - np.minimum(np.array(self._t_pos), np.array(self._t_yaw))
 
     def estimate(self) -> NDArray[np.float64]:
         """The current ``R_hat`` (no update)."""
@@ -265,8 +269,8 @@ class FusedEstimator:
     def reset(self) -> None:
         """Forget every measurement."""
         self._f = [_RobotEKF() for _ in range(self.n)]
-        self._t_pos = np.full(self.n, -np.inf)
-        self._t_yaw = np.full(self.n, -np.inf)
+        self._t_pos = [-math.inf] * self.n
+        self._t_yaw = [-math.inf] * self.n
         self._has_yaw = [False] * self.n
         self._has_pos = [False] * self.n
         self._pending: dict[int, tuple[float, float]] = {}
@@ -313,7 +317,10 @@ class FusedEstimator:
         f.t = t
 
     def _remember(self, f: _RobotEKF) -> None:
-        f.hist.append((f.t, f.x[0], f.x[1], f.x[2]))
+        hist = f.hist
+        if hist and hist[-1][0] >= f.t:
+            hist.pop()  # same time: keep the latest (corrected) state only
+        hist.append((f.t, f.x[0], f.x[1], f.x[2]))
         while f.hist and f.hist[0][0] < f.t - self.history_s:
             f.hist.popleft()
 
@@ -398,7 +405,7 @@ class FusedEstimator:
 
     def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
         """Fuse the measurements that arrived by ``t``; return ``R_hat`` at ``t``."""
-        ms = sorted(measurements, key=lambda m: m.t)
+        ms = sorted(measurements, key=_stamp)
         for m in ms:
             i = _robot(m, self.n)
             f = self._f[i]
@@ -438,7 +445,6 @@ class FusedEstimator:
                 self._has_yaw[i] = True
                 self._t_pos[i] = max(self._t_pos[i], tm)
                 self._t_yaw[i] = max(self._t_yaw[i], tm)
-            self._remember(f)
         return self._predict_all(t)
 
     def _init(self, f: _RobotEKF, i: int, m: Measurement, tm: float) -> None:
@@ -474,9 +480,8 @@ class FusedEstimator:
         for i, f in enumerate(self._f):
             if f.x is None:
                 continue
-            if t > f.t:
-                self._predict(f, t)
-                self._remember(f)
+            self._predict(f, t)
+            self._remember(f)  # one history record per robot and tick, for late fixes
             out[3 * i], out[3 * i + 1] = f.x[0], f.x[1]
             if self._has_yaw[i]:
                 out[3 * i + 2] = f.x[2]
@@ -489,7 +494,7 @@ class FusedEstimator:
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's last absolute measurement (older of position, heading)."""
-        return t - np.minimum(self._t_pos, self._t_yaw)
+        return t - np.minimum(np.array(self._t_pos), np.array(self._t_yaw))
 
     def covariance(self) -> NDArray[np.float64]:
         """Per-robot 3x3 covariances of ``(x, y, yaw)``, shape (n, 3, 3) (NaN if unseen)."""
