@@ -426,3 +426,19 @@ def test_layers_control_and_models_import_only_below():
                     parts = nm.split(".")
                     if parts[0] == "clusterspace" and len(parts) > 1:
                         assert parts[1] in ok, f"{path.name} imports {nm}"
+
+
+cluster_pose = st.tuples(
+    st.floats(-10, 10), st.floats(-10, 10), st.floats(-math.pi, math.pi),
+    st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi),
+    st.floats(3, 15), st.floats(3, 15), st.floats(0.5, 2.6),
+)
+
+
+@settings(max_examples=15, deadline=None)
+@given(C0=cluster_pose, Cd=cluster_pose)
+def test_regulation_converges_from_random_configurations(C0, Cd):
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P))
+    Cd = np.array(Cd)
+    R, _ = integrate(TRI, ctrl, np.array(C0), Regulation(TRI, Cd), 0.1, 600)
+    assert np.abs(wrapped(TRI.forward(R) - Cd, TRI)).max() < 1e-3

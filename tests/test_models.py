@@ -344,3 +344,22 @@ def test_next_event_lets_a_simulator_skip_polls():
             skipped += gps.poll(t, truth, vel, rng)
             polls += 1
     assert skipped == full and polls < 600
+
+
+def test_fused_prediction_with_lateral_odometry_and_commands():
+    est = FusedEstimator(1)
+    est.update(0.0, [GPSFix(0, 0.0, 0.0, 0.0), CompassReading(0, 0.0, math.pi / 2)])
+    for k in range(1, 11):  # facing north, sliding left (west) at 1 m/s: a holonomic robot
+        R = est.update(k * 0.1, [OdometryReading(0, k * 0.1, 0.0, 0.0, vy=1.0)])
+    assert R[:2] == pytest.approx([-0.9, 0.0], abs=1e-9)
+    est2 = FusedEstimator(1, odometry_timeout=0.5)
+    est2.update(0.0, [GPSFix(0, 0.0, 0.0, 0.0), CompassReading(0, 0.0, 0.0)])
+    est2.command(0.0, [[0.5, 0.0]])  # (v, omega): no odometry, the command predicts
+    assert est2.update(2.0, [])[:2] == pytest.approx([1.0, 0.0])
+
+
+def test_sensor_poll_rejects_bad_pose():
+    with pytest.raises(ValueError, match="pose"):
+        GPS().poll(0.0, np.zeros((2, 2)), None, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="velocity"):
+        Odometry(stagger=False).poll(0.0, np.zeros((1, 3)), None, np.random.default_rng(0))

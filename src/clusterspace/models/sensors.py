@@ -184,8 +184,10 @@ class _Sampled:
             Source of every random draw.
         """
         P = np.asarray(pose, dtype=float)
-        if P.ndim == 1:
+        if P.ndim == 1 and P.size % 3 == 0:
             P = P.reshape(-1, 3)
+        if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] == 0:
+            raise ValueError(f"pose: expected shape (n, 3) or (3 n,), got {np.shape(pose)}")
         n = P.shape[0]
         if self._next is None or self._next.shape[0] != n:
             # unsynchronised receivers: a random phase per robot (from the seeded generator)
