@@ -119,14 +119,23 @@ def as_vector_batch(value: ArrayLike, size: int, name: str) -> NDArray[np.float6
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected an array of numbers, got {type(value).__name__}") from exc
+        raise ValueError(
+            f"{name}: expected an array of numbers, got {type(value).__name__}"
+        ) from exc
     if arr.ndim == 0 or arr.shape[-1] != size:
         raise ValueError(
             f"{name}: expected shape (..., {size}), got {arr.shape}"
         )
+    if arr.ndim == 1:
+        # Fast path for one configuration: a sum is finite iff no entry is NaN/inf (barring
+        # overflow, which falls through to the exact check).
+        total = sum(arr.tolist()) if arr.size < 64 else float(arr.sum())
+        if total - total == 0.0:
+            return arr
     if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(
-            f"{name}: expected finite values, got {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}"
+            f"{name}: expected finite values, got {arr[tuple(bad)]} at index "
+            f"{tuple(int(i) for i in bad)}"
         )
     return arr

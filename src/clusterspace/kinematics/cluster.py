@@ -44,6 +44,7 @@ __all__ = ["CONVENTIONS", "Cluster", "Variable"]
 CONVENTIONS = ("enu", "compass")
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_SINGULAR_COND = 1.0 / np.finfo(float).eps
 
 
 @dataclass(frozen=True)
@@ -313,23 +314,28 @@ class Cluster:
     def _arg(self, value: ArrayLike, name: str) -> NDArray[np.float64]:
         return as_vector_batch(value, self.size, name)
 
+    def _scalar(self, k1, lists: tuple, what: str, wrap: tuple[int, ...], matrix: bool):
+        """The fast path for one configuration: a generated kernel on plain floats."""
+        try:
+            out = k1(*lists)
+        except (ZeroDivisionError, ValueError, OverflowError):
+            out = None
+        total = sum(out) if out is not None else math.nan
+        if total - total != 0.0 and (out is None or not all(map(math.isfinite, out))):
+            raise SingularConfigurationError(
+                f"{self.name}: {what} is undefined at a singular configuration; "
+                "use condition(C) to monitor and keep away from it"
+            )
+        if wrap:
+            _wrap_list(out, wrap)
+        arr = np.array(out, dtype=float)
+        return arr.reshape(self.size, self.size) if matrix else arr
+
     def _eval(self, kernel: str, what: str, args: tuple, wrap: tuple[int, ...], matrix: bool):
         """Run a kernel on validated ENU arrays; scalar path for one configuration."""
         k1 = getattr(self, f"_{kernel}1")
         if k1 is not None and all(a.ndim == 1 for a in args):
-            try:
-                out = k1(*(a.tolist() for a in args))
-            except (ZeroDivisionError, ValueError, OverflowError):
-                out = None
-            if out is None or not math.isfinite(math.fsum(out)):
-                raise SingularConfigurationError(
-                    f"{self.name}: {what} is undefined at a singular configuration; "
-                    "use condition(C) to monitor and keep away from it"
-                )
-            if wrap:
-                _wrap_list(out, wrap)
-            arr = np.array(out)
-            return arr.reshape(self.size, self.size) if matrix else arr
+            return self._scalar(k1, tuple(a.tolist() for a in args), what, wrap, matrix)
         with np.errstate(all="ignore"):
             arr = getattr(self, f"_{kernel}n")(*args)
         _check_finite(arr, what, self.name, matrix)
@@ -355,7 +361,10 @@ class Cluster:
             Wrong shape, NaN or inf in ``R``, or (as SingularConfigurationError) a pose at
             which a cluster variable is undefined.
         """
-        R = self._r_in(self._arg(R, "R"))
+        R = self._arg(R, "R")
+        if R.ndim == 1 and self._conv is None and self._forward1 is not None:
+            return self._scalar(self._forward1, (R.tolist(),), "KIN", self._c_angles, False)
+        R = self._r_in(R)
         return self._c_out(self._eval("forward", "KIN", (R,), self._c_angles, False))
 
     def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -418,7 +427,10 @@ class Cluster:
         -------
         ndarray, shape (..., N, N)
         """
-        C = self._c_in(self._arg(C, "C"))
+        C = self._arg(C, "C")
+        if C.ndim == 1 and self._conv is None and self._inverse_jacobian1 is not None:
+            return self._scalar(self._inverse_jacobian1, (C.tolist(),), "J^-1", (), True)
+        C = self._c_in(C)
         Ji = self._eval("inverse_jacobian", "J^-1", (C,), (), True)
         if self._conv is not None:
             Ji = self._conv.r_slope[:, None] * Ji * self._conv.c_slope
@@ -461,8 +473,13 @@ class Cluster:
         -------
         ndarray, shape (..., N)
         """
-        C = self._c_in(self._arg(C, "C"))
+        C = self._arg(C, "C")
         dC = self._arg(dC, "dC")
+        if (C.ndim == 1 and dC.ndim == 1 and self._conv is None
+                and self._robot_velocity1 is not None):
+            return self._scalar(self._robot_velocity1, (C.tolist(), dC.tolist()), "J^-1 dC", (),
+                                False)
+        C = self._c_in(C)
         if self._conv is not None:
             dC = self._conv.c_slope * dC
         if C.shape != dC.shape:
@@ -473,7 +490,8 @@ class Cluster:
     def condition(self, C: ArrayLike) -> NDArray[np.float64] | float:
         """2-norm condition number of ``J^-1(C)``, the singularity monitor.
 
-        Returns ``inf`` at singular configurations (never raises for them). Large values mean
+        Returns ``inf`` at singular configurations, where J^-1 is undefined or has lost rank
+        (condition beyond 1/eps, about 4.5e15); it never raises for them. Large values mean
         commands and sensor noise are amplified (paper Sec. VIII-B). Conventions do not change
         it (they only flip signs).
 
@@ -491,7 +509,8 @@ class Cluster:
         safe = np.where(finite[..., None, None], Ji, np.eye(self.size))
         with np.errstate(all="ignore"):
             cond = np.linalg.cond(safe)
-        cond = np.where(finite & np.isfinite(cond), cond, np.inf)
+        # Beyond 1/eps the matrix is singular to working precision: report inf, not noise.
+        cond = np.where(finite & np.isfinite(cond) & (cond < _SINGULAR_COND), cond, np.inf)
         return float(cond) if cond.ndim == 0 else cond
 
     def describe(self) -> str:

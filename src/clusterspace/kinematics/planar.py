@@ -162,7 +162,7 @@ class PlanarCluster(Cluster):
 
     def _robot_velocityn(self, C: NDArray, dC: NDArray) -> NDArray[np.float64]:
         n = self.n
-        c, thc, phi, d, uv = self._split_c(C)
+        _, thc, _, d, uv = self._split_c(C)
         dc, dthc, dphi, dd, duv = self._split_c(dC)
         cth, sth = np.cos(thc), np.sin(thc)
         dxy = np.empty(C.shape[:-1] + (n, 2))
