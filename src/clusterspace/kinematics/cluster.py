@@ -314,6 +314,26 @@ class Cluster:
     def _arg(self, value: ArrayLike, name: str) -> NDArray[np.float64]:
         return as_vector_batch(value, self.size, name)
 
+    def _fast_list(self, value: ArrayLike) -> list | None:
+        """Plain floats of one valid ENU configuration given as a 1-D float array, else None.
+
+        The common case in a control loop, checked with as little work as possible; anything
+        else (lists, batches, bad values, compass convention) takes the general path, which
+        validates fully and names what is wrong.
+        """
+        if (
+            type(value) is np.ndarray
+            and value.ndim == 1
+            and value.shape[0] == self.size
+            and value.dtype == np.float64
+            and self._conv is None
+        ):
+            lst = value.tolist()
+            total = sum(lst)
+            if total - total == 0.0:  # finite: NaN or inf anywhere makes this NaN
+                return lst
+        return None
+
     def _scalar(self, k1, lists: tuple, what: str, wrap: tuple[int, ...], matrix: bool):
         """The fast path for one configuration: a generated kernel on plain floats."""
         try:
@@ -361,10 +381,9 @@ class Cluster:
             Wrong shape, NaN or inf in ``R``, or (as SingularConfigurationError) a pose at
             which a cluster variable is undefined.
         """
-        R = self._arg(R, "R")
-        if R.ndim == 1 and self._conv is None and self._forward1 is not None:
-            return self._scalar(self._forward1, (R.tolist(),), "KIN", self._c_angles, False)
-        R = self._r_in(R)
+        if self._forward1 is not None and (lst := self._fast_list(R)) is not None:
+            return self._scalar(self._forward1, (lst,), "KIN", self._c_angles, False)
+        R = self._r_in(self._arg(R, "R"))
         return self._c_out(self._eval("forward", "KIN", (R,), self._c_angles, False))
 
     def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -427,10 +446,9 @@ class Cluster:
         -------
         ndarray, shape (..., N, N)
         """
-        C = self._arg(C, "C")
-        if C.ndim == 1 and self._conv is None and self._inverse_jacobian1 is not None:
-            return self._scalar(self._inverse_jacobian1, (C.tolist(),), "J^-1", (), True)
-        C = self._c_in(C)
+        if self._inverse_jacobian1 is not None and (lst := self._fast_list(C)) is not None:
+            return self._scalar(self._inverse_jacobian1, (lst,), "J^-1", (), True)
+        C = self._c_in(self._arg(C, "C"))
         Ji = self._eval("inverse_jacobian", "J^-1", (C,), (), True)
         if self._conv is not None:
             Ji = self._conv.r_slope[:, None] * Ji * self._conv.c_slope
@@ -473,13 +491,14 @@ class Cluster:
         -------
         ndarray, shape (..., N)
         """
-        C = self._arg(C, "C")
+        if (
+            self._robot_velocity1 is not None
+            and (lc := self._fast_list(C)) is not None
+            and (ld := self._fast_list(dC)) is not None
+        ):
+            return self._scalar(self._robot_velocity1, (lc, ld), "J^-1 dC", (), False)
+        C = self._c_in(self._arg(C, "C"))
         dC = self._arg(dC, "dC")
-        if (C.ndim == 1 and dC.ndim == 1 and self._conv is None
-                and self._robot_velocity1 is not None):
-            return self._scalar(self._robot_velocity1, (C.tolist(), dC.tolist()), "J^-1 dC", (),
-                                False)
-        C = self._c_in(C)
         if self._conv is not None:
             dC = self._conv.c_slope * dC
         if C.shape != dC.shape:
