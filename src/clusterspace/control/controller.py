@@ -323,22 +323,7 @@ _singular_values = _checked_svals_kernel()
 
 
 def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """J^-1(C), or None at a singular configuration.
-
-    Uses the cluster's generated scalar kernel directly when it has one (ENU convention):
-    the public ``inverse_jacobian`` re-validates its input, which costs more than the
-    kernel itself at servo rates. Falls back to the public method otherwise.
-    """
-    k1 = getattr(cluster, "_inverse_jacobian1", None)
-    if k1 is not None and cluster.convention == "enu":
-        try:
-            out = k1(C.tolist())
-        except (ZeroDivisionError, ValueError, OverflowError):
-            return None
-        if not math.isfinite(math.fsum(out)):
-            return None
-        N = cluster.size
-        return np.array(out).reshape(N, N)
+    """J^-1(C) through the public API, or None at a singular configuration."""
     try:
         return cluster.inverse_jacobian(C)
     except SingularConfigurationError:
