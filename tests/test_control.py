@@ -442,3 +442,20 @@ def test_regulation_converges_from_random_configurations(C0, Cd):
     Cd = np.array(Cd)
     R, _ = integrate(TRI, ctrl, np.array(C0), Regulation(TRI, Cd), 0.1, 600)
     assert np.abs(wrapped(TRI.forward(R) - Cd, TRI)).max() < 1e-3
+
+
+def test_timetable_compass_convention(tmp_path):
+    p = tmp_path / "compass.csv"
+    p.write_text("t,thc_deg,phi1_deg,xc\n0,0,10,1\n10,90,20,2\n")
+    tt = TimeTable.from_csv(LINE, p, convention="compass")
+    C, dC = tt(5.0)
+    assert C[2] == pytest.approx(math.radians(45))
+    C, _ = tt(0.0)
+    assert C[2] == pytest.approx(math.pi / 2)           # compass north = ENU yaw 90 deg
+    assert C[3] == pytest.approx(-math.radians(10))     # relative angles change sign
+    assert C[0] == 1.0
+    assert dC[2] == pytest.approx(-math.radians(9))     # turning clockwise at 9 deg/s
+    C, _ = tt(10.0)
+    assert C[2] == pytest.approx(0.0, abs=1e-12)        # compass east = ENU yaw 0
+    with pytest.raises(ValueError, match="convention"):
+        TimeTable.from_csv(LINE, p, convention="ned")

@@ -380,12 +380,16 @@ class TimeTable(WaypointTrajectory):
         *,
         interpolation: str = "linear",
         defaults: Mapping[str, float] | None = None,
+        convention: str = "enu",
     ) -> TimeTable:
         """Read a table with a ``t`` column and one column per given cluster variable.
 
         Header: ``t`` (seconds, strictly increasing) and cluster variable names from
         ``cluster.cluster_vars``; an angle column may be given in degrees by the suffix
         ``_deg`` (``thc_deg``). Blank lines and lines starting with ``#`` are skipped.
+        With ``convention="compass"`` the file's angles are the paper's (headings clockwise
+        from north, relative and shape angles of opposite sign) and are converted to ENU;
+        ``defaults`` are always ENU.
 
         Raises
         ------
@@ -405,6 +409,8 @@ class TimeTable(WaypointTrajectory):
         >>> C[[0, 1, 5]].tolist(), tt.columns
         ([2.5, 1.0, 3.0], ('xc', 'd'))
         """
+        if convention not in ("enu", "compass"):
+            raise ValueError(f"convention: expected 'enu' or 'compass', got {convention!r}")
         path = Path(path)
         where = str(path)
         try:
@@ -442,9 +448,17 @@ class TimeTable(WaypointTrajectory):
                     f"{where}: line {header_line}: unknown column {nm!r}; expected 't' and "
                     f"names from {list(cluster.cluster_vars)}"
                 )
-            if base in {cluster.cluster_vars[j] for j, _ in cols}:
+            if base in {cluster.cluster_vars[c[0]] for c in cols}:
                 raise ValueError(f"{where}: line {header_line}: column {nm!r} repeats {base!r}")
-            cols.append((cluster.index(base), factor))
+            j = cluster.index(base)
+            offset, slope = 0.0, factor
+            if convention == "compass" and cluster.units[j] == "rad":
+                rule = cluster.cluster_variables[j].compass
+                if rule == "heading":  # yaw = pi/2 - compass
+                    offset, slope = math.pi / 2, -factor
+                elif rule == "negate":
+                    slope = -factor
+            cols.append((j, slope, offset))
         if t_col is None:
             raise ValueError(f"{where}: line {header_line}: missing column 't' (time, s)")
         base_vec = _vector(cluster, defaults or {}, None, "defaults")
@@ -479,14 +493,14 @@ class TimeTable(WaypointTrajectory):
             for k, v in enumerate(vals):
                 if k == t_col:
                     continue
-                j, factor = cols[ci]
-                vec[j] = v * factor
+                j, slope, offset = cols[ci]
+                vec[j] = offset + slope * v
                 ci += 1
             times.append(t)
             rows.append(vec)
         if not rows:
             raise ValueError(f"{where}: no data lines after the header (line {header_line})")
         table = cls(cluster, times, np.array(rows), interpolation=interpolation)
-        table.columns = tuple(cluster.cluster_vars[j] for j, _ in cols)
+        table.columns = tuple(cluster.cluster_vars[c[0]] for c in cols)
         table.source = where
         return table
