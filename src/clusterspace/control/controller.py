@@ -133,6 +133,33 @@ class Gains:
     i_limit: Mapping[str, float] | float | None = None
     d_filter_s: float = 0.0
 
+    @classmethod
+    def uniform(
+        cls,
+        names: Iterable[str],
+        kp: float = 0.0,
+        kd: float = 0.0,
+        ki: float = 0.0,
+        **kwargs: Any,
+    ) -> Gains:
+        """The same gains on every named variable (zero gains are left out).
+
+        Examples
+        --------
+        >>> g = Gains.uniform(("xc", "yc"), kp=0.5, kd=0.1)
+        >>> dict(g.kp), dict(g.kd), dict(g.ki)
+        ({'xc': 0.5, 'yc': 0.5}, {'xc': 0.1, 'yc': 0.1}, {})
+        """
+        names = tuple(names)
+        if not any((kp, kd, ki)):
+            raise ValueError("gains: at least one of kp, kd, ki must be non-zero")
+        return cls(
+            kp={nm: kp for nm in names} if kp else {},
+            kd={nm: kd for nm in names} if kd else {},
+            ki={nm: ki for nm in names} if ki else {},
+            **kwargs,
+        )
+
     def arrays(
         self, cluster: Cluster
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
