@@ -133,7 +133,7 @@ def test_timetable_scenario_reads_its_csv_next_to_the_file(tmp_path):
     text = text[:a] + '[desired]\ntype = "timetable"\ncsv = "table.csv"\n\n' + text[b:]
     text = text.replace('model = "differential_drive"', 'model = "holonomic"')
     text = text.replace("duration = 105.0", "duration = 30.0")
-    (tmp_path / "table.csv").write_text("t,xc,yc,p\n0,5,0,10\n20,5,3,11\n")
+    (tmp_path / "table.csv").write_text("t,xc,yc,p,thc_deg\n0,5,0,10,0\n20,5,3,11,30\n")
     (tmp_path / "s.toml").write_text(text)
     sc = load_scenario(tmp_path / "s.toml")
     assert sc.desired.csv == str(tmp_path / "table.csv")
@@ -141,6 +141,8 @@ def test_timetable_scenario_reads_its_csv_next_to_the_file(tmp_path):
     cl = session.cluster
     k = int(np.searchsorted(rec.t, 25.0))
     assert rec.C_des[k, cl.index("yc")] == 3.0 and rec.C_des[k, cl.index("p")] == 11.0
+    # thc_deg is compass (the scenario's convention): 30 deg compass = 60 deg ENU
+    assert rec.C_des[k, cl.index("thc")] == pytest.approx(math.radians(60))
     # variables without a column keep their initial value (here q = 10 m)
     assert rec.C_des[k, cl.index("q")] == pytest.approx(10.0)
     # the robots followed it (raw GPS noise jitters the true p by a few tenths)

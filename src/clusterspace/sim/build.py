@@ -251,7 +251,9 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
         )
     assert isinstance(d, TimeTableConfig)
     defaults = {k: float(C0[cl.index(k)]) for k in cl.cluster_vars}
-    return TimeTable.from_csv(cl, d.csv, interpolation=d.interpolation, defaults=defaults)
+    return TimeTable.from_csv(
+        cl, d.csv, interpolation=d.interpolation, defaults=defaults, convention=conv
+    )
 
 
 def build_plant(

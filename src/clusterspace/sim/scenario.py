@@ -274,9 +274,9 @@ class TimeTableConfig(_Strict):
     type: Literal["timetable"]
     csv: str
     """CSV in :meth:`clusterspace.control.TimeTable.from_csv`'s format: a column ``t`` and one
-    per cluster variable, ENU (angles in rad, or in degrees with a ``_deg`` suffix); a relative
-    path is taken from the scenario file's folder. Variables without a column keep their
-    initial value."""
+    per cluster variable, angles in the scenario's ``heading_convention`` (in rad, or in degrees
+    with a ``_deg`` suffix: ``thc_deg``); a relative path is taken from the scenario file's
+    folder. Variables without a column keep their initial value."""
     interpolation: Literal["linear", "previous"] = "linear"
 
 
