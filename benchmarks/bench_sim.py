@@ -3,9 +3,10 @@
 1. **Control tick** for 3 robots (estimate, KIN, law, J^-1, limits), exactly the part of
    :meth:`clusterspace.sim.Session.step` that its ``compute_time`` measures minus the robot
    adapter, on measurement batches recorded from a real paper-fig7 run. Baseline in the same
-   run: the same tick written naively (validated public API only: ``cluster.forward``,
-   ``cluster.inverse_jacobian``, ``numpy.linalg.cond`` for the guard, a Python loop for the
-   speed limits, the raw estimator as a dict of latest fixes).
+   run: the same tick written naively: the raw estimator as a dict of latest fixes,
+   ``cluster.forward``, J^-1 as ``numpy.linalg.inv(cluster.jacobian(R_hat))`` (the numeric
+   inverse of the forward Jacobian instead of the analytic J^-1), ``numpy.linalg.cond`` for the
+   guard and a Python loop for the speed limits.
 2. **paper-fig7 simulated speed**: simulated seconds per wall second of the whole closed loop
    (sensors, estimator, controller, adapters, plant at its 5 ms internal step, recording).
    Baseline in the same run: the same loop with the plain plant path (one ``robot.step`` and
@@ -103,7 +104,7 @@ def time_naive_tick(session: Session, batches: list) -> np.ndarray:
             e = C_des - C
             e[cl.angle_mask] = cs.wrap_angle(e[cl.angle_mask])
             u = kp * e
-            Ji = cl.inverse_jacobian(C)
+            Ji = np.linalg.inv(cl.jacobian(R))
             kappa = np.linalg.cond(Ji)
             dR = Ji @ u
             if kappa > 1e3:
