@@ -31,6 +31,10 @@ Safety (used by the pilot station, issue 4, and the ROS 2 plant, issue 5)
   ``motion(t) -> (C_des, dC_des)`` (ENU, SI, radians) or a constant ``C_des`` array. It is
   checked by evaluating it at the current time; a bad one raises ``ValueError`` and the old
   one stays.
+- ``hold``, ``release`` and ``desired = ...`` may be called from another thread (a pilot
+  station's event loop) while a thread runs :meth:`Session.step`: each is one attribute
+  assignment, and a tick reads each attribute once, so a change takes effect from the next
+  tick whole.
 """
 
 from __future__ import annotations
