@@ -249,8 +249,9 @@ class Session:
         else:
             reason = NO_FRESH_INPUT
             R_hat = None if R_hat is None or not self.estimator.ready else np.asarray(R_hat)
-        if self._hold_reason is not None:
-            reason = self._hold_reason
+        latched = self._hold_reason  # read once: hold() may come from another thread
+        if latched is not None:
+            reason = latched
         if not reason:
             dR, self._state, info = self.controller.step(self._state, C_hat, C_des, dC_des, self.dt)
             condition = float(getattr(info, "condition", float("nan")))
