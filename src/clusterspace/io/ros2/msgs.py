@@ -1,0 +1,211 @@
+"""ROS 2 message types as Cyclone DDS IDL structs, named exactly as ROS 2 names them on DDS.
+
+ROS 2 maps a message ``pkg/msg/Name`` to the DDS type ``pkg::msg::dds_::Name_`` (rosidl's
+``dds_`` sub-namespace and trailing underscore) and serialises it as plain (XCDR1) CDR with
+*final* extensibility. The structs below follow the message definitions of ROS 2 Humble field
+by field, in order, with the same primitive widths, so the bytes :meth:`serialize` produces are
+the ones a ROS 2 node puts on (and expects from) the wire; ``tests/test_ros2_wire.py`` checks
+that against the ``rosbags`` CDR serialiser.
+
+Only the messages clusterspace needs are defined: ``builtin_interfaces/Time``,
+``std_msgs/Header``, ``geometry_msgs`` ``Vector3``, ``Point``, ``Quaternion``, ``Pose``,
+``PoseWithCovariance``, ``Twist``, ``TwistWithCovariance``, ``nav_msgs/Odometry``,
+``sensor_msgs`` ``NavSatStatus``, ``NavSatFix`` and ``Imu`` (the heading source).
+
+Importing this module imports ``cyclonedds`` (the ``ros2`` extra).
+"""
+
+# No ``from __future__ import annotations`` here: cyclonedds resolves the field annotations
+# at run time and cannot resolve string annotations of builtins such as ``str``.
+import math
+from dataclasses import dataclass, field
+
+import cyclonedds.idl.types as t
+from cyclonedds.idl import IdlStruct
+
+__all__ = [
+    "Header",
+    "Imu",
+    "NavSatFix",
+    "NavSatStatus",
+    "Odometry",
+    "Point",
+    "Pose",
+    "PoseWithCovariance",
+    "Quaternion",
+    "Time",
+    "Twist",
+    "TwistWithCovariance",
+    "Vector3",
+    "quaternion_from_yaw",
+    "stamp_from_seconds",
+    "stamp_to_seconds",
+    "yaw_from_quaternion",
+]
+
+
+def _zeros36() -> list[float]:
+    return [0.0] * 36
+
+
+def _zeros9() -> list[float]:
+    return [0.0] * 9
+
+
+@dataclass
+class Time(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+    """``builtin_interfaces/msg/Time``: seconds and nanoseconds since the Unix epoch."""
+
+    sec: t.int32 = 0
+    nanosec: t.uint32 = 0
+
+
+@dataclass
+class Header(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+    """``std_msgs/msg/Header``."""
+
+    stamp: Time = field(default_factory=Time)
+    frame_id: str = ""
+
+
+@dataclass
+class Vector3(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3_"):
+    """``geometry_msgs/msg/Vector3``."""
+
+    x: t.float64 = 0.0
+    y: t.float64 = 0.0
+    z: t.float64 = 0.0
+
+
+@dataclass
+class Point(IdlStruct, typename="geometry_msgs::msg::dds_::Point_"):
+    """``geometry_msgs/msg/Point``."""
+
+    x: t.float64 = 0.0
+    y: t.float64 = 0.0
+    z: t.float64 = 0.0
+
+
+@dataclass
+class Quaternion(IdlStruct, typename="geometry_msgs::msg::dds_::Quaternion_"):
+    """``geometry_msgs/msg/Quaternion`` (default: the identity, as in ROS 2)."""
+
+    x: t.float64 = 0.0
+    y: t.float64 = 0.0
+    z: t.float64 = 0.0
+    w: t.float64 = 1.0
+
+
+@dataclass
+class Pose(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
+    """``geometry_msgs/msg/Pose``."""
+
+    position: Point = field(default_factory=Point)
+    orientation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWithCovariance_"):
+    """``geometry_msgs/msg/PoseWithCovariance``: row-major 6x6 over (x, y, z, rotX, rotY, rotZ)."""
+
+    pose: Pose = field(default_factory=Pose)
+    covariance: t.array[t.float64, 36] = field(default_factory=_zeros36)
+
+
+@dataclass
+class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
+    """``geometry_msgs/msg/Twist``."""
+
+    linear: Vector3 = field(default_factory=Vector3)
+    angular: Vector3 = field(default_factory=Vector3)
+
+
+@dataclass
+class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
+    """``geometry_msgs/msg/TwistWithCovariance``."""
+
+    twist: Twist = field(default_factory=Twist)
+    covariance: t.array[t.float64, 36] = field(default_factory=_zeros36)
+
+
+@dataclass
+class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
+    """``nav_msgs/msg/Odometry``: pose in ``header.frame_id``, twist in ``child_frame_id``."""
+
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+    twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+
+@dataclass
+class NavSatStatus(IdlStruct, typename="sensor_msgs::msg::dds_::NavSatStatus_"):
+    """``sensor_msgs/msg/NavSatStatus`` (status -1 no fix, 0 fix, 1 SBAS, 2 GBAS)."""
+
+    STATUS_NO_FIX = -1
+    STATUS_FIX = 0
+    SERVICE_GPS = 1
+
+    status: t.int8 = 0
+    service: t.uint16 = 1
+
+
+@dataclass
+class NavSatFix(IdlStruct, typename="sensor_msgs::msg::dds_::NavSatFix_"):
+    """``sensor_msgs/msg/NavSatFix``: WGS-84 latitude/longitude (deg), altitude (m)."""
+
+    COVARIANCE_TYPE_UNKNOWN = 0
+    COVARIANCE_TYPE_APPROXIMATED = 1
+    COVARIANCE_TYPE_DIAGONAL_KNOWN = 2
+    COVARIANCE_TYPE_KNOWN = 3
+
+    header: Header = field(default_factory=Header)
+    status: NavSatStatus = field(default_factory=NavSatStatus)
+    latitude: t.float64 = 0.0
+    longitude: t.float64 = 0.0
+    altitude: t.float64 = 0.0
+    position_covariance: t.array[t.float64, 9] = field(default_factory=_zeros9)
+    position_covariance_type: t.uint8 = 0
+
+
+@dataclass
+class Imu(IdlStruct, typename="sensor_msgs::msg::dds_::Imu_"):
+    """``sensor_msgs/msg/Imu``; clusterspace reads its orientation as the heading source.
+
+    By ROS convention a covariance whose first element is -1 means "not provided".
+    """
+
+    header: Header = field(default_factory=Header)
+    orientation: Quaternion = field(default_factory=Quaternion)
+    orientation_covariance: t.array[t.float64, 9] = field(default_factory=_zeros9)
+    angular_velocity: Vector3 = field(default_factory=Vector3)
+    angular_velocity_covariance: t.array[t.float64, 9] = field(default_factory=_zeros9)
+    linear_acceleration: Vector3 = field(default_factory=Vector3)
+    linear_acceleration_covariance: t.array[t.float64, 9] = field(default_factory=_zeros9)
+
+
+# ----------------------------------------------------------------------------- conversions
+def quaternion_from_yaw(yaw: float) -> Quaternion:
+    """The quaternion of a rotation by ``yaw`` (rad, counter-clockwise from +x) about +z."""
+    return Quaternion(0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+
+
+def yaw_from_quaternion(q: Quaternion) -> float:
+    """Yaw (rad, ENU, counter-clockwise from +x) of a quaternion, in (-pi, pi].
+
+    Uses the z-y-x (yaw-pitch-roll) decomposition, so a small roll or pitch does not leak into
+    the heading.
+    """
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def stamp_from_seconds(seconds: float) -> Time:
+    """A ``builtin_interfaces/Time`` from seconds since the epoch."""
+    sec = math.floor(seconds)
+    nanosec = min(round((seconds - sec) * 1e9), 999_999_999)
+    return Time(int(sec), int(nanosec))
+
+
+def stamp_to_seconds(stamp: Time) -> float:
+    """Seconds since the epoch of a ``builtin_interfaces/Time``."""
+    return stamp.sec + 1e-9 * stamp.nanosec

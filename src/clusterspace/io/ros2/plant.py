@@ -1,0 +1,328 @@
+"""``Ros2Plant``: robots over ROS 2 / DDS behind the sim layer's ``Plant`` interface.
+
+The session (issue 3) drives it like the simulated plant, in wall-clock time:
+``sense(t)`` returns the measurements that arrived, ``actuate(t, commands)`` publishes
+``cmd_vel``, ``advance(t_next)`` sleeps until ``t_next``, ``true_poses()`` is ``None``.
+
+Safety lives here, in the transport layer, so it holds whatever the session does:
+
+- a background thread polls DDS at ``poll_hz`` (default 50 Hz), validates every state message
+  (:class:`.validate.StateValidator`; rejected ones are reported and dropped) and feeds the
+  per-robot :class:`.watchdog.Watchdog` with the *arrival* time of accepted state (robust to
+  clock skew between machines);
+- when the watchdog trips (some robot silent for more than ``timeout``) the same thread
+  immediately publishes zero velocity to every robot, and from then on :meth:`actuate`
+  publishes zeros whatever it is given, until every robot is back and the operator calls
+  :meth:`release` (or ``auto_resume``);
+- every command is clamped to :class:`.transport.VelocityBounds` before publishing.
+
+Time: the plant's clock ``t`` is ``time.monotonic()`` minus its start. A measurement is dated
+by its header stamp mapped onto that clock (wall-clock offset taken at start), capped at its
+arrival time so that a robot whose clock leads cannot date measurements in the future.
+
+Robot commands: ``commands`` of shape ``(n, 2)`` are ``(v, omega)`` (differential drive:
+``linear.x``, ``angular.z``); of shape ``(n, 3)`` they are world-frame ``(xdot, ydot, thdot)``
+(holonomic), rotated into the body frame with the robot's latest accepted heading.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clusterspace.io.ros2.geo import GeoOrigin
+from clusterspace.io.ros2.transport import ControllerEndpoints, VelocityBounds
+from clusterspace.io.ros2.validate import PlausibilityLimits, Rejection, StateValidator
+from clusterspace.io.ros2.watchdog import Watchdog, WatchdogEvent
+
+__all__ = ["DEFAULT_ORIGIN", "Ros2Plant", "Ros2PlantConfig"]
+
+# The paper's testbed (Santa Clara University): a default origin for the local ENU frame.
+DEFAULT_ORIGIN = GeoOrigin(37.3496, -121.9390, 20.0)
+
+
+@dataclass(frozen=True)
+class Ros2PlantConfig:
+    """How the controller reaches its robots."""
+
+    namespaces: tuple[str, ...]
+    domain_id: int = 0
+    state: str = "odom"
+    """``"odom"``: poses from ``nav_msgs/Odometry``; ``"gps"``: positions from
+    ``sensor_msgs/NavSatFix`` and heading from ``sensor_msgs/Imu`` (and speeds from odometry)."""
+    use_odometry_twist: bool = False
+    """Also report odometry speeds (``OdometryReading``) to the estimator."""
+    origin: GeoOrigin = DEFAULT_ORIGIN
+    timeout: float = 0.5
+    auto_resume: bool = False
+    bounds: VelocityBounds = field(default_factory=VelocityBounds)
+    limits: PlausibilityLimits = field(default_factory=PlausibilityLimits)
+    poll_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.state not in ("odom", "gps"):
+            raise ValueError(f"state: expected 'odom' or 'gps', got {self.state!r}")
+        if not self.timeout > 0:
+            raise ValueError(f"timeout: expected a positive number of seconds, got {self.timeout}")
+
+    @property
+    def topics(self) -> tuple[str, ...]:
+        if self.state == "odom":
+            return ("odom",)
+        return ("fix", "imu", "odom") if self.use_odometry_twist else ("fix", "imu")
+
+
+class Ros2Plant:
+    """Robots over DDS with ROS 2 conventions, as a ``Plant``.
+
+    Parameters
+    ----------
+    config : Ros2PlantConfig
+    log : callable, optional
+        Called with every report line (rejections, watchdog events); default: stderr.
+    """
+
+    def __init__(self, config: Ros2PlantConfig, log: Callable[[str], None] | None = None):
+        self.config = config
+        self.n = len(config.namespaces)
+        self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.endpoints = ControllerEndpoints(config.namespaces, config.domain_id,
+                                             topics=config.topics, bounds=config.bounds)
+        self.validator = StateValidator(config.limits)
+        self.watchdog = Watchdog(self.n, config.timeout, config.auto_resume,
+                                 names=self.endpoints.namespaces)
+        self.rejections: list[Rejection] = []
+        self._lock = threading.RLock()
+        self._queue: list = []
+        self._yaw = np.full(self.n, np.nan)
+        self._last_cmd = np.zeros((self.n, 3))
+        self._t0_mono = time.monotonic()
+        self._t0_wall = time.time()
+        self.n_accepted = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ros2plant-watchdog", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ clock
+    def now(self) -> float:
+        """The plant's clock (s since the plant started, monotonic)."""
+        return time.monotonic() - self._t0_mono
+
+    def restart_clock(self) -> None:
+        """Make ``now()`` zero (call once the robots are there, before the first tick)."""
+        with self._lock:
+            shift = time.monotonic() - self._t0_mono
+            self._t0_mono += shift
+            self._t0_wall = time.time()
+            self.watchdog.shift(-shift)  # keep ages consistent across the shift
+            self._queue = []
+
+    # ------------------------------------------------------------------ thread
+    def _run(self) -> None:
+        period = 1.0 / self.config.poll_hz
+        while not self._stop.is_set():
+            try:
+                self._poll_once()
+            except Exception as exc:  # the watchdog thread must never die silently
+                self._log(f"ros2 plant: poll error: {exc!r}")
+            self._stop.wait(period)
+
+    def _poll_once(self) -> None:
+        samples = self.endpoints.poll()
+        with self._lock:
+            t = self.now()
+            wall = time.time()
+            for robot, topic, msg in samples:
+                self._ingest(robot, topic, msg, t, wall)
+            was_ok = self.watchdog.commands_allowed
+            self._update_watchdog(t)
+            if was_ok and not self.watchdog.commands_allowed:
+                # Tripped between ticks: stop everyone now, not at the next tick.
+                self._publish_zero()
+
+    def _update_watchdog(self, t: float) -> None:
+        for ev in self.watchdog.update(t):
+            self._log(str(ev))
+
+    @property
+    def events(self) -> list[WatchdogEvent]:
+        """Every watchdog event so far (silent, back, tripped, resumed...)."""
+        return self.watchdog.events
+
+    def _report(self, rej: Rejection) -> None:
+        self.rejections.append(rej)
+        self._log(str(rej))
+
+    def _ingest(self, robot: int, topic: str, msg, t: float, wall: float) -> None:
+        from clusterspace.io.ros2.msgs import yaw_from_quaternion
+        from clusterspace.models import sensors as S
+
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        out = []
+        if topic == "odom":
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            tw = msg.twist.twist
+            reason = self.validator.check(
+                robot, topic, now_wall=wall, stamp=stamp,
+                position=(p.x, p.y) if self.config.state == "odom" else None,
+                quaternion=(q.x, q.y, q.z, q.w),
+                speeds=(math.hypot(tw.linear.x, tw.linear.y), tw.angular.z),
+                covariances=((msg.pose.covariance, 6, False), (msg.twist.covariance, 6, False)),
+            )
+            if reason is None:
+                tm = self._meas_time(stamp, t)
+                if self.config.state == "odom":
+                    yaw = yaw_from_quaternion(q)
+                    out.append(S.PoseReading(robot=robot, t=tm, x=p.x, y=p.y, yaw=yaw))
+                    self._yaw[robot] = yaw
+                if self.config.use_odometry_twist:
+                    out.append(S.OdometryReading(robot=robot, t=tm, v=tw.linear.x,
+                                                 omega=tw.angular.z))
+        elif topic == "fix":
+            ll = (msg.latitude, msg.longitude)
+            reason = None
+            pos = None
+            if all(math.isfinite(c) for c in (*ll, msg.altitude)) and abs(ll[0]) <= 90 \
+                    and abs(ll[1]) <= 180:
+                e, nn, _ = self.config.origin.to_enu(msg.latitude, msg.longitude, msg.altitude)
+                pos = (e, nn)
+            reason = self.validator.check(
+                robot, topic, now_wall=wall, stamp=stamp, latlon=ll,
+                fix_status=int(msg.status.status), position=pos,
+                covariances=((msg.position_covariance, 3, False),),
+            )
+            if reason is None and pos is None:
+                reason = "altitude not finite"
+            if reason is None:
+                out.append(S.GPSFix(robot=robot, t=self._meas_time(stamp, t), x=pos[0], y=pos[1]))
+        elif topic == "imu":
+            q = msg.orientation
+            reason = self.validator.check(
+                robot, topic, now_wall=wall, stamp=stamp, quaternion=(q.x, q.y, q.z, q.w),
+                covariances=((msg.orientation_covariance, 3, True),),
+            )
+            if reason is None:
+                yaw = yaw_from_quaternion(q)
+                self._yaw[robot] = yaw
+                out.append(S.CompassReading(robot=robot, t=self._meas_time(stamp, t), yaw=yaw))
+        else:  # pragma: no cover - endpoints only subscribe to known topics
+            reason = f"unknown topic {topic}"
+        if reason is not None:
+            self._report(Rejection(robot, topic, t, reason))
+            return
+        self.n_accepted += 1
+        self._queue.extend(out)
+        # The watchdog counts a robot as present when its *pose source* reports.
+        if topic in ("odom", "fix") and (topic == "fix") == (self.config.state == "gps"):
+            self.watchdog.feed(robot, t)
+
+    def _meas_time(self, stamp: tuple[int, int], t_arrival: float) -> float:
+        t_stamp = stamp[0] + 1e-9 * stamp[1] - self._t0_wall
+        return min(t_stamp, t_arrival)
+
+    def _publish_zero(self) -> None:
+        for i in range(self.n):
+            self.endpoints.publish_cmd(i, 0.0, 0.0, 0.0)
+        self._last_cmd[:] = 0.0
+
+    # ------------------------------------------------------------------ Plant interface
+    def sense(self, t: float) -> list:
+        """Measurements that arrived (and were accepted) up to now, oldest first."""
+        self._poll_once()
+        with self._lock:
+            out, self._queue = self._queue, []
+        out.sort(key=lambda m: m.t)
+        return out
+
+    def actuate(self, t: float, commands: np.ndarray) -> None:
+        """Publish one command per robot (zeros while the watchdog is not ``ok``)."""
+        cmd = np.asarray(commands, dtype=float)
+        if cmd.ndim != 2 or cmd.shape[0] != self.n or cmd.shape[1] not in (2, 3):
+            raise ValueError(f"commands: expected shape ({self.n}, 2) or ({self.n}, 3), "
+                             f"got {cmd.shape}")
+        with self._lock:
+            self._update_watchdog(self.now())
+            if not self.watchdog.commands_allowed:
+                self._publish_zero()
+                return
+            for i in range(self.n):
+                if cmd.shape[1] == 2:
+                    vx, vy, wz = cmd[i, 0], 0.0, cmd[i, 1]
+                else:
+                    yaw = self._yaw[i]
+                    if not math.isfinite(yaw):
+                        vx = vy = wz = 0.0  # no heading yet: cannot express in body frame
+                    else:
+                        c, s = math.cos(yaw), math.sin(yaw)
+                        vx = c * cmd[i, 0] + s * cmd[i, 1]
+                        vy = -s * cmd[i, 0] + c * cmd[i, 1]
+                        wz = cmd[i, 2]
+                self._last_cmd[i] = self.endpoints.publish_cmd(i, vx, vy, wz)
+
+    def advance(self, t_next: float) -> None:
+        """Wait (wall clock) until the plant's clock reaches ``t_next``."""
+        delay = t_next - self.now()
+        if delay > 0:
+            time.sleep(delay)
+
+    def true_poses(self) -> None:
+        """Robots over the network: the true poses are unknown."""
+        return None
+
+    def close(self) -> None:
+        """Command zero to every robot, stop the thread, delete the DDS entities."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        try:
+            with self._lock:
+                self._publish_zero()
+            time.sleep(0.05)  # let the zeros leave before the writers go
+        finally:
+            self.endpoints.close()
+
+    # ------------------------------------------------------------------ operator
+    @property
+    def held(self) -> bool:
+        """Whether the watchdog is holding every robot at zero."""
+        return not self.watchdog.commands_allowed
+
+    @property
+    def hold_reason(self) -> str:
+        wd = self.watchdog
+        if wd.state == "waiting":
+            missing = wd.silent(self.now())
+            return "waiting for " + ", ".join(wd.names[i] for i in missing)
+        if wd.state == "tripped":
+            silent = wd.silent(self.now())
+            if silent:
+                return "watchdog: silent " + ", ".join(wd.names[i] for i in silent)
+            return "watchdog: every robot back; waiting for the operator to resume"
+        return ""
+
+    def release(self) -> bool:
+        """The operator allows resuming; effective only once every robot is back."""
+        with self._lock:
+            before = len(self.watchdog.events)
+            ok = self.watchdog.release(self.now())
+            for ev in self.watchdog.events[before:]:
+                self._log(str(ev))
+            return ok
+
+    def wait_for_robots(self, timeout: float) -> bool:
+        """Block until every robot reports (watchdog ``ok``) or ``timeout`` s pass."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.watchdog.state == "ok":
+                return True
+            time.sleep(0.02)
+        return self.watchdog.state == "ok"
+
+    def silent_robots(self) -> Sequence[int]:
+        """Robots currently older than the timeout."""
+        return self.watchdog.silent(self.now())

@@ -1,0 +1,211 @@
+"""DDS endpoints with ROS 2 conventions: the controller's side and one robot's side.
+
+Topics per robot namespace ``ns`` (ROS 2 names; DDS names get the ``rt`` prefix):
+
+============== ============================ ==================== =====================
+topic          type                         robot (driver) side  controller side
+============== ============================ ==================== =====================
+``ns/cmd_vel`` ``geometry_msgs/msg/Twist``  subscribe, default   publish, default
+``ns/odom``    ``nav_msgs/msg/Odometry``    publish, default     subscribe, sensor data
+``ns/fix``     ``sensor_msgs/msg/NavSatFix`` publish, sensor data subscribe, sensor data
+``ns/imu``     ``sensor_msgs/msg/Imu``      publish, sensor data subscribe, sensor data
+============== ============================ ==================== =====================
+
+("default" and "sensor data" are ROS 2's QoS profiles; see :mod:`.conventions`.)
+
+``cmd_vel`` is in the robot's body frame (REP-103 ``base_link``: x forward, y left, z up):
+``linear.x`` forward speed, ``linear.y`` lateral speed (holonomic robots only), ``angular.z``
+turn rate, counter-clockwise positive. :class:`VelocityBounds` clamps every command before it
+is published, whatever the caller asked for.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from clusterspace.io.ros2.conventions import (
+    dds_topic,
+    default_qos,
+    normalize_namespace,
+    sensor_data_qos,
+)
+
+__all__ = ["ControllerEndpoints", "RobotEndpoints", "VelocityBounds", "participant"]
+
+
+@dataclass(frozen=True)
+class VelocityBounds:
+    """Bounds applied to every ``cmd_vel`` at the transport (m/s, rad/s)."""
+
+    linear: float = 1.0
+    """Bound on the norm of (linear.x, linear.y)."""
+    angular: float = math.pi
+    """Bound on |angular.z|."""
+
+    def __post_init__(self) -> None:
+        for name in ("linear", "angular"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"velocity bound {name}: expected a positive number, got {v}")
+
+    def clamp(self, vx: float, vy: float, wz: float) -> tuple[float, float, float, bool]:
+        """Bounded ``(vx, vy, wz, changed)``; any non-finite input gives a zero command."""
+        if not all(math.isfinite(c) for c in (vx, vy, wz)):
+            return 0.0, 0.0, 0.0, True
+        changed = False
+        speed = math.hypot(vx, vy)
+        if speed > self.linear:
+            s = self.linear / speed
+            vx, vy, changed = vx * s, vy * s, True
+        if abs(wz) > self.angular:
+            wz, changed = math.copysign(self.angular, wz), True
+        return float(vx), float(vy), float(wz), changed
+
+
+def participant(domain_id: int):
+    """A DDS domain participant; ``CYCLONEDDS_URI`` must be set before (see :mod:`.config`)."""
+    from cyclonedds.domain import DomainParticipant
+
+    return DomainParticipant(domain_id)
+
+
+def _topic(dp, ns: str, name: str, msg_type, qos):
+    from cyclonedds.topic import Topic
+
+    return Topic(dp, dds_topic(ns, name), msg_type, qos=qos)
+
+
+class ControllerEndpoints:
+    """The controller's DDS endpoints for ``n`` robots.
+
+    Parameters
+    ----------
+    namespaces : sequence of str
+        One ROS 2 namespace per robot, e.g. ``["/robot1", "/robot2"]``.
+    domain_id : int
+        DDS domain (ROS_DOMAIN_ID).
+    topics : sequence of str
+        State topics to subscribe to, among ``"odom"``, ``"fix"``, ``"imu"``.
+    bounds : VelocityBounds
+        Clamp applied to every published command.
+    """
+
+    def __init__(
+        self,
+        namespaces: Sequence[str],
+        domain_id: int,
+        topics: Sequence[str] = ("odom",),
+        bounds: VelocityBounds | None = None,
+    ):
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+
+        from clusterspace.io.ros2 import msgs
+
+        self.namespaces = tuple(normalize_namespace(ns) for ns in namespaces)
+        if len(set(self.namespaces)) != len(self.namespaces):
+            raise ValueError(f"namespaces: expected distinct namespaces, got {self.namespaces}")
+        unknown = set(topics) - {"odom", "fix", "imu"}
+        if unknown:
+            raise ValueError(f"topics: unknown state topics {sorted(unknown)}")
+        self.bounds = bounds or VelocityBounds()
+        self.dp = participant(domain_id)
+        types = {"odom": msgs.Odometry, "fix": msgs.NavSatFix, "imu": msgs.Imu}
+        dq, sq = default_qos(), sensor_data_qos()
+        self._writers = []
+        self._readers: list[tuple[int, str, object]] = []
+        for i, ns in enumerate(self.namespaces):
+            cmd_topic = _topic(self.dp, ns, "cmd_vel", msgs.Twist, dq)
+            self._writers.append(DataWriter(self.dp, cmd_topic, qos=dq))
+            for name in topics:
+                tp = _topic(self.dp, ns, name, types[name], sq)
+                self._readers.append((i, name, DataReader(self.dp, tp, qos=sq)))
+        self.sent_clamped = 0
+
+    def publish_cmd(
+        self, robot: int, vx: float, vy: float, wz: float
+    ) -> tuple[float, float, float]:
+        """Publish a body-frame ``Twist`` to ``robot`` after clamping; returns what was sent."""
+        from clusterspace.io.ros2.msgs import Twist, Vector3
+
+        vx, vy, wz, changed = self.bounds.clamp(vx, vy, wz)
+        self.sent_clamped += int(changed)
+        self._writers[robot].write(Twist(Vector3(vx, vy, 0.0), Vector3(0.0, 0.0, wz)))
+        return vx, vy, wz
+
+    def poll(self) -> list[tuple[int, str, object]]:
+        """Every state sample received since the last call: ``(robot, topic, message)``."""
+        out = []
+        for robot, name, reader in self._readers:
+            for sample in reader.take(N=64):
+                # take() also returns "invalid samples" (instance state changes): skip them.
+                if type(sample).__name__ == "InvalidSample":
+                    continue
+                out.append((robot, name, sample))
+        return out
+
+    def matched_robots(self) -> list[bool]:
+        """Per robot: is some subscriber matched on its ``cmd_vel``?"""
+        return [bool(w.get_matched_subscriptions()) for w in self._writers]
+
+    def close(self) -> None:
+        """Delete the participant (and with it every endpoint)."""
+        dp, self.dp = getattr(self, "dp", None), None
+        self._writers, self._readers = [], []
+        if dp is not None:
+            del dp
+
+
+class RobotEndpoints:
+    """One robot's (driver's) DDS endpoints: subscribe ``cmd_vel``, publish state.
+
+    Parameters
+    ----------
+    namespace : str
+        The robot's ROS 2 namespace.
+    domain_id : int
+        DDS domain.
+    publish : sequence of str
+        State topics to publish, among ``"odom"``, ``"fix"``, ``"imu"``.
+    """
+
+    def __init__(self, namespace: str, domain_id: int, publish: Sequence[str] = ("odom",)):
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+
+        from clusterspace.io.ros2 import msgs
+
+        self.namespace = normalize_namespace(namespace)
+        self.dp = participant(domain_id)
+        dq, sq = default_qos(), sensor_data_qos()
+        self._cmd = DataReader(self.dp, _topic(self.dp, self.namespace, "cmd_vel", msgs.Twist, dq),
+                               qos=dq)
+        # As real drivers do: odometry with the default profile, GPS and IMU with sensor data.
+        spec = {"odom": (msgs.Odometry, dq), "fix": (msgs.NavSatFix, sq), "imu": (msgs.Imu, sq)}
+        self._writers = {}
+        for name in publish:
+            if name not in spec:
+                raise ValueError(f"publish: unknown state topic {name!r}")
+            typ, qos = spec[name]
+            self._writers[name] = DataWriter(self.dp, _topic(self.dp, self.namespace, name, typ,
+                                                             qos), qos=qos)
+
+    def take_commands(self) -> list:
+        """Every ``Twist`` received since the last call, oldest first."""
+        return [s for s in self._cmd.take(N=64) if type(s).__name__ != "InvalidSample"]
+
+    def publish(self, topic: str, message) -> None:
+        """Publish a state message on one of this robot's topics."""
+        self._writers[topic].write(message)
+
+    def matched_controllers(self) -> bool:
+        """Is some publisher matched on this robot's ``cmd_vel``?"""
+        return bool(self._cmd.get_matched_publications())
+
+    def close(self) -> None:
+        dp, self.dp = getattr(self, "dp", None), None
+        self._writers, self._cmd = {}, None
+        if dp is not None:
+            del dp
