@@ -1,0 +1,310 @@
+"""``clusterspace fleet`` and ``clusterspace control --transport ros2``.
+
+``fleet SCENARIO``
+    Starts the scenario's robots as separate processes, one per robot
+    (:mod:`.robot_node`), each a simulated ROS 2 driver on ``<ns>/cmd_vel`` and ``<ns>/odom``
+    (plus ``fix`` and ``imu``). Runs until interrupted (or ``--duration``); a robot process
+    that dies is reported and the others keep running, as on a real field.
+
+``control SCENARIO --transport ros2``
+    Runs the cluster controller (the sim layer's ``Session``) against robots over DDS with a
+    :class:`.plant.Ros2Plant`, in wall-clock time, with the scenario's desired motion, and
+    writes the results folder of ``clusterspace run`` with the sim layer's writers, plus
+    ``events.jsonl`` (watchdog events and rejected messages). It waits for every robot before
+    the first tick (``--wait``). If a robot goes silent every robot gets zero velocity; the
+    run resumes when all are back and the operator types ``resume`` on stdin (or sends
+    ``SIGUSR1``), or at once with ``--auto-resume``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "run_control", "run_fleet"]
+
+
+# ----------------------------------------------------------------------------- helpers
+def _namespaces(spec: str | None, n: int) -> tuple[str, ...]:
+    from clusterspace.io.ros2.conventions import normalize_namespace
+
+    if spec is None:
+        return tuple(f"/robot{i + 1}" for i in range(n))
+    names = tuple(normalize_namespace(s) for s in spec.split(","))
+    if len(names) != n:
+        raise ValueError(f"namespaces: the scenario has {n} robots, got {len(names)} namespaces")
+    if len(set(names)) != n:
+        raise ValueError(f"namespaces: expected distinct namespaces, got {names}")
+    return names
+
+
+def _load(spec: str):
+    from clusterspace.sim import load_scenario
+
+    return load_scenario(spec)
+
+
+def _n_robots(sc: Any) -> int:
+    from clusterspace.kinematics import cluster
+
+    return cluster(sc.cluster, **sc.cluster_params).n
+
+
+def _child_env(dds_config: str | None) -> dict[str, str]:
+    import clusterspace
+    from clusterspace.io.ros2.config import dds_environment
+
+    env = dds_environment(config=dds_config)
+    src = str(Path(clusterspace.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _add_dds_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("ROS 2 / DDS")
+    g.add_argument("--domain-id", type=int, default=None,
+                   help="DDS domain (default: $ROS_DOMAIN_ID or 0)")
+    g.add_argument("--dds-config", default=None,
+                   help="Cyclone DDS XML file for real networks (default: $CYCLONEDDS_URI, "
+                        "else the bundled loopback-only configuration)")
+    g.add_argument("--namespaces", default=None,
+                   help="comma-separated ROS 2 namespaces, one per robot "
+                        "(default /robot1,/robot2,...)")
+    g.add_argument("--origin", default=None,
+                   help="LAT,LON[,ALT] of the local ENU origin for NavSatFix "
+                        "(default 37.3496,-121.9390,20)")
+    g.add_argument("--timeout", type=float, default=0.5,
+                   help="watchdog / command timeout, s (default 0.5)")
+
+
+# ------------------------------------------------------------------------------- fleet
+def run_fleet(args: argparse.Namespace) -> int:
+    """Start one robot process per robot; supervise them until stopped."""
+    from clusterspace.io.ros2.config import resolve_domain_id
+
+    sc = _load(args.scenario)
+    n = _n_robots(sc)
+    names = _namespaces(args.namespaces, n)
+    domain = resolve_domain_id(args.domain_id)
+    env = _child_env(args.dds_config)
+    log_dir = Path(args.log_dir) if args.log_dir else None
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    procs: list[subprocess.Popen] = []
+    try:
+        for i, ns in enumerate(names):
+            cmd = [sys.executable, "-m", "clusterspace.io.ros2.robot_node", args.scenario,
+                   "--index", str(i), "--namespace", ns, "--domain-id", str(domain),
+                   "--timeout", str(args.timeout)]
+            if args.origin:
+                cmd += ["--origin", args.origin]
+            if log_dir is not None:
+                cmd += ["--command-log", str(log_dir / f"robot{i + 1}-commands.jsonl")]
+            procs.append(subprocess.Popen(cmd, env=env))
+        print(f"fleet: {n} robots {', '.join(names)} on DDS domain {domain} "
+              f"(pids {', '.join(str(p.pid) for p in procs)})", flush=True)
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        reported: set[int] = set()
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            for i, p in enumerate(procs):
+                if p.poll() is not None and i not in reported:
+                    reported.add(i)
+                    print(f"fleet: robot {names[i]} exited (code {p.returncode})", flush=True)
+            if len(reported) == n:
+                break
+            stop.wait(0.1)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(5.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5.0)
+    print("fleet: stopped", flush=True)
+    return 0
+
+
+# ----------------------------------------------------------------------------- control
+def _operator_input(plant, stop: threading.Event) -> None:
+    """Read operator commands from stdin: ``resume`` releases a tripped watchdog."""
+    try:
+        for line in sys.stdin:
+            if stop.is_set():
+                return
+            word = line.strip().lower()
+            if word == "resume":
+                ok = plant.release()
+                print("control: resumed" if ok else
+                      f"control: cannot resume yet ({plant.hold_reason})", flush=True)
+    except (OSError, ValueError):
+        return
+
+
+def run_control(args: argparse.Namespace) -> int:
+    """The cluster controller against robots over DDS; writes the results folder."""
+    if args.transport != "ros2":
+        raise ValueError(f"transport: expected 'ros2', got {args.transport!r}")
+    from clusterspace.io.ros2.config import ensure_dds_config, resolve_domain_id
+    from clusterspace.io.ros2.plant import Ros2Plant, Ros2PlantConfig
+    from clusterspace.io.ros2.robot_node import parse_origin
+    from clusterspace.io.ros2.transport import VelocityBounds
+    from clusterspace.io.ros2.validate import PlausibilityLimits
+    from clusterspace.sim.ros2_bridge import (
+        build_session_with_plant,
+        new_results_folder,
+        write_results,
+    )
+
+    sc = _load(args.scenario)
+    n = _n_robots(sc)
+    names = _namespaces(args.namespaces, n)
+    out = new_results_folder(args.out, args.force)  # fail early, before any robot moves
+    state = args.state
+    if state == "auto":
+        s = sc.sensors
+        state = "gps" if (s.gps is not None and s.compass is not None) else "odom"
+    rb = sc.robots
+    import math
+
+    max_speed = float(rb.max_speed)
+    max_turn = math.radians(float(rb.max_turn_rate))
+    config = Ros2PlantConfig(
+        namespaces=names,
+        domain_id=resolve_domain_id(args.domain_id),
+        state=state,
+        use_odometry_twist=sc.sensors.odometry is not None,
+        origin=parse_origin(args.origin),
+        timeout=args.timeout,
+        auto_resume=args.auto_resume,
+        bounds=VelocityBounds(linear=max_speed, angular=max_turn),
+        limits=PlausibilityLimits(max_speed=2.0 * max_speed + 0.5,
+                                  max_turn_rate=2.0 * max_turn + 1.0),
+    )
+    ensure_dds_config(args.dds_config)
+    events_path = out / "events.jsonl"
+    events_fh = open(events_path, "w", buffering=1)  # noqa: SIM115 - closed below
+
+    def log(line: str) -> None:
+        print(f"control: {line}", file=sys.stderr, flush=True)
+
+    plant = Ros2Plant(config, log=log)
+    stop = threading.Event()
+    if not args.no_stdin:
+        threading.Thread(target=_operator_input, args=(plant, stop), daemon=True).start()
+    if hasattr(signal, "SIGUSR1"):
+        signal.signal(signal.SIGUSR1, lambda *_: plant.release())
+    interrupted = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
+    session = None
+    ticks = []
+    try:
+        print(f"control: waiting up to {args.wait:g} s for {', '.join(names)} on domain "
+              f"{config.domain_id} (state from {state})", flush=True)
+        if not plant.wait_for_robots(args.wait):
+            raise ValueError(f"robots: no state within {args.wait:g} s from "
+                             f"{', '.join(names[i] for i in plant.silent_robots())}")
+        session = build_session_with_plant(sc, plant)
+        plant.restart_clock()
+        duration = sc.duration if args.duration is None else float(args.duration)
+        n_ticks = int(math.floor(duration * sc.servo_rate_hz + 1e-9))
+        print(f"control: all robots present; running {n_ticks} ticks at "
+              f"{sc.servo_rate_hz:g} Hz", flush=True)
+        for _ in range(n_ticks):
+            if interrupted.is_set():
+                break
+            # The watchdog's decision also marks the session's records (held, reason).
+            if plant.held and not session.held:
+                session.hold(plant.hold_reason)
+            elif not plant.held and session.held:
+                session.release()
+            ticks.append(session.step())
+    except KeyboardInterrupt:
+        print("control: interrupted", file=sys.stderr, flush=True)
+    finally:
+        stop.set()
+        if session is not None:
+            session.close()
+        else:
+            plant.close()
+        for ev in plant.events:
+            events_fh.write(json.dumps({"kind": "watchdog", "t": ev.t, "event": ev.kind,
+                                        "robots": [names[i] for i in ev.robots],
+                                        "message": ev.message}) + "\n")
+        for r in plant.rejections:
+            events_fh.write(json.dumps({"kind": "rejected", "t": r.t, "robot": names[r.robot],
+                                        "topic": r.topic, "reason": r.reason}) + "\n")
+        events_fh.close()
+    silent = sorted({names[i] for ev in plant.events if ev.kind == "silent" for i in ev.robots})
+    summary = {
+        "ticks": len(ticks),
+        "accepted_messages": plant.n_accepted,
+        "rejected_messages": len(plant.rejections),
+        "silent_robots": silent,
+        "clamped_commands": plant.endpoints.sent_clamped if plant.endpoints else 0,
+    }
+    if ticks:
+        write_results(out, sc, ticks, session, extra={"ros2": summary})
+    print(f"control: {json.dumps(summary)}", flush=True)
+    print(f"control: results in {out}", flush=True)
+    return 0
+
+
+# ---------------------------------------------------------------------------- register
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``fleet`` and ``control`` subcommands."""
+    p = sub.add_parser(
+        "fleet",
+        help="run a scenario's robots as simulated ROS 2 robots (one process each)",
+        description="Start one process per robot of SCENARIO; each subscribes to its "
+        "<ns>/cmd_vel and publishes <ns>/odom (and fix, imu) over DDS with ROS 2 conventions, "
+        "using the simulator's robot and sensor models. Robots stop when no command arrives "
+        "within --timeout.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or TOML path")
+    _add_dds_args(p)
+    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--log-dir", default=None, help="write each robot's received commands here")
+    p.set_defaults(func=run_fleet)
+
+    c = sub.add_parser(
+        "control",
+        help="run the cluster controller against robots over a transport (ROS 2)",
+        description="Run SCENARIO's cluster controller, in wall-clock time, against robots "
+        "reached over --transport, and write the same results as `clusterspace run`.",
+    )
+    c.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or TOML path")
+    c.add_argument("--transport", choices=["ros2"], default="ros2", help="robot transport")
+    c.add_argument("--out", default=None, help="results folder (default out/<name>-ros2)")
+    c.add_argument("--force", action="store_true", help="replace an existing results folder")
+    _add_dds_args(c)
+    c.add_argument("--state", choices=["auto", "odom", "gps"], default="auto",
+                   help="pose source: odom (nav_msgs/Odometry) or gps (NavSatFix + Imu); "
+                        "auto: gps if the scenario has GPS and compass")
+    c.add_argument("--auto-resume", action="store_true",
+                   help="resume by itself when every silent robot is back")
+    c.add_argument("--wait", type=float, default=30.0,
+                   help="how long to wait for every robot before starting, s")
+    c.add_argument("--duration", type=float, default=None,
+                   help="run this long instead of the scenario's duration, s")
+    c.add_argument("--no-stdin", action="store_true",
+                   help="do not read operator commands (resume) from stdin")
+    c.set_defaults(func=run_control)

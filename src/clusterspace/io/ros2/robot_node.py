@@ -1,0 +1,295 @@
+"""One simulated robot as a ROS 2 driver over DDS: a process of ``clusterspace fleet``.
+
+It behaves like a real robot driver:
+
+- subscribes ``<ns>/cmd_vel`` (``geometry_msgs/Twist``, body frame, ROS 2 default QoS) and
+  applies the latest command to the robot model; if no command arrives for ``timeout`` s
+  (default 0.5 s) it stops (zero command), as real drivers do;
+- integrates the *same* robot model as the simulator (``clusterspace.models.robots``) in
+  wall-clock time at ``rate_hz`` (default 50 Hz; the model subdivides internally);
+- samples the *same* sensor models (``clusterspace.models.sensors``) and publishes
+  ``<ns>/fix`` (``sensor_msgs/NavSatFix``, geodetic about the configured origin, sensor-data
+  QoS), ``<ns>/imu`` (``sensor_msgs/Imu``, orientation = compass heading as an ENU yaw,
+  sensor-data QoS) and ``<ns>/odom`` (``nav_msgs/Odometry``, default QoS) at ``odom_hz``.
+
+The odometry's twist is the odometry sensor's reading if the scenario has one (else the true
+body velocity); its pose is dead-reckoned from those speeds if the scenario has an odometry
+sensor, else the true pose (a simulator's "perfect odometry"). Header stamps are wall-clock
+times (ROS time) of the measurement; frames follow REP-105 (``odom`` / ``<ns>/base_link``;
+``map``-like ENU for fixes via the origin).
+
+Optionally every received command is appended to a JSON-lines log (``--command-log``), which
+the tests read to see what the robot received and when.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RobotParts", "SimulatedRobotNode", "main"]
+
+
+@dataclass
+class RobotParts:
+    """What one simulated robot is made of (from a scenario)."""
+
+    robot: Any
+    """A ``clusterspace.models.robots`` model with ``n = 1``."""
+    sensors: list[Any]
+    """``clusterspace.models.sensors`` models (GPS, Compass, Odometry)."""
+    pose0: np.ndarray
+    """Initial pose (x, y, yaw), ENU."""
+    rng: np.random.Generator
+    gps_sigma: float = 0.0
+    compass_sigma: float = 0.0
+
+
+def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
+    """The robot model, sensors and initial pose of robot ``index`` of a scenario.
+
+    Uses the simulator's own builders, so a fleet robot is the simulator's robot.
+    """
+    from clusterspace.sim import build
+
+    sc = build.as_scenario(scenario) if hasattr(build, "as_scenario") else scenario
+    if isinstance(sc, str):
+        from clusterspace.sim import load_scenario
+
+        sc = load_scenario(sc)
+    cl = build.make_cluster(sc)
+    if not 0 <= index < cl.n:
+        raise ValueError(f"robot index: expected 0..{cl.n - 1}, got {index}")
+    R0 = np.asarray(build.initial_poses(sc, cl), dtype=float).reshape(cl.n, 3)
+    robot = build.build_robots(sc, n=1)
+    sensors = build.build_sensors(sc)
+    rng = np.random.default_rng(np.random.SeedSequence([int(sc.seed), 1000 + index]))
+    gps_sigma = next((float(s.sigma) for s in sensors if hasattr(s, "cep_m")), 0.0)
+    compass_sigma = next((float(s.sigma_rad) for s in sensors if hasattr(s, "sigma_rad")), 0.0)
+    return RobotParts(robot, list(sensors), R0[index].copy(), rng, gps_sigma, compass_sigma)
+
+
+class SimulatedRobotNode:
+    """A simulated robot behind ROS 2 topics (see the module docstring).
+
+    Parameters
+    ----------
+    parts : RobotParts
+    endpoints : RobotEndpoints
+    origin : GeoOrigin
+    timeout : float
+        Stop when no command arrived for this long, s.
+    rate_hz, odom_hz : float
+        Integration loop rate and odometry publishing rate.
+    command_log : file-like, optional
+        Receives one JSON line per received command.
+    frame_prefix : str
+        Prefix of the robot's frames (its namespace without the leading slash).
+    """
+
+    def __init__(self, parts: RobotParts, endpoints, origin, *, timeout: float = 0.5,
+                 rate_hz: float = 50.0, odom_hz: float = 20.0, command_log=None,
+                 frame_prefix: str = "") -> None:
+        self.parts = parts
+        self.ep = endpoints
+        self.origin = origin
+        self.timeout = float(timeout)
+        self.rate_hz = float(rate_hz)
+        self.odom_period = 1.0 / float(odom_hz)
+        self.command_log = command_log
+        self.base_frame = f"{frame_prefix}/base_link" if frame_prefix else "base_link"
+        self.state = parts.robot.initial_state(parts.pose0.reshape(1, 3))
+        self.k = len(parts.robot.command_names)
+        self.cmd = np.zeros((1, self.k))
+        self.last_cmd_time = -math.inf
+        self.stopped_by_timeout = True
+        self.has_odometry_sensor = any(type(s).__name__ == "Odometry" for s in parts.sensors)
+        self.dr_pose = parts.pose0.astype(float).copy()  # dead-reckoned pose
+        self.odo_twist = np.zeros(3)  # (vx, vy, omega) latest odometry reading
+        self.next_odom = 0.0
+        self.running = True
+
+    # ------------------------------------------------------------------ commands
+    def _twist_to_command(self, tw) -> np.ndarray:
+        vx, vy, wz = float(tw.linear.x), float(tw.linear.y), float(tw.angular.z)
+        if not all(math.isfinite(c) for c in (vx, vy, wz)):
+            return np.zeros((1, self.k))  # a driver refuses garbage: stop
+        if self.k == 2:
+            return np.array([[vx, wz]])
+        return np.array([[vx, vy, wz]])
+
+    def _receive(self, wall: float) -> None:
+        for tw in self.ep.take_commands():
+            self.cmd = self._twist_to_command(tw)
+            self.last_cmd_time = time.monotonic()
+            self.stopped_by_timeout = False
+            if self.command_log is not None:
+                self.command_log.write(json.dumps({
+                    "wall": wall, "vx": tw.linear.x, "vy": tw.linear.y, "wz": tw.angular.z,
+                }) + "\n")
+        if time.monotonic() - self.last_cmd_time > self.timeout and not self.stopped_by_timeout:
+            self.cmd = np.zeros((1, self.k))
+            self.stopped_by_timeout = True
+            if self.command_log is not None:
+                self.command_log.write(json.dumps({"wall": wall, "timeout": True}) + "\n")
+
+    # ------------------------------------------------------------------ publishing
+    def _header(self, t_wall: float, frame: str):
+        from clusterspace.io.ros2.msgs import Header, stamp_from_seconds
+
+        return Header(stamp_from_seconds(t_wall), frame)
+
+    def _publish(self, m, wall0: float) -> None:
+        from clusterspace.io.ros2 import msgs
+        from clusterspace.models import sensors as S
+
+        t_wall = wall0 + m.t
+        if isinstance(m, S.GPSFix):
+            lat, lon, alt = self.origin.to_geodetic(m.x, m.y, 0.0)
+            var = self.parts.gps_sigma**2
+            self.ep.publish("fix", msgs.NavSatFix(
+                self._header(t_wall, "gps"), msgs.NavSatStatus(0, 1), lat, lon, alt,
+                [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, 4.0 * var],
+                msgs.NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN))
+        elif isinstance(m, S.CompassReading):
+            var = self.parts.compass_sigma**2
+            self.ep.publish("imu", msgs.Imu(
+                self._header(t_wall, self.base_frame), msgs.quaternion_from_yaw(m.yaw),
+                [1e6, 0.0, 0.0, 0.0, 1e6, 0.0, 0.0, 0.0, var],
+                msgs.Vector3(), [-1.0] + [0.0] * 8, msgs.Vector3(), [-1.0] + [0.0] * 8))
+        elif isinstance(m, S.OdometryReading):
+            self.odo_twist = np.array([m.v, getattr(m, "vy", 0.0), m.omega])
+
+    def _publish_odom(self, t_wall: float, dt: float) -> None:
+        from clusterspace.io.ros2 import msgs
+
+        if self.has_odometry_sensor:
+            vx, vy, w = self.odo_twist
+            # Dead reckoning from the odometry readings, as a wheel-odometry driver does.
+            th = self.dr_pose[2] + 0.5 * dt * w
+            self.dr_pose[0] += dt * (math.cos(th) * vx - math.sin(th) * vy)
+            self.dr_pose[1] += dt * (math.sin(th) * vx + math.cos(th) * vy)
+            self.dr_pose[2] = math.remainder(self.dr_pose[2] + dt * w, 2 * math.pi)
+            x, y, yaw = self.dr_pose
+        else:
+            x, y, yaw = (float(c) for c in self.state.pose[0])
+            vx, vy, w = (float(c) for c in self.state.velocity[0])
+        self.ep.publish("odom", msgs.Odometry(
+            self._header(t_wall, "odom"), self.base_frame,
+            msgs.PoseWithCovariance(msgs.Pose(msgs.Point(x, y, 0.0), msgs.quaternion_from_yaw(yaw)),
+                                    [0.0] * 36),
+            msgs.TwistWithCovariance(msgs.Twist(msgs.Vector3(vx, vy, 0.0),
+                                                msgs.Vector3(0.0, 0.0, w)), [0.0] * 36)))
+
+    # ------------------------------------------------------------------ loop
+    def run(self, duration: float | None = None) -> None:
+        """Run until :attr:`running` is cleared (a signal) or ``duration`` s pass."""
+        period = 1.0 / self.rate_hz
+        t0 = time.monotonic()
+        wall0 = time.time()
+        t_prev = 0.0
+        last_odom = 0.0
+        tick = 0
+        while self.running:
+            t = time.monotonic() - t0
+            if duration is not None and t >= duration:
+                break
+            self._receive(wall0 + t)
+            dt = t - t_prev
+            if dt > 0:
+                self.state = self.parts.robot.step(self.state, self.cmd, dt)
+            t_prev = t
+            for sensor in self.parts.sensors:
+                for m in sensor.poll(t, self.state.pose, self.state.velocity, self.parts.rng):
+                    self._publish(m, wall0)
+            if t >= self.next_odom:
+                self._publish_odom(wall0 + t, t - last_odom)
+                last_odom = t
+                self.next_odom += self.odom_period
+                if self.next_odom < t:
+                    self.next_odom = t + self.odom_period
+            if self.command_log is not None and tick % 25 == 0:
+                self.command_log.flush()
+            tick += 1
+            delay = t0 + tick * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                tick = int((time.monotonic() - t0) / period)  # fell behind: skip, don't burst
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m clusterspace.io.ros2.robot_node",
+                                description="One simulated robot speaking ROS 2 over DDS.")
+    p.add_argument("scenario", help="bundled scenario name or TOML path")
+    p.add_argument("--index", type=int, required=True, help="robot index (0-based)")
+    p.add_argument("--namespace", required=True, help="ROS 2 namespace, e.g. /robot1")
+    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--origin", default=None, help="LAT,LON[,ALT] of the local ENU origin")
+    p.add_argument("--timeout", type=float, default=0.5, help="command timeout, s")
+    p.add_argument("--rate", type=float, default=50.0, help="integration loop rate, Hz")
+    p.add_argument("--odom-rate", type=float, default=20.0, help="odometry rate, Hz")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--command-log", default=None, help="JSON-lines log of received commands")
+    return p
+
+
+def parse_origin(text: str | None):
+    """A :class:`GeoOrigin` from ``"LAT,LON[,ALT]"`` (default: the plant's default origin)."""
+    from clusterspace.io.ros2.geo import GeoOrigin
+    from clusterspace.io.ros2.plant import DEFAULT_ORIGIN
+
+    if text is None:
+        return DEFAULT_ORIGIN
+    try:
+        parts = [float(c) for c in text.split(",")]
+    except ValueError:
+        raise ValueError(f"origin: expected LAT,LON[,ALT] in degrees/metres, got {text!r}") from None
+    if len(parts) not in (2, 3):
+        raise ValueError(f"origin: expected LAT,LON[,ALT], got {text!r}")
+    return GeoOrigin(*parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from clusterspace.io.ros2.config import ensure_dds_config, resolve_domain_id
+    from clusterspace.io.ros2.conventions import normalize_namespace
+    from clusterspace.io.ros2.transport import RobotEndpoints
+
+    ensure_dds_config()
+    ns = normalize_namespace(args.namespace)
+    parts = parts_from_scenario(args.scenario, args.index)
+    topics = ["odom"] + (["fix"] if any(hasattr(s, "cep_m") for s in parts.sensors) else []) \
+        + (["imu"] if any(hasattr(s, "sigma_rad") for s in parts.sensors) else [])
+    ep = RobotEndpoints(ns, resolve_domain_id(args.domain_id), publish=topics)
+    log = open(args.command_log, "a", buffering=1) if args.command_log else None  # noqa: SIM115
+    node = SimulatedRobotNode(parts, ep, parse_origin(args.origin), timeout=args.timeout,
+                              rate_hz=args.rate, odom_hz=args.odom_rate, command_log=log,
+                              frame_prefix=ns.lstrip("/"))
+
+    def stop(signum, frame):
+        node.running = False
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    print(f"robot {args.index} on {ns}: publishing {topics}, domain {args.domain_id}",
+          file=sys.stderr, flush=True)
+    try:
+        node.run(args.duration)
+    finally:
+        ep.close()
+        if log is not None:
+            log.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
