@@ -17,7 +17,7 @@ Q0 = (0.0, 0.0, 0.0, 1.0)
 
 
 def stamp(t: float) -> tuple[int, int]:
-    return int(math.floor(t)), int(round((t - math.floor(t)) * 1e9))
+    return math.floor(t), round((t - math.floor(t)) * 1e9)
 
 
 def odom_check(v: StateValidator, t: float, x: float, y: float, **kw):

@@ -201,7 +201,7 @@ def run_control(args: argparse.Namespace) -> int:
     )
     ensure_dds_config(args.dds_config)
     events_path = out / "events.jsonl"
-    events_fh = open(events_path, "w", buffering=1)  # noqa: SIM115 - closed below
+    events_fh = open(events_path, "w", buffering=1)
 
     def log(line: str) -> None:
         print(f"control: {line}", file=sys.stderr, flush=True)
@@ -225,7 +225,7 @@ def run_control(args: argparse.Namespace) -> int:
         session = build_session_with_plant(sc, plant)
         plant.restart_clock()
         duration = sc.duration if args.duration is None else float(args.duration)
-        n_ticks = int(math.floor(duration * sc.servo_rate_hz + 1e-9))
+        n_ticks = math.floor(duration * sc.servo_rate_hz + 1e-9)
         print(f"control: all robots present; running {n_ticks} ticks at "
               f"{sc.servo_rate_hz:g} Hz", flush=True)
         for _ in range(n_ticks):

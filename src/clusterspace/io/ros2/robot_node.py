@@ -53,24 +53,62 @@ class RobotParts:
     compass_sigma: float = 0.0
 
 
+def _build_robot(sc: Any, n: int) -> Any:
+    """The scenario's robot model for ``n`` robots (the simulator's builder when it has one)."""
+    from clusterspace.sim import build
+
+    if hasattr(build, "build_robots"):
+        return build.build_robots(sc, n=n)
+    from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
+
+    r = sc.robots
+    if r.model == "holonomic":
+        return HolonomicRobot(n, tau=r.velocity_time_constant, max_speed=r.max_speed,
+                              max_turn_rate=math.radians(r.max_turn_rate),
+                              max_accel=r.max_accel, max_step=r.internal_step)
+    return DifferentialDriveRobot(n, lookahead=r.look_ahead, tau=r.velocity_time_constant,
+                                  max_speed=r.max_speed,
+                                  max_turn_rate=math.radians(r.max_turn_rate),
+                                  max_accel=r.max_accel,
+                                  max_angular_accel=math.radians(r.max_angular_accel),
+                                  max_step=r.internal_step)
+
+
+def _build_sensors(sc: Any) -> list[Any]:
+    """The scenario's sensor models (the simulator's builder when it has one)."""
+    from clusterspace.sim import build
+
+    if hasattr(build, "build_sensors"):
+        return list(build.build_sensors(sc))
+    from clusterspace.models import GPS, Compass, Odometry
+
+    s, out = sc.sensors, []
+    if s.gps is not None:
+        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout))
+    if s.compass is not None:
+        out.append(Compass(s.compass.rate_hz, math.radians(s.compass.sigma_deg),
+                           s.compass.latency_s))
+    if s.odometry is not None:
+        out.append(Odometry(s.odometry.rate_hz, s.odometry.speed_sigma,
+                            math.radians(s.odometry.turn_sigma_deg)))
+    return out
+
+
 def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
     """The robot model, sensors and initial pose of robot ``index`` of a scenario.
 
-    Uses the simulator's own builders, so a fleet robot is the simulator's robot.
+    Built from the same scenario fields, with the same model classes, as the simulator's
+    plant, so a fleet robot is the simulator's robot (one per process).
     """
-    from clusterspace.sim import build
+    from clusterspace.sim import build, load_scenario
 
-    sc = build.as_scenario(scenario) if hasattr(build, "as_scenario") else scenario
-    if isinstance(sc, str):
-        from clusterspace.sim import load_scenario
-
-        sc = load_scenario(sc)
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cl = build.make_cluster(sc)
     if not 0 <= index < cl.n:
         raise ValueError(f"robot index: expected 0..{cl.n - 1}, got {index}")
     R0 = np.asarray(build.initial_poses(sc, cl), dtype=float).reshape(cl.n, 3)
-    robot = build.build_robots(sc, n=1)
-    sensors = build.build_sensors(sc)
+    robot = _build_robot(sc, 1)
+    sensors = _build_sensors(sc)
     rng = np.random.default_rng(np.random.SeedSequence([int(sc.seed), 1000 + index]))
     gps_sigma = next((float(s.sigma) for s in sensors if hasattr(s, "cep_m")), 0.0)
     compass_sigma = next((float(s.sigma_rad) for s in sensors if hasattr(s, "sigma_rad")), 0.0)
@@ -252,7 +290,7 @@ def parse_origin(text: str | None):
     try:
         parts = [float(c) for c in text.split(",")]
     except ValueError:
-        raise ValueError(f"origin: expected LAT,LON[,ALT] in degrees/metres, got {text!r}") from None
+        raise ValueError(f"origin: expected LAT,LON[,ALT] in degrees, got {text!r}") from None
     if len(parts) not in (2, 3):
         raise ValueError(f"origin: expected LAT,LON[,ALT], got {text!r}")
     return GeoOrigin(*parts)
@@ -270,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     topics = ["odom"] + (["fix"] if any(hasattr(s, "cep_m") for s in parts.sensors) else []) \
         + (["imu"] if any(hasattr(s, "sigma_rad") for s in parts.sensors) else [])
     ep = RobotEndpoints(ns, resolve_domain_id(args.domain_id), publish=topics)
-    log = open(args.command_log, "a", buffering=1) if args.command_log else None  # noqa: SIM115
+    log = open(args.command_log, "a", buffering=1) if args.command_log else None
     node = SimulatedRobotNode(parts, ep, parse_origin(args.origin), timeout=args.timeout,
                               rate_hz=args.rate, odom_hz=args.odom_rate, command_log=log,
                               frame_prefix=ns.lstrip("/"))
