@@ -16,6 +16,7 @@ import sys
 COMMAND_MODULES = (
     "clusterspace.kinematics.commands",
     "clusterspace.sim.commands",
+    "clusterspace.io.ros2.commands",
 )
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -115,7 +116,7 @@ def run_fleet(args: argparse.Namespace) -> int:
             if args.origin:
                 cmd += ["--origin", args.origin]
             if log_dir is not None:
-                cmd += ["--command-log", str(log_dir / f"robot{i + 1}-commands.jsonl")]
+                cmd += ["--log", str(log_dir / f"robot{i + 1}.jsonl")]
             procs.append(subprocess.Popen(cmd, env=env))
         print(f"fleet: {n} robots {', '.join(names)} on DDS domain {domain} "
               f"(pids {', '.join(str(p.pid) for p in procs)})", flush=True)
@@ -168,23 +169,18 @@ def run_control(args: argparse.Namespace) -> int:
     from clusterspace.io.ros2.robot_node import parse_origin
     from clusterspace.io.ros2.transport import VelocityBounds
     from clusterspace.io.ros2.validate import PlausibilityLimits
-    from clusterspace.sim.ros2_bridge import (
-        build_session_with_plant,
-        new_results_folder,
-        write_results,
-    )
+    from clusterspace.sim.build import build_session
 
     sc = _load(args.scenario)
     n = _n_robots(sc)
     names = _namespaces(args.namespaces, n)
-    out = new_results_folder(args.out, args.force)  # fail early, before any robot moves
+    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-ros2"
+    tmp = _prepare_results(out, args.force)  # fail early, before any robot moves
     state = args.state
     if state == "auto":
         s = sc.sensors
         state = "gps" if (s.gps is not None and s.compass is not None) else "odom"
     rb = sc.robots
-    import math
-
     max_speed = float(rb.max_speed)
     max_turn = math.radians(float(rb.max_turn_rate))
     config = Ros2PlantConfig(
@@ -200,7 +196,7 @@ def run_control(args: argparse.Namespace) -> int:
                                   max_turn_rate=2.0 * max_turn + 1.0),
     )
     ensure_dds_config(args.dds_config)
-    events_path = out / "events.jsonl"
+    events_path = tmp / "events.jsonl"
     events_fh = open(events_path, "w", buffering=1)
 
     def log(line: str) -> None:
@@ -222,7 +218,7 @@ def run_control(args: argparse.Namespace) -> int:
         if not plant.wait_for_robots(args.wait):
             raise ValueError(f"robots: no state within {args.wait:g} s from "
                              f"{', '.join(names[i] for i in plant.silent_robots())}")
-        session = build_session_with_plant(sc, plant)
+        session = build_session(sc, plant)
         plant.restart_clock()
         duration = sc.duration if args.duration is None else float(args.duration)
         n_ticks = math.floor(duration * sc.servo_rate_hz + 1e-9)
@@ -259,13 +255,39 @@ def run_control(args: argparse.Namespace) -> int:
         "accepted_messages": plant.n_accepted,
         "rejected_messages": len(plant.rejections),
         "silent_robots": silent,
-        "clamped_commands": plant.endpoints.sent_clamped if plant.endpoints else 0,
+        "clamped_commands": plant.endpoints.sent_clamped,
+        "t0_wall": plant.t0_wall,
     }
-    if ticks:
-        write_results(out, sc, ticks, session, extra={"ros2": summary})
+    if not ticks:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+        print(f"control: {json.dumps(summary)}", flush=True)
+        return 1
+    _write_results(tmp, out, sc, ticks, session, summary)
     print(f"control: {json.dumps(summary)}", flush=True)
     print(f"control: results in {out}", flush=True)
     return 0
+
+
+def _prepare_results(out: Path, force: bool) -> Path:
+    """A temporary folder beside ``out`` (refused if ``out`` is not empty, unless forced)."""
+    from clusterspace.sim import runner
+
+    return runner._prepare_out(out, force)
+
+
+def _write_results(tmp: Path, out: Path, sc: Any, ticks: list, session: Any,
+                   summary: dict[str, Any]) -> None:
+    """Write the results folder of ``clusterspace run`` with the sim layer's writers."""
+    from clusterspace.sim import runner
+
+    rec, metrics = runner.score(sc, ticks, session) if hasattr(runner, "score") \
+        else _score(sc, ticks, session)
+    metrics["transport"] = "ros2"
+    metrics["ros2"] = summary
+    runner._write_results(tmp, sc, rec, metrics, session)
+    runner._commit(tmp, out)
 
 
 # ---------------------------------------------------------------------------- register
@@ -282,7 +304,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or TOML path")
     _add_dds_args(p)
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--log-dir", default=None, help="write each robot's received commands here")
+    p.add_argument("--log-dir", default=None, help="write each robot's log here (robotN.jsonl: received commands, "
+                        "timeouts, true pose at 10 Hz)")
     p.set_defaults(func=run_fleet)
 
     c = sub.add_parser(
@@ -308,3 +331,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--no-stdin", action="store_true",
                    help="do not read operator commands (resume) from stdin")
     c.set_defaults(func=run_control)
+
+
+def _score(sc: Any, ticks: list, session: Any) -> tuple[Any, dict[str, Any]]:
+    """The recording and metrics of a run, as ``clusterspace.sim.runner.simulate`` makes them.
+
+    (Used until the sim layer exposes this step on its own.)
+    """
+    from clusterspace.sim.metrics import compute_metrics
+    from clusterspace.sim.record import Recording
+    from clusterspace.sim.scenario import RegulationConfig
+
+    rec = Recording.from_ticks(ticks, session.cluster.size)
+    end = sc.scoring.end if sc.scoring.end is not None else float(rec.t[-1])
+    band = {}
+    for k, v in sc.scoring.settle_band.items():
+        j = session.cluster.index(k)
+        band[k] = math.radians(v) if session.cluster.angle_mask[j] else v
+    metrics = compute_metrics(
+        rec, session.cluster, sc.controlled, (sc.scoring.start, end),
+        stepped=isinstance(sc.desired, RegulationConfig) and bool(sc.desired.steps),
+        settle_band=band,
+    )
+    metrics = {
+        "scenario": sc.name, "source": sc.source, "seed": sc.seed, "duration": sc.duration,
+        "servo_rate_hz": sc.servo_rate_hz, "estimator": sc.estimator.type,
+        "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
+        **metrics,
+    }
+    return rec, metrics

@@ -20,9 +20,9 @@ Time: the plant's clock ``t`` is ``time.monotonic()`` minus its start. A measure
 by its header stamp mapped onto that clock (wall-clock offset taken at start), capped at its
 arrival time so that a robot whose clock leads cannot date measurements in the future.
 
-Robot commands: ``commands`` of shape ``(n, 2)`` are ``(v, omega)`` (differential drive:
-``linear.x``, ``angular.z``); of shape ``(n, 3)`` they are world-frame ``(xdot, ydot, thdot)``
-(holonomic), rotated into the body frame with the robot's latest accepted heading.
+Robot commands are what the models layer's adapters produce: ``(n, 2)`` ``(v, omega)`` for
+differential drive (``linear.x``, ``angular.z``), ``(n, 3)`` body-frame ``(vx, vy, omega)`` for
+holonomic robots (``linear.x``, ``linear.y``, ``angular.z``).
 """
 
 from __future__ import annotations
@@ -100,7 +100,6 @@ class Ros2Plant:
         self.rejections: list[Rejection] = []
         self._lock = threading.RLock()
         self._queue: list = []
-        self._yaw = np.full(self.n, np.nan)
         self._last_cmd = np.zeros((self.n, 3))
         self._t0_mono = time.monotonic()
         self._t0_wall = time.time()
@@ -122,6 +121,11 @@ class Ros2Plant:
             self._t0_wall = time.time()
             self.watchdog.shift(-shift)  # keep ages consistent across the shift
             self._queue = []
+
+    @property
+    def t0_wall(self) -> float:
+        """Wall-clock time (s since the epoch) of the plant's ``t = 0``."""
+        return self._t0_wall
 
     # ------------------------------------------------------------------ thread
     def _run(self) -> None:
@@ -180,7 +184,6 @@ class Ros2Plant:
                 if self.config.state == "odom":
                     yaw = yaw_from_quaternion(q)
                     out.append(S.PoseReading(robot=robot, t=tm, x=p.x, y=p.y, yaw=yaw))
-                    self._yaw[robot] = yaw
                 if self.config.use_odometry_twist:
                     out.append(S.OdometryReading(robot=robot, t=tm, v=tw.linear.x,
                                                  omega=tw.angular.z))
@@ -209,7 +212,6 @@ class Ros2Plant:
             )
             if reason is None:
                 yaw = yaw_from_quaternion(q)
-                self._yaw[robot] = yaw
                 out.append(S.CompassReading(robot=robot, t=self._meas_time(stamp, t), yaw=yaw))
         else:  # pragma: no cover - endpoints only subscribe to known topics
             reason = f"unknown topic {topic}"
@@ -255,14 +257,7 @@ class Ros2Plant:
                 if cmd.shape[1] == 2:
                     vx, vy, wz = cmd[i, 0], 0.0, cmd[i, 1]
                 else:
-                    yaw = self._yaw[i]
-                    if not math.isfinite(yaw):
-                        vx = vy = wz = 0.0  # no heading yet: cannot express in body frame
-                    else:
-                        c, s = math.cos(yaw), math.sin(yaw)
-                        vx = c * cmd[i, 0] + s * cmd[i, 1]
-                        vy = -s * cmd[i, 0] + c * cmd[i, 1]
-                        wz = cmd[i, 2]
+                    vx, vy, wz = cmd[i]
                 self._last_cmd[i] = self.endpoints.publish_cmd(i, vx, vy, wz)
 
     def advance(self, t_next: float) -> None:

@@ -18,8 +18,9 @@ sensor, else the true pose (a simulator's "perfect odometry"). Header stamps are
 times (ROS time) of the measurement; frames follow REP-105 (``odom`` / ``<ns>/base_link``;
 ``map``-like ENU for fixes via the origin).
 
-Optionally every received command is appended to a JSON-lines log (``--command-log``), which
-the tests read to see what the robot received and when.
+Optionally the robot writes a JSON-lines log (``--log``): every received command, every
+command timeout, and its true pose at 10 Hz (the ground truth a real robot lacks), with
+wall-clock times; the tests read it to see what the robot received and did.
 """
 
 from __future__ import annotations
@@ -127,14 +128,14 @@ class SimulatedRobotNode:
         Stop when no command arrived for this long, s.
     rate_hz, odom_hz : float
         Integration loop rate and odometry publishing rate.
-    command_log : file-like, optional
+    log : file-like, optional
         Receives one JSON line per received command.
     frame_prefix : str
         Prefix of the robot's frames (its namespace without the leading slash).
     """
 
     def __init__(self, parts: RobotParts, endpoints, origin, *, timeout: float = 0.5,
-                 rate_hz: float = 50.0, odom_hz: float = 20.0, command_log=None,
+                 rate_hz: float = 50.0, odom_hz: float = 20.0, log=None,
                  frame_prefix: str = "") -> None:
         self.parts = parts
         self.ep = endpoints
@@ -142,7 +143,7 @@ class SimulatedRobotNode:
         self.timeout = float(timeout)
         self.rate_hz = float(rate_hz)
         self.odom_period = 1.0 / float(odom_hz)
-        self.command_log = command_log
+        self.log = log
         self.base_frame = f"{frame_prefix}/base_link" if frame_prefix else "base_link"
         self.state = parts.robot.initial_state(parts.pose0.reshape(1, 3))
         self.k = len(parts.robot.command_names)
@@ -153,6 +154,7 @@ class SimulatedRobotNode:
         self.dr_pose = parts.pose0.astype(float).copy()  # dead-reckoned pose
         self.odo_twist = np.zeros(3)  # (vx, vy, omega) latest odometry reading
         self.next_odom = 0.0
+        self.next_pose_log = 0.0
         self.running = True
 
     # ------------------------------------------------------------------ commands
@@ -169,15 +171,15 @@ class SimulatedRobotNode:
             self.cmd = self._twist_to_command(tw)
             self.last_cmd_time = time.monotonic()
             self.stopped_by_timeout = False
-            if self.command_log is not None:
-                self.command_log.write(json.dumps({
+            if self.log is not None:
+                self.log.write(json.dumps({
                     "wall": wall, "vx": tw.linear.x, "vy": tw.linear.y, "wz": tw.angular.z,
                 }) + "\n")
         if time.monotonic() - self.last_cmd_time > self.timeout and not self.stopped_by_timeout:
             self.cmd = np.zeros((1, self.k))
             self.stopped_by_timeout = True
-            if self.command_log is not None:
-                self.command_log.write(json.dumps({"wall": wall, "timeout": True}) + "\n")
+            if self.log is not None:
+                self.log.write(json.dumps({"wall": wall, "timeout": True}) + "\n")
 
     # ------------------------------------------------------------------ publishing
     def _header(self, t_wall: float, frame: str):
@@ -254,8 +256,10 @@ class SimulatedRobotNode:
                 self.next_odom += self.odom_period
                 if self.next_odom < t:
                     self.next_odom = t + self.odom_period
-            if self.command_log is not None and tick % 25 == 0:
-                self.command_log.flush()
+            if self.log is not None and t >= self.next_pose_log:
+                x, y, yaw = (float(c) for c in self.state.pose[0])
+                self.log.write(json.dumps({"wall": wall0 + t, "pose": [x, y, yaw]}) + "\n")
+                self.next_pose_log = max(self.next_pose_log + 0.1, t)
             tick += 1
             delay = t0 + tick * period - time.monotonic()
             if delay > 0:
@@ -276,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=50.0, help="integration loop rate, Hz")
     p.add_argument("--odom-rate", type=float, default=20.0, help="odometry rate, Hz")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--command-log", default=None, help="JSON-lines log of received commands")
+    p.add_argument("--log", default=None, help="JSON-lines log: received commands, timeouts, true pose at 10 Hz")
     return p
 
 
@@ -308,9 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     topics = ["odom"] + (["fix"] if any(hasattr(s, "cep_m") for s in parts.sensors) else []) \
         + (["imu"] if any(hasattr(s, "sigma_rad") for s in parts.sensors) else [])
     ep = RobotEndpoints(ns, resolve_domain_id(args.domain_id), publish=topics)
-    log = open(args.command_log, "a", buffering=1) if args.command_log else None
+    log = open(args.log, "a", buffering=1) if args.log else None
     node = SimulatedRobotNode(parts, ep, parse_origin(args.origin), timeout=args.timeout,
-                              rate_hz=args.rate, odom_hz=args.odom_rate, command_log=log,
+                              rate_hz=args.rate, odom_hz=args.odom_rate, log=log,
                               frame_prefix=ns.lstrip("/"))
 
     def stop(signum, frame):
