@@ -164,12 +164,11 @@ def run_control(args: argparse.Namespace) -> int:
     """The cluster controller against robots over DDS; writes the results folder."""
     if args.transport != "ros2":
         raise ValueError(f"transport: expected 'ros2', got {args.transport!r}")
-    from clusterspace.io.ros2.config import ensure_dds_config, resolve_domain_id
-    from clusterspace.io.ros2.plant import Ros2Plant, Ros2PlantConfig
+    from clusterspace.io.ros2.config import resolve_domain_id
+    from clusterspace.io.ros2.plant import Ros2PlantConfig
     from clusterspace.io.ros2.robot_node import parse_origin
     from clusterspace.io.ros2.transport import VelocityBounds
     from clusterspace.io.ros2.validate import PlausibilityLimits
-    from clusterspace.sim.build import build_session
 
     sc = _load(args.scenario)
     n = _n_robots(sc)
@@ -195,6 +194,20 @@ def run_control(args: argparse.Namespace) -> int:
         limits=PlausibilityLimits(max_speed=2.0 * max_speed + 0.5,
                                   max_turn_rate=2.0 * max_turn + 1.0),
     )
+    try:
+        return _control_loop(args, sc, names, state, config, out, tmp)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)  # nothing half-written passes for a result
+        raise
+
+
+def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
+    from clusterspace.io.ros2.config import ensure_dds_config
+    from clusterspace.io.ros2.plant import Ros2Plant
+    from clusterspace.sim.build import build_session
+
     ensure_dds_config(args.dds_config)
     events_path = tmp / "events.jsonl"
     events_fh = open(events_path, "w", buffering=1)
@@ -259,11 +272,7 @@ def run_control(args: argparse.Namespace) -> int:
         "t0_wall": plant.t0_wall,
     }
     if not ticks:
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
-        print(f"control: {json.dumps(summary)}", flush=True)
-        return 1
+        raise ValueError("control: interrupted before the first tick; nothing to write")
     _write_results(tmp, out, sc, ticks, session, summary)
     print(f"control: {json.dumps(summary)}", flush=True)
     print(f"control: results in {out}", flush=True)
@@ -304,7 +313,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or TOML path")
     _add_dds_args(p)
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--log-dir", default=None, help="write each robot's log here (robotN.jsonl: received commands, "
+    p.add_argument("--log-dir", default=None,
+                   help="write each robot's log here (robotN.jsonl: received commands, "
                         "timeouts, true pose at 10 Hz)")
     p.set_defaults(func=run_fleet)
 

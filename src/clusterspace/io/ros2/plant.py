@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -120,6 +120,9 @@ class Ros2Plant:
             self._t0_mono += shift
             self._t0_wall = time.time()
             self.watchdog.shift(-shift)  # keep ages consistent across the shift
+            # Reports made before the start keep their place in time (negative t).
+            self.watchdog.events[:] = [replace(e, t=e.t - shift) for e in self.watchdog.events]
+            self.rejections[:] = [replace(r, t=r.t - shift) for r in self.rejections]
             self._queue = []
 
     @property
@@ -138,8 +141,10 @@ class Ros2Plant:
             self._stop.wait(period)
 
     def _poll_once(self) -> None:
-        samples = self.endpoints.poll()
+        # One lock around take() and ingest: the watchdog thread and sense() both poll, and
+        # samples taken by one must not be ingested after later ones taken by the other.
         with self._lock:
+            samples = self.endpoints.poll()
             t = self.now()
             wall = time.time()
             for robot, topic, msg in samples:

@@ -54,52 +54,11 @@ class RobotParts:
     compass_sigma: float = 0.0
 
 
-def _build_robot(sc: Any, n: int) -> Any:
-    """The scenario's robot model for ``n`` robots (the simulator's builder when it has one)."""
-    from clusterspace.sim import build
-
-    if hasattr(build, "build_robots"):
-        return build.build_robots(sc, n=n)
-    from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
-
-    r = sc.robots
-    if r.model == "holonomic":
-        return HolonomicRobot(n, tau=r.velocity_time_constant, max_speed=r.max_speed,
-                              max_turn_rate=math.radians(r.max_turn_rate),
-                              max_accel=r.max_accel, max_step=r.internal_step)
-    return DifferentialDriveRobot(n, lookahead=r.look_ahead, tau=r.velocity_time_constant,
-                                  max_speed=r.max_speed,
-                                  max_turn_rate=math.radians(r.max_turn_rate),
-                                  max_accel=r.max_accel,
-                                  max_angular_accel=math.radians(r.max_angular_accel),
-                                  max_step=r.internal_step)
-
-
-def _build_sensors(sc: Any) -> list[Any]:
-    """The scenario's sensor models (the simulator's builder when it has one)."""
-    from clusterspace.sim import build
-
-    if hasattr(build, "build_sensors"):
-        return list(build.build_sensors(sc))
-    from clusterspace.models import GPS, Compass, Odometry
-
-    s, out = sc.sensors, []
-    if s.gps is not None:
-        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout))
-    if s.compass is not None:
-        out.append(Compass(s.compass.rate_hz, math.radians(s.compass.sigma_deg),
-                           s.compass.latency_s))
-    if s.odometry is not None:
-        out.append(Odometry(s.odometry.rate_hz, s.odometry.speed_sigma,
-                            math.radians(s.odometry.turn_sigma_deg)))
-    return out
-
-
 def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
     """The robot model, sensors and initial pose of robot ``index`` of a scenario.
 
-    Built from the same scenario fields, with the same model classes, as the simulator's
-    plant, so a fleet robot is the simulator's robot (one per process).
+    Built by the simulator's own builders (``clusterspace.sim.build.make_robot`` and
+    ``make_sensors``), so a fleet robot is the simulator's robot, one per process.
     """
     from clusterspace.sim import build, load_scenario
 
@@ -108,8 +67,8 @@ def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
     if not 0 <= index < cl.n:
         raise ValueError(f"robot index: expected 0..{cl.n - 1}, got {index}")
     R0 = np.asarray(build.initial_poses(sc, cl), dtype=float).reshape(cl.n, 3)
-    robot = _build_robot(sc, 1)
-    sensors = _build_sensors(sc)
+    robot = build.make_robot(sc, 1)
+    sensors = build.make_sensors(sc)
     rng = np.random.default_rng(np.random.SeedSequence([int(sc.seed), 1000 + index]))
     gps_sigma = next((float(s.sigma) for s in sensors if hasattr(s, "cep_m")), 0.0)
     compass_sigma = next((float(s.sigma_rad) for s in sensors if hasattr(s, "sigma_rad")), 0.0)
@@ -280,7 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=50.0, help="integration loop rate, Hz")
     p.add_argument("--odom-rate", type=float, default=20.0, help="odometry rate, Hz")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--log", default=None, help="JSON-lines log: received commands, timeouts, true pose at 10 Hz")
+    p.add_argument("--log", default=None,
+                   help="JSON-lines log: received commands, timeouts, true pose at 10 Hz")
     return p
 
 
