@@ -15,8 +15,9 @@ It behaves like a real robot driver:
 The odometry's twist is the odometry sensor's reading if the scenario has one (else the true
 body velocity); its pose is dead-reckoned from those speeds if the scenario has an odometry
 sensor, else the true pose (a simulator's "perfect odometry"). Header stamps are wall-clock
-times (ROS time) of the measurement; frames follow REP-105 (``odom`` / ``<ns>/base_link``;
-``map``-like ENU for fixes via the origin).
+times (ROS time) of the measurement; frames follow REP-105: the odometry's ``frame_id`` is
+``map`` for the true pose (the world ENU frame) or ``odom`` for a dead-reckoned one, its
+``child_frame_id`` ``<ns>/base_link``.
 
 Optionally the robot writes a JSON-lines log (``--log``): every received command, every
 command timeout, and its true pose at 10 Hz (the ground truth a real robot lacks), with
@@ -178,11 +179,13 @@ class SimulatedRobotNode:
             self.dr_pose[1] += dt * (math.sin(th) * vx + math.cos(th) * vy)
             self.dr_pose[2] = math.remainder(self.dr_pose[2] + dt * w, 2 * math.pi)
             x, y, yaw = self.dr_pose
+            frame = "odom"  # dead reckoning: drifts from the world frame it started in
         else:
             x, y, yaw = (float(c) for c in self.state.pose[0])
             vx, vy, w = (float(c) for c in self.state.velocity[0])
+            frame = "map"  # the simulator's ground truth, in the world (ENU) frame
         self.ep.publish("odom", msgs.Odometry(
-            self._header(t_wall, "odom"), self.base_frame,
+            self._header(t_wall, frame), self.base_frame,
             msgs.PoseWithCovariance(msgs.Pose(msgs.Point(x, y, 0.0), msgs.quaternion_from_yaw(yaw)),
                                     [0.0] * 36),
             msgs.TwistWithCovariance(msgs.Twist(msgs.Vector3(vx, vy, 0.0),
