@@ -1,0 +1,52 @@
+"""A fleet robot stops by itself when commands stop; commands are clamped at the transport."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from ros2_support import Procs, fresh_domain, loopback_env, wait_for
+
+SCENARIO = Path(__file__).parent / "data" / "ros2-triangle.toml"
+
+
+def test_robot_stops_after_command_timeout_and_commands_are_clamped(tmp_path, monkeypatch):
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_env()["CYCLONEDDS_URI"])
+    from clusterspace.io.ros2.transport import ControllerEndpoints, VelocityBounds
+
+    domain = fresh_domain()
+    log = tmp_path / "robot.jsonl"
+    procs = Procs()
+    ep = ControllerEndpoints(["/solo"], domain, topics=("odom",),
+                             bounds=VelocityBounds(linear=0.8, angular=1.0))
+    try:
+        procs.start(["-m", "clusterspace.io.ros2.robot_node", str(SCENARIO), "--index", "0",
+                     "--namespace", "/solo", "--domain-id", str(domain), "--log", str(log)],
+                    tmp_path / "robot.out")
+        assert wait_for(lambda: ep.matched_robots() == [True] and ep.poll(), 40), \
+            (tmp_path / "robot.out").read_text()
+        t_end = time.time() + 1.5
+        while time.time() < t_end:
+            sent = ep.publish_cmd(0, 5.0, 0.0, -3.0)  # far beyond the bounds
+            time.sleep(0.1)
+        t_last = time.time()
+        time.sleep(2.0)  # no more commands, and no zero command either
+        entries = [json.loads(x) for x in log.read_text().splitlines()]
+    finally:
+        procs.close()
+        ep.close()
+    assert sent == (0.8, 0.0, -1.0)
+    cmds = [e for e in entries if "vx" in e]
+    assert cmds and all((e["vx"], e["wz"]) == (0.8, -1.0) for e in cmds)  # clamped on the wire
+    timeouts = [e["wall"] for e in entries if e.get("timeout") and e["wall"] > cmds[-1]["wall"]]
+    assert timeouts, entries[-5:]
+    assert 0.45 <= timeouts[0] - cmds[-1]["wall"] <= 0.5 + 0.3  # stops after the 0.5 s timeout
+    assert timeouts[0] >= t_last - 0.2
+    moving = [e["pose"] for e in entries
+              if "pose" in e and cmds[0]["wall"] <= e["wall"] <= cmds[-1]["wall"]]
+    assert abs(moving[-1][0] - moving[0][0]) + abs(moving[-1][1] - moving[0][1]) > 0.3
+    # ...and stands still afterwards (first-order velocity loop: settled within ~1 s).
+    poses = [e["pose"] for e in entries if "pose" in e and e["wall"] > timeouts[0] + 1.0]
+    assert len(poses) >= 3
+    assert max(abs(p[0] - poses[0][0]) + abs(p[1] - poses[0][1]) for p in poses) < 0.01
