@@ -9,7 +9,8 @@ Safety lives here, in the transport layer, so it holds whatever the session does
 - a background thread polls DDS at ``poll_hz`` (default 50 Hz), validates every state message
   (:class:`.validate.StateValidator`; rejected ones are reported and dropped) and feeds the
   per-robot :class:`.watchdog.Watchdog` with the *arrival* time of accepted state (robust to
-  clock skew between machines);
+  clock skew between machines); a robot counts as reporting while every topic of its pose
+  source is fresh (``odom``; or both ``fix`` and ``imu``);
 - when the watchdog trips (some robot silent for more than ``timeout``) the same thread
   immediately publishes zero velocity to every robot, and from then on :meth:`actuate`
   publishes zeros whatever it is given, until every robot is back and the operator calls
@@ -101,6 +102,8 @@ class Ros2Plant:
         self._lock = threading.RLock()
         self._queue: list = []
         self._last_cmd = np.zeros((self.n, 3))
+        self._pose_topics = ("odom",) if config.state == "odom" else ("fix", "imu")
+        self._arrival = np.full((self.n, len(self._pose_topics)), -np.inf)
         self._t0_mono = time.monotonic()
         self._t0_wall = time.time()
         self.n_accepted = 0
@@ -120,6 +123,7 @@ class Ros2Plant:
             self._t0_mono += shift
             self._t0_wall = time.time()
             self.watchdog.shift(-shift)  # keep ages consistent across the shift
+            self._arrival -= shift
             # Reports made before the start keep their place in time (negative t).
             self.watchdog.events[:] = [replace(e, t=e.t - shift) for e in self.watchdog.events]
             self.rejections[:] = [replace(r, t=r.t - shift) for r in self.rejections]
@@ -191,7 +195,7 @@ class Ros2Plant:
                     out.append(S.PoseReading(robot=robot, t=tm, x=p.x, y=p.y, yaw=yaw))
                 if self.config.use_odometry_twist:
                     out.append(S.OdometryReading(robot=robot, t=tm, v=tw.linear.x,
-                                                 omega=tw.angular.z))
+                                                 omega=tw.angular.z, vy=tw.linear.y))
         elif topic == "fix":
             ll = (msg.latitude, msg.longitude)
             reason = None
@@ -225,9 +229,11 @@ class Ros2Plant:
             return
         self.n_accepted += 1
         self._queue.extend(out)
-        # The watchdog counts a robot as present when its *pose source* reports.
-        if topic in ("odom", "fix") and (topic == "fix") == (self.config.state == "gps"):
-            self.watchdog.feed(robot, t)
+        # A robot is present while *every* topic of its pose source is fresh (odom; or fix
+        # and imu): the watchdog is fed with the oldest of their last arrivals.
+        if topic in self._pose_topics:
+            self._arrival[robot, self._pose_topics.index(topic)] = t
+            self.watchdog.feed(robot, float(self._arrival[robot].min()))
 
     def _meas_time(self, stamp: tuple[int, int], t_arrival: float) -> float:
         t_stamp = stamp[0] + 1e-9 * stamp[1] - self._t0_wall
