@@ -129,3 +129,26 @@ def test_geodetic_to_local_enu_round_trip_and_scale():
     assert o.to_enu(37.3496, -121.9389, 20.0)[0] == pytest.approx(8.85, abs=0.02)
     with pytest.raises(ValueError, match="latitude"):
         GeoOrigin(95.0, 0.0)
+
+
+def test_plant_config_from_scenario_and_origin_parsing():
+    from pathlib import Path
+
+    from clusterspace.io.ros2.geo import DEFAULT_ORIGIN, parse_origin
+    from clusterspace.io.ros2.plant import Ros2PlantConfig
+    from clusterspace.sim import load_scenario
+
+    sc = load_scenario(Path(__file__).parent / "data" / "ros2-triangle.toml")
+    cfg = Ros2PlantConfig.from_scenario(sc, domain_id=7)
+    assert cfg.namespaces == ("/robot1", "/robot2", "/robot3")
+    assert cfg.state == "gps" and cfg.topics == ("fix", "imu") and cfg.domain_id == 7
+    assert cfg.bounds.linear == 1.0 and cfg.bounds.angular == pytest.approx(math.radians(120))
+    assert Ros2PlantConfig.from_scenario(sc, state="odom").topics == ("odom",)
+    with pytest.raises(ValueError, match="3 robots"):
+        Ros2PlantConfig.from_scenario(sc, ["/a"])
+    with pytest.raises(ValueError, match="state"):
+        Ros2PlantConfig.from_scenario(sc, state="lidar")
+    assert parse_origin(None) == DEFAULT_ORIGIN
+    assert parse_origin("10.5,20.25") == GeoOrigin(10.5, 20.25, 0.0)
+    with pytest.raises(ValueError, match="origin"):
+        parse_origin("north")

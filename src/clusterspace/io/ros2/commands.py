@@ -165,35 +165,18 @@ def run_control(args: argparse.Namespace) -> int:
     if args.transport != "ros2":
         raise ValueError(f"transport: expected 'ros2', got {args.transport!r}")
     from clusterspace.io.ros2.config import resolve_domain_id
+    from clusterspace.io.ros2.geo import parse_origin
     from clusterspace.io.ros2.plant import Ros2PlantConfig
-    from clusterspace.io.ros2.robot_node import parse_origin
-    from clusterspace.io.ros2.transport import VelocityBounds
-    from clusterspace.io.ros2.validate import PlausibilityLimits
 
     sc = _load(args.scenario)
     n = _n_robots(sc)
     names = _namespaces(args.namespaces, n)
+    config = Ros2PlantConfig.from_scenario(
+        sc, names, state=args.state, domain_id=resolve_domain_id(args.domain_id),
+        origin=parse_origin(args.origin), timeout=args.timeout, auto_resume=args.auto_resume)
+    state = config.state
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-ros2"
     tmp = _prepare_results(out, args.force)  # fail early, before any robot moves
-    state = args.state
-    if state == "auto":
-        s = sc.sensors
-        state = "gps" if (s.gps is not None and s.compass is not None) else "odom"
-    rb = sc.robots
-    max_speed = float(rb.max_speed)
-    max_turn = math.radians(float(rb.max_turn_rate))
-    config = Ros2PlantConfig(
-        namespaces=names,
-        domain_id=resolve_domain_id(args.domain_id),
-        state=state,
-        use_odometry_twist=sc.sensors.odometry is not None,
-        origin=parse_origin(args.origin),
-        timeout=args.timeout,
-        auto_resume=args.auto_resume,
-        bounds=VelocityBounds(linear=max_speed, angular=max_turn),
-        limits=PlausibilityLimits(max_speed=2.0 * max_speed + 0.5,
-                                  max_turn_rate=2.0 * max_turn + 1.0),
-    )
     try:
         return _control_loop(args, sc, names, state, config, out, tmp)
     except BaseException:
@@ -231,8 +214,7 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
         if not plant.wait_for_robots(args.wait):
             raise ValueError(f"robots: no state within {args.wait:g} s from "
                              f"{', '.join(names[i] for i in plant.silent_robots())}")
-        session = build_session(sc, plant)
-        plant.restart_clock()
+        session = build_session(sc, plant)  # its first tick aligns the plant's clock
         duration = sc.duration if args.duration is None else float(args.duration)
         n_ticks = math.floor(duration * sc.servo_rate_hz + 1e-9)
         print(f"control: all robots present; running {n_ticks} ticks at "
@@ -269,6 +251,7 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
         "rejected_messages": len(plant.rejections),
         "silent_robots": silent,
         "clamped_commands": plant.endpoints.sent_clamped,
+        "servo_overruns": plant.overruns,
         "t0_wall": plant.t0_wall,
     }
     if not ticks:

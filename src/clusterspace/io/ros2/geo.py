@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["GeoOrigin"]
+__all__ = ["DEFAULT_ORIGIN", "GeoOrigin", "parse_origin"]
 
 
 @dataclass(frozen=True)
@@ -50,3 +50,20 @@ class GeoOrigin:
             east, north, up, self.latitude, self.longitude, self.altitude
         )
         return float(lat), float(lon), float(alt)
+
+
+#: The paper's testbed (Santa Clara University): the default origin of the local ENU frame.
+DEFAULT_ORIGIN = GeoOrigin(37.3496, -121.9390, 20.0)
+
+
+def parse_origin(text: str | None) -> GeoOrigin:
+    """A :class:`GeoOrigin` from ``"LAT,LON[,ALT]"``; ``None`` gives :data:`DEFAULT_ORIGIN`."""
+    if text is None:
+        return DEFAULT_ORIGIN
+    try:
+        parts = [float(c) for c in text.split(",")]
+    except ValueError:
+        raise ValueError(f"origin: expected LAT,LON[,ALT] in degrees, got {text!r}") from None
+    if len(parts) not in (2, 3):
+        raise ValueError(f"origin: expected LAT,LON[,ALT], got {text!r}")
+    return GeoOrigin(*parts)

@@ -34,18 +34,17 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
-from clusterspace.io.ros2.geo import GeoOrigin
+from clusterspace.io.ros2.geo import DEFAULT_ORIGIN, GeoOrigin
 from clusterspace.io.ros2.transport import ControllerEndpoints, VelocityBounds
 from clusterspace.io.ros2.validate import PlausibilityLimits, Rejection, StateValidator
 from clusterspace.io.ros2.watchdog import Watchdog, WatchdogEvent
 
 __all__ = ["DEFAULT_ORIGIN", "Ros2Plant", "Ros2PlantConfig"]
 
-# The paper's testbed (Santa Clara University): a default origin for the local ENU frame.
-DEFAULT_ORIGIN = GeoOrigin(37.3496, -121.9390, 20.0)
 
 
 @dataclass(frozen=True)
@@ -71,6 +70,49 @@ class Ros2PlantConfig:
             raise ValueError(f"state: expected 'odom' or 'gps', got {self.state!r}")
         if not self.timeout > 0:
             raise ValueError(f"timeout: expected a positive number of seconds, got {self.timeout}")
+
+    @classmethod
+    def from_scenario(
+        cls,
+        scenario: Any,
+        namespaces: Sequence[str] | None = None,
+        *,
+        state: str = "auto",
+        **options: Any,
+    ) -> Ros2PlantConfig:
+        """The configuration for a scenario's robots (what ``clusterspace control`` uses).
+
+        Parameters
+        ----------
+        scenario : Scenario
+            A validated scenario (``clusterspace.sim.load_scenario``); read for its number
+            of robots, sensors and robot limits.
+        namespaces : sequence of str, optional
+            One per robot; default ``/robot1``, ``/robot2``, ...
+        state : str
+            ``"odom"``, ``"gps"`` or ``"auto"`` (gps when the scenario has GPS and compass).
+        **options
+            Any other field (``domain_id``, ``origin``, ``timeout``, ``auto_resume``, ...).
+            Default velocity bounds are the robots' speed and turn-rate limits; the
+            plausibility limits are twice those plus a margin.
+        """
+        from clusterspace.kinematics import cluster
+
+        n = cluster(scenario.cluster, **scenario.cluster_params).n
+        names = tuple(namespaces) if namespaces is not None else tuple(
+            f"/robot{i + 1}" for i in range(n))
+        if len(names) != n:
+            raise ValueError(f"namespaces: the scenario has {n} robots, got {len(names)}")
+        s = scenario.sensors
+        if state == "auto":
+            state = "gps" if (s.gps is not None and s.compass is not None) else "odom"
+        speed = float(scenario.robots.max_speed)
+        turn = math.radians(float(scenario.robots.max_turn_rate))
+        options.setdefault("bounds", VelocityBounds(linear=speed, angular=turn))
+        options.setdefault("limits", PlausibilityLimits(max_speed=2.0 * speed + 0.5,
+                                                        max_turn_rate=2.0 * turn + 1.0))
+        options.setdefault("use_odometry_twist", s.odometry is not None)
+        return cls(namespaces=names, state=state, **options)
 
     @property
     def topics(self) -> tuple[str, ...]:
@@ -107,6 +149,8 @@ class Ros2Plant:
         self._t0_mono = time.monotonic()
         self._t0_wall = time.time()
         self.n_accepted = 0
+        self.overruns = 0
+        self._aligned = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ros2plant-watchdog", daemon=True)
         self._thread.start()
@@ -116,12 +160,17 @@ class Ros2Plant:
         """The plant's clock (s since the plant started, monotonic)."""
         return time.monotonic() - self._t0_mono
 
-    def restart_clock(self) -> None:
-        """Make ``now()`` zero (call once the robots are there, before the first tick)."""
+    def restart_clock(self, t: float = 0.0) -> None:
+        """Make ``now()`` equal ``t``.
+
+        Called by the first :meth:`sense` with the session's time, so the session's clock and
+        the plant's agree however long the start-up (waiting for the robots) took.
+        """
         with self._lock:
-            shift = time.monotonic() - self._t0_mono
+            self._aligned = True
+            shift = time.monotonic() - self._t0_mono - t
             self._t0_mono += shift
-            self._t0_wall = time.time()
+            self._t0_wall = time.time() - t
             self.watchdog.shift(-shift)  # keep ages consistent across the shift
             self._arrival -= shift
             # Reports made before the start keep their place in time (negative t).
@@ -247,6 +296,8 @@ class Ros2Plant:
     # ------------------------------------------------------------------ Plant interface
     def sense(self, t: float) -> list:
         """Measurements that arrived (and were accepted) up to now, oldest first."""
+        if not self._aligned:
+            self.restart_clock(t)
         self._poll_once()
         with self._lock:
             out, self._queue = self._queue, []
@@ -276,6 +327,10 @@ class Ros2Plant:
         delay = t_next - self.now()
         if delay > 0:
             time.sleep(delay)
+        elif delay < -0.5 * self.config.timeout:
+            # The loop is late by a sizeable part of the timeout (a loaded machine): count it;
+            # the session catches up with short ticks.
+            self.overruns += 1
 
     def true_poses(self) -> None:
         """Robots over the network: the true poses are unknown."""

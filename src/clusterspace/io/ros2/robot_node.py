@@ -247,26 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_origin(text: str | None):
-    """A :class:`GeoOrigin` from ``"LAT,LON[,ALT]"`` (default: the plant's default origin)."""
-    from clusterspace.io.ros2.geo import GeoOrigin
-    from clusterspace.io.ros2.plant import DEFAULT_ORIGIN
-
-    if text is None:
-        return DEFAULT_ORIGIN
-    try:
-        parts = [float(c) for c in text.split(",")]
-    except ValueError:
-        raise ValueError(f"origin: expected LAT,LON[,ALT] in degrees, got {text!r}") from None
-    if len(parts) not in (2, 3):
-        raise ValueError(f"origin: expected LAT,LON[,ALT], got {text!r}")
-    return GeoOrigin(*parts)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from clusterspace.io.ros2.config import ensure_dds_config, resolve_domain_id
     from clusterspace.io.ros2.conventions import normalize_namespace
+    from clusterspace.io.ros2.geo import parse_origin
     from clusterspace.io.ros2.transport import RobotEndpoints
 
     ensure_dds_config()
