@@ -114,6 +114,29 @@ def test_fleet_and_controller_over_dds_track_like_the_simulation(tmp_path, procs
         assert abs(got - want) < tol, (var, got)
 
 
+def test_controller_on_odometry_poses_tracks_like_the_simulation(tmp_path, procs):
+    """State from nav_msgs/Odometry (the usual ROS 2 robot): the fleet's odom carries the
+    simulator's true pose, so the sensed errors are the true ones."""
+    from clusterspace.sim import load_scenario, simulate
+
+    domain = fresh_domain()
+    out = tmp_path / "out"
+    procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--domain-id", str(domain)],
+                tmp_path / "fleet.log")
+    ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
+                        "--domain-id", str(domain), "--out", str(out), "--no-stdin",
+                        "--state", "odom", "--timeout", "1.0", "--auto-resume"],
+                       tmp_path / "control.log")
+    assert ctrl.wait(150) == 0, (tmp_path / "control.log").read_text()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["ros2"]["accepted_messages"] > 900  # 3 robots x odom 20 Hz x 20 s
+    _, sim_m, _ = simulate(load_scenario(SCENARIO))
+    for name, v in m["variables"].items():
+        a, b = np.sqrt(v["mse_estimated"]), np.sqrt(sim_m["variables"][name]["mse_true"])
+        tol = 0.01 if name in ("thc", "beta") else 0.05
+        assert a <= 2.0 * b + tol, (name, a, b)
+
+
 def _pids(fleet_log: Path) -> list[int] | None:
     m = re.search(r"\(pids ([\d, ]+)\)", fleet_log.read_text())
     return [int(p) for p in m.group(1).split(",")] if m else None
