@@ -75,8 +75,9 @@ def test_fleet_and_controller_over_dds_track_like_the_simulation(tmp_path, procs
 
     domain = fresh_domain()
     logs, out = tmp_path / "logs", tmp_path / "out"
-    fleet = procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--domain-id",
-                         str(domain), "--log-dir", str(logs)], tmp_path / "fleet.log")
+    fleet = procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--duration", "150",
+                         "--domain-id", str(domain), "--log-dir", str(logs)],
+                        tmp_path / "fleet.log")
     # The machine may be loaded (2 shared cores): a longer timeout and auto-resume keep a
     # scheduling hiccup from stopping this tracking test; the watchdog has its own test below.
     ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
@@ -121,8 +122,8 @@ def test_controller_on_odometry_poses_tracks_like_the_simulation(tmp_path, procs
 
     domain = fresh_domain()
     out = tmp_path / "out"
-    procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--domain-id", str(domain)],
-                tmp_path / "fleet.log")
+    procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--duration", "150",
+                 "--domain-id", str(domain)], tmp_path / "fleet.log")
     ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
                         "--domain-id", str(domain), "--out", str(out), "--no-stdin",
                         "--state", "odom", "--timeout", "1.0", "--auto-resume"],
@@ -148,8 +149,8 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
     domain = fresh_domain()
     logs, out = tmp_path / "logs", tmp_path / "out"
     clog, flog = tmp_path / "control.log", tmp_path / "fleet.log"
-    fleet = procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--domain-id",
-                         str(domain), "--log-dir", str(logs)], flog)
+    fleet = procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--duration", "150",
+                         "--domain-id", str(domain), "--log-dir", str(logs)], flog)
     ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
                         "--domain-id", str(domain), "--out", str(out), "--duration", "60"],
                        clog, stdin=subprocess.PIPE)
@@ -178,7 +179,7 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
     # Robot 2 comes back (a new driver process): still stopped until the operator allows.
     t_back = time.time()
     procs.start(["-m", "clusterspace.io.ros2.robot_node", str(SCENARIO), "--index", "1",
-                 "--namespace", "/robot2", "--domain-id", str(domain), "--log",
+                 "--namespace", "/robot2", "--domain-id", str(domain), "--duration", "120", "--log",
                  str(logs / "robot2-restarted.jsonl")], tmp_path / "robot2b.log")
     assert wait_for(lambda: "/robot2 reporting again" in clog.read_text(), 40), clog.read_text()
     time.sleep(1.0)

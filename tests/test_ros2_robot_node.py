@@ -22,7 +22,8 @@ def test_robot_stops_after_command_timeout_and_commands_are_clamped(tmp_path, mo
                              bounds=VelocityBounds(linear=0.8, angular=1.0))
     try:
         procs.start(["-m", "clusterspace.io.ros2.robot_node", str(SCENARIO), "--index", "0",
-                     "--namespace", "/solo", "--domain-id", str(domain), "--log", str(log)],
+                     "--namespace", "/solo", "--domain-id", str(domain), "--duration", "90",
+                     "--log", str(log)],
                     tmp_path / "robot.out")
         assert wait_for(lambda: ep.matched_robots() == [True] and ep.poll(), 40), \
             (tmp_path / "robot.out").read_text()

@@ -112,7 +112,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         for i, ns in enumerate(names):
             cmd = [sys.executable, "-m", "clusterspace.io.ros2.robot_node", args.scenario,
                    "--index", str(i), "--namespace", ns, "--domain-id", str(domain),
-                   "--timeout", str(args.timeout)]
+                   "--timeout", str(args.timeout), "--exit-with-parent"]
             if args.origin:
                 cmd += ["--origin", args.origin]
             if log_dir is not None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -116,6 +117,7 @@ class SimulatedRobotNode:
         self.next_odom = 0.0
         self.next_pose_log = 0.0
         self.running = True
+        self.exit_with_parent = False
 
     # ------------------------------------------------------------------ commands
     def _twist_to_command(self, tw) -> np.ndarray:
@@ -200,10 +202,13 @@ class SimulatedRobotNode:
         t_prev = 0.0
         last_odom = 0.0
         tick = 0
+        parent = os.getppid() if self.exit_with_parent else None
         while self.running:
             t = time.monotonic() - t0
             if duration is not None and t >= duration:
                 break
+            if parent is not None and tick % 25 == 0 and os.getppid() != parent:
+                break  # the fleet that started us is gone: do not run on as an orphan
             self._receive(wall0 + t)
             dt = t - t_prev
             if dt > 0:
@@ -242,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=50.0, help="integration loop rate, Hz")
     p.add_argument("--odom-rate", type=float, default=20.0, help="odometry rate, Hz")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the parent process (the fleet) goes away")
     p.add_argument("--log", default=None,
                    help="JSON-lines log: received commands, timeouts, true pose at 10 Hz")
     return p
@@ -264,6 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     node = SimulatedRobotNode(parts, ep, parse_origin(args.origin), timeout=args.timeout,
                               rate_hz=args.rate, odom_hz=args.odom_rate, log=log,
                               frame_prefix=ns.lstrip("/"))
+    node.exit_with_parent = args.exit_with_parent
 
     def stop(signum, frame):
         node.running = False
