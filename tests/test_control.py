@@ -400,3 +400,62 @@ def test_guard_scales_when_ill_conditioned():
     dR0, _, info0 = free.step(free.initial_state(), C, C_des, None, 0.1)
     assert info.guard_active and info.reason == "ill-conditioned" and not info0.guard_active
     assert np.allclose(dR, dR0 / 4) and info.scale == pytest.approx(0.25)
+
+
+def test_layers_control_and_models_import_only_below():
+    """design.md §5: control imports base/kinematics; models may add control, never above."""
+    import ast
+    from pathlib import Path
+
+    import clusterspace
+
+    root = Path(clusterspace.__file__).resolve().parent
+    allowed = {
+        "control": {"base", "kinematics", "control"},
+        "models": {"base", "kinematics", "control", "models"},
+    }
+    for layer, ok in allowed.items():
+        for path in (root / layer).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = []
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module:
+                    names = [node.module]
+                for nm in names:
+                    parts = nm.split(".")
+                    if parts[0] == "clusterspace" and len(parts) > 1:
+                        assert parts[1] in ok, f"{path.name} imports {nm}"
+
+
+cluster_pose = st.tuples(
+    st.floats(-10, 10), st.floats(-10, 10), st.floats(-math.pi, math.pi),
+    st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi),
+    st.floats(3, 15), st.floats(3, 15), st.floats(0.5, 2.6),
+)
+
+
+@settings(max_examples=15, deadline=None)
+@given(C0=cluster_pose, Cd=cluster_pose)
+def test_regulation_converges_from_random_configurations(C0, Cd):
+    ctrl = ClusterController(TRI, Gains(kp=ALL_P))
+    Cd = np.array(Cd)
+    R, _ = integrate(TRI, ctrl, np.array(C0), Regulation(TRI, Cd), 0.1, 600)
+    assert np.abs(wrapped(TRI.forward(R) - Cd, TRI)).max() < 1e-3
+
+
+def test_timetable_compass_convention(tmp_path):
+    p = tmp_path / "compass.csv"
+    p.write_text("t,thc_deg,phi1_deg,xc\n0,0,10,1\n10,90,20,2\n")
+    tt = TimeTable.from_csv(LINE, p, convention="compass")
+    C, dC = tt(5.0)
+    assert C[2] == pytest.approx(math.radians(45))
+    C, _ = tt(0.0)
+    assert C[2] == pytest.approx(math.pi / 2)           # compass north = ENU yaw 90 deg
+    assert C[3] == pytest.approx(-math.radians(10))     # relative angles change sign
+    assert C[0] == 1.0
+    assert dC[2] == pytest.approx(-math.radians(9))     # turning clockwise at 9 deg/s
+    C, _ = tt(10.0)
+    assert C[2] == pytest.approx(0.0, abs=1e-12)        # compass east = ENU yaw 0
+    with pytest.raises(ValueError, match="convention"):
+        TimeTable.from_csv(LINE, p, convention="ned")
