@@ -142,7 +142,8 @@ def make_sensors(sc: Scenario) -> list[Any]:
     s = sc.sensors
     out: list[Any] = []
     if s.gps is not None:
-        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout))
+        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout,
+                       stagger=not s.gps.synchronized))
     if s.compass is not None:
         out.append(
             Compass(
@@ -151,6 +152,7 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 s.compass.latency_s,
                 s.compass.dropout,
                 bias_rad=math.radians(s.compass.bias_deg),
+                stagger=not s.compass.synchronized,
             )
         )
     if s.odometry is not None:
@@ -162,6 +164,7 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 math.radians(o.turn_sigma_deg),
                 scale=o.scale,
                 omega_bias=math.radians(o.turn_bias_deg),
+                stagger=not o.synchronized,
             )
         )
     return out
@@ -251,10 +254,13 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
     return TimeTable.from_csv(cl, d.csv, interpolation=d.interpolation, defaults=defaults)
 
 
-def build_plant(scenario: Scenario | str, rng: np.random.Generator | None = None) -> Any:
+def build_plant(
+    scenario: Scenario | str, rng: np.random.Generator | None = None, *, vectorised: bool = True
+) -> Any:
     """The :class:`~clusterspace.sim.plant.SimulatedPlant` a scenario describes.
 
-    Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given.
+    Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given;
+    ``vectorised`` is passed to the plant.
     """
     from clusterspace.sim.plant import SimulatedPlant
 
@@ -263,7 +269,10 @@ def build_plant(scenario: Scenario | str, rng: np.random.Generator | None = None
     robot = make_robot(sc, cl.n)
     R0 = initial_poses(sc, cl)
     rng = np.random.default_rng(sc.seed) if rng is None else rng
-    return SimulatedPlant(robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step)
+    return SimulatedPlant(
+        robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step,
+        vectorised=vectorised,
+    )
 
 
 def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
