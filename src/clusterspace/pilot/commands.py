@@ -1,0 +1,84 @@
+"""``clusterspace pilot``: serve the pilot station for a scenario."""
+
+from __future__ import annotations
+
+import argparse
+
+DEFAULT_SCENARIO = "paper-fig7"
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer port, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port in 0..65535, got {value}")
+    return value
+
+
+def _pilot(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from clusterspace.pilot.live import open_scenario
+    from clusterspace.pilot.server import PilotServer, is_loopback
+
+    live = open_scenario(args.scenario)
+    server = PilotServer(live, host=args.host, port=args.port, token=args.token,
+                         speed=args.speed)
+
+    async def main() -> None:
+        url = await server.start()
+        print(f"clusterspace pilot: {live.name} ({live.cluster.name}, {live.cluster.n} robots, "
+              f"{1.0 / live.dt:g} Hz servo)", flush=True)
+        if not is_loopback(args.host):
+            print(f"bound to {args.host}: every request needs the token "
+                  f"{'given' if args.token else 'generated'} below", flush=True)
+            print(f"token: {server.token}", flush=True)
+        print(f"open {url}", flush=True)
+        print(f"port: {server.port}", flush=True)
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await server.close()
+
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:
+        print("pilot station stopped; robots held", flush=True)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``pilot`` subcommand."""
+    p = sub.add_parser(
+        "pilot",
+        help="drive and watch a cluster live from a browser (gamepad or keyboard)",
+        description=(
+            "Start the pilot station: a local web server running SCENARIO's cluster live (the "
+            "same loop and controller as `clusterspace run`, on the built-in simulator) and a "
+            "page to watch it and drive it: cluster-velocity piloting with a gamepad or the "
+            "keyboard, setpoint editing, the scenario's trajectory with pause and resume, and an "
+            "e-stop. Prints the page's URL. Stop with Ctrl-C."
+        ),
+        epilog=(
+            "Keys on the page: hold Space (gamepad: LB or RB) to move; W/A/S/D or arrows "
+            "translate (up is north), Q/E turn left/right, R/F grow/shrink; Esc is the e-stop. "
+            "Security: only 127.0.0.1 by default; any other --host needs a token (given with "
+            "--token or generated and printed), checked on every request."
+        ),
+    )
+    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, metavar="SCENARIO",
+                   help=f"bundled scenario name or TOML file (default: {DEFAULT_SCENARIO})")
+    p.add_argument("--host", default="127.0.0.1", metavar="H",
+                   help="address to bind (default: 127.0.0.1); a non-loopback address requires "
+                        "a token")
+    p.add_argument("--port", type=_port, default=8765, metavar="P",
+                   help="TCP port (default: 8765; 0 picks a free port and prints it)")
+    p.add_argument("--token", default=None, metavar="T",
+                   help="access token required on every HTTP and WebSocket request (at least 8 "
+                        "characters); generated and printed when --host is not loopback and "
+                        "none is given")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="simulated seconds per wall-clock second (default: 1, real time)")
+    p.set_defaults(func=_pilot)

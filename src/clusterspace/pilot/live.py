@@ -1,0 +1,121 @@
+"""The pilot station's view of "the live session": the one small interface it drives.
+
+The station needs a session that steps the loop of the paper's Fig. 2 one servo tick at a time
+and accepts a new desired motion and holds; the issue-3 :class:`clusterspace.sim.Session` is
+exactly that (the same loop and controller as ``clusterspace run``), over the simulated plant
+by default or robots over ROS 2 later. :class:`LiveSession` adds what the page shows beside
+it: the scenario's name, obstacles and trajectory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clusterspace.kinematics import Cluster
+
+__all__ = ["LiveSession", "SessionLike", "open_scenario", "shape_edges"]
+
+Motion = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+
+class SessionLike(Protocol):
+    """What the station calls on a session (``clusterspace.sim.Session`` provides it)."""
+
+    desired: Motion
+
+    def step(self) -> Any:
+        """One servo tick; returns a record with ``t``, ``R_true`` (or None), ``R_hat``,
+        ``C_true``, ``C_hat``, ``C_des``, ``dC_des``, ``dR_cmd``, ``commands``, ``condition``,
+        ``held``, ``reason``."""
+
+    def hold(self, reason: str) -> None:
+        """Latch zero robot commands from the next tick on."""
+
+    def release(self) -> None:
+        """Clear a hold."""
+
+
+def shape_edges(cl: Cluster) -> list[tuple[int, int]]:
+    """The segments that draw a cluster's shape as the operator thinks of it.
+
+    ``line2``: the segment; ``triangle3``/``triangle3_skew``: the triangle; ``cross4``: the two
+    bars (3-1 height, 4-2 width); any other cluster: the closed polygon through the robots in
+    order.
+    """
+    if cl.n == 2:
+        return [(0, 1)]
+    if cl.name.startswith("cross4"):
+        return [(2, 0), (3, 1)]
+    return [(i, (i + 1) % cl.n) for i in range(cl.n)]
+
+
+@dataclass
+class LiveSession:
+    """A session plus what the page needs to draw it.
+
+    Attributes
+    ----------
+    session : SessionLike
+        Stepped once per servo tick by the station.
+    cluster : Cluster
+        The cluster definition the session controls (ENU).
+    dt : float
+        The servo period, s.
+    name : str
+        The scenario's name, shown on the page.
+    trajectory : callable
+        The scenario's desired motion ``motion(t) -> (C_des, dC_des)`` (trajectory mode).
+    obstacles : list of dict
+        ``{"type": "circle", "x", "y", "r"}`` or ``{"type": "polygon", "points": [[x, y], ...]}``.
+    close : callable
+        Releases the plant (called when the station stops).
+    """
+
+    session: SessionLike
+    cluster: Cluster
+    dt: float
+    name: str
+    trajectory: Motion
+    obstacles: list[dict[str, Any]] = field(default_factory=list)
+    close: Callable[[], None] = lambda: None
+
+
+def _obstacles_of(sc: Any) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for ob in getattr(sc, "obstacles", None) or []:
+        get = ob.get if isinstance(ob, dict) else (lambda k, d=None, o=ob: getattr(o, k, d))
+        if get("points") is not None:
+            out.append({"type": "polygon", "points": [list(map(float, p)) for p in get("points")]})
+        elif get("r", get("radius")) is not None:
+            c = get("center", get("centre"))
+            x, y = (c[0], c[1]) if c is not None else (get("x"), get("y"))
+            out.append({"type": "circle", "x": float(x), "y": float(y),
+                        "r": float(get("r", get("radius")))})
+    return out
+
+
+def open_scenario(scenario: str) -> LiveSession:
+    """Open a bundled scenario name or a TOML path as a live session on the simulated plant.
+
+    Uses :func:`clusterspace.sim.load_scenario` and :meth:`clusterspace.sim.Session.from_scenario`
+    (issue 3), so the cluster runs with the same loop and controller as ``clusterspace run``.
+    """
+    from clusterspace.sim import Session, load_scenario
+
+    sc = load_scenario(scenario)
+    session = Session.from_scenario(sc)
+    cl = session.cluster
+    return LiveSession(
+        session=session,
+        cluster=cl,
+        dt=float(session.dt),
+        name=str(getattr(sc, "name", scenario)),
+        trajectory=session.desired,
+        obstacles=_obstacles_of(sc),
+        close=getattr(session, "close", lambda: None),
+    )

@@ -1,0 +1,275 @@
+"""Desired-motion sources the pilot station hands to the live session.
+
+Piloting never computes robot commands: it only says where the cluster should be and how fast
+that is moving, as a desired motion ``motion(t) -> (C_des, dC_des)`` (the same callable shape
+as ``clusterspace.control.trajectories``), which the session's controller tracks exactly as
+in ``clusterspace run``. Three sources:
+
+- :class:`Setpoint`: constant cluster setpoints (regulation), edited from the page;
+- :class:`PilotedMotion`: a setpoint moved by the operator's cluster-velocity demand (gamepad or
+  keyboard), with rate and acceleration limits applied here, on the server;
+- :class:`PausableMotion`: the scenario's own trajectory with pause and resume.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.base import SingularConfigurationError, wrap_angle
+from clusterspace.kinematics import Cluster
+
+__all__ = [
+    "PausableMotion",
+    "PilotLimits",
+    "PilotedMotion",
+    "Setpoint",
+    "check_setpoint",
+]
+
+Motion = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+
+@dataclass(frozen=True)
+class PilotLimits:
+    """Bounds on what the operator may ask for (applied server side).
+
+    Attributes
+    ----------
+    speed : float
+        Largest piloted cluster translation speed, m/s (full stick).
+    accel : float
+        Largest change of the piloted translation velocity, m/s^2.
+    turn_rate : float
+        Largest piloted turn rate of the cluster frame, rad/s.
+    turn_accel : float
+        Largest change of the piloted turn rate, rad/s^2.
+    size_rate : float
+        Largest piloted resize rate of the cluster's size (its largest length), m/s.
+    size_accel : float
+        Largest change of the resize rate, m/s^2.
+    min_size, max_size : float
+        The piloted size stays within these bounds, m; setpoint lengths must not exceed
+        ``max_size`` in magnitude.
+    workspace : float
+        Setpoint positions must satisfy ``|xc|, |yc| <= workspace``, m.
+    condition_limit : float
+        A setpoint whose ``cond(J^-1)`` exceeds this is refused (too close to a singularity).
+    """
+
+    speed: float = 0.6
+    accel: float = 1.0
+    turn_rate: float = math.radians(20.0)
+    turn_accel: float = math.radians(40.0)
+    size_rate: float = 0.6
+    size_accel: float = 1.0
+    min_size: float = 1.0
+    max_size: float = 60.0
+    workspace: float = 1000.0
+    condition_limit: float = 1e3
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "accel", "turn_rate", "turn_accel", "size_rate", "size_accel",
+                     "min_size", "max_size", "workspace", "condition_limit"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"PilotLimits.{name}: expected a positive finite number, "
+                                 f"got {value!r}")
+        if self.min_size >= self.max_size:
+            raise ValueError("PilotLimits.min_size: expected less than max_size")
+
+
+def _length_mask(cl: Cluster) -> NDArray[np.bool_]:
+    return np.array([k == "shape" and u == "m" for k, u in zip(cl.kinds, cl.units, strict=True)])
+
+
+def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits) -> NDArray[np.float64]:
+    """Validate a full cluster setpoint; return it with angles wrapped.
+
+    Raises
+    ------
+    ValueError
+        Naming the variable: not finite, a position outside the workspace, a length beyond
+        ``max_size``, a pose the cluster cannot take (``forward(inverse(C)) != C``, for
+        example a negative size) or one too close to a singularity.
+    """
+    C = np.array(C, dtype=float)
+    if C.shape != (cl.size,):
+        raise ValueError(f"setpoint: expected {cl.size} values, got shape {C.shape}")
+    for i, name in enumerate(cl.cluster_vars):
+        if not math.isfinite(C[i]):
+            raise ValueError(f"setpoint {name}: expected a finite number, got {C[i]!r}")
+    C[cl.angle_mask] = wrap_angle(C[cl.angle_mask])
+    for i, (name, kind) in enumerate(zip(cl.cluster_vars, cl.kinds, strict=True)):
+        if kind == "position" and abs(C[i]) > limits.workspace:
+            raise ValueError(f"setpoint {name}: expected |{name}| <= {limits.workspace} m, "
+                             f"got {C[i]:g}")
+    lengths = _length_mask(cl)
+    for i in np.flatnonzero(lengths):
+        if abs(C[i]) > limits.max_size:
+            raise ValueError(f"setpoint {cl.cluster_vars[i]}: expected at most "
+                             f"{limits.max_size} m, got {C[i]:g}")
+    try:
+        cond = float(cl.condition(C))
+        back = cl.forward(cl.inverse(C))
+    except SingularConfigurationError as exc:
+        raise ValueError(f"setpoint: singular cluster configuration ({exc})") from None
+    if not math.isfinite(cond) or cond > limits.condition_limit:
+        raise ValueError(f"setpoint: too close to a singular configuration "
+                         f"(cond(J^-1) = {cond:.3g} > {limits.condition_limit:g})")
+    err = back - C
+    err[cl.angle_mask] = wrap_angle(err[cl.angle_mask])
+    bad = np.flatnonzero(np.abs(err) > 1e-6 * (1.0 + np.abs(C)))
+    if bad.size:
+        name = cl.cluster_vars[int(bad[0])]
+        raise ValueError(f"setpoint {name}: {C[bad[0]]:g} is not a pose this cluster can take "
+                         f"(it would come back as {back[bad[0]]:g})")
+    return C
+
+
+class Setpoint:
+    """Regulation: constant setpoints, zero desired velocity."""
+
+    def __init__(self, C: ArrayLike):
+        self.C = np.array(C, dtype=float)
+        self._zero = np.zeros_like(self.C)
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self.C.copy(), self._zero.copy()
+
+
+def _approach(v: NDArray, target: NDArray, step: float) -> NDArray:
+    """Move vector ``v`` toward ``target`` by at most ``step`` (2-norm)."""
+    delta = target - v
+    norm = float(np.linalg.norm(delta))
+    if norm <= step or norm == 0.0:
+        return target.copy()
+    return v + delta * (step / norm)
+
+
+class PilotedMotion:
+    """A cluster setpoint driven by the operator's cluster-velocity demand.
+
+    The demand (``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow`` resize, each
+    in [-1, 1]) is scaled by :class:`PilotLimits`; the piloted velocity approaches it no faster
+    than the acceleration limits allow, and the setpoint integrates it. Resizing scales every
+    length of the shape together (the shape's proportions are kept) while the size stays in
+    ``[min_size, max_size]``. The other variables (relative orientations, shape angles) hold
+    their values.
+
+    Calling the object with the session time ``t`` advances the integration to ``t`` and
+    returns ``(C_des, dC_des)``.
+    """
+
+    def __init__(self, cl: Cluster, C0: ArrayLike, limits: PilotLimits, t0: float):
+        self.cluster = cl
+        self.limits = limits
+        self.C = np.array(C0, dtype=float)
+        self.dC = np.zeros_like(self.C)
+        self._t = float(t0)
+        self._ix, self._iy = cl.index("xc"), cl.index("yc")
+        self._ith = cl.index("thc")
+        self._lengths = _length_mask(cl)
+        self._demand = np.zeros(4)
+        self._v = np.zeros(2)  # piloted translation velocity, m/s (east, north)
+        self._w = 0.0  # piloted turn rate, rad/s
+        self._s = 0.0  # piloted size rate, m/s
+
+    def demand(self, vx: float, vy: float, wz: float, grow: float) -> None:
+        """Set the operator's demand (each in [-1, 1]; values beyond are clipped)."""
+        self._demand = np.clip(np.array([vx, vy, wz, grow], dtype=float), -1.0, 1.0)
+
+    def stop(self) -> None:
+        """Zero the demand and the piloted velocity at once (deadman released)."""
+        self._demand[:] = 0.0
+        self._v[:] = 0.0
+        self._w = 0.0
+        self._s = 0.0
+        self.dC[:] = 0.0
+
+    @property
+    def velocity(self) -> tuple[float, float, float, float]:
+        """The piloted (vx, vy, wz, size rate) after the limits."""
+        return float(self._v[0]), float(self._v[1]), self._w, self._s
+
+    def _size(self) -> float:
+        if not self._lengths.any():
+            return 0.0
+        return float(np.max(np.abs(self.C[self._lengths])))
+
+    def advance(self, t: float) -> None:
+        """Integrate the piloted setpoint up to time ``t``."""
+        dt = float(t) - self._t
+        if dt <= 0.0:
+            return
+        self._t = float(t)
+        lim = self.limits
+        d = self._demand
+        target_v = d[:2] * lim.speed
+        if np.linalg.norm(target_v) > lim.speed:  # diagonal stick: cap the speed, not each axis
+            target_v *= lim.speed / np.linalg.norm(target_v)
+        self._v = _approach(self._v, target_v, lim.accel * dt)
+        self._w = float(_approach(np.array([self._w]), np.array([d[2] * lim.turn_rate]),
+                                  lim.turn_accel * dt)[0])
+        self._s = float(_approach(np.array([self._s]), np.array([d[3] * lim.size_rate]),
+                                  lim.size_accel * dt)[0])
+        size = self._size()
+        if size > 0.0:
+            # The size may not leave [min_size, max_size]: clip the rate at the bounds.
+            new = size + self._s * dt
+            if new > lim.max_size or new < lim.min_size:
+                new = min(max(new, lim.min_size), lim.max_size)
+                self._s = (new - size) / dt if abs(new - size) > 1e-12 else 0.0
+        dC = np.zeros_like(self.C)
+        dC[self._ix], dC[self._iy] = self._v
+        dC[self._ith] = self._w
+        if size > 0.0:
+            dC[self._lengths] = self.C[self._lengths] * (self._s / size)
+        self.C = self.C + dC * dt
+        self.C[self._ith] = wrap_angle(self.C[self._ith])
+        self.dC = dC
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self.advance(t)
+        return self.C.copy(), self.dC.copy()
+
+
+class PausableMotion:
+    """The scenario's trajectory on its own clock, with pause and resume.
+
+    ``motion(t - offset)`` while running; while paused, the point reached at the pause with zero
+    velocity (the cluster regulates there). Resuming continues from that point.
+    """
+
+    def __init__(self, motion: Motion, t_start: float, start_at: float = 0.0):
+        self.motion = motion
+        self.offset = float(t_start) - float(start_at)
+        self.paused_at: float | None = None
+
+    @property
+    def paused(self) -> bool:
+        return self.paused_at is not None
+
+    def pause(self, t: float) -> None:
+        if self.paused_at is None:
+            self.paused_at = float(t)
+
+    def resume(self, t: float) -> None:
+        if self.paused_at is not None:
+            self.offset += float(t) - self.paused_at
+            self.paused_at = None
+
+    def trajectory_time(self, t: float) -> float:
+        """The trajectory's own time at session time ``t``."""
+        return (self.paused_at if self.paused_at is not None else float(t)) - self.offset
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        C, dC = self.motion(self.trajectory_time(t))
+        C = np.array(C, dtype=float)
+        if self.paused_at is not None:
+            return C, np.zeros_like(C)
+        return C, np.array(dC, dtype=float)

@@ -1,0 +1,150 @@
+"""The pilot station's WebSocket protocol: every message the page may send, validated.
+
+Messages are JSON objects with a ``type``. A message that is not JSON, has an unknown type,
+misses a field, carries an extra one or a value out of range is rejected as a whole with a
+:class:`ProtocolError` (a ``ValueError``) naming the field; the station then replies
+``{"type": "error", ...}`` and changes nothing.
+
+Page -> station
+---------------
+``heartbeat``   ``{seq, t, visible}``: the page is alive (sent every 100 ms); answered by
+                ``pong`` echoing ``seq`` and ``t`` (the page measures the round trip).
+``pilot``       ``{vx, vy, wz, grow, deadman, source}``: the operator's cluster-velocity
+                demand, each axis in [-1, 1] (a fraction of the station's rate limit);
+                ``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow`` resize.
+``mode``        ``{mode}``: ``"setpoint"``, ``"pilot"`` or ``"trajectory"``.
+``setpoint``    ``{values: {name: value}}``: new setpoints in SI units (metres, radians).
+``trajectory``  ``{action}``: ``"start"`` (from the trajectory's beginning), ``"pause"``,
+                ``"resume"``.
+``estop``       latch zero robot commands; ``reset`` clears the latch.
+``visibility``  ``{visible}``: the page was hidden or shown (``visibilitychange``/``pagehide``).
+``gamepad``     ``{connected, id}``: a gamepad was connected or disconnected.
+
+Station -> page: ``init`` (the cluster, its variables and units, the scenario's obstacles),
+``state`` (one per servo tick), ``pong``, ``ack`` and ``error``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+__all__ = ["MAX_MESSAGE_BYTES", "Message", "ProtocolError", "parse_message"]
+
+#: Larger frames are refused before parsing (a setpoint message for 12 variables is ~300 B).
+MAX_MESSAGE_BYTES = 16384
+
+Axis = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+
+
+class ProtocolError(ValueError):
+    """A message from the page that the station refuses; nothing was changed."""
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False)
+
+
+class Heartbeat(_Msg):
+    type: Literal["heartbeat"]
+    seq: int = Field(ge=0)
+    t: float = Field(allow_inf_nan=False)
+    visible: bool = True
+
+
+class Pilot(_Msg):
+    type: Literal["pilot"]
+    vx: Axis = 0.0
+    vy: Axis = 0.0
+    wz: Axis = 0.0
+    grow: Axis = 0.0
+    deadman: bool
+    source: Literal["keyboard", "gamepad"] = "keyboard"
+
+
+class Mode(_Msg):
+    type: Literal["mode"]
+    mode: Literal["setpoint", "pilot", "trajectory"]
+
+
+class Setpoint(_Msg):
+    type: Literal["setpoint"]
+    values: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1)
+
+
+class Trajectory(_Msg):
+    type: Literal["trajectory"]
+    action: Literal["start", "pause", "resume"]
+
+
+class EStop(_Msg):
+    type: Literal["estop"]
+
+
+class Reset(_Msg):
+    type: Literal["reset"]
+
+
+class Visibility(_Msg):
+    type: Literal["visibility"]
+    visible: bool
+
+
+class Gamepad(_Msg):
+    type: Literal["gamepad"]
+    connected: bool
+    id: str = Field(default="", max_length=200)
+
+
+Message = Annotated[
+    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | Visibility | Gamepad,
+    Field(discriminator="type"),
+]
+_ADAPTER: TypeAdapter[Any] = TypeAdapter(Message)
+
+
+def _describe(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:3]:
+        loc = ".".join(str(x) for x in err["loc"]) or "message"
+        parts.append(f"{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def parse_message(raw: str | bytes) -> Any:
+    """Parse and validate one message from the page.
+
+    Parameters
+    ----------
+    raw : str or bytes
+        The WebSocket text frame.
+
+    Returns
+    -------
+    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | Visibility | Gamepad
+        The validated message.
+
+    Raises
+    ------
+    ProtocolError
+        If the frame is too large, not a JSON object, or fails validation; the message names
+        the offending field.
+    """
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"message: larger than {MAX_MESSAGE_BYTES} bytes")
+    try:
+        data = json.loads(raw, parse_constant=lambda c: math.nan)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProtocolError(f"message: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ProtocolError("message: expected a JSON object with a 'type'")
+    if "type" not in data:
+        raise ProtocolError("type: missing; expected one of heartbeat, pilot, mode, setpoint, "
+                            "trajectory, estop, reset, visibility, gamepad")
+    try:
+        return _ADAPTER.validate_python(data)
+    except ValidationError as exc:
+        raise ProtocolError(_describe(exc)) from None
