@@ -1,0 +1,158 @@
+"""The Plant interface, and the simulated plant.
+
+A :class:`Plant` is whatever the loop drives: simulated robots here, robots over ROS 2
+(issue 5), a replay. The :class:`~clusterspace.sim.Session` calls, once per servo tick at time
+``t``::
+
+    measurements = plant.sense(t)          # everything that arrived up to t (each once)
+    R_true = plant.true_poses()            # (n, 3) or None
+    plant.actuate(t, commands)             # (n, k) robot commands, held until the next call
+    plant.advance(t + dt)                  # sim: integrate to t + dt; real: wait until then
+
+:class:`SimulatedPlant` integrates the robot models (``clusterspace.models.robots``) at a fine
+internal step (zero-order hold on the commands between servo ticks) and samples every sensor
+at its own rate on its own clock, from one seeded ``numpy.random.Generator``; measurements
+with latency are delivered when they arrive, not when they were taken.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Plant", "SimulatedPlant"]
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What the servo loop drives. All arrays ENU, SI, radians."""
+
+    n: int
+
+    def sense(self, t: float) -> list[Any]:
+        """Measurements (``clusterspace.models.sensors`` records) that arrived up to ``t``,
+        each returned once, in arrival order."""
+        ...
+
+    def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
+        """Send ``(n, k)`` robot commands at time ``t``; they hold until the next call."""
+        ...
+
+    def advance(self, t_next: float) -> None:
+        """Simulated: integrate to ``t_next``. Real: return at (wall) time ``t_next``."""
+        ...
+
+    def true_poses(self) -> NDArray[np.float64] | None:
+        """True ``(n, 3)`` poses ``(x, y, yaw)`` now, or None when unknown (real robots)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the robots and release resources; idempotent."""
+        ...
+
+
+class SimulatedPlant:
+    """Robot models integrated at a fine step, with sensors sampled at their own rates.
+
+    Parameters
+    ----------
+    robot : HolonomicRobot or DifferentialDriveRobot
+        The robot model of all ``n`` robots (``clusterspace.models.robots``):
+        ``initial_state(pose)``, ``step(state, commands, dt) -> RobotState``,
+        ``command_names``.
+    pose : array_like, shape (n, 3) or (3 n,)
+        Initial true poses (robots at rest).
+    sensors : sequence
+        Sensor models (``clusterspace.models.sensors``): each has
+        ``poll(t, pose, velocity, rng) -> list`` (samples what is due at ``t``, returns what
+        has arrived by ``t``, latency included).
+    rng : numpy.random.Generator
+        The one source of randomness (seeded by the scenario).
+    internal_step : float
+        Integration step, s; each servo period is split into equal steps no longer than this,
+        and the sensors are polled after every step.
+    t0 : float
+        Start time, s.
+    """
+
+    def __init__(
+        self,
+        robot: Any,
+        pose: Any,
+        sensors: Sequence[Any],
+        rng: np.random.Generator,
+        *,
+        internal_step: float = 0.005,
+        t0: float = 0.0,
+    ) -> None:
+        if not internal_step > 0:
+            raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
+        self.robot = robot
+        self.state = robot.initial_state(pose)
+        self.n = int(self.state.pose.shape[0])
+        self.sensors = list(sensors)
+        self.rng = rng
+        self.internal_step = float(internal_step)
+        self.t = float(t0)
+        self.command_names = tuple(robot.command_names)
+        self._cmd = np.zeros((self.n, len(self.command_names)))
+        self._inbox: list[Any] = []
+        self._closed = False
+        self._poll()
+
+    # -------------------------------------------------------------------- Plant API
+    def sense(self, t: float) -> list[Any]:
+        self._check_open()
+        if t > self.t + 1e-9:
+            raise ValueError(f"t: {t} is ahead of the plant's time {self.t}; advance first")
+        out, self._inbox = self._inbox, []
+        return out
+
+    def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
+        self._check_open()
+        cmd = np.asarray(commands, dtype=float)
+        if cmd.shape != self._cmd.shape:
+            raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
+        if not np.isfinite(cmd).all():
+            raise ValueError("commands: expected finite values")
+        self._cmd = cmd.copy()
+
+    def advance(self, t_next: float) -> None:
+        self._check_open()
+        span = t_next - self.t
+        if span < -1e-9:
+            raise ValueError(f"t_next: {t_next} is before the plant's time {self.t}")
+        if span <= 1e-12:
+            return
+        steps = max(1, math.ceil(span / self.internal_step - 1e-9))
+        h = span / steps
+        t_start = self.t
+        for k in range(1, steps + 1):
+            # One internal step per model call: the robot model's own sub-stepping is not
+            # needed (h <= its max_step).
+            self.state = self.robot.step(self.state, self._cmd, h)
+            self.t = t_start + k * h
+            self._poll()
+        self.t = float(t_next)
+
+    def true_poses(self) -> NDArray[np.float64]:
+        return self.state.pose.copy()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._cmd[:] = 0.0
+            self._closed = True
+
+    # -------------------------------------------------------------------- internals
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("plant: closed")
+
+    def _poll(self) -> None:
+        st = self.state
+        for sensor in self.sensors:
+            self._inbox.extend(sensor.poll(self.t, st.pose, st.velocity, self.rng))
