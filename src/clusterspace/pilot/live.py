@@ -109,13 +109,12 @@ def open_scenario(scenario: str) -> LiveSession:
 
     sc = load_scenario(scenario)
     session = Session.from_scenario(sc)
-    cl = session.cluster
     return LiveSession(
         session=session,
-        cluster=cl,
+        cluster=session.cluster,
         dt=float(session.dt),
         name=str(getattr(sc, "name", scenario)),
         trajectory=session.desired,
         obstacles=_obstacles_of(sc),
-        close=getattr(session, "close", lambda: None),
+        close=session.close,
     )

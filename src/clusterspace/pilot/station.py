@@ -71,7 +71,7 @@ class TickSample:
     dR_cmd: np.ndarray
     R_true: np.ndarray | None
     C_true: np.ndarray | None
-    C_hat: np.ndarray
+    C_hat: np.ndarray | None
     C_des: np.ndarray
 
 
@@ -157,12 +157,19 @@ class PilotStation:
             session.release()
             self._event("release")
         else:
+            # A session keeps the first reason of a hold: release first so the page is told
+            # the current one. Both happen between ticks, so no tick runs unheld.
+            session.release()
             session.hold(reason)
             self._event(f"hold: {reason}")
             if self._pilot is not None:
                 self._pilot.stop()
-            self._trajectory.pause(self.t)
+            self._trajectory.pause(self._now())
         self._held_reason = reason
+
+    def _now(self) -> float:
+        """Session time of the next tick (the time the next desired motion is read at)."""
+        return float(getattr(self.live.session, "t", self.t))
 
     def _event(self, what: str) -> None:
         self.events.append((self.clock(), what))
@@ -237,13 +244,13 @@ class PilotStation:
             return
         C_now = self._C_des.copy()
         if mode == "pilot":
-            self._pilot = PilotedMotion(self.cluster, C_now, self.limits, self.t)
+            self._pilot = PilotedMotion(self.cluster, C_now, self.limits, self._now())
             self._deadman = False
             self.live.session.desired = self._pilot
         elif mode == "setpoint":
             self.live.session.desired = Setpoint(C_now)
         else:
-            self._trajectory.pause(self.t)
+            self._trajectory.pause(self._now())
             self.live.session.desired = self._trajectory
         if mode != "pilot":
             self._pilot = None
@@ -287,17 +294,17 @@ class PilotStation:
     def _on_trajectory(self, msg: Trajectory) -> dict[str, Any]:
         if msg.action == "start":
             self._set_mode("trajectory")
-            self._trajectory = PausableMotion(self.live.trajectory, self.t)
+            self._trajectory = PausableMotion(self.live.trajectory, self._now())
             self.live.session.desired = self._trajectory
         elif self.mode != "trajectory":
             raise ValueError(f"trajectory: cannot {msg.action} in {self.mode} mode; start the "
                              "trajectory first")
         elif msg.action == "pause":
-            self._trajectory.pause(self.t)
+            self._trajectory.pause(self._now())
         else:
             if self._held_reason is not None:
                 raise ValueError(f"trajectory: cannot resume while held ({self._held_reason})")
-            self._trajectory.resume(self.t)
+            self._trajectory.resume(self._now())
         return {"type": "ack", "of": "trajectory", "action": msg.action,
                 "paused": self._trajectory.paused}
 
@@ -318,7 +325,8 @@ class PilotStation:
         self.samples.append(TickSample(
             wall=now, t=self.t, held=bool(rec.held), reason=str(rec.reason or ""),
             mode=self.mode, dR_cmd=dR, R_true=R_true, C_true=C_true,
-            C_hat=np.asarray(rec.C_hat, dtype=float), C_des=self._C_des.copy()))
+            C_hat=None if rec.C_hat is None else np.asarray(rec.C_hat, dtype=float),
+            C_des=self._C_des.copy()))
         return self.describe(rec)
 
     def tick_rate(self) -> float:

@@ -187,7 +187,7 @@
     if (!S.plots || !S.state) return;
     for (const p of S.plots) {
       const k = isAngle(p.i) ? DEG : 1;
-      const h = S.state.C_hat[p.i], d = S.state.C_des[p.i];
+      const h = S.state.C_hat ? S.state.C_hat[p.i] : null, d = S.state.C_des[p.i];
       p.val.textContent = `${h == null ? "–" : (h * k).toFixed(2)} → ${d == null ? "–" : (d * k).toFixed(2)}`;
     }
   }
@@ -251,6 +251,7 @@
     const st = S.state;
     if (!st || !S.init) return [];
     const R = st.R_true || st.R_hat;
+    if (!R) return [];
     return Array.from({ length: S.init.n }, (_, i) => [R[3 * i], R[3 * i + 1], R[3 * i + 2]]);
   }
   function fitView() {
@@ -330,6 +331,7 @@
     // desired shape (what the operator asks for), then the actual one
     if (S.state.R_des) drawShape(S.state.R_des, "#f59e0b", [8, 5], 2);
     const R = S.state.R_true || S.state.R_hat;
+    if (!R) { S.drawn = { robots: [], t: S.state.t, scale: sc }; return; }
     if (S.state.R_true && S.state.R_hat) drawShape(S.state.R_hat, "#94a3b8", [2, 3], 1);
     drawShape(R, "#334155", [], 2.5);
     // cluster frame at the estimated cluster pose
@@ -419,7 +421,10 @@
     const k = KEYS[ev.code];
     if (k) { ev.preventDefault(); S.keys.add(k); }
   });
-  window.addEventListener("keyup", (ev) => { const k = KEYS[ev.code]; if (k) S.keys.delete(k); });
+  window.addEventListener("keyup", (ev) => {
+    const k = KEYS[ev.code];
+    if (k) { S.keys.delete(k); if (!inField(ev)) ev.preventDefault(); }
+  });
   window.addEventListener("blur", () => S.keys.clear());  // a key released elsewhere must not stick
 
   function keyboardInput() {
@@ -494,6 +499,9 @@
   });
 
   // ------------------------------------------------------------------ buttons
+  // Buttons give the focus back to the page, so Space (the deadman) never "clicks" them.
+  for (const b of document.querySelectorAll("button"))
+    b.addEventListener("click", () => b.blur());
   for (const b of document.querySelectorAll(".modes button"))
     b.addEventListener("click", () => send({ type: "mode", mode: b.dataset.mode }));
   $("sp-apply").addEventListener("click", applySetpoints);

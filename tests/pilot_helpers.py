@@ -1,0 +1,76 @@
+"""Shared helpers for the pilot-station tests: a live server in a thread, a real Chromium."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+SCENARIO = "paper-fig7"
+#: The simulated cluster runs this many times faster than real time in the tests (the
+#: heartbeat timeout and the e-stop are wall-clock and unaffected).
+SPEED = 4.0
+
+
+def open_live(scenario: str = SCENARIO):
+    """The scenario as a live session on the simulated plant."""
+    if os.environ.get("CS_PILOT_DEV"):  # DEV ONLY: removed once issue-3's Session lands
+        import sys
+
+        sys.path.insert(0, "/tmp/pilotdev")
+        from devsession import live
+
+        return live()
+    from clusterspace.pilot.live import open_scenario
+
+    return open_scenario(scenario)
+
+
+@contextmanager
+def running_server(scenario: str = SCENARIO, **kwargs: Any) -> Iterator[Any]:
+    """A :class:`PilotServer` on port 0 in a daemon thread, stopped afterwards."""
+    from clusterspace.pilot.server import PilotServer
+
+    kwargs.setdefault("speed", SPEED)
+    server = PilotServer(open_live(scenario), port=0, **kwargs)
+    server.start_in_thread()
+    try:
+        yield server
+    finally:
+        server.stop_thread()
+
+
+def wait_until(pred: Callable[[], Any], timeout: float = 10.0, interval: float = 0.02,
+               what: str = "condition") -> Any:
+    """Poll ``pred`` until it returns something truthy; fail after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)
+
+
+def samples(server: Any) -> list[Any]:
+    """A consistent copy of the station's tick samples (taken on the server's thread)."""
+    return server.call(lambda: list(server.station.samples))
+
+
+def events(server: Any) -> list[tuple[float, str]]:
+    return server.call(lambda: list(server.station.events))
+
+
+def var(server: Any, name: str, which: str = "C_true") -> float:
+    """The latest value of one cluster variable (true state by default)."""
+    s = samples(server)[-1]
+    vec = getattr(s, which)
+    if vec is None:
+        vec = s.C_hat
+    return float(vec[server.station.cluster.index(name)])

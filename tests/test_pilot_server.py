@@ -1,0 +1,277 @@
+"""Pilot station without a browser: protocol validation, piloting limits, security, CLI."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import clusterspace
+from clusterspace.pilot.motion import PausableMotion, PilotedMotion, PilotLimits, check_setpoint
+from clusterspace.pilot.protocol import ProtocolError, parse_message
+from clusterspace.pilot.server import is_loopback
+from pilot_helpers import CHROMIUM, CHROMIUM_ARGS, open_live, running_server, wait_until
+
+SRC = str(Path(clusterspace.__file__).resolve().parents[1])
+
+
+# ---------------------------------------------------------------------------- protocol
+@pytest.mark.parametrize(
+    ("raw", "field"),
+    [
+        ("{", "JSON"),
+        ("[]", "object"),
+        ('{"vx": 1}', "type"),
+        ('{"type": "warp"}', "type"),
+        ('{"type": "pilot", "vx": 1.5, "deadman": true}', "vx"),
+        ('{"type": "pilot", "vx": NaN, "deadman": true}', "vx"),
+        ('{"type": "pilot", "vx": 0.1}', "deadman"),
+        ('{"type": "pilot", "vx": 0.1, "deadman": true, "warp": 9}', "warp"),
+        ('{"type": "setpoint", "values": {}}', "values"),
+        ('{"type": "setpoint", "values": {"d": Infinity}}', "values.d"),
+        ('{"type": "trajectory", "action": "rewind"}', "action"),
+        ('{"type": "heartbeat", "seq": "x", "t": 0}', "seq"),
+    ],
+)
+def test_malformed_messages_are_refused_naming_the_field(raw, field):
+    with pytest.raises(ProtocolError, match=field):
+        parse_message(raw)
+
+
+def test_oversized_message_is_refused():
+    with pytest.raises(ProtocolError, match="larger"):
+        parse_message('{"type": "estop", "x": "' + "a" * 20000 + '"}')
+
+
+def test_valid_messages_parse():
+    m = parse_message('{"type": "pilot", "vx": -1, "vy": 0.5, "deadman": true, '
+                      '"source": "gamepad"}')
+    assert (m.vx, m.vy, m.wz, m.grow, m.deadman, m.source) == (-1, 0.5, 0, 0, True, "gamepad")
+    assert parse_message('{"type": "setpoint", "values": {"d": 3}}').values == {"d": 3.0}
+
+
+# ---------------------------------------------------------------------------- motion sources
+def test_piloted_motion_respects_rate_and_acceleration_limits():
+    cl = clusterspace.cluster("triangle3")
+    lim = PilotLimits(speed=0.5, accel=1.0, turn_rate=0.2, turn_accel=0.4, size_rate=0.5,
+                      size_accel=2.0, min_size=2.0, max_size=12.0)
+    C0 = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 10.0, 5.0, 1.2])
+    m = PilotedMotion(cl, C0, lim, t0=0.0)
+    m.demand(1.0, 1.0, 1.0, 1.0)
+    dt, speeds, prev = 0.05, [], np.zeros(2)
+    for k in range(1, 121):
+        C, dC = m(k * dt)
+        v = dC[:2]
+        speeds.append(np.hypot(*v))
+        assert np.linalg.norm(v - prev) <= lim.accel * dt + 1e-12  # acceleration limit
+        prev = v
+        assert abs(dC[2]) <= lim.turn_rate + 1e-12
+        assert max(C[6], C[7]) <= lim.max_size + 1e-9
+    assert speeds[0] == pytest.approx(lim.accel * dt)  # ramps up, no jump
+    assert max(speeds) == pytest.approx(lim.speed)  # diagonal stick capped at the speed limit
+    assert np.allclose(dC[:2], [lim.speed / math.sqrt(2)] * 2)
+    assert C[6] == pytest.approx(lim.max_size)  # resizing stopped at max_size
+    assert C[6] / C[7] == pytest.approx(2.0)  # proportions kept
+    assert C[8] == pytest.approx(1.2) and np.allclose(C[3:6], 0)  # others held
+    m.stop()
+    C1, dC1 = m(121 * dt)
+    assert np.all(dC1 == 0) and np.allclose(C1, C)
+    m.demand(-1, 0, 0, -1)
+    for k in range(122, 700):
+        C, _ = m(k * dt)
+    assert max(C[6], C[7]) == pytest.approx(lim.min_size)
+
+
+def test_pausable_trajectory_pauses_and_resumes_where_it_stopped():
+    traj = lambda t: (np.array([t, 0.0]), np.array([1.0, 0.0]))  # noqa: E731
+    m = PausableMotion(traj, t_start=5.0)
+    assert m(7.0)[0][0] == pytest.approx(2.0)
+    m.pause(7.0)
+    C, dC = m(9.0)
+    assert C[0] == pytest.approx(2.0) and np.all(dC == 0)
+    m.resume(9.0)
+    assert m(10.0)[0][0] == pytest.approx(3.0)
+
+
+def test_setpoint_checks_name_the_variable():
+    cl = clusterspace.cluster("triangle3")
+    lim = PilotLimits()
+    good = np.array([1.0, 2.0, 7.0, 0.0, 0.0, 0.0, 10.0, 10.0, math.pi / 2])
+    assert check_setpoint(cl, good, lim)[2] == pytest.approx(7.0 - 2 * math.pi)  # wrapped
+    for i, value, word in [(0, 1e6, "xc"), (6, -3.0, "p"), (7, 500.0, "q"), (6, 0.0, "singular"),
+                           (8, math.pi, "singular|cannot|pose")]:
+        bad = good.copy()
+        bad[i] = value
+        with pytest.raises(ValueError, match=word):
+            check_setpoint(cl, bad, lim)
+
+
+# ---------------------------------------------------------------------------- security
+def _get(url: str, headers: dict | None = None) -> int:
+    req = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=5) as resp:
+            return resp.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+async def _ws_try(url: str, origin: str | None, send: list[str] | None = None):
+    import aiohttp
+
+    headers = {"Origin": origin} if origin else {}
+    async with aiohttp.ClientSession() as s:
+        try:
+            async with s.ws_connect(url, headers=headers, timeout=aiohttp.ClientWSTimeout(5)) as ws:
+                first = await ws.receive_json(timeout=5)
+                replies = []
+                for raw in send or []:
+                    await ws.send_str(raw)
+                    while True:  # skip the per-tick state messages
+                        m = await ws.receive_json(timeout=5)
+                        if m["type"] != "state":
+                            replies.append(m)
+                            break
+                return first["type"], replies
+        except aiohttp.WSServerHandshakeError as exc:
+            return exc.status, []
+
+
+def test_loopback_binding_by_default_and_host_header_checked():
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
+    with running_server() as srv:
+        assert srv.host == "127.0.0.1" and srv.token is None
+        base = f"http://127.0.0.1:{srv.port}"
+        assert _get(base + "/") == 200
+        assert _get(base + "/static/app.js") == 200
+        # DNS rebinding: another site's name resolving to 127.0.0.1 is refused.
+        assert _get(base + "/", {"Host": f"evil.example:{srv.port}"}) == 421
+        ws = f"ws://127.0.0.1:{srv.port}/ws"
+        assert asyncio.run(_ws_try(ws, f"http://127.0.0.1:{srv.port}"))[0] == "init"
+        assert asyncio.run(_ws_try(ws, "http://evil.example"))[0] == 403  # Origin checked
+        assert asyncio.run(_ws_try(ws, None))[0] == 403
+
+
+def test_non_loopback_binding_requires_the_token_on_every_request():
+    with running_server(host="0.0.0.0") as srv:
+        token = srv.token
+        assert token and len(token) >= 16  # generated
+        base = f"http://127.0.0.1:{srv.port}"
+        for path in ("/", "/static/app.js", "/static/style.css", "/api/state", "/ws"):
+            assert _get(base + path) == 401, path
+            assert _get(base + path + "?token=wrong-token") == 401, path
+        assert _get(f"{base}/?token={token}") == 200
+        assert _get(f"{base}/static/app.js", {"Authorization": f"Bearer {token}"}) == 200
+        origin = f"http://127.0.0.1:{srv.port}"
+        assert asyncio.run(_ws_try(f"ws://127.0.0.1:{srv.port}/ws", origin))[0] == 401
+        assert asyncio.run(_ws_try(f"ws://127.0.0.1:{srv.port}/ws?token={token}",
+                                   "http://evil.example"))[0] == 403
+        kind, replies = asyncio.run(_ws_try(
+            f"ws://127.0.0.1:{srv.port}/ws?token={token}", origin,
+            ['{"type": "pilot", "vx": 7, "deadman": true}', "\x00garbage",
+             '{"type": "heartbeat", "seq": 1, "t": 2.5}']))
+        assert kind == "init"
+        assert replies[0]["type"] == "error" and "vx" in replies[0]["message"]
+        assert replies[1]["type"] == "error"
+        assert replies[2] == {"type": "pong", "seq": 1, "t": 2.5,
+                              "server_t": replies[2]["server_t"]}
+        # The page itself, opened from the printed URL, loads its assets and connects.
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            page = b.new_page(bypass_csp=True)
+            page.goto(srv.url)
+            page.wait_for_function("window.__pilot && window.__pilot.state !== null")
+            b.close()
+        # The station kept serving through all of it.
+        assert _get(f"{base}/api/state?token={token}") == 200
+
+
+def test_a_given_token_is_used_and_a_weak_one_refused():
+    with running_server(host="0.0.0.0", token="correct-horse-battery") as srv:
+        assert srv.token == "correct-horse-battery"
+        assert "token=correct-horse-battery" in srv.url
+    from clusterspace.pilot.server import PilotServer
+
+    with pytest.raises(ValueError, match="token"):
+        PilotServer(open_live(), host="0.0.0.0", token="short")
+
+
+# ---------------------------------------------------------------------------- station safety
+def test_station_heartbeat_watchdog_holds_without_a_browser():
+    now = [100.0]
+    from clusterspace.pilot.protocol import parse_message as pm
+    from clusterspace.pilot.station import PilotStation
+
+    st = PilotStation(open_live(), clock=lambda: now[0])
+    assert st.hold_reason() == "no pilot"
+    st.connect(1)
+    assert st.hold_reason() is None
+    st.handle(1, pm('{"type": "mode", "mode": "pilot"}'))
+    assert st.hold_reason() == "deadman released"
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
+    assert st.hold_reason() is None
+    now[0] += 0.3
+    st.handle(1, pm('{"type": "heartbeat", "seq": 0, "t": 0}'))
+    assert st.hold_reason() is None
+    now[0] += 0.3
+    st.handle(1, pm('{"type": "heartbeat", "seq": 1, "t": 0}'))
+    assert st.hold_reason() == "deadman released"  # pilot input stale (> 0.5 s)
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
+    now[0] += 0.51
+    rec = st.tick()
+    assert rec["held"] and rec["reason"] == "pilot heartbeat lost"
+    assert all(v == 0 for v in rec["dR_cmd"])
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
+    assert st.hold_reason() is None
+    st.disconnect(1)
+    assert st.hold_reason() == "no pilot"
+
+
+# ---------------------------------------------------------------------------- CLI
+def test_cli_help_documents_every_option():
+    env = dict(os.environ, PYTHONPATH=SRC)
+    out = subprocess.run([sys.executable, "-m", "clusterspace", "pilot", "--help"], env=env,
+                         capture_output=True, text=True, timeout=30, check=True).stdout
+    for opt in ("SCENARIO", "--host", "--port", "--token", "--speed", "127.0.0.1", "Space"):
+        assert opt in out
+
+
+def test_cli_serves_on_port_zero_and_prints_the_url(tmp_path):
+    env = dict(os.environ, PYTHONPATH=SRC)
+    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "pilot", "--port", "0"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines: list[str] = []
+        url = wait_until(lambda: next((ln.split()[1] for ln in
+                                       iter_lines(proc, lines) if ln.startswith("open ")), None),
+                         timeout=30, what="the URL on stdout")
+        assert url.startswith("http://127.0.0.1:") and not url.endswith(":0/")
+        assert _get(url) == 200
+        state = json.loads(urllib.request.urlopen(url + "api/state", timeout=5).read())
+        wait_until(lambda: json.loads(urllib.request.urlopen(url + "api/state", timeout=5)
+                                      .read())["ticks"] > state["ticks"], timeout=5,
+                   what="servo ticks")
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def iter_lines(proc, lines):
+    line = proc.stdout.readline()
+    if line:
+        lines.append(line.strip())
+    if proc.poll() is not None and not line:
+        raise AssertionError("pilot exited: " + proc.stderr.read())
+    return lines
