@@ -55,6 +55,11 @@ def open_page(browser, url, init_script: str | None = None):
     page.pilot_errors = errors  # type: ignore[attr-defined]
     if init_script:
         page.add_init_script(init_script)
+    origin = url.split("?")[0].rstrip("/")
+    outside: list[str] = []  # the page works offline: it asks nothing of any other host
+    page.on("request", lambda r: None if r.url.startswith(origin) or r.url.startswith("data:")
+            else outside.append(r.url))
+    page.pilot_outside = outside  # type: ignore[attr-defined]
     page.goto(url)
     page.wait_for_function("window.__pilot && window.__pilot.drawn !== null", timeout=10000)
     return page
@@ -97,6 +102,17 @@ def test_page_loads_and_draws_the_robots(browser, station, tmp_path):
                                 abs=0.5)
     page.wait_for_function("document.getElementById('link-text').textContent === 'connected'")
     page.wait_for_function("/[0-9.]+ Hz/.test(document.getElementById('rate').textContent)")
+    page.wait_for_function("/[0-9]+ ms/.test(document.getElementById('latency').textContent)")
+    # Trajectory mode: the scenario's trajectory runs, pauses and resumes where it stopped.
+    page.click("#traj-start")
+    page.wait_for_function("window.__pilot.state.trajectory_t > 12", timeout=15000)
+    page.click("#traj-pause")
+    page.wait_for_function("window.__pilot.state.paused")
+    t_pause = page.evaluate("window.__pilot.state.trajectory_t")
+    page.wait_for_function(f"window.__pilot.state.t > {samples(station)[-1].t + 1.0}")
+    assert page.evaluate("window.__pilot.state.trajectory_t") == pytest.approx(t_pause)
+    page.click("#traj-resume")
+    page.wait_for_function(f"window.__pilot.state.trajectory_t > {t_pause + 1.0}")
     shot = tmp_path / "pilot.png"
     page.screenshot(path=str(shot))
     assert shot.stat().st_size > 10_000
@@ -104,6 +120,7 @@ def test_page_loads_and_draws_the_robots(browser, station, tmp_path):
         DOCS_SHOT.parent.mkdir(exist_ok=True)
         shutil.copy(shot, DOCS_SHOT)
     assert page.pilot_errors == []
+    assert page.pilot_outside == []
 
 
 def test_keyboard_piloting_moves_the_cluster_east_then_north(browser, station):

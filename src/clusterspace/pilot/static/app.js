@@ -213,10 +213,16 @@
       ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
       ctx.clearRect(0, 0, w, h);
       const k = isAngle(p.i) ? DEG : 1;
-      const pick = (key) => {
-        const raw = H.map((e) => (e[key] ? e[key][p.i] : null));
-        return (isAngle(p.i) ? unwrapSeries(raw) : raw).map((v) => (v == null ? null : v * k));
-      };
+      // Angles: unwrap the setpoint over time and draw each state within +-180 deg of it, so
+      // neither the plot nor its range jumps at the wrap.
+      const wrap = (a) => a - 2 * Math.PI * Math.round(a / (2 * Math.PI));
+      const desRaw = H.map((e) => e.des[p.i]);
+      const des = isAngle(p.i) ? unwrapSeries(desRaw) : desRaw;
+      const pick = (key) => H.map((e, j) => {
+        const v = key === "des" ? des[j] : (e[key] ? e[key][p.i] : null);
+        if (v == null) return null;
+        return (isAngle(p.i) && key !== "des" && des[j] != null ? des[j] + wrap(v - des[j]) : v) * k;
+      });
       const series = [["des", "#f59e0b", [5, 3]], ["hat", "#64748b", []], ["tru", "#2563eb", []]]
         .map(([key, c, dash]) => ({ vals: pick(key), c, dash }));
       let lo = Infinity, hi = -Infinity;
