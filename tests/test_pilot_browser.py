@@ -74,6 +74,17 @@ def robot_speeds(sample) -> np.ndarray:
 def set_mode(page, mode: str) -> None:
     page.click(f"#mode-{mode}")
     page.wait_for_function(f"window.__pilot.state && window.__pilot.state.mode === '{mode}'")
+    if mode == "pilot":
+        # The page has sent its first pilot input (deadman released) since the switch: the
+        # station arms the deadman only on a press that follows a release.
+        page.wait_for_function("window.__pilot.lastInput !== null")
+
+
+def repress_deadman(page) -> None:
+    """Let go of Space until the page has told the station, then press it again."""
+    page.keyboard.up("Space")
+    page.wait_for_function("window.__pilot.lastInput && !window.__pilot.lastInput.deadman")
+    page.keyboard.down("Space")
 
 
 def test_page_loads_and_draws_the_robots(browser, station, tmp_path):
@@ -239,10 +250,7 @@ def test_hidden_page_and_silent_page_stop_the_robots(browser, station):
     wait_until(lambda: samples(station)[-1].reason == "page hidden", timeout=2, what="hidden")
     assert np.all(robot_speeds(samples(station)[-1]) == 0.0)
     page.evaluate(SET_VISIBILITY, "visible")
-    page.keyboard.up("KeyD")
-    page.keyboard.up("Space")
-    page.keyboard.down("Space")
-    page.keyboard.down("KeyD")
+    repress_deadman(page)
     wait_until(lambda: not samples(station)[-1].held, timeout=3, what="piloting again")
     # A page whose script hangs (a busy main thread: no timers run, the socket stays open)
     # stops sending heartbeats and pilot input: the station times it out.
@@ -257,7 +265,13 @@ def test_hidden_page_and_silent_page_stop_the_robots(browser, station):
     assert np.all(robot_speeds(first) == 0.0)
     wait_until(lambda: samples(station)[-1].reason == "pilot heartbeat lost", timeout=2,
                what="heartbeat-lost hold")
-    wait_until(lambda: not samples(station)[-1].held, timeout=5, what="recovered after hang")
+    # Back alive, the deadman still held: the robots stay stopped until a fresh press.
+    wait_until(lambda: samples(station)[-1].reason == "deadman released", timeout=5,
+               what="page heard again")
+    time.sleep(0.3)
+    assert samples(station)[-1].reason == "deadman released"
+    repress_deadman(page)
+    wait_until(lambda: not samples(station)[-1].held, timeout=3, what="recovered after hang")
 
 
 FAKE_GAMEPAD = """

@@ -220,6 +220,7 @@ def test_station_heartbeat_watchdog_holds_without_a_browser():
     assert st.hold_reason() is None
     st.handle(1, pm('{"type": "mode", "mode": "pilot"}'))
     assert st.hold_reason() == "deadman released"
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": false}'))
     st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
     assert st.hold_reason() is None
     now[0] += 0.3
@@ -233,6 +234,19 @@ def test_station_heartbeat_watchdog_holds_without_a_browser():
     rec = st.tick()
     assert rec["held"] and rec["reason"] == "pilot heartbeat lost"
     assert all(v == 0 for v in rec["dR_cmd"])
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
+    assert st.hold_reason() == "deadman released"  # still held: needs a fresh press
+    st.handle(1, pm('{"type": "pilot", "deadman": false}'))
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
+    assert st.hold_reason() is None
+    # E-stop latches through a fresh press; reset, then a fresh press, resumes.
+    st.handle(1, pm('{"type": "estop"}'))
+    st.handle(1, pm('{"type": "pilot", "deadman": false}'))
+    st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
+    assert st.hold_reason() == "e-stop"
+    st.handle(1, pm('{"type": "reset"}'))
+    assert st.hold_reason() == "deadman released"
+    st.handle(1, pm('{"type": "pilot", "deadman": false}'))
     st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": true}'))
     assert st.hold_reason() is None
     st.disconnect(1)

@@ -223,6 +223,10 @@ class PilotServer:
         period = self.live.dt / self.speed
         next_t = loop.time()
         while True:
+            # Let messages already in the sockets reach the station before it judges the
+            # heartbeat: a tick that follows a stall must not time out a page that did speak.
+            for _ in range(3):
+                await asyncio.sleep(0)
             try:
                 state = self.station.tick()
             except Exception:  # the loop survives a failed tick; the robots are held

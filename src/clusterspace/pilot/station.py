@@ -13,9 +13,11 @@ Safety, evaluated on every message and before every tick (first matching reason 
 3. ``pilot heartbeat lost``: the controlling page sent nothing for ``heartbeat_timeout``
    (500 ms); cleared when it is heard again.
 4. ``page hidden``: the controlling page reported ``visibilitychange``/``pagehide``.
-5. in pilot mode only: ``gamepad disconnected`` (the gamepad in use went away; cleared by a
-   fresh deadman press) and ``deadman released`` (deadman not held, or no fresh pilot
-   input within ``heartbeat_timeout``).
+5. in pilot mode only: ``gamepad disconnected`` (the gamepad in use went away) and
+   ``deadman released`` (deadman not held, or no fresh pilot input within
+   ``heartbeat_timeout``). After any stop other than a released deadman, piloting resumes
+   only on a fresh deadman press (released, then pressed again), never because a button
+   happened to be still held.
 
 While any of these holds, the session commands zero robot velocities (``Session.hold``); the
 piloted velocity is zeroed and a running trajectory is paused (it resumes only when asked).
@@ -117,6 +119,7 @@ class PilotStation:
         self._visible = True
         self._gamepad_lost = False
         self._deadman = False
+        self._armed = False  # the deadman was seen released since the last safety stop
         self._last_pilot: float = -math.inf
         self._held_reason: str | None = None
         self._tick_walls: deque[float] = deque(maxlen=50)
@@ -162,6 +165,10 @@ class PilotStation:
             session.release()
             session.hold(reason)
             self._event(f"hold: {reason}")
+            if reason != "deadman released":
+                # After any other stop, piloting resumes only on a fresh deadman press.
+                self._armed = False
+                self._deadman = False
             if self._pilot is not None:
                 self._pilot.stop()
             self._trajectory.pause(self._now())
@@ -221,6 +228,8 @@ class PilotStation:
         elif isinstance(msg, Reset):
             self.estop = False
             self._gamepad_lost = False
+            self._armed = False  # a deadman held through the reset does not move the robots
+            self._deadman = False
             reply = {"type": "ack", "of": "reset"}
         elif isinstance(msg, Gamepad):
             if not msg.connected and self.mode == "pilot":
@@ -264,13 +273,17 @@ class PilotStation:
                              "first")
         assert self._pilot is not None
         self._last_pilot = now
-        if msg.deadman and self._gamepad_lost:
+        if not msg.deadman:
+            self._armed = True
+            self._deadman = False
+            self._pilot.stop()
+        elif self._armed:
+            self._deadman = True
             self._gamepad_lost = False  # a fresh deadman press re-arms after a lost gamepad
-        self._deadman = bool(msg.deadman)
-        if msg.deadman:
             self._pilot.demand(msg.vx, msg.vy, msg.wz, msg.grow)
         else:
-            self._pilot.stop()
+            # Held since before a safety stop: the operator must let go and press again.
+            self._deadman = False
         return None
 
     def _on_setpoint(self, msg: SetpointMsg) -> dict[str, Any]:
@@ -295,6 +308,8 @@ class PilotStation:
         if msg.action == "start":
             self._set_mode("trajectory")
             self._trajectory = PausableMotion(self.live.trajectory, self._now())
+            if self._held_reason is not None:  # a held station starts the trajectory paused
+                self._trajectory.pause(self._now())
             self.live.session.desired = self._trajectory
         elif self.mode != "trajectory":
             raise ValueError(f"trajectory: cannot {msg.action} in {self.mode} mode; start the "

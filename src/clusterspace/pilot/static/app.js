@@ -516,7 +516,20 @@
   $("traj-pause").addEventListener("click", () => send({ type: "trajectory", action: "pause" }));
   $("traj-resume").addEventListener("click", () => send({ type: "trajectory", action: "resume" }));
 
-  function frame() { drawMap(); drawPlots(); requestAnimationFrame(frame); }
+  // Redraw only when something changed (a new tick, a pan or zoom, a resize): the page stays
+  // light on the operator's machine, and its timers (heartbeat, input) keep their rate.
+  let drawnKey = "";
+  function frame() {
+    const v = S.view;
+    const key = `${S.state ? S.state.tick : -1}|${v ? [v.cx, v.cy, v.scale].join() : ""}|` +
+      `${map.clientWidth}x${map.clientHeight}|${$("follow").checked}`;
+    if (key !== drawnKey) {
+      drawnKey = key;
+      drawMap();
+      if (!S.state || S.state.tick % 2 === 0 || !S.plotted) { drawPlots(); S.plotted = true; }
+    }
+    requestAnimationFrame(frame);
+  }
   requestAnimationFrame(frame);
   connect();
 })();
