@@ -77,6 +77,12 @@ class SimulatedPlant:
         and the sensors are polled after every step.
     t0 : float
         Start time, s.
+    vectorised : bool
+        Integrate each servo period in one vectorised pass
+        (:class:`clusterspace.models.rollout.Rollout`) and poll the sensors only at internal
+        steps where one has something due (``next_event()``). Same trajectory and the same
+        measurements as the plain path (``False``: one ``robot.step`` and one poll of every
+        sensor per internal step), many times faster.
     """
 
     def __init__(
@@ -88,6 +94,7 @@ class SimulatedPlant:
         *,
         internal_step: float = 0.005,
         t0: float = 0.0,
+        vectorised: bool = True,
     ) -> None:
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
@@ -102,6 +109,11 @@ class SimulatedPlant:
         self._cmd = np.zeros((self.n, len(self.command_names)))
         self._inbox: list[Any] = []
         self._closed = False
+        self.vectorised = bool(vectorised)
+        self._roll_key: tuple | None = None
+        self._roll: Any = None
+        self._next_event = -math.inf
+        self._due = [-math.inf] * len(self.sensors)
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -131,12 +143,29 @@ class SimulatedPlant:
         steps = max(1, math.ceil(span / self.internal_step - 1e-9))
         h = span / steps
         t_start = self.t
-        for k in range(1, steps + 1):
-            # One internal step per model call: the robot model's own sub-stepping is not
-            # needed (h <= its max_step).
-            self.state = self.robot.step(self.state, self._cmd, h)
-            self.t = t_start + k * h
-            self._poll()
+        roll = self._rollout(h, steps) if self.vectorised else None
+        if roll is None:
+            # No vectorised rollout for this model: one model step per internal step.
+            for k in range(1, steps + 1):
+                self.state = self.robot.step(self.state, self._cmd, h)
+                self.t = t_start + k * h
+                self._poll()
+        else:
+            poses, vels, final = roll(self.state, self._cmd)
+            due = self._due
+            for k in range(1, steps + 1):
+                tk = t_start + k * h
+                # Poll a sensor only at internal steps where it has a sample or an arrival
+                # due (the same measurements and random draws as polling every step).
+                if tk + 1e-9 >= self._next_event:
+                    self.t = tk
+                    pose, vel = poses[k - 1], vels[k - 1]
+                    for i, sensor in enumerate(self.sensors):
+                        if tk + 1e-9 >= due[i]:
+                            self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
+                            due[i] = _next_event(sensor)
+                    self._next_event = min(due)
+            self.state = final
         self.t = float(t_next)
 
     def true_poses(self) -> NDArray[np.float64]:
@@ -152,7 +181,32 @@ class SimulatedPlant:
         if self._closed:
             raise RuntimeError("plant: closed")
 
-    def _poll(self) -> None:
-        st = self.state
-        for sensor in self.sensors:
-            self._inbox.extend(sensor.poll(self.t, st.pose, st.velocity, self.rng))
+    def _rollout(self, h: float, k: int) -> Any:
+        key = (round(h, 12), k)
+        if self._roll_key != key:
+            from clusterspace.models.rollout import Rollout
+
+            try:
+                self._roll = Rollout(self.robot, h, k)
+            except ValueError:
+                self._roll = None
+            self._roll_key = key
+        return self._roll
+
+    def _poll(self, pose: NDArray | None = None, velocity: NDArray | None = None) -> None:
+        if pose is None:
+            pose, velocity = self.state.pose, self.state.velocity
+        for i, sensor in enumerate(self.sensors):
+            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
+            self._due[i] = _next_event(sensor)
+        self._next_event = min(self._due, default=math.inf)
+
+
+def _next_event(sensor: Any) -> float:
+    """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
+
+    ``clusterspace.models.sensors`` provide ``next_event()``; other sensors are polled at every
+    internal step.
+    """
+    fn = getattr(sensor, "next_event", None)
+    return float(fn()) if callable(fn) else -math.inf
