@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -19,25 +18,18 @@ SPEED = 4.0
 
 def open_live(scenario: str = SCENARIO):
     """The scenario as a live session on the simulated plant."""
-    if os.environ.get("CS_PILOT_DEV"):  # DEV ONLY: removed once issue-3's Session lands
-        import sys
-
-        sys.path.insert(0, "/tmp/pilotdev")
-        from devsession import live
-
-        return live()
     from clusterspace.pilot.live import open_scenario
 
     return open_scenario(scenario)
 
 
 @contextmanager
-def running_server(scenario: str = SCENARIO, **kwargs: Any) -> Iterator[Any]:
+def running_server(scenario: str = SCENARIO, live: Any = None, **kwargs: Any) -> Iterator[Any]:
     """A :class:`PilotServer` on port 0 in a daemon thread, stopped afterwards."""
     from clusterspace.pilot.server import PilotServer
 
     kwargs.setdefault("speed", SPEED)
-    server = PilotServer(open_live(scenario), port=0, **kwargs)
+    server = PilotServer(live if live is not None else open_live(scenario), port=0, **kwargs)
     server.start_in_thread()
     try:
         yield server

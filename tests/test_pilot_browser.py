@@ -134,6 +134,42 @@ def test_page_loads_and_draws_the_robots(browser, station, tmp_path):
     assert page.pilot_outside == []
 
 
+def test_map_draws_obstacles_and_pans_and_zooms(browser):
+    from pilot_helpers import open_live
+
+    live = open_live()
+    live.obstacles = [{"type": "circle", "x": -9.0, "y": 7.0, "r": 1.5},
+                      {"type": "polygon", "points": [[9.0, -9.0], [12.0, -9.0], [12.0, -6.0]]}]
+    with running_server(live=live) as station:
+        page = open_page(browser, station.url)
+        page.wait_for_function("window.__pilot.drawn.robots.length > 0")
+        pixel = """([x, y]) => {
+            const c = document.getElementById('map'), ctx = c.getContext('2d');
+            const [sx, sy] = window.__pilot.toScreen(x, y), dpr = window.devicePixelRatio || 1;
+            return Array.from(ctx.getImageData(Math.round(sx * dpr), Math.round(sy * dpr), 1, 1)
+                              .data.slice(0, 3));
+        }"""
+        for point in ([-9.0, 7.0], [11.0, -8.0]):  # inside the circle, inside the triangle
+            r, g, b = page.evaluate(pixel, point)
+            assert 190 < r < 230 and 195 < g < 232 and 200 < b < 236, (point, r, g, b)
+        assert min(page.evaluate(pixel, [-7.3, 9.3])) > 240  # outside: background (or grid)
+        view = page.evaluate("({...window.__pilot.view})")
+        bar = page.evaluate("window.__pilot.drawn.bar_m")
+        box = page.locator("#map").bounding_box()
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.wheel(0, -600)  # zoom in about the cursor
+        page.wait_for_function(f"window.__pilot.view.scale > {view['scale'] * 1.5}")
+        page.wait_for_function(f"window.__pilot.drawn.bar_m < {bar}")  # the scale bar follows
+        zoomed = page.evaluate("({...window.__pilot.view})")
+        page.mouse.down()
+        page.mouse.move(box["x"] + box["width"] / 2 + 100, box["y"] + box["height"] / 2 + 50)
+        page.mouse.up()
+        panned = page.evaluate("({...window.__pilot.view})")
+        assert panned["cx"] == pytest.approx(zoomed["cx"] - 100 / zoomed["scale"], rel=0.05)
+        assert panned["cy"] == pytest.approx(zoomed["cy"] + 50 / zoomed["scale"], rel=0.05)
+        assert page.pilot_errors == []
+
+
 def test_keyboard_piloting_moves_the_cluster_east_then_north(browser, station):
     page = open_page(browser, station.url)
     set_mode(page, "pilot")
@@ -197,6 +233,7 @@ def test_estop_stops_every_robot_within_one_tick_until_reset(browser, station):
     for s in after:
         assert s.held and s.reason == "e-stop"
         assert np.all(np.asarray(s.dR_cmd) == 0.0)
+        assert np.all(s.commands == 0.0)  # (v, omega) sent to every robot
     # The robots come to rest and stay there (still latched).
     R_a = np.asarray(after[-1].R_true).reshape(-1, 3)[:, :2]
     time.sleep(0.5)
@@ -226,7 +263,7 @@ def test_closing_the_page_while_piloting_stops_the_robots_within_500ms(browser, 
                                      if s.wall >= t_close and s.held), None),
                        timeout=2, what="robots held after close")
     assert first.wall - t_close < 0.5
-    assert np.all(robot_speeds(first) == 0.0)
+    assert np.all(robot_speeds(first) == 0.0) and np.all(first.commands == 0.0)
     time.sleep(0.3)
     later = [s for s in samples(station) if s.wall >= first.wall]
     assert all(s.held and np.all(robot_speeds(s) == 0.0) for s in later)

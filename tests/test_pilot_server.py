@@ -277,9 +277,14 @@ def test_cli_serves_on_port_zero_and_prints_the_url(tmp_path):
         wait_until(lambda: json.loads(urllib.request.urlopen(url + "api/state", timeout=5)
                                       .read())["ticks"] > state["ticks"], timeout=5,
                    what="servo ticks")
+        proc.terminate()  # SIGTERM: a clean stop, robots held
+        out, _ = proc.communicate(timeout=10)
+        assert proc.returncode == 0
+        assert "robots held" in out
     finally:
-        proc.terminate()
-        proc.wait(10)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
 
 
 def iter_lines(proc, lines):

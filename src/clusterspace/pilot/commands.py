@@ -19,6 +19,7 @@ def _port(text: str) -> int:
 
 def _pilot(args: argparse.Namespace) -> int:
     import asyncio
+    import contextlib
 
     from clusterspace.pilot.live import open_scenario
     from clusterspace.pilot.server import PilotServer, is_loopback
@@ -28,6 +29,13 @@ def _pilot(args: argparse.Namespace) -> int:
                          speed=args.speed)
 
     async def main() -> None:
+        import signal
+
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            # SIGTERM stops the station as cleanly as Ctrl-C: robots held, plant closed.
+            loop.add_signal_handler(signal.SIGTERM, stop.set)
         url = await server.start()
         print(f"clusterspace pilot: {live.name} ({live.cluster.name}, {live.cluster.n} robots, "
               f"{1.0 / live.dt:g} Hz servo)", flush=True)
@@ -38,14 +46,13 @@ def _pilot(args: argparse.Namespace) -> int:
         print(f"open {url}", flush=True)
         print(f"port: {server.port}", flush=True)
         try:
-            await asyncio.Event().wait()
+            await stop.wait()
         finally:
             await server.close()
+            print("pilot station stopped; robots held", flush=True)
 
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(main())
-    except KeyboardInterrupt:
-        print("pilot station stopped; robots held", flush=True)
     return 0
 
 

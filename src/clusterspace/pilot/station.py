@@ -71,6 +71,7 @@ class TickSample:
     reason: str
     mode: str
     dR_cmd: np.ndarray
+    commands: np.ndarray | None  # what went to the robots ((v, omega) per diff-drive robot)
     R_true: np.ndarray | None
     C_true: np.ndarray | None
     C_hat: np.ndarray | None
@@ -339,7 +340,9 @@ class PilotStation:
         dR = np.asarray(rec.dR_cmd, dtype=float)
         self.samples.append(TickSample(
             wall=now, t=self.t, held=bool(rec.held), reason=str(rec.reason or ""),
-            mode=self.mode, dR_cmd=dR, R_true=R_true, C_true=C_true,
+            mode=self.mode, dR_cmd=dR,
+            commands=None if rec.commands is None else np.asarray(rec.commands, dtype=float),
+            R_true=R_true, C_true=C_true,
             C_hat=None if rec.C_hat is None else np.asarray(rec.C_hat, dtype=float),
             C_des=self._C_des.copy()))
         return self.describe(rec)

@@ -263,7 +263,10 @@
   function fitView() {
     const pts = robotsXY();
     if (S.state && S.state.R_des) for (let i = 0; i < S.init.n; i++) pts.push([S.state.R_des[3 * i], S.state.R_des[3 * i + 1]]);
-    for (const ob of (S.init && S.init.obstacles) || []) if (ob.type === "circle") pts.push([ob.x, ob.y]);
+    for (const ob of (S.init && S.init.obstacles) || []) {
+      if (ob.type === "circle") pts.push([ob.x - ob.r, ob.y - ob.r], [ob.x + ob.r, ob.y + ob.r]);
+      else if (ob.type === "polygon") pts.push(...ob.points);
+    }
     if (!pts.length) return;
     let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
     for (const [x, y] of pts) { x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y); }
