@@ -294,3 +294,30 @@ def iter_lines(proc, lines):
     if proc.poll() is not None and not line:
         raise AssertionError("pilot exited: " + proc.stderr.read())
     return lines
+
+
+# ---------------------------------------------------------------------------- layering
+def test_pilot_layer_holds_no_control_math_and_imports_light():
+    """design.md §5: the pilot drives the session; it never imports control or models."""
+    import ast
+
+    root = Path(clusterspace.__file__).resolve().parent / "pilot"
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
+            for nm in names:
+                parts = nm.split(".")
+                if parts[0] == "clusterspace" and len(parts) > 1:
+                    assert parts[1] in {"base", "kinematics", "sim", "pilot"}, (path.name, nm)
+    env = dict(os.environ, PYTHONPATH=SRC)
+    code = ("import sys, clusterspace.pilot, clusterspace.cli; clusterspace.cli.build_parser(); "
+            "heavy = {'aiohttp', 'pydantic', 'playwright'} & set(sys.modules); "
+            "assert not heavy, heavy")
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=30)
+    # The page ships inside the package and asks for nothing outside this server.
+    static = root / "static"
+    assert {p.name for p in static.iterdir()} >= {"index.html", "app.js", "style.css"}
+    for p in static.iterdir():
+        text = p.read_text()
+        assert "http://" not in text and "https://" not in text and "//cdn" not in text, p.name
