@@ -198,6 +198,35 @@ def test_non_loopback_binding_requires_the_token_on_every_request():
         assert _get(f"{base}/api/state?token={token}") == 200
 
 
+def _own_address() -> str:
+    """This machine's own non-loopback IPv4 address (no packet is sent), else 0.0.0.0."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.connect(("192.0.2.1", 9))  # TEST-NET-1: routing lookup only
+            ip = s.getsockname()[0]
+        except OSError:
+            return "0.0.0.0"
+    return ip if not is_loopback(ip) and ip != "0.0.0.0" else "0.0.0.0"
+
+
+def test_own_address_binding_requires_the_token():
+    host = _own_address()
+    with running_server(host=host) as srv:
+        reach = "127.0.0.1" if host == "0.0.0.0" else host
+        base = f"http://{reach}:{srv.port}"
+        assert srv.token
+        assert _get(base + "/") == 401
+        assert _get(base + "/static/app.js") == 401
+        assert _get(base + "/", {"Cookie": "clusterspace_pilot=" + srv.token}) == 401
+        assert _get(base + "/", {"Cookie": f"clusterspace_pilot_{srv.port}=" + srv.token}) == 200
+        assert _get(f"{base}/?token={srv.token}") == 200
+        assert asyncio.run(_ws_try(f"ws://{reach}:{srv.port}/ws", base))[0] == 401
+        assert asyncio.run(_ws_try(f"ws://{reach}:{srv.port}/ws?token={srv.token}",
+                                   base))[0] == "init"
+
+
 def test_a_given_token_is_used_and_a_weak_one_refused():
     with running_server(host="0.0.0.0", token="correct-horse-battery") as srv:
         assert srv.token == "correct-horse-battery"

@@ -44,6 +44,10 @@ def _pilot(args: argparse.Namespace) -> int:
                   f"{'given' if args.token else 'generated'} below", flush=True)
             print(f"token: {server.token}", flush=True)
         print(f"open {url}", flush=True)
+        if args.host in ("0.0.0.0", "::"):
+            q = url[url.index("?"):] if "?" in url else ""
+            print(f"from another machine: http://<this machine's address>:{server.port}/{q}",
+                  flush=True)
         print(f"port: {server.port}", flush=True)
         try:
             await stop.wait()

@@ -6,12 +6,13 @@ Security
   one given, or a random one generated and printed in the URL).
 - When a token is set, every HTTP and WebSocket request must carry it: the ``token`` query
   parameter (the printed URL has it; the page passes it on to its WebSocket), an
-  ``Authorization: Bearer`` header, or the ``clusterspace_pilot`` cookie set when the page
-  loads with a good token. Anything else gets 401.
+  ``Authorization: Bearer`` header, or the ``clusterspace_pilot_<port>`` cookie (HttpOnly,
+  SameSite=Strict) set when the page loads with a good token. Anything else gets 401.
 - Without a token (loopback only) the ``Host`` header must name the loopback address, so a page
   on another site cannot reach the station through DNS rebinding.
 - The WebSocket refuses a handshake whose ``Origin`` is not this server's own origin (403),
   which stops other sites' pages from driving the robots from the operator's browser.
+- ``GET /api/state`` answers a small JSON health record (time, ticks, mode, hold reason).
 - Frames are size-limited; a malformed or out-of-range message gets ``{"type": "error"}`` and
   changes nothing; an exception inside a handler never stops the server.
 """
@@ -42,7 +43,7 @@ __all__ = ["PilotServer", "is_loopback"]
 
 log = logging.getLogger("clusterspace.pilot")
 
-COOKIE = "clusterspace_pilot"
+COOKIE = "clusterspace_pilot"  # + "_<port>": cookies are per host, not per port
 _LOOPBACK_NAMES = {"localhost", "localhost.", "ip6-localhost"}
 _STATIC_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css",
                  ".svg": "image/svg+xml", ".png": "image/png", ".ico": "image/x-icon"}
@@ -124,7 +125,7 @@ class PilotServer:
             if auth.startswith("Bearer "):
                 given = auth[7:]
         if given is None:
-            given = request.cookies.get(COOKIE)
+            given = request.cookies.get(f"{COOKIE}_{self.port}")
         return given is not None and hmac.compare_digest(given.encode(), self.token.encode())
 
     def _host_ok(self, request: web.Request) -> bool:
@@ -160,7 +161,8 @@ class PilotServer:
             "default-src 'self'; connect-src 'self' ws: ; img-src 'self' data:; "
             "style-src 'self'; script-src 'self'; frame-ancestors 'none'")
         if self.token and request.query.get("token"):
-            resp.set_cookie(COOKIE, self.token, httponly=True, samesite="Strict")
+            resp.set_cookie(f"{COOKIE}_{self.port}", self.token, httponly=True,
+                            samesite="Strict")
         return resp
 
     def _file(self, name: str) -> web.Response:
