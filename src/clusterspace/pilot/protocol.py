@@ -12,6 +12,8 @@ Page -> station
 ``pilot``       ``{vx, vy, wz, grow, deadman, source}``: the operator's cluster-velocity
                 demand, each axis in [-1, 1] (a fraction of the station's rate limit);
                 ``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow`` resize.
+                Sent every 50 ms in pilot mode; outside it (a page that has not yet seen a
+                mode change) it is ignored.
 ``mode``        ``{mode}``: ``"setpoint"``, ``"pilot"`` or ``"trajectory"``.
 ``setpoint``    ``{values: {name: value}}``: new setpoints in SI units (metres, radians).
 ``trajectory``  ``{action}``: ``"start"`` (from the trajectory's beginning), ``"pause"``,

@@ -133,6 +133,11 @@ class PilotStation:
         self.live.session.desired = self._trajectory
         self._apply_safety()
 
+    @property
+    def last_heard(self) -> float:
+        """Wall-clock time the controlling page was last heard from (monotonic seconds)."""
+        return self._last_heard
+
     # ------------------------------------------------------------------ safety
     def hold_reason(self, now: float | None = None) -> str | None:
         """Why the robots must be stopped now, or None."""
@@ -210,19 +215,27 @@ class PilotStation:
             nothing has changed then.
         """
         now = self.clock()
-        if not isinstance(msg, Heartbeat | Visibility) and client != self.controller:
-            self.controller = client  # a control action from another page takes control
-            self._visible = True
-        if client == self.controller:
-            self._last_heard = now
         reply: dict[str, Any] | None = None
-        if isinstance(msg, Heartbeat):
+        if isinstance(msg, Heartbeat | Visibility):
             if client == self.controller:
+                self._last_heard = now
                 self._visible = msg.visible
-            reply = {"type": "pong", "seq": msg.seq, "t": msg.t, "server_t": self.t}
-        elif isinstance(msg, Visibility):
-            if client == self.controller:
-                self._visible = msg.visible
+            if isinstance(msg, Heartbeat):
+                reply = {"type": "pong", "seq": msg.seq, "t": msg.t, "server_t": self.t}
+            self._apply_safety(now)
+            return reply
+        # A control message; one that cannot be applied raises before anything changed.
+        if isinstance(msg, Pilot):
+            if self.mode != "pilot":
+                return None  # sent before the page saw a mode change: stale, ignored
+            self._on_pilot(msg, now)
+        elif isinstance(msg, Mode):
+            self._set_mode(msg.mode)
+            reply = {"type": "ack", "of": "mode", "mode": self.mode}
+        elif isinstance(msg, SetpointMsg):
+            reply = self._on_setpoint(msg)
+        elif isinstance(msg, Trajectory):
+            reply = self._on_trajectory(msg)
         elif isinstance(msg, EStop):
             self.estop = True
             reply = {"type": "ack", "of": "estop"}
@@ -233,18 +246,13 @@ class PilotStation:
             self._deadman = False
             reply = {"type": "ack", "of": "reset"}
         elif isinstance(msg, Gamepad):
-            if not msg.connected and self.mode == "pilot":
+            if not msg.connected and self.mode == "pilot" and client == self.controller:
                 self._gamepad_lost = True
                 self._deadman = False
-        elif isinstance(msg, Pilot):
-            reply = self._on_pilot(msg, now)
-        elif isinstance(msg, Mode):
-            self._set_mode(msg.mode)
-            reply = {"type": "ack", "of": "mode", "mode": self.mode}
-        elif isinstance(msg, SetpointMsg):
-            reply = self._on_setpoint(msg)
-        elif isinstance(msg, Trajectory):
-            reply = self._on_trajectory(msg)
+        if client != self.controller:  # a control action from another page takes control
+            self.controller = client
+            self._visible = True
+        self._last_heard = now
         self._apply_safety(now)
         return reply
 
@@ -254,9 +262,11 @@ class PilotStation:
             return
         C_now = self._C_des.copy()
         if mode == "pilot":
-            self._pilot = PilotedMotion(self.cluster, C_now, self.limits, self._now())
+            pilot = PilotedMotion(self.cluster, C_now, self.limits, self._now())
+            self.live.session.desired = pilot
+            self._pilot = pilot
             self._deadman = False
-            self.live.session.desired = self._pilot
+            self._armed = False  # a deadman already held when entering pilot mode must re-press
         elif mode == "setpoint":
             self.live.session.desired = Setpoint(C_now)
         else:
@@ -268,10 +278,7 @@ class PilotStation:
         self.mode = mode
         self._event(f"mode: {mode}")
 
-    def _on_pilot(self, msg: Pilot, now: float) -> dict[str, Any] | None:
-        if self.mode != "pilot":
-            raise ValueError(f"pilot: the station is in {self.mode} mode; switch to pilot mode "
-                             "first")
+    def _on_pilot(self, msg: Pilot, now: float) -> None:
         assert self._pilot is not None
         self._last_pilot = now
         if not msg.deadman:
@@ -285,7 +292,6 @@ class PilotStation:
         else:
             # Held since before a safety stop: the operator must let go and press again.
             self._deadman = False
-        return None
 
     def _on_setpoint(self, msg: SetpointMsg) -> dict[str, Any]:
         cl = self.cluster
