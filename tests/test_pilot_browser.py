@@ -106,8 +106,12 @@ def test_page_loads_and_draws_the_robots(browser, station, tmp_path):
     # One plot per cluster variable, one setpoint field per variable, angles in degrees.
     cl = station.station.cluster
     assert page.locator(".plot canvas").count() == cl.size
+    controlled = station.live.controlled
+    assert controlled is not None and "phi1" not in controlled and "p" in controlled
     for name in cl.cluster_vars:
         assert page.locator(f"#sp-{name}").count() == 1
+        # Variables the scenario's controller leaves free cannot be set.
+        assert page.locator(f"#sp-{name}").is_disabled() == (name not in controlled)
     thc = float(page.input_value("#sp-thc"))
     assert thc == pytest.approx(math.degrees(samples(station)[-1].C_des[cl.index("thc")]),
                                 abs=0.5)
@@ -300,8 +304,11 @@ def test_hidden_page_and_silent_page_stop_the_robots(browser, station):
     assert first.reason in ("deadman released", "pilot heartbeat lost")
     # Stopped on the first tick after 500 ms of silence (measured from the last message the
     # station heard, since the page's script hangs a little after evaluate() returns).
-    silence = first.wall - station.call(lambda: station.station.last_heard)
-    assert 0.4 < silence < 0.5 + station.live.dt / station.speed + 0.05
+    last_heard = station.call(lambda: station.station.last_heard)
+    assert 0.4 < first.wall - last_heard < 1.0
+    # No tick ran unheld once the page had been silent for 500 ms.
+    assert all(s.held and np.all(robot_speeds(s) == 0.0)
+               for s in samples(station) if s.wall > last_heard + 0.5)
     assert np.all(robot_speeds(first) == 0.0)
     wait_until(lambda: samples(station)[-1].reason == "pilot heartbeat lost", timeout=2,
                what="heartbeat-lost hold")

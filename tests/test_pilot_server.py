@@ -280,6 +280,9 @@ def test_station_heartbeat_watchdog_holds_without_a_browser():
     assert st.hold_reason() is None
     st.disconnect(1)
     assert st.hold_reason() == "no pilot"
+    # A setpoint for a variable the scenario leaves uncontrolled is refused, naming it.
+    with pytest.raises(ValueError, match="phi1: not controlled"):
+        st.handle(1, pm('{"type": "setpoint", "values": {"phi1": 0.5}}'))
 
 
 # ---------------------------------------------------------------------------- CLI

@@ -74,6 +74,8 @@ class LiveSession:
         ``{"type": "circle", "x", "y", "r"}`` or ``{"type": "polygon", "points": [[x, y], ...]}``.
     close : callable
         Releases the plant (called when the station stops).
+    controlled : tuple of str or None
+        The variables the controller regulates (None: all); the page marks the others free.
     """
 
     session: SessionLike
@@ -83,6 +85,7 @@ class LiveSession:
     trajectory: Motion
     obstacles: list[dict[str, Any]] = field(default_factory=list)
     close: Callable[[], None] = lambda: None
+    controlled: tuple[str, ...] | None = None
 
 
 def _obstacles_of(sc: Any) -> list[dict[str, Any]]:
@@ -109,6 +112,10 @@ def open_scenario(scenario: str) -> LiveSession:
 
     sc = load_scenario(scenario)
     session = Session.from_scenario(sc)
+    cl = session.cluster
+    mask = getattr(session.controller, "controlled", None)
+    controlled = None if mask is None else tuple(
+        v for v, c in zip(cl.cluster_vars, mask, strict=True) if c)
     return LiveSession(
         session=session,
         cluster=session.cluster,
@@ -117,4 +124,5 @@ def open_scenario(scenario: str) -> LiveSession:
         trajectory=session.desired,
         obstacles=_obstacles_of(sc),
         close=session.close,
+        controlled=controlled,
     )

@@ -299,6 +299,11 @@ class PilotStation:
         if unknown:
             raise ValueError(f"setpoint: unknown cluster variable {unknown[0]!r}; expected "
                              f"one of {list(cl.cluster_vars)}")
+        free = [k for k in msg.values
+                if self.live.controlled is not None and k not in self.live.controlled]
+        if free:
+            raise ValueError(f"setpoint {free[0]}: not controlled in this scenario (its "
+                             f"controller regulates {list(self.live.controlled or ())})")
         C = self._C_des.copy()
         for name, value in msg.values.items():
             C[cl.index(name)] = value
@@ -406,6 +411,8 @@ class PilotStation:
             "docs": [v.doc for v in cl.cluster_variables],
             "robot_vars": list(cl.robot_vars),
             "edges": shape_edges(cl),
+            "controlled": [self.live.controlled is None or v in self.live.controlled
+                           for v in cl.cluster_vars],
             "dt": self.live.dt,
             "obstacles": self.live.obstacles,
             "heartbeat_timeout": self.heartbeat_timeout,

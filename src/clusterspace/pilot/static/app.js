@@ -131,6 +131,12 @@
       lab.title = m.docs[i] || m.kinds[i];
       const inp = document.createElement("input");
       inp.type = "number"; inp.step = "any"; inp.id = "sp-" + name; inp.name = name;
+      const free = m.controlled && !m.controlled[i];
+      if (free) {  // the scenario's controller leaves it free: nothing to set
+        inp.disabled = true;
+        inp.title = "uncontrolled in this scenario";
+        lab.textContent = name + " (free)";
+      }
       inp.addEventListener("input", () => { S.dirty.add(name); inp.classList.add("dirty"); });
       inp.addEventListener("keydown", (ev) => {
         if (ev.key === "Enter") { ev.preventDefault(); applySetpoints(); }
@@ -156,7 +162,8 @@
   }
   function applySetpoints() {
     const values = {};
-    const names = S.dirty.size ? [...S.dirty] : S.init.vars;
+    const names = S.dirty.size ? [...S.dirty]
+      : S.init.vars.filter((_, i) => !S.init.controlled || S.init.controlled[i]);
     for (const name of names) {
       const i = S.init.vars.indexOf(name);
       const raw = $("sp-" + name).value.trim();
@@ -175,7 +182,8 @@
       const div = document.createElement("div");
       div.className = "plot";
       div.innerHTML = `<div class="hdr"><span>${name} <span class="unit">[${
-        m.units[i] === "rad" ? "deg" : m.units[i]}]</span></span><span class="val"></span></div>`;
+        m.units[i] === "rad" ? "deg" : m.units[i]}]${m.controlled && !m.controlled[i] ? " free" : ""
+        }</span></span><span class="val"></span></div>`;
       const cv = document.createElement("canvas");
       cv.id = "plot-" + name;
       div.append(cv);
