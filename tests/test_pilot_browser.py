@@ -129,7 +129,7 @@ def test_page_loads_and_draws_the_robots(browser, station, tmp_path):
     page.click("#traj-resume")
     page.wait_for_function(f"window.__pilot.state.trajectory_t > {t_pause + 1.0}")
     shot = tmp_path / "pilot.png"
-    page.screenshot(path=str(shot))
+    page.screenshot(path=str(shot), full_page=True)
     assert shot.stat().st_size > 10_000
     if os.environ.get("CS_PILOT_SAVE_DOCS_SHOT"):
         DOCS_SHOT.parent.mkdir(exist_ok=True)
