@@ -187,6 +187,25 @@ def test_keyboard_piloting_moves_the_cluster_east_then_north(browser, station):
     page.keyboard.down("KeyW")
     wait_until(lambda: var(station, "yc") > y1 + 1.5, timeout=15, what="cluster moving north")
     page.keyboard.up("KeyW")
+    # Q turns the cluster counter-clockwise; R grows it, keeping its proportions.
+    th0 = var(station, "thc", "C_des")
+    page.keyboard.down("KeyQ")
+    wait_until(lambda: math.remainder(var(station, "thc", "C_des") - th0, 2 * math.pi) > 0.2,
+               timeout=15, what="turning counter-clockwise")
+    page.keyboard.up("KeyQ")
+    cl = station.station.cluster
+    lengths = [v for v, k, u in zip(cl.cluster_vars, cl.kinds, cl.units, strict=True)
+               if k == "shape" and u == "m"]
+    before = [var(station, v, "C_des") for v in lengths]
+    page.keyboard.down("KeyR")
+    wait_until(lambda: var(station, lengths[0], "C_des") > before[0] + 1.0, timeout=15,
+               what="growing")
+    page.keyboard.up("KeyR")
+    after = [var(station, v, "C_des") for v in lengths]
+    assert all(a > b for a, b in zip(after, before, strict=True))
+    assert after[-1] / after[0] == pytest.approx(before[-1] / before[0], rel=1e-6)
+    wait_until(lambda: var(station, lengths[0]) > before[0] + 0.5, timeout=15,
+               what="the simulated cluster to grow")
     page.keyboard.up("Space")
     # Releasing the deadman holds the robots at zero commands.
     wait_until(lambda: samples(station)[-1].reason == "deadman released", timeout=2,
