@@ -270,6 +270,10 @@ def test_estop_stops_every_robot_within_one_tick_until_reset(browser, station):
     assert samples(station)[-1].reason == "e-stop"
     page.click("#reset")
     wait_until(lambda: not samples(station)[-1].held, timeout=3, what="reset to clear the hold")
+    # The e-stop key (Esc) latches too, even while typing in a setpoint field.
+    page.focus("#sp-xc")
+    page.keyboard.press("Escape")
+    wait_until(lambda: samples(station)[-1].reason == "e-stop", timeout=3, what="Esc e-stop")
     assert page.pilot_errors == []
 
 
