@@ -52,7 +52,6 @@ def simulate(
         The (closed) session, for its cluster and parts.
     """
     from clusterspace.sim.build import build_session
-    from clusterspace.sim.metrics import compute_metrics
 
     sc = _as_scenario(scenario)
     if seed is not None:
@@ -75,6 +74,29 @@ def simulate(
         if bar is not None:
             bar.close()
         session.close()
+    rec, metrics = score(sc, ticks, session)
+    return rec, metrics, session
+
+
+def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str, Any]]:
+    """The recording and the metrics (what ``metrics.json`` holds) of a run's ticks.
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario that was run (controlled variables, scoring window, settle bands).
+    ticks : list of TickRecord
+        What ``session.step()`` returned, in order.
+    session : Session
+        The session that ran them (for its cluster).
+
+    Returns
+    -------
+    rec : Recording
+    metrics : dict
+    """
+    from clusterspace.sim.metrics import compute_metrics
+
     rec = Recording.from_ticks(ticks, session.cluster.size)
     end = sc.scoring.end if sc.scoring.end is not None else float(rec.t[-1])
     band = {}
@@ -99,17 +121,22 @@ def simulate(
         "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
         **metrics,
     }
-    return rec, metrics, session
+    return rec, metrics
 
 
-def _prepare_out(out: Path, force: bool) -> Path:
+def prepare_output(out: Path, force: bool) -> Path:
+    """A hidden temporary folder beside ``out`` to write a run into.
+
+    Raises ``ValueError`` if ``out`` exists and is not empty, unless ``force``. Finish with
+    :func:`commit_output`; on failure remove the temporary folder.
+    """
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
         raise ValueError(f"out: {str(out)!r} exists and is not empty; pass --force to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)
     return Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
 
 
-def _commit(tmp: Path, out: Path) -> None:
+def commit_output(tmp: Path, out: Path) -> None:
     """Rename a finished temporary folder into place (replacing an old result last)."""
     # mkdtemp makes the folder private (0700): give it the usual permissions of a new folder.
     umask = os.umask(0)
@@ -124,7 +151,8 @@ def _commit(tmp: Path, out: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session) -> None:
+def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session) -> None:
+    """Write a results folder: scenario, CSV time series, MCAP log, plots, ``metrics.json``."""
     from clusterspace.sim.outputs import write_csv, write_mcap, write_plots
 
     cl = session.cluster
@@ -167,13 +195,13 @@ def run(
     """
     sc = _as_scenario(scenario)
     out = Path(out_dir)
-    tmp = _prepare_out(out, force)
+    tmp = prepare_output(out, force)
     try:
         rec, metrics, session = simulate(sc, progress=progress, seed=seed)
         if seed is not None:
             sc = sc.model_copy(update={"seed": int(seed)})
-        _write_results(tmp, sc, rec, metrics, session)
-        _commit(tmp, out)
+        write_results(tmp, sc, rec, metrics, session)
+        commit_output(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -230,7 +258,7 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         The demo's folder (replaced only once the new one is complete).
     """
     out = Path(out_dir)
-    tmp = _prepare_out(out, force=True)
+    tmp = prepare_output(out, force=True)
     try:
         metrics = {}
         for name in ("paper-fig7", "paper-fig7-tuned"):
@@ -240,7 +268,7 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         (tmp / "summary.json").write_text(
             json.dumps({"paper": PAPER_FIG7_MSE, **metrics}, indent=2) + "\n"
         )
-        _commit(tmp, out)
+        commit_output(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

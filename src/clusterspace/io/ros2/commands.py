@@ -266,7 +266,7 @@ def _prepare_results(out: Path, force: bool) -> Path:
     """A temporary folder beside ``out`` (refused if ``out`` is not empty, unless forced)."""
     from clusterspace.sim import runner
 
-    return runner._prepare_out(out, force)
+    return runner.prepare_output(out, force)
 
 
 def _write_results(tmp: Path, out: Path, sc: Any, ticks: list, session: Any,
@@ -274,12 +274,11 @@ def _write_results(tmp: Path, out: Path, sc: Any, ticks: list, session: Any,
     """Write the results folder of ``clusterspace run`` with the sim layer's writers."""
     from clusterspace.sim import runner
 
-    rec, metrics = runner.score(sc, ticks, session) if hasattr(runner, "score") \
-        else _score(sc, ticks, session)
+    rec, metrics = runner.score(sc, ticks, session)
     metrics["transport"] = "ros2"
     metrics["ros2"] = summary
-    runner._write_results(tmp, sc, rec, metrics, session)
-    runner._commit(tmp, out)
+    runner.write_results(tmp, sc, rec, metrics, session)
+    runner.commit_output(tmp, out)
 
 
 # ---------------------------------------------------------------------------- register
@@ -325,31 +324,3 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="do not read operator commands (resume) from stdin")
     c.set_defaults(func=run_control)
 
-
-def _score(sc: Any, ticks: list, session: Any) -> tuple[Any, dict[str, Any]]:
-    """The recording and metrics of a run, as ``clusterspace.sim.runner.simulate`` makes them.
-
-    (Used until the sim layer exposes this step on its own.)
-    """
-    from clusterspace.sim.metrics import compute_metrics
-    from clusterspace.sim.record import Recording
-    from clusterspace.sim.scenario import RegulationConfig
-
-    rec = Recording.from_ticks(ticks, session.cluster.size)
-    end = sc.scoring.end if sc.scoring.end is not None else float(rec.t[-1])
-    band = {}
-    for k, v in sc.scoring.settle_band.items():
-        j = session.cluster.index(k)
-        band[k] = math.radians(v) if session.cluster.angle_mask[j] else v
-    metrics = compute_metrics(
-        rec, session.cluster, sc.controlled, (sc.scoring.start, end),
-        stepped=isinstance(sc.desired, RegulationConfig) and bool(sc.desired.steps),
-        settle_band=band,
-    )
-    metrics = {
-        "scenario": sc.name, "source": sc.source, "seed": sc.seed, "duration": sc.duration,
-        "servo_rate_hz": sc.servo_rate_hz, "estimator": sc.estimator.type,
-        "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
-        **metrics,
-    }
-    return rec, metrics
