@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Union
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 __all__ = [
     "CEP_TO_SIGMA",
@@ -126,7 +126,9 @@ class _Sampled:
             raise ValueError(f"dropout: expected a probability in [0, 1), got {dropout!r}")
         self.dropout = float(dropout)
         self.stagger = bool(stagger)
-        self._next: NDArray[np.float64] | None = None
+        # Next sample time per robot, as Python floats: this loop runs several times per servo
+        # tick, and numpy scalar arithmetic would dominate it.
+        self._next: list[float] | None = None
         self._queue: list[tuple[float, int, Measurement]] = []
         self._seq = 0
 
@@ -155,7 +157,7 @@ class _Sampled:
         """
         if self._next is None:
             return -math.inf
-        t = float(self._next.min())
+        t = min(self._next)
         if self._queue:
             t = min(t, self._queue[0][0])
         return t
@@ -189,15 +191,17 @@ class _Sampled:
         if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] == 0:
             raise ValueError(f"pose: expected shape (n, 3) or (3 n,), got {np.shape(pose)}")
         n = P.shape[0]
-        if self._next is None or self._next.shape[0] != n:
+        if self._next is None or len(self._next) != n:
             # unsynchronised receivers: a random phase per robot (from the seeded generator)
             phase = rng.uniform(0.0, self.period, n) if self.stagger else np.zeros(n)
-            self._next = t + phase
+            self._next = (t + phase).tolist()
         eps = 1e-9
+        due = t + eps
+        nxt = self._next
         for i in range(n):
-            while self._next[i] <= t + eps:
-                self._next[i] += self.period
-                if self._next[i] <= t + eps:
+            while nxt[i] <= due:
+                nxt[i] += self.period
+                if nxt[i] <= due:
                     continue  # polled too rarely: one sample per poll, the rest are missed
                 if self.dropout > 0 and rng.random() < self.dropout:
                     continue
