@@ -14,7 +14,7 @@
 
 Usage::
 
-    PYTHONPATH=src python benchmarks/bench_sim.py [--repeats 3] [--out bench_sim.json]
+    PYTHONPATH=src python benchmarks/bench_sim.py [--repeats 3] [--out benchmarks/bench_sim.json]
 
 Prints the figures and writes them to JSON. Timings on a shared machine vary with its load:
 compare the figures with their baseline, measured in the same run.
@@ -137,7 +137,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=1050, help="control ticks to time (<= 1050)")
     ap.add_argument("--repeats", type=int, default=3, help="paper-fig7 runs per variant")
-    ap.add_argument("--out", type=Path, default=Path("bench_sim.json"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/bench_sim.json"))
     args = ap.parse_args()
 
     batches, session = record_batches(args.ticks)

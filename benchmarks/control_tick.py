@@ -67,7 +67,7 @@ def time_ticks(fn, batches) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=20000)
-    ap.add_argument("--out", type=Path, default=Path("control_tick.json"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/control_tick.json"))
     args = ap.parse_args()
     cl = cs.cluster("triangle3")
     C_des = np.array([0.5, 0.2, 0.35, 0, 0, 0, 10, 10, math.pi / 2])

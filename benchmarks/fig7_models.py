@@ -100,7 +100,7 @@ CASES = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=200.0)
-    ap.add_argument("--out", type=Path, default=Path("fig7_models.json"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/fig7_models.json"))
     args = ap.parse_args()
     out = {}
     print(f"{'case':34s} {'true MSE / (paper/10)':>44s}   {'sensed MSE / paper':>40s}")
