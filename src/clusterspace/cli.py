@@ -15,6 +15,7 @@ import sys
 # Modules that provide subcommands, in the order they appear in --help.
 COMMAND_MODULES = (
     "clusterspace.kinematics.commands",
+    "clusterspace.analysis.commands",
 )
 
 

@@ -1,0 +1,59 @@
+"""``clusterspace analyze``: map sensor-noise amplification over a cluster's shape space."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from clusterspace.analysis.noise import Axis, default_axes, noise_map, save_noise_map
+    from clusterspace.kinematics.builtins import cluster
+
+    params = {"n": args.n} if args.n is not None else {}
+    cl = cluster(args.cluster, **params)
+    dx, dy = default_axes(cl) if (args.x is None or args.y is None) else (None, None)
+    x = Axis.parse(args.x, cl) if args.x else dx
+    y = Axis.parse(args.y, cl) if args.y else dy
+    if args.samples < 2:
+        raise ValueError(f"--samples: expected at least 2, got {args.samples}")
+    nm = noise_map(cl, x, y, gps_sigma=args.gps_sigma, compass_sigma=math.radians(args.compass_sigma),
+                   samples=args.samples, seed=args.seed)
+    paths = save_noise_map(nm, args.out)
+    finite = nm.condition[nm.condition < 1e3]
+    print(f"{cl.name}: {len(nm.x_values)} x {len(nm.y_values)} grid over {x.name} and {y.name}, "
+          f"{args.samples} draws per point (seed {args.seed})")
+    for k, v in enumerate(nm.cluster_vars):
+        unit = nm.units[k]
+        scale = math.degrees(1) if unit == "rad" else 1.0
+        lo, hi = nm.std_monte_carlo[..., k].min() * scale, nm.std_monte_carlo[..., k].max() * scale
+        print(f"  std({v}) Monte Carlo: {lo:.3g} .. {hi:.3g} {'deg' if unit == 'rad' else unit}")
+    if finite.size:
+        print(f"  condition: {nm.condition.min():.3g} .. {nm.condition.max():.3g}")
+    for key, p in paths.items():
+        print(f"wrote {key}: {p}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``analyze`` subcommand."""
+    p = sub.add_parser(
+        "analyze",
+        help="map how sensor noise is amplified across a cluster's shape space",
+        description="Propagate robot-space sensor noise (GPS per axis, compass) into the "
+        "cluster-space estimate over a grid of two shape variables, to first order through J "
+        "(Sigma_C = J Sigma_R J^T) and by seeded Monte Carlo; write noise_map.png/.csv/.json.",
+    )
+    p.add_argument("cluster", metavar="CLUSTER", help="built-in cluster name, e.g. triangle3")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--x", default=None, metavar="NAME:LO:HI:NUM",
+                   help="first axis (angles in deg; NAME may be a ratio like q/p)")
+    p.add_argument("--y", default=None, metavar="NAME:LO:HI:NUM", help="second axis")
+    p.add_argument("--gps-sigma", type=float, default=0.81,
+                   help="GPS standard deviation per axis, m (default 0.81: 0.95 m CEP)")
+    p.add_argument("--compass-sigma", type=float, default=5.0,
+                   help="compass standard deviation, deg (default 5)")
+    p.add_argument("--samples", type=int, default=2000, help="Monte Carlo draws per point")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("-n", type=int, default=None, help="number of robots (planar only)")
+    p.set_defaults(func=_analyze)
