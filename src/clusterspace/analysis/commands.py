@@ -17,7 +17,8 @@ def _analyze(args: argparse.Namespace) -> int:
     y = Axis.parse(args.y, cl) if args.y else dy
     if args.samples < 2:
         raise ValueError(f"--samples: expected at least 2, got {args.samples}")
-    nm = noise_map(cl, x, y, gps_sigma=args.gps_sigma, compass_sigma=math.radians(args.compass_sigma),
+    nm = noise_map(cl, x, y, gps_sigma=args.gps_sigma,
+                   compass_sigma=math.radians(args.compass_sigma),
                    samples=args.samples, seed=args.seed)
     paths = save_noise_map(nm, args.out)
     finite = nm.condition[nm.condition < 1e3]

@@ -88,7 +88,7 @@ def cluster_covariance_first_order(cluster: Cluster, C: ArrayLike, Sigma_R: Arra
     except SingularConfigurationError:
         if C.ndim == 1:
             return np.full((cluster.size, cluster.size), np.inf)
-        out = np.empty(C.shape[:-1] + (cluster.size, cluster.size))
+        out = np.empty((*C.shape[:-1], cluster.size, cluster.size))
         for idx in np.ndindex(C.shape[:-1]):
             out[idx] = cluster_covariance_first_order(cluster, C[idx], S)
         return out
@@ -301,8 +301,8 @@ def noise_map(
             except SingularConfigurationError:
                 mc[j, i] = np.inf
     return NoiseMap(
-        cluster.name, cluster.cluster_vars, cluster.units, cluster.kinds, x, y, xs, ys, C0, gps_sigma,
-        compass_sigma, samples, seed, cond, lin, mc,
+        cluster.name, cluster.cluster_vars, cluster.units, cluster.kinds, x, y, xs, ys, C0,
+        gps_sigma, compass_sigma, samples, seed, cond, lin, mc,
     )
 
 

@@ -26,7 +26,8 @@ One servo tick of :class:`ClusterController` does, in order:
    re-evaluated every ``k`` ticks and held in between (the paper's dual-rate idea, Sec. VIII-C).
 7. **Singularity guard** (Sec. VIII-B, "computational amplification"). The 2-norm condition
    number ``kappa`` of J^-1 is monitored. Above ``condition_limit`` the command is scaled by
-   ``condition_limit / kappa`` (it fades out as the cluster nears the singular set); at a
+   ``condition_limit / kappa`` (it fades out as the cluster nears the singular set) unless the
+   inverse strategy bounds its own gains (``strategy.bounded``, as ``"dls"``); at a
    singular configuration (J^-1 undefined) the command is zero. ``info.guard_active`` says so.
 8. **Robot-space extra terms** are added to ``dR``.
 9. **Robot saturation.** Every robot's translational speed ``sqrt(xdot^2 + ydot^2)`` is kept
@@ -629,7 +630,8 @@ class ClusterController:
             guard, reason, scale = True, "singular", 0.0
         else:
             dR = Ji @ u
-            if kappa > self.condition_limit:
+            # A strategy that bounds its own gains (``bounded = True``, e.g. "dls") needs no fade.
+            if kappa > self.condition_limit and not getattr(self.inverse, "bounded", False):
                 scale = self.condition_limit / kappa
                 dR *= scale
                 guard, reason = True, "ill-conditioned"
