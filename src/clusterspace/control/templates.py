@@ -17,9 +17,10 @@
   time and switches between them on a schedule, on request, or by a rule, with **bumpless
   transfer**: the new template's desired motion starts from the old desired pose re-expressed
   in the new template (so the robot-space error does not jump), the robot command is
-  cross-faded from the old controller's to the new one's over ``blend_time`` (C^1 smoothstep),
-  and a slew limiter keeps every robot's command within the acceleration limit. A
-  :class:`~clusterspace.control.avoidance.SafetyFilter` can be applied last.
+  cross-faded from the old controller's to the new one's over ``blend_time`` (C^2 quintic
+  smoothstep), and a slew limiter, applied last, keeps every robot's command within the
+  acceleration limit. A :class:`~clusterspace.control.avoidance.SafetyFilter` can be applied
+  just before it.
 
 The switcher takes ``C_hat``/``C_des`` in its *reference* template (the one the session uses
 for KIN and logs) and recovers the robot poses by INVKIN, which is exact.
@@ -44,7 +45,9 @@ __all__ = [
     "SmoothMoves",
     "SwitcherState",
     "TemplateSwitcher",
+    "equivalent_geometry_rule",
     "line3",
+    "template_cluster",
 ]
 
 _LINE3: Cluster | None = None
@@ -293,7 +296,7 @@ class TemplateSwitcher:
     angular_accel_limit : float or None
         The same for the commanded turn rate, rad/s^2.
     safety : SafetyFilter, optional
-        Applied last, to the robot-space command.
+        Applied to the robot-space command just before the slew limiter.
     t0 : float
         Time of the first tick, s.
     clock : callable, optional
@@ -373,7 +376,8 @@ class TemplateSwitcher:
     def initial_state(self) -> SwitcherState:
         states = tuple(p.controller.initial_state() for p in self.phases)
         if self._last is None:
-            return SwitcherState(0, self.t0, 0, states)
+            # robots start at rest: the slew limit applies from the first tick
+            return SwitcherState(0, self.t0, 0, states, prev_dR=np.zeros(self.cluster.size))
         return replace(self._last, states=states, prev_dR=np.zeros(self.cluster.size),
                        old=None, old_motion=None)
 
@@ -445,9 +449,11 @@ class TemplateSwitcher:
                 dR = (1.0 - w) * dR_o + w * dR
             else:
                 old, old_motion = None, None
-        dR, limited = self._slew(dR, state.prev_dR, dt)
         if self.safety is not None:
             dR = self.safety.apply(R_hat, dR, ref.m)
+        # last: no robot's command changes faster than the acceleration limit allows (the
+        # barrier of the safety filter tightens gradually, so this rarely delays it)
+        dR, limited = self._slew(dR, state.prev_dR, dt)
         dR = np.where(np.isfinite(dR), dR, 0.0)
         new = SwitcherState(state.tick + 1, t + dt, active, tuple(states), motion, dR.copy(),
                             old, old_motion, blend_start, fired, log)
@@ -518,3 +524,30 @@ def equivalent_geometry_rule(operator: Cluster, regular: str, relabelled: str,
         return None
 
     return rule
+
+
+def template_cluster(name: str) -> Cluster:
+    """A template by name: a built-in, ``"line3"``, or ``"NAME[perm]"`` relabelled.
+
+    ``"triangle3[213]"`` is ``triangle3`` with real robot 2 playing robot 1 and real robot 1
+    playing robot 2 (:class:`~clusterspace.control.singularity.RelabelledCluster`).
+
+    Examples
+    --------
+    >>> template_cluster("triangle3[213]").name
+    'triangle3[213]'
+    """
+    from clusterspace.control.singularity import RelabelledCluster
+    from clusterspace.kinematics.builtins import cluster, cluster_names
+
+    if name == "line3":
+        return line3()
+    if name.endswith("]") and "[" in name:
+        base, perm = name[:-1].split("[", 1)
+        if not perm.isdigit():
+            raise ValueError(f"template {name!r}: expected digits in the brackets")
+        return RelabelledCluster(template_cluster(base), [int(c) for c in perm])
+    if name not in cluster_names() or name == "planar":
+        raise ValueError(f"unknown template {name!r}; expected 'line3', a built-in of "
+                         f"{[c for c in cluster_names() if c != 'planar']} or NAME[perm]")
+    return cluster(name)

@@ -208,6 +208,7 @@ def make_controller(sc: Scenario, cl: Any, robot: Any) -> Any:
         ),
         condition_limit=c.condition_limit,
         inverse=c.inverse,
+        jacobian_every=c.jacobian_every,
         uncontrolled=uncontrollable_variables(cl, robot),
     )
 
@@ -285,9 +286,12 @@ def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
     if plant is None:
         plant = build_plant(sc)
     C0 = cl.forward(R0)
+    from clusterspace.sim.scenario_ext import supervise
+
+    controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
     session = Session(
         cl,
-        make_controller(sc, cl, robot),
+        controller,
         make_estimator(sc, cl.n),
         plant,
         make_desired(sc, cl, C0),
@@ -297,4 +301,6 @@ def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
         input_timeout=sc.estimator.timeout_s,
     )
     session.scenario = sc
+    if hasattr(controller, "clock"):
+        controller.clock = lambda: session.t  # template switches follow the loop's time
     return session

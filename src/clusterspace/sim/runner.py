@@ -99,6 +99,10 @@ def simulate(
         "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
         **metrics,
     }
+    if sc.obstacles or sc.avoidance is not None or sc.templates is not None:
+        from clusterspace.sim.scenario_ext import safety_metrics
+
+        metrics["safety"] = safety_metrics(rec, sc)
     return rec, metrics, session
 
 
@@ -134,6 +138,10 @@ def _write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, se
     write_mcap(folder / "log.mcap", rec, cl, names,
                {"name": sc.name, "source": sc.source, "seed": sc.seed})
     write_plots(folder, rec, cl, sc.controlled, sc.heading_convention, sc.name)
+    if sc.obstacles:
+        from clusterspace.sim.scenario_ext import plot_overhead
+
+        plot_overhead(folder / "obstacles.png", rec, sc)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 

@@ -45,6 +45,8 @@ from pydantic import (
     model_validator,
 )
 
+from clusterspace.sim.scenario_ext import AvoidanceConfig, ObstacleConfig, TemplatesConfig
+
 __all__ = [
     "Scenario",
     "ScenarioError",
@@ -196,6 +198,8 @@ class ControllerConfig(_Strict):
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
     condition_limit: PosFloat = 1e3
     inverse: Literal["exact", "dls"] = "exact"
+    jacobian_every: Annotated[int, Field(ge=1)] = 1
+    """Re-evaluate J^-1 every this many servo ticks (dual rate, paper Sec. VIII-C)."""
 
     @model_validator(mode="after")
     def _law_matches_gains(self) -> ControllerConfig:
@@ -306,6 +310,10 @@ class Scenario(_Strict):
     controller: ControllerConfig
     desired: Desired
     scoring: ScoringConfig = Field(default_factory=ScoringConfig)
+    # issue 6 (clusterspace.sim.scenario_ext): obstacles, avoidance, template switching
+    obstacles: list[ObstacleConfig] = Field(default_factory=list)
+    avoidance: AvoidanceConfig | None = None
+    templates: TemplatesConfig | None = None
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 
