@@ -1,0 +1,209 @@
+"""Issue 6, template switching: line3, motions, bumpless transfer, the narrow passage."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+
+import numpy as np
+import pytest
+
+import clusterspace as cs
+from clusterspace.control import ClusterController, CommandLimits, Gains
+from clusterspace.control.templates import (
+    Phase,
+    Reexpressed,
+    SmoothMoves,
+    TemplateSwitcher,
+    line3,
+    template_cluster,
+)
+
+TRI = cs.cluster("triangle3")
+KT = {v: 0.5 for v in TRI.cluster_vars}
+
+
+def test_line3_is_exact_and_regular_on_a_straight_line():
+    cl = line3()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        R = rng.uniform(-5, 5, 9)
+        R[2::3] = cs.wrap_angle(R[2::3])
+        C = cl.forward(R)
+        np.testing.assert_allclose(cl.inverse(C), R, atol=1e-9)
+        np.testing.assert_allclose(cl.jacobian(R) @ cl.inverse_jacobian(C), np.eye(9),
+                                   atol=1e-8)
+    line = np.array([3, 0, 0, 0, 0, 0, -3, 0, 0.0])  # robot 2 in the middle
+    assert cl.condition(cl.forward(line)) < 50
+    assert TRI.condition(TRI.forward(line[[3, 4, 5, 0, 1, 2, 6, 7, 8]])) > 1e6
+    assert cl.condition(np.array([0, 0, 0, 0, 0, 0, 0.0, 1.0, 0.5])) > 1e12  # L = 0
+
+
+def test_smooth_moves_and_reexpressed():
+    C0 = np.array([0, 0, math.radians(170), 0, 0, 0, 4, 4, 1.0])
+    m = SmoothMoves(TRI, C0, [(10.0, {"xc": 5.0, "thc": math.radians(-170)}),
+                              (5.0, {"p": 6.0})], t0=2.0)
+    assert m.end_time == 17.0
+    np.testing.assert_allclose(m(0.0)[0], C0)
+    end, dend = m(30.0)
+    assert end[0] == 5.0 and end[6] == 6.0 and not dend.any()
+    assert end[2] == pytest.approx(math.radians(-170))
+    mid = m(7.0)[0]
+    assert abs(mid[2]) == pytest.approx(math.pi, abs=1e-9)  # the short way round, via pi
+    for t in (3.0, 7.5, 13.0):
+        h = 1e-5
+        fd = (m(t + h)[0] - m(t - h)[0]) / (2 * h)
+        fd[TRI.angle_mask] = cs.wrap_angle(fd[TRI.angle_mask] * 2 * h) / (2 * h)
+        np.testing.assert_allclose(m(t)[1], fd, atol=1e-6)
+    with pytest.raises(ValueError, match="duration"):
+        SmoothMoves(TRI, C0, [(0.0, {"xc": 1.0})])
+    re = Reexpressed(m, TRI, line3())
+    C, dC = re(7.5)
+    R = TRI.inverse(m(7.5)[0])
+    np.testing.assert_allclose(C, line3().forward(R))
+    exact = line3().cluster_velocity(R, TRI.robot_velocity(m(7.5)[0], m(7.5)[1]))
+    np.testing.assert_allclose(dC, exact, atol=1e-5)
+
+
+def test_template_names():
+    assert template_cluster("line3") is line3()
+    assert template_cluster("triangle3").name == "triangle3"
+    assert template_cluster("triangle3[312]").perm == (3, 1, 2)
+    for bad in ("hexagon", "planar", "triangle3[ab]"):
+        with pytest.raises(ValueError):
+            template_cluster(bad)
+
+
+def switch_run(blend_time, accel, steps=200, dt=0.1):
+    """Noise-free triangle -> line switch at t = 5 s, the line moving from the start pose."""
+    lin = line3()
+    lim = CommandLimits(robot_speed=1.0)
+    kl = {v: 0.5 for v in lin.cluster_vars}
+
+    def line_motion(start, t0):
+        return SmoothMoves(lin, start, [(8.0, {"b": 0.0, "a": 0.0, "L": 6.0, "thc": 0.0})], t0)
+
+    sw = TemplateSwitcher(
+        TRI,
+        [Phase("tri", ClusterController(TRI, gains=Gains(kp=KT), limits=lim)),
+         Phase("line", ClusterController(lin, gains=Gains(kp={"xc": 0.5, "yc": 0.5, **kl}),
+                                         limits=lim, inverse="dls"), line_motion)],
+        schedule=[(5.0, "line")], blend_time=blend_time, accel_limit=accel)
+    C0 = np.array([0, 0, 0, 0, 0, 0, 4, 4, math.radians(60)])
+    # the triangle phase is chasing a moving goal, so the command is not zero at the switch
+    tri_goal = SmoothMoves(TRI, C0, [(10.0, {"xc": 3.0, "beta": math.radians(80)})])
+    R = TRI.inverse(C0)
+    st = sw.initial_state()
+    prev = np.zeros(9)
+    rates = []
+    for k in range(steps):
+        Cd, dCd = tri_goal(k * dt)
+        dR, st, info = sw.step(st, TRI.forward(R), Cd, dCd, dt)
+        rates.append(np.hypot(*(dR - prev).reshape(3, 3)[:, :2].T).max() / dt)
+        prev = dR
+        R = R + dR * dt
+    return np.array(rates), R, st, info
+
+
+def test_template_switch_respects_the_acceleration_limit():
+    accel = 0.5
+    rates, R, st, info = switch_run(blend_time=2.0, accel=accel)
+    assert [e[1:] for e in st.log] == [("tri", "line")]
+    assert info.template == "line" and rates.max() <= accel + 1e-9
+    # the switch did its job: a straight, evenly spaced line of length 6
+    C = line3().forward(R)
+    assert abs(C[line3().index("b")]) < 0.05 and abs(C[line3().index("L")] - 6) < 0.05
+    # without the bumpless transfer the command jumps at the switch ...
+    naive, _, _, _ = switch_run(blend_time=0.0, accel=None)
+    k = 50  # the tick of the switch
+    assert naive[k] > 4 * accel
+    # ... and the cross-fade alone (no slew limit) already removes most of the jump
+    faded, _, _, _ = switch_run(blend_time=2.0, accel=None)
+    assert faded[k:k + 25].max() < 0.5 * naive[k]
+
+
+def test_switcher_request_and_reset_keep_the_phase():
+    lin = line3()
+    sw = TemplateSwitcher(TRI, [Phase("tri", ClusterController(TRI, gains=Gains(kp=KT))),
+                                Phase("line", ClusterController(lin, gains=Gains(
+                                    kp={"xc": 0.5})))], blend_time=0.0, accel_limit=None)
+    C = np.array([0, 0, 0, 0, 0, 0, 4, 4, 1.0])
+    st = sw.initial_state()
+    _, st, info = sw.step(st, C, C, None, 0.1)
+    assert info.template == "tri"
+    sw.request("line")
+    _, st, info = sw.step(st, C, C, None, 0.1)
+    assert info.template == "line"
+    st2 = sw.initial_state()  # what a session does after a hold
+    assert sw.phases[st2.active].name == "line" and st2.t == pytest.approx(0.2)
+    dR, _, info = sw.step(st2, np.full(9, np.nan), C, None, 0.1)
+    assert not dR.any() and info.reason == "no input"
+    with pytest.raises(ValueError, match="unknown name"):
+        sw.request("circle")
+
+
+# ---------------------------------------------------------------------------- the scenario
+@pytest.fixture(scope="module")
+def passage():
+    from clusterspace.sim.runner import simulate
+
+    rec, metrics, session = simulate("narrow-passage")
+    return rec, metrics, session
+
+
+def test_narrow_passage_scenario(passage):
+    rec, metrics, session = passage
+    sc = session.scenario
+    s = metrics["safety"]
+    # no robot inside an obstacle (footprint included), no pair closer than the minimum
+    assert s["min_obstacle_clearance_m"] > 0.0
+    assert s["min_robot_distance_m"] >= sc.avoidance.min_distance
+    # at the template switches no command changes faster than the acceleration limit
+    assert s["max_command_accel_mps2"] <= sc.templates.accel_limit + 1e-9
+    assert [e[2] for e in session.controller._last.log] == ["line", "triangle"]
+    # the triangle is wider than the passage, and every robot went through it
+    R = np.asarray(rec.R_true)
+    P = R.reshape(len(R), 3, 3)[:, :, :2]
+    C0 = TRI.forward(R[0])
+    width0 = np.ptp(P[0, :, 1])
+    assert width0 > 2.0 + 2 * sc.avoidance.robot_radius
+    for i in range(3):
+        inside = (P[:, i, 0] > 10) & (P[:, i, 0] < 20)
+        assert inside.any() and np.all(np.abs(P[inside, i, 1]) < 0.75)
+    assert (P[-1, :, 0] > 21).all()
+    # and it is a triangle again at the end, like the one it started as
+    C = TRI.forward(R[-1])
+    np.testing.assert_allclose(C[6:], C0[6:], atol=0.1)
+    assert not any(rec.held[3:])  # only before the first fixes arrived
+
+
+def test_avoidance_is_what_keeps_robot_3_off_the_post():
+    from clusterspace.sim.runner import simulate
+    from clusterspace.sim.scenario import parse_scenario
+
+    text = resources.files("clusterspace.sim").joinpath("scenarios/narrow-passage.toml")
+    data = tomllib.loads(text.read_text())
+    data.update(duration=12.0, templates=None)
+    data["scoring"] = {"start": 0.0}
+    data["avoidance"] = dict(data["avoidance"], gain=0.0, safety_filter=False)
+    data = {k: v for k, v in data.items() if v is not None}
+    _, metrics, _ = simulate(parse_scenario(data, "no-avoidance"))
+    assert metrics["safety"]["min_obstacle_clearance_m"] < 0.0
+
+
+def test_scenario_sections_are_validated():
+    from clusterspace.sim.scenario import ScenarioError, parse_scenario
+
+    text = resources.files("clusterspace.sim").joinpath("scenarios/narrow-passage.toml")
+    data = tomllib.loads(text.read_text())
+    bad = dict(data, templates=dict(data["templates"], switch=[
+        dict(data["templates"]["switch"][0], kp={"zz": 1.0})]))
+    with pytest.raises(ScenarioError, match=r"switch.0.kp.zz"):
+        parse_scenario(bad, "bad")
+    bad = dict(data, obstacles=[{"type": "circle", "center": [0, 0], "radius": -1}])
+    with pytest.raises(ScenarioError, match="radius"):
+        parse_scenario(bad, "bad")
+    bad = dict(data, avoidance=dict(data["avoidance"], pair_influence=1.0))
+    with pytest.raises(ScenarioError, match="pair_influence"):
+        parse_scenario(bad, "bad")
