@@ -35,14 +35,12 @@ class TimedInverse:
     def __init__(self, inner):
         self.inner = inner
         self.name = inner.name
-        self.seconds = 0.0
-        self.calls = 0
+        self.times: list[float] = []
 
     def evaluate(self, cluster, C):
         t = time.perf_counter()
         out = self.inner.evaluate(cluster, C)
-        self.seconds += time.perf_counter() - t
-        self.calls += 1
+        self.times.append(time.perf_counter() - t)
         return out
 
 
@@ -67,8 +65,10 @@ def fig7(k: int, seed: int) -> dict:
         "mse_estimated": {v: d["mse_estimated"] for v, d in m["variables"].items()},
         # median: robust to the scheduler preempting a tick on a shared machine
         "tick_us": 1e6 * float(np.median(rec.compute_time)),
-        "inverse_us_per_tick": 1e6 * timed.seconds / len(ticks),
-        "inverse_calls": timed.calls,
+        # median cost of one evaluation times the evaluations per tick
+        "inverse_us_per_tick": 1e6 * float(np.median(timed.times)) * len(timed.times)
+        / len(ticks),
+        "inverse_calls": len(timed.times),
     }
 
 
@@ -120,8 +120,8 @@ def main() -> int:
         out["fig7"][str(k)] = row
         print(f"{k:>3} {10 / k:>7.2f}Hz {row['tick_us']:>8.1f} {row['inverse_us_per_tick']:>8.1f}"
               " | " + " ".join(f"{ratio_t[v]:>10.3f}" for v in names) + f" | {worst_e:.3f}")
-    print("(tick us: median wall time of the control computation per tick; J^-1 us: mean time")
-    print(" evaluating J^-1 and its condition number per tick; true columns: MSE of the true")
+    print("(tick us: median wall time of the control computation per tick; J^-1 us: median")
+    print(" cost of evaluating J^-1 and its condition number, per tick; true columns: MSE of the true")
     print(" state / the k = 1 MSE; worst est: the same ratio for the sensed state, furthest")
     print(" from 1)")
     print()
