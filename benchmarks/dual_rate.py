@@ -121,9 +121,9 @@ def main() -> int:
         print(f"{k:>3} {10 / k:>7.2f}Hz {row['tick_us']:>8.1f} {row['inverse_us_per_tick']:>8.1f}"
               " | " + " ".join(f"{ratio_t[v]:>10.3f}" for v in names) + f" | {worst_e:.3f}")
     print("(tick us: median wall time of the control computation per tick; J^-1 us: median")
-    print(" cost of evaluating J^-1 and its condition number, per tick; true columns: MSE of the true")
-    print(" state / the k = 1 MSE; worst est: the same ratio for the sensed state, furthest")
-    print(" from 1)")
+    print(" cost of evaluating J^-1 and its condition number, per tick; true columns: MSE of")
+    print(" the true state / the k = 1 MSE; worst est: the same ratio for the sensed state,")
+    print(" furthest from 1)")
     print()
     print("controller step alone, us per step")
     cases = (("triangle3", None), ("planar", 10), ("planar", 20))
