@@ -106,6 +106,8 @@ def test_shape_policy_clamps_and_completes():
     assert dC[6] == 0 and dC[8] == 0 and dC[0] == 1
     C, _, _ = pol.apply(TRI, tri(-179), None)  # nearer end on the circle
     assert C[8] == pytest.approx(-math.radians(160))
+    C, _, _ = pol.apply(TRI, tri(180), None)  # equidistant: keeps the sign of +pi
+    assert C[8] == pytest.approx(math.radians(160))
     _, _, active = pol.apply(TRI, tri(90))
     assert not active
     skew = cs.cluster("triangle3_skew")

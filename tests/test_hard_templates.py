@@ -207,3 +207,50 @@ def test_scenario_sections_are_validated():
     bad = dict(data, avoidance=dict(data["avoidance"], pair_influence=1.0))
     with pytest.raises(ScenarioError, match="pair_influence"):
         parse_scenario(bad, "bad")
+
+
+def line_up(update=None):
+    from clusterspace.sim.runner import simulate
+    from clusterspace.sim.scenario import load_scenario
+
+    sc = load_scenario("line-up")
+    if update:
+        sc = sc.model_copy(update=update(sc))
+    rec, metrics, session = simulate(sc)
+    R = np.asarray(rec.R_true)
+    P = R.reshape(len(R), 3, 3)[:, :, :2]
+    offset = np.hypot(*(P[:, 0] - (P[:, 1] + P[:, 2]) / 2).T)  # robot 1 from the middle
+    hold = (rec.t > 35) & (rec.t < 60)
+    return rec, metrics, session, offset[hold].mean()
+
+
+def test_line_up_scenario_uses_the_equivalent_geometry():
+    rec, metrics, session, off = line_up()
+    log = session.controller._last.log
+    assert [(round(t), a, b) for t, a, b in log] == [(10, "start", "equivalent"),
+                                                     (60, "equivalent", "start")]
+    assert metrics["safety"]["max_command_accel_mps2"] <= 1.0 + 1e-9
+    assert np.isfinite(rec.dR_cmd).all()
+    assert off < 0.2  # the line, robot 1 in the middle, held against 0.3 m CEP GPS
+    # the same operator command in the singular labelling (robust inverse, no relabelling)
+    _, _, _, off_plain = line_up(lambda sc: {"templates": sc.templates.model_copy(
+        update={"equivalent_geometry": None})})
+    assert off < 0.5 * off_plain
+    # back to the right triangle at the end
+    C = TRI.forward(np.asarray(rec.R_true)[-1])
+    assert abs(C[8] - math.pi / 2) < math.radians(5)
+
+
+def test_shape_policy_in_a_scenario_keeps_beta_off_the_singular_line():
+    from clusterspace.sim.scenario_ext import ShapePolicyConfig
+
+    def update(sc):
+        return {"templates": None,
+                "shape_policy": ShapePolicyConfig(limits={"beta": (-160.0, 160.0)})}
+
+    rec, _, _, _ = line_up(update)
+    beta = np.degrees(np.asarray(rec.C_true)[:, 8])
+    hold = (rec.t > 35) & (rec.t < 60)
+    assert np.abs(beta[hold] - 160).mean() < 2.0  # held at the limit, not at 180
+    assert np.abs(beta).max() < 168.0  # never near the singular line (GPS noise included)
+    assert np.degrees(np.asarray(rec.C_des)[:, 8]).max() == pytest.approx(180.0)

@@ -232,7 +232,12 @@ class ShapePolicy:
                 # nearer end on the circle
                 d_lo = abs(float(wrap_angle(v - lo[j])))
                 d_hi = abs(float(wrap_angle(v - hi[j])))
-                C[j] = lo[j] if d_lo < d_hi else hi[j]
+                if abs(d_lo - d_hi) < 1e-9:
+                    # equidistant (e.g. beta = pi with symmetric limits): keep the sign, so
+                    # a cluster at +160 deg is not sent the long way round through the line
+                    C[j] = hi[j] if v > 0 else lo[j]
+                else:
+                    C[j] = lo[j] if d_lo < d_hi else hi[j]
             else:
                 if lo[j] <= v <= hi[j]:
                     continue

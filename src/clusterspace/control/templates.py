@@ -299,6 +299,10 @@ class TemplateSwitcher:
         Applied to the robot-space command just before the slew limiter.
     t0 : float
         Time of the first tick, s.
+    policy : ShapePolicy, optional
+        Shape limits applied to the desired motion passed to :meth:`step` (reference
+        template), and its barrier term to every phase whose template is the reference
+        (:class:`~clusterspace.control.singularity.ShapePolicy`).
     clock : callable, optional
         ``clock() -> t``: the loop's time (for example ``lambda: session.t``). Without it the
         switcher counts ``dt`` per tick, which misses ticks the session holds.
@@ -323,6 +327,7 @@ class TemplateSwitcher:
         angular_accel_limit: float | None = None,
         safety: Any = None,
         t0: float = 0.0,
+        policy: Any = None,
         clock: Callable[[], float] | None = None,
     ) -> None:
         if not phases:
@@ -354,6 +359,7 @@ class TemplateSwitcher:
         self._rot = np.concatenate([np.flatnonzero(rmask[i]) + i * m
                                     for i in range(reference.n)])
         self._pending: str | None = None
+        self.policy = policy
         self.clock = clock
         self._last: SwitcherState | None = None
 
@@ -396,6 +402,9 @@ class TemplateSwitcher:
             new = replace(state, tick=state.tick + 1, t=t + dt, prev_dR=zeros)
             return zeros, new, SwitchInfo(zeros, zeros, math.inf, False, False, 0.0,
                                           "no input", self._names[state.active], 1.0)
+        if self.policy is not None:
+            # keep the operator's desired shape inside the limits (away from singular shapes)
+            C_des, dC_des, _ = self.policy.apply(ref, C_des, dC_des)
         R_hat = ref.inverse(C_hat)
         try:
             R_des = ref.inverse(C_des)

@@ -45,7 +45,12 @@ from pydantic import (
     model_validator,
 )
 
-from clusterspace.sim.scenario_ext import AvoidanceConfig, ObstacleConfig, TemplatesConfig
+from clusterspace.sim.scenario_ext import (
+    AvoidanceConfig,
+    ObstacleConfig,
+    ShapePolicyConfig,
+    TemplatesConfig,
+)
 
 __all__ = [
     "Scenario",
@@ -318,6 +323,7 @@ class Scenario(_Strict):
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     avoidance: AvoidanceConfig | None = None
     templates: TemplatesConfig | None = None
+    shape_policy: ShapePolicyConfig | None = None
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 

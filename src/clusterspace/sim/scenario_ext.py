@@ -54,7 +54,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 __all__ = [
     "AvoidanceConfig",
     "CircleObstacle",
+    "EquivalentGeometryConfig",
     "PolygonObstacle",
+    "ShapePolicyConfig",
     "SwitchConfig",
     "TemplatesConfig",
     "make_obstacles",
@@ -122,12 +124,38 @@ class SwitchConfig(_Strict):
     inverse: Literal["exact", "dls"] = "dls"
 
 
+class EquivalentGeometryConfig(_Strict):
+    """Relabel the robots while the desired shape is near the line with ``middle`` in the
+    middle (paper Sec. VIII-B): a phase on ``triangle3[...]`` (an end robot as robot 1) that
+    runs the scenario's desired motion re-expressed, entered above ``enter`` and left below
+    ``leave`` (condition number of J^-1 at the desired pose)."""
+
+    middle: Literal[1, 2, 3] = 1
+    enter: PosFloat = 200.0
+    leave: PosFloat = 50.0
+
+    @model_validator(mode="after")
+    def _hysteresis(self) -> EquivalentGeometryConfig:
+        if not self.enter > self.leave > 1:
+            raise ValueError("expected enter > leave > 1")
+        return self
+
+
+class ShapePolicyConfig(_Strict):
+    """Limits on cluster variables (m, or degrees in the file's convention) applied to the
+    desired motion, and a barrier pushing the estimate back inside a crossed limit."""
+
+    limits: dict[str, tuple[Finite, Finite]] = Field(default_factory=dict)
+    barrier_gain: NonNegFloat = 0.5
+
+
 class TemplatesConfig(_Strict):
     blend_time: NonNegFloat = 2.0
     accel_limit: PosFloat | None = 1.0
     angular_accel_limit: PosFloat | None = None
     """deg/s^2 on every robot's commanded turn rate."""
     switch: list[SwitchConfig] = Field(default_factory=list)
+    equivalent_geometry: EquivalentGeometryConfig | None = None
 
     @model_validator(mode="after")
     def _check(self) -> TemplatesConfig:
@@ -181,6 +209,19 @@ def _field(sc: Any) -> Any:
                           shape_penalty=a.shape_penalty, margin=a.margin)
 
 
+def _with_terms(ctrl: Any, *terms: Any) -> Any:
+    """The same controller with more extra terms (a controller's configuration is fixed)."""
+    from clusterspace.control import ClusterController
+
+    forced = [v for v, on in zip(ctrl.cluster.cluster_vars, ctrl.controlled, strict=True)
+              if not on and v in ctrl.gains.controlled(ctrl.cluster)]
+    return ClusterController(
+        ctrl.cluster, ctrl.gains, feedforward=ctrl.feedforward, limits=ctrl.limits,
+        condition_limit=ctrl.condition_limit, inverse=ctrl.inverse,
+        jacobian_every=ctrl.jacobian_every,
+        extra_terms=(*ctrl.cluster_terms, *ctrl.robot_terms, *terms), uncontrolled=forced)
+
+
 def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
     """The controller a scenario with obstacles, avoidance or templates runs.
 
@@ -188,7 +229,8 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
     :class:`~clusterspace.control.templates.TemplateSwitcher` whose first phase is
     ``controller`` (with the avoidance term added) and whose other phases are the switches.
     """
-    if not (sc.obstacles or sc.avoidance is not None or sc.templates is not None):
+    if not (sc.obstacles or sc.avoidance is not None or sc.templates is not None
+            or sc.shape_policy is not None):
         return controller
     from dataclasses import replace as _replace
 
@@ -207,18 +249,7 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
     field = _field(sc) if avoid else None
 
     def with_terms(ctrl: Any) -> Any:
-        if field is None:
-            return ctrl
-        return ClusterController(
-            ctrl.cluster, ctrl.gains, feedforward=ctrl.feedforward, limits=ctrl.limits,
-            condition_limit=ctrl.condition_limit, inverse=ctrl.inverse,
-            jacobian_every=ctrl.jacobian_every,
-            extra_terms=(*ctrl.cluster_terms, *ctrl.robot_terms,
-                         field.cluster_term(ctrl.cluster)),
-            uncontrolled=[v for v, c in zip(ctrl.cluster.cluster_vars, ctrl.controlled,
-                                            strict=True)
-                          if not c and v in ctrl.gains.controlled(ctrl.cluster)],
-        )
+        return ctrl if field is None else _with_terms(ctrl, field.cluster_term(ctrl.cluster))
 
     phases = [Phase("start", with_terms(controller))]
     schedule = []
@@ -240,6 +271,37 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
 
         phases.append(Phase(s.name, with_terms(ctrl), make if legs else None))
         schedule.append((s.at, s.name))
+    rule = None
+    eq = t_cfg.equivalent_geometry if t_cfg is not None else None
+    if eq is not None:
+        from clusterspace.control.singularity import equivalent_line_geometry
+        from clusterspace.control.templates import equivalent_geometry_rule
+
+        if cl.name != "triangle3":
+            raise ValueError("templates.equivalent_geometry: needs the triangle3 cluster")
+        ecl = equivalent_line_geometry(cl, eq.middle)
+        first = phases[0].controller
+        # the same gains on the same variable names, in the relabelled template
+        ectrl = ClusterController(
+            ecl, first.gains, feedforward=first.feedforward, limits=first.limits,
+            condition_limit=first.condition_limit, inverse=first.inverse.name,
+            jacobian_every=first.jacobian_every,
+            uncontrolled=uncontrollable_variables(ecl, robot))
+        phases.append(Phase("equivalent", with_terms(ectrl), None))
+        rule = equivalent_geometry_rule(cl, "start", "equivalent", eq.enter, eq.leave)
+    policy = None
+    if sc.shape_policy is not None:
+        from clusterspace.control.singularity import ShapePolicy
+
+        limits = {}
+        for k, (lo, hi) in sc.shape_policy.limits.items():
+            a, b = cluster_values(cl, {k: lo}, conv)[k], cluster_values(cl, {k: hi}, conv)[k]
+            limits[k] = (min(a, b), max(a, b))
+        policy = ShapePolicy(limits=limits, barrier_gain=sc.shape_policy.barrier_gain)
+        barrier = policy.barrier_term(cl)
+        for p in phases:
+            if p.cluster is cl:
+                p.controller = _with_terms(p.controller, barrier)
     safety = None
     if avoid and (sc.avoidance is None or sc.avoidance.safety_filter):
         a = sc.avoidance or AvoidanceConfig()
@@ -248,9 +310,10 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
     accel = t_cfg.accel_limit if t_cfg is not None else None
     ang = t_cfg.angular_accel_limit if t_cfg is not None else None
     return TemplateSwitcher(
-        cl, phases, schedule=schedule, blend_time=t_cfg.blend_time if t_cfg else 0.0,
+        cl, phases, schedule=schedule, rule=rule,
+        blend_time=t_cfg.blend_time if t_cfg else 0.0,
         accel_limit=accel, angular_accel_limit=None if ang is None else math.radians(ang),
-        safety=safety,
+        safety=safety, policy=policy,
     )
 
 
