@@ -374,14 +374,18 @@ def plot_overhead(path: Any, rec: Any, sc: Any, title: str = "", snapshots: int 
         ax.plot(R[:, 3 * i], R[:, 3 * i + 1], color=colors[i % 5], lw=1.2,
                 label=f"robot {i + 1}")
     radius = sc.avoidance.robot_radius if sc.avoidance is not None else 0.2
-    idx = np.linspace(0, len(R) - 1, snapshots).astype(int)
+    # snapshots evenly spaced along the centroid's path (not in time: the cluster waits)
+    c = R.reshape(len(R), n, 3)[:, :, :2].mean(axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(c, axis=0).T))])
+    idx = np.unique(np.searchsorted(arc, np.linspace(0, arc[-1], snapshots)).clip(0, len(R) - 1))
+    top = float(R[:, 1::3].max())
     for k in idx:
         P = R[k].reshape(n, 3)[:, :2]
         ax.add_patch(PolygonPatch(P, closed=True, fill=False, ec="k", lw=0.7, alpha=0.6))
         for i in range(n):
             ax.add_patch(CirclePatch(P[i], radius, color=colors[i % 5], alpha=0.8))
-        ax.annotate(f"{rec.t[k]:.0f} s", P.mean(axis=0), fontsize=7, ha="center",
-                    va="center")
+        ax.annotate(f"{rec.t[k]:.0f} s", (P[:, 0].mean(), top + 0.6), fontsize=7,
+                    ha="center", va="bottom")
     ax.set_aspect("equal")
     ax.autoscale_view()
     ax.set_xlabel("x east [m]")
