@@ -16,7 +16,7 @@ Three tools, each usable on its own:
   so the inverse is exact away from singularities, the damping grows smoothly (C^1 in
   ``sigma_min^2``) as the cluster nears one, and the gain in any direction is bounded by
   ``1 / (2 lambda_max)`` at the singularity itself. Defaults: ``eps = 0.03`` (for
-  ``triangle3`` with p = q = 10 m that is beta of about 163 deg; at beta = 90 deg
+  ``triangle3`` with p = q = 10 m that is beta of about 176 deg; at beta = 90 deg
   sigma_min = 0.085) and ``lambda_max = 0.05`` (gain at most 10 m per unit command). The
   units are mixed (m and rad), as in the condition number the paper's Sec. VIII-B monitors.
 * :class:`ShapePolicy`: limits on shape variables (the desired motion is clamped into them
