@@ -332,7 +332,8 @@ def default_axes(cluster: Cluster) -> tuple[Axis, Axis]:
     if cluster.name == "triangle3":
         return Axis("beta", math.radians(5), math.radians(179), 30), Axis("q/p", 0.2, 2.0, 19)
     if cluster.name == "triangle3_skew":
-        return Axis("beta", math.radians(5), math.radians(175), 30), Axis("xi", -0.6, 0.6, 13)
+        # |xi| < beta / 2 keeps every grid point a proper triangle
+        return Axis("beta", math.radians(40), math.radians(175), 28), Axis("xi", -0.3, 0.3, 13)
     if cluster.name == "line2":
         return Axis("d", 0.25, 10.0, 30), Axis("phi1", -math.pi, math.pi, 9)
     if cluster.name == "cross4":

@@ -43,6 +43,7 @@ __all__ = [
     "Phase",
     "Reexpressed",
     "SmoothMoves",
+    "SwitchInfo",
     "SwitcherState",
     "TemplateSwitcher",
     "equivalent_geometry_rule",
