@@ -64,7 +64,7 @@ def line3() -> Cluster:
     >>> cl.cluster_vars
     ('xc', 'yc', 'thc', 'phi1', 'phi2', 'phi3', 'L', 'a', 'b')
     >>> C = cl.forward([4, 0, 0, 0, 0, 0, -4, 0, 0.0])
-    >>> C[6:].round(6).tolist(), bool(cl.condition(C) < 100)
+    >>> (C[6:].round(6) + 0.0).tolist(), bool(cl.condition(C) < 100)
     ([8.0, 0.0, 0.0], True)
     """
     global _LINE3
