@@ -201,3 +201,25 @@ def test_equivalent_geometry_beats_the_singular_labelling_under_noise():
     # holding the line: with robot 1 in the middle the measurement noise is amplified
     # (thc from a tiny r1 - c); relabelled, the same line is a well-conditioned shape
     assert e_eq[-200:].mean() < 0.5 * e_plain[-200:].mean()
+
+
+@pytest.mark.parametrize("inverse", ["exact", "dls"])
+def test_near_singular_scenario_runs_stay_bounded(inverse):
+    """paper-fig7's robots, sensors and limits, told to flatten into the singular line."""
+    from clusterspace.sim.runner import simulate
+    from clusterspace.sim.scenario import RegulationConfig, load_scenario
+
+    sc = load_scenario("paper-fig7")
+    desired = RegulationConfig(type="regulation", values={"p": 10.0, "q": 10.0, "beta": 90.0},
+                               steps=[{"t": 5.0, "values": {"beta": 179.9}},
+                                      {"t": 25.0, "values": {"beta": 180.0}}])
+    sc = sc.model_copy(update={"duration": 40.0, "desired": desired, "controller":
+                               sc.controller.model_copy(update={"inverse": inverse})})
+    rec, _, _ = simulate(sc)
+    live = ~np.asarray(rec.held)
+    dR = np.asarray(rec.dR_cmd)
+    assert np.isfinite(dR).all() and np.isfinite(np.asarray(rec.commands)).all()
+    assert np.hypot(dR[:, 0::3], dR[:, 1::3]).max() <= sc.controller.limits.robot_speed + 1e-9
+    # the monitor: a condition number on every live tick, and it saw the singular set
+    cond = np.asarray(rec.condition)[live]
+    assert not np.isnan(cond).any() and cond.max() > 1e3
