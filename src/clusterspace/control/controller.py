@@ -6,7 +6,7 @@ One servo tick of :class:`ClusterController` does, in order:
    of ``C_hat`` or ``C_des`` is NaN or inf (an estimator that has lost its inputs, a robot not
    yet seen), the command is zero velocity and ``info.reason == "no input"``.
 2. **Error.** ``e = C_des - C_hat``; angle variables (``cluster.angle_mask``) are wrapped to
-   (-pi, pi], so a setpoint of 179 deg reached from -179 deg is a 2 deg error, not 358 deg.
+   [-pi, pi], so a setpoint of 179 deg reached from -179 deg is a 2 deg error, not 358 deg.
 3. **Law.** Per variable ``j``::
 
        u_j = ff * dC_des_j + kp_j e_j + ki_j I_j + kd_j de_j/dt
@@ -133,6 +133,33 @@ class Gains:
     ki: Mapping[str, float] = field(default_factory=dict)
     i_limit: Mapping[str, float] | float | None = None
     d_filter_s: float = 0.0
+
+    @classmethod
+    def uniform(
+        cls,
+        names: Iterable[str],
+        kp: float = 0.0,
+        kd: float = 0.0,
+        ki: float = 0.0,
+        **kwargs: Any,
+    ) -> Gains:
+        """The same gains on every named variable (zero gains are left out).
+
+        Examples
+        --------
+        >>> g = Gains.uniform(("xc", "yc"), kp=0.5, kd=0.1)
+        >>> dict(g.kp), dict(g.kd), dict(g.ki)
+        ({'xc': 0.5, 'yc': 0.5}, {'xc': 0.1, 'yc': 0.1}, {})
+        """
+        names = tuple(names)
+        if not any((kp, kd, ki)):
+            raise ValueError("gains: at least one of kp, kd, ki must be non-zero")
+        return cls(
+            kp={nm: kp for nm in names} if kp else {},
+            kd={nm: kd for nm in names} if kd else {},
+            ki={nm: ki for nm in names} if ki else {},
+            **kwargs,
+        )
 
     def arrays(
         self, cluster: Cluster
@@ -324,22 +351,7 @@ _singular_values = _checked_svals_kernel()
 
 
 def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """J^-1(C), or None at a singular configuration.
-
-    Uses the cluster's generated scalar kernel directly when it has one (ENU convention):
-    the public ``inverse_jacobian`` re-validates its input, which costs more than the
-    kernel itself at servo rates. Falls back to the public method otherwise.
-    """
-    k1 = getattr(cluster, "_inverse_jacobian1", None)
-    if k1 is not None and cluster.convention == "enu":
-        try:
-            out = k1(C.tolist())
-        except (ZeroDivisionError, ValueError, OverflowError):
-            return None
-        if not math.isfinite(math.fsum(out)):
-            return None
-        N = cluster.size
-        return np.array(out).reshape(N, N)
+    """J^-1(C) through the public API, or None at a singular configuration."""
     try:
         return cluster.inverse_jacobian(C)
     except SingularConfigurationError:
