@@ -130,11 +130,21 @@ def main() -> int:
     print(f"{'cluster':<12} " + " ".join(f"{'k=' + str(k):>8}" for k in (1, 5, 20)))
     for name, n in cases:
         label = name if n is None else f"{name} n={n}"
-        # best of 3: the least disturbed measurement on a shared machine
-        times = {str(k): min(controller_only(name, n, k, 1000) for _ in range(3))
+        # best of 5: the least disturbed measurement on a shared machine
+        times = {str(k): min(controller_only(name, n, k, 1000) for _ in range(5))
                  for k in (1, 5, 20)}
         out["controller_only"][label] = times
         print(f"{label:<12} " + " ".join(f"{times[str(k)]:>8.1f}" for k in (1, 5, 20)))
+    print()
+    print("markdown (docs/hard-parts.md):")
+    print("| k | J^-1 rate | tick, us | J^-1 per tick, us | " + " | ".join(names)
+          + " | sensed, worst |")
+    print("|---" * (len(names) + 5) + "|")
+    for k in DIVISORS:
+        row = out["fig7"][str(k)]
+        worst = max(row["ratio_estimated"].values(), key=lambda x: abs(x - 1))
+        print(f"| {k} | {10 / k:g} Hz | {row['tick_us']:.1f} | {row['inverse_us_per_tick']:.1f} | "
+              + " | ".join(f"{row['ratio_true'][v]:.3f}" for v in names) + f" | {worst:.3f} |")
     path = Path(__file__).with_name("dual_rate.json")
     path.write_text(json.dumps(out, indent=1, allow_nan=True))
     print(f"wrote {path}")
