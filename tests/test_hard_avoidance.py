@@ -124,3 +124,28 @@ def test_cluster_term_keeps_shape_with_room_and_deforms_when_it_must():
 def test_field_validation():
     with pytest.raises(ValueError, match="pair_influence"):
         RepulsiveField((), min_distance=2.0, pair_influence=1.0)
+
+
+def squeeze(**avoidance):
+    """The operator asks for a triangle whose robots 2 and 3 would be 0.35 m apart."""
+    import tomllib
+    from importlib import resources
+
+    from clusterspace.sim.runner import simulate
+    from clusterspace.sim.scenario import parse_scenario
+
+    text = resources.files("clusterspace.sim").joinpath("scenarios/narrow-passage.toml")
+    data = tomllib.loads(text.read_text())
+    data.pop("templates")
+    data.update(obstacles=[], duration=40.0, scoring={"start": 0.0},
+                desired={"type": "regulation",
+                         "values": {"xc": 0.0, "p": 1.0, "q": 1.0, "beta": 20.0}})
+    data["avoidance"] = dict(data["avoidance"], **avoidance)
+    _, metrics, _ = simulate(parse_scenario(data, "squeeze"))
+    return metrics["safety"]["min_robot_distance_m"]
+
+
+def test_minimum_distance_holds_when_the_operator_asks_for_less():
+    assert squeeze() >= 1.5  # field and filter (the narrow-passage settings)
+    assert squeeze(gain=0.0) >= 1.5  # the filter alone (its 0.1 m buffer absorbs lag, noise)
+    assert squeeze(gain=0.0, safety_filter=False) < 1.0  # neither: the robots close in

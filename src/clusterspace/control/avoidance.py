@@ -21,9 +21,10 @@ Obstacles are circles and polygons in the world frame (ENU, m). Three pieces:
 * :class:`SafetyFilter`: the hard part of "a minimum inter-robot distance that holds". After
   the controller and its limits, the robot velocities are corrected (a few Gauss-Seidel passes
   over the active constraints, a discrete control-barrier condition) so that every pair
-  distance ``d`` obeys ``d/dt d >= -gamma (d - d_min)`` and every obstacle clearance ``h``
-  obeys ``d/dt h >= -gamma (h - margin)``. Robots then approach a constraint at most
-  exponentially and never cross it (up to the plant's lag; keep ``gamma`` below ``1 / lag``).
+  distance ``d`` obeys ``d/dt d >= -gamma (d - d_min - buffer)`` and every obstacle clearance
+  ``h`` obeys ``d/dt h >= -gamma (h - margin - buffer)``. Robots then approach a constraint at
+  most exponentially and stop short of it; ``buffer`` (default 0.1 m) absorbs the plant's lag
+  and the estimate's noise (keep ``gamma`` well below ``1 / lag``).
 """
 
 from __future__ import annotations
@@ -264,6 +265,10 @@ class SafetyFilter:
         Clearance to keep between footprint and obstacle, m.
     gamma : float
         Barrier rate, 1/s.
+    buffer : float
+        Extra distance the barrier keeps on top of ``min_distance`` and ``margin``, m, so the
+        minimum holds in spite of the plant's lag and the estimate's noise (the filter acts
+        on estimated poses).
     passes : int
         Gauss-Seidel passes over the constraints.
     """
@@ -273,6 +278,7 @@ class SafetyFilter:
     robot_radius: float = 0.2
     margin: float = 0.05
     gamma: float = 1.0
+    buffer: float = 0.1
     passes: int = 4
     active: int = 0  # constraints corrected at the last call (for logs)
 
@@ -285,7 +291,7 @@ class SafetyFilter:
         obs = []
         for ob in self.obstacles:
             sd, n = ob.signed_distance(P)
-            obs.append((sd - self.robot_radius - self.margin, n))
+            obs.append((sd - self.robot_radius - self.margin - self.buffer, n))
         count = 0
         for _ in range(self.passes):
             changed = False
@@ -297,7 +303,7 @@ class SafetyFilter:
                         continue
                     n = dv / d
                     rate = float(n @ (V[i, :2] - V[j, :2]))
-                    need = -g * (d - self.min_distance)
+                    need = -g * (d - self.min_distance - self.buffer)
                     if rate < need - 1e-12:
                         delta = need - rate
                         V[i, :2] += 0.5 * delta * n

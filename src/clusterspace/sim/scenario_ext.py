@@ -21,6 +21,7 @@ of a scenario file: SI, angles in degrees in the file's ``heading_convention``.
     gain = 0.02
     shape_penalty = 20.0               # how hard the cluster tries to keep its shape
     gamma = 1.0                        # barrier rate of the safety filter, 1/s
+    buffer = 0.1                       # extra distance the filter keeps (lag, noise), m
 
     [templates]                        # template switching with bumpless transfer
     blend_time = 2.0                   # command cross-fade, s
@@ -98,6 +99,8 @@ class AvoidanceConfig(_Strict):
     margin: NonNegFloat = 0.05
     """Clearance kept between a robot's footprint and an obstacle, m."""
     gamma: PosFloat = 1.0
+    buffer: NonNegFloat = 0.1
+    """Distance the safety filter keeps on top of min_distance and margin, m (lag, noise)."""
     safety_filter: bool = True
 
     @model_validator(mode="after")
@@ -306,7 +309,8 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
     if avoid and (sc.avoidance is None or sc.avoidance.safety_filter):
         a = sc.avoidance or AvoidanceConfig()
         safety = SafetyFilter(field.obstacles, min_distance=a.min_distance,
-                              robot_radius=a.robot_radius, margin=a.margin, gamma=a.gamma)
+                              robot_radius=a.robot_radius, margin=a.margin, gamma=a.gamma,
+                              buffer=a.buffer)
     accel = t_cfg.accel_limit if t_cfg is not None else None
     ang = t_cfg.angular_accel_limit if t_cfg is not None else None
     return TemplateSwitcher(
