@@ -93,3 +93,19 @@ def test_analyze_cli_writes_heat_map_and_table(tmp_path: Path):
         check=False,
     )
     assert bad.returncode == 2 and "gamma" in bad.stderr
+
+
+def test_the_line_template_does_not_amplify_noise_on_a_straight_line():
+    from clusterspace.control.templates import line3
+
+    lin = line3()
+    nm = noise_map(lin, Axis("b", -1.0, 1.0, 5), Axis("L", 8.0, 8.0, 1), samples=2000, seed=0)
+    k = lin.index("thc")
+    # the straight line (b = 0) is an ordinary shape here: thc noise about 2 GPS sigmas / L
+    assert nm.condition.max() < 50
+    assert np.degrees(nm.std_monte_carlo[0, :, k]).max() < 10
+    # the same line in triangle3, robot 1 in the middle: heading noise is uniform
+    tri = np.array([0, 0, 0, 0, 0, 0, 4.0, 4.0, math.pi - 1e-3])
+    S = robot_covariance(TRI, 0.81, math.radians(5))
+    mc = np.sqrt(np.diag(cluster_covariance_monte_carlo(TRI, tri, S, 2000, 0)))
+    assert math.degrees(mc[TRI.index("thc")]) > 60

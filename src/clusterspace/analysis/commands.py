@@ -11,7 +11,12 @@ def _analyze(args: argparse.Namespace) -> int:
     from clusterspace.kinematics.builtins import cluster
 
     params = {"n": args.n} if args.n is not None else {}
-    cl = cluster(args.cluster, **params)
+    if args.cluster == "line3" or "[" in args.cluster:
+        from clusterspace.control.templates import template_cluster
+
+        cl = template_cluster(args.cluster)  # issue 6 templates: line3, relabelled clusters
+    else:
+        cl = cluster(args.cluster, **params)
     dx, dy = default_axes(cl) if (args.x is None or args.y is None) else (None, None)
     x = Axis.parse(args.x, cl) if args.x else dx
     y = Axis.parse(args.y, cl) if args.y else dy
@@ -45,7 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "cluster-space estimate over a grid of two shape variables, to first order through J "
         "(Sigma_C = J Sigma_R J^T) and by seeded Monte Carlo; write noise_map.png/.csv/.json.",
     )
-    p.add_argument("cluster", metavar="CLUSTER", help="built-in cluster name, e.g. triangle3")
+    p.add_argument("cluster", metavar="CLUSTER",
+                   help="built-in cluster name (e.g. triangle3), line3, or NAME[perm]")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--x", default=None, metavar="NAME:LO:HI:NUM",
                    help="first axis (angles in deg; NAME may be a ratio like q/p)")

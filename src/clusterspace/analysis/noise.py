@@ -334,6 +334,8 @@ def default_axes(cluster: Cluster) -> tuple[Axis, Axis]:
     if cluster.name == "triangle3_skew":
         # |xi| < beta / 2 keeps every grid point a proper triangle
         return Axis("beta", math.radians(40), math.radians(175), 28), Axis("xi", -0.3, 0.3, 13)
+    if cluster.name == "line3":
+        return Axis("L", 2.0, 12.0, 21), Axis("b", -3.0, 3.0, 13)
     if cluster.name == "line2":
         return Axis("d", 0.25, 10.0, 30), Axis("phi1", -math.pi, math.pi, 9)
     if cluster.name == "cross4":
