@@ -141,6 +141,8 @@ def test_switcher_request_and_reset_keep_the_phase():
     assert not dR.any() and info.reason == "no input"
     with pytest.raises(ValueError, match="unknown name"):
         sw.request("circle")
+    with pytest.raises(ValueError, match="motion=None"):
+        TemplateSwitcher(TRI, [Phase("tri", sw.phases[0].controller, lambda s, t: None)])
 
 
 # ---------------------------------------------------------------------------- the scenario

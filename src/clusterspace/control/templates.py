@@ -338,6 +338,9 @@ class TemplateSwitcher:
         self._names = [p.name for p in self.phases]
         if len(set(self._names)) != len(self._names):
             raise ValueError(f"phases: names must be unique, got {self._names}")
+        if self.phases[0].motion is not None:
+            raise ValueError("phases[0]: the first phase runs the desired motion given to step; "
+                             "give it motion=None")
         for p in self.phases:
             if p.cluster.n != reference.n:
                 raise ValueError(f"phase {p.name}: expected {reference.n} robots")
