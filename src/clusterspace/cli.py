@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "clusterspace.kinematics.commands",
     "clusterspace.sim.commands",
     "clusterspace.io.ros2.commands",
+    "clusterspace.pilot.commands",
     "clusterspace.analysis.commands",
 )
 
