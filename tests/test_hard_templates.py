@@ -256,3 +256,15 @@ def test_shape_policy_in_a_scenario_keeps_beta_off_the_singular_line():
     assert np.abs(beta[hold] - 160).mean() < 2.0  # held at the limit, not at 180
     assert np.abs(beta).max() < 168.0  # never near the singular line (GPS noise included)
     assert np.degrees(np.asarray(rec.C_des)[:, 8]).max() == pytest.approx(180.0)
+
+
+def test_pilot_station_sees_the_scenario_sections():
+    from clusterspace.pilot.live import open_scenario
+
+    live = open_scenario("narrow-passage")
+    try:
+        kinds = sorted(o["type"] for o in live.obstacles)
+        assert kinds == ["circle", "polygon", "polygon"]
+        assert live.controlled == TRI.cluster_vars  # every variable, holonomic robots
+    finally:
+        live.close()

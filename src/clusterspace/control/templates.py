@@ -378,6 +378,12 @@ class TemplateSwitcher:
     def phase_names(self) -> tuple[str, ...]:
         return tuple(self._names)
 
+    @property
+    def controlled(self) -> NDArray[np.bool_]:
+        """Mask of the reference template's controlled variables (the first phase's), for
+        displays such as the pilot station, which speak the reference template."""
+        return np.asarray(self.phases[0].controller.controlled, dtype=bool)
+
     def request(self, name: str) -> None:
         """Switch to phase ``name`` at the next tick (pilot, operator)."""
         self._index(name)

@@ -92,8 +92,10 @@ def _obstacles_of(sc: Any) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     for ob in getattr(sc, "obstacles", None) or []:
         get = ob.get if isinstance(ob, dict) else (lambda k, d=None, o=ob: getattr(o, k, d))
-        if get("points") is not None:
-            out.append({"type": "polygon", "points": [list(map(float, p)) for p in get("points")]})
+        # scenario files (clusterspace.sim.scenario_ext) name a polygon's corners "vertices"
+        pts = get("points") if get("points") is not None else get("vertices")
+        if pts is not None:
+            out.append({"type": "polygon", "points": [list(map(float, p)) for p in pts]})
         elif get("r", get("radius")) is not None:
             c = get("center", get("centre"))
             x, y = (c[0], c[1]) if c is not None else (get("x"), get("y"))
