@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "clusterspace.sim.commands",
     "clusterspace.io.ros2.commands",
     "clusterspace.pilot.commands",
+    "clusterspace.analysis.commands",
 )
 
 
