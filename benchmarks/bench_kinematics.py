@@ -32,6 +32,17 @@ def per_call(fn, repeat: int = 7, number: int = 2000) -> float:
     return statistics.median(samples)
 
 
+def interleaved(fn, baseline, repeat: int = 9, number: int = 2000) -> tuple[float, float]:
+    """Median seconds per call of ``fn`` and of ``baseline``, timed in alternating batches so
+    that load changes on a shared machine hit both alike."""
+    ours, base = [], []
+    slow = max(number // 10, 50)
+    for _ in range(repeat):
+        ours.append(per_call(fn, repeat=1, number=number))
+        base.append(per_call(baseline, repeat=1, number=slow))
+    return statistics.median(ours), statistics.median(base)
+
+
 def lambdify_baseline(name: str):
     """Per-call evaluators of the full symbolic KIN and J^-1 (the naive way)."""
     import sympy as sp
@@ -64,9 +75,11 @@ def main() -> int:
     kin, jinv = lambdify_baseline("triangle3")
     np.testing.assert_allclose(np.asarray(kin(*R), float).ravel(), cl.forward(R), atol=1e-9)
     np.testing.assert_allclose(np.asarray(jinv(*C), float), cl.inverse_jacobian(C), atol=1e-9)
-    ours = per_call(lambda: (cl.forward(R), cl.inverse_jacobian(C)), number=number)
-    base = per_call(lambda: (np.asarray(kin(*R), float), np.asarray(jinv(*C), float)),
-                    number=max(number // 10, 50))
+    ours, base = interleaved(
+        lambda: (cl.forward(R), cl.inverse_jacobian(C)),
+        lambda: (np.asarray(kin(*R), float), np.asarray(jinv(*C), float)),
+        number=number,
+    )
     results["triangle3_forward_plus_inverse_jacobian_one_call"] = {
         "clusterspace_us": ours * 1e6, "baseline_lambdify_us": base * 1e6,
         "speedup": base / ours,

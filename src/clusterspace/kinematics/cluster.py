@@ -45,6 +45,7 @@ CONVENTIONS = ("enu", "compass")
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _SINGULAR_COND = 1.0 / np.finfo(float).eps
+_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
 
 
 @dataclass(frozen=True)
@@ -325,7 +326,7 @@ class Cluster:
             type(value) is np.ndarray
             and value.ndim == 1
             and value.shape[0] == self.size
-            and value.dtype == np.float64
+            and value.dtype is _F64
             and self._conv is None
         ):
             lst = value.tolist()
@@ -381,8 +382,19 @@ class Cluster:
             Wrong shape, NaN or inf in ``R``, or (as SingularConfigurationError) a pose at
             which a cluster variable is undefined.
         """
-        if self._forward1 is not None and (lst := self._fast_list(R)) is not None:
-            return self._scalar(self._forward1, (lst,), "KIN", self._c_angles, False)
+        k1 = self._forward1
+        if k1 is not None and (lst := self._fast_list(R)) is not None:
+            # the scalar path, inlined (hot in every control tick)
+            try:
+                out = k1(lst)
+            except (ZeroDivisionError, ValueError, OverflowError):
+                out = [math.nan]
+            total = sum(out)
+            if total - total == 0.0 or all(map(math.isfinite, out)):
+                for i in self._c_angles:
+                    out[i] = _PI - ((_PI - out[i]) % _TWO_PI)
+                return np.array(out, dtype=float)
+            return self._scalar(k1, (lst,), "KIN", self._c_angles, False)  # raises
         R = self._r_in(self._arg(R, "R"))
         return self._c_out(self._eval("forward", "KIN", (R,), self._c_angles, False))
 
@@ -446,8 +458,17 @@ class Cluster:
         -------
         ndarray, shape (..., N, N)
         """
-        if self._inverse_jacobian1 is not None and (lst := self._fast_list(C)) is not None:
-            return self._scalar(self._inverse_jacobian1, (lst,), "J^-1", (), True)
+        k1 = self._inverse_jacobian1
+        if k1 is not None and (lst := self._fast_list(C)) is not None:
+            # the scalar path, inlined: this is the hot call of every control tick
+            try:
+                out = k1(lst)
+            except (ZeroDivisionError, ValueError, OverflowError):
+                out = [math.nan]
+            total = sum(out)
+            if total - total == 0.0 or all(map(math.isfinite, out)):
+                return np.array(out, dtype=float).reshape(self.size, self.size)
+            return self._scalar(k1, (lst,), "J^-1", (), True)  # raises, naming the problem
         C = self._c_in(self._arg(C, "C"))
         Ji = self._eval("inverse_jacobian", "J^-1", (C,), (), True)
         if self._conv is not None:
