@@ -403,7 +403,7 @@ def test_guard_scales_when_ill_conditioned():
 
 
 def test_layers_control_and_models_import_only_below():
-    """design.md §5: control imports base/kinematics; models may add control, never above."""
+    """docs/design.md §5: control imports base/kinematics; models may add control, never above."""
     import ast
     from pathlib import Path
 

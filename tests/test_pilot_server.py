@@ -330,7 +330,7 @@ def iter_lines(proc, lines):
 
 # ---------------------------------------------------------------------------- layering
 def test_pilot_layer_holds_no_control_math_and_imports_light():
-    """design.md §5: the pilot drives the session; it never imports control or models."""
+    """docs/design.md §5: the pilot drives the session; it never imports control or models."""
     import ast
 
     root = Path(clusterspace.__file__).resolve().parent / "pilot"

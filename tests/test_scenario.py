@@ -95,7 +95,7 @@ def test_initial_poses_match_the_papers_fig6_start():
     cl = make_cluster(sc)
     R0 = initial_poses(sc, cl)
     # thc = 90 deg compass: robot 1 east of the centroid; d is half the robots' distance
-    # (design.md §3), so they start 8 m apart.
+    # (docs/design.md §3), so they start 8 m apart.
     assert R0[0] == pytest.approx(4.0) and R0[3] == pytest.approx(-4.0)
     assert R0[1] == pytest.approx(0.0) and R0[4] == pytest.approx(0.0)
     # Facing north: ENU yaw 90 deg.

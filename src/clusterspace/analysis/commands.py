@@ -11,6 +11,8 @@ def _analyze(args: argparse.Namespace) -> int:
     from clusterspace.kinematics.builtins import cluster
 
     params = {"n": args.n} if args.n is not None else {}
+    if args.cluster == "planar" and not params:
+        params = {"n": 3}  # as `clusterspace info planar`
     if args.cluster == "line3" or "[" in args.cluster:
         from clusterspace.control.templates import template_cluster
 
@@ -62,5 +64,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="compass standard deviation, deg (default 5)")
     p.add_argument("--samples", type=int, default=2000, help="Monte Carlo draws per point")
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("-n", type=int, default=None, help="number of robots (planar only)")
+    p.add_argument("-n", type=int, default=None, help="number of robots (planar only; default 3)")
     p.set_defaults(func=_analyze)

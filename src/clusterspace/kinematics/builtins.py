@@ -6,7 +6,7 @@ source is stored in ``_generated/<name>.py`` so that loading a built-in needs nu
 ``python -m clusterspace.kinematics.builtins --write`` regenerates it, and the test suite checks
 the stored files against a fresh generation.
 
-All definitions use the project's ENU convention (design.md §2): x east, y north, angles
+All definitions use the project's ENU convention (docs/design.md §2): x east, y north, angles
 counter-clockwise from +x. Robot vectors are per-robot blocks ``(x1, y1, th1, x2, ...)``.
 """
 

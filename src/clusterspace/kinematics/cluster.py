@@ -18,10 +18,14 @@ method                     meaning                                      shape
 with ``N = n m``. Every method accepts leading batch dimensions; a 1-D input takes a fast
 scalar path.
 
-Behaviour at singular configurations: ``condition`` returns ``inf`` there (it is the monitor).
-Every other method raises :class:`~clusterspace.base.SingularConfigurationError` (a
-``ValueError``) rather than return NaN or inf; near (not at) a singularity the values are finite
-and exact but large, and ``condition`` says how large.
+Behaviour at singular configurations: nothing returns NaN or inf. ``condition`` returns
+``inf`` there (it is the monitor). Where a result is undefined (its formula divides by zero,
+for example J with two robots on top of each other) a method raises
+:class:`~clusterspace.base.SingularConfigurationError` (a ``ValueError``) naming the failing
+batch entries; where it is defined but singular (J^-1 losing rank when two robots coincide, or
+KIN's angles there, by the ``atan2(0, 0) = 0`` convention) it returns that finite value. Near
+(not at) a singularity the values are finite and exact but large, and ``condition`` says how
+large.
 
 Conventions: ENU / REP-103 by default. ``convention="compass"`` makes every input and output use
 the paper's compass convention instead (headings clockwise from north; relative orientations and
@@ -197,7 +201,7 @@ class Cluster:
 
     @property
     def cluster_vars(self) -> tuple[str, ...]:
-        """Names of the cluster variables, in cluster-vector order (design.md §2)."""
+        """Names of the cluster variables, in cluster-vector order (docs/design.md §2)."""
         return tuple(v.name for v in self.cluster_variables)
 
     @property
@@ -555,7 +559,10 @@ class Cluster:
 
     def describe(self) -> str:
         """A multi-line, human-readable description (variables, kinds, DOF, singularities)."""
-        lines = [f"cluster {self.name}: {self.n} robots, m={self.m} (p={self.p}, r={self.r})"]
+        lines = [
+            f"cluster {self.name}: {self.n} robots with {self.m} DOF each ({self.p} translational,"
+            f" {self.r} rotational)"
+        ]
         if self.doc:
             lines += ["", *self.doc.strip().splitlines()]
         lines += ["", "robot variables: " + ", ".join(self.robot_vars), "", "cluster variables:"]

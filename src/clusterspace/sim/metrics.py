@@ -7,7 +7,7 @@ the scenario's scoring window:
     mean of ``(C_true - C_des)^2``: what the robots really did (simulation only);
 ``mse_estimated``
     mean of ``(C_hat - C_des)^2``: what the controller saw. The paper's published "mean square
-    errors" are of this kind (its only measurement was the sensed state: design.md §4).
+    errors" are of this kind (its only measurement was the sensed state: docs/design.md §4).
 
 Angle errors are wrapped to (-pi, pi] before squaring. Variables with a step change in a
 regulation scenario also get

@@ -29,7 +29,7 @@ from clusterspace.sim.scenario import RegulationConfig, Scenario, load_scenario
 __all__ = ["PAPER_FIG7_MSE", "demo", "demo_table", "run", "simulate"]
 
 #: The paper's published Fig. 7 "mean square errors" (Sec. VII-B), read as mean squares of the
-#: sensed cluster state against the desired one, in m^2 and rad^2 (design.md §4).
+#: sensed cluster state against the desired one, in m^2 and rad^2 (docs/design.md §4).
 PAPER_FIG7_MSE = {"xc": 0.504, "yc": 0.464, "thc": 0.038, "p": 1.589, "q": 1.224, "beta": 0.031}
 
 
@@ -135,7 +135,9 @@ def prepare_output(out: Path, force: bool) -> Path:
     :func:`commit_output`; on failure remove the temporary folder.
     """
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise ValueError(f"out: {str(out)!r} exists and is not empty; pass --force to replace it")
+        raise ValueError(
+            f"out: {str(out)!r} exists and is not empty; pass force=True (--force) to replace it"
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     return Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
 
