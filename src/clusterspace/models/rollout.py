@@ -73,6 +73,7 @@ class Rollout:
         self.g = g
         if self.diff:
             self.lim = np.array([robot.max_speed, robot.max_turn_rate])
+            self._neg_lim = -self.lim
             acc = np.array([robot.max_accel * h, robot.max_angular_accel * h])
             shape: tuple[int, ...] = (k, 1, 1)
         else:
@@ -80,9 +81,16 @@ class Rollout:
             shape = (k, 1)
         self.acc = np.where(np.isfinite(acc), acc, _BIG)
         self.limited = bool(np.isfinite(acc).any())
+        # |gap| at or below a / g never reaches the acceleration limit (m = 0 in _profile):
+        # the same division as there, so the shortcut in _signed_profile takes exactly the
+        # cases in which _profile would return mag0 * decay.
+        self._a_over_g = self.acc / g
         self.j = np.arange(1, k + 1, dtype=float).reshape(shape)
         self.decay = (1.0 - g) ** self.j if g < 1.0 else np.zeros(shape)
         self.hj = (self.h * self.j).reshape(k, 1)
+        # (1 - g)^i for i = 0..k, to look powers up instead of evaluating them per call (a
+        # float power of ~120 elements was a third of the rollout's time)
+        self._powers = (1.0 - g) ** np.arange(k + 1, dtype=float) if g < 1.0 else None
         self.n = n
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -95,8 +103,25 @@ class Rollout:
         m = np.maximum(0.0, np.ceil((mag0 - a / g) / a - 1e-12))
         if not m.any():
             return mag0 * self.decay
+        jm = j - m
         lin = mag0 - np.minimum(j, m) * a
-        return np.where(j <= m, lin, lin * (1.0 - g) ** (j - m))
+        # saturated for j <= m (power 0: factor 1), then (1 - g)^(j - m)
+        return lin * self._powers[np.maximum(jm, 0.0).astype(np.intp)]
+
+    def _signed_profile(self, gap: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The signed gap after steps 1..k: ``sign(gap) * _profile(|gap|)``.
+
+        Written for speed (this runs once per servo tick with ~120 elements, where each numpy
+        call costs about a microsecond): when no entry reaches the acceleration limit, which
+        is the common case in steady tracking, it is ``gap * decay`` (bit for bit the same:
+        the sign is exact), skipping the saturated-phase arithmetic.
+        """
+        if not self.limited:
+            return gap * self.decay
+        mag0 = np.abs(gap)
+        if self.g < 1.0 and (mag0 <= self._a_over_g).all():
+            return gap * self.decay
+        return np.sign(gap) * self._profile(mag0)
 
     def __call__(
         self, state: RobotState, commands: NDArray[np.float64]
@@ -120,16 +145,18 @@ class Rollout:
         poses = np.empty((k, n, 3))
         vel = np.zeros((k, n, 3))
         if self.diff:
-            target = np.minimum(np.maximum(cmd.reshape(n, 2), -self.lim), self.lim)
-            gap = target - state.velocity[:, ::2]
-            vw = target - np.sign(gap) * self._profile(np.abs(gap))  # (k, n, 2)
+            # Few numpy calls on small arrays (their per-call overhead, not the arithmetic,
+            # is what costs here): the same recursion as DifferentialDriveRobot.step.
+            target = np.minimum(np.maximum(cmd.reshape(n, 2), self._neg_lim), self.lim)
+            vw = target - self._signed_profile(target - state.velocity[:, ::2])  # (k, n, 2)
             v, w = vw[:, :, 0], vw[:, :, 1]
-            half = (0.5 * h) * w
+            hw = h * w
+            half = 0.5 * hw  # == (0.5 h) w exactly (scaling by 2 is exact)
             # Chord of the arc, h v sinc(half), by its series to half^4: |half| <= h
             # max_turn_rate / 2 is tiny at internal steps (dropped term half^6/5040, relative).
             h2 = half * half
             chord = (h * v) * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0)))
-            th_after = pose0[:, 2] + np.cumsum(h * w, axis=0)
+            th_after = pose0[:, 2] + np.cumsum(hw, axis=0)
             # x + i y: one complex exponential and one running sum for both coordinates
             z = np.cumsum(chord * np.exp(1j * (th_after - half)), axis=0)
             poses[:, :, 0] = z.real
