@@ -321,12 +321,17 @@ class DifferentialDriveRobot:
         robot's own limits apply in :meth:`step`.
         """
         P = _poses(pose, self.n)
-        V = np.asarray(dR, dtype=float).reshape(self.n, 3)
-        c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
-        out = np.empty((self.n, 2))
-        out[:, 0] = c * V[:, 0] + s * V[:, 1]
-        out[:, 1] = (-s * V[:, 0] + c * V[:, 1]) / self.lookahead
-        return np.where(np.isfinite(out), out, 0.0)
+        V = np.asarray(dR, dtype=float).reshape(self.n, 3).tolist()
+        # Plain floats: the servo loop calls this every tick with a handful of robots, where
+        # a dozen numpy calls on 3-element arrays cost several times the arithmetic.
+        L = self.lookahead
+        out = []
+        for th, (xd, yd, _) in zip(P[:, 2].tolist(), V, strict=True):
+            c, s = math.cos(th), math.sin(th)
+            v = c * xd + s * yd
+            w = (-s * xd + c * yd) / L
+            out.append((v if math.isfinite(v) else 0.0, w if math.isfinite(w) else 0.0))
+        return np.array(out, dtype=float).reshape(self.n, 2)
 
     def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
         """Integrate all robots over ``dt`` under constant ``(v, omega)`` commands ``(n, 2)``.

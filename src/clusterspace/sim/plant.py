@@ -153,18 +153,32 @@ class SimulatedPlant:
         else:
             poses, vels, final = roll(self.state, self._cmd)
             due = self._due
-            for k in range(1, steps + 1):
-                tk = t_start + k * h
+            sensors = self.sensors
+            ne = self._next_event
+            k = 1
+            while k <= steps:
                 # Poll a sensor only at internal steps where it has a sample or an arrival
-                # due (the same measurements and random draws as polling every step).
-                if tk + 1e-9 >= self._next_event:
-                    self.t = tk
-                    pose, vel = poses[k - 1], vels[k - 1]
-                    for i, sensor in enumerate(self.sensors):
-                        if tk + 1e-9 >= due[i]:
-                            self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
-                            due[i] = _next_event(sensor)
-                    self._next_event = min(due)
+                # due (the same measurements and random draws as polling every step). For
+                # speed, jump to just before the step of the next event instead of testing
+                # each internal step; the exact test below decides, as it did step by step.
+                if ne == math.inf:
+                    break
+                if ne > t_start + k * h + 1e-9:
+                    k = max(k, int((ne - 1e-9 - t_start) / h) - 1)
+                    while k <= steps and t_start + k * h + 1e-9 < ne:
+                        k += 1
+                    if k > steps:
+                        break
+                tk = t_start + k * h
+                self.t = tk
+                pose, vel = poses[k - 1], vels[k - 1]
+                for i, sensor in enumerate(sensors):
+                    if tk + 1e-9 >= due[i]:
+                        self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
+                        due[i] = _next_event(sensor)
+                ne = min(due)
+                k += 1
+            self._next_event = ne
             self.state = final
         self.t = float(t_next)
 
