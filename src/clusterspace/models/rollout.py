@@ -90,7 +90,11 @@ class Rollout:
         self.hj = (self.h * self.j).reshape(k, 1)
         # (1 - g)^i for i = 0..k, to look powers up instead of evaluating them per call (a
         # float power of ~120 elements was a third of the rollout's time)
-        self._powers = (1.0 - g) ** np.arange(k + 1, dtype=float) if g < 1.0 else None
+        # indexed by j - m + k for j - m in [-k, k]: 1 up to j = m (saturated), then the power
+        i = np.arange(-k, k + 1, dtype=float)
+        self._powers = np.where(i > 0, (1.0 - g) ** np.maximum(i, 0.0), 1.0) if g < 1.0 else None
+        self._jk = (np.arange(1, k + 1) + k).reshape(shape)  # j + k, integers
+        self._ja = self.j * self.acc  # j a; min(j, m) a == min(j a, m a) (a > 0: monotone)
         self.n = n
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -103,10 +107,11 @@ class Rollout:
         m = np.maximum(0.0, np.ceil((mag0 - a / g) / a - 1e-12))
         if not m.any():
             return mag0 * self.decay
-        jm = j - m
-        lin = mag0 - np.minimum(j, m) * a
-        # saturated for j <= m (power 0: factor 1), then (1 - g)^(j - m)
-        return lin * self._powers[np.maximum(jm, 0.0).astype(np.intp)]
+        # m >= k means saturated throughout; clipped so that j - m + k indexes the table
+        m = np.minimum(m, float(self.k))
+        lin = mag0 - np.minimum(self._ja, m * a)
+        # saturated for j <= m (factor 1), then (1 - g)^(j - m), looked up
+        return lin * self._powers[self._jk - m.astype(np.intp)]
 
     def _signed_profile(self, gap: NDArray[np.float64]) -> NDArray[np.float64]:
         """The signed gap after steps 1..k: ``sign(gap) * _profile(|gap|)``.
