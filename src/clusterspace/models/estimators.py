@@ -116,11 +116,16 @@ class RawEstimator:
     @property
     def ready(self) -> bool:
         """Every robot has a position and a heading."""
-        return bool(np.isfinite(self._R).all())
+        # R entries are set only together with their (finite) stamps: no numpy call needed
+        return -math.inf not in self._t_pos and -math.inf not in self._t_yaw
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's pose was last refreshed (older of position, heading)."""
         return t - np.minimum(np.array(self._t_pos), np.array(self._t_yaw))
+
+    def max_age(self, t: float) -> float:
+        """``age(t).max()`` on plain floats (the servo loop asks every tick)."""
+        return t - min(min(self._t_pos), min(self._t_yaw))
 
     def estimate(self) -> NDArray[np.float64]:
         """The current ``R_hat`` (no update)."""
@@ -495,6 +500,10 @@ class FusedEstimator:
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's last absolute measurement (older of position, heading)."""
         return t - np.minimum(np.array(self._t_pos), np.array(self._t_yaw))
+
+    def max_age(self, t: float) -> float:
+        """``age(t).max()`` on plain floats (the servo loop asks every tick)."""
+        return t - min(min(self._t_pos), min(self._t_yaw))
 
     def covariance(self) -> NDArray[np.float64]:
         """Per-robot 3x3 covariances of ``(x, y, yaw)``, shape (n, 3, 3) (NaN if unseen)."""

@@ -185,10 +185,13 @@ class _Sampled:
         rng : numpy.random.Generator
             Source of every random draw.
         """
-        P = np.asarray(pose, dtype=float)
-        if P.ndim == 1 and P.size % 3 == 0:
-            P = P.reshape(-1, 3)
-        if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] == 0:
+        P = pose
+        if not (type(P) is np.ndarray and P.ndim == 2 and P.dtype == np.float64):
+            # (the simulated plant passes (n, 3) float arrays: checked by the cheap test above)
+            P = np.asarray(pose, dtype=float)
+            if P.ndim == 1 and P.size % 3 == 0:
+                P = P.reshape(-1, 3)
+        if P.shape[1:] != (3,) or P.shape[0] == 0:
             raise ValueError(f"pose: expected shape (n, 3) or (3 n,), got {np.shape(pose)}")
         n = P.shape[0]
         if self._next is None or len(self._next) != n:
@@ -257,8 +260,13 @@ class GPS(_Sampled):
         self.sigma = cep_to_sigma(self.cep_m)
 
     def _make(self, i, t, P, velocity, rng) -> GPSFix:
-        nx, ny = rng.normal(0.0, self.sigma, 2) if self.sigma > 0 else (0.0, 0.0)
-        return GPSFix(i, t, float(P[i, 0] + nx), float(P[i, 1] + ny))
+        x, y, _ = P[i].tolist()
+        if self.sigma > 0:
+            # two scalar draws: the same numbers as one draw of size 2, as Python floats
+            # (cheaper than a 2-element array and numpy-scalar arithmetic, several times a tick)
+            x += rng.normal(0.0, self.sigma)
+            y += rng.normal(0.0, self.sigma)
+        return GPSFix(i, t, x, y)
 
 
 class Compass(_Sampled):
@@ -300,7 +308,7 @@ class Compass(_Sampled):
 
     def _make(self, i, t, P, velocity, rng) -> CompassReading:
         noise = rng.normal(0.0, self.sigma_rad) if self.sigma_rad > 0 else 0.0
-        yaw = P[i, 2] + self.bias_rad + noise
+        yaw = float(P[i, 2]) + self.bias_rad + noise
         return CompassReading(i, t, float(math.pi - ((math.pi - yaw) % (2 * math.pi))))
 
 

@@ -129,7 +129,10 @@ class SimulatedPlant:
         cmd = np.asarray(commands, dtype=float)
         if cmd.shape != self._cmd.shape:
             raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
-        if not np.isfinite(cmd).all():
+        total = float(cmd.sum())
+        # one reduction instead of isfinite().all(): any NaN or inf makes the sum non-finite
+        # (a finite sum that overflows is checked in full)
+        if not math.isfinite(total) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
 

@@ -135,6 +135,7 @@ class Session:
         self._zero_dR = np.zeros(cluster.size)
         self._desired: Motion = self._check_motion(desired)
         self._feeds_commands = callable(getattr(estimator, "command", None))
+        self._max_age = getattr(estimator, "max_age", None)
         self.scenario: Any = None
 
     # ---------------------------------------------------------------- construction
@@ -239,7 +240,9 @@ class Session:
         commands = self._zero_cmd
         fresh = bool(self.estimator.ready) and R_hat is not None
         if fresh:
-            fresh = bool(self.estimator.age(t).max() <= self.input_timeout)
+            # max_age(t) where the estimator offers it: age(t).max() on plain floats
+            oldest = self._max_age(t) if self._max_age is not None else self.estimator.age(t).max()
+            fresh = bool(oldest <= self.input_timeout)
         if fresh:
             R_hat = np.asarray(R_hat, dtype=float).reshape(-1)
             try:
