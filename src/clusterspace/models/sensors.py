@@ -201,6 +201,11 @@ class _Sampled:
         eps = 1e-9
         due = t + eps
         nxt = self._next
+        out: list[Measurement] = []
+        # Without latency (and nothing in flight) a sample arrives as it is taken: straight to
+        # the output, in the order the queue would give (arrival t, then sequence); this saves
+        # a heap push and pop per sample in the simulator's polling loop.
+        direct = self.latency_s == 0.0 and not self._queue
         for i in range(n):
             while nxt[i] <= due:
                 nxt[i] += self.period
@@ -209,9 +214,11 @@ class _Sampled:
                 if self.dropout > 0 and rng.random() < self.dropout:
                     continue
                 m = self._make(i, t, P, velocity, rng)
-                heapq.heappush(self._queue, (t + self.latency_s, self._seq, m))
+                if direct:
+                    out.append(m)
+                else:
+                    heapq.heappush(self._queue, (t + self.latency_s, self._seq, m))
                 self._seq += 1
-        out: list[Measurement] = []
         while self._queue and self._queue[0][0] <= t + eps:
             out.append(heapq.heappop(self._queue)[2])
         return out

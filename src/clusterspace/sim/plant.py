@@ -114,6 +114,8 @@ class SimulatedPlant:
         self._roll: Any = None
         self._next_event = -math.inf
         self._due = [-math.inf] * len(self.sensors)
+        # each sensor's next_event (looked up once: it is asked after every poll)
+        self._next_fns = [getattr(s, "next_event", None) for s in self.sensors]
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -157,6 +159,7 @@ class SimulatedPlant:
             poses, vels, final = roll(self.state, self._cmd)
             due = self._due
             sensors = self.sensors
+            nxt_fns = self._next_fns
             ne = self._next_event
             k = 1
             while k <= steps:
@@ -178,7 +181,7 @@ class SimulatedPlant:
                 for i, sensor in enumerate(sensors):
                     if tk + 1e-9 >= due[i]:
                         self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
-                        due[i] = _next_event(sensor)
+                        due[i] = _next_event(sensor, nxt_fns[i])
                 ne = min(due)
                 k += 1
             self._next_event = ne
@@ -219,11 +222,12 @@ class SimulatedPlant:
         self._next_event = min(self._due, default=math.inf)
 
 
-def _next_event(sensor: Any) -> float:
+def _next_event(sensor: Any, fn: Any = None) -> float:
     """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
 
-    ``clusterspace.models.sensors`` provide ``next_event()``; other sensors are polled at every
-    internal step.
+    ``clusterspace.models.sensors`` provide ``next_event()`` (``fn``: that bound method, if
+    already looked up); other sensors are polled at every internal step.
     """
-    fn = getattr(sensor, "next_event", None)
+    if fn is None:
+        fn = getattr(sensor, "next_event", None)
     return float(fn()) if callable(fn) else -math.inf
