@@ -348,6 +348,8 @@ def _checked_svals_kernel() -> Callable[[NDArray[np.float64]], NDArray[np.float6
 
 
 _singular_values = _checked_svals_kernel()
+# ndarray.sum without its Python-level wrapper (same reduction; several calls per tick)
+_sum = np.add.reduce
 
 
 def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
@@ -638,12 +640,12 @@ class ClusterController:
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
         # one reduction checks every value (a sum of finite numbers of sane size is finite)
-        if not math.isfinite(float(C_hat.sum() + C_des.sum())):
+        if not math.isfinite(float(_sum(C_hat) + _sum(C_des))):
             # A controller that loses its inputs commands zero velocity (and forgets history).
             zeros = np.zeros(N)
             new = ControllerState(tick, state.integral, None, zeros)
             return zeros, new, StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input")
-        if not math.isfinite(float(dC_des.sum())):
+        if not math.isfinite(float(_sum(dC_des))):
             dC_des = np.zeros(N)
 
         e = C_des - C_hat
@@ -722,7 +724,7 @@ class ClusterController:
         if s < 1.0:
             dR *= s
             saturated = True
-        if not math.isfinite(float(dR.sum())):
+        if not math.isfinite(float(_sum(dR))):
             dR = np.zeros(N)
             guard, reason, s = True, reason or "singular", 0.0
         scale *= s
