@@ -81,10 +81,6 @@ class Rollout:
             shape = (k, 1)
         self.acc = np.where(np.isfinite(acc), acc, _BIG)
         self.limited = bool(np.isfinite(acc).any())
-        # |gap| at or below a / g never reaches the acceleration limit (m = 0 in _profile):
-        # the same division as there, so the shortcut in _signed_profile takes exactly the
-        # cases in which _profile would return mag0 * decay.
-        self._a_over_g = self.acc / g
         self.j = np.arange(1, k + 1, dtype=float).reshape(shape)
         self.decay = (1.0 - g) ** self.j if g < 1.0 else np.zeros(shape)
         self.hj = (self.h * self.j).reshape(k, 1)
@@ -99,34 +95,31 @@ class Rollout:
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
         """|gap| after steps 1..k of ``gap <- gap - clip(gap g, -a, a)``."""
+        return self._signed_profile(mag0)  # |gap| is its own sign-free gap
+
+    def _signed_profile(self, gap: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The signed gap after steps 1..k: ``sign(gap) * profile(|gap|)``.
+
+        Written for speed (this runs once per servo tick on ~120 elements, where each numpy
+        call costs about a microsecond, more than its arithmetic): without an acceleration-
+        limited phase it is ``gap * decay`` (bit for bit ``sign * |gap| * decay``: the sign is
+        exact); the saturated phase looks its powers up in a table.
+        """
         if not self.limited:
-            return mag0 * self.decay
-        a, g, j = self.acc, self.g, self.j
+            return gap * self.decay
+        a, g = self.acc, self.g
+        mag0 = np.abs(gap)
         if g >= 1.0:
-            return np.maximum(mag0 - j * a, 0.0)
+            return np.sign(gap) * np.maximum(mag0 - self.j * a, 0.0)
+        # steps spent at the acceleration limit, per entry
         m = np.maximum(0.0, np.ceil((mag0 - a / g) / a - 1e-12))
         if not m.any():
-            return mag0 * self.decay
+            return gap * self.decay
         # m >= k means saturated throughout; clipped so that j - m + k indexes the table
         m = np.minimum(m, float(self.k))
         lin = mag0 - np.minimum(self._ja, m * a)
         # saturated for j <= m (factor 1), then (1 - g)^(j - m), looked up
-        return lin * self._powers[self._jk - m.astype(np.intp)]
-
-    def _signed_profile(self, gap: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The signed gap after steps 1..k: ``sign(gap) * _profile(|gap|)``.
-
-        Written for speed (this runs once per servo tick with ~120 elements, where each numpy
-        call costs about a microsecond): when no entry reaches the acceleration limit, which
-        is the common case in steady tracking, it is ``gap * decay`` (bit for bit the same:
-        the sign is exact), skipping the saturated-phase arithmetic.
-        """
-        if not self.limited:
-            return gap * self.decay
-        mag0 = np.abs(gap)
-        if self.g < 1.0 and (mag0 <= self._a_over_g).all():
-            return gap * self.decay
-        return np.sign(gap) * self._profile(mag0)
+        return np.sign(gap) * (lin * self._powers[self._jk - m.astype(np.intp)])
 
     def __call__(
         self, state: RobotState, commands: NDArray[np.float64]
