@@ -73,6 +73,7 @@ class Rollout:
         self.g = g
         if self.diff:
             self.lim = np.array([robot.max_speed, robot.max_turn_rate])
+            self._neg_lim = -self.lim
             acc = np.array([robot.max_accel * h, robot.max_angular_accel * h])
             shape: tuple[int, ...] = (k, 1, 1)
         else:
@@ -83,20 +84,42 @@ class Rollout:
         self.j = np.arange(1, k + 1, dtype=float).reshape(shape)
         self.decay = (1.0 - g) ** self.j if g < 1.0 else np.zeros(shape)
         self.hj = (self.h * self.j).reshape(k, 1)
+        # (1 - g)^i for i = 0..k, to look powers up instead of evaluating them per call (a
+        # float power of ~120 elements was a third of the rollout's time)
+        # indexed by j - m + k for j - m in [-k, k]: 1 up to j = m (saturated), then the power
+        i = np.arange(-k, k + 1, dtype=float)
+        self._powers = np.where(i > 0, (1.0 - g) ** np.maximum(i, 0.0), 1.0) if g < 1.0 else None
+        self._jk = (np.arange(1, k + 1) + k).reshape(shape)  # j + k, integers
+        self._ja = self.j * self.acc  # j a; min(j, m) a == min(j a, m a) (a > 0: monotone)
         self.n = n
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
         """|gap| after steps 1..k of ``gap <- gap - clip(gap g, -a, a)``."""
+        return self._signed_profile(mag0)  # |gap| is its own sign-free gap
+
+    def _signed_profile(self, gap: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The signed gap after steps 1..k: ``sign(gap) * profile(|gap|)``.
+
+        Written for speed (this runs once per servo tick on ~120 elements, where each numpy
+        call costs about a microsecond, more than its arithmetic): without an acceleration-
+        limited phase it is ``gap * decay`` (bit for bit ``sign * |gap| * decay``: the sign is
+        exact); the saturated phase looks its powers up in a table.
+        """
         if not self.limited:
-            return mag0 * self.decay
-        a, g, j = self.acc, self.g, self.j
+            return gap * self.decay
+        a, g = self.acc, self.g
+        mag0 = np.abs(gap)
         if g >= 1.0:
-            return np.maximum(mag0 - j * a, 0.0)
+            return np.sign(gap) * np.maximum(mag0 - self.j * a, 0.0)
+        # steps spent at the acceleration limit, per entry
         m = np.maximum(0.0, np.ceil((mag0 - a / g) / a - 1e-12))
         if not m.any():
-            return mag0 * self.decay
-        lin = mag0 - np.minimum(j, m) * a
-        return np.where(j <= m, lin, lin * (1.0 - g) ** (j - m))
+            return gap * self.decay
+        # m >= k means saturated throughout; clipped so that j - m + k indexes the table
+        m = np.minimum(m, float(self.k))
+        lin = mag0 - np.minimum(self._ja, m * a)
+        # saturated for j <= m (factor 1), then (1 - g)^(j - m), looked up
+        return np.sign(gap) * (lin * self._powers[self._jk - m.astype(np.intp)])
 
     def __call__(
         self, state: RobotState, commands: NDArray[np.float64]
@@ -120,16 +143,18 @@ class Rollout:
         poses = np.empty((k, n, 3))
         vel = np.zeros((k, n, 3))
         if self.diff:
-            target = np.minimum(np.maximum(cmd.reshape(n, 2), -self.lim), self.lim)
-            gap = target - state.velocity[:, ::2]
-            vw = target - np.sign(gap) * self._profile(np.abs(gap))  # (k, n, 2)
+            # Few numpy calls on small arrays (their per-call overhead, not the arithmetic,
+            # is what costs here): the same recursion as DifferentialDriveRobot.step.
+            target = np.minimum(np.maximum(cmd.reshape(n, 2), self._neg_lim), self.lim)
+            vw = target - self._signed_profile(target - state.velocity[:, ::2])  # (k, n, 2)
             v, w = vw[:, :, 0], vw[:, :, 1]
-            half = (0.5 * h) * w
+            hw = h * w
+            half = 0.5 * hw  # == (0.5 h) w exactly (scaling by 2 is exact)
             # Chord of the arc, h v sinc(half), by its series to half^4: |half| <= h
             # max_turn_rate / 2 is tiny at internal steps (dropped term half^6/5040, relative).
             h2 = half * half
             chord = (h * v) * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0)))
-            th_after = pose0[:, 2] + np.cumsum(h * w, axis=0)
+            th_after = pose0[:, 2] + np.cumsum(hw, axis=0)
             # x + i y: one complex exponential and one running sum for both coordinates
             z = np.cumsum(chord * np.exp(1j * (th_after - half)), axis=0)
             poses[:, :, 0] = z.real

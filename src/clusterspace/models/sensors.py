@@ -185,10 +185,13 @@ class _Sampled:
         rng : numpy.random.Generator
             Source of every random draw.
         """
-        P = np.asarray(pose, dtype=float)
-        if P.ndim == 1 and P.size % 3 == 0:
-            P = P.reshape(-1, 3)
-        if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] == 0:
+        P = pose
+        if not (type(P) is np.ndarray and P.ndim == 2 and P.dtype == np.float64):
+            # (the simulated plant passes (n, 3) float arrays: checked by the cheap test above)
+            P = np.asarray(pose, dtype=float)
+            if P.ndim == 1 and P.size % 3 == 0:
+                P = P.reshape(-1, 3)
+        if P.shape[1:] != (3,) or P.shape[0] == 0:
             raise ValueError(f"pose: expected shape (n, 3) or (3 n,), got {np.shape(pose)}")
         n = P.shape[0]
         if self._next is None or len(self._next) != n:
@@ -198,6 +201,11 @@ class _Sampled:
         eps = 1e-9
         due = t + eps
         nxt = self._next
+        out: list[Measurement] = []
+        # Without latency (and nothing in flight) a sample arrives as it is taken: straight to
+        # the output, in the order the queue would give (arrival t, then sequence); this saves
+        # a heap push and pop per sample in the simulator's polling loop.
+        direct = self.latency_s == 0.0 and not self._queue
         for i in range(n):
             while nxt[i] <= due:
                 nxt[i] += self.period
@@ -206,9 +214,11 @@ class _Sampled:
                 if self.dropout > 0 and rng.random() < self.dropout:
                     continue
                 m = self._make(i, t, P, velocity, rng)
-                heapq.heappush(self._queue, (t + self.latency_s, self._seq, m))
+                if direct:
+                    out.append(m)
+                else:
+                    heapq.heappush(self._queue, (t + self.latency_s, self._seq, m))
                 self._seq += 1
-        out: list[Measurement] = []
         while self._queue and self._queue[0][0] <= t + eps:
             out.append(heapq.heappop(self._queue)[2])
         return out
@@ -257,8 +267,13 @@ class GPS(_Sampled):
         self.sigma = cep_to_sigma(self.cep_m)
 
     def _make(self, i, t, P, velocity, rng) -> GPSFix:
-        nx, ny = rng.normal(0.0, self.sigma, 2) if self.sigma > 0 else (0.0, 0.0)
-        return GPSFix(i, t, float(P[i, 0] + nx), float(P[i, 1] + ny))
+        x, y, _ = P[i].tolist()
+        if self.sigma > 0:
+            # two scalar draws: the same numbers as one draw of size 2, as Python floats
+            # (cheaper than a 2-element array and numpy-scalar arithmetic, several times a tick)
+            x += rng.normal(0.0, self.sigma)
+            y += rng.normal(0.0, self.sigma)
+        return GPSFix(i, t, x, y)
 
 
 class Compass(_Sampled):
@@ -300,7 +315,7 @@ class Compass(_Sampled):
 
     def _make(self, i, t, P, velocity, rng) -> CompassReading:
         noise = rng.normal(0.0, self.sigma_rad) if self.sigma_rad > 0 else 0.0
-        yaw = P[i, 2] + self.bias_rad + noise
+        yaw = float(P[i, 2]) + self.bias_rad + noise
         return CompassReading(i, t, float(math.pi - ((math.pi - yaw) % (2 * math.pi))))
 
 

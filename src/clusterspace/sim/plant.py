@@ -114,6 +114,8 @@ class SimulatedPlant:
         self._roll: Any = None
         self._next_event = -math.inf
         self._due = [-math.inf] * len(self.sensors)
+        # each sensor's next_event (looked up once: it is asked after every poll)
+        self._next_fns = [getattr(s, "next_event", None) for s in self.sensors]
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -129,7 +131,10 @@ class SimulatedPlant:
         cmd = np.asarray(commands, dtype=float)
         if cmd.shape != self._cmd.shape:
             raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
-        if not np.isfinite(cmd).all():
+        total = float(cmd.sum())
+        # one reduction instead of isfinite().all(): any NaN or inf makes the sum non-finite
+        # (a finite sum that overflows is checked in full)
+        if not math.isfinite(total) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
 
@@ -153,18 +158,33 @@ class SimulatedPlant:
         else:
             poses, vels, final = roll(self.state, self._cmd)
             due = self._due
-            for k in range(1, steps + 1):
-                tk = t_start + k * h
+            sensors = self.sensors
+            nxt_fns = self._next_fns
+            ne = self._next_event
+            k = 1
+            while k <= steps:
                 # Poll a sensor only at internal steps where it has a sample or an arrival
-                # due (the same measurements and random draws as polling every step).
-                if tk + 1e-9 >= self._next_event:
-                    self.t = tk
-                    pose, vel = poses[k - 1], vels[k - 1]
-                    for i, sensor in enumerate(self.sensors):
-                        if tk + 1e-9 >= due[i]:
-                            self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
-                            due[i] = _next_event(sensor)
-                    self._next_event = min(due)
+                # due (the same measurements and random draws as polling every step). For
+                # speed, jump to just before the step of the next event instead of testing
+                # each internal step; the exact test below decides, as it did step by step.
+                if ne == math.inf:
+                    break
+                if ne > t_start + k * h + 1e-9:
+                    k = max(k, int((ne - 1e-9 - t_start) / h) - 1)
+                    while k <= steps and t_start + k * h + 1e-9 < ne:
+                        k += 1
+                    if k > steps:
+                        break
+                tk = t_start + k * h
+                self.t = tk
+                pose, vel = poses[k - 1], vels[k - 1]
+                for i, sensor in enumerate(sensors):
+                    if tk + 1e-9 >= due[i]:
+                        self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
+                        due[i] = _next_event(sensor, nxt_fns[i])
+                ne = min(due)
+                k += 1
+            self._next_event = ne
             self.state = final
         self.t = float(t_next)
 
@@ -202,11 +222,12 @@ class SimulatedPlant:
         self._next_event = min(self._due, default=math.inf)
 
 
-def _next_event(sensor: Any) -> float:
+def _next_event(sensor: Any, fn: Any = None) -> float:
     """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
 
-    ``clusterspace.models.sensors`` provide ``next_event()``; other sensors are polled at every
-    internal step.
+    ``clusterspace.models.sensors`` provide ``next_event()`` (``fn``: that bound method, if
+    already looked up); other sensors are polled at every internal step.
     """
-    fn = getattr(sensor, "next_event", None)
+    if fn is None:
+        fn = getattr(sensor, "next_event", None)
     return float(fn()) if callable(fn) else -math.inf
