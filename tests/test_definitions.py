@@ -226,7 +226,7 @@ def public_callables():
         if inspect.isfunction(obj):
             yield name, obj
     for meth in ("forward", "inverse", "jacobian", "inverse_jacobian", "cluster_velocity",
-                 "robot_velocity", "condition", "index", "with_convention", "describe"):
+                 "robot_velocity", "condition", "index", "vector", "with_convention", "describe"):
         yield f"Cluster.{meth}", getattr(cs.Cluster, meth)
 
 

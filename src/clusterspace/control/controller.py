@@ -91,16 +91,7 @@ def _per_variable(
         return out
     if not isinstance(values, Mapping):
         raise ValueError(f"{what}: expected a mapping of cluster variable names to numbers")
-    for name, v in values.items():
-        j = cluster.index(name)  # raises ValueError naming the variable
-        try:
-            fv = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what}[{name!r}]: expected a number, got {v!r}") from None
-        if not math.isfinite(fv):
-            raise ValueError(f"{what}[{name!r}]: expected a finite number, got {fv}")
-        out[j] = fv
-    return out
+    return cluster.vector(values, out, what)
 
 
 @dataclass(frozen=True)

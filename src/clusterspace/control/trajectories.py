@@ -47,17 +47,7 @@ def _vector(cluster: Cluster, values: ArrayLike | Mapping[str, float], base: NDA
             what: str) -> NDArray[np.float64]:
     """A full cluster vector from an array or a {name: value} mapping over ``base``."""
     if isinstance(values, Mapping):
-        out = np.zeros(cluster.size) if base is None else np.array(base, dtype=float)
-        for name, v in values.items():
-            j = cluster.index(name)
-            try:
-                fv = float(v)
-            except (TypeError, ValueError):
-                raise ValueError(f"{what}[{name!r}]: expected a number, got {v!r}") from None
-            if not math.isfinite(fv):
-                raise ValueError(f"{what}[{name!r}]: expected a finite number, got {fv}")
-            out[j] = fv
-        return out
+        return cluster.vector(values, base, what)
     arr = np.array(values, dtype=float)
     if arr.shape != (cluster.size,):
         raise ValueError(f"{what}: expected shape ({cluster.size},) or a mapping, got {arr.shape}")

@@ -35,6 +35,7 @@ signed shape angles change sign); positions are unchanged.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -239,6 +240,45 @@ class Cluster:
                 f"{self.name}: unknown cluster variable {name!r}; expected one of "
                 f"{list(self.cluster_vars)}"
             ) from None
+
+    def vector(
+        self, values: Mapping[str, float], base: ArrayLike | None = None, what: str = "values"
+    ) -> NDArray[np.float64]:
+        """A cluster vector from ``{name: value}``, over ``base`` (zeros by default).
+
+        Parameters
+        ----------
+        values : mapping of str to float
+            Values of some cluster variables, by name.
+        base : array_like, shape (N,), optional
+            Values of the variables not named (copied, not modified).
+        what : str
+            Name of the input, for error messages.
+
+        Raises
+        ------
+        ValueError
+            Unknown variable names, or values that are not finite numbers.
+
+        Examples
+        --------
+        >>> import clusterspace as cs
+        >>> cs.cluster("line2").vector({"d": 5.0}).tolist()
+        [0.0, 0.0, 0.0, 0.0, 0.0, 5.0]
+        """
+        out = np.zeros(self.size) if base is None else np.array(base, dtype=float)
+        if out.shape != (self.size,):
+            raise ValueError(f"{what}: base expected shape ({self.size},), got {out.shape}")
+        for name, v in values.items():
+            j = self.index(name)  # raises ValueError naming the variable
+            try:
+                fv = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"{what}[{name!r}]: expected a number, got {v!r}") from None
+            if not math.isfinite(fv):
+                raise ValueError(f"{what}[{name!r}]: expected a finite number, got {fv}")
+            out[j] = fv
+        return out
 
     def with_convention(self, convention: str) -> Cluster:
         """The same cluster with every input and output in another angle convention."""
