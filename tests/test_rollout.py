@@ -1,4 +1,5 @@
-"""The vectorised rollout integrates exactly the robot models' own recursion."""
+"""The vectorised rollout integrates exactly the robot models' own recursion, on both
+backends (numba-compiled loops and the numpy closed form)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 
 from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
+from clusterspace.models import rollout as rollout_module
 from clusterspace.models.rollout import Rollout
 
 ROBOTS = [
@@ -20,12 +22,14 @@ ROBOTS = [
 ]
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("make", ROBOTS)
-def test_rollout_matches_stepping_the_model(make):
+def test_rollout_matches_stepping_the_model(make, backend):
     robot = make()
     rng = np.random.default_rng(3)
     state = robot.initial_state(rng.normal(size=(3, 3)))
-    roll = Rollout(robot, 0.005, 20)
+    roll = Rollout(robot, 0.005, 20, backend=backend)
+    assert roll.backend == backend
     worst = 0.0
     for _ in range(25):
         # Large commands from a moving state exercise the acceleration-limited phase.
@@ -43,3 +47,52 @@ def test_rollout_matches_stepping_the_model(make):
 def test_rollout_refuses_steps_longer_than_the_model_step():
     with pytest.raises(ValueError, match="max_step"):
         Rollout(DifferentialDriveRobot(2, max_step=0.01), 0.02, 5)
+
+
+@pytest.mark.parametrize("make", ROBOTS)
+def test_the_backends_agree_and_the_kernels_run_uncompiled_too(make):
+    """numba and numpy agree; the kernels' Python source (what numba compiles) is itself right."""
+    robot = make()
+    rng = np.random.default_rng(5)
+    state = robot.initial_state(rng.normal(size=(3, 3)))
+    fast, ref = Rollout(robot, 0.005, 7, backend="numba"), Rollout(robot, 0.005, 7, backend="numpy")
+    py = rollout_module._diff_drive_kernel if fast.diff else rollout_module._holonomic_kernel
+    for _ in range(10):
+        cmd = rng.normal(size=(3, len(robot.command_names))) * 2.0
+        cmd[0, 0] = np.nan  # non-finite commands are zero, on every path
+        pa, va, sa = fast(state, cmd)
+        pb, vb, _ = ref(state, cmd)
+        pc, vc, *_ = py(state.pose, state.velocity, np.where(np.isfinite(cmd), cmd, 0.0),
+                        *fast._args)
+        for x, y in ((pa, pb), (va, vb), (pa, pc), (va, vc)):
+            assert np.allclose(x, y, atol=1e-12, rtol=0)
+        assert np.array_equal(sa.pose, pa[-1]) and np.array_equal(sa.velocity, va[-1])
+        # the new state does not alias the returned arrays
+        assert not np.shares_memory(sa.pose, pa) and not np.shares_memory(sa.velocity, va)
+        state = sa
+
+
+def test_rollout_accepts_non_contiguous_input_and_rejects_a_wrong_command_shape():
+    robot = DifferentialDriveRobot(2, max_step=0.005)
+    roll = Rollout(robot, 0.005, 4, backend="numba")
+    state = robot.initial_state(np.zeros((2, 3)))
+    wide = np.zeros((2, 4))
+    wide[:, ::2] = [[0.5, 0.1], [0.2, -0.1]]
+    a = roll(state, wide[:, ::2])  # a strided view of the same commands
+    b = roll(state, [[0.5, 0.1], [0.2, -0.1]])
+    assert np.array_equal(a[0], b[0])
+    with pytest.raises(ValueError):
+        roll(state, np.zeros((2, 3)))
+
+
+def test_backend_choice(monkeypatch):
+    robot = HolonomicRobot(2, max_step=0.005)
+    with pytest.raises(ValueError, match="backend"):
+        Rollout(robot, 0.005, 4, backend="fortran")
+    assert Rollout(robot, 0.005, 4).backend == "numba"  # auto, with numba installed
+    # CLUSTERSPACE_JIT=0 turns the compiled backend off: auto falls back, "numba" says why
+    monkeypatch.setenv("CLUSTERSPACE_JIT", "0")
+    monkeypatch.setattr(rollout_module, "_COMPILED", {})
+    assert Rollout(robot, 0.005, 4).backend == "numpy"
+    with pytest.raises(ValueError, match="numba"):
+        Rollout(robot, 0.005, 4, backend="numba")

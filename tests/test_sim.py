@@ -263,11 +263,15 @@ def test_vectorised_plant_gives_the_same_run_as_stepping_the_models():
     d["duration"] = 15.0
     sc = parse_scenario(d)
     runs = []
-    for vec in (True, False):
-        s = Session.from_scenario(sc, plant=build_plant(sc, vectorised=vec))
+    plants = [build_plant(sc, vectorised=False), build_plant(sc, backend="numpy"),
+              build_plant(sc, backend="numba")]
+    assert [p._rollout(0.005, 20) is None for p in plants] == [False, False, False]
+    assert [p._rollout(0.005, 20).backend for p in plants[1:]] == ["numpy", "numba"]
+    for plant in plants:
+        s = Session.from_scenario(sc, plant=plant)
         runs.append(s.run(sc.n_ticks))
         s.close()
-    for a, b in zip(*runs, strict=True):
+    for a, b in [*zip(runs[0], runs[1], strict=True), *zip(runs[0], runs[2], strict=True)]:
         assert np.allclose(a.R_true, b.R_true, atol=1e-9, rtol=0)
         # the same measurements at the same times, from the same random draws
         assert (a.R_hat is None) == (b.R_hat is None)

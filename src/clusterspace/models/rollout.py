@@ -14,11 +14,26 @@ constant over the rollout, the velocity gap shrinks monotonically along a fixed 
 first closes at the acceleration limit for ``m`` steps (``m`` in closed form), then
 exponentially; that is what makes the recursion vectorisable. ``tests/test_rollout.py`` checks
 it against ``step`` to 1e-12.
+
+Two backends compute it:
+
+- ``"numba"``: the model's step recursion as a loop compiled by numba (an optional
+  dependency, in the ``sim`` extra): about 3 us for 3 robots and 20 steps, against about 40 us
+  for the numpy pass, whose cost is the fixed overhead of its ~40 calls on small arrays. It is
+  compiled on first use and cached on disk (``numba``'s ``cache=True``), so later processes
+  only load it.
+- ``"numpy"``: the closed-form vectorisation above, with nothing to compile.
+
+``"auto"`` (the default) picks numba when it is installed, unless the environment variable
+``CLUSTERSPACE_JIT`` is ``0``. Both agree with ``step`` and with each other to 1e-12.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +60,10 @@ class Rollout:
         exactly one internal step of the model).
     k : int
         Number of internal steps per call.
+    backend : {"auto", "numba", "numpy"}
+        How to compute it (see the module docstring): ``"auto"`` is numba when it is
+        installed (and ``CLUSTERSPACE_JIT`` is not ``0``), else numpy; ``"numba"`` without
+        numba raises ``ValueError``. The choice made is :attr:`backend`.
 
     Examples
     --------
@@ -57,7 +76,16 @@ class Rollout:
     ((10, 1, 3), True)
     """
 
-    def __init__(self, robot: DifferentialDriveRobot | HolonomicRobot, h: float, k: int) -> None:
+    def __init__(
+        self,
+        robot: DifferentialDriveRobot | HolonomicRobot,
+        h: float,
+        k: int,
+        *,
+        backend: str = "auto",
+    ) -> None:
+        if backend not in ("auto", "numba", "numpy"):
+            raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
         if not (h > 0 and math.isfinite(h)):
             raise ValueError(f"h: expected a positive step, got {h!r}")
         if not (isinstance(k, int) and k >= 1):
@@ -92,6 +120,22 @@ class Rollout:
         self._jk = (np.arange(1, k + 1) + k).reshape(shape)  # j + k, integers
         self._ja = self.j * self.acc  # j a; min(j, m) a == min(j a, m a) (a > 0: monotone)
         self.n = n
+        kernel = None
+        if backend != "numpy":
+            kernel = compiled_kernel("diff_drive" if self.diff else "holonomic")
+            if kernel is None and backend == "numba":
+                raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                                 "and CLUSTERSPACE_JIT not set to 0")
+        self._kernel = kernel
+        self._cmd_shape = (n, 2 if self.diff else 3)
+        self.backend = "numpy" if kernel is None else "numba"
+        """The backend in use, ``"numba"`` or ``"numpy"``."""
+        if self.diff:
+            self._args: tuple = (self.h, k, g, robot.max_accel * h, robot.max_angular_accel * h,
+                                 robot.max_speed, robot.max_turn_rate)
+        else:
+            self._args = (self.h, k, g, robot.max_accel * h, robot.max_speed,
+                          robot.max_turn_rate)
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
         """|gap| after steps 1..k of ``gap <- gap - clip(gap g, -a, a)``."""
@@ -137,6 +181,17 @@ class Rollout:
         """
         n, k, h = self.n, self.k, self.h
         cmd = np.asarray(commands, dtype=float)
+        if self._kernel is not None:
+            # numba does not check bounds: the kernel gets exactly (n, 2 or 3) C arrays
+            pose0, vel0 = state.pose, state.velocity
+            if not (cmd.shape == self._cmd_shape and cmd.flags.c_contiguous):
+                cmd = np.ascontiguousarray(cmd.reshape(self._cmd_shape))
+            if not (pose0.shape == vel0.shape == (n, 3) and pose0.dtype == vel0.dtype == float
+                    and pose0.flags.c_contiguous and vel0.flags.c_contiguous):
+                pose0 = np.ascontiguousarray(pose0, dtype=float).reshape(n, 3)
+                vel0 = np.ascontiguousarray(vel0, dtype=float).reshape(n, 3)
+            poses, vel, pose_k, vel_k = self._kernel(pose0, vel0, cmd, *self._args)
+            return poses, vel, RobotState(pose_k, vel_k)
         if not np.isfinite(cmd).all():
             cmd = np.where(np.isfinite(cmd), cmd, 0.0)
         pose0 = state.pose
@@ -181,3 +236,109 @@ class Rollout:
             vel[:, :, 2] = w
         poses[:, :, 2] = _PI - np.mod(_PI - th_after, _TWO_PI)
         return poses, vel, RobotState(poses[-1].copy(), vel[-1].copy())
+
+
+# ----------------------------------------------------------------------------- compiled path
+# The models' own step recursions as plain loops over robots and internal steps, written in
+# the subset of Python that numba compiles (floats, math, preallocated arrays). Run
+# uncompiled they are a slow pure-Python reference; compiled they are the fast backend.
+
+
+def _diff_drive_kernel(pose0, vel0, cmd, h, k, g, a_v, a_w, v_max, w_max):
+    """``k`` steps of DifferentialDriveRobot.step's recursion.
+
+    Returns poses and velocities (k, n, 3), and copies of the last step's (the new state).
+    """
+    n = pose0.shape[0]
+    poses = np.empty((k, n, 3))
+    vel = np.zeros((k, n, 3))
+    for i in range(n):
+        tv = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
+        tw = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
+        tv = min(max(tv, -v_max), v_max)
+        tw = min(max(tw, -w_max), w_max)
+        x, y, th = pose0[i, 0], pose0[i, 1], pose0[i, 2]
+        v, w = vel0[i, 0], vel0[i, 2]
+        for j in range(k):
+            v = min(max(v + min(max((tv - v) * g, -a_v), a_v), -v_max), v_max)
+            w = min(max(w + min(max((tw - w) * g, -a_w), a_w), -w_max), w_max)
+            # exact arc for constant (v, w) over h: the chord along the mid-step heading
+            half = 0.5 * h * w
+            chord = h * v * (math.sin(half) / half) if half != 0.0 else h * v
+            thm = th + half
+            x += chord * math.cos(thm)
+            y += chord * math.sin(thm)
+            th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
+            poses[j, i, 0] = x
+            poses[j, i, 1] = y
+            poses[j, i, 2] = th
+            vel[j, i, 0] = v
+            vel[j, i, 2] = w
+    return poses, vel, poses[k - 1].copy(), vel[k - 1].copy()
+
+
+def _holonomic_kernel(pose0, vel0, cmd, h, k, g, a, v_max, w_max):
+    """``k`` steps of HolonomicRobot.step's recursion (returns as the differential drive's)."""
+    n = pose0.shape[0]
+    poses = np.empty((k, n, 3))
+    vel = np.empty((k, n, 3))
+    for i in range(n):
+        cx = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
+        cy = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
+        cw = cmd[i, 2] if math.isfinite(cmd[i, 2]) else 0.0
+        sp = math.hypot(cx, cy)
+        if sp > v_max:
+            cx *= v_max / sp
+            cy *= v_max / sp
+        cw = min(max(cw, -w_max), w_max)
+        x, y, th = pose0[i, 0], pose0[i, 1], pose0[i, 2]
+        vx, vy, w = vel0[i, 0], vel0[i, 1], vel0[i, 2]
+        for j in range(k):
+            dx, dy, dw = (cx - vx) * g, (cy - vy) * g, (cw - w) * g
+            na = math.hypot(dx, dy)
+            if na > a:
+                dx *= a / na
+                dy *= a / na
+            vx, vy, w = vx + dx, vy + dy, w + dw
+            sp = math.hypot(vx, vy)
+            if sp > v_max:
+                vx *= v_max / sp
+                vy *= v_max / sp
+            w = min(max(w, -w_max), w_max)
+            thm = th + 0.5 * h * w
+            c, s = math.cos(thm), math.sin(thm)
+            x += h * (c * vx - s * vy)
+            y += h * (s * vx + c * vy)
+            th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
+            poses[j, i, 0] = x
+            poses[j, i, 1] = y
+            poses[j, i, 2] = th
+            vel[j, i, 0] = vx
+            vel[j, i, 1] = vy
+            vel[j, i, 2] = w
+    return poses, vel, poses[k - 1].copy(), vel[k - 1].copy()
+
+
+_COMPILED: dict[str, Any] = {}
+
+
+def compiled_kernel(name: str) -> Callable[..., Any] | None:
+    """The numba-compiled kernel ``"diff_drive"`` or ``"holonomic"``, or None without numba.
+
+    Compiled on first use in a process (about a second), then loaded from numba's on-disk
+    cache. ``CLUSTERSPACE_JIT=0`` in the environment disables it.
+    """
+    if name not in ("diff_drive", "holonomic"):
+        raise ValueError(f"name: expected 'diff_drive' or 'holonomic', got {name!r}")
+    if name not in _COMPILED:
+        fn = None
+        if os.environ.get("CLUSTERSPACE_JIT", "1") != "0":
+            try:
+                import numba
+            except ImportError:
+                numba = None
+            if numba is not None:
+                py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
+                fn = numba.njit(cache=True, nogil=True)(py)
+        _COMPILED[name] = fn
+    return _COMPILED[name]

@@ -258,12 +258,16 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
 
 
 def build_plant(
-    scenario: Scenario | str, rng: np.random.Generator | None = None, *, vectorised: bool = True
+    scenario: Scenario | str,
+    rng: np.random.Generator | None = None,
+    *,
+    vectorised: bool = True,
+    backend: str = "auto",
 ) -> Any:
     """The :class:`~clusterspace.sim.plant.SimulatedPlant` a scenario describes.
 
     Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given;
-    ``vectorised`` is passed to the plant.
+    ``vectorised`` and ``backend`` are passed to the plant.
     """
     from clusterspace.sim.plant import SimulatedPlant
 
@@ -274,7 +278,7 @@ def build_plant(
     rng = np.random.default_rng(sc.seed) if rng is None else rng
     return SimulatedPlant(
         robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step,
-        vectorised=vectorised,
+        vectorised=vectorised, backend=backend,
     )
 
 

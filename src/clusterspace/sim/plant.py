@@ -83,6 +83,9 @@ class SimulatedPlant:
         steps where one has something due (``next_event()``). Same trajectory and the same
         measurements as the plain path (``False``: one ``robot.step`` and one poll of every
         sensor per internal step), many times faster.
+    backend : {"auto", "numba", "numpy"}
+        Backend of the vectorised rollout (:class:`~clusterspace.models.rollout.Rollout`):
+        ``"auto"`` is the numba-compiled one when numba is installed, else numpy.
     """
 
     def __init__(
@@ -95,7 +98,10 @@ class SimulatedPlant:
         internal_step: float = 0.005,
         t0: float = 0.0,
         vectorised: bool = True,
+        backend: str = "auto",
     ) -> None:
+        if backend not in ("auto", "numba", "numpy"):
+            raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
         self.robot = robot
@@ -110,12 +116,15 @@ class SimulatedPlant:
         self._inbox: list[Any] = []
         self._closed = False
         self.vectorised = bool(vectorised)
+        self.backend = backend
         self._roll_key: tuple | None = None
         self._roll: Any = None
         self._next_event = -math.inf
         self._due = [-math.inf] * len(self.sensors)
         # each sensor's next_event (looked up once: it is asked after every poll)
-        self._next_fns = [getattr(s, "next_event", None) for s in self.sensors]
+        self._next_fns = [
+            fn if callable(fn := getattr(s, "next_event", None)) else None for s in self.sensors
+        ]
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -157,31 +166,28 @@ class SimulatedPlant:
                 self._poll()
         else:
             poses, vels, final = roll(self.state, self._cmd)
-            due = self._due
-            sensors = self.sensors
-            nxt_fns = self._next_fns
+            due, sensors, fns = self._due, self.sensors, self._next_fns
+            rng, inbox, eps = self.rng, self._inbox, 1e-9
             ne = self._next_event
             k = 1
-            while k <= steps:
-                # Poll a sensor only at internal steps where it has a sample or an arrival
-                # due (the same measurements and random draws as polling every step). For
-                # speed, jump to just before the step of the next event instead of testing
-                # each internal step; the exact test below decides, as it did step by step.
-                if ne == math.inf:
-                    break
-                if ne > t_start + k * h + 1e-9:
-                    k = max(k, int((ne - 1e-9 - t_start) / h) - 1)
-                    while k <= steps and t_start + k * h + 1e-9 < ne:
+            # Poll a sensor only at internal steps where it has a sample or an arrival due
+            # (the same measurements and random draws as polling every step). For speed,
+            # jump to just before the step of the next event instead of testing each step;
+            # the exact test below decides, as it did step by step.
+            while ne != math.inf:
+                if t_start + k * h + eps < ne:
+                    k = max(k, int((ne - eps - t_start) / h) - 1)
+                    while k <= steps and t_start + k * h + eps < ne:
                         k += 1
-                    if k > steps:
-                        break
+                if k > steps:
+                    break
                 tk = t_start + k * h
-                self.t = tk
                 pose, vel = poses[k - 1], vels[k - 1]
                 for i, sensor in enumerate(sensors):
-                    if tk + 1e-9 >= due[i]:
-                        self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
-                        due[i] = _next_event(sensor, nxt_fns[i])
+                    if tk + eps >= due[i]:
+                        inbox.extend(sensor.poll(tk, pose, vel, rng))
+                        fn = fns[i]
+                        due[i] = float(fn()) if fn is not None else -math.inf
                 ne = min(due)
                 k += 1
             self._next_event = ne
@@ -207,8 +213,10 @@ class SimulatedPlant:
             from clusterspace.models.rollout import Rollout
 
             try:
-                self._roll = Rollout(self.robot, h, k)
+                self._roll = Rollout(self.robot, h, k, backend=self.backend)
             except ValueError:
+                if self.backend == "numba":
+                    raise  # asked for explicitly: say why it is not available
                 self._roll = None
             self._roll_key = key
         return self._roll
