@@ -8,9 +8,14 @@
    inverse of the forward Jacobian instead of the analytic J^-1), ``numpy.linalg.cond`` for the
    guard and a Python loop for the speed limits.
 2. **paper-fig7 simulated speed**: simulated seconds per wall second of the whole closed loop
-   (sensors, estimator, controller, adapters, plant at its 5 ms internal step, recording).
-   Baseline in the same run: the same loop with the plain plant path (one ``robot.step`` and
-   one poll of every sensor per internal step, ``SimulatedPlant(vectorised=False)``).
+   (building the session, sensors, estimator, controller, adapters, plant at its 5 ms internal
+   step, recording the ticks and stacking them into a :class:`Recording`), best of
+   ``--repeats`` runs in one process (the first run of a process also imports numba and loads
+   its compiled rollout, about 0.5 s, or compiles it, about 1.5 s, on a machine's first run).
+   Baselines in the same run: the same loop with the numpy rollout
+   (``SimulatedPlant(backend="numpy")``, what ``"auto"`` falls back to without numba), and with
+   the plain plant path (one ``robot.step`` and one poll of every sensor per internal step,
+   ``SimulatedPlant(vectorised=False)``).
 
 Usage::
 
@@ -116,13 +121,14 @@ def time_naive_tick(session: Session, batches: list) -> np.ndarray:
     return out
 
 
-def sim_speed(vectorised: bool, repeats: int) -> dict:
+def sim_speed(repeats: int, **plant_options) -> dict:
     """Simulated seconds per wall second of paper-fig7 (best of ``repeats``)."""
     sc = load_scenario("paper-fig7")
     walls = []
+    build_plant(sc, **plant_options)._rollout(0.005, 20)  # compile / load the rollout first
     for _ in range(repeats):
         t0 = time.perf_counter()
-        session = Session.from_scenario(sc, plant=build_plant(sc, vectorised=vectorised))
+        session = Session.from_scenario(sc, plant=build_plant(sc, **plant_options))
         ticks = session.run(sc.n_ticks)
         session.close()
         Recording.from_ticks(ticks, session.cluster.size)
@@ -155,13 +161,16 @@ def main() -> None:
         "baseline_p99_us": float(np.percentile(naive_a, 99) * 1e6),
     }
     tick["speedup_vs_baseline"] = tick["baseline_median_us"] / tick["median_us"]
-    speed = sim_speed(True, args.repeats)
-    base = sim_speed(False, args.repeats)
+    speed = sim_speed(args.repeats)
+    speed["rollout_backend"] = build_plant("paper-fig7")._rollout(0.005, 20).backend
+    numpy_rollout = sim_speed(args.repeats, backend="numpy")
+    base = sim_speed(args.repeats, vectorised=False)
     result = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
                     "processor": platform.processor() or platform.machine()},
         "control_tick_3_robots": tick,
         "paper_fig7_speed": speed,
+        "paper_fig7_speed_numpy_rollout": numpy_rollout,
         "paper_fig7_speed_baseline_plain_plant": base,
         "plant_speedup_vs_baseline": speed["speed_x_real_time"] / base["speed_x_real_time"],
     }
@@ -170,8 +179,9 @@ def main() -> None:
           f"(naive baseline: median {tick['baseline_median_us']:.1f} us; "
           f"{tick['speedup_vs_baseline']:.2f}x)")
     print(f"paper-fig7: {speed['simulated_s']:.0f} s simulated in {speed['wall_s_best']:.3f} s "
-          f"= {speed['speed_x_real_time']:.0f}x real time "
-          f"(plain plant: {base['speed_x_real_time']:.0f}x; "
+          f"= {speed['speed_x_real_time']:.0f}x real time with the {speed['rollout_backend']} "
+          f"rollout (numpy rollout: {numpy_rollout['speed_x_real_time']:.0f}x; "
+          f"plain plant: {base['speed_x_real_time']:.0f}x; "
           f"{result['plant_speedup_vs_baseline']:.1f}x faster)")
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")
