@@ -277,3 +277,31 @@ def test_vectorised_plant_gives_the_same_run_as_stepping_the_models():
         assert (a.R_hat is None) == (b.R_hat is None)
         if a.R_hat is not None:
             assert np.allclose(a.R_hat, b.R_hat, atol=1e-9, rtol=0, equal_nan=True)
+
+
+def test_buffered_normals_give_exactly_the_plain_generators_draws():
+    from clusterspace.sim.plant import BufferedNormals
+
+    def draws(rng):
+        out = []
+        for k in range(300):  # crosses several refills, with every kind of draw between
+            out.append(rng.normal(0.0, 0.81))
+            if k % 7 == 0:
+                out.append(float(rng.uniform(0.0, 0.2)))
+            if k % 11 == 0:
+                out.extend(rng.normal(0.0, 0.3, 2).tolist())  # sized: not from the buffer
+            if k % 13 == 0:
+                out.append(rng.random())
+            if k % 17 == 0:
+                out.append(rng.normal(1.0, 2))  # int scale: passed through
+        return out
+
+    plain = draws(np.random.default_rng(42))
+    buffered = BufferedNormals(np.random.default_rng(42), block=16)
+    assert draws(buffered) == plain
+    # and the generator underneath ends where the plain one does
+    ref = np.random.default_rng(42)
+    draws(ref)
+    assert buffered.random() == ref.random()
+    with pytest.raises(ValueError, match="rng"):
+        BufferedNormals(np.random.RandomState(0))
