@@ -186,41 +186,45 @@ class _Sampled:
             Source of every random draw.
         """
         P = pose
-        if not (type(P) is np.ndarray and P.ndim == 2 and P.dtype == np.float64):
+        shape = getattr(P, "shape", ())
+        if not (type(P) is np.ndarray and len(shape) == 2 and shape[1] == 3 and shape[0]
+                and P.dtype == np.float64):
             # (the simulated plant passes (n, 3) float arrays: checked by the cheap test above)
             P = np.asarray(pose, dtype=float)
             if P.ndim == 1 and P.size % 3 == 0:
                 P = P.reshape(-1, 3)
-        if P.shape[1:] != (3,) or P.shape[0] == 0:
-            raise ValueError(f"pose: expected shape (n, 3) or (3 n,), got {np.shape(pose)}")
-        n = P.shape[0]
-        if self._next is None or len(self._next) != n:
-            # unsynchronised receivers: a random phase per robot (from the seeded generator)
-            phase = rng.uniform(0.0, self.period, n) if self.stagger else np.zeros(n)
-            self._next = (t + phase).tolist()
-        eps = 1e-9
-        due = t + eps
+            if P.shape[1:] != (3,) or P.shape[0] == 0:
+                raise ValueError(f"pose: expected shape (n, 3) or (3 n,), got {np.shape(pose)}")
         nxt = self._next
+        if nxt is None or len(nxt) != P.shape[0]:
+            # unsynchronised receivers: a random phase per robot (from the seeded generator)
+            n = P.shape[0]
+            phase = rng.uniform(0.0, self.period, n) if self.stagger else np.zeros(n)
+            nxt = self._next = (t + phase).tolist()
+        due = t + 1e-9
         out: list[Measurement] = []
+        queue = self._queue
         # Without latency (and nothing in flight) a sample arrives as it is taken: straight to
         # the output, in the order the queue would give (arrival t, then sequence); this saves
         # a heap push and pop per sample in the simulator's polling loop.
-        direct = self.latency_s == 0.0 and not self._queue
-        for i in range(n):
-            while nxt[i] <= due:
-                nxt[i] += self.period
-                if nxt[i] <= due:
+        direct = self.latency_s == 0.0 and not queue
+        period, dropout = self.period, self.dropout
+        for i, next_i in enumerate(nxt):
+            while next_i <= due:
+                next_i += period
+                nxt[i] = next_i
+                if next_i <= due:
                     continue  # polled too rarely: one sample per poll, the rest are missed
-                if self.dropout > 0 and rng.random() < self.dropout:
+                if dropout > 0 and rng.random() < dropout:
                     continue
                 m = self._make(i, t, P, velocity, rng)
                 if direct:
                     out.append(m)
                 else:
-                    heapq.heappush(self._queue, (t + self.latency_s, self._seq, m))
+                    heapq.heappush(queue, (t + self.latency_s, self._seq, m))
                 self._seq += 1
-        while self._queue and self._queue[0][0] <= t + eps:
-            out.append(heapq.heappop(self._queue)[2])
+        while queue and queue[0][0] <= due:
+            out.append(heapq.heappop(queue)[2])
         return out
 
 
