@@ -107,11 +107,20 @@ def _true_cluster(ticks: list[TickRecord], size: int) -> NDArray[np.float64]:
 
 
 def _stack(rows: list, size: int) -> NDArray[np.float64]:
+    """Rows of length ``size`` as a matrix; None rows are NaN."""
     out = np.full((len(rows), size), np.nan)
-    for i, r in enumerate(rows):
-        if r is not None:
-            out[i] = r
+    have = [i for i, r in enumerate(rows) if r is not None]
+    if have:
+        # one conversion of the whole list (a row-by-row copy costs ~1 us a row)
+        out[have] = np.array([rows[i] for i in have], dtype=float).reshape(len(have), size)
     return out
+
+
+def _stack_commands(ticks: list[TickRecord], k: tuple[int, ...]) -> NDArray[np.float64]:
+    try:  # one conversion when every tick has the same (n, k) shape, as a session's do
+        return np.array([r.commands for r in ticks], dtype=float).reshape(len(ticks), *k)
+    except ValueError:
+        return np.stack([np.asarray(r.commands, float).reshape(k) for r in ticks])
 
 
 @dataclass
@@ -148,7 +157,7 @@ class Recording:
             C_des=_stack([r.C_des for r in ticks], size),
             dC_des=_stack([r.dC_des for r in ticks], size),
             dR_cmd=_stack([r.dR_cmd for r in ticks], size),
-            commands=np.stack([np.asarray(r.commands, float).reshape(k) for r in ticks]),
+            commands=_stack_commands(ticks, k),
             condition=np.array([r.condition for r in ticks]),
             held=np.array([r.held for r in ticks]),
             reasons=[r.reason for r in ticks],
