@@ -30,7 +30,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -139,6 +142,33 @@ def sim_speed(repeats: int, **plant_options) -> dict:
             "speed_x_real_time": sim_t / best}
 
 
+_FIRST_RUN = """
+import time
+t0 = time.perf_counter()
+from clusterspace.sim import Session, load_scenario
+from clusterspace.sim.record import Recording
+sc = load_scenario("paper-fig7")
+t1 = time.perf_counter()
+session = Session.from_scenario(sc)
+ticks = session.run(sc.n_ticks)
+session.close()
+Recording.from_ticks(ticks, session.cluster.size)
+print(time.perf_counter() - t1, t1 - t0)
+"""
+
+
+def first_run() -> dict:
+    """paper-fig7 once in a fresh process: what a one-off run costs, numba's load included."""
+    env = dict(os.environ)
+    src = str(Path(cs.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    out = subprocess.run([sys.executable, "-c", _FIRST_RUN], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    wall, imports = float(out[0]), float(out[1])
+    return {"wall_s": wall, "import_clusterspace_sim_s": imports,
+            "speed_x_real_time": load_scenario("paper-fig7").duration / wall}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=1050, help="control ticks to time (<= 1050)")
@@ -165,6 +195,7 @@ def main() -> None:
     speed["rollout_backend"] = build_plant("paper-fig7")._rollout(0.005, 20).backend
     numpy_rollout = sim_speed(args.repeats, backend="numpy")
     base = sim_speed(args.repeats, vectorised=False)
+    first = first_run()
     result = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
                     "processor": platform.processor() or platform.machine()},
@@ -172,6 +203,7 @@ def main() -> None:
         "paper_fig7_speed": speed,
         "paper_fig7_speed_numpy_rollout": numpy_rollout,
         "paper_fig7_speed_baseline_plain_plant": base,
+        "paper_fig7_first_run_in_a_fresh_process": first,
         "plant_speedup_vs_baseline": speed["speed_x_real_time"] / base["speed_x_real_time"],
     }
     print(f"control tick, 3 robots (estimate, KIN, law, J^-1, limits): "
@@ -183,6 +215,8 @@ def main() -> None:
           f"rollout (numpy rollout: {numpy_rollout['speed_x_real_time']:.0f}x; "
           f"plain plant: {base['speed_x_real_time']:.0f}x; "
           f"{result['plant_speedup_vs_baseline']:.1f}x faster)")
+    print(f"paper-fig7 once in a fresh process (loading numba's cached rollout included): "
+          f"{first['wall_s']:.2f} s = {first['speed_x_real_time']:.0f}x real time")
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")
 
