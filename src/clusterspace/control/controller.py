@@ -77,6 +77,12 @@ __all__ = [
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
+
+
+def _sign(x: float) -> int:
+    """``numpy.sign`` of a finite float."""
+    return (x > 0.0) - (x < 0.0)
 
 
 def _per_variable(
@@ -339,8 +345,6 @@ def _checked_svals_kernel() -> Callable[[NDArray[np.float64]], NDArray[np.float6
 
 
 _singular_values = _checked_svals_kernel()
-# ndarray.sum without its Python-level wrapper (same reduction; several calls per tick)
-_sum = np.add.reduce
 
 
 def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
@@ -569,6 +573,19 @@ class ClusterController:
         with np.errstate(divide="ignore", invalid="ignore"):
             self._ibound = np.where(self.ki > 0, self._ilim / np.where(self.ki > 0, self.ki, 1.0),
                                     math.inf)
+        # the same constants as plain floats for the per-tick arithmetic (see step)
+        self._shape = (N,)
+        self._zeros_list = [0.0] * N
+        self._angle_idx = tuple(int(j) for j in np.flatnonzero(self._angles))
+        self._ctrl_list = self._ctrl_f.tolist()
+        self._ff_list = self._ff.tolist()
+        self._kp_list, self._kd_list = self.kp.tolist(), self.kd.tolist()
+        self._ki_list, self._ibound_list = self.ki.tolist(), self._ibound.tolist()
+        self._rate_list = self._rate.tolist()
+        self._trans_blocks = tuple(
+            tuple(int(k) for k in np.flatnonzero(self._trans_sum[:, i])) for i in range(cluster.n)
+        )
+        self._rot_list = tuple(int(k) for k in self._rot_idx)
 
     # ------------------------------------------------------------------ state
     @property
@@ -588,8 +605,11 @@ class ClusterController:
 
     # ------------------------------------------------------------------ tick
     def _check(self, value: ArrayLike, name: str) -> NDArray[np.float64]:
+        # an (N,) float64 array (what the servo loop passes) needs no conversion
+        if type(value) is np.ndarray and value.dtype is _F64 and value.shape == self._shape:
+            return value
         arr = np.asarray(value, dtype=float)
-        if arr.shape != (self.cluster.size,):
+        if arr.shape != self._shape:
             raise ValueError(f"{name}: expected shape ({self.cluster.size},), got {arr.shape}")
         return arr
 
@@ -623,61 +643,79 @@ class ClusterController:
         info : StepInfo
             Command in cluster space, condition number, saturation and guard flags.
         """
+        # The per-variable arithmetic runs on plain Python floats: for the handful of variables
+        # of a cluster, one numpy call on a tiny array costs more than the whole loop. Every
+        # operation is the same IEEE operation the array form would do (same results); only
+        # J^-1 u stays a numpy product.
         N = self.cluster.size
         C_hat = self._check(C_hat, "C_hat")
         C_des = self._check(C_des, "C_des")
-        dC_des = np.zeros(N) if dC_des is None else self._check(dC_des, "dC_des")
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
-        # one reduction checks every value (a sum of finite numbers of sane size is finite)
-        if not math.isfinite(float(_sum(C_hat) + _sum(C_des))):
+        ch, cd = C_hat.tolist(), C_des.tolist()
+        # one sum checks every value (a sum of finite numbers of sane size is finite)
+        total = sum(ch) + sum(cd)
+        if total - total != 0.0:
             # A controller that loses its inputs commands zero velocity (and forgets history).
             zeros = np.zeros(N)
             new = ControllerState(tick, state.integral, None, zeros)
             return zeros, new, StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input")
-        if not math.isfinite(float(_sum(dC_des))):
+        if dC_des is None:
+            dd = self._zeros_list
+        else:
+            dd = self._check(dC_des, "dC_des").tolist()
+            total = sum(dd)
+            if total - total != 0.0:
+                dd = self._zeros_list
+                dC_des = None
+        if dC_des is None:
             dC_des = np.zeros(N)
 
-        e = C_des - C_hat
-        if self._has_angles:
-            # wrap angle errors to [-pi, pi] without fancy indexing (speed at servo rates)
-            e -= self._two_pi_mask * np.round(e * self._inv_two_pi)
-        e *= self._ctrl_f
+        e = [d - c for d, c in zip(cd, ch)]  # noqa: B905 (lengths checked above)
+        for j in self._angle_idx:
+            # wrap angle errors to [-pi, pi] (round: half to even, like numpy's)
+            e[j] -= _TWO_PI * round(e[j] * self._inv_two_pi)
+        e = [x * f for x, f in zip(e, self._ctrl_list)]  # noqa: B905
+        u = [f * v + k * x for f, v, k, x in zip(self._ff_list, dd, self._kp_list, e)]  # noqa: B905
 
-        u = self._ff * dC_des + self.kp * e
         de_f = state.de_filtered
         if self._use_d:
             if state.e_prev is None:
-                de_f = np.zeros(N)
+                df = self._zeros_list
             else:
-                de = e - state.e_prev
-                if self._has_angles:
-                    de -= self._two_pi_mask * np.round(de * self._inv_two_pi)
-                de /= dt
+                de = [x - p for x, p in zip(e, state.e_prev.tolist())]  # noqa: B905
+                for j in self._angle_idx:
+                    de[j] -= _TWO_PI * round(de[j] * self._inv_two_pi)
                 tau = self.gains.d_filter_s
                 alpha = dt / (tau + dt) if tau > 0 else 1.0
-                de_f = de_f + alpha * (de - de_f)
-            u = u + self.kd * de_f
+                df = [f + alpha * (d / dt - f) for d, f in zip(de, de_f.tolist())]  # noqa: B905
+            de_f = np.array(df)
+            u = [x + k * d for x, k, d in zip(u, self._kd_list, df)]  # noqa: B905
         integral = state.integral
+        i_new = integral
         if self._use_i:
-            u = u + self.ki * integral
-            # bound |ki I| by i_limit
-            i_new = np.clip(integral + e * dt, -self._ibound, self._ibound)
-        else:
-            i_new = integral
+            il = integral.tolist()
+            u = [x + k * i for x, k, i in zip(u, self._ki_list, il)]  # noqa: B905
+            # bound |ki I| by i_limit (min(max()): numpy's clip for non-NaN values)
+            i_list = [
+                min(max(i + x * dt, -b), b)
+                for i, x, b in zip(il, e, self._ibound_list)  # noqa: B905
+            ]
 
+        e_arr = np.array(e)
         ctx = None
         if self.cluster_terms or self.robot_terms:
-            ctx = TermContext(self.cluster, C_hat, C_des, dC_des, e, dt, tick)
+            ctx = TermContext(self.cluster, C_hat, C_des, dC_des, e_arr, dt, tick)
             for term in self.cluster_terms:
-                u = u + self._term_value(term, ctx)
+                u = [x + t for x, t in zip(u, self._term_value(term, ctx).tolist())]  # noqa: B905
 
         u_raw = u
         saturated = False
         if self._use_rate:
-            u = np.clip(u, -self._rate, self._rate)
-            saturated = bool((u != u_raw).any())
+            u = [min(max(x, -b), b) for x, b in zip(u, self._rate_list)]  # noqa: B905
+            saturated = u != u_raw
+        u_arr = np.array(u)
 
         # inverse Jacobian (dual rate: held between re-evaluations)
         Ji, kappa = state.inverse_jacobian, state.condition
@@ -690,7 +728,7 @@ class ClusterController:
             dR = np.zeros(N)
             guard, reason, scale = True, "singular", 0.0
         else:
-            dR = Ji @ u
+            dR = Ji @ u_arr
             # A strategy that bounds its own gains (``bounded = True``, e.g. "dls") needs no fade.
             if kappa > self.condition_limit and not getattr(self.inverse, "bounded", False):
                 scale = self.condition_limit / kappa
@@ -703,31 +741,47 @@ class ClusterController:
         # robot saturation: one factor for the whole vector keeps the cluster-space direction
         s = 1.0
         lim = self.limits
-        if lim.robot_speed is not None:
-            d2 = dR * dR
-            v2 = float((d2 @ self._trans_sum).max())
-            if v2 > self._vmax2:
-                s = lim.robot_speed / math.sqrt(v2)
-        if lim.robot_turn_rate is not None and self._rot_idx.size:
-            wmax = float(np.abs(dR[self._rot_idx]).max())
-            if wmax * s > lim.robot_turn_rate:
-                s = lim.robot_turn_rate / wmax
-        if s < 1.0:
-            dR *= s
-            saturated = True
-        if not math.isfinite(float(_sum(dR))):
+        d = dR.tolist()
+        total = sum(d)
+        if total - total != 0.0:
+            # never NaN or inf (overflow in J^-1 u)
             dR = np.zeros(N)
             guard, reason, s = True, reason or "singular", 0.0
+        else:
+            if lim.robot_speed is not None:
+                v2 = 0.0
+                for idx in self._trans_blocks:
+                    w = 0.0
+                    for k in idx:
+                        w += d[k] * d[k]
+                    if w > v2:
+                        v2 = w
+                if v2 > self._vmax2:
+                    s = lim.robot_speed / math.sqrt(v2)
+            if lim.robot_turn_rate is not None and self._rot_list:
+                wmax = max(abs(d[k]) for k in self._rot_list)
+                if wmax * s > lim.robot_turn_rate:
+                    s = lim.robot_turn_rate / wmax
+            if s < 1.0:
+                dR *= s
+                saturated = True
         scale *= s
-        dC_cmd = u * scale if scale != 1.0 else u
+        dC_cmd = u_arr * scale if scale != 1.0 else u_arr
 
-        if self._use_i and (saturated or guard):
-            # conditional integration: freeze variables whose command was cut while pushing
-            # in the direction of their error (the integrator would only wind up)
-            cut = (np.abs(dC_cmd) < np.abs(u_raw) - 1e-12) & (np.sign(e) == np.sign(u_raw))
-            i_new = np.where(cut, integral, i_new)
-        new = ControllerState(tick, i_new, e, de_f, Ji, kappa)
-        return dR, new, StepInfo(dC_cmd, e, kappa, saturated, guard, scale, reason)
+        if self._use_i:
+            if saturated or guard:
+                # conditional integration: freeze variables whose command was cut while
+                # pushing in the direction of their error (the integrator would only wind up)
+                ur = u_raw
+                i_list = [
+                    i0 if (abs(c) < abs(r) - 1e-12 and _sign(x) == _sign(r)) else i1
+                    for i0, i1, c, r, x in zip(  # noqa: B905
+                        il, i_list, dC_cmd.tolist(), ur, e
+                    )
+                ]
+            i_new = np.array(i_list)
+        new = ControllerState(tick, i_new, e_arr, de_f, Ji, kappa)
+        return dR, new, StepInfo(dC_cmd, e_arr, kappa, saturated, guard, scale, reason)
 
     def _term_value(self, term: ExtraTerm, ctx: TermContext) -> NDArray[np.float64]:
         v = np.asarray(term(ctx), dtype=float)

@@ -52,10 +52,19 @@ from clusterspace.sim.record import TickRecord
 
 __all__ = ["NO_FRESH_INPUT", "SINGULAR_ESTIMATE", "Session"]
 
+_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
+
 NO_FRESH_INPUT = "no fresh input"
 SINGULAR_ESTIMATE = "singular estimate"
 
 Motion = Callable[[float], tuple[ArrayLike, ArrayLike]]
+
+
+def _vector_copy(a: ArrayLike) -> NDArray[np.float64]:
+    """A flat float copy of ``a`` (``ndarray.copy`` when it already is a flat float array)."""
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype is _F64:
+        return a.copy()
+    return np.array(a, dtype=float).reshape(-1)
 
 
 class _Constant:
@@ -185,8 +194,11 @@ class Session:
     ) -> tuple[NDArray, NDArray]:
         N = self.cluster.size
         C_des, dC_des = motion(t)
-        C_des = np.asarray(C_des, dtype=float)
-        dC_des = np.asarray(dC_des, dtype=float)
+        # (N,) float arrays, what every motion of the control layer returns, need no conversion
+        if not (type(C_des) is np.ndarray and C_des.dtype is _F64):
+            C_des = np.asarray(C_des, dtype=float)
+        if not (type(dC_des) is np.ndarray and dC_des.dtype is _F64):
+            dC_des = np.asarray(dC_des, dtype=float)
         if C_des.shape != (N,) or dC_des.shape != (N,):
             raise ValueError(
                 f"desired: motion(t) must return two arrays of shape ({N},), got "
@@ -221,37 +233,43 @@ class Session:
         """Run one servo tick and advance the plant to the next; returns its record."""
         if self._closed:
             raise RuntimeError("session: closed")
-        t = self.t
+        t = self.t0 + self.tick * self.dt  # self.t, inlined
         cl = self.cluster
-        measurements = self.plant.sense(t)
-        true = self.plant.true_poses()
+        plant = self.plant
+        estimator = self.estimator
+        measurements = plant.sense(t)
+        true = plant.true_poses()
         R_true = None if true is None else np.asarray(true, dtype=float).reshape(-1)
         # Checked in full when set; per tick only the shape (a non-finite C_des later on makes
         # the controller command zero velocity, reason "no input").
         C_des, dC_des = self._evaluate(self._desired, t, check_finite=False)
 
         c0 = time.perf_counter()
-        R_hat = self.estimator.update(t, measurements)
+        R_hat = estimator.update(t, measurements)
         reason = ""
         C_hat = None
         condition = float("nan")
         saturated = False
         dR = self._zero_dR
         commands = self._zero_cmd
-        fresh = bool(self.estimator.ready) and R_hat is not None
+        ready = bool(estimator.ready)
+        fresh = ready and R_hat is not None
         if fresh:
             # max_age(t) where the estimator offers it: age(t).max() on plain floats
-            oldest = self._max_age(t) if self._max_age is not None else self.estimator.age(t).max()
+            oldest = self._max_age(t) if self._max_age is not None else estimator.age(t).max()
             fresh = bool(oldest <= self.input_timeout)
+        if R_hat is not None and ready:
+            # the record's own copy (an estimator may hand out its internal buffer)
+            R_hat = _vector_copy(R_hat)
+        else:
+            R_hat = None
         if fresh:
-            R_hat = np.asarray(R_hat, dtype=float).reshape(-1)
             try:
                 C_hat = cl.forward(R_hat)
             except SingularConfigurationError:
                 reason = SINGULAR_ESTIMATE
         else:
             reason = NO_FRESH_INPUT
-            R_hat = None if R_hat is None or not self.estimator.ready else np.asarray(R_hat)
         latched = self._hold_reason  # read once: hold() may come from another thread
         if latched is not None:
             reason = latched
@@ -275,19 +293,21 @@ class Session:
         compute = time.perf_counter() - c0
         if self._feeds_commands:
             # Estimators that predict with the commanded velocities (no odometry) hear them.
-            self.estimator.command(t, commands)
+            estimator.command(t, commands)
 
-        self.plant.actuate(t, commands)
+        plant.actuate(t, commands)
         self.tick += 1
-        self.plant.advance(self.t)
+        plant.advance(self.t0 + self.tick * self.dt)
+        # The record owns its arrays: copies of anything the loop's parts may reuse or mutate
+        # (constant setpoints, the zero buffers).
         return TickRecord(
             t=t,
             R_true=R_true,
-            R_hat=None if R_hat is None else np.array(R_hat, dtype=float).reshape(-1),
+            R_hat=R_hat,
             C_hat=C_hat,
             C_des=C_des.copy(),
             dC_des=dC_des.copy(),
-            dR_cmd=np.array(dR, dtype=float).reshape(-1),
+            dR_cmd=_vector_copy(dR),
             commands=np.array(commands, dtype=float),
             condition=condition,
             held=bool(reason),
