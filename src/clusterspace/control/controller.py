@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -279,6 +279,21 @@ class StepInfo:
     guard_active: bool
     scale: float = 1.0
     reason: str = ""
+
+
+_STATE_FIELDS = tuple(f.name for f in fields(ControllerState))
+_INFO_FIELDS = tuple(f.name for f in fields(StepInfo))
+
+
+def _frozen(cls: type, names: tuple[str, ...], *values: Any) -> Any:
+    """``cls(*values)`` for a frozen dataclass given every field, in order, already checked.
+
+    Built without the dataclass ``__init__``'s per-field ``object.__setattr__`` calls: the
+    servo loop makes two of these every tick.
+    """
+    obj = object.__new__(cls)
+    obj.__dict__.update(zip(names, values, strict=True))
+    return obj
 
 
 # ----------------------------------------------------------------------------- inverse hook
@@ -780,8 +795,11 @@ class ClusterController:
                     )
                 ]
             i_new = np.array(i_list)
-        new = ControllerState(tick, i_new, e_arr, de_f, Ji, kappa)
-        return dR, new, StepInfo(dC_cmd, e_arr, kappa, saturated, guard, scale, reason)
+        new = _frozen(ControllerState, _STATE_FIELDS, tick, i_new, e_arr, de_f, Ji, kappa)
+        info = _frozen(
+            StepInfo, _INFO_FIELDS, dC_cmd, e_arr, kappa, saturated, guard, scale, reason
+        )
+        return dR, new, info
 
     def _term_value(self, term: ExtraTerm, ctx: TermContext) -> NDArray[np.float64]:
         v = np.asarray(term(ctx), dtype=float)

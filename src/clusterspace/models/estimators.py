@@ -94,22 +94,25 @@ class RawEstimator:
     def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
         """Take the latest (by measurement time) of each kind per robot; return ``R_hat``."""
         R = self._R
+        n = self.n
+        t_pos, t_yaw = self._t_pos, self._t_yaw
+        isfinite = math.isfinite
         for m in measurements:
-            i = _robot(m, self.n)
+            i = m.robot
+            if type(i) is not int or not 0 <= i < n:  # the common case skips the call
+                i = _robot(m, n)
             if isinstance(m, GPSFix):
-                if m.t >= self._t_pos[i] and math.isfinite(m.x) and math.isfinite(m.y):
+                if m.t >= t_pos[i] and isfinite(m.x) and isfinite(m.y):
                     R[3 * i], R[3 * i + 1] = m.x, m.y
-                    self._t_pos[i] = m.t
+                    t_pos[i] = m.t
             elif isinstance(m, CompassReading):
-                if m.t >= self._t_yaw[i] and math.isfinite(m.yaw):
+                if m.t >= t_yaw[i] and isfinite(m.yaw):
                     R[3 * i + 2] = _wrap(m.yaw)
-                    self._t_yaw[i] = m.t
+                    t_yaw[i] = m.t
             elif isinstance(m, PoseReading):
-                if m.t >= max(self._t_pos[i], self._t_yaw[i]) and math.isfinite(
-                    m.x + m.y + m.yaw
-                ):
+                if m.t >= max(t_pos[i], t_yaw[i]) and isfinite(m.x + m.y + m.yaw):
                     R[3 * i], R[3 * i + 1], R[3 * i + 2] = m.x, m.y, _wrap(m.yaw)
-                    self._t_pos[i] = self._t_yaw[i] = m.t
+                    t_pos[i] = t_yaw[i] = m.t
             # odometry carries no absolute information: the paper's estimator ignores it
         return R.copy()
 

@@ -33,6 +33,7 @@ __all__ = [
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,27 @@ def _poses(value: ArrayLike, n: int, name: str = "pose") -> NDArray[np.float64]:
     if not np.isfinite(arr).all():
         raise ValueError(f"{name}: expected finite values")
     return arr
+
+
+def _pose_values(value: ArrayLike, n: int, name: str = "pose") -> list[float]:
+    """:func:`_poses` as one flat list of floats ``(x1, y1, yaw1, x2, ...)``.
+
+    A float array of the right size (what the servo loop passes) is checked on plain floats;
+    anything else goes through :func:`_poses`, which names what is wrong.
+    """
+    if type(value) is np.ndarray and value.dtype is _F64 and value.size == 3 * n and (
+        value.shape == (n, 3) or value.shape == (3 * n,)
+    ):
+        lst = value.ravel().tolist()
+        total = sum(lst)
+        if total - total == 0.0:  # finite: NaN or inf anywhere makes this NaN
+            return lst
+    return _poses(value, n, name).ravel().tolist()
+
+
+def _velocity_values(dR: ArrayLike, n: int) -> list[float]:
+    """World-frame robot velocities ``dR`` (N,) or (n, 3) as one flat list of floats."""
+    return np.asarray(dR, dtype=float).reshape(n * 3).tolist()
 
 
 def _limit(value: float | None, name: str) -> float:
@@ -159,14 +181,16 @@ class HolonomicRobot:
 
     def command(self, pose: ArrayLike, dR: ArrayLike) -> NDArray[np.float64]:
         """Adapter: world-frame ``dR`` (N,) to body-frame commands ``(n, 3)``."""
-        P = _poses(pose, self.n)
-        V = np.asarray(dR, dtype=float).reshape(self.n, 3)
-        c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
-        out = np.empty((self.n, 3))
-        out[:, 0] = c * V[:, 0] + s * V[:, 1]
-        out[:, 1] = -s * V[:, 0] + c * V[:, 1]
-        out[:, 2] = V[:, 2]
-        return np.where(np.isfinite(out), out, 0.0)
+        P = _pose_values(pose, self.n)
+        V = _velocity_values(dR, self.n)
+        # plain floats, as in DifferentialDriveRobot.command (a servo-loop hot spot)
+        out = []
+        for i in range(0, 3 * self.n, 3):
+            th, xd, yd = P[i + 2], V[i], V[i + 1]
+            c, s = math.cos(th), math.sin(th)
+            row = (c * xd + s * yd, -s * xd + c * yd, V[i + 2])
+            out.append(tuple(x if math.isfinite(x) else 0.0 for x in row))
+        return np.array(out, dtype=float)
 
     def _clip(self, cmd: NDArray[np.float64]) -> NDArray[np.float64]:
         out = cmd.copy()
@@ -320,18 +344,19 @@ class DifferentialDriveRobot:
         ``thdot`` entries are ignored (see the class docstring). Not clipped here: the
         robot's own limits apply in :meth:`step`.
         """
-        P = _poses(pose, self.n)
-        V = np.asarray(dR, dtype=float).reshape(self.n, 3).tolist()
+        P = _pose_values(pose, self.n)
+        V = _velocity_values(dR, self.n)
         # Plain floats: the servo loop calls this every tick with a handful of robots, where
         # a dozen numpy calls on 3-element arrays cost several times the arithmetic.
         L = self.lookahead
         out = []
-        for th, (xd, yd, _) in zip(P[:, 2].tolist(), V, strict=True):
+        for i in range(0, 3 * self.n, 3):
+            th, xd, yd = P[i + 2], V[i], V[i + 1]
             c, s = math.cos(th), math.sin(th)
             v = c * xd + s * yd
             w = (-s * xd + c * yd) / L
             out.append((v if math.isfinite(v) else 0.0, w if math.isfinite(w) else 0.0))
-        return np.array(out, dtype=float).reshape(self.n, 2)
+        return np.array(out, dtype=float)
 
     def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
         """Integrate all robots over ``dt`` under constant ``(v, omega)`` commands ``(n, 2)``.

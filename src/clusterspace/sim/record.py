@@ -6,7 +6,7 @@ stacks them into arrays for metrics, CSV, MCAP and plots. Everything is ENU, SI,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -69,6 +69,17 @@ class TickRecord:
     cluster: Any = field(default=None, repr=False, compare=False)
     """The cluster definition (for :attr:`C_true`)."""
 
+    @classmethod
+    def _of(cls, *values: Any) -> TickRecord:
+        """The servo loop's constructor: every field's value, in field order, already checked.
+
+        Same record as ``TickRecord(*values)``, built without the frozen dataclass's
+        per-field ``object.__setattr__`` calls (a sizeable share of a tick's bookkeeping).
+        """
+        rec = object.__new__(cls)
+        rec.__dict__.update(zip(_FIELDS, values, strict=True))
+        return rec
+
     @property
     def C_true(self) -> NDArray[np.float64] | None:
         """``KIN(R_true)``, or None without true poses (or at a singular configuration)."""
@@ -77,6 +88,9 @@ class TickRecord:
             cache = _forward_or_none(self.cluster, self.R_true)
             object.__setattr__(self, "_C_true", cache)
         return cache
+
+
+_FIELDS = tuple(f.name for f in fields(TickRecord))
 
 
 def _forward_or_none(cluster: Any, R: NDArray | None) -> NDArray[np.float64] | None:

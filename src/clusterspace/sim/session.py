@@ -300,21 +300,10 @@ class Session:
         plant.advance(self.t0 + self.tick * self.dt)
         # The record owns its arrays: copies of anything the loop's parts may reuse or mutate
         # (constant setpoints, the zero buffers).
-        return TickRecord(
-            t=t,
-            R_true=R_true,
-            R_hat=R_hat,
-            C_hat=C_hat,
-            C_des=C_des.copy(),
-            dC_des=dC_des.copy(),
-            dR_cmd=_vector_copy(dR),
-            commands=np.array(commands, dtype=float),
-            condition=condition,
-            held=bool(reason),
-            reason=reason,
-            compute_time=compute,
-            saturated=saturated,
-            cluster=cl,
+        return TickRecord._of(
+            t, R_true, R_hat, C_hat, C_des.copy(), dC_des.copy(), _vector_copy(dR),
+            np.array(commands, dtype=float), condition, bool(reason), reason, compute,
+            saturated, cl,
         )
 
     def run(self, ticks: int, callback: Callable[[TickRecord], None] | None = None) -> list:
