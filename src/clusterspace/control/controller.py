@@ -592,9 +592,14 @@ class ClusterController:
         self._shape = (N,)
         self._zeros_list = [0.0] * N
         self._angle_idx = tuple(int(j) for j in np.flatnonzero(self._angles))
-        self._ctrl_list = self._ctrl_f.tolist()
-        self._ff_list = self._ff.tolist()
-        self._kp_list, self._kd_list = self.kp.tolist(), self.kd.tolist()
+        # per variable: (angle?, controlled 0/1, feed-forward 0/1, kp)
+        self._law = tuple(
+            zip(
+                self._angles.tolist(), self._ctrl_f.tolist(), self._ff.tolist(), self.kp.tolist(),
+                strict=True,
+            )
+        )
+        self._kd_list = self.kd.tolist()
         self._ki_list, self._ibound_list = self.ki.tolist(), self._ibound.tolist()
         self._rate_list = self._rate.tolist()
         self._trans_blocks = tuple(
@@ -687,12 +692,18 @@ class ClusterController:
         if dC_des is None:
             dC_des = np.zeros(N)
 
-        e = [d - c for d, c in zip(cd, ch)]  # noqa: B905 (lengths checked above)
-        for j in self._angle_idx:
-            # wrap angle errors to [-pi, pi] (round: half to even, like numpy's)
-            e[j] -= _TWO_PI * round(e[j] * self._inv_two_pi)
-        e = [x * f for x, f in zip(e, self._ctrl_list)]  # noqa: B905
-        u = [f * v + k * x for f, v, k, x in zip(self._ff_list, dd, self._kp_list, e)]  # noqa: B905
+        # error and P law in one pass (one loop beats several comprehensions here)
+        e: list[float] = []
+        u: list[float] = []
+        inv_two_pi = self._inv_two_pi
+        for d, c, v, (is_angle, f, g, k) in zip(cd, ch, dd, self._law):  # noqa: B905 (checked)
+            x = d - c
+            if is_angle:
+                # wrap angle errors to [-pi, pi] (round: half to even, like numpy's)
+                x -= _TWO_PI * round(x * inv_two_pi)
+            x *= f  # 0 on uncontrolled variables
+            e.append(x)
+            u.append(g * v + k * x)  # feed-forward + kp e
 
         de_f = state.de_filtered
         if self._use_d:
