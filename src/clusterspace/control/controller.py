@@ -332,9 +332,9 @@ class ExactInverse:
         Ji = _fast_inverse_jacobian(cluster, C)
         if Ji is None:
             return None, math.inf
-        # 2-norm condition number from the singular values
-        s = _singular_values(Ji)
-        kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+        # 2-norm condition number from the singular values (largest first), on plain floats
+        s = _singular_values(Ji).tolist()
+        kappa = s[0] / s[-1] if s[-1] > 0 else math.inf
         if not math.isfinite(kappa):
             return None, math.inf
         return Ji, kappa

@@ -60,6 +60,13 @@ SINGULAR_ESTIMATE = "singular estimate"
 Motion = Callable[[float], tuple[ArrayLike, ArrayLike]]
 
 
+def _array_copy(a: ArrayLike) -> NDArray[np.float64]:
+    """A float copy of ``a`` (``ndarray.copy`` when it already is a float array)."""
+    if type(a) is np.ndarray and a.dtype is _F64:
+        return a.copy()
+    return np.array(a, dtype=float)
+
+
 def _vector_copy(a: ArrayLike) -> NDArray[np.float64]:
     """A flat float copy of ``a`` (``ndarray.copy`` when it already is a flat float array)."""
     if type(a) is np.ndarray and a.ndim == 1 and a.dtype is _F64:
@@ -302,7 +309,7 @@ class Session:
         # (constant setpoints, the zero buffers).
         return TickRecord._of(
             t, R_true, R_hat, C_hat, C_des.copy(), dC_des.copy(), _vector_copy(dR),
-            np.array(commands, dtype=float), condition, bool(reason), reason, compute,
+            _array_copy(commands), condition, bool(reason), reason, compute,
             saturated, cl,
         )
 
