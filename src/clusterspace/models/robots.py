@@ -188,9 +188,10 @@ class HolonomicRobot:
         for i in range(0, 3 * self.n, 3):
             th, xd, yd = P[i + 2], V[i], V[i + 1]
             c, s = math.cos(th), math.sin(th)
-            row = (c * xd + s * yd, -s * xd + c * yd, V[i + 2])
-            out.append(tuple(x if math.isfinite(x) else 0.0 for x in row))
-        return np.array(out, dtype=float)
+            out += (c * xd + s * yd, -s * xd + c * yd, V[i + 2])
+        return np.array([x if math.isfinite(x) else 0.0 for x in out], dtype=float).reshape(
+            self.n, 3
+        )
 
     def _clip(self, cmd: NDArray[np.float64]) -> NDArray[np.float64]:
         out = cmd.copy()
@@ -355,8 +356,8 @@ class DifferentialDriveRobot:
             c, s = math.cos(th), math.sin(th)
             v = c * xd + s * yd
             w = (-s * xd + c * yd) / L
-            out.append((v if math.isfinite(v) else 0.0, w if math.isfinite(w) else 0.0))
-        return np.array(out, dtype=float)
+            out += (v if math.isfinite(v) else 0.0, w if math.isfinite(w) else 0.0)
+        return np.array(out, dtype=float).reshape(self.n, 2)  # (a flat list converts faster)
 
     def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
         """Integrate all robots over ``dt`` under constant ``(v, omega)`` commands ``(n, 2)``.
