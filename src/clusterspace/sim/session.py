@@ -53,11 +53,19 @@ from clusterspace.sim.record import TickRecord
 __all__ = ["NO_FRESH_INPUT", "SINGULAR_ESTIMATE", "Session"]
 
 _F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
+_NAN = float("nan")
 
 NO_FRESH_INPUT = "no fresh input"
 SINGULAR_ESTIMATE = "singular estimate"
 
 Motion = Callable[[float], tuple[ArrayLike, ArrayLike]]
+
+
+def _flat(a: ArrayLike) -> NDArray[np.float64]:
+    """``a`` as a flat float array (a view of it when it already is a float array)."""
+    if type(a) is np.ndarray and a.dtype is _F64:
+        return a.reshape(-1)
+    return np.asarray(a, dtype=float).reshape(-1)
 
 
 def _array_copy(a: ArrayLike) -> NDArray[np.float64]:
@@ -246,7 +254,7 @@ class Session:
         estimator = self.estimator
         measurements = plant.sense(t)
         true = plant.true_poses()
-        R_true = None if true is None else np.asarray(true, dtype=float).reshape(-1)
+        R_true = None if true is None else _flat(true)
         # Checked in full when set; per tick only the shape (a non-finite C_des later on makes
         # the controller command zero velocity, reason "no input").
         C_des, dC_des = self._evaluate(self._desired, t, check_finite=False)
@@ -255,7 +263,7 @@ class Session:
         R_hat = estimator.update(t, measurements)
         reason = ""
         C_hat = None
-        condition = float("nan")
+        condition = _NAN
         saturated = False
         dR = self._zero_dR
         commands = self._zero_cmd
