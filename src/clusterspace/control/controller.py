@@ -582,8 +582,6 @@ class ClusterController:
         self._rot_idx = np.concatenate([np.flatnonzero(rmask[i]) + i * m for i in range(cluster.n)])
         self._vmax2 = math.inf if self.limits.robot_speed is None else self.limits.robot_speed**2
         self._ctrl_f = self.controlled.astype(float)
-        self._has_angles = bool(self._angles.any())
-        self._two_pi_mask = _TWO_PI * self._angles.astype(float)
         self._inv_two_pi = 1.0 / _TWO_PI
         with np.errstate(divide="ignore", invalid="ignore"):
             self._ibound = np.where(self.ki > 0, self._ilim / np.where(self.ki > 0, self.ki, 1.0),
