@@ -62,8 +62,9 @@ def test_the_backends_agree_and_the_kernels_run_uncompiled_too(make):
         cmd[0, 0] = np.nan  # non-finite commands are zero, on every path
         pa, va, sa = fast(state, cmd)
         pb, vb, _ = ref(state, cmd)
-        pc, vc, *_ = py(state.pose, state.velocity, np.where(np.isfinite(cmd), cmd, 0.0),
-                        *fast._args)
+        out = np.full((2, 7, 3, 3), np.nan)
+        py(state.pose, state.velocity, np.where(np.isfinite(cmd), cmd, 0.0), out, *fast._args)
+        pc, vc = out
         for x, y in ((pa, pb), (va, vb), (pa, pc), (va, vc)):
             assert np.allclose(x, y, atol=1e-12, rtol=0)
         assert np.array_equal(sa.pose, pa[-1]) and np.array_equal(sa.velocity, va[-1])

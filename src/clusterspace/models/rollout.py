@@ -44,6 +44,7 @@ __all__ = ["Rollout"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_F64 = np.dtype(np.float64)
 # Stands in for an infinite acceleration bound: with it the saturated phase has 0 steps.
 _BIG = 1e300
 
@@ -186,12 +187,15 @@ class Rollout:
             pose0, vel0 = state.pose, state.velocity
             if not (cmd.shape == self._cmd_shape and cmd.flags.c_contiguous):
                 cmd = np.ascontiguousarray(cmd.reshape(self._cmd_shape))
-            if not (pose0.shape == vel0.shape == (n, 3) and pose0.dtype == vel0.dtype == float
-                    and pose0.flags.c_contiguous and vel0.flags.c_contiguous):
+            if not (pose0.shape == vel0.shape == (n, 3) and pose0.dtype is _F64
+                    and vel0.dtype is _F64 and pose0.flags.c_contiguous
+                    and vel0.flags.c_contiguous):
                 pose0 = np.ascontiguousarray(pose0, dtype=float).reshape(n, 3)
                 vel0 = np.ascontiguousarray(vel0, dtype=float).reshape(n, 3)
-            poses, vel, pose_k, vel_k = self._kernel(pose0, vel0, cmd, *self._args)
-            return poses, vel, RobotState(pose_k, vel_k)
+            out = np.empty((2, k, n, 3))
+            self._kernel(pose0, vel0, cmd, out, *self._args)
+            poses, vel = out[0], out[1]
+            return poses, vel, RobotState(poses[k - 1].copy(), vel[k - 1].copy())
         if not np.isfinite(cmd).all():
             cmd = np.where(np.isfinite(cmd), cmd, 0.0)
         pose0 = state.pose
@@ -244,14 +248,15 @@ class Rollout:
 # uncompiled they are a slow pure-Python reference; compiled they are the fast backend.
 
 
-def _diff_drive_kernel(pose0, vel0, cmd, h, k, g, a_v, a_w, v_max, w_max):
+def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
     """``k`` steps of DifferentialDriveRobot.step's recursion.
 
-    Returns poses and velocities (k, n, 3), and copies of the last step's (the new state).
+    Writes poses to ``out[0]`` and velocities to ``out[1]``, shape (k, n, 3) each (filled in
+    place: returning arrays from compiled code costs more than computing them here).
     """
     n = pose0.shape[0]
-    poses = np.empty((k, n, 3))
-    vel = np.zeros((k, n, 3))
+    poses = out[0]
+    vel = out[1]
     for i in range(n):
         tv = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         tw = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -273,15 +278,15 @@ def _diff_drive_kernel(pose0, vel0, cmd, h, k, g, a_v, a_w, v_max, w_max):
             poses[j, i, 1] = y
             poses[j, i, 2] = th
             vel[j, i, 0] = v
+            vel[j, i, 1] = 0.0
             vel[j, i, 2] = w
-    return poses, vel, poses[k - 1].copy(), vel[k - 1].copy()
 
 
-def _holonomic_kernel(pose0, vel0, cmd, h, k, g, a, v_max, w_max):
-    """``k`` steps of HolonomicRobot.step's recursion (returns as the differential drive's)."""
+def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
+    """``k`` steps of HolonomicRobot.step's recursion (output as the differential drive's)."""
     n = pose0.shape[0]
-    poses = np.empty((k, n, 3))
-    vel = np.empty((k, n, 3))
+    poses = out[0]
+    vel = out[1]
     for i in range(n):
         cx = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         cy = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -316,7 +321,6 @@ def _holonomic_kernel(pose0, vel0, cmd, h, k, g, a, v_max, w_max):
             vel[j, i, 0] = vx
             vel[j, i, 1] = vy
             vel[j, i, 2] = w
-    return poses, vel, poses[k - 1].copy(), vel[k - 1].copy()
 
 
 _COMPILED: dict[str, Any] = {}

@@ -26,6 +26,8 @@ from numpy.typing import NDArray
 
 __all__ = ["BufferedNormals", "Plant", "SimulatedPlant"]
 
+_F64 = np.dtype(np.float64)
+
 
 @runtime_checkable
 class Plant(Protocol):
@@ -140,13 +142,14 @@ class SimulatedPlant:
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
         self._check_open()
-        cmd = np.asarray(commands, dtype=float)
+        cmd = commands
+        if not (type(cmd) is np.ndarray and cmd.dtype is _F64):
+            cmd = np.asarray(commands, dtype=float)
         if cmd.shape != self._cmd.shape:
             raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
-        total = float(cmd.sum())
-        # one reduction instead of isfinite().all(): any NaN or inf makes the sum non-finite
-        # (a finite sum that overflows is checked in full)
-        if not math.isfinite(total) and not np.isfinite(cmd).all():
+        # a sum of plain floats instead of isfinite().all() (cheaper for a few robots): any
+        # NaN or inf makes it non-finite (a finite sum that overflows is checked in full)
+        if not math.isfinite(sum(cmd.ravel().tolist())) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
 
