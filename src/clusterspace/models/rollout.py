@@ -343,6 +343,6 @@ def compiled_kernel(name: str) -> Callable[..., Any] | None:
                 numba = None
             if numba is not None:
                 py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
-                fn = numba.njit(cache=True, nogil=True)(py)
+                fn = numba.njit(cache=True)(py)
         _COMPILED[name] = fn
     return _COMPILED[name]
