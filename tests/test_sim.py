@@ -263,13 +263,45 @@ def test_vectorised_plant_gives_the_same_run_as_stepping_the_models():
     d["duration"] = 15.0
     sc = parse_scenario(d)
     runs = []
-    for vec in (True, False):
-        s = Session.from_scenario(sc, plant=build_plant(sc, vectorised=vec))
+    plants = [build_plant(sc, vectorised=False), build_plant(sc, backend="numpy"),
+              build_plant(sc, backend="numba")]
+    assert [p._rollout(0.005, 20) is None for p in plants] == [False, False, False]
+    assert [p._rollout(0.005, 20).backend for p in plants[1:]] == ["numpy", "numba"]
+    for plant in plants:
+        s = Session.from_scenario(sc, plant=plant)
         runs.append(s.run(sc.n_ticks))
         s.close()
-    for a, b in zip(*runs, strict=True):
+    for a, b in [*zip(runs[0], runs[1], strict=True), *zip(runs[0], runs[2], strict=True)]:
         assert np.allclose(a.R_true, b.R_true, atol=1e-9, rtol=0)
         # the same measurements at the same times, from the same random draws
         assert (a.R_hat is None) == (b.R_hat is None)
         if a.R_hat is not None:
             assert np.allclose(a.R_hat, b.R_hat, atol=1e-9, rtol=0, equal_nan=True)
+
+
+def test_buffered_normals_give_exactly_the_plain_generators_draws():
+    from clusterspace.sim.plant import BufferedNormals
+
+    def draws(rng):
+        out = []
+        for k in range(300):  # crosses several refills, with every kind of draw between
+            out.append(rng.normal(0.0, 0.81))
+            if k % 7 == 0:
+                out.append(float(rng.uniform(0.0, 0.2)))
+            if k % 11 == 0:
+                out.extend(rng.normal(0.0, 0.3, 2).tolist())  # sized: not from the buffer
+            if k % 13 == 0:
+                out.append(rng.random())
+            if k % 17 == 0:
+                out.append(rng.normal(1.0, 2))  # int scale: passed through
+        return out
+
+    plain = draws(np.random.default_rng(42))
+    buffered = BufferedNormals(np.random.default_rng(42), block=16)
+    assert draws(buffered) == plain
+    # and the generator underneath ends where the plain one does
+    ref = np.random.default_rng(42)
+    draws(ref)
+    assert buffered.random() == ref.random()
+    with pytest.raises(ValueError, match="rng"):
+        BufferedNormals(np.random.RandomState(0))

@@ -24,7 +24,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Plant", "SimulatedPlant"]
+__all__ = ["BufferedNormals", "Plant", "SimulatedPlant"]
+
+_F64 = np.dtype(np.float64)
 
 
 @runtime_checkable
@@ -71,7 +73,9 @@ class SimulatedPlant:
         ``poll(t, pose, velocity, rng) -> list`` (samples what is due at ``t``, returns what
         has arrived by ``t``, latency included).
     rng : numpy.random.Generator
-        The one source of randomness (seeded by the scenario).
+        The one source of randomness (seeded by the scenario). The sensors see it through
+        :class:`BufferedNormals` (the same draws, faster); draw from it elsewhere only between
+        :meth:`advance` calls, through ``plant.draws``.
     internal_step : float
         Integration step, s; each servo period is split into equal steps no longer than this,
         and the sensors are polled after every step.
@@ -83,6 +87,9 @@ class SimulatedPlant:
         steps where one has something due (``next_event()``). Same trajectory and the same
         measurements as the plain path (``False``: one ``robot.step`` and one poll of every
         sensor per internal step), many times faster.
+    backend : {"auto", "numba", "numpy"}
+        Backend of the vectorised rollout (:class:`~clusterspace.models.rollout.Rollout`):
+        ``"auto"`` is the numba-compiled one when numba is installed, else numpy.
     """
 
     def __init__(
@@ -95,7 +102,10 @@ class SimulatedPlant:
         internal_step: float = 0.005,
         t0: float = 0.0,
         vectorised: bool = True,
+        backend: str = "auto",
     ) -> None:
+        if backend not in ("auto", "numba", "numpy"):
+            raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
         self.robot = robot
@@ -103,6 +113,7 @@ class SimulatedPlant:
         self.n = int(self.state.pose.shape[0])
         self.sensors = list(sensors)
         self.rng = rng
+        self.draws = BufferedNormals(rng)
         self.internal_step = float(internal_step)
         self.t = float(t0)
         self.command_names = tuple(robot.command_names)
@@ -110,12 +121,15 @@ class SimulatedPlant:
         self._inbox: list[Any] = []
         self._closed = False
         self.vectorised = bool(vectorised)
+        self.backend = backend
         self._roll_key: tuple | None = None
         self._roll: Any = None
         self._next_event = -math.inf
         self._due = [-math.inf] * len(self.sensors)
         # each sensor's next_event (looked up once: it is asked after every poll)
-        self._next_fns = [getattr(s, "next_event", None) for s in self.sensors]
+        self._next_fns = [
+            fn if callable(fn := getattr(s, "next_event", None)) else None for s in self.sensors
+        ]
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -128,13 +142,14 @@ class SimulatedPlant:
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
         self._check_open()
-        cmd = np.asarray(commands, dtype=float)
+        cmd = commands
+        if not (type(cmd) is np.ndarray and cmd.dtype is _F64):
+            cmd = np.asarray(commands, dtype=float)
         if cmd.shape != self._cmd.shape:
             raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
-        total = float(cmd.sum())
-        # one reduction instead of isfinite().all(): any NaN or inf makes the sum non-finite
-        # (a finite sum that overflows is checked in full)
-        if not math.isfinite(total) and not np.isfinite(cmd).all():
+        # a sum of plain floats instead of isfinite().all() (cheaper for a few robots): any
+        # NaN or inf makes it non-finite (a finite sum that overflows is checked in full)
+        if not math.isfinite(sum(cmd.ravel().tolist())) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
 
@@ -157,31 +172,28 @@ class SimulatedPlant:
                 self._poll()
         else:
             poses, vels, final = roll(self.state, self._cmd)
-            due = self._due
-            sensors = self.sensors
-            nxt_fns = self._next_fns
+            due, sensors, fns = self._due, self.sensors, self._next_fns
+            rng, inbox, eps = self.draws, self._inbox, 1e-9
             ne = self._next_event
             k = 1
-            while k <= steps:
-                # Poll a sensor only at internal steps where it has a sample or an arrival
-                # due (the same measurements and random draws as polling every step). For
-                # speed, jump to just before the step of the next event instead of testing
-                # each internal step; the exact test below decides, as it did step by step.
-                if ne == math.inf:
-                    break
-                if ne > t_start + k * h + 1e-9:
-                    k = max(k, int((ne - 1e-9 - t_start) / h) - 1)
-                    while k <= steps and t_start + k * h + 1e-9 < ne:
+            # Poll a sensor only at internal steps where it has a sample or an arrival due
+            # (the same measurements and random draws as polling every step). For speed,
+            # jump to just before the step of the next event instead of testing each step;
+            # the exact test below decides, as it did step by step.
+            while ne != math.inf:
+                if t_start + k * h + eps < ne:
+                    k = max(k, int((ne - eps - t_start) / h) - 1)
+                    while k <= steps and t_start + k * h + eps < ne:
                         k += 1
-                    if k > steps:
-                        break
+                if k > steps:
+                    break
                 tk = t_start + k * h
-                self.t = tk
                 pose, vel = poses[k - 1], vels[k - 1]
                 for i, sensor in enumerate(sensors):
-                    if tk + 1e-9 >= due[i]:
-                        self._inbox.extend(sensor.poll(tk, pose, vel, self.rng))
-                        due[i] = _next_event(sensor, nxt_fns[i])
+                    if tk + eps >= due[i]:
+                        inbox.extend(sensor.poll(tk, pose, vel, rng))
+                        fn = fns[i]
+                        due[i] = float(fn()) if fn is not None else -math.inf
                 ne = min(due)
                 k += 1
             self._next_event = ne
@@ -207,8 +219,10 @@ class SimulatedPlant:
             from clusterspace.models.rollout import Rollout
 
             try:
-                self._roll = Rollout(self.robot, h, k)
+                self._roll = Rollout(self.robot, h, k, backend=self.backend)
             except ValueError:
+                if self.backend == "numba":
+                    raise  # asked for explicitly: say why it is not available
                 self._roll = None
             self._roll_key = key
         return self._roll
@@ -217,9 +231,79 @@ class SimulatedPlant:
         if pose is None:
             pose, velocity = self.state.pose, self.state.velocity
         for i, sensor in enumerate(self.sensors):
-            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
+            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.draws))
             self._due[i] = _next_event(sensor)
         self._next_event = min(self._due, default=math.inf)
+
+
+class BufferedNormals:
+    """A ``numpy.random.Generator`` whose scalar normal draws come from a buffer.
+
+    The sensors draw their noise one number at a time (``rng.normal(0.0, sigma)``, several per
+    servo tick), and each such call costs about 0.7 us, mostly call overhead. This draws
+    standard normals ``block`` at a time and serves ``normal(loc, scale)`` with Python floats
+    as ``loc + scale * z``, which is how numpy computes it, so the numbers are the same.
+
+    Every other use (any other method or attribute, ``normal`` with ``size``) first rewinds
+    the generator to just after the normals handed out, so each draw is exactly the one the
+    plain generator would have given in the same order. ``tests/test_sim.py`` checks this.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The generator to read.
+    block : int
+        Normals drawn per refill.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a, b = np.random.default_rng(1), BufferedNormals(np.random.default_rng(1))
+    >>> [a.normal(0.0, 2.0), a.uniform(), a.normal(1.0, 0.5)] == [
+    ...     b.normal(0.0, 2.0), b.uniform(), b.normal(1.0, 0.5)]
+    True
+    """
+
+    __slots__ = ("_block", "_buf", "_pos", "_rng", "_saved")
+
+    def __init__(self, rng: np.random.Generator, block: int = 64) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+        self._rng = rng
+        self._block = int(block)
+        self._buf: list[float] = []
+        self._pos = 0
+        self._saved: dict | None = None
+
+    def normal(self, loc: Any = 0.0, scale: Any = 1.0, size: Any = None) -> Any:
+        """As ``Generator.normal``; scalar float draws are served from the buffer."""
+        if size is None and type(loc) is float and type(scale) is float and scale >= 0.0:
+            pos = self._pos
+            if pos == len(self._buf):
+                # the buffer is used up: the generator stands exactly after its last normal
+                self._saved = self._rng.bit_generator.state
+                self._buf = self._rng.standard_normal(self._block).tolist()
+                pos = 0
+            self._pos = pos + 1
+            return loc + scale * self._buf[pos]
+        self.sync()
+        return self._rng.normal(loc, scale, size)
+
+    def sync(self) -> None:
+        """Rewind the generator to just after the normals handed out; drop the rest."""
+        pos, buf = self._pos, self._buf
+        if buf and pos < len(buf):
+            self._rng.bit_generator.state = self._saved
+            if pos:
+                self._rng.standard_normal(pos)  # the same draws again, one block call
+        self._buf, self._pos, self._saved = [], 0, None
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # private and special names (copy, pickle) are not forwarded
+            raise AttributeError(name)
+        # any other Generator method or attribute: in step with the plain generator first
+        self.sync()
+        return getattr(self._rng, name)
 
 
 def _next_event(sensor: Any, fn: Any = None) -> float:

@@ -6,7 +6,7 @@ stacks them into arrays for metrics, CSV, MCAP and plots. Everything is ENU, SI,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -69,6 +69,17 @@ class TickRecord:
     cluster: Any = field(default=None, repr=False, compare=False)
     """The cluster definition (for :attr:`C_true`)."""
 
+    @classmethod
+    def _of(cls, *values: Any) -> TickRecord:
+        """The servo loop's constructor: every field's value, in field order, already checked.
+
+        Same record as ``TickRecord(*values)``, built without the frozen dataclass's
+        per-field ``object.__setattr__`` calls (a sizeable share of a tick's bookkeeping).
+        """
+        rec = object.__new__(cls)
+        rec.__dict__.update(zip(_FIELDS, values, strict=True))
+        return rec
+
     @property
     def C_true(self) -> NDArray[np.float64] | None:
         """``KIN(R_true)``, or None without true poses (or at a singular configuration)."""
@@ -77,6 +88,9 @@ class TickRecord:
             cache = _forward_or_none(self.cluster, self.R_true)
             object.__setattr__(self, "_C_true", cache)
         return cache
+
+
+_FIELDS = tuple(f.name for f in fields(TickRecord))
 
 
 def _forward_or_none(cluster: Any, R: NDArray | None) -> NDArray[np.float64] | None:
@@ -107,11 +121,20 @@ def _true_cluster(ticks: list[TickRecord], size: int) -> NDArray[np.float64]:
 
 
 def _stack(rows: list, size: int) -> NDArray[np.float64]:
+    """Rows of length ``size`` as a matrix; None rows are NaN."""
     out = np.full((len(rows), size), np.nan)
-    for i, r in enumerate(rows):
-        if r is not None:
-            out[i] = r
+    have = [i for i, r in enumerate(rows) if r is not None]
+    if have:
+        # one conversion of the whole list (a row-by-row copy costs ~1 us a row)
+        out[have] = np.array([rows[i] for i in have], dtype=float).reshape(len(have), size)
     return out
+
+
+def _stack_commands(ticks: list[TickRecord], k: tuple[int, ...]) -> NDArray[np.float64]:
+    try:  # one conversion when every tick has the same (n, k) shape, as a session's do
+        return np.array([r.commands for r in ticks], dtype=float).reshape(len(ticks), *k)
+    except ValueError:
+        return np.stack([np.asarray(r.commands, float).reshape(k) for r in ticks])
 
 
 @dataclass
@@ -148,7 +171,7 @@ class Recording:
             C_des=_stack([r.C_des for r in ticks], size),
             dC_des=_stack([r.dC_des for r in ticks], size),
             dR_cmd=_stack([r.dR_cmd for r in ticks], size),
-            commands=np.stack([np.asarray(r.commands, float).reshape(k) for r in ticks]),
+            commands=_stack_commands(ticks, k),
             condition=np.array([r.condition for r in ticks]),
             held=np.array([r.held for r in ticks]),
             reasons=[r.reason for r in ticks],
