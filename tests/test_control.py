@@ -459,3 +459,41 @@ def test_timetable_compass_convention(tmp_path):
     assert C[2] == pytest.approx(0.0, abs=1e-12)        # compass east = ENU yaw 0
     with pytest.raises(ValueError, match="convention"):
         TimeTable.from_csv(LINE, p, convention="ned")
+
+
+def test_controller_edge_inputs_never_crash_and_never_send_unbounded_commands():
+    """Inputs at the edges of float arithmetic, and inputs given as plain sequences."""
+    from clusterspace.control import ControllerState
+
+    cl = cs.cluster("triangle3")
+    C = np.array([0, 0, 0.1, 0.2, 0.1, 0.3, 10, 10, 1.5])
+    ctrl = ClusterController(cl, Gains(kp={"xc": 1.0, "thc": 1.0}, kd={"thc": 0.1}))
+    # an angle error that overflows: zero command ("singular"), not an exception
+    ang = int(np.flatnonzero(cl.angle_mask)[0])
+    C_hat, C_des = C.copy(), C.copy()
+    C_hat[ang], C_des[ang] = -1e308, 1e308
+    dR, _, info = ctrl.step(ctrl.initial_state(), C_hat, C_des, None, 0.1)
+    assert not dR.any() and info.reason == "singular"
+    # a command whose squares overflow is saturated to the speed bound, not dropped
+    huge = ClusterController(cl, Gains(kp={"xc": 1e306}), limits=CommandLimits(robot_speed=1.0))
+    C_des = C.copy()
+    C_des[0] += 10.0
+    dR, _, info = huge.step(huge.initial_state(), C, C_des, None, 0.1)
+    assert np.hypot(dR[0::3], dR[1::3]).max() == pytest.approx(1.0) and info.saturated
+    # extra terms see dC_des as an array even when the caller passed a list
+    seen = []
+    term = cluster_term(lambda ctx: seen.append(type(ctx.dC_des)) or 0.0 * ctx.dC_des)
+    with_term = ClusterController(cl, Gains(kp={"xc": 1.0}), extra_terms=[term])
+    with_term.step(with_term.initial_state(), C, C, [0.0] * 9, 0.1)
+    assert seen == [np.ndarray]
+    # a state built from lists works like one built from arrays
+    pid = ClusterController(cl, Gains(kp={"xc": 1.0}, kd={"xc": 0.5}, ki={"xc": 0.2}))
+    a = pid.step(ControllerState(0, [0.0] * 9, [0.0] * 9, [0.0] * 9), C, C + 0.1, None, 0.1)
+    b = pid.step(ControllerState(0, np.zeros(9), np.zeros(9), np.zeros(9)), C, C + 0.1, None, 0.1)
+    assert np.array_equal(a[0], b[0])
+    # inputs are validated before anything else, whatever else is wrong
+    with pytest.raises(ValueError, match="dC_des"):
+        ctrl.step(ctrl.initial_state(), C * np.nan, C, np.zeros(3), 0.1)
+    # gains are fixed at construction: editing them in place is refused, not ignored
+    with pytest.raises(ValueError, match="read-only"):
+        ctrl.kp[0] = 3.0

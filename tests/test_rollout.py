@@ -10,6 +10,14 @@ from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
 from clusterspace.models import rollout as rollout_module
 from clusterspace.models.rollout import Rollout
 
+
+@pytest.fixture
+def jit_on(monkeypatch):
+    """numba's backend on, whatever CLUSTERSPACE_JIT the caller's shell has."""
+    monkeypatch.delenv("CLUSTERSPACE_JIT", raising=False)
+    monkeypatch.setattr(rollout_module, "_COMPILED", {})
+
+
 ROBOTS = [
     lambda: DifferentialDriveRobot(3, lookahead=0.5, tau=0.25, max_speed=1.0, max_turn_rate=1.7,
                                    max_accel=1.0, max_angular_accel=5.0, max_step=0.005),
@@ -24,7 +32,7 @@ ROBOTS = [
 
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("make", ROBOTS)
-def test_rollout_matches_stepping_the_model(make, backend):
+def test_rollout_matches_stepping_the_model(make, backend, jit_on):
     robot = make()
     rng = np.random.default_rng(3)
     state = robot.initial_state(rng.normal(size=(3, 3)))
@@ -50,7 +58,7 @@ def test_rollout_refuses_steps_longer_than_the_model_step():
 
 
 @pytest.mark.parametrize("make", ROBOTS)
-def test_the_backends_agree_and_the_kernels_run_uncompiled_too(make):
+def test_the_backends_agree_and_the_kernels_run_uncompiled_too(make, jit_on):
     """numba and numpy agree; the kernels' Python source (what numba compiles) is itself right."""
     robot = make()
     rng = np.random.default_rng(5)
@@ -63,7 +71,7 @@ def test_the_backends_agree_and_the_kernels_run_uncompiled_too(make):
         pa, va, sa = fast(state, cmd)
         pb, vb, _ = ref(state, cmd)
         out = np.full((2, 7, 3, 3), np.nan)
-        py(state.pose, state.velocity, np.where(np.isfinite(cmd), cmd, 0.0), out, *fast._args)
+        py(state.pose, state.velocity, cmd, out, *fast._args)  # the kernel zeroes the NaN itself
         pc, vc = out
         for x, y in ((pa, pb), (va, vb), (pa, pc), (va, vc)):
             assert np.allclose(x, y, atol=1e-12, rtol=0)
@@ -73,7 +81,7 @@ def test_the_backends_agree_and_the_kernels_run_uncompiled_too(make):
         state = sa
 
 
-def test_rollout_accepts_non_contiguous_input_and_rejects_a_wrong_command_shape():
+def test_rollout_accepts_non_contiguous_input_and_rejects_a_wrong_command_shape(jit_on):
     robot = DifferentialDriveRobot(2, max_step=0.005)
     roll = Rollout(robot, 0.005, 4, backend="numba")
     state = robot.initial_state(np.zeros((2, 3)))
@@ -86,7 +94,7 @@ def test_rollout_accepts_non_contiguous_input_and_rejects_a_wrong_command_shape(
         roll(state, np.zeros((2, 3)))
 
 
-def test_backend_choice(monkeypatch):
+def test_backend_choice(monkeypatch, jit_on):
     robot = HolonomicRobot(2, max_step=0.005)
     with pytest.raises(ValueError, match="backend"):
         Rollout(robot, 0.005, 4, backend="fortran")

@@ -256,8 +256,12 @@ def test_nothing_is_commanded_before_any_measurement():
     s.close()
 
 
-def test_vectorised_plant_gives_the_same_run_as_stepping_the_models():
+def test_vectorised_plant_gives_the_same_run_as_stepping_the_models(monkeypatch):
+    from clusterspace.models import rollout
     from clusterspace.sim.build import build_plant
+
+    monkeypatch.delenv("CLUSTERSPACE_JIT", raising=False)  # numba on, whatever the shell says
+    monkeypatch.setattr(rollout, "_COMPILED", {})
 
     d = _data("paper-fig7")
     d["duration"] = 15.0
@@ -279,29 +283,25 @@ def test_vectorised_plant_gives_the_same_run_as_stepping_the_models():
             assert np.allclose(a.R_hat, b.R_hat, atol=1e-9, rtol=0, equal_nan=True)
 
 
-def test_buffered_normals_give_exactly_the_plain_generators_draws():
-    from clusterspace.sim.plant import BufferedNormals
+def test_plant_backend_choice(monkeypatch):
+    from clusterspace.models import DifferentialDriveRobot, rollout
+    from clusterspace.models.sensors import GPS
+    from clusterspace.sim import SimulatedPlant
 
-    def draws(rng):
-        out = []
-        for k in range(300):  # crosses several refills, with every kind of draw between
-            out.append(rng.normal(0.0, 0.81))
-            if k % 7 == 0:
-                out.append(float(rng.uniform(0.0, 0.2)))
-            if k % 11 == 0:
-                out.extend(rng.normal(0.0, 0.3, 2).tolist())  # sized: not from the buffer
-            if k % 13 == 0:
-                out.append(rng.random())
-            if k % 17 == 0:
-                out.append(rng.normal(1.0, 2))  # int scale: passed through
-        return out
-
-    plain = draws(np.random.default_rng(42))
-    buffered = BufferedNormals(np.random.default_rng(42), block=16)
-    assert draws(buffered) == plain
-    # and the generator underneath ends where the plain one does
-    ref = np.random.default_rng(42)
-    draws(ref)
-    assert buffered.random() == ref.random()
-    with pytest.raises(ValueError, match="rng"):
-        BufferedNormals(np.random.RandomState(0))
+    robot = DifferentialDriveRobot(2, max_step=0.005)
+    P0 = [[0, 0, 0], [1, 0, 0]]
+    with pytest.raises(ValueError, match="backend"):
+        SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), backend="cuda")
+    # an internal step the rollout cannot take falls back to stepping the model, as with auto
+    monkeypatch.delenv("CLUSTERSPACE_JIT", raising=False)
+    monkeypatch.setattr(rollout, "_COMPILED", {})
+    p = SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
+                       backend="numba")
+    p.actuate(0.0, np.array([[0.5, 0.0], [0.5, 0.0]]))
+    p.advance(0.1)
+    assert p.true_poses()[0, 0] > 0.0
+    # and "numba" without numba says so when the plant is built
+    monkeypatch.setenv("CLUSTERSPACE_JIT", "0")
+    monkeypatch.setattr(rollout, "_COMPILED", {})
+    with pytest.raises(ValueError, match="numba"):
+        SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), backend="numba")

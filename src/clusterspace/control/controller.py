@@ -285,6 +285,23 @@ _STATE_FIELDS = tuple(f.name for f in fields(ControllerState))
 _INFO_FIELDS = tuple(f.name for f in fields(StepInfo))
 
 
+def _wrap_error(x: float, inv_two_pi: float) -> float:
+    """An angle error wrapped to [-pi, pi], as ``x - 2 pi round(x / 2 pi)`` on arrays.
+
+    Python's ``round`` rounds half to even like numpy's; unlike numpy's it raises on inf and
+    NaN, which must give NaN here (the controller then commands zero, reason "singular").
+    """
+    q = x * inv_two_pi
+    if q - q != 0.0:
+        return math.nan
+    return x - _TWO_PI * round(q)
+
+
+def _floats(v: Any) -> list[float]:
+    """Plain floats of a state vector (an ndarray, or any sequence a caller built it from)."""
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+
+
 def _frozen(cls: type, names: tuple[str, ...], *values: Any) -> Any:
     """``cls(*values)`` for a frozen dataclass given every field, in order, already checked.
 
@@ -492,6 +509,14 @@ class ClusterController:
         orientations of differential-drive robots; see
         :func:`clusterspace.models.robots.uncontrollable_variables`).
 
+    Attributes
+    ----------
+    kp, kd, ki : ndarray, shape (N,)
+        The gains in cluster-vector order (0 on uncontrolled variables), read-only: the
+        controller is fixed at construction (build a new one to change gains).
+    controlled : ndarray of bool, shape (N,)
+        Which variables are controlled, read-only.
+
     Examples
     --------
     >>> import numpy as np, clusterspace as cs
@@ -604,6 +629,10 @@ class ClusterController:
             tuple(int(k) for k in np.flatnonzero(self._trans_sum[:, i])) for i in range(cluster.n)
         )
         self._rot_list = tuple(int(k) for k in self._rot_idx)
+        # step() uses the float copies above: editing the arrays in place would silently do
+        # nothing, so they are read-only (build a new controller to change gains)
+        for arr in (self.kp, self.kd, self.ki, self.controlled):
+            arr.setflags(write=False)
 
     # ------------------------------------------------------------------ state
     @property
@@ -668,6 +697,7 @@ class ClusterController:
         N = self.cluster.size
         C_hat = self._check(C_hat, "C_hat")
         C_des = self._check(C_des, "C_des")
+        dC_des = None if dC_des is None else self._check(dC_des, "dC_des")
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
@@ -682,7 +712,7 @@ class ClusterController:
         if dC_des is None:
             dd = self._zeros_list
         else:
-            dd = self._check(dC_des, "dC_des").tolist()
+            dd = dC_des.tolist()
             total = sum(dd)
             if total - total != 0.0:
                 dd = self._zeros_list
@@ -698,7 +728,7 @@ class ClusterController:
             x = d - c
             if is_angle:
                 # wrap angle errors to [-pi, pi] (round: half to even, like numpy's)
-                x -= _TWO_PI * round(x * inv_two_pi)
+                x = _wrap_error(x, inv_two_pi)
             x *= f  # 0 on uncontrolled variables
             e.append(x)
             u.append(g * v + k * x)  # feed-forward + kp e
@@ -708,18 +738,18 @@ class ClusterController:
             if state.e_prev is None:
                 df = self._zeros_list
             else:
-                de = [x - p for x, p in zip(e, state.e_prev.tolist())]  # noqa: B905
+                de = [x - p for x, p in zip(e, _floats(state.e_prev))]  # noqa: B905
                 for j in self._angle_idx:
-                    de[j] -= _TWO_PI * round(de[j] * self._inv_two_pi)
+                    de[j] = _wrap_error(de[j], self._inv_two_pi)
                 tau = self.gains.d_filter_s
                 alpha = dt / (tau + dt) if tau > 0 else 1.0
-                df = [f + alpha * (d / dt - f) for d, f in zip(de, de_f.tolist())]  # noqa: B905
+                df = [f + alpha * (d / dt - f) for d, f in zip(de, _floats(de_f))]  # noqa: B905
             de_f = np.array(df)
             u = [x + k * d for x, k, d in zip(u, self._kd_list, df)]  # noqa: B905
         integral = state.integral
         i_new = integral
         if self._use_i:
-            il = integral.tolist()
+            il = _floats(integral)
             u = [x + k * i for x, k, i in zip(u, self._ki_list, il)]  # noqa: B905
             # bound |ki I| by i_limit (min(max()): numpy's clip for non-NaN values)
             i_list = [
@@ -781,7 +811,11 @@ class ClusterController:
                     if w > v2:
                         v2 = w
                 if v2 > self._vmax2:
-                    s = lim.robot_speed / math.sqrt(v2)
+                    if v2 == math.inf:  # a square overflowed: the same norm, without overflow
+                        v2 = max(math.hypot(*[d[k] for k in idx]) for idx in self._trans_blocks)
+                        s = lim.robot_speed / v2
+                    else:
+                        s = lim.robot_speed / math.sqrt(v2)
             if lim.robot_turn_rate is not None and self._rot_list:
                 wmax = max(abs(d[k]) for k in self._rot_list)
                 if wmax * s > lim.robot_turn_rate:

@@ -329,8 +329,9 @@ _COMPILED: dict[str, Any] = {}
 def compiled_kernel(name: str) -> Callable[..., Any] | None:
     """The numba-compiled kernel ``"diff_drive"`` or ``"holonomic"``, or None without numba.
 
-    Compiled on first use in a process (about a second), then loaded from numba's on-disk
-    cache. ``CLUSTERSPACE_JIT=0`` in the environment disables it.
+    Built on its first call in a process: compiled on a machine's first run (about 1.5 s) and
+    written to numba's on-disk cache, loaded from there afterwards (with numba's import, about
+    0.5 s a process). ``CLUSTERSPACE_JIT=0`` in the environment disables it.
     """
     if name not in ("diff_drive", "holonomic"):
         raise ValueError(f"name: expected 'diff_drive' or 'holonomic', got {name!r}")
@@ -343,6 +344,9 @@ def compiled_kernel(name: str) -> Callable[..., Any] | None:
                 numba = None
             if numba is not None:
                 py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
-                fn = numba.njit(cache=True)(py)
+                try:
+                    fn = numba.njit(cache=True)(py)
+                except RuntimeError:  # no writable cache directory: compile in every process
+                    fn = numba.njit(py)
         _COMPILED[name] = fn
     return _COMPILED[name]

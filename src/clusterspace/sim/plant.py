@@ -24,7 +24,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BufferedNormals", "Plant", "SimulatedPlant"]
+__all__ = ["Plant", "SimulatedPlant"]
 
 _F64 = np.dtype(np.float64)
 
@@ -73,9 +73,7 @@ class SimulatedPlant:
         ``poll(t, pose, velocity, rng) -> list`` (samples what is due at ``t``, returns what
         has arrived by ``t``, latency included).
     rng : numpy.random.Generator
-        The one source of randomness (seeded by the scenario). The sensors see it through
-        :class:`BufferedNormals` (the same draws, faster); draw from it elsewhere only between
-        :meth:`advance` calls, through ``plant.draws``.
+        The one source of randomness (seeded by the scenario).
     internal_step : float
         Integration step, s; each servo period is split into equal steps no longer than this,
         and the sensors are polled after every step.
@@ -106,6 +104,12 @@ class SimulatedPlant:
     ) -> None:
         if backend not in ("auto", "numba", "numpy"):
             raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
+        if backend == "numba":
+            from clusterspace.models.rollout import compiled_kernel
+
+            if compiled_kernel("diff_drive") is None:
+                raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                                 "and CLUSTERSPACE_JIT not set to 0")
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
         self.robot = robot
@@ -113,7 +117,6 @@ class SimulatedPlant:
         self.n = int(self.state.pose.shape[0])
         self.sensors = list(sensors)
         self.rng = rng
-        self.draws = BufferedNormals(rng)
         self.internal_step = float(internal_step)
         self.t = float(t0)
         self.command_names = tuple(robot.command_names)
@@ -173,7 +176,7 @@ class SimulatedPlant:
         else:
             poses, vels, final = roll(self.state, self._cmd)
             due, sensors, fns = self._due, self.sensors, self._next_fns
-            rng, inbox, eps = self.draws, self._inbox, 1e-9
+            rng, inbox, eps = self.rng, self._inbox, 1e-9
             ne = self._next_event
             k = 1
             # Poll a sensor only at internal steps where it has a sample or an arrival due
@@ -221,9 +224,7 @@ class SimulatedPlant:
             try:
                 self._roll = Rollout(self.robot, h, k, backend=self.backend)
             except ValueError:
-                if self.backend == "numba":
-                    raise  # asked for explicitly: say why it is not available
-                self._roll = None
+                self._roll = None  # no rollout for this model or step: step the model
             self._roll_key = key
         return self._roll
 
@@ -231,79 +232,9 @@ class SimulatedPlant:
         if pose is None:
             pose, velocity = self.state.pose, self.state.velocity
         for i, sensor in enumerate(self.sensors):
-            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.draws))
+            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
             self._due[i] = _next_event(sensor)
         self._next_event = min(self._due, default=math.inf)
-
-
-class BufferedNormals:
-    """A ``numpy.random.Generator`` whose scalar normal draws come from a buffer.
-
-    The sensors draw their noise one number at a time (``rng.normal(0.0, sigma)``, several per
-    servo tick), and each such call costs about 0.7 us, mostly call overhead. This draws
-    standard normals ``block`` at a time and serves ``normal(loc, scale)`` with Python floats
-    as ``loc + scale * z``, which is how numpy computes it, so the numbers are the same.
-
-    Every other use (any other method or attribute, ``normal`` with ``size``) first rewinds
-    the generator to just after the normals handed out, so each draw is exactly the one the
-    plain generator would have given in the same order. ``tests/test_sim.py`` checks this.
-
-    Parameters
-    ----------
-    rng : numpy.random.Generator
-        The generator to read.
-    block : int
-        Normals drawn per refill.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> a, b = np.random.default_rng(1), BufferedNormals(np.random.default_rng(1))
-    >>> [a.normal(0.0, 2.0), a.uniform(), a.normal(1.0, 0.5)] == [
-    ...     b.normal(0.0, 2.0), b.uniform(), b.normal(1.0, 0.5)]
-    True
-    """
-
-    __slots__ = ("_block", "_buf", "_pos", "_rng", "_saved")
-
-    def __init__(self, rng: np.random.Generator, block: int = 64) -> None:
-        if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
-        self._rng = rng
-        self._block = int(block)
-        self._buf: list[float] = []
-        self._pos = 0
-        self._saved: dict | None = None
-
-    def normal(self, loc: Any = 0.0, scale: Any = 1.0, size: Any = None) -> Any:
-        """As ``Generator.normal``; scalar float draws are served from the buffer."""
-        if size is None and type(loc) is float and type(scale) is float and scale >= 0.0:
-            pos = self._pos
-            if pos == len(self._buf):
-                # the buffer is used up: the generator stands exactly after its last normal
-                self._saved = self._rng.bit_generator.state
-                self._buf = self._rng.standard_normal(self._block).tolist()
-                pos = 0
-            self._pos = pos + 1
-            return loc + scale * self._buf[pos]
-        self.sync()
-        return self._rng.normal(loc, scale, size)
-
-    def sync(self) -> None:
-        """Rewind the generator to just after the normals handed out; drop the rest."""
-        pos, buf = self._pos, self._buf
-        if buf and pos < len(buf):
-            self._rng.bit_generator.state = self._saved
-            if pos:
-                self._rng.standard_normal(pos)  # the same draws again, one block call
-        self._buf, self._pos, self._saved = [], 0, None
-
-    def __getattr__(self, name: str) -> Any:
-        if name.startswith("_"):  # private and special names (copy, pickle) are not forwarded
-            raise AttributeError(name)
-        # any other Generator method or attribute: in step with the plain generator first
-        self.sync()
-        return getattr(self._rng, name)
 
 
 def _next_event(sensor: Any, fn: Any = None) -> float:
