@@ -26,6 +26,9 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
+# numpy's float64 dtype: a singleton, so ``a.dtype is FLOAT64`` is the cheapest type check in the
+# per-tick fast paths
+FLOAT64 = np.dtype(np.float64)
 
 
 class SingularConfigurationError(ValueError):

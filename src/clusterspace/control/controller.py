@@ -56,6 +56,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError
 from clusterspace.kinematics.cluster import Cluster
 
@@ -77,7 +78,6 @@ __all__ = [
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
 
 
 def _sign(x: float) -> int:

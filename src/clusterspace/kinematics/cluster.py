@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError, as_vector_batch
 from clusterspace.kinematics.dof import DOF, KINDS, dof
 
@@ -50,7 +51,6 @@ CONVENTIONS = ("enu", "compass")
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _SINGULAR_COND = 1.0 / np.finfo(float).eps
-_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import FLOAT64 as _F64
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = [
@@ -33,7 +34,6 @@ __all__ = [
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
 
 
 @dataclass(frozen=True)

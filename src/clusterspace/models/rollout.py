@@ -38,13 +38,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from clusterspace.base import FLOAT64 as _F64
 from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot, RobotState
 
 __all__ = ["Rollout"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_F64 = np.dtype(np.float64)
 # Stands in for an infinite acceleration bound: with it the saturated phase has 0 steps.
 _BIG = 1e300
 

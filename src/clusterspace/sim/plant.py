@@ -24,9 +24,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from clusterspace.base import FLOAT64 as _F64
+
 __all__ = ["Plant", "SimulatedPlant"]
 
-_F64 = np.dtype(np.float64)
 
 
 @runtime_checkable

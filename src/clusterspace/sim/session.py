@@ -46,13 +46,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError
 from clusterspace.sim.plant import Plant
 from clusterspace.sim.record import TickRecord
 
 __all__ = ["NO_FRESH_INPUT", "SINGULAR_ESTIMATE", "Session"]
 
-_F64 = np.dtype(np.float64)  # numpy's dtype singleton: identity is the cheapest check
 _NAN = float("nan")
 
 NO_FRESH_INPUT = "no fresh input"
