@@ -727,8 +727,9 @@ class ClusterController:
         for d, c, v, (is_angle, f, g, k) in zip(cd, ch, dd, self._law):  # noqa: B905 (checked)
             x = d - c
             if is_angle:
-                # wrap angle errors to [-pi, pi] (round: half to even, like numpy's)
-                x = _wrap_error(x, inv_two_pi)
+                # wrap angle errors to [-pi, pi] (as _wrap_error, inlined: the hot loop)
+                q = x * inv_two_pi
+                x = x - _TWO_PI * round(q) if q - q == 0.0 else math.nan
             x *= f  # 0 on uncontrolled variables
             e.append(x)
             u.append(g * v + k * x)  # feed-forward + kp e

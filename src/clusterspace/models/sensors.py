@@ -274,9 +274,11 @@ class GPS(_Sampled):
         x, y, _ = P[i].tolist()
         if self.sigma > 0:
             # two scalar draws: the same numbers as one draw of size 2, as Python floats
-            # (cheaper than a 2-element array and numpy-scalar arithmetic, several times a tick)
-            x += rng.normal(0.0, self.sigma)
-            y += rng.normal(0.0, self.sigma)
+            # (cheaper than a 2-element array, several times a tick); sigma *
+            # standard_normal() is numpy's normal(0, sigma), which computes 0 + sigma z from
+            # the same draw, at half the call cost
+            x += self.sigma * rng.standard_normal()
+            y += self.sigma * rng.standard_normal()
         return GPSFix(i, t, x, y)
 
 
@@ -318,7 +320,7 @@ class Compass(_Sampled):
         self.bias_rad = float(bias_rad)
 
     def _make(self, i, t, P, velocity, rng) -> CompassReading:
-        noise = rng.normal(0.0, self.sigma_rad) if self.sigma_rad > 0 else 0.0
+        noise = self.sigma_rad * rng.standard_normal() if self.sigma_rad > 0 else 0.0
         yaw = float(P[i, 2]) + self.bias_rad + noise
         return CompassReading(i, t, float(math.pi - ((math.pi - yaw) % (2 * math.pi))))
 
@@ -376,7 +378,7 @@ class Odometry(_Sampled):
             raise ValueError("velocity: odometry needs the true body velocities (n, 3)")
         V = np.asarray(velocity, dtype=float).reshape(-1, 3)
         nv, nvy = rng.normal(0.0, self.sigma_v, 2) if self.sigma_v > 0 else (0.0, 0.0)
-        nw = rng.normal(0.0, self.sigma_omega) if self.sigma_omega > 0 else 0.0
+        nw = self.sigma_omega * rng.standard_normal() if self.sigma_omega > 0 else 0.0
         vy = float(self.scale * V[i, 1] + nvy) if V[i, 1] != 0.0 else 0.0
         return OdometryReading(
             i, t, float(self.scale * V[i, 0] + nv), float(V[i, 2] + self.omega_bias + nw), vy
