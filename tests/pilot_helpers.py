@@ -59,6 +59,24 @@ def events(server: Any) -> list[tuple[float, str]]:
     return server.call(lambda: list(server.station.events))
 
 
+def settled(server: Any, names: list[str], which: str = "C_des", ticks: int = 3,
+            timeout: float = 10.0) -> list[float]:
+    """Cluster variables read from one tick sample, once they have stopped changing.
+
+    A key released in the page still has its last commands in flight: waiting until the last
+    ``ticks`` samples agree, and reading every variable from the same sample, makes the
+    readings one consistent state.
+    """
+    idx = [server.station.cluster.index(n) for n in names]
+
+    def still() -> list[float] | None:
+        last = samples(server)[-ticks:]
+        rows = [[float(getattr(s, which)[i]) for i in idx] for s in last]
+        return rows[-1] if len(rows) == ticks and all(r == rows[-1] for r in rows) else None
+
+    return wait_until(still, timeout=timeout, what=f"{names} settling")
+
+
 def var(server: Any, name: str, which: str = "C_true") -> float:
     """The latest value of one cluster variable (true state by default)."""
     s = samples(server)[-1]

@@ -23,6 +23,7 @@ from pilot_helpers import (
     events,
     running_server,
     samples,
+    settled,
     var,
     wait_until,
 )
@@ -196,12 +197,14 @@ def test_keyboard_piloting_moves_the_cluster_east_then_north(browser, station):
     cl = station.station.cluster
     lengths = [v for v, k, u in zip(cl.cluster_vars, cl.kinds, cl.units, strict=True)
                if k == "shape" and u == "m"]
-    before = [var(station, v, "C_des") for v in lengths]
+    before = settled(station, lengths)
     page.keyboard.down("KeyR")
     wait_until(lambda: var(station, lengths[0], "C_des") > before[0] + 1.0, timeout=15,
                what="growing")
     page.keyboard.up("KeyR")
-    after = [var(station, v, "C_des") for v in lengths]
+    # one consistent state once the key is up (p and q read ticks apart, while its last
+    # commands still arrive, would be two different sizes)
+    after = settled(station, lengths)
     assert all(a > b for a, b in zip(after, before, strict=True))
     assert after[-1] / after[0] == pytest.approx(before[-1] / before[0], rel=1e-6)
     wait_until(lambda: var(station, lengths[0]) > before[0] + 0.5, timeout=15,
