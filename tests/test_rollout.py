@@ -10,14 +10,6 @@ from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
 from clusterspace.models import rollout as rollout_module
 from clusterspace.models.rollout import Rollout
 
-
-@pytest.fixture
-def jit_on(monkeypatch):
-    """numba's backend on, whatever CLUSTERSPACE_JIT the caller's shell has."""
-    monkeypatch.delenv("CLUSTERSPACE_JIT", raising=False)
-    monkeypatch.setattr(rollout_module, "_COMPILED", {})
-
-
 ROBOTS = [
     lambda: DifferentialDriveRobot(3, lookahead=0.5, tau=0.25, max_speed=1.0, max_turn_rate=1.7,
                                    max_accel=1.0, max_angular_accel=5.0, max_step=0.005),
@@ -94,14 +86,13 @@ def test_rollout_accepts_non_contiguous_input_and_rejects_a_wrong_command_shape(
         roll(state, np.zeros((2, 3)))
 
 
-def test_backend_choice(monkeypatch, jit_on):
+def test_backend_choice(jit_on, jit_off):
     robot = HolonomicRobot(2, max_step=0.005)
     with pytest.raises(ValueError, match="backend"):
         Rollout(robot, 0.005, 4, backend="fortran")
     assert Rollout(robot, 0.005, 4).backend == "numba"  # auto, with numba installed
     # CLUSTERSPACE_JIT=0 turns the compiled backend off: auto falls back, "numba" says why
-    monkeypatch.setenv("CLUSTERSPACE_JIT", "0")
-    monkeypatch.setattr(rollout_module, "_COMPILED", {})
+    jit_off()
     assert Rollout(robot, 0.005, 4).backend == "numpy"
     with pytest.raises(ValueError, match="numba"):
         Rollout(robot, 0.005, 4, backend="numba")

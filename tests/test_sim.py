@@ -256,12 +256,8 @@ def test_nothing_is_commanded_before_any_measurement():
     s.close()
 
 
-def test_vectorised_plant_gives_the_same_run_as_stepping_the_models(monkeypatch):
-    from clusterspace.models import rollout
+def test_vectorised_plant_gives_the_same_run_as_stepping_the_models(jit_on):
     from clusterspace.sim.build import build_plant
-
-    monkeypatch.delenv("CLUSTERSPACE_JIT", raising=False)  # numba on, whatever the shell says
-    monkeypatch.setattr(rollout, "_COMPILED", {})
 
     d = _data("paper-fig7")
     d["duration"] = 15.0
@@ -283,8 +279,8 @@ def test_vectorised_plant_gives_the_same_run_as_stepping_the_models(monkeypatch)
             assert np.allclose(a.R_hat, b.R_hat, atol=1e-9, rtol=0, equal_nan=True)
 
 
-def test_plant_backend_choice(monkeypatch):
-    from clusterspace.models import DifferentialDriveRobot, rollout
+def test_plant_backend_choice(jit_on, jit_off):
+    from clusterspace.models import DifferentialDriveRobot
     from clusterspace.models.sensors import GPS
     from clusterspace.sim import SimulatedPlant
 
@@ -293,15 +289,12 @@ def test_plant_backend_choice(monkeypatch):
     with pytest.raises(ValueError, match="backend"):
         SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), backend="cuda")
     # an internal step the rollout cannot take falls back to stepping the model, as with auto
-    monkeypatch.delenv("CLUSTERSPACE_JIT", raising=False)
-    monkeypatch.setattr(rollout, "_COMPILED", {})
     p = SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
                        backend="numba")
     p.actuate(0.0, np.array([[0.5, 0.0], [0.5, 0.0]]))
     p.advance(0.1)
     assert p.true_poses()[0, 0] > 0.0
     # and "numba" without numba says so when the plant is built
-    monkeypatch.setenv("CLUSTERSPACE_JIT", "0")
-    monkeypatch.setattr(rollout, "_COMPILED", {})
+    jit_off()
     with pytest.raises(ValueError, match="numba"):
         SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), backend="numba")

@@ -85,8 +85,9 @@ class Rollout:
         *,
         backend: str = "auto",
     ) -> None:
-        if backend not in ("auto", "numba", "numpy"):
-            raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
+        kernel = backend_kernel(
+            backend, "diff_drive" if isinstance(robot, DifferentialDriveRobot) else "holonomic"
+        )
         if not (h > 0 and math.isfinite(h)):
             raise ValueError(f"h: expected a positive step, got {h!r}")
         if not (isinstance(k, int) and k >= 1):
@@ -121,12 +122,6 @@ class Rollout:
         self._jk = (np.arange(1, k + 1) + k).reshape(shape)  # j + k, integers
         self._ja = self.j * self.acc  # j a; min(j, m) a == min(j a, m a) (a > 0: monotone)
         self.n = n
-        kernel = None
-        if backend != "numpy":
-            kernel = compiled_kernel("diff_drive" if self.diff else "holonomic")
-            if kernel is None and backend == "numba":
-                raise ValueError("backend: 'numba' needs numba (pip install numba), "
-                                 "and CLUSTERSPACE_JIT not set to 0")
         self._kernel = kernel
         self._cmd_shape = (n, 2 if self.diff else 3)
         self.backend = "numpy" if kernel is None else "numba"
@@ -324,6 +319,32 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
 
 
 _COMPILED: dict[str, Any] = {}
+BACKENDS = ("auto", "numba", "numpy")
+
+
+def backend_kernel(backend: str, name: str) -> Callable[..., Any] | None:
+    """The compiled kernel ``name`` that ``backend`` asks for, or None for the numpy path.
+
+    ``"numpy"`` gives None; ``"auto"`` the compiled kernel if numba is available, else None;
+    ``"numba"`` the compiled kernel, or ``ValueError`` saying why there is none. An unknown
+    ``backend`` is a ``ValueError`` too.
+
+    Parameters
+    ----------
+    backend : {"auto", "numba", "numpy"}
+        As :class:`Rollout`'s.
+    name : {"diff_drive", "holonomic"}
+        As :func:`compiled_kernel`'s.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numpy":
+        return None
+    kernel = compiled_kernel(name)
+    if kernel is None and backend == "numba":
+        raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                         "and CLUSTERSPACE_JIT not set to 0")
+    return kernel
 
 
 def compiled_kernel(name: str) -> Callable[..., Any] | None:

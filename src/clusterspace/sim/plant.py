@@ -103,14 +103,12 @@ class SimulatedPlant:
         vectorised: bool = True,
         backend: str = "auto",
     ) -> None:
-        if backend not in ("auto", "numba", "numpy"):
-            raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
-        if backend == "numba":
-            from clusterspace.models.rollout import compiled_kernel
+        if backend != "auto":
+            # an unknown backend, or "numba" without numba, fails here rather than at the first
+            # advance ("auto" imports numba only when the first servo period is integrated)
+            from clusterspace.models.rollout import backend_kernel
 
-            if compiled_kernel("diff_drive") is None:
-                raise ValueError("backend: 'numba' needs numba (pip install numba), "
-                                 "and CLUSTERSPACE_JIT not set to 0")
+            backend_kernel(backend, "diff_drive")
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
         self.robot = robot
@@ -196,7 +194,7 @@ class SimulatedPlant:
                 for i, sensor in enumerate(sensors):
                     if tk + eps >= due[i]:
                         inbox.extend(sensor.poll(tk, pose, vel, rng))
-                        fn = fns[i]
+                        fn = fns[i]  # _next_event(fn), inlined: once per sensor sample
                         due[i] = float(fn()) if fn is not None else -math.inf
                 ne = min(due)
                 k += 1
@@ -234,16 +232,14 @@ class SimulatedPlant:
             pose, velocity = self.state.pose, self.state.velocity
         for i, sensor in enumerate(self.sensors):
             self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
-            self._due[i] = _next_event(sensor)
+            self._due[i] = _next_event(self._next_fns[i])
         self._next_event = min(self._due, default=math.inf)
 
 
-def _next_event(sensor: Any, fn: Any = None) -> float:
+def _next_event(fn: Any) -> float:
     """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
 
-    ``clusterspace.models.sensors`` provide ``next_event()`` (``fn``: that bound method, if
-    already looked up); other sensors are polled at every internal step.
+    ``fn`` is the sensor's ``next_event`` method (``clusterspace.models.sensors`` provide
+    one), or None for sensors without it, which are polled at every internal step.
     """
-    if fn is None:
-        fn = getattr(sensor, "next_event", None)
-    return float(fn()) if callable(fn) else -math.inf
+    return float(fn()) if fn is not None else -math.inf
