@@ -56,7 +56,13 @@ def samples(server: Any) -> list[Any]:
 
 
 def events(server: Any) -> list[tuple[float, str]]:
-    return server.call(lambda: list(server.station.events))
+    """The station's audit trail as ``(monotonic time, label)``: ``"hold: e-stop"``, ..."""
+
+    def label(ev: dict[str, Any]) -> str:
+        detail = ev.get("reason", ev.get("mode"))
+        return ev["kind"] if detail is None else f"{ev['kind']}: {detail}"
+
+    return [(ev["mono"], label(ev)) for ev in server.call(lambda: list(server.station.events))]
 
 
 def settled(server: Any, names: list[str], which: str = "C_des", ticks: int = 3,

@@ -25,6 +25,7 @@ piloted velocity is zeroed and a running trajectory is paused (it resumes only w
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections import deque
@@ -56,6 +57,8 @@ from clusterspace.pilot.protocol import (
 from clusterspace.pilot.protocol import Setpoint as SetpointMsg
 
 __all__ = ["HEARTBEAT_TIMEOUT", "PilotStation", "TickSample"]
+
+log = logging.getLogger("clusterspace.pilot")
 
 #: Seconds without a message from the controlling page before the robots are stopped.
 HEARTBEAT_TIMEOUT = 0.5
@@ -111,7 +114,10 @@ class PilotStation:
         self.heartbeat_timeout = float(heartbeat_timeout)
         self.clock = clock
         self.samples: deque[TickSample] = deque(maxlen=history)
-        self.events: deque[tuple[float, str]] = deque(maxlen=500)
+        #: The audit trail: one dict per event (see :meth:`record_event`), newest last.
+        self.events: deque[dict[str, Any]] = deque(maxlen=2000)
+        #: Called with each event dict as it happens (the server writes them to its logs).
+        self.event_sinks: list[Callable[[dict[str, Any]], None]] = []
         self.t = 0.0  # session time of the last tick
         self.ticks = 0
         self.estop = False
@@ -164,13 +170,13 @@ class PilotStation:
         session = self.live.session
         if reason is None:
             session.release()
-            self._event("release")
+            self.record_event("release")
         else:
             # A session keeps the first reason of a hold: release first so the page is told
             # the current one. Both happen between ticks, so no tick runs unheld.
             session.release()
             session.hold(reason)
-            self._event(f"hold: {reason}")
+            self.record_event("hold", reason=reason)
             if reason != "deadman released":
                 # After any other stop, piloting resumes only on a fresh deadman press.
                 self._armed = False
@@ -184,8 +190,30 @@ class PilotStation:
         """Session time of the next tick (the time the next desired motion is read at)."""
         return float(getattr(self.live.session, "t", self.t))
 
-    def _event(self, what: str) -> None:
-        self.events.append((self.clock(), what))
+    def record_event(self, kind: str, **fields: Any) -> None:
+        """Append one event to the audit trail and hand it to every sink.
+
+        Parameters
+        ----------
+        kind : str
+            What happened: ``"connect"``, ``"disconnect"``, ``"hold"``, ``"release"``,
+            ``"mode"``, ``"setpoint"``, ``"estop"``, ``"reset"``, ``"takeover"``,
+            ``"refused"``, ...
+        **fields
+            JSON-serialisable details (``client``, ``reason``, ...).
+
+        Each event carries ``wall`` (Unix time, s), ``mono`` (the station's monotonic clock,
+        s), ``t`` (session time of the last tick, s) and ``kind``. A sink that raises is
+        logged and skipped: the audit trail never stops the station.
+        """
+        ev: dict[str, Any] = {"wall": time.time(), "mono": self.clock(), "t": self.t,
+                              "kind": kind, **fields}
+        self.events.append(ev)
+        for sink in list(self.event_sinks):
+            try:
+                sink(ev)
+            except Exception:
+                log.exception("pilot event sink failed")
 
     # ------------------------------------------------------------------ clients
     def connect(self, client: int) -> None:
@@ -276,7 +304,7 @@ class PilotStation:
             self._pilot = None
             self._gamepad_lost = False
         self.mode = mode
-        self._event(f"mode: {mode}")
+        self.record_event("mode", mode=mode)
 
     def _on_pilot(self, msg: Pilot, now: float) -> None:
         assert self._pilot is not None
@@ -312,7 +340,7 @@ class PilotStation:
             self._set_mode("setpoint")
         self.live.session.desired = Setpoint(C)
         self._C_des = C
-        self._event("setpoint")
+        self.record_event("setpoint")
         return {"type": "ack", "of": "setpoint",
                 "values": dict(zip(cl.cluster_vars, map(float, C), strict=True))}
 
