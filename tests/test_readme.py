@@ -16,10 +16,7 @@ def test_readme_opens_with_the_two_commands_and_ci_runs_the_second():
     block = re.search(r"```bash\n(.*?)```", README, re.S)
     assert block and README.index(block.group(0)) < README.index("## ")
     lines = [ln.split("#")[0].strip() for ln in block.group(1).strip().splitlines()]
-    assert lines == [
-        'python3 -m pip install -e ".[all]" && python3 -m clusterspace demo',
-        "bash scripts/test",
-    ]
+    assert lines == ["bash scripts/demo", "bash scripts/test"]
     assert "bash scripts/test" in (ROOT / ".ci" / "run").read_text()
 
 
