@@ -49,7 +49,8 @@ def fig7_out(tmp_path_factory) -> Path:
 
 def test_run_writes_every_output(fig7_out: Path):
     names = sorted(p.name for p in fig7_out.iterdir())
-    assert names == ["history.png", "log.mcap", "metrics.json", "overhead.png", "scenario.json",
+    assert names == [".clusterspace-results", "history.png", "log.mcap", "metrics.json",
+                     "overhead.png", "scenario.json",
                      "timeseries.csv"]
     # no temporary folder left beside it
     assert [p.name for p in fig7_out.parent.iterdir()] == ["fig7"]

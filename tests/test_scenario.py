@@ -69,7 +69,7 @@ def test_malformed_scenario_names_the_field(edit, field):
 
 
 def test_bad_file_and_bad_name(tmp_path):
-    with pytest.raises(ScenarioError, match="neither a file nor a bundled"):
+    with pytest.raises(ScenarioError, match=r"neither a scenario file nor a bundled .*paper-fig7"):
         load_scenario("paper-fig99")
     p = tmp_path / "broken.toml"
     p.write_text("cluster = [")

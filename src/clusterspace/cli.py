@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
 
 # Modules that provide subcommands, in the order they appear in --help.
 COMMAND_MODULES = (
@@ -22,15 +23,35 @@ COMMAND_MODULES = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``clusterspace run: error: argument --seed: ...``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def seed(text: str) -> int:
+    """argparse type of a random seed: an integer in 0 .. 2**32 - 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"expected a seed in 0 .. 2**32 - 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="clusterspace",
         description="Cluster space specification and control of mobile multirobot systems.",
     )
     from clusterspace import __version__
 
     parser.add_argument("--version", action="version", version=f"clusterspace {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an error (for bug reports)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
@@ -49,8 +70,17 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except ValueError as exc:
-        print(f"clusterspace {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, OSError) as exc:
+        # User errors (bad values, files that cannot be read or written) get one line naming
+        # what is wrong; --debug shows where.
+        if args.debug:
+            traceback.print_exc()
+        if isinstance(exc, OSError) and not isinstance(exc, ValueError):
+            what = f"{exc.filename!r}: " if exc.filename else ""
+            msg = f"{what}{exc.strerror or exc}"
+        else:
+            msg = str(exc).replace("\n", " ")
+        print(f"clusterspace {args.command}: error: {msg}", file=sys.stderr)
         return 2
 
 

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
+
+from clusterspace.cli import seed
 
 
 def _analyze(args: argparse.Namespace) -> int:
     from clusterspace.analysis.noise import Axis, default_axes, noise_map, save_noise_map
     from clusterspace.kinematics.builtins import cluster
+    from clusterspace.results_folder import results_folder
 
     params = {"n": args.n} if args.n is not None else {}
     if args.cluster == "planar" and not params:
@@ -24,10 +28,13 @@ def _analyze(args: argparse.Namespace) -> int:
     y = Axis.parse(args.y, cl) if args.y else dy
     if args.samples < 2:
         raise ValueError(f"--samples: expected at least 2, got {args.samples}")
-    nm = noise_map(cl, x, y, gps_sigma=args.gps_sigma,
-                   compass_sigma=math.radians(args.compass_sigma),
-                   samples=args.samples, seed=args.seed)
-    paths = save_noise_map(nm, args.out)
+    # Check the output folder before the (long) computation, and write it atomically.
+    with results_folder(args.out, args.force, label="--out", tool="clusterspace analyze") as tmp:
+        nm = noise_map(cl, x, y, gps_sigma=args.gps_sigma,
+                       compass_sigma=math.radians(args.compass_sigma),
+                       samples=args.samples, seed=args.seed)
+        written = save_noise_map(nm, tmp)
+    paths = {key: Path(args.out) / p.name for key, p in written.items()}
     finite = nm.condition[nm.condition < 1e3]
     print(f"{cl.name}: {len(nm.x_values)} x {len(nm.y_values)} grid over {x.name} and {y.name}, "
           f"{args.samples} draws per point (seed {args.seed})")
@@ -54,7 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("cluster", metavar="CLUSTER",
                    help="built-in cluster name (e.g. triangle3), line3, or NAME[perm]")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", required=True, help="results folder (written when complete)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier results folder (never a file or a folder "
+                        "clusterspace did not write)")
     p.add_argument("--x", default=None, metavar="NAME:LO:HI:NUM",
                    help="first axis (angles in deg; NAME may be a ratio like q/p)")
     p.add_argument("--y", default=None, metavar="NAME:LO:HI:NUM", help="second axis")
@@ -63,6 +73,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--compass-sigma", type=float, default=5.0,
                    help="compass standard deviation, deg (default 5)")
     p.add_argument("--samples", type=int, default=2000, help="Monte Carlo draws per point")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--seed", type=seed, default=0, help="random seed")
     p.add_argument("-n", type=int, default=None, help="number of robots (planar only; default 3)")
     p.set_defaults(func=_analyze)

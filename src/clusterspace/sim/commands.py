@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from clusterspace.cli import seed
+
 
 def _run(args: argparse.Namespace) -> int:
     from clusterspace.sim.runner import run
@@ -44,13 +46,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run",
         help="simulate a scenario and write its results folder",
         description="Simulate SCENARIO (a TOML file or a bundled name: see 'clusterspace "
-        "scenarios') and write timeseries.csv, log.mcap (Foxglove), overhead.png, "
-        "history.png and metrics.json into OUT. The folder appears only when complete.",
+        "scenarios') and write scenario.json, timeseries.csv, log.mcap (Foxglove), "
+        "overhead.png, history.png, obstacles.png (scenarios with obstacles) and metrics.json "
+        "into OUT. The folder appears only when complete.",
     )
     p.add_argument("scenario", metavar="SCENARIO", help="TOML file or bundled scenario name")
     p.add_argument("--out", required=True, metavar="DIR", help="results folder")
-    p.add_argument("--force", action="store_true", help="replace an existing results folder")
-    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier results folder (never a file or a folder "
+                        "clusterspace did not write)")
+    p.add_argument("--seed", type=seed, default=None, help="override the scenario's seed")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_run)
 
@@ -62,7 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "errors beside the paper's published figures.",
     )
     p.add_argument("--out", default="out/demo", metavar="DIR",
-                   help="folder for both runs' results (default ./out/demo; replaced)")
+                   help="folder for both runs' results (default ./out/demo; an earlier demo's "
+                        "folder is replaced, any other non-empty folder is refused)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_demo)
 

@@ -14,15 +14,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from clusterspace import results_folder
 from clusterspace.sim.record import Recording
 from clusterspace.sim.scenario import RegulationConfig, Scenario, load_scenario
 
@@ -129,32 +128,11 @@ def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str,
 
 
 def prepare_output(out: Path, force: bool) -> Path:
-    """A hidden temporary folder beside ``out`` to write a run into.
-
-    Raises ``ValueError`` if ``out`` exists and is not empty, unless ``force``. Finish with
-    :func:`commit_output`; on failure remove the temporary folder.
-    """
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise ValueError(
-            f"out: {str(out)!r} exists and is not empty; pass force=True (--force) to replace it"
-        )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    """:func:`clusterspace.results_folder.prepare_output` for a ``--out`` results folder."""
+    return results_folder.prepare_output(out, force, label="--out", tool="clusterspace run")
 
 
-def commit_output(tmp: Path, out: Path) -> None:
-    """Rename a finished temporary folder into place (replacing an old result last)."""
-    # mkdtemp makes the folder private (0700): give it the usual permissions of a new folder.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)
-    old = None
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        out.rename(old / "x")
-    tmp.rename(out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+commit_output = results_folder.commit_output
 
 
 def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session) -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -485,19 +486,35 @@ def load_scenario(spec: str | Path) -> Scenario:
     """
     spec_s = str(spec)
     path = Path(spec_s)
-    if not spec_s.endswith(".toml") and not path.exists():
-        if spec_s not in bundled_scenarios():
+    bundled = bundled_scenarios()
+    # A bundled name always means the bundled scenario (a local folder or results folder named
+    # like one must not hide it), unless the argument is clearly a path.
+    as_path = (isinstance(spec, Path) or os.sep in spec_s or "/" in spec_s
+               or (spec_s.endswith(".toml") and path.is_file())
+               or (spec_s not in bundled and (path.exists() or spec_s.endswith(".toml"))))
+    if not as_path:
+        if spec_s not in bundled:
             raise ScenarioError(
-                f"scenario: {spec_s!r} is neither a file nor a bundled scenario "
-                f"{list(bundled_scenarios())}"
+                f"scenario: {spec_s!r} is neither a scenario file nor a bundled scenario; "
+                f"bundled: {', '.join(bundled)}"
             )
         text = (resources.files("clusterspace.sim") / "scenarios" / f"{spec_s}.toml").read_text()
         source = spec_s
         base = None
     else:
+        if path.is_dir():
+            raise ScenarioError(f"scenario {spec_s!r}: is a directory, not a scenario file "
+                                f"(bundled scenarios: {', '.join(bundled)})")
         if not path.is_file():
-            raise ScenarioError(f"scenario: no such file {spec_s!r}")
-        text = path.read_text()
+            raise ScenarioError(f"scenario {spec_s!r}: no such file")
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(f"scenario {spec_s!r}: not a TOML text file (not UTF-8 at "
+                                f"byte {exc.start})") from None
+        except OSError as exc:
+            raise ScenarioError(f"scenario {spec_s!r}: cannot read it "
+                                f"({exc.strerror or exc})") from None
         source = str(path)
         base = path.resolve().parent
     try:

@@ -1,0 +1,181 @@
+"""The command line never destroys user files and answers user errors in one line.
+
+Each command that writes a results folder is driven with each bad destination; each must exit
+2 with one line naming the flag or file, and leave every existing file as it was and nothing
+new beside it.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from clusterspace.results_folder import (
+    MARKER,
+    OutputError,
+    commit_output,
+    prepare_output,
+    results_folder,
+)
+from clusterspace.sim.scenario import ScenarioError, load_scenario
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+# Fast variants of each writing command (the output checks run before any long computation).
+COMMANDS = {
+    "run": ["run", "paper-fig6", "-q"],
+    "demo": ["demo", "-q"],
+    "analyze": ["analyze", "triangle3", "--samples", "2", "--x", "p:5:10:2", "--y",
+                "q:5:10:2"],
+}
+
+
+def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=SRC)
+    return subprocess.run([sys.executable, "-m", "clusterspace", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def snapshot(root: Path) -> dict[str, bytes | None]:
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None)
+            for p in sorted(root.rglob("*"))}
+
+
+def user_files(root: Path) -> None:
+    (root / "mydata").mkdir()
+    (root / "mydata" / "thesis.tex").write_text("draft\n")
+    (root / "notes.txt").write_text("my notes\n")
+    (root / "empty.txt").write_text("")
+
+
+BAD_OUT = [
+    ("mydata", "folder clusterspace did not make"),
+    ("notes.txt", "is a file"),
+    ("empty.txt", "is a file"),
+    ("notes.txt/sub", "'notes.txt' is a file"),
+    (".", "working directory"),
+    ("/proc/clusterspace-x", "cannot create it"),
+]
+
+
+# demo has no --force: it always replaces an earlier demo folder, and only that
+CASES = [(c, f) for c in sorted(COMMANDS) for f in (False, True) if not (c == "demo" and f)]
+
+
+@pytest.mark.parametrize(("command", "force"), CASES)
+@pytest.mark.parametrize(("out", "reason"), BAD_OUT)
+def test_a_bad_destination_is_refused_in_one_line_and_nothing_changes(
+        tmp_path, command, force, out, reason):
+    user_files(tmp_path)
+    before = snapshot(tmp_path)
+    args = [*COMMANDS[command], "--out", out] + (["--force"] if force else [])
+    res = cli(*args, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"clusterspace {command}: error: --out ")
+    assert reason in lines[0]
+    assert "Traceback" not in res.stderr
+    assert snapshot(tmp_path) == before
+
+
+def test_force_replaces_only_an_earlier_result(tmp_path):
+    res = cli("run", "paper-fig6", "-q", "--out", "res", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "res" / MARKER).is_file()
+    again = cli("run", "paper-fig6", "-q", "--out", "res", cwd=tmp_path)
+    assert again.returncode == 2 and "pass --force" in again.stderr
+    (tmp_path / "res" / "metrics.json").write_text("stale")
+    forced = cli("run", "paper-fig6", "-q", "--out", "res", "--force", cwd=tmp_path)
+    assert forced.returncode == 0, forced.stderr
+    assert (tmp_path / "res" / "metrics.json").read_text() != "stale"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # nothing left beside it
+
+
+def test_demo_replaces_its_own_folder(tmp_path):
+    tmp = prepare_output(tmp_path / "out" / "demo", force=True)
+    (tmp / "old.txt").write_text("earlier demo")
+    commit_output(tmp, tmp_path / "out" / "demo")
+    res = cli("demo", "-q", "--out", "out/demo", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    names = sorted(p.name for p in (tmp_path / "out" / "demo").iterdir())
+    assert "old.txt" not in names and "table.txt" in names
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["demo"]
+
+
+def test_the_home_directory_and_root_are_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / MARKER).write_text("{}")  # even one that looks like a results folder
+    for where, why in ((tmp_path, "home directory"), (Path("/"), "file-system root")):
+        with pytest.raises(OutputError, match=why):
+            prepare_output(where, force=True)
+
+
+def test_a_failed_write_leaves_nothing_behind(tmp_path):
+    (tmp_path / "res").mkdir()  # an empty folder is accepted and kept on failure
+    with pytest.raises(RuntimeError), results_folder(tmp_path / "res", force=False) as tmp:
+        (tmp / "half.csv").write_text("1,2")
+        raise RuntimeError("disk full")
+    assert [p.name for p in tmp_path.iterdir()] == ["res"]
+    assert list((tmp_path / "res").iterdir()) == []
+
+
+def test_an_interrupted_run_leaves_nothing(tmp_path):
+    env = dict(os.environ, PYTHONPATH=SRC)
+    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", "paper-fig7",
+                             "--out", "res"], cwd=tmp_path, env=env, stderr=subprocess.PIPE,
+                            text=True)
+    # wait until the run has started writing (its hidden temporary folder exists)
+    deadline = time.monotonic() + 120
+    while not any(p.name.startswith(".res.partial-") for p in tmp_path.iterdir()):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(2)  # Ctrl-C
+    assert proc.wait(60) == 130
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bundled_name_is_not_hidden_by_a_local_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper-fig7").mkdir()
+    (tmp_path / "paper-fig7" / "metrics.json").write_text("{}")
+    assert load_scenario("paper-fig7").source == "paper-fig7"
+    with pytest.raises(ScenarioError, match="is a directory"):
+        load_scenario("./paper-fig7")
+    with pytest.raises(ScenarioError, match=r"bundled: .*paper-fig6"):
+        load_scenario("paper-fig99")
+    (tmp_path / "mine.toml").write_bytes(b"\xd0\xcf\x11\xe0 binary")
+    with pytest.raises(ScenarioError, match=r"'mine\.toml': not a TOML text file"):
+        load_scenario("mine.toml")
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["run", "paper-fig6", "--out", "r", "--seed", "-1"], "--seed"),
+    (["run", "paper-fig6", "--out", "r", "--seed", "x"], "--seed"),
+    (["analyze", "triangle3", "--out", "r", "--seed", "-1"], "--seed"),
+    (["run", "nosuch", "--out", "r"], "'nosuch'"),
+    (["run", "mydata", "--out", "r"], "'mydata': is a directory"),
+    (["run", "bin.toml", "--out", "r"], "'bin.toml': not a TOML text file"),
+    (["analyze", "triangle3", "--out", "r", "--samples", "1"], "--samples"),
+    (["info", "nosuch"], "'nosuch'"),
+])
+def test_user_errors_are_one_line_naming_the_flag_or_file(tmp_path, args, names):
+    user_files(tmp_path)
+    (tmp_path / "bin.toml").write_bytes(b"\xd0\xcf\x11\xe0")
+    before = snapshot(tmp_path)
+    res = cli(*args, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], res.stderr
+    assert snapshot(tmp_path) == before
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    res = cli("--debug", "run", "nosuch", "--out", "r", cwd=tmp_path)
+    assert res.returncode == 2
+    assert "Traceback" in res.stderr and "'nosuch'" in res.stderr.splitlines()[-1]
