@@ -30,7 +30,7 @@ import numpy as np
 
 from clusterspace.sim.record import Recording
 
-__all__ = ["write_csv", "write_mcap", "write_plots"]
+__all__ = ["McapLog", "TimeseriesCsv", "write_csv", "write_mcap", "write_plots"]
 
 
 # ---------------------------------------------------------------------------------- CSV
@@ -45,29 +45,55 @@ def csv_columns(cluster: Any, command_names: tuple[str, ...]) -> list[str]:
     return cols
 
 
+def _vector(x: Any, size: int) -> np.ndarray:
+    return np.full(size, np.nan) if x is None else np.asarray(x, dtype=float).ravel()
+
+
+class TimeseriesCsv:
+    """``timeseries.csv`` written one tick at a time (a run never holds it in memory).
+
+    Parameters
+    ----------
+    path : Path
+        The file to write (created; closed by :meth:`close` or the ``with`` block).
+    cluster : Cluster
+        The run's cluster (column names).
+    command_names : tuple of str
+        What each robot is sent (``("v", "omega")`` for differential drive).
+    """
+
+    def __init__(self, path: Path, cluster: Any, command_names: tuple[str, ...]):
+        self._size = cluster.size
+        self._fh = open(path, "w", newline="")
+        self._w = csv.writer(self._fh)
+        self._w.writerow(csv_columns(cluster, command_names))
+
+    def write(self, tick: Any) -> None:
+        """One row: a :class:`~clusterspace.sim.record.TickRecord` or a ``Recording`` row."""
+        n = self._size
+        row = np.concatenate([
+            [tick.t, float(tick.held), tick.condition],
+            *(_vector(getattr(tick, k), n) for k in
+              ("R_true", "R_hat", "C_true", "C_hat", "C_des", "dC_des", "dR_cmd")),
+            np.asarray(tick.commands, dtype=float).ravel()])
+        self._w.writerow(["" if not math.isfinite(x) else repr(x) for x in row.tolist()])
+
+    def close(self) -> None:
+        """Flush and close the file."""
+        self._fh.close()
+
+    def __enter__(self) -> TimeseriesCsv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def write_csv(path: Path, rec: Recording, cluster: Any, command_names: tuple[str, ...]) -> None:
-    """Write ``timeseries.csv`` (one row per tick, NaN written as empty)."""
-    cols = csv_columns(cluster, command_names)
-    data = np.column_stack(
-        [
-            rec.t,
-            rec.held.astype(float),
-            rec.condition,
-            rec.R_true,
-            rec.R_hat,
-            rec.C_true,
-            rec.C_hat,
-            rec.C_des,
-            rec.dC_des,
-            rec.dR_cmd,
-            rec.commands.reshape(len(rec), -1),
-        ]
-    )
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(cols)
-        for row in data:
-            w.writerow(["" if not math.isfinite(x) else repr(float(x)) for x in row])
+    """Write ``timeseries.csv`` of a whole recording (one row per tick, NaN written as empty)."""
+    with TimeseriesCsv(path, cluster, command_names) as out:
+        for row in rec.rows():
+            out.write(row)
 
 
 # --------------------------------------------------------------------------------- MCAP
@@ -250,78 +276,104 @@ def _scene(t: float, R: np.ndarray, n: int, ident: str, color: dict) -> dict[str
     }
 
 
+_TRUE_COLOR = {"r": 0.1, "g": 0.45, "b": 0.9, "a": 1.0}
+_EST_COLOR = {"r": 0.95, "g": 0.5, "b": 0.1, "a": 0.6}
+
+
+class McapLog:
+    """``log.mcap`` written one tick at a time (JSON channels; log times are simulated time).
+
+    Parameters
+    ----------
+    path : Path
+        The file to write (closed by :meth:`close` or the ``with`` block).
+    cluster : Cluster
+        The run's cluster (channel schemas).
+    command_names : tuple of str
+        What each robot is sent.
+    meta : dict
+        Written as the ``scenario`` metadata record.
+    """
+
+    def __init__(self, path: Path, cluster: Any, command_names: tuple[str, ...], meta: dict):
+        from mcap.writer import CompressionType, Writer
+
+        self._cluster, self._names = cluster, command_names
+        self._fh = open(path, "wb")
+        w = self._w = Writer(self._fh, compression=CompressionType.ZSTD)
+        w.start(profile="", library="clusterspace")
+        w.add_metadata("scenario", {k: str(v) for k, v in meta.items()})
+        self._ch_state = self.channel("/cluster/state", _state_schema(cluster))
+        self._ch_cmd = self.channel("/robots/command", _command_schema(cluster, command_names))
+        self._ch_scene = self.channel("/scene", SCENE_UPDATE_SCHEMA)
+        self._ch_poses = self.channel("/robots/poses", POSES_IN_FRAME_SCHEMA)
+        self._seq = 0
+
+    def channel(self, topic: str, schema: dict) -> int:
+        """Register a JSON channel with a JSON schema (``schema["title"]`` names it)."""
+        sid = self._w.register_schema(name=schema["title"], encoding="jsonschema",
+                                      data=json.dumps(schema).encode())
+        return self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+
+    def message(self, channel: int, t: float, payload: dict) -> None:
+        """Add one JSON message at simulated time ``t`` (s)."""
+        ns = round(t * 1e9)
+        self._w.add_message(channel, ns, json.dumps(payload).encode(), ns, self._seq)
+        self._seq += 1
+
+    def write(self, tick: Any) -> None:
+        """The messages of one tick (a ``TickRecord`` or a ``Recording`` row)."""
+        cl, size, n = self._cluster, self._cluster.size, self._cluster.n
+        cv, rv = cl.cluster_vars, cl.robot_vars
+        t = float(tick.t)
+
+        def block(x: Any) -> dict[str, float | None]:
+            return {c: _num(v) for c, v in zip(cv, _vector(x, size).tolist(), strict=True)}
+
+        self.message(self._ch_state, t, {
+            "t": t, "held": bool(tick.held), "reason": tick.reason or "",
+            "condition": _num(float(tick.condition)),
+            "true": block(tick.C_true), "estimated": block(tick.C_hat),
+            "desired": block(tick.C_des), "desired_rate": block(tick.dC_des)})
+        commands = np.asarray(tick.commands, dtype=float).reshape(n, -1).tolist()
+        self.message(self._ch_cmd, t, {
+            "t": t,
+            "robot_velocity": dict(zip(rv, _vector(tick.dR_cmd, size).tolist(), strict=True)),
+            "robots": [dict(zip(self._names, row, strict=True)) for row in commands]})
+        R_true, R_hat = _vector(tick.R_true, size), _vector(tick.R_hat, size)
+        entities = []
+        if np.isfinite(R_true).all():
+            entities.append(_scene(t, R_true, n, "true", _TRUE_COLOR))
+            self.message(self._ch_poses, t, {
+                "timestamp": _stamp(t), "frame_id": "world",
+                "poses": [{"position": {"x": float(R_true[3 * i]),
+                                        "y": float(R_true[3 * i + 1]), "z": 0.0},
+                           "orientation": _quat(float(R_true[3 * i + 2]))}
+                          for i in range(n)]})
+        if np.isfinite(R_hat).all():
+            entities.append(_scene(t, R_hat, n, "estimated", _EST_COLOR))
+        if entities:
+            self.message(self._ch_scene, t, {"deletions": [], "entities": entities})
+
+    def close(self) -> None:
+        """Write the summary section and close the file."""
+        self._w.finish()
+        self._fh.close()
+
+    def __enter__(self) -> McapLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def write_mcap(
     path: Path, rec: Recording, cluster: Any, command_names: tuple[str, ...], meta: dict
 ) -> None:
-    """Write ``log.mcap`` (JSON channels; log times are simulated time in ns)."""
-    from mcap.writer import CompressionType, Writer
-
-    cv, rv, n = cluster.cluster_vars, cluster.robot_vars, cluster.n
-    with open(path, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD)
-        w.start(profile="", library="clusterspace")
-        w.add_metadata("scenario", {k: str(v) for k, v in meta.items()})
-
-        def channel(topic: str, schema: dict) -> int:
-            sid = w.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            return w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-
-        ch_state = channel("/cluster/state", _state_schema(cluster))
-        ch_cmd = channel("/robots/command", _command_schema(cluster, command_names))
-        ch_scene = channel("/scene", SCENE_UPDATE_SCHEMA)
-        ch_poses = channel("/robots/poses", POSES_IN_FRAME_SCHEMA)
-        true_c = {"r": 0.1, "g": 0.45, "b": 0.9, "a": 1.0}
-        est_c = {"r": 0.95, "g": 0.5, "b": 0.1, "a": 0.6}
-        for k in range(len(rec)):
-            t = float(rec.t[k])
-            ns = round(t * 1e9)
-            state = {
-                "t": t,
-                "held": bool(rec.held[k]),
-                "reason": rec.reasons[k] if rec.reasons else "",
-                "condition": _num(rec.condition[k]),
-                "true": {c: _num(v) for c, v in zip(cv, rec.C_true[k], strict=True)},
-                "estimated": {c: _num(v) for c, v in zip(cv, rec.C_hat[k], strict=True)},
-                "desired": {c: _num(v) for c, v in zip(cv, rec.C_des[k], strict=True)},
-                "desired_rate": {c: _num(v) for c, v in zip(cv, rec.dC_des[k], strict=True)},
-            }
-            w.add_message(ch_state, ns, json.dumps(state).encode(), ns, k)
-            cmd = {
-                "t": t,
-                "robot_velocity": {r: float(v) for r, v in zip(rv, rec.dR_cmd[k], strict=True)},
-                "robots": [
-                    {nm: float(v) for nm, v in zip(command_names, row, strict=True)}
-                    for row in rec.commands[k]
-                ],
-            }
-            w.add_message(ch_cmd, ns, json.dumps(cmd).encode(), ns, k)
-            entities = []
-            if np.isfinite(rec.R_true[k]).all():
-                entities.append(_scene(t, rec.R_true[k], n, "true", true_c))
-                poses = {
-                    "timestamp": _stamp(t),
-                    "frame_id": "world",
-                    "poses": [
-                        {
-                            "position": {
-                                "x": float(rec.R_true[k, 3 * i]),
-                                "y": float(rec.R_true[k, 3 * i + 1]),
-                                "z": 0.0,
-                            },
-                            "orientation": _quat(float(rec.R_true[k, 3 * i + 2])),
-                        }
-                        for i in range(n)
-                    ],
-                }
-                w.add_message(ch_poses, ns, json.dumps(poses).encode(), ns, k)
-            if np.isfinite(rec.R_hat[k]).all():
-                entities.append(_scene(t, rec.R_hat[k], n, "estimated", est_c))
-            if entities:
-                scene = {"deletions": [], "entities": entities}
-                w.add_message(ch_scene, ns, json.dumps(scene).encode(), ns, k)
-        w.finish()
+    """Write ``log.mcap`` of a whole recording (JSON channels; log times are simulated time)."""
+    with McapLog(path, cluster, command_names, meta) as log:
+        for row in rec.rows():
+            log.write(row)
 
 
 # -------------------------------------------------------------------------------- plots

@@ -6,13 +6,16 @@ stacks them into arrays for metrics, CSV, MCAP and plots. Everything is ENU, SI,
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Recording", "TickRecord"]
+__all__ = ["Recording", "RecordingBuffer", "TickRecord"]
 
 
 @dataclass(frozen=True)
@@ -102,11 +105,10 @@ def _forward_or_none(cluster: Any, R: NDArray | None) -> NDArray[np.float64] | N
         return None
 
 
-def _true_cluster(ticks: list[TickRecord], size: int) -> NDArray[np.float64]:
-    """KIN of every tick's true poses, in one batched call where possible."""
-    R = _stack([r.R_true for r in ticks], size)
+def _true_cluster(R: NDArray[np.float64], cl: Any) -> NDArray[np.float64]:
+    """KIN of every row of true poses ``R``, in one batched call where possible (NaN rows and
+    singular configurations give NaN)."""
     out = np.full_like(R, np.nan)
-    cl = ticks[0].cluster
     ok = np.isfinite(R).all(axis=1)
     if cl is None or not ok.any():
         return out
@@ -162,11 +164,12 @@ class Recording:
         if not ticks:
             raise ValueError("ticks: expected at least one tick record")
         k = ticks[0].commands.shape
+        R_true = _stack([r.R_true for r in ticks], size)
         return cls(
             t=np.array([r.t for r in ticks]),
-            R_true=_stack([r.R_true for r in ticks], size),
+            R_true=R_true,
             R_hat=_stack([r.R_hat for r in ticks], size),
-            C_true=_true_cluster(ticks, size),
+            C_true=_true_cluster(R_true, ticks[0].cluster),
             C_hat=_stack([r.C_hat for r in ticks], size),
             C_des=_stack([r.C_des for r in ticks], size),
             dC_des=_stack([r.dC_des for r in ticks], size),
@@ -181,3 +184,121 @@ class Recording:
 
     def __len__(self) -> int:
         return len(self.t)
+
+    def thinned(self, max_rows: int) -> Recording:
+        """Every k-th tick (k the smallest that leaves at most ``max_rows``, the last tick
+        kept), for plots of long runs: their cost and memory stay bounded."""
+        n = len(self)
+        if n <= max_rows:
+            return self
+        step = math.ceil(n / max_rows)
+        idx = np.unique(np.r_[np.arange(0, n, step), n - 1])
+        take = {f.name: getattr(self, f.name) for f in fields(self)}
+        out = {k: (v[idx] if isinstance(v, np.ndarray) and len(v) == n else v)
+               for k, v in take.items()}
+        if self.reasons:
+            out["reasons"] = [self.reasons[i] for i in idx]
+        return Recording(**out)
+
+    def rows(self) -> Iterator[SimpleNamespace]:
+        """One object per tick with the attributes of a :class:`TickRecord` (NaN for missing
+        values), so that per-tick writers take a recording and a live run alike."""
+        names = ("t", "R_true", "R_hat", "C_true", "C_hat", "C_des", "dC_des", "dR_cmd",
+                 "commands", "condition", "held")
+        cols = [getattr(self, n) for n in names]
+        reasons = self.reasons or [""] * len(self)
+        for k in range(len(self)):
+            row = SimpleNamespace(**{n: c[k] for n, c in zip(names, cols, strict=True)})
+            row.reason = reasons[k]
+            yield row
+
+
+class RecordingBuffer:
+    """Tick records collected into preallocated arrays as a run goes.
+
+    A long run keeps about ``8 * (8 * N + 2 * n * k + 5)`` bytes a tick (0.6 KB for three
+    robots) instead of the tick objects themselves (several KB each). ``C_true`` is
+    evaluated once, batched, by :meth:`recording`.
+
+    Parameters
+    ----------
+    size : int
+        Length of the robot and cluster vectors (``cluster.size``).
+    capacity : int
+        Ticks to allocate for at first; the arrays double when full.
+
+    Examples
+    --------
+    >>> from clusterspace.sim import Session, load_scenario
+    >>> session = Session.from_scenario(load_scenario("paper-fig6"))
+    >>> buf = RecordingBuffer(session.cluster.size, capacity=4)
+    >>> for _ in range(10):
+    ...     buf.append(session.step())
+    >>> len(buf.recording())
+    10
+    """
+
+    _VECTORS = ("R_true", "R_hat", "C_hat", "C_des", "dC_des", "dR_cmd")
+    _SCALARS = ("t", "condition", "compute_time")
+
+    def __init__(self, size: int, capacity: int = 1024):
+        self.size = int(size)
+        self._n = 0
+        self._cap = max(1, int(capacity))
+        self._cluster: Any = None
+        self._arrays: dict[str, NDArray] = {}
+        self.reasons: list[str] = []
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _allocate(self, tick: TickRecord) -> None:
+        cap, size = self._cap, self.size
+        a = {name: np.full((cap, size), np.nan) for name in self._VECTORS}
+        a.update({name: np.zeros(cap) for name in self._SCALARS})
+        a["held"] = np.zeros(cap, bool)
+        a["saturated"] = np.zeros(cap, bool)
+        a["commands"] = np.zeros((cap, *np.shape(tick.commands)))
+        self._arrays = a
+        self._cluster = tick.cluster
+
+    def _grow(self) -> None:
+        self._cap *= 2
+        for name, arr in self._arrays.items():
+            new = np.full((self._cap, *arr.shape[1:]), np.nan if arr.dtype == float else 0,
+                          dtype=arr.dtype)
+            new[: self._n] = arr[: self._n]
+            self._arrays[name] = new
+
+    def append(self, tick: TickRecord) -> None:
+        """Add one tick (as :meth:`clusterspace.sim.Session.step` returned it)."""
+        if not self._arrays:
+            self._allocate(tick)
+        elif self._n == self._cap:
+            self._grow()
+        k, a = self._n, self._arrays
+        for name in self._VECTORS:
+            v = getattr(tick, name)
+            if v is not None:
+                a[name][k] = v
+        a["t"][k] = tick.t
+        a["condition"][k] = tick.condition
+        a["compute_time"][k] = tick.compute_time
+        a["held"][k] = tick.held
+        a["saturated"][k] = tick.saturated
+        a["commands"][k] = tick.commands
+        self.reasons.append(tick.reason)
+        self._n = k + 1
+
+    def recording(self) -> Recording:
+        """The ticks so far as a :class:`Recording` (views of the buffer's arrays: later
+        appends do not change them)."""
+        if not self._n:
+            raise ValueError("ticks: expected at least one tick record")
+        a = {name: arr[: self._n] for name, arr in self._arrays.items()}
+        return Recording(
+            t=a["t"], R_true=a["R_true"], R_hat=a["R_hat"],
+            C_true=_true_cluster(a["R_true"], self._cluster), C_hat=a["C_hat"],
+            C_des=a["C_des"], dC_des=a["dC_des"], dR_cmd=a["dR_cmd"], commands=a["commands"],
+            condition=a["condition"], held=a["held"], reasons=list(self.reasons),
+            compute_time=a["compute_time"], saturated=a["saturated"])

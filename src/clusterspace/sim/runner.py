@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from clusterspace import results_folder
-from clusterspace.sim.record import Recording
+from clusterspace.sim.record import Recording, RecordingBuffer
 from clusterspace.sim.scenario import RegulationConfig, Scenario, load_scenario
 
 __all__ = ["PAPER_FIG7_MSE", "demo", "demo_table", "run", "simulate"]
@@ -37,9 +37,22 @@ def _as_scenario(scenario: Scenario | str | Path) -> Scenario:
 
 
 def simulate(
-    scenario: Scenario | str | Path, *, progress: bool = False, seed: int | None = None
+    scenario: Scenario | str | Path, *, progress: bool = False, seed: int | None = None,
+    logs: Path | None = None,
 ) -> tuple[Recording, dict[str, Any], Any]:
-    """Simulate a scenario in memory.
+    """Simulate a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        Validated scenario, bundled name or TOML path.
+    progress : bool
+        Show a progress bar on stderr.
+    seed : int, optional
+        Override the scenario's seed.
+    logs : Path, optional
+        A folder to stream ``timeseries.csv`` and ``log.mcap`` into as the run goes (memory
+        stays bounded by the compact recording, about 0.6 KB a tick for three robots).
 
     Returns
     -------
@@ -57,7 +70,8 @@ def simulate(
         sc = sc.model_copy(update={"seed": int(seed)})
     session = build_session(sc)
     n = sc.n_ticks
-    ticks = []
+    buf = RecordingBuffer(session.cluster.size, capacity=n)
+    writers: list[Any] = []
     bar = None
     if progress:
         from tqdm import tqdm
@@ -65,15 +79,27 @@ def simulate(
         bar = tqdm(total=n, desc=sc.name, unit="tick", file=sys.stderr, leave=False,
                    mininterval=0.25)
     try:
+        if logs is not None:
+            from clusterspace.sim.outputs import McapLog, TimeseriesCsv
+
+            names = session.command_names
+            writers.append(TimeseriesCsv(logs / "timeseries.csv", session.cluster, names))
+            writers.append(McapLog(logs / "log.mcap", session.cluster, names,
+                                   {"name": sc.name, "source": sc.source, "seed": sc.seed}))
         for _ in range(n):
-            ticks.append(session.step())
+            tick = session.step()
+            buf.append(tick)
+            for w in writers:
+                w.write(tick)
             if bar is not None:
                 bar.update(1)
     finally:
+        for w in writers:
+            w.close()
         if bar is not None:
             bar.close()
         session.close()
-    rec, metrics = score(sc, ticks, session)
+    rec, metrics = score(sc, buf, session)
     return rec, metrics, session
 
 
@@ -84,7 +110,7 @@ def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str,
     ----------
     sc : Scenario
         The scenario that was run (controlled variables, scoring window, settle bands).
-    ticks : list of TickRecord
+    ticks : list of TickRecord, RecordingBuffer or Recording
         What ``session.step()`` returned, in order.
     session : Session
         The session that ran them (for its cluster).
@@ -96,7 +122,12 @@ def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str,
     """
     from clusterspace.sim.metrics import compute_metrics
 
-    rec = Recording.from_ticks(ticks, session.cluster.size)
+    if isinstance(ticks, Recording):
+        rec = ticks
+    elif isinstance(ticks, RecordingBuffer):
+        rec = ticks.recording()
+    else:
+        rec = Recording.from_ticks(ticks, session.cluster.size)
     end = sc.scoring.end if sc.scoring.end is not None else float(rec.t[-1])
     band = {}
     for k, v in sc.scoring.settle_band.items():
@@ -135,21 +166,33 @@ def prepare_output(out: Path, force: bool) -> Path:
 commit_output = results_folder.commit_output
 
 
-def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session) -> None:
-    """Write a results folder: scenario, CSV time series, MCAP log, plots, ``metrics.json``."""
+#: Plots of longer runs draw every k-th tick (their memory and time stay bounded).
+PLOT_ROWS = 5000
+
+
+def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session, *,
+                  logs: bool = True, plot_rows: int = PLOT_ROWS) -> None:
+    """Write a results folder: scenario, CSV time series, MCAP log, plots, ``metrics.json``.
+
+    ``logs=False`` skips ``timeseries.csv`` and ``log.mcap`` (already streamed by
+    :func:`simulate`). Plots draw at most ``plot_rows`` ticks of a longer run (evenly
+    spaced); the logs and metrics always hold every tick.
+    """
     from clusterspace.sim.outputs import write_csv, write_mcap, write_plots
 
     cl = session.cluster
     names = session.command_names
     (folder / "scenario.json").write_text(sc.model_dump_json(indent=2))
-    write_csv(folder / "timeseries.csv", rec, cl, names)
-    write_mcap(folder / "log.mcap", rec, cl, names,
-               {"name": sc.name, "source": sc.source, "seed": sc.seed})
-    write_plots(folder, rec, cl, sc.controlled, sc.heading_convention, sc.name)
+    if logs:
+        write_csv(folder / "timeseries.csv", rec, cl, names)
+        write_mcap(folder / "log.mcap", rec, cl, names,
+                   {"name": sc.name, "source": sc.source, "seed": sc.seed})
+    shown = rec.thinned(plot_rows)
+    write_plots(folder, shown, cl, sc.controlled, sc.heading_convention, sc.name)
     if sc.obstacles:
         from clusterspace.sim.scenario_ext import plot_overhead
 
-        plot_overhead(folder / "obstacles.png", rec, sc)
+        plot_overhead(folder / "obstacles.png", shown, sc)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
@@ -185,10 +228,12 @@ def run(
     out = Path(out_dir)
     tmp = prepare_output(out, force)
     try:
-        rec, metrics, session = simulate(sc, progress=progress, seed=seed)
+        rec, metrics, session = simulate(sc, progress=progress, seed=seed, logs=tmp)
         if seed is not None:
             sc = sc.model_copy(update={"seed": int(seed)})
-        write_results(tmp, sc, rec, metrics, session)
+        if progress:
+            print(f"{sc.name}: plotting", file=sys.stderr, flush=True)
+        write_results(tmp, sc, rec, metrics, session, logs=False, plot_rows=PLOT_ROWS)
         commit_output(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
