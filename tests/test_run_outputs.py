@@ -197,10 +197,15 @@ def test_demo_table_lists_paper_and_ours():
     raw = {"controller": "P", "estimator": "raw", "variables": {
         v: {"unit": "rad" if v in ("thc", "beta") else "m", "mse_estimated": 0.5,
             "mse_true": 0.2} for v in ("xc", "yc", "thc", "p", "q", "beta")}}
-    table = demo_table(raw, raw)
+    tuned = {"controller": "PD+FF", "estimator": "fused", "variables": {
+        v: {"unit": m["unit"], "mse_estimated": 0.001, "mse_true": 0.05}
+        for v, m in raw["variables"].items()}}
+    table = demo_table(raw, tuned)
     lines = table.splitlines()
-    row = next(ln for ln in lines if ln.startswith("xc"))
-    assert "0.504" in row and "0.5000" in row and "0.2000" in row
+    row = next(ln for ln in lines if ln.startswith("xc")).split()
+    # like for like: paper vs faithful sensed, faithful true vs tuned true
+    assert row == ["xc", "m^2", "0.504", "0.5000", "0.9921", "|", "0.2000", "0.0500", "4.0x"]
+    assert "0.0010" not in table  # the tuned filter's estimate error is not a sensed error
     assert any(ln.startswith("beta") and "rad^2" in ln for ln in lines)
 
 

@@ -247,37 +247,44 @@ def _fmt(x: float | None) -> str:
 
 
 def demo_table(raw: dict, tuned: dict) -> str:
-    """The demo's table: our mean squares beside the paper's Fig. 7 figures.
+    """The demo's table: like against like.
 
-    ``sensed`` is ``mse_estimated`` (the estimated state against the desired one: what the
-    paper measured), ``true`` is ``mse_true`` (the simulated robots' real state).
+    ``sensed`` (``mse_estimated`` of the faithful run: raw GPS and compass fixes against the
+    desired state) is what the paper measured, so only it is set against the paper's figures.
+    ``true`` (``mse_true``: the simulated robots' real state) is set against the faithful
+    rerun's true error, the only true error there is to compare with. The tuned run's own
+    estimate error is left out: its filter's estimate is not the paper's sensed state, and it
+    understates the true error.
     """
-    left = f"paper-fig7 ({raw['controller']}, {raw['estimator']})"
-    right = f"paper-fig7-tuned ({tuned['controller']}, {tuned['estimator']})"
-    head1 = f"{'':<12} {'paper':>7} | {left:<28} | {right}"
-    head2 = (
-        f"{'var':<5} {'unit':<6} {'sensed':>7} | {'sensed':>8} {'/paper':>7} {'true':>9}  |"
-        f" {'sensed':>8} {'true':>9} {'true/paper':>10}"
-    )
+    left = f"faithful: paper-fig7 ({raw['controller']}, {raw['estimator']})"
+    right = f"tuned: paper-fig7-tuned ({tuned['controller']}, {tuned['estimator']})"
+    head1 = f"{'':<12} {'sensed (raw fixes)':^28} | {'true (robots)':^31}"
+    head2 = (f"{'var':<5} {'unit':<6} {'paper':>7} {'faithful':>9} {'/paper':>9} |"
+             f" {'faithful':>9} {'tuned':>9} {'gain':>9}")
     lines = [
         "Paper Fig. 7 (3 robots on the 10 m circle): mean squares over the scoring window.",
-        "sensed = estimated state vs desired (what the paper measured); "
-        "true = the simulated robots' real state.",
+        f"{left}; {right}.",
+        "sensed: raw fixes vs desired (as the paper measured); true: the robots vs desired; "
+        "gain: faithful/tuned true.",
         head1,
         head2,
         "-" * len(head2),
     ]
     for v, paper in PAPER_FIG7_MSE.items():
         r, u = raw["variables"].get(v, {}), tuned["variables"].get(v, {})
-        re_, rt = r.get("mse_estimated"), r.get("mse_true")
-        ue, ut = u.get("mse_estimated"), u.get("mse_true")
+        re_, rt, ut = r.get("mse_estimated"), r.get("mse_true"), u.get("mse_true")
         unit = "m^2" if r.get("unit", "m") == "m" else "rad^2"
+        gain = rt / ut if rt is not None and ut else None
         lines.append(
-            f"{v:<5} {unit:<6} {paper:>7.3f} | {_fmt(re_):>8} "
-            f"{_fmt(re_ / paper if re_ is not None else None):>7} {_fmt(rt):>9}  | "
-            f"{_fmt(ue):>8} {_fmt(ut):>9} {_fmt(ut / paper if ut is not None else None):>10}"
+            f"{v:<5} {unit:<6} {paper:>7.3f} {_fmt(re_):>9} "
+            f"{_fmt(re_ / paper if re_ is not None else None):>9} | "
+            f"{_fmt(rt):>9} {_fmt(ut):>9} {_fmt_gain(gain):>9}"
         )
     return "\n".join(lines)
+
+
+def _fmt_gain(x: float | None) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.1f}x"
 
 
 def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[str, Path]:
