@@ -55,6 +55,7 @@ def test_streamed_logs_equal_the_logs_of_the_whole_recording(tmp_path):
 
     with open(tmp_path / "log.mcap", "rb") as fh:
         topics = [ch.topic for _, ch, _ in make_reader(fh).iter_messages()]
+    assert topics.count("/scene") == len(rec)
     assert topics.count("/cluster/state") == len(rec) == 120
 
 

@@ -101,25 +101,35 @@ def test_csv_time_series_matches_the_metrics(fig7_out: Path):
 
 
 def test_mcap_log_reads_back_with_foxglove_schemas(fig7_out: Path):
+    from mcap.decoder import DecoderFactory as McapDecoderFactory
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    class JsonDecoders(McapDecoderFactory):
+        def decoder_for(self, message_encoding, schema):
+            return json.loads if message_encoding == "json" else None
 
     with open(fig7_out / "log.mcap", "rb") as fh:
-        reader = make_reader(fh)
+        reader = make_reader(fh, decoder_factories=[DecoderFactory(), JsonDecoders()])
         summary = reader.get_summary()
         topics = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        # Foxglove's own message types, with their complete published (protobuf) schemas
         assert topics["/scene"].name == "foxglove.SceneUpdate"
         assert topics["/robots/poses"].name == "foxglove.PosesInFrame"
-        assert all(s.encoding == "jsonschema" for s in topics.values())
+        assert topics["/scene"].encoding == topics["/robots/poses"].encoding == "protobuf"
+        assert topics["/cluster/state"].encoding == "jsonschema"
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["scenario"]["name"] == "paper-fig7"
         counts: dict[str, int] = {}
         states = []
-        for _schema, channel, message in reader.iter_messages():
+        for _schema, channel, message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/cluster/state":
-                states.append((message.log_time, json.loads(message.data)))
+                states.append((message.log_time, decoded))
             if channel.topic == "/scene" and counts["/scene"] == 100:
-                scene = json.loads(message.data)
-                ent = scene["entities"][0]
-                assert len(ent["arrows"]) == 3 and len(ent["lines"][0]["points"]) == 3
+                ent = decoded.entities[0]
+                assert len(ent.arrows) == 3 and len(ent.lines[0].points) == 3
+                assert ent.frame_id == "world" and ent.id in ("true", "estimated")
     assert counts["/cluster/state"] == counts["/robots/command"] == 1050
     assert counts["/scene"] == 1050
     t0, first = states[0]

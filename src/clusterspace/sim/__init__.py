@@ -6,8 +6,8 @@
 >>> rec.t, rec.held
 (0.0, False)
 
-Names load on first use (``import clusterspace.sim`` stays light; pydantic, matplotlib and mcap
-load only when needed).
+Names load on first use (``import clusterspace.sim`` stays light; pydantic, matplotlib and
+foxglove-sdk load only when needed).
 """
 
 from __future__ import annotations

@@ -21,8 +21,8 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from clusterspace.sim.record import Recording
 
-__all__ = ["McapLog", "TimeseriesCsv", "write_csv", "write_mcap", "write_plots"]
+__all__ = ["ClusterLog", "McapLog", "TimeseriesCsv", "write_csv", "write_mcap", "write_plots"]
 
 
 # ---------------------------------------------------------------------------------- CSV
@@ -97,83 +97,6 @@ def write_csv(path: Path, rec: Recording, cluster: Any, command_names: tuple[str
 
 
 # --------------------------------------------------------------------------------- MCAP
-_VEC3 = {
-    "type": "object",
-    "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}},
-}
-_QUAT = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in ("x", "y", "z", "w")},
-}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-_TIME = {
-    "type": "object",
-    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-}
-_COLOR = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in ("r", "g", "b", "a")},
-}
-# Subsets of Foxglove's published JSON schemas (foxglove/schemas): the fields we fill.
-SCENE_UPDATE_SCHEMA = {
-    "title": "foxglove.SceneUpdate",
-    "type": "object",
-    "properties": {
-        "deletions": {"type": "array", "items": {"type": "object"}},
-        "entities": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "properties": {
-                    "timestamp": _TIME,
-                    "frame_id": {"type": "string"},
-                    "id": {"type": "string"},
-                    "lifetime": _TIME,
-                    "frame_locked": {"type": "boolean"},
-                    "arrows": {
-                        "type": "array",
-                        "items": {
-                            "type": "object",
-                            "properties": {
-                                "pose": _POSE,
-                                "shaft_length": {"type": "number"},
-                                "shaft_diameter": {"type": "number"},
-                                "head_length": {"type": "number"},
-                                "head_diameter": {"type": "number"},
-                                "color": _COLOR,
-                            },
-                        },
-                    },
-                    "lines": {
-                        "type": "array",
-                        "items": {
-                            "type": "object",
-                            "properties": {
-                                "type": {"type": "integer"},
-                                "pose": _POSE,
-                                "thickness": {"type": "number"},
-                                "scale_invariant": {"type": "boolean"},
-                                "points": {"type": "array", "items": _VEC3},
-                                "color": _COLOR,
-                            },
-                        },
-                    },
-                },
-            },
-        },
-    },
-}
-POSES_IN_FRAME_SCHEMA = {
-    "title": "foxglove.PosesInFrame",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "poses": {"type": "array", "items": _POSE},
-    },
-}
-
-
 def _state_schema(cluster: Any) -> dict[str, Any]:
     block = {
         "type": "object",
@@ -218,77 +141,137 @@ def _command_schema(cluster: Any, command_names: tuple[str, ...]) -> dict[str, A
     }
 
 
-def _stamp(t: float) -> dict[str, int]:
-    ns = round(t * 1e9)
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _quat(yaw: float) -> dict[str, float]:
-    return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+_TRUE_COLOR = (0.1, 0.45, 0.9, 1.0)
+_EST_COLOR = (0.95, 0.5, 0.1, 0.6)
 
 
 def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def _scene(t: float, R: np.ndarray, n: int, ident: str, color: dict) -> dict[str, Any]:
-    arrows, pts = [], []
-    for i in range(n):
-        x, y, th = (float(v) for v in R[3 * i : 3 * i + 3])
-        arrows.append(
-            {
-                "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": _quat(th)},
-                "shaft_length": 0.6,
-                "shaft_diameter": 0.15,
-                "head_length": 0.3,
-                "head_diameter": 0.35,
-                "color": color,
-            }
-        )
-        pts.append({"x": x, "y": y, "z": 0.0})
-    return {
-        "timestamp": _stamp(t),
-        "frame_id": "world",
-        "id": ident,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [],
-        # Every primitive list present (empty when unused), as Foxglove's schema has them.
-        "cubes": [],
-        "spheres": [],
-        "cylinders": [],
-        "triangles": [],
-        "texts": [],
-        "models": [],
-        "arrows": arrows,
-        "lines": [
-            {
-                "type": 1,  # LINE_LOOP: the cluster's shape
-                "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _quat(0.0)},
-                "thickness": 0.08,
-                "scale_invariant": False,
-                "points": pts,
-                "color": color,
-                "colors": [],
-                "indices": [],
-            }
-        ],
-    }
+class ClusterLog:
+    """The run's channels, logged one tick at a time through the Foxglove SDK.
+
+    The same channels go to every sink attached: an MCAP file (``log.mcap``), the Foxglove
+    WebSocket server of a live view (:func:`start_live_view`), or both. Foxglove's own message
+    types (``foxglove.SceneUpdate``, ``foxglove.PosesInFrame``) are written by the SDK with
+    their published, complete schemas (protobuf); clusterspace's own records are JSON with
+    JSON schemas.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        The run's cluster (channel schemas).
+    command_names : tuple of str
+        What each robot is sent (``("v", "omega")`` for differential drive).
+    mcap : Path, optional
+        Write an MCAP file there (zstd chunks); it is complete once :meth:`close` returns.
+    meta : dict, optional
+        Written as the MCAP's ``scenario`` metadata record.
+    context : foxglove.Context, optional
+        Log into this context (to share it with a live server); a new one by default.
+    wall_time : bool
+        Log times are the wall clock (live views) instead of the run's time (files).
+
+    Channels: ``/cluster/state`` (true, estimated, desired cluster state by name, held flag and
+    reason, condition number), ``/robots/command`` (the robot-space command and what each
+    robot was sent), ``/scene`` (each robot as an arrow, the shape as a line loop, true and
+    estimated), ``/robots/poses`` (true poses) and ``/events`` (:meth:`event`).
+    """
+
+    def __init__(self, cluster: Any, command_names: tuple[str, ...], *,
+                 mcap: Path | None = None, meta: dict | None = None, context: Any = None,
+                 wall_time: bool = False):
+        import foxglove
+        from foxglove.channels import PosesInFrameChannel, SceneUpdateChannel
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._cluster, self._names, self._wall = cluster, command_names, wall_time
+        ctx = self.context = context if context is not None else foxglove.Context()
+        self._mcap = None
+        if mcap is not None:
+            self._mcap = foxglove.open_mcap(
+                str(mcap), allow_overwrite=True, context=ctx,
+                writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd,
+                                                profile=""))
+            if meta:
+                self._mcap.write_metadata("scenario", {k: str(v) for k, v in meta.items()})
+        self._state = foxglove.Channel("/cluster/state", schema=_state_schema(cluster),
+                                       message_encoding="json", context=ctx)
+        self._cmd = foxglove.Channel("/robots/command",
+                                     schema=_command_schema(cluster, command_names),
+                                     message_encoding="json", context=ctx)
+        self._events = foxglove.Channel("/events", schema=_EVENT_SCHEMA,
+                                        message_encoding="json", context=ctx)
+        self._scene = SceneUpdateChannel("/scene", context=ctx)
+        self._poses = PosesInFrameChannel("/robots/poses", context=ctx)
+
+    def _ns(self, t: float) -> int:
+        return time.time_ns() if self._wall else round(t * 1e9)
+
+    def event(self, t: float, record: dict) -> None:
+        """Log one audit event (a JSON object with at least ``kind``) at run time ``t``."""
+        self._events.log(record, log_time=self._ns(t))
+
+    def write(self, tick: Any) -> None:
+        """The messages of one tick (a ``TickRecord`` or a ``Recording`` row)."""
+        from foxglove.messages import PosesInFrame, SceneUpdate
+
+        cl, size, n = self._cluster, self._cluster.size, self._cluster.n
+        cv, rv = cl.cluster_vars, cl.robot_vars
+        t = float(tick.t)
+        ns = self._ns(t)
+
+        def block(x: Any) -> dict[str, float | None]:
+            return {c: _num(v) for c, v in zip(cv, _vector(x, size).tolist(), strict=True)}
+
+        self._state.log({
+            "t": t, "held": bool(tick.held), "reason": tick.reason or "",
+            "condition": _num(float(tick.condition)),
+            "true": block(tick.C_true), "estimated": block(tick.C_hat),
+            "desired": block(tick.C_des), "desired_rate": block(tick.dC_des)}, log_time=ns)
+        commands = np.asarray(tick.commands, dtype=float).reshape(n, -1).tolist()
+        self._cmd.log({
+            "t": t,
+            "robot_velocity": dict(zip(rv, _vector(tick.dR_cmd, size).tolist(), strict=True)),
+            "robots": [dict(zip(self._names, row, strict=True)) for row in commands]},
+            log_time=ns)
+        R_true, R_hat = _vector(tick.R_true, size), _vector(tick.R_hat, size)
+        entities = []
+        if np.isfinite(R_true).all():
+            entities.append(_entity(t, R_true, n, "true", _TRUE_COLOR))
+            self._poses.log(PosesInFrame(timestamp=_stamp(t), frame_id="world",
+                                         poses=[_pose(*R_true[3 * i: 3 * i + 3])
+                                                for i in range(n)]), log_time=ns)
+        if np.isfinite(R_hat).all():
+            entities.append(_entity(t, R_hat, n, "estimated", _EST_COLOR))
+        if entities:
+            self._scene.log(SceneUpdate(entities=entities), log_time=ns)
+
+    def close(self) -> None:
+        """Close the channels and finish the MCAP file (if any)."""
+        for ch in (self._state, self._cmd, self._events, self._scene, self._poses):
+            ch.close()
+        if self._mcap is not None:
+            self._mcap.close()
+            self._mcap = None
+
+    def __enter__(self) -> ClusterLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
-_TRUE_COLOR = {"r": 0.1, "g": 0.45, "b": 0.9, "a": 1.0}
-_EST_COLOR = {"r": 0.95, "g": 0.5, "b": 0.1, "a": 0.6}
-
-
-class McapLog:
-    """``log.mcap`` written one tick at a time (JSON channels; log times are simulated time).
+class McapLog(ClusterLog):
+    """``log.mcap`` written one tick at a time (log times are the run's time).
 
     Parameters
     ----------
     path : Path
-        The file to write (closed by :meth:`close` or the ``with`` block).
+        The file to write.
     cluster : Cluster
-        The run's cluster (channel schemas).
+        The run's cluster.
     command_names : tuple of str
         What each robot is sent.
     meta : dict
@@ -296,81 +279,58 @@ class McapLog:
     """
 
     def __init__(self, path: Path, cluster: Any, command_names: tuple[str, ...], meta: dict):
-        from mcap.writer import CompressionType, Writer
+        super().__init__(cluster, command_names, mcap=path, meta=meta)
 
-        self._cluster, self._names = cluster, command_names
-        self._fh = open(path, "wb")
-        w = self._w = Writer(self._fh, compression=CompressionType.ZSTD)
-        w.start(profile="", library="clusterspace")
-        w.add_metadata("scenario", {k: str(v) for k, v in meta.items()})
-        self._ch_state = self.channel("/cluster/state", _state_schema(cluster))
-        self._ch_cmd = self.channel("/robots/command", _command_schema(cluster, command_names))
-        self._ch_scene = self.channel("/scene", SCENE_UPDATE_SCHEMA)
-        self._ch_poses = self.channel("/robots/poses", POSES_IN_FRAME_SCHEMA)
-        self._seq = 0
 
-    def channel(self, topic: str, schema: dict) -> int:
-        """Register a JSON channel with a JSON schema (``schema["title"]`` names it)."""
-        sid = self._w.register_schema(name=schema["title"], encoding="jsonschema",
-                                      data=json.dumps(schema).encode())
-        return self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+_EVENT_SCHEMA = {
+    "title": "clusterspace.Event",
+    "description": "One audit event: connections, control takeovers, e-stops, holds, ...",
+    "type": "object",
+    "properties": {"kind": {"type": "string"}, "t": {"type": "number"},
+                   "wall": {"type": "number"}},
+    "required": ["kind"],
+}
 
-    def message(self, channel: int, t: float, payload: dict) -> None:
-        """Add one JSON message at simulated time ``t`` (s)."""
-        ns = round(t * 1e9)
-        self._w.add_message(channel, ns, json.dumps(payload).encode(), ns, self._seq)
-        self._seq += 1
 
-    def write(self, tick: Any) -> None:
-        """The messages of one tick (a ``TickRecord`` or a ``Recording`` row)."""
-        cl, size, n = self._cluster, self._cluster.size, self._cluster.n
-        cv, rv = cl.cluster_vars, cl.robot_vars
-        t = float(tick.t)
+def _stamp(t: float) -> Any:
+    from foxglove.messages import Timestamp
 
-        def block(x: Any) -> dict[str, float | None]:
-            return {c: _num(v) for c, v in zip(cv, _vector(x, size).tolist(), strict=True)}
+    ns = round(t * 1e9)
+    return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
-        self.message(self._ch_state, t, {
-            "t": t, "held": bool(tick.held), "reason": tick.reason or "",
-            "condition": _num(float(tick.condition)),
-            "true": block(tick.C_true), "estimated": block(tick.C_hat),
-            "desired": block(tick.C_des), "desired_rate": block(tick.dC_des)})
-        commands = np.asarray(tick.commands, dtype=float).reshape(n, -1).tolist()
-        self.message(self._ch_cmd, t, {
-            "t": t,
-            "robot_velocity": dict(zip(rv, _vector(tick.dR_cmd, size).tolist(), strict=True)),
-            "robots": [dict(zip(self._names, row, strict=True)) for row in commands]})
-        R_true, R_hat = _vector(tick.R_true, size), _vector(tick.R_hat, size)
-        entities = []
-        if np.isfinite(R_true).all():
-            entities.append(_scene(t, R_true, n, "true", _TRUE_COLOR))
-            self.message(self._ch_poses, t, {
-                "timestamp": _stamp(t), "frame_id": "world",
-                "poses": [{"position": {"x": float(R_true[3 * i]),
-                                        "y": float(R_true[3 * i + 1]), "z": 0.0},
-                           "orientation": _quat(float(R_true[3 * i + 2]))}
-                          for i in range(n)]})
-        if np.isfinite(R_hat).all():
-            entities.append(_scene(t, R_hat, n, "estimated", _EST_COLOR))
-        if entities:
-            self.message(self._ch_scene, t, {"deletions": [], "entities": entities})
 
-    def close(self) -> None:
-        """Write the summary section and close the file."""
-        self._w.finish()
-        self._fh.close()
+def _pose(x: float, y: float, yaw: float) -> Any:
+    from foxglove.messages import Pose, Quaternion, Vector3
 
-    def __enter__(self) -> McapLog:
-        return self
+    return Pose(position=Vector3(x=float(x), y=float(y), z=0.0),
+                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+
+def _entity(t: float, R: np.ndarray, n: int, ident: str, rgba: tuple) -> Any:
+    from foxglove.messages import (
+        ArrowPrimitive,
+        Color,
+        LinePrimitive,
+        LinePrimitiveLineType,
+        Point3,
+        SceneEntity,
+    )
+
+    color = Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+    poses = [(float(R[3 * i]), float(R[3 * i + 1]), float(R[3 * i + 2])) for i in range(n)]
+    arrows = [ArrowPrimitive(pose=_pose(*p), shaft_length=0.6, shaft_diameter=0.15,
+                             head_length=0.3, head_diameter=0.35, color=color) for p in poses]
+    shape = LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0, 0.0),
+                          thickness=0.08, scale_invariant=False,
+                          points=[Point3(x=x, y=y, z=0.0) for x, y, _ in poses], color=color)
+    return SceneEntity(timestamp=_stamp(t), frame_id="world", id=ident, arrows=arrows,
+                       lines=[shape])
 
 
 def write_mcap(
     path: Path, rec: Recording, cluster: Any, command_names: tuple[str, ...], meta: dict
 ) -> None:
-    """Write ``log.mcap`` of a whole recording (JSON channels; log times are simulated time)."""
+    """Write ``log.mcap`` of a whole recording (log times are the run's time)."""
     with McapLog(path, cluster, command_names, meta) as log:
         for row in rec.rows():
             log.write(row)
