@@ -9,6 +9,15 @@ Both estimators share one interface:
 - ``est.ready``: every robot has been seen (position and heading).
 - ``est.age(t)``: seconds since each robot's pose was last refreshed by an absolute
   measurement (GPS fix, compass, pose), the older of position and heading; ``inf`` if never.
+- ``est.fault(t)``: None while every robot's estimate is fit to control with, else why not,
+  naming the robot (``"robot 2: position uncertainty 1.03 m over the 1 m bound (no position
+  fix for 11.2 s)"``). Each estimator judges by its own settings: the raw one by the age of
+  each robot's last fix and heading (``position_timeout``, ``heading_timeout``); the fused one
+  by the age of its last heading (``heading_timeout``) and by its own position covariance
+  (``max_position_sigma``), so that it coasts through a GPS outage on the compass and the
+  commanded velocities (or odometry) for as long as its position is still known well enough.
+  The servo loop (:class:`clusterspace.sim.Session`) commands zero velocity while it is not
+  None, and resumes when it is again.
 
 :class:`RawEstimator` is what the paper did: the latest fix and the latest compass reading
 of each robot, passed through unfiltered. :class:`FusedEstimator` is a per-robot extended
@@ -54,6 +63,40 @@ def _check_n(n: int) -> int:
     return n
 
 
+def _check_timeout(name: str, v: float | None) -> float:
+    """A timeout in seconds; None means none (infinite)."""
+    if v is None:
+        return math.inf
+    if not (isinstance(v, int | float) and v > 0):
+        raise ValueError(f"{name}: expected a positive time in s or None, got {v!r}")
+    return float(v)
+
+
+def _g(x: float) -> str:
+    """A number for a message: 3 significant digits, no trailing zeros (1.0 -> '1')."""
+    return f"{x:.3g}"
+
+
+def _never_seen(t_pos: list[float], t_yaw: list[float]) -> str | None:
+    """Why an estimator is not ready: the first robot without a position or a heading."""
+    for i, (tp, ty) in enumerate(zip(t_pos, t_yaw, strict=True)):
+        if tp == -math.inf:
+            return f"robot {i + 1}: no position fix yet"
+        if ty == -math.inf:
+            return f"robot {i + 1}: no heading yet"
+    return None
+
+
+def _too_old(t: float, stamps: list[float], timeout: float, what: str) -> str | None:
+    """The robot whose ``what`` is the oldest beyond ``timeout``, as a fault message."""
+    oldest = min(stamps)
+    if t - oldest <= timeout:
+        return None
+    i = stamps.index(oldest)
+    return (f"robot {i + 1}: no {what} for {_g(t - oldest)} s, over the "
+            f"{_g(timeout)} s {what.split()[0]} timeout")
+
+
 def _robot(m: Measurement, n: int) -> int:
     i = m.robot
     if not (isinstance(i, int | np.integer) and 0 <= i < n):
@@ -64,10 +107,18 @@ def _robot(m: Measurement, n: int) -> int:
 class RawEstimator:
     """The paper's estimator: the latest GPS fix and compass reading of each robot.
 
+    It has no model to bridge a gap with: a robot whose last position fix is older than
+    ``position_timeout``, or whose last heading is older than ``heading_timeout``, makes the
+    estimate unfit to control with (:meth:`fault`).
+
     Parameters
     ----------
     n : int
         Number of robots.
+    position_timeout : float or None
+        Age (s) beyond which a robot's last position fix (GPS or pose) is stale; None: never.
+    heading_timeout : float or None
+        Age (s) beyond which a robot's last heading (compass or pose) is stale; None: never.
 
     Examples
     --------
@@ -75,14 +126,26 @@ class RawEstimator:
     >>> est = RawEstimator(1)
     >>> est.update(0.0, [GPSFix(0, 0.0, 1.0, 2.0)]).tolist(), est.ready
     ([1.0, 2.0, nan], False)
+    >>> est.fault(0.0)
+    'robot 1: no heading yet'
     >>> est.update(0.1, [CompassReading(0, 0.1, 0.5)]).tolist(), est.ready
     ([1.0, 2.0, 0.5], True)
-    >>> est.age(0.5).round(3).tolist()
-    [0.5]
+    >>> est.age(0.5).round(3).tolist(), est.fault(0.5)
+    ([0.5], None)
+    >>> est.fault(1.5)   # the GPS has been silent for 1.5 s
+    'robot 1: no position fix for 1.5 s, over the 1 s position timeout'
     """
 
-    def __init__(self, n: int) -> None:
+    def __init__(
+        self,
+        n: int,
+        *,
+        position_timeout: float | None = 1.0,
+        heading_timeout: float | None = 1.0,
+    ) -> None:
         self.n = _check_n(n)
+        self.position_timeout = _check_timeout("position_timeout", position_timeout)
+        self.heading_timeout = _check_timeout("heading_timeout", heading_timeout)
         self.reset()
 
     def reset(self) -> None:
@@ -130,9 +193,24 @@ class RawEstimator:
         """``age(t).max()`` on plain floats (the servo loop asks every tick)."""
         return t - min(min(self._t_pos), min(self._t_yaw))
 
+    def fault(self, t: float) -> str | None:
+        """None if every robot's fix and heading are fresh at ``t``, else why not (the robot
+        with the oldest stale input, or the first one not seen yet)."""
+        t_pos, t_yaw = self._t_pos, self._t_yaw
+        if -math.inf in t_pos or -math.inf in t_yaw:
+            return _never_seen(t_pos, t_yaw)
+        return (_too_old(t, t_pos, self.position_timeout, "position fix")
+                or _too_old(t, t_yaw, self.heading_timeout, "heading"))
+
     def estimate(self) -> NDArray[np.float64]:
         """The current ``R_hat`` (no update)."""
         return self._R.copy()
+
+
+def _position_sigma(P: list[float]) -> float:
+    """sqrt of the largest eigenvalue of the 2x2 position block of a packed covariance."""
+    a, b, d = P[0], P[1], P[3]
+    return math.sqrt(0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b))
 
 
 class _RobotEKF:
@@ -143,6 +221,7 @@ class _RobotEKF:
         "has_cmd",
         "hist",
         "t",
+        "t_fix",
         "u",
         "u_cmd",
         "u_t",
@@ -153,6 +232,7 @@ class _RobotEKF:
         self.x: list[float] | None = None  # [x, y, yaw]
         self.P: list[float] = [0.0] * 6  # symmetric: xx, xy, xth, yy, yth, thth
         self.t = -math.inf
+        self.t_fix = -math.inf  # measurement time of the last position fix fused
         self.u = (0.0, 0.0, 0.0)  # last odometry (v, vy, omega)
         self.u_t = -math.inf
         self.u_cmd = (0.0, 0.0, 0.0)
@@ -171,6 +251,20 @@ class FusedEstimator:
     ``(x, y)``, compass readings (and pose readings) correct ``yaw`` with a wrapped
     innovation. The coupling through the covariance also lets the GPS track correct the
     heading of a moving robot.
+
+    **Coasting through a GPS outage.** Without fixes the filter keeps predicting with the
+    compass-corrected heading and the odometry (or commanded) velocities, and its position
+    covariance grows. While fixes arrive regularly the random-walk density ``q_xy`` describes
+    how far a robot strays between them; over a longer gap the error of the velocity the
+    prediction uses is persistent (scale and slip errors, the on-board loop's lag), so its
+    effect grows with the gap's length: once the last fused fix is older than ``coast_after``
+    the position variance also grows by ``coast_sigma_v^2 (T - coast_after)^2`` over a gap of
+    ``T`` (per axis). The estimate stays fit to control with (:meth:`fault` is None) while
+    every robot's one-sigma position uncertainty (:meth:`position_sigma`, the square root of
+    the largest eigenvalue of its 2x2 position covariance) is within ``max_position_sigma``,
+    and its heading (compass or pose) is younger than ``heading_timeout``. With the defaults
+    and the paper's sensors, a GPS outage is coasted through for about 11 s (the example
+    below).
 
     **Late measurements** (GPS latency): the filter keeps a short history of its state; a
     measurement stamped ``t_m`` earlier than the filter time is compared with the state at
@@ -208,6 +302,21 @@ class FusedEstimator:
     gate_sigma : float or None
         Reject measurements whose normalised innovation exceeds this many sigmas (outliers);
         None: accept all.
+    coast_sigma_v : float
+        Persistent error of the velocity the prediction uses during a GPS gap, m/s (default
+        0.1 m/s, a tenth of the paper robots' top speed: conservative with odometry).
+    coast_after : float
+        Length of a gap in the fixes (s) beyond which ``coast_sigma_v`` adds up; shorter gaps
+        (regular fixes, a few lost ones) are covered by ``q_xy``.
+    max_position_sigma : float
+        Bound on every robot's one-sigma position uncertainty, m (default 1 m): beyond it the
+        estimate is unfit to control with.
+    position_timeout : float or None
+        Age (s) beyond which a robot's last position fix makes the estimate unfit whatever its
+        covariance; None (default): the covariance bound alone decides.
+    heading_timeout : float or None
+        Age (s) beyond which a robot's last heading (compass or pose) makes the estimate
+        unfit; None: never.
 
     Examples
     --------
@@ -219,6 +328,23 @@ class FusedEstimator:
     ...     R = est.update(k * 0.1, [OdometryReading(0, k * 0.1, 1.0, 0.0)])
     >>> R.round(3).tolist()
     [0.9, 0.0, 0.0]
+
+    A GPS outage with the compass running: the filter coasts on the heading and the
+    commanded velocity until its position uncertainty passes the bound.
+
+    >>> est = FusedEstimator(1)
+    >>> for k in range(321):  # 10 Hz, driving east at 0.2 m/s; GPS at 5 Hz until t = 20 s
+    ...     t = k * 0.1
+    ...     fixes = [GPSFix(0, t, 0.2 * t, 0.0)] if k % 2 == 0 and t < 20.0 else []
+    ...     R = est.update(t, [CompassReading(0, t, 0.0), *fixes])
+    ...     est.command(t, [[0.2, 0.0, 0.0]])
+    ...     if k in (199, 250, 300):
+    ...         print(f"{t:.1f} s: sigma {est.position_sigma()[0]:.2f} m, fault {est.fault(t)}")
+    19.9 s: sigma 0.13 m, fault None
+    25.0 s: sigma 0.45 m, fault None
+    30.0 s: sigma 0.94 m, fault None
+    >>> est.fault(32.0)
+    'robot 1: position uncertainty 1.14 m over the 1 m bound (no position fix fused for 12.2 s)'
     """
 
     def __init__(
@@ -237,6 +363,11 @@ class FusedEstimator:
         odometry_timeout: float = 0.5,
         history_s: float = 2.0,
         gate_sigma: float | None = 5.0,
+        coast_sigma_v: float = 0.1,
+        coast_after: float = 1.0,
+        max_position_sigma: float = 1.0,
+        position_timeout: float | None = None,
+        heading_timeout: float | None = 1.0,
     ) -> None:
         self.n = _check_n(n)
         for name, v in (
@@ -255,11 +386,18 @@ class FusedEstimator:
             ("q_yaw_no_input", q_yaw_no_input),
             ("odometry_timeout", odometry_timeout),
             ("history_s", history_s),
+            ("coast_sigma_v", coast_sigma_v),
+            ("coast_after", coast_after),
         ):
             if not (v >= 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
         if gate_sigma is not None and not gate_sigma > 0:
             raise ValueError(f"gate_sigma: expected a positive number or None, got {gate_sigma!r}")
+        if not (isinstance(max_position_sigma, int | float) and max_position_sigma > 0
+                and math.isfinite(max_position_sigma)):
+            raise ValueError(
+                f"max_position_sigma: expected a positive distance in m, got {max_position_sigma!r}"
+            )
         self.gps_var = gps_sigma**2
         self.compass_var = compass_sigma**2
         self.sv2 = odometry_sigma_v**2
@@ -272,6 +410,11 @@ class FusedEstimator:
         self.odometry_timeout = odometry_timeout
         self.history_s = history_s
         self.gate2 = None if gate_sigma is None else gate_sigma**2
+        self.coast_var_v = coast_sigma_v**2
+        self.coast_after = coast_after
+        self.max_position_sigma = float(max_position_sigma)
+        self.position_timeout = _check_timeout("position_timeout", position_timeout)
+        self.heading_timeout = _check_timeout("heading_timeout", heading_timeout)
         self.reset()
 
     def reset(self) -> None:
@@ -321,6 +464,13 @@ class FusedEstimator:
         qyy = qpar * s * s + qperp * c * c
         qxy = (qpar - qperp) * c * s
         qtt = self.sw2 * h2 + (self.q_yaw if known else self.q_yaw_no_input) * h
+        # a long gap in the fixes: the persistent velocity error adds up (zero for short gaps)
+        g1 = t - f.t_fix - self.coast_after
+        if g1 > 0.0:
+            g0 = f.t - f.t_fix - self.coast_after
+            drift = self.coast_var_v * (g1 * g1 - (g0 * g0 if g0 > 0.0 else 0.0))
+            qxx += drift
+            qyy += drift
         f.P = [nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt]
         f.t = t
 
@@ -354,7 +504,7 @@ class FusedEstimator:
             prev = rec
         return prev[1:]
 
-    def _correct_pos(self, f: _RobotEKF, zx: float, zy: float, ref) -> None:
+    def _correct_pos(self, f: _RobotEKF, zx: float, zy: float, ref, tm: float) -> None:
         r = self.gps_var
         pxx, pxy, pxt, pyy, pyt, ptt = f.P
         ex, ey = zx - ref[0], zy - ref[1]
@@ -365,6 +515,8 @@ class FusedEstimator:
             d2 = ex * (ixx * ex + ixy * ey) + ey * (ixy * ex + iyy * ey)
             if d2 > self.gate2:
                 return
+        if tm > f.t_fix:
+            f.t_fix = tm
         # K = P H^T S^-1, H = [I2 0]; rows of P H^T: (pxx, pxy), (pxy, pyy), (pxt, pyt)
         k00, k01 = pxx * ixx + pxy * ixy, pxx * ixy + pxy * iyy
         k10, k11 = pxy * ixx + pyy * ixy, pxy * ixy + pyy * iyy
@@ -436,7 +588,7 @@ class FusedEstimator:
                 self._predict(f, tm)
                 ref = f.x
             if isinstance(m, GPSFix):
-                self._correct_pos(f, m.x, m.y, ref)
+                self._correct_pos(f, m.x, m.y, ref, tm)
                 self._t_pos[i] = max(self._t_pos[i], tm)
             elif isinstance(m, CompassReading):
                 if not self._has_yaw[i]:
@@ -447,7 +599,7 @@ class FusedEstimator:
                     self._correct_yaw(f, m.yaw, ref[2], self.compass_var)
                 self._t_yaw[i] = max(self._t_yaw[i], tm)
             elif isinstance(m, PoseReading):
-                self._correct_pos(f, m.x, m.y, ref)
+                self._correct_pos(f, m.x, m.y, ref, tm)
                 ref2 = self._past(f, tm) if late else f.x
                 self._correct_yaw(f, m.yaw, (ref2 or f.x)[2], self.compass_var)
                 self._has_yaw[i] = True
@@ -459,11 +611,13 @@ class FusedEstimator:
         if isinstance(m, GPSFix):
             f.x = [m.x, m.y, 0.0]
             f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.initial_var_yaw]
+            f.t_fix = tm
             self._has_pos[i] = True
             self._t_pos[i] = tm
         elif isinstance(m, PoseReading):
             f.x = [m.x, m.y, _wrap(m.yaw)]
             f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.compass_var]
+            f.t_fix = tm
             self._has_pos[i] = self._has_yaw[i] = True
             self._t_pos[i] = self._t_yaw[i] = tm
         elif isinstance(m, CompassReading):
@@ -507,6 +661,38 @@ class FusedEstimator:
     def max_age(self, t: float) -> float:
         """``age(t).max()`` on plain floats (the servo loop asks every tick)."""
         return t - min(min(self._t_pos), min(self._t_yaw))
+
+    def position_sigma(self) -> NDArray[np.float64]:
+        """Each robot's one-sigma position uncertainty, m: the square root of the largest
+        eigenvalue of its 2x2 position covariance, shape (n,) (NaN if unseen)."""
+        return np.array([_position_sigma(f.P) if f.x is not None else math.nan
+                         for f in self._f])
+
+    def fault(self, t: float) -> str | None:
+        """None while the estimate is fit to control with at ``t``, else why not.
+
+        In order: a robot not seen yet (no position, or no heading); a heading older than
+        ``heading_timeout``; a position fix older than ``position_timeout``; the robot with
+        the largest position uncertainty if it is over ``max_position_sigma``. Judged on the
+        state of the last :meth:`update` (call it with that update's ``t``).
+        """
+        t_pos, t_yaw = self._t_pos, self._t_yaw
+        if not self.ready:
+            return _never_seen(t_pos, t_yaw) or "not every robot seen yet"
+        why = (_too_old(t, t_yaw, self.heading_timeout, "heading")
+               or _too_old(t, t_pos, self.position_timeout, "position fix"))
+        if why:
+            return why
+        worst, sigma = 0, 0.0
+        for i, f in enumerate(self._f):
+            s_i = _position_sigma(f.P)
+            if s_i > sigma:
+                worst, sigma = i, s_i
+        if sigma <= self.max_position_sigma:
+            return None
+        gap = t - self._f[worst].t_fix
+        return (f"robot {worst + 1}: position uncertainty {sigma:.2f} m over the "
+                f"{_g(self.max_position_sigma)} m bound (no position fix fused for {_g(gap)} s)")
 
     def covariance(self) -> NDArray[np.float64]:
         """Per-robot 3x3 covariances of ``(x, y, yaw)``, shape (n, 3, 3) (NaN if unseen)."""

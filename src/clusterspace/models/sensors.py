@@ -5,7 +5,8 @@ time ``t`` at which the quantity was *measured* (not received): ``GPSFix``,
 ``CompassReading``, ``OdometryReading`` and ``PoseReading`` (a full pose, what a ROS
 ``nav_msgs/Odometry`` gives). All are ENU, SI, radians.
 
-Sensor models sample the true state at their own rate. Each has
+Sensor models sample the true state at their own rate (less the samples lost to ``dropout``, a
+probability per sample, and to ``outages``, time windows in which the sensor is silent). Each has
 ``poll(t, pose, velocity, rng) -> list[Measurement]``: called with the true state at time ``t``
 (as often as the simulator likes, typically every integration step), it takes the samples
 that are due, and returns the measurements that have *arrived* by ``t`` (sample time plus
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Union
 
@@ -109,6 +111,23 @@ def _check_rate(rate_hz: float) -> float:
     return float(rate_hz)
 
 
+def _check_outages(outages) -> tuple[tuple[float, float], ...]:
+    out = []
+    for k, w in enumerate(outages or ()):
+        try:
+            a, b = (float(v) for v in w)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"outages[{k}]: expected a (start, end) pair of times, got {w!r}"
+            ) from None
+        if not (math.isfinite(a) and b > a):
+            raise ValueError(
+                f"outages[{k}]: expected a finite start before the end, got ({a!r}, {b!r})"
+            )
+        out.append((a, b))
+    return tuple(sorted(out))
+
+
 def _check_nonneg(value: float, name: str) -> float:
     if not (isinstance(value, int | float) and value >= 0 and math.isfinite(value)):
         raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
@@ -116,9 +135,11 @@ def _check_nonneg(value: float, name: str) -> float:
 
 
 class _Sampled:
-    """Shared scheduling: per-robot sample times, dropouts, latency queue."""
+    """Shared scheduling: per-robot sample times, dropouts, outages, latency queue."""
 
-    def __init__(self, rate_hz: float, latency_s: float, dropout: float, stagger: bool) -> None:
+    def __init__(
+        self, rate_hz: float, latency_s: float, dropout: float, stagger: bool, outages=()
+    ) -> None:
         self.rate_hz = _check_rate(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.latency_s = _check_nonneg(latency_s, "latency_s")
@@ -126,6 +147,7 @@ class _Sampled:
             raise ValueError(f"dropout: expected a probability in [0, 1), got {dropout!r}")
         self.dropout = float(dropout)
         self.stagger = bool(stagger)
+        self.outages = _check_outages(outages)
         # Next sample time per robot, as Python floats: this loop runs several times per servo
         # tick, and numpy scalar arithmetic would dominate it.
         self._next: list[float] | None = None
@@ -164,6 +186,20 @@ class _Sampled:
 
     def _make(self, i: int, t: float, pose, velocity, rng) -> Measurement:
         raise NotImplementedError
+
+    def silent(self, t: float) -> bool:
+        """True if ``t`` falls in one of the :attr:`outages` windows ``[start, end)``.
+
+        Examples
+        --------
+        >>> gps = GPS(outages=[(10.0, 15.0)])
+        >>> gps.silent(9.9), gps.silent(10.0), gps.silent(15.0)
+        (False, True, False)
+        """
+        for a, b in self.outages:
+            if a <= t < b:
+                return True
+        return False
 
     def poll(
         self,
@@ -208,13 +244,15 @@ class _Sampled:
         # the output, in the order the queue would give (arrival t, then sequence); this saves
         # a heap push and pop per sample in the simulator's polling loop.
         direct = self.latency_s == 0.0 and not queue
-        period, dropout = self.period, self.dropout
+        period, dropout, outages = self.period, self.dropout, self.outages
         for i, next_i in enumerate(nxt):
             while next_i <= due:
                 next_i += period
                 nxt[i] = next_i
                 if next_i <= due:
                     continue  # polled too rarely: one sample per poll, the rest are missed
+                if outages and self.silent(t):
+                    continue  # a silent sensor takes no sample (and draws nothing)
                 if dropout > 0 and rng.random() < dropout:
                     continue
                 m = self._make(i, t, P, velocity, rng)
@@ -244,6 +282,9 @@ class GPS(_Sampled):
         Probability that a fix is lost, independently per fix.
     stagger : bool
         Give each receiver a random phase (unsynchronised receivers).
+    outages : sequence of (start, end)
+        Time windows ``[start, end)``, s, in which every receiver is silent (a GPS outage:
+        under trees or a bridge, a jammer); samples due then are lost.
 
     Examples
     --------
@@ -265,8 +306,9 @@ class GPS(_Sampled):
         dropout: float = 0.0,
         *,
         stagger: bool = True,
+        outages: Sequence[tuple[float, float]] = (),
     ) -> None:
-        super().__init__(rate_hz, latency_s, dropout, stagger)
+        super().__init__(rate_hz, latency_s, dropout, stagger, outages)
         self.cep_m = _check_nonneg(cep_m, "cep_m")
         self.sigma = cep_to_sigma(self.cep_m)
 
@@ -294,7 +336,7 @@ class Compass(_Sampled):
         that as one sigma (5 deg = 0.0873 rad).
     bias_rad : float
         Constant offset added to every reading (a miscalibrated compass), rad.
-    latency_s, dropout, stagger
+    latency_s, dropout, stagger, outages
         As for :class:`GPS`.
 
     Examples
@@ -314,8 +356,9 @@ class Compass(_Sampled):
         *,
         bias_rad: float = 0.0,
         stagger: bool = True,
+        outages: Sequence[tuple[float, float]] = (),
     ) -> None:
-        super().__init__(rate_hz, latency_s, dropout, stagger)
+        super().__init__(rate_hz, latency_s, dropout, stagger, outages)
         self.sigma_rad = _check_nonneg(sigma_rad, "sigma_rad")
         self.bias_rad = float(bias_rad)
 
@@ -343,7 +386,7 @@ class Odometry(_Sampled):
         Speed scale factor (wheel radius error), 1 = exact.
     omega_bias : float
         Turn-rate bias, rad/s (unequal wheels).
-    latency_s, dropout, stagger
+    latency_s, dropout, stagger, outages
         As for :class:`GPS`.
 
     Examples
@@ -366,8 +409,9 @@ class Odometry(_Sampled):
         scale: float = 1.0,
         omega_bias: float = 0.0,
         stagger: bool = True,
+        outages: Sequence[tuple[float, float]] = (),
     ) -> None:
-        super().__init__(rate_hz, latency_s, dropout, stagger)
+        super().__init__(rate_hz, latency_s, dropout, stagger, outages)
         self.sigma_v = _check_nonneg(sigma_v, "sigma_v")
         self.sigma_omega = _check_nonneg(sigma_omega, "sigma_omega")
         self.scale = float(scale)

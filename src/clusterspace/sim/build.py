@@ -143,7 +143,8 @@ def make_sensors(sc: Scenario) -> list[Any]:
     out: list[Any] = []
     if s.gps is not None:
         out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout,
-                       stagger=not s.gps.synchronized))
+                       stagger=not s.gps.synchronized,
+                       outages=[tuple(w) for w in s.gps.outages]))
     if s.compass is not None:
         out.append(
             Compass(
@@ -153,6 +154,7 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 s.compass.dropout,
                 bias_rad=math.radians(s.compass.bias_deg),
                 stagger=not s.compass.synchronized,
+                outages=[tuple(w) for w in s.compass.outages],
             )
         )
     if s.odometry is not None:
@@ -171,11 +173,15 @@ def make_sensors(sc: Scenario) -> list[Any]:
 
 
 def make_estimator(sc: Scenario, n: int) -> Any:
-    """The scenario's estimator; the fused one is told the scenario's sensor noise."""
+    """The scenario's estimator with its own timeouts; the fused one is told the scenario's
+    sensor noise and its position-uncertainty bound."""
     from clusterspace.models import FusedEstimator, RawEstimator, cep_to_sigma
 
-    if sc.estimator.type == "raw":
-        return RawEstimator(n)
+    e = sc.estimator
+    heading_timeout = e.heading_timeout_s if e.heading_timeout_s is not None else e.timeout_s
+    if e.type == "raw":
+        position_timeout = e.position_timeout_s if e.position_timeout_s is not None else e.timeout_s
+        return RawEstimator(n, position_timeout=position_timeout, heading_timeout=heading_timeout)
     s = sc.sensors
     kw: dict[str, Any] = {}
     if s.gps is not None and s.gps.cep_m > 0:
@@ -185,7 +191,12 @@ def make_estimator(sc: Scenario, n: int) -> Any:
     if s.odometry is not None:
         kw["odometry_sigma_v"] = s.odometry.speed_sigma
         kw["odometry_sigma_omega"] = math.radians(s.odometry.turn_sigma_deg)
-    kw.update(sc.estimator.params)
+    kw.update(e.params)
+    # the fused estimator's position is bounded by its covariance, not by the fixes' age
+    kw["position_timeout"] = e.position_timeout_s
+    kw["heading_timeout"] = heading_timeout
+    if e.max_position_sigma_m is not None:
+        kw["max_position_sigma"] = e.max_position_sigma_m
     return FusedEstimator(n, **kw)
 
 
@@ -314,7 +325,6 @@ def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
         servo_rate_hz=sc.servo_rate_hz,
         adapter=robot.command,
         command_names=robot.command_names,
-        input_timeout=sc.estimator.timeout_s,
     )
     session.scenario = sc
     if hasattr(controller, "clock"):

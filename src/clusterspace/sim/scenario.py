@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -116,6 +117,15 @@ class InitialConfig(_Strict):
 
 
 # ------------------------------------------------------------------------------ sensors
+def _check_window(v: list[float]) -> list[float]:
+    if not v[0] < v[1]:
+        raise ValueError(f"expected [start, end] with start before end, got {v}")
+    return v
+
+
+Outage = Annotated[Pair, AfterValidator(_check_window)]
+
+
 class GPSConfig(_Strict):
     rate_hz: PosFloat = 5.0
     cep_m: NonNegFloat = 0.95
@@ -123,6 +133,8 @@ class GPSConfig(_Strict):
     latency_s: NonNegFloat = 0.0
     dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
     """Probability that a fix is lost."""
+    outages: list[Outage] = Field(default_factory=list)
+    """Time windows ``[start, end]`` (s) in which every receiver is silent (a GPS outage)."""
     synchronized: bool = True
     """All receivers fix at the same instants (GPS receivers output on GPS-time epochs);
     ``false``: each robot's receiver has its own random phase."""
@@ -136,6 +148,8 @@ class CompassConfig(_Strict):
     """Constant offset of every reading, deg (a miscalibrated compass)."""
     latency_s: NonNegFloat = 0.0
     dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    outages: list[Outage] = Field(default_factory=list)
+    """Time windows ``[start, end]`` (s) in which every compass is silent."""
     synchronized: bool = False
     """All compasses read at the same instants; ``false`` (default): free-running, each with
     its own random phase."""
@@ -167,22 +181,43 @@ class EstimatorConfig(_Strict):
     """``raw``: latest fix per robot, as the paper; ``fused``: extended Kalman filter of GPS,
     compass and odometry (or the commanded velocities)."""
     timeout_s: PosFloat = 1.0
-    """A robot whose last measurement is older than this has no fresh input: the session
-    commands zero velocity until it is fresh again."""
+    """Default age limit, s, of a robot's last position fix and heading: past it the session
+    commands zero velocity until they are fresh again ("no fresh input: robot 2: ..."). The
+    ``raw`` estimator applies it to both; the ``fused`` one to the heading only, since it
+    coasts through a GPS outage while ``max_position_sigma_m`` holds."""
+    position_timeout_s: PosFloat | None = None
+    """Age limit of a robot's last position fix, s. Default: ``timeout_s`` for ``raw``; none
+    for ``fused`` (its position covariance decides)."""
+    heading_timeout_s: PosFloat | None = None
+    """Age limit of a robot's last heading (compass), s. Default: ``timeout_s``."""
+    max_position_sigma_m: PosFloat | None = None
+    """``fused`` only: bound on every robot's one-sigma position uncertainty, m (default 1 m);
+    beyond it the session commands zero velocity until fixes bring it back."""
     params: dict[str, Finite] = Field(default_factory=dict)
     """Tuning of the ``fused`` estimator, passed by name to
-    :class:`clusterspace.models.FusedEstimator` (``q_xy``, ``q_yaw``, ``gate_sigma``, ...)."""
+    :class:`clusterspace.models.FusedEstimator` (``q_xy``, ``q_yaw``, ``gate_sigma``,
+    ``coast_sigma_v``, ...)."""
 
     @model_validator(mode="after")
     def _known_params(self) -> EstimatorConfig:
+        if self.type != "fused" and self.max_position_sigma_m is not None:
+            raise ValueError(
+                "max_position_sigma_m: only the 'fused' estimator has a position covariance; "
+                "the 'raw' one is bounded by position_timeout_s"
+            )
         if self.params:
             import inspect
 
             from clusterspace.models import FusedEstimator
 
-            known = set(inspect.signature(FusedEstimator).parameters) - {"n"}
+            own = {"max_position_sigma": "max_position_sigma_m",
+                   "position_timeout": "position_timeout_s",
+                   "heading_timeout": "heading_timeout_s"}
+            known = set(inspect.signature(FusedEstimator).parameters) - {"n"} - set(own)
             if self.type != "fused":
                 raise ValueError("params: only the 'fused' estimator takes params")
+            for k in sorted(set(self.params) & set(own)):
+                raise ValueError(f"params.{k}: set estimator.{own[k]} instead")
             bad = sorted(set(self.params) - known)
             if bad:
                 raise ValueError(f"params: unknown {bad}; expected some of {sorted(known)}")

@@ -18,13 +18,15 @@ Safety (used by the pilot station, issue 4, and the ROS 2 plant, issue 5)
 - ``session.hold(reason)`` latches zero robot commands from the next tick on, until
   ``session.release()``; holding twice keeps the first reason. Every :class:`TickRecord`
   says ``held`` and ``reason``.
-- A controller that loses its inputs commands zero velocity: when the estimator has not seen
-  every robot yet, or any robot's last measurement is older than ``input_timeout``, the tick
-  sends zero commands with reason ``"no fresh input"`` (not latched: control resumes when
-  the inputs are fresh again). The same happens when the estimate is at a singular
-  configuration (``"singular estimate"``) and when the controller itself returns zero
-  (``"controller: no input"`` for a desired motion that turned non-finite,
-  ``"controller: singular"`` for an undefined J^-1).
+- A controller that loses its inputs commands zero velocity: while the estimator's
+  ``fault(t)`` says why its estimate is unfit (a robot not seen yet, a stale input by the
+  estimator's own timeouts, the fused estimator's position uncertainty over its bound), the
+  tick sends zero commands with reason ``"no fresh input: <why>"``, naming the robot (not
+  latched: control resumes when the estimate is fit again). An estimator without ``fault``
+  is judged by ``ready`` and ``age(t)`` against ``input_timeout``. The same happens when
+  the estimate is at a singular configuration (``"singular estimate"``) and when the
+  controller itself returns zero (``"controller: no input"`` for a desired motion that
+  turned non-finite, ``"controller: singular"`` for an undefined J^-1).
 - Whenever commands are forced to zero the controller's state (integrator, derivative memory)
   is reset, so control resumes without a kick or wound-up integral.
 - ``session.desired = motion`` replaces the desired motion live; ``motion`` is a callable
@@ -104,7 +106,8 @@ class Session:
         ``controller.initial_state()`` and
         ``controller.step(state, C_hat, C_des, dC_des, dt) -> (dR_cmd, state, info)``.
     estimator : object
-        ``update(t, measurements) -> R_hat``, ``ready``, ``age(t) -> (n,)``.
+        ``update(t, measurements) -> R_hat``, ``ready``, and either ``fault(t) -> str or
+        None`` (the estimator judges its inputs by its own settings) or ``age(t) -> (n,)``.
     plant : Plant
         What the commands drive.
     desired : callable or array_like
@@ -116,8 +119,10 @@ class Session:
         robot adapter); zero ``dR`` must give zero commands.
     command_names : sequence of str
         Names of one robot's command entries (``("v", "omega")`` for differential drive).
-    input_timeout : float
-        Seconds after which a robot's estimate is stale (zero commands).
+    input_timeout : float, optional
+        For an estimator without ``fault``: seconds after which a robot's estimate is stale
+        (zero commands); default 1 s. An estimator with ``fault`` has its own timeouts:
+        giving this too is an error.
     t0 : float
         Time of the first tick.
     """
@@ -133,11 +138,19 @@ class Session:
         servo_rate_hz: float,
         adapter: Callable[[NDArray, NDArray], NDArray],
         command_names: tuple[str, ...] | list[str],
-        input_timeout: float = 1.0,
+        input_timeout: float | None = None,
         t0: float = 0.0,
     ) -> None:
         if not servo_rate_hz > 0:
             raise ValueError(f"servo_rate_hz: expected a positive rate, got {servo_rate_hz}")
+        fault = getattr(estimator, "fault", None)
+        self._fault = fault if callable(fault) else None
+        if input_timeout is not None and self._fault is not None:
+            raise ValueError(
+                "input_timeout: this estimator judges its own inputs (fault(t)); set its "
+                "own timeouts (position_timeout, heading_timeout) instead"
+            )
+        input_timeout = 1.0 if input_timeout is None else input_timeout
         if not input_timeout > 0:
             raise ValueError(f"input_timeout: expected a positive time, got {input_timeout}")
         self.cluster = cluster
@@ -268,11 +281,16 @@ class Session:
         dR = self._zero_dR
         commands = self._zero_cmd
         ready = bool(estimator.ready)
-        fresh = ready and R_hat is not None
-        if fresh:
-            # max_age(t) where the estimator offers it: age(t).max() on plain floats
-            oldest = self._max_age(t) if self._max_age is not None else estimator.age(t).max()
-            fresh = bool(oldest <= self.input_timeout)
+        why = None
+        if self._fault is not None:
+            why = self._fault(t)
+            fresh = why is None and ready and R_hat is not None
+        else:
+            fresh = ready and R_hat is not None
+            if fresh:
+                # max_age(t) where the estimator offers it: age(t).max() on plain floats
+                oldest = self._max_age(t) if self._max_age is not None else estimator.age(t).max()
+                fresh = bool(oldest <= self.input_timeout)
         if R_hat is not None and ready:
             # the record's own copy (an estimator may hand out its internal buffer)
             R_hat = _vector_copy(R_hat)
@@ -284,7 +302,7 @@ class Session:
             except SingularConfigurationError:
                 reason = SINGULAR_ESTIMATE
         else:
-            reason = NO_FRESH_INPUT
+            reason = NO_FRESH_INPUT if why is None else f"{NO_FRESH_INPUT}: {why}"
         latched = self._hold_reason  # read once: hold() may come from another thread
         if latched is not None:
             reason = latched
