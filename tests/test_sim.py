@@ -238,7 +238,8 @@ def test_lost_inputs_command_zero_velocity_then_control_resumes():
     dead = [r for r in recs if 5.0 + timeout + 1e-9 < r.t < 9.0]
     back = [r for r in recs if r.t >= 9.5]
     assert live and not any(r.held for r in live)
-    assert dead and all(r.held and r.reason == NO_FRESH_INPUT for r in dead)
+    assert dead and all(r.held and r.reason.startswith(NO_FRESH_INPUT + ": robot ")
+                        for r in dead)
     assert all(not np.any(r.commands) for r in dead)
     assert back and not any(r.held for r in back)
     assert max(np.abs(r.commands).max() for r in back) > 0.05
@@ -251,7 +252,8 @@ def test_nothing_is_commanded_before_any_measurement():
     sc = load_scenario("paper-fig7")
     s = Session.from_scenario(sc, plant=_CutLink(build_plant(sc), 0.0))
     recs = s.run(20)
-    assert all(r.held and r.reason == NO_FRESH_INPUT and r.R_hat is None for r in recs)
+    assert all(r.held and r.reason == NO_FRESH_INPUT + ": robot 1: no position fix yet"
+               and r.R_hat is None for r in recs)
     assert all(not np.any(r.commands) for r in recs)
     s.close()
 
