@@ -45,7 +45,8 @@ class TickRecord:
         True when the commands were forced to zero this tick.
     reason : str
         Why they were held (``""`` when not held): the latched :meth:`Session.hold` reason, or
-        ``"no fresh input"`` when the estimator's inputs are missing or stale.
+        ``"no fresh input: <why>"`` when the estimator finds its estimate unfit (naming the
+        robot: a stale input, a position uncertainty over the fused estimator's bound).
     compute_time : float
         Wall time of the control computation of this tick (estimate, KIN, law, J^-1, limits,
         adapters), s.
