@@ -199,6 +199,8 @@ class RawEstimator:
         t_pos, t_yaw = self._t_pos, self._t_yaw
         if -math.inf in t_pos or -math.inf in t_yaw:
             return _never_seen(t_pos, t_yaw)
+        if t - min(t_pos) <= self.position_timeout and t - min(t_yaw) <= self.heading_timeout:
+            return None  # the common case, once per servo tick
         return (_too_old(t, t_pos, self.position_timeout, "position fix")
                 or _too_old(t, t_yaw, self.heading_timeout, "heading"))
 
@@ -425,6 +427,7 @@ class FusedEstimator:
         self._has_yaw = [False] * self.n
         self._has_pos = [False] * self.n
         self._pending: dict[int, tuple[float, float]] = {}
+        self._seen_all = False
 
     # ------------------------------------------------------------------ model
     def _input(self, f: _RobotEKF, t: float) -> tuple[tuple[float, float, float], bool]:
@@ -677,12 +680,21 @@ class FusedEstimator:
         state of the last :meth:`update` (call it with that update's ``t``).
         """
         t_pos, t_yaw = self._t_pos, self._t_yaw
-        if not self.ready:
-            return _never_seen(t_pos, t_yaw) or "not every robot seen yet"
-        why = (_too_old(t, t_yaw, self.heading_timeout, "heading")
-               or _too_old(t, t_pos, self.position_timeout, "position fix"))
-        if why:
-            return why
+        if not self._seen_all:
+            if not self.ready:
+                return _never_seen(t_pos, t_yaw) or "not every robot seen yet"
+            self._seen_all = True  # until reset: robots are never forgotten
+        if t - min(t_yaw) > self.heading_timeout:
+            return _too_old(t, t_yaw, self.heading_timeout, "heading")
+        if t - min(t_pos) > self.position_timeout:
+            return _too_old(t, t_pos, self.position_timeout, "position fix")
+        bound2 = self.max_position_sigma * self.max_position_sigma
+        for f in self._f:
+            P = f.P
+            if P[0] + P[3] > bound2:  # the trace bounds the largest eigenvalue: often enough
+                break
+        else:
+            return None
         worst, sigma = 0, 0.0
         for i, f in enumerate(self._f):
             s_i = _position_sigma(f.P)
