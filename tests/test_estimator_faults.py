@@ -225,6 +225,11 @@ def test_estimator_faults_name_the_robot_and_why():
     assert fused.position_sigma().max() > 1.0
     assert fused.fault(t).startswith("robot ")
     assert "m over the 1 m bound (no position fix fused for" in fused.fault(t)
+    # a covariance gone non-finite is a fault, never "fit" (NaN compares false)
+    fused.update(t, [GPSFix(i, t, 5.0 * i, 0.0) for i in range(2)])
+    assert fused.fault(t) is None
+    fused._f[1].P[3] = math.nan
+    assert fused.fault(t) == "robot 2: position covariance not finite"
 
 
 def test_coasting_drift_leaves_the_filter_unchanged_while_fixes_are_regular():

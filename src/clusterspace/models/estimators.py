@@ -10,8 +10,8 @@ Both estimators share one interface:
 - ``est.age(t)``: seconds since each robot's pose was last refreshed by an absolute
   measurement (GPS fix, compass, pose), the older of position and heading; ``inf`` if never.
 - ``est.fault(t)``: None while every robot's estimate is fit to control with, else why not,
-  naming the robot (``"robot 2: position uncertainty 1.03 m over the 1 m bound (no position
-  fix for 11.2 s)"``). Each estimator judges by its own settings: the raw one by the age of
+  naming the robot (``"robot 2: position uncertainty 1.01 m over the 1 m bound (no position
+  fix fused for 10.9 s)"``). Each estimator judges by its own settings: the raw one by the age of
   each robot's last fix and heading (``position_timeout``, ``heading_timeout``); the fused one
   by the age of its last heading (``heading_timeout``) and by its own position covariance
   (``max_position_sigma``), so that it coasts through a GPS outage on the compass and the
@@ -691,13 +691,15 @@ class FusedEstimator:
         bound2 = self.max_position_sigma * self.max_position_sigma
         for f in self._f:
             P = f.P
-            if P[0] + P[3] > bound2:  # the trace bounds the largest eigenvalue: often enough
+            if not P[0] + P[3] <= bound2:  # the trace bounds the largest eigenvalue (NaN: out)
                 break
         else:
             return None
         worst, sigma = 0, 0.0
         for i, f in enumerate(self._f):
             s_i = _position_sigma(f.P)
+            if not math.isfinite(s_i):
+                return f"robot {i + 1}: position covariance not finite"
             if s_i > sigma:
                 worst, sigma = i, s_i
         if sigma <= self.max_position_sigma:
