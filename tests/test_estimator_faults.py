@@ -9,6 +9,8 @@ GPS outage window added to its scenario.
 
 from __future__ import annotations
 
+import doctest
+import importlib
 import math
 import tomllib
 from importlib import resources
@@ -312,3 +314,11 @@ def test_session_refuses_a_second_timeout_for_an_estimator_with_its_own():
                 servo_rate_hz=10.0, adapter=s.adapter, command_names=s.command_names,
                 input_timeout=2.0)
     s.close()
+
+
+@pytest.mark.parametrize("module",
+                         ["clusterspace.models.estimators", "clusterspace.models.sensors"])
+def test_estimator_and_sensor_docstring_examples_run(module):
+    # the coasting example in FusedEstimator's docstring is a claim about the default bound
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
