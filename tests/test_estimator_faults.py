@@ -234,13 +234,14 @@ def test_estimator_faults_name_the_robot_and_why():
     assert fused.fault(t) == "robot 2: position covariance not finite"
 
 
-def test_coasting_drift_leaves_the_filter_unchanged_while_fixes_are_regular():
+@pytest.mark.parametrize("latency_s", [0.0, 1.0])
+def test_coasting_drift_leaves_the_filter_unchanged_while_fixes_are_regular(latency_s):
     """The drift term only adds up over gaps longer than ``coast_after``: with regular fixes
-    (or a few lost ones) the filter is the same as without it (so are the bundled scenarios'
-    records)."""
+    (or a few lost ones), even late ones, the filter is the same as without it (so are the
+    bundled scenarios' records)."""
     rng = np.random.default_rng(3)
     a, b = FusedEstimator(3), FusedEstimator(3, coast_sigma_v=0.0)
-    gps = GPS(5.0)
+    gps = GPS(5.0, latency_s=latency_s)
     pose = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 1.0], [0.0, 5.0, 2.0]])
     for k in range(300):
         t = 0.1 * k

@@ -234,7 +234,7 @@ class _RobotEKF:
         self.x: list[float] | None = None  # [x, y, yaw]
         self.P: list[float] = [0.0] * 6  # symmetric: xx, xy, xth, yy, yth, thth
         self.t = -math.inf
-        self.t_fix = -math.inf  # measurement time of the last position fix fused
+        self.t_fix = -math.inf  # filter time at which the last position fix was fused
         self.u = (0.0, 0.0, 0.0)  # last odometry (v, vy, omega)
         self.u_t = -math.inf
         self.u_cmd = (0.0, 0.0, 0.0)
@@ -259,9 +259,10 @@ class FusedEstimator:
     covariance grows. While fixes arrive regularly the random-walk density ``q_xy`` describes
     how far a robot strays between them; over a longer gap the error of the velocity the
     prediction uses is persistent (scale and slip errors, the on-board loop's lag), so its
-    effect grows with the gap's length: once the last fused fix is older than ``coast_after``
-    the position variance also grows by ``coast_sigma_v^2 (T - coast_after)^2`` over a gap of
-    ``T`` (per axis). The estimate stays fit to control with (:meth:`fault` is None) while
+    effect grows with the gap's length: once the last fix was fused more than ``coast_after``
+    ago the position variance also grows by ``coast_sigma_v^2 (T - coast_after)^2`` over a gap
+    of ``T`` (per axis; counted from when fixes were fused, so a steady stream of late fixes
+    is no gap). The estimate stays fit to control with (:meth:`fault` is None) while
     every robot's one-sigma position uncertainty (:meth:`position_sigma`, the square root of
     the largest eigenvalue of its 2x2 position covariance) is within ``max_position_sigma``,
     and its heading (compass or pose) is younger than ``heading_timeout``. With the defaults
@@ -507,7 +508,7 @@ class FusedEstimator:
             prev = rec
         return prev[1:]
 
-    def _correct_pos(self, f: _RobotEKF, zx: float, zy: float, ref, tm: float) -> None:
+    def _correct_pos(self, f: _RobotEKF, zx: float, zy: float, ref) -> None:
         r = self.gps_var
         pxx, pxy, pxt, pyy, pyt, ptt = f.P
         ex, ey = zx - ref[0], zy - ref[1]
@@ -518,8 +519,10 @@ class FusedEstimator:
             d2 = ex * (ixx * ex + ixy * ey) + ey * (ixy * ex + iyy * ey)
             if d2 > self.gate2:
                 return
-        if tm > f.t_fix:
-            f.t_fix = tm
+        # the gap is counted from when a fix was fused, not from its stamp: a steady stream of
+        # late fixes (GPS latency) is no gap
+        if f.t > f.t_fix:
+            f.t_fix = f.t
         # K = P H^T S^-1, H = [I2 0]; rows of P H^T: (pxx, pxy), (pxy, pyy), (pxt, pyt)
         k00, k01 = pxx * ixx + pxy * ixy, pxx * ixy + pxy * iyy
         k10, k11 = pxy * ixx + pyy * ixy, pxy * ixy + pyy * iyy
@@ -580,7 +583,7 @@ class FusedEstimator:
                     f.u_t = tm
                 continue
             if f.x is None:
-                self._init(f, i, m, tm)
+                self._init(f, i, m, tm, t)
                 continue
             late = tm < f.t - 1e-9
             if late:
@@ -591,7 +594,7 @@ class FusedEstimator:
                 self._predict(f, tm)
                 ref = f.x
             if isinstance(m, GPSFix):
-                self._correct_pos(f, m.x, m.y, ref, tm)
+                self._correct_pos(f, m.x, m.y, ref)
                 self._t_pos[i] = max(self._t_pos[i], tm)
             elif isinstance(m, CompassReading):
                 if not self._has_yaw[i]:
@@ -602,7 +605,7 @@ class FusedEstimator:
                     self._correct_yaw(f, m.yaw, ref[2], self.compass_var)
                 self._t_yaw[i] = max(self._t_yaw[i], tm)
             elif isinstance(m, PoseReading):
-                self._correct_pos(f, m.x, m.y, ref, tm)
+                self._correct_pos(f, m.x, m.y, ref)
                 ref2 = self._past(f, tm) if late else f.x
                 self._correct_yaw(f, m.yaw, (ref2 or f.x)[2], self.compass_var)
                 self._has_yaw[i] = True
@@ -610,17 +613,17 @@ class FusedEstimator:
                 self._t_yaw[i] = max(self._t_yaw[i], tm)
         return self._predict_all(t)
 
-    def _init(self, f: _RobotEKF, i: int, m: Measurement, tm: float) -> None:
+    def _init(self, f: _RobotEKF, i: int, m: Measurement, tm: float, t: float) -> None:
         if isinstance(m, GPSFix):
             f.x = [m.x, m.y, 0.0]
             f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.initial_var_yaw]
-            f.t_fix = tm
+            f.t_fix = t  # fused now (a gap counts from fusion, as in _correct_pos)
             self._has_pos[i] = True
             self._t_pos[i] = tm
         elif isinstance(m, PoseReading):
             f.x = [m.x, m.y, _wrap(m.yaw)]
             f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.compass_var]
-            f.t_fix = tm
+            f.t_fix = t  # fused now (a gap counts from fusion, as in _correct_pos)
             self._has_pos[i] = self._has_yaw[i] = True
             self._t_pos[i] = self._t_yaw[i] = tm
         elif isinstance(m, CompassReading):
