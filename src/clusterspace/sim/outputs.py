@@ -30,7 +30,8 @@ import numpy as np
 
 from clusterspace.sim.record import Recording
 
-__all__ = ["ClusterLog", "McapLog", "TimeseriesCsv", "write_csv", "write_mcap", "write_plots"]
+__all__ = ["ClusterLog", "LiveView", "McapLog", "TimeseriesCsv", "write_csv", "write_mcap",
+           "write_plots"]
 
 
 # ---------------------------------------------------------------------------------- CSV
@@ -261,6 +262,76 @@ class ClusterLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class LiveView(ClusterLog):
+    """The run's channels streamed live to Foxglove over its WebSocket protocol.
+
+    Open Foxglove, "Open connection", ``ws://127.0.0.1:PORT``. Logging never waits on a
+    viewer: the SDK queues each client's messages on its own threads and drops the oldest for
+    a client that does not keep up.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        The run's cluster.
+    command_names : tuple of str
+        What each robot is sent.
+    host : str
+        Loopback only (the default ``127.0.0.1``): the Foxglove WebSocket protocol carries no
+        access token, so another address is refused; forward the port instead
+        (``ssh -L 8766:127.0.0.1:8766 robot-pc``).
+    port : int
+        TCP port; 0 picks a free one (see :attr:`port`).
+    name : str
+        The server's name, shown by Foxglove.
+
+    Raises
+    ------
+    ValueError
+        If ``host`` is not a loopback address or the port cannot be bound.
+    """
+
+    def __init__(self, cluster: Any, command_names: tuple[str, ...], *,
+                 host: str = "127.0.0.1", port: int = 8766, name: str = "clusterspace"):
+        import foxglove
+
+        if not _is_loopback(host):
+            raise ValueError(f"foxglove: {host!r} is not a loopback address; the Foxglove "
+                             "WebSocket protocol has no access token, so live views bind "
+                             "loopback only (forward the port: ssh -L PORT:127.0.0.1:PORT)")
+        ctx = foxglove.Context()
+        super().__init__(cluster, command_names, context=ctx, wall_time=True)
+        try:
+            self.server = foxglove.start_server(name=name, host=host, port=int(port),
+                                                context=ctx)
+        except Exception as exc:  # the SDK raises its own error type on a bind failure
+            super().close()
+            raise ValueError(f"foxglove: cannot serve on {host}:{port} ({exc})") from None
+        self.host = host
+        self.port = int(self.server.port)
+
+    @property
+    def url(self) -> str:
+        """The address to open in Foxglove."""
+        return f"ws://{self.host}:{self.port}"
+
+    def close(self) -> None:
+        """Stop the server and close the channels."""
+        super().close()
+        self.server.stop()
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    h = host.strip("[]").lower()
+    if h in ("localhost", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
 
 
 class McapLog(ClusterLog):
