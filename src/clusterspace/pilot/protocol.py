@@ -30,16 +30,23 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-__all__ = ["MAX_MESSAGE_BYTES", "Message", "ProtocolError", "parse_message"]
+__all__ = ["MAX_MESSAGE_BYTES", "MAX_NESTING", "Message", "ProtocolError", "parse_message"]
 
 #: Larger frames are refused before parsing (a setpoint message for 12 variables is ~300 B).
 MAX_MESSAGE_BYTES = 16384
+#: Deeper JSON nesting is refused before parsing (every valid message nests at most 2 deep).
+MAX_NESTING = 8
+#: Numbers beyond this magnitude are refused (no valid field comes near it).
+MAX_MAGNITUDE = 1e9
 
 Axis = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+#: A finite number of bounded size (setpoint values, page clock readings).
+Number = Annotated[float, Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE, allow_inf_nan=False)]
 
 
 class ProtocolError(ValueError):
@@ -47,13 +54,14 @@ class ProtocolError(ValueError):
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=False)
+    # Strict: a wrong JSON type is refused, never coerced ("true" or 1 is not a held deadman).
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class Heartbeat(_Msg):
     type: Literal["heartbeat"]
-    seq: int = Field(ge=0)
-    t: float = Field(allow_inf_nan=False)
+    seq: int = Field(ge=0, le=2**53)
+    t: Number
     visible: bool = True
 
 
@@ -74,7 +82,7 @@ class Mode(_Msg):
 
 class Setpoint(_Msg):
     type: Literal["setpoint"]
-    values: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1)
+    values: dict[Annotated[str, Field(max_length=64)], Number] = Field(min_length=1, max_length=64)
 
 
 class Trajectory(_Msg):
@@ -116,6 +124,28 @@ def _describe(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
+_JSON_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
+
+
+def nesting_depth(raw: str) -> int:
+    """The deepest ``[``/``{`` nesting in a JSON text, brackets inside strings ignored.
+
+    Cheap for every frame: only a text with more than :data:`MAX_NESTING` brackets in all is
+    scanned, and the scan is one regular expression over the text.
+    """
+    if raw.count("[") + raw.count("{") <= MAX_NESTING:
+        return raw.count("[") + raw.count("{")
+    depth = deepest = 0
+    for tok in _JSON_TOKEN.finditer(raw):
+        c = tok.group()
+        if c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth -= 1
+    return deepest
+
+
 def parse_message(raw: str | bytes) -> Any:
     """Parse and validate one message from the page.
 
@@ -137,9 +167,16 @@ def parse_message(raw: str | bytes) -> Any:
     """
     if len(raw) > MAX_MESSAGE_BYTES:
         raise ProtocolError(f"message: larger than {MAX_MESSAGE_BYTES} bytes")
+    if isinstance(raw, bytes | bytearray):
+        try:
+            raw = bytes(raw).decode("utf-8")
+        except UnicodeDecodeError:
+            raise ProtocolError("message: not UTF-8 text") from None
+    if nesting_depth(raw) > MAX_NESTING:
+        raise ProtocolError(f"message: JSON nested deeper than {MAX_NESTING} levels")
     try:
         data = json.loads(raw, parse_constant=lambda c: math.nan)
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, RecursionError) as exc:
         raise ProtocolError(f"message: not valid JSON ({exc})") from None
     if not isinstance(data, dict):
         raise ProtocolError("message: expected a JSON object with a 'type'")

@@ -13,8 +13,23 @@ Security
 - The WebSocket refuses a handshake whose ``Origin`` is not this server's own origin (403),
   which stops other sites' pages from driving the robots from the operator's browser.
 - ``GET /api/state`` answers a small JSON health record (time, ticks, mode, hold reason).
-- Frames are size-limited; a malformed or out-of-range message gets ``{"type": "error"}`` and
-  changes nothing; an exception inside a handler never stops the server.
+- A malformed header (a non-ASCII token, an unparsable ``Host`` or ``Origin``) gets 400 or
+  401, never a server error.
+- Frames are size- and depth-limited before parsing; a malformed or out-of-range message gets
+  ``{"type": "error"}`` naming the field and changes nothing; an exception inside a handler is
+  logged once, answered, and never stops the server.
+
+Clients never slow the servo loop
+---------------------------------
+The servo loop ticks on its own schedule and never awaits a client. Each client has a sender
+task: the loop drops each tick's ``state`` into the client's one-frame slot (latest state
+wins: a slow client skips stale frames) and replies (``pong``, ``ack``, ``error``) into a
+small bounded queue, both without waiting. A client whose send does not complete within
+:data:`SEND_STALL` seconds (its socket buffers are full: it stopped reading), or that answers
+no WebSocket ping for :data:`PING_INTERVAL` + :data:`PING_INTERVAL`/2 seconds, is disconnected
+and the reason recorded. A client flooding messages is read one message per event-loop turn,
+so the servo loop keeps its turn; one whose replies back up is no longer read until its
+replies drain (TCP pushes back on it, not on the station).
 """
 
 from __future__ import annotations
@@ -27,7 +42,10 @@ import itertools
 import json
 import logging
 import secrets
+import socket
 import threading
+import time
+from collections import deque
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -39,12 +57,22 @@ from clusterspace.pilot.live import LiveSession
 from clusterspace.pilot.protocol import MAX_MESSAGE_BYTES, ProtocolError, parse_message
 from clusterspace.pilot.station import PilotStation
 
-__all__ = ["PilotServer", "is_loopback"]
+__all__ = ["PING_INTERVAL", "SEND_STALL", "PilotServer", "is_loopback"]
 
 log = logging.getLogger("clusterspace.pilot")
 
 COOKIE = "clusterspace_pilot"  # + "_<port>": cookies are per host, not per port
 _LOOPBACK_NAMES = {"localhost", "localhost.", "ip6-localhost"}
+#: Seconds between WebSocket pings to a client that sent nothing; a ping unanswered for half
+#: this closes the connection, so a vanished peer is dropped within 1.5x this of going silent.
+PING_INTERVAL = 1.0
+#: Seconds a send to one client may take before that client is disconnected.
+SEND_STALL = 2.0
+#: Replies (pong, ack, error) queued for one client before its messages stop being read.
+MAX_PENDING_REPLIES = 32
+#: Per-client socket buffering, bytes: small, so a slow client gets recent frames, not a
+#: backlog of stale ones, and a stalled one is noticed within SEND_STALL.
+SEND_BUFFER = 64 * 1024
 _STATIC_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css",
                  ".svg": "image/svg+xml", ".png": "image/png", ".ico": "image/x-icon"}
 
@@ -58,6 +86,98 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(h).is_loopback
     except ValueError:
         return False
+
+
+def _text_bytes(text: str) -> bytes:
+    """A header value as bytes for a constant-time compare, whatever characters it holds."""
+    return text.encode("utf-8", "surrogateescape")
+
+
+class ClientLink:
+    """One connected page: its WebSocket, its send slot and reply queue, and its sender task.
+
+    The servo loop calls :meth:`offer_state` (never waits); the sender task writes the
+    pending replies, oldest first, then the newest state, and disconnects the client when a
+    send stalls.
+    """
+
+    def __init__(self, cid: int, ws: web.WebSocketResponse, transport: Any,
+                 peer: str) -> None:
+        self.cid = cid
+        self.ws = ws
+        self.transport = transport
+        self.peer = peer
+        self.connected_at = time.monotonic()
+        self.state: str | None = None  # the latest state frame not yet sent
+        self.replies: deque[str] = deque()
+        self.wake = asyncio.Event()
+        self.room = asyncio.Event()
+        self.room.set()
+        self.send_started: float | None = None  # monotonic time the current send began
+        self.sent = 0
+        self.skipped = 0  # state frames replaced before they could be sent (latest wins)
+        self.received = 0
+        self.refused = 0
+        self.drop_reason: str | None = None
+        self.task: asyncio.Task | None = None
+
+    def offer_state(self, text: str) -> None:
+        """Make ``text`` the next state frame to send, replacing one not yet sent."""
+        if self.state is not None:
+            self.skipped += 1
+        self.state = text
+        self.wake.set()
+
+    async def put_reply(self, reply: dict[str, Any]) -> None:
+        """Queue a reply; wait (this client's reader only) while its queue is full."""
+        while len(self.replies) >= MAX_PENDING_REPLIES and self.drop_reason is None:
+            self.room.clear()
+            await self.room.wait()
+        self.replies.append(json.dumps(reply, allow_nan=False, default=str))
+        self.wake.set()
+
+    def stalled_for(self, now: float) -> float:
+        """Seconds the current send has been waiting (0 when not sending)."""
+        return 0.0 if self.send_started is None else now - self.send_started
+
+    def drop(self, reason: str) -> None:
+        """Disconnect at once, without a closing handshake (the peer may not be reading)."""
+        if self.drop_reason is None:
+            self.drop_reason = reason
+        self.room.set()
+        with contextlib.suppress(Exception):
+            if self.transport is not None:
+                self.transport.abort()
+
+    async def run_sender(self) -> None:
+        """Write replies and the latest state until the connection ends."""
+        ws = self.ws
+        try:
+            while not ws.closed and self.drop_reason is None:
+                await self.wake.wait()
+                self.wake.clear()
+                while self.drop_reason is None:
+                    if self.replies:
+                        text = self.replies.popleft()
+                        self.room.set()
+                    elif self.state is not None:
+                        text, self.state = self.state, None
+                    else:
+                        break
+                    self.send_started = time.monotonic()
+                    try:
+                        await asyncio.wait_for(ws.send_str(text), SEND_STALL)
+                    except TimeoutError:
+                        self.drop(f"send stalled for {SEND_STALL:g} s (client not reading)")
+                        return
+                    finally:
+                        self.send_started = None
+                    self.sent += 1
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # a closing transport: the reader sees why
+            if not ws.closed:
+                self.drop(f"send failed ({type(exc).__name__})")
 
 
 def _static_dir() -> Path:
@@ -79,12 +199,20 @@ class PilotServer:
         Access token. Required for a non-loopback ``host``: when None there, one is generated.
     speed : float
         Simulated seconds per wall-clock second (1 = real time; the tests run faster).
+    out : Path, str or None
+        Output folder for the audit trail (``events.jsonl``, ``log.mcap``; see
+        :mod:`clusterspace.pilot.audit`); must be new or empty. None records nothing to disk.
+    ping_interval : float
+        Seconds between WebSocket pings to a silent client (see :data:`PING_INTERVAL`).
     station_kwargs
         Passed to :class:`~clusterspace.pilot.station.PilotStation` (limits, heartbeat timeout).
     """
 
     def __init__(self, live: LiveSession, *, host: str = "127.0.0.1", port: int = 0,
-                 token: str | None = None, speed: float = 1.0, **station_kwargs: Any):
+                 token: str | None = None, speed: float = 1.0, out: Path | str | None = None,
+                 ping_interval: float = PING_INTERVAL, **station_kwargs: Any):
+        if not (ping_interval > 0 and ping_interval <= 10):
+            raise ValueError(f"ping_interval: expected seconds in (0, 10], got {ping_interval!r}")
         if not (speed > 0 and speed < 1e3):
             raise ValueError(f"speed: expected a positive factor below 1000, got {speed!r}")
         if token is not None and (len(token) < 8 or not token.isprintable() or " " in token):
@@ -97,7 +225,10 @@ class PilotServer:
         self.token = token
         self.speed = float(speed)
         self.station = PilotStation(live, **station_kwargs)
-        self._clients: dict[int, web.WebSocketResponse] = {}
+        self.ping_interval = float(ping_interval)
+        self.out = None if out is None else Path(out)
+        self.recorder: Any = None  # the AuditRecorder once started with an output folder
+        self._clients: dict[int, ClientLink] = {}
         self._ids = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
@@ -125,8 +256,13 @@ class PilotServer:
             if auth.startswith("Bearer "):
                 given = auth[7:]
         if given is None:
-            given = request.cookies.get(f"{COOKIE}_{self.port}")
-        return given is not None and hmac.compare_digest(given.encode(), self.token.encode())
+            try:
+                given = request.cookies.get(f"{COOKIE}_{self.port}")
+            except Exception:  # an unparsable Cookie header carries no token
+                given = None
+        # Any characters at all (a non-ASCII header is decoded with surrogates): compare bytes.
+        return given is not None and hmac.compare_digest(_text_bytes(given),
+                                                         _text_bytes(self.token))
 
     def _host_ok(self, request: web.Request) -> bool:
         if self.token is not None:
@@ -138,14 +274,25 @@ class PilotServer:
         origin = request.headers.get("Origin")
         if not origin:
             return False
-        parts = urlsplit(origin)
+        try:
+            parts = urlsplit(origin)
+        except ValueError:
+            return False
         return parts.scheme == "http" and parts.netloc.lower() == request.host.lower()
 
     @web.middleware
     async def _guard(self, request: web.Request, handler: Any) -> web.StreamResponse:
-        if not self._host_ok(request):
+        try:
+            host_ok = self._host_ok(request)
+        except ValueError:  # e.g. "Host: [::1" (urlsplit: invalid IPv6 URL)
+            return web.Response(status=400, text="bad request: malformed Host header\n")
+        if not host_ok:
             return web.Response(status=421, text="misdirected request: unexpected Host\n")
-        if not self._token_ok(request):
+        try:
+            token_ok = self._token_ok(request)
+        except (ValueError, UnicodeError):
+            token_ok = False
+        if not token_ok:
             return web.Response(status=401, text="unauthorized: a valid token is required\n")
         resp = await handler(request)
         resp.headers.setdefault("Cache-Control", "no-store")
@@ -180,44 +327,114 @@ class PilotServer:
         st = self.station
         return web.json_response({"t": st.t, "ticks": st.ticks, "mode": st.mode,
                                   "held": st.hold_reason(), "estop": st.estop,
-                                  "clients": len(self._clients)})
+                                  "clients": len(self._clients),
+                                  "tick_rate": st.tick_rate()})
 
     async def _ws(self, request: web.Request) -> web.StreamResponse:
         if not self._origin_ok(request):
             return web.Response(status=403, text="forbidden: WebSocket Origin mismatch\n")
-        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES * 4, heartbeat=None)
+        # autoping answers the peer's pings; heartbeat pings a silent peer and closes the
+        # connection when no pong comes within half the interval.
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES * 4,
+                                   heartbeat=self.ping_interval)
         await ws.prepare(request)
+        transport = request.transport
+        peer = str(request.remote or "?")
+        if transport is not None:
+            # Small buffers between the station and the page: a slow page gets recent frames,
+            # and one that stopped reading is noticed within SEND_STALL.
+            with contextlib.suppress(Exception):
+                transport.set_write_buffer_limits(high=SEND_BUFFER // 2)
+            sock = transport.get_extra_info("socket")
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
         cid = next(self._ids)
-        self._clients[cid] = ws
+        link = ClientLink(cid, ws, transport, peer)
+        self._clients[cid] = link
+        link.task = asyncio.create_task(link.run_sender(), name=f"pilot-send-{cid}")
+        reason = "closed"
         try:
-            await ws.send_json(self.station.init_message())
+            await link.put_reply(self.station.init_message())
             self.station.connect(cid)
+            self.station.record_event("connect", client=cid, peer=peer,
+                                      clients=len(self._clients))
             async for frame in ws:
+                link.received += 1
                 if frame.type == WSMsgType.TEXT:
-                    reply = self._dispatch(cid, frame.data)
-                elif frame.type == WSMsgType.BINARY:
-                    reply = {"type": "error", "message": "message: expected a JSON text frame"}
+                    reply = self._dispatch(link, frame.data)
                 else:
-                    break
+                    link.refused += 1
+                    reply = {"type": "error", "message": "message: expected a JSON text frame"}
+                    self.station.record_event("refused", client=cid,
+                                              message=reply["message"])
                 if reply is not None:
-                    await ws.send_json(reply)
+                    await link.put_reply(reply)
+                # A flood of buffered frames would otherwise be read without yielding: give
+                # the servo loop (and every other client) its turn after each message.
+                await asyncio.sleep(0)
+        except asyncio.CancelledError:
+            reason = "station stopped"
+            raise
+        except Exception:  # never let one connection's failure reach aiohttp as a traceback
+            log.exception("pilot connection %d failed", cid)
+            reason = "internal error"
         finally:
             self._clients.pop(cid, None)
+            reason = self._close_reason(link, reason)
+            if link.task is not None:
+                link.task.cancel()
+            if reason != "closed" and transport is not None:
+                with contextlib.suppress(Exception):
+                    transport.abort()  # a dead or stalled peer gets no closing handshake
             self.station.disconnect(cid)
+            self.station.record_event(
+                "disconnect", client=cid, reason=reason, code=ws.close_code,
+                seconds=round(time.monotonic() - link.connected_at, 3), received=link.received,
+                sent=link.sent, skipped=link.skipped, refused=link.refused)
+            level = logging.INFO if reason == "closed" else logging.WARNING
+            log.log(level, "pilot client %d (%s) disconnected: %s", cid, peer, reason)
         return ws
 
-    def _dispatch(self, cid: int, raw: str) -> dict[str, Any] | None:
+    @staticmethod
+    def _close_reason(link: ClientLink, default: str) -> str:
+        """Why a connection ended, in an operator's words."""
+        if link.drop_reason is not None:
+            return link.drop_reason
+        exc = link.ws.exception()
+        if isinstance(exc, asyncio.TimeoutError) or "PONG" in str(exc):
+            return "heartbeat timeout (no pong)"
+        if exc is not None:
+            return f"protocol error ({type(exc).__name__}: {str(exc)[:120]})"
+        code = link.ws.close_code
+        if code is None or code == 1006:
+            return "connection lost" if default == "closed" else default
+        if code in (1000, 1001):
+            return default
+        return f"closed with code {code}"
+
+    def _dispatch(self, link: ClientLink, raw: str) -> dict[str, Any] | None:
+        cid = link.cid
         try:
             msg = parse_message(raw)
         except ProtocolError as exc:
-            return {"type": "error", "message": str(exc)}
+            return self._refuse(link, str(exc), None)
         try:
             return self.station.handle(cid, msg)
         except ValueError as exc:
-            return {"type": "error", "message": str(exc), "of": msg.type}
+            return self._refuse(link, str(exc), msg.type)
         except Exception as exc:  # never let one message stop the station
-            log.exception("pilot message failed")
-            return {"type": "error", "message": f"internal error: {exc}", "of": msg.type}
+            log.exception("pilot message %r from client %d failed", msg.type, cid)
+            return self._refuse(link, f"internal error: {type(exc).__name__}", msg.type)
+
+    def _refuse(self, link: ClientLink, message: str, of: str | None) -> dict[str, Any]:
+        link.refused += 1
+        message = message[:300]
+        self.station.record_event("refused", client=link.cid, message=message, of=of)
+        reply: dict[str, Any] = {"type": "error", "message": message}
+        if of is not None:
+            reply["of"] = of
+        return reply
 
     # ------------------------------------------------------------------ servo loop
     async def _servo_loop(self) -> None:
@@ -237,18 +454,35 @@ class PilotServer:
                 with contextlib.suppress(Exception):
                     self.live.session.hold("tick failed")
                 state = None
-            if state is not None and self._clients:
-                text = json.dumps(state)
-                for ws in list(self._clients.values()):
-                    if not ws.closed:
-                        with contextlib.suppress(Exception):
-                            await ws.send_str(text)
+            if state is not None and (self._clients or self.recorder is not None):
+                self._publish(state)
+            self._drop_stalled()
             next_t += period
             delay = next_t - loop.time()
             if delay < -period:  # fell behind (a slow tick): do not try to catch up in a burst
                 next_t = loop.time()
                 delay = 0.0
             await asyncio.sleep(max(0.0, delay))
+
+    def _publish(self, state: dict[str, Any]) -> None:
+        """Hand one tick's state to every client and the log, without waiting on any."""
+        try:
+            text = json.dumps(state, allow_nan=False)
+        except ValueError:  # a non-finite number slipped through: send it as null
+            from clusterspace.pilot.audit import _finite
+
+            text = json.dumps(_finite(state), allow_nan=False)
+        for link in list(self._clients.values()):
+            link.offer_state(text)
+        if self.recorder is not None:
+            self.recorder.state(time.time_ns(), text)
+
+    def _drop_stalled(self) -> None:
+        """Backstop to the sender's own timeout: drop any client stuck in one send too long."""
+        now = time.monotonic()
+        for link in list(self._clients.values()):
+            if link.stalled_for(now) > SEND_STALL + 0.5:
+                link.drop(f"send stalled for {SEND_STALL:g} s (client not reading)")
 
     # ------------------------------------------------------------------ lifecycle
     def _app(self) -> web.Application:
@@ -262,6 +496,13 @@ class PilotServer:
     async def start(self) -> str:
         """Bind, start the servo loop, return the URL (call on the event loop)."""
         self._loop = asyncio.get_running_loop()
+        if self.out is not None and self.recorder is None:
+            from clusterspace.pilot.audit import AuditRecorder
+
+            self.recorder = AuditRecorder(self.out, {
+                "scenario": self.live.name, "cluster": self.live.cluster.name,
+                "dt": self.live.dt, "speed": self.speed, "host": self.host})
+            self.station.event_sinks.append(self.recorder.event)
         self._runner = web.AppRunner(self._app(), access_log=None, handle_signals=False)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
@@ -278,14 +519,21 @@ class PilotServer:
             self._servo.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._servo
-        for ws in list(self._clients.values()):
+        for link in list(self._clients.values()):
+            link.drop_reason = link.drop_reason or "station stopped"
             with contextlib.suppress(Exception):
-                await ws.close()
+                await asyncio.wait_for(link.ws.close(), 1.0)
+            link.drop("station stopped")
         with contextlib.suppress(Exception):
             self.live.session.hold("station stopped")
         if self._runner is not None:
             await self._runner.cleanup()
+        self.station.record_event("stopped")
         self.live.close()
+        if self.recorder is not None:
+            with contextlib.suppress(ValueError):
+                self.station.event_sinks.remove(self.recorder.event)
+            self.recorder.close()
 
     async def serve_forever(self) -> None:
         """Start and run until cancelled (Ctrl-C)."""
