@@ -290,13 +290,16 @@ def test_cli_help_documents_every_option():
     env = dict(os.environ, PYTHONPATH=SRC)
     out = subprocess.run([sys.executable, "-m", "clusterspace", "pilot", "--help"], env=env,
                          capture_output=True, text=True, timeout=30, check=True).stdout
-    for opt in ("SCENARIO", "--host", "--port", "--token", "--speed", "127.0.0.1", "Space"):
+    for opt in ("SCENARIO", "--host", "--port", "--token", "--speed", "--out", "127.0.0.1",
+                "Space"):
         assert opt in out
 
 
 def test_cli_serves_on_port_zero_and_prints_the_url(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
-    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "pilot", "--port", "0"],
+    out_dir = tmp_path / "session"
+    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "pilot", "--port", "0",
+                             "--out", str(out_dir)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines: list[str] = []
@@ -313,6 +316,9 @@ def test_cli_serves_on_port_zero_and_prints_the_url(tmp_path):
         out, _ = proc.communicate(timeout=10)
         assert proc.returncode == 0
         assert "robots held" in out
+        kinds = [json.loads(ln)["kind"] for ln in (out_dir / "events.jsonl").read_text()
+                 .splitlines()]
+        assert kinds[-1] == "stopped" and (out_dir / "log.mcap").stat().st_size > 0
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -20,13 +20,21 @@ def _port(text: str) -> int:
 def _pilot(args: argparse.Namespace) -> int:
     import asyncio
     import contextlib
+    import sys
 
+    from clusterspace.pilot.audit import default_out_dir, prepare_out_dir
     from clusterspace.pilot.live import open_scenario
     from clusterspace.pilot.server import PilotServer, is_loopback
 
+    out = args.out if args.out is not None else default_out_dir(args.scenario)
+    try:
+        prepare_out_dir(out)  # refuse a folder holding files before anything starts
+    except (ValueError, OSError) as exc:
+        print(f"clusterspace pilot: error: {exc}", file=sys.stderr)
+        return 2
     live = open_scenario(args.scenario)
     server = PilotServer(live, host=args.host, port=args.port, token=args.token,
-                         speed=args.speed)
+                         speed=args.speed, out=out)
 
     async def main() -> None:
         import signal
@@ -49,11 +57,12 @@ def _pilot(args: argparse.Namespace) -> int:
             print(f"from another machine: http://<this machine's address>:{server.port}/{q}",
                   flush=True)
         print(f"port: {server.port}", flush=True)
+        print(f"recording to {out}", flush=True)
         try:
             await stop.wait()
         finally:
             await server.close()
-            print("pilot station stopped; robots held", flush=True)
+            print(f"pilot station stopped; robots held; audit trail in {out}", flush=True)
 
     with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(main())
@@ -92,4 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "none is given")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="simulated seconds per wall-clock second (default: 1, real time)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="folder for the session's audit trail (events.jsonl, log.mcap); must be "
+                        "new or empty (default: a fresh out/pilot/<UTC time>-<scenario>/)")
     p.set_defaults(func=_pilot)

@@ -41,6 +41,7 @@ import ipaddress
 import itertools
 import json
 import logging
+import re
 import secrets
 import socket
 import threading
@@ -52,6 +53,7 @@ from typing import Any
 from urllib.parse import quote, urlsplit
 
 from aiohttp import WSMsgType, web
+from aiohttp.http_exceptions import HttpProcessingError
 
 from clusterspace.pilot.live import LiveSession
 from clusterspace.pilot.protocol import MAX_MESSAGE_BYTES, ProtocolError, parse_message
@@ -86,6 +88,34 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(h).is_loopback
     except ValueError:
         return False
+
+
+#: A well-formed Host header: a name or an address (IPv6 in brackets), an optional port.
+_HOST_HEADER = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+)(:[0-9]{1,5})?")
+
+
+class _OneLineBadRequests(logging.Filter):
+    """aiohttp logs a malformed HTTP request (answered 400) with a traceback; make it one line.
+
+    Anyone who can reach the port can send one, so a traceback per request would let them
+    fill the log with noise; the 400 itself is aiohttp's.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, HttpProcessingError) and (exc.code or 400) < 500:
+            peer = record.args[0] if isinstance(record.args, tuple) and record.args else "?"
+            first = str(exc.message or exc).strip().splitlines()[0][:120]
+            record.msg = "refused a malformed HTTP request from %s: %s %s"
+            record.args = (peer, exc.code, first)
+            record.exc_info = None
+            record.exc_text = None
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
+_http_log = logging.getLogger("clusterspace.pilot.http")
+_http_log.addFilter(_OneLineBadRequests())
 
 
 def _text_bytes(text: str) -> bytes:
@@ -265,10 +295,16 @@ class PilotServer:
                                                          _text_bytes(self.token))
 
     def _host_ok(self, request: web.Request) -> bool:
+        """True for a loopback ``Host``; raises ValueError for a malformed one."""
         if self.token is not None:
             return True
-        host = urlsplit("//" + request.host).hostname or ""
-        return is_loopback(host)
+        raw = request.headers.get("Host", "")
+        if not _HOST_HEADER.fullmatch(raw):
+            raise ValueError(f"Host: malformed ({raw[:40]!r})")
+        parts = urlsplit("//" + raw)
+        if parts.port is not None and parts.port == 0:
+            raise ValueError("Host: port 0")
+        return is_loopback(parts.hostname or "")
 
     def _origin_ok(self, request: web.Request) -> bool:
         origin = request.headers.get("Origin")
@@ -503,7 +539,8 @@ class PilotServer:
                 "scenario": self.live.name, "cluster": self.live.cluster.name,
                 "dt": self.live.dt, "speed": self.speed, "host": self.host})
             self.station.event_sinks.append(self.recorder.event)
-        self._runner = web.AppRunner(self._app(), access_log=None, handle_signals=False)
+        self._runner = web.AppRunner(self._app(), access_log=None, handle_signals=False,
+                                     logger=_http_log)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
