@@ -144,15 +144,20 @@ def test_stalled_and_vanished_clients_never_stall_the_servo_loop_and_estop_stops
         assert frozen_cid in gone and "heartbeat" in gone[frozen_cid]["reason"], gone
         assert reader_cid in gone, gone
         assert gone[reader_cid]["reason"].startswith(("heartbeat", "send stalled")), gone
-        assert result["healthy_cid"] not in gone
+        assert gone[result["healthy_cid"]]["reason"] == "closed"  # it left only at the end
+        assert gone[result["healthy_cid"]]["mono"] > result["t_stop"]
         # The frozen client answered its last ping before SIGSTOP: it is dropped within
         # PING_INTERVAL * 1.5 = 1.5 s of going silent (2 s more allowed for a loaded machine).
-        assert gone[frozen_cid]["mono"] - t_frozen < 2.0 + 2.0, gone[frozen_cid]["mono"] - t_frozen
+        silent = gone[frozen_cid]["mono"] - t_frozen
+        print(f"frozen client dropped {silent:.2f} s after SIGSTOP")
+        assert silent < 2.0 + 2.0, silent
         # The servo loop kept its schedule for the whole 30 s: no freeze, about the nominal rate.
         walls = [w for w in result["walls"] if result["t_start"] <= w <= result["t_stop"]]
         gaps = tick_gaps(walls)
         span = result["t_stop"] - result["t_start"]
         assert span >= 30.0
+        print(f"{len(walls)} ticks in {span:.1f} s (nominal {nominal:g}/s), longest gap "
+              f"{gaps.max() * 1e3:.1f} ms")
         assert gaps.max() < 1.0, f"the servo loop stalled for {gaps.max():.2f} s"
         assert len(walls) >= 0.5 * nominal * span, (len(walls), nominal * span)
         # Robots were moving before the E-STOP; the first tick after it commanded zero to all.
@@ -425,7 +430,7 @@ def test_generated_hostile_messages_are_all_answered_and_change_nothing_unsafe(c
         ticks = srv.station.ticks
         wait_until(lambda: srv.station.ticks > ticks + 5, what="ticks after the hostile run")
         nominal = srv.speed / srv.live.dt
-    assert stats["answered"] == n_frames and stats["sent"] == n_frames
+    assert stats["answered"] == n_frames and stats["sent"] >= n_frames  # resent after a close
     assert stats["states"] > 0 and stats["nan_states"] == 0
     start = max(t0, smp[0].wall)  # the station keeps the last 4000 ticks
     walls = [s.wall for s in smp if start <= s.wall <= t1]
