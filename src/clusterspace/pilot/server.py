@@ -41,6 +41,7 @@ import ipaddress
 import itertools
 import json
 import logging
+import math
 import re
 import secrets
 import socket
@@ -75,6 +76,8 @@ MAX_PENDING_REPLIES = 32
 #: Per-client socket buffering, bytes: small, so a slow client gets recent frames, not a
 #: backlog of stale ones, and a stalled one is noticed within SEND_STALL.
 SEND_BUFFER = 64 * 1024
+#: Refused messages recorded one by one per client per second (the rest are counted).
+MAX_REFUSALS_RECORDED = 20
 _STATIC_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css",
                  ".svg": "image/svg+xml", ".png": "image/png", ".ico": "image/x-icon"}
 
@@ -148,6 +151,9 @@ class ClientLink:
         self.skipped = 0  # state frames replaced before they could be sent (latest wins)
         self.received = 0
         self.refused = 0
+        self.refusal_window = -math.inf  # start of the current one-second recording window
+        self.refusals_in_window = 0
+        self.refusals_suppressed = 0  # refusals not recorded one by one since the last record
         self.drop_reason: str | None = None
         self.task: asyncio.Task | None = None
 
@@ -400,10 +406,7 @@ class PilotServer:
                 if frame.type == WSMsgType.TEXT:
                     reply = self._dispatch(link, frame.data)
                 else:
-                    link.refused += 1
-                    reply = {"type": "error", "message": "message: expected a JSON text frame"}
-                    self.station.record_event("refused", client=cid,
-                                              message=reply["message"])
+                    reply = self._refuse(link, "message: expected a JSON text frame", None)
                 if reply is not None:
                     await link.put_reply(reply)
                 # A flood of buffered frames would otherwise be read without yielding: give
@@ -464,9 +467,25 @@ class PilotServer:
             return self._refuse(link, f"internal error: {type(exc).__name__}", msg.type)
 
     def _refuse(self, link: ClientLink, message: str, of: str | None) -> dict[str, Any]:
+        """The error reply to a refused message, recorded in the audit trail.
+
+        At most :data:`MAX_REFUSALS_RECORDED` refusals per client per second are recorded one
+        by one (a flood must not fill the disk); the rest are counted in the next record's
+        ``suppressed`` and in the client's ``disconnect`` event.
+        """
         link.refused += 1
         message = message[:300]
-        self.station.record_event("refused", client=link.cid, message=message, of=of)
+        now = time.monotonic()
+        if now - link.refusal_window >= 1.0:
+            link.refusal_window, link.refusals_in_window = now, 0
+        link.refusals_in_window += 1
+        if link.refusals_in_window <= MAX_REFUSALS_RECORDED:
+            extra = {"suppressed": link.refusals_suppressed} if link.refusals_suppressed else {}
+            link.refusals_suppressed = 0
+            self.station.record_event("refused", client=link.cid, message=message, of=of,
+                                      **extra)
+        else:
+            link.refusals_suppressed += 1
         reply: dict[str, Any] = {"type": "error", "message": message}
         if of is not None:
             reply["of"] = of
