@@ -271,6 +271,7 @@ class PilotServer:
         self._servo: asyncio.Task | None = None
         self._thread: threading.Thread | None = None
         self.errors = 0  # servo-loop exceptions survived
+        self._first_tick: asyncio.Event | None = None
 
     # ------------------------------------------------------------------ URLs
     @property
@@ -509,6 +510,8 @@ class PilotServer:
                 with contextlib.suppress(Exception):
                     self.live.session.hold("tick failed")
                 state = None
+            if self._first_tick is not None:
+                self._first_tick.set()
             if state is not None and (self._clients or self.recorder is not None):
                 self._publish(state)
             self._drop_stalled()
@@ -566,7 +569,12 @@ class PilotServer:
         server = site._server
         if server is not None and server.sockets:
             self.port = int(server.sockets[0].getsockname()[1])
+        self._first_tick = asyncio.Event()
         self._servo = asyncio.create_task(self._servo_loop())
+        # The first tick may compile the loop's kernels (seconds on a loaded machine) and
+        # holds the event loop meanwhile: the station is ready once it has run.
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._first_tick.wait(), 120.0)
         return self.url
 
     async def close(self) -> None:
@@ -600,7 +608,7 @@ class PilotServer:
             await self.close()
 
     # ------------------------------------------------------------------ threads (tests, embedding)
-    def start_in_thread(self, timeout: float = 10.0) -> str:
+    def start_in_thread(self, timeout: float = 150.0) -> str:
         """Run the server on its own event loop in a daemon thread; return the URL."""
         ready = threading.Event()
         box: dict[str, Any] = {}
