@@ -32,7 +32,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["AuditRecorder", "default_out_dir", "prepare_out_dir"]
+__all__ = ["AuditRecorder", "default_out_dir", "json_safe", "prepare_out_dir"]
 
 log = logging.getLogger("clusterspace.pilot")
 
@@ -90,16 +90,19 @@ def prepare_out_dir(out: Path | str) -> Path:
     return path
 
 
-def _finite(x: Any) -> Any:
-    """``x`` with every non-finite float replaced by None (strict JSON has no NaN)."""
+def json_safe(x: Any) -> Any:
+    """``x`` as plain JSON values: non-finite floats as None (strict JSON has no NaN), numpy
+    scalars as numbers, anything else unknown as its ``str``."""
     if isinstance(x, float):
         return x if math.isfinite(x) else None
     if isinstance(x, Mapping):
-        return {str(k): _finite(v) for k, v in x.items()}
+        return {str(k): json_safe(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
+        return [json_safe(v) for v in x]
     if x is None or isinstance(x, str | int | bool):
         return x
+    if hasattr(x, "item") and hasattr(x, "dtype"):  # a numpy scalar or 0-d array
+        return json_safe(x.item()) if getattr(x, "ndim", 0) == 0 else json_safe(x.tolist())
     return str(x)
 
 
@@ -176,7 +179,7 @@ class AuditRecorder:
 
     # ------------------------------------------------------------------ writer thread
     def _write_event(self, ev: dict[str, Any]) -> None:
-        line = json.dumps(_finite(ev), allow_nan=False, ensure_ascii=True)
+        line = json.dumps(json_safe(ev), allow_nan=False, ensure_ascii=True)
         self._jsonl.write(line + "\n")
         self._jsonl.flush()
         ns = round(float(ev.get("wall") or 0.0) * 1e9)

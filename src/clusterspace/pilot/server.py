@@ -56,6 +56,7 @@ from urllib.parse import quote, urlsplit
 from aiohttp import WSMsgType, web
 from aiohttp.http_exceptions import HttpProcessingError
 
+from clusterspace.pilot.audit import json_safe
 from clusterspace.pilot.live import LiveSession
 from clusterspace.pilot.protocol import MAX_MESSAGE_BYTES, ProtocolError, parse_message
 from clusterspace.pilot.station import PilotStation
@@ -169,7 +170,7 @@ class ClientLink:
         while len(self.replies) >= MAX_PENDING_REPLIES and self.drop_reason is None:
             self.room.clear()
             await self.room.wait()
-        self.replies.append(json.dumps(reply, allow_nan=False, default=str))
+        self.replies.append(json.dumps(json_safe(reply), allow_nan=False))
         self.wake.set()
 
     def stalled_for(self, now: float) -> float:
@@ -527,9 +528,7 @@ class PilotServer:
         try:
             text = json.dumps(state, allow_nan=False)
         except ValueError:  # a non-finite number slipped through: send it as null
-            from clusterspace.pilot.audit import _finite
-
-            text = json.dumps(_finite(state), allow_nan=False)
+            text = json.dumps(json_safe(state), allow_nan=False)
         for link in list(self._clients.values()):
             link.offer_state(text)
         if self.recorder is not None:
