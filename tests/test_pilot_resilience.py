@@ -339,6 +339,28 @@ def _hostile_messages(rng: random.Random, n: int) -> list[tuple[list[str | bytes
     return units
 
 
+async def _connect_reading(session, url: str, origin: str):
+    """A WebSocket and a task reading it all the time into a queue (as a page's network stack
+    does: a client that stops reading for 2 s is rightly dropped by the station)."""
+    import aiohttp
+
+    ws = await session.ws_connect(url, headers={"Origin": origin}, max_msg_size=0)
+    inbox: asyncio.Queue = asyncio.Queue()
+
+    async def pump() -> None:
+        while True:
+            m = await ws.receive()
+            await inbox.put(m)
+            if m.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
+                          aiohttp.WSMsgType.CLOSING, aiohttp.WSMsgType.ERROR):
+                return
+
+    task = asyncio.create_task(pump())
+    first = await asyncio.wait_for(inbox.get(), 10)
+    assert json.loads(first.data)["type"] == "init"
+    return ws, inbox, task
+
+
 async def _hostile_client(url: str, origin: str, units) -> dict:
     """Send every unit followed by a sentinel heartbeat; match replies to units."""
     import aiohttp
@@ -346,29 +368,31 @@ async def _hostile_client(url: str, origin: str, units) -> dict:
     stats = {"answered": 0, "closed": 0, "states": 0, "nan_states": 0, "sent": 0}
     seq = 10**6
     async with aiohttp.ClientSession() as session:
-        ws = await session.ws_connect(url, headers={"Origin": origin}, max_msg_size=0)
-        assert (await ws.receive_json(timeout=10))["type"] == "init"
+        ws, inbox, pump = await _connect_reading(session, url, origin)
         i = 0
         while i < len(units):
             batch = units[i:i + 20]
             sentinels = []
-            for frames, _ in batch:
-                for f in frames:
-                    if isinstance(f, bytes):
-                        await ws.send_bytes(f)
-                    else:
-                        await ws.send_str(f)
-                    stats["sent"] += 1
-                seq += 1
-                sentinels.append(seq)
-                await ws.send_json({"type": "heartbeat", "seq": seq, "t": 0.0})
             closing = any(expect == "close" for _, expect in batch)
+            try:
+                for frames, _ in batch:
+                    for f in frames:
+                        if isinstance(f, bytes):
+                            await ws.send_bytes(f)
+                        else:
+                            await ws.send_str(f)
+                        stats["sent"] += 1
+                    seq += 1
+                    sentinels.append(seq)
+                    await ws.send_json({"type": "heartbeat", "seq": seq, "t": 0.0})
+            except ConnectionResetError:  # the station's close arrived while still sending
+                assert closing, "connection reset unexpectedly"
             replies: list[list[dict]] = [[] for _ in batch]
             k = 0
             deadline = time.monotonic() + 30
             while k < len(batch):
                 assert time.monotonic() < deadline, "no reply within 30 s"
-                m = await ws.receive(timeout=30)
+                m = await asyncio.wait_for(inbox.get(), 30)
                 if m.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
                               aiohttp.WSMsgType.CLOSING, aiohttp.WSMsgType.ERROR):
                     assert closing, f"closed unexpectedly: {m}"
@@ -398,12 +422,13 @@ async def _hostile_client(url: str, origin: str, units) -> dict:
             # The station closed the connection (an over-limit frame): reconnect and go on
             # from the unit after the one that closed it.
             await ws.close()
+            pump.cancel()
             close_at = next(j for j, (_, e) in enumerate(batch) if e == "close")
             stats["answered"] += sum(len(f) for f, _ in batch[:close_at + 1])
             i += close_at + 1
-            ws = await session.ws_connect(url, headers={"Origin": origin}, max_msg_size=0)
-            assert (await ws.receive_json(timeout=10))["type"] == "init"
+            ws, inbox, pump = await _connect_reading(session, url, origin)
         await ws.close()
+        pump.cancel()
     return stats
 
 
