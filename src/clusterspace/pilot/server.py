@@ -400,9 +400,10 @@ class PilotServer:
         reason = "closed"
         try:
             await link.put_reply(self.station.init_message())
-            self.station.connect(cid)
+            # Recorded before the station acts on it, so the trail reads cause then effect.
             self.station.record_event("connect", client=cid, peer=peer,
                                       clients=len(self._clients))
+            self.station.connect(cid)
             async for frame in ws:
                 link.received += 1
                 if frame.type == WSMsgType.TEXT:
@@ -428,11 +429,11 @@ class PilotServer:
             if reason != "closed" and transport is not None:
                 with contextlib.suppress(Exception):
                     transport.abort()  # a dead or stalled peer gets no closing handshake
-            self.station.disconnect(cid)
             self.station.record_event(
                 "disconnect", client=cid, reason=reason, code=ws.close_code,
                 seconds=round(time.monotonic() - link.connected_at, 3), received=link.received,
                 sent=link.sent, skipped=link.skipped, refused=link.refused)
+            self.station.disconnect(cid)
             level = logging.INFO if reason == "closed" else logging.WARNING
             log.log(level, "pilot client %d (%s) disconnected: %s", cid, peer, reason)
         return ws
