@@ -18,9 +18,12 @@ from numpy.typing import NDArray
 
 from clusterspace.kinematics import Cluster
 
-__all__ = ["LiveSession", "SessionLike", "open_scenario", "shape_edges"]
+__all__ = ["DEFAULT_ROBOT_RADIUS", "LiveSession", "SessionLike", "open_scenario", "shape_edges"]
 
 Motion = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+#: Footprint radius assumed for a scenario that names none, m (the avoidance section's default).
+DEFAULT_ROBOT_RADIUS = 0.25
 
 
 class SessionLike(Protocol):
@@ -76,6 +79,9 @@ class LiveSession:
         Releases the plant (called when the station stops).
     controlled : tuple of str or None
         The variables the controller regulates (None: all); the page marks the others free.
+    robot_radius : float
+        Each robot's footprint radius, m (the scenario's ``avoidance.robot_radius``, else
+        0.25 m); the station refuses setpoints that put robots closer than twice this.
     """
 
     session: SessionLike
@@ -86,6 +92,7 @@ class LiveSession:
     obstacles: list[dict[str, Any]] = field(default_factory=list)
     close: Callable[[], None] = lambda: None
     controlled: tuple[str, ...] | None = None
+    robot_radius: float = DEFAULT_ROBOT_RADIUS
 
 
 def _obstacles_of(sc: Any) -> list[dict[str, Any]]:
@@ -127,4 +134,6 @@ def open_scenario(scenario: str) -> LiveSession:
         obstacles=_obstacles_of(sc),
         close=session.close,
         controlled=controlled,
+        robot_radius=float(sc.avoidance.robot_radius) if getattr(sc, "avoidance", None)
+        is not None else DEFAULT_ROBOT_RADIUS,
     )

@@ -24,6 +24,7 @@ from clusterspace.base import SingularConfigurationError, wrap_angle
 from clusterspace.kinematics import Cluster
 
 __all__ = [
+    "MAX_SETPOINT_ANGLE",
     "PausableMotion",
     "PilotLimits",
     "PilotedMotion",
@@ -59,6 +60,10 @@ class PilotLimits:
         Setpoint positions must satisfy ``|xc|, |yc| <= workspace``, m.
     condition_limit : float
         A setpoint whose ``cond(J^-1)`` exceeds this is refused (too close to a singularity).
+    min_separation : float or None
+        A setpoint that puts two robots' centres closer than this is refused, m. None (the
+        default): twice the scenario's robot radius (see :class:`~clusterspace.pilot.station.
+        PilotStation`).
     """
 
     speed: float = 0.6
@@ -71,6 +76,7 @@ class PilotLimits:
     max_size: float = 60.0
     workspace: float = 1000.0
     condition_limit: float = 1e3
+    min_separation: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("speed", "accel", "turn_rate", "turn_accel", "size_rate", "size_accel",
@@ -81,21 +87,53 @@ class PilotLimits:
                                  f"got {value!r}")
         if self.min_size >= self.max_size:
             raise ValueError("PilotLimits.min_size: expected less than max_size")
+        sep = self.min_separation
+        if sep is not None and not (math.isfinite(sep) and sep >= 0):
+            raise ValueError(f"PilotLimits.min_separation: expected a non-negative finite "
+                             f"number of metres or None, got {sep!r}")
 
 
 def _length_mask(cl: Cluster) -> NDArray[np.bool_]:
     return np.array([k == "shape" and u == "m" for k, u in zip(cl.kinds, cl.units, strict=True)])
 
 
-def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits) -> NDArray[np.float64]:
-    """Validate a full cluster setpoint; return it with angles wrapped.
+#: Largest angle a setpoint may name, rad (+-360 deg); larger ones are refused, not wrapped.
+MAX_SETPOINT_ANGLE = 2.0 * math.pi
+
+
+def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits, *,
+                   min_separation: float = 0.0) -> NDArray[np.float64]:
+    """Validate a full cluster setpoint; return it with angles wrapped to (-pi, pi].
+
+    Parameters
+    ----------
+    cl : Cluster
+        The cluster the setpoint is for.
+    C : array_like
+        Every cluster variable, SI units (metres, radians).
+    limits : PilotLimits
+        Workspace, size and conditioning bounds.
+    min_separation : float
+        Smallest distance between two robots' centres the setpoint may ask for, m.
 
     Raises
     ------
     ValueError
-        Naming the variable: not finite, a position outside the workspace, a length beyond
-        ``max_size``, a pose the cluster cannot take (``forward(inverse(C)) != C``, for
-        example a negative size) or one too close to a singularity.
+        Naming the variable: not finite, an angle beyond +-360 deg (refused rather than
+        wrapped: a value that large is a typo or a unit mistake), a position outside the
+        workspace, a length beyond ``max_size``, a pose the cluster cannot take
+        (``forward(inverse(C)) != C``, for example a negative size), one too close to a
+        singularity, or one that puts two robots closer than ``min_separation`` (naming them).
+
+    Examples
+    --------
+    >>> import clusterspace
+    >>> cl = clusterspace.cluster("triangle3")
+    >>> C = [0, 0, 0, 0, 0, 0, 10, 10, 0.0]  # beta = 0: robots 2 and 3 on one point
+    >>> check_setpoint(cl, C, PilotLimits(), min_separation=0.5)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: setpoint: robots 2 and 3 would be 0 m apart; expected at least 0.5 m ...
     """
     C = np.array(C, dtype=float)
     if C.shape != (cl.size,):
@@ -103,6 +141,10 @@ def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits) -> NDArray[np
     for i, name in enumerate(cl.cluster_vars):
         if not math.isfinite(C[i]):
             raise ValueError(f"setpoint {name}: expected a finite number, got {C[i]!r}")
+    for i in np.flatnonzero(cl.angle_mask):
+        if abs(C[i]) > MAX_SETPOINT_ANGLE * (1.0 + 1e-12):
+            raise ValueError(f"setpoint {cl.cluster_vars[i]}: expected an angle within "
+                             f"+-360 deg, got {math.degrees(C[i]):.6g} deg")
     C[cl.angle_mask] = wrap_angle(C[cl.angle_mask])
     for i, (name, kind) in enumerate(zip(cl.cluster_vars, cl.kinds, strict=True)):
         if kind == "position" and abs(C[i]) > limits.workspace:
@@ -128,6 +170,16 @@ def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits) -> NDArray[np
         name = cl.cluster_vars[int(bad[0])]
         raise ValueError(f"setpoint {name}: {C[bad[0]]:g} is not a pose this cluster can take "
                          f"(it would come back as {back[bad[0]]:g})")
+    if min_separation > 0.0 and cl.n > 1:
+        P = np.asarray(cl.inverse(C), dtype=float).reshape(cl.n, 3)[:, :2]
+        gaps = np.hypot(*(P[:, None, :] - P[None, :, :]).transpose(2, 0, 1))
+        gaps[np.diag_indices(cl.n)] = np.inf
+        i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+        if gaps[i, j] < min_separation:
+            i, j = sorted((int(i), int(j)))
+            raise ValueError(f"setpoint: robots {i + 1} and {j + 1} would be {gaps[i, j]:.3g} m "
+                             f"apart; expected at least {min_separation:g} m (the minimum "
+                             f"separation)")
     return C
 
 
@@ -182,6 +234,20 @@ class PilotedMotion:
     def demand(self, vx: float, vy: float, wz: float, grow: float) -> None:
         """Set the operator's demand (each in [-1, 1]; values beyond are clipped)."""
         self._demand = np.clip(np.array([vx, vy, wz, grow], dtype=float), -1.0, 1.0)
+
+    def reanchor(self, C: ArrayLike) -> None:
+        """Move the piloted position and heading (``xc``, ``yc``, ``thc``) to ``C``'s.
+
+        Called when piloting starts again after a stop, with the current estimate: the
+        cluster then moves from where it is, never back to where the piloted setpoint had got
+        to while the robots were held. The shape keeps its setpoints. Non-finite values of
+        ``C`` are ignored.
+        """
+        C = np.asarray(C, dtype=float)
+        for i in (self._ix, self._iy, self._ith):
+            if math.isfinite(C[i]):
+                self.C[i] = C[i]
+        self.C[self._ith] = wrap_angle(self.C[self._ith])
 
     def stop(self) -> None:
         """Zero the demand and the piloted velocity at once (deadman released)."""

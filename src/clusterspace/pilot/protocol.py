@@ -18,12 +18,19 @@ Page -> station
 ``setpoint``    ``{values: {name: value}}``: new setpoints in SI units (metres, radians).
 ``trajectory``  ``{action}``: ``"start"`` (from the trajectory's beginning), ``"pause"``,
                 ``"resume"``.
-``estop``       latch zero robot commands; ``reset`` clears the latch.
+``estop``       latch zero robot commands (any page may send it); ``reset`` clears the latch
+                into a held state that needs a fresh start action (only the page in control).
+``take_control`` make this page the one in control; the page that held it becomes a viewer.
 ``visibility``  ``{visible}``: the page was hidden or shown (``visibilitychange``/``pagehide``).
 ``gamepad``     ``{connected, id}``: a gamepad was connected or disconnected.
 
-Station -> page: ``init`` (the cluster, its variables and units, the scenario's obstacles),
-``state`` (one per servo tick), ``pong``, ``ack`` and ``error``.
+Only the page in control may send ``pilot``, ``mode``, ``setpoint``, ``trajectory`` and
+``reset``; from any other page (a viewer) they change nothing and are answered with an
+``error`` saying why. ``estop``, ``take_control`` and ``heartbeat`` are accepted from every page.
+
+Station -> page: ``init`` (the cluster, its variables and units, the scenario's obstacles, and
+the page's own client ``id``), ``state`` (one per servo tick, naming the page in control and
+how many pages are connected), ``pong``, ``ack`` and ``error``.
 """
 
 from __future__ import annotations
@@ -90,6 +97,10 @@ class Reset(_Msg):
     type: Literal["reset"]
 
 
+class TakeControl(_Msg):
+    type: Literal["take_control"]
+
+
 class Visibility(_Msg):
     type: Literal["visibility"]
     visible: bool
@@ -102,7 +113,8 @@ class Gamepad(_Msg):
 
 
 Message = Annotated[
-    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | Visibility | Gamepad,
+    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | TakeControl | Visibility
+    | Gamepad,
     Field(discriminator="type"),
 ]
 _ADAPTER: TypeAdapter[Any] = TypeAdapter(Message)
@@ -126,7 +138,8 @@ def parse_message(raw: str | bytes) -> Any:
 
     Returns
     -------
-    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | Visibility | Gamepad
+    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | TakeControl | Visibility
+    | Gamepad
         The validated message.
 
     Raises
@@ -145,7 +158,7 @@ def parse_message(raw: str | bytes) -> Any:
         raise ProtocolError("message: expected a JSON object with a 'type'")
     if "type" not in data:
         raise ProtocolError("type: missing; expected one of heartbeat, pilot, mode, setpoint, "
-                            "trajectory, estop, reset, visibility, gamepad")
+                            "trajectory, estop, reset, take_control, visibility, gamepad")
     try:
         return _ADAPTER.validate_python(data)
     except ValidationError as exc:

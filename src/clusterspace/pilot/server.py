@@ -190,8 +190,8 @@ class PilotServer:
         cid = next(self._ids)
         self._clients[cid] = ws
         try:
-            await ws.send_json(self.station.init_message())
-            self.station.connect(cid)
+            self.station.connect(cid, f"page {cid} ({request.remote or 'unknown'})")
+            await ws.send_json(self.station.init_message(cid))
             async for frame in ws:
                 if frame.type == WSMsgType.TEXT:
                     reply = self._dispatch(cid, frame.data)

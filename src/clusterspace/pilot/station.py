@@ -1,26 +1,50 @@
-"""The pilot station's state machine: modes, safety interlocks, and one servo tick.
+"""The pilot station's state machine: operator control, modes, safety interlocks, one tick.
 
-No I/O and no control math here: the station turns the page's messages into a desired-motion
+No I/O and no control math here: the station turns the pages' messages into a desired-motion
 source and holds for the live session (:mod:`clusterspace.pilot.live`), steps the session once
-per servo tick, and describes each tick for the page. Everything runs on one thread (the
+per servo tick, and describes each tick for the pages. Everything runs on one thread (the
 server's event loop), so nothing here locks.
+
+One operator at a time
+----------------------
+Every connected page is a client with an id. At most one client is *in control*; every other
+one is a *viewer*. Nobody is in control until a page sends ``take_control`` (the page's "Take
+control" button; the page asks for confirmation when another page holds control). Taking
+control is always explicit: no page gets it by connecting, and none gets it back by
+reconnecting. A takeover tells the previous holder (through the ``state`` message) and holds
+the robots until the new operator's fresh start action. From a viewer, ``pilot``, ``mode``,
+``setpoint``, ``trajectory`` and ``reset`` change nothing and raise :class:`ValueError` saying
+why (the server answers it as an ``error``). Any page may press E-STOP; only the page in
+control may reset it. ``state`` names the page in control and counts the connected pages.
 
 Safety, evaluated on every message and before every tick (first matching reason wins):
 
-1. ``e-stop``: latched by the e-stop button or key; only ``reset`` clears it.
-2. ``no pilot``: no page has taken control yet, or the controlling page disconnected (closed);
-   cleared when a page sends a control message.
-3. ``pilot heartbeat lost``: the controlling page sent nothing for ``heartbeat_timeout``
+1. ``e-stop``: latched by the e-stop button or key from any page; only ``reset`` from the page
+   in control clears it.
+2. ``no pilot``: no page is in control (none took control yet, or it disconnected).
+3. ``pilot heartbeat lost``: the page in control sent nothing for ``heartbeat_timeout``
    (500 ms); cleared when it is heard again.
-4. ``page hidden``: the controlling page reported ``visibilitychange``/``pagehide``.
-5. in pilot mode only: ``gamepad disconnected`` (the gamepad in use went away) and
-   ``deadman released`` (deadman not held, or no fresh pilot input within
-   ``heartbeat_timeout``). After any stop other than a released deadman, piloting resumes
-   only on a fresh deadman press (released, then pressed again), never because a button
-   happened to be still held.
+4. ``page hidden``: the page in control reported ``visibilitychange``/``pagehide``.
+5. in pilot mode: ``gamepad disconnected`` (the gamepad in use went away) and ``deadman
+   released`` (deadman not held, not pressed afresh since the last stop, or no fresh pilot
+   input within ``heartbeat_timeout``).
+6. in setpoint and trajectory mode: ``awaiting start``: nothing has started the motion since
+   the last stop (or mode change).
+
+Re-arming (ISO 13850: a reset must not start motion). Any hold other than a released deadman
+(e-stop, no pilot, heartbeat loss, hidden page, gamepad loss, a takeover), a reset and a mode
+change leave the station held and armed: nothing moves until the operator gives a fresh start
+action: a fresh deadman press in pilot mode (the deadman seen released, then pressed), Apply
+(a ``setpoint`` message) in setpoint mode, Start or Resume in trajectory mode. A gamepad that
+(re)connects must show its deadman released before a press counts, so a pad that comes back
+with the deadman held stays held. A fresh deadman press re-anchors the piloted position and
+heading at the current estimate, so the cluster moves from where it is rather than towards
+where the piloted setpoint had got to while the robots were held.
 
 While any of these holds, the session commands zero robot velocities (``Session.hold``); the
 piloted velocity is zeroed and a running trajectory is paused (it resumes only when asked).
+Takeovers, e-stops, resets, refused viewer actions, holds and releases are recorded with
+:meth:`PilotStation.record_event`.
 """
 
 from __future__ import annotations
@@ -51,6 +75,7 @@ from clusterspace.pilot.protocol import (
     Mode,
     Pilot,
     Reset,
+    TakeControl,
     Trajectory,
     Visibility,
 )
@@ -62,6 +87,19 @@ log = logging.getLogger("clusterspace.pilot")
 
 #: Seconds without a message from the controlling page before the robots are stopped.
 HEARTBEAT_TIMEOUT = 0.5
+
+#: Holds after which the motion needs a fresh start action, never just the cause going away.
+_TRANSIENT = ("deadman released", "awaiting start")
+
+#: What the operator does next, per hold reason (the page shows it beside the reason).
+_HINTS = {
+    "e-stop": "E-STOP latched: the page in control presses Reset, then starts again",
+    "no pilot": "no page is in control: press Take control",
+    "pilot heartbeat lost": "the page in control went silent: check its connection",
+    "page hidden": "the page in control is hidden: bring it to the front",
+    "gamepad disconnected": "reconnect the gamepad (or use the keyboard), then release and "
+                            "press the deadman",
+}
 
 
 @dataclass(frozen=True)
@@ -89,20 +127,38 @@ def _vec(x: Any) -> list[float] | None:
 
 
 class PilotStation:
-    """Modes, safety and ticking for one live session.
+    """Operator control, modes, safety and ticking for one live session.
 
     Parameters
     ----------
     live : LiveSession
         The session to drive.
     limits : PilotLimits
-        Rate and acceleration limits on piloted commands, setpoint bounds.
+        Rate and acceleration limits on piloted commands, setpoint bounds. Its
+        ``min_separation`` defaults to twice the scenario's robot radius.
     heartbeat_timeout : float
         Seconds of silence from the controlling page before the robots are stopped.
     clock : callable
         Monotonic wall clock, seconds.
     history : int
         How many tick samples to keep.
+
+    Examples
+    --------
+    >>> from clusterspace.pilot.live import open_scenario
+    >>> from clusterspace.pilot.protocol import parse_message
+    >>> st = PilotStation(open_scenario("paper-fig7"))
+    >>> st.connect(1); st.connect(2)
+    >>> st.hold_reason()
+    'no pilot'
+    >>> st.handle(1, parse_message('{"type": "take_control"}'))["controller"]
+    1
+    >>> st.hold_reason()  # in control, but nothing has started the motion yet
+    'awaiting start'
+    >>> st.handle(2, parse_message('{"type": "reset"}'))
+    Traceback (most recent call last):
+    ...
+    ValueError: reset: refused: this page is a viewer (page 1 is in control); take control first
     """
 
     def __init__(self, live: LiveSession, *, limits: PilotLimits | None = None,
@@ -111,6 +167,13 @@ class PilotStation:
         self.live = live
         self.cluster = live.cluster
         self.limits = limits or PilotLimits()
+        if self.limits.min_separation is not None:
+            self.min_separation = float(self.limits.min_separation)
+        else:
+            self.min_separation = 2.0 * float(getattr(live, "robot_radius", 0.25))
+        if not (math.isfinite(heartbeat_timeout) and heartbeat_timeout > 0):
+            raise ValueError(f"heartbeat_timeout: expected a positive number of seconds, got "
+                             f"{heartbeat_timeout!r}")
         self.heartbeat_timeout = float(heartbeat_timeout)
         self.clock = clock
         self.samples: deque[TickSample] = deque(maxlen=history)
@@ -122,13 +185,17 @@ class PilotStation:
         self.ticks = 0
         self.estop = False
         self.controller: int | None = None  # client id of the page in control
+        #: Connected clients, id -> label, in the order they connected.
+        self.clients: dict[int, str] = {}
         self._last_heard: float = -math.inf
         self._visible = True
         self._gamepad_lost = False
-        self._deadman = False
-        self._armed = False  # the deadman was seen released since the last safety stop
+        self._deadman = False  # piloting: the deadman counts as held
+        self._armed = False  # the deadman was seen released since the last stop
+        self._await_start = True  # setpoint/trajectory: held until a fresh start action
         self._last_pilot: float = -math.inf
         self._held_reason: str | None = None
+        self._refused_at: dict[tuple[int, str], float] = {}
         self._tick_walls: deque[float] = deque(maxlen=50)
         self._last_record: Any = None
         self._trajectory = PausableMotion(live.trajectory, 0.0)
@@ -143,6 +210,12 @@ class PilotStation:
     def last_heard(self) -> float:
         """Wall-clock time the controlling page was last heard from (monotonic seconds)."""
         return self._last_heard
+
+    def label(self, client: int | None) -> str:
+        """How pages name a client: its label, or ``"page <id>"``."""
+        if client is None:
+            return "nobody"
+        return self.clients.get(client, f"page {client}")
 
     # ------------------------------------------------------------------ safety
     def hold_reason(self, now: float | None = None) -> str | None:
@@ -161,7 +234,31 @@ class PilotStation:
                 return "gamepad disconnected"
             if not self._deadman or now - self._last_pilot > self.heartbeat_timeout:
                 return "deadman released"
+            return None
+        if self._await_start:
+            return "awaiting start"
         return None
+
+    def hint(self, reason: str | None = None) -> str:
+        """What the operator does next to move the robots, for a hold reason ("" if none)."""
+        reason = self._held_reason if reason is None else reason
+        if not reason:
+            return ""
+        if reason == "deadman released":
+            if not self._armed:
+                return "release and press the deadman (Space, or LB/RB on the gamepad)"
+            return "press and hold the deadman (Space, or LB/RB on the gamepad) to move"
+        if reason == "awaiting start":
+            if self.mode == "setpoint":
+                return "press Apply to move to the setpoints"
+            return "press Start or Resume to run the trajectory"
+        return _HINTS.get(reason, "")
+
+    def _disarm(self) -> None:
+        """After a stop: motion needs a fresh start action (a fresh deadman press)."""
+        self._armed = False
+        self._deadman = False
+        self._await_start = True
 
     def _apply_safety(self, now: float | None = None) -> None:
         reason = self.hold_reason(now)
@@ -169,6 +266,8 @@ class PilotStation:
             return
         session = self.live.session
         if reason is None:
+            if self.mode == "pilot" and self._pilot is not None:
+                self._reanchor_pilot()
             session.release()
             self.record_event("release")
         else:
@@ -176,15 +275,19 @@ class PilotStation:
             # the current one. Both happen between ticks, so no tick runs unheld.
             session.release()
             session.hold(reason)
-            self.record_event("hold", reason=reason)
-            if reason != "deadman released":
-                # After any other stop, piloting resumes only on a fresh deadman press.
-                self._armed = False
-                self._deadman = False
+            self.record_event("hold", reason=reason, last_heard=self._last_heard)
+            if reason not in _TRANSIENT:
+                self._disarm()
             if self._pilot is not None:
                 self._pilot.stop()
             self._trajectory.pause(self._now())
         self._held_reason = reason
+
+    def _reanchor_pilot(self) -> None:
+        rec = self._last_record
+        C_hat = None if rec is None else getattr(rec, "C_hat", None)
+        if C_hat is not None and self._pilot is not None:
+            self._pilot.reanchor(C_hat)
 
     def _now(self) -> float:
         """Session time of the next tick (the time the next desired motion is read at)."""
@@ -216,45 +319,83 @@ class PilotStation:
                 log.exception("pilot event sink failed")
 
     # ------------------------------------------------------------------ clients
-    def connect(self, client: int) -> None:
-        """A page connected: it takes control (one operator at a time)."""
-        self.controller = client
-        self._last_heard = self.clock()
-        self._visible = True
-        self._deadman = False
-        self._gamepad_lost = False
-        self._apply_safety()
+    def connect(self, client: int, label: str | None = None) -> None:
+        """A page connected: it is a viewer until it takes control.
+
+        Parameters
+        ----------
+        client : int
+            The server's id for the connection.
+        label : str, optional
+            How other pages name it (default ``"page <id>"``).
+        """
+        self.clients[client] = str(label) if label else f"page {client}"
 
     def disconnect(self, client: int) -> None:
         """A page went away; if it was in control, the robots stop at once."""
+        self.clients.pop(client, None)
+        self._refused_at = {k: v for k, v in self._refused_at.items() if k[0] != client}
         if client == self.controller:
             self.controller = None
             self._deadman = False
             self._apply_safety()
 
+    def _refuse(self, client: int, of: str, why: str) -> ValueError:
+        """Record a refused viewer action (at most once a second per client and message type)
+        and return the error to raise."""
+        now = self.clock()
+        key = (client, of)
+        if now - self._refused_at.get(key, -math.inf) >= 1.0:
+            self._refused_at[key] = now
+            self.record_event("refused", client=client, of=of, reason=why)
+        return ValueError(f"{of}: refused: {why}")
+
+    def _viewer_reason(self) -> str:
+        if self.controller is None:
+            return "no page is in control; take control first"
+        return f"this page is a viewer ({self.label(self.controller)} is in control); take " \
+               "control first"
+
     def handle(self, client: int, msg: Any) -> dict[str, Any] | None:
-        """Apply one validated message; return the reply, if any.
+        """Apply one validated message from ``client``; return the reply, if any.
 
         Raises
         ------
         ValueError
-            If the message is well formed but cannot be applied (an unknown variable, a
-            setpoint out of range or singular, trajectory actions outside trajectory mode);
-            nothing has changed then.
+            If the message is well formed but cannot be applied (sent by a viewer, an unknown
+            variable, a setpoint out of range, singular or with robots too close, trajectory
+            actions outside trajectory mode); nothing has changed then.
         """
         now = self.clock()
         reply: dict[str, Any] | None = None
+        in_control = client == self.controller
         if isinstance(msg, Heartbeat | Visibility):
-            if client == self.controller:
+            if in_control:
                 self._last_heard = now
                 self._visible = msg.visible
             if isinstance(msg, Heartbeat):
                 reply = {"type": "pong", "seq": msg.seq, "t": msg.t, "server_t": self.t}
             self._apply_safety(now)
             return reply
-        # A control message; one that cannot be applied raises before anything changed.
+        if isinstance(msg, EStop):  # from any page
+            if not self.estop:
+                self.record_event("estop", client=client)
+            self.estop = True
+            if in_control:
+                self._last_heard = now
+            self._apply_safety(now)
+            return {"type": "ack", "of": "estop"}
+        if isinstance(msg, TakeControl):
+            return self._take_control(client, now)
+        if not in_control:
+            if isinstance(msg, Gamepad):
+                return None  # a viewer's gamepad coming and going is no action
+            raise self._refuse(client, msg.type, self._viewer_reason())
+        # A control message from the page in control; one that cannot be applied raises
+        # before anything changed.
         if isinstance(msg, Pilot):
             if self.mode != "pilot":
+                self._last_heard = now
                 return None  # sent before the page saw a mode change: stale, ignored
             self._on_pilot(msg, now)
         elif isinstance(msg, Mode):
@@ -264,25 +405,38 @@ class PilotStation:
             reply = self._on_setpoint(msg)
         elif isinstance(msg, Trajectory):
             reply = self._on_trajectory(msg)
-        elif isinstance(msg, EStop):
-            self.estop = True
-            reply = {"type": "ack", "of": "estop"}
         elif isinstance(msg, Reset):
+            self.record_event("reset", client=client, latched=self.estop)
             self.estop = False
             self._gamepad_lost = False
-            self._armed = False  # a deadman held through the reset does not move the robots
-            self._deadman = False
+            self._disarm()  # a reset never starts motion: a fresh start action must follow
             reply = {"type": "ack", "of": "reset"}
         elif isinstance(msg, Gamepad):
-            if not msg.connected and self.mode == "pilot" and client == self.controller:
-                self._gamepad_lost = True
+            if self.mode == "pilot":
+                if not msg.connected:
+                    self._gamepad_lost = True
+                # A pad that comes (back) must show its deadman released before a press
+                # counts: a pad reconnecting with the deadman held stays held.
+                self._armed = False
                 self._deadman = False
-        if client != self.controller:  # a control action from another page takes control
-            self.controller = client
-            self._visible = True
         self._last_heard = now
         self._apply_safety(now)
         return reply
+
+    def _take_control(self, client: int, now: float) -> dict[str, Any]:
+        previous = self.controller
+        if client != previous:
+            self.controller = client
+            self._visible = True
+            self._gamepad_lost = False
+            self._last_pilot = -math.inf
+            self._disarm()  # the new operator starts the motion afresh
+            self.record_event("takeover", client=client, previous=previous)
+            # The hold check below stops the robots at once: the new operator is not armed.
+        self._last_heard = now
+        self._apply_safety(now)
+        return {"type": "ack", "of": "take_control", "controller": client,
+                "previous": previous}
 
     # ------------------------------------------------------------------ modes
     def _set_mode(self, mode: str) -> None:
@@ -293,8 +447,6 @@ class PilotStation:
             pilot = PilotedMotion(self.cluster, C_now, self.limits, self._now())
             self.live.session.desired = pilot
             self._pilot = pilot
-            self._deadman = False
-            self._armed = False  # a deadman already held when entering pilot mode must re-press
         elif mode == "setpoint":
             self.live.session.desired = Setpoint(C_now)
         else:
@@ -303,6 +455,9 @@ class PilotStation:
         if mode != "pilot":
             self._pilot = None
             self._gamepad_lost = False
+        # A new mode starts held: its own start action (a fresh deadman press, Apply, Start or
+        # Resume) moves the robots; a deadman already held must be let go and pressed again.
+        self._disarm()
         self.mode = mode
         self.record_event("mode", mode=mode)
 
@@ -316,10 +471,15 @@ class PilotStation:
         elif self._armed:
             self._deadman = True
             self._gamepad_lost = False  # a fresh deadman press re-arms after a lost gamepad
+            self._await_start = False
             self._pilot.demand(msg.vx, msg.vy, msg.wz, msg.grow)
         else:
             # Held since before a safety stop: the operator must let go and press again.
             self._deadman = False
+
+    def _startable(self) -> bool:
+        """Whether a start action may start the motion now (nothing but the start missing)."""
+        return self._held_reason in (None, "awaiting start")
 
     def _on_setpoint(self, msg: SetpointMsg) -> dict[str, Any]:
         cl = self.cluster
@@ -335,31 +495,38 @@ class PilotStation:
         C = self._C_des.copy()
         for name, value in msg.values.items():
             C[cl.index(name)] = value
-        C = check_setpoint(cl, C, self.limits)
+        C = check_setpoint(cl, C, self.limits, min_separation=self.min_separation)
         if self.mode != "setpoint":
             self._set_mode("setpoint")
         self.live.session.desired = Setpoint(C)
         self._C_des = C
-        self.record_event("setpoint")
-        return {"type": "ack", "of": "setpoint",
+        started = self._startable()
+        if started:
+            self._await_start = False  # Apply is setpoint mode's start action
+        self.record_event("setpoint", values=dict(zip(cl.cluster_vars, map(float, C),
+                                                      strict=True)))
+        return {"type": "ack", "of": "setpoint", "started": started,
                 "values": dict(zip(cl.cluster_vars, map(float, C), strict=True))}
 
     def _on_trajectory(self, msg: Trajectory) -> dict[str, Any]:
         if msg.action == "start":
             self._set_mode("trajectory")
             self._trajectory = PausableMotion(self.live.trajectory, self._now())
-            if self._held_reason is not None:  # a held station starts the trajectory paused
-                self._trajectory.pause(self._now())
             self.live.session.desired = self._trajectory
+            if self._startable():
+                self._await_start = False
+            else:  # a held station starts the trajectory paused
+                self._trajectory.pause(self._now())
         elif self.mode != "trajectory":
             raise ValueError(f"trajectory: cannot {msg.action} in {self.mode} mode; start the "
                              "trajectory first")
         elif msg.action == "pause":
             self._trajectory.pause(self._now())
         else:
-            if self._held_reason is not None:
+            if not self._startable():
                 raise ValueError(f"trajectory: cannot resume while held ({self._held_reason})")
             self._trajectory.resume(self._now())
+            self._await_start = False
         return {"type": "ack", "of": "trajectory", "action": msg.action,
                 "paused": self._trajectory.paused}
 
@@ -423,13 +590,25 @@ class PilotStation:
             and math.isfinite(float(rec.condition)) else None,
             "tick_rate": self.tick_rate(),
             "pilot_velocity": self._pilot.velocity if self._pilot is not None else None,
+            "hint": self.hint(),
+            "controller": self.controller,
+            "controller_label": None if self.controller is None else self.label(self.controller),
+            "clients": len(self.clients),
         }
 
-    def init_message(self) -> dict[str, Any]:
-        """The ``init`` message: everything static the page needs."""
+    def init_message(self, client: int | None = None) -> dict[str, Any]:
+        """The ``init`` message: everything static the page needs, and its own client id.
+
+        Parameters
+        ----------
+        client : int, optional
+            The id of the page it goes to (``state`` names the page in control by id).
+        """
         cl, lim = self.cluster, self.limits
         return {
             "type": "init",
+            "client": client,
+            "label": None if client is None else self.label(client),
             "scenario": self.live.name,
             "cluster": cl.name,
             "n": cl.n,
@@ -447,5 +626,6 @@ class PilotStation:
             "limits": {"speed": lim.speed, "turn_rate": lim.turn_rate,
                        "size_rate": lim.size_rate, "min_size": lim.min_size,
                        "max_size": lim.max_size},
+            "min_separation": self.min_separation,
             "mode": self.mode,
         }
