@@ -106,9 +106,10 @@ def test_setpoint_checks_name_the_variable():
     cl = clusterspace.cluster("triangle3")
     lim = PilotLimits()
     good = np.array([1.0, 2.0, 7.0, 0.0, 0.0, 0.0, 10.0, 10.0, math.pi / 2])
-    assert check_setpoint(cl, good, lim)[2] == pytest.approx(7.0 - 2 * math.pi)  # wrapped
+    good[2] = 5.0
+    assert check_setpoint(cl, good, lim)[2] == pytest.approx(5.0 - 2 * math.pi)  # wrapped
     for i, value, word in [(0, 1e6, "xc"), (6, -3.0, "p"), (7, 500.0, "q"), (6, 0.0, "singular"),
-                           (8, math.pi, "singular|cannot|pose")]:
+                           (8, math.pi, "singular|cannot|pose"), (2, 7.0, "thc.*360")]:
         bad = good.copy()
         bad[i] = value
         with pytest.raises(ValueError, match=word):
@@ -246,7 +247,9 @@ def test_station_heartbeat_watchdog_holds_without_a_browser():
     st = PilotStation(open_live(), clock=lambda: now[0])
     assert st.hold_reason() == "no pilot"
     st.connect(1)
-    assert st.hold_reason() is None
+    assert st.hold_reason() == "no pilot"  # connecting is not taking control
+    st.handle(1, pm('{"type": "take_control"}'))
+    assert st.hold_reason() == "awaiting start"  # in control; nothing started yet
     st.handle(1, pm('{"type": "mode", "mode": "pilot"}'))
     assert st.hold_reason() == "deadman released"
     st.handle(1, pm('{"type": "pilot", "vx": 1, "deadman": false}'))
@@ -281,6 +284,8 @@ def test_station_heartbeat_watchdog_holds_without_a_browser():
     st.disconnect(1)
     assert st.hold_reason() == "no pilot"
     # A setpoint for a variable the scenario leaves uncontrolled is refused, naming it.
+    st.connect(1)
+    st.handle(1, pm('{"type": "take_control"}'))
     with pytest.raises(ValueError, match="phi1: not controlled"):
         st.handle(1, pm('{"type": "setpoint", "values": {"phi1": 0.5}}'))
 

@@ -195,7 +195,7 @@ class PilotStation:
         self._await_start = True  # setpoint/trajectory: held until a fresh start action
         self._last_pilot: float = -math.inf
         self._held_reason: str | None = None
-        self._refused_at: dict[tuple[int, str], float] = {}
+        self._refused_at: dict[tuple[int, str, str], float] = {}
         self._tick_walls: deque[float] = deque(maxlen=50)
         self._last_record: Any = None
         self._trajectory = PausableMotion(live.trajectory, 0.0)
@@ -341,10 +341,10 @@ class PilotStation:
             self._apply_safety()
 
     def _refuse(self, client: int, of: str, why: str) -> ValueError:
-        """Record a refused viewer action (at most once a second per client and message type)
+        """Record a refused viewer action (at most once a second per client, message and reason)
         and return the error to raise."""
         now = self.clock()
-        key = (client, of)
+        key = (client, of, why)
         if now - self._refused_at.get(key, -math.inf) >= 1.0:
             self._refused_at[key] = now
             self.record_event("refused", client=client, of=of, reason=why)
