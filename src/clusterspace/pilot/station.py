@@ -218,9 +218,8 @@ class PilotStation:
         return self.clients.get(client, f"page {client}")
 
     # ------------------------------------------------------------------ safety
-    def hold_reason(self, now: float | None = None) -> str | None:
-        """Why the robots must be stopped now, or None."""
-        now = self.clock() if now is None else now
+    def _safety_reason(self, now: float) -> str | None:
+        """The holds that no start action can lift (items 1-4 of the module's list)."""
         if self.estop:
             return "e-stop"
         if self.controller is None:
@@ -229,6 +228,14 @@ class PilotStation:
             return "pilot heartbeat lost"
         if not self._visible:
             return "page hidden"
+        return None
+
+    def hold_reason(self, now: float | None = None) -> str | None:
+        """Why the robots must be stopped now, or None."""
+        now = self.clock() if now is None else now
+        reason = self._safety_reason(now)
+        if reason is not None:
+            return reason
         if self.mode == "pilot":
             if self._gamepad_lost:
                 return "gamepad disconnected"
@@ -478,8 +485,8 @@ class PilotStation:
             self._deadman = False
 
     def _startable(self) -> bool:
-        """Whether a start action may start the motion now (nothing but the start missing)."""
-        return self._held_reason in (None, "awaiting start")
+        """Whether a start action may start the motion now (no safety hold in the way)."""
+        return self._safety_reason(self.clock()) is None
 
     def _on_setpoint(self, msg: SetpointMsg) -> dict[str, Any]:
         cl = self.cluster
@@ -524,7 +531,8 @@ class PilotStation:
             self._trajectory.pause(self._now())
         else:
             if not self._startable():
-                raise ValueError(f"trajectory: cannot resume while held ({self._held_reason})")
+                raise ValueError(f"trajectory: cannot resume while held "
+                                 f"({self._safety_reason(self.clock())})")
             self._trajectory.resume(self._now())
             self._await_start = False
         return {"type": "ack", "of": "trajectory", "action": msg.action,

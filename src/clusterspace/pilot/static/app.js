@@ -13,8 +13,8 @@
   const S = {               // everything the page knows; exposed as window.__pilot for tests
     ws: null, connected: false, init: null, state: null, latency: null, seq: 0,
     mode: null, trails: [], hist: [], view: null, drawn: null, keys: new Set(),
-    pad: { connected: false, id: "" }, lastInput: null, dirty: new Set(), errors: [],
-    ticksSeen: [],
+    pad: { connected: false, id: "", mustRelease: false }, lastInput: null, dirty: new Set(),
+    errors: [], ticksSeen: [], me: null, inControl: false, controller: null,
   };
   window.__pilot = S;
 
@@ -57,6 +57,7 @@
 
   function onInit(m) {
     S.init = m;
+    S.me = m.client;  // this page's client id: "state.controller" names the page in control
     S.trails = Array.from({ length: m.n }, () => []);
     S.hist = [];
     $("scenario").textContent = `${m.scenario} · ${m.cluster} (${m.n} robots)`;
@@ -69,8 +70,9 @@
       S.dirty.clear();
       document.querySelectorAll("#setpoints input").forEach((el) => el.classList.remove("dirty"));
       note("setpoints applied");
-    } else if (m.of === "estop") note("E-STOP latched: press Reset to clear", "err");
-    else if (m.of === "reset") note("e-stop reset");
+    } else if (m.of === "estop") note("E-STOP latched: the page in control presses Reset", "err");
+    else if (m.of === "reset") note("e-stop reset: the robots stay held until you start them again");
+    else if (m.of === "take_control") note("you are in control: nothing moves until you start");
   }
 
   // ------------------------------------------------------------------ state
@@ -91,14 +93,54 @@
     S.hist.push({ t: st.t, hat: st.C_hat, tru: st.C_true, des: st.C_des });
     while (S.hist.length && st.t - S.hist[0].t > PLOT_SECONDS) S.hist.shift();
     if (first) { fitView(); loadSetpoints(); }
+    controlUi(st);
     statusUi(st);
+  }
+
+  // ------------------------------------------------------------------ who controls
+  function controlUi(st) {
+    const was = S.inControl, mine = S.me != null && st.controller === S.me;
+    S.inControl = mine;
+    S.controller = st.controller;
+    if (was && !mine) {
+      S.keys.clear();
+      note(`${st.controller_label || "another page"} took control: this page is now a viewer`, "err");
+    }
+    const others = Math.max(0, (st.clients || 0) - 1);
+    const count = `${st.clients} page${st.clients === 1 ? "" : "s"} connected`;
+    const txt = $("control-text");
+    txt.className = mine ? "mine" : (st.controller == null ? "nobody" : "");
+    txt.textContent = mine
+      ? `you are in control · ${others} viewer${others === 1 ? "" : "s"} · ${count}`
+      : st.controller == null ? `nobody is in control · ${count}`
+        : `viewer: ${st.controller_label} is in control · ${count}`;
+    document.body.classList.toggle("viewer", !mine);
+    $("take-control").hidden = mine || !$("take-confirm").hidden;
+    if (mine) $("take-confirm").hidden = true;
+  }
+  function askTakeControl() {
+    if (S.controller == null) { send({ type: "take_control" }); return; }  // nobody to take from
+    $("take-confirm-text").textContent =
+      `Take control from ${S.state ? S.state.controller_label : "the other page"}? It becomes a viewer and the robots stop.`;
+    $("take-confirm").hidden = false;
+    $("take-control").hidden = true;
+  }
+  function confirmTakeControl(yes) {
+    $("take-confirm").hidden = true;
+    $("take-control").hidden = S.inControl;
+    if (yes) send({ type: "take_control" });
   }
 
   function statusUi(st) {
     const hold = $("hold");
-    hold.textContent = st.held ? "HELD: " + st.reason : "running";
+    hold.textContent = st.held ? "HELD: " + st.reason + (st.hint ? " — " + st.hint : "") : "running";
     hold.classList.toggle("held", !!st.held);
     $("estop").classList.toggle("latched", !!st.estop);
+    $("estop-banner").hidden = !st.estop;
+    $("estop-banner-hint").textContent = S.inControl
+      ? "Press Reset to clear the latch; the robots then stay held until you start them again."
+      : `Only the page in control (${st.controller_label || "nobody yet"}) can reset it.`;
+    $("banner-reset").hidden = !S.inControl;
     for (const b of document.querySelectorAll(".modes button"))
       b.classList.toggle("active", b.dataset.mode === st.mode);
     $("simtime").textContent = st.t.toFixed(1);
@@ -180,7 +222,9 @@
     box.textContent = "";
     S.plots = m.vars.map((name, i) => {
       const div = document.createElement("div");
-      div.className = "plot";
+      const free = !!(m.controlled && !m.controlled[i]);
+      div.className = free ? "plot free" : "plot";
+      div.title = free ? "not regulated by this scenario's controller: no setpoint to track" : "";
       div.innerHTML = `<div class="hdr"><span>${name} <span class="unit">[${
         m.units[i] === "rad" ? "deg" : m.units[i]}]${m.controlled && !m.controlled[i] ? " free" : ""
         }</span></span><span class="val"></span></div>`;
@@ -188,7 +232,7 @@
       cv.id = "plot-" + name;
       div.append(cv);
       box.append(div);
-      return { name, i, cv, val: div.querySelector(".val") };
+      return { name, i, cv, val: div.querySelector(".val"), free };
     });
   }
   function updatePlotValues() {
@@ -196,7 +240,8 @@
     for (const p of S.plots) {
       const k = isAngle(p.i) ? DEG : 1;
       const h = S.state.C_hat ? S.state.C_hat[p.i] : null, d = S.state.C_des[p.i];
-      p.val.textContent = `${h == null ? "–" : (h * k).toFixed(2)} → ${d == null ? "–" : (d * k).toFixed(2)}`;
+      const hs = h == null ? "–" : (h * k).toFixed(2);
+      p.val.textContent = p.free ? hs : `${hs} → ${d == null ? "–" : (d * k).toFixed(2)}`;
     }
   }
   function unwrapSeries(vals) {  // angles: unwrap so a plot does not jump at +-180 deg
@@ -224,7 +269,8 @@
       // Angles: unwrap the setpoint over time and draw each state within +-180 deg of it, so
       // neither the plot nor its range jumps at the wrap.
       const wrap = (a) => a - 2 * Math.PI * Math.round(a / (2 * Math.PI));
-      const desRaw = H.map((e) => e.des[p.i]);
+      // A free variable (diff-drive phi_i) has no setpoint: it is drawn about its own estimate.
+      const desRaw = H.map((e) => (p.free ? (e.hat ? e.hat[p.i] : null) : e.des[p.i]));
       const des = isAngle(p.i) ? unwrapSeries(desRaw) : desRaw;
       const pick = (key) => H.map((e, j) => {
         const v = key === "des" ? des[j] : (e[key] ? e[key][p.i] : null);
@@ -232,7 +278,9 @@
         return (isAngle(p.i) && key !== "des" && des[j] != null ? des[j] + wrap(v - des[j]) : v) * k;
       });
       const series = [["des", "#f59e0b", [5, 3]], ["hat", "#64748b", []], ["tru", "#2563eb", []]]
-        .map(([key, c, dash]) => ({ vals: pick(key), c, dash }));
+        .filter(([key]) => !(p.free && key === "des"))
+        .map(([key, c, dash]) => ({ key, vals: pick(key), c, dash }));
+      p.drawn = series.map((s) => s.key);
       let lo = Infinity, hi = -Infinity;
       for (const s of series) for (const v of s.vals) if (v != null) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
       if (!Number.isFinite(lo)) continue;
@@ -475,8 +523,10 @@
   function pollGamepad() {
     const pad = currentPad();
     const was = S.pad.connected;
-    if (pad && !was) { S.pad = { connected: true, id: pad.id || "" }; send({ type: "gamepad", connected: true, id: S.pad.id.slice(0, 200) }); note("gamepad connected: " + S.pad.id); }
-    if (!pad && was) { S.pad = { connected: false, id: "" }; send({ type: "gamepad", connected: false }); note("gamepad disconnected", "err"); }
+    // A pad that (re)connects counts its deadman only once it has been seen released (the
+    // station enforces the same): one that comes back with LB held stays held.
+    if (pad && !was) { S.pad = { connected: true, id: pad.id || "", mustRelease: true }; send({ type: "gamepad", connected: true, id: S.pad.id.slice(0, 200) }); note("gamepad connected: " + S.pad.id); }
+    if (!pad && was) { S.pad = { connected: false, id: "", mustRelease: false }; send({ type: "gamepad", connected: false }); note("gamepad disconnected: release and press the deadman to drive again", "err"); }
     $("gamepad-state").textContent = pad ? `gamepad: ${pad.id || "connected"} (standard mapping: ${pad.mapping === "standard" ? "yes" : "assumed"})` : "gamepad: none";
     return pad;
   }
@@ -486,13 +536,26 @@
   function inputTick() {
     const pad = pollGamepad();
     if (S.mode !== "pilot") { S.lastInput = null; return; }
+    if (!S.inControl) {  // a viewer's keys and sticks move nothing: nothing is sent
+      S.lastInput = null;
+      $("pilot-state").textContent = "viewer: your input moves nothing (take control to drive)";
+      if (S.keys.has("deadman") && !S.viewerTold) { note("this page is a viewer: take control to drive", "err"); S.viewerTold = true; }
+      if (!S.keys.has("deadman")) S.viewerTold = false;
+      return;
+    }
     const kb = keyboardInput();
     let inp = kb;
-    if (pad) { const gp = gamepadInput(pad); if (gp.deadman || !kb.deadman) inp = gp; }
+    if (pad) {
+      const gp = gamepadInput(pad);
+      if (S.pad.mustRelease && !gp.deadman) S.pad.mustRelease = false;
+      if (S.pad.mustRelease) gp.vx = gp.vy = gp.wz = gp.grow = 0;  // held since it came back
+      if (gp.deadman || !kb.deadman) inp = gp;
+    }
     if (!inp.deadman) inp = { ...inp, vx: 0, vy: 0, wz: 0, grow: 0 };
     S.lastInput = inp;
     send({ type: "pilot", ...inp });
     $("pilot-state").textContent = `input: ${inp.source} · deadman: ${inp.deadman ? "HELD" : "released"}` +
+      (inp.source === "gamepad" && S.pad.mustRelease ? " · release it, then press again" : "") +
       (inp.deadman ? ` · v=(${inp.vx.toFixed(2)}, ${inp.vy.toFixed(2)}) w=${inp.wz.toFixed(2)} s=${inp.grow.toFixed(2)}` : "");
   }
   setInterval(inputTick, 50);
@@ -505,6 +568,10 @@
   function estop() { send({ type: "estop" }); }
   $("estop").addEventListener("click", estop);
   $("reset").addEventListener("click", () => send({ type: "reset" }));
+  $("banner-reset").addEventListener("click", () => send({ type: "reset" }));
+  $("take-control").addEventListener("click", askTakeControl);
+  $("take-yes").addEventListener("click", () => confirmTakeControl(true));
+  $("take-no").addEventListener("click", () => confirmTakeControl(false));
   document.addEventListener("visibilitychange", () => {
     send({ type: "visibility", visible: document.visibilityState === "visible" });
     if (document.visibilityState !== "visible") S.keys.clear();
