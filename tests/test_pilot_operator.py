@@ -354,3 +354,19 @@ def test_two_connections_get_their_ids_and_a_viewer_gets_error_replies():
         assert mode["type"] == "error" and "viewer" in mode["message"]
         assert estop == {"type": "ack", "of": "estop"}
         assert srv.station.estop and srv.station.mode == "trajectory"
+
+
+def test_a_start_action_from_another_mode_starts_at_once():
+    rig = Rig()
+    rig.st.connect(1)
+    rig.send(1, type="take_control")
+    rig.send(1, type="mode", mode="pilot")
+    rig.run(5, pilot=LET_GO)  # piloting, deadman released: held
+    ack = rig.send(1, type="trajectory", action="start")
+    assert ack is not None and not ack["paused"]
+    assert top_speed(moving(rig, "trajectory")) > 0.05
+    # The start message itself shows the page is alive: after a silence longer than the
+    # timeout (no tick noticed it yet), the start still counts.
+    rig.send(1, type="mode", mode="setpoint")
+    rig.now += 1.5 * rig.st.heartbeat_timeout
+    assert start_motion(rig, "setpoint")["started"] is True

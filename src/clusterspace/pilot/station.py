@@ -399,10 +399,11 @@ class PilotStation:
                 return None  # a viewer's gamepad coming and going is no action
             raise self._refuse(client, msg.type, self._viewer_reason())
         # A control message from the page in control; one that cannot be applied raises
-        # before anything changed.
+        # before anything changed. Any message is a sign of life: heard first, so that a start
+        # action judges the heartbeat by this very message.
+        self._last_heard = now
         if isinstance(msg, Pilot):
             if self.mode != "pilot":
-                self._last_heard = now
                 return None  # sent before the page saw a mode change: stale, ignored
             self._on_pilot(msg, now)
         elif isinstance(msg, Mode):
@@ -426,7 +427,6 @@ class PilotStation:
                 # counts: a pad reconnecting with the deadman held stays held.
                 self._armed = False
                 self._deadman = False
-        self._last_heard = now
         self._apply_safety(now)
         return reply
 
