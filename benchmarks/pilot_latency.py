@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
             page = b.new_page(bypass_csp=True)
             page.goto(srv.url)
             page.wait_for_function("window.__pilot && window.__pilot.state")
+            page.click("#take-control")  # nobody holds control: no confirmation
+            page.wait_for_function("window.__pilot.inControl")
             page.click("#mode-pilot")
             page.wait_for_function("window.__pilot.lastInput !== null")
             for key in ("deadman", "estop", "hang", "close"):
