@@ -73,8 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "e-stop. Prints the page's URL. Stop with Ctrl-C."
         ),
         epilog=(
+            "One page at a time drives: press Take control on it (the others are viewers). "
             "Keys on the page: hold Space (gamepad: LB or RB) to move; W/A/S/D or arrows "
-            "translate (up is north), Q/E turn left/right, R/F grow/shrink; Esc is the e-stop. "
+            "translate (up is north), Q/E turn left/right, R/F grow/shrink; Esc is the e-stop "
+            "(any page); after Reset nothing moves until you start again. "
             "Security: only 127.0.0.1 by default; any other --host needs a token (given with "
             "--token or generated and printed), checked on every request."
         ),
