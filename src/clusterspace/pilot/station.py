@@ -88,7 +88,8 @@ log = logging.getLogger("clusterspace.pilot")
 #: Seconds without a message from the controlling page before the robots are stopped.
 HEARTBEAT_TIMEOUT = 0.5
 
-#: Holds after which the motion needs a fresh start action, never just the cause going away.
+#: Holds that do not disarm: a released deadman (pressing it afresh is the start) and the
+#: disarmed state itself. Every other hold asks for a fresh start action once it clears.
 _TRANSIENT = ("deadman released", "awaiting start")
 
 #: What the operator does next, per hold reason (the page shows it beside the reason).
