@@ -399,11 +399,11 @@ class PilotServer:
         link.task = asyncio.create_task(link.run_sender(), name=f"pilot-send-{cid}")
         reason = "closed"
         try:
-            await link.put_reply(self.station.init_message())
             # Recorded before the station acts on it, so the trail reads cause then effect.
             self.station.record_event("connect", client=cid, peer=peer,
                                       clients=len(self._clients))
-            self.station.connect(cid)
+            self.station.connect(cid, f"page {cid} ({peer})")
+            await link.put_reply(self.station.init_message(cid))
             async for frame in ws:
                 link.received += 1
                 if frame.type == WSMsgType.TEXT:
