@@ -200,6 +200,7 @@ async def _healthy_client_run(srv, url: str, origin: str, duration: float) -> di
         mine = await asyncio.to_thread(lambda: connects(srv)[-1]["client"])
         out["healthy_cid"] = mine
         await heartbeat()
+        await ws.send_json({"type": "take_control"})  # nobody gets control by connecting
         await ws.send_json({"type": "trajectory", "action": "start"})
         out["t_start"] = time.monotonic()
         while time.monotonic() - out["t_start"] < duration:
@@ -551,7 +552,8 @@ async def _session(url: str, origin: str) -> list[dict]:
     async with aiohttp.ClientSession() as s, s.ws_connect(url, headers={"Origin": origin}) as ws:
         assert (await ws.receive_json(timeout=10))["type"] == "init"
         got = []
-        for msg in ({"type": "heartbeat", "seq": 1, "t": 0.0}, {"type": "estop"},
+        for msg in ({"type": "heartbeat", "seq": 1, "t": 0.0}, {"type": "take_control"},
+                    {"type": "estop"},
                     {"type": "reset"}, {"type": "pilot", "vx": 9, "deadman": True}):
             await ws.send_json(msg)
             while True:
@@ -569,7 +571,7 @@ def test_events_and_ticks_are_recorded_to_events_jsonl_and_log_mcap(tmp_path):
     with running_server(out=out) as srv:
         origin = f"http://127.0.0.1:{srv.port}"
         replies = asyncio.run(_session(f"ws://127.0.0.1:{srv.port}/ws", origin))
-        assert [r["type"] for r in replies] == ["pong", "ack", "ack", "error"]
+        assert [r["type"] for r in replies] == ["pong", "ack", "ack", "ack", "error"]
         wait_until(lambda: disconnects(srv), what="the disconnect event")
         n = srv.station.ticks
         wait_until(lambda: srv.station.ticks > n + 20, timeout=30, what="ticks recorded")
@@ -579,8 +581,10 @@ def test_events_and_ticks_are_recorded_to_events_jsonl_and_log_mcap(tmp_path):
     lines = (out / "events.jsonl").read_text().splitlines()
     events = [json.loads(ln) for ln in lines]
     kinds = [e["kind"] for e in events]
-    for k in ("connect", "refused", "disconnect", "stopped"):
+    for k in ("connect", "takeover", "estop", "reset", "refused", "disconnect", "stopped"):
         assert k in kinds, kinds
+    assert (kinds.index("connect") < kinds.index("takeover") < kinds.index("estop")
+            < kinds.index("reset"))
     assert any(e["kind"] == "hold" and e.get("reason") == "e-stop" for e in events)
     assert kinds.index("connect") < kinds.index("refused") < kinds.index("disconnect")
     refused = next(e for e in events if e["kind"] == "refused")
