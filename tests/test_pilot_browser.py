@@ -431,10 +431,13 @@ def test_hidden_page_and_silent_page_stop_the_robots(browser, strict_station):
     repress_deadman(page)
     drive_until(page, station, lambda: not samples(station)[-1].held, "piloting again")
     # A page whose script hangs (a busy main thread: no timers run, the socket stays open)
-    # stops sending heartbeats and pilot input: the station times it out.
+    # stops sending heartbeats and pilot input: the station times it out. The hang (1.1 s) is
+    # over twice the heartbeat timeout and under the WebSocket ping interval, so the station
+    # holds the robots without dropping the connection (a dropped page would reconnect as a
+    # viewer).
     t_hang = time.monotonic()
     page.evaluate("setTimeout(() => { const t = performance.now(); "
-                  "while (performance.now() - t < 2500) {} }, 0)")
+                  "while (performance.now() - t < 1100) {} }, 0)")
 
     def lost():
         evs = station.call(lambda: list(station.station.events))

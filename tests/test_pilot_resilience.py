@@ -148,7 +148,7 @@ def test_stalled_and_vanished_clients_never_stall_the_servo_loop_and_estop_stops
         assert gone[result["healthy_cid"]]["reason"] == "closed"  # it left only at the end
         assert gone[result["healthy_cid"]]["mono"] > result["t_stop"]
         # The frozen client answered its last ping before SIGSTOP: it is dropped within
-        # PING_INTERVAL * 1.5 = 1.5 s of going silent (2 s more allowed for a loaded machine).
+        # PING_INTERVAL * 1.5 = 1.8 s of going silent (2 s more allowed for a loaded machine).
         silent = gone[frozen_cid]["mono"] - t_frozen
         print(f"frozen client dropped {silent:.2f} s after SIGSTOP")
         assert silent < 2.0 + 2.0, silent

@@ -68,8 +68,9 @@ log = logging.getLogger("clusterspace.pilot")
 COOKIE = "clusterspace_pilot"  # + "_<port>": cookies are per host, not per port
 _LOOPBACK_NAMES = {"localhost", "localhost.", "ip6-localhost"}
 #: Seconds between WebSocket pings to a client that sent nothing; a ping unanswered for half
-#: this closes the connection, so a vanished peer is dropped within 1.5x this of going silent.
-PING_INTERVAL = 1.0
+#: this closes the connection, so a vanished peer is dropped within 1.5x this (1.8 s) of going
+#: silent, and a page has 0.6 s to answer a ping on a loaded machine.
+PING_INTERVAL = 1.2
 #: Seconds a send to one client may take before that client is disconnected.
 SEND_STALL = 2.0
 #: Replies (pong, ack, error) queued for one client before its messages stop being read.
