@@ -66,3 +66,30 @@ def test_a_live_view_binds_loopback_only(host):
     session = Session.from_scenario(load_scenario("paper-fig6"))
     with pytest.raises(ValueError, match="loopback"):
         LiveView(session.cluster, session.command_names, host=host, port=0)
+
+
+def test_the_pilot_station_streams_its_ticks_and_events_to_foxglove():
+    from pilot_helpers import running_server
+
+    with running_server(foxglove=0) as srv:
+        assert srv.live_view is not None and srv.live_view.port > 0
+        states = asyncio.run(_subscribe_and_read(srv.live_view.url, "/cluster/state", 3))
+        assert all(s["held"] for s in states)  # nobody in control: held
+        assert {s["reason"] for s in states} == {"no pilot"}
+        events = asyncio.run(_subscribe_until(srv, "/events", "estop"))
+        assert events["kind"] == "estop"
+    assert srv.live_view is None  # closed with the station
+
+
+async def _subscribe_until(srv, topic: str, kind: str) -> dict:
+    async def again() -> None:  # events are sparse: log one now and then until one is read
+        while True:
+            await asyncio.to_thread(srv.call, lambda: srv.station.record_event(kind, client=0))
+            await asyncio.sleep(0.3)
+
+    task = asyncio.create_task(again())
+    try:
+        got = await _subscribe_and_read(srv.live_view.url, topic, 1)
+    finally:
+        task.cancel()
+    return got[0]

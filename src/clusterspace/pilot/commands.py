@@ -34,7 +34,7 @@ def _pilot(args: argparse.Namespace) -> int:
         return 2
     live = open_scenario(args.scenario)
     server = PilotServer(live, host=args.host, port=args.port, token=args.token,
-                         speed=args.speed, out=out)
+                         speed=args.speed, out=out, foxglove=args.foxglove)
 
     async def main() -> None:
         import signal
@@ -58,6 +58,8 @@ def _pilot(args: argparse.Namespace) -> int:
                   flush=True)
         print(f"port: {server.port}", flush=True)
         print(f"recording to {out}", flush=True)
+        if server.live_view is not None:
+            print(f"foxglove: {server.live_view.url} (Foxglove: Open connection)", flush=True)
         try:
             await stop.wait()
         finally:
@@ -103,6 +105,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "none is given")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="simulated seconds per wall-clock second (default: 1, real time)")
+    p.add_argument("--foxglove", type=_port, default=None, metavar="PORT",
+                   help="also stream the cluster live to Foxglove on ws://127.0.0.1:PORT "
+                        "(loopback only; 0 picks a free port)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="folder for the session's audit trail (events.jsonl, log.mcap); must be "
                         "new or empty (default: a fresh out/pilot/<UTC time>-<scenario>/)")

@@ -248,7 +248,8 @@ class PilotServer:
 
     def __init__(self, live: LiveSession, *, host: str = "127.0.0.1", port: int = 0,
                  token: str | None = None, speed: float = 1.0, out: Path | str | None = None,
-                 ping_interval: float = PING_INTERVAL, **station_kwargs: Any):
+                 ping_interval: float = PING_INTERVAL, foxglove: int | None = None,
+                 **station_kwargs: Any):
         if not (ping_interval > 0 and ping_interval <= 10):
             raise ValueError(f"ping_interval: expected seconds in (0, 10], got {ping_interval!r}")
         if not (speed > 0 and speed < 1e3):
@@ -266,6 +267,8 @@ class PilotServer:
         self.ping_interval = float(ping_interval)
         self.out = None if out is None else Path(out)
         self.recorder: Any = None  # the AuditRecorder once started with an output folder
+        self.foxglove_port = foxglove  # serve a live Foxglove view on this loopback port
+        self.live_view: Any = None  # the LiveView once started
         self._clients: dict[int, ClientLink] = {}
         self._ids = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -517,6 +520,13 @@ class PilotServer:
                 self._first_tick.set()
             if state is not None and (self._clients or self.recorder is not None):
                 self._publish(state)
+            if state is not None and self.live_view is not None:
+                try:  # the SDK queues per viewer on its own threads: this never waits
+                    self.live_view.write(self.station._last_record)
+                except Exception:
+                    self.errors += 1
+                    log.exception("foxglove live view failed; closing it")
+                    self._close_view()
             self._drop_stalled()
             next_t += period
             delay = next_t - loop.time()
@@ -562,6 +572,15 @@ class PilotServer:
                 "scenario": self.live.name, "cluster": self.live.cluster.name,
                 "dt": self.live.dt, "speed": self.speed, "host": self.host})
             self.station.event_sinks.append(self.recorder.event)
+        if self.foxglove_port is not None and self.live_view is None:
+            from clusterspace.sim.outputs import LiveView
+
+            session = self.live.session
+            self.live_view = LiveView(self.live.cluster,
+                                      tuple(getattr(session, "command_names", ())),
+                                      port=self.foxglove_port,
+                                      name=f"clusterspace pilot: {self.live.name}")
+            self.station.event_sinks.append(self._view_event)
         self._runner = web.AppRunner(self._app(), access_log=None, handle_signals=False,
                                      logger=_http_log)
         await self._runner.setup()
@@ -599,6 +618,19 @@ class PilotServer:
             with contextlib.suppress(ValueError):
                 self.station.event_sinks.remove(self.recorder.event)
             self.recorder.close()
+        self._close_view()
+
+    def _view_event(self, ev: dict[str, Any]) -> None:
+        if self.live_view is not None:
+            self.live_view.event(float(ev.get("t", 0.0)), json_safe(ev))
+
+    def _close_view(self) -> None:
+        view, self.live_view = self.live_view, None
+        if view is not None:
+            with contextlib.suppress(ValueError):
+                self.station.event_sinks.remove(self._view_event)
+            with contextlib.suppress(Exception):
+                view.close()
 
     async def serve_forever(self) -> None:
         """Start and run until cancelled (Ctrl-C)."""
