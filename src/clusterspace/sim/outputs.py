@@ -13,9 +13,8 @@
     arrow, the cluster's shape as a line loop, true and estimated) and ``/robots/poses``
     (``foxglove.PosesInFrame``, true poses).
 ``overhead.png``, ``history.png``
-    the paper's Fig. 6/7 style: overhead path with the cluster's shape drawn at intervals, and
-    the time history of each controlled variable against its setpoint (angles in degrees, in
-    the scenario's heading convention).
+    written by :mod:`clusterspace.sim.plots` (every figure of a run lives there;
+    :func:`write_plots` is re-exported here).
 """
 
 from __future__ import annotations
@@ -28,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from clusterspace.sim.plots import write_plots
 from clusterspace.sim.record import Recording
 
 __all__ = ["write_csv", "write_mcap", "write_plots"]
@@ -322,99 +322,3 @@ def write_mcap(
                 scene = {"deletions": [], "entities": entities}
                 w.add_message(ch_scene, ns, json.dumps(scene).encode(), ns, k)
         w.finish()
-
-
-# -------------------------------------------------------------------------------- plots
-def _display(cluster: Any, convention: str, j: int, values: np.ndarray) -> np.ndarray:
-    """A cluster variable for display: degrees in the scenario's convention for angles."""
-    if not cluster.angle_mask[j]:
-        return values
-    rule = cluster.cluster_variables[j].compass
-    v = values
-    if convention == "compass":
-        if rule == "heading":
-            v = np.pi / 2 - values
-        elif rule == "negate":
-            v = -values
-    # Unwrap so a heading crossing +-180 deg draws as a continuous line.
-    out = np.full_like(v, np.nan)
-    ok = np.isfinite(v)
-    if ok.any():
-        out[ok] = np.degrees(np.unwrap(v[ok]))
-    return out
-
-
-def write_plots(
-    folder: Path,
-    rec: Recording,
-    cluster: Any,
-    controlled: tuple[str, ...],
-    convention: str,
-    title: str,
-    shapes: int = 8,
-) -> list[Path]:
-    """Write ``overhead.png`` and ``history.png``; returns their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = cluster.n
-    paths = []
-    fig, ax = plt.subplots(figsize=(6.5, 6.0))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i in range(n):
-        ax.plot(rec.R_true[:, 3 * i], rec.R_true[:, 3 * i + 1], color=colors[i % 10], lw=1.2,
-                label=f"robot {i + 1} (true)")
-        ax.plot(rec.R_hat[:, 3 * i], rec.R_hat[:, 3 * i + 1], ".", color=colors[i % 10],
-                ms=1.5, alpha=0.25)
-    ix, iy = cluster.index("xc"), cluster.index("yc")
-    ax.plot(rec.C_des[:, ix], rec.C_des[:, iy], "k--", lw=1.0, label="desired centroid")
-    ax.plot(rec.C_true[:, ix], rec.C_true[:, iy], "k-", lw=1.0, alpha=0.7, label="centroid (true)")
-    for k in np.linspace(0, len(rec) - 1, shapes).astype(int):
-        R = rec.R_true[k]
-        if not np.isfinite(R).all():
-            continue
-        xs = [*list(R[0::3][:n]), R[0]]
-        ys = [*list(R[1::3][:n]), R[1]]
-        ax.plot(xs, ys, "-", color="0.35", lw=0.8)
-        for i in range(n):
-            x, y, th = R[3 * i : 3 * i + 3]
-            ax.annotate("", xy=(x + 0.8 * math.cos(th), y + 0.8 * math.sin(th)), xytext=(x, y),
-                        arrowprops={"arrowstyle": "->", "color": colors[i % 10], "lw": 0.8})
-        ax.text(R[0], R[1], f" {rec.t[k]:.0f}s", fontsize=7, color="0.3")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
-    ax.set_title(f"{title}: overhead view of the path")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    p = folder / "overhead.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-
-    k = len(controlled)
-    fig, axes = plt.subplots(k, 1, figsize=(7.5, 1.9 * k + 0.6), sharex=True, squeeze=False)
-    for ax, name in zip(axes[:, 0], controlled, strict=True):
-        j = cluster.index(name)
-        ang = bool(cluster.angle_mask[j])
-        unit = "deg" if ang else "m"
-        ax.plot(rec.t, _display(cluster, convention, j, rec.C_hat[:, j]), color="tab:orange",
-                lw=0.6, alpha=0.6, label="estimated")
-        ax.plot(rec.t, _display(cluster, convention, j, rec.C_true[:, j]), color="tab:blue",
-                lw=1.2, label="true")
-        ax.plot(rec.t, _display(cluster, convention, j, rec.C_des[:, j]), "k--", lw=1.0,
-                label="desired")
-        ax.set_ylabel(f"{name} ({unit})")
-        ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="best", ncol=3)
-    axes[0, 0].set_title(f"{title}: controlled variables ({convention} angles)")
-    axes[-1, 0].set_xlabel("t (s)")
-    fig.tight_layout()
-    p = folder / "history.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    return paths

@@ -6,7 +6,8 @@ failed or interrupted run leaves no half-written result passed off as complete; 
 scenario fails before anything is created.
 
 Folder contents: ``metrics.json`` (:mod:`clusterspace.sim.metrics`), ``timeseries.csv``,
-``log.mcap``, ``overhead.png``, ``history.png`` (:mod:`clusterspace.sim.outputs`) and
+``log.mcap`` (:mod:`clusterspace.sim.outputs`), ``overhead.png``, ``history.png``
+(:mod:`clusterspace.sim.plots`) and
 ``scenario.json`` (the validated scenario as run).
 """
 
@@ -137,7 +138,8 @@ commit_output = results_folder.commit_output
 
 def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session) -> None:
     """Write a results folder: scenario, CSV time series, MCAP log, plots, ``metrics.json``."""
-    from clusterspace.sim.outputs import write_csv, write_mcap, write_plots
+    from clusterspace.sim.outputs import write_csv, write_mcap
+    from clusterspace.sim.plots import write_run_plots
 
     cl = session.cluster
     names = session.command_names
@@ -145,11 +147,7 @@ def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, ses
     write_csv(folder / "timeseries.csv", rec, cl, names)
     write_mcap(folder / "log.mcap", rec, cl, names,
                {"name": sc.name, "source": sc.source, "seed": sc.seed})
-    write_plots(folder, rec, cl, sc.controlled, sc.heading_convention, sc.name)
-    if sc.obstacles:
-        from clusterspace.sim.scenario_ext import plot_overhead
-
-        plot_overhead(folder / "obstacles.png", rec, sc)
+    write_run_plots(folder, sc, rec, cl)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
@@ -236,7 +234,8 @@ def demo_table(raw: dict, tuned: dict) -> str:
 
 
 def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[str, Path]:
-    """Run ``paper-fig7`` and ``paper-fig7-tuned``; write both folders and the table.
+    """Run ``paper-fig7`` and ``paper-fig7-tuned``; write both folders, the table and
+    ``history.png`` (both runs side by side on shared y-scales).
 
     Returns
     -------
@@ -251,6 +250,11 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         metrics = {}
         for name in ("paper-fig7", "paper-fig7-tuned"):
             metrics[name] = run(name, tmp / name, progress=progress)
+        from clusterspace.sim.plots import write_comparison_history
+
+        write_comparison_history(tmp / "history.png",  # both runs on shared y-scales
+                                 [tmp / "paper-fig7", tmp / "paper-fig7-tuned"],
+                                 ["paper-fig7 (faithful)", "paper-fig7-tuned"])
         table = demo_table(metrics["paper-fig7"], metrics["paper-fig7-tuned"])
         (tmp / "table.txt").write_text(table + "\n")
         (tmp / "summary.json").write_text(

@@ -52,6 +52,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from clusterspace.sim.plots import plot_overhead  # re-exported: the figure lives in sim.plots
+
 __all__ = [
     "AvoidanceConfig",
     "CircleObstacle",
@@ -61,6 +63,7 @@ __all__ = [
     "SwitchConfig",
     "TemplatesConfig",
     "make_obstacles",
+    "plot_overhead",
     "safety_metrics",
     "supervise",
 ]
@@ -354,49 +357,3 @@ def safety_metrics(rec: Any, sc: Any) -> dict[str, Any]:
         out["accel_limit_mps2"] = sc.templates.accel_limit
         out["switches"] = [{"t": s.at, "to": s.name} for s in sc.templates.switch]
     return out
-
-
-def plot_overhead(path: Any, rec: Any, sc: Any, title: str = "", snapshots: int = 9) -> None:
-    """Overhead view with obstacles, robot paths, footprints and the formation at snapshots."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle as CirclePatch
-    from matplotlib.patches import Polygon as PolygonPatch
-
-    fig, ax = plt.subplots(figsize=(11, 4.8))
-    for ob in sc.obstacles:
-        if ob.type == "circle":
-            ax.add_patch(CirclePatch(ob.center, ob.radius, color="0.55"))
-        else:
-            ax.add_patch(PolygonPatch(np.asarray(ob.vertices), closed=True, color="0.55"))
-    R = np.asarray(rec.R_true, dtype=float)
-    n = R.shape[1] // 3
-    colors = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple"]
-    for i in range(n):
-        ax.plot(R[:, 3 * i], R[:, 3 * i + 1], color=colors[i % 5], lw=1.2,
-                label=f"robot {i + 1}")
-    radius = sc.avoidance.robot_radius if sc.avoidance is not None else 0.2
-    # snapshots evenly spaced along the centroid's path (not in time: the cluster waits)
-    c = R.reshape(len(R), n, 3)[:, :, :2].mean(axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(c, axis=0).T))])
-    idx = np.unique(np.searchsorted(arc, np.linspace(0, arc[-1], snapshots)).clip(0, len(R) - 1))
-    top = float(R[:, 1::3].max())
-    for k in idx:
-        P = R[k].reshape(n, 3)[:, :2]
-        ax.add_patch(PolygonPatch(P, closed=True, fill=False, ec="k", lw=0.7, alpha=0.6))
-        for i in range(n):
-            ax.add_patch(CirclePatch(P[i], radius, color=colors[i % 5], alpha=0.8))
-        ax.annotate(f"{rec.t[k]:.0f} s", (P[:, 0].mean(), top + 0.6), fontsize=7,
-                    ha="center", va="bottom")
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.set_xlabel("x east [m]")
-    ax.set_ylabel("y north [m]")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(title or sc.name)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
