@@ -390,10 +390,107 @@ def save_noise_map(nm: NoiseMap, out_dir: str | Path, variables: Sequence[str] |
     }
     paths["json"].write_text(json.dumps(summary, indent=1, allow_nan=True))
 
+    _plot_noise_map(nm, paths["png"], variables)
+    return paths
+
+
+def mc_log_std_error(samples: int) -> float:
+    """Standard error of ``ln s`` for a Monte Carlo standard deviation ``s`` from ``samples``
+    draws (deviations from the true value): ``Var(s^2) = 2 sigma^4 / N`` gives
+    ``SE(s) = sigma / sqrt(2 N)``, so ``SE(ln s) = 1 / sqrt(2 N)``."""
+    return 1.0 / math.sqrt(2.0 * samples)
+
+
+def noise_dominated(log_std: NDArray, samples: int, level: float = 0.05
+                    ) -> tuple[NDArray, bool]:
+    """Where a Monte Carlo std map shows only Monte Carlo noise.
+
+    Parameters
+    ----------
+    log_std : ndarray, shape (ny, nx)
+        ``ln`` of the Monte Carlo standard deviations (non-finite cells are ignored).
+    samples : int
+        Draws per cell.
+    level : float
+        Test level.
+
+    Returns
+    -------
+    cells : ndarray of bool, shape (ny, nx)
+        Cells whose differences from their 4 neighbours are within Monte Carlo error: the
+        sum of squared differences over ``2 SE^2`` is below the ``1 - level`` quantile of
+        chi-square with one degree of freedom per neighbour (each difference of two
+        independent estimates has variance ``2 SE^2``, ``SE`` from
+        :func:`mc_log_std_error`). Every cell when the whole map is flat.
+    flat : bool
+        The whole map is consistent with one constant value: the spread of ``ln s`` around
+        its mean, over ``SE^2``, is below the ``1 - level`` chi-square quantile (``M - 1``
+        degrees of freedom for ``M`` cells).
+    """
+    from scipy.stats import chi2
+
+    se = mc_log_std_error(samples)
+    L = np.where(np.isfinite(log_std), log_std, np.nan)
+    ok = np.isfinite(L)
+    m = int(ok.sum())
+    flat = False
+    if m >= 2:
+        x = ((L[ok] - L[ok].mean()) ** 2).sum() / se**2
+        flat = bool(x <= chi2.ppf(1 - level, m - 1))
+    ss = np.zeros_like(L)
+    cnt = np.zeros(L.shape, dtype=int)
+    for axis in (0, 1):
+        for shift in (1, -1):
+            nb = np.roll(L, shift, axis=axis)
+            edge = np.zeros(L.shape, dtype=bool)
+            if axis == 0:
+                edge[0 if shift == 1 else -1, :] = True
+            else:
+                edge[:, 0 if shift == 1 else -1] = True
+            d = np.where(edge | ~np.isfinite(nb), np.nan, L - nb)
+            use = np.isfinite(d)
+            ss[use] += d[use] ** 2
+            cnt[use] += 1
+    with np.errstate(invalid="ignore"):
+        cells = ok & (cnt > 0) & (ss / (2 * se**2) <= chi2.ppf(1 - level, np.maximum(cnt, 1)))
+    if flat:
+        cells = ok.copy()
+    return cells, flat
+
+
+def _edges(v: Sequence[float]) -> NDArray:
+    v = np.asarray(v, dtype=float)
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.r_[v[0] - (mid[0] - v[0]), mid, v[-1] + (v[-1] - mid[-1])]
+
+
+def _hatch(ax, xe: NDArray, ye: NDArray, mask: NDArray) -> None:
+    """Hatch the cells of ``mask`` (the marking for 'Monte Carlo noise dominates here')."""
+    if not mask.any():
+        return
+    ax.pcolor(xe, ye, np.ma.masked_where(~mask, np.zeros(mask.shape)), hatch="//",
+              facecolor="none", edgecolor="0.85", linewidth=0.0, zorder=2)
+
+
+def _plain_log_ticks(cb, lo: float, hi: float) -> None:
+    """Plain numbers (not 1.2x10^0) on a log colour bar spanning less than a decade."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    if hi / lo < 10:
+        cb.ax.yaxis.set_major_locator(LogLocator(subs=np.arange(1, 10) / 1.0, numticks=12))
+        cb.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+        cb.ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def _plot_noise_map(nm: NoiseMap, path: Path, variables: Sequence[str] | None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm, Normalize
+    from scipy.stats import norm as normal
 
     if variables is None:
         variables = [v for v, k in zip(nm.cluster_vars, nm.kinds, strict=True)
@@ -401,40 +498,99 @@ def save_noise_map(nm: NoiseMap, out_dir: str | Path, variables: Sequence[str] |
     panels = len(variables) + 2
     cols = min(3, panels)
     rows_n = math.ceil(panels / cols)
-    fig, axes = plt.subplots(rows_n, cols, figsize=(4.6 * cols, 3.6 * rows_n), squeeze=False)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(4.9 * cols, 3.9 * rows_n + 0.9),
+                             squeeze=False, layout="constrained")
     xv = [_display(nm.x, v, nm.cluster_vars, nm.units) for v in nm.x_values]
     yv = [_display(nm.y, v, nm.cluster_vars, nm.units) for v in nm.y_values]
-    flat = axes.ravel()
-    for ax, var in zip(flat, variables, strict=False):
+    xe, ye = _edges(xv), _edges(yv)
+    flat_axes = axes.ravel()
+    se = mc_log_std_error(nm.samples)
+    cells = nm.std_monte_carlo.shape[0] * nm.std_monte_carlo.shape[1]
+    # the widest spread pure Monte Carlo noise gives over the map (two-sided 5 %, Bonferroni)
+    z_map = float(normal.isf(0.025 / max(cells, 1)))
+
+    def clip_note(ax, data, lo, hi, fmt) -> str:
+        over, under = np.isposinf(data) | (data > hi), data < lo
+        if over.any():
+            j, i = np.unravel_index(np.argmax(np.where(np.isnan(data), -np.inf, data)),
+                                    data.shape)
+            ax.plot(xv[i], yv[j], "x", color="cyan", ms=7, mew=1.6, zorder=4)
+            ax.annotate(f"worst {fmt(data[j, i])}", (xv[i], yv[j]), xytext=(-6, 8),
+                        textcoords="offset points", ha="right", fontsize=7, color="k",
+                        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.85},
+                        zorder=5)
+        return {(False, False): "neither", (True, False): "max", (False, True): "min",
+                (True, True): "both"}[(bool(over.any()), bool(under.any()))]
+
+    for ax, var in zip(flat_axes, variables, strict=False):
         k = nm.cluster_vars.index(var)
-        data = nm.std_monte_carlo[:, :, k]
-        unit = nm.units[k]
-        if unit == "rad":
+        data = nm.std_monte_carlo[:, :, k].copy()
+        unit = "deg" if nm.units[k] == "rad" else nm.units[k]
+        if nm.units[k] == "rad":
             data = np.degrees(data)
-        im = ax.pcolormesh(xv, yv, np.log10(np.maximum(data, 1e-12)), shading="nearest",
-                           cmap="magma")
-        fig.colorbar(im, ax=ax, label=f"log10 std({var}) [{'deg' if unit == 'rad' else 'm'}]")
-        ax.set_title(f"{var}: Monte Carlo std")
-    ax = flat[len(variables)]
-    im = ax.pcolormesh(xv, yv, np.log10(nm.condition), shading="nearest", cmap="viridis")
-    fig.colorbar(im, ax=ax, label="log10 cond(J^-1)")
-    ax.set_title("conditioning")
-    ax = flat[len(variables) + 1]
+        fin = data[np.isfinite(data) & (data > 0)]
+        if len(fin) == 0:
+            ax.set_title(f"{var}: no finite Monte Carlo std")
+            continue
+        lo, hi = float(fin.min()), float(fin.max())
+        lo_d, hi_d = lo, hi
+        # never a colour range narrower than Monte Carlo noise could fill on its own
+        centre = float(np.exp(np.log(fin).mean()))
+        half = 2 * z_map * se
+        lo, hi = min(lo, centre * math.exp(-half)), max(hi, centre * math.exp(half))
+        mask, flat = noise_dominated(np.log(np.where(data > 0, data, np.nan)), nm.samples)
+        # a map flat within MC error is drawn flat: its cell-to-cell colours would be noise
+        shown = np.where(np.isfinite(data), centre if flat else data, np.inf)
+        im = ax.pcolormesh(xv, yv, shown, shading="nearest", cmap="magma",
+                           norm=LogNorm(lo, hi))
+        im.cmap.set_over("cyan")
+        _hatch(ax, xe, ye, mask)
+        ext = clip_note(ax, data, lo, hi, lambda v, u=unit: f"{v:.3g} {u}")
+        cb = fig.colorbar(im, ax=ax, extend=ext, label=f"std({var}) [{unit}], log scale")
+        _plain_log_ticks(cb, lo, hi)
+        title = f"{var}: Monte Carlo std"
+        if flat:
+            title += (f"\nflat within MC error: {centre:.3g} {unit} everywhere "
+                      f"(cells {lo_d:.3g}-{hi_d:.3g})")
+        ax.set_title(title, fontsize=10)
+    ax = flat_axes[len(variables)]
+    lc = np.log10(nm.condition)
+    fin = lc[np.isfinite(lc)]
+    lo, hi = (float(fin.min()), float(fin.max())) if len(fin) else (0.0, 1.0)
+    im = ax.pcolormesh(xv, yv, np.where(np.isfinite(lc), lc, np.inf), shading="nearest",
+                       cmap="viridis", norm=Normalize(lo, hi))
+    im.cmap.set_over("red")
+    ext = clip_note(ax, lc, lo, hi, lambda v: "cond = inf" if not np.isfinite(v)
+                    else f"cond {10**v:.3g}")
+    fig.colorbar(im, ax=ax, extend=ext, label="log10 cond(J^-1)")
+    ax.set_title("conditioning", fontsize=10)
+    ax = flat_axes[len(variables) + 1]
     with np.errstate(all="ignore"):
-        ratio = np.nanmax(np.abs(np.log(nm.std_monte_carlo / nm.std_first_order)), axis=-1)
-    im = ax.pcolormesh(xv, yv, np.exp(ratio), shading="nearest", cmap="coolwarm",
-                       vmin=1.0, vmax=2.0)
-    fig.colorbar(im, ax=ax, label="worst max(MC/lin, lin/MC)")
-    ax.set_title("first order vs Monte Carlo")
-    for ax in flat[:panels]:
+        lnr = np.abs(np.log(nm.std_monte_carlo / nm.std_first_order))
+        worst = np.exp(np.nanmax(np.where(np.isfinite(lnr), lnr, np.nan), axis=-1))
+        worst = np.where(np.isinf(lnr).any(axis=-1), np.inf, worst)
+    im = ax.pcolormesh(xv, yv, worst, shading="nearest", cmap="coolwarm", vmin=1.0, vmax=2.0)
+    im.cmap.set_over("black")
+    # first order and Monte Carlo agree within MC error for every variable (Bonferroni)
+    z_var = float(normal.isf(0.025 / nm.std_monte_carlo.shape[-1]))
+    with np.errstate(invalid="ignore"):
+        agree = np.all(np.where(np.isnan(lnr), 0.0, lnr) <= z_var * se, axis=-1)
+    _hatch(ax, xe, ye, agree)
+    ext = clip_note(ax, worst, 1.0, 2.0, lambda v: f"{v:.3g}")
+    fig.colorbar(im, ax=ax, extend=ext, label="worst max(MC/lin, lin/MC)")
+    ax.set_title("first order vs Monte Carlo", fontsize=10)
+    for ax in flat_axes[:panels]:
         ax.set_xlabel(_axis_label(nm.x, nm))
         ax.set_ylabel(_axis_label(nm.y, nm))
-    for ax in flat[panels:]:
+    for ax in flat_axes[panels:]:
         ax.set_visible(False)
     fig.suptitle(f"{nm.cluster}: cluster-space estimate noise (GPS sigma {nm.gps_sigma:g} m, "
                  f"compass sigma {math.degrees(nm.compass_sigma):g} deg, {nm.samples} draws)")
-    fig.tight_layout()
-    fig.savefig(paths["png"], dpi=110)
+    fig.supxlabel(
+             "Hatched: Monte Carlo noise dominates. Std panels: the cell differs from its "
+             f"neighbours by no more than MC error (SE(std)/std = 1/sqrt(2N) = {100 * se:.1f}%"
+             "); no colour range is narrower than MC noise alone could fill.\n"
+             "Last panel: first order and MC agree within MC error. An arrow on a colour bar:"
+             " values beyond its range, the worst one marked x and printed.", fontsize=8)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    return paths
-
