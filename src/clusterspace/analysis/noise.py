@@ -35,7 +35,10 @@ __all__ = [
     "NoiseMap",
     "cluster_covariance_first_order",
     "cluster_covariance_monte_carlo",
+    "mc_log_std_error",
+    "noise_dominated",
     "noise_map",
+    "noise_map_figure",
     "robot_covariance",
     "save_noise_map",
 ]
@@ -358,7 +361,12 @@ def save_noise_map(nm: NoiseMap, out_dir: str | Path, variables: Sequence[str] |
     """Write ``noise_map.png`` (heat maps), ``noise_map.csv`` and ``noise_map.json``.
 
     The heat maps show, per chosen variable, the Monte Carlo standard deviation of its
-    estimate (m or deg) and, last, ``log10 cond(J^-1)`` and the worst ratio MC / first order.
+    estimate (m or deg, log colour scale) and, last, ``log10 cond(J^-1)`` and the worst ratio
+    MC / first order. Cells where Monte Carlo noise dominates are hatched
+    (:func:`noise_dominated`; in the last panel: first order and MC agree within MC error);
+    a map flat within MC error is drawn in one colour; no colour range is narrower than MC
+    noise alone could fill; a clipped colour range gets an arrow on its colour bar and its
+    worst cell is marked and printed.
 
     Returns
     -------
@@ -390,7 +398,11 @@ def save_noise_map(nm: NoiseMap, out_dir: str | Path, variables: Sequence[str] |
     }
     paths["json"].write_text(json.dumps(summary, indent=1, allow_nan=True))
 
-    _plot_noise_map(nm, paths["png"], variables)
+    import matplotlib.pyplot as plt
+
+    fig = noise_map_figure(nm, variables)
+    fig.savefig(paths["png"], dpi=110)
+    plt.close(fig)
     return paths
 
 
@@ -484,11 +496,13 @@ def _plain_log_ticks(cb, lo: float, hi: float) -> None:
         cb.ax.yaxis.set_minor_formatter(NullFormatter())
 
 
-def _plot_noise_map(nm: NoiseMap, path: Path, variables: Sequence[str] | None) -> None:
+def noise_map_figure(nm: NoiseMap, variables: Sequence[str] | None = None):
+    """The heat maps of ``noise_map.png`` (a matplotlib Figure); see :func:`save_noise_map`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib import colormaps
     from matplotlib.colors import LogNorm, Normalize
     from scipy.stats import norm as normal
 
@@ -541,9 +555,9 @@ def _plot_noise_map(nm: NoiseMap, path: Path, variables: Sequence[str] | None) -
         mask, flat = noise_dominated(np.log(np.where(data > 0, data, np.nan)), nm.samples)
         # a map flat within MC error is drawn flat: its cell-to-cell colours would be noise
         shown = np.where(np.isfinite(data), centre if flat else data, np.inf)
-        im = ax.pcolormesh(xv, yv, shown, shading="nearest", cmap="magma",
+        im = ax.pcolormesh(xv, yv, shown, shading="nearest",
+                           cmap=colormaps["magma"].with_extremes(over="cyan"),
                            norm=LogNorm(lo, hi))
-        im.cmap.set_over("cyan")
         _hatch(ax, xe, ye, mask)
         ext = clip_note(ax, data, lo, hi, lambda v, u=unit: f"{v:.3g} {u}")
         cb = fig.colorbar(im, ax=ax, extend=ext, label=f"std({var}) [{unit}], log scale")
@@ -558,8 +572,8 @@ def _plot_noise_map(nm: NoiseMap, path: Path, variables: Sequence[str] | None) -
     fin = lc[np.isfinite(lc)]
     lo, hi = (float(fin.min()), float(fin.max())) if len(fin) else (0.0, 1.0)
     im = ax.pcolormesh(xv, yv, np.where(np.isfinite(lc), lc, np.inf), shading="nearest",
-                       cmap="viridis", norm=Normalize(lo, hi))
-    im.cmap.set_over("red")
+                       cmap=colormaps["viridis"].with_extremes(over="red"),
+                       norm=Normalize(lo, hi))
     ext = clip_note(ax, lc, lo, hi, lambda v: "cond = inf" if not np.isfinite(v)
                     else f"cond {10**v:.3g}")
     fig.colorbar(im, ax=ax, extend=ext, label="log10 cond(J^-1)")
@@ -569,8 +583,9 @@ def _plot_noise_map(nm: NoiseMap, path: Path, variables: Sequence[str] | None) -
         lnr = np.abs(np.log(nm.std_monte_carlo / nm.std_first_order))
         worst = np.exp(np.nanmax(np.where(np.isfinite(lnr), lnr, np.nan), axis=-1))
         worst = np.where(np.isinf(lnr).any(axis=-1), np.inf, worst)
-    im = ax.pcolormesh(xv, yv, worst, shading="nearest", cmap="coolwarm", vmin=1.0, vmax=2.0)
-    im.cmap.set_over("black")
+    im = ax.pcolormesh(xv, yv, worst, shading="nearest",
+                       cmap=colormaps["coolwarm"].with_extremes(over="black"), vmin=1.0,
+                       vmax=2.0)
     # first order and Monte Carlo agree within MC error for every variable (Bonferroni)
     z_var = float(normal.isf(0.025 / nm.std_monte_carlo.shape[-1]))
     with np.errstate(invalid="ignore"):
@@ -592,5 +607,4 @@ def _plot_noise_map(nm: NoiseMap, path: Path, variables: Sequence[str] | None) -
              "); no colour range is narrower than MC noise alone could fill.\n"
              "Last panel: first order and MC agree within MC error. An arrow on a colour bar:"
              " values beyond its range, the worst one marked x and printed.", fontsize=8)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig

@@ -46,6 +46,7 @@ __all__ = [
     "overhead_figure",
     "place_labels",
     "plot_overhead",
+    "read_results",
     "robot_color",
     "snapshot_indices",
     "write_comparison_history",
@@ -595,18 +596,42 @@ def write_run_plots(folder: Path, sc: Any, rec: Any, cluster: Any) -> list[Path]
 
 
 # --------------------------------------------------------------------------- comparison
-def _read_run(folder: Path) -> tuple[Any, Any, dict[str, NDArray]]:
+def read_results(folder: Path) -> tuple[Any, Any, Any]:
+    """A results folder's scenario, cluster and recording, read back from ``scenario.json``
+    and ``timeseries.csv`` (what the figures need: times, true and estimated robot poses,
+    true, estimated and desired cluster state; the rest is NaN).
+
+    Returns
+    -------
+    scenario : Scenario
+    cluster : Cluster
+    rec : Recording
+    """
     from clusterspace.sim.build import make_cluster
+    from clusterspace.sim.record import Recording
     from clusterspace.sim.scenario import Scenario
 
+    folder = Path(folder)
     sc = Scenario.model_validate_json((folder / "scenario.json").read_text())
     cl = make_cluster(sc)
     with open(folder / "timeseries.csv", newline="") as fh:
         reader = csv.reader(fh)
         head = next(reader)
-        cols = {h: i for i, h in enumerate(head)}
         data = np.array([[float(x) if x else np.nan for x in row] for row in reader])
-    return sc, cl, {h: data[:, i] for h, i in cols.items()}
+    col = {h: data[:, i] for i, h in enumerate(head)}
+
+    def block(prefix: str, names: Sequence[str]) -> NDArray:
+        return np.column_stack([col[f"{prefix}_{v}"] for v in names])
+
+    k, nan = len(data), np.full((len(data), cl.size), np.nan)
+    rec = Recording(
+        t=col["t"], R_true=block("true", cl.robot_vars), R_hat=block("est", cl.robot_vars),
+        C_true=block("true", cl.cluster_vars), C_hat=block("est", cl.cluster_vars),
+        C_des=block("des", cl.cluster_vars), dC_des=block("des_rate", cl.cluster_vars),
+        dR_cmd=nan, commands=np.full((k, cl.n, 0), np.nan), condition=col["condition"],
+        held=col["held"] > 0.5,
+    )
+    return sc, cl, rec
 
 
 def comparison_history_figure(folders: Sequence[Path], labels: Sequence[str]) -> Any:
@@ -614,25 +639,23 @@ def comparison_history_figure(folders: Sequence[Path], labels: Sequence[str]) ->
     their y-scale, read back from each results folder's ``scenario.json`` and
     ``timeseries.csv``."""
     plt = _pyplot()
-    runs = [_read_run(Path(f)) for f in folders]
+    runs = [read_results(Path(f)) for f in folders]
     names = list(dict.fromkeys(v for sc, _, _ in runs for v in sc.controlled))
     fig, axes = plt.subplots(len(names), len(runs), figsize=(5.2 * len(runs),
                              1.8 * len(names) + 1.0), sharex=True, sharey="row",
                              squeeze=False, dpi=DPI)
-    for col, ((sc, cl, d), label) in enumerate(zip(runs, labels, strict=True)):
-        t = d["t"]
+    for col, ((sc, cl, rec), label) in enumerate(zip(runs, labels, strict=True)):
         for row, name in enumerate(names):
             ax = axes[row, col]
-            est, true, des = (np.column_stack([d[f"{p}_{c}"] for c in cl.cluster_vars])
-                              for p in ("est", "true", "des"))
-            _history_axes(ax, cl, sc.heading_convention, name, t, est, true, des)
+            _history_axes(ax, cl, sc.heading_convention, name, rec.t, rec.C_hat, rec.C_true,
+                          rec.C_des)
             if col:
                 ax.set_ylabel("")
         axes[0, col].set_title(f"{label} ({sc.heading_convention} angles)", fontsize=10)
         axes[-1, col].set_xlabel("t (s)")
     legend_with_every_series(axes[0, 0], fontsize=7, loc="lower left",
                              bbox_to_anchor=(0.0, 1.15), ncol=3, borderaxespad=0.0)
-    fig.suptitle("the same variables on the same scale in each row", fontsize=11)
+    fig.suptitle(f"{' vs '.join(labels)}: each row on one y-scale", fontsize=11)
     fig.tight_layout()
     return fig
 
