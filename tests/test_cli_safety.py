@@ -23,6 +23,7 @@ from clusterspace.results_folder import (
     results_folder,
 )
 from clusterspace.sim.scenario import ScenarioError, load_scenario
+from plot_checks import assert_real_picture
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
@@ -105,6 +106,8 @@ def test_demo_replaces_its_own_folder(tmp_path):
     assert res.returncode == 0, res.stderr
     names = sorted(p.name for p in (tmp_path / "out" / "demo").iterdir())
     assert "old.txt" not in names and "table.txt" in names
+    for picture in ("history.png", "paper-fig7/overhead.png", "paper-fig7-tuned/history.png"):
+        assert_real_picture(tmp_path / "out" / "demo" / picture)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["demo"]
 
 

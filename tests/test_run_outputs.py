@@ -19,6 +19,11 @@ import pytest
 
 import clusterspace
 from clusterspace.sim.runner import demo_table
+from plot_checks import (
+    assert_every_series_in_legend,
+    assert_labels_do_not_collide,
+    assert_real_picture,
+)
 
 SRC = Path(clusterspace.__file__).resolve().parents[1]
 
@@ -130,12 +135,56 @@ def test_mcap_log_reads_back_with_foxglove_schemas(fig7_out: Path):
 
 
 def test_plots_are_real_pngs(fig7_out: Path):
-    import matplotlib.image as mpimg
-
     for name in ("overhead.png", "history.png"):
-        img = mpimg.imread(fig7_out / name)
-        assert img.shape[0] > 300 and img.shape[1] > 300
-        assert img[..., :3].std() > 0.05  # not a blank canvas
+        assert_real_picture(fig7_out / name)
+
+
+def test_fig7_overhead_labels_apart_and_every_series_in_the_legend(fig7_out: Path):
+    import matplotlib.pyplot as plt
+
+    from clusterspace.sim import plots
+
+    sc, cl, rec = plots.read_results(fig7_out)
+    fig = plots.overhead_figure(rec, cl, title=sc.name)
+    labels = assert_labels_do_not_collide(fig)
+    assert len(labels) == len(fig.time_labels)  # room for every one on this path
+    assert_every_series_in_legend(fig)
+    plt.close(fig)
+    fig = plots.history_figure(rec, cl, sc.controlled, sc.heading_convention, sc.name)
+    assert_every_series_in_legend(fig)
+    plt.close(fig)
+
+
+def test_comparison_history_shares_y_scales_per_row(fig7_out: Path, tmp_path: Path):
+    import matplotlib.pyplot as plt
+
+    from clusterspace.sim import plots
+
+    # a second run whose p swings three times as far (a real file, edited)
+    other = tmp_path / "wide"
+    other.mkdir()
+    (other / "scenario.json").write_text((fig7_out / "scenario.json").read_text())
+    with open(fig7_out / "timeseries.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    k = rows[0].index("est_p")
+    for row in rows[1:]:
+        row[k] = repr(10 + 3 * (float(row[k]) - 10)) if row[k] else ""
+    with open(other / "timeseries.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    fig = plots.comparison_history_figure([fig7_out, other], ["faithful", "wide"])
+    sc, _, _ = plots.read_results(fig7_out)
+    grid = np.array(fig.axes).reshape(6, 2)
+    for left, right in grid:
+        assert left.get_ylim() == right.get_ylim()
+    p_row = grid[list(sc.controlled).index("p")]
+    lo, hi = p_row[0].get_ylim()
+    est = np.array([float(r[k]) for r in rows[1:] if r[k]])
+    assert lo <= est.min() and est.max() <= hi  # the wide run fits in the faithful's column
+    assert_every_series_in_legend(fig)
+    path = plots.write_comparison_history(tmp_path / "history.png", [fig7_out, other],
+                                          ["faithful", "wide"])
+    assert_real_picture(path)
+    plt.close(fig)
 
 
 @pytest.mark.parametrize(
