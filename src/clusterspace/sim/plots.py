@@ -407,7 +407,7 @@ def overhead_figure(
             label="desired centroid", zorder=3)
     ax.plot(rec.C_true[:, ix], rec.C_true[:, iy], "-", color=TRUE_COLOR, lw=1.0, alpha=0.8,
             label="true centroid", zorder=3)
-    ok = _finite_rows(R[:, :2])
+    ok = _finite_rows(R.reshape(len(R), n, 3)[:, :, :2].reshape(-1, 2))
     extent = float(np.ptp(ok, axis=0).max()) if len(ok) else 1.0
     snaps = snapshot_indices(rec.t, R, n, target=shapes, min_step=0.05 * max(extent, 1.0))
     cols, cmap, norm = _snapshot_colors(rec.t, snaps)
