@@ -433,7 +433,7 @@ def overhead_figure(
                   width=0.004, headwidth=4, headlength=5, zorder=6,
                   label=f"robot {i + 1} heading at labelled time")
     for i in range(n):
-        pts = _finite_rows(R[::5, 3 * i: 3 * i + 2])
+        pts = _finite_rows(R[:: max(5, len(R) // 400), 3 * i: 3 * i + 2])
         avoid.append(pts)
         weight.append(np.full(len(pts), 1.0))
     ob = _obstacle_points(obstacles)
@@ -535,7 +535,7 @@ def footprint_figure(rec: Any, sc: Any, title: str = "", snapshots: int = 9) -> 
         anchors.append(np.vstack([P.mean(axis=0), _edge_samples(P, 4)[1:]]))
         avoid += [P, _edge_samples(P)]
     for i in range(n):
-        avoid.append(_finite_rows(R[::5, 3 * i: 3 * i + 2]))
+        avoid.append(_finite_rows(R[:: max(5, len(R) // 400), 3 * i: 3 * i + 2]))
     _fit_to_data(fig, ax, extra_w=3.8, extra_h=1.0)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x east (m)")
