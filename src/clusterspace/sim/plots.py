@@ -464,14 +464,13 @@ def history_figure(
     plt = _pyplot()
     k = len(controlled)
     fig, axes = plt.subplots(k, 1, figsize=(7.5, 1.9 * k + 0.8), sharex=True, squeeze=False,
-                             dpi=DPI)
+                             dpi=DPI, layout="constrained")
     for ax, name in zip(axes[:, 0], controlled, strict=True):
         _history_axes(ax, cluster, convention, name, rec.t, rec.C_hat, rec.C_true, rec.C_des)
     legend_with_every_series(axes[0, 0], fontsize=7, loc="lower left",
                              bbox_to_anchor=(0.0, 1.02), ncol=3, borderaxespad=0.0)
     fig.suptitle(f"{title}: controlled variables ({convention} angles)", fontsize=11)
     axes[-1, 0].set_xlabel("t (s)")
-    fig.tight_layout()
     return fig
 
 
@@ -643,7 +642,7 @@ def comparison_history_figure(folders: Sequence[Path], labels: Sequence[str]) ->
     names = list(dict.fromkeys(v for sc, _, _ in runs for v in sc.controlled))
     fig, axes = plt.subplots(len(names), len(runs), figsize=(5.2 * len(runs),
                              1.8 * len(names) + 1.0), sharex=True, sharey="row",
-                             squeeze=False, dpi=DPI)
+                             squeeze=False, dpi=DPI, layout="constrained")
     for col, ((sc, cl, rec), label) in enumerate(zip(runs, labels, strict=True)):
         for row, name in enumerate(names):
             ax = axes[row, col]
@@ -654,9 +653,8 @@ def comparison_history_figure(folders: Sequence[Path], labels: Sequence[str]) ->
         axes[0, col].set_title(f"{label} ({sc.heading_convention} angles)", fontsize=10)
         axes[-1, col].set_xlabel("t (s)")
     legend_with_every_series(axes[0, 0], fontsize=7, loc="lower left",
-                             bbox_to_anchor=(0.0, 1.15), ncol=3, borderaxespad=0.0)
+                             bbox_to_anchor=(0.0, 1.18), ncol=3, borderaxespad=0.0)
     fig.suptitle(f"{' vs '.join(labels)}: each row on one y-scale", fontsize=11)
-    fig.tight_layout()
     return fig
 
 
