@@ -6,7 +6,8 @@ failed or interrupted run leaves no half-written result passed off as complete; 
 scenario fails before anything is created.
 
 Folder contents: ``metrics.json`` (:mod:`clusterspace.sim.metrics`), ``timeseries.csv``,
-``log.mcap``, ``overhead.png``, ``history.png`` (:mod:`clusterspace.sim.outputs`) and
+``log.mcap`` (:mod:`clusterspace.sim.outputs`), ``overhead.png``, ``history.png``
+(:mod:`clusterspace.sim.plots`) and
 ``scenario.json`` (the validated scenario as run).
 """
 
@@ -178,7 +179,8 @@ def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, ses
     :func:`simulate`). Plots draw at most ``plot_rows`` ticks of a longer run (evenly
     spaced); the logs and metrics always hold every tick.
     """
-    from clusterspace.sim.outputs import write_csv, write_mcap, write_plots
+    from clusterspace.sim.outputs import write_csv, write_mcap
+    from clusterspace.sim.plots import write_run_plots
 
     cl = session.cluster
     names = session.command_names
@@ -187,12 +189,7 @@ def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, ses
         write_csv(folder / "timeseries.csv", rec, cl, names)
         write_mcap(folder / "log.mcap", rec, cl, names,
                    {"name": sc.name, "source": sc.source, "seed": sc.seed})
-    shown = rec.thinned(plot_rows)
-    write_plots(folder, shown, cl, sc.controlled, sc.heading_convention, sc.name)
-    if sc.obstacles:
-        from clusterspace.sim.scenario_ext import plot_overhead
-
-        plot_overhead(folder / "obstacles.png", shown, sc)
+    write_run_plots(folder, sc, rec.thinned(plot_rows), cl)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
@@ -288,7 +285,8 @@ def _fmt_gain(x: float | None) -> str:
 
 
 def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[str, Path]:
-    """Run ``paper-fig7`` and ``paper-fig7-tuned``; write both folders and the table.
+    """Run ``paper-fig7`` and ``paper-fig7-tuned``; write both folders, the table and
+    ``history.png`` (both runs side by side on shared y-scales).
 
     Returns
     -------
@@ -303,6 +301,11 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         metrics = {}
         for name in ("paper-fig7", "paper-fig7-tuned"):
             metrics[name] = run(name, tmp / name, progress=progress)
+        from clusterspace.sim.plots import write_comparison_history
+
+        write_comparison_history(tmp / "history.png",  # both runs on shared y-scales
+                                 [tmp / "paper-fig7", tmp / "paper-fig7-tuned"],
+                                 ["paper-fig7 (faithful)", "paper-fig7-tuned"])
         table = demo_table(metrics["paper-fig7"], metrics["paper-fig7-tuned"])
         (tmp / "table.txt").write_text(table + "\n")
         (tmp / "summary.json").write_text(
