@@ -71,7 +71,7 @@ def simulate(
         sc = sc.model_copy(update={"seed": int(seed)})
     session = build_session(sc)
     n = sc.n_ticks
-    buf = RecordingBuffer(session.cluster.size, capacity=n)
+    buf = RecordingBuffer(session.cluster.size, capacity=min(n, 4096))  # grows by doubling
     writers: list[Any] = []
     bar = None
     if progress:
