@@ -24,7 +24,7 @@ def test_bad_state_messages_are_rejected_and_reported(tmp_path, monkeypatch):
 
         def done():
             received.extend(plant.sense(plant.now()))
-            return inj.poll() is not None and len(plant.rejections) >= 9 and len(received) >= 2
+            return inj.poll() is not None and len(plant.rejections) >= 11 and len(received) >= 2
 
         ok = wait_for(done, 30.0)
         log = (tmp_path / "inject.log").read_text()
@@ -37,10 +37,12 @@ def test_bad_state_messages_are_rejected_and_reported(tmp_path, monkeypatch):
     assert [round(m.x, 6) for m in poses] == [1.0, 1.4]
     assert all(math.isfinite(v) for m in poses for v in (m.x, m.y, m.yaw, m.t))
     reasons = [r.reason for r in plant.rejections]
-    assert len(reasons) == 9, reasons
+    assert len(reasons) == 11, reasons
     for needle in ("position not finite", "orientation not finite", "jumped", "|v|",
-                   "velocity not finite", "negative variance", "future", "nanosec", "norm"):
+                   "velocity not finite", "negative variance", "future", "nanosec", "norm",
+                   "frame_id 'odom': expected the pose frame 'map'",
+                   "child_frame_id 'camera_link': expected the robot's body frame"):
         assert any(needle in r for r in reasons), (needle, reasons)
     # Reported: every rejection was logged with the robot's topic and reason.
-    assert sum("rejected" in s for s in lines) == 9
+    assert sum("rejected" in s for s in lines) == 11
     assert all(r.topic == "odom" and r.robot == 0 for r in plant.rejections)

@@ -1,7 +1,7 @@
 """Publish a fixed sequence of good and bad nav_msgs/Odometry on rt/<ns>/odom, then exit.
 
-Usage: inject_state.py DOMAIN NAMESPACE. Each message carries its x position as a label in
-``child_frame_id`` so the test can tell which ones reached the estimator.
+Usage: inject_state.py DOMAIN NAMESPACE. Each message carries its x position; the test tells
+by it which ones reached the estimator.
 """
 
 import math
@@ -18,13 +18,14 @@ from clusterspace.io.ros2.transport import participant
 NAN = math.nan
 
 
-def odom(x, y=0.0, q=None, v=0.2, w=0.0, cov=None, dt_stamp=0.0, nanosec=None, label=""):
+def odom(x, y=0.0, q=None, v=0.2, w=0.0, cov=None, dt_stamp=0.0, nanosec=None, label="",
+         frame="map", child="bot/base_link"):
     now = time.time() + dt_stamp
     stamp = msgs.stamp_from_seconds(now)
     if nanosec is not None:
         stamp = msgs.Time(stamp.sec, nanosec)
     return msgs.Odometry(
-        msgs.Header(stamp, "odom"), label or f"x={x}",
+        msgs.Header(stamp, frame), child,
         msgs.PoseWithCovariance(
             msgs.Pose(msgs.Point(x, y, 0.0), q or msgs.quaternion_from_yaw(0.1)),
             cov or [0.0] * 36),
@@ -54,6 +55,8 @@ def main():
         odom(1.2, dt_stamp=30.0, label="bad-future-stamp"),
         odom(1.2, nanosec=1_500_000_000, label="bad-nanosec"),
         odom(1.3, q=msgs.Quaternion(0, 0, 0, 0), label="bad-zero-quaternion"),
+        odom(1.3, frame="odom", label="bad-pose-frame"),
+        odom(1.3, child="camera_link", label="bad-child-frame"),
         odom(1.4, label="good-2"),
     ]
     for m in seq:

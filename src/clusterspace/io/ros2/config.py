@@ -3,10 +3,14 @@
 Cyclone DDS reads its configuration from the ``CYCLONEDDS_URI`` environment variable when a
 process creates its first domain participant. clusterspace never leaves that to chance:
 
-- if ``CYCLONEDDS_URI`` is set, it is used as is (a real network: see ``docs/ros2.md``);
+- if ``CYCLONEDDS_URI`` is set, it is used (a real network: see ``docs/ros2.md``), with the
+  type-matching fragment :data:`FAST_DDS_COMPATIBILITY` appended unless it already says how
+  to treat type information (Cyclone merges comma-separated configurations);
 - otherwise the bundled loopback configuration (:func:`loopback_config_path`) is selected:
-  interface ``lo``, multicast off, unicast discovery to 127.0.0.1. That is safe by default
-  (nothing leaves the machine) and what tests and CI use.
+  interface ``lo``, participant discovery by multicast on ``lo`` and unicast to 127.0.0.1,
+  data by unicast, Fast DDS peers matched by type name. That is safe by default (nothing
+  leaves the machine), lets a default ROS 2 node on the same machine discover clusterspace,
+  and is what tests and CI use.
 
 Child processes receive the same environment (:func:`dds_environment`).
 """
@@ -19,6 +23,7 @@ from pathlib import Path
 
 __all__ = [
     "DDS_ENV",
+    "FAST_DDS_COMPATIBILITY",
     "dds_environment",
     "ensure_dds_config",
     "loopback_config_path",
@@ -26,6 +31,27 @@ __all__ = [
 ]
 
 DDS_ENV = "CYCLONEDDS_URI"
+
+FAST_DDS_COMPATIBILITY = (
+    '<CycloneDDS><Domain Id="any"><Compatibility>'
+    "<IgnoreTypeInformation>1.15</IgnoreTypeInformation>"
+    "</Compatibility></Domain></CycloneDDS>"
+)
+"""Cyclone DDS fragment: match Fast DDS peers (vendor 1.15, ROS 2's default middleware) by type
+name and ignore the XTypes type information they announce, whose type objects Cyclone rejects
+for ROS types with fixed arrays (``nav_msgs/Odometry``, ``sensor_msgs/Imu``, ...)."""
+
+
+def _with_compatibility(uri: str) -> str:
+    if "IgnoreTypeInformation" in uri:
+        return uri
+    if uri.startswith("file://"):
+        try:
+            if "IgnoreTypeInformation" in Path(uri[len("file://"):]).read_text():
+                return uri
+        except OSError:
+            pass  # Cyclone reports a missing file itself
+    return f"{uri},{FAST_DDS_COMPATIBILITY}"
 
 
 def loopback_config_path() -> Path:
@@ -58,6 +84,7 @@ def dds_environment(
             env[DDS_ENV] = path.as_uri()
     elif not env.get(DDS_ENV):
         env[DDS_ENV] = loopback_config_path().as_uri()
+    env[DDS_ENV] = _with_compatibility(env[DDS_ENV])
     return env
 
 

@@ -8,9 +8,12 @@ the ones a ROS 2 node puts on (and expects from) the wire; ``tests/test_ros2_wir
 that against the ``rosbags`` CDR serialiser.
 
 Only the messages clusterspace needs are defined: ``builtin_interfaces/Time``,
-``std_msgs/Header``, ``geometry_msgs`` ``Vector3``, ``Point``, ``Quaternion``, ``Pose``,
-``PoseWithCovariance``, ``Twist``, ``TwistWithCovariance``, ``nav_msgs/Odometry``,
-``sensor_msgs`` ``NavSatStatus``, ``NavSatFix`` and ``Imu`` (the heading source).
+``std_msgs`` ``Header`` and ``Bool``, ``geometry_msgs`` ``Vector3``, ``Point``, ``Quaternion``,
+``Pose``, ``PoseStamped``, ``PoseWithCovariance``, ``Twist``, ``TwistStamped``,
+``TwistWithCovariance``, ``Transform``, ``TransformStamped``, ``nav_msgs/Odometry``,
+``sensor_msgs`` ``NavSatStatus``, ``NavSatFix``, ``Imu`` (the heading source) and
+``JointState`` (named values), ``tf2_msgs/TFMessage``, and ``rmw_dds_common``'s ``Gid``,
+``NodeEntitiesInfo`` and ``ParticipantEntitiesInfo`` (the ROS graph, see :mod:`.graph`).
 
 Importing this module imports ``cyclonedds`` (the ``ros2`` extra).
 """
@@ -24,7 +27,17 @@ import cyclonedds.idl.types as t
 from cyclonedds.idl import IdlStruct
 
 __all__ = [
+    "Bool",
+    "Gid",
     "Header",
+    "JointState",
+    "NodeEntitiesInfo",
+    "ParticipantEntitiesInfo",
+    "PoseStamped",
+    "TFMessage",
+    "Transform",
+    "TransformStamped",
+    "TwistStamped",
     "Imu",
     "NavSatFix",
     "NavSatStatus",
@@ -182,6 +195,97 @@ class Imu(IdlStruct, typename="sensor_msgs::msg::dds_::Imu_"):
     angular_velocity_covariance: t.array[t.float64, 9] = field(default_factory=_zeros9)
     linear_acceleration: Vector3 = field(default_factory=Vector3)
     linear_acceleration_covariance: t.array[t.float64, 9] = field(default_factory=_zeros9)
+
+
+@dataclass
+class TwistStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TwistStamped_"):
+    """``geometry_msgs/msg/TwistStamped`` (``cmd_vel`` of ROS 2 Jazzy's diff_drive_controller)."""
+
+    header: Header = field(default_factory=Header)
+    twist: Twist = field(default_factory=Twist)
+
+
+@dataclass
+class PoseStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PoseStamped_"):
+    """``geometry_msgs/msg/PoseStamped`` (RViz's "2D Goal Pose" publishes one on ``/goal_pose``)."""
+
+    header: Header = field(default_factory=Header)
+    pose: Pose = field(default_factory=Pose)
+
+
+@dataclass
+class Transform(IdlStruct, typename="geometry_msgs::msg::dds_::Transform_"):
+    """``geometry_msgs/msg/Transform``."""
+
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TransformStamped_"):
+    """``geometry_msgs/msg/TransformStamped``: ``child_frame_id`` in ``header.frame_id``."""
+
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+@dataclass
+class TFMessage(IdlStruct, typename="tf2_msgs::msg::dds_::TFMessage_"):
+    """``tf2_msgs/msg/TFMessage``, the type of ``/tf``."""
+
+    transforms: t.sequence[TransformStamped] = field(default_factory=list)
+
+
+@dataclass
+class JointState(IdlStruct, typename="sensor_msgs::msg::dds_::JointState_"):
+    """``sensor_msgs/msg/JointState``: named values (clusterspace: the cluster vector).
+
+    ``name[i]`` names ``position[i]`` (and ``velocity[i]``); ``effort`` stays empty.
+    """
+
+    header: Header = field(default_factory=Header)
+    name: t.sequence[str] = field(default_factory=list)
+    position: t.sequence[t.float64] = field(default_factory=list)
+    velocity: t.sequence[t.float64] = field(default_factory=list)
+    effort: t.sequence[t.float64] = field(default_factory=list)
+
+
+@dataclass
+class Bool(IdlStruct, typename="std_msgs::msg::dds_::Bool_"):
+    """``std_msgs/msg/Bool``."""
+
+    data: bool = False
+
+
+def _zeros16() -> list[int]:
+    return [0] * 16
+
+
+@dataclass
+class Gid(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    """``rmw_dds_common/msg/Gid``: a DDS GUID (12-byte prefix + 4-byte entity id)."""
+
+    data: t.array[t.uint8, 16] = field(default_factory=_zeros16)
+
+
+@dataclass
+class NodeEntitiesInfo(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    """``rmw_dds_common/msg/NodeEntitiesInfo``: one ROS node and its readers and writers."""
+
+    node_namespace: t.bounded_str[256] = "/"
+    node_name: t.bounded_str[256] = ""
+    reader_gid_seq: t.sequence[Gid] = field(default_factory=list)
+    writer_gid_seq: t.sequence[Gid] = field(default_factory=list)
+
+
+@dataclass
+class ParticipantEntitiesInfo(IdlStruct,
+                              typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    """``rmw_dds_common/msg/ParticipantEntitiesInfo``, the type of ``ros_discovery_info``."""
+
+    gid: Gid = field(default_factory=Gid)
+    node_entities_info_seq: t.sequence[NodeEntitiesInfo] = field(default_factory=list)
 
 
 # ----------------------------------------------------------------------------- conversions

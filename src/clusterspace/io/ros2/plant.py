@@ -64,10 +64,29 @@ class Ros2PlantConfig:
     bounds: VelocityBounds = field(default_factory=VelocityBounds)
     limits: PlausibilityLimits = field(default_factory=PlausibilityLimits)
     poll_hz: float = 50.0
+    cmd_types: tuple[str, ...] | str = "twist"
+    """``cmd_vel`` type, one for every robot or one per robot: ``"twist"``
+    (``geometry_msgs/Twist``) or ``"twist_stamped"`` (``geometry_msgs/TwistStamped``)."""
+    pose_frame: str = "map"
+    """The frame every robot's ``Odometry`` pose must be in when it is the pose source
+    (``state="odom"``): the common world (ENU) frame, REP-105's ``map``."""
+    body_frames: tuple[str, ...] = ("base_link", "base_footprint")
+    """Accepted ``Odometry.child_frame_id`` (the twist's frame), bare or prefixed by the
+    robot's namespace (``robot1/base_link``)."""
 
     def __post_init__(self) -> None:
+        from clusterspace.io.ros2.transport import CMD_TYPES
+
         if self.state not in ("odom", "gps"):
             raise ValueError(f"state: expected 'odom' or 'gps', got {self.state!r}")
+        n = len(self.namespaces)
+        types = (self.cmd_types,) * n if isinstance(self.cmd_types, str) else self.cmd_types
+        if len(types) != n or any(c not in CMD_TYPES for c in types):
+            raise ValueError(f"cmd_types: expected {n} of {CMD_TYPES} (or one for all), "
+                             f"got {self.cmd_types!r}")
+        object.__setattr__(self, "cmd_types", tuple(types))
+        if not self.pose_frame.strip("/"):
+            raise ValueError("pose_frame: expected a frame name such as 'map', got ''")
         if not self.timeout > 0:
             raise ValueError(f"timeout: expected a positive number of seconds, got {self.timeout}")
 
@@ -136,7 +155,11 @@ class Ros2Plant:
         self.n = len(config.namespaces)
         self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.endpoints = ControllerEndpoints(config.namespaces, config.domain_id,
-                                             topics=config.topics, bounds=config.bounds)
+                                             topics=config.topics, bounds=config.bounds,
+                                             cmd_types=config.cmd_types)
+        self._body_frames = [
+            {f for b in config.body_frames for f in (b, f"{ns.strip('/')}/{b}")}
+            for ns in self.endpoints.namespaces]
         self.validator = StateValidator(config.limits)
         self.watchdog = Watchdog(self.n, config.timeout, config.auto_resume,
                                  names=self.endpoints.namespaces)
@@ -230,6 +253,10 @@ class Ros2Plant:
         if topic == "odom":
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             tw = msg.twist.twist
+            reason = self._odom_frames_reason(robot, msg)
+            if reason is not None:
+                self._report(Rejection(robot, topic, t, reason))
+                return
             reason = self.validator.check(
                 robot, topic, now_wall=wall, stamp=stamp,
                 position=(p.x, p.y) if self.config.state == "odom" else None,
@@ -283,6 +310,18 @@ class Ros2Plant:
         if topic in self._pose_topics:
             self._arrival[robot, self._pose_topics.index(topic)] = t
             self.watchdog.feed(robot, float(self._arrival[robot].min()))
+
+    def _odom_frames_reason(self, robot: int, msg) -> str | None:
+        """Why an Odometry's frames do not fit the configuration (None if they do)."""
+        fid, cid = msg.header.frame_id.lstrip("/"), msg.child_frame_id.lstrip("/")
+        if self.config.state == "odom" and fid != self.config.pose_frame.strip("/"):
+            return (f"frame_id {msg.header.frame_id!r}: expected the pose frame "
+                    f"{self.config.pose_frame!r} (poses must be in the common world frame; "
+                    "set --pose-frame)")
+        if cid not in self._body_frames[robot]:
+            return (f"child_frame_id {msg.child_frame_id!r}: expected the robot's body frame, "
+                    f"one of {sorted(self._body_frames[robot])}")
+        return None
 
     def _meas_time(self, stamp: tuple[int, int], t_arrival: float) -> float:
         t_stamp = stamp[0] + 1e-9 * stamp[1] - self._t0_wall

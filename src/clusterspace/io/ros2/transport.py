@@ -6,6 +6,7 @@ Topics per robot namespace ``ns`` (ROS 2 names; DDS names get the ``rt`` prefix)
 topic          type                         robot (driver) side  controller side
 ============== ============================ ==================== =====================
 ``ns/cmd_vel`` ``geometry_msgs/msg/Twist``  subscribe, default   publish, default
+               (or ``TwistStamped``)
 ``ns/odom``    ``nav_msgs/msg/Odometry``    publish, default     subscribe, sensor data
 ``ns/fix``     ``sensor_msgs/msg/NavSatFix`` publish, sensor data subscribe, sensor data
 ``ns/imu``     ``sensor_msgs/msg/Imu``      publish, sensor data subscribe, sensor data
@@ -16,7 +17,12 @@ topic          type                         robot (driver) side  controller side
 ``cmd_vel`` is in the robot's body frame (REP-103 ``base_link``: x forward, y left, z up):
 ``linear.x`` forward speed, ``linear.y`` lateral speed (holonomic robots only), ``angular.z``
 turn rate, counter-clockwise positive. :class:`VelocityBounds` clamps every command before it
-is published, whatever the caller asked for.
+is published, whatever the caller asked for. A robot configured for
+``geometry_msgs/TwistStamped`` (ROS 2 Jazzy's ``diff_drive_controller`` and Nav2 default)
+gets the stamp of the publishing time and ``frame_id`` ``<ns>/base_link``.
+
+The controller's participant is the ROS node ``/clusterspace`` (:mod:`.graph`): every
+endpoint made here is announced on ``ros_discovery_info``.
 """
 
 from __future__ import annotations
@@ -32,7 +38,10 @@ from clusterspace.io.ros2.conventions import (
     sensor_data_qos,
 )
 
-__all__ = ["ControllerEndpoints", "RobotEndpoints", "VelocityBounds", "participant"]
+__all__ = ["CMD_TYPES", "ControllerEndpoints", "RobotEndpoints", "VelocityBounds", "participant"]
+
+CMD_TYPES = ("twist", "twist_stamped")
+"""``cmd_vel`` message types: ``geometry_msgs/Twist`` or ``geometry_msgs/TwistStamped``."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +99,10 @@ class ControllerEndpoints:
         State topics to subscribe to, among ``"odom"``, ``"fix"``, ``"imu"``.
     bounds : VelocityBounds
         Clamp applied to every published command.
+    cmd_types : sequence of str, optional
+        Per robot, ``"twist"`` (default) or ``"twist_stamped"``.
+    node_name : str
+        The ROS node the endpoints belong to in the ROS graph.
     """
 
     def __init__(
@@ -98,11 +111,14 @@ class ControllerEndpoints:
         domain_id: int,
         topics: Sequence[str] = ("odom",),
         bounds: VelocityBounds | None = None,
+        cmd_types: Sequence[str] | None = None,
+        node_name: str = "clusterspace",
     ):
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
 
         from clusterspace.io.ros2 import msgs
+        from clusterspace.io.ros2.graph import GraphPresence
 
         self.namespaces = tuple(normalize_namespace(ns) for ns in namespaces)
         if len(set(self.namespaces)) != len(self.namespaces):
@@ -110,29 +126,52 @@ class ControllerEndpoints:
         unknown = set(topics) - {"odom", "fix", "imu"}
         if unknown:
             raise ValueError(f"topics: unknown state topics {sorted(unknown)}")
+        n = len(self.namespaces)
+        self.cmd_types = tuple(cmd_types) if cmd_types is not None else ("twist",) * n
+        if len(self.cmd_types) != n:
+            raise ValueError(f"cmd_types: expected one per robot ({n}), got {len(self.cmd_types)}")
+        for c in self.cmd_types:
+            if c not in CMD_TYPES:
+                raise ValueError(f"cmd_types: expected one of {CMD_TYPES}, got {c!r}")
         self.bounds = bounds or VelocityBounds()
         self.dp = participant(domain_id)
+        self.graph = GraphPresence(self.dp, node_name)
         types = {"odom": msgs.Odometry, "fix": msgs.NavSatFix, "imu": msgs.Imu}
         dq, sq = default_qos(), sensor_data_qos()
         self._writers = []
         self._readers: list[tuple[int, str, object]] = []
+        self._cmd_frames = tuple(f"{ns.lstrip('/')}/base_link" if ns else "base_link"
+                                 for ns in self.namespaces)
         for i, ns in enumerate(self.namespaces):
-            cmd_topic = _topic(self.dp, ns, "cmd_vel", msgs.Twist, dq)
+            typ = msgs.TwistStamped if self.cmd_types[i] == "twist_stamped" else msgs.Twist
+            cmd_topic = _topic(self.dp, ns, "cmd_vel", typ, dq)
             self._writers.append(DataWriter(self.dp, cmd_topic, qos=dq))
             for name in topics:
                 tp = _topic(self.dp, ns, name, types[name], sq)
                 self._readers.append((i, name, DataReader(self.dp, tp, qos=sq)))
+        self.graph.announce(readers=[r for _, _, r in self._readers], writers=self._writers)
         self.sent_clamped = 0
 
     def publish_cmd(
         self, robot: int, vx: float, vy: float, wz: float
     ) -> tuple[float, float, float]:
-        """Publish a body-frame ``Twist`` to ``robot`` after clamping; returns what was sent."""
-        from clusterspace.io.ros2.msgs import Twist, Vector3
+        """Publish a body-frame command to ``robot`` after clamping; returns what was sent."""
+        import time
+
+        from clusterspace.io.ros2.msgs import (
+            Header,
+            Twist,
+            TwistStamped,
+            Vector3,
+            stamp_from_seconds,
+        )
 
         vx, vy, wz, changed = self.bounds.clamp(vx, vy, wz)
         self.sent_clamped += int(changed)
-        self._writers[robot].write(Twist(Vector3(vx, vy, 0.0), Vector3(0.0, 0.0, wz)))
+        tw = Twist(Vector3(vx, vy, 0.0), Vector3(0.0, 0.0, wz))
+        if self.cmd_types[robot] == "twist_stamped":
+            tw = TwistStamped(Header(stamp_from_seconds(time.time()), self._cmd_frames[robot]), tw)
+        self._writers[robot].write(tw)
         return vx, vy, wz
 
     def poll(self) -> list[tuple[int, str, object]]:
