@@ -13,7 +13,11 @@
     ``events.jsonl`` (watchdog events and rejected messages). It waits for every robot before
     the first tick (``--wait``). If a robot goes silent every robot gets zero velocity; the
     run resumes when all are back and the operator types ``resume`` on stdin (or sends
-    ``SIGUSR1``), or at once with ``--auto-resume``.
+    ``SIGUSR1``), or at once with ``--auto-resume``. The controller is the ROS node
+    ``/clusterspace`` and publishes the cluster on ROS topics, takes goals, setpoints and
+    e-stop from them (:mod:`.cluster_topics`). Nothing a client or the log does can delay a
+    tick: cluster topics are written by their own thread, log lines go through a bounded
+    queue to a writer thread (dropped, and counted, if the sink stalls).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import argparse
 import json
 import math
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -85,6 +90,45 @@ def _add_dds_args(p: argparse.ArgumentParser) -> None:
                         "(default 37.3496,-121.9390,20)")
     g.add_argument("--timeout", type=float, default=0.5,
                    help="watchdog / command timeout, s (default 0.5)")
+
+
+class AsyncLog:
+    """Log lines written by a thread of their own through a bounded queue.
+
+    A slow or stalled sink (a terminal scrolled back, a pipe nobody reads) then never blocks
+    the servo loop: when the queue is full a line is dropped and counted (:attr:`dropped`).
+    """
+
+    def __init__(self, stream=None, maxsize: int = 2000) -> None:
+        self._stream = stream if stream is not None else sys.stderr
+        self._q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name="control-log", daemon=True)
+        self._thread.start()
+
+    def __call__(self, line: str) -> None:
+        try:
+            self._q.put_nowait(line)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            line = self._q.get()
+            if line is None:
+                return
+            try:
+                print(line, file=self._stream, flush=True)
+            except (OSError, ValueError):
+                pass
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Flush what the sink accepts within ``timeout`` s, then stop the thread."""
+        try:
+            self._q.put(None, timeout=timeout)
+        except queue.Full:
+            return
+        self._thread.join(timeout)
 
 
 # ------------------------------------------------------------------------------- fleet
@@ -171,9 +215,12 @@ def run_control(args: argparse.Namespace) -> int:
     sc = _load(args.scenario)
     n = _n_robots(sc)
     names = _namespaces(args.namespaces, n)
+    cmd_types = tuple(c.strip() for c in args.cmd_type.split(","))
     config = Ros2PlantConfig.from_scenario(
         sc, names, state=args.state, domain_id=resolve_domain_id(args.domain_id),
-        origin=parse_origin(args.origin), timeout=args.timeout, auto_resume=args.auto_resume)
+        origin=parse_origin(args.origin), timeout=args.timeout, auto_resume=args.auto_resume,
+        cmd_types=cmd_types[0] if len(cmd_types) == 1 else cmd_types,
+        pose_frame=args.pose_frame)
     state = config.state
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-ros2"
     tmp = _prepare_results(out, args.force)  # fail early, before any robot moves
@@ -187,18 +234,31 @@ def run_control(args: argparse.Namespace) -> int:
 
 
 def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
+    from clusterspace.io.ros2.cluster_topics import ClusterTopics
     from clusterspace.io.ros2.config import ensure_dds_config
     from clusterspace.io.ros2.plant import Ros2Plant
-    from clusterspace.sim.build import build_session
+    from clusterspace.sim.build import build_session, make_cluster
 
     ensure_dds_config(args.dds_config)
     events_path = tmp / "events.jsonl"
     events_fh = open(events_path, "w", buffering=1)
+    sink = AsyncLog()
 
     def log(line: str) -> None:
-        print(f"control: {line}", file=sys.stderr, flush=True)
+        sink(f"control: {line}")
 
     plant = Ros2Plant(config, log=log)
+
+    def on_estop(reason: str) -> None:
+        plant.estop(reason)
+
+    def on_resume() -> None:
+        plant.reset_estop()
+        plant.release()
+
+    topics = ClusterTopics(plant.endpoints.dp, make_cluster(sc), names, on_estop=on_estop,
+                           on_resume=on_resume, graph=plant.endpoints.graph,
+                           min_separation=args.min_separation)
     stop = threading.Event()
     if not args.no_stdin:
         threading.Thread(target=_operator_input, args=(plant, stop), daemon=True).start()
@@ -208,6 +268,7 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
     signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
     session = None
     ticks = []
+    lateness: list[float] = []
     try:
         print(f"control: waiting up to {args.wait:g} s for {', '.join(names)} on domain "
               f"{config.domain_id} (state from {state})", flush=True)
@@ -219,19 +280,32 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
         n_ticks = math.floor(duration * sc.servo_rate_hz + 1e-9)
         print(f"control: all robots present; running {n_ticks} ticks at "
               f"{sc.servo_rate_hz:g} Hz", flush=True)
+        n_events = 0
         for _ in range(n_ticks):
             if interrupted.is_set():
                 break
-            # The watchdog's decision also marks the session's records (held, reason).
-            if plant.held and not session.held:
-                session.hold(plant.hold_reason)
-            elif not plant.held and session.held:
+            lateness.append(plant.now() - session.t)
+            setpoint = topics.take_setpoint()
+            if setpoint is not None:
+                session.desired = setpoint
+            # The operator's and the watchdog's decisions mark the session's records.
+            reason = topics.hold_reason or (plant.hold_reason if plant.held else None)
+            if reason is None and session.held:
                 session.release()
-            ticks.append(session.step())
+            elif reason is not None and session.hold_reason != reason:
+                session.release()
+                session.hold(reason)
+            rec = session.step()
+            ticks.append(rec)
+            topics.publish_tick(rec, plant.t0_wall + rec.t)
+            for ev in topics.events[n_events:]:
+                log(str(ev))
+            n_events = len(topics.events)
     except KeyboardInterrupt:
         print("control: interrupted", file=sys.stderr, flush=True)
     finally:
         stop.set()
+        topics.close()
         if session is not None:
             session.close()
         else:
@@ -243,7 +317,11 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
         for r in plant.rejections:
             events_fh.write(json.dumps({"kind": "rejected", "t": r.t, "robot": names[r.robot],
                                         "topic": r.topic, "reason": r.reason}) + "\n")
+        for ev in topics.events:
+            events_fh.write(json.dumps({"kind": "operator", "t": ev.wall - plant.t0_wall,
+                                        "event": ev.kind, "message": ev.message}) + "\n")
         events_fh.close()
+        sink.close()
     silent = sorted({names[i] for ev in plant.events if ev.kind == "silent" for i in ev.robots})
     summary = {
         "ticks": len(ticks),
@@ -253,6 +331,12 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
         "clamped_commands": plant.endpoints.sent_clamped,
         "servo_overruns": plant.overruns,
         "t0_wall": plant.t0_wall,
+        # How late each tick started against its schedule (s): the tick jitter.
+        "tick_lateness_max": float(max(lateness[1:], default=0.0)),
+        "tick_lateness_p99": float(_percentile(lateness[1:], 99)),
+        "log_lines_dropped": sink.dropped,
+        "cluster_ticks_published": topics.published_ticks,
+        "operator_events": len(topics.events),
     }
     if not ticks:
         raise ValueError("control: interrupted before the first tick; nothing to write")
@@ -260,6 +344,14 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
     print(f"control: {json.dumps(summary)}", flush=True)
     print(f"control: results in {out}", flush=True)
     return 0
+
+
+def _percentile(values: list[float], q: float) -> float:
+    if not values:
+        return 0.0
+    import numpy as np
+
+    return float(np.percentile(values, q))
 
 
 def _prepare_results(out: Path, force: bool) -> Path:
@@ -322,5 +414,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run this long instead of the scenario's duration, s")
     c.add_argument("--no-stdin", action="store_true",
                    help="do not read operator commands (resume) from stdin")
+    c.add_argument("--cmd-type", default="twist",
+                   help="cmd_vel type: twist (geometry_msgs/Twist) or twist_stamped "
+                        "(geometry_msgs/TwistStamped, ROS 2 Jazzy's diff_drive_controller); one "
+                        "for every robot or a comma-separated list, one per robot")
+    c.add_argument("--pose-frame", default="map",
+                   help="frame every robot's Odometry pose must be in with --state odom "
+                        "(default map)")
+    c.add_argument("--min-separation", type=float, default=0.5,
+                   help="refuse goals and setpoints placing two robots closer than this, m")
     c.set_defaults(func=run_control)
 

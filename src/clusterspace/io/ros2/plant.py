@@ -174,6 +174,7 @@ class Ros2Plant:
         self.n_accepted = 0
         self.overruns = 0
         self._aligned = False
+        self._estop_reason: str | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ros2plant-watchdog", daemon=True)
         self._thread.start()
@@ -351,7 +352,7 @@ class Ros2Plant:
                              f"got {cmd.shape}")
         with self._lock:
             self._update_watchdog(self.now())
-            if not self.watchdog.commands_allowed:
+            if self._estop_reason is not None or not self.watchdog.commands_allowed:
                 self._publish_zero()
                 return
             for i in range(self.n):
@@ -387,6 +388,23 @@ class Ros2Plant:
             self.endpoints.close()
 
     # ------------------------------------------------------------------ operator
+    def estop(self, reason: str = "e-stop") -> None:
+        """Latch zero velocity to every robot, at once (from any thread)."""
+        with self._lock:
+            self._estop_reason = str(reason) or "e-stop"
+            self._publish_zero()
+        self._log(f"{reason}: zero velocity to every robot (latched)")
+
+    def reset_estop(self) -> None:
+        """Clear the e-stop latch (the caller decides when motion may start again)."""
+        with self._lock:
+            self._estop_reason = None
+
+    @property
+    def estopped(self) -> bool:
+        """Whether an e-stop is latched."""
+        return self._estop_reason is not None
+
     @property
     def held(self) -> bool:
         """Whether the watchdog is holding every robot at zero."""

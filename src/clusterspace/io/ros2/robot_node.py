@@ -19,6 +19,14 @@ times (ROS time) of the measurement; frames follow REP-105: the odometry's ``fra
 ``map`` for the true pose (the world ENU frame) or ``odom`` for a dead-reckoned one, its
 ``child_frame_id`` ``<ns>/base_link``.
 
+Covariances follow ``diff_drive_controller``'s planar convention: 1e6 on the variables a
+ground robot does not estimate (z, roll, pitch; ``linear.z``, ``angular.x``, ``angular.y``),
+the model's variances elsewhere: for a true pose (1 cm)^2 and (0.01 rad)^2; for a
+dead-reckoned pose (1 cm)^2 plus (2 % of the distance travelled)^2 and (0.01 rad)^2 plus
+(1 % of it)^2 rad^2; for the twist the odometry sensor's sigma_v^2 and sigma_omega^2 (or
+(1 cm/s)^2 and (0.01 rad/s)^2 for the true velocity), and 1e-9 on ``linear.y`` of a
+differential-drive robot, which cannot slide sideways.
+
 Optionally the robot writes a JSON-lines log (``--log``): every received command, every
 command timeout, and its true pose at 10 Hz (the ground truth a real robot lacks), with
 wall-clock times; the tests read it to see what the robot received and did.
@@ -77,6 +85,15 @@ def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
     return RobotParts(robot, list(sensors), R0[index].copy(), rng, gps_sigma, compass_sigma)
 
 
+def _planar_covariance(x_var: float, y_var: float, yaw_var: float) -> list[float]:
+    """Row-major 6x6 diagonal over (x, y, z, rotX, rotY, rotZ); 1e6 where a ground robot
+    estimates nothing (z, roll, pitch)."""
+    cov = [0.0] * 36
+    for i, v in enumerate((x_var, y_var, 1e6, 1e6, 1e6, yaw_var)):
+        cov[7 * i] = float(v)
+    return cov
+
+
 class SimulatedRobotNode:
     """A simulated robot behind ROS 2 topics (see the module docstring).
 
@@ -114,6 +131,12 @@ class SimulatedRobotNode:
         self.has_odometry_sensor = any(type(s).__name__ == "Odometry" for s in parts.sensors)
         self.dr_pose = parts.pose0.astype(float).copy()  # dead-reckoned pose
         self.odo_twist = np.zeros(3)  # (vx, vy, omega) latest odometry reading
+        self.distance = 0.0  # travelled by the dead-reckoned pose, m (its uncertainty grows)
+        odo = next((s for s in parts.sensors if type(s).__name__ == "Odometry"), None)
+        sv = float(getattr(odo, "sigma_v", 0.01) or 0.01)
+        sw = float(getattr(odo, "sigma_omega", 0.01) or 0.01)
+        vy_var = sv**2 if self.k == 3 else 1e-9
+        self.twist_covariance = _planar_covariance(sv**2, vy_var, sw**2)
         self.next_odom = 0.0
         self.next_pose_log = 0.0
         self.running = True
@@ -180,18 +203,23 @@ class SimulatedRobotNode:
             self.dr_pose[0] += dt * (math.cos(th) * vx - math.sin(th) * vy)
             self.dr_pose[1] += dt * (math.sin(th) * vx + math.cos(th) * vy)
             self.dr_pose[2] = math.remainder(self.dr_pose[2] + dt * w, 2 * math.pi)
+            self.distance += dt * math.hypot(vx, vy)
             x, y, yaw = self.dr_pose
+            xy_var = 1e-4 + (0.02 * self.distance) ** 2
+            pose_cov = _planar_covariance(xy_var, xy_var, 1e-4 + (0.01 * self.distance) ** 2)
             frame = "odom"  # dead reckoning: drifts from the world frame it started in
         else:
             x, y, yaw = (float(c) for c in self.state.pose[0])
             vx, vy, w = (float(c) for c in self.state.velocity[0])
             frame = "map"  # the simulator's ground truth, in the world (ENU) frame
+            pose_cov = _planar_covariance(1e-4, 1e-4, 1e-4)
         self.ep.publish("odom", msgs.Odometry(
             self._header(t_wall, frame), self.base_frame,
             msgs.PoseWithCovariance(msgs.Pose(msgs.Point(x, y, 0.0), msgs.quaternion_from_yaw(yaw)),
-                                    [0.0] * 36),
+                                    pose_cov),
             msgs.TwistWithCovariance(msgs.Twist(msgs.Vector3(vx, vy, 0.0),
-                                                msgs.Vector3(0.0, 0.0, w)), [0.0] * 36)))
+                                                msgs.Vector3(0.0, 0.0, w)),
+                                     self.twist_covariance)))
 
     # ------------------------------------------------------------------ loop
     def run(self, duration: float | None = None) -> None:

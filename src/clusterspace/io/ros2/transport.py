@@ -208,13 +208,17 @@ class RobotEndpoints:
         DDS domain.
     publish : sequence of str
         State topics to publish, among ``"odom"``, ``"fix"``, ``"imu"``.
+    node_name : str
+        The robot's ROS node name (in its namespace) in the ROS graph.
     """
 
-    def __init__(self, namespace: str, domain_id: int, publish: Sequence[str] = ("odom",)):
+    def __init__(self, namespace: str, domain_id: int, publish: Sequence[str] = ("odom",),
+                 node_name: str = "simulated_robot"):
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
 
         from clusterspace.io.ros2 import msgs
+        from clusterspace.io.ros2.graph import GraphPresence
 
         self.namespace = normalize_namespace(namespace)
         self.dp = participant(domain_id)
@@ -230,6 +234,9 @@ class RobotEndpoints:
             typ, qos = spec[name]
             self._writers[name] = DataWriter(self.dp, _topic(self.dp, self.namespace, name, typ,
                                                              qos), qos=qos)
+        # In the ROS graph as <ns>/simulated_robot, like a real robot's driver node.
+        self.graph = GraphPresence(self.dp, node_name, self.namespace or "/")
+        self.graph.announce(readers=[self._cmd], writers=self._writers.values())
 
     def take_commands(self) -> list:
         """Every ``Twist`` received since the last call, oldest first."""
