@@ -4,10 +4,10 @@ Runs with the rclpy virtualenv's Python (no clusterspace import). Usage::
 
     rclpy_unicycle.py NAMESPACE X Y YAW_DEG LOG [--stamped] [--timeout 0.5]
 
-Integrates an ideal unicycle at 50 Hz from the latest command (zero when none came for the
-timeout, as drivers do); publishes ``nav_msgs/Odometry`` (frame ``map``, child
-``<ns>/base_link``, default QoS) at 20 Hz and ``sensor_msgs/NavSatFix`` and
-``sensor_msgs/Imu`` (sensor-data QoS) at 10 Hz, the fix about the origin 37.3496,
+Integrates an ideal unicycle on a 50 Hz rclpy timer from the latest command (zero when none
+came for the timeout, as drivers do); publishes ``nav_msgs/Odometry`` (frame ``map``, child
+``<ns>/base_link``, default QoS), ``sensor_msgs/NavSatFix`` and ``sensor_msgs/Imu``
+(sensor-data QoS) at 10 Hz, the fix about the origin 37.3496,
 -121.9390, 20 m (clusterspace's default) on WGS-84's local radii of curvature. Writes JSON
 lines to LOG: every received command (with the TwistStamped header when ``--stamped``) and
 the pose at 10 Hz, with wall-clock times.
@@ -19,6 +19,7 @@ import math
 import time
 
 import rclpy
+import rclpy.executors
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -77,53 +78,55 @@ def main() -> None:
     odom = node.create_publisher(Odometry, "odom", 10)
     fix = node.create_publisher(NavSatFix, "fix", qos_profile_sensor_data)
     imu = node.create_publisher(Imu, "imu", qos_profile_sensor_data)
-    period, k = 0.02, 0
-    t0 = time.monotonic()
+    state = {"k": 0, "t": time.monotonic()}
+
+    def step() -> None:
+        nonlocal x, y, th
+        t = time.monotonic()
+        dt, state["t"] = t - state["t"], t  # the timer's actual period (a loaded machine)
+        k = state["k"]
+        state["k"] += 1
+        if t - last_cmd > a.timeout:
+            cmd[:] = [0.0, 0.0]
+        v, w = cmd
+        th_mid = th + 0.5 * dt * w
+        x += dt * v * math.cos(th_mid)
+        y += dt * v * math.sin(th_mid)
+        th = math.remainder(th + dt * w, 2 * math.pi)
+        now = time.time()
+        q = (0.0, 0.0, math.sin(th / 2), math.cos(th / 2))
+        if k % 5 == 0:
+            o = Odometry()
+            o.header.stamp, o.header.frame_id = stamp(node, now), "map"
+            o.child_frame_id = f"{ns}/base_link"
+            o.pose.pose.position.x, o.pose.pose.position.y = x, y
+            o.pose.pose.orientation.z, o.pose.pose.orientation.w = q[2], q[3]
+            for i, var in enumerate((1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-4)):
+                o.pose.covariance[7 * i] = var
+                o.twist.covariance[7 * i] = (1e-4, 1e-9, 1e6, 1e6, 1e6, 1e-4)[i]
+            o.twist.twist.linear.x, o.twist.twist.angular.z = v, w
+            odom.publish(o)
+            f = NavSatFix()
+            f.header.stamp, f.header.frame_id = stamp(node, now), f"{ns}/gps"
+            f.status.status, f.status.service = NavSatStatus.STATUS_FIX, 1
+            f.latitude, f.longitude = to_geodetic(x, y)
+            f.altitude = ALT0
+            f.position_covariance = [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 4e-4]
+            f.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+            fix.publish(f)
+            m = Imu()
+            m.header.stamp, m.header.frame_id = stamp(node, now), f"{ns}/base_link"
+            m.orientation.z, m.orientation.w = q[2], q[3]
+            m.orientation_covariance = [1e6, 0.0, 0.0, 0.0, 1e6, 0.0, 0.0, 0.0, 1e-4]
+            m.angular_velocity_covariance[0] = -1.0
+            m.linear_acceleration_covariance[0] = -1.0
+            imu.publish(m)
+            log.write(json.dumps({"wall": now, "pose": [x, y, th]}) + "\n")
+
+    node.create_timer(0.02, step)
     try:
-        while rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.0)
-            if time.monotonic() - last_cmd > a.timeout:
-                cmd[:] = [0.0, 0.0]
-            v, w = cmd
-            th_mid = th + 0.5 * period * w
-            x += period * v * math.cos(th_mid)
-            y += period * v * math.sin(th_mid)
-            th = math.remainder(th + period * w, 2 * math.pi)
-            now = time.time()
-            q = (0.0, 0.0, math.sin(th / 2), math.cos(th / 2))
-            if k % 5 == 0:
-                o = Odometry()
-                o.header.stamp, o.header.frame_id = stamp(node, now), "map"
-                o.child_frame_id = f"{ns}/base_link"
-                o.pose.pose.position.x, o.pose.pose.position.y = x, y
-                o.pose.pose.orientation.z, o.pose.pose.orientation.w = q[2], q[3]
-                for i, var in enumerate((1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-4)):
-                    o.pose.covariance[7 * i] = var
-                    o.twist.covariance[7 * i] = (1e-4, 1e-9, 1e6, 1e6, 1e6, 1e-4)[i]
-                o.twist.twist.linear.x, o.twist.twist.angular.z = v, w
-                odom.publish(o)
-            if k % 10 == 0:
-                f = NavSatFix()
-                f.header.stamp, f.header.frame_id = stamp(node, now), f"{ns}/gps"
-                f.status.status, f.status.service = NavSatStatus.STATUS_FIX, 1
-                f.latitude, f.longitude = to_geodetic(x, y)
-                f.altitude = ALT0
-                f.position_covariance = [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 4e-4]
-                f.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
-                fix.publish(f)
-                m = Imu()
-                m.header.stamp, m.header.frame_id = stamp(node, now), f"{ns}/base_link"
-                m.orientation.z, m.orientation.w = q[2], q[3]
-                m.orientation_covariance = [1e6, 0.0, 0.0, 0.0, 1e6, 0.0, 0.0, 0.0, 1e-4]
-                m.angular_velocity_covariance[0] = -1.0
-                m.linear_acceleration_covariance[0] = -1.0
-                imu.publish(m)
-                log.write(json.dumps({"wall": now, "pose": [x, y, th]}) + "\n")
-            k += 1
-            delay = t0 + k * period - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-    except KeyboardInterrupt:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
         log.close()
