@@ -334,6 +334,9 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
         # How late each tick started against its schedule (s): the tick jitter.
         "tick_lateness_max": float(max(lateness[1:], default=0.0)),
         "tick_lateness_p99": float(_percentile(lateness[1:], 99)),
+        # Time the tick spent in DDS calls (sense: take + validate; actuate: cmd_vel writes), s.
+        "tick_dds_time_max": float(max(plant.io_times, default=0.0)),
+        "tick_dds_time_p99": float(_percentile(plant.io_times, 99)),
         "log_lines_dropped": sink.dropped,
         "cluster_ticks_published": topics.published_ticks,
         "operator_events": len(topics.events),

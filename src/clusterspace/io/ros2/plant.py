@@ -175,6 +175,9 @@ class Ros2Plant:
         self.overruns = 0
         self._aligned = False
         self._estop_reason: str | None = None
+        self.io_times: list[float] = []
+        """Per tick, the wall time spent in :meth:`sense` plus :meth:`actuate` (DDS calls), s."""
+        self._io_t = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ros2plant-watchdog", daemon=True)
         self._thread.start()
@@ -338,10 +341,12 @@ class Ros2Plant:
         """Measurements that arrived (and were accepted) up to now, oldest first."""
         if not self._aligned:
             self.restart_clock(t)
+        c0 = time.perf_counter()
         self._poll_once()
         with self._lock:
             out, self._queue = self._queue, []
         out.sort(key=lambda m: m.t)
+        self._io_t = time.perf_counter() - c0
         return out
 
     def actuate(self, t: float, commands: np.ndarray) -> None:
@@ -350,6 +355,14 @@ class Ros2Plant:
         if cmd.ndim != 2 or cmd.shape[0] != self.n or cmd.shape[1] not in (2, 3):
             raise ValueError(f"commands: expected shape ({self.n}, 2) or ({self.n}, 3), "
                              f"got {cmd.shape}")
+        c0 = time.perf_counter()
+        try:
+            self._actuate(cmd)
+        finally:
+            self.io_times.append(self._io_t + time.perf_counter() - c0)
+            self._io_t = 0.0
+
+    def _actuate(self, cmd: np.ndarray) -> None:
         with self._lock:
             self._update_watchdog(self.now())
             if self._estop_reason is not None or not self.watchdog.commands_allowed:
