@@ -195,9 +195,11 @@ def test_rclpy_node_commands_the_cluster_by_goal_and_estop_and_reads_state_and_t
     assert kinds.count("goal") >= 2 and "estop" in kinds and "resume" in kinds, events
     refused = [e["message"] for e in events if e["event"] == "refused"]
     assert any("header.frame_id 'odom': expected 'map'" in m for m in refused), refused
+    # The results mark every tick from the e-stop to the fresh goal as held.
+    t0 = json.loads((out / "metrics.json").read_text())["ros2"]["t0_wall"]
     rows = list(csv.DictReader((out / "timeseries.csv").open()))
-    assert any("e-stop" in (r.get("reason") or "") for r in rows)
-    assert any("waiting for a fresh goal" in (r.get("reason") or "") for r in rows)
+    window = [r for r in rows if t_estop + 0.3 < t0 + float(r["t"]) < t_goal2]
+    assert len(window) > 20 and all(r["held"] == "1.0" for r in window), window[:3]
 
 
 def test_twist_stamped_rclpy_robots_are_driven_on_odometry(tmp_path, host):
