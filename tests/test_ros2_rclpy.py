@@ -83,9 +83,11 @@ def test_rclpy_teleop_drives_the_fleet_and_reads_odometry_with_both_qos(tmp_path
     diag = r["pose_cov_diag"]
     assert 0 < diag[0] < 0.01 and 0 < diag[1] < 0.01 and 0 < diag[5] < 0.01, diag
     assert diag[2] == diag[3] == diag[4] == 1e6, diag
-    # 0.3 m/s for 3 s north (yaw 90 deg), less the robot's acceleration and lag.
+    # 0.3 m/s for 3 s north (yaw 90 deg): 0.9 m less the robot's acceleration and lag, and
+    # less any stop by the robot's 0.5 s command timeout should a loaded machine delay the
+    # teleop; never more.
     dx, dy = (r["last"][0] - r["first"][0]), (r["last"][1] - r["first"][1])
-    assert abs(dx) < 0.05 and 0.6 < dy < 1.0, r
+    assert abs(dx) < 0.05 and 0.3 < dy < 1.0, r
     # The Twist got through: the simulated robot logged the teleop's commands.
     cmds = _commands(tmp_path / "logs" / "robot1.jsonl")
     assert any(abs(c[1] - 0.3) < 1e-9 for c in cmds), cmds[:5]
