@@ -81,9 +81,10 @@ def test_fleet_and_controller_over_dds_track_like_the_simulation(tmp_path, procs
     # The machine may be loaded (2 shared cores): a longer timeout and auto-resume keep a
     # scheduling hiccup from stopping this tracking test; the watchdog has its own test below.
     ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
+                        "--wait", "90",
                         "--domain-id", str(domain), "--out", str(out), "--no-stdin",
                         "--timeout", "1.0", "--auto-resume"], tmp_path / "control.log")
-    rc = ctrl.wait(150)
+    rc = ctrl.wait(210)
     log = (tmp_path / "control.log").read_text()
     assert rc == 0, log
     assert fleet.poll() is None, (tmp_path / "fleet.log").read_text()  # robots still up
@@ -125,10 +126,11 @@ def test_controller_on_odometry_poses_tracks_like_the_simulation(tmp_path, procs
     procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--duration", "150",
                  "--domain-id", str(domain)], tmp_path / "fleet.log")
     ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
+                        "--wait", "90",
                         "--domain-id", str(domain), "--out", str(out), "--no-stdin",
                         "--state", "odom", "--timeout", "1.0", "--auto-resume"],
                        tmp_path / "control.log")
-    assert ctrl.wait(150) == 0, (tmp_path / "control.log").read_text()
+    assert ctrl.wait(210) == 0, (tmp_path / "control.log").read_text()
     m = json.loads((out / "metrics.json").read_text())
     assert m["ros2"]["accepted_messages"] > 900  # 3 robots x odom 20 Hz x 20 s
     _, sim_m, _ = simulate(load_scenario(SCENARIO))
@@ -152,9 +154,10 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
     fleet = procs.start(["-m", "clusterspace", "fleet", str(SCENARIO), "--duration", "150",
                          "--domain-id", str(domain), "--log-dir", str(logs)], flog)
     ctrl = procs.start(["-m", "clusterspace", "control", str(SCENARIO), "--transport", "ros2",
+                        "--wait", "90",
                         "--domain-id", str(domain), "--out", str(out), "--duration", "60"],
                        clog, stdin=subprocess.PIPE)
-    assert wait_for(lambda: "all robots present" in clog.read_text(), 60), clog.read_text()
+    assert wait_for(lambda: "all robots present" in clog.read_text(), 100), clog.read_text()
     time.sleep(3.0)  # moving along the trajectory
     pids = _pids(flog)
     assert pids and len(pids) == 3

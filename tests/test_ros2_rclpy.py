@@ -102,9 +102,10 @@ def test_control_drives_three_rclpy_unicycles_to_the_triangle_and_stops_them_on_
     robots = _start_unicycles(host, logs, tmp_path)
     clog = tmp_path / "control.log"
     ctrl = host.start_clusterspace(
-        ["control", str(SCENARIO), "--transport", "ros2", "--out", str(tmp_path / "out"),
+        ["control", str(SCENARIO), "--transport", "ros2",
+         "--wait", "90", "--out", str(tmp_path / "out"),
          "--no-stdin", "--duration", "120", "--timeout", "0.35", "--auto-resume"], clog)
-    assert wait_for(lambda: "all robots present" in clog.read_text(), 60), clog.read_text()
+    assert wait_for(lambda: "all robots present" in clog.read_text(), 100), clog.read_text()
     t_start = time.time()
 
     # Converges to the scenario's triangle, p = q = 6 m, beta = 90 deg (true poses).
@@ -150,9 +151,10 @@ def test_rclpy_node_commands_the_cluster_by_goal_and_estop_and_reads_state_and_t
     clog = tmp_path / "control.log"
     out = tmp_path / "out"
     ctrl = host.start_clusterspace(
-        ["control", str(SCENARIO), "--transport", "ros2", "--out", str(out), "--no-stdin",
+        ["control", str(SCENARIO), "--transport", "ros2",
+         "--wait", "90", "--out", str(out), "--no-stdin",
          "--duration", "180", "--timeout", "1.0", "--auto-resume"], clog)
-    assert wait_for(lambda: "all robots present" in clog.read_text(), 60), clog.read_text()
+    assert wait_for(lambda: "all robots present" in clog.read_text(), 100), clog.read_text()
     tf = host.start_script("read_tf.py", ["6"], tmp_path / "tf.log")
     client = host.start_rclpy("rclpy_cluster_client.py", [], tmp_path / "client.log")
     assert client.wait(170) == 0, (tmp_path / "client.log").read_text() + clog.read_text()
@@ -210,10 +212,11 @@ def test_twist_stamped_rclpy_robots_are_driven_on_odometry(tmp_path, host):
     clog = tmp_path / "control.log"
     out = tmp_path / "out"
     ctrl = host.start_clusterspace(
-        ["control", str(SCENARIO), "--transport", "ros2", "--out", str(out), "--no-stdin",
+        ["control", str(SCENARIO), "--transport", "ros2",
+         "--wait", "90", "--out", str(out), "--no-stdin",
          "--duration", "6", "--state", "odom", "--cmd-type", "twist_stamped",
          "--timeout", "1.0", "--auto-resume"], clog)
-    assert ctrl.wait(120) == 0, clog.read_text()
+    assert ctrl.wait(180) == 0, clog.read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     # nav_msgs/Odometry from Fast DDS reached clusterspace, none rejected (frames match).
     assert metrics["ros2"]["accepted_messages"] > 120, metrics["ros2"]  # 3 x 10 Hz x 6 s
