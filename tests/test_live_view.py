@@ -93,3 +93,65 @@ async def _subscribe_until(srv, topic: str, kind: str) -> dict:
     finally:
         task.cancel()
     return got[0]
+
+
+async def _first_message(url: str, topic: str, timeout: float = 90.0) -> bytes:
+    """The payload of the first message on ``topic`` (any encoding)."""
+    async with aiohttp.ClientSession() as http, http.ws_connect(
+            url, protocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+        deadline = time.monotonic() + timeout
+        subscribed = False
+        while True:
+            msg = await ws.receive(timeout=max(0.1, deadline - time.monotonic()))
+            if msg.type == aiohttp.WSMsgType.TEXT and not subscribed:
+                data = json.loads(msg.data)
+                ids = {c["topic"]: c["id"] for c in data.get("channels", [])}
+                if data.get("op") == "advertise" and topic in ids:
+                    await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": 1, "channelId": ids[topic]}]}))
+                    subscribed = True
+            elif msg.type == aiohttp.WSMsgType.BINARY and msg.data[0] == 0x01:
+                return bytes(msg.data[13:])
+
+
+def _printed_url(log, what: str) -> str:
+    import re
+
+    from ros2_support import wait_for
+
+    found: list[str] = []
+
+    def printed() -> bool:
+        m = re.search(rf"{what}: foxglove live view on (ws://127\.0\.0\.1:\d+)",
+                      log.read_text())
+        if m:
+            found.append(m.group(1))
+        return bool(m)
+
+    assert wait_for(printed, 120), log.read_text()
+    return found[0]
+
+
+def test_fleet_and_control_stream_live_to_foxglove(tmp_path):
+    from pathlib import Path
+
+    from ros2_support import Procs, fresh_domain
+
+    scenario = Path(__file__).parent / "data" / "ros2-triangle.toml"
+    procs = Procs()
+    try:
+        domain = fresh_domain()
+        procs.start(["-m", "clusterspace", "fleet", str(scenario), "--duration", "120",
+                     "--domain-id", str(domain), "--foxglove", "0"], tmp_path / "fleet.log")
+        procs.start(["-m", "clusterspace", "control", str(scenario), "--wait", "90",
+                     "--duration", "60", "--domain-id", str(domain), "--out",
+                     str(tmp_path / "out"), "--no-stdin", "--timeout", "1.0", "--auto-resume",
+                     "--foxglove", "0"], tmp_path / "control.log")
+        fleet_url = _printed_url(tmp_path / "fleet.log", "fleet")
+        control_url = _printed_url(tmp_path / "control.log", "control")
+        poses = asyncio.run(_first_message(fleet_url, "/robots/poses"))
+        assert len(poses) > 20  # a protobuf PosesInFrame with three poses
+        state = json.loads(asyncio.run(_first_message(control_url, "/cluster/state")))
+        assert set(state["desired"]) >= {"xc", "yc", "thc", "p", "q", "beta"}
+    finally:
+        procs.close()

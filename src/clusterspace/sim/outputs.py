@@ -249,6 +249,20 @@ class ClusterLog:
         if entities:
             self._scene.log(SceneUpdate(entities=entities), log_time=ns)
 
+    def robots(self, wall: float, R: np.ndarray) -> None:
+        """Log the robots' poses alone (``/robots/poses`` and their arrows on ``/scene``) at
+        Unix time ``wall``, s: a fleet whose cluster state nobody computes."""
+        from foxglove.messages import PosesInFrame, SceneUpdate
+
+        n, R = self._cluster.n, np.asarray(R, dtype=float)
+        ns = round(wall * 1e9)
+        stamp = _stamp(wall)
+        self._poses.log(PosesInFrame(timestamp=stamp, frame_id="world",
+                                     poses=[_pose(*R[3 * i: 3 * i + 3]) for i in range(n)]),
+                        log_time=ns)
+        self._scene.log(SceneUpdate(entities=[_entity(wall, R, n, "true", _TRUE_COLOR)]),
+                        log_time=ns)
+
     def close(self) -> None:
         """Close the channels and finish the MCAP file (if any)."""
         for ch in (self._state, self._cmd, self._events, self._scene, self._poses):

@@ -142,6 +142,19 @@ def run_fleet(args: argparse.Namespace) -> int:
     domain = resolve_domain_id(args.domain_id)
     env = _child_env(args.dds_config)
     log_dir = Path(args.log_dir) if args.log_dir else None
+    view = None
+    if args.foxglove is not None:
+        import tempfile
+
+        from clusterspace.sim.build import make_cluster
+        from clusterspace.sim.outputs import LiveView
+
+        # The robots' processes log their true poses (10 Hz); the view follows those logs.
+        if log_dir is None:
+            log_dir = Path(tempfile.mkdtemp(prefix="clusterspace-fleet-"))
+        view = LiveView(make_cluster(sc), _command_names(sc), port=args.foxglove,
+                        name=f"clusterspace fleet: {sc.name}")
+        print(f"fleet: foxglove live view on {view.url} (true robot poses)", flush=True)
     if log_dir is not None:
         log_dir.mkdir(parents=True, exist_ok=True)
     stop = threading.Event()
@@ -166,7 +179,13 @@ def run_fleet(args: argparse.Namespace) -> int:
               f"(pids {', '.join(str(p.pid) for p in procs)})", flush=True)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         reported: set[int] = set()
+        follow = (None if view is None or log_dir is None else
+                  _PoseLogs([log_dir / f"robot{i + 1}.jsonl" for i in range(n)]))
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            if follow is not None:
+                R = follow.poll()
+                if R is not None:
+                    view.robots(time.time(), R)
             for i, p in enumerate(procs):
                 if p.poll() is not None and i not in reported:
                     reported.add(i)
@@ -175,6 +194,8 @@ def run_fleet(args: argparse.Namespace) -> int:
                 break
             stop.wait(0.1)
     finally:
+        if view is not None:
+            view.close()
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -186,6 +207,54 @@ def run_fleet(args: argparse.Namespace) -> int:
                 p.wait(5.0)
     print("fleet: stopped", flush=True)
     return 0
+
+
+def _command_names(sc: Any) -> tuple[str, ...]:
+    """What each robot of ``sc`` is sent (the robot model's command names)."""
+    from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
+
+    model = DifferentialDriveRobot if sc.robots.model == "differential_drive" else HolonomicRobot
+    return tuple(model.command_names)
+
+
+def _view_tick(view: Any, rec: Any) -> None:
+    try:  # a live view never stops the servo loop
+        view.write(rec)
+    except Exception as exc:  # pragma: no cover - reported, then the loop goes on
+        print(f"control: foxglove view failed: {exc}", file=sys.stderr, flush=True)
+
+
+class _PoseLogs:
+    """Follow the robots' JSON-lines logs; the latest true pose of every robot."""
+
+    def __init__(self, paths: list[Path]):
+        self.paths = paths
+        self._pos = [0] * len(paths)
+        self._pose: list[list[float] | None] = [None] * len(paths)
+
+    def poll(self) -> Any:
+        """All robots' latest ``(x, y, yaw)`` as one array once every robot has logged one."""
+        import numpy as np
+
+        for i, p in enumerate(self.paths):
+            try:
+                with open(p, "rb") as fh:
+                    fh.seek(self._pos[i])
+                    chunk = fh.read()
+            except OSError:
+                continue
+            complete = chunk[: chunk.rfind(b"\n") + 1]  # a line still being written waits
+            self._pos[i] += len(complete)
+            for line in complete.splitlines():
+                try:
+                    pose = json.loads(line).get("pose")
+                except (ValueError, AttributeError):
+                    continue
+                if pose is not None:
+                    self._pose[i] = pose
+        if any(p is None for p in self._pose):
+            return None
+        return np.array([v for p in self._pose for v in p], dtype=float)
 
 
 # ----------------------------------------------------------------------------- control
@@ -269,7 +338,15 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
     session = None
     ticks = []
     lateness: list[float] = []
+    view = None
     try:
+        if args.foxglove is not None:
+            from clusterspace.sim.outputs import LiveView
+
+            cl = make_cluster(sc)
+            view = LiveView(cl, _command_names(sc), port=args.foxglove,
+                            name=f"clusterspace control: {sc.name}")
+            print(f"control: foxglove live view on {view.url}", flush=True)
         print(f"control: waiting up to {args.wait:g} s for {', '.join(names)} on domain "
               f"{config.domain_id} (state from {state})", flush=True)
         if not plant.wait_for_robots(args.wait):
@@ -298,14 +375,21 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
             rec = session.step()
             ticks.append(rec)
             topics.publish_tick(rec, plant.t0_wall + rec.t)
+            if view is not None:
+                _view_tick(view, rec)
             for ev in topics.events[n_events:]:
                 log(str(ev))
+                if view is not None:
+                    view.event(rec.t, {"kind": "operator", "event": ev.kind,
+                                       "message": ev.message})
             n_events = len(topics.events)
     except KeyboardInterrupt:
         print("control: interrupted", file=sys.stderr, flush=True)
     finally:
         stop.set()
         topics.close()
+        if view is not None:
+            view.close()
         if session is not None:
             session.close()
         else:
@@ -377,6 +461,16 @@ def _write_results(tmp: Path, out: Path, sc: Any, ticks: list, session: Any,
 
 
 # ---------------------------------------------------------------------------- register
+def _foxglove_port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port in 0..65535, got {value}")
+    return value
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``fleet`` and ``control`` subcommands."""
     p = sub.add_parser(
@@ -390,6 +484,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or TOML path")
     _add_dds_args(p)
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--foxglove", type=_foxglove_port, default=None, metavar="PORT",
+                   help="stream the robots' true poses live to Foxglove on "
+                        "ws://127.0.0.1:PORT (loopback only; 0 picks a free port)")
     p.add_argument("--log-dir", default=None,
                    help="write each robot's log here (robotN.jsonl: received commands, "
                         "timeouts, true pose at 10 Hz)")
@@ -405,6 +502,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--transport", choices=["ros2"], default="ros2", help="robot transport")
     c.add_argument("--out", default=None, help="results folder (default out/<name>-ros2)")
     c.add_argument("--force", action="store_true", help="replace an existing results folder")
+    c.add_argument("--foxglove", type=_foxglove_port, default=None, metavar="PORT",
+                   help="stream the cluster live to Foxglove on ws://127.0.0.1:PORT (loopback "
+                        "only; 0 picks a free port)")
     _add_dds_args(c)
     c.add_argument("--state", choices=["auto", "odom", "gps"], default="auto",
                    help="pose source: odom (nav_msgs/Odometry) or gps (NavSatFix + Imu); "
