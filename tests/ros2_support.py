@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import signal
 import subprocess
@@ -243,3 +244,21 @@ class RosHost:
         if self._holder is not None:
             self._holder.kill()
             self._holder.wait(5)
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """The complete lines of a JSON-lines log another process is writing (none if missing)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:  # a line being written right now
+            pass
+    return out
+
+
+def robot_commands(path: Path) -> list[tuple[float, float, float, float]]:
+    """``(wall, vx, vy, wz)`` of every command a simulated robot's log recorded."""
+    return [(d["wall"], d["vx"], d["vy"], d["wz"]) for d in read_jsonl(path) if "vx" in d]

@@ -352,7 +352,9 @@ def test_pilot_layer_holds_no_control_math_and_imports_light():
             for nm in names:
                 parts = nm.split(".")
                 if parts[0] == "clusterspace" and len(parts) > 1:
-                    assert parts[1] in {"base", "kinematics", "sim", "pilot"}, (path.name, nm)
+                    # pilot and cli are one layer (docs/design.md §5)
+                    assert parts[1] in {"base", "kinematics", "sim", "pilot", "cli"}, (
+                        path.name, nm)
     env = dict(os.environ, PYTHONPATH=SRC)
     code = ("import sys, clusterspace.pilot, clusterspace.cli; clusterspace.cli.build_parser(); "
             "heavy = {'aiohttp', 'pydantic', 'playwright'} & set(sys.modules); "

@@ -19,7 +19,7 @@ import pytest
 
 import clusterspace as cs
 from clusterspace.base import wrap_angle
-from ros2_support import Procs, fresh_domain, wait_for
+from ros2_support import Procs, fresh_domain, read_jsonl, robot_commands, wait_for
 
 SCENARIO = Path(__file__).parent / "data" / "ros2-triangle.toml"
 TIMEOUT = 0.5
@@ -32,22 +32,6 @@ def procs():
     p.close()
 
 
-def _read_jsonl(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:  # a line being written right now
-            pass
-    return out
-
-
-def _commands(path: Path) -> list[tuple[float, float, float, float]]:
-    return [(d["wall"], d["vx"], d["vy"], d["wz"]) for d in _read_jsonl(path) if "vx" in d]
-
-
 def _true_mse(out: Path, logs: Path, window_start: float) -> dict[str, float]:
     """Mean squares of the *true* cluster errors, from the robots' own pose logs."""
     metrics = json.loads((out / "metrics.json").read_text())
@@ -58,7 +42,7 @@ def _true_mse(out: Path, logs: Path, window_start: float) -> dict[str, float]:
     C_des = np.array([[float(r[f"des_{c}"]) for c in cl.cluster_vars] for r in rows])
     R = np.zeros((len(t), 3 * cl.n))
     for i in range(cl.n):
-        poses = [d for d in _read_jsonl(logs / f"robot{i + 1}.jsonl") if "pose" in d]
+        poses = [d for d in read_jsonl(logs / f"robot{i + 1}.jsonl") if "pose" in d]
         tw = np.array([d["wall"] for d in poses]) - t0
         P = np.array([d["pose"] for d in poses])
         R[:, 3 * i] = np.interp(t, tw, P[:, 0])
@@ -161,7 +145,7 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
     time.sleep(3.0)  # moving along the trajectory
     pids = _pids(flog)
     assert pids and len(pids) == 3
-    assert any(abs(c[1]) > 0.05 for c in _commands(logs / "robot1.jsonl"))
+    assert any(abs(c[1]) > 0.05 for c in robot_commands(logs / "robot1.jsonl"))
     t_kill = time.time()
     os.kill(pids[1], signal.SIGKILL)  # robot 2 dies without a word
 
@@ -169,7 +153,7 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
     assert "/robot2 silent" in clog.read_text()
     time.sleep(1.0)
     for r in ("robot1", "robot3"):
-        cmds = [c for c in _commands(logs / f"{r}.jsonl") if c[0] > t_kill]
+        cmds = [c for c in robot_commands(logs / f"{r}.jsonl") if c[0] > t_kill]
         zero = [c for c in cmds if c[1:] == (0.0, 0.0, 0.0)]
         assert zero, (r, cmds[:5])
         # Zero within the timeout of the robot's last state (which came before the kill),
@@ -186,7 +170,7 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
                  str(logs / "robot2-restarted.jsonl")], tmp_path / "robot2b.log")
     assert wait_for(lambda: "/robot2 reporting again" in clog.read_text(), 40), clog.read_text()
     time.sleep(1.0)
-    held = [c for c in _commands(logs / "robot1.jsonl") if c[0] > t_back]
+    held = [c for c in robot_commands(logs / "robot1.jsonl") if c[0] > t_back]
     assert held and all(c[1:] == (0.0, 0.0, 0.0) for c in held)
 
     def resume() -> bool:
@@ -199,14 +183,14 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
     assert wait_for(resume, 15, interval=0.2), clog.read_text()
     t_resume = time.time()
     time.sleep(1.5)
-    after = [c for c in _commands(logs / "robot1.jsonl") if c[0] > t_resume + 0.2]
+    after = [c for c in robot_commands(logs / "robot1.jsonl") if c[0] > t_resume + 0.2]
     assert any(abs(c[1]) > 0.01 or abs(c[3]) > 0.01 for c in after), after[:5]
 
     ctrl.send_signal(signal.SIGTERM)  # the operator ends the run: results are written
     assert ctrl.wait(60) == 0, clog.read_text()
     assert fleet.poll() is None  # nothing crashed: the fleet and its other robots run on
     assert "robot /robot2 exited" in flog.read_text()
-    events = _read_jsonl(out / "events.jsonl")
+    events = read_jsonl(out / "events.jsonl")
     silent = [e for e in events if e.get("event") == "silent"]
     assert any(e["robots"] == ["/robot2"] for e in silent), silent
     assert any(e.get("event") == "resumed" for e in events)

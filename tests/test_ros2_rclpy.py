@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import clusterspace as cs
-from ros2_support import RosHost, wait_for
+from ros2_support import RosHost, read_jsonl, robot_commands, wait_for
 
 SCENARIO = Path(__file__).parent / "data" / "ros2-triangle.toml"
 POSES = ((5.5, 1.0, 90.0), (1.0, 4.5, 90.0), (0.0, -2.5, 90.0))  # the scenario's initial poses
@@ -30,22 +30,6 @@ def host():
     h = RosHost()
     yield h
     h.close()
-
-
-def _jsonl(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:  # a line being written right now
-            pass
-    return out
-
-
-def _commands(path: Path) -> list[tuple[float, float, float, float]]:
-    return [(d["wall"], d["vx"], d["vy"], d["wz"]) for d in _jsonl(path) if "vx" in d]
 
 
 def _start_unicycles(host: RosHost, logs: Path, tmp: Path, stamped: bool = False) -> list:
@@ -62,7 +46,7 @@ def _cluster_from_logs(logs: Path) -> np.ndarray:
     """The true cluster state now, from the rclpy robots' own latest poses."""
     R = []
     for i in range(3):
-        poses = [d["pose"] for d in _jsonl(logs / f"robot{i + 1}.jsonl") if "pose" in d]
+        poses = [d["pose"] for d in read_jsonl(logs / f"robot{i + 1}.jsonl") if "pose" in d]
         R.extend(poses[-1])
     return cs.cluster("triangle3").forward(np.array(R))
 
@@ -89,7 +73,7 @@ def test_rclpy_teleop_drives_the_fleet_and_reads_odometry_with_both_qos(tmp_path
     dx, dy = (r["last"][0] - r["first"][0]), (r["last"][1] - r["first"][1])
     assert abs(dx) < 0.05 and 0.3 < dy < 1.0, r
     # The Twist got through: the simulated robot logged the teleop's commands.
-    cmds = _commands(tmp_path / "logs" / "robot1.jsonl")
+    cmds = robot_commands(tmp_path / "logs" / "robot1.jsonl")
     assert any(abs(c[1] - 0.3) < 1e-9 for c in cmds), cmds[:5]
     # The fleet's robots are ROS nodes in the graph, each in its namespace.
     for i in (1, 2, 3):
@@ -121,7 +105,7 @@ def test_control_drives_three_rclpy_unicycles_to_the_triangle_and_stops_them_on_
     time.sleep(1.0)
     C = _cluster_from_logs(logs)
     assert abs(C[ip] - 6) < 0.3 and abs(C[iq] - 6) < 0.3, C  # and stays there
-    assert any(abs(c[1]) > 0.05 for c in _commands(logs / "robot1.jsonl"))
+    assert any(abs(c[1]) > 0.05 for c in robot_commands(logs / "robot1.jsonl"))
 
     t_kill = time.time()
     robots[1].send_signal(signal.SIGKILL)  # robot 2 dies without a word
@@ -129,7 +113,7 @@ def test_control_drives_three_rclpy_unicycles_to_the_triangle_and_stops_them_on_
     assert wait_for(lambda: "watchdog tripped" in clog.read_text(), 10), clog.read_text()
     time.sleep(1.0)
     for r in ("robot1", "robot3"):
-        cmds = [c for c in _commands(logs / f"{r}.jsonl") if c[0] > t_kill]
+        cmds = [c for c in robot_commands(logs / f"{r}.jsonl") if c[0] > t_kill]
         zero = [c for c in cmds if c[1:] == (0.0, 0.0, 0.0)]
         assert zero, (r, cmds[:5])
         print(f"{r}: first zero command {zero[0][0] - t_kill:.3f} s after the kill")
@@ -158,7 +142,7 @@ def test_rclpy_node_commands_the_cluster_by_goal_and_estop_and_reads_state_and_t
     tf = host.start_script("read_tf.py", ["6"], tmp_path / "tf.log")
     client = host.start_rclpy("rclpy_cluster_client.py", [], tmp_path / "client.log")
     assert client.wait(170) == 0, (tmp_path / "client.log").read_text() + clog.read_text()
-    steps = {d["step"]: d for d in _jsonl(tmp_path / "client.log")}
+    steps = {d["step"]: d for d in read_jsonl(tmp_path / "client.log")}
 
     # In the ROS graph as /clusterspace, with its topics and ROS type names.
     g = steps["graph"]
@@ -180,7 +164,7 @@ def test_rclpy_node_commands_the_cluster_by_goal_and_estop_and_reads_state_and_t
     # E-stop: zero commands from then on; resume alone moves nothing; a fresh goal does.
     t_estop, t_resume, t_goal2 = (steps[k]["wall"] for k in ("estop", "resume", "goal2_sent"))
     for r in ("robot1", "robot2", "robot3"):
-        cmds = _commands(logs / f"{r}.jsonl")
+        cmds = robot_commands(logs / f"{r}.jsonl")
         stopped = [c for c in cmds if t_estop + 0.3 < c[0] < t_goal2]
         assert stopped and all(c[1:] == (0.0, 0.0, 0.0) for c in stopped), (r, stopped[:5])
         assert any(c[0] > t_resume + 0.5 for c in stopped)  # held after the resume, too
@@ -194,7 +178,7 @@ def test_rclpy_node_commands_the_cluster_by_goal_and_estop_and_reads_state_and_t
 
     ctrl.send_signal(signal.SIGTERM)
     assert ctrl.wait(60) == 0, clog.read_text()
-    events = [e for e in _jsonl(out / "events.jsonl") if e.get("kind") == "operator"]
+    events = [e for e in read_jsonl(out / "events.jsonl") if e.get("kind") == "operator"]
     kinds = [e["event"] for e in events]
     assert kinds.count("goal") >= 2 and "estop" in kinds and "resume" in kinds, events
     refused = [e["message"] for e in events if e["event"] == "refused"]
@@ -222,11 +206,11 @@ def test_twist_stamped_rclpy_robots_are_driven_on_odometry(tmp_path, host):
     assert metrics["ros2"]["accepted_messages"] > 120, metrics["ros2"]  # 3 x 10 Hz x 6 s
     assert metrics["ros2"]["rejected_messages"] == 0, (out / "events.jsonl").read_text()
     for i in (1, 2, 3):
-        cmds = [d for d in _jsonl(logs / f"robot{i}.jsonl") if "vx" in d]
+        cmds = [d for d in read_jsonl(logs / f"robot{i}.jsonl") if "vx" in d]
         moving = [d for d in cmds if abs(d["vx"]) > 0.05 or abs(d["wz"]) > 0.05]
         assert moving, (i, cmds[:5])
         # TwistStamped: stamped at publication (ROS time) in the robot's body frame.
         assert all(d["frame_id"] == f"robot{i}/base_link" for d in cmds)
         assert all(abs(d["wall"] - d["stamp"]) < 1.0 for d in cmds), cmds[:3]
-        poses = [d["pose"] for d in _jsonl(logs / f"robot{i}.jsonl") if "pose" in d]
+        poses = [d["pose"] for d in read_jsonl(logs / f"robot{i}.jsonl") if "pose" in d]
         assert math.dist(poses[0][:2], poses[-1][:2]) > 0.3, (i, poses[0], poses[-1])

@@ -21,6 +21,7 @@ __all__ = [
     "SingularConfigurationError",
     "as_vector_batch",
     "compass_to_yaw",
+    "is_loopback",
     "wrap_angle",
     "yaw_to_compass",
 ]
@@ -142,3 +143,25 @@ def as_vector_batch(value: ArrayLike, size: int, name: str) -> NDArray[np.float6
             f"{tuple(int(i) for i in bad)}"
         )
     return arr
+
+
+_LOOPBACK_NAMES = {"localhost", "localhost.", "ip6-localhost"}
+
+
+def is_loopback(host: str) -> bool:
+    """True if ``host`` (an address or name) is the loopback interface.
+
+    Network services (the pilot station, live views) bind loopback unless told otherwise.
+
+    >>> is_loopback("127.0.0.1"), is_loopback("[::1]"), is_loopback("0.0.0.0")
+    (True, True, False)
+    """
+    import ipaddress
+
+    h = host.strip("[]").lower()
+    if h in _LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False

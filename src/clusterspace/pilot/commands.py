@@ -4,17 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from clusterspace.cli import port
+
 DEFAULT_SCENARIO = "paper-fig7"
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer port, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port in 0..65535, got {value}")
-    return value
 
 
 def _pilot(args: argparse.Namespace) -> int:
@@ -97,7 +89,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", metavar="H",
                    help="address to bind (default: 127.0.0.1); a non-loopback address requires "
                         "a token")
-    p.add_argument("--port", type=_port, default=8765, metavar="P",
+    p.add_argument("--port", type=port, default=8765, metavar="P",
                    help="TCP port (default: 8765; 0 picks a free port and prints it)")
     p.add_argument("--token", default=None, metavar="T",
                    help="access token required on every HTTP and WebSocket request (at least 8 "
@@ -105,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "none is given")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="simulated seconds per wall-clock second (default: 1, real time)")
-    p.add_argument("--foxglove", type=_port, default=None, metavar="PORT",
+    p.add_argument("--foxglove", type=port, default=None, metavar="PORT",
                    help="also stream the cluster live to Foxglove on ws://127.0.0.1:PORT "
                         "(loopback only; 0 picks a free port)")
     p.add_argument("--out", default=None, metavar="DIR",

@@ -37,7 +37,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
-import ipaddress
 import itertools
 import json
 import logging
@@ -56,6 +55,7 @@ from urllib.parse import quote, urlsplit
 from aiohttp import WSMsgType, web
 from aiohttp.http_exceptions import HttpProcessingError
 
+from clusterspace.base import is_loopback
 from clusterspace.pilot.audit import json_safe
 from clusterspace.pilot.live import LiveSession
 from clusterspace.pilot.protocol import MAX_MESSAGE_BYTES, ProtocolError, parse_message
@@ -66,7 +66,6 @@ __all__ = ["PING_INTERVAL", "SEND_STALL", "PilotServer", "is_loopback"]
 log = logging.getLogger("clusterspace.pilot")
 
 COOKIE = "clusterspace_pilot"  # + "_<port>": cookies are per host, not per port
-_LOOPBACK_NAMES = {"localhost", "localhost.", "ip6-localhost"}
 #: Seconds between WebSocket pings to a client that sent nothing; a ping unanswered for half
 #: this closes the connection, so a vanished peer is dropped within 1.5x this (1.8 s) of going
 #: silent, and a page has 0.6 s to answer a ping on a loaded machine.
@@ -82,17 +81,6 @@ SEND_BUFFER = 64 * 1024
 MAX_REFUSALS_RECORDED = 20
 _STATIC_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css",
                  ".svg": "image/svg+xml", ".png": "image/png", ".ico": "image/x-icon"}
-
-
-def is_loopback(host: str) -> bool:
-    """True if ``host`` (an address or name) is the loopback interface."""
-    h = host.strip("[]").lower()
-    if h in _LOOPBACK_NAMES:
-        return True
-    try:
-        return ipaddress.ip_address(h).is_loopback
-    except ValueError:
-        return False
 
 
 #: A well-formed Host header: a name or an address (IPv6 in brackets), an optional port.

@@ -310,7 +310,9 @@ class LiveView(ClusterLog):
                  host: str = "127.0.0.1", port: int = 8766, name: str = "clusterspace"):
         import foxglove
 
-        if not _is_loopback(host):
+        from clusterspace.base import is_loopback
+
+        if not is_loopback(host):
             raise ValueError(f"foxglove: {host!r} is not a loopback address; the Foxglove "
                              "WebSocket protocol has no access token, so live views bind "
                              "loopback only (forward the port: ssh -L PORT:127.0.0.1:PORT)")
@@ -334,18 +336,6 @@ class LiveView(ClusterLog):
         """Stop the server and close the channels."""
         super().close()
         self.server.stop()
-
-
-def _is_loopback(host: str) -> bool:
-    import ipaddress
-
-    h = host.strip("[]").lower()
-    if h in ("localhost", "ip6-localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(h).is_loopback
-    except ValueError:
-        return False
 
 
 class McapLog(ClusterLog):

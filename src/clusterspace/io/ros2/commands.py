@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from clusterspace.cli import port
+
 __all__ = ["register", "run_control", "run_fleet"]
 
 
@@ -461,16 +463,6 @@ def _write_results(tmp: Path, out: Path, sc: Any, ticks: list, session: Any,
 
 
 # ---------------------------------------------------------------------------- register
-def _foxglove_port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port in 0..65535, got {value}")
-    return value
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``fleet`` and ``control`` subcommands."""
     p = sub.add_parser(
@@ -484,7 +476,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or TOML path")
     _add_dds_args(p)
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--foxglove", type=_foxglove_port, default=None, metavar="PORT",
+    p.add_argument("--foxglove", type=port, default=None, metavar="PORT",
                    help="stream the robots' true poses live to Foxglove on "
                         "ws://127.0.0.1:PORT (loopback only; 0 picks a free port)")
     p.add_argument("--log-dir", default=None,
@@ -502,7 +494,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--transport", choices=["ros2"], default="ros2", help="robot transport")
     c.add_argument("--out", default=None, help="results folder (default out/<name>-ros2)")
     c.add_argument("--force", action="store_true", help="replace an existing results folder")
-    c.add_argument("--foxglove", type=_foxglove_port, default=None, metavar="PORT",
+    c.add_argument("--foxglove", type=port, default=None, metavar="PORT",
                    help="stream the cluster live to Foxglove on ws://127.0.0.1:PORT (loopback "
                         "only; 0 picks a free port)")
     _add_dds_args(c)
