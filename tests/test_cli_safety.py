@@ -26,6 +26,7 @@ from clusterspace.sim.scenario import ScenarioError, load_scenario
 from plot_checks import assert_real_picture
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
+ROS2_SCENARIO = str(Path(__file__).resolve().parent / "data" / "ros2-triangle.toml")
 
 # Fast variants of each writing command (the output checks run before any long computation).
 COMMANDS = {
@@ -33,7 +34,12 @@ COMMANDS = {
     "demo": ["demo", "-q"],
     "analyze": ["analyze", "triangle3", "--samples", "2", "--x", "p:5:10:2", "--y",
                 "q:5:10:2"],
+    "control": ["control", ROS2_SCENARIO, "--no-stdin", "--wait", "1"],
+    "pilot": ["pilot", "--port", "0"],
 }
+#: Commands that always write a new folder (no --force): demo replaces only its own earlier
+#: folder, the pilot station's live audit trail never replaces anything.
+NO_FORCE = {"demo", "pilot"}
 
 
 def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -64,8 +70,7 @@ BAD_OUT = [
 ]
 
 
-# demo has no --force: it always replaces an earlier demo folder, and only that
-CASES = [(c, f) for c in sorted(COMMANDS) for f in (False, True) if not (c == "demo" and f)]
+CASES = [(c, f) for c in sorted(COMMANDS) for f in (False, True) if not (c in NO_FORCE and f)]
 
 
 @pytest.mark.parametrize(("command", "force"), CASES)
@@ -166,6 +171,10 @@ def test_a_bundled_name_is_not_hidden_by_a_local_folder(tmp_path, monkeypatch):
     (["run", "bin.toml", "--out", "r"], "'bin.toml': not a TOML text file"),
     (["analyze", "triangle3", "--out", "r", "--samples", "1"], "--samples"),
     (["info", "nosuch"], "'nosuch'"),
+    (["control", "nosuch", "--out", "r", "--no-stdin"], "'nosuch'"),
+    (["fleet", "mydata"], "'mydata': is a directory"),
+    (["pilot", "nosuch", "--port", "0"], "'nosuch'"),
+    (["pilot", "--port", "99999"], "--port"),
 ])
 def test_user_errors_are_one_line_naming_the_flag_or_file(tmp_path, args, names):
     user_files(tmp_path)

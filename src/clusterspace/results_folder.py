@@ -33,8 +33,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["MARKER", "OutputError", "commit_output", "is_results_folder", "prepare_output",
-           "results_folder"]
+__all__ = ["MARKER", "OutputError", "check_output", "commit_output", "is_results_folder",
+           "open_live_folder", "prepare_output", "results_folder"]
 
 #: The file that marks a folder as one clusterspace wrote (JSON: tool, version, time).
 MARKER = ".clusterspace-results"
@@ -95,6 +95,27 @@ def prepare_output(out: str | os.PathLike, force: bool, *, label: str = "out",
         results folder without ``force``, or its parent cannot be created.
     """
     out = Path(out)
+    where = check_output(out, force, label=label)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    except OSError as exc:
+        raise OutputError(f"{where}: cannot create it ({exc.strerror or exc})") from None
+    try:
+        _write_marker(tmp, tool)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OutputError(f"{where}: cannot write there ({exc.strerror or exc})") from None
+    return tmp
+
+
+def check_output(out: str | os.PathLike, force: bool, *, label: str = "out") -> str:
+    """Refuse a destination a results folder must not replace (see the module's rules).
+
+    Returns how messages name it (``"--out 'res'"``); raises :class:`OutputError` naming
+    ``label`` and why, having touched nothing.
+    """
+    out = Path(out)
     where = f"{label} {str(out)!r}"
     for parent in reversed(out.parents):
         if parent.exists() and not parent.is_dir():
@@ -114,19 +135,29 @@ def prepare_output(out: str | os.PathLike, force: bool, *, label: str = "out",
             if not force:
                 raise OutputError(f"{where}: holds an earlier result; pass --force "
                                   "(force=True) to replace it")
+    return where
+
+
+def open_live_folder(out: str | os.PathLike, *, label: str = "out",
+                     tool: str = "clusterspace") -> Path:
+    """Create a folder that a live session writes into as it goes (the pilot station's audit
+    trail): refused as :func:`prepare_output` refuses (never replacing anything: an existing
+    folder must be empty), created with its marker.
+    """
+    out = Path(out)
+    where = check_output(out, force=False, label=label)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+        out.mkdir(parents=True, exist_ok=True)
+        _write_marker(out, tool)
     except OSError as exc:
         raise OutputError(f"{where}: cannot create it ({exc.strerror or exc})") from None
-    try:
-        (tmp / MARKER).write_text(json.dumps({
-            "tool": tool, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "note": "written by clusterspace; `--force` may replace this folder"}) + "\n")
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise OutputError(f"{where}: cannot write there ({exc.strerror or exc})") from None
-    return tmp
+    return out
+
+
+def _write_marker(folder: Path, tool: str) -> None:
+    (folder / MARKER).write_text(json.dumps({
+        "tool": tool, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "note": "written by clusterspace; `--force` may replace this folder"}) + "\n")
 
 
 def commit_output(tmp: str | os.PathLike, out: str | os.PathLike) -> None:

@@ -82,12 +82,9 @@ def prepare_out_dir(out: Path | str) -> Path:
     ValueError
         If ``out`` exists and is not an empty folder (nothing of the user's is overwritten).
     """
-    path = Path(out)
-    if path.exists() and (not path.is_dir() or any(path.iterdir())):
-        raise ValueError(f"out: {str(path)!r} exists and is not an empty folder; give a new "
-                         "folder (or leave --out out for a fresh one under out/pilot/)")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    from clusterspace.results_folder import open_live_folder
+
+    return open_live_folder(out, label="--out", tool="clusterspace pilot")
 
 
 def json_safe(x: Any) -> Any:

@@ -14,17 +14,20 @@ def _pilot(args: argparse.Namespace) -> int:
     import contextlib
     import sys
 
-    from clusterspace.pilot.audit import default_out_dir, prepare_out_dir
+    from clusterspace.pilot.audit import default_out_dir
     from clusterspace.pilot.live import open_scenario
     from clusterspace.pilot.server import PilotServer, is_loopback
+    from clusterspace.results_folder import check_output
 
     out = args.out if args.out is not None else default_out_dir(args.scenario)
     try:
-        prepare_out_dir(out)  # refuse a folder holding files before anything starts
+        # Refuse a bad scenario or output folder before anything is written or started; the
+        # station creates the folder when it starts.
+        check_output(out, False, label="--out")
+        live = open_scenario(args.scenario)
     except (ValueError, OSError) as exc:
         print(f"clusterspace pilot: error: {exc}", file=sys.stderr)
         return 2
-    live = open_scenario(args.scenario)
     server = PilotServer(live, host=args.host, port=args.port, token=args.token,
                          speed=args.speed, out=out, foxglove=args.foxglove)
 
