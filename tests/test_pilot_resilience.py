@@ -397,7 +397,9 @@ async def _hostile_client(url: str, origin: str, units) -> dict:
                 if m.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
                               aiohttp.WSMsgType.CLOSING, aiohttp.WSMsgType.ERROR):
                     assert closing, f"closed unexpectedly: {m}"
-                    assert ws.close_code == 1009, ws.close_code  # message too big
+                    # 1009 "message too big"; 1006 when the station's close frame was lost to
+                    # the TCP reset of a client still sending (a race on the client's side)
+                    assert ws.close_code in (1009, 1006), ws.close_code
                     stats["closed"] += 1
                     break
                 d = json.loads(m.data)
