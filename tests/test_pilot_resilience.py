@@ -628,10 +628,11 @@ def test_an_output_folder_holding_files_is_refused(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
     r = subprocess.run([sys.executable, "-m", "clusterspace", "pilot", "--port", "0", "--out",
                         str(full)], env=env, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "not an empty folder" in r.stderr and str(full) in r.stderr
+    assert r.returncode == 2 and "did not make and it is not empty" in r.stderr
+    assert str(full) in r.stderr and r.stderr.startswith("clusterspace pilot: error: --out ")
     assert (full / "notes.txt").read_text() == "keep me" and len(list(full.iterdir())) == 1
     srv = PilotServer(open_live(), port=0, out=full)
-    with pytest.raises(ValueError, match=r"out: .* not an empty folder"):
+    with pytest.raises(ValueError, match=r"--out .* did not make and it is not empty"):
         asyncio.run(srv.start())
     # The default is a fresh folder under out/pilot/, never an existing one.
     a = default_out_dir("paper-fig7", root=tmp_path)
