@@ -13,6 +13,7 @@ from pathlib import Path
 
 import clusterspace
 from clusterspace.io.ros2.config import dds_environment, loopback_config_path
+from signals_helpers import sigint_default
 
 SRC = Path(clusterspace.__file__).resolve().parents[1]
 SCRIPTS = Path(__file__).resolve().parent / "ros2_scripts"
@@ -46,7 +47,7 @@ class Procs:
         """Start ``cmd`` in a process group of its own, output to ``log``."""
         fh = open(log, "w")
         p = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT,
-                             start_new_session=True, **kw)
+                             start_new_session=True, preexec_fn=sigint_default, **kw)
         p._log_handle = fh  # type: ignore[attr-defined]
         self.procs.append(p)
         return p

@@ -24,6 +24,7 @@ from clusterspace.results_folder import (
 )
 from clusterspace.sim.scenario import ScenarioError, load_scenario
 from plot_checks import assert_real_picture
+from signals_helpers import sigint_default
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 ROS2_SCENARIO = str(Path(__file__).resolve().parent / "data" / "ros2-triangle.toml")
@@ -135,9 +136,12 @@ def test_a_failed_write_leaves_nothing_behind(tmp_path):
 
 def test_an_interrupted_run_leaves_nothing(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
-    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", "paper-fig7",
+    scen = tmp_path.parent / f"{tmp_path.name}-long.toml"  # outside the folder checked below
+    text = (Path(SRC) / "clusterspace" / "sim" / "scenarios" / "paper-fig7.toml").read_text()
+    scen.write_text(text.replace("duration = 105.0", "duration = 5000.0"))
+    proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", str(scen),
                              "--out", "res"], cwd=tmp_path, env=env, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=sigint_default)
     # wait until the run has started writing (its hidden temporary folder exists)
     deadline = time.monotonic() + 120
     while not any(p.name.startswith(".res.partial-") for p in tmp_path.iterdir()):

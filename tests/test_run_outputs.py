@@ -24,6 +24,7 @@ from plot_checks import (
     assert_labels_do_not_collide,
     assert_real_picture,
 )
+from signals_helpers import sigint_default
 
 SRC = Path(clusterspace.__file__).resolve().parents[1]
 
@@ -235,7 +236,8 @@ def test_interrupted_run_leaves_no_result(tmp_path: Path):
     out = tmp_path / "results" / "long"
     env = dict(os.environ, PYTHONPATH=str(SRC))
     proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", str(scen), "--out",
-                             str(out), "-q"], env=env, stderr=subprocess.PIPE, text=True)
+                             str(out), "-q"], env=env, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=sigint_default)
     try:
         deadline = time.monotonic() + 60
         while not list((tmp_path / "results").glob(".long.partial-*")):

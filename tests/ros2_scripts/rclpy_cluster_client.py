@@ -106,8 +106,8 @@ def main() -> None:
     spin_until(lambda: False, 2.0)
     at_resume = here()
     say("held_after_resume", pose=at_resume)
+    say("goal2_sent")  # stamped before publishing: nothing may move before this time
     goal_pub.publish(goal_msg(GOAL2))
-    say("goal2_sent")
     ok = spin_until(lambda: math.hypot(here()[0] - at_resume[0], here()[1] - at_resume[1]) > 0.3,
                     30)
     say("moving_again", ok=ok, pose=here())
