@@ -1,4 +1,4 @@
-"""Issue 6, avoidance: obstacle geometry, repulsive fields mapped through J, safety filter."""
+"""Avoidance: obstacle geometry, repulsive fields mapped through J, safety filter."""
 
 from __future__ import annotations
 

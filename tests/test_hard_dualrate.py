@@ -1,4 +1,4 @@
-"""Issue 6, dual-rate control: J^-1 at one fifth of the servo rate on paper-fig7."""
+"""Dual-rate control: J^-1 at one fifth of the servo rate on paper-fig7."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 6, noise amplification: first order through J against Monte Carlo; the CLI."""
+"""Noise amplification: first order through J against Monte Carlo; the CLI."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 6, singularities: robust inverse, near-singular runs, shape policy, relabelling."""
+"""Singularities: robust inverse, near-singular runs, shape policy, relabelling."""
 
 from __future__ import annotations
 

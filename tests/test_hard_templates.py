@@ -1,4 +1,4 @@
-"""Issue 6, template switching: line3, motions, bumpless transfer, the narrow passage."""
+"""Template switching: line3, motions, bumpless transfer, the narrow passage."""
 
 from __future__ import annotations
 

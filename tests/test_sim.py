@@ -1,4 +1,4 @@
-"""The closed loop in simulation: the paper's experiments, faithfully and beaten (issue 3).
+"""The closed loop in simulation: the paper's experiments, faithfully and beaten.
 
 Each bundled scenario is simulated once per test session (module-scope fixtures) at its
 natural duration.

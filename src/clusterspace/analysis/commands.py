@@ -20,7 +20,7 @@ def _analyze(args: argparse.Namespace) -> int:
     if args.cluster == "line3" or "[" in args.cluster:
         from clusterspace.control.templates import template_cluster
 
-        cl = template_cluster(args.cluster)  # issue 6 templates: line3, relabelled clusters
+        cl = template_cluster(args.cluster)  # templates: line3, relabelled clusters
     else:
         cl = cluster(args.cluster, **params)
     dx, dy = default_axes(cl) if (args.x is None or args.y is None) else (None, None)

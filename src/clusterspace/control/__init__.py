@@ -19,7 +19,7 @@ Examples
 [1.0, 0.0, 0.0, -1.0, 0.0, 0.0]
 """
 
-# Registers inverse="dls" (issue 6); numpy only, so the import stays light.
+# Registers inverse="dls"; numpy only, so the import stays light.
 from clusterspace.control import singularity as _singularity  # noqa: F401
 from clusterspace.control.controller import (
     INVERSE_STRATEGIES,

@@ -17,11 +17,11 @@ One servo tick of :class:`ClusterController` does, in order:
    orientations free). The derivative is taken on the (wrapped) error and low-pass filtered
    with time constant ``Gains.d_filter_s`` because differentiating GPS noise is useless.
 4. **Extra terms** (``extra_terms=``): cluster-space terms (for example potential-field
-   avoidance, issue 6) are added to ``u`` here.
+   avoidance) are added to ``u`` here.
 5. **Cluster-space saturation.** ``|u_j| <= CommandLimits.cluster_rate[name]`` per variable
    (a rate limit on that variable: m/s or rad/s).
 6. **Inverse Jacobian.** ``dR = J^-1(C_hat) u`` through the inverse strategy (``inverse=``;
-   ``"exact"`` is the analytic J^-1; issue 6 registers ``"dls"`` with
+   ``"exact"`` is the analytic J^-1; clusterspace.control.singularity registers ``"dls"`` with
    :func:`register_inverse`). With ``jacobian_every=k`` J^-1 and its condition number are
    re-evaluated every ``k`` ticks and held in between (the paper's dual-rate idea, Sec. VIII-C).
 7. **Singularity guard** (Sec. VIII-B, "computational amplification"). The 2-norm condition
@@ -320,7 +320,8 @@ class InverseStrategy(Protocol):
 
     ``evaluate`` returns the matrix ``M`` used as ``dR = M u`` at cluster pose ``C`` and the
     condition number the guard should see, or ``(None, inf)`` when no usable matrix exists.
-    Issue 6 adds a damped-least-squares strategy (``"dls"``) with :func:`register_inverse`.
+    ``clusterspace.control.singularity`` adds a damped-least-squares strategy (``"dls"``) with
+    :func:`register_inverse`.
     """
 
     name: str

@@ -4,7 +4,7 @@
 build step, no CDN) that shows the cluster on a top-down map and plots every cluster variable
 against its setpoint, and lets one operator pilot the cluster's velocity (gamepad or keyboard),
 edit its setpoints, or run the scenario's trajectory with pause and resume. The station holds
-no control math: it hands a desired motion and holds to the issue-3 ``Session``, which runs
+no control math: it hands a desired motion and holds to the ``Session``, which runs
 the same loop and controller as ``clusterspace run``.
 
 Modules: :mod:`~clusterspace.pilot.protocol` (messages), :mod:`~clusterspace.pilot.motion`

@@ -1,7 +1,7 @@
 """The pilot station's view of "the live session": the one small interface it drives.
 
 The station needs a session that steps the loop of the paper's Fig. 2 one servo tick at a time
-and accepts a new desired motion and holds; the issue-3 :class:`clusterspace.sim.Session` is
+and accepts a new desired motion and holds; the :class:`clusterspace.sim.Session` is
 exactly that (the same loop and controller as ``clusterspace run``), over the simulated plant
 by default or robots over ROS 2 later. :class:`LiveSession` adds what the page shows beside
 it: the scenario's name, obstacles and trajectory.
@@ -115,7 +115,7 @@ def open_scenario(scenario: str) -> LiveSession:
     """Open a bundled scenario name or a TOML path as a live session on the simulated plant.
 
     Uses :func:`clusterspace.sim.load_scenario` and :meth:`clusterspace.sim.Session.from_scenario`
-    (issue 3), so the cluster runs with the same loop and controller as ``clusterspace run``.
+    so the cluster runs with the same loop and controller as ``clusterspace run``.
     """
     from clusterspace.sim import Session, load_scenario
 

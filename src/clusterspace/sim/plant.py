@@ -1,7 +1,7 @@
 """The Plant interface, and the simulated plant.
 
 A :class:`Plant` is whatever the loop drives: simulated robots here, robots over ROS 2
-(issue 5), a replay. The :class:`~clusterspace.sim.Session` calls, once per servo tick at time
+(ROS 2), a replay. The :class:`~clusterspace.sim.Session` calls, once per servo tick at time
 ``t``::
 
     measurements = plant.sense(t)          # everything that arrived up to t (each once)

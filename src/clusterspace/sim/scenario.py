@@ -363,7 +363,7 @@ class Scenario(_Strict):
     controller: ControllerConfig
     desired: Desired
     scoring: ScoringConfig = Field(default_factory=ScoringConfig)
-    # issue 6 (clusterspace.sim.scenario_ext): obstacles, avoidance, template switching
+    # clusterspace.sim.scenario_ext: obstacles, avoidance, template switching
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     avoidance: AvoidanceConfig | None = None
     templates: TemplatesConfig | None = None

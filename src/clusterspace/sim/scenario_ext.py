@@ -1,4 +1,4 @@
-"""Scenario sections of issue 6: ``obstacles``, ``avoidance`` and ``templates``; their builder.
+"""Scenario sections for the paper's Sec. VIII: ``obstacles``, ``avoidance``, ``templates``.
 
 All three are optional; a scenario without them runs exactly as before. Units as in the rest
 of a scenario file: SI, angles in degrees in the file's ``heading_convention``.

@@ -13,7 +13,7 @@ Every tick at ``t = t0 + k / servo_rate``::
 The session holds no control math: it sequences the control layer's controller, the models
 layer's estimator and adapter, and a :class:`~clusterspace.sim.plant.Plant`.
 
-Safety (used by the pilot station, issue 4, and the ROS 2 plant, issue 5)
+Safety (used by the pilot station and the ROS 2 plant)
 ------------------------------------------------------------------------
 - ``session.hold(reason)`` latches zero robot commands from the next tick on, until
   ``session.release()``; holding twice keeps the first reason. Every :class:`TickRecord`

@@ -1,6 +1,6 @@
 """``Ros2Plant``: robots over ROS 2 / DDS behind the sim layer's ``Plant`` interface.
 
-The session (issue 3) drives it like the simulated plant, in wall-clock time:
+The session drives it like the simulated plant, in wall-clock time:
 ``sense(t)`` returns the measurements that arrived, ``actuate(t, commands)`` publishes
 ``cmd_vel``, ``advance(t_next)`` sleeps until ``t_next``, ``true_poses()`` is ``None``.
 
