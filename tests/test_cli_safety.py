@@ -148,7 +148,8 @@ def test_an_interrupted_run_leaves_nothing(tmp_path):
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
     proc.send_signal(2)  # Ctrl-C
-    assert proc.wait(60) == 130
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err
     assert list(tmp_path.iterdir()) == []
 
 
@@ -195,3 +196,27 @@ def test_debug_shows_the_traceback(tmp_path):
     res = cli("--debug", "run", "nosuch", "--out", "r", cwd=tmp_path)
     assert res.returncode == 2
     assert "Traceback" in res.stderr and "'nosuch'" in res.stderr.splitlines()[-1]
+
+
+def test_ctrl_c_inside_a_library_clean_up_is_still_an_interruption(tmp_path, monkeypatch, capsys):
+    # numba interrupted while compiling raises its own RuntimeError on the way out; the user
+    # pressed Ctrl-C, so the exit says interrupted (130), not a crash.
+    import clusterspace.sim.runner as runner
+    from clusterspace.cli import main
+
+    def interrupted_compile(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise RuntimeError("no compiled object yet") from None
+
+    monkeypatch.setattr(runner, "run", interrupted_compile)
+    assert main(["run", "paper-fig7", "--out", str(tmp_path / "res")]) == 130
+    assert "interrupted" in capsys.readouterr().err
+
+    def plain_bug(*args, **kwargs):
+        raise RuntimeError("a real bug")
+
+    monkeypatch.setattr(runner, "run", plain_bug)
+    with pytest.raises(RuntimeError, match="a real bug"):
+        main(["run", "paper-fig7", "--out", str(tmp_path / "res")])

@@ -454,3 +454,30 @@ def test_bad_cluster_vectors_and_names():
         cs.cluster("line2", convention="ned")
     with pytest.raises(ValueError, match="unknown cluster variable 'z'"):
         cl.index("z")
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 7, 20, 100, 300])
+def test_planar_structured_condition_equals_the_dense_svd(n):
+    # The O(n) monitor must be exact: compare it with the dense J^-1's SVD (the reference),
+    # on random formations and on formations closing in on the singular set d -> 0.
+    from clusterspace.kinematics.cluster import Cluster
+
+    cl = cs.cluster("planar", n=n)
+    rng = np.random.default_rng(n)
+    R = rng.normal(scale=4.0, size=(6, 3 * n))
+    C = cl.forward(R)
+    # d, robot 1 towards the centroid (down to kappa ~ 1e8: beyond that the dense SVD's own
+    # error, eps * kappa, passes 1e-6)
+    near = np.repeat(C[:1], 3, axis=0)
+    near[:, 3 + n] = [1e-1, 1e-3, 1e-5]
+    C = np.concatenate([C, near])
+    fast = cl.condition(C)
+    dense = Cluster._conditionn(cl, C)
+    assert np.all(np.isfinite(fast))
+    np.testing.assert_allclose(fast, dense, rtol=1e-6)
+    closer = C[0].copy()
+    closer[3 + n] = 1e-9
+    assert 1e8 < cl.condition(closer) < math.inf  # the monitor sees the singularity coming
+    at = C[0].copy()
+    at[3 + n] = 0.0
+    assert cl.condition(at) == math.inf

@@ -81,18 +81,41 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError) as exc:
-        # User errors (bad values, files that cannot be read or written) get one line naming
-        # what is wrong; --debug shows where.
-        if args.debug:
-            traceback.print_exc()
-        if isinstance(exc, OSError) and not isinstance(exc, ValueError):
-            what = f"{exc.filename!r}: " if exc.filename else ""
-            msg = f"{what}{exc.strerror or exc}"
-        else:
-            msg = str(exc).replace("\n", " ")
-        print(f"clusterspace {args.command}: error: {msg}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if not _interrupted(exc):
+            if not isinstance(exc, ValueError | OSError):
+                raise
+            return _user_error(args, exc)
+        # Ctrl-C during a library's own clean-up (numba interrupted while compiling raises
+        # its own error on the way out) is still an interruption.
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """True when a KeyboardInterrupt is among ``exc``'s causes or contexts."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
+def _user_error(args: argparse.Namespace, exc: ValueError | OSError) -> int:
+    """One line naming what is wrong (bad values, files that cannot be read or written);
+    ``--debug`` shows where."""
+    if args.debug:
+        traceback.print_exception(exc)
+    if isinstance(exc, OSError) and not isinstance(exc, ValueError):
+        what = f"{exc.filename!r}: " if exc.filename else ""
+        msg = f"{what}{exc.strerror or exc}"
+    else:
+        msg = str(exc).replace("\n", " ")
+    print(f"clusterspace {args.command}: error: {msg}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -586,16 +586,24 @@ class Cluster:
         C = self._c_in(self._arg(C, "C"))
         with np.errstate(all="ignore"):
             try:
-                Ji = np.asarray(self._inverse_jacobiann(C), dtype=float)
+                cond = np.asarray(self._conditionn(C), dtype=float)
             except SingularConfigurationError:
                 return np.inf if C.ndim == 1 else np.full(C.shape[:-1], np.inf)
+        # Beyond 1/eps the matrix is singular to working precision: report inf, not noise.
+        cond = np.where(np.isfinite(cond) & (cond < _SINGULAR_COND), cond, np.inf)
+        return float(cond) if cond.ndim == 0 else cond
+
+    def _conditionn(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Condition number of J^-1 at ENU input ``C``, shape (...): the dense reference.
+
+        Subclasses with structure (``planar``) override it with an exact O(n) method; the
+        tests compare every override against this one. Non-finite where J^-1 is undefined.
+        """
+        Ji = np.asarray(self._inverse_jacobiann(C), dtype=float)
         finite = np.isfinite(Ji).all(axis=(-2, -1))
         safe = np.where(finite[..., None, None], Ji, np.eye(self.size))
-        with np.errstate(all="ignore"):
-            cond = np.linalg.cond(safe)
-        # Beyond 1/eps the matrix is singular to working precision: report inf, not noise.
-        cond = np.where(finite & np.isfinite(cond) & (cond < _SINGULAR_COND), cond, np.inf)
-        return float(cond) if cond.ndim == 0 else cond
+        cond = np.linalg.cond(safe)
+        return np.where(finite, cond, np.inf)
 
     def describe(self) -> str:
         """A multi-line, human-readable description (variables, kinds, DOF, singularities)."""

@@ -195,3 +195,72 @@ class PlanarCluster(Cluster):
         eye = np.eye(self.size)
         Cb = np.broadcast_to(C[..., None, :], C.shape[:-1] + (self.size, self.size))
         return np.swapaxes(self._robot_velocityn(Cb, np.broadcast_to(eye, Cb.shape)), -1, -2)
+
+    def _conditionn(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Exact condition number of J^-1 in O(n) time and memory, from the structure.
+
+        Write ``A = J^-1`` with the robots' positions seen in the cluster frame (an orthogonal
+        change of robot coordinates, which keeps singular values). Its columns are:
+
+        * ``xc``, ``yc``: every robot moves by the same unit vector; orthogonal to all other
+          columns (those leave the centroid still), singular value ``sqrt(n)`` twice;
+        * ``phi_j``: robot j turns, nothing else (unit vectors of the heading rows);
+        * shape variables ``s``: ``B e_s``, robot ``i(s)`` moves by ``e_x`` or ``e_y`` and
+          robot n by the opposite, so ``B^T B = I + e_x e_x^T + e_y e_y^T`` with ``e_x``
+          (``e_y``) the indicator of the along-x (along-y) shape variables;
+        * ``thc``: every heading turns, positions move by ``p`` (robot 1 by ``(0, d)``, robot
+          i by ``(-v_i, u_i)``, robot n keeps the centroid).
+
+        ``A^T A`` is therefore the identity except on the span of ``e_thc``, the ``phi``
+        block's ones, ``e_x``, ``e_y`` and ``q = B^T p``, which it keeps invariant. An
+        orthonormal basis of the image of that span is found in closed form, so the nonzero
+        part of A there is a 5 x 5 triangular matrix; its singular values, ``sqrt(n)`` and 1
+        are all of A's. Accuracy is that of a dense SVD (nothing is squared); the tests
+        compare it with :meth:`Cluster._conditionn` on the dense J^-1.
+        """
+        n = self.n
+        if n < 3:
+            return super()._conditionn(C)
+        _, _, _, d, uv = self._split_c(C)
+        lead = C.shape[:-1]
+        # p: robot velocities for a unit thc rate, cluster frame, robots 1 .. n as (n, 2)
+        p = np.empty(lead + (n, 2))
+        p[..., 0, 0], p[..., 0, 1] = 0.0, d
+        p[..., 1 : n - 1, 0], p[..., 1 : n - 1, 1] = -uv[..., 1], uv[..., 0]
+        p[..., n - 1, :] = -p[..., : n - 1, :].sum(axis=-2)
+        # q = B^T p over the shape variables, as (n-1, 2): row 0 is d (x only), rows i the
+        # (u_i, v_i); the (0, y) slot stands for no variable and stays 0
+        q = p[..., : n - 1, :] - p[..., n - 1 : n, :]
+        q[..., 0, 1] = 0.0
+        a = q[..., :, 0].sum(axis=-1)  # q . e_x
+        b = q[..., :, 1].sum(axis=-1)  # q . e_y
+        q_perp = q.copy()
+        q_perp[..., :, 0] -= (a / (n - 1))[..., None]
+        q_perp[..., 1:, 1] -= (b / (n - 2))[..., None]
+        g = np.sqrt((q_perp**2).sum(axis=(-2, -1)))
+        # r: p minus its projection on the orthogonal B e_x, B e_y, B q_perp (image of B);
+        # B maps shape coordinates w (as q) to robot moves: robots 1 .. n-1 by w, n by -sum
+        w = q_perp.copy()
+        w[..., :, 0] += (a / (n * (n - 1)))[..., None]
+        w[..., 1:, 1] += (b / ((n - 1) * (n - 2)))[..., None]
+        r = p.copy()
+        r[..., : n - 1, :] -= w
+        r[..., n - 1, :] += w.sum(axis=-2)
+        # A on the invariant part, in orthonormal coordinates: columns e_phi-ones/sqrt(n),
+        # B e_x/sqrt(n-1), B e_y/sqrt(n-2), B q_perp/g and e_thc
+        T = np.zeros(lead + (5, 5))
+        T[..., 0, 0] = 1.0
+        T[..., 1, 1] = np.sqrt(n)
+        T[..., 2, 2] = np.sqrt(n - 1)
+        T[..., 3, 3] = 1.0
+        T[..., 0, 4] = np.sqrt(n)
+        T[..., 1, 4] = a / np.sqrt(n * (n - 1))
+        T[..., 2, 4] = b / np.sqrt((n - 1) * (n - 2))
+        T[..., 3, 4] = g
+        T[..., 4, 4] = np.sqrt((r**2).sum(axis=(-2, -1)))
+        s = np.linalg.svd(T, compute_uv=False)
+        hi = np.maximum(s[..., 0], np.sqrt(n))
+        lo = np.minimum(s[..., -1], 1.0)
+        with np.errstate(divide="ignore"):
+            cond = hi / lo
+        return np.where(np.isfinite(C).all(axis=-1) & (d != 0), cond, np.inf)
