@@ -96,9 +96,8 @@ def test_analyze_cli_writes_heat_map_and_table(tmp_path: Path):
 
 
 def test_the_line_template_does_not_amplify_noise_on_a_straight_line():
-    from clusterspace.control.templates import line3
 
-    lin = line3()
+    lin = cs.cluster("line3")
     nm = noise_map(lin, Axis("b", -1.0, 1.0, 5), Axis("L", 8.0, 8.0, 1), samples=2000, seed=0)
     k = lin.index("thc")
     # the straight line (b = 0) is an ordinary shape here: thc noise about 2 GPS sigmas / L

@@ -16,8 +16,6 @@ from clusterspace.control.templates import (
     Reexpressed,
     SmoothMoves,
     TemplateSwitcher,
-    line3,
-    template_cluster,
 )
 
 TRI = cs.cluster("triangle3")
@@ -25,7 +23,7 @@ KT = {v: 0.5 for v in TRI.cluster_vars}
 
 
 def test_line3_is_exact_and_regular_on_a_straight_line():
-    cl = line3()
+    cl = cs.cluster("line3")
     rng = np.random.default_rng(0)
     for _ in range(20):
         R = rng.uniform(-5, 5, 9)
@@ -58,26 +56,28 @@ def test_smooth_moves_and_reexpressed():
         np.testing.assert_allclose(m(t)[1], fd, atol=1e-6)
     with pytest.raises(ValueError, match="duration"):
         SmoothMoves(TRI, C0, [(0.0, {"xc": 1.0})])
-    re = Reexpressed(m, TRI, line3())
+    re = Reexpressed(m, TRI, cs.cluster("line3"))
     C, dC = re(7.5)
     R = TRI.inverse(m(7.5)[0])
-    np.testing.assert_allclose(C, line3().forward(R))
-    exact = line3().cluster_velocity(R, TRI.robot_velocity(m(7.5)[0], m(7.5)[1]))
+    np.testing.assert_allclose(C, cs.cluster("line3").forward(R))
+    exact = cs.cluster("line3").cluster_velocity(R, TRI.robot_velocity(m(7.5)[0], m(7.5)[1]))
     np.testing.assert_allclose(dC, exact, atol=1e-5)
 
 
-def test_template_names():
-    assert template_cluster("line3") is line3()
-    assert template_cluster("triangle3").name == "triangle3"
-    assert template_cluster("triangle3[312]").perm == (3, 1, 2)
-    for bad in ("hexagon", "planar", "triangle3[ab]"):
-        with pytest.raises(ValueError):
-            template_cluster(bad)
+def test_template_names_come_from_the_one_cluster_registry():
+    assert cs.cluster("line3") is cs.cluster("line3")
+    assert cs.cluster("triangle3").name == "triangle3"
+    assert cs.cluster("triangle3[312]").perm == (3, 1, 2)
+    assert cs.cluster("planar[21]", n=2).perm == (2, 1)
+    for bad, why in (("hexagon", "unknown cluster"), ("planar", "parameter n"),
+                     ("triangle3[ab]", "robot numbers"), ("triangle3[112]", "permutation")):
+        with pytest.raises(ValueError, match=why):
+            cs.cluster(bad)
 
 
 def switch_run(blend_time, accel, steps=200, dt=0.1):
     """Noise-free triangle -> line switch at t = 5 s, the line moving from the start pose."""
-    lin = line3()
+    lin = cs.cluster("line3")
     lim = CommandLimits(robot_speed=1.0)
     kl = {v: 0.5 for v in lin.cluster_vars}
 
@@ -112,8 +112,9 @@ def test_template_switch_respects_the_acceleration_limit():
     assert [e[1:] for e in st.log] == [("tri", "line")]
     assert info.template == "line" and rates.max() <= accel + 1e-9
     # the switch did its job: a straight, evenly spaced line of length 6
-    C = line3().forward(R)
-    assert abs(C[line3().index("b")]) < 0.05 and abs(C[line3().index("L")] - 6) < 0.05
+    lin = cs.cluster("line3")
+    C = lin.forward(R)
+    assert abs(C[lin.index("b")]) < 0.05 and abs(C[lin.index("L")] - 6) < 0.05
     # without the bumpless transfer the command jumps at the switch ...
     naive, _, _, _ = switch_run(blend_time=0.0, accel=None)
     k = 50  # the tick of the switch
@@ -124,7 +125,7 @@ def test_template_switch_respects_the_acceleration_limit():
 
 
 def test_switcher_request_and_reset_keep_the_phase():
-    lin = line3()
+    lin = cs.cluster("line3")
     sw = TemplateSwitcher(TRI, [Phase("tri", ClusterController(TRI, gains=Gains(kp=KT))),
                                 Phase("line", ClusterController(lin, gains=Gains(
                                     kp={"xc": 0.5})))], blend_time=0.0, accel_limit=None)

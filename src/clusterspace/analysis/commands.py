@@ -18,9 +18,9 @@ def _analyze(args: argparse.Namespace) -> int:
     if args.cluster == "planar" and not params:
         params = {"n": 3}  # as `clusterspace info planar`
     if args.cluster == "line3" or "[" in args.cluster:
-        from clusterspace.control.templates import template_cluster
+        from clusterspace.kinematics import cluster as make_cluster
 
-        cl = template_cluster(args.cluster)  # templates: line3, relabelled clusters
+        cl = make_cluster(args.cluster)  # built-ins and relabelled clusters
     else:
         cl = cluster(args.cluster, **params)
     dx, dy = default_axes(cl) if (args.x is None or args.y is None) else (None, None)
@@ -60,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(Sigma_C = J Sigma_R J^T) and by seeded Monte Carlo; write noise_map.png/.csv/.json.",
     )
     p.add_argument("cluster", metavar="CLUSTER",
-                   help="built-in cluster name (e.g. triangle3), line3, or NAME[perm]")
+                   help="built-in cluster name (e.g. triangle3, line3), or NAME[perm]")
     p.add_argument("--out", required=True, help="results folder (written when complete)")
     p.add_argument("--force", action="store_true",
                    help="replace an earlier results folder (never a file or a folder "

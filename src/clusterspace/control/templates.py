@@ -1,12 +1,9 @@
 """Template switching (paper Sec. VIII-A): change the cluster definition while running.
 
-* :func:`line3`: a 3-robot *line* template. Frame {C} at the centroid, x axis along the bar
-  from robot 3 (rear) to robot 1 (front). Shape ``L = |r1 - r3|`` (length), ``a`` (robot 2
-  along the bar from its midpoint, toward robot 1) and ``b`` (robot 2's offset to the left of
-  the bar). ``b = 0`` is a straight line, ``a = 0`` evenly spaced. Singular only at ``L = 0``
-  (robots 1 and 3 coincide), so a straight line, singular in ``triangle3`` with robot 1 in
-  the middle, is an ordinary shape here. Defined with :func:`clusterspace.define_cluster`
-  (needs sympy, once per process).
+Templates are clusters by name from the one registry, :func:`clusterspace.cluster`: the
+built-ins (``line3`` is the 3-robot *line*, regular where ``triangle3`` is singular) and
+relabelled ones (``"triangle3[213]"``).
+
 * :class:`SmoothMoves`: a desired motion in any template's variables, quintic
   (zero velocity and acceleration at both ends) legs from a start pose through targets.
 * :class:`Reexpressed`: a desired motion given in one template, re-expressed in another
@@ -47,80 +44,7 @@ __all__ = [
     "SwitcherState",
     "TemplateSwitcher",
     "equivalent_geometry_rule",
-    "line3",
-    "template_cluster",
 ]
-
-_LINE3: Cluster | None = None
-
-
-def line3() -> Cluster:
-    """The ``line3`` template (see the module docstring); built once, then cached.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> cl = line3()
-    >>> cl.cluster_vars
-    ('xc', 'yc', 'thc', 'phi1', 'phi2', 'phi3', 'L', 'a', 'b')
-    >>> C = cl.forward([4, 0, 0, 0, 0, 0, -4, 0, 0.0])
-    >>> (C[6:].round(6) + 0.0).tolist(), bool(cl.condition(C) < 100)
-    ([8.0, 0.0, 0.0], True)
-    """
-    global _LINE3
-    if _LINE3 is None:
-        _LINE3 = _define_line3()
-    return _LINE3
-
-
-def _define_line3() -> Cluster:
-    import sympy as sp
-
-    from clusterspace.kinematics.symbolic import define_cluster
-
-    R = sp.symbols("x1 y1 th1 x2 y2 th2 x3 y3 th3", real=True)
-    x1, y1, t1, x2, y2, t2, x3, y3, t3 = R
-    xc_f, yc_f = (x1 + x2 + x3) / 3, (y1 + y2 + y3) / 3
-    ex, ey = x1 - x3, y1 - y3
-    L_f = sp.sqrt(ex**2 + ey**2)
-    thc_f = sp.atan2(ey, ex)
-    mx, my = (x1 + x3) / 2, (y1 + y3) / 2
-    a_f = ((x2 - mx) * ex + (y2 - my) * ey) / L_f
-    b_f = (ex * (y2 - my) - ey * (x2 - mx)) / L_f
-    xc, yc, thc, L, a, b = sp.symbols("xc yc thc L a b", real=True)
-    phi1, phi2, phi3 = sp.symbols("phi1 phi2 phi3", real=True)
-    c, s = sp.cos(thc), sp.sin(thc)
-    # centroid = midpoint + (a e + b n) / 3
-    Mx = xc - (a * c - b * s) / 3
-    My = yc - (a * s + b * c) / 3
-    inv = [
-        Mx + L / 2 * c, My + L / 2 * s, thc + phi1,
-        Mx + a * c - b * s, My + a * s + b * c, thc + phi2,
-        Mx - L / 2 * c, My - L / 2 * s, thc + phi3,
-    ]
-    del phi1, phi2, phi3
-    return define_cluster(
-        "line3",
-        list(R),
-        [
-            ("xc", "position", xc_f, "m", None, "centroid, east"),
-            ("yc", "position", yc_f, "m", None, "centroid, north"),
-            ("thc", "orientation", thc_f, "rad", None, "direction from robot 3 to robot 1"),
-            ("phi1", "relative", t1 - thc_f, "rad", None, "heading of robot 1 minus thc"),
-            ("phi2", "relative", t2 - thc_f, "rad", None, "heading of robot 2 minus thc"),
-            ("phi3", "relative", t3 - thc_f, "rad", None, "heading of robot 3 minus thc"),
-            ("L", "shape", L_f, "m", None, "length: distance from robot 3 to robot 1"),
-            ("a", "shape", a_f, "m", None, "robot 2 along the bar from its midpoint"),
-            ("b", "shape", b_f, "m", None, "robot 2 to the left of the bar (0: a line)"),
-        ],
-        inverse=inv,
-        doc=(
-            "Three planar robots as a line (bar from robot 3 to robot 1, robot 2 placed by\n"
-            "(a, b) from the bar's midpoint). Frame {C} at the centroid, x axis along the bar."
-        ),
-        singularities=("L = 0: robots 1 and 3 coincide (thc undefined)",),
-    )
-
 
 # ----------------------------------------------------------------------------- motions
 def _quintic(s: float) -> tuple[float, float]:
@@ -543,30 +467,3 @@ def equivalent_geometry_rule(operator: Cluster, regular: str, relabelled: str,
         return None
 
     return rule
-
-
-def template_cluster(name: str) -> Cluster:
-    """A template by name: a built-in, ``"line3"``, or ``"NAME[perm]"`` relabelled.
-
-    ``"triangle3[213]"`` is ``triangle3`` with real robot 2 playing robot 1 and real robot 1
-    playing robot 2 (:class:`~clusterspace.control.singularity.RelabelledCluster`).
-
-    Examples
-    --------
-    >>> template_cluster("triangle3[213]").name
-    'triangle3[213]'
-    """
-    from clusterspace.control.singularity import RelabelledCluster
-    from clusterspace.kinematics.builtins import cluster, cluster_names
-
-    if name == "line3":
-        return line3()
-    if name.endswith("]") and "[" in name:
-        base, perm = name[:-1].split("[", 1)
-        if not perm.isdigit():
-            raise ValueError(f"template {name!r}: expected digits in the brackets")
-        return RelabelledCluster(template_cluster(base), [int(c) for c in perm])
-    if name not in cluster_names() or name == "planar":
-        raise ValueError(f"unknown template {name!r}; expected 'line3', a built-in of "
-                         f"{[c for c in cluster_names() if c != 'planar']} or NAME[perm]")
-    return cluster(name)

@@ -19,7 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from clusterspace.kinematics.cluster import Cluster, Variable, default_compass_rule
+from clusterspace.kinematics.cluster import (
+    Cluster,
+    RelabelledCluster,
+    Variable,
+    default_compass_rule,
+)
 from clusterspace.kinematics.planar import PlanarCluster
 
 __all__ = ["BUILTINS", "cluster", "cluster_names"]
@@ -117,6 +122,65 @@ LINE2 = Builtin(
         ("d", "shape", "m", "half the distance between the robots"),
     ),
     sympy_definition=_line2,
+)
+
+
+# ---------------------------------------------------------------------------- line3
+def _line3():
+    import sympy as sp
+
+    x1, y1, t1, x2, y2, t2, x3, y3, t3 = R = _robot_symbols(3)
+    ex, ey = x1 - x3, y1 - y3
+    L_f = sp.sqrt(ex**2 + ey**2)
+    thc_f = sp.atan2(ey, ex)
+    mx, my = (x1 + x3) / 2, (y1 + y3) / 2
+    fwd = [
+        (x1 + x2 + x3) / 3,
+        (y1 + y2 + y3) / 3,
+        thc_f,
+        t1 - thc_f,
+        t2 - thc_f,
+        t3 - thc_f,
+        L_f,
+        ((x2 - mx) * ex + (y2 - my) * ey) / L_f,
+        (ex * (y2 - my) - ey * (x2 - mx)) / L_f,
+    ]
+    xc, yc, thc, phi1, phi2, phi3, L, a, b = _cluster_symbols("xc yc thc phi1 phi2 phi3 L a b")
+    c, s = sp.cos(thc), sp.sin(thc)
+    # the bar's midpoint: the centroid is the midpoint + (a e + b n) / 3
+    Mx = xc - (a * c - b * s) / 3
+    My = yc - (a * s + b * c) / 3
+    inv = [
+        Mx + L / 2 * c, My + L / 2 * s, thc + phi1,
+        Mx + a * c - b * s, My + a * s + b * c, thc + phi2,
+        Mx - L / 2 * c, My - L / 2 * s, thc + phi3,
+    ]
+    return R, fwd, inv
+
+
+LINE3 = Builtin(
+    name="line3",
+    n=3,
+    summary="3 planar robots as a line or bar (L, a, b): regular where triangle3 is not",
+    doc=(
+        "Three planar robots as a line (bar from robot 3 to robot 1, robot 2 placed by\n"
+        "(a, b) from the bar's midpoint). Frame {C} at the centroid, x axis along the bar.\n"
+        "b = 0 is a straight line, a = 0 evenly spaced: a straight line with robot 1 in the\n"
+        "middle, singular in triangle3, is an ordinary shape here (paper Sec. VIII-A)."
+    ),
+    singularities=("L = 0: robots 1 and 3 coincide (thc undefined)",),
+    variables=(
+        ("xc", "position", "m", "centroid, east"),
+        ("yc", "position", "m", "centroid, north"),
+        ("thc", "orientation", "rad", "direction from robot 3 to robot 1"),
+        ("phi1", "relative", "rad", "heading of robot 1 minus thc"),
+        ("phi2", "relative", "rad", "heading of robot 2 minus thc"),
+        ("phi3", "relative", "rad", "heading of robot 3 minus thc"),
+        ("L", "shape", "m", "length: distance from robot 3 to robot 1"),
+        ("a", "shape", "m", "robot 2 along the bar from its midpoint"),
+        ("b", "shape", "m", "robot 2 to the left of the bar (0: a line)"),
+    ),
+    sympy_definition=_line3,
 )
 
 
@@ -330,7 +394,9 @@ CROSS4 = Builtin(
     sympy_definition=_cross4,
 )
 
-BUILTINS: dict[str, Builtin] = {b.name: b for b in (LINE2, TRIANGLE3, TRIANGLE3_SKEW, CROSS4)}
+BUILTINS: dict[str, Builtin] = {
+    b.name: b for b in (LINE2, LINE3, TRIANGLE3, TRIANGLE3_SKEW, CROSS4)
+}
 
 _PLANAR_SUMMARY = "any n >= 2 planar robots: centroid frame, O(n) maps (parameter n)"
 
@@ -342,7 +408,7 @@ def cluster_names() -> tuple[str, ...]:
     --------
     >>> import clusterspace as cs
     >>> cs.cluster_names()
-    ('line2', 'triangle3', 'triangle3_skew', 'cross4', 'planar')
+    ('line2', 'line3', 'triangle3', 'triangle3_skew', 'cross4', 'planar')
     """
     return (*BUILTINS, "planar")
 
@@ -373,7 +439,9 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
     Parameters
     ----------
     name : str
-        One of :func:`cluster_names`.
+        One of :func:`cluster_names`, or ``"NAME[perm]"``: that cluster applied to the robots
+        in another order (``"triangle3[213]"``: real robot 2 plays robot 1 and real robot 1
+        plays robot 2; see :class:`~clusterspace.kinematics.cluster.RelabelledCluster`).
     convention : {"enu", "compass"}
         Angle convention of inputs and outputs (ENU / REP-103 by default).
     **params
@@ -404,8 +472,16 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
                 f"planar: expected the parameter n (number of robots), got {sorted(params)}"
             )
         return PlanarCluster(params["n"], convention=convention)
+    if name.endswith("]") and "[" in name:
+        base, perm = name[:-1].split("[", 1)
+        if not perm.isdigit():
+            raise ValueError(f"cluster {name!r}: expected robot numbers in the brackets, "
+                             "for example 'triangle3[213]'")
+        return RelabelledCluster(cluster(base, convention=convention, **params),
+                                 [int(c) for c in perm])
     if name not in BUILTINS:
-        raise ValueError(f"unknown cluster {name!r}; expected one of {list(cluster_names())}")
+        raise ValueError(f"unknown cluster {name!r}; expected one of {list(cluster_names())}"
+                         " or NAME[perm] (robots relabelled, for example 'triangle3[213]')")
     if params:
         raise ValueError(f"{name}: takes no parameters, got {sorted(params)}")
     key = (name, convention)

@@ -35,7 +35,7 @@ signed shape angles change sign); positions are unchanged.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +45,7 @@ from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError, as_vector_batch
 from clusterspace.kinematics.dof import DOF, KINDS, dof
 
-__all__ = ["CONVENTIONS", "Cluster", "Variable"]
+__all__ = ["CONVENTIONS", "Cluster", "RelabelledCluster", "Variable"]
 
 CONVENTIONS = ("enu", "compass")
 _PI = math.pi
@@ -629,3 +629,63 @@ class Cluster:
         lines += [f"  - {s}" for s in self.singularities] or ["  (none known)"]
         return "\n".join(lines)
 
+
+class RelabelledCluster(Cluster):
+    """A cluster definition applied to the robots in another order.
+
+    With ``perm = (2, 1, 3)`` the base cluster's robot 1 is the real robot 2 and so on:
+    ``forward(R) = base.forward(P R)``, ``inverse(C) = P^T base.inverse(C)``,
+    ``J(R) = J_base(P R) P``, ``J^-1(C) = P^T J^-1_base(C)``. Robot vectors in and out stay in
+    the real robots' order, so a controller built on it commands the real robots directly.
+
+    Parameters
+    ----------
+    base : Cluster
+    perm : sequence of int
+        1-based: ``perm[k]`` is the real robot playing the base cluster's robot ``k + 1``.
+    """
+
+    def __init__(self, base: Cluster, perm: Sequence[int]) -> None:
+        perm = tuple(int(i) for i in perm)
+        if sorted(perm) != list(range(1, base.n + 1)):
+            raise ValueError(f"perm: expected a permutation of 1..{base.n}, got {perm}")
+        self.base = base
+        self.perm = perm
+        name = f"{base.name}[{''.join(str(i) for i in perm)}]"
+        rv = base.robot_variables
+        super().__init__(name, rv, base.cluster_variables, n=base.n, m=base.m, p=base.p,
+                         r=base.r, doc=base.doc + f"\nRobots relabelled: {perm}.",
+                         singularities=base.singularities, convention=base.convention)
+        m = base.m
+        # idx[k]: real-robot index of base-robot-order entry k
+        self._idx = np.array([(perm[k // m] - 1) * m + k % m for k in range(base.size)])
+        self._inv = np.argsort(self._idx)
+
+    def _to_base(self, R: NDArray) -> NDArray:
+        return np.asarray(R, dtype=float)[..., self._idx]
+
+    def _from_base(self, R: NDArray) -> NDArray:
+        return np.asarray(R)[..., self._inv]
+
+    def forward(self, R: ArrayLike) -> NDArray:
+        return self.base.forward(self._to_base(R))
+
+    def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray:
+        g = None if guess is None else self._to_base(guess)
+        return self._from_base(self.base.inverse(C, g))
+
+    def jacobian(self, R: ArrayLike) -> NDArray:
+        return self.base.jacobian(self._to_base(R))[..., :, self._idx]
+
+    def inverse_jacobian(self, C: ArrayLike) -> NDArray:
+        return self.base.inverse_jacobian(C)[..., self._inv, :]
+
+    def cluster_velocity(self, R: ArrayLike, dR: ArrayLike) -> NDArray:
+        return self.base.cluster_velocity(self._to_base(R), self._to_base(dR))
+
+    def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray:
+        return self._from_base(self.base.robot_velocity(C, dC))
+
+    def condition(self, C: ArrayLike):
+        # a permutation does not change singular values
+        return self.base.condition(C)

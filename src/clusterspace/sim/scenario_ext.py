@@ -165,7 +165,7 @@ class TemplatesConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> TemplatesConfig:
-        from clusterspace.control.templates import template_cluster
+        from clusterspace.kinematics import cluster as template_cluster
 
         times = [s.at for s in self.switch]
         if any(b <= a for a, b in itertools.pairwise(times)):
@@ -246,8 +246,8 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
         Phase,
         SmoothMoves,
         TemplateSwitcher,
-        template_cluster,
     )
+    from clusterspace.kinematics import cluster as template_cluster
     from clusterspace.models import uncontrollable_variables
     from clusterspace.sim.build import cluster_values
 
