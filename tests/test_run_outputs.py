@@ -62,7 +62,7 @@ def test_run_writes_every_output(fig7_out: Path):
     assert [p.name for p in fig7_out.parent.iterdir()] == ["fig7"]
 
 
-def test_metrics_json_has_what_issue_3_asks(fig7_out: Path):
+def test_metrics_json_has_every_documented_figure(fig7_out: Path):
     m = json.loads((fig7_out / "metrics.json").read_text())
     assert set(m["variables"]) == {"xc", "yc", "thc", "p", "q", "beta"}
     for name, v in m["variables"].items():

@@ -174,9 +174,9 @@ class RepulsiveField:
     """
 
     obstacles: Sequence[Obstacle] = field(default_factory=tuple)
-    robot_radius: float = 0.2
-    influence: float = 1.5
-    gain: float = 0.05
+    robot_radius: float = 0.25
+    influence: float = 1.0
+    gain: float = 0.02
     min_distance: float = 1.0
     pair_influence: float = 2.0
     max_push: float = 1.0
@@ -275,7 +275,7 @@ class SafetyFilter:
 
     obstacles: Sequence[Obstacle] = field(default_factory=tuple)
     min_distance: float = 1.0
-    robot_radius: float = 0.2
+    robot_radius: float = 0.25
     margin: float = 0.05
     gamma: float = 1.0
     buffer: float = 0.1

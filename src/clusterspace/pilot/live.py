@@ -13,17 +13,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
+from clusterspace.control.avoidance import RepulsiveField
+from clusterspace.control.trajectories import Motion
 from clusterspace.kinematics import Cluster
 
 __all__ = ["DEFAULT_ROBOT_RADIUS", "LiveSession", "SessionLike", "open_scenario", "shape_edges"]
 
-Motion = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 
-#: Footprint radius assumed for a scenario that names none, m (the avoidance section's default).
-DEFAULT_ROBOT_RADIUS = 0.25
+#: Footprint radius assumed for a scenario that names none, m (the avoidance field's default).
+DEFAULT_ROBOT_RADIUS = RepulsiveField.robot_radius
 
 
 class SessionLike(Protocol):

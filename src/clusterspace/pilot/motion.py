@@ -14,13 +14,13 @@ in ``clusterspace run``. Three sources:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import SingularConfigurationError, wrap_angle
+from clusterspace.control.trajectories import Motion
 from clusterspace.kinematics import Cluster
 
 __all__ = [
@@ -32,7 +32,6 @@ __all__ = [
     "check_setpoint",
 ]
 
-Motion = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64]]]
 
 
 @dataclass(frozen=True)

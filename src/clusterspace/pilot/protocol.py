@@ -87,7 +87,7 @@ class Mode(_Msg):
     mode: Literal["setpoint", "pilot", "trajectory"]
 
 
-class Setpoint(_Msg):
+class SetpointMessage(_Msg):
     type: Literal["setpoint"]
     values: dict[Annotated[str, Field(max_length=64)], Number] = Field(min_length=1, max_length=64)
 
@@ -121,8 +121,8 @@ class Gamepad(_Msg):
 
 
 Message = Annotated[
-    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | TakeControl | Visibility
-    | Gamepad,
+    Heartbeat | Pilot | Mode | SetpointMessage | Trajectory | EStop | Reset | TakeControl
+    | Visibility | Gamepad,
     Field(discriminator="type"),
 ]
 _ADAPTER: TypeAdapter[Any] = TypeAdapter(Message)
@@ -168,8 +168,8 @@ def parse_message(raw: str | bytes) -> Any:
 
     Returns
     -------
-    Heartbeat | Pilot | Mode | Setpoint | Trajectory | EStop | Reset | TakeControl | Visibility
-    | Gamepad
+    Heartbeat | Pilot | Mode | SetpointMessage | Trajectory | EStop | Reset | TakeControl
+    | Visibility | Gamepad
         The validated message.
 
     Raises

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from clusterspace.base import SingularConfigurationError
-from clusterspace.pilot.live import LiveSession, shape_edges
+from clusterspace.pilot.live import DEFAULT_ROBOT_RADIUS, LiveSession, shape_edges
 from clusterspace.pilot.motion import (
     PausableMotion,
     PilotedMotion,
@@ -75,11 +75,11 @@ from clusterspace.pilot.protocol import (
     Mode,
     Pilot,
     Reset,
+    SetpointMessage,
     TakeControl,
     Trajectory,
     Visibility,
 )
-from clusterspace.pilot.protocol import Setpoint as SetpointMsg
 
 __all__ = ["HEARTBEAT_TIMEOUT", "PilotStation", "TickSample"]
 
@@ -171,7 +171,7 @@ class PilotStation:
         if self.limits.min_separation is not None:
             self.min_separation = float(self.limits.min_separation)
         else:
-            self.min_separation = 2.0 * float(getattr(live, "robot_radius", 0.25))
+            self.min_separation = 2.0 * float(getattr(live, "robot_radius", DEFAULT_ROBOT_RADIUS))
         if not (math.isfinite(heartbeat_timeout) and heartbeat_timeout > 0):
             raise ValueError(f"heartbeat_timeout: expected a positive number of seconds, got "
                              f"{heartbeat_timeout!r}")
@@ -410,7 +410,7 @@ class PilotStation:
         elif isinstance(msg, Mode):
             self._set_mode(msg.mode)
             reply = {"type": "ack", "of": "mode", "mode": self.mode}
-        elif isinstance(msg, SetpointMsg):
+        elif isinstance(msg, SetpointMessage):
             reply = self._on_setpoint(msg)
         elif isinstance(msg, Trajectory):
             reply = self._on_trajectory(msg)
@@ -489,7 +489,7 @@ class PilotStation:
         """Whether a start action may start the motion now (no safety hold in the way)."""
         return self._safety_reason(self.clock()) is None
 
-    def _on_setpoint(self, msg: SetpointMsg) -> dict[str, Any]:
+    def _on_setpoint(self, msg: SetpointMessage) -> dict[str, Any]:
         cl = self.cluster
         unknown = [k for k in msg.values if k not in cl.cluster_vars]
         if unknown:

@@ -237,8 +237,9 @@ class LimitsConfig(_Strict):
 
 class ControllerConfig(_Strict):
     law: Literal["P", "PD", "PID"] = "P"
-    feedforward: bool = False
-    """Add the desired cluster velocity dC_des to the command."""
+    feedforward: bool = True
+    """Add the desired cluster velocity dC_des to the command (as ``ClusterController``;
+    ``false`` is the paper's law)."""
     kp: dict[str, NonNegFloat] = Field(default_factory=dict)
     """Proportional gains by cluster variable, 1/s. Variables absent from every gain dict are
     uncontrolled (their cluster-space command is zero)."""

@@ -52,6 +52,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from clusterspace.control.avoidance import RepulsiveField, SafetyFilter
 from clusterspace.sim.plots import plot_overhead  # re-exported: the figure lives in sim.plots
 
 __all__ = [
@@ -73,6 +74,10 @@ NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
+_FIELD = RepulsiveField()
+_FILTER = SafetyFilter()
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -92,17 +97,18 @@ ObstacleConfig = Annotated[CircleObstacle | PolygonObstacle, Field(discriminator
 
 
 class AvoidanceConfig(_Strict):
-    robot_radius: NonNegFloat = 0.25
-    min_distance: PosFloat = 1.0
-    influence: PosFloat = 1.0
-    pair_influence: PosFloat = 2.0
-    gain: NonNegFloat = 0.02
-    max_push: PosFloat = 1.0
-    shape_penalty: NonNegFloat = 20.0
-    margin: NonNegFloat = 0.05
+    # Defaults are the API's (RepulsiveField, SafetyFilter): one place for each.
+    robot_radius: NonNegFloat = _FIELD.robot_radius
+    min_distance: PosFloat = _FIELD.min_distance
+    influence: PosFloat = _FIELD.influence
+    pair_influence: PosFloat = _FIELD.pair_influence
+    gain: NonNegFloat = _FIELD.gain
+    max_push: PosFloat = _FIELD.max_push
+    shape_penalty: NonNegFloat = _FIELD.shape_penalty
+    margin: NonNegFloat = _FIELD.margin
     """Clearance kept between a robot's footprint and an obstacle, m."""
-    gamma: PosFloat = 1.0
-    buffer: NonNegFloat = 0.1
+    gamma: PosFloat = _FILTER.gamma
+    buffer: NonNegFloat = _FILTER.buffer
     """Distance the safety filter keeps on top of min_distance and margin, m (lag, noise)."""
     safety_filter: bool = True
 

@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError
+from clusterspace.control.trajectories import Motion
 from clusterspace.sim.plant import Plant
 from clusterspace.sim.record import TickRecord
 
@@ -60,7 +61,6 @@ _NAN = float("nan")
 NO_FRESH_INPUT = "no fresh input"
 SINGULAR_ESTIMATE = "singular estimate"
 
-Motion = Callable[[float], tuple[ArrayLike, ArrayLike]]
 
 
 def _flat(a: ArrayLike) -> NDArray[np.float64]:
