@@ -353,8 +353,8 @@ def test_pilot_layer_holds_no_control_math_and_imports_light():
                 parts = nm.split(".")
                 if parts[0] == "clusterspace" and len(parts) > 1:
                     # pilot and cli are one layer (docs/design.md §5)
-                    assert parts[1] in {"base", "results_folder", "kinematics", "sim", "pilot",
-                                        "cli"}, (
+                    assert parts[1] in {"base", "arguments", "results_folder", "kinematics",
+                                        "sim", "pilot", "cli"}, (
                         path.name, nm)
     env = dict(os.environ, PYTHONPATH=SRC)
     code = ("import sys, clusterspace.pilot, clusterspace.cli; clusterspace.cli.build_parser(); "

@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "ROBOT_RADIUS",
+    "Motion",
     "SingularConfigurationError",
     "as_vector_batch",
     "compass_to_yaw",
@@ -30,6 +33,16 @@ TWO_PI = 2.0 * math.pi
 # numpy's float64 dtype: a singleton, so ``a.dtype is FLOAT64`` is the cheapest type check in the
 # per-tick fast paths
 FLOAT64 = np.dtype(np.float64)
+
+#: A robot's footprint radius, m, wherever nothing names one (the avoidance field and safety
+#: filter, a scenario's ``avoidance.robot_radius``, the pilot's setpoint separation check).
+ROBOT_RADIUS = 0.25
+
+
+class Motion(Protocol):
+    """A desired motion: ``motion(t) -> (C_des, dC_des)``, both shape ``(N,)``, ENU, SI."""
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
 
 
 class SingularConfigurationError(ValueError):

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from clusterspace.cli import seed
+from clusterspace.arguments import seed
 
 
 def _analyze(args: argparse.Namespace) -> int:

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import ROBOT_RADIUS
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = [
@@ -174,7 +175,7 @@ class RepulsiveField:
     """
 
     obstacles: Sequence[Obstacle] = field(default_factory=tuple)
-    robot_radius: float = 0.25
+    robot_radius: float = ROBOT_RADIUS
     influence: float = 1.0
     gain: float = 0.02
     min_distance: float = 1.0
@@ -275,7 +276,7 @@ class SafetyFilter:
 
     obstacles: Sequence[Obstacle] = field(default_factory=tuple)
     min_distance: float = 1.0
-    robot_radius: float = 0.25
+    robot_radius: float = ROBOT_RADIUS
     margin: float = 0.05
     gamma: float = 1.0
     buffer: float = 0.1

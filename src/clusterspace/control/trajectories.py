@@ -19,23 +19,17 @@ import csv
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import Motion
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = ["CircleTrajectory", "Motion", "Regulation", "TimeTable", "WaypointTrajectory"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-
-
-class Motion(Protocol):
-    """The desired-motion interface: ``motion(t) -> (C_des, dC_des)``, both shape ``(N,)``."""
-
-    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
 
 
 def _wrap(arr: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from clusterspace.cli import port
+from clusterspace.arguments import port
 
 DEFAULT_SCENARIO = "paper-fig7"
 

@@ -13,15 +13,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from clusterspace.control.avoidance import RepulsiveField
-from clusterspace.control.trajectories import Motion
+from clusterspace.base import ROBOT_RADIUS, Motion
 from clusterspace.kinematics import Cluster
 
 __all__ = ["DEFAULT_ROBOT_RADIUS", "LiveSession", "SessionLike", "open_scenario", "shape_edges"]
 
 
-#: Footprint radius assumed for a scenario that names none, m (the avoidance field's default).
-DEFAULT_ROBOT_RADIUS = RepulsiveField.robot_radius
+#: Footprint radius assumed for a scenario that names none, m.
+DEFAULT_ROBOT_RADIUS = ROBOT_RADIUS
 
 
 class SessionLike(Protocol):

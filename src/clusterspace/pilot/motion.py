@@ -19,8 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import SingularConfigurationError, wrap_angle
-from clusterspace.control.trajectories import Motion
+from clusterspace.base import Motion, SingularConfigurationError, wrap_angle
 from clusterspace.kinematics import Cluster
 
 __all__ = [

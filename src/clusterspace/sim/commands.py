@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from clusterspace.cli import seed
+from clusterspace.arguments import seed
 
 
 def _run(args: argparse.Namespace) -> int:

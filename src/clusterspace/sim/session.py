@@ -49,8 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
-from clusterspace.base import SingularConfigurationError
-from clusterspace.control.trajectories import Motion
+from clusterspace.base import Motion, SingularConfigurationError
 from clusterspace.sim.plant import Plant
 from clusterspace.sim.record import TickRecord
 

@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from clusterspace.cli import port
+from clusterspace.arguments import port
 
 __all__ = ["register", "run_control", "run_fleet"]
 
@@ -67,11 +67,10 @@ def _n_robots(sc: Any) -> int:
 
 
 def _child_env(dds_config: str | None) -> dict[str, str]:
-    import clusterspace
     from clusterspace.io.ros2.config import dds_environment
 
     env = dds_environment(config=dds_config)
-    src = str(Path(clusterspace.__file__).resolve().parents[1])
+    src = str(Path(__file__).resolve().parents[3])  # the folder that holds the package
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
     return env
