@@ -23,7 +23,18 @@ from clusterspace.control import (
     register_inverse,
     robot_term,
 )
-from clusterspace.control.controller import INVERSE_STRATEGIES
+from clusterspace.control.controller import (
+    BACKENDS,
+    INVERSE_STRATEGIES,
+    LAW_ROWS,
+    ControllerState,
+    InverseJacobianAt,
+    StepInfo,
+    law_kernels,
+)
+from clusterspace.models import DifferentialDriveRobot, HolonomicRobot, RawEstimator
+from clusterspace.models.sensors import CompassReading, GPSFix, OdometryReading, PoseReading
+from clusterspace.sim.record import TickRecord
 
 TRI = cs.cluster("triangle3")
 LINE = cs.cluster("line2")
@@ -497,3 +508,264 @@ def test_controller_edge_inputs_never_crash_and_never_send_unbounded_commands():
     # gains are fixed at construction: editing them in place is refused, not ignored
     with pytest.raises(ValueError, match="read-only"):
         ctrl.kp[0] = 3.0
+
+
+# ----------------------------------------------------------------------------- one law, compiled
+def random_controller(rng: np.random.Generator, cl, backend: str = "auto") -> ClusterController:
+    """A controller reaching every branch of the law: PID with filtered derivative, integral
+    bound, cluster-rate, robot speed and turn-rate limits, the guard, dual rate, extra terms."""
+    names = cl.cluster_vars
+
+    def pick() -> dict[str, float]:
+        return {nm: float(rng.uniform(0.1, 2.0)) for nm in names if rng.random() < 0.7}
+
+    kp = pick() or {names[0]: 1.0}
+    gains = Gains(
+        kp=kp,
+        kd=pick() if rng.random() < 0.5 else {},
+        ki=pick() if rng.random() < 0.5 else {},
+        i_limit=float(rng.uniform(0.05, 1.0)) if rng.random() < 0.5 else None,
+        d_filter_s=float(rng.choice([0.0, 0.3])),
+    )
+    limits = CommandLimits(
+        robot_speed=float(rng.uniform(0.2, 2.0)) if rng.random() < 0.8 else None,
+        robot_turn_rate=float(rng.uniform(0.2, 2.0)) if rng.random() < 0.5 else None,
+        cluster_rate={nm: float(rng.uniform(0.05, 1.0)) for nm in names if rng.random() < 0.3},
+    )
+    terms = []
+    if rng.random() < 0.3:
+        terms.append(cluster_term(lambda ctx: 0.01 * ctx.error))
+    if rng.random() < 0.3:
+        terms.append(robot_term(lambda ctx: np.full(ctx.C_hat.shape, 0.02)))
+    return ClusterController(
+        cl, gains, feedforward=bool(rng.random() < 0.5), limits=limits,
+        condition_limit=float(rng.choice([1e3, 20.0, 5.0])),
+        jacobian_every=int(rng.choice([1, 1, 3])), extra_terms=terms,
+        uncontrolled=[nm for nm in names if rng.random() < 0.2 and nm not in kp],
+        backend=backend,
+    )
+
+
+def test_compiled_law_kernels_match_the_numpy_functions_on_random_batches():
+    """The numba kernels are the module's numpy functions compiled: same numbers."""
+    plain, fast = law_kernels("numpy"), law_kernels("numba")
+    assert (plain.backend, fast.backend) == ("numpy", "numba")
+    rng = np.random.default_rng(3)
+    for cl in (TRI, LINE, cs.cluster("cross4"), cs.cluster("planar", n=7)):
+        N = cl.size
+        for _ in range(60):
+            ctrl = random_controller(rng, cl, backend="numpy")
+            law = ctrl.law
+            C_hat, C_des = rng.normal(0, 4, N), rng.normal(0, 4, N)
+            args = (law, C_hat, C_des, rng.normal(0, 1, N), rng.normal(0, 4, N),
+                    rng.normal(0, 1, N), rng.normal(0, 1, N), float(rng.uniform(0.01, 0.2)),
+                    float(rng.choice([0.0, 0.3])), bool(rng.random() < 0.8))
+            for a, b in zip(plain.cluster_law(*args), fast.cluster_law(*args), strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+            e, u, _, i_next = plain.cluster_law(*args)
+            ua, sa = plain.cluster_rate_limit(law, u)
+            ub, sb = fast.cluster_rate_limit(law, u)
+            assert sa == sb
+            np.testing.assert_array_equal(ua, ub)
+            dR = rng.normal(0, 2, N) * (1e300 if rng.random() < 0.05 else 1.0)
+            if rng.random() < 0.05:
+                dR[0] = np.nan
+            lim = (ctrl._layout, float(rng.choice([0.5, np.inf])), float(rng.choice([0.3, np.inf])),
+                   float(rng.uniform(0.1, 1.0)), bool(rng.random() < 0.5), bool(rng.random() < 0.3))
+            ra = plain.robot_limits_and_windup(law, dR, ua, u, e, args[6], i_next, *lim)
+            rb = fast.robot_limits_and_windup(law, dR, ua, u, e, args[6], i_next, *lim)
+            for a, b in zip(ra, rb, strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("name", ["triangle3", "line2", "cross4"])
+def test_controller_on_numba_and_numpy_backends_agrees(name):
+    """Whole ticks, random configurations reaching every branch, both backends."""
+    rng = np.random.default_rng(11)
+    cl = cs.cluster(name)
+    N = cl.size
+    seen = {"saturated": 0, "guard": 0, "no input": 0, "integral": 0}
+    for _ in range(30):
+        seed = int(rng.integers(1 << 30))
+        a = random_controller(np.random.default_rng(seed), cl, backend="numpy")
+        b = random_controller(np.random.default_rng(seed), cl, backend="numba")
+        assert (a.backend, b.backend) == ("numpy", "numba")
+        sa, sb = a.initial_state(), b.initial_state()
+        C = cl.forward(rng.uniform(-5, 5, N))
+        for _ in range(12):
+            C_hat = C + rng.normal(0, 0.3, N)
+            C_des = C + rng.normal(0, 2.0, N)
+            dC = rng.normal(0, 0.5, N) if rng.random() < 0.8 else None
+            if rng.random() < 0.05:
+                C_hat[0] = np.nan
+            if dC is not None and rng.random() < 0.05:
+                dC[1] = np.inf
+            dRa, sa, ia = a.step(sa, C_hat, C_des, dC, 0.1)
+            dRb, sb, ib = b.step(sb, C_hat, C_des, dC, 0.1)
+            np.testing.assert_allclose(dRa, dRb, rtol=1e-12, atol=1e-14)
+            assert np.isfinite(dRa).all()
+            np.testing.assert_allclose(sa.integral, sb.integral, rtol=1e-12, atol=1e-14)
+            assert (ia.reason, ia.saturated, ia.guard_active) == (
+                ib.reason, ib.saturated, ib.guard_active)
+            assert ia.scale == pytest.approx(ib.scale, rel=1e-12)
+            np.testing.assert_allclose(ia.dC_cmd, ib.dC_cmd, rtol=1e-12, atol=1e-14)
+            seen["no input"] += ia.reason == "no input"
+            seen["saturated"] += ia.saturated
+            seen["guard"] += ia.guard_active and ia.reason != "no input"
+            seen["integral"] += bool(np.any(sa.integral))
+    assert all(seen.values()), seen  # every branch was exercised
+
+
+def test_law_kernels_backend_is_checked():
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        law_kernels("fortran")
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        ClusterController(TRI, Gains(kp={"xc": 1.0}), backend="fortran")
+    assert ClusterController(TRI, Gains(kp={"xc": 1.0}), backend="numpy").describe()[
+        "backend"] == "numpy"
+
+
+def test_angle_error_is_wrapped_to_minus_pi_exclusive_pi_inclusive():
+    """The error of an angle half a turn away is +pi, never -pi (base.wrap_angle)."""
+    ang = TRI.index("thc")
+    for backend in BACKENDS[1:]:
+        ctrl = ClusterController(TRI, Gains(kp={"thc": 1.0}), backend=backend)
+        C = np.array([0, 0, 0.5, 0, 0, 0, 10, 10, 1.5])
+        C_des = C.copy()
+        C_des[ang] = 0.5 - math.pi  # e = -pi before wrapping
+        _, _, info = ctrl.step(ctrl.initial_state(), C, C_des, None, 0.1)
+        assert info.error[ang] == pytest.approx(math.pi) and info.error[ang] > 0
+        C_des[ang] = 0.5 + 3 * math.pi  # e = 3 pi
+        _, _, info = ctrl.step(ctrl.initial_state(), C, C_des, None, 0.1)
+        assert info.error[ang] == pytest.approx(math.pi) and info.error[ang] > 0
+
+
+def test_controller_constants_are_read_only_arrays():
+    ctrl = ClusterController(TRI, Gains(kp={"xc": 0.5}, ki={"xc": 0.1}, i_limit=0.2),
+                             limits=CommandLimits(cluster_rate={"beta": 0.1}))
+    assert ctrl.law.shape == (len(LAW_ROWS), TRI.size)
+    assert ctrl.kp[TRI.index("xc")] == 0.5 and ctrl.ki[0] == 0.1
+    assert ctrl.law[LAW_ROWS.index("i_bound"), 0] == pytest.approx(2.0)
+    assert ctrl.law[LAW_ROWS.index("rate"), TRI.index("beta")] == 0.1
+    for arr in (ctrl.law, ctrl.kp, ctrl.controlled):
+        with pytest.raises(ValueError):
+            arr[0] = 1.0
+
+
+# ----------------------------------------------------------------------------- O(n) inverse
+def test_exact_inverse_of_a_large_cluster_is_an_operator_not_a_matrix():
+    """For a large cluster J^-1 is applied (robot_velocity), never formed; same numbers."""
+    cl = cs.cluster("planar", n=40)
+    rng = np.random.default_rng(2)
+    C = cl.forward(rng.uniform(-20, 20, cl.size))
+    op, kappa = ExactInverse().evaluate(cl, C)
+    assert isinstance(op, InverseJacobianAt) and not isinstance(op, np.ndarray)
+    assert op.shape == (cl.size, cl.size)
+    dense = cl.inverse_jacobian(C)
+    u = rng.normal(size=cl.size)
+    np.testing.assert_allclose(op @ u, dense @ u, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(op), dense)
+    assert kappa == pytest.approx(np.linalg.cond(dense), rel=1e-8)
+    # the held operator keeps its own copy of the evaluation point
+    C[0] += 1.0
+    assert op.C[0] == C[0] - 1.0
+    # at the singular configuration (d = 0: robot 1 at the centroid) there is no operator
+    Cs = C.copy()
+    Cs[cl.index("d")] = 0.0
+    assert ExactInverse().evaluate(cl, Cs) == (None, math.inf)
+
+
+def test_controller_on_a_large_planar_cluster_matches_the_dense_inverse():
+    """The operator path and the dense path give the same ticks (dual rate included)."""
+    cl = cs.cluster("planar", n=40)
+    rng = np.random.default_rng(4)
+    gains = Gains(kp={v: 0.5 for v in cl.cluster_vars[:3]} | {"d": 0.3}, kd={"xc": 0.1})
+    op_ctrl = ClusterController(cl, gains, jacobian_every=3)
+    dense_ctrl = ClusterController(cl, gains, jacobian_every=3,
+                                   inverse=ExactInverse(dense_limit=10**6))
+    sa, sb = op_ctrl.initial_state(), dense_ctrl.initial_state()
+    C = cl.forward(rng.uniform(-20, 20, cl.size))
+    held = C
+    for k in range(7):
+        C_hat = C + rng.normal(0, 0.05, cl.size)
+        C_des = C + rng.normal(0, 1.0, cl.size)
+        dRa, sa, ia = op_ctrl.step(sa, C_hat, C_des, None, 0.1)
+        dRb, sb, ib = dense_ctrl.step(sb, C_hat, C_des, None, 0.1)
+        assert isinstance(sa.inverse_jacobian, InverseJacobianAt)
+        assert isinstance(sb.inverse_jacobian, np.ndarray)
+        np.testing.assert_allclose(dRa, dRb, rtol=1e-9, atol=1e-12)
+        assert ia.condition == pytest.approx(ib.condition, rel=1e-8)
+        # dual rate: the operator is held at the pose of ticks 1, 4, 7
+        if k % 3 == 0:
+            held = C_hat.copy()
+        np.testing.assert_array_equal(sa.inverse_jacobian.C, held)
+
+
+def test_frozen_results_stay_frozen():
+    """The fast constructors make the same immutable records as the dataclass constructors."""
+    import dataclasses
+
+    cl = cs.cluster("line2")
+    ctrl = ClusterController(cl, Gains(kp={"d": 1.0}))
+    C = np.array([0, 0, 0, 0, 0, 1.0])
+    _, state, info = ctrl.step(ctrl.initial_state(), C, C + 0.1, None, 0.1)
+    assert state == ControllerState(*(getattr(state, f.name) for f in dataclasses.fields(state)))
+    assert info == StepInfo(*(getattr(info, f.name) for f in dataclasses.fields(info)))
+    for obj, attr in ((state, "tick"), (info, "reason")):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(obj, attr, 0)
+    a = np.zeros(6)
+    values = (1.0, a, a, a, a, a, a, np.zeros((2, 2)), 2.0, False, "", 0.5, True, cl)
+    rec = TickRecord._of(*values)
+    assert rec == TickRecord(*values)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rec.t = 2.0
+    with pytest.raises(ValueError):
+        TickRecord._of(*values[:-1])  # every field, or nothing
+
+
+@pytest.mark.parametrize("robot_cls", [DifferentialDriveRobot, HolonomicRobot])
+def test_adapters_match_array_form_and_validate(robot_cls):
+    rng = np.random.default_rng(5)
+    robot = robot_cls(4)
+    for _ in range(50):
+        P = rng.uniform(-4, 4, (4, 3))
+        V = rng.normal(0, 1, (4, 3))
+        c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
+        fwd = c * V[:, 0] + s * V[:, 1]
+        lat = -s * V[:, 0] + c * V[:, 1]
+        if robot_cls is DifferentialDriveRobot:
+            ref = np.column_stack([fwd, lat / robot.lookahead])
+        else:
+            ref = np.column_stack([fwd, lat, V[:, 2]])
+        for pose, dR in ((P, V), (P.reshape(-1), V.reshape(-1)), (P.tolist(), V.tolist())):
+            out = robot.command(pose, dR)
+            assert out.shape == ref.shape and out.dtype == np.float64
+            np.testing.assert_allclose(out, ref, rtol=1e-15, atol=1e-15)
+    bad = P.copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match="pose: expected finite"):
+        robot.command(bad, V)
+    with pytest.raises(ValueError, match=r"pose: expected shape \(4, 3\)"):
+        robot.command(P[:3], V)
+    # a non-finite velocity request gives a zero command, never NaN
+    V2 = V.copy()
+    V2[0, 0] = np.inf
+    assert np.isfinite(robot.command(P, V2)).all()
+
+
+def test_raw_estimator_takes_latest_and_checks_robot_index():
+    est = RawEstimator(2)
+    R = est.update(0.0, [GPSFix(0, 0.0, 1.0, 2.0), CompassReading(1, 0.0, 4.0),
+                         OdometryReading(0, 0.0, 1.0, 0.0)])
+    assert np.isnan(R[2]) and R[:2].tolist() == [1.0, 2.0] and not est.ready
+    R = est.update(0.2, [PoseReading(0, 0.2, 3.0, 4.0, 0.5), GPSFix(1, 0.1, 7.0, 8.0),
+                         GPSFix(1, 0.05, 9.0, 9.0)])  # the older fix loses
+    assert R.tolist() == [3.0, 4.0, 0.5, 7.0, 8.0, pytest.approx(4.0 - 2 * math.pi)]
+    assert est.ready
+    R[0] = 99.0  # the caller's copy
+    assert est.estimate()[0] == 3.0
+    assert est.update(0.3, [GPSFix(np.int64(1), 0.3, 1.0, 1.0)])[3] == 1.0  # numpy index
+    for bad in (2, -1, 1.0, "0"):
+        with pytest.raises(ValueError, match="measurement robot"):
+            est.update(0.4, [GPSFix(bad, 0.4, 0.0, 0.0)])

@@ -23,6 +23,8 @@ __all__ = [
     "compass_to_yaw",
     "is_loopback",
     "wrap_angle",
+    "wrap_angle_array",
+    "wrap_angle_float",
     "yaw_to_compass",
 ]
 
@@ -64,12 +66,43 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
     >>> float(wrap_angle(-3.141592653589793))
     3.141592653589793
     """
-    arr = np.asarray(a, dtype=float)
-    # pi - mod(pi - a, 2 pi) maps onto (-pi, pi] (mod returns [0, 2 pi)).
-    out = np.pi - np.mod(np.pi - arr, TWO_PI)
+    out = wrap_angle_array(np.asarray(a, dtype=float))
     if out.ndim == 0:
         return float(out)
     return out
+
+
+def wrap_angle_array(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`wrap_angle` of a float array, without conversion or checks.
+
+    The one formula of the project's angle wrap, ``pi - mod(pi - a, 2 pi)`` onto (-pi, pi]
+    (``mod`` returns [0, 2 pi)); NaN and inf give NaN. Written in the subset of numpy that
+    numba compiles, so compiled kernels call this same function.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> wrap_angle_array(np.array([-np.pi, 4.0])).round(6).tolist()
+    [3.141593, -2.283185]
+    """
+    return np.pi - np.mod(np.pi - a, TWO_PI)
+
+
+def wrap_angle_float(a: float) -> float:
+    """:func:`wrap_angle` of one Python float, without numpy (a tenth of the time).
+
+    The same formula with Python's float ``%``, which rounds exactly as ``numpy.mod``
+    (both take ``fmod`` and move the result to the divisor's sign), so the values are equal
+    to :func:`wrap_angle`'s bit for bit. NaN and inf give NaN.
+
+    Examples
+    --------
+    >>> wrap_angle_float(-3.141592653589793)
+    3.141592653589793
+    """
+    if a - a != 0.0:  # NaN or inf (Python's % raises on inf)
+        return math.nan
+    return math.pi - ((math.pi - a) % TWO_PI)
 
 
 def compass_to_yaw(compass: ArrayLike) -> NDArray[np.float64] | float:

@@ -6,7 +6,8 @@ One servo tick of :class:`ClusterController` does, in order:
    of ``C_hat`` or ``C_des`` is NaN or inf (an estimator that has lost its inputs, a robot not
    yet seen), the command is zero velocity and ``info.reason == "no input"``.
 2. **Error.** ``e = C_des - C_hat``; angle variables (``cluster.angle_mask``) are wrapped to
-   [-pi, pi], so a setpoint of 179 deg reached from -179 deg is a 2 deg error, not 358 deg.
+   (-pi, pi] (:func:`clusterspace.base.wrap_angle`), so a setpoint of 179 deg reached from
+   -179 deg is a 2 deg error, not 358 deg.
 3. **Law.** Per variable ``j``::
 
        u_j = ff * dC_des_j + kp_j e_j + ki_j I_j + kd_j de_j/dt
@@ -24,6 +25,9 @@ One servo tick of :class:`ClusterController` does, in order:
    ``"exact"`` is the analytic J^-1; clusterspace.control.singularity registers ``"dls"`` with
    :func:`register_inverse`). With ``jacobian_every=k`` J^-1 and its condition number are
    re-evaluated every ``k`` ticks and held in between (the paper's dual-rate idea, Sec. VIII-C).
+   The strategy returns an operator: ``"exact"`` forms the matrix only for small clusters; for
+   a large one it applies ``cluster.robot_velocity(C_held, u)`` (:class:`InverseJacobianAt`),
+   O(n) for the ``planar`` cluster.
 7. **Singularity guard** (Sec. VIII-B, "computational amplification"). The 2-norm condition
    number ``kappa`` of J^-1 is monitored. Above ``condition_limit`` the command is scaled by
    ``condition_limit / kappa`` (it fades out as the cluster nears the singular set) unless the
@@ -41,6 +45,10 @@ One servo tick of :class:`ClusterController` does, in order:
 
 The result is never NaN or inf: a last check replaces a non-finite command by zero.
 
+The steps are written once, as functions over numpy arrays (:func:`cluster_law`,
+:func:`cluster_rate_limit`, :func:`robot_limits_and_windup`); with numba installed the
+controller runs the same functions compiled (:func:`law_kernels`).
+
 The controller is an object with explicit state (python-control / Drake style): it holds only
 its configuration; everything that changes from tick to tick is in :class:`ControllerState`,
 passed in and returned by :meth:`ClusterController.step`.
@@ -48,41 +56,48 @@ passed in and returned by :meth:`ClusterController.step`.
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import types
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
+from types import SimpleNamespace
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
-from clusterspace.base import SingularConfigurationError
+from clusterspace.base import SingularConfigurationError, wrap_angle_array
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = [
+    "BACKENDS",
     "INVERSE_STRATEGIES",
+    "LAW_KERNELS",
+    "LAW_ROWS",
     "ClusterController",
     "CommandLimits",
     "ControllerState",
     "ExactInverse",
     "ExtraTerm",
     "Gains",
+    "InverseJacobianAt",
     "InverseStrategy",
     "StepInfo",
     "TermContext",
+    "cluster_law",
+    "cluster_rate_limit",
     "cluster_term",
+    "law_kernels",
     "register_inverse",
+    "robot_limits_and_windup",
     "robot_term",
 ]
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 
 
-def _sign(x: float) -> int:
-    """``numpy.sign`` of a finite float."""
-    return (x > 0.0) - (x < 0.0)
 
 
 def _per_variable(
@@ -231,13 +246,14 @@ class ControllerState:
     tick : int
         Number of ticks taken.
     integral : ndarray, shape (N,)
-        Integral of the (wrapped) error, per variable.
+        Integral of the (wrapped) error, per variable (0 where ``ki = 0``).
     e_prev : ndarray or None
         Last error (for the derivative); ``None`` after a reset or lost input.
     de_filtered : ndarray, shape (N,)
         Low-pass filtered error derivative.
-    inverse_jacobian : ndarray or None
-        Held J^-1 (dual rate); ``None`` when it must be re-evaluated.
+    inverse_jacobian : ndarray, InverseJacobianAt or None
+        Held J^-1 (dual rate), as the strategy returned it (anything with ``M @ u``);
+        ``None`` when it must be re-evaluated.
     condition : float
         Condition number of the held J^-1.
     """
@@ -285,23 +301,6 @@ _STATE_FIELDS = tuple(f.name for f in fields(ControllerState))
 _INFO_FIELDS = tuple(f.name for f in fields(StepInfo))
 
 
-def _wrap_error(x: float, inv_two_pi: float) -> float:
-    """An angle error wrapped to [-pi, pi], as ``x - 2 pi round(x / 2 pi)`` on arrays.
-
-    Python's ``round`` rounds half to even like numpy's; unlike numpy's it raises on inf and
-    NaN, which must give NaN here (the controller then commands zero, reason "singular").
-    """
-    q = x * inv_two_pi
-    if q - q != 0.0:
-        return math.nan
-    return x - _TWO_PI * round(q)
-
-
-def _floats(v: Any) -> list[float]:
-    """Plain floats of a state vector (an ndarray, or any sequence a caller built it from)."""
-    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
-
-
 def _frozen(cls: type, names: tuple[str, ...], *values: Any) -> Any:
     """``cls(*values)`` for a frozen dataclass given every field, in order, already checked.
 
@@ -318,21 +317,72 @@ def _frozen(cls: type, names: tuple[str, ...], *values: Any) -> Any:
 class InverseStrategy(Protocol):
     """How cluster-space commands become robot-space commands (the ``inverse=`` hook).
 
-    ``evaluate`` returns the matrix ``M`` used as ``dR = M u`` at cluster pose ``C`` and the
-    condition number the guard should see, or ``(None, inf)`` when no usable matrix exists.
-    ``clusterspace.control.singularity`` adds a damped-least-squares strategy (``"dls"``) with
-    :func:`register_inverse`.
+    ``evaluate(cluster, C)`` returns ``(M, kappa)``: an operator ``M`` with ``dR = M @ u`` at
+    cluster pose ``C`` (a dense ndarray, or an :class:`InverseJacobianAt` that applies J^-1
+    without forming it) and the condition number the guard should see, or ``(None, inf)``
+    when no usable operator exists. The controller holds ``(M, kappa)`` between evaluations
+    (``jacobian_every``). ``clusterspace.control.singularity`` adds a damped-least-squares
+    strategy (``"dls"``) with :func:`register_inverse`.
     """
 
     name: str
 
-    def evaluate(
-        self, cluster: Cluster, C: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64] | None, float]: ...
+    def evaluate(self, cluster: Cluster, C: NDArray[np.float64]) -> tuple[Any, float]: ...
+
+
+class InverseJacobianAt:
+    """J^-1 at a held cluster pose, as an operator: ``op @ u`` is ``cluster.robot_velocity(C, u)``.
+
+    It never forms the N x N matrix (for the ``planar`` cluster ``op @ u`` is O(n));
+    ``numpy.asarray(op)`` does, on request.
+
+    Parameters
+    ----------
+    cluster : Cluster
+    C : ndarray, shape (N,)
+        The evaluation point (copied).
+
+    Examples
+    --------
+    >>> import numpy as np, clusterspace as cs
+    >>> cl = cs.cluster("planar", n=4)
+    >>> C = cl.forward(np.arange(12.0))
+    >>> op = InverseJacobianAt(cl, C)
+    >>> u = np.ones(12)
+    >>> bool(np.allclose(op @ u, cl.inverse_jacobian(C) @ u)), op.shape
+    (True, (12, 12))
+    """
+
+    __slots__ = ("C", "cluster")
+
+    def __init__(self, cluster: Cluster, C: NDArray[np.float64]) -> None:
+        self.cluster = cluster
+        self.C = np.array(C, dtype=float)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.cluster.size, self.cluster.size)
+
+    def __matmul__(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.cluster.robot_velocity(self.C, u)
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> NDArray[np.float64]:
+        M = self.cluster.inverse_jacobian(self.C)
+        return M if dtype is None else M.astype(dtype)
 
 
 class ExactInverse:
     """The analytic inverse Jacobian J^-1(C) (paper Eq. 11) and its 2-norm condition number.
+
+    For a small cluster (``cluster.size <= dense_limit``) the matrix is formed (from the
+    generated closed form) and its singular values give ``kappa``. For a larger one J^-1 is an
+    :class:`InverseJacobianAt` operator (``cluster.robot_velocity``) and ``kappa`` is
+    ``cluster.condition(C)``: for the ``planar`` cluster both are O(n) in time and memory.
+
+    Parameters
+    ----------
+    dense_limit : int
+        Largest cluster vector size for which the matrix is formed.
 
     Examples
     --------
@@ -344,15 +394,21 @@ class ExactInverse:
 
     name = "exact"
 
-    def evaluate(
-        self, cluster: Cluster, C: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64] | None, float]:
-        Ji = _fast_inverse_jacobian(cluster, C)
-        if Ji is None:
+    def __init__(self, dense_limit: int = 32) -> None:
+        self.dense_limit = int(dense_limit)
+
+    def evaluate(self, cluster: Cluster, C: NDArray[np.float64]) -> tuple[Any, float]:
+        if cluster.size > self.dense_limit:
+            kappa = float(cluster.condition(C))
+            if not math.isfinite(kappa):
+                return None, math.inf
+            return InverseJacobianAt(cluster, C), kappa
+        try:
+            Ji = cluster.inverse_jacobian(C)
+        except SingularConfigurationError:
             return None, math.inf
-        # 2-norm condition number from the singular values (largest first), on plain floats
-        s = _singular_values(Ji).tolist()
-        kappa = s[0] / s[-1] if s[-1] > 0 else math.inf
+        s = _singular_values(Ji)  # largest first
+        kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
         if not math.isfinite(kappa):
             return None, math.inf
         return Ji, kappa
@@ -378,14 +434,6 @@ def _checked_svals_kernel() -> Callable[[NDArray[np.float64]], NDArray[np.float6
 
 
 _singular_values = _checked_svals_kernel()
-
-
-def _fast_inverse_jacobian(cluster: Cluster, C: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """J^-1(C) through the public API, or None at a singular configuration."""
-    try:
-        return cluster.inverse_jacobian(C)
-    except SingularConfigurationError:
-        return None
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
@@ -478,6 +526,192 @@ def robot_term(fn: Callable[[TermContext], ArrayLike]) -> ExtraTerm:
     return ExtraTerm(fn, "robot")
 
 
+# ----------------------------------------------------------------------------- the law
+# Rows of ClusterController.law: the per-variable constants of the law, cluster-vector order.
+ANGLE, CONTROLLED, FEEDFORWARD, KP, KD, KI, I_BOUND, RATE = range(8)
+LAW_ROWS = ("angle", "controlled", "feedforward", "kp", "kd", "ki", "i_bound", "rate")
+
+
+def cluster_law(
+    law: NDArray[np.float64],
+    C_hat: NDArray[np.float64],
+    C_des: NDArray[np.float64],
+    dC_des: NDArray[np.float64],
+    e_prev: NDArray[np.float64],
+    de_prev: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    dt: float,
+    d_filter_s: float,
+    has_prev: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Steps 2-3 of a tick: the wrapped error and the PID law with feed-forward.
+
+    Returns ``(e, u, de_filtered, integral_next)``; ``integral_next`` is the integrated error
+    bounded by ``i_limit / ki`` (0 where ``ki = 0``), which anti-windup may still refuse.
+    """
+    angle = law[ANGLE] > 0.0
+    e = C_des - C_hat
+    e = np.where(angle, wrap_angle_array(e), e) * law[CONTROLLED]
+    if has_prev:
+        de = e - e_prev
+        de = np.where(angle, wrap_angle_array(de), de)
+        alpha = dt / (d_filter_s + dt) if d_filter_s > 0.0 else 1.0
+        de_f = de_prev + alpha * (de / dt - de_prev)
+    else:
+        de_f = np.zeros_like(e)
+    u = law[FEEDFORWARD] * dC_des + law[KP] * e + law[KD] * de_f + law[KI] * integral
+    bound = law[I_BOUND]
+    i_next = np.where(law[KI] > 0.0, np.minimum(np.maximum(integral + e * dt, -bound), bound), 0.0)
+    return e, u, de_f, i_next
+
+
+def cluster_rate_limit(
+    law: NDArray[np.float64], u: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], bool]:
+    """Step 5: ``|u_j| <= rate_j``. Returns the limited command and whether it cut any."""
+    rate = law[RATE]
+    u_sat = np.minimum(np.maximum(u, -rate), rate)
+    return u_sat, bool((u_sat != u).any())
+
+
+def robot_limits_and_windup(
+    law: NDArray[np.float64],
+    dR: NDArray[np.float64],
+    u_sat: NDArray[np.float64],
+    u_raw: NDArray[np.float64],
+    e: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    i_next: NDArray[np.float64],
+    layout: NDArray[np.int64],
+    speed: float,
+    turn_rate: float,
+    scale: float,
+    saturated: bool,
+    guard: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, bool, bool]:
+    """Steps 9-10: one factor for every robot's speed and turn rate, then anti-windup.
+
+    ``layout[k]`` says what entry ``k`` of a robot's block of the robot vector is (1:
+    translation, 0: rotation); ``speed``/``turn_rate`` may be ``inf``. ``scale`` is the
+    guard's factor so far; ``saturated`` and ``guard`` say whether the cluster-rate limit or the
+    guard cut the command.
+
+    Returns ``(dR, dC_cmd, integral, scale, saturated, finite)``; a non-finite ``dR`` becomes
+    zero (``finite`` False, scale 0).
+    """
+    finite = bool(np.isfinite(dR).all())
+    s = 1.0
+    if not finite:
+        dR = np.zeros_like(dR)
+        s = 0.0
+    else:
+        blocks = dR.reshape(dR.size // layout.size, layout.size)
+        v2 = np.zeros(blocks.shape[0])
+        w = np.zeros(blocks.shape[0])
+        for k in range(layout.size):
+            if layout[k] == 1:
+                v2 = v2 + blocks[:, k] * blocks[:, k]
+            else:
+                w = np.maximum(w, np.abs(blocks[:, k]))
+        v2max = v2.max()
+        if v2max > speed * speed:
+            if v2max == np.inf:  # a square overflowed: the same norm, scaled first
+                big = np.abs(dR).max()
+                v2max = 0.0
+                for i in range(blocks.shape[0]):
+                    acc = 0.0
+                    for k in range(layout.size):
+                        if layout[k] == 1:
+                            acc += (blocks[i, k] / big) ** 2
+                    v2max = max(v2max, acc)
+                s = speed / (big * np.sqrt(v2max))
+            else:
+                s = speed / np.sqrt(v2max)
+        wmax = w.max()
+        if wmax * s > turn_rate:
+            s = turn_rate / wmax
+        if s < 1.0:
+            dR = dR * s
+            saturated = True
+    scale = scale * s
+    dC_cmd = u_sat * scale
+    if saturated or guard or not finite:
+        # conditional integration: freeze variables whose command was cut while pushing in
+        # the direction of their error (the integrator would only wind up)
+        frozen = (np.abs(dC_cmd) < np.abs(u_raw) - 1e-12) & (np.sign(e) == np.sign(u_raw))
+        i_next = np.where(frozen, integral, i_next)
+    return dR, dC_cmd, i_next, float(scale), saturated, finite
+
+
+LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "robot_limits_and_windup")
+BACKENDS = ("auto", "numba", "numpy")
+_COMPILED: dict[str, SimpleNamespace | None] = {}
+
+
+def law_kernels(backend: str = "auto") -> SimpleNamespace:
+    """The law's kernels (:data:`LAW_KERNELS`): plain numpy functions, or the same functions
+    compiled by numba.
+
+    ``"numpy"`` gives the functions of this module; ``"auto"`` the compiled ones when numba is
+    installed and ``CLUSTERSPACE_JIT`` is not ``0``, else the plain ones; ``"numba"`` the
+    compiled ones or ``ValueError``. Compiled on a machine's first use (a few seconds) and
+    cached on disk by numba (``cache=True``), loaded from there afterwards. The attribute
+    ``backend`` says which one it is.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    plain = SimpleNamespace(backend="numpy", **{k: _quiet(globals()[k]) for k in LAW_KERNELS})
+    if backend == "numpy":
+        return plain
+    if "numba" not in _COMPILED:
+        _COMPILED["numba"] = _compile_kernels()
+    compiled = _COMPILED["numba"]
+    if compiled is None:
+        if backend == "numba":
+            raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                             "and CLUSTERSPACE_JIT not set to 0")
+        return plain
+    return compiled
+
+
+def _quiet(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` without numpy's floating-point warnings (the tick handles inf and NaN itself)."""
+
+    @functools.wraps(fn)
+    def quiet(*args: Any) -> Any:
+        with np.errstate(all="ignore"):
+            return fn(*args)
+
+    return quiet
+
+
+def _compile_kernels() -> SimpleNamespace | None:
+    """The kernels compiled by numba, or None without it (or with ``CLUSTERSPACE_JIT=0``)."""
+    if os.environ.get("CLUSTERSPACE_JIT", "1") == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    def jit(fn: Callable[..., Any]) -> Any:
+        try:
+            return numba.njit(cache=True)(fn)
+        except RuntimeError:  # no writable cache directory: compile in every process
+            return numba.njit(fn)
+
+    # the kernels call base.wrap_angle_array: compiled code calls its compiled twin
+    wrap = jit(wrap_angle_array)
+    out = {}
+    for name in LAW_KERNELS:
+        fn = globals()[name]
+        g = {**fn.__globals__, "wrap_angle_array": wrap}
+        clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
+        clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
+        out[name] = jit(clone)
+    return SimpleNamespace(backend="numba", **out)
+
+
 # ----------------------------------------------------------------------------- controller
 class ClusterController:
     """Cluster-space PID controller with feed-forward, limits and a singularity guard.
@@ -509,12 +743,19 @@ class ClusterController:
         Variables forced uncontrolled even if a gain names them (for example the relative
         orientations of differential-drive robots; see
         :func:`clusterspace.models.robots.uncontrollable_variables`).
+    backend : {"auto", "numba", "numpy"}
+        Which law kernels run (:func:`law_kernels`): the same functions, compiled by numba
+        (``"auto"`` when numba is installed) or plain numpy. The results agree to rounding.
 
     Attributes
     ----------
+    law : ndarray, shape (8, N)
+        The law's per-variable constants, one row per name of :data:`LAW_ROWS` (angle mask,
+        controlled mask, feed-forward mask, kp, kd, ki, integral bound ``i_limit / ki``,
+        cluster-rate bound), read-only: the controller is fixed at construction (build a new
+        one to change gains).
     kp, kd, ki : ndarray, shape (N,)
-        The gains in cluster-vector order (0 on uncontrolled variables), read-only: the
-        controller is fixed at construction (build a new one to change gains).
+        The gains in cluster-vector order (0 on uncontrolled variables): rows of ``law``.
     controlled : ndarray of bool, shape (N,)
         Which variables are controlled, read-only.
 
@@ -542,6 +783,7 @@ class ClusterController:
         jacobian_every: int = 1,
         extra_terms: Sequence[Callable[[TermContext], ArrayLike]] = (),
         uncontrolled: Iterable[str] = (),
+        backend: str = "auto",
     ) -> None:
         self.cluster = cluster
         self.gains = gains if gains is not None else Gains()
@@ -579,61 +821,43 @@ class ClusterController:
         self.robot_terms = tuple(t for t in terms if t.space == "robot")
 
         N = cluster.size
-        self.kp, self.kd, self.ki = self.gains.arrays(cluster)
+        kp, kd, ki = self.gains.arrays(cluster)
         free = {cluster.index(nm) for nm in uncontrolled}
         named = set(self.gains.controlled(cluster))
-        self.controlled = np.array(
+        controlled = np.array(
             [(v in named) and (j not in free) for j, v in enumerate(cluster.cluster_vars)]
         )
-        for arr in (self.kp, self.kd, self.ki):
-            arr[~self.controlled] = 0.0
-        self._ff = self.controlled.astype(float) if self.feedforward else np.zeros(N)
-        self._angles = cluster.angle_mask
-        self._use_d = bool((self.kd > 0).any())
-        self._use_i = bool((self.ki > 0).any())
-        self._ilim = _per_variable(cluster, self.gains.i_limit, "gains.i_limit", math.inf)
+        for arr in (kp, kd, ki):
+            arr[~controlled] = 0.0
         if self.gains.d_filter_s < 0:
             raise ValueError(f"gains.d_filter_s: expected >= 0, got {self.gains.d_filter_s}")
-        self._rate = _per_variable(
-            cluster, dict(self.limits.cluster_rate), "limits.cluster_rate", math.inf
-        )
-        self._use_rate = bool(np.isfinite(self._rate).any())
-        # robot-vector layout: translational and rotational entries of each robot
-        m = cluster.m
-        rmask = cluster.robot_angle_mask.reshape(cluster.n, m)
-        # (N, n) matrix summing each robot's squared translational entries
-        self._trans_sum = np.zeros((N, cluster.n))
-        for i in range(cluster.n):
-            self._trans_sum[np.flatnonzero(~rmask[i]) + i * m, i] = 1.0
-        self._rot_idx = np.concatenate([np.flatnonzero(rmask[i]) + i * m for i in range(cluster.n)])
-        self._vmax2 = math.inf if self.limits.robot_speed is None else self.limits.robot_speed**2
-        self._ctrl_f = self.controlled.astype(float)
-        self._inv_two_pi = 1.0 / _TWO_PI
+        i_limit = _per_variable(cluster, self.gains.i_limit, "gains.i_limit", math.inf)
         with np.errstate(divide="ignore", invalid="ignore"):
-            self._ibound = np.where(self.ki > 0, self._ilim / np.where(self.ki > 0, self.ki, 1.0),
-                                    math.inf)
-        # the same constants as plain floats for the per-tick arithmetic (see step)
+            i_bound = np.where(ki > 0, i_limit / np.where(ki > 0, ki, 1.0), math.inf)
+        rate = _per_variable(cluster, dict(self.limits.cluster_rate), "limits.cluster_rate",
+                             math.inf)
+        ff = controlled if self.feedforward else np.zeros(N, bool)
+        #: the law's per-variable constants, one row each (LAW_ROWS), read-only
+        self.law = np.array([cluster.angle_mask, controlled, ff, kp, kd, ki, i_bound, rate],
+                            dtype=float)
+        self.law.setflags(write=False)
+        self.kp, self.kd, self.ki = self.law[KP], self.law[KD], self.law[KI]
+        self.controlled = controlled
+        self.controlled.setflags(write=False)
+        # what each entry of a robot's block of the robot vector is (1 translation, 0 rotation)
+        blocks = cluster.robot_angle_mask.reshape(cluster.n, cluster.m)
+        if (blocks != blocks[0]).any():
+            raise ValueError(f"cluster {cluster.name!r}: expected the same variables per robot")
+        self._layout = (~blocks[0]).astype(np.int64)
+        self._speed = math.inf if self.limits.robot_speed is None else self.limits.robot_speed
+        turn = self.limits.robot_turn_rate
+        self._turn_rate = math.inf if turn is None else turn
+        self._zeros = np.zeros(N)
+        self._zeros.setflags(write=False)
         self._shape = (N,)
-        self._zeros_list = [0.0] * N
-        self._angle_idx = tuple(int(j) for j in np.flatnonzero(self._angles))
-        # per variable: (angle?, controlled 0/1, feed-forward 0/1, kp)
-        self._law = tuple(
-            zip(
-                self._angles.tolist(), self._ctrl_f.tolist(), self._ff.tolist(), self.kp.tolist(),
-                strict=True,
-            )
-        )
-        self._kd_list = self.kd.tolist()
-        self._ki_list, self._ibound_list = self.ki.tolist(), self._ibound.tolist()
-        self._rate_list = self._rate.tolist()
-        self._trans_blocks = tuple(
-            tuple(int(k) for k in np.flatnonzero(self._trans_sum[:, i])) for i in range(cluster.n)
-        )
-        self._rot_list = tuple(int(k) for k in self._rot_idx)
-        # step() uses the float copies above: editing the arrays in place would silently do
-        # nothing, so they are read-only (build a new controller to change gains)
-        for arr in (self.kp, self.kd, self.ki, self.controlled):
-            arr.setflags(write=False)
+        self._kernels = law_kernels(backend)
+        self.backend: str = self._kernels.backend
+        """Which law kernels run: ``"numba"`` (compiled) or ``"numpy"``."""
 
     # ------------------------------------------------------------------ state
     @property
@@ -669,7 +893,7 @@ class ClusterController:
         dC_des: ArrayLike | None,
         dt: float,
     ) -> tuple[NDArray[np.float64], ControllerState, StepInfo]:
-        """One servo tick.
+        """One servo tick (the steps of the module docstring, in order).
 
         Parameters
         ----------
@@ -691,160 +915,73 @@ class ClusterController:
         info : StepInfo
             Command in cluster space, condition number, saturation and guard flags.
         """
-        # The per-variable arithmetic runs on plain Python floats: for the handful of variables
-        # of a cluster, one numpy call on a tiny array costs more than the whole loop. Every
-        # operation is the same IEEE operation the array form would do (same results); only
-        # J^-1 u stays a numpy product.
-        N = self.cluster.size
-        C_hat = self._check(C_hat, "C_hat")
-        C_des = self._check(C_des, "C_des")
-        dC_des = None if dC_des is None else self._check(dC_des, "dC_des")
+        k = self._kernels
+        # 1. input check: a controller that loses its inputs commands zero velocity
+        C_hat, C_des = self._check(C_hat, "C_hat"), self._check(C_des, "C_des")
+        dC_des = self._zeros if dC_des is None else self._check(dC_des, "dC_des")
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
-        ch, cd = C_hat.tolist(), C_des.tolist()
-        # one sum checks every value (a sum of finite numbers of sane size is finite)
-        total = sum(ch) + sum(cd)
-        if total - total != 0.0:
-            # A controller that loses its inputs commands zero velocity (and forgets history).
-            zeros = np.zeros(N)
-            new = ControllerState(tick, state.integral, None, zeros)
-            return zeros, new, StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input")
-        if dC_des is None:
-            dd = self._zeros_list
-        else:
-            dd = dC_des.tolist()
-            total = sum(dd)
-            if total - total != 0.0:
-                dd = self._zeros_list
-                dC_des = None
-        if dC_des is None:
-            dC_des = np.zeros(N)
-
-        # error and P law in one pass (one loop beats several comprehensions here)
-        e: list[float] = []
-        u: list[float] = []
-        inv_two_pi = self._inv_two_pi
-        for d, c, v, (is_angle, f, g, k) in zip(cd, ch, dd, self._law):  # noqa: B905 (checked)
-            x = d - c
-            if is_angle:
-                # wrap angle errors to [-pi, pi] (as _wrap_error, inlined: the hot loop)
-                q = x * inv_two_pi
-                x = x - _TWO_PI * round(q) if q - q == 0.0 else math.nan
-            x *= f  # 0 on uncontrolled variables
-            e.append(x)
-            u.append(g * v + k * x)  # feed-forward + kp e
-
-        de_f = state.de_filtered
-        if self._use_d:
-            if state.e_prev is None:
-                df = self._zeros_list
-            else:
-                de = [x - p for x, p in zip(e, _floats(state.e_prev))]  # noqa: B905
-                for j in self._angle_idx:
-                    de[j] = _wrap_error(de[j], self._inv_two_pi)
-                tau = self.gains.d_filter_s
-                alpha = dt / (tau + dt) if tau > 0 else 1.0
-                df = [f + alpha * (d / dt - f) for d, f in zip(de, _floats(de_f))]  # noqa: B905
-            de_f = np.array(df)
-            u = [x + k * d for x, k, d in zip(u, self._kd_list, df)]  # noqa: B905
-        integral = state.integral
-        i_new = integral
-        if self._use_i:
-            il = _floats(integral)
-            u = [x + k * i for x, k, i in zip(u, self._ki_list, il)]  # noqa: B905
-            # bound |ki I| by i_limit (min(max()): numpy's clip for non-NaN values)
-            i_list = [
-                min(max(i + x * dt, -b), b)
-                for i, x, b in zip(il, e, self._ibound_list)  # noqa: B905
-            ]
-
-        e_arr = np.array(e)
+        if not (np.isfinite(C_hat).all() and np.isfinite(C_des).all()):
+            return self._no_input(state, tick)
+        if not np.isfinite(dC_des).all():
+            dC_des = self._zeros
+        # 2-3. wrapped error, PID law with feed-forward
+        has_prev = state.e_prev is not None
+        e_prev = self._check(state.e_prev, "state.e_prev") if has_prev else self._zeros
+        de_prev = self._check(state.de_filtered, "state.de_filtered")
+        integral = self._check(state.integral, "state.integral")
+        e, u, de_f, i_next = k.cluster_law(self.law, C_hat, C_des, dC_des, e_prev, de_prev,
+                                           integral, dt, self.gains.d_filter_s, has_prev)
+        # 4. cluster-space extra terms
         ctx = None
         if self.cluster_terms or self.robot_terms:
-            ctx = TermContext(self.cluster, C_hat, C_des, dC_des, e_arr, dt, tick)
+            ctx = TermContext(self.cluster, C_hat, C_des, dC_des, e, dt, tick)
             for term in self.cluster_terms:
-                u = [x + t for x, t in zip(u, self._term_value(term, ctx).tolist())]  # noqa: B905
-
-        u_raw = u
-        saturated = False
-        if self._use_rate:
-            u = [min(max(x, -b), b) for x, b in zip(u, self._rate_list)]  # noqa: B905
-            saturated = u != u_raw
-        u_arr = np.array(u)
-
-        # inverse Jacobian (dual rate: held between re-evaluations)
+                u = u + self._term_value(term, ctx)
+        # 5. cluster-rate saturation
+        u_sat, saturated = k.cluster_rate_limit(self.law, u)
+        # 6. J^-1 through the inverse strategy, held for jacobian_every ticks (dual rate)
         Ji, kappa = state.inverse_jacobian, state.condition
         if Ji is None or (tick - 1) % self.jacobian_every == 0:
             Ji, kappa = self.inverse.evaluate(self.cluster, C_hat)
-        guard = False
-        reason = ""
-        scale = 1.0
-        if Ji is None:
-            dR = np.zeros(N)
-            guard, reason, scale = True, "singular", 0.0
-        else:
-            dR = Ji @ u_arr
-            # A strategy that bounds its own gains (``bounded = True``, e.g. "dls") needs no fade.
-            if kappa > self.condition_limit and not getattr(self.inverse, "bounded", False):
-                scale = self.condition_limit / kappa
-                dR *= scale
-                guard, reason = True, "ill-conditioned"
-        if ctx is not None:
-            for term in self.robot_terms:
-                dR = dR + self._term_value(term, ctx)
-
-        # robot saturation: one factor for the whole vector keeps the cluster-space direction
-        s = 1.0
-        lim = self.limits
-        d = dR.tolist()
-        total = sum(d)
-        if total - total != 0.0:
-            # never NaN or inf (overflow in J^-1 u)
-            dR = np.zeros(N)
-            guard, reason, s = True, reason or "singular", 0.0
-        else:
-            if lim.robot_speed is not None:
-                v2 = 0.0
-                for idx in self._trans_blocks:
-                    w = 0.0
-                    for k in idx:
-                        w += d[k] * d[k]
-                    if w > v2:
-                        v2 = w
-                if v2 > self._vmax2:
-                    if v2 == math.inf:  # a square overflowed: the same norm, without overflow
-                        v2 = max(math.hypot(*[d[k] for k in idx]) for idx in self._trans_blocks)
-                        s = lim.robot_speed / v2
-                    else:
-                        s = lim.robot_speed / math.sqrt(v2)
-            if lim.robot_turn_rate is not None and self._rot_list:
-                wmax = max(abs(d[k]) for k in self._rot_list)
-                if wmax * s > lim.robot_turn_rate:
-                    s = lim.robot_turn_rate / wmax
-            if s < 1.0:
-                dR *= s
-                saturated = True
-        scale *= s
-        dC_cmd = u_arr * scale if scale != 1.0 else u_arr
-
-        if self._use_i:
-            if saturated or guard:
-                # conditional integration: freeze variables whose command was cut while
-                # pushing in the direction of their error (the integrator would only wind up)
-                ur = u_raw
-                i_list = [
-                    i0 if (abs(c) < abs(r) - 1e-12 and _sign(x) == _sign(r)) else i1
-                    for i0, i1, c, r, x in zip(  # noqa: B905
-                        il, i_list, dC_cmd.tolist(), ur, e
-                    )
-                ]
-            i_new = np.array(i_list)
-        new = _frozen(ControllerState, _STATE_FIELDS, tick, i_new, e_arr, de_f, Ji, kappa)
-        info = _frozen(
-            StepInfo, _INFO_FIELDS, dC_cmd, e_arr, kappa, saturated, guard, scale, reason
-        )
+        # 7. singularity guard
+        dR, guard, reason, scale = self._inverse_with_guard(Ji, kappa, u_sat)
+        # 8. robot-space extra terms
+        for term in self.robot_terms:
+            dR = dR + self._term_value(term, ctx)
+        # 9-10. robot speed and turn-rate limits (one factor), anti-windup
+        dR, dC_cmd, integral, scale, saturated, finite = k.robot_limits_and_windup(
+            self.law, dR, u_sat, u, e, integral, i_next, self._layout, self._speed,
+            self._turn_rate, scale, saturated, guard)
+        if not finite:  # never NaN or inf (overflow in J^-1 u, or a robot term)
+            guard, reason = True, reason or "singular"
+        new = _frozen(ControllerState, _STATE_FIELDS, tick, integral, e, de_f, Ji, kappa)
+        info = _frozen(StepInfo, _INFO_FIELDS, dC_cmd, e, kappa, saturated, guard, scale, reason)
         return dR, new, info
+
+    def _no_input(self, state: ControllerState, tick: int) -> tuple:
+        """Zero command; forget the derivative history and the held J^-1, keep the integral."""
+        zeros = np.zeros(self.cluster.size)
+        new = ControllerState(tick, state.integral, None, zeros)
+        return zeros, new, StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input")
+
+    def _inverse_with_guard(
+        self, Ji: Any, kappa: float, u: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], bool, str, float]:
+        """``(dR, guard, reason, scale)``: ``dR = J^-1 u``, faded out above condition_limit."""
+        if Ji is not None:
+            try:
+                dR = np.asarray(Ji @ u, dtype=float)
+            except SingularConfigurationError:
+                Ji = None
+        if Ji is None:
+            return np.zeros(self.cluster.size), True, "singular", 0.0
+        # a strategy that bounds its own gains (``bounded = True``, e.g. "dls") needs no fade
+        if kappa > self.condition_limit and not getattr(self.inverse, "bounded", False):
+            scale = self.condition_limit / kappa
+            return dR * scale, True, "ill-conditioned", scale
+        return dR, False, "", 1.0
 
     def _term_value(self, term: ExtraTerm, ctx: TermContext) -> NDArray[np.float64]:
         v = np.asarray(term(ctx), dtype=float)
@@ -870,4 +1007,5 @@ class ClusterController:
             "condition_limit": self.condition_limit,
             "inverse": self.inverse.name,
             "jacobian_every": self.jacobian_every,
+            "backend": self.backend,
         }
