@@ -24,12 +24,10 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import wrap_angle_array, wrap_angle_float
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = ["CircleTrajectory", "Motion", "Regulation", "TimeTable", "WaypointTrajectory"]
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 
 
 class Motion(Protocol):
@@ -39,7 +37,8 @@ class Motion(Protocol):
 
 
 def _wrap(arr: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
-    arr[mask] = _PI - np.mod(_PI - arr[mask], _TWO_PI)
+    """``arr`` with the entries under ``mask`` wrapped to (-pi, pi] (base.wrap_angle)."""
+    arr[mask] = wrap_angle_array(arr[mask])
     return arr
 
 
@@ -209,7 +208,7 @@ class CircleTrajectory:
         C[self._ix] = self.center[0] + self.radius * c
         C[self._iy] = self.center[1] + self.radius * s
         th = self.thc0 + self.rotation_rate * t
-        C[self._ith] = _PI - ((_PI - th) % _TWO_PI)
+        C[self._ith] = wrap_angle_float(th)
         dC[self._ix] = -self.radius * self.omega * s
         dC[self._iy] = self.radius * self.omega * c
         dC[self._ith] = self.rotation_rate
