@@ -1,13 +1,22 @@
-"""Time one control tick for 3 robots: estimate, KIN, law, J^-1, limits.
+"""Time one control tick for 3 robots (estimate, KIN, law, J^-1, monitor, limits) against a naive
+implementation of the same tick, both in this process, alternated.
 
-Prints the median and p99 per-tick wall time, and writes them to JSON. The baseline, timed in
-the same run, is the same tick written plainly on the public kinematics API (validated
-``cluster.inverse_jacobian`` and ``numpy.linalg.cond``), so the figure shows what the
-controller's fast path buys on this machine, whatever its speed.
+**Ours**: the paper-fig7 session's estimator (``est.update``), ``cluster.forward`` and
+:meth:`ClusterController.step` (PID law with feed-forward, cluster-rate limit, J^-1 through the
+``"exact"`` strategy with its condition-number monitor and guard, robot speed limits,
+anti-windup), on the measurement batches a real paper-fig7 run saw, tick by tick.
+
+**Naive**, written plainly here as one would from the paper: the latest GPS and compass fix of
+each robot in a dict, forward kinematics and J^-1 of ``triangle3`` from ``sympy.lambdify``
+(numpy module) of the sympy definition, the P law with angle errors wrapped, ``numpy.linalg.cond``
+for the guard, and the robot speed limit in a Python loop.
+
+The two run in alternating passes over the same batches (machine load hits both alike). Prints
+the medians, p99s and the ratio, and writes them to JSON.
 
 Usage::
 
-    PYTHONPATH=src python benchmarks/control_tick.py [--ticks 20000] [--out control_tick.json]
+    PYTHONPATH=src python benchmarks/control_tick.py [--passes 6] [--out control_tick.json]
 """
 
 from __future__ import annotations
@@ -15,94 +24,142 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
 import clusterspace as cs
-from clusterspace.control import ClusterController, CommandLimits, Gains
-from clusterspace.models import GPS, Compass, FusedEstimator, Odometry, RawEstimator
-
-CONTROLLED = ("xc", "yc", "thc", "p", "q", "beta")
+from clusterspace.sim.build import build_session
+from clusterspace.sim.scenario import load_scenario
 
 
-def measurements(ticks: int, seed: int = 0):
-    """Pre-drawn sensor batches (the sensors are not part of the tick)."""
-    cl = cs.cluster("triangle3")
-    R = cl.inverse([0, 0, 0.3, 0, 0, 0, 10, 10, 1.5]).reshape(3, 3)
-    V = np.full((3, 3), 0.1)
-    rng = np.random.default_rng(seed)
-    sensors = [GPS(), Compass(), Odometry()]
-    return [(k * 0.1, [m for s in sensors for m in s.poll(k * 0.1, R, V, rng)])
-            for k in range(ticks)]
+def record_batches(scenario: str = "paper-fig7") -> list[tuple[float, list]]:
+    """Measurement batches as a session of ``scenario`` saw them, tick by tick."""
+    session = build_session(scenario)
+    batches = []
+    orig = session.plant.sense
+
+    def sense(t):
+        got = orig(t)
+        batches.append((t, list(got)))
+        return got
+
+    session.plant.sense = sense
+    session.run(load_scenario(scenario).n_ticks)
+    session.close()
+    return batches
 
 
-def baseline_tick(cl, kp, C_des, R_hat):
-    """The tick on the public API, no fast path."""
-    C = cl.forward(R_hat)
-    e = C_des - C
-    e[cl.angle_mask] = cs.wrap_angle(e[cl.angle_mask])
-    u = kp * e
-    Ji = cl.inverse_jacobian(C)
-    kappa = np.linalg.cond(Ji)
-    dR = Ji @ u
-    if kappa > 1e3:
-        dR *= 1e3 / kappa
-    v = np.hypot(dR[0::3], dR[1::3]).max()
-    if v > 1.0:
-        dR /= v
-    return dR
+def our_tick(scenario: str = "paper-fig7"):
+    """``tick(t, meas)`` of a fresh session's estimator, KIN and controller; and its motion."""
+    s = build_session(scenario)
+    est, cl, ctrl, dt = s.estimator, s.cluster, s.controller, s.dt
+    box = [ctrl.initial_state()]
+
+    def tick(t, meas, C_des, dC_des):
+        R_hat = est.update(t, meas)
+        if est.ready:
+            _, box[0], _ = ctrl.step(box[0], cl.forward(R_hat), C_des, dC_des, dt)
+
+    return tick, s.desired, ctrl
 
 
-def time_ticks(fn, batches) -> np.ndarray:
+def naive_tick(ctrl):
+    """The same tick written plainly: dict of fixes, lambdified KIN and J^-1, P law, cond."""
+    import sympy as sp
+
+    from clusterspace.kinematics.builtins import BUILTINS
+    from clusterspace.models.sensors import CompassReading, GPSFix
+
+    b = BUILTINS["triangle3"]
+    robot, fwd, inv = b.sympy_definition()
+    csyms = sp.symbols(" ".join(v[0] for v in b.variables), real=True)
+    by_name = {str(c): c for c in csyms}
+    inv = [sp.sympify(e).xreplace({s: by_name[str(s)] for s in sp.sympify(e).free_symbols})
+           for e in inv]
+    kin = sp.lambdify(robot, fwd, "numpy")
+    jinv = sp.lambdify(csyms, sp.Matrix(inv).jacobian(sp.Matrix(csyms)), "numpy")
+    angle = np.array([v[2] == "rad" for v in b.variables])
+    kp, ff = ctrl.kp.copy(), ctrl.controlled.astype(float)
+    vmax, kappa_max, n = ctrl.limits.robot_speed, ctrl.condition_limit, 3
+    latest: dict[tuple[int, str], tuple] = {}
+
+    def tick(t, meas, C_des, dC_des):
+        for m in meas:
+            if isinstance(m, GPSFix):
+                latest[(m.robot, "pos")] = (m.x, m.y)
+            elif isinstance(m, CompassReading):
+                latest[(m.robot, "yaw")] = (m.yaw,)
+        if len(latest) < 2 * n:
+            return None
+        R = [v for i in range(n) for v in (*latest[(i, "pos")], *latest[(i, "yaw")])]
+        C = np.array(kin(*R), dtype=float)
+        e = C_des - C
+        e[angle] = np.pi - np.mod(np.pi - e[angle], 2 * np.pi)
+        u = ff * dC_des + kp * e
+        Ji = np.array(jinv(*C), dtype=float)
+        kappa = np.linalg.cond(Ji)
+        dR = Ji @ u
+        if kappa > kappa_max:
+            dR = dR * (kappa_max / kappa)
+        v = max(math.hypot(dR[3 * i], dR[3 * i + 1]) for i in range(n))
+        if v > vmax:
+            dR = dR * (vmax / v)
+        return dR
+
+    return tick
+
+
+def time_pass(tick, motion, batches) -> np.ndarray:
     out = np.empty(len(batches))
+    perf = time.perf_counter
     for k, (t, meas) in enumerate(batches):
-        t0 = time.perf_counter()
-        fn(t, meas)
-        out[k] = time.perf_counter() - t0
-    return out[len(out) // 20:]  # drop the warm-up
+        C_des, dC_des = motion(t)
+        t0 = perf()
+        tick(t, meas, C_des, dC_des)
+        out[k] = perf() - t0
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ticks", type=int, default=20000)
+    ap.add_argument("--passes", type=int, default=6, help="alternated passes of each tick")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/control_tick.json"))
     args = ap.parse_args()
-    cl = cs.cluster("triangle3")
-    C_des = np.array([0.5, 0.2, 0.35, 0, 0, 0, 10, 10, math.pi / 2])
-    batches = measurements(args.ticks)
-    kp = np.array([0.5 if v in CONTROLLED else 0.0 for v in cl.cluster_vars])
-    results = {}
-    for est_name, make in (("raw", lambda: RawEstimator(3)), ("fused", lambda: FusedEstimator(3))):
-        ctrl = ClusterController(cl, Gains(kp={v: 0.5 for v in CONTROLLED}),
-                                 limits=CommandLimits(robot_speed=1.0),
-                                 uncontrolled=("phi1", "phi2", "phi3"))
-        est = make()
-        box = {"s": ctrl.initial_state()}
-
-        def tick(t, meas, est=est, ctrl=ctrl, box=box):
-            R_hat = est.update(t, meas)
-            if est.ready:
-                _, box["s"], _ = ctrl.step(box["s"], cl.forward(R_hat), C_des, None, 0.1)
-
-        est_b = make()
-
-        def base(t, meas, est=est_b):
-            R_hat = est.update(t, meas)
-            if est.ready:
-                baseline_tick(cl, kp, C_des, R_hat)
-
-        for name, fn in ((f"{est_name}", tick), (f"{est_name}-baseline", base)):
-            dts = time_ticks(fn, batches)
-            results[name] = {"median_us": float(np.median(dts) * 1e6),
-                             "p99_us": float(np.percentile(dts, 99) * 1e6)}
-            print(f"{name:16s} median {results[name]['median_us']:7.1f} us   "
-                  f"p99 {results[name]['p99_us']:7.1f} us")
-    args.out.write_text(json.dumps({"ticks": args.ticks, "robots": 3, "results": results},
-                                   indent=2))
+    batches = record_batches()
+    ours_t, naive_t = [], []
+    for _ in range(args.passes):
+        tick, motion, ctrl = our_tick()  # a fresh estimator and controller state each pass
+        time_pass(tick, motion, batches[:50])  # warm-up (loads the compiled law)
+        tick, motion, ctrl = our_tick()
+        ours_t.append(time_pass(tick, motion, batches))
+        naive_t.append(time_pass(naive_tick(ctrl), motion, batches))
+    ours_a, naive_a = np.concatenate(ours_t), np.concatenate(naive_t)
+    res = {
+        "ticks_timed": int(ours_a.size),
+        "law_backend": ctrl.backend,
+        "ours_median_us": float(np.median(ours_a) * 1e6),
+        "ours_p99_us": float(np.percentile(ours_a, 99) * 1e6),
+        "naive_median_us": float(np.median(naive_a) * 1e6),
+        "naive_p99_us": float(np.percentile(naive_a, 99) * 1e6),
+        "passes_median_us": {"ours": [float(np.median(a) * 1e6) for a in ours_t],
+                             "naive": [float(np.median(a) * 1e6) for a in naive_t]},
+    }
+    res["ratio_naive_over_ours"] = res["naive_median_us"] / res["ours_median_us"]
+    res["machine"] = {"python": platform.python_version(), "numpy": np.__version__,
+                      "processor": platform.processor() or platform.machine()}
+    print(f"control tick, 3 robots (estimate, KIN, law, J^-1, monitor, limits), "
+          f"{res['ticks_timed']} ticks, law on {res['law_backend']}:")
+    print(f"  ours   median {res['ours_median_us']:7.1f} us   p99 {res['ours_p99_us']:7.1f} us")
+    print(f"  naive  median {res['naive_median_us']:7.1f} us   p99 {res['naive_p99_us']:7.1f} us"
+          "   (sympy lambdify KIN and J^-1, numpy.linalg.cond)")
+    print(f"  ratio  {res['ratio_naive_over_ours']:.1f}x")
+    args.out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
+    cs.cluster("triangle3")  # import the kinematics before timing
     main()

@@ -852,6 +852,7 @@ class ClusterController:
         self._speed = math.inf if self.limits.robot_speed is None else self.limits.robot_speed
         turn = self.limits.robot_turn_rate
         self._turn_rate = math.inf if turn is None else turn
+        self._rate_limited = bool(np.isfinite(rate).any())
         self._zeros = np.zeros(N)
         self._zeros.setflags(write=False)
         self._shape = (N,)
@@ -940,7 +941,7 @@ class ClusterController:
             for term in self.cluster_terms:
                 u = u + self._term_value(term, ctx)
         # 5. cluster-rate saturation
-        u_sat, saturated = k.cluster_rate_limit(self.law, u)
+        u_sat, saturated = k.cluster_rate_limit(self.law, u) if self._rate_limited else (u, False)
         # 6. J^-1 through the inverse strategy, held for jacobian_every ticks (dual rate)
         Ji, kappa = state.inverse_jacobian, state.condition
         if Ji is None or (tick - 1) % self.jacobian_every == 0:
