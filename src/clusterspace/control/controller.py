@@ -859,6 +859,17 @@ class ClusterController:
         self._kernels = law_kernels(backend)
         self.backend: str = self._kernels.backend
         """Which law kernels run: ``"numba"`` (compiled) or ``"numpy"``."""
+        if self.backend == "numba":
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run each compiled kernel once on this controller's types, so that numba compiles
+        (or loads from its cache) now, not in the servo loop's first tick."""
+        k, z = self._kernels, self._zeros
+        e, u, _, i_next = k.cluster_law(self.law, z, z, z, z, z, z, 0.1, 0.0, True)
+        k.cluster_rate_limit(self.law, u)
+        k.robot_limits_and_windup(self.law, np.zeros(self.cluster.size), u, u, e, z, i_next,
+                                  self._layout, 1.0, 1.0, 1.0, False, False)
 
     # ------------------------------------------------------------------ state
     @property
