@@ -557,12 +557,14 @@ def test_compiled_law_kernels_match_the_numpy_functions_on_random_batches():
             ctrl = random_controller(rng, cl, backend="numpy")
             law = ctrl.law
             C_hat, C_des = rng.normal(0, 4, N), rng.normal(0, 4, N)
+            if rng.random() < 0.05:
+                C_des[-1] = np.inf
             args = (law, C_hat, C_des, rng.normal(0, 1, N), rng.normal(0, 4, N),
                     rng.normal(0, 1, N), rng.normal(0, 1, N), float(rng.uniform(0.01, 0.2)),
                     float(rng.choice([0.0, 0.3])), bool(rng.random() < 0.8))
             for a, b in zip(plain.cluster_law(*args), fast.cluster_law(*args), strict=True):
                 np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
-            e, u, _, i_next = plain.cluster_law(*args)
+            _, e, u, _, i_next = plain.cluster_law(*args)
             ua, sa = plain.cluster_rate_limit(law, u)
             ub, sb = fast.cluster_rate_limit(law, u)
             assert sa == sb

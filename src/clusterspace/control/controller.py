@@ -543,12 +543,17 @@ def cluster_law(
     dt: float,
     d_filter_s: float,
     has_prev: bool,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Steps 2-3 of a tick: the wrapped error and the PID law with feed-forward.
+) -> tuple[bool, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+           NDArray[np.float64]]:
+    """Steps 1-3 of a tick: the input check, the wrapped error, the PID law with feed-forward.
 
-    Returns ``(e, u, de_filtered, integral_next)``; ``integral_next`` is the integrated error
+    Returns ``(ok, e, u, de_filtered, integral_next)``. ``ok`` is False (and the arrays zero)
+    when ``C_hat`` or ``C_des`` holds NaN or inf. ``integral_next`` is the integrated error
     bounded by ``i_limit / ki`` (0 where ``ki = 0``), which anti-windup may still refuse.
     """
+    if not (np.isfinite(C_hat).all() and np.isfinite(C_des).all()):
+        z = np.zeros_like(C_hat)
+        return False, z, z, z, z
     angle = law[ANGLE] > 0.0
     e = C_des - C_hat
     e = np.where(angle, wrap_angle_array(e), e) * law[CONTROLLED]
@@ -562,7 +567,7 @@ def cluster_law(
     u = law[FEEDFORWARD] * dC_des + law[KP] * e + law[KD] * de_f + law[KI] * integral
     bound = law[I_BOUND]
     i_next = np.where(law[KI] > 0.0, np.minimum(np.maximum(integral + e * dt, -bound), bound), 0.0)
-    return e, u, de_f, i_next
+    return True, e, u, de_f, i_next
 
 
 def cluster_rate_limit(
@@ -866,7 +871,7 @@ class ClusterController:
         """Run each compiled kernel once on this controller's types, so that numba compiles
         (or loads from its cache) now, not in the servo loop's first tick."""
         k, z = self._kernels, self._zeros
-        e, u, _, i_next = k.cluster_law(self.law, z, z, z, z, z, z, 0.1, 0.0, True)
+        _, e, u, _, i_next = k.cluster_law(self.law, z, z, z, z, z, z, 0.1, 0.0, True)
         k.cluster_rate_limit(self.law, u)
         k.robot_limits_and_windup(self.law, np.zeros(self.cluster.size), u, u, e, z, i_next,
                                   self._layout, 1.0, 1.0, 1.0, False, False)
@@ -934,17 +939,17 @@ class ClusterController:
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
-        if not (np.isfinite(C_hat).all() and np.isfinite(C_des).all()):
-            return self._no_input(state, tick)
         if not np.isfinite(dC_des).all():
             dC_des = self._zeros
-        # 2-3. wrapped error, PID law with feed-forward
+        # (1.) NaN/inf in C_hat or C_des: no input; 2-3. wrapped error, PID with feed-forward
         has_prev = state.e_prev is not None
         e_prev = self._check(state.e_prev, "state.e_prev") if has_prev else self._zeros
         de_prev = self._check(state.de_filtered, "state.de_filtered")
         integral = self._check(state.integral, "state.integral")
-        e, u, de_f, i_next = k.cluster_law(self.law, C_hat, C_des, dC_des, e_prev, de_prev,
-                                           integral, dt, self.gains.d_filter_s, has_prev)
+        ok, e, u, de_f, i_next = k.cluster_law(self.law, C_hat, C_des, dC_des, e_prev, de_prev,
+                                               integral, dt, self.gains.d_filter_s, has_prev)
+        if not ok:
+            return self._no_input(state, tick)
         # 4. cluster-space extra terms
         ctx = None
         if self.cluster_terms or self.robot_terms:
