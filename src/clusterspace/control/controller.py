@@ -933,7 +933,7 @@ class ClusterController:
             Command in cluster space, condition number, saturation and guard flags.
         """
         k = self._kernels
-        # 1. input check: a controller that loses its inputs commands zero velocity
+        # 1. input check (a controller that loses its inputs commands zero velocity)
         C_hat, C_des = self._check(C_hat, "C_hat"), self._check(C_des, "C_des")
         dC_des = self._zeros if dC_des is None else self._check(dC_des, "dC_des")
         if not (dt > 0 and math.isfinite(dt)):
@@ -941,7 +941,8 @@ class ClusterController:
         tick = state.tick + 1
         if not np.isfinite(dC_des).all():
             dC_des = self._zeros
-        # (1.) NaN/inf in C_hat or C_des: no input; 2-3. wrapped error, PID with feed-forward
+        # 1. (continued) NaN/inf in C_hat or C_des is "no input", checked inside cluster_law;
+        # 2-3. wrapped error, PID law with feed-forward
         has_prev = state.e_prev is not None
         e_prev = self._check(state.e_prev, "state.e_prev") if has_prev else self._zeros
         de_prev = self._check(state.de_filtered, "state.de_filtered")
