@@ -7,11 +7,12 @@ time ``t`` at which the quantity was *measured* (not received): ``GPSFix``,
 
 Sensor models sample the true state at their own rate (less the samples lost to ``dropout``, a
 probability per sample, and to ``outages``, time windows in which the sensor is silent). Each has
-``poll(t, pose, velocity, rng) -> list[Measurement]``: called with the true state at time ``t``
-(as often as the simulator likes, typically every integration step), it takes the samples
-that are due, and returns the measurements that have *arrived* by ``t`` (sample time plus
-``latency_s``). Every random draw comes from the ``numpy.random.Generator`` passed in, so the
-same seed and call sequence give the same measurements.
+``poll_batch(t, pose, velocity, rng) -> list[MeasurementBatch]``: called with the true state of
+all ``n`` robots at time ``t`` (as often as the simulator likes, typically every integration
+step), it takes the samples that are due, for all robots at once, and returns the batches that
+have *arrived* by ``t`` (sample time plus ``latency_s``); ``poll`` returns the same as per-robot
+records. Every random draw comes from the ``numpy.random.Generator`` passed in, so the same seed
+and call sequence give the same measurements.
 
 The paper's testbed (Sec. VI): GPS at 5 Hz with 0.95 m CEP, a digital compass at 10 Hz with
 +-5 deg accuracy.
@@ -19,14 +20,16 @@ The paper's testbed (Sec. VI): GPS at 5 Hz with 0.95 m CEP, a digital compass at
 
 from __future__ import annotations
 
-import heapq
 import math
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Union
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.base import wrap_angle
 
 __all__ = [
     "CEP_TO_SIGMA",
@@ -35,9 +38,11 @@ __all__ = [
     "CompassReading",
     "GPSFix",
     "Measurement",
+    "MeasurementBatch",
     "Odometry",
     "OdometryReading",
     "PoseReading",
+    "batches_of",
     "cep_to_sigma",
 ]
 
@@ -134,8 +139,106 @@ def _check_nonneg(value: float, name: str) -> float:
     return float(value)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class MeasurementBatch:
+    """Measurements of one kind taken at one time ``t`` by several robots, as arrays.
+
+    What the simulated sensors produce (one batch per sensor and sample time, for every robot
+    that took a sample then): the estimators take batches and per-robot records alike.
+
+    Attributes
+    ----------
+    kind : type
+        The record type each row stands for: :class:`GPSFix`, :class:`CompassReading`,
+        :class:`OdometryReading` or :class:`PoseReading`.
+    t : float
+        Time the samples were measured at, s.
+    robot : ndarray of int, shape (m,)
+        Robot indices, each at most once.
+    values : ndarray, shape (m, k)
+        One row per robot: the record's fields after ``robot`` and ``t``, in order
+        (``(x, y)``, ``(yaw,)``, ``(v, omega, vy)`` or ``(x, y, yaw)``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> b = MeasurementBatch(GPSFix, 0.5, np.array([0, 2]), np.array([[1.0, 2.0], [3.0, 4.0]]))
+    >>> b.records()
+    [GPSFix(robot=0, t=0.5, x=1.0, y=2.0), GPSFix(robot=2, t=0.5, x=3.0, y=4.0)]
+    """
+
+    kind: type
+    t: float
+    robot: NDArray[np.intp]
+    values: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.robot)
+
+    def records(self) -> list[Measurement]:
+        """The batch as per-robot records, in row order."""
+        t, kind = self.t, self.kind
+        return [kind(i, t, *row) for i, row in zip(self.robot.tolist(), self.values.tolist(),
+                                                  strict=True)]
+
+
+def batches_of(measurements: Iterable[Measurement | MeasurementBatch]) -> list[MeasurementBatch]:
+    """Measurements as batches, in the same order: batches pass through, and consecutive
+    per-robot records of one kind and stamp (each robot once) become one batch.
+
+    Examples
+    --------
+    >>> bs = batches_of([GPSFix(0, 0.0, 1.0, 2.0), GPSFix(1, 0.0, 3.0, 4.0),
+    ...                  CompassReading(0, 0.0, 0.5), GPSFix(0, 0.0, 5.0, 6.0)])
+    >>> [(b.kind.__name__, b.robot.tolist()) for b in bs]
+    [('GPSFix', [0, 1]), ('CompassReading', [0]), ('GPSFix', [0])]
+    """
+    out: list[MeasurementBatch] = []
+    run: list[Measurement] = []
+    seen: set[int] = set()
+
+    def flush() -> None:
+        if run:
+            kind = type(run[0])
+            fields = _FIELDS[kind]
+            out.append(MeasurementBatch(
+                kind, run[0].t, np.array([m.robot for m in run], dtype=np.intp),
+                np.array([[getattr(m, f) for f in fields] for m in run], dtype=float)
+                .reshape(len(run), len(fields)),
+            ))
+            run.clear()
+            seen.clear()
+
+    for m in measurements:
+        if type(m) is MeasurementBatch:
+            flush()
+            out.append(m)
+            continue
+        if type(m) not in _FIELDS:
+            raise ValueError(f"measurements: expected sensor records, got {type(m).__name__}")
+        if run and (type(m) is not type(run[0]) or m.t != run[0].t or m.robot in seen):
+            flush()
+        run.append(m)
+        seen.add(m.robot)
+    flush()
+    return out
+
+
+#: The value fields of each record type, in the order of a batch's ``values`` columns.
+_FIELDS: dict[type, tuple[str, ...]] = {
+    GPSFix: ("x", "y"),
+    CompassReading: ("yaw",),
+    OdometryReading: ("v", "omega", "vy"),
+    PoseReading: ("x", "y", "yaw"),
+}
+
+
 class _Sampled:
-    """Shared scheduling: per-robot sample times, dropouts, outages, latency queue."""
+    """Shared scheduling: per-robot sample times, dropouts, outages, latency queue.
+
+    Every robot's schedule is an array entry; one :meth:`poll_batch` samples all robots that
+    are due with a few numpy calls (one batch per sample time), whatever their number.
+    """
 
     def __init__(
         self, rate_hz: float, latency_s: float, dropout: float, stagger: bool, outages=()
@@ -148,17 +251,16 @@ class _Sampled:
         self.dropout = float(dropout)
         self.stagger = bool(stagger)
         self.outages = _check_outages(outages)
-        # Next sample time per robot, as Python floats: this loop runs several times per servo
-        # tick, and numpy scalar arithmetic would dominate it.
-        self._next: list[float] | None = None
-        self._queue: list[tuple[float, int, Measurement]] = []
-        self._seq = 0
+        self._next: NDArray[np.float64] | None = None  # next sample time per robot
+        self._next_min = -math.inf
+        # batches in flight, in arrival order (one latency per sensor: arrivals are FIFO)
+        self._queue: deque[tuple[float, MeasurementBatch]] = deque()
 
     def reset(self) -> None:
         """Forget the schedule and anything in flight (next poll starts afresh)."""
         self._next = None
-        self._queue = []
-        self._seq = 0
+        self._next_min = -math.inf
+        self._queue = deque()
 
     def next_event(self) -> float:
         """Earliest time at which a sample is due or a measurement arrives.
@@ -177,15 +279,17 @@ class _Sampled:
         >>> gps.next_event()   # the fix taken at 0 arrives at 0.05
         0.05
         """
-        if self._next is None:
-            return -math.inf
-        t = min(self._next)
+        t = self._next_min
         if self._queue:
             t = min(t, self._queue[0][0])
         return t
 
-    def _make(self, i: int, t: float, pose, velocity, rng) -> Measurement:
+    def _values(self, idx: NDArray[np.intp], P: NDArray[np.float64], velocity,
+                rng: np.random.Generator) -> NDArray[np.float64]:
+        """The ``values`` rows of the robots ``idx`` sampled now (true state ``P``)."""
         raise NotImplementedError
+
+    kind: type = GPSFix
 
     def silent(self, t: float) -> bool:
         """True if ``t`` falls in one of the :attr:`outages` windows ``[start, end)``.
@@ -208,7 +312,9 @@ class _Sampled:
         velocity: ArrayLike | None,
         rng: np.random.Generator,
     ) -> list[Measurement]:
-        """Sample what is due at ``t`` and return what has arrived by ``t``.
+        """Sample what is due at ``t`` and return what has arrived by ``t``, per robot.
+
+        :meth:`poll_batch` as per-robot records (in arrival order, then robot order).
 
         Parameters
         ----------
@@ -220,6 +326,24 @@ class _Sampled:
             True body-frame velocities ``(vx, vy, omega)`` (needed by odometry).
         rng : numpy.random.Generator
             Source of every random draw.
+        """
+        return [m for b in self.poll_batch(t, pose, velocity, rng) for m in b.records()]
+
+    def poll_batch(
+        self,
+        t: float,
+        pose: ArrayLike,
+        velocity: ArrayLike | None,
+        rng: np.random.Generator,
+    ) -> list[MeasurementBatch]:
+        """Sample what is due at ``t`` and return the batches that have arrived by ``t``.
+
+        Parameters as :meth:`poll`. Each robot whose sample time has come takes one sample
+        (a robot polled too rarely misses the samples in between), unless the sensor is in
+        an outage window or the sample drops out (probability ``dropout``, drawn per
+        sample); the samples taken are one batch, delivered ``latency_s`` later. Random draws,
+        in order: the dropouts of the due robots (if ``dropout > 0``), then the noise of the
+        samples kept, robot by robot.
         """
         P = pose
         shape = getattr(P, "shape", ())
@@ -236,33 +360,29 @@ class _Sampled:
             # unsynchronised receivers: a random phase per robot (from the seeded generator)
             n = P.shape[0]
             phase = rng.uniform(0.0, self.period, n) if self.stagger else np.zeros(n)
-            nxt = self._next = (t + phase).tolist()
+            nxt = self._next = t + phase
+            self._next_min = float(nxt.min())
         due = t + 1e-9
-        out: list[Measurement] = []
         queue = self._queue
-        # Without latency (and nothing in flight) a sample arrives as it is taken: straight to
-        # the output, in the order the queue would give (arrival t, then sequence); this saves
-        # a heap push and pop per sample in the simulator's polling loop.
-        direct = self.latency_s == 0.0 and not queue
-        period, dropout, outages = self.period, self.dropout, self.outages
-        for i, next_i in enumerate(nxt):
-            while next_i <= due:
-                next_i += period
-                nxt[i] = next_i
-                if next_i <= due:
-                    continue  # polled too rarely: one sample per poll, the rest are missed
-                if outages and self.silent(t):
-                    continue  # a silent sensor takes no sample (and draws nothing)
-                if dropout > 0 and rng.random() < dropout:
-                    continue
-                m = self._make(i, t, P, velocity, rng)
-                if direct:
-                    out.append(m)
-                else:
-                    heapq.heappush(queue, (t + self.latency_s, self._seq, m))
-                self._seq += 1
+        if self._next_min <= due:
+            idx = np.flatnonzero(nxt <= due)
+            # one sample per robot and poll; the schedule steps on by whole periods (added one
+            # at a time, so that sample times are the same floats whatever the poll pattern)
+            late = idx
+            while late.size:
+                nxt[late] += self.period
+                late = late[nxt[late] <= due]
+            self._next_min = float(nxt.min())
+            if self.outages and self.silent(t):
+                idx = idx[:0]  # a silent sensor takes no sample (and draws nothing)
+            if self.dropout > 0 and idx.size:
+                idx = idx[rng.random(idx.size) >= self.dropout]
+            if idx.size:
+                batch = MeasurementBatch(self.kind, t, idx, self._values(idx, P, velocity, rng))
+                queue.append((t + self.latency_s, batch))
+        out: list[MeasurementBatch] = []
         while queue and queue[0][0] <= due:
-            out.append(heapq.heappop(queue)[2])
+            out.append(queue.popleft()[1])
         return out
 
 
@@ -312,16 +432,14 @@ class GPS(_Sampled):
         self.cep_m = _check_nonneg(cep_m, "cep_m")
         self.sigma = cep_to_sigma(self.cep_m)
 
-    def _make(self, i, t, P, velocity, rng) -> GPSFix:
-        x, y, _ = P[i].tolist()
+    kind = GPSFix
+
+    def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+        xy = P[idx, :2]
         if self.sigma > 0:
-            # two scalar draws: the same numbers as one draw of size 2, as Python floats
-            # (cheaper than a 2-element array, several times a tick); sigma *
-            # standard_normal() is numpy's normal(0, sigma), which computes 0 + sigma z from
-            # the same draw, at half the call cost
-            x += self.sigma * rng.standard_normal()
-            y += self.sigma * rng.standard_normal()
-        return GPSFix(i, t, x, y)
+            # (x, y) noise robot by robot: sigma * standard_normal is numpy's normal(0, sigma)
+            xy = xy + self.sigma * rng.standard_normal((idx.size, 2))
+        return xy
 
 
 class Compass(_Sampled):
@@ -362,10 +480,12 @@ class Compass(_Sampled):
         self.sigma_rad = _check_nonneg(sigma_rad, "sigma_rad")
         self.bias_rad = float(bias_rad)
 
-    def _make(self, i, t, P, velocity, rng) -> CompassReading:
-        noise = self.sigma_rad * rng.standard_normal() if self.sigma_rad > 0 else 0.0
-        yaw = float(P[i, 2]) + self.bias_rad + noise
-        return CompassReading(i, t, float(math.pi - ((math.pi - yaw) % (2 * math.pi))))
+    kind = CompassReading
+
+    def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+        noise = self.sigma_rad * rng.standard_normal(idx.size) if self.sigma_rad > 0 else 0.0
+        yaw = P[idx, 2] + self.bias_rad + noise
+        return wrap_angle(yaw).reshape(-1, 1)
 
 
 class Odometry(_Sampled):
@@ -417,13 +537,19 @@ class Odometry(_Sampled):
         self.scale = float(scale)
         self.omega_bias = float(omega_bias)
 
-    def _make(self, i, t, P, velocity, rng) -> OdometryReading:
+    kind = OdometryReading
+
+    def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
         if velocity is None:
             raise ValueError("velocity: odometry needs the true body velocities (n, 3)")
-        V = np.asarray(velocity, dtype=float).reshape(-1, 3)
-        nv, nvy = rng.normal(0.0, self.sigma_v, 2) if self.sigma_v > 0 else (0.0, 0.0)
-        nw = self.sigma_omega * rng.standard_normal() if self.sigma_omega > 0 else 0.0
-        vy = float(self.scale * V[i, 1] + nvy) if V[i, 1] != 0.0 else 0.0
-        return OdometryReading(
-            i, t, float(self.scale * V[i, 0] + nv), float(V[i, 2] + self.omega_bias + nw), vy
-        )
+        V = np.asarray(velocity, dtype=float).reshape(-1, 3)[idx]
+        m = idx.size
+        # per robot, in order: speed and lateral noise (if sigma_v), turn-rate noise
+        k = (2 if self.sigma_v > 0 else 0) + (1 if self.sigma_omega > 0 else 0)
+        Z = rng.standard_normal((m, k)) if k else np.zeros((m, 0))
+        zero = np.zeros(m)
+        nv, nvy = (self.sigma_v * Z[:, 0], self.sigma_v * Z[:, 1]) if self.sigma_v > 0 else (
+            zero, zero)
+        nw = self.sigma_omega * Z[:, k - 1] if self.sigma_omega > 0 else zero
+        vy = np.where(V[:, 1] != 0.0, self.scale * V[:, 1] + nvy, 0.0)
+        return np.column_stack([self.scale * V[:, 0] + nv, V[:, 2] + self.omega_bias + nw, vy])
