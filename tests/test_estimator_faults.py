@@ -230,7 +230,7 @@ def test_estimator_faults_name_the_robot_and_why():
     # a covariance gone non-finite is a fault, never "fit" (NaN compares false)
     fused.update(t, [GPSFix(i, t, 5.0 * i, 0.0) for i in range(2)])
     assert fused.fault(t) is None
-    fused._f[1].P[3] = math.nan
+    fused._P[1, 3] = math.nan  # (packed covariance: xx, xy, xth, yy, ...)
     assert fused.fault(t) == "robot 2: position covariance not finite"
 
 

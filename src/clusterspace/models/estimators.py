@@ -28,33 +28,30 @@ velocities) and corrects with GPS and compass, handling late measurements.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Iterable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import wrap_angle
 from clusterspace.models.sensors import (
     CompassReading,
     GPSFix,
     Measurement,
+    MeasurementBatch,
     OdometryReading,
     PoseReading,
+    batches_of,
     cep_to_sigma,
 )
 
 __all__ = ["FusedEstimator", "RawEstimator"]
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
+Measurements = Iterable[Measurement | MeasurementBatch]
 
 
-def _wrap(a: float) -> float:
-    return _PI - ((_PI - a) % _TWO_PI)
-
-
-def _stamp(m: Measurement) -> float:
-    return m.t
+def _stamp(b: MeasurementBatch) -> float:
+    return b.t
 
 
 def _check_n(n: int) -> int:
@@ -77,31 +74,44 @@ def _g(x: float) -> str:
     return f"{x:.3g}"
 
 
-def _never_seen(t_pos: list[float], t_yaw: list[float]) -> str | None:
+def _never_seen(t_pos: NDArray, t_yaw: NDArray) -> str | None:
     """Why an estimator is not ready: the first robot without a position or a heading."""
-    for i, (tp, ty) in enumerate(zip(t_pos, t_yaw, strict=True)):
-        if tp == -math.inf:
-            return f"robot {i + 1}: no position fix yet"
-        if ty == -math.inf:
-            return f"robot {i + 1}: no heading yet"
-    return None
+    unseen = np.isneginf(t_pos) | np.isneginf(t_yaw)
+    if not unseen.any():
+        return None
+    i = int(np.argmax(unseen))
+    if t_pos[i] == -math.inf:
+        return f"robot {i + 1}: no position fix yet"
+    return f"robot {i + 1}: no heading yet"
 
 
-def _too_old(t: float, stamps: list[float], timeout: float, what: str) -> str | None:
+def _too_old(t: float, stamps: NDArray, timeout: float, what: str) -> str | None:
     """The robot whose ``what`` is the oldest beyond ``timeout``, as a fault message."""
-    oldest = min(stamps)
+    i = int(np.argmin(stamps))  # the first of the oldest
+    oldest = float(stamps[i])
     if t - oldest <= timeout:
         return None
-    i = stamps.index(oldest)
     return (f"robot {i + 1}: no {what} for {_g(t - oldest)} s, over the "
             f"{_g(timeout)} s {what.split()[0]} timeout")
 
 
-def _robot(m: Measurement, n: int) -> int:
-    i = m.robot
-    if not (isinstance(i, int | np.integer) and 0 <= i < n):
-        raise ValueError(f"measurement robot: expected an index in [0, {n}), got {i!r}")
-    return int(i)
+def _batches(measurements: Measurements, n: int) -> list[MeasurementBatch]:
+    """The measurements as batches (:func:`~clusterspace.models.sensors.batches_of`), their
+    robot indices checked against ``n``."""
+    out = batches_of(measurements)
+    for b in out:
+        r = b.robot
+        if r.size and not (r.dtype.kind in "iu" and 0 <= r.min() and r.max() < n):
+            bad = r[(r < 0) | (r >= n)] if r.dtype.kind in "iu" else r
+            raise ValueError(f"measurement robot: expected an index in [0, {n}), got {bad[0]!r}")
+    return out
+
+
+def _position_sigma(P: NDArray[np.float64]) -> NDArray[np.float64]:
+    """sqrt of the largest eigenvalue of the 2x2 position block of packed covariances
+    ``(..., 6)`` (``xx, xy, xth, yy, yth, thth``)."""
+    a, b, d = P[..., 0], P[..., 1], P[..., 3]
+    return np.sqrt(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b))
 
 
 class RawEstimator:
@@ -151,55 +161,61 @@ class RawEstimator:
     def reset(self) -> None:
         """Forget every measurement."""
         self._R = np.full(3 * self.n, np.nan)
-        self._t_pos = [-math.inf] * self.n
-        self._t_yaw = [-math.inf] * self.n
+        self._t_pos = np.full(self.n, -math.inf)
+        self._t_yaw = np.full(self.n, -math.inf)
 
-    def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
-        """Take the latest (by measurement time) of each kind per robot; return ``R_hat``."""
-        R = self._R
-        n = self.n
+    def update(self, t: float, measurements: Measurements) -> NDArray[np.float64]:
+        """Take the latest (by measurement time) of each kind per robot; return ``R_hat``.
+
+        ``measurements``: per-robot records or batches (or both), in arrival order; of two
+        with the same stamp the later one wins.
+        """
+        R = self._R.reshape(self.n, 3)
         t_pos, t_yaw = self._t_pos, self._t_yaw
-        isfinite = math.isfinite
-        for m in measurements:
-            i = m.robot
-            if type(i) is not int or not 0 <= i < n:  # the common case skips the call
-                i = _robot(m, n)
-            if isinstance(m, GPSFix):
-                if m.t >= t_pos[i] and isfinite(m.x) and isfinite(m.y):
-                    R[3 * i], R[3 * i + 1] = m.x, m.y
-                    t_pos[i] = m.t
-            elif isinstance(m, CompassReading):
-                if m.t >= t_yaw[i] and isfinite(m.yaw):
-                    R[3 * i + 2] = _wrap(m.yaw)
-                    t_yaw[i] = m.t
-            elif isinstance(m, PoseReading):
-                if m.t >= max(t_pos[i], t_yaw[i]) and isfinite(m.x + m.y + m.yaw):
-                    R[3 * i], R[3 * i + 1], R[3 * i + 2] = m.x, m.y, _wrap(m.yaw)
-                    t_pos[i] = t_yaw[i] = m.t
+        for b in _batches(measurements, self.n):
+            idx, vals, tm, kind = b.robot, b.values, b.t, b.kind
+            if kind is GPSFix:
+                ok = (tm >= t_pos[idx]) & np.isfinite(vals).all(axis=1)
+                j = idx[ok]
+                R[j, :2] = vals[ok]
+                t_pos[j] = tm
+            elif kind is CompassReading:
+                ok = (tm >= t_yaw[idx]) & np.isfinite(vals[:, 0])
+                j = idx[ok]
+                R[j, 2] = wrap_angle(vals[ok, 0])
+                t_yaw[j] = tm
+            elif kind is PoseReading:
+                ok = (tm >= np.maximum(t_pos[idx], t_yaw[idx])) & np.isfinite(
+                    vals[:, 0] + vals[:, 1] + vals[:, 2])
+                j = idx[ok]
+                R[j, :2] = vals[ok, :2]
+                R[j, 2] = wrap_angle(vals[ok, 2])
+                t_pos[j] = t_yaw[j] = tm
             # odometry carries no absolute information: the paper's estimator ignores it
-        return R.copy()
+        return self._R.copy()
 
     @property
     def ready(self) -> bool:
         """Every robot has a position and a heading."""
-        # R entries are set only together with their (finite) stamps: no numpy call needed
-        return -math.inf not in self._t_pos and -math.inf not in self._t_yaw
+        # R entries are set only together with their (finite) stamps
+        return bool(self._t_pos.min() > -math.inf and self._t_yaw.min() > -math.inf)
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's pose was last refreshed (older of position, heading)."""
-        return t - np.minimum(np.array(self._t_pos), np.array(self._t_yaw))
+        return t - np.minimum(self._t_pos, self._t_yaw)
 
     def max_age(self, t: float) -> float:
-        """``age(t).max()`` on plain floats (the servo loop asks every tick)."""
-        return t - min(min(self._t_pos), min(self._t_yaw))
+        """``age(t).max()``."""
+        return t - min(float(self._t_pos.min()), float(self._t_yaw.min()))
 
     def fault(self, t: float) -> str | None:
         """None if every robot's fix and heading are fresh at ``t``, else why not (the robot
         with the oldest stale input, or the first one not seen yet)."""
         t_pos, t_yaw = self._t_pos, self._t_yaw
-        if -math.inf in t_pos or -math.inf in t_yaw:
+        oldest_pos, oldest_yaw = float(t_pos.min()), float(t_yaw.min())
+        if oldest_pos == -math.inf or oldest_yaw == -math.inf:
             return _never_seen(t_pos, t_yaw)
-        if t - min(t_pos) <= self.position_timeout and t - min(t_yaw) <= self.heading_timeout:
+        if t - oldest_pos <= self.position_timeout and t - oldest_yaw <= self.heading_timeout:
             return None  # the common case, once per servo tick
         return (_too_old(t, t_pos, self.position_timeout, "position fix")
                 or _too_old(t, t_yaw, self.heading_timeout, "heading"))
@@ -207,39 +223,6 @@ class RawEstimator:
     def estimate(self) -> NDArray[np.float64]:
         """The current ``R_hat`` (no update)."""
         return self._R.copy()
-
-
-def _position_sigma(P: list[float]) -> float:
-    """sqrt of the largest eigenvalue of the 2x2 position block of a packed covariance."""
-    a, b, d = P[0], P[1], P[3]
-    return math.sqrt(0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b))
-
-
-class _RobotEKF:
-    """EKF of one robot on (x, y, yaw) with body-velocity input; plain floats for speed."""
-
-    __slots__ = (
-        "P",
-        "has_cmd",
-        "hist",
-        "t",
-        "t_fix",
-        "u",
-        "u_cmd",
-        "u_t",
-        "x",
-    )
-
-    def __init__(self) -> None:
-        self.x: list[float] | None = None  # [x, y, yaw]
-        self.P: list[float] = [0.0] * 6  # symmetric: xx, xy, xth, yy, yth, thth
-        self.t = -math.inf
-        self.t_fix = -math.inf  # filter time at which the last position fix was fused
-        self.u = (0.0, 0.0, 0.0)  # last odometry (v, vy, omega)
-        self.u_t = -math.inf
-        self.u_cmd = (0.0, 0.0, 0.0)
-        self.has_cmd = False
-        self.hist: deque = deque()
 
 
 class FusedEstimator:
@@ -422,36 +405,67 @@ class FusedEstimator:
 
     def reset(self) -> None:
         """Forget every measurement."""
-        self._f = [_RobotEKF() for _ in range(self.n)]
-        self._t_pos = [-math.inf] * self.n
-        self._t_yaw = [-math.inf] * self.n
-        self._has_yaw = [False] * self.n
-        self._has_pos = [False] * self.n
-        self._pending: dict[int, tuple[float, float]] = {}
+        n = self.n
+        self._all = np.arange(n)
+        self._x = np.zeros((n, 3))  # (x, y, yaw) per robot
+        self._has_x = np.zeros(n, dtype=bool)
+        self._P = np.zeros((n, 6))  # packed symmetric covariance: xx, xy, xth, yy, yth, thth
+        self._t = np.full(n, -math.inf)  # filter time per robot
+        self._t_fix = np.full(n, -math.inf)  # filter time at which the last fix was fused
+        self._u = np.zeros((n, 3))  # last odometry (v, vy, omega)
+        self._u_t = np.full(n, -math.inf)
+        self._u_cmd = np.zeros((n, 3))  # last command (vx, vy, omega)
+        self._has_cmd = np.zeros(n, dtype=bool)
+        self._t_pos = np.full(n, -math.inf)
+        self._t_yaw = np.full(n, -math.inf)
+        self._has_yaw = np.zeros(n, dtype=bool)
+        self._has_pos = np.zeros(n, dtype=bool)
+        # a heading that came before the first position fix, for when that arrives
+        self._pend_yaw = np.zeros(n)
+        self._pend_t = np.zeros(n)
+        self._has_pend = np.zeros(n, dtype=bool)
+        # State history for late measurements: a ring of slots, oldest first from _h_start;
+        # each slot holds one record (time, pose) for some robots (_hv). A robot's records
+        # older than _prune (its last record's time less history_s) are out of its window.
+        cap = 8
+        self._ht = np.full((cap, n), -math.inf)
+        self._hx = np.zeros((cap, n, 3))
+        self._hv = np.zeros((cap, n), dtype=bool)
+        self._h_start = 0
+        self._h_count = 0
+        self._last = np.full(n, -1, dtype=np.intp)  # slot of each robot's latest record
+        self._prune = np.full(n, -math.inf)
         self._seen_all = False
 
     # ------------------------------------------------------------------ model
-    def _input(self, f: _RobotEKF, t: float) -> tuple[tuple[float, float, float], bool]:
-        """The body velocity to predict with, and whether it is known (odometry or command)."""
-        if t - f.u_t <= self.odometry_timeout:
-            return f.u, True
-        return f.u_cmd, f.has_cmd
-
-    def _predict(self, f: _RobotEKF, t: float) -> None:
-        h = t - f.t
-        if h <= 0 or f.x is None:
-            f.t = max(f.t, t)
-            return
-        (v, vy, w), known = self._input(f, f.t)
-        x, y, th = f.x
+    def _predict(self, idx: NDArray[np.intp], t: NDArray[np.float64] | float) -> None:
+        """Propagate the robots ``idx`` (each once) to the times ``t``; a robot not yet seen,
+        or already at or past its ``t``, only has its filter time raised to ``t``."""
+        t = np.broadcast_to(np.asarray(t, dtype=float), idx.shape)
+        t_old = self._t[idx]
+        h = t - t_old
+        go = (h > 0) & self._has_x[idx]
+        if not go.all():
+            stay = ~go
+            self._t[idx[stay]] = np.maximum(t_old[stay], t[stay])
+            if not go.any():
+                return
+            idx, t, t_old, h = idx[go], t[go], t_old[go], h[go]
+        # the body velocity to predict with, and whether it is known (odometry or command)
+        odo = t_old - self._u_t[idx] <= self.odometry_timeout
+        u = np.where(odo[:, None], self._u[idx], self._u_cmd[idx])
+        known = odo | self._has_cmd[idx]
+        v, vy, w = u[:, 0], u[:, 1], u[:, 2]
+        X = self._x[idx]
+        th = X[:, 2]
         thm = th + 0.5 * w * h
-        c, s = math.cos(thm), math.sin(thm)
+        c, s = np.cos(thm), np.sin(thm)
         dx = (v * c - vy * s) * h
         dy = (v * s + vy * c) * h
-        f.x = [x + dx, y + dy, _wrap(th + w * h)]
         # F = I + [[0,0,-dy],[0,0,dx],[0,0,0]]; P <- F P F^T + Q
         a, b = -dy, dx
-        pxx, pxy, pxt, pyy, pyt, ptt = f.P
+        P = self._P[idx]
+        pxx, pxy, pxt, pyy, pyt, ptt = P.T
         nxt = pxt + a * ptt
         nyt = pyt + b * ptt
         nxx = pxx + 2 * a * pxt + a * a * ptt
@@ -459,98 +473,165 @@ class FusedEstimator:
         nyy = pyy + 2 * b * pyt + b * b * ptt
         h2 = h * h
         # odometry noise (held reading: error grows with h) plus random-walk densities
-        qxy_density = self.q_xy if known else self.q_xy_no_input
-        qv = self.sv2 * h2 + qxy_density * h
-        qvy = (self.sv2 * h2 if vy != 0.0 else 0.0) + qxy_density * h
-        qpar, qperp = qv, qvy
+        qxy_density = np.where(known, self.q_xy, self.q_xy_no_input)
+        qpar = self.sv2 * h2 + qxy_density * h
+        qperp = np.where(vy != 0.0, self.sv2 * h2, 0.0) + qxy_density * h
         # speed noise lies along the heading; lateral only the random walk (and vy noise)
         qxx = qpar * c * c + qperp * s * s
         qyy = qpar * s * s + qperp * c * c
         qxy = (qpar - qperp) * c * s
-        qtt = self.sw2 * h2 + (self.q_yaw if known else self.q_yaw_no_input) * h
+        qtt = self.sw2 * h2 + np.where(known, self.q_yaw, self.q_yaw_no_input) * h
         # a long gap in the fixes: the persistent velocity error adds up (zero for short gaps)
-        g1 = t - f.t_fix - self.coast_after
-        if g1 > 0.0:
-            g0 = f.t - f.t_fix - self.coast_after
-            drift = self.coast_var_v * (g1 * g1 - (g0 * g0 if g0 > 0.0 else 0.0))
-            qxx += drift
-            qyy += drift
-        f.P = [nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt]
-        f.t = t
+        t_fix = self._t_fix[idx]
+        g1 = t - t_fix - self.coast_after
+        gap = g1 > 0.0
+        if gap.any():
+            g0 = t_old - t_fix - self.coast_after
+            drift = np.where(gap, self.coast_var_v * (g1 * g1 - np.where(g0 > 0.0, g0 * g0, 0.0)),
+                             0.0)
+            qxx = qxx + drift
+            qyy = qyy + drift
+        self._x[idx] = np.column_stack([X[:, 0] + dx, X[:, 1] + dy, wrap_angle(th + w * h)])
+        self._P[idx] = np.column_stack([nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt])
+        self._t[idx] = t
 
-    def _remember(self, f: _RobotEKF) -> None:
-        hist = f.hist
-        if hist and hist[-1][0] >= f.t:
-            hist.pop()  # same time: keep the latest (corrected) state only
-        hist.append((f.t, f.x[0], f.x[1], f.x[2]))
-        while f.hist and f.hist[0][0] < f.t - self.history_s:
-            f.hist.popleft()
+    def _slot(self) -> int:
+        """A history slot to write, emptied: the oldest one if no robot still needs it, else
+        a new one (the ring doubles)."""
+        cap = self._ht.shape[0]
+        if self._h_count == cap:
+            old = self._h_start
+            if (self._hv[old] & (self._ht[old] >= self._prune)).any():
+                order = (old + np.arange(cap)) % cap  # oldest first
+                self._ht = np.concatenate([self._ht[order], np.full_like(self._ht, -math.inf)])
+                self._hx = np.concatenate([self._hx[order], np.zeros_like(self._hx)])
+                self._hv = np.concatenate([self._hv[order], np.zeros_like(self._hv)])
+                self._last = np.where(self._last >= 0, (self._last - old) % cap, -1)
+                self._h_start = 0
+            else:
+                self._h_start = (old + 1) % cap
+                self._h_count -= 1
+        cap = self._ht.shape[0]
+        k = (self._h_start + self._h_count) % cap
+        self._h_count += 1
+        self._ht[k] = -math.inf
+        self._hv[k] = False
+        return k
 
-    def _past(self, f: _RobotEKF, t: float) -> tuple[float, float, float] | None:
-        """The state estimate at an earlier time ``t`` (interpolated), or None if too old."""
-        hist = f.hist
-        if not hist or t < hist[0][0]:
-            return None
-        if t >= hist[-1][0]:
-            return hist[-1][1:]
-        prev = hist[0]
-        for rec in hist:
-            if rec[0] >= t:
-                if rec[0] == prev[0]:
-                    return rec[1:]
-                a = (t - prev[0]) / (rec[0] - prev[0])
-                dth = _wrap(rec[3] - prev[3])
-                return (
-                    prev[1] + a * (rec[1] - prev[1]),
-                    prev[2] + a * (rec[2] - prev[2]),
-                    _wrap(prev[3] + a * dth),
-                )
-            prev = rec
-        return prev[1:]
+    def _remember(self, idx: NDArray[np.intp]) -> None:
+        """One history record of the robots ``idx`` at their filter times."""
+        if not idx.size:
+            return
+        t = self._t[idx]
+        last = self._last[idx]
+        has = last >= 0
+        # same time as the robot's latest record: keep the new (corrected) state only
+        li, ii = last[has], idx[has]
+        same = self._ht[li, ii] >= t[has]
+        self._hv[li[same], ii[same]] = False
+        k = self._slot()
+        self._ht[k, idx] = t
+        self._hx[k, idx] = self._x[idx]
+        self._hv[k, idx] = True
+        self._last[idx] = k
+        self._prune[idx] = t - self.history_s
 
-    def _correct_pos(self, f: _RobotEKF, zx: float, zy: float, ref) -> None:
+    def _past(self, idx: NDArray[np.intp], t: float
+              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """The state estimates of the robots ``idx`` at an earlier time ``t`` (interpolated in
+        their history), and which of them have one (False: ``t`` is older than the history)."""
+        m = idx.size
+        cap = self._ht.shape[0]
+        order = (self._h_start + np.arange(self._h_count)) % cap  # oldest first
+        T = self._ht[np.ix_(order, idx)]
+        W = self._hv[np.ix_(order, idx)] & (T >= self._prune[idx])
+        cols = np.arange(m)
+        rows = np.arange(len(order))[:, None]
+        upto = np.maximum.accumulate(np.where(W, rows, -1), axis=0)  # latest record <= row
+        first = np.argmax(W, axis=0)
+        last = upto[-1] if len(order) else np.full(m, -1)
+        ok = (last >= 0) & ~(t < T[first, cols])
+        out = np.zeros((m, 3))
+        if not ok.any():
+            return out, ok
+        at_end = ok & (t >= T[last, cols])
+        out[at_end] = self._hx[order[last[at_end]], idx[at_end]]
+        mid = ok & ~at_end
+        if mid.any():
+            k = np.argmax(W & (T >= t), axis=0)  # the first record at or after t
+            on_first = mid & (k == first)
+            out[on_first] = self._hx[order[k[on_first]], idx[on_first]]
+            between = mid & ~on_first
+            if between.any():
+                kb, ib = k[between], idx[between]
+                kp = upto[kb - 1, cols[between]]
+                rec, prev = self._hx[order[kb], ib], self._hx[order[kp], ib]
+                t_rec, t_prev = T[kb, cols[between]], T[kp, cols[between]]
+                a = (t - t_prev) / (t_rec - t_prev)
+                dth = wrap_angle(rec[:, 2] - prev[:, 2])
+                out[between] = np.column_stack([
+                    prev[:, 0] + a * (rec[:, 0] - prev[:, 0]),
+                    prev[:, 1] + a * (rec[:, 1] - prev[:, 1]),
+                    wrap_angle(prev[:, 2] + a * dth),
+                ])
+        return out, ok
+
+    def _correct_pos(self, idx: NDArray[np.intp], zx: NDArray, zy: NDArray,
+                     ref: NDArray) -> None:
+        """Fuse position fixes ``(zx, zy)`` of the robots ``idx``, innovations formed against
+        the poses ``ref`` (the present ones, or the past ones of late fixes)."""
         r = self.gps_var
-        pxx, pxy, pxt, pyy, pyt, ptt = f.P
-        ex, ey = zx - ref[0], zy - ref[1]
+        P = self._P[idx]
+        pxx, pxy, pxt, pyy, pyt, ptt = P.T
+        ex, ey = zx - ref[:, 0], zy - ref[:, 1]
         sxx, sxy, syy = pxx + r, pxy, pyy + r
         det = sxx * syy - sxy * sxy
         ixx, ixy, iyy = syy / det, -sxy / det, sxx / det
         if self.gate2 is not None:
             d2 = ex * (ixx * ex + ixy * ey) + ey * (ixy * ex + iyy * ey)
-            if d2 > self.gate2:
-                return
+            keep = ~(d2 > self.gate2)
+            if not keep.all():
+                idx, ex, ey, ixx, ixy, iyy = (a[keep] for a in (idx, ex, ey, ixx, ixy, iyy))
+                pxx, pxy, pxt, pyy, pyt, ptt = P[keep].T
         # the gap is counted from when a fix was fused, not from its stamp: a steady stream of
         # late fixes (GPS latency) is no gap
-        if f.t > f.t_fix:
-            f.t_fix = f.t
+        self._t_fix[idx] = np.maximum(self._t_fix[idx], self._t[idx])
         # K = P H^T S^-1, H = [I2 0]; rows of P H^T: (pxx, pxy), (pxy, pyy), (pxt, pyt)
         k00, k01 = pxx * ixx + pxy * ixy, pxx * ixy + pxy * iyy
         k10, k11 = pxy * ixx + pyy * ixy, pxy * ixy + pyy * iyy
         k20, k21 = pxt * ixx + pyt * ixy, pxt * ixy + pyt * iyy
-        x = f.x
-        f.x = [x[0] + k00 * ex + k01 * ey, x[1] + k10 * ex + k11 * ey,
-               _wrap(x[2] + k20 * ex + k21 * ey)]
+        X = self._x[idx]
+        self._x[idx] = np.column_stack([X[:, 0] + k00 * ex + k01 * ey,
+                                        X[:, 1] + k10 * ex + k11 * ey,
+                                        wrap_angle(X[:, 2] + k20 * ex + k21 * ey)])
         # P <- (I - K H) P
-        f.P = [
+        self._P[idx] = np.column_stack([
             pxx - (k00 * pxx + k01 * pxy),
             pxy - (k00 * pxy + k01 * pyy),
             pxt - (k00 * pxt + k01 * pyt),
             pyy - (k10 * pxy + k11 * pyy),
             pyt - (k10 * pxt + k11 * pyt),
             ptt - (k20 * pxt + k21 * pyt),
-        ]
+        ])
 
-    def _correct_yaw(self, f: _RobotEKF, z: float, ref_yaw: float, r: float) -> None:
-        pxx, pxy, pxt, pyy, pyt, ptt = f.P
-        e = _wrap(z - ref_yaw)
+    def _correct_yaw(self, idx: NDArray[np.intp], z: NDArray, ref_yaw: NDArray,
+                     r: float) -> None:
+        """Fuse headings ``z`` of the robots ``idx`` (innovations against ``ref_yaw``)."""
+        P = self._P[idx]
+        pxx, pxy, pxt, pyy, pyt, ptt = P.T
+        e = wrap_angle(z - ref_yaw)
         s = ptt + r
-        if self.gate2 is not None and e * e / s > self.gate2:
-            return
+        if self.gate2 is not None:
+            keep = ~(e * e / s > self.gate2)
+            if not keep.all():
+                idx, e, s = idx[keep], e[keep], s[keep]
+                pxx, pxy, pxt, pyy, pyt, ptt = P[keep].T
         kx, ky, kt = pxt / s, pyt / s, ptt / s
-        x = f.x
-        f.x = [x[0] + kx * e, x[1] + ky * e, _wrap(x[2] + kt * e)]
-        f.P = [pxx - kx * pxt, pxy - kx * pyt, pxt - kx * ptt,
-               pyy - ky * pyt, pyt - ky * ptt, ptt - kt * ptt]
+        X = self._x[idx]
+        self._x[idx] = np.column_stack([X[:, 0] + kx * e, X[:, 1] + ky * e,
+                                        wrap_angle(X[:, 2] + kt * e)])
+        self._P[idx] = np.column_stack([pxx - kx * pxt, pxy - kx * pyt, pxt - kx * ptt,
+                                        pyy - ky * pyt, pyt - ky * ptt, ptt - kt * ptt])
 
     # ------------------------------------------------------------------ interface
     def command(self, t: float, body_velocity: ArrayLike) -> None:
@@ -563,116 +644,126 @@ class FusedEstimator:
             raise ValueError(
                 f"body_velocity: expected shape ({self.n}, 3) or ({self.n}, 2), got {V.shape}"
             )
-        V = np.where(np.isfinite(V), V, 0.0)
-        for i, f in enumerate(self._f):
-            self._predict(f, t)  # the old command applies up to t
-            f.u_cmd = (float(V[i, 0]), float(V[i, 1]), float(V[i, 2]))
-            f.has_cmd = True
+        self._predict(self._all, t)  # the old command applies up to t
+        self._u_cmd[:] = np.where(np.isfinite(V), V, 0.0)
+        self._has_cmd[:] = True
 
-    def update(self, t: float, measurements: Iterable[Measurement]) -> NDArray[np.float64]:
-        """Fuse the measurements that arrived by ``t``; return ``R_hat`` at ``t``."""
-        ms = sorted(measurements, key=_stamp)
-        for m in ms:
-            i = _robot(m, self.n)
-            f = self._f[i]
-            tm = min(m.t, t)
-            if isinstance(m, OdometryReading):
-                if tm >= f.u_t:
-                    self._predict(f, max(tm, f.t))
-                    f.u = (m.v, m.vy, m.omega)
-                    f.u_t = tm
+    def update(self, t: float, measurements: Measurements) -> NDArray[np.float64]:
+        """Fuse the measurements that arrived by ``t``; return ``R_hat`` at ``t``.
+
+        ``measurements``: per-robot records or batches (or both), any order: each robot's
+        are fused in the order of their stamps (arrival order among equal stamps).
+        """
+        batches = sorted(_batches(measurements, self.n), key=_stamp)
+        for b in batches:
+            idx, vals, kind = b.robot, b.values, b.kind
+            tm = min(b.t, t)
+            if kind is OdometryReading:
+                sel = tm >= self._u_t[idx]
+                j = idx[sel]
+                self._predict(j, np.maximum(tm, self._t[j]))
+                self._u[j] = vals[sel][:, [0, 2, 1]]  # (v, omega, vy) -> (v, vy, omega)
+                self._u_t[j] = tm
                 continue
-            if f.x is None:
-                self._init(f, i, m, tm, t)
-                continue
-            late = tm < f.t - 1e-9
-            if late:
-                ref = self._past(f, tm)
-                if ref is None:
-                    continue  # older than the history: useless
-            else:
-                self._predict(f, tm)
-                ref = f.x
-            if isinstance(m, GPSFix):
-                self._correct_pos(f, m.x, m.y, ref)
-                self._t_pos[i] = max(self._t_pos[i], tm)
-            elif isinstance(m, CompassReading):
-                if not self._has_yaw[i]:
-                    f.x[2] = _wrap(m.yaw)
-                    f.P[5] = self.compass_var
-                    self._has_yaw[i] = True
-                else:
-                    self._correct_yaw(f, m.yaw, ref[2], self.compass_var)
-                self._t_yaw[i] = max(self._t_yaw[i], tm)
-            elif isinstance(m, PoseReading):
-                self._correct_pos(f, m.x, m.y, ref)
-                ref2 = self._past(f, tm) if late else f.x
-                self._correct_yaw(f, m.yaw, (ref2 or f.x)[2], self.compass_var)
-                self._has_yaw[i] = True
-                self._t_pos[i] = max(self._t_pos[i], tm)
-                self._t_yaw[i] = max(self._t_yaw[i], tm)
+            new = ~self._has_x[idx]
+            if new.any():
+                self._init(idx[new], vals[new], kind, tm, t)
+                idx, vals = idx[~new], vals[~new]
+                if not idx.size:
+                    continue
+            late = tm < self._t[idx] - 1e-9
+            ref = np.empty((idx.size, 3))
+            if late.any():
+                ref[late], ok = self._past(idx[late], tm)
+                if not ok.all():  # older than the history: useless
+                    keep = ~late
+                    keep[late] = ok
+                    idx, vals, ref, late = idx[keep], vals[keep], ref[keep], late[keep]
+            now = ~late
+            if now.any():
+                self._predict(idx[now], tm)
+                ref[now] = self._x[idx[now]]
+            if kind is GPSFix:
+                self._correct_pos(idx, vals[:, 0], vals[:, 1], ref)
+                self._t_pos[idx] = np.maximum(self._t_pos[idx], tm)
+            elif kind is CompassReading:
+                first = ~self._has_yaw[idx]
+                if first.any():
+                    jf = idx[first]
+                    self._x[jf, 2] = wrap_angle(vals[first, 0])
+                    self._P[jf, 5] = self.compass_var
+                    self._has_yaw[jf] = True
+                rest = ~first
+                self._correct_yaw(idx[rest], vals[rest, 0], ref[rest, 2], self.compass_var)
+                self._t_yaw[idx] = np.maximum(self._t_yaw[idx], tm)
+            elif kind is PoseReading:
+                self._correct_pos(idx, vals[:, 0], vals[:, 1], ref)
+                # late: the innovation against the past heading; else against the corrected one
+                ref_yaw = np.where(late, ref[:, 2], self._x[idx, 2])
+                self._correct_yaw(idx, vals[:, 2], ref_yaw, self.compass_var)
+                self._has_yaw[idx] = True
+                self._t_pos[idx] = np.maximum(self._t_pos[idx], tm)
+                self._t_yaw[idx] = np.maximum(self._t_yaw[idx], tm)
         return self._predict_all(t)
 
-    def _init(self, f: _RobotEKF, i: int, m: Measurement, tm: float, t: float) -> None:
-        if isinstance(m, GPSFix):
-            f.x = [m.x, m.y, 0.0]
-            f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.initial_var_yaw]
-            f.t_fix = t  # fused now (a gap counts from fusion, as in _correct_pos)
-            self._has_pos[i] = True
-            self._t_pos[i] = tm
-        elif isinstance(m, PoseReading):
-            f.x = [m.x, m.y, _wrap(m.yaw)]
-            f.P = [self.gps_var, 0.0, 0.0, self.gps_var, 0.0, self.compass_var]
-            f.t_fix = t  # fused now (a gap counts from fusion, as in _correct_pos)
-            self._has_pos[i] = self._has_yaw[i] = True
-            self._t_pos[i] = self._t_yaw[i] = tm
-        elif isinstance(m, CompassReading):
+    def _init(self, idx: NDArray[np.intp], vals: NDArray, kind: type, tm: float,
+              t: float) -> None:
+        """First measurements of the robots ``idx`` (not seen by position yet)."""
+        if kind is CompassReading:
             # no position yet: remember the heading for when the first fix arrives
-            f.x = None
-            self._pending_yaw(i, m.yaw, tm)
+            self._pend_yaw[idx] = wrap_angle(vals[:, 0])
+            self._pend_t[idx] = tm
+            self._has_pend[idx] = True
             return
-        f.t = tm
-        pend = self._pending.pop(i, None)
-        if pend is not None and not self._has_yaw[i]:
-            f.x[2] = pend[0]
-            f.P[5] = self.compass_var
-            self._has_yaw[i] = True
-            self._t_yaw[i] = pend[1]
-        self._remember(f)
-
-    def _pending_yaw(self, i: int, yaw: float, tm: float) -> None:
-        self._pending[i] = (_wrap(yaw), tm)
+        gv = self.gps_var
+        if kind is GPSFix:
+            self._x[idx] = np.column_stack([vals[:, 0], vals[:, 1], np.zeros(idx.size)])
+            self._P[idx] = [gv, 0.0, 0.0, gv, 0.0, self.initial_var_yaw]
+        else:  # PoseReading
+            self._x[idx] = np.column_stack([vals[:, 0], vals[:, 1], wrap_angle(vals[:, 2])])
+            self._P[idx] = [gv, 0.0, 0.0, gv, 0.0, self.compass_var]
+            self._has_yaw[idx] = True
+            self._t_yaw[idx] = tm
+        self._t_fix[idx] = t  # fused now (a gap counts from fusion, as in _correct_pos)
+        self._has_pos[idx] = True
+        self._t_pos[idx] = tm
+        self._has_x[idx] = True
+        self._t[idx] = tm
+        pend = idx[self._has_pend[idx] & ~self._has_yaw[idx]]
+        self._x[pend, 2] = self._pend_yaw[pend]
+        self._P[pend, 5] = self.compass_var
+        self._has_yaw[pend] = True
+        self._t_yaw[pend] = self._pend_t[pend]
+        self._has_pend[idx] = False
+        self._remember(idx)
 
     def _predict_all(self, t: float) -> NDArray[np.float64]:
-        out = np.full(3 * self.n, np.nan)
-        for i, f in enumerate(self._f):
-            if f.x is None:
-                continue
-            self._predict(f, t)
-            self._remember(f)  # one history record per robot and tick, for late fixes
-            out[3 * i], out[3 * i + 1] = f.x[0], f.x[1]
-            if self._has_yaw[i]:
-                out[3 * i + 2] = f.x[2]
-        return out
+        seen = self._all if self._seen_all or self._has_x.all() else np.flatnonzero(self._has_x)
+        self._predict(seen, t)
+        self._remember(seen)  # one history record per robot and tick, for late fixes
+        out = np.full((self.n, 3), np.nan)
+        out[seen, :2] = self._x[seen, :2]
+        yaw = seen[self._has_yaw[seen]]
+        out[yaw, 2] = self._x[yaw, 2]
+        return out.reshape(-1)
 
     @property
     def ready(self) -> bool:
         """Every robot has a position and a heading."""
-        return all(f.x is not None for f in self._f) and all(self._has_yaw)
+        return bool(self._has_x.all() and self._has_yaw.all())
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's last absolute measurement (older of position, heading)."""
-        return t - np.minimum(np.array(self._t_pos), np.array(self._t_yaw))
+        return t - np.minimum(self._t_pos, self._t_yaw)
 
     def max_age(self, t: float) -> float:
-        """``age(t).max()`` on plain floats (the servo loop asks every tick)."""
-        return t - min(min(self._t_pos), min(self._t_yaw))
+        """``age(t).max()``."""
+        return t - min(float(self._t_pos.min()), float(self._t_yaw.min()))
 
     def position_sigma(self) -> NDArray[np.float64]:
         """Each robot's one-sigma position uncertainty, m: the square root of the largest
         eigenvalue of its 2x2 position covariance, shape (n,) (NaN if unseen)."""
-        return np.array([_position_sigma(f.P) if f.x is not None else math.nan
-                         for f in self._f])
+        return np.where(self._has_x, _position_sigma(self._P), np.nan)
 
     def fault(self, t: float) -> str | None:
         """None while the estimate is fit to control with at ``t``, else why not.
@@ -687,36 +778,29 @@ class FusedEstimator:
             if not self.ready:
                 return _never_seen(t_pos, t_yaw) or "not every robot seen yet"
             self._seen_all = True  # until reset: robots are never forgotten
-        if t - min(t_yaw) > self.heading_timeout:
+        if t - float(t_yaw.min()) > self.heading_timeout:
             return _too_old(t, t_yaw, self.heading_timeout, "heading")
-        if t - min(t_pos) > self.position_timeout:
+        if t - float(t_pos.min()) > self.position_timeout:
             return _too_old(t, t_pos, self.position_timeout, "position fix")
+        P = self._P
         bound2 = self.max_position_sigma * self.max_position_sigma
-        for f in self._f:
-            P = f.P
-            if not P[0] + P[3] <= bound2:  # the trace bounds the largest eigenvalue (NaN: out)
-                break
-        else:
+        # the trace bounds the largest eigenvalue (NaN: out)
+        if (P[:, 0] + P[:, 3] <= bound2).all():
             return None
-        worst, sigma = 0, 0.0
-        for i, f in enumerate(self._f):
-            s_i = _position_sigma(f.P)
-            if not math.isfinite(s_i):
-                return f"robot {i + 1}: position covariance not finite"
-            if s_i > sigma:
-                worst, sigma = i, s_i
-        if sigma <= self.max_position_sigma:
+        sigma = _position_sigma(P)
+        bad = ~np.isfinite(sigma)
+        if bad.any():
+            return f"robot {int(np.argmax(bad)) + 1}: position covariance not finite"
+        worst = int(np.argmax(sigma))
+        if sigma[worst] <= self.max_position_sigma:
             return None
-        gap = t - self._f[worst].t_fix
-        return (f"robot {worst + 1}: position uncertainty {sigma:.2f} m over the "
+        gap = t - float(self._t_fix[worst])
+        return (f"robot {worst + 1}: position uncertainty {sigma[worst]:.2f} m over the "
                 f"{_g(self.max_position_sigma)} m bound (no position fix fused for {_g(gap)} s)")
 
     def covariance(self) -> NDArray[np.float64]:
         """Per-robot 3x3 covariances of ``(x, y, yaw)``, shape (n, 3, 3) (NaN if unseen)."""
-        out = np.full((self.n, 3, 3), np.nan)
-        for i, f in enumerate(self._f):
-            if f.x is None:
-                continue
-            a, b, c, d, e, g = f.P
-            out[i] = [[a, b, c], [b, d, e], [c, e, g]]
+        a, b, c, d, e, g = self._P.T
+        out = np.stack([a, b, c, b, d, e, c, e, g], axis=1).reshape(self.n, 3, 3)
+        out[~self._has_x] = np.nan
         return out

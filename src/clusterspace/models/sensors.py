@@ -216,6 +216,8 @@ def batches_of(measurements: Iterable[Measurement | MeasurementBatch]) -> list[M
             continue
         if type(m) not in _FIELDS:
             raise ValueError(f"measurements: expected sensor records, got {type(m).__name__}")
+        if not isinstance(m.robot, int | np.integer) or isinstance(m.robot, bool):
+            raise ValueError(f"measurement robot: expected an integer index, got {m.robot!r}")
         if run and (type(m) is not type(run[0]) or m.t != run[0].t or m.robot in seen):
             flush()
         run.append(m)
