@@ -290,9 +290,13 @@ def test_plant_backend_choice(jit_on, jit_off):
     P0 = [[0, 0, 0], [1, 0, 0]]
     with pytest.raises(ValueError, match="backend"):
         SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), backend="cuda")
-    # an internal step the rollout cannot take falls back to stepping the model, as with auto
-    p = SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
+    # an internal step the rollout cannot take is an error naming it, never a silent switch
+    # to stepping the model; the plain path is chosen explicitly
+    with pytest.raises(ValueError, match="internal_step: 0.02 exceeds the robot model's"):
+        SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
                        backend="numba")
+    p = SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
+                       vectorised=False)
     p.actuate(0.0, np.array([[0.5, 0.0], [0.5, 0.0]]))
     p.advance(0.1)
     assert p.true_poses()[0, 0] > 0.0

@@ -68,25 +68,16 @@ def _poses(value: ArrayLike, n: int, name: str = "pose") -> NDArray[np.float64]:
     return arr
 
 
-def _pose_values(value: ArrayLike, n: int, name: str = "pose") -> list[float]:
-    """:func:`_poses` as one flat list of floats ``(x1, y1, yaw1, x2, ...)``.
-
-    A float array of the right size (what the servo loop passes) is checked on plain floats;
-    anything else goes through :func:`_poses`, which names what is wrong.
-    """
-    if type(value) is np.ndarray and value.dtype is _F64 and value.size == 3 * n and (
-        value.shape == (n, 3) or value.shape == (3 * n,)
-    ):
-        lst = value.ravel().tolist()
-        total = sum(lst)
-        if total - total == 0.0:  # finite: NaN or inf anywhere makes this NaN
-            return lst
-    return _poses(value, n, name).ravel().tolist()
-
-
-def _velocity_values(dR: ArrayLike, n: int) -> list[float]:
-    """World-frame robot velocities ``dR`` (N,) or (n, 3) as one flat list of floats."""
-    return np.asarray(dR, dtype=float).reshape(n * 3).tolist()
+def _adapter_inputs(pose: ArrayLike, dR: ArrayLike, n: int
+                    ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """The adapters' inputs as columns: headings ``th`` (checked poses) and the world-frame
+    velocities ``xdot, ydot, thdot`` of ``dR`` ((N,) or (n, 3)), each shape (n,)."""
+    P = pose
+    if not (type(P) is np.ndarray and P.dtype is _F64 and P.shape == (n, 3)
+            and math.isfinite(P.sum())):  # a finite sum: no NaN or inf (else checked in full)
+        P = _poses(pose, n)
+    V = np.asarray(dR, dtype=float).reshape(n, 3)
+    return P[:, 2], V[:, 0], V[:, 1], V[:, 2]
 
 
 def _limit(value: float | None, name: str) -> float:
@@ -181,17 +172,10 @@ class HolonomicRobot:
 
     def command(self, pose: ArrayLike, dR: ArrayLike) -> NDArray[np.float64]:
         """Adapter: world-frame ``dR`` (N,) to body-frame commands ``(n, 3)``."""
-        P = _pose_values(pose, self.n)
-        V = _velocity_values(dR, self.n)
-        # plain floats, as in DifferentialDriveRobot.command (a servo-loop hot spot)
-        out = []
-        for i in range(0, 3 * self.n, 3):
-            th, xd, yd = P[i + 2], V[i], V[i + 1]
-            c, s = math.cos(th), math.sin(th)
-            out += (c * xd + s * yd, -s * xd + c * yd, V[i + 2])
-        return np.array([x if math.isfinite(x) else 0.0 for x in out], dtype=float).reshape(
-            self.n, 3
-        )
+        th, xd, yd, thd = _adapter_inputs(pose, dR, self.n)
+        c, s = np.cos(th), np.sin(th)
+        out = np.column_stack([c * xd + s * yd, -s * xd + c * yd, thd])
+        return np.where(np.isfinite(out), out, 0.0)
 
     def _clip(self, cmd: NDArray[np.float64]) -> NDArray[np.float64]:
         out = cmd.copy()
@@ -345,19 +329,10 @@ class DifferentialDriveRobot:
         ``thdot`` entries are ignored (see the class docstring). Not clipped here: the
         robot's own limits apply in :meth:`step`.
         """
-        P = _pose_values(pose, self.n)
-        V = _velocity_values(dR, self.n)
-        # Plain floats: the servo loop calls this every tick with a handful of robots, where
-        # a dozen numpy calls on 3-element arrays cost several times the arithmetic.
-        L = self.lookahead
-        out = []
-        for i in range(0, 3 * self.n, 3):
-            th, xd, yd = P[i + 2], V[i], V[i + 1]
-            c, s = math.cos(th), math.sin(th)
-            v = c * xd + s * yd
-            w = (-s * xd + c * yd) / L
-            out += (v if math.isfinite(v) else 0.0, w if math.isfinite(w) else 0.0)
-        return np.array(out, dtype=float).reshape(self.n, 2)  # (a flat list converts faster)
+        th, xd, yd, _ = _adapter_inputs(pose, dR, self.n)
+        c, s = np.cos(th), np.sin(th)
+        out = np.column_stack([c * xd + s * yd, (-s * xd + c * yd) / self.lookahead])
+        return np.where(np.isfinite(out), out, 0.0)
 
     def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
         """Integrate all robots over ``dt`` under constant ``(v, omega)`` commands ``(n, 2)``.

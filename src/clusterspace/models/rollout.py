@@ -92,7 +92,8 @@ class Rollout:
             raise ValueError(f"h: expected a positive step, got {h!r}")
         if not (isinstance(k, int) and k >= 1):
             raise ValueError(f"k: expected a positive integer, got {k!r}")
-        if h > robot.max_step * (1 + 1e-12):
+        # (the model's step takes one internal step up to max_step (1 + 1e-9): so does this)
+        if h > robot.max_step * (1 + 1e-9):
             raise ValueError(f"h: {h} exceeds the model's max_step {robot.max_step}")
         if not isinstance(robot, DifferentialDriveRobot | HolonomicRobot):
             raise ValueError(f"robot: no vectorised rollout for {type(robot).__name__}")

@@ -37,8 +37,10 @@ class Plant(Protocol):
     n: int
 
     def sense(self, t: float) -> list[Any]:
-        """Measurements (``clusterspace.models.sensors`` records) that arrived up to ``t``,
-        each returned once, in arrival order."""
+        """Measurements that arrived up to ``t``, each returned once, in arrival order:
+        ``clusterspace.models.sensors`` records, or batches of them
+        (:class:`~clusterspace.models.sensors.MeasurementBatch`, what the simulated plant
+        returns); the estimators take both."""
         ...
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
@@ -71,8 +73,9 @@ class SimulatedPlant:
         Initial true poses (robots at rest).
     sensors : sequence
         Sensor models (``clusterspace.models.sensors``): each has
-        ``poll(t, pose, velocity, rng) -> list`` (samples what is due at ``t``, returns what
-        has arrived by ``t``, latency included).
+        ``poll_batch(t, pose, velocity, rng) -> list`` (samples what is due at ``t`` for all
+        robots, returns the :class:`~clusterspace.models.sensors.MeasurementBatch` es that have
+        arrived by ``t``, latency included), or ``poll`` (the same as per-robot records).
     rng : numpy.random.Generator
         The one source of randomness (seeded by the scenario).
     internal_step : float
@@ -85,7 +88,11 @@ class SimulatedPlant:
         (:class:`clusterspace.models.rollout.Rollout`) and poll the sensors only at internal
         steps where one has something due (``next_event()``). Same trajectory and the same
         measurements as the plain path (``False``: one ``robot.step`` and one poll of every
-        sensor per internal step), many times faster.
+        sensor per internal step), many times faster. It needs a model with a rollout
+        (:class:`~clusterspace.models.HolonomicRobot`,
+        :class:`~clusterspace.models.DifferentialDriveRobot`) and an ``internal_step`` no
+        longer than the model's ``max_step``: anything else is a ``ValueError`` here (pass
+        ``vectorised=False`` for the plain path), never a silent switch of path.
     backend : {"auto", "numba", "numpy"}
         Backend of the vectorised rollout (:class:`~clusterspace.models.rollout.Rollout`):
         ``"auto"`` is the numba-compiled one when numba is installed, else numpy.
@@ -111,6 +118,20 @@ class SimulatedPlant:
             backend_kernel(backend, "diff_drive")
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
+        if vectorised:
+            from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
+
+            if not isinstance(robot, DifferentialDriveRobot | HolonomicRobot):
+                raise ValueError(
+                    f"robot: no vectorised rollout for {type(robot).__name__}; pass "
+                    "vectorised=False to step the model"
+                )
+            if internal_step > robot.max_step * (1 + 1e-9):
+                raise ValueError(
+                    f"internal_step: {internal_step} exceeds the robot model's max_step "
+                    f"{robot.max_step} (the vectorised rollout takes one model step per "
+                    "internal step); shorten it or pass vectorised=False"
+                )
         self.robot = robot
         self.state = robot.initial_state(pose)
         self.n = int(self.state.pose.shape[0])
@@ -132,6 +153,8 @@ class SimulatedPlant:
         self._next_fns = [
             fn if callable(fn := getattr(s, "next_event", None)) else None for s in self.sensors
         ]
+        # each sensor's batched poll where it has one (one call for all robots), else poll
+        self._polls = [getattr(s, "poll_batch", None) or s.poll for s in self.sensors]
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -149,9 +172,9 @@ class SimulatedPlant:
             cmd = np.asarray(commands, dtype=float)
         if cmd.shape != self._cmd.shape:
             raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
-        # a sum of plain floats instead of isfinite().all() (cheaper for a few robots): any
-        # NaN or inf makes it non-finite (a finite sum that overflows is checked in full)
-        if not math.isfinite(sum(cmd.ravel().tolist())) and not np.isfinite(cmd).all():
+        # any NaN or inf makes the sum non-finite (a finite sum that overflows is checked in
+        # full)
+        if not math.isfinite(cmd.sum()) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
 
@@ -165,16 +188,15 @@ class SimulatedPlant:
         steps = max(1, math.ceil(span / self.internal_step - 1e-9))
         h = span / steps
         t_start = self.t
-        roll = self._rollout(h, steps) if self.vectorised else None
-        if roll is None:
-            # No vectorised rollout for this model: one model step per internal step.
+        if not self.vectorised:
+            # the plain path: one model step and one poll of every sensor per internal step
             for k in range(1, steps + 1):
                 self.state = self.robot.step(self.state, self._cmd, h)
                 self.t = t_start + k * h
                 self._poll()
         else:
-            poses, vels, final = roll(self.state, self._cmd)
-            due, sensors, fns = self._due, self.sensors, self._next_fns
+            poses, vels, final = self._rollout(h, steps)(self.state, self._cmd)
+            due, polls, fns = self._due, self._polls, self._next_fns
             rng, inbox, eps = self.rng, self._inbox, 1e-9
             ne = self._next_event
             k = 1
@@ -191,9 +213,9 @@ class SimulatedPlant:
                     break
                 tk = t_start + k * h
                 pose, vel = poses[k - 1], vels[k - 1]
-                for i, sensor in enumerate(sensors):
+                for i, poll in enumerate(polls):
                     if tk + eps >= due[i]:
-                        inbox.extend(sensor.poll(tk, pose, vel, rng))
+                        inbox.extend(poll(tk, pose, vel, rng))
                         fn = fns[i]  # _next_event(fn), inlined: once per sensor sample
                         due[i] = float(fn()) if fn is not None else -math.inf
                 ne = min(due)
@@ -216,22 +238,20 @@ class SimulatedPlant:
             raise RuntimeError("plant: closed")
 
     def _rollout(self, h: float, k: int) -> Any:
+        """The rollout of ``k`` internal steps of length ``h`` (built once per step pattern)."""
         key = (round(h, 12), k)
         if self._roll_key != key:
             from clusterspace.models.rollout import Rollout
 
-            try:
-                self._roll = Rollout(self.robot, h, k, backend=self.backend)
-            except ValueError:
-                self._roll = None  # no rollout for this model or step: step the model
+            self._roll = Rollout(self.robot, h, k, backend=self.backend)
             self._roll_key = key
         return self._roll
 
     def _poll(self, pose: NDArray | None = None, velocity: NDArray | None = None) -> None:
         if pose is None:
             pose, velocity = self.state.pose, self.state.velocity
-        for i, sensor in enumerate(self.sensors):
-            self._inbox.extend(sensor.poll(self.t, pose, velocity, self.rng))
+        for i, poll in enumerate(self._polls):
+            self._inbox.extend(poll(self.t, pose, velocity, self.rng))
             self._due[i] = _next_event(self._next_fns[i])
         self._next_event = min(self._due, default=math.inf)
 
