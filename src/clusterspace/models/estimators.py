@@ -107,6 +107,12 @@ def _batches(measurements: Measurements, n: int) -> list[MeasurementBatch]:
     return out
 
 
+def _columns(cols: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Equal-length 1-d arrays as the columns of one (m, k) array (``numpy.column_stack``
+    at a third of its call cost; a transposed view)."""
+    return np.array(cols).T
+
+
 def _position_sigma(P: NDArray[np.float64]) -> NDArray[np.float64]:
     """sqrt of the largest eigenvalue of the 2x2 position block of packed covariances
     ``(..., 6)`` (``xx, xy, xth, yy, yth, thth``)."""
@@ -441,16 +447,18 @@ class FusedEstimator:
     def _predict(self, idx: NDArray[np.intp], t: NDArray[np.float64] | float) -> None:
         """Propagate the robots ``idx`` (each once) to the times ``t``; a robot not yet seen,
         or already at or past its ``t``, only has its filter time raised to ``t``."""
-        t = np.broadcast_to(np.asarray(t, dtype=float), idx.shape)
+        one_t = np.ndim(t) == 0  # one time for all (a float broadcasts; no array needed)
         t_old = self._t[idx]
         h = t - t_old
         go = (h > 0) & self._has_x[idx]
         if not go.all():
             stay = ~go
-            self._t[idx[stay]] = np.maximum(t_old[stay], t[stay])
+            self._t[idx[stay]] = np.maximum(t_old[stay], t if one_t else t[stay])
             if not go.any():
                 return
-            idx, t, t_old, h = idx[go], t[go], t_old[go], h[go]
+            idx, t_old, h = idx[go], t_old[go], h[go]
+            if not one_t:
+                t = t[go]
         # the body velocity to predict with, and whether it is known (odometry or command)
         odo = t_old - self._u_t[idx] <= self.odometry_timeout
         u = np.where(odo[:, None], self._u[idx], self._u_cmd[idx])
@@ -491,8 +499,8 @@ class FusedEstimator:
                              0.0)
             qxx = qxx + drift
             qyy = qyy + drift
-        self._x[idx] = np.column_stack([X[:, 0] + dx, X[:, 1] + dy, wrap_angle(th + w * h)])
-        self._P[idx] = np.column_stack([nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt])
+        self._x[idx] = _columns([X[:, 0] + dx, X[:, 1] + dy, wrap_angle(th + w * h)])
+        self._P[idx] = _columns([nxx + qxx, nxy + qxy, nxt, nyy + qyy, nyt, ptt + qtt])
         self._t[idx] = t
 
     def _slot(self) -> int:
@@ -569,7 +577,7 @@ class FusedEstimator:
                 t_rec, t_prev = T[kb, cols[between]], T[kp, cols[between]]
                 a = (t - t_prev) / (t_rec - t_prev)
                 dth = wrap_angle(rec[:, 2] - prev[:, 2])
-                out[between] = np.column_stack([
+                out[between] = _columns([
                     prev[:, 0] + a * (rec[:, 0] - prev[:, 0]),
                     prev[:, 1] + a * (rec[:, 1] - prev[:, 1]),
                     wrap_angle(prev[:, 2] + a * dth),
@@ -601,11 +609,11 @@ class FusedEstimator:
         k10, k11 = pxy * ixx + pyy * ixy, pxy * ixy + pyy * iyy
         k20, k21 = pxt * ixx + pyt * ixy, pxt * ixy + pyt * iyy
         X = self._x[idx]
-        self._x[idx] = np.column_stack([X[:, 0] + k00 * ex + k01 * ey,
+        self._x[idx] = _columns([X[:, 0] + k00 * ex + k01 * ey,
                                         X[:, 1] + k10 * ex + k11 * ey,
                                         wrap_angle(X[:, 2] + k20 * ex + k21 * ey)])
         # P <- (I - K H) P
-        self._P[idx] = np.column_stack([
+        self._P[idx] = _columns([
             pxx - (k00 * pxx + k01 * pxy),
             pxy - (k00 * pxy + k01 * pyy),
             pxt - (k00 * pxt + k01 * pyt),
@@ -628,9 +636,9 @@ class FusedEstimator:
                 pxx, pxy, pxt, pyy, pyt, ptt = P[keep].T
         kx, ky, kt = pxt / s, pyt / s, ptt / s
         X = self._x[idx]
-        self._x[idx] = np.column_stack([X[:, 0] + kx * e, X[:, 1] + ky * e,
+        self._x[idx] = _columns([X[:, 0] + kx * e, X[:, 1] + ky * e,
                                         wrap_angle(X[:, 2] + kt * e)])
-        self._P[idx] = np.column_stack([pxx - kx * pxt, pxy - kx * pyt, pxt - kx * ptt,
+        self._P[idx] = _columns([pxx - kx * pxt, pxy - kx * pyt, pxt - kx * ptt,
                                         pyy - ky * pyt, pyt - ky * ptt, ptt - kt * ptt])
 
     # ------------------------------------------------------------------ interface
@@ -639,7 +647,7 @@ class FusedEstimator:
         ``(n, 2)`` (v, omega), used for prediction when a robot has no recent odometry."""
         V = np.asarray(body_velocity, dtype=float)
         if V.shape == (self.n, 2):
-            V = np.column_stack([V[:, 0], np.zeros(self.n), V[:, 1]])
+            V = _columns([V[:, 0], np.zeros(self.n), V[:, 1]])
         if V.shape != (self.n, 3):
             raise ValueError(
                 f"body_velocity: expected shape ({self.n}, 3) or ({self.n}, 2), got {V.shape}"
@@ -717,10 +725,10 @@ class FusedEstimator:
             return
         gv = self.gps_var
         if kind is GPSFix:
-            self._x[idx] = np.column_stack([vals[:, 0], vals[:, 1], np.zeros(idx.size)])
+            self._x[idx] = _columns([vals[:, 0], vals[:, 1], np.zeros(idx.size)])
             self._P[idx] = [gv, 0.0, 0.0, gv, 0.0, self.initial_var_yaw]
         else:  # PoseReading
-            self._x[idx] = np.column_stack([vals[:, 0], vals[:, 1], wrap_angle(vals[:, 2])])
+            self._x[idx] = _columns([vals[:, 0], vals[:, 1], wrap_angle(vals[:, 2])])
             self._P[idx] = [gv, 0.0, 0.0, gv, 0.0, self.compass_var]
             self._has_yaw[idx] = True
             self._t_yaw[idx] = tm
