@@ -363,3 +363,174 @@ def test_sensor_poll_rejects_bad_pose():
         GPS().poll(0.0, np.zeros((2, 2)), None, np.random.default_rng(0))
     with pytest.raises(ValueError, match="velocity"):
         Odometry(stagger=False).poll(0.0, np.zeros((1, 3)), None, np.random.default_rng(0))
+
+
+# ------------------------------------------------------------------ many robots at once
+def test_batched_sensors_over_many_robots_match_their_definition():
+    """One poll samples every robot that is due, in one batch: per-axis noise sigma, the
+    rate, dropouts and outage windows are what the sensors' parameters say, robot by robot."""
+    from clusterspace.models.sensors import MeasurementBatch
+
+    n, T, dt = 400, 20.0, 0.01
+    truth = np.column_stack([np.arange(n, dtype=float), -np.arange(n, dtype=float),
+                             np.linspace(-3.0, 3.0, n)])
+    vel = np.column_stack([np.full(n, 0.5), np.zeros(n), np.full(n, 0.1)])
+    gps = GPS(rate_hz=5, cep_m=0.95, dropout=0.2, outages=[(5.0, 8.0)])
+    comp = Compass(rate_hz=10, sigma_rad=0.05, bias_rad=0.02)
+    odo = Odometry(rate_hz=20, sigma_v=0.03, sigma_omega=0.01, scale=1.1)
+    rng = np.random.default_rng(7)
+    got = {GPSFix: [], CompassReading: [], OdometryReading: []}
+    for k in range(round(T / dt) + 1):
+        for sensor in (gps, comp, odo):
+            for b in sensor.poll_batch(k * dt, truth, vel, rng):
+                assert isinstance(b, MeasurementBatch) and b.kind is sensor.kind
+                assert len(np.unique(b.robot)) == len(b)  # each robot at most once a batch
+                got[b.kind].append(b)
+    fixes = got[GPSFix]
+    t = np.concatenate([np.full(len(b), b.t) for b in fixes])
+    robot = np.concatenate([b.robot for b in fixes])
+    xy = np.concatenate([b.values for b in fixes])
+    assert not np.any((t >= 5.0) & (t < 8.0))  # silent in the outage
+    # 5 Hz for the 17 s outside the outage, less 20 % dropouts, per robot
+    per_robot = np.bincount(robot, minlength=n) / 17.0
+    assert per_robot.mean() == pytest.approx(5 * 0.8, rel=0.02)
+    err = xy - truth[robot, :2]
+    assert err.std(axis=0) == pytest.approx([cep_to_sigma(0.95)] * 2, rel=0.03)
+    assert np.abs(err.mean(axis=0)).max() < 0.02
+    # each robot's fixes are whole periods apart (dropouts and the outage remove samples)
+    for i in (0, n // 2, n - 1):
+        gaps = np.diff(np.sort(t[robot == i])) * 5.0
+        assert np.allclose(gaps, np.round(gaps), atol=0.06) and gaps.min() > 0.9
+    yaw = np.concatenate([b.values[:, 0] for b in got[CompassReading]])
+    rc = np.concatenate([b.robot for b in got[CompassReading]])
+    assert len(yaw) == pytest.approx(10 * T * n, rel=0.01)
+    e = cs.wrap_angle(yaw - truth[rc, 2] - 0.02)
+    assert e.std() == pytest.approx(0.05, rel=0.03) and abs(e.mean()) < 0.003
+    ov = np.concatenate([b.values for b in got[OdometryReading]])
+    assert len(ov) == pytest.approx(20 * T * n, rel=0.01)
+    assert ov[:, 0].mean() == pytest.approx(0.55, abs=0.002)  # scale 1.1
+    assert ov[:, 0].std() == pytest.approx(0.03, rel=0.03)
+    assert ov[:, 1].std() == pytest.approx(0.01, rel=0.03)
+    assert not ov[:, 2].any()  # no lateral velocity: no lateral reading
+
+
+def test_poll_is_poll_batch_as_records():
+    """The per-robot records are the batches row by row, with the same draws."""
+    truth = np.array([[0.0, 0.0, 0.1], [5.0, 5.0, -1.0], [1.0, 2.0, 3.0]])
+    vel = np.array([[0.3, 0.1, 0.05], [0.2, 0.0, 0.0], [0.0, 0.0, 0.2]])
+    for make in (lambda: GPS(dropout=0.1, latency_s=0.2), lambda: Compass(dropout=0.1),
+                 lambda: Odometry(latency_s=0.03)):
+        a, b = make(), make()
+        ra, rb = np.random.default_rng(3), np.random.default_rng(3)
+        for k in range(500):
+            recs = a.poll(k * 0.01, truth, vel, ra)
+            batches = b.poll_batch(k * 0.01, truth, vel, rb)
+            assert recs == [m for bt in batches for m in bt.records()]
+
+
+def _random_stream(n, ticks, seed, dt=0.1):
+    """Per tick: (t, per-robot records) of GPS (some late), compass, odometry and poses."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(ticks):
+        t = k * dt
+        recs = []
+        for i in range(n):
+            if rng.random() < 0.5:
+                late = rng.choice([0.0, 0.0, 0.05, 0.35, 0.95, 5.0])  # 5 s: older than the history
+                recs.append(GPSFix(i, t - late, 0.3 * t + i + rng.normal(0, 0.5),
+                                   rng.normal(0, 0.5)))
+            if rng.random() < 0.6 and k > 2:
+                recs.append(CompassReading(i, t - rng.choice([0.0, 0.1]),
+                                           float(rng.normal(0, 0.2) + (8 if i % 2 else 0))))
+            if rng.random() < 0.4 and i % 3 == 0:
+                recs.append(OdometryReading(i, t, 0.3 + rng.normal(0, 0.02), rng.normal(0, 0.1),
+                                            vy=float(rng.normal(0, 0.1)) if i % 2 else 0.0))
+            if rng.random() < 0.05:
+                recs.append(PoseReading(i, t - rng.choice([0.0, 0.2]), 0.3 * t + i, 0.0, 0.1))
+            if rng.random() < 0.02:
+                recs.append(GPSFix(i, t, 50.0, 50.0))  # an outlier for the gate
+        rng.shuffle(recs)  # the robots' records interleaved any way
+        out.append((t, recs))
+    return out
+
+
+@pytest.mark.parametrize("make", [
+    lambda n: FusedEstimator(n, history_s=1.0, coast_after=0.3),
+    lambda n: RawEstimator(n, position_timeout=0.5),
+])
+def test_estimator_over_batches_equals_one_filter_per_robot(make):
+    """The vectorised estimator fed all robots at once (as batches, or as per-robot records)
+    gives, robot by robot, what a separate one-robot estimator gives on that robot's records:
+    late fixes, gating, first headings before positions, poses, odometry and commands."""
+    from clusterspace.models.sensors import batches_of
+
+    n = 7
+    batched, records = make(n), make(n)
+    alone = [make(1) for _ in range(n)]
+    fused = isinstance(batched, FusedEstimator)
+    cmd_rng = np.random.default_rng(11)
+    for t, recs in _random_stream(n, 120, seed=5):
+        # stable sort by stamp, then batches of one kind and stamp (what the plant delivers)
+        in_order = sorted(recs, key=lambda m: m.t)
+        R_b = batched.update(t, batches_of(in_order))
+        R_r = records.update(t, recs)
+        R_a = [alone[i].update(t, [type(m)(0, *[getattr(m, f) for f in m.__slots__[1:]])
+                                   for m in recs if m.robot == i]) for i in range(n)]
+        if fused:
+            assert np.array_equal(R_b, R_r, equal_nan=True)
+        else:
+            # arrival order decides between equal stamps: the records keep theirs
+            R_b = batched.update(t, recs)
+        np.testing.assert_allclose(R_r, np.concatenate(R_a), rtol=0, atol=1e-12)
+        for a, b in ((records.age(t), [e.age(t)[0] for e in alone]),):
+            np.testing.assert_array_equal(a, b)
+        assert records.ready == all(e.ready for e in alone)
+        faults = [e.fault(t) for e in alone]
+        f = records.fault(t)
+        assert (f is None) == all(x is None for x in faults)
+        if fused:
+            np.testing.assert_allclose(records.covariance(),
+                                       np.concatenate([e.covariance() for e in alone]),
+                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(records.position_sigma(),
+                                       np.concatenate([e.position_sigma() for e in alone]),
+                                       rtol=0, atol=1e-12)
+            V = cmd_rng.normal(0, 0.3, (n, 3))
+            for e in (batched, records):
+                e.command(t, V)
+            for i, e in enumerate(alone):
+                e.command(t, V[i:i + 1])
+    assert records.ready
+
+
+@pytest.mark.parametrize("kind", ["fused", "raw"])
+def test_estimator_gives_what_the_per_robot_filters_gave(kind):
+    """The same stream as above, against the outputs of the estimators written robot by robot
+    (plain floats, before they held their state as arrays), stored in tests/data (see
+    estimators_per_robot_reference.py there): estimates, covariances, ages and faults."""
+    import json
+    from pathlib import Path
+
+    ref = json.loads((Path(__file__).parent / "data" / "estimators_per_robot_reference.json")
+                     .read_text())[kind]
+    n = 7
+    est = (FusedEstimator(n, history_s=1.0, coast_after=0.3) if kind == "fused"
+           else RawEstimator(n, position_timeout=0.5))
+    cmd_rng = np.random.default_rng(11)
+    faults = set()
+    for (t, recs), row in zip(_random_stream(n, 120, seed=5), ref, strict=True):
+        R = est.update(t, recs)
+        want = np.array([np.nan if x is None else x for x in row["R"]])
+        np.testing.assert_allclose(R, want, rtol=0, atol=1e-9)
+        assert est.fault(t) == row["fault"]
+        faults.add(row["fault"])
+        age = est.age(t)
+        np.testing.assert_allclose(np.where(np.isfinite(age), age, np.nan),
+                                   [np.nan if a is None else a for a in row["age"]], atol=1e-12)
+        if kind == "fused":
+            if "cov" in row:
+                cov = np.nan_to_num(est.covariance(), nan=-1.0).reshape(n, 9)
+                np.testing.assert_allclose(cov, row["cov"], rtol=0, atol=1e-9)
+            est.command(t, cmd_rng.normal(0, 0.3, (n, 3)))
+    assert None in faults and len(faults) > 1  # fit and unfit both occurred

@@ -292,7 +292,7 @@ def test_plant_backend_choice(jit_on, jit_off):
         SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), backend="cuda")
     # an internal step the rollout cannot take is an error naming it, never a silent switch
     # to stepping the model; the plain path is chosen explicitly
-    with pytest.raises(ValueError, match="internal_step: 0.02 exceeds the robot model's"):
+    with pytest.raises(ValueError, match=r"internal_step: 0\.02 exceeds the robot model.s"):
         SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
                        backend="numba")
     p = SimulatedPlant(robot, P0, [GPS()], np.random.default_rng(0), internal_step=0.02,
