@@ -544,11 +544,12 @@ class FusedEstimator:
         self._last[idx] = k
         self._prune[idx] = t - self.history_s
 
-    def _past(self, idx: NDArray[np.intp], t: float
+    def _past(self, idx: NDArray[np.intp], t: NDArray[np.float64]
               ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """The state estimates of the robots ``idx`` at an earlier time ``t`` (interpolated in
+        """The state estimates of the robots ``idx`` at earlier times ``t`` (interpolated in
         their history), and which of them have one (False: ``t`` is older than the history)."""
         m = idx.size
+        t = np.broadcast_to(t, (m,))
         cap = self._ht.shape[0]
         order = (self._h_start + np.arange(self._h_count)) % cap  # oldest first
         T = self._ht[np.ix_(order, idx)]
@@ -575,7 +576,7 @@ class FusedEstimator:
                 kp = upto[kb - 1, cols[between]]
                 rec, prev = self._hx[order[kb], ib], self._hx[order[kp], ib]
                 t_rec, t_prev = T[kb, cols[between]], T[kp, cols[between]]
-                a = (t - t_prev) / (t_rec - t_prev)
+                a = (t[between] - t_prev) / (t_rec - t_prev)
                 dth = wrap_angle(rec[:, 2] - prev[:, 2])
                 out[between] = _columns([
                     prev[:, 0] + a * (rec[:, 0] - prev[:, 0]),
@@ -662,34 +663,31 @@ class FusedEstimator:
         ``measurements``: per-robot records or batches (or both), any order: each robot's
         are fused in the order of their stamps (arrival order among equal stamps).
         """
-        batches = sorted(_batches(measurements, self.n), key=_stamp)
-        for b in batches:
-            idx, vals, kind = b.robot, b.values, b.kind
-            tm = min(b.t, t)
+        for kind, idx, tm, vals in self._groups(t, _batches(measurements, self.n)):
             if kind is OdometryReading:
                 sel = tm >= self._u_t[idx]
                 j = idx[sel]
-                self._predict(j, np.maximum(tm, self._t[j]))
+                self._predict(j, np.maximum(tm[sel], self._t[j]))
                 self._u[j] = vals[sel][:, [0, 2, 1]]  # (v, omega, vy) -> (v, vy, omega)
-                self._u_t[j] = tm
+                self._u_t[j] = tm[sel]
                 continue
             new = ~self._has_x[idx]
             if new.any():
-                self._init(idx[new], vals[new], kind, tm, t)
-                idx, vals = idx[~new], vals[~new]
+                self._init(idx[new], vals[new], kind, tm[new], t)
+                idx, tm, vals = idx[~new], tm[~new], vals[~new]
                 if not idx.size:
                     continue
             late = tm < self._t[idx] - 1e-9
             ref = np.empty((idx.size, 3))
             if late.any():
-                ref[late], ok = self._past(idx[late], tm)
+                ref[late], ok = self._past(idx[late], tm[late])
                 if not ok.all():  # older than the history: useless
                     keep = ~late
                     keep[late] = ok
-                    idx, vals, ref, late = idx[keep], vals[keep], ref[keep], late[keep]
+                    idx, tm, vals, ref, late = (a[keep] for a in (idx, tm, vals, ref, late))
             now = ~late
             if now.any():
-                self._predict(idx[now], tm)
+                self._predict(idx[now], tm[now])
                 ref[now] = self._x[idx[now]]
             if kind is GPSFix:
                 self._correct_pos(idx, vals[:, 0], vals[:, 1], ref)
@@ -714,7 +712,37 @@ class FusedEstimator:
                 self._t_yaw[idx] = np.maximum(self._t_yaw[idx], tm)
         return self._predict_all(t)
 
-    def _init(self, idx: NDArray[np.intp], vals: NDArray, kind: type, tm: float,
+    def _groups(self, t: float, batches: list[MeasurementBatch]
+                ) -> list[tuple[type, NDArray[np.intp], NDArray[np.float64], NDArray]]:
+        """The batches in stamp order, merged: ``(kind, robots, stamps, values)`` groups to
+        fuse one after the other, each robot at most once in a group.
+
+        Each robot's measurements keep the order of their stamps (arrival order among equal
+        ones): a batch joins the latest group of its kind only if none of its robots is in
+        that group or a later one (batches of disjoint robots commute). So a tick's GPS fixes,
+        taken at a few instants by different robots, are fused in one pass. Stamps are capped
+        at ``t``.
+        """
+        last = np.full(self.n, -1, dtype=np.intp)  # latest group of each robot
+        groups: list[list] = []
+        latest: dict[type, int] = {}
+        for b in sorted(batches, key=_stamp):
+            if not len(b):
+                continue
+            g = latest.get(b.kind, -1)
+            stamps = np.full(len(b), min(b.t, t))
+            if g >= 0 and g > last[b.robot].max():
+                groups[g][1].append(b.robot)
+                groups[g][2].append(stamps)
+                groups[g][3].append(b.values)
+            else:
+                g = latest[b.kind] = len(groups)
+                groups.append([b.kind, [b.robot], [stamps], [b.values]])
+            last[b.robot] = g
+        return [(kind, *(parts[0] if len(parts) == 1 else np.concatenate(parts)
+                         for parts in rest)) for kind, *rest in groups]
+
+    def _init(self, idx: NDArray[np.intp], vals: NDArray, kind: type, tm: NDArray,
               t: float) -> None:
         """First measurements of the robots ``idx`` (not seen by position yet)."""
         if kind is CompassReading:
