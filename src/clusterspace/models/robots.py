@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import wrap_angle
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = [
@@ -33,7 +34,6 @@ __all__ = [
 ]
 
 _PI = math.pi
-_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -215,7 +215,7 @@ class HolonomicRobot:
             c, s = np.cos(thm), np.sin(thm)
             pose[:, 0] += h * (c * vel[:, 0] - s * vel[:, 1])
             pose[:, 1] += h * (s * vel[:, 0] + c * vel[:, 1])
-            pose[:, 2] = _PI - np.mod(_PI - (pose[:, 2] + h * vel[:, 2]), _TWO_PI)
+            pose[:, 2] = wrap_angle(pose[:, 2] + h * vel[:, 2])
         return RobotState(pose, vel)
 
 
@@ -363,6 +363,6 @@ class DifferentialDriveRobot:
             thm = pose[:, 2] + half
             pose[:, 0] += chord * np.cos(thm)
             pose[:, 1] += chord * np.sin(thm)
-            pose[:, 2] = _PI - np.mod(_PI - (pose[:, 2] + h * w), _TWO_PI)
+            pose[:, 2] = wrap_angle(pose[:, 2] + h * w)
         vel = np.column_stack([v, np.zeros(self.n), w])
         return RobotState(pose, vel)

@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import wrap_angle
 from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot, RobotState
 
 __all__ = ["Rollout"]
@@ -234,13 +235,14 @@ class Rollout:
             poses[:, :, :2] += pose0[:, :2]
             vel[:, :, :2] = vxy
             vel[:, :, 2] = w
-        poses[:, :, 2] = _PI - np.mod(_PI - th_after, _TWO_PI)
+        poses[:, :, 2] = wrap_angle(th_after)
         return poses, vel, RobotState(poses[-1].copy(), vel[-1].copy())
 
 
 # ----------------------------------------------------------------------------- compiled path
 # The models' own step recursions as plain loops over robots and internal steps, written in
-# the subset of Python that numba compiles (floats, math, preallocated arrays). Run
+# the subset of Python that numba compiles (floats, math, preallocated arrays; so they wrap
+# angles inline, with the formula of clusterspace.base.wrap_angle). Run
 # uncompiled they are a slow pure-Python reference; compiled they are the fast backend.
 
 
