@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import wrap_angle
 from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot, RobotState
 
 __all__ = ["Rollout"]
@@ -92,7 +93,8 @@ class Rollout:
             raise ValueError(f"h: expected a positive step, got {h!r}")
         if not (isinstance(k, int) and k >= 1):
             raise ValueError(f"k: expected a positive integer, got {k!r}")
-        if h > robot.max_step * (1 + 1e-12):
+        # (the model's step takes one internal step up to max_step (1 + 1e-9): so does this)
+        if h > robot.max_step * (1 + 1e-9):
             raise ValueError(f"h: {h} exceeds the model's max_step {robot.max_step}")
         if not isinstance(robot, DifferentialDriveRobot | HolonomicRobot):
             raise ValueError(f"robot: no vectorised rollout for {type(robot).__name__}")
@@ -233,13 +235,14 @@ class Rollout:
             poses[:, :, :2] += pose0[:, :2]
             vel[:, :, :2] = vxy
             vel[:, :, 2] = w
-        poses[:, :, 2] = _PI - np.mod(_PI - th_after, _TWO_PI)
+        poses[:, :, 2] = wrap_angle(th_after)
         return poses, vel, RobotState(poses[-1].copy(), vel[-1].copy())
 
 
 # ----------------------------------------------------------------------------- compiled path
 # The models' own step recursions as plain loops over robots and internal steps, written in
-# the subset of Python that numba compiles (floats, math, preallocated arrays). Run
+# the subset of Python that numba compiles (floats, math, preallocated arrays; so they wrap
+# angles inline, with the formula of clusterspace.base.wrap_angle). Run
 # uncompiled they are a slow pure-Python reference; compiled they are the fast backend.
 
 
