@@ -149,7 +149,11 @@ def test_an_interrupted_run_leaves_nothing(tmp_path):
         time.sleep(0.05)
     proc.send_signal(2)  # Ctrl-C
     err = proc.communicate(timeout=60)[1]
-    assert proc.returncode == 130, err
+    # Interrupted either way: 130 from the command line, or death by SIGINT, which Python
+    # chooses at exit when the interrupt landed inside code a C extension evaluated (its
+    # "unhandled KeyboardInterrupt" flag is set even though clusterspace handled it).
+    assert proc.returncode in (130, -2), err
+    assert "interrupted" in err.splitlines()[-1], err
     assert list(tmp_path.iterdir()) == []
 
 
