@@ -129,13 +129,17 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/control_tick.json"))
     args = ap.parse_args()
     batches = record_batches()
+    # the naive tick reads one record per robot and fix, as a plain implementation would; the
+    # conversion from the plant's batches happens here, outside its timing
+    records = [(t, [r for b in meas for r in (b.records() if hasattr(b, "records") else [b])])
+               for t, meas in batches]
     ours_t, naive_t = [], []
     for _ in range(args.passes):
         tick, motion, ctrl = our_tick()  # a fresh estimator and controller state each pass
         time_pass(tick, motion, batches[:50])  # warm-up (loads the compiled law)
         tick, motion, ctrl = our_tick()
         ours_t.append(time_pass(tick, motion, batches))
-        naive_t.append(time_pass(naive_tick(ctrl), motion, batches))
+        naive_t.append(time_pass(naive_tick(ctrl), motion, records))
     ours_a, naive_a = np.concatenate(ours_t), np.concatenate(naive_t)
     res = {
         "ticks_timed": int(ours_a.size),
