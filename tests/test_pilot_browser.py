@@ -488,7 +488,9 @@ def test_a_faked_gamepad_drives_the_cluster_and_the_deadman_stops_it(browser, st
     x0, y0 = var(station, "xc"), var(station, "yc")
     # Left stick up (axis 1 negative = forward = north), deadman LB held.
     page.evaluate("window.__setPad([0, -1, 0, 0], {4: 1})")
-    drive_until(page, station, lambda: var(station, "yc") > y0 + 1.5, "moving north",
+    # 3 m, so that the check of direction is not at the mercy of the GPS noise in xc (a
+    # 0.5 m sigma of the estimated centroid moves the true one sideways by as much)
+    drive_until(page, station, lambda: var(station, "yc") > y0 + 3.0, "moving north",
                 repress=lambda: repress_pad(page))
     assert abs(var(station, "xc") - x0) < 0.5 * (var(station, "yc") - y0)
     # Right stick right turns the cluster clockwise (thc decreases), with the deadman held.
