@@ -34,9 +34,8 @@ from pathlib import Path
 import numpy as np
 
 import clusterspace as cs
-from clusterspace.sim import Session, load_scenario
-from clusterspace.sim.build import build_plant
-from clusterspace.sim.record import Recording
+from clusterspace.loop.record import Recording
+from clusterspace.sim import build_plant, build_session, load_scenario
 
 
 def sim_speed(repeats: int, **plant_options) -> dict:
@@ -46,7 +45,7 @@ def sim_speed(repeats: int, **plant_options) -> dict:
     build_plant(sc, **plant_options)._rollout(0.005, 20)  # compile / load the rollout first
     for _ in range(repeats):
         t0 = time.perf_counter()
-        session = Session.from_scenario(sc, plant=build_plant(sc, **plant_options))
+        session = build_session(sc, build_plant(sc, **plant_options))
         ticks = session.run(sc.n_ticks)
         session.close()
         Recording.from_ticks(ticks, session.cluster.size)
@@ -60,11 +59,11 @@ def sim_speed(repeats: int, **plant_options) -> dict:
 _FIRST_RUN = """
 import time
 t0 = time.perf_counter()
-from clusterspace.sim import Session, load_scenario
-from clusterspace.sim.record import Recording
+from clusterspace.sim import Session, build_session, load_scenario
+from clusterspace.loop.record import Recording
 sc = load_scenario("paper-fig7")
 t1 = time.perf_counter()
-session = Session.from_scenario(sc)
+session = build_session(sc)
 ticks = session.run(sc.n_ticks)
 session.close()
 Recording.from_ticks(ticks, session.cluster.size)

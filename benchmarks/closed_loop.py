@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from clusterspace.sim.build import build_session
-from clusterspace.sim.scenario import Scenario
-from clusterspace.sim.session import Session
+from clusterspace.loop.session import Session
+from clusterspace.scenario.schema import Scenario
+from clusterspace.sim import build_session
 
 _perf = time.perf_counter
 

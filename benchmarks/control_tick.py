@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 import clusterspace as cs
-from clusterspace.sim.build import build_session
-from clusterspace.sim.scenario import load_scenario
+from clusterspace.scenario.schema import load_scenario
+from clusterspace.sim import build_session
 
 
 def record_batches(scenario: str = "paper-fig7") -> list[tuple[float, list]]:

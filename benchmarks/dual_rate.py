@@ -45,10 +45,10 @@ class TimedInverse:
 
 
 def fig7(k: int, seed: int) -> dict:
-    from clusterspace.sim.build import build_session
-    from clusterspace.sim.metrics import compute_metrics
-    from clusterspace.sim.record import Recording
-    from clusterspace.sim.scenario import load_scenario
+    from clusterspace.loop.record import Recording
+    from clusterspace.results.metrics import compute_metrics
+    from clusterspace.scenario.schema import load_scenario
+    from clusterspace.sim import build_session
 
     sc = load_scenario("paper-fig7")
     sc = sc.model_copy(update={"seed": seed, "controller": sc.controller.model_copy(

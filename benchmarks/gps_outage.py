@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clusterspace.sim import Session, parse_scenario
+from clusterspace.sim import build_session, parse_scenario
 
 
 def _data(name: str) -> dict:
@@ -39,7 +39,7 @@ def run(name: str, start: float, length: float, seed: int | None) -> dict:
     if seed is not None:
         d["seed"] = seed
     sc = parse_scenario(d)
-    s = Session.from_scenario(sc)
+    s = build_session(sc)
     cl = s.cluster
     pre, moving, sigma, est_err = [], [], [], []
     first = None

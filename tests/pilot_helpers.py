@@ -18,9 +18,10 @@ SPEED = 4.0
 
 def open_live(scenario: str = SCENARIO):
     """The scenario as a live session on the simulated plant."""
-    from clusterspace.pilot.live import open_scenario
+    from clusterspace.pilot.live import live_session
+    from clusterspace.sim import build_session
 
-    return open_scenario(scenario)
+    return live_session(build_session(scenario))
 
 
 @contextmanager

@@ -15,14 +15,14 @@ from pathlib import Path
 
 import pytest
 
-from clusterspace.results_folder import (
+from clusterspace.results.folder import (
     MARKER,
     OutputError,
     commit_output,
     prepare_output,
     results_folder,
 )
-from clusterspace.sim.scenario import ScenarioError, load_scenario
+from clusterspace.scenario.schema import ScenarioError, load_scenario
 from plot_checks import assert_real_picture
 from signals_helpers import sigint_default
 
@@ -137,7 +137,7 @@ def test_a_failed_write_leaves_nothing_behind(tmp_path):
 def test_an_interrupted_run_leaves_nothing(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
     scen = tmp_path.parent / f"{tmp_path.name}-long.toml"  # outside the folder checked below
-    text = (Path(SRC) / "clusterspace" / "sim" / "scenarios" / "paper-fig7.toml").read_text()
+    text = (Path(SRC) / "clusterspace" / "scenario" / "scenarios" / "paper-fig7.toml").read_text()
     scen.write_text(text.replace("duration = 105.0", "duration = 5000.0"))
     proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", str(scen),
                              "--out", "res"], cwd=tmp_path, env=env, stderr=subprocess.PIPE,

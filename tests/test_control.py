@@ -32,9 +32,9 @@ from clusterspace.control.controller import (
     StepInfo,
     law_kernels,
 )
+from clusterspace.loop.record import TickRecord
 from clusterspace.models import DifferentialDriveRobot, HolonomicRobot, RawEstimator
 from clusterspace.models.sensors import CompassReading, GPSFix, OdometryReading, PoseReading
-from clusterspace.sim.record import TickRecord
 
 TRI = cs.cluster("triangle3")
 LINE = cs.cluster("line2")

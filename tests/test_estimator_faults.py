@@ -18,17 +18,17 @@ from importlib import resources
 import numpy as np
 import pytest
 
+from clusterspace.loop.session import NO_FRESH_INPUT
 from clusterspace.models import FusedEstimator, RawEstimator
 from clusterspace.models.sensors import GPS, CompassReading, GPSFix
-from clusterspace.sim import Session, parse_scenario
-from clusterspace.sim.scenario import ScenarioError
-from clusterspace.sim.session import NO_FRESH_INPUT
+from clusterspace.scenario.schema import ScenarioError
+from clusterspace.sim import Session, build_session, parse_scenario
 
 OUTAGE_START = 40.0  # well after the start-up transient, on the circle
 
 
 def _data(name: str) -> dict:
-    text = (resources.files("clusterspace.sim") / "scenarios" / f"{name}.toml").read_text()
+    text = (resources.files("clusterspace.scenario") / "scenarios" / f"{name}.toml").read_text()
     return tomllib.loads(text)
 
 
@@ -39,7 +39,7 @@ def _run(name: str, outage: tuple[float, float], until: float, edit=None, every=
     if edit is not None:
         edit(d)
     sc = parse_scenario(d)
-    s = Session.from_scenario(sc)
+    s = build_session(sc)
     recs, seen = [], []
     for _ in range(round(until * sc.servo_rate_hz)):
         recs.append(s.step())
@@ -307,13 +307,20 @@ def test_bad_outage_windows_name_the_field(window, field):
     assert field in str(exc.value)
 
 
-def test_session_refuses_a_second_timeout_for_an_estimator_with_its_own():
-    d = _data("paper-fig7")
-    s = Session.from_scenario(parse_scenario(d))
-    with pytest.raises(ValueError, match="input_timeout: this estimator judges its own"):
-        Session(s.cluster, s.controller, RawEstimator(3), s.plant, s.desired,
-                servo_rate_hz=10.0, adapter=s.adapter, command_names=s.command_names,
-                input_timeout=2.0)
+def test_session_refuses_an_estimator_that_cannot_say_whether_its_estimate_is_fit():
+    class LatestFix:
+        """Has update and ready, but no fault(t): the loop could not tell stale from fresh."""
+
+        ready = True
+
+        def update(self, t, measurements):
+            return None
+
+    s = build_session(parse_scenario(_data("paper-fig7")))
+    with pytest.raises(TypeError, match=r"estimator: missing fault \(a clusterspace.loop.Estimator"
+                                        r" has ready, update, fault\)"):
+        Session(s.cluster, s.controller, LatestFix(), s.plant, s.desired,
+                servo_rate_hz=10.0, adapter=s.adapter, command_names=s.command_names)
     s.close()
 
 

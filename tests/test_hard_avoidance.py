@@ -131,10 +131,10 @@ def squeeze(**avoidance):
     import tomllib
     from importlib import resources
 
+    from clusterspace.scenario.schema import parse_scenario
     from clusterspace.sim.runner import simulate
-    from clusterspace.sim.scenario import parse_scenario
 
-    text = resources.files("clusterspace.sim").joinpath("scenarios/narrow-passage.toml")
+    text = resources.files("clusterspace.scenario").joinpath("scenarios/narrow-passage.toml")
     data = tomllib.loads(text.read_text())
     data.pop("templates")
     data.update(obstacles=[], duration=40.0, scoring={"start": 0.0},

@@ -9,8 +9,8 @@ from clusterspace.control import ClusterController, Gains
 
 
 def fig7(k: int):
+    from clusterspace.scenario.schema import load_scenario
     from clusterspace.sim.runner import simulate
-    from clusterspace.sim.scenario import load_scenario
 
     sc = load_scenario("paper-fig7")
     sc = sc.model_copy(update={"controller": sc.controller.model_copy(

@@ -206,8 +206,8 @@ def test_equivalent_geometry_beats_the_singular_labelling_under_noise():
 @pytest.mark.parametrize("inverse", ["exact", "dls"])
 def test_near_singular_scenario_runs_stay_bounded(inverse):
     """paper-fig7's robots, sensors and limits, told to flatten into the singular line."""
+    from clusterspace.scenario.schema import RegulationConfig, load_scenario
     from clusterspace.sim.runner import simulate
-    from clusterspace.sim.scenario import RegulationConfig, load_scenario
 
     sc = load_scenario("paper-fig7")
     desired = RegulationConfig(type="regulation", values={"p": 10.0, "q": 10.0, "beta": 90.0},

@@ -182,10 +182,10 @@ def test_narrow_passage_scenario(passage):
 
 
 def test_avoidance_is_what_keeps_robot_3_off_the_post():
+    from clusterspace.scenario.schema import parse_scenario
     from clusterspace.sim.runner import simulate
-    from clusterspace.sim.scenario import parse_scenario
 
-    text = resources.files("clusterspace.sim").joinpath("scenarios/narrow-passage.toml")
+    text = resources.files("clusterspace.scenario").joinpath("scenarios/narrow-passage.toml")
     data = tomllib.loads(text.read_text())
     data.update(duration=12.0, templates=None)
     data["scoring"] = {"start": 0.0}
@@ -196,9 +196,9 @@ def test_avoidance_is_what_keeps_robot_3_off_the_post():
 
 
 def test_scenario_sections_are_validated():
-    from clusterspace.sim.scenario import ScenarioError, parse_scenario
+    from clusterspace.scenario.schema import ScenarioError, parse_scenario
 
-    text = resources.files("clusterspace.sim").joinpath("scenarios/narrow-passage.toml")
+    text = resources.files("clusterspace.scenario").joinpath("scenarios/narrow-passage.toml")
     data = tomllib.loads(text.read_text())
     bad = dict(data, templates=dict(data["templates"], switch=[
         dict(data["templates"]["switch"][0], kp={"zz": 1.0})]))
@@ -213,8 +213,8 @@ def test_scenario_sections_are_validated():
 
 
 def line_up(update=None):
+    from clusterspace.scenario.schema import load_scenario
     from clusterspace.sim.runner import simulate
-    from clusterspace.sim.scenario import load_scenario
 
     sc = load_scenario("line-up")
     if update:
@@ -245,7 +245,7 @@ def test_line_up_scenario_uses_the_equivalent_geometry():
 
 
 def test_shape_policy_in_a_scenario_keeps_beta_off_the_singular_line():
-    from clusterspace.sim.scenario_ext import ShapePolicyConfig
+    from clusterspace.scenario.sections import ShapePolicyConfig
 
     def update(sc):
         return {"templates": None,
@@ -260,9 +260,10 @@ def test_shape_policy_in_a_scenario_keeps_beta_off_the_singular_line():
 
 
 def test_pilot_station_sees_the_scenario_sections():
-    from clusterspace.pilot.live import open_scenario
+    from clusterspace.pilot.live import live_session
+    from clusterspace.sim import build_session
 
-    live = open_scenario("narrow-passage")
+    live = live_session(build_session("narrow-passage"))
     try:
         kinds = sorted(o["type"] for o in live.obstacles)
         assert kinds == ["circle", "polygon", "polygon"]

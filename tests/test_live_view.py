@@ -11,8 +11,8 @@ import time
 import aiohttp
 import pytest
 
-from clusterspace.sim import Session, load_scenario
-from clusterspace.sim.outputs import LiveView
+from clusterspace.results.outputs import LiveView
+from clusterspace.sim import build_session, load_scenario
 
 
 async def _subscribe_and_read(url: str, topic: str, want: int) -> list[dict]:
@@ -39,7 +39,7 @@ async def _subscribe_and_read(url: str, topic: str, want: int) -> list[dict]:
 
 
 def test_a_foxglove_client_receives_the_cluster_state_live():
-    session = Session.from_scenario(load_scenario("paper-fig6"))
+    session = build_session(load_scenario("paper-fig6"))
     view = LiveView(session.cluster, session.command_names, port=0)
     stop = threading.Event()
 
@@ -63,7 +63,7 @@ def test_a_foxglove_client_receives_the_cluster_state_live():
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "192.0.2.1", "example.org"])
 def test_a_live_view_binds_loopback_only(host):
-    session = Session.from_scenario(load_scenario("paper-fig6"))
+    session = build_session(load_scenario("paper-fig6"))
     with pytest.raises(ValueError, match="loopback"):
         LiveView(session.cluster, session.command_names, host=host, port=0)
 

@@ -12,10 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clusterspace.sim import load_scenario
-from clusterspace.sim.build import build_session
-from clusterspace.sim.outputs import write_csv
-from clusterspace.sim.record import Recording, RecordingBuffer
+from clusterspace.loop.record import Recording, RecordingBuffer
+from clusterspace.results.outputs import write_csv
+from clusterspace.sim import build_session, load_scenario
 from clusterspace.sim.runner import simulate
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")

@@ -352,10 +352,10 @@ def test_pilot_layer_holds_no_control_math_and_imports_light():
             for nm in names:
                 parts = nm.split(".")
                 if parts[0] == "clusterspace" and len(parts) > 1:
-                    # pilot and cli are one layer (docs/design.md §5)
-                    assert parts[1] in {"base", "arguments", "results_folder", "kinematics",
-                                        "sim", "pilot", "cli"}, (
-                        path.name, nm)
+                    # the station stands on the loop, not on the simulator or the controller
+                    # (docs/architecture.md)
+                    assert parts[1] in {"base", "arguments", "kinematics", "loop", "results",
+                                        "pilot"}, (path.name, nm)
     env = dict(os.environ, PYTHONPATH=SRC)
     code = ("import sys, clusterspace.pilot, clusterspace.cli; clusterspace.cli.build_parser(); "
             "heavy = {'aiohttp', 'pydantic', 'playwright'} & set(sys.modules); "

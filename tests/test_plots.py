@@ -18,7 +18,7 @@ import pytest
 from matplotlib.colors import to_rgba
 
 import clusterspace
-from clusterspace.sim import plots
+from clusterspace.results import plots
 from plot_checks import (
     assert_every_series_in_legend,
     assert_labels_do_not_collide,

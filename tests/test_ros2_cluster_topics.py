@@ -14,7 +14,7 @@ from ros2_support import fresh_domain, loopback_env, wait_for
 
 
 def test_a_log_sink_nobody_reads_never_blocks_the_caller_and_counts_what_it_dropped():
-    from clusterspace.io.ros2.commands import AsyncLog
+    from clusterspace.commands.ros2 import AsyncLog
 
     r, w = os.pipe()  # a pipe whose reader never reads: writes block once it is full
     stream = os.fdopen(w, "w")

@@ -36,7 +36,7 @@ def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
 
 
 def _fig7_toml(tmp_path: Path, **edits) -> Path:
-    text = (resources.files("clusterspace.sim") / "scenarios" / "paper-fig7.toml").read_text()
+    text = (resources.files("clusterspace.scenario") / "scenarios" / "paper-fig7.toml").read_text()
     for old, new in edits.items():
         assert old in text
         text = text.replace(old, new)
@@ -153,7 +153,7 @@ def test_plots_are_real_pngs(fig7_out: Path):
 def test_fig7_overhead_labels_apart_and_every_series_in_the_legend(fig7_out: Path):
     import matplotlib.pyplot as plt
 
-    from clusterspace.sim import plots
+    from clusterspace.results import plots
 
     sc, cl, rec = plots.read_results(fig7_out)
     fig = plots.overhead_figure(rec, cl, title=sc.name)
@@ -169,7 +169,7 @@ def test_fig7_overhead_labels_apart_and_every_series_in_the_legend(fig7_out: Pat
 def test_comparison_history_shares_y_scales_per_row(fig7_out: Path, tmp_path: Path):
     import matplotlib.pyplot as plt
 
-    from clusterspace.sim import plots
+    from clusterspace.results import plots
 
     # a second run whose p swings three times as far (a real file, edited)
     other = tmp_path / "wide"
@@ -271,8 +271,8 @@ def test_demo_table_lists_paper_and_ours():
 
 
 def test_bundled_scenarios_are_package_data():
-    names = [p.name for p in (resources.files("clusterspace.sim") / "scenarios").iterdir()]
+    names = [p.name for p in (resources.files("clusterspace.scenario") / "scenarios").iterdir()]
     for n in ("paper-fig6", "paper-fig7", "paper-fig6-tuned", "paper-fig7-tuned"):
         assert f"{n}.toml" in names
-        tomllib.loads((resources.files("clusterspace.sim") / "scenarios" / f"{n}.toml")
+        tomllib.loads((resources.files("clusterspace.scenario") / "scenarios" / f"{n}.toml")
                       .read_text())

@@ -9,8 +9,8 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from clusterspace.sim.build import cluster_rates, cluster_values, initial_poses, make_cluster
-from clusterspace.sim.scenario import (
+from clusterspace.scenario.build import cluster_rates, cluster_values, initial_poses, make_cluster
+from clusterspace.scenario.schema import (
     ScenarioError,
     bundled_scenarios,
     load_scenario,
@@ -19,7 +19,7 @@ from clusterspace.sim.scenario import (
 
 
 def _fig7() -> dict:
-    text = (resources.files("clusterspace.sim") / "scenarios" / "paper-fig7.toml").read_text()
+    text = (resources.files("clusterspace.scenario") / "scenarios" / "paper-fig7.toml").read_text()
     return tomllib.loads(text)
 
 
@@ -128,7 +128,7 @@ def test_waypoint_scenario_builds_and_follows_the_segments():
 def test_timetable_scenario_reads_its_csv_next_to_the_file(tmp_path):
     from clusterspace.sim import simulate
 
-    text = (resources.files("clusterspace.sim") / "scenarios" / "paper-fig7.toml").read_text()
+    text = (resources.files("clusterspace.scenario") / "scenarios" / "paper-fig7.toml").read_text()
     a, b = text.index("[desired]"), text.index("[scoring]")
     text = text[:a] + '[desired]\ntype = "timetable"\ncsv = "table.csv"\n\n' + text[b:]
     text = text.replace('model = "differential_drive"', 'model = "holonomic"')

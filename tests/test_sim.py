@@ -14,12 +14,19 @@ import numpy as np
 import pytest
 
 from clusterspace.base import wrap_angle
-from clusterspace.sim import PAPER_FIG7_MSE, Session, load_scenario, parse_scenario, simulate
-from clusterspace.sim.session import NO_FRESH_INPUT
+from clusterspace.loop.session import NO_FRESH_INPUT
+from clusterspace.sim import (
+    PAPER_FIG7_MSE,
+    Session,
+    build_session,
+    load_scenario,
+    parse_scenario,
+    simulate,
+)
 
 
 def _data(name: str) -> dict:
-    text = (resources.files("clusterspace.sim") / "scenarios" / f"{name}.toml").read_text()
+    text = (resources.files("clusterspace.scenario") / "scenarios" / f"{name}.toml").read_text()
     return tomllib.loads(text)
 
 
@@ -157,7 +164,7 @@ def _fig7_session(**edits) -> Session:
     d = _data("paper-fig7")
     d["duration"] = 30.0
     d.update(edits)
-    return Session.from_scenario(parse_scenario(d))
+    return build_session(parse_scenario(d))
 
 
 def test_hold_latches_zero_commands_until_release():
@@ -228,11 +235,11 @@ class _CutLink:
 
 
 def test_lost_inputs_command_zero_velocity_then_control_resumes():
-    from clusterspace.sim.build import build_plant
+    from clusterspace.sim import build_plant
 
     sc = load_scenario("paper-fig7")
     timeout = sc.estimator.timeout_s
-    s = Session.from_scenario(sc, plant=_CutLink(build_plant(sc), 5.0, 9.0))
+    s = build_session(sc, _CutLink(build_plant(sc), 5.0, 9.0))
     recs = s.run(120)
     live = [r for r in recs if 0.5 <= r.t < 5.0]  # every robot seen by t = 0.2 s
     dead = [r for r in recs if 5.0 + timeout + 1e-9 < r.t < 9.0]
@@ -247,10 +254,10 @@ def test_lost_inputs_command_zero_velocity_then_control_resumes():
 
 
 def test_nothing_is_commanded_before_any_measurement():
-    from clusterspace.sim.build import build_plant
+    from clusterspace.sim import build_plant
 
     sc = load_scenario("paper-fig7")
-    s = Session.from_scenario(sc, plant=_CutLink(build_plant(sc), 0.0))
+    s = build_session(sc, _CutLink(build_plant(sc), 0.0))
     recs = s.run(20)
     assert all(r.held and r.reason == NO_FRESH_INPUT + ": robot 1: no position fix yet"
                and r.R_hat is None for r in recs)
@@ -259,7 +266,7 @@ def test_nothing_is_commanded_before_any_measurement():
 
 
 def test_vectorised_plant_gives_the_same_run_as_stepping_the_models(jit_on):
-    from clusterspace.sim.build import build_plant
+    from clusterspace.sim import build_plant
 
     d = _data("paper-fig7")
     d["duration"] = 15.0
@@ -270,7 +277,7 @@ def test_vectorised_plant_gives_the_same_run_as_stepping_the_models(jit_on):
     assert [p._rollout(0.005, 20) is None for p in plants] == [False, False, False]
     assert [p._rollout(0.005, 20).backend for p in plants[1:]] == ["numpy", "numba"]
     for plant in plants:
-        s = Session.from_scenario(sc, plant=plant)
+        s = build_session(sc, plant)
         runs.append(s.run(sc.n_ticks))
         s.close()
     for a, b in [*zip(runs[0], runs[1], strict=True), *zip(runs[0], runs[2], strict=True)]:

@@ -5,7 +5,8 @@ Systems", IEEE/ASME Trans. Mechatronics, 2009. A group of robots is driven as on
 cluster's position, orientation, the robots' relative orientations and the cluster's shape.
 
 Importing this package needs numpy only; sympy, the simulator, the pilot station and the
-ROS 2 transport load on demand.
+ROS 2 transport load on demand: the subpackages (``cs.control``, ``cs.loop``, ``cs.sim``, ...)
+are imported when first named.
 
 Examples
 --------
@@ -47,3 +48,16 @@ __all__ = [
     "wrap_angle",
     "yaw_to_compass",
 ]
+
+
+#: Subpackages imported on first use as attributes (``cs.sim.build_session(...)``).
+_SUBPACKAGES = ("analysis", "control", "io", "kinematics", "loop", "models", "pilot", "results",
+                "scenario", "sim")
+
+
+def __getattr__(name: str) -> object:
+    if name in _SUBPACKAGES:
+        import importlib
+
+        return importlib.import_module(f"clusterspace.{name}")
+    raise AttributeError(f"module 'clusterspace' has no attribute {name!r}")

@@ -1,9 +1,9 @@
 """The ``clusterspace`` command line.
 
-Each subcommand lives in the module that owns its job and exposes ``register(subparsers)``,
-which adds its parser and sets ``func``; this file only lists them, so the core import stays
-light (a module is imported when the command line is built, and heavy libraries load inside
-the command functions).
+Each subcommand lives in a module of :mod:`clusterspace.commands` that exposes
+``register(subparsers)``, which adds its parser and sets ``func``; this file only lists them,
+so the core import stays light (a module is imported when the command line is built, and
+heavy libraries load inside the command functions).
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ import traceback
 
 # Modules that provide subcommands, in the order they appear in --help.
 COMMAND_MODULES = (
-    "clusterspace.kinematics.commands",
-    "clusterspace.sim.commands",
-    "clusterspace.io.ros2.commands",
-    "clusterspace.pilot.commands",
-    "clusterspace.analysis.commands",
+    "clusterspace.commands.kinematics",
+    "clusterspace.commands.sim",
+    "clusterspace.commands.ros2",
+    "clusterspace.commands.pilot",
+    "clusterspace.commands.analysis",
 )
 
 

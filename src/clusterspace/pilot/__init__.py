@@ -17,11 +17,11 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["LiveSession", "PilotLimits", "PilotServer", "PilotStation", "open_scenario"]
+__all__ = ["LiveSession", "PilotLimits", "PilotServer", "PilotStation", "live_session"]
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("LiveSession", "open_scenario"):
+    if name in ("LiveSession", "live_session"):
         from clusterspace.pilot import live
 
         return getattr(live, name)

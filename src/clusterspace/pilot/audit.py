@@ -82,7 +82,7 @@ def prepare_out_dir(out: Path | str) -> Path:
     ValueError
         If ``out`` exists and is not an empty folder (nothing of the user's is overwritten).
     """
-    from clusterspace.results_folder import open_live_folder
+    from clusterspace.results.folder import open_live_folder
 
     return open_live_folder(out, label="--out", tool="clusterspace pilot")
 

@@ -1,43 +1,30 @@
 """The pilot station's view of "the live session": the one small interface it drives.
 
 The station needs a session that steps the loop of the paper's Fig. 2 one servo tick at a time
-and accepts a new desired motion and holds; the :class:`clusterspace.sim.Session` is
-exactly that (the same loop and controller as ``clusterspace run``), over the simulated plant
-by default or robots over ROS 2 later. :class:`LiveSession` adds what the page shows beside
-it: the scenario's name, obstacles and trajectory.
+and accepts a new desired motion and holds; the :class:`clusterspace.loop.Session` is
+exactly that (the same loop and controller as ``clusterspace run``), over whichever plant it
+was built with: the simulator's (``clusterspace pilot``) or robots over ROS 2.
+:class:`LiveSession` adds what the page shows beside it: the scenario's name, obstacles and
+trajectory.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 from clusterspace.base import ROBOT_RADIUS, Motion
 from clusterspace.kinematics import Cluster
 
-__all__ = ["DEFAULT_ROBOT_RADIUS", "LiveSession", "SessionLike", "open_scenario", "shape_edges"]
+if TYPE_CHECKING:
+    from clusterspace.loop import Session
+
+__all__ = ["DEFAULT_ROBOT_RADIUS", "LiveSession", "live_session", "shape_edges"]
 
 
 #: Footprint radius assumed for a scenario that names none, m.
 DEFAULT_ROBOT_RADIUS = ROBOT_RADIUS
-
-
-class SessionLike(Protocol):
-    """What the station calls on a session (``clusterspace.sim.Session`` provides it)."""
-
-    desired: Motion
-
-    def step(self) -> Any:
-        """One servo tick; returns a record with ``t``, ``R_true`` (or None), ``R_hat``,
-        ``C_true``, ``C_hat``, ``C_des``, ``dC_des``, ``dR_cmd``, ``commands``, ``condition``,
-        ``held``, ``reason``."""
-
-    def hold(self, reason: str) -> None:
-        """Latch zero robot commands from the next tick on."""
-
-    def release(self) -> None:
-        """Clear a hold."""
 
 
 def shape_edges(cl: Cluster) -> list[tuple[int, int]]:
@@ -60,8 +47,9 @@ class LiveSession:
 
     Attributes
     ----------
-    session : SessionLike
-        Stepped once per servo tick by the station.
+    session : Session
+        Stepped once per servo tick by the station, which also sets its ``desired`` motion
+        and calls ``hold`` and ``release``.
     cluster : Cluster
         The cluster definition the session controls (ENU).
     dt : float
@@ -81,7 +69,7 @@ class LiveSession:
         0.25 m); the station refuses setpoints that put robots closer than twice this.
     """
 
-    session: SessionLike
+    session: Session
     cluster: Cluster
     dt: float
     name: str
@@ -96,7 +84,7 @@ def _obstacles_of(sc: Any) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     for ob in getattr(sc, "obstacles", None) or []:
         get = ob.get if isinstance(ob, dict) else (lambda k, d=None, o=ob: getattr(o, k, d))
-        # scenario files (clusterspace.sim.scenario_ext) name a polygon's corners "vertices"
+        # scenario files name a polygon's corners "vertices"
         pts = get("points") if get("points") is not None else get("vertices")
         if pts is not None:
             out.append({"type": "polygon", "points": [list(map(float, p)) for p in pts]})
@@ -108,29 +96,43 @@ def _obstacles_of(sc: Any) -> list[dict[str, Any]]:
     return out
 
 
-def open_scenario(scenario: str) -> LiveSession:
-    """Open a bundled scenario name or a TOML path as a live session on the simulated plant.
+def live_session(session: Session, name: str | None = None) -> LiveSession:
+    """A :class:`~clusterspace.loop.Session` built from a scenario, as the station drives it.
 
-    Uses :func:`clusterspace.sim.load_scenario` and :meth:`clusterspace.sim.Session.from_scenario`
-    so the cluster runs with the same loop and controller as ``clusterspace run``.
+    Parameters
+    ----------
+    session : Session
+        The loop to drive, as :func:`clusterspace.scenario.build_session` returns it (on the
+        simulator's plant: :func:`clusterspace.sim.build_session`); its ``scenario`` gives
+        the name, the obstacles and the footprint the page shows.
+    name : str, optional
+        The name shown on the page (default: the scenario's).
+
+    Examples
+    --------
+    >>> from clusterspace.sim import build_session
+    >>> live = live_session(build_session("paper-fig7"))
+    >>> live.name, live.cluster.name, live.dt
+    ('paper-fig7', 'triangle3', 0.1)
+    >>> live.close()
     """
-    from clusterspace.sim import Session, load_scenario
-
-    sc = load_scenario(scenario)
-    session = Session.from_scenario(sc)
+    sc = session.scenario
+    if sc is None:
+        raise ValueError("session: expected a session built from a scenario "
+                         "(clusterspace.scenario.build_session), got one without")
     cl = session.cluster
     mask = getattr(session.controller, "controlled", None)
     controlled = None if mask is None else tuple(
         v for v, c in zip(cl.cluster_vars, mask, strict=True) if c)
     return LiveSession(
         session=session,
-        cluster=session.cluster,
+        cluster=cl,
         dt=float(session.dt),
-        name=str(getattr(sc, "name", scenario)),
+        name=str(sc.name if name is None else name),
         trajectory=session.desired,
         obstacles=_obstacles_of(sc),
         close=session.close,
         controlled=controlled,
-        robot_radius=float(sc.avoidance.robot_radius) if getattr(sc, "avoidance", None)
-        is not None else DEFAULT_ROBOT_RADIUS,
+        robot_radius=float(sc.avoidance.robot_radius) if sc.avoidance is not None
+        else DEFAULT_ROBOT_RADIUS,
     )

@@ -216,7 +216,7 @@ class PilotServer:
     Parameters
     ----------
     live : LiveSession
-        The session to drive (see :func:`clusterspace.pilot.live.open_scenario`).
+        The session to drive (see :func:`clusterspace.pilot.live.live_session`).
     host : str
         Address to bind; ``127.0.0.1`` by default.
     port : int
@@ -561,7 +561,7 @@ class PilotServer:
                 "dt": self.live.dt, "speed": self.speed, "host": self.host})
             self.station.event_sinks.append(self.recorder.event)
         if self.foxglove_port is not None and self.live_view is None:
-            from clusterspace.sim.outputs import LiveView
+            from clusterspace.results.outputs import LiveView
 
             session = self.live.session
             self.live_view = LiveView(self.live.cluster,

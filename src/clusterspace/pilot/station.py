@@ -146,9 +146,10 @@ class PilotStation:
 
     Examples
     --------
-    >>> from clusterspace.pilot.live import open_scenario
+    >>> from clusterspace.pilot.live import live_session
     >>> from clusterspace.pilot.protocol import parse_message
-    >>> st = PilotStation(open_scenario("paper-fig7"))
+    >>> from clusterspace.sim import build_session
+    >>> st = PilotStation(live_session(build_session("paper-fig7")))
     >>> st.connect(1); st.connect(2)
     >>> st.hold_reason()
     'no pilot'

@@ -1,10 +1,16 @@
-"""The sim layer: the servo loop, scenarios, the simulated plant, metrics and outputs.
+"""The simulator: the :class:`SimulatedPlant` (robot models integrated at a fine step, sensors
+sampled at their own rates), and the batch job that simulates a scenario and writes its results
+folder (:func:`run`, :func:`simulate`, :func:`demo`).
 
->>> from clusterspace.sim import load_scenario, Session
->>> session = Session.from_scenario(load_scenario("paper-fig7"))
+It stands on the servo loop (:mod:`clusterspace.loop`), the scenario builders
+(:mod:`clusterspace.scenario`) and the results writers (:mod:`clusterspace.results`); the
+most used of their names are re-exported here.
+
+>>> from clusterspace.sim import build_session
+>>> session = build_session("paper-fig7")
 >>> rec = session.step()          # one servo tick
 >>> rec.t, rec.held
-(0.0, False)
+(0.0, True)
 
 Names load on first use (``import clusterspace.sim`` stays light; pydantic, matplotlib and
 foxglove-sdk load only when needed).
@@ -16,24 +22,25 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Plant": "clusterspace.sim.plant",
     "SimulatedPlant": "clusterspace.sim.plant",
-    "Session": "clusterspace.sim.session",
-    "NO_FRESH_INPUT": "clusterspace.sim.session",
-    "TickRecord": "clusterspace.sim.record",
-    "Recording": "clusterspace.sim.record",
-    "Scenario": "clusterspace.sim.scenario",
-    "ScenarioError": "clusterspace.sim.scenario",
-    "load_scenario": "clusterspace.sim.scenario",
-    "parse_scenario": "clusterspace.sim.scenario",
-    "bundled_scenarios": "clusterspace.sim.scenario",
-    "build_session": "clusterspace.sim.build",
-    "build_plant": "clusterspace.sim.build",
-    "compute_metrics": "clusterspace.sim.metrics",
+    "build_plant": "clusterspace.sim.plant",
+    "build_session": "clusterspace.sim.runner",
     "run": "clusterspace.sim.runner",
     "simulate": "clusterspace.sim.runner",
     "demo": "clusterspace.sim.runner",
     "PAPER_FIG7_MSE": "clusterspace.sim.runner",
+    # from the layers below, for convenience
+    "Plant": "clusterspace.loop",
+    "Session": "clusterspace.loop",
+    "NO_FRESH_INPUT": "clusterspace.loop",
+    "TickRecord": "clusterspace.loop",
+    "Recording": "clusterspace.loop",
+    "Scenario": "clusterspace.scenario",
+    "ScenarioError": "clusterspace.scenario",
+    "load_scenario": "clusterspace.scenario",
+    "parse_scenario": "clusterspace.scenario",
+    "bundled_scenarios": "clusterspace.scenario",
+    "compute_metrics": "clusterspace.results",
 }
 
 __all__ = sorted(_EXPORTS)

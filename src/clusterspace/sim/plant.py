@@ -1,13 +1,4 @@
-"""The Plant interface, and the simulated plant.
-
-A :class:`Plant` is whatever the loop drives: simulated robots here, robots over ROS 2
-(ROS 2), a replay. The :class:`~clusterspace.sim.Session` calls, once per servo tick at time
-``t``::
-
-    measurements = plant.sense(t)          # everything that arrived up to t (each once)
-    R_true = plant.true_poses()            # (n, 3) or None
-    plant.actuate(t, commands)             # (n, k) robot commands, held until the next call
-    plant.advance(t + dt)                  # sim: integrate to t + dt; real: wait until then
+"""The simulated plant: the simulator's :class:`~clusterspace.loop.Plant`.
 
 :class:`SimulatedPlant` integrates the robot models (``clusterspace.models.robots``) at a fine
 internal step (zero-order hold on the commands between servo ticks) and samples every sensor
@@ -19,45 +10,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 
-__all__ = ["Plant", "SimulatedPlant"]
-
-
-
-@runtime_checkable
-class Plant(Protocol):
-    """What the servo loop drives. All arrays ENU, SI, radians."""
-
-    n: int
-
-    def sense(self, t: float) -> list[Any]:
-        """Measurements that arrived up to ``t``, each returned once, in arrival order:
-        ``clusterspace.models.sensors`` records, or batches of them
-        (:class:`~clusterspace.models.sensors.MeasurementBatch`, what the simulated plant
-        returns); the estimators take both."""
-        ...
-
-    def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
-        """Send ``(n, k)`` robot commands at time ``t``; they hold until the next call."""
-        ...
-
-    def advance(self, t_next: float) -> None:
-        """Simulated: integrate to ``t_next``. Real: return at (wall) time ``t_next``."""
-        ...
-
-    def true_poses(self) -> NDArray[np.float64] | None:
-        """True ``(n, 3)`` poses ``(x, y, yaw)`` now, or None when unknown (real robots)."""
-        ...
-
-    def close(self) -> None:
-        """Stop the robots and release resources; idempotent."""
-        ...
+__all__ = ["SimulatedPlant", "build_plant"]
 
 
 class SimulatedPlant:
@@ -263,3 +223,39 @@ def _next_event(fn: Any) -> float:
     one), or None for sensors without it, which are polled at every internal step.
     """
     return float(fn()) if fn is not None else -math.inf
+
+
+def build_plant(
+    scenario: Any,
+    rng: np.random.Generator | None = None,
+    *,
+    vectorised: bool = True,
+    backend: str = "auto",
+) -> SimulatedPlant:
+    """The :class:`SimulatedPlant` a scenario describes.
+
+    Parameters
+    ----------
+    scenario : Scenario or str or Path
+        Validated scenario, bundled name or TOML path.
+    rng : numpy.random.Generator, optional
+        Its random generator; default ``numpy.random.default_rng(scenario.seed)``.
+    vectorised, backend
+        Passed to the plant.
+    """
+    from clusterspace.scenario.build import (
+        as_scenario,
+        initial_poses,
+        make_cluster,
+        make_robot,
+        make_sensors,
+    )
+
+    sc = as_scenario(scenario)
+    cl = make_cluster(sc)
+    robot = make_robot(sc, cl.n)
+    rng = np.random.default_rng(sc.seed) if rng is None else rng
+    return SimulatedPlant(
+        robot, initial_poses(sc, cl), make_sensors(sc), rng,
+        internal_step=sc.robots.internal_step, vectorised=vectorised, backend=backend,
+    )

@@ -5,36 +5,56 @@ hidden temporary folder beside the destination and renamed into place only when 
 failed or interrupted run leaves no half-written result passed off as complete; a malformed
 scenario fails before anything is created.
 
-Folder contents: ``metrics.json`` (:mod:`clusterspace.sim.metrics`), ``timeseries.csv``,
-``log.mcap`` (:mod:`clusterspace.sim.outputs`), ``overhead.png``, ``history.png``
-(:mod:`clusterspace.sim.plots`) and
+Folder contents: ``metrics.json`` (:mod:`clusterspace.results.metrics`), ``timeseries.csv``,
+``log.mcap`` (:mod:`clusterspace.results.outputs`), ``overhead.png``, ``history.png``
+(:mod:`clusterspace.results.plots`) and
 ``scenario.json`` (the validated scenario as run).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clusterspace import results_folder
-from clusterspace.sim.record import Recording, RecordingBuffer
-from clusterspace.sim.scenario import RegulationConfig, Scenario, load_scenario
+from clusterspace.loop.record import Recording, RecordingBuffer
+from clusterspace.results.run import PLOT_ROWS, commit_output, prepare_output, score, write_results
+from clusterspace.scenario.build import as_scenario
+from clusterspace.scenario.schema import Scenario
 
-__all__ = ["PAPER_FIG7_MSE", "demo", "demo_table", "run", "simulate"]
+if TYPE_CHECKING:
+    from clusterspace.loop import Plant, Session
+
+__all__ = ["PAPER_FIG7_MSE", "build_session", "demo", "demo_table", "run", "simulate"]
 
 #: The paper's published Fig. 7 "mean square errors" (Sec. VII-B), read as mean squares of the
 #: sensed cluster state against the desired one, in m^2 and rad^2 (docs/design.md §4).
 PAPER_FIG7_MSE = {"xc": 0.504, "yc": 0.464, "thc": 0.038, "p": 1.589, "q": 1.224, "beta": 0.031}
 
 
-def _as_scenario(scenario: Scenario | str | Path) -> Scenario:
-    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+def build_session(scenario: Scenario | str | Path, plant: Plant | None = None) -> Session:
+    """The :class:`~clusterspace.loop.Session` a scenario describes, on the simulator.
+
+    :func:`clusterspace.scenario.build_session` with ``plant`` defaulting to the scenario's
+    :class:`~clusterspace.sim.SimulatedPlant` (:func:`~clusterspace.sim.build_plant`).
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> session = cs.sim.build_session("paper-fig7")
+    >>> records = session.run(30)
+    >>> records[-1].held, round(records[-1].t, 1)
+    (False, 2.9)
+    """
+    from clusterspace.scenario.build import build_session as build
+    from clusterspace.sim.plant import build_plant
+
+    sc = as_scenario(scenario)
+    return build(sc, build_plant(sc) if plant is None else plant)
 
 
 def simulate(
@@ -64,9 +84,7 @@ def simulate(
     session : Session
         The (closed) session, for its cluster and parts.
     """
-    from clusterspace.sim.build import build_session
-
-    sc = _as_scenario(scenario)
+    sc = as_scenario(scenario)
     if seed is not None:
         sc = sc.model_copy(update={"seed": int(seed)})
     session = build_session(sc)
@@ -81,7 +99,7 @@ def simulate(
                    mininterval=0.25)
     try:
         if logs is not None:
-            from clusterspace.sim.outputs import McapLog, TimeseriesCsv
+            from clusterspace.results.outputs import McapLog, TimeseriesCsv
 
             names = session.command_names
             writers.append(TimeseriesCsv(logs / "timeseries.csv", session.cluster, names))
@@ -102,95 +120,6 @@ def simulate(
         session.close()
     rec, metrics = score(sc, buf, session)
     return rec, metrics, session
-
-
-def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str, Any]]:
-    """The recording and the metrics (what ``metrics.json`` holds) of a run's ticks.
-
-    Parameters
-    ----------
-    sc : Scenario
-        The scenario that was run (controlled variables, scoring window, settle bands).
-    ticks : list of TickRecord, RecordingBuffer or Recording
-        What ``session.step()`` returned, in order.
-    session : Session
-        The session that ran them (for its cluster).
-
-    Returns
-    -------
-    rec : Recording
-    metrics : dict
-    """
-    from clusterspace.sim.metrics import compute_metrics
-
-    if isinstance(ticks, Recording):
-        rec = ticks
-    elif isinstance(ticks, RecordingBuffer):
-        rec = ticks.recording()
-    else:
-        rec = Recording.from_ticks(ticks, session.cluster.size)
-    end = sc.scoring.end if sc.scoring.end is not None else float(rec.t[-1])
-    band = {}
-    for k, v in sc.scoring.settle_band.items():
-        j = session.cluster.index(k)
-        band[k] = math.radians(v) if session.cluster.angle_mask[j] else v
-    metrics = compute_metrics(
-        rec,
-        session.cluster,
-        sc.controlled,
-        (sc.scoring.start, end),
-        stepped=isinstance(sc.desired, RegulationConfig) and bool(sc.desired.steps),
-        settle_band=band,
-    )
-    metrics = {
-        "scenario": sc.name,
-        "source": sc.source,
-        "seed": sc.seed,
-        "duration": sc.duration,
-        "servo_rate_hz": sc.servo_rate_hz,
-        "estimator": sc.estimator.type,
-        "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
-        **metrics,
-    }
-    if sc.obstacles or sc.avoidance is not None or sc.templates is not None:
-        from clusterspace.sim.scenario_ext import safety_metrics
-
-        metrics["safety"] = safety_metrics(rec, sc)
-    return rec, metrics
-
-
-def prepare_output(out: Path, force: bool) -> Path:
-    """:func:`clusterspace.results_folder.prepare_output` for a ``--out`` results folder."""
-    return results_folder.prepare_output(out, force, label="--out", tool="clusterspace run")
-
-
-commit_output = results_folder.commit_output
-
-
-#: Plots of longer runs draw every k-th tick (their memory and time stay bounded).
-PLOT_ROWS = 5000
-
-
-def write_results(folder: Path, sc: Scenario, rec: Recording, metrics: dict, session, *,
-                  logs: bool = True, plot_rows: int = PLOT_ROWS) -> None:
-    """Write a results folder: scenario, CSV time series, MCAP log, plots, ``metrics.json``.
-
-    ``logs=False`` skips ``timeseries.csv`` and ``log.mcap`` (already streamed by
-    :func:`simulate`). Plots draw at most ``plot_rows`` ticks of a longer run (evenly
-    spaced); the logs and metrics always hold every tick.
-    """
-    from clusterspace.sim.outputs import write_csv, write_mcap
-    from clusterspace.sim.plots import write_run_plots
-
-    cl = session.cluster
-    names = session.command_names
-    (folder / "scenario.json").write_text(sc.model_dump_json(indent=2))
-    if logs:
-        write_csv(folder / "timeseries.csv", rec, cl, names)
-        write_mcap(folder / "log.mcap", rec, cl, names,
-                   {"name": sc.name, "source": sc.source, "seed": sc.seed})
-    write_run_plots(folder, sc, rec.thinned(plot_rows), cl)
-    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
 def run(
@@ -221,7 +150,7 @@ def run(
     dict
         The metrics (as written to ``metrics.json``).
     """
-    sc = _as_scenario(scenario)
+    sc = as_scenario(scenario)
     out = Path(out_dir)
     tmp = prepare_output(out, force)
     try:
@@ -301,7 +230,7 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         metrics = {}
         for name in ("paper-fig7", "paper-fig7-tuned"):
             metrics[name] = run(name, tmp / name, progress=progress)
-        from clusterspace.sim.plots import write_comparison_history
+        from clusterspace.results.plots import write_comparison_history
 
         write_comparison_history(tmp / "history.png",  # both runs on shared y-scales
                                  [tmp / "paper-fig7", tmp / "paper-fig7-tuned"],

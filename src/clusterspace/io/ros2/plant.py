@@ -141,7 +141,7 @@ class Ros2PlantConfig:
 
 
 class Ros2Plant:
-    """Robots over DDS with ROS 2 conventions, as a ``Plant``.
+    """Robots over DDS with ROS 2 conventions, as a :class:`clusterspace.loop.Plant`.
 
     Parameters
     ----------

@@ -67,12 +67,13 @@ class RobotParts:
 def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
     """The robot model, sensors and initial pose of robot ``index`` of a scenario.
 
-    Built by the simulator's own builders (``clusterspace.sim.build.make_robot`` and
-    ``make_sensors``), so a fleet robot is the simulator's robot, one per process.
+    Built by the scenario's own builders (``clusterspace.scenario.build.make_robot`` and
+    ``make_sensors``), as the simulator builds them, so a fleet robot is the simulator's
+    robot, one per process.
     """
-    from clusterspace.sim import build, load_scenario
+    from clusterspace.scenario import build
 
-    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    sc = build.as_scenario(scenario)
     cl = build.make_cluster(sc)
     if not 0 <= index < cl.n:
         raise ValueError(f"robot index: expected 0..{cl.n - 1}, got {index}")

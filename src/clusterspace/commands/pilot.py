@@ -15,16 +15,17 @@ def _pilot(args: argparse.Namespace) -> int:
     import sys
 
     from clusterspace.pilot.audit import default_out_dir
-    from clusterspace.pilot.live import open_scenario
+    from clusterspace.pilot.live import live_session
     from clusterspace.pilot.server import PilotServer, is_loopback
-    from clusterspace.results_folder import check_output
+    from clusterspace.results.folder import check_output
+    from clusterspace.sim import build_session
 
     out = args.out if args.out is not None else default_out_dir(args.scenario)
     try:
         # Refuse a bad scenario or output folder before anything is written or started; the
         # station creates the folder when it starts.
         check_output(out, False, label="--out")
-        live = open_scenario(args.scenario)
+        live = live_session(build_session(args.scenario))
     except (ValueError, OSError) as exc:
         print(f"clusterspace pilot: error: {exc}", file=sys.stderr)
         return 2

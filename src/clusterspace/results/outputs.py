@@ -13,8 +13,7 @@
     arrow, the cluster's shape as a line loop, true and estimated) and ``/robots/poses``
     (``foxglove.PosesInFrame``, true poses).
 ``overhead.png``, ``history.png``
-    written by :mod:`clusterspace.sim.plots` (every figure of a run lives there;
-    :func:`write_plots` is re-exported here).
+    written by :mod:`clusterspace.results.plots` (every figure of a run lives there).
 """
 
 from __future__ import annotations
@@ -27,11 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from clusterspace.sim.plots import write_plots
-from clusterspace.sim.record import Recording
+from clusterspace.loop.record import Recording
 
-__all__ = ["ClusterLog", "LiveView", "McapLog", "TimeseriesCsv", "write_csv", "write_mcap",
-           "write_plots"]
+__all__ = ["ClusterLog", "LiveView", "McapLog", "TimeseriesCsv", "write_csv", "write_mcap"]
 
 
 # ---------------------------------------------------------------------------------- CSV
@@ -70,7 +67,7 @@ class TimeseriesCsv:
         self._w.writerow(csv_columns(cluster, command_names))
 
     def write(self, tick: Any) -> None:
-        """One row: a :class:`~clusterspace.sim.record.TickRecord` or a ``Recording`` row."""
+        """One row: a :class:`~clusterspace.loop.record.TickRecord` or a ``Recording`` row."""
         n = self._size
         row = np.concatenate([
             [tick.t, float(tick.held), tick.condition],

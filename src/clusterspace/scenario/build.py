@@ -1,7 +1,8 @@
 """From a validated scenario to running parts: unit and convention conversion, then the
-control layer's controller and desired motion, the models layer's robots, sensors, estimator
-and adapter, a :class:`~clusterspace.sim.plant.SimulatedPlant` and a
-:class:`~clusterspace.sim.session.Session`.
+control layer's controller (with the obstacle, avoidance and template sections' supervisor) and
+desired motion, the models layer's robots, sensors, estimator and adapter, and the servo loop's
+:class:`~clusterspace.loop.Session` around a plant the caller chooses (the simulator's,
+:func:`clusterspace.sim.build_session`, or robots over ROS 2).
 
 Scenario files give angles in degrees in their ``heading_convention``; everything built here is
 ENU, SI, radians. A heading (``thc``, robot yaw) given as compass ``h`` becomes
@@ -12,12 +13,13 @@ sign; angular rates of either kind change sign.
 from __future__ import annotations
 
 import math
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from clusterspace.base import wrap_angle
-from clusterspace.sim.scenario import (
+from clusterspace.scenario.schema import (
     CircleConfig,
     RegulationConfig,
     Scenario,
@@ -25,15 +27,31 @@ from clusterspace.sim.scenario import (
     WaypointsConfig,
     load_scenario,
 )
+from clusterspace.scenario.sections import AvoidanceConfig
+
+if TYPE_CHECKING:
+    from clusterspace.loop import Plant, Session
 
 __all__ = [
-    "build_plant",
+    "as_scenario",
     "build_session",
     "cluster_rates",
     "cluster_values",
     "initial_poses",
     "make_cluster",
+    "make_controller",
+    "make_desired",
+    "make_estimator",
+    "make_obstacles",
+    "make_robot",
+    "make_sensors",
+    "supervise",
 ]
+
+
+def as_scenario(scenario: Scenario | str | Path) -> Scenario:
+    """``scenario`` itself, or the scenario a bundled name or TOML path gives."""
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
 def make_cluster(sc: Scenario) -> Any:
@@ -268,53 +286,29 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
     )
 
 
-def build_plant(
-    scenario: Scenario | str,
-    rng: np.random.Generator | None = None,
-    *,
-    vectorised: bool = True,
-    backend: str = "auto",
-) -> Any:
-    """The :class:`~clusterspace.sim.plant.SimulatedPlant` a scenario describes.
-
-    Its random generator is ``numpy.random.default_rng(scenario.seed)`` unless given;
-    ``vectorised`` and ``backend`` are passed to the plant.
-    """
-    from clusterspace.sim.plant import SimulatedPlant
-
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    cl = make_cluster(sc)
-    robot = make_robot(sc, cl.n)
-    R0 = initial_poses(sc, cl)
-    rng = np.random.default_rng(sc.seed) if rng is None else rng
-    return SimulatedPlant(
-        robot, R0, make_sensors(sc), rng, internal_step=sc.robots.internal_step,
-        vectorised=vectorised, backend=backend,
-    )
-
-
-def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
-    """The :class:`~clusterspace.sim.session.Session` a scenario describes.
+def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
+    """The :class:`~clusterspace.loop.Session` a scenario describes, driving ``plant``.
 
     Parameters
     ----------
-    scenario : Scenario or str
+    scenario : Scenario or str or Path
         Validated scenario or a name/path for :func:`load_scenario`.
-    plant : Plant, optional
-        What to drive (default :func:`build_plant`). A real plant must take the robot
-        model's commands (``robot.command_names``).
-    """
-    from clusterspace.sim.session import Session
+    plant : Plant
+        What to drive: the simulator's plant (:func:`clusterspace.sim.build_plant`; or use
+        :func:`clusterspace.sim.build_session`, which builds it), or real robots. It must
+        take the robot model's commands (``robot.command_names``).
 
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    Returns
+    -------
+    Session
+        The loop, with ``session.scenario`` set to the validated scenario.
+    """
+    from clusterspace.loop import Session
+
+    sc = as_scenario(scenario)
     cl = make_cluster(sc)
     robot = make_robot(sc, cl.n)
-    R0 = initial_poses(sc, cl)
-    if plant is None:
-        plant = build_plant(sc)
-    C0 = cl.forward(R0)
-    from clusterspace.sim.scenario_ext import supervise
-
+    C0 = cl.forward(initial_poses(sc, cl))
     controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
     session = Session(
         cl,
@@ -330,3 +324,135 @@ def build_session(scenario: Scenario | str, plant: Any | None = None) -> Any:
     if hasattr(controller, "clock"):
         controller.clock = lambda: session.t  # template switches follow the loop's time
     return session
+
+
+# ----------------------------------------------------------------------------- builders
+def make_obstacles(sc: Any) -> list:
+    """The scenario's obstacles as control-layer objects."""
+    from clusterspace.control.avoidance import Circle, Polygon
+
+    out = []
+    for ob in sc.obstacles:
+        if ob.type == "circle":
+            out.append(Circle((ob.center[0], ob.center[1]), ob.radius))
+        else:
+            out.append(Polygon(tuple((float(x), float(y)) for x, y in ob.vertices)))
+    return out
+
+
+def _field(sc: Any) -> Any:
+    from clusterspace.control.avoidance import RepulsiveField
+
+    a = sc.avoidance or AvoidanceConfig()
+    return RepulsiveField(make_obstacles(sc), robot_radius=a.robot_radius,
+                          influence=a.influence, gain=a.gain, min_distance=a.min_distance,
+                          pair_influence=a.pair_influence, max_push=a.max_push,
+                          shape_penalty=a.shape_penalty, margin=a.margin)
+
+
+def _with_terms(ctrl: Any, *terms: Any) -> Any:
+    """The same controller with more extra terms (a controller's configuration is fixed)."""
+    from clusterspace.control import ClusterController
+
+    forced = [v for v, on in zip(ctrl.cluster.cluster_vars, ctrl.controlled, strict=True)
+              if not on and v in ctrl.gains.controlled(ctrl.cluster)]
+    return ClusterController(
+        ctrl.cluster, ctrl.gains, feedforward=ctrl.feedforward, limits=ctrl.limits,
+        condition_limit=ctrl.condition_limit, inverse=ctrl.inverse,
+        jacobian_every=ctrl.jacobian_every,
+        extra_terms=(*ctrl.cluster_terms, *ctrl.robot_terms, *terms), uncontrolled=forced)
+
+
+def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
+    """The controller a scenario with obstacles, avoidance or templates runs.
+
+    Returns ``controller`` unchanged for a scenario without those sections; otherwise a
+    :class:`~clusterspace.control.templates.TemplateSwitcher` whose first phase is
+    ``controller`` (with the avoidance term added) and whose other phases are the switches.
+    """
+    if not (sc.obstacles or sc.avoidance is not None or sc.templates is not None
+            or sc.shape_policy is not None):
+        return controller
+    from dataclasses import replace as _replace
+
+    from clusterspace.control import ClusterController, Gains
+    from clusterspace.control.avoidance import SafetyFilter
+    from clusterspace.control.templates import (
+        Phase,
+        SmoothMoves,
+        TemplateSwitcher,
+    )
+    from clusterspace.kinematics import cluster as template_cluster
+    from clusterspace.models import uncontrollable_variables
+
+    avoid = sc.avoidance is not None or bool(sc.obstacles)
+    field = _field(sc) if avoid else None
+
+    def with_terms(ctrl: Any) -> Any:
+        return ctrl if field is None else _with_terms(ctrl, field.cluster_term(ctrl.cluster))
+
+    phases = [Phase("start", with_terms(controller))]
+    schedule = []
+    t_cfg = sc.templates
+    conv = sc.heading_convention
+    for s in (t_cfg.switch if t_cfg is not None else ()):
+        tcl = template_cluster(s.cluster)
+        ctrl = ClusterController(
+            tcl, Gains(kp=dict(s.kp)), feedforward=True,
+            limits=_replace(controller.limits, cluster_rate={}),
+            condition_limit=controller.condition_limit, inverse=s.inverse,
+            jacobian_every=controller.jacobian_every,
+            uncontrolled=uncontrollable_variables(tcl, robot),
+        )
+        legs = [(leg.duration, cluster_values(tcl, leg.values, conv)) for leg in s.legs]
+
+        def make(start, t0, _cl=tcl, _legs=legs):
+            return SmoothMoves(_cl, start, _legs, t0)
+
+        phases.append(Phase(s.name, with_terms(ctrl), make if legs else None))
+        schedule.append((s.at, s.name))
+    rule = None
+    eq = t_cfg.equivalent_geometry if t_cfg is not None else None
+    if eq is not None:
+        from clusterspace.control.singularity import equivalent_line_geometry
+        from clusterspace.control.templates import equivalent_geometry_rule
+
+        if cl.name != "triangle3":
+            raise ValueError("templates.equivalent_geometry: needs the triangle3 cluster")
+        ecl = equivalent_line_geometry(cl, eq.middle)
+        first = phases[0].controller
+        # the same gains on the same variable names, in the relabelled template
+        ectrl = ClusterController(
+            ecl, first.gains, feedforward=first.feedforward, limits=first.limits,
+            condition_limit=first.condition_limit, inverse=first.inverse.name,
+            jacobian_every=first.jacobian_every,
+            uncontrolled=uncontrollable_variables(ecl, robot))
+        phases.append(Phase("equivalent", with_terms(ectrl), None))
+        rule = equivalent_geometry_rule(cl, "start", "equivalent", eq.enter, eq.leave)
+    policy = None
+    if sc.shape_policy is not None:
+        from clusterspace.control.singularity import ShapePolicy
+
+        limits = {}
+        for k, (lo, hi) in sc.shape_policy.limits.items():
+            a, b = cluster_values(cl, {k: lo}, conv)[k], cluster_values(cl, {k: hi}, conv)[k]
+            limits[k] = (min(a, b), max(a, b))
+        policy = ShapePolicy(limits=limits, barrier_gain=sc.shape_policy.barrier_gain)
+        barrier = policy.barrier_term(cl)
+        for p in phases:
+            if p.cluster is cl:
+                p.controller = _with_terms(p.controller, barrier)
+    safety = None
+    if avoid and (sc.avoidance is None or sc.avoidance.safety_filter):
+        a = sc.avoidance or AvoidanceConfig()
+        safety = SafetyFilter(field.obstacles, min_distance=a.min_distance,
+                              robot_radius=a.robot_radius, margin=a.margin, gamma=a.gamma,
+                              buffer=a.buffer)
+    accel = t_cfg.accel_limit if t_cfg is not None else None
+    ang = t_cfg.angular_accel_limit if t_cfg is not None else None
+    return TemplateSwitcher(
+        cl, phases, schedule=schedule, rule=rule,
+        blend_time=t_cfg.blend_time if t_cfg else 0.0,
+        accel_limit=accel, angular_accel_limit=None if ang is None else math.radians(ang),
+        safety=safety, policy=policy,
+    )

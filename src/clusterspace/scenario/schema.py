@@ -15,13 +15,13 @@ in the convention named by ``heading_convention``:
     REP-103: headings counter-clockwise from east.
 
 :func:`load_scenario` returns a :class:`Scenario` (the validated file, in the file's units);
-``clusterspace.sim.build`` converts it to ENU radians when it builds the parts. Bundled scenarios
-(``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``) ship inside the
-package; :func:`bundled_scenarios` lists them.
+:mod:`clusterspace.scenario.build` converts it to ENU radians when it builds the parts. Bundled
+scenarios (``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``,
+``line-up``, ``narrow-passage``) ship inside the package; :func:`bundled_scenarios` lists them.
 
 Example
 -------
->>> from clusterspace.sim.scenario import load_scenario
+>>> from clusterspace.scenario import load_scenario
 >>> sc = load_scenario("paper-fig7")
 >>> sc.cluster, sc.servo_rate_hz
 ('triangle3', 10.0)
@@ -47,7 +47,7 @@ from pydantic import (
     model_validator,
 )
 
-from clusterspace.sim.scenario_ext import (
+from clusterspace.scenario.sections import (
     AvoidanceConfig,
     ObstacleConfig,
     ShapePolicyConfig,
@@ -364,7 +364,7 @@ class Scenario(_Strict):
     controller: ControllerConfig
     desired: Desired
     scoring: ScoringConfig = Field(default_factory=ScoringConfig)
-    # clusterspace.sim.scenario_ext: obstacles, avoidance, template switching
+    # the sections of clusterspace.scenario.sections: obstacles, avoidance, template switching
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     avoidance: AvoidanceConfig | None = None
     templates: TemplatesConfig | None = None
@@ -506,9 +506,14 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     return sc.model_copy(update={"source": source})
 
 
+def _bundled_folder() -> Any:
+    """The folder of the bundled scenario files."""
+    return resources.files("clusterspace.scenario") / "scenarios"
+
+
 def bundled_scenarios() -> tuple[str, ...]:
     """Names of the scenarios shipped inside the package."""
-    root = resources.files("clusterspace.sim") / "scenarios"
+    root = _bundled_folder()
     return tuple(sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml")))
 
 
@@ -534,7 +539,7 @@ def load_scenario(spec: str | Path) -> Scenario:
                 f"scenario: {spec_s!r} is neither a scenario file nor a bundled scenario; "
                 f"bundled: {', '.join(bundled)}"
             )
-        text = (resources.files("clusterspace.sim") / "scenarios" / f"{spec_s}.toml").read_text()
+        text = (_bundled_folder() / f"{spec_s}.toml").read_text()
         source = spec_s
         base = None
     else:

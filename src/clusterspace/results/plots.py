@@ -606,9 +606,9 @@ def read_results(folder: Path) -> tuple[Any, Any, Any]:
     cluster : Cluster
     rec : Recording
     """
-    from clusterspace.sim.build import make_cluster
-    from clusterspace.sim.record import Recording
-    from clusterspace.sim.scenario import Scenario
+    from clusterspace.loop.record import Recording
+    from clusterspace.scenario.build import make_cluster
+    from clusterspace.scenario.schema import Scenario
 
     folder = Path(folder)
     sc = Scenario.model_validate_json((folder / "scenario.json").read_text())

@@ -33,7 +33,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
-    from clusterspace.sim.scenario import bundled_scenarios, load_scenario
+    from clusterspace.scenario.schema import bundled_scenarios, load_scenario
 
     for name in bundled_scenarios():
         print(f"{name:<18} {load_scenario(name).description}")

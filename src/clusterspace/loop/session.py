@@ -11,7 +11,8 @@ Every tick at ``t = t0 + k / servo_rate``::
     plant.actuate(t, commands); plant.advance(t + dt)
 
 The session holds no control math: it sequences the control layer's controller, the models
-layer's estimator and adapter, and a :class:`~clusterspace.sim.plant.Plant`.
+layer's estimator and adapter, and a :class:`~clusterspace.loop.Plant` (the interfaces are in
+:mod:`clusterspace.loop.parts`).
 
 Safety (used by the pilot station and the ROS 2 plant)
 ------------------------------------------------------------------------
@@ -22,8 +23,7 @@ Safety (used by the pilot station and the ROS 2 plant)
   ``fault(t)`` says why its estimate is unfit (a robot not seen yet, a stale input by the
   estimator's own timeouts, the fused estimator's position uncertainty over its bound), the
   tick sends zero commands with reason ``"no fresh input: <why>"``, naming the robot (not
-  latched: control resumes when the estimate is fit again). An estimator without ``fault``
-  is judged by ``ready`` and ``age(t)`` against ``input_timeout``. The same happens when
+  latched: control resumes when the estimate is fit again). The same happens when
   the estimate is at a singular configuration (``"singular estimate"``) and when the
   controller itself returns zero (``"controller: no input"`` for a desired motion that
   turned non-finite, ``"controller: singular"`` for an undefined J^-1).
@@ -43,15 +43,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import Motion, SingularConfigurationError
-from clusterspace.sim.plant import Plant
-from clusterspace.sim.record import TickRecord
+from clusterspace.loop.parts import CommandedEstimator, Controller, Estimator, Plant, check_parts
+from clusterspace.loop.record import TickRecord
+
+if TYPE_CHECKING:
+    from clusterspace.kinematics import Cluster
 
 __all__ = ["NO_FRESH_INPUT", "SINGULAR_ESTIMATE", "Session"]
 
@@ -101,14 +104,16 @@ class Session:
     ----------
     cluster : Cluster
         The cluster definition (ENU).
-    controller : ClusterController
+    controller : Controller
         ``controller.initial_state()`` and
-        ``controller.step(state, C_hat, C_des, dC_des, dt) -> (dR_cmd, state, info)``.
-    estimator : object
-        ``update(t, measurements) -> R_hat``, ``ready``, and either ``fault(t) -> str or
-        None`` (the estimator judges its inputs by its own settings) or ``age(t) -> (n,)``.
+        ``controller.step(state, C_hat, C_des, dC_des, dt) -> (dR_cmd, state, info)``
+        (:class:`~clusterspace.loop.Controller`).
+    estimator : Estimator
+        ``update(t, measurements) -> R_hat``, ``ready`` and ``fault(t) -> str or None`` (the
+        estimator judges its inputs by its own settings; :class:`~clusterspace.loop.Estimator`).
+        One with ``command(t, commands)`` also hears the commands each tick.
     plant : Plant
-        What the commands drive.
+        What the commands drive (:class:`~clusterspace.loop.Plant`).
     desired : callable or array_like
         Desired motion ``motion(t) -> (C_des, dC_des)`` or a constant ``C_des``.
     servo_rate_hz : float
@@ -118,40 +123,27 @@ class Session:
         robot adapter); zero ``dR`` must give zero commands.
     command_names : sequence of str
         Names of one robot's command entries (``("v", "omega")`` for differential drive).
-    input_timeout : float, optional
-        For an estimator without ``fault``: seconds after which a robot's estimate is stale
-        (zero commands); default 1 s. An estimator with ``fault`` has its own timeouts:
-        giving this too is an error.
     t0 : float
         Time of the first tick.
     """
 
     def __init__(
         self,
-        cluster: Any,
-        controller: Any,
-        estimator: Any,
+        cluster: Cluster,
+        controller: Controller,
+        estimator: Estimator,
         plant: Plant,
         desired: Motion | ArrayLike,
         *,
         servo_rate_hz: float,
         adapter: Callable[[NDArray, NDArray], NDArray],
         command_names: tuple[str, ...] | list[str],
-        input_timeout: float | None = None,
         t0: float = 0.0,
     ) -> None:
         if not servo_rate_hz > 0:
             raise ValueError(f"servo_rate_hz: expected a positive rate, got {servo_rate_hz}")
-        fault = getattr(estimator, "fault", None)
-        self._fault = fault if callable(fault) else None
-        if input_timeout is not None and self._fault is not None:
-            raise ValueError(
-                "input_timeout: this estimator judges its own inputs (fault(t)); set its "
-                "own timeouts (position_timeout, heading_timeout) instead"
-            )
-        input_timeout = 1.0 if input_timeout is None else input_timeout
-        if not input_timeout > 0:
-            raise ValueError(f"input_timeout: expected a positive time, got {input_timeout}")
+        check_parts(plant=plant, estimator=estimator, controller=controller, motion=desired
+                    if callable(desired) else None)
         self.cluster = cluster
         self.controller = controller
         self.estimator = estimator
@@ -161,7 +153,6 @@ class Session:
         self.command_size = len(self.command_names)
         self.servo_rate_hz = float(servo_rate_hz)
         self.dt = 1.0 / self.servo_rate_hz
-        self.input_timeout = float(input_timeout)
         self.t0 = float(t0)
         self.tick = 0
         self._state = controller.initial_state()
@@ -170,25 +161,9 @@ class Session:
         self._zero_cmd = np.zeros((cluster.n, self.command_size))
         self._zero_dR = np.zeros(cluster.size)
         self._desired: Motion = self._check_motion(desired)
-        self._feeds_commands = callable(getattr(estimator, "command", None))
-        self._max_age = getattr(estimator, "max_age", None)
+        # Estimators that predict with the commanded velocities (no odometry) hear them.
+        self._commanded = estimator if isinstance(estimator, CommandedEstimator) else None
         self.scenario: Any = None
-
-    # ---------------------------------------------------------------- construction
-    @classmethod
-    def from_scenario(cls, scenario: Any, plant: Plant | None = None) -> Session:
-        """Build the session a scenario describes.
-
-        Parameters
-        ----------
-        scenario : Scenario or str or Path
-            A validated scenario, a bundled name or a TOML path.
-        plant : Plant, optional
-            The plant to drive; default a :class:`SimulatedPlant` built from the scenario.
-        """
-        from clusterspace.sim.build import build_session
-
-        return build_session(scenario, plant)
 
     # ---------------------------------------------------------------------- time
     @property
@@ -280,16 +255,8 @@ class Session:
         dR = self._zero_dR
         commands = self._zero_cmd
         ready = bool(estimator.ready)
-        why = None
-        if self._fault is not None:
-            why = self._fault(t)
-            fresh = why is None and ready and R_hat is not None
-        else:
-            fresh = ready and R_hat is not None
-            if fresh:
-                # max_age(t) where the estimator offers it: age(t).max() on plain floats
-                oldest = self._max_age(t) if self._max_age is not None else estimator.age(t).max()
-                fresh = bool(oldest <= self.input_timeout)
+        why = estimator.fault(t)
+        fresh = why is None and ready and R_hat is not None
         if R_hat is not None and ready:
             # the record's own copy (an estimator may hand out its internal buffer)
             R_hat = _vector_copy(R_hat)
@@ -307,9 +274,9 @@ class Session:
             reason = latched
         if not reason:
             dR, self._state, info = self.controller.step(self._state, C_hat, C_des, dC_des, self.dt)
-            condition = float(getattr(info, "condition", float("nan")))
-            saturated = bool(getattr(info, "saturated", False))
-            why = getattr(info, "reason", "")
+            condition = float(info.condition)
+            saturated = bool(info.saturated)
+            why = info.reason
             if why in ("no input", "singular"):
                 # The controller itself commanded zero (non-finite desired state, singular
                 # J^-1): report it like any other forced stop.
@@ -323,9 +290,8 @@ class Session:
             # Zero commands; reset the controller so it resumes without a kick.
             self._state = self.controller.initial_state()
         compute = time.perf_counter() - c0
-        if self._feeds_commands:
-            # Estimators that predict with the commanded velocities (no odometry) hear them.
-            estimator.command(t, commands)
+        if self._commanded is not None:
+            self._commanded.command(t, commands)
 
         plant.actuate(t, commands)
         self.tick += 1

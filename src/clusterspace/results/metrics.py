@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from clusterspace.base import wrap_angle
-from clusterspace.sim.record import Recording
+from clusterspace.loop.record import Recording
 
 __all__ = ["compute_metrics", "step_changes"]
 
@@ -132,4 +132,40 @@ def compute_metrics(
             "unit": "s",
         },
     )
+    return out
+
+
+def safety_metrics(rec: Any, sc: Any) -> dict[str, Any]:
+    """Smallest robot-robot distance and obstacle clearance over a run (true poses)."""
+    from clusterspace.control.avoidance import clearances
+    from clusterspace.scenario.build import make_obstacles
+
+    obstacles = make_obstacles(sc)
+    radius = sc.avoidance.robot_radius if sc.avoidance is not None else 0.0
+    dmin, hmin, t_d, t_h = math.inf, math.inf, None, None
+    for t, R in zip(rec.t, rec.R_true, strict=True):
+        if not np.isfinite(R).all():
+            continue
+        d, h = clearances(R, obstacles, radius)
+        if d < dmin:
+            dmin, t_d = d, float(t)
+        if h < hmin:
+            hmin, t_h = h, float(t)
+    out: dict[str, Any] = {
+        "min_robot_distance_m": dmin, "at_s": t_d,
+        "min_distance_required_m": sc.avoidance.min_distance if sc.avoidance else None,
+        "min_obstacle_clearance_m": hmin if obstacles else None,
+        "clearance_at_s": t_h if obstacles else None,
+        "robot_radius_m": radius,
+    }
+    if sc.templates is not None:
+        dR = np.asarray(rec.dR_cmd, dtype=float)
+        dt = 1.0 / sc.servo_rate_hz
+        acc = np.zeros(len(dR))
+        if len(dR) > 1:
+            d = np.diff(dR, axis=0).reshape(len(dR) - 1, -1, 3)[:, :, :2]
+            acc[1:] = np.hypot(d[..., 0], d[..., 1]).max(axis=1) / dt
+        out["max_command_accel_mps2"] = float(acc.max()) if len(acc) else 0.0
+        out["accel_limit_mps2"] = sc.templates.accel_limit
+        out["switches"] = [{"t": s.at, "to": s.name} for s in sc.templates.switch]
     return out

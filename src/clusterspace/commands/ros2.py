@@ -55,7 +55,7 @@ def _namespaces(spec: str | None, n: int) -> tuple[str, ...]:
 
 
 def _load(spec: str):
-    from clusterspace.sim import load_scenario
+    from clusterspace.scenario import load_scenario
 
     return load_scenario(spec)
 
@@ -147,8 +147,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     if args.foxglove is not None:
         import tempfile
 
-        from clusterspace.sim.build import make_cluster
-        from clusterspace.sim.outputs import LiveView
+        from clusterspace.results.outputs import LiveView
+        from clusterspace.scenario.build import make_cluster
 
         # The robots' processes log their true poses (10 Hz); the view follows those logs.
         if log_dir is None:
@@ -307,7 +307,7 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
     from clusterspace.io.ros2.cluster_topics import ClusterTopics
     from clusterspace.io.ros2.config import ensure_dds_config
     from clusterspace.io.ros2.plant import Ros2Plant
-    from clusterspace.sim.build import build_session, make_cluster
+    from clusterspace.scenario.build import build_session, make_cluster
 
     ensure_dds_config(args.dds_config)
     events_path = tmp / "events.jsonl"
@@ -342,7 +342,7 @@ def _control_loop(args, sc, names, state, config, out: Path, tmp: Path) -> int:
     view = None
     try:
         if args.foxglove is not None:
-            from clusterspace.sim.outputs import LiveView
+            from clusterspace.results.outputs import LiveView
 
             cl = make_cluster(sc)
             view = LiveView(cl, _command_names(sc), port=args.foxglove,
@@ -444,21 +444,21 @@ def _percentile(values: list[float], q: float) -> float:
 
 def _prepare_results(out: Path, force: bool) -> Path:
     """A temporary folder beside ``out`` (refused if ``out`` is not empty, unless forced)."""
-    from clusterspace.sim import runner
+    from clusterspace.results import run
 
-    return runner.prepare_output(out, force)
+    return run.prepare_output(out, force)
 
 
 def _write_results(tmp: Path, out: Path, sc: Any, ticks: list, session: Any,
                    summary: dict[str, Any]) -> None:
-    """Write the results folder of ``clusterspace run`` with the sim layer's writers."""
-    from clusterspace.sim import runner
+    """Write the results folder, as ``clusterspace run`` does for a simulated run."""
+    from clusterspace.results import run
 
-    rec, metrics = runner.score(sc, ticks, session)
+    rec, metrics = run.score(sc, ticks, session)
     metrics["transport"] = "ros2"
     metrics["ros2"] = summary
-    runner.write_results(tmp, sc, rec, metrics, session)
-    runner.commit_output(tmp, out)
+    run.write_results(tmp, sc, rec, metrics, session)
+    run.commit_output(tmp, out)
 
 
 # ---------------------------------------------------------------------------- register

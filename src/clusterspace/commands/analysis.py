@@ -12,7 +12,7 @@ from clusterspace.arguments import seed
 def _analyze(args: argparse.Namespace) -> int:
     from clusterspace.analysis.noise import Axis, default_axes, noise_map, save_noise_map
     from clusterspace.kinematics.builtins import cluster
-    from clusterspace.results_folder import results_folder
+    from clusterspace.results.folder import results_folder
 
     params = {"n": args.n} if args.n is not None else {}
     if args.cluster == "planar" and not params:

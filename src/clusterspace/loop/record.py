@@ -1,6 +1,6 @@
 """What one servo tick records, and a whole run as arrays.
 
-:class:`TickRecord` is what :meth:`clusterspace.sim.Session.step` returns; :class:`Recording`
+:class:`TickRecord` is what :meth:`clusterspace.loop.Session.step` returns; :class:`Recording`
 stacks them into arrays for metrics, CSV, MCAP and plots. Everything is ENU, SI, radians.
 """
 
@@ -20,7 +20,7 @@ __all__ = ["Recording", "RecordingBuffer", "TickRecord"]
 
 @dataclass(frozen=True)
 class TickRecord:
-    """One servo tick of a :class:`~clusterspace.sim.Session`.
+    """One servo tick of a :class:`~clusterspace.loop.Session`.
 
     Attributes
     ----------
@@ -230,8 +230,8 @@ class RecordingBuffer:
 
     Examples
     --------
-    >>> from clusterspace.sim import Session, load_scenario
-    >>> session = Session.from_scenario(load_scenario("paper-fig6"))
+    >>> from clusterspace.sim import build_session
+    >>> session = build_session("paper-fig6")
     >>> buf = RecordingBuffer(session.cluster.size, capacity=4)
     >>> for _ in range(10):
     ...     buf.append(session.step())
@@ -272,7 +272,7 @@ class RecordingBuffer:
             self._arrays[name] = new
 
     def append(self, tick: TickRecord) -> None:
-        """Add one tick (as :meth:`clusterspace.sim.Session.step` returned it)."""
+        """Add one tick (as :meth:`clusterspace.loop.Session.step` returned it)."""
         if not self._arrays:
             self._allocate(tick)
         elif self._n == self._cap:

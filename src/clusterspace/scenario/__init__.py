@@ -1,0 +1,45 @@
+"""Scenario files: the schema that validates them (:mod:`~clusterspace.scenario.schema`, with
+the obstacle, avoidance and template sections in :mod:`~clusterspace.scenario.sections`) and the
+builders that turn one into running parts around a plant (:mod:`~clusterspace.scenario.build`).
+
+The bundled scenarios (``paper-fig6``, ``paper-fig7``, their ``-tuned`` versions, ``line-up``,
+``narrow-passage``) ship in ``clusterspace/scenario/scenarios``.
+
+>>> from clusterspace.scenario import load_scenario
+>>> sc = load_scenario("paper-fig7")
+>>> sc.cluster, sc.servo_rate_hz
+('triangle3', 10.0)
+
+Names load on first use (pydantic loads only when a scenario is read).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "Scenario": "clusterspace.scenario.schema",
+    "ScenarioError": "clusterspace.scenario.schema",
+    "load_scenario": "clusterspace.scenario.schema",
+    "parse_scenario": "clusterspace.scenario.schema",
+    "bundled_scenarios": "clusterspace.scenario.schema",
+    "as_scenario": "clusterspace.scenario.build",
+    "build_session": "clusterspace.scenario.build",
+    "make_cluster": "clusterspace.scenario.build",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'clusterspace.scenario' has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,191 @@
+"""Scenario sections for the paper's Sec. VIII: ``obstacles``, ``avoidance``, ``templates``.
+
+All three are optional; a scenario without them runs exactly as before. Units as in the rest
+of a scenario file: SI, angles in degrees in the file's ``heading_convention``.
+
+.. code-block:: toml
+
+    [[obstacles]]                      # circles and polygons, world frame (ENU), m
+    type = "polygon"
+    vertices = [[10, 1], [20, 1], [20, 5], [10, 5]]
+    [[obstacles]]
+    type = "circle"
+    center = [4, -3]
+    radius = 0.6
+
+    [avoidance]                        # repulsive fields + the safety filter
+    robot_radius = 0.25                # footprint, m
+    min_distance = 1.5                 # robot-robot centre distance that holds, m
+    influence = 1.0                    # obstacle clearance where the field starts, m
+    pair_influence = 2.5               # robot-robot distance where robots start to repel, m
+    gain = 0.02
+    shape_penalty = 20.0               # how hard the cluster tries to keep its shape
+    gamma = 1.0                        # barrier rate of the safety filter, 1/s
+    buffer = 0.1                       # extra distance the filter keeps (lag, noise), m
+
+    [templates]                        # template switching with bumpless transfer
+    blend_time = 2.0                   # command cross-fade, s
+    accel_limit = 1.0                  # m/s^2 on every robot's commanded velocity
+    [[templates.switch]]
+    at = 16.0                          # s
+    name = "line"
+    cluster = "line3"                  # a built-in, "line3", or "triangle3[213]" (relabelled)
+    kp = { xc = 0.5, yc = 0.5, thc = 0.5, L = 0.5, a = 0.5, b = 0.5 }
+    legs = [ { duration = 10, values = { thc = 0, b = 0, L = 6 } },
+             { duration = 55, values = { xc = 27 } } ]
+
+The first phase is the scenario's own cluster, controller and desired motion. Each switch
+starts a phase on its template whose desired motion starts from the previous desired pose
+re-expressed in the new template (:class:`~clusterspace.control.templates.TemplateSwitcher`)
+and moves through the ``legs`` (quintic legs; unnamed variables hold). A switch without
+``legs`` re-expresses the scenario's desired motion into the new template instead.
+
+The builders (:func:`clusterspace.scenario.build.supervise`) turn these sections into the
+controller the session runs; :func:`clusterspace.results.metrics.safety_metrics` scores a run.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from clusterspace.control.avoidance import RepulsiveField, SafetyFilter
+
+__all__ = [
+    "AvoidanceConfig",
+    "CircleObstacle",
+    "EquivalentGeometryConfig",
+    "PolygonObstacle",
+    "ShapePolicyConfig",
+    "SwitchConfig",
+    "TemplatesConfig",
+]
+
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+_FIELD = RepulsiveField()
+_FILTER = SafetyFilter()
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CircleObstacle(_Strict):
+    type: Literal["circle"]
+    center: tuple[Finite, Finite]
+    radius: PosFloat
+
+
+class PolygonObstacle(_Strict):
+    type: Literal["polygon"]
+    vertices: list[tuple[Finite, Finite]] = Field(min_length=3)
+
+
+ObstacleConfig = Annotated[CircleObstacle | PolygonObstacle, Field(discriminator="type")]
+
+
+class AvoidanceConfig(_Strict):
+    # Defaults are the API's (RepulsiveField, SafetyFilter): one place for each.
+    robot_radius: NonNegFloat = _FIELD.robot_radius
+    min_distance: PosFloat = _FIELD.min_distance
+    influence: PosFloat = _FIELD.influence
+    pair_influence: PosFloat = _FIELD.pair_influence
+    gain: NonNegFloat = _FIELD.gain
+    max_push: PosFloat = _FIELD.max_push
+    shape_penalty: NonNegFloat = _FIELD.shape_penalty
+    margin: NonNegFloat = _FIELD.margin
+    """Clearance kept between a robot's footprint and an obstacle, m."""
+    gamma: PosFloat = _FILTER.gamma
+    buffer: NonNegFloat = _FILTER.buffer
+    """Distance the safety filter keeps on top of min_distance and margin, m (lag, noise)."""
+    safety_filter: bool = True
+
+    @model_validator(mode="after")
+    def _ranges(self) -> AvoidanceConfig:
+        if self.pair_influence <= self.min_distance:
+            raise ValueError("pair_influence: must be larger than min_distance")
+        if self.influence <= self.margin:
+            raise ValueError("influence: must be larger than margin")
+        return self
+
+
+class LegConfig(_Strict):
+    duration: PosFloat
+    values: dict[str, Finite]
+
+
+class SwitchConfig(_Strict):
+    at: NonNegFloat
+    """Time of the switch, s."""
+    name: str
+    cluster: str
+    kp: dict[str, NonNegFloat] = Field(min_length=1)
+    legs: list[LegConfig] = Field(default_factory=list)
+    inverse: Literal["exact", "dls"] = "dls"
+
+
+class EquivalentGeometryConfig(_Strict):
+    """Relabel the robots while the desired shape is near the line with ``middle`` in the
+    middle (paper Sec. VIII-B): a phase on ``triangle3[...]`` (an end robot as robot 1) that
+    runs the scenario's desired motion re-expressed, entered above ``enter`` and left below
+    ``leave`` (condition number of J^-1 at the desired pose)."""
+
+    middle: Literal[1, 2, 3] = 1
+    enter: PosFloat = 200.0
+    leave: PosFloat = 50.0
+
+    @model_validator(mode="after")
+    def _hysteresis(self) -> EquivalentGeometryConfig:
+        if not self.enter > self.leave > 1:
+            raise ValueError("expected enter > leave > 1")
+        return self
+
+
+class ShapePolicyConfig(_Strict):
+    """Limits on cluster variables (m, or degrees in the file's convention) applied to the
+    desired motion, and a barrier pushing the estimate back inside a crossed limit."""
+
+    limits: dict[str, tuple[Finite, Finite]] = Field(default_factory=dict)
+    barrier_gain: NonNegFloat = 0.5
+
+
+class TemplatesConfig(_Strict):
+    blend_time: NonNegFloat = 2.0
+    accel_limit: PosFloat | None = 1.0
+    angular_accel_limit: PosFloat | None = None
+    """deg/s^2 on every robot's commanded turn rate."""
+    switch: list[SwitchConfig] = Field(default_factory=list)
+    equivalent_geometry: EquivalentGeometryConfig | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> TemplatesConfig:
+        from clusterspace.kinematics import cluster as template_cluster
+
+        times = [s.at for s in self.switch]
+        if any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError("switch: times must increase")
+        problems = []
+        for i, s in enumerate(self.switch):
+            try:
+                cl = template_cluster(s.cluster)
+            except ValueError as exc:
+                problems.append(f"switch.{i}.cluster: {exc}")
+                continue
+            names = set(cl.cluster_vars)
+            for k in s.kp:
+                if k not in names:
+                    problems.append(f"switch.{i}.kp.{k}: unknown cluster variable of {s.cluster}")
+            for j, leg in enumerate(s.legs):
+                for k in leg.values:
+                    if k not in names:
+                        problems.append(f"switch.{i}.legs.{j}.values.{k}: unknown cluster "
+                                        f"variable of {s.cluster}")
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
