@@ -33,7 +33,8 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import wrap_angle
+from clusterspace.base import wrap_angle, wrap_angle_float
+from clusterspace.models.rollout import family_backend
 from clusterspace.models.sensors import (
     CompassReading,
     GPSFix,
@@ -96,15 +97,25 @@ def _too_old(t: float, stamps: NDArray, timeout: float, what: str) -> str | None
 
 
 def _batches(measurements: Measurements, n: int) -> list[MeasurementBatch]:
-    """The measurements as batches (:func:`~clusterspace.models.sensors.batches_of`), their
-    robot indices checked against ``n``."""
+    """The measurements as batches (:func:`~clusterspace.models.sensors.batches_of`), checked
+    (:func:`_check_batches`)."""
     out = batches_of(measurements)
-    for b in out:
+    _check_batches(out, n)
+    return out
+
+
+def _check_batches(batches: list[MeasurementBatch], n: int) -> None:
+    """Each batch's robot indices in ``[0, n)`` and its values one row of the kind's fields
+    per robot, else ``ValueError``."""
+    for b in batches:
         r = b.robot
         if r.size and not (r.dtype.kind in "iu" and 0 <= r.min() and r.max() < n):
             bad = r[(r < 0) | (r >= n)] if r.dtype.kind in "iu" else r
             raise ValueError(f"measurement robot: expected an index in [0, {n}), got {bad[0]!r}")
-    return out
+        if r.size and (r.ndim != 1 or b.values.shape != (len(r), _WIDTH[b.kind])):
+            raise ValueError(
+                f"measurement values: expected shape ({len(r)}, {_WIDTH[b.kind]}) for "
+                f"{len(r)} {b.kind.__name__} robots, got {np.shape(b.values)}")
 
 
 def _columns(cols: list[NDArray[np.float64]]) -> NDArray[np.float64]:
@@ -135,6 +146,11 @@ class RawEstimator:
         Age (s) beyond which a robot's last position fix (GPS or pose) is stale; None: never.
     heading_timeout : float or None
         Age (s) beyond which a robot's last heading (compass or pose) is stale; None: never.
+    backend : {"auto", "numba", "numpy"}
+        ``"numba"``: :meth:`update` runs a compiled kernel; ``"numpy"``: the plain numpy
+        reference it is tested against; ``"auto"`` (default): numba when it is installed and
+        ``CLUSTERSPACE_JIT`` is not ``0``. The results are equal. The choice made is
+        :attr:`backend`.
 
     Examples
     --------
@@ -158,17 +174,26 @@ class RawEstimator:
         *,
         position_timeout: float | None = 1.0,
         heading_timeout: float | None = 1.0,
+        backend: str = "auto",
     ) -> None:
         self.n = _check_n(n)
         self.position_timeout = _check_timeout("position_timeout", position_timeout)
         self.heading_timeout = _check_timeout("heading_timeout", heading_timeout)
+        self._kernels = family_backend(backend, "raw_estimator", _RAW_KERNELS)
+        self.backend: str = "numpy" if self._kernels is None else "numba"
+        """Which update runs: ``"numba"`` (compiled kernel) or ``"numpy"`` (reference)."""
         self.reset()
+        if self._kernels is not None:  # compile (or load from numba's cache) now
+            self._kernels["_raw_update_kernel"](self._R.reshape(self.n, 3), self._tp,
+                                                *_NO_BATCHES)
 
     def reset(self) -> None:
         """Forget every measurement."""
         self._R = np.full(3 * self.n, np.nan)
-        self._t_pos = np.full(self.n, -math.inf)
-        self._t_yaw = np.full(self.n, -math.inf)
+        self._tp = np.full((self.n, 2), -math.inf)  # stamps of position, heading
+        self._t_pos = self._tp[:, 0]
+        self._t_yaw = self._tp[:, 1]
+        self._ready = False
 
     def update(self, t: float, measurements: Measurements) -> NDArray[np.float64]:
         """Take the latest (by measurement time) of each kind per robot; return ``R_hat``.
@@ -176,6 +201,18 @@ class RawEstimator:
         ``measurements``: per-robot records or batches (or both), in arrival order; of two
         with the same stamp the later one wins.
         """
+        if self._kernels is None:
+            return self._update_reference(measurements)
+        bs = batches_of(measurements)
+        packed = _packed(bs)
+        if packed is None or self._kernels["_raw_update_kernel"](
+                self._R.reshape(self.n, 3), self._tp, *packed):
+            _check_batches(bs, self.n)  # raises, saying which (nothing was changed)
+            raise AssertionError("unreachable: the batches passed their checks")
+        return self._R.copy()
+
+    def _update_reference(self, measurements: Measurements) -> NDArray[np.float64]:
+        """:meth:`update` in numpy (the reference of the compiled kernel)."""
         R = self._R.reshape(self.n, 3)
         t_pos, t_yaw = self._t_pos, self._t_yaw
         for b in _batches(measurements, self.n):
@@ -203,8 +240,10 @@ class RawEstimator:
     @property
     def ready(self) -> bool:
         """Every robot has a position and a heading."""
-        # R entries are set only together with their (finite) stamps
-        return bool(self._t_pos.min() > -math.inf and self._t_yaw.min() > -math.inf)
+        if not self._ready:  # (once ready, ready until reset: stamps never go back)
+            # R entries are set only together with their (finite) stamps
+            self._ready = bool(self._tp.min() > -math.inf)
+        return self._ready
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's pose was last refreshed (older of position, heading)."""
@@ -309,6 +348,12 @@ class FusedEstimator:
     heading_timeout : float or None
         Age (s) beyond which a robot's last heading (compass or pose) makes the estimate
         unfit; None: never.
+    backend : {"auto", "numba", "numpy"}
+        ``"numba"``: :meth:`update` and :meth:`command` run compiled kernels (one call each);
+        ``"numpy"``: the plain numpy reference they are tested against; ``"auto"``
+        (default): numba when it is installed and ``CLUSTERSPACE_JIT`` is not ``0``. The
+        results agree to rounding. The choice made is :attr:`backend`. The noise parameters
+        are read when the filter is built or :meth:`reset`.
 
     Examples
     --------
@@ -360,8 +405,12 @@ class FusedEstimator:
         max_position_sigma: float = 1.0,
         position_timeout: float | None = None,
         heading_timeout: float | None = 1.0,
+        backend: str = "auto",
     ) -> None:
         self.n = _check_n(n)
+        self._kernels = family_backend(backend, "fused_estimator", _FUSED_KERNELS)
+        self.backend: str = "numpy" if self._kernels is None else "numba"
+        """Which update runs: ``"numba"`` (compiled kernels) or ``"numpy"`` (reference)."""
         for name, v in (
             ("gps_sigma", gps_sigma),
             ("compass_sigma", compass_sigma),
@@ -408,28 +457,51 @@ class FusedEstimator:
         self.position_timeout = _check_timeout("position_timeout", position_timeout)
         self.heading_timeout = _check_timeout("heading_timeout", heading_timeout)
         self.reset()
+        if self._kernels is not None:
+            # compile (or load from numba's cache) now, not in the servo loop's first tick:
+            # (on copies of the state, which they would change)
+            k, S, F = self._kernels, self._S.copy(), self._F.copy()
+            k["_fused_update_kernel"](S, F, self._hT.copy(), self._hX.copy(), self._hI.copy(),
+                                      *_NO_BATCHES, 0.0, self._prm, np.empty(3 * n))
+            k["_fused_command_kernel"](S, F, 0.0, np.zeros((n, 3)), self._prm)
+            k["_fused_health"](S, F, 0.0, 1.0, 1.0, 1.0)
 
     def reset(self) -> None:
         """Forget every measurement."""
         n = self.n
-        self._all = np.arange(n)
-        self._x = np.zeros((n, 3))  # (x, y, yaw) per robot
-        self._has_x = np.zeros(n, dtype=bool)
-        self._P = np.zeros((n, 6))  # packed symmetric covariance: xx, xy, xth, yy, yth, thth
-        self._t = np.full(n, -math.inf)  # filter time per robot
-        self._t_fix = np.full(n, -math.inf)  # filter time at which the last fix was fused
-        self._u = np.zeros((n, 3))  # last odometry (v, vy, omega)
-        self._u_t = np.full(n, -math.inf)
-        self._u_cmd = np.zeros((n, 3))  # last command (vx, vy, omega)
-        self._has_cmd = np.zeros(n, dtype=bool)
-        self._t_pos = np.full(n, -math.inf)
-        self._t_yaw = np.full(n, -math.inf)
-        self._has_yaw = np.zeros(n, dtype=bool)
-        self._has_pos = np.zeros(n, dtype=bool)
+        self._prm = np.array([
+            self.gps_var, self.compass_var, self.sv2, self.sw2, self.q_xy, self.q_yaw,
+            self.q_xy_no_input, self.q_yaw_no_input, self.initial_var_yaw,
+            self.odometry_timeout, self.history_s,
+            math.inf if self.gate2 is None else self.gate2, self.coast_var_v, self.coast_after])
+        # The state of every robot packed in one float row and one flag row (what the compiled
+        # kernels take); the reference methods work on the named column views.
+        S = self._S = np.zeros((n, _NS))
+        F = self._F = np.zeros((n, _NF), dtype=bool)
+        S[:, [_T, _TFIX, _UT, _TPOS, _TYAW, _PRUNE]] = -math.inf
+        self._x = S[:, _X:_X + 3]  # (x, y, yaw) per robot
+        self._has_x = F[:, _HAS_X]
+        self._P = S[:, _PC:_PC + 6]  # packed symmetric covariance: xx, xy, xth, yy, yth, thth
+        self._t = S[:, _T]  # filter time per robot
+        self._t_fix = S[:, _TFIX]  # filter time at which the last fix was fused
+        self._u = S[:, _U:_U + 3]  # last odometry (v, vy, omega)
+        self._u_t = S[:, _UT]
+        self._u_cmd = S[:, _UCMD:_UCMD + 3]  # last command (vx, vy, omega)
+        self._has_cmd = F[:, _HAS_CMD]
+        self._t_pos = S[:, _TPOS]
+        self._t_yaw = S[:, _TYAW]
+        self._has_yaw = F[:, _HAS_YAW]
+        self._has_pos = F[:, _HAS_POS]
         # a heading that came before the first position fix, for when that arrives
-        self._pend_yaw = np.zeros(n)
-        self._pend_t = np.zeros(n)
-        self._has_pend = np.zeros(n, dtype=bool)
+        self._pend_yaw = S[:, _PEND_YAW]
+        self._pend_t = S[:, _PEND_T]
+        self._has_pend = F[:, _HAS_PEND]
+        self._all = np.arange(n)
+        # The compiled path's history: a ring per robot (times _hT, poses _hX; _hI holds the
+        # start and the count of each robot's records), grown when one runs short.
+        self._hT = np.full((n, 8), -math.inf)
+        self._hX = np.zeros((n, 8, 3))
+        self._hI = np.zeros((n, 2), dtype=np.intp)
         # State history for late measurements: a ring of slots, oldest first from _h_start;
         # each slot holds one record (time, pose) for some robots (_hv). A robot's records
         # older than _prune (its last record's time less history_s) are out of its window.
@@ -440,8 +512,21 @@ class FusedEstimator:
         self._h_start = 0
         self._h_count = 0
         self._last = np.full(n, -1, dtype=np.intp)  # slot of each robot's latest record
-        self._prune = np.full(n, -math.inf)
+        self._prune = S[:, _PRUNE]
         self._seen_all = False
+
+    def _grow_history(self) -> None:
+        """Double the compiled path's history rings (each robot's records from slot 0)."""
+        n, cap = self._hT.shape
+        head, cnt = self._hI[:, 0], self._hI[:, 1]
+        order = (head[:, None] + np.arange(cap)) % cap  # each robot's records oldest first
+        rows = np.arange(n)[:, None]
+        hT = np.full((n, 2 * cap), -math.inf)
+        hX = np.zeros((n, 2 * cap, 3))
+        hT[:, :cap] = self._hT[rows, order]
+        hX[:, :cap] = self._hX[rows, order]
+        self._hT, self._hX = hT, hX
+        self._hI = np.column_stack([np.zeros(n, dtype=np.intp), cnt])
 
     # ------------------------------------------------------------------ model
     def _predict(self, idx: NDArray[np.intp], t: NDArray[np.float64] | float) -> None:
@@ -653,6 +738,11 @@ class FusedEstimator:
             raise ValueError(
                 f"body_velocity: expected shape ({self.n}, 3) or ({self.n}, 2), got {V.shape}"
             )
+        if self._kernels is not None:
+            if not V.flags.c_contiguous:
+                V = np.ascontiguousarray(V)
+            self._kernels["_fused_command_kernel"](self._S, self._F, float(t), V, self._prm)
+            return
         self._predict(self._all, t)  # the old command applies up to t
         self._u_cmd[:] = np.where(np.isfinite(V), V, 0.0)
         self._has_cmd[:] = True
@@ -663,6 +753,23 @@ class FusedEstimator:
         ``measurements``: per-robot records or batches (or both), any order: each robot's
         are fused in the order of their stamps (arrival order among equal stamps).
         """
+        if self._kernels is None:
+            return self._update_reference(t, measurements)
+        bs = batches_of(measurements)
+        packed = _packed(bs)
+        out = np.empty(3 * self.n)
+        status = -1 if packed is None else self._kernels["_fused_update_kernel"](
+            self._S, self._F, self._hT, self._hX, self._hI, *packed, float(t), self._prm, out)
+        if status:
+            if status == 1:
+                self._grow_history()
+            else:
+                _check_batches(bs, self.n)  # raises, saying which (nothing was changed)
+                raise AssertionError("unreachable: the batches passed their checks")
+        return out
+
+    def _update_reference(self, t: float, measurements: Measurements) -> NDArray[np.float64]:
+        """:meth:`update` in numpy (the reference of the compiled kernel)."""
         for kind, idx, tm, vals in self._groups(t, _batches(measurements, self.n)):
             if kind is OdometryReading:
                 sel = tm >= self._u_t[idx]
@@ -786,7 +893,9 @@ class FusedEstimator:
     @property
     def ready(self) -> bool:
         """Every robot has a position and a heading."""
-        return bool(self._has_x.all() and self._has_yaw.all())
+        if not self._seen_all:  # (once seen, robots are never forgotten until reset)
+            self._seen_all = bool(self._has_x.all() and self._has_yaw.all())
+        return self._seen_all
 
     def age(self, t: float) -> NDArray[np.float64]:
         """Seconds since each robot's last absolute measurement (older of position, heading)."""
@@ -809,11 +918,14 @@ class FusedEstimator:
         the largest position uncertainty if it is over ``max_position_sigma``. Judged on the
         state of the last :meth:`update` (call it with that update's ``t``).
         """
+        if self._kernels is not None and self._kernels["_fused_health"](
+                self._S, self._F, float(t), self.heading_timeout, self.position_timeout,
+                self.max_position_sigma * self.max_position_sigma):
+            self._seen_all = True
+            return None  # the common case, once per servo tick
         t_pos, t_yaw = self._t_pos, self._t_yaw
-        if not self._seen_all:
-            if not self.ready:
-                return _never_seen(t_pos, t_yaw) or "not every robot seen yet"
-            self._seen_all = True  # until reset: robots are never forgotten
+        if not self.ready:
+            return _never_seen(t_pos, t_yaw) or "not every robot seen yet"
         if t - float(t_yaw.min()) > self.heading_timeout:
             return _too_old(t, t_yaw, self.heading_timeout, "heading")
         if t - float(t_pos.min()) > self.position_timeout:
@@ -840,3 +952,410 @@ class FusedEstimator:
         out = np.stack([a, b, c, b, d, e, c, e, g], axis=1).reshape(self.n, 3, 3)
         out[~self._has_x] = np.nan
         return out
+
+
+# ----------------------------------------------------------------------------- compiled path
+# The estimators' per-tick arithmetic as plain loops over measurement rows and robots, in the
+# subset of Python that numba compiles (floats, math, preallocated arrays). Compiled, they are
+# the fast backend; the numpy methods above are the reference they are tested against
+# (tests/test_compiled_models.py). Each robot's measurements are fused in the order of their
+# stamps, as the reference's groups fuse them (robots never interact in the filter).
+#
+# Packed state, one row per robot (columns of FusedEstimator._S and _F):
+_X, _PC, _T, _TFIX, _U, _UT, _UCMD, _TPOS, _TYAW, _PEND_YAW, _PEND_T, _PRUNE = (
+    0, 3, 9, 10, 11, 14, 15, 18, 19, 20, 21, 22)
+_NS = 23
+_HAS_X, _HAS_YAW, _HAS_POS, _HAS_CMD, _HAS_PEND = 0, 1, 2, 3, 4
+_NF = 5
+# measurement kinds as codes; value widths
+_GPS, _COMPASS, _POSE, _ODOMETRY = 0, 1, 2, 3
+_KIND_CODE = {GPSFix: _GPS, CompassReading: _COMPASS, PoseReading: _POSE,
+              OdometryReading: _ODOMETRY}
+_WIDTH = {GPSFix: 2, CompassReading: 1, PoseReading: 3, OdometryReading: 3}
+# parameters (FusedEstimator._prm)
+(_GPS_VAR, _COMPASS_VAR, _SV2, _SW2, _Q_XY, _Q_YAW, _Q_XY_NO, _Q_YAW_NO, _INIT_VAR_YAW,
+ _ODO_TIMEOUT, _HISTORY_S, _GATE2, _COAST_VAR_V, _COAST_AFTER) = range(14)
+
+
+def _fused_predict(S, F, i, t, prm):
+    """FusedEstimator._predict of robot ``i`` to time ``t``."""
+    t_old = S[i, _T]
+    h = t - t_old
+    if not (h > 0 and F[i, _HAS_X]):
+        if t > t_old:
+            S[i, _T] = t
+        return
+    odo = t_old - S[i, _UT] <= prm[_ODO_TIMEOUT]
+    if odo:
+        v, vy, w = S[i, _U], S[i, _U + 1], S[i, _U + 2]
+    else:
+        v, vy, w = S[i, _UCMD], S[i, _UCMD + 1], S[i, _UCMD + 2]
+    known = odo or F[i, _HAS_CMD]
+    th = S[i, _X + 2]
+    thm = th + 0.5 * w * h
+    c, s = math.cos(thm), math.sin(thm)
+    dx = (v * c - vy * s) * h
+    dy = (v * s + vy * c) * h
+    a, b = -dy, dx
+    pxx, pxy, pxt = S[i, _PC], S[i, _PC + 1], S[i, _PC + 2]
+    pyy, pyt, ptt = S[i, _PC + 3], S[i, _PC + 4], S[i, _PC + 5]
+    nxt = pxt + a * ptt
+    nyt = pyt + b * ptt
+    nxx = pxx + 2 * a * pxt + a * a * ptt
+    nxy = pxy + a * pyt + b * pxt + a * b * ptt
+    nyy = pyy + 2 * b * pyt + b * b * ptt
+    h2 = h * h
+    sv2 = prm[_SV2]
+    qxy_density = prm[_Q_XY] if known else prm[_Q_XY_NO]
+    qpar = sv2 * h2 + qxy_density * h
+    qperp = (sv2 * h2 if vy != 0.0 else 0.0) + qxy_density * h
+    qxx = qpar * c * c + qperp * s * s
+    qyy = qpar * s * s + qperp * c * c
+    qxy = (qpar - qperp) * c * s
+    qtt = prm[_SW2] * h2 + (prm[_Q_YAW] if known else prm[_Q_YAW_NO]) * h
+    t_fix = S[i, _TFIX]
+    g1 = t - t_fix - prm[_COAST_AFTER]
+    if g1 > 0.0:
+        g0 = t_old - t_fix - prm[_COAST_AFTER]
+        drift = prm[_COAST_VAR_V] * (g1 * g1 - (g0 * g0 if g0 > 0.0 else 0.0))
+        qxx = qxx + drift
+        qyy = qyy + drift
+    S[i, _X] = S[i, _X] + dx
+    S[i, _X + 1] = S[i, _X + 1] + dy
+    S[i, _X + 2] = wrap_angle_float(th + w * h)
+    S[i, _PC] = nxx + qxx
+    S[i, _PC + 1] = nxy + qxy
+    S[i, _PC + 2] = nxt
+    S[i, _PC + 3] = nyy + qyy
+    S[i, _PC + 4] = nyt
+    S[i, _PC + 5] = ptt + qtt
+    S[i, _T] = t
+
+
+def _fused_correct_pos(S, i, zx, zy, rx, ry, prm):
+    """FusedEstimator._correct_pos of robot ``i`` (innovation against ``(rx, ry)``)."""
+    r = prm[_GPS_VAR]
+    pxx, pxy, pxt = S[i, _PC], S[i, _PC + 1], S[i, _PC + 2]
+    pyy, pyt, ptt = S[i, _PC + 3], S[i, _PC + 4], S[i, _PC + 5]
+    ex, ey = zx - rx, zy - ry
+    sxx, sxy, syy = pxx + r, pxy, pyy + r
+    det = sxx * syy - sxy * sxy
+    ixx, ixy, iyy = syy / det, -sxy / det, sxx / det
+    d2 = ex * (ixx * ex + ixy * ey) + ey * (ixy * ex + iyy * ey)
+    if d2 > prm[_GATE2]:
+        return
+    if S[i, _T] > S[i, _TFIX]:
+        S[i, _TFIX] = S[i, _T]
+    k00, k01 = pxx * ixx + pxy * ixy, pxx * ixy + pxy * iyy
+    k10, k11 = pxy * ixx + pyy * ixy, pxy * ixy + pyy * iyy
+    k20, k21 = pxt * ixx + pyt * ixy, pxt * ixy + pyt * iyy
+    S[i, _X] = S[i, _X] + k00 * ex + k01 * ey
+    S[i, _X + 1] = S[i, _X + 1] + k10 * ex + k11 * ey
+    S[i, _X + 2] = wrap_angle_float(S[i, _X + 2] + k20 * ex + k21 * ey)
+    S[i, _PC] = pxx - (k00 * pxx + k01 * pxy)
+    S[i, _PC + 1] = pxy - (k00 * pxy + k01 * pyy)
+    S[i, _PC + 2] = pxt - (k00 * pxt + k01 * pyt)
+    S[i, _PC + 3] = pyy - (k10 * pxy + k11 * pyy)
+    S[i, _PC + 4] = pyt - (k10 * pxt + k11 * pyt)
+    S[i, _PC + 5] = ptt - (k20 * pxt + k21 * pyt)
+
+
+def _fused_correct_yaw(S, i, z, ref_yaw, r, prm):
+    """FusedEstimator._correct_yaw of robot ``i``."""
+    pxx, pxy, pxt = S[i, _PC], S[i, _PC + 1], S[i, _PC + 2]
+    pyy, pyt, ptt = S[i, _PC + 3], S[i, _PC + 4], S[i, _PC + 5]
+    e = wrap_angle_float(z - ref_yaw)
+    s = ptt + r
+    if e * e / s > prm[_GATE2]:
+        return
+    kx, ky, kt = pxt / s, pyt / s, ptt / s
+    S[i, _X] = S[i, _X] + kx * e
+    S[i, _X + 1] = S[i, _X + 1] + ky * e
+    S[i, _X + 2] = wrap_angle_float(S[i, _X + 2] + kt * e)
+    S[i, _PC] = pxx - kx * pxt
+    S[i, _PC + 1] = pxy - kx * pyt
+    S[i, _PC + 2] = pxt - kx * ptt
+    S[i, _PC + 3] = pyy - ky * pyt
+    S[i, _PC + 4] = pyt - ky * ptt
+    S[i, _PC + 5] = ptt - kt * ptt
+
+
+def _fused_remember(S, hT, hX, hI, i, history_s):
+    """One history record of robot ``i`` at its filter time, in its ring (``hT`` times, ``hX``
+    poses, ``hI`` (start, count)); records older than the window are dropped."""
+    cap = hT.shape[1]
+    t = S[i, _T]
+    head, cnt = hI[i, 0], hI[i, 1]
+    last = (head + cnt - 1) % cap
+    if cnt > 0 and hT[i, last] >= t:
+        k = last  # same time as the latest record: keep the new (corrected) state only
+    else:
+        if cnt == cap:  # (never: the update keeps two slots free, see _fused_update_kernel)
+            head = (head + 1) % cap
+            cnt -= 1
+        k = (head + cnt) % cap
+        cnt += 1
+    hT[i, k] = t
+    hX[i, k, 0] = S[i, _X]
+    hX[i, k, 1] = S[i, _X + 1]
+    hX[i, k, 2] = S[i, _X + 2]
+    prune = t - history_s
+    S[i, _PRUNE] = prune
+    while cnt > 0 and hT[i, head] < prune:
+        head = (head + 1) % cap
+        cnt -= 1
+    hI[i, 0] = head
+    hI[i, 1] = cnt
+
+
+def _fused_past(hT, hX, hI, i, tq):
+    """FusedEstimator._past of robot ``i`` at ``tq``: ``(ok, x, y, yaw)``."""
+    cap = hT.shape[1]
+    head, cnt = hI[i, 0], hI[i, 1]
+    if cnt == 0 or tq < hT[i, head]:
+        return False, 0.0, 0.0, 0.0
+    last = (head + cnt - 1) % cap
+    if tq >= hT[i, last]:
+        return True, hX[i, last, 0], hX[i, last, 1], hX[i, last, 2]
+    j = 0
+    while hT[i, (head + j) % cap] < tq:
+        j += 1
+    k = (head + j) % cap
+    if j == 0:
+        return True, hX[i, k, 0], hX[i, k, 1], hX[i, k, 2]
+    p = (head + j - 1) % cap
+    a = (tq - hT[i, p]) / (hT[i, k] - hT[i, p])
+    dth = wrap_angle_float(hX[i, k, 2] - hX[i, p, 2])
+    return (True, hX[i, p, 0] + a * (hX[i, k, 0] - hX[i, p, 0]),
+            hX[i, p, 1] + a * (hX[i, k, 1] - hX[i, p, 1]),
+            wrap_angle_float(hX[i, p, 2] + a * dth))
+
+
+def _fused_init(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
+    """FusedEstimator._init of robot ``i`` (not seen by position yet)."""
+    if kind == _COMPASS:
+        S[i, _PEND_YAW] = wrap_angle_float(v0)
+        S[i, _PEND_T] = tm
+        F[i, _HAS_PEND] = True
+        return
+    gv = prm[_GPS_VAR]
+    S[i, _X] = v0
+    S[i, _X + 1] = v1
+    S[i, _PC] = gv
+    S[i, _PC + 1] = 0.0
+    S[i, _PC + 2] = 0.0
+    S[i, _PC + 3] = gv
+    S[i, _PC + 4] = 0.0
+    if kind == _GPS:
+        S[i, _X + 2] = 0.0
+        S[i, _PC + 5] = prm[_INIT_VAR_YAW]
+    else:  # pose
+        S[i, _X + 2] = wrap_angle_float(v2)
+        S[i, _PC + 5] = prm[_COMPASS_VAR]
+        F[i, _HAS_YAW] = True
+        S[i, _TYAW] = tm
+    S[i, _TFIX] = t
+    F[i, _HAS_POS] = True
+    S[i, _TPOS] = tm
+    F[i, _HAS_X] = True
+    S[i, _T] = tm
+    if F[i, _HAS_PEND] and not F[i, _HAS_YAW]:
+        S[i, _X + 2] = S[i, _PEND_YAW]
+        S[i, _PC + 5] = prm[_COMPASS_VAR]
+        F[i, _HAS_YAW] = True
+        S[i, _TYAW] = S[i, _PEND_T]
+    F[i, _HAS_PEND] = False
+    _fused_remember(S, hT, hX, hI, i, prm[_HISTORY_S])
+
+
+def _fused_measurement(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
+    """Fuse one measurement of robot ``i`` stamped ``tm`` (values ``v0, v1, v2``)."""
+    if kind == _ODOMETRY:
+        if tm >= S[i, _UT]:
+            ti = S[i, _T]
+            _fused_predict(S, F, i, tm if tm >= ti else ti, prm)
+            S[i, _U] = v0  # (v, omega, vy) -> (v, vy, omega)
+            S[i, _U + 1] = v2
+            S[i, _U + 2] = v1
+            S[i, _UT] = tm
+        return
+    if not F[i, _HAS_X]:
+        _fused_init(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm)
+        return
+    late = tm < S[i, _T] - 1e-9
+    if late:
+        ok, r0, r1, r2 = _fused_past(hT, hX, hI, i, tm)
+        if not ok:  # older than the history: useless
+            return
+    else:
+        _fused_predict(S, F, i, tm, prm)
+        r0, r1, r2 = S[i, _X], S[i, _X + 1], S[i, _X + 2]
+    if kind == _GPS:
+        _fused_correct_pos(S, i, v0, v1, r0, r1, prm)
+        if tm > S[i, _TPOS]:
+            S[i, _TPOS] = tm
+    elif kind == _COMPASS:
+        if not F[i, _HAS_YAW]:
+            S[i, _X + 2] = wrap_angle_float(v0)
+            S[i, _PC + 5] = prm[_COMPASS_VAR]
+            F[i, _HAS_YAW] = True
+        else:
+            _fused_correct_yaw(S, i, v0, r2, prm[_COMPASS_VAR], prm)
+        if tm > S[i, _TYAW]:
+            S[i, _TYAW] = tm
+    else:  # pose
+        _fused_correct_pos(S, i, v0, v1, r0, r1, prm)
+        # late: the innovation against the past heading; else against the corrected one
+        _fused_correct_yaw(S, i, v2, r2 if late else S[i, _X + 2], prm[_COMPASS_VAR], prm)
+        F[i, _HAS_YAW] = True
+        if tm > S[i, _TPOS]:
+            S[i, _TPOS] = tm
+        if tm > S[i, _TYAW]:
+            S[i, _TYAW] = tm
+
+
+def _fused_update_kernel(S, F, hT, hX, hI, bkind, bt, boff, robots, vals, voff, t, prm, out):
+    """FusedEstimator.update: fuse the batches (kind codes ``bkind``, stamps ``bt``, rows
+    ``boff[b]:boff[b + 1]`` of ``robots``, values from ``vals[voff[b]]`` in rows of the kind's
+    width), predict every seen robot to ``t``, write ``R_hat`` to ``out`` (3 n,).
+
+    Returns 0, or 1 when a robot's history ring is short of room for the next update (the
+    caller grows it), or ``2 + r`` when row ``r`` names no robot (nothing is changed then).
+    """
+    n = S.shape[0]
+    for r in range(robots.shape[0]):
+        if robots[r] < 0 or robots[r] >= n:
+            return 2 + r
+    order = np.argsort(bt, kind="mergesort")  # stable: arrival order among equal stamps
+    for q in range(order.shape[0]):
+        b = order[q]
+        kind = bkind[b]
+        tm = t if t < bt[b] else bt[b]  # stamps capped at t
+        width = 2 if kind == _GPS else (1 if kind == _COMPASS else 3)
+        o = voff[b]
+        for r in range(boff[b], boff[b + 1]):
+            v0 = vals[o]
+            v1 = vals[o + 1] if width > 1 else 0.0
+            v2 = vals[o + 2] if width > 2 else 0.0
+            o += width
+            _fused_measurement(S, F, hT, hX, hI, kind, robots[r], tm, v0, v1, v2, t, prm)
+    status = 0
+    cap = hT.shape[1]
+    for i in range(n):
+        if F[i, _HAS_X]:
+            _fused_predict(S, F, i, t, prm)
+            _fused_remember(S, hT, hX, hI, i, prm[_HISTORY_S])
+            out[3 * i] = S[i, _X]
+            out[3 * i + 1] = S[i, _X + 1]
+            out[3 * i + 2] = S[i, _X + 2] if F[i, _HAS_YAW] else math.nan
+            if hI[i, 1] > cap - 2:  # the next update may add two records (init, tick)
+                status = 1
+        else:
+            out[3 * i] = math.nan
+            out[3 * i + 1] = math.nan
+            out[3 * i + 2] = math.nan
+    return status
+
+
+def _fused_command_kernel(S, F, t, V, prm):
+    """FusedEstimator.command: predict every robot to ``t``, then hold the commands ``V``
+    (n, 3), non-finite entries as zero."""
+    for i in range(S.shape[0]):
+        _fused_predict(S, F, i, t, prm)
+        for j in range(3):
+            S[i, _UCMD + j] = V[i, j] if math.isfinite(V[i, j]) else 0.0
+        F[i, _HAS_CMD] = True
+
+
+def _fused_health(S, F, t, heading_timeout, position_timeout, bound2):
+    """FusedEstimator.fault's common case: True when every robot is seen, within both
+    timeouts and its position covariance's trace within ``bound2`` (then there is no fault);
+    False when the full check must say why."""
+    for i in range(S.shape[0]):
+        if not (F[i, _HAS_X] and F[i, _HAS_YAW]):
+            return False
+        if t - S[i, _TYAW] > heading_timeout or t - S[i, _TPOS] > position_timeout:
+            return False
+        if not (S[i, _PC] + S[i, _PC + 3] <= bound2):
+            return False
+    return True
+
+
+def _raw_update_kernel(R, tp, bkind, bt, boff, robots, vals, voff):
+    """RawEstimator.update on packed batches (as :func:`_fused_update_kernel`'s), in arrival
+    order: ``R`` (n, 3) poses, ``tp`` (n, 2) stamps of position and heading. Returns 0, or
+    ``2 + r`` when row ``r`` names no robot (nothing is changed then)."""
+    n = R.shape[0]
+    for r in range(robots.shape[0]):
+        if robots[r] < 0 or robots[r] >= n:
+            return 2 + r
+    for b in range(bkind.shape[0]):
+        kind, tm = bkind[b], bt[b]
+        width = 2 if kind == _GPS else (1 if kind == _COMPASS else 3)
+        o = voff[b]
+        for r in range(boff[b], boff[b + 1]):
+            i = robots[r]
+            if kind == _GPS:
+                if tm >= tp[i, 0] and math.isfinite(vals[o]) and math.isfinite(vals[o + 1]):
+                    R[i, 0] = vals[o]
+                    R[i, 1] = vals[o + 1]
+                    tp[i, 0] = tm
+            elif kind == _COMPASS:
+                if tm >= tp[i, 1] and math.isfinite(vals[o]):
+                    R[i, 2] = wrap_angle_float(vals[o])
+                    tp[i, 1] = tm
+            elif kind == _POSE:
+                if (tm >= max(tp[i, 0], tp[i, 1])
+                        and math.isfinite(vals[o] + vals[o + 1] + vals[o + 2])):
+                    R[i, 0] = vals[o]
+                    R[i, 1] = vals[o + 1]
+                    R[i, 2] = wrap_angle_float(vals[o + 2])
+                    tp[i, 0] = tp[i, 1] = tm
+            o += width
+    return 0
+
+
+_FUSED_KERNELS = (wrap_angle_float, _fused_predict, _fused_correct_pos, _fused_correct_yaw,
+                  _fused_remember, _fused_past, _fused_init, _fused_measurement,
+                  _fused_update_kernel, _fused_command_kernel, _fused_health)
+_RAW_KERNELS = (wrap_angle_float, _raw_update_kernel)
+
+
+def _packed(batches: list[MeasurementBatch]) -> tuple:
+    """Batches as the kernels' arrays: ``(bkind, bt, boff, robots, vals, voff)``; None if a
+    batch's robots are not integers (the reference check then says which)."""
+    kinds, stamps, boff, voff, robots, vals = [], [], [0], [0], [], []
+    m = v = 0
+    for b in batches:
+        r, x = b.robot, b.values
+        k = len(r)
+        if not k:
+            continue
+        if r.dtype.kind not in "iu" or r.ndim != 1 or x.shape != (k, _WIDTH[b.kind]):
+            return None  # (kernels read exactly these shapes: bounds are not checked there)
+        kinds.append(_KIND_CODE[b.kind])
+        stamps.append(b.t)
+        m += k
+        v += x.size
+        boff.append(m)
+        voff.append(v)
+        robots.append(r)
+        vals.append(x.reshape(-1))
+    if len(robots) == 1:
+        r0, x0 = robots[0], vals[0]
+        ri = r0 if r0.dtype is _INTP else r0.astype(np.intp)
+        xf = x0 if x0.dtype is _F64 and x0.flags.c_contiguous else np.ascontiguousarray(
+            x0, dtype=float)
+    elif robots:
+        ri = np.concatenate(robots, dtype=np.intp, casting="unsafe")
+        xf = np.concatenate(vals, dtype=float, casting="unsafe")
+    else:
+        return _NO_BATCHES
+    return (np.array(kinds, dtype=np.int64), np.array(stamps, dtype=float),
+            np.array(boff, dtype=np.int64), ri, xf, np.array(voff, dtype=np.int64))
+
+
+_INTP = np.dtype(np.intp)
+_F64 = np.dtype(np.float64)
+_NO_BATCHES = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(1, dtype=np.int64),
+               np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros(1, dtype=np.int64))

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import os
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -359,18 +360,62 @@ def compiled_kernel(name: str) -> Callable[..., Any] | None:
     """
     if name not in ("diff_drive", "holonomic"):
         raise ValueError(f"name: expected 'diff_drive' or 'holonomic', got {name!r}")
+    py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
+    family = compiled_family(name, (py,))
+    return None if family is None else family[py.__name__]
+
+
+def compiled_family(name: str, functions: tuple[Callable[..., Any], ...]
+                    ) -> dict[str, Callable[..., Any]] | None:
+    """Plain-Python kernels compiled by numba, as ``{function name: compiled function}``, or
+    None without numba (or with ``CLUSTERSPACE_JIT=0``).
+
+    ``functions`` are written in the subset of Python that numba compiles and may call one
+    another by their module-global names: each is compiled with those names bound to the
+    compiled others (so a kernel's helpers are compiled once, and the plain functions stay
+    plain Python, the uncompiled reference). Built once per process under ``name``;
+    compilation itself is lazy (numba compiles a function on its first call) and cached on
+    disk (``cache=True``), so later processes only load it.
+    """
     if name not in _COMPILED:
-        fn = None
-        if os.environ.get("CLUSTERSPACE_JIT", "1") != "0":
-            try:
-                import numba
-            except ImportError:
-                numba = None
-            if numba is not None:
-                py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
-                try:
-                    fn = numba.njit(cache=True)(py)
-                except RuntimeError:  # no writable cache directory: compile in every process
-                    fn = numba.njit(py)
-        _COMPILED[name] = fn
+        _COMPILED[name] = _jit_family(functions)
     return _COMPILED[name]
+
+
+def family_backend(backend: str, name: str, functions: tuple[Callable[..., Any], ...]
+                   ) -> dict[str, Callable[..., Any]] | None:
+    """:func:`backend_kernel` for a family of kernels (:func:`compiled_family`): the compiled
+    family that ``backend`` asks for, or None for the numpy (reference) path."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numpy":
+        return None
+    family = compiled_family(name, functions)
+    if family is None and backend == "numba":
+        raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                         "and CLUSTERSPACE_JIT not set to 0")
+    return family
+
+
+def _jit_family(functions: tuple[Callable[..., Any], ...]) -> dict[str, Any] | None:
+    if os.environ.get("CLUSTERSPACE_JIT", "1") == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    out: dict[str, Any] = {}
+    namespaces = []
+    for fn in functions:
+        g = dict(fn.__globals__)
+        clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
+        clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
+        try:
+            out[fn.__name__] = numba.njit(cache=True)(clone)
+        except RuntimeError:  # no writable cache directory: compile in every process
+            out[fn.__name__] = numba.njit(clone)
+        namespaces.append(g)
+    for g in namespaces:  # each clone calls the compiled others by name
+        g.update(out)
+    return out
