@@ -186,6 +186,7 @@ class RawEstimator:
         if self._kernels is not None:  # compile (or load from numba's cache) now
             self._kernels["_raw_update_kernel"](self._R.reshape(self.n, 3), self._tp,
                                                 *_NO_BATCHES)
+            self._kernels["_raw_health"](self._tp, 0.0, 1.0, 1.0)
 
     def reset(self) -> None:
         """Forget every measurement."""
@@ -256,6 +257,9 @@ class RawEstimator:
     def fault(self, t: float) -> str | None:
         """None if every robot's fix and heading are fresh at ``t``, else why not (the robot
         with the oldest stale input, or the first one not seen yet)."""
+        if self._kernels is not None and self._kernels["_raw_health"](
+                self._tp, float(t), self.position_timeout, self.heading_timeout):
+            return None  # the common case, once per servo tick
         t_pos, t_yaw = self._t_pos, self._t_yaw
         oldest_pos, oldest_yaw = float(t_pos.min()), float(t_yaw.min())
         if oldest_pos == -math.inf or oldest_yaw == -math.inf:
@@ -461,8 +465,8 @@ class FusedEstimator:
             # compile (or load from numba's cache) now, not in the servo loop's first tick:
             # (on copies of the state, which they would change)
             k, S, F = self._kernels, self._S.copy(), self._F.copy()
-            k["_fused_update_kernel"](S, F, self._hT.copy(), self._hX.copy(), self._hI.copy(),
-                                      *_NO_BATCHES, 0.0, self._prm, np.empty(3 * n))
+            k["_fused_update_kernel"](S, F, self._H.copy(), *_NO_BATCHES, 0.0, self._prm,
+                                      np.empty(3 * n))
             k["_fused_command_kernel"](S, F, 0.0, np.zeros((n, 3)), self._prm)
             k["_fused_health"](S, F, 0.0, 1.0, 1.0, 1.0)
 
@@ -497,11 +501,10 @@ class FusedEstimator:
         self._pend_t = S[:, _PEND_T]
         self._has_pend = F[:, _HAS_PEND]
         self._all = np.arange(n)
-        # The compiled path's history: a ring per robot (times _hT, poses _hX; _hI holds the
-        # start and the count of each robot's records), grown when one runs short.
-        self._hT = np.full((n, 8), -math.inf)
-        self._hX = np.zeros((n, 8, 3))
-        self._hI = np.zeros((n, 2), dtype=np.intp)
+        # The compiled path's history: a ring of (t, x, y, yaw) records per robot (its oldest
+        # slot and count in _S), grown when one runs short.
+        self._H = np.zeros((n, 8, 4))
+        S[:, _HEAD] = S[:, _COUNT] = 0.0
         # State history for late measurements: a ring of slots, oldest first from _h_start;
         # each slot holds one record (time, pose) for some robots (_hv). A robot's records
         # older than _prune (its last record's time less history_s) are out of its window.
@@ -517,16 +520,13 @@ class FusedEstimator:
 
     def _grow_history(self) -> None:
         """Double the compiled path's history rings (each robot's records from slot 0)."""
-        n, cap = self._hT.shape
-        head, cnt = self._hI[:, 0], self._hI[:, 1]
+        n, cap, _ = self._H.shape
+        head = self._S[:, _HEAD].astype(np.intp)
         order = (head[:, None] + np.arange(cap)) % cap  # each robot's records oldest first
-        rows = np.arange(n)[:, None]
-        hT = np.full((n, 2 * cap), -math.inf)
-        hX = np.zeros((n, 2 * cap, 3))
-        hT[:, :cap] = self._hT[rows, order]
-        hX[:, :cap] = self._hX[rows, order]
-        self._hT, self._hX = hT, hX
-        self._hI = np.column_stack([np.zeros(n, dtype=np.intp), cnt])
+        H = np.zeros((n, 2 * cap, 4))
+        H[:, :cap] = self._H[np.arange(n)[:, None], order]
+        self._H = H
+        self._S[:, _HEAD] = 0.0
 
     # ------------------------------------------------------------------ model
     def _predict(self, idx: NDArray[np.intp], t: NDArray[np.float64] | float) -> None:
@@ -759,7 +759,7 @@ class FusedEstimator:
         packed = _packed(bs)
         out = np.empty(3 * self.n)
         status = -1 if packed is None else self._kernels["_fused_update_kernel"](
-            self._S, self._F, self._hT, self._hX, self._hI, *packed, float(t), self._prm, out)
+            self._S, self._F, self._H, *packed, float(t), self._prm, out)
         if status:
             if status == 1:
                 self._grow_history()
@@ -964,7 +964,8 @@ class FusedEstimator:
 # Packed state, one row per robot (columns of FusedEstimator._S and _F):
 _X, _PC, _T, _TFIX, _U, _UT, _UCMD, _TPOS, _TYAW, _PEND_YAW, _PEND_T, _PRUNE = (
     0, 3, 9, 10, 11, 14, 15, 18, 19, 20, 21, 22)
-_NS = 23
+_HEAD, _COUNT = 23, 24  # the robot's history ring: its oldest slot, its number of records
+_NS = 25
 _HAS_X, _HAS_YAW, _HAS_POS, _HAS_CMD, _HAS_PEND = 0, 1, 2, 3, 4
 _NF = 5
 # measurement kinds as codes; value widths
@@ -1080,14 +1081,14 @@ def _fused_correct_yaw(S, i, z, ref_yaw, r, prm):
     S[i, _PC + 5] = ptt - kt * ptt
 
 
-def _fused_remember(S, hT, hX, hI, i, history_s):
-    """One history record of robot ``i`` at its filter time, in its ring (``hT`` times, ``hX``
-    poses, ``hI`` (start, count)); records older than the window are dropped."""
-    cap = hT.shape[1]
+def _fused_remember(S, H, i, history_s):
+    """One history record of robot ``i`` at its filter time, in its ring ``H[i]`` (slots of
+    ``(t, x, y, yaw)``); records older than the window are dropped."""
+    cap = H.shape[1]
     t = S[i, _T]
-    head, cnt = hI[i, 0], hI[i, 1]
+    head, cnt = int(S[i, _HEAD]), int(S[i, _COUNT])
     last = (head + cnt - 1) % cap
-    if cnt > 0 and hT[i, last] >= t:
+    if cnt > 0 and H[i, last, 0] >= t:
         k = last  # same time as the latest record: keep the new (corrected) state only
     else:
         if cnt == cap:  # (never: the update keeps two slots free, see _fused_update_kernel)
@@ -1095,43 +1096,43 @@ def _fused_remember(S, hT, hX, hI, i, history_s):
             cnt -= 1
         k = (head + cnt) % cap
         cnt += 1
-    hT[i, k] = t
-    hX[i, k, 0] = S[i, _X]
-    hX[i, k, 1] = S[i, _X + 1]
-    hX[i, k, 2] = S[i, _X + 2]
+    H[i, k, 0] = t
+    H[i, k, 1] = S[i, _X]
+    H[i, k, 2] = S[i, _X + 1]
+    H[i, k, 3] = S[i, _X + 2]
     prune = t - history_s
     S[i, _PRUNE] = prune
-    while cnt > 0 and hT[i, head] < prune:
+    while cnt > 0 and H[i, head, 0] < prune:
         head = (head + 1) % cap
         cnt -= 1
-    hI[i, 0] = head
-    hI[i, 1] = cnt
+    S[i, _HEAD] = head
+    S[i, _COUNT] = cnt
 
 
-def _fused_past(hT, hX, hI, i, tq):
+def _fused_past(S, H, i, tq):
     """FusedEstimator._past of robot ``i`` at ``tq``: ``(ok, x, y, yaw)``."""
-    cap = hT.shape[1]
-    head, cnt = hI[i, 0], hI[i, 1]
-    if cnt == 0 or tq < hT[i, head]:
+    cap = H.shape[1]
+    head, cnt = int(S[i, _HEAD]), int(S[i, _COUNT])
+    if cnt == 0 or tq < H[i, head, 0]:
         return False, 0.0, 0.0, 0.0
     last = (head + cnt - 1) % cap
-    if tq >= hT[i, last]:
-        return True, hX[i, last, 0], hX[i, last, 1], hX[i, last, 2]
+    if tq >= H[i, last, 0]:
+        return True, H[i, last, 1], H[i, last, 2], H[i, last, 3]
     j = 0
-    while hT[i, (head + j) % cap] < tq:
+    while H[i, (head + j) % cap, 0] < tq:
         j += 1
     k = (head + j) % cap
     if j == 0:
-        return True, hX[i, k, 0], hX[i, k, 1], hX[i, k, 2]
+        return True, H[i, k, 1], H[i, k, 2], H[i, k, 3]
     p = (head + j - 1) % cap
-    a = (tq - hT[i, p]) / (hT[i, k] - hT[i, p])
-    dth = wrap_angle_float(hX[i, k, 2] - hX[i, p, 2])
-    return (True, hX[i, p, 0] + a * (hX[i, k, 0] - hX[i, p, 0]),
-            hX[i, p, 1] + a * (hX[i, k, 1] - hX[i, p, 1]),
-            wrap_angle_float(hX[i, p, 2] + a * dth))
+    a = (tq - H[i, p, 0]) / (H[i, k, 0] - H[i, p, 0])
+    dth = wrap_angle_float(H[i, k, 3] - H[i, p, 3])
+    return (True, H[i, p, 1] + a * (H[i, k, 1] - H[i, p, 1]),
+            H[i, p, 2] + a * (H[i, k, 2] - H[i, p, 2]),
+            wrap_angle_float(H[i, p, 3] + a * dth))
 
 
-def _fused_init(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
+def _fused_init(S, F, H, kind, i, tm, v0, v1, v2, t, prm):
     """FusedEstimator._init of robot ``i`` (not seen by position yet)."""
     if kind == _COMPASS:
         S[i, _PEND_YAW] = wrap_angle_float(v0)
@@ -1165,10 +1166,10 @@ def _fused_init(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
         F[i, _HAS_YAW] = True
         S[i, _TYAW] = S[i, _PEND_T]
     F[i, _HAS_PEND] = False
-    _fused_remember(S, hT, hX, hI, i, prm[_HISTORY_S])
+    _fused_remember(S, H, i, prm[_HISTORY_S])
 
 
-def _fused_measurement(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
+def _fused_measurement(S, F, H, kind, i, tm, v0, v1, v2, t, prm):
     """Fuse one measurement of robot ``i`` stamped ``tm`` (values ``v0, v1, v2``)."""
     if kind == _ODOMETRY:
         if tm >= S[i, _UT]:
@@ -1180,11 +1181,11 @@ def _fused_measurement(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
             S[i, _UT] = tm
         return
     if not F[i, _HAS_X]:
-        _fused_init(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm)
+        _fused_init(S, F, H, kind, i, tm, v0, v1, v2, t, prm)
         return
     late = tm < S[i, _T] - 1e-9
     if late:
-        ok, r0, r1, r2 = _fused_past(hT, hX, hI, i, tm)
+        ok, r0, r1, r2 = _fused_past(S, H, i, tm)
         if not ok:  # older than the history: useless
             return
     else:
@@ -1214,47 +1215,73 @@ def _fused_measurement(S, F, hT, hX, hI, kind, i, tm, v0, v1, v2, t, prm):
             S[i, _TYAW] = tm
 
 
-def _fused_update_kernel(S, F, hT, hX, hI, bkind, bt, boff, robots, vals, voff, t, prm, out):
-    """FusedEstimator.update: fuse the batches (kind codes ``bkind``, stamps ``bt``, rows
-    ``boff[b]:boff[b + 1]`` of ``robots``, values from ``vals[voff[b]]`` in rows of the kind's
-    width), predict every seen robot to ``t``, write ``R_hat`` to ``out`` (3 n,).
+def _fused_update_kernel(S, F, H, head, body, t, prm, out):
+    """FusedEstimator.update: fuse the packed batches (:func:`_packed`), predict every seen
+    robot to ``t``, write ``R_hat`` to ``out`` (3 n,).
 
     Returns 0, or 1 when a robot's history ring is short of room for the next update (the
-    caller grows it), or ``2 + r`` when row ``r`` names no robot (nothing is changed then).
+    caller grows it), or ``2 + r`` when the ``r``-th robot index names no robot (nothing is
+    changed then).
     """
     n = S.shape[0]
-    for r in range(robots.shape[0]):
-        if robots[r] < 0 or robots[r] >= n:
-            return 2 + r
-    order = np.argsort(bt, kind="mergesort")  # stable: arrival order among equal stamps
-    for q in range(order.shape[0]):
+    nb = head.shape[0]
+    status = _check_packed(head, body, n)
+    if status:
+        return status
+    order = np.argsort(head[:, 1], kind="mergesort")  # stable: arrival order among equals
+    starts = np.empty(nb, dtype=np.int64)
+    o = 0
+    for b in range(nb):
+        starts[b] = o
+        o += int(head[b, 2]) * (1 + _width(int(head[b, 0])))
+    for q in range(nb):
         b = order[q]
-        kind = bkind[b]
-        tm = t if t < bt[b] else bt[b]  # stamps capped at t
-        width = 2 if kind == _GPS else (1 if kind == _COMPASS else 3)
-        o = voff[b]
-        for r in range(boff[b], boff[b + 1]):
-            v0 = vals[o]
-            v1 = vals[o + 1] if width > 1 else 0.0
-            v2 = vals[o + 2] if width > 2 else 0.0
-            o += width
-            _fused_measurement(S, F, hT, hX, hI, kind, robots[r], tm, v0, v1, v2, t, prm)
-    status = 0
-    cap = hT.shape[1]
+        kind, m = int(head[b, 0]), int(head[b, 2])
+        tm = t if t < head[b, 1] else head[b, 1]  # stamps capped at t
+        width = _width(kind)
+        o = starts[b]
+        v = o + m  # the values follow the robots
+        for r in range(o, o + m):
+            v0 = body[v]
+            v1 = body[v + 1] if width > 1 else 0.0
+            v2 = body[v + 2] if width > 2 else 0.0
+            v += width
+            _fused_measurement(S, F, H, kind, int(body[r]), tm, v0, v1, v2, t, prm)
+    cap = H.shape[1]
     for i in range(n):
         if F[i, _HAS_X]:
             _fused_predict(S, F, i, t, prm)
-            _fused_remember(S, hT, hX, hI, i, prm[_HISTORY_S])
+            _fused_remember(S, H, i, prm[_HISTORY_S])
             out[3 * i] = S[i, _X]
             out[3 * i + 1] = S[i, _X + 1]
             out[3 * i + 2] = S[i, _X + 2] if F[i, _HAS_YAW] else math.nan
-            if hI[i, 1] > cap - 2:  # the next update may add two records (init, tick)
+            if S[i, _COUNT] > cap - 2:  # the next update may add two records (init, tick)
                 status = 1
         else:
             out[3 * i] = math.nan
             out[3 * i + 1] = math.nan
             out[3 * i + 2] = math.nan
     return status
+
+
+def _width(kind):
+    """Values per row of a measurement kind."""
+    return 2 if kind == _GPS else (1 if kind == _COMPASS else 3)
+
+
+def _check_packed(head, body, n):
+    """0 if every robot index of the packed batches is in ``[0, n)``, else ``2 + r`` for the
+    ``r``-th index (counted over the batches)."""
+    o = 0
+    r = 0
+    for b in range(head.shape[0]):
+        m = int(head[b, 2])
+        for j in range(o, o + m):
+            if not (0 <= body[j] < n):
+                return 2 + r
+            r += 1
+        o += m * (1 + _width(int(head[b, 0])))
+    return 0
 
 
 def _fused_command_kernel(S, F, t, V, prm):
@@ -1281,81 +1308,77 @@ def _fused_health(S, F, t, heading_timeout, position_timeout, bound2):
     return True
 
 
-def _raw_update_kernel(R, tp, bkind, bt, boff, robots, vals, voff):
-    """RawEstimator.update on packed batches (as :func:`_fused_update_kernel`'s), in arrival
-    order: ``R`` (n, 3) poses, ``tp`` (n, 2) stamps of position and heading. Returns 0, or
-    ``2 + r`` when row ``r`` names no robot (nothing is changed then)."""
-    n = R.shape[0]
-    for r in range(robots.shape[0]):
-        if robots[r] < 0 or robots[r] >= n:
-            return 2 + r
-    for b in range(bkind.shape[0]):
-        kind, tm = bkind[b], bt[b]
-        width = 2 if kind == _GPS else (1 if kind == _COMPASS else 3)
-        o = voff[b]
-        for r in range(boff[b], boff[b + 1]):
-            i = robots[r]
+def _raw_update_kernel(R, tp, head, body):
+    """RawEstimator.update on packed batches (:func:`_packed`), in arrival order: ``R``
+    (n, 3) poses, ``tp`` (n, 2) stamps of position and heading. Returns 0, or ``2 + r`` when
+    the ``r``-th robot index names no robot (nothing is changed then)."""
+    status = _check_packed(head, body, R.shape[0])
+    if status:
+        return status
+    o = 0
+    for b in range(head.shape[0]):
+        kind, tm, m = int(head[b, 0]), head[b, 1], int(head[b, 2])
+        v = o + m
+        for r in range(o, o + m):
+            i = int(body[r])
             if kind == _GPS:
-                if tm >= tp[i, 0] and math.isfinite(vals[o]) and math.isfinite(vals[o + 1]):
-                    R[i, 0] = vals[o]
-                    R[i, 1] = vals[o + 1]
+                if tm >= tp[i, 0] and math.isfinite(body[v]) and math.isfinite(body[v + 1]):
+                    R[i, 0] = body[v]
+                    R[i, 1] = body[v + 1]
                     tp[i, 0] = tm
             elif kind == _COMPASS:
-                if tm >= tp[i, 1] and math.isfinite(vals[o]):
-                    R[i, 2] = wrap_angle_float(vals[o])
+                if tm >= tp[i, 1] and math.isfinite(body[v]):
+                    R[i, 2] = wrap_angle_float(body[v])
                     tp[i, 1] = tm
             elif kind == _POSE:
                 if (tm >= max(tp[i, 0], tp[i, 1])
-                        and math.isfinite(vals[o] + vals[o + 1] + vals[o + 2])):
-                    R[i, 0] = vals[o]
-                    R[i, 1] = vals[o + 1]
-                    R[i, 2] = wrap_angle_float(vals[o + 2])
-                    tp[i, 0] = tp[i, 1] = tm
-            o += width
+                        and math.isfinite(body[v] + body[v + 1] + body[v + 2])):
+                    R[i, 0] = body[v]
+                    R[i, 1] = body[v + 1]
+                    R[i, 2] = wrap_angle_float(body[v + 2])
+                    tp[i, 0] = tm
+                    tp[i, 1] = tm
+            v += _width(kind)
+        o = v
     return 0
 
 
-_FUSED_KERNELS = (wrap_angle_float, _fused_predict, _fused_correct_pos, _fused_correct_yaw,
-                  _fused_remember, _fused_past, _fused_init, _fused_measurement,
-                  _fused_update_kernel, _fused_command_kernel, _fused_health)
-_RAW_KERNELS = (wrap_angle_float, _raw_update_kernel)
+def _raw_health(tp, t, position_timeout, heading_timeout):
+    """RawEstimator.fault's common case: True when every robot's fix and heading are within
+    their timeouts (then there is no fault); False when the full check must say why."""
+    for i in range(tp.shape[0]):
+        if not (t - tp[i, 0] <= position_timeout and t - tp[i, 1] <= heading_timeout):
+            return False
+    return True
 
 
-def _packed(batches: list[MeasurementBatch]) -> tuple:
-    """Batches as the kernels' arrays: ``(bkind, bt, boff, robots, vals, voff)``; None if a
-    batch's robots are not integers (the reference check then says which)."""
-    kinds, stamps, boff, voff, robots, vals = [], [], [0], [0], [], []
-    m = v = 0
+_FUSED_KERNELS = (wrap_angle_float, _width, _check_packed, _fused_predict, _fused_correct_pos,
+                  _fused_correct_yaw, _fused_remember, _fused_past, _fused_init,
+                  _fused_measurement, _fused_update_kernel, _fused_command_kernel, _fused_health)
+_RAW_KERNELS = (wrap_angle_float, _width, _check_packed, _raw_update_kernel, _raw_health)
+
+
+def _packed(batches: list[MeasurementBatch]) -> tuple[NDArray, NDArray] | None:
+    """Batches as the kernels' two arrays (two numpy calls, whatever their number): ``head``
+    (one row ``(kind code, t, m)`` per batch) and ``body`` (each batch's ``m`` robot indices,
+    then its values row by row). None if a batch's robots are not integers or its values not
+    one row of the kind's fields per robot (:func:`_check_batches` then says which)."""
+    head: list[tuple[int, float, int]] = []
+    body: list[NDArray] = []
     for b in batches:
         r, x = b.robot, b.values
-        k = len(r)
-        if not k:
+        m = len(r)
+        if not m:
             continue
-        if r.dtype.kind not in "iu" or r.ndim != 1 or x.shape != (k, _WIDTH[b.kind]):
+        if r.dtype.kind not in "iu" or r.ndim != 1 or x.shape != (m, _WIDTH[b.kind]):
             return None  # (kernels read exactly these shapes: bounds are not checked there)
-        kinds.append(_KIND_CODE[b.kind])
-        stamps.append(b.t)
-        m += k
-        v += x.size
-        boff.append(m)
-        voff.append(v)
-        robots.append(r)
-        vals.append(x.reshape(-1))
-    if len(robots) == 1:
-        r0, x0 = robots[0], vals[0]
-        ri = r0 if r0.dtype is _INTP else r0.astype(np.intp)
-        xf = x0 if x0.dtype is _F64 and x0.flags.c_contiguous else np.ascontiguousarray(
-            x0, dtype=float)
-    elif robots:
-        ri = np.concatenate(robots, dtype=np.intp, casting="unsafe")
-        xf = np.concatenate(vals, dtype=float, casting="unsafe")
-    else:
+        head.append((_KIND_CODE[b.kind], b.t, m))
+        body.append(r)
+        body.append(x.reshape(-1))
+    if not head:
         return _NO_BATCHES
-    return (np.array(kinds, dtype=np.int64), np.array(stamps, dtype=float),
-            np.array(boff, dtype=np.int64), ri, xf, np.array(voff, dtype=np.int64))
+    # (robot indices as floats: exact below 2**53; out-of-range ones are caught in the kernel)
+    return np.array(head, dtype=float), np.concatenate(body, dtype=float, casting="unsafe")
 
 
-_INTP = np.dtype(np.intp)
-_F64 = np.dtype(np.float64)
-_NO_BATCHES = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(1, dtype=np.int64),
-               np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros(1, dtype=np.int64))
+_NO_BATCHES = (np.zeros((0, 3)), np.zeros(0))
