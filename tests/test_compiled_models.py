@@ -1,0 +1,195 @@
+"""The compiled (numba) kernels of the sensing, estimation and plant models against their
+numpy reference paths: the same inputs give the same outputs, and a whole bundled scenario
+gives the same metrics with ``CLUSTERSPACE_JIT=0`` and ``=1``."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clusterspace.models import FusedEstimator, RawEstimator
+from clusterspace.models.sensors import (
+    CompassReading,
+    GPSFix,
+    MeasurementBatch,
+    OdometryReading,
+    PoseReading,
+)
+
+numba = pytest.importorskip("numba")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_FIELDS = {GPSFix: 2, CompassReading: 1, OdometryReading: 3, PoseReading: 3}
+
+
+def _stream(n: int, ticks: int, seed: int, dt: float = 0.05, late: float = 0.4,
+            kinds=(GPSFix, CompassReading, OdometryReading, PoseReading)):
+    """Random measurement traffic for ``n`` robots: per tick a few batches of random robots
+    and kinds (some stamped up to ``late`` s in the past, some beyond the history, a few
+    outliers and non-finite values), mixed with per-robot records; and a command."""
+    rng = np.random.default_rng(seed)
+    truth = rng.uniform(-5, 5, (n, 3))
+    out = []
+    for k in range(ticks):
+        t = k * dt
+        truth[:, :2] += rng.normal(0, 0.05, (n, 2))
+        truth[:, 2] += rng.normal(0, 0.05, n)
+        items: list = []
+        for _ in range(rng.integers(0, 5)):
+            kind = kinds[rng.integers(len(kinds))]
+            m = int(rng.integers(1, n + 1))
+            robots = rng.permutation(n)[:m]
+            r = rng.random()
+            stamp = t - (rng.uniform(0, late) if r < 0.4 else (3.0 if r < 0.45 else 0.0))
+            if rng.random() < 0.1:
+                stamp = t + 0.01  # stamped ahead of t: capped
+            if kind is GPSFix:
+                vals = truth[robots, :2] + rng.normal(0, 0.8, (m, 2))
+            elif kind is CompassReading:
+                vals = truth[robots, 2:3] + rng.normal(0, 0.1, (m, 1))
+            elif kind is PoseReading:
+                vals = truth[robots] + rng.normal(0, 0.1, (m, 3))
+            else:
+                vals = rng.normal(0, 0.5, (m, 3))
+                vals[rng.random(m) < 0.5, 2] = 0.0  # differential drive: no lateral speed
+            if rng.random() < 0.05:
+                vals[0, 0] += 40.0  # an outlier, for the gate
+            if rng.random() < 0.02:
+                vals[0, 0] = math.nan
+            if rng.random() < 0.3:
+                items += [kind(int(i), float(stamp), *map(float, row))
+                          for i, row in zip(robots, vals, strict=True)]
+            else:
+                items.append(MeasurementBatch(kind, float(stamp), robots.astype(np.intp), vals))
+        out.append((t, items, rng.normal(0, 0.3, (n, 3)) if rng.random() < 0.7 else None))
+    return out
+
+
+def _same(a, b):
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize("n", [1, 3, 50])
+@pytest.mark.parametrize("settings", [
+    {},
+    {"history_s": 0.5, "coast_after": 0.2, "gate_sigma": None},
+    {"history_s": 4.0, "gate_sigma": 3.0, "position_timeout": 0.8, "heading_timeout": 0.3},
+])
+def test_fused_kernels_equal_the_numpy_reference(n, settings):
+    """Fused filter, numba against numpy, update by update: estimates, covariances, ages,
+    faults (messages included), readiness, history (late fixes replayed against it)."""
+    ref = FusedEstimator(n, backend="numpy", **settings)
+    fast = FusedEstimator(n, backend="numba", **settings)
+    assert (ref.backend, fast.backend) == ("numpy", "numba")
+    faults = set()
+    for t, items, cmd in _stream(n, 150, seed=n):
+        _same(fast.update(t, items), ref.update(t, items))
+        _same(fast.covariance(), ref.covariance())
+        _same(fast.position_sigma(), ref.position_sigma())
+        np.testing.assert_array_equal(fast.age(t), ref.age(t))
+        assert fast.ready == ref.ready
+        for tf in (t, t + 0.7, t + 20.0):
+            assert fast.fault(tf) == ref.fault(tf)
+            faults.add(ref.fault(tf))
+        if cmd is not None:
+            fast.command(t, cmd)
+            ref.command(t, cmd)
+            _same(fast._S[:, :23], ref._S[:, :23])
+    assert ref.ready and len(faults) > 2  # several verdicts, not one
+
+
+def test_fused_kernels_history_grows_for_fast_updates():
+    """Updates at 200 Hz with a 2 s history: each robot's ring grows past its first size,
+    and late fixes from up to 1.9 s ago are still fused as the reference fuses them."""
+    n = 3
+    ref = FusedEstimator(n, backend="numpy")
+    fast = FusedEstimator(n, backend="numba")
+    rng = np.random.default_rng(4)
+    for k in range(800):
+        t = k * 0.005
+        items = [CompassReading(i, t, 0.1 * i) for i in range(n)]
+        if k % 40 == 0:
+            items.append(MeasurementBatch(GPSFix, t - rng.uniform(0, 1.9), np.arange(n),
+                                          rng.normal(0, 1, (n, 2))))
+        items.append(OdometryReading(int(rng.integers(n)), t, 0.5, 0.1))
+        _same(fast.update(t, items), ref.update(t, items))
+        _same(fast.covariance(), ref.covariance())
+    assert fast._H.shape[1] > 8 * 16  # grown: 2 s at 200 Hz is 400 records
+
+
+@pytest.mark.parametrize("n", [1, 3, 50])
+def test_raw_kernel_equals_the_numpy_reference(n):
+    ref = RawEstimator(n, backend="numpy", position_timeout=0.3)
+    fast = RawEstimator(n, backend="numba", position_timeout=0.3)
+    for t, items, _ in _stream(n, 150, seed=10 + n):
+        _same(fast.update(t, items), ref.update(t, items))
+        np.testing.assert_array_equal(fast.age(t), ref.age(t))
+        assert fast.ready == ref.ready
+        for tf in (t, t + 0.5, t + 5.0):
+            assert fast.fault(tf) == ref.fault(tf)
+    assert ref.ready
+
+
+@pytest.mark.parametrize("cls", [FusedEstimator, RawEstimator])
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_bad_measurements_are_refused_naming_the_field_and_change_nothing(cls, backend):
+    est = cls(3, backend=backend)
+    est.update(0.0, [GPSFix(0, 0.0, 1.0, 2.0), CompassReading(0, 0.0, 0.1)])
+    before = est.update(0.1, [])
+    good = MeasurementBatch(GPSFix, 0.1, np.array([1]), np.array([[1.0, 1.0]]))
+    bad = MeasurementBatch(GPSFix, 0.1, np.array([0, 3]), np.array([[1.0, 1.0], [2.0, 2.0]]))
+    with pytest.raises(ValueError, match=r"measurement robot: expected an index in \[0, 3\)"):
+        est.update(0.1, [good, bad])
+    wide = MeasurementBatch(CompassReading, 0.1, np.array([1]), np.array([[1.0, 1.0]]))
+    with pytest.raises(ValueError, match=r"measurement values: expected shape \(1, 1\)"):
+        est.update(0.1, [good, wide])
+    floats = MeasurementBatch(GPSFix, 0.1, np.array([0.0]), np.array([[1.0, 1.0]]))
+    with pytest.raises(ValueError, match="measurement robot"):
+        est.update(0.1, [floats])
+    _same(est.update(0.1, []), before)  # the refused updates left no trace
+
+
+def test_unknown_backend_is_refused():
+    for cls in (FusedEstimator, RawEstimator):
+        with pytest.raises(ValueError, match="backend: expected"):
+            cls(2, backend="fortran")
+
+
+def _metrics(scenario: str, jit: str) -> dict:
+    code = ("import json, sys; from clusterspace.sim import simulate; "
+            f"_, m, _ = simulate({scenario!r}); json.dump(m, sys.stdout, default=float)")
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "CLUSTERSPACE_JIT": jit}
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True,
+                         text=True, timeout=600, check=True)
+    return json.loads(out.stdout)
+
+
+def _numbers(x, path=""):
+    if isinstance(x, dict):
+        for k, v in x.items():
+            if k != "compute_time":  # wall-clock figures, not results
+                yield from _numbers(v, f"{path}/{k}")
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            yield from _numbers(v, f"{path}[{i}]")
+    elif isinstance(x, int | float) and not isinstance(x, bool):
+        yield path, float(x)
+
+
+def test_paper_fig7_metrics_are_the_same_compiled_and_plain():
+    """A whole paper-fig7 run (sensors, fused or raw estimator, plant, controller) with
+    ``CLUSTERSPACE_JIT=0`` (every numpy reference) and ``=1`` (the compiled kernels)."""
+    plain, compiled = _metrics("paper-fig7", "0"), _metrics("paper-fig7", "1")
+    a, b = dict(_numbers(plain)), dict(_numbers(compiled))
+    assert a.keys() == b.keys() and len(a) > 10
+    for key, x in a.items():
+        assert (math.isnan(x) and math.isnan(b[key])) or abs(x - b[key]) <= 1e-9, key
+    assert plain["variables"]["xc"]["mse_estimated"] > 0
