@@ -193,3 +193,46 @@ def test_paper_fig7_metrics_are_the_same_compiled_and_plain():
     for key, x in a.items():
         assert (math.isnan(x) and math.isnan(b[key])) or abs(x - b[key]) <= 1e-9, key
     assert plain["variables"]["xc"]["mse_estimated"] > 0
+
+
+def _sensor_pairs():
+    from clusterspace.models.sensors import GPS, Compass, Odometry
+
+    specs = [
+        (GPS, {}), (GPS, {"cep_m": 0.0, "stagger": False}),
+        (GPS, {"dropout": 0.3, "latency_s": 0.07, "outages": [(0.5, 0.9)]}),
+        (Compass, {}), (Compass, {"sigma_rad": 0.0, "bias_rad": 0.3}),
+        (Compass, {"dropout": 0.2, "latency_s": 0.02, "rate_hz": 37.0}),
+        (Odometry, {}), (Odometry, {"sigma_v": 0.0, "scale": 1.1, "omega_bias": 0.05}),
+        (Odometry, {"sigma_omega": 0.0, "dropout": 0.5}),
+        (Odometry, {"sigma_v": 0.0, "sigma_omega": 0.0}),
+    ]
+    for cls, kw in specs:
+        yield cls(**kw, backend="numpy"), cls(**kw, backend="numba")
+
+
+@pytest.mark.parametrize("n", [1, 3, 50])
+def test_sensor_kernels_equal_the_numpy_reference(n):
+    """Every sensor polled at irregular times on moving robots: the same batches (times,
+    robots, values) and the same random draws, compiled or plain."""
+    for ref, fast in _sensor_pairs():
+        assert (ref.backend, fast.backend) == ("numpy", "numba")
+        r1, r2 = np.random.default_rng(n), np.random.default_rng(n)
+        state = np.random.default_rng(100 + n)
+        t, got = 0.0, 0
+        for _ in range(300):
+            t += state.uniform(0.0, 0.03)
+            pose = state.uniform(-4, 4, (n, 3))
+            vel = state.normal(0, 1, (n, 3))
+            vel[state.random(n) < 0.3, 1] = 0.0
+            a = ref.poll_batch(t, pose, vel, r1)
+            b = fast.poll_batch(t, pose, vel, r2)
+            assert [(x.kind, x.t) for x in a] == [(y.kind, y.t) for y in b]
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x.robot, y.robot)
+                np.testing.assert_allclose(x.values, y.values, rtol=0, atol=1e-12)
+                assert y.robot.dtype == np.intp and y.values.shape == x.values.shape
+                got += len(x)
+            assert ref.next_event() == fast.next_event()
+        assert got > 0, type(ref).__name__
+        assert r1.random() == r2.random()  # the same number of draws

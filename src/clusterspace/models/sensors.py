@@ -29,7 +29,7 @@ from typing import Union
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import wrap_angle
+from clusterspace.base import wrap_angle, wrap_angle_float
 
 __all__ = [
     "CEP_TO_SIGMA",
@@ -243,8 +243,15 @@ class _Sampled:
     """
 
     def __init__(
-        self, rate_hz: float, latency_s: float, dropout: float, stagger: bool, outages=()
+        self, rate_hz: float, latency_s: float, dropout: float, stagger: bool, outages=(),
+        backend: str = "auto",
     ) -> None:
+        from clusterspace.models.rollout import family_backend
+
+        self._kernels = family_backend(backend, "sensors", _SENSOR_KERNELS)
+        self.backend: str = "numpy" if self._kernels is None else "numba"
+        """Which sampling arithmetic runs: ``"numba"`` (compiled kernels) or ``"numpy"``
+        (the reference). The measurements and the random draws are the same."""
         self.rate_hz = _check_rate(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.latency_s = _check_nonneg(latency_s, "latency_s")
@@ -367,14 +374,18 @@ class _Sampled:
         due = t + 1e-9
         queue = self._queue
         if self._next_min <= due:
-            idx = np.flatnonzero(nxt <= due)
-            # one sample per robot and poll; the schedule steps on by whole periods (added one
-            # at a time, so that sample times are the same floats whatever the poll pattern)
-            late = idx
-            while late.size:
-                nxt[late] += self.period
-                late = late[nxt[late] <= due]
-            self._next_min = float(nxt.min())
+            if self._kernels is not None:
+                idx, self._next_min = self._kernels["_due_robots"](nxt, due, self.period)
+            else:
+                idx = np.flatnonzero(nxt <= due)
+                # one sample per robot and poll; the schedule steps on by whole periods (added
+                # one at a time, so that sample times are the same floats whatever the poll
+                # pattern)
+                late = idx
+                while late.size:
+                    nxt[late] += self.period
+                    late = late[nxt[late] <= due]
+                self._next_min = float(nxt.min())
             if self.outages and self.silent(t):
                 idx = idx[:0]  # a silent sensor takes no sample (and draws nothing)
             if self.dropout > 0 and idx.size:
@@ -429,18 +440,22 @@ class GPS(_Sampled):
         *,
         stagger: bool = True,
         outages: Sequence[tuple[float, float]] = (),
+        backend: str = "auto",
     ) -> None:
-        super().__init__(rate_hz, latency_s, dropout, stagger, outages)
+        super().__init__(rate_hz, latency_s, dropout, stagger, outages, backend)
         self.cep_m = _check_nonneg(cep_m, "cep_m")
         self.sigma = cep_to_sigma(self.cep_m)
 
     kind = GPSFix
 
     def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+        # (x, y) noise robot by robot: sigma * standard_normal is numpy's normal(0, sigma)
+        Z = rng.standard_normal((idx.size, 2)) if self.sigma > 0 else _NO_NOISE
+        if self._kernels is not None:
+            return self._kernels["_gps_values"](_contiguous(P), idx, self.sigma, Z)
         xy = P[idx, :2]
         if self.sigma > 0:
-            # (x, y) noise robot by robot: sigma * standard_normal is numpy's normal(0, sigma)
-            xy = xy + self.sigma * rng.standard_normal((idx.size, 2))
+            xy = xy + self.sigma * Z
         return xy
 
 
@@ -477,14 +492,19 @@ class Compass(_Sampled):
         bias_rad: float = 0.0,
         stagger: bool = True,
         outages: Sequence[tuple[float, float]] = (),
+        backend: str = "auto",
     ) -> None:
-        super().__init__(rate_hz, latency_s, dropout, stagger, outages)
+        super().__init__(rate_hz, latency_s, dropout, stagger, outages, backend)
         self.sigma_rad = _check_nonneg(sigma_rad, "sigma_rad")
         self.bias_rad = float(bias_rad)
 
     kind = CompassReading
 
     def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+        if self._kernels is not None:
+            Z = rng.standard_normal(idx.size) if self.sigma_rad > 0 else _NO_NOISE_1D
+            return self._kernels["_compass_values"](_contiguous(P), idx, self.sigma_rad,
+                                                    self.bias_rad, Z)
         noise = self.sigma_rad * rng.standard_normal(idx.size) if self.sigma_rad > 0 else 0.0
         yaw = P[idx, 2] + self.bias_rad + noise
         return wrap_angle(yaw).reshape(-1, 1)
@@ -532,8 +552,9 @@ class Odometry(_Sampled):
         omega_bias: float = 0.0,
         stagger: bool = True,
         outages: Sequence[tuple[float, float]] = (),
+        backend: str = "auto",
     ) -> None:
-        super().__init__(rate_hz, latency_s, dropout, stagger, outages)
+        super().__init__(rate_hz, latency_s, dropout, stagger, outages, backend)
         self.sigma_v = _check_nonneg(sigma_v, "sigma_v")
         self.sigma_omega = _check_nonneg(sigma_omega, "sigma_omega")
         self.scale = float(scale)
@@ -544,14 +565,102 @@ class Odometry(_Sampled):
     def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
         if velocity is None:
             raise ValueError("velocity: odometry needs the true body velocities (n, 3)")
-        V = np.asarray(velocity, dtype=float).reshape(-1, 3)[idx]
+        V = velocity
+        if not (type(V) is np.ndarray and V.dtype == np.float64 and V.ndim == 2
+                and V.flags.c_contiguous):
+            V = np.ascontiguousarray(velocity, dtype=float).reshape(-1, 3)
         m = idx.size
         # per robot, in order: speed and lateral noise (if sigma_v), turn-rate noise
         k = (2 if self.sigma_v > 0 else 0) + (1 if self.sigma_omega > 0 else 0)
         Z = rng.standard_normal((m, k)) if k else np.zeros((m, 0))
+        if self._kernels is not None:
+            if V.shape[1:] != (3,) or V.shape[0] < P.shape[0]:
+                raise ValueError(f"velocity: expected shape (n, 3), got {np.shape(velocity)}")
+            return self._kernels["_odometry_values"](V, idx, self.sigma_v, self.sigma_omega,
+                                                     self.scale, self.omega_bias, Z)
+        V = V.reshape(-1, 3)[idx]
         zero = np.zeros(m)
         nv, nvy = (self.sigma_v * Z[:, 0], self.sigma_v * Z[:, 1]) if self.sigma_v > 0 else (
             zero, zero)
         nw = self.sigma_omega * Z[:, k - 1] if self.sigma_omega > 0 else zero
         vy = np.where(V[:, 1] != 0.0, self.scale * V[:, 1] + nvy, 0.0)
         return np.column_stack([self.scale * V[:, 0] + nv, V[:, 2] + self.omega_bias + nw, vy])
+
+
+# ----------------------------------------------------------------------------- compiled path
+# The sampling arithmetic as plain loops in the subset of Python that numba compiles: the
+# compiled backend of the sensors (the numpy code in the methods above is the reference
+# tests/test_compiled_models.py compares it with). The random draws stay with the numpy
+# Generator, in the same calls and order (a Generator handed to compiled code costs more to
+# pass than these kernels take to run).
+
+_NO_NOISE = np.zeros((0, 2))
+_NO_NOISE_1D = np.zeros(0)
+
+
+def _contiguous(P: NDArray[np.float64]) -> NDArray[np.float64]:
+    return P if P.flags.c_contiguous else np.ascontiguousarray(P)
+
+
+def _due_robots(nxt, due, period):
+    """The robots whose sample time ``nxt`` is at or before ``due`` (in index order), each
+    stepped on by whole periods past ``due`` (in place); and the new earliest sample time."""
+    n = nxt.shape[0]
+    idx = np.empty(n, dtype=np.intp)
+    m = 0
+    first = math.inf
+    for i in range(n):
+        if nxt[i] <= due:
+            idx[m] = i
+            m += 1
+            while nxt[i] <= due:
+                nxt[i] += period
+        if nxt[i] < first:
+            first = nxt[i]
+    return idx[:m].copy(), first
+
+
+def _gps_values(P, idx, sigma, Z):
+    """GPS._values: ``P[idx, :2] + sigma Z`` (no noise without ``sigma``)."""
+    m = idx.shape[0]
+    out = np.empty((m, 2))
+    for j in range(m):
+        i = idx[j]
+        if sigma > 0:
+            out[j, 0] = P[i, 0] + sigma * Z[j, 0]
+            out[j, 1] = P[i, 1] + sigma * Z[j, 1]
+        else:
+            out[j, 0] = P[i, 0]
+            out[j, 1] = P[i, 1]
+    return out
+
+
+def _compass_values(P, idx, sigma, bias, Z):
+    """Compass._values: ``wrap(P[idx, 2] + bias + sigma Z)``, shape (m, 1)."""
+    m = idx.shape[0]
+    out = np.empty((m, 1))
+    for j in range(m):
+        noise = sigma * Z[j] if sigma > 0 else 0.0
+        out[j, 0] = wrap_angle_float(P[idx[j], 2] + bias + noise)
+    return out
+
+
+def _odometry_values(V, idx, sigma_v, sigma_omega, scale, omega_bias, Z):
+    """Odometry._values: rows ``(v, omega, vy)`` from the body velocities ``V[idx]`` and the
+    standard normal draws ``Z`` (speed and lateral noise if ``sigma_v``, then turn rate)."""
+    m = idx.shape[0]
+    k = Z.shape[1]
+    out = np.empty((m, 3))
+    for j in range(m):
+        i = idx[j]
+        nv = sigma_v * Z[j, 0] if sigma_v > 0 else 0.0
+        nvy = sigma_v * Z[j, 1] if sigma_v > 0 else 0.0
+        nw = sigma_omega * Z[j, k - 1] if sigma_omega > 0 else 0.0
+        out[j, 0] = scale * V[i, 0] + nv
+        out[j, 1] = V[i, 2] + omega_bias + nw
+        out[j, 2] = scale * V[i, 1] + nvy if V[i, 1] != 0.0 else 0.0
+    return out
+
+
+_SENSOR_KERNELS = (wrap_angle_float, _due_robots, _gps_values, _compass_values,
+                   _odometry_values)
