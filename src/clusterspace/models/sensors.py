@@ -375,7 +375,10 @@ class _Sampled:
         queue = self._queue
         if self._next_min <= due:
             if self._kernels is not None:
-                idx, self._next_min = self._kernels["_due_robots"](nxt, due, self.period)
+                # (arrays are made here and filled there: that is cheaper than returning them)
+                idx = np.empty(len(nxt), dtype=np.intp)
+                m, self._next_min = self._kernels["_due_robots"](nxt, due, self.period, idx)
+                idx = idx[:m]
             else:
                 idx = np.flatnonzero(nxt <= due)
                 # one sample per robot and poll; the schedule steps on by whole periods (added
@@ -452,7 +455,9 @@ class GPS(_Sampled):
         # (x, y) noise robot by robot: sigma * standard_normal is numpy's normal(0, sigma)
         Z = rng.standard_normal((idx.size, 2)) if self.sigma > 0 else _NO_NOISE
         if self._kernels is not None:
-            return self._kernels["_gps_values"](_contiguous(P), idx, self.sigma, Z)
+            out = np.empty((idx.size, 2))
+            self._kernels["_gps_values"](_contiguous(P), idx, self.sigma, Z, out)
+            return out
         xy = P[idx, :2]
         if self.sigma > 0:
             xy = xy + self.sigma * Z
@@ -503,8 +508,10 @@ class Compass(_Sampled):
     def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
         if self._kernels is not None:
             Z = rng.standard_normal(idx.size) if self.sigma_rad > 0 else _NO_NOISE_1D
-            return self._kernels["_compass_values"](_contiguous(P), idx, self.sigma_rad,
-                                                    self.bias_rad, Z)
+            out = np.empty((idx.size, 1))
+            self._kernels["_compass_values"](_contiguous(P), idx, self.sigma_rad, self.bias_rad,
+                                             Z, out)
+            return out
         noise = self.sigma_rad * rng.standard_normal(idx.size) if self.sigma_rad > 0 else 0.0
         yaw = P[idx, 2] + self.bias_rad + noise
         return wrap_angle(yaw).reshape(-1, 1)
@@ -576,8 +583,10 @@ class Odometry(_Sampled):
         if self._kernels is not None:
             if V.shape[1:] != (3,) or V.shape[0] < P.shape[0]:
                 raise ValueError(f"velocity: expected shape (n, 3), got {np.shape(velocity)}")
-            return self._kernels["_odometry_values"](V, idx, self.sigma_v, self.sigma_omega,
-                                                     self.scale, self.omega_bias, Z)
+            out = np.empty((m, 3))
+            self._kernels["_odometry_values"](V, idx, self.sigma_v, self.sigma_omega,
+                                              self.scale, self.omega_bias, Z, out)
+            return out
         V = V.reshape(-1, 3)[idx]
         zero = np.zeros(m)
         nv, nvy = (self.sigma_v * Z[:, 0], self.sigma_v * Z[:, 1]) if self.sigma_v > 0 else (
@@ -602,11 +611,11 @@ def _contiguous(P: NDArray[np.float64]) -> NDArray[np.float64]:
     return P if P.flags.c_contiguous else np.ascontiguousarray(P)
 
 
-def _due_robots(nxt, due, period):
-    """The robots whose sample time ``nxt`` is at or before ``due`` (in index order), each
-    stepped on by whole periods past ``due`` (in place); and the new earliest sample time."""
+def _due_robots(nxt, due, period, idx):
+    """The robots whose sample time ``nxt`` is at or before ``due``, in index order, written
+    to ``idx[:m]``; each stepped on by whole periods past ``due`` (in place). Returns ``m``
+    and the new earliest sample time."""
     n = nxt.shape[0]
-    idx = np.empty(n, dtype=np.intp)
     m = 0
     first = math.inf
     for i in range(n):
@@ -617,13 +626,12 @@ def _due_robots(nxt, due, period):
                 nxt[i] += period
         if nxt[i] < first:
             first = nxt[i]
-    return idx[:m].copy(), first
+    return m, first
 
 
-def _gps_values(P, idx, sigma, Z):
-    """GPS._values: ``P[idx, :2] + sigma Z`` (no noise without ``sigma``)."""
+def _gps_values(P, idx, sigma, Z, out):
+    """GPS._values: ``P[idx, :2] + sigma Z`` (no noise without ``sigma``), into ``out``."""
     m = idx.shape[0]
-    out = np.empty((m, 2))
     for j in range(m):
         i = idx[j]
         if sigma > 0:
@@ -632,25 +640,22 @@ def _gps_values(P, idx, sigma, Z):
         else:
             out[j, 0] = P[i, 0]
             out[j, 1] = P[i, 1]
-    return out
 
 
-def _compass_values(P, idx, sigma, bias, Z):
-    """Compass._values: ``wrap(P[idx, 2] + bias + sigma Z)``, shape (m, 1)."""
+def _compass_values(P, idx, sigma, bias, Z, out):
+    """Compass._values: ``wrap(P[idx, 2] + bias + sigma Z)`` into ``out`` (m, 1)."""
     m = idx.shape[0]
-    out = np.empty((m, 1))
     for j in range(m):
         noise = sigma * Z[j] if sigma > 0 else 0.0
         out[j, 0] = wrap_angle_float(P[idx[j], 2] + bias + noise)
-    return out
 
 
-def _odometry_values(V, idx, sigma_v, sigma_omega, scale, omega_bias, Z):
-    """Odometry._values: rows ``(v, omega, vy)`` from the body velocities ``V[idx]`` and the
-    standard normal draws ``Z`` (speed and lateral noise if ``sigma_v``, then turn rate)."""
+def _odometry_values(V, idx, sigma_v, sigma_omega, scale, omega_bias, Z, out):
+    """Odometry._values: rows ``(v, omega, vy)`` into ``out`` from the body velocities
+    ``V[idx]`` and the standard normal draws ``Z`` (speed and lateral noise if ``sigma_v``,
+    then turn rate)."""
     m = idx.shape[0]
     k = Z.shape[1]
-    out = np.empty((m, 3))
     for j in range(m):
         i = idx[j]
         nv = sigma_v * Z[j, 0] if sigma_v > 0 else 0.0
@@ -659,7 +664,6 @@ def _odometry_values(V, idx, sigma_v, sigma_omega, scale, omega_bias, Z):
         out[j, 0] = scale * V[i, 0] + nv
         out[j, 1] = V[i, 2] + omega_bias + nw
         out[j, 2] = scale * V[i, 1] + nvy if V[i, 1] != 0.0 else 0.0
-    return out
 
 
 _SENSOR_KERNELS = (wrap_angle_float, _due_robots, _gps_values, _compass_values,
