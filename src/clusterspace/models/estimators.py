@@ -1118,9 +1118,15 @@ def _fused_past(S, H, i, tq):
     last = (head + cnt - 1) % cap
     if tq >= H[i, last, 0]:
         return True, H[i, last, 1], H[i, last, 2], H[i, last, 3]
-    j = 0
-    while H[i, (head + j) % cap, 0] < tq:
-        j += 1
+    # the first record at or after tq (a binary search: the record times increase, the first
+    # is at or before tq and the last after it)
+    lo, j = 0, cnt - 1
+    while lo < j:
+        mid = (lo + j) // 2
+        if H[i, (head + mid) % cap, 0] < tq:
+            lo = mid + 1
+        else:
+            j = mid
     k = (head + j) % cap
     if j == 0:
         return True, H[i, k, 1], H[i, k, 2], H[i, k, 3]
