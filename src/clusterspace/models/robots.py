@@ -23,7 +23,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
-from clusterspace.base import wrap_angle
 from clusterspace.kinematics.cluster import Cluster
 
 __all__ = [
@@ -189,34 +188,19 @@ class HolonomicRobot:
     def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
         """Integrate all robots over ``dt`` under constant commands ``(n, 3)``.
 
-        Non-finite commands are treated as zero (stop), never integrated.
+        Non-finite commands are treated as zero (stop), never integrated. ``dt`` is split into
+        equal internal steps no longer than ``max_step``; each one is a step of the model's
+        recursion: the velocity moves by ``(cmd - vel) g``, ``g = 1 - exp(-h / tau)``, its
+        translational part bounded by ``max_accel h``, then by the limits; the pose moves
+        with that velocity at the mid-step heading. The recursion is written once, in
+        :mod:`clusterspace.models.rollout` (:func:`~clusterspace.models.rollout.model_step`).
         """
+        from clusterspace.models.rollout import model_step
+
         cmd = np.asarray(commands, dtype=float).reshape(self.n, 3)
-        cmd = self._clip(np.where(np.isfinite(cmd), cmd, 0.0))
         if not (dt >= 0):
             raise ValueError(f"dt: expected >= 0, got {dt!r}")
-        k = max(1, math.ceil(dt / self.max_step - 1e-9))
-        h = dt / k
-        pose = state.pose.copy()
-        vel = state.velocity.copy()
-        for _ in range(k):
-            if self.tau > 0:
-                dv = (cmd - vel) * (1.0 - math.exp(-h / self.tau))
-            else:
-                dv = cmd - vel
-            if math.isfinite(self.max_accel):
-                na = np.hypot(dv[:, 0], dv[:, 1])
-                big = na > self.max_accel * h
-                if big.any():
-                    dv[big, :2] *= (self.max_accel * h / na[big])[:, None]
-            vel = self._clip(vel + dv)
-            # world-frame velocity at the mid-step heading (exact for constant omega to O(h^3))
-            thm = pose[:, 2] + 0.5 * h * vel[:, 2]
-            c, s = np.cos(thm), np.sin(thm)
-            pose[:, 0] += h * (c * vel[:, 0] - s * vel[:, 1])
-            pose[:, 1] += h * (s * vel[:, 0] + c * vel[:, 1])
-            pose[:, 2] = wrap_angle(pose[:, 2] + h * vel[:, 2])
-        return RobotState(pose, vel)
+        return model_step(self, state, cmd, float(dt))
 
 
 class DifferentialDriveRobot:
@@ -337,32 +321,17 @@ class DifferentialDriveRobot:
     def step(self, state: RobotState, commands: ArrayLike, dt: float) -> RobotState:
         """Integrate all robots over ``dt`` under constant ``(v, omega)`` commands ``(n, 2)``.
 
-        Non-finite commands are treated as zero (stop), never integrated.
+        Non-finite commands are treated as zero (stop), never integrated. ``dt`` is split into
+        equal internal steps no longer than ``max_step``; each one is a step of the model's
+        recursion: ``(v, omega)`` move towards the clipped command by the first-order lag
+        (``g = 1 - exp(-h / tau)``), bounded by the acceleration limits, then by the speed and
+        turn-rate limits; the robot moves along the exact arc of that ``(v, omega)``. The
+        recursion is written once, in :mod:`clusterspace.models.rollout`
+        (:func:`~clusterspace.models.rollout.model_step`).
         """
+        from clusterspace.models.rollout import model_step
+
         cmd = np.asarray(commands, dtype=float).reshape(self.n, 2)
-        cmd = np.where(np.isfinite(cmd), cmd, 0.0)
         if not (dt >= 0):
             raise ValueError(f"dt: expected >= 0, got {dt!r}")
-        target_v = np.clip(cmd[:, 0], -self.max_speed, self.max_speed)
-        target_w = np.clip(cmd[:, 1], -self.max_turn_rate, self.max_turn_rate)
-        k = max(1, math.ceil(dt / self.max_step - 1e-9))
-        h = dt / k
-        pose = state.pose.copy()
-        v = state.velocity[:, 0].copy()
-        w = state.velocity[:, 2].copy()
-        gain = 1.0 - math.exp(-h / self.tau) if self.tau > 0 else 1.0
-        a_lim, al_lim = self.max_accel * h, self.max_angular_accel * h
-        for _ in range(k):
-            dv = np.clip((target_v - v) * gain, -a_lim, a_lim)
-            dw = np.clip((target_w - w) * gain, -al_lim, al_lim)
-            v = np.clip(v + dv, -self.max_speed, self.max_speed)
-            w = np.clip(w + dw, -self.max_turn_rate, self.max_turn_rate)
-            # exact arc for constant (v, w) over h: chord along the mid-step heading
-            half = 0.5 * h * w
-            chord = h * v * np.sinc(half / _PI)  # sinc(x) = sin(pi x)/(pi x)
-            thm = pose[:, 2] + half
-            pose[:, 0] += chord * np.cos(thm)
-            pose[:, 1] += chord * np.sin(thm)
-            pose[:, 2] = wrap_angle(pose[:, 2] + h * w)
-        vel = np.column_stack([v, np.zeros(self.n), w])
-        return RobotState(pose, vel)
+        return model_step(self, state, cmd, float(dt))

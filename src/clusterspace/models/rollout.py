@@ -129,12 +129,7 @@ class Rollout:
         self._cmd_shape = (n, 2 if self.diff else 3)
         self.backend = "numpy" if kernel is None else "numba"
         """The backend in use, ``"numba"`` or ``"numpy"``."""
-        if self.diff:
-            self._args: tuple = (self.h, k, g, robot.max_accel * h, robot.max_angular_accel * h,
-                                 robot.max_speed, robot.max_turn_rate)
-        else:
-            self._args = (self.h, k, g, robot.max_accel * h, robot.max_speed,
-                          robot.max_turn_rate)
+        self._args = _kernel_args(robot, self.h, k)
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
         """|gap| after steps 1..k of ``gap <- gap - clip(gap g, -a, a)``."""
@@ -248,14 +243,16 @@ class Rollout:
 
 
 def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
-    """``k`` steps of DifferentialDriveRobot.step's recursion.
+    """``k`` steps of the differential drive's recursion (DifferentialDriveRobot.step).
 
-    Writes poses to ``out[0]`` and velocities to ``out[1]``, shape (k, n, 3) each (filled in
-    place: returning arrays from compiled code costs more than computing them here).
+    Writes poses to ``out[0]`` and velocities to ``out[1]``, shape (kk, n, 3) each: the last
+    ``kk <= k`` steps (all of them for a rollout, the final one for a step; filled in place:
+    returning arrays from compiled code costs more than computing them here).
     """
     n = pose0.shape[0]
     poses = out[0]
     vel = out[1]
+    skip = k - poses.shape[0]  # steps not recorded
     for i in range(n):
         tv = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         tw = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -273,19 +270,22 @@ def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
             x += chord * math.cos(thm)
             y += chord * math.sin(thm)
             th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
-            poses[j, i, 0] = x
-            poses[j, i, 1] = y
-            poses[j, i, 2] = th
-            vel[j, i, 0] = v
-            vel[j, i, 1] = 0.0
-            vel[j, i, 2] = w
+            if j >= skip:
+                poses[j - skip, i, 0] = x
+                poses[j - skip, i, 1] = y
+                poses[j - skip, i, 2] = th
+                vel[j - skip, i, 0] = v
+                vel[j - skip, i, 1] = 0.0
+                vel[j - skip, i, 2] = w
 
 
 def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
-    """``k`` steps of HolonomicRobot.step's recursion (output as the differential drive's)."""
+    """``k`` steps of the holonomic robot's recursion (HolonomicRobot.step; output as the
+    differential drive's)."""
     n = pose0.shape[0]
     poses = out[0]
     vel = out[1]
+    skip = k - poses.shape[0]  # steps not recorded
     for i in range(n):
         cx = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         cy = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -314,12 +314,56 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
             x += h * (c * vx - s * vy)
             y += h * (s * vx + c * vy)
             th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
-            poses[j, i, 0] = x
-            poses[j, i, 1] = y
-            poses[j, i, 2] = th
-            vel[j, i, 0] = vx
-            vel[j, i, 1] = vy
-            vel[j, i, 2] = w
+            if j >= skip:
+                poses[j - skip, i, 0] = x
+                poses[j - skip, i, 1] = y
+                poses[j - skip, i, 2] = th
+                vel[j - skip, i, 0] = vx
+                vel[j - skip, i, 1] = vy
+                vel[j - skip, i, 2] = w
+
+
+def _kernel_args(robot: DifferentialDriveRobot | HolonomicRobot, h: float, k: int) -> tuple:
+    """The scalar arguments of the model's kernel after ``(pose0, vel0, cmd, out)``."""
+    g = 1.0 - math.exp(-h / robot.tau) if robot.tau > 0 else 1.0
+    if isinstance(robot, DifferentialDriveRobot):
+        return (h, k, g, robot.max_accel * h, robot.max_angular_accel * h, robot.max_speed,
+                robot.max_turn_rate)
+    return (h, k, g, robot.max_accel * h, robot.max_speed, robot.max_turn_rate)
+
+
+#: Longest numpy rollout a model step is cut into (its arrays are (k, n, 3)).
+_STEP_CHUNK = 64
+
+
+def model_step(robot: DifferentialDriveRobot | HolonomicRobot, state: RobotState,
+               cmd: NDArray[np.float64], dt: float) -> RobotState:
+    """``robot.step``: ``dt`` as ``k`` equal internal steps no longer than ``robot.max_step``
+    of the model's one recursion, the compiled kernel when numba is available (and
+    ``CLUSTERSPACE_JIT`` is not ``0``), else the numpy closed form of :class:`Rollout`.
+    ``cmd`` is a float array of the model's command shape. ``dt = 0`` changes nothing."""
+    n = robot.n
+    pose0, vel0 = state.pose, state.velocity
+    if dt == 0:
+        return RobotState(np.array(pose0, dtype=float), np.array(vel0, dtype=float))
+    k = max(1, math.ceil(dt / robot.max_step - 1e-9))
+    h = dt / k
+    kernel = compiled_kernel(
+        "diff_drive" if isinstance(robot, DifferentialDriveRobot) else "holonomic")
+    if kernel is None:
+        # the closed form, in pieces of at most _STEP_CHUNK internal steps
+        done = 0
+        while done < k:
+            piece = min(_STEP_CHUNK, k - done)
+            state = Rollout(robot, h, piece, backend="numpy")(state, cmd)[2]
+            done += piece
+        return state
+    cmd = np.ascontiguousarray(cmd, dtype=float).reshape(n, -1)
+    pose0 = np.ascontiguousarray(pose0, dtype=float).reshape(n, 3)
+    vel0 = np.ascontiguousarray(vel0, dtype=float).reshape(n, 3)
+    out = np.empty((2, 1, n, 3))  # the final step only
+    kernel(pose0, vel0, cmd, out, *_kernel_args(robot, h, k))
+    return RobotState(out[0, 0], out[1, 0])
 
 
 _COMPILED: dict[str, Any] = {}
