@@ -23,6 +23,16 @@ Both estimators share one interface:
 of each robot, passed through unfiltered. :class:`FusedEstimator` is a per-robot extended
 Kalman filter on ``(x, y, yaw)`` that predicts with wheel odometry (or with the commanded
 velocities) and corrects with GPS and compass, handling late measurements.
+
+**Backends.** Each estimator's per-tick arithmetic runs in numba-compiled kernels (the
+functions at the end of this module, loops over the measurement rows and robots on the state
+packed in a few arrays: one compiled call per :meth:`~FusedEstimator.update`, one per
+:meth:`~FusedEstimator.command`, one for the common case of :meth:`~FusedEstimator.fault`),
+or in plain numpy, the reference the kernels are tested against
+(``tests/test_compiled_models.py``). ``backend="auto"`` (the default) takes the compiled one
+when numba is installed and ``CLUSTERSPACE_JIT`` is not ``0``. Both fuse every robot's
+measurements in the order of their stamps, so their results agree to rounding. Kernels are
+compiled on a machine's first use and cached on disk by numba, loaded from there afterwards.
 """
 
 from __future__ import annotations

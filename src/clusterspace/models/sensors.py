@@ -16,6 +16,12 @@ and call sequence give the same measurements.
 
 The paper's testbed (Sec. VI): GPS at 5 Hz with 0.95 m CEP, a digital compass at 10 Hz with
 +-5 deg accuracy.
+
+The sampling arithmetic (which robots are due, their noisy values) runs in small numba-compiled
+kernels (``backend="auto"``, the default, when numba is installed and ``CLUSTERSPACE_JIT`` is
+not ``0``) or in plain numpy (``backend="numpy"``, the reference): the same measurements
+either way, from the same random draws in the same order (the draws themselves always come
+from the numpy Generator).
 """
 
 from __future__ import annotations
@@ -421,6 +427,9 @@ class GPS(_Sampled):
     outages : sequence of (start, end)
         Time windows ``[start, end)``, s, in which every receiver is silent (a GPS outage:
         under trees or a bridge, a jammer); samples due then are lost.
+    backend : {"auto", "numba", "numpy"}
+        The sampling arithmetic: numba-compiled kernels or the numpy reference (see the
+        module docstring); the choice made is :attr:`backend`.
 
     Examples
     --------
@@ -476,7 +485,7 @@ class Compass(_Sampled):
         that as one sigma (5 deg = 0.0873 rad).
     bias_rad : float
         Constant offset added to every reading (a miscalibrated compass), rad.
-    latency_s, dropout, stagger, outages
+    latency_s, dropout, stagger, outages, backend
         As for :class:`GPS`.
 
     Examples
@@ -535,7 +544,7 @@ class Odometry(_Sampled):
         Speed scale factor (wheel radius error), 1 = exact.
     omega_bias : float
         Turn-rate bias, rad/s (unequal wheels).
-    latency_s, dropout, stagger, outages
+    latency_s, dropout, stagger, outages, backend
         As for :class:`GPS`.
 
     Examples
