@@ -27,7 +27,11 @@ numba = pytest.importorskip("numba")
 
 ROOT = Path(__file__).resolve().parents[1]
 
-_FIELDS = {GPSFix: 2, CompassReading: 1, OdometryReading: 3, PoseReading: 3}
+
+
+@pytest.fixture(autouse=True)
+def _compiled_backend_available(jit_on):
+    """numba on for every test here, whatever CLUSTERSPACE_JIT the caller's shell has."""
 
 
 def _stream(n: int, ticks: int, seed: int, dt: float = 0.05, late: float = 0.4,
