@@ -419,7 +419,9 @@ def compiled_family(name: str, functions: tuple[Callable[..., Any], ...]
     compiled others (so a kernel's helpers are compiled once, and the plain functions stay
     plain Python, the uncompiled reference). Built once per process under ``name``;
     compilation itself is lazy (numba compiles a function on its first call) and cached on
-    disk (``cache=True``), so later processes only load it.
+    disk (``cache=True``), so later processes only load it. Float arithmetic follows numpy's
+    rules (``error_model="numpy"``: a division by zero gives inf or NaN, as in the numpy
+    reference, rather than raising).
     """
     if name not in _COMPILED:
         _COMPILED[name] = _jit_family(functions)
@@ -456,9 +458,9 @@ def _jit_family(functions: tuple[Callable[..., Any], ...]) -> dict[str, Any] | N
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
         try:
-            out[fn.__name__] = numba.njit(cache=True)(clone)
+            out[fn.__name__] = numba.njit(cache=True, error_model="numpy")(clone)
         except RuntimeError:  # no writable cache directory: compile in every process
-            out[fn.__name__] = numba.njit(clone)
+            out[fn.__name__] = numba.njit(error_model="numpy")(clone)
         namespaces.append(g)
     for g in namespaces:  # each clone calls the compiled others by name
         g.update(out)
