@@ -243,34 +243,33 @@ def test_sensor_kernels_equal_the_numpy_reference(n):
 
 
 @pytest.mark.parametrize("dt", [0.0, 0.003, 0.1, 1.37])
-def test_robot_step_is_the_same_recursion_compiled_and_in_closed_form(dt, jit_on, jit_off):
-    """``robot.step`` runs the rollout's recursion: the compiled kernel, or without numba the
-    numpy closed form (cut into pieces when ``dt`` spans more than 64 internal steps)."""
+def test_robot_step_is_the_compiled_rollout_recursion(dt):
+    """``robot.step`` (the rollout's numpy closed form, cut into pieces of at most 64 internal
+    steps) ends where the compiled kernel's ``k`` steps end; ``dt = 0`` changes nothing."""
+    import math
+
     from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
+    from clusterspace.models.rollout import Rollout
 
     robots = [DifferentialDriveRobot(3, tau=0.2, max_accel=1.0, max_angular_accel=4.0,
                                      max_step=0.005),
               HolonomicRobot(3, tau=0.1, max_speed=1.0, max_accel=0.7, max_step=0.005)]
     rng = np.random.default_rng(8)
-    compiled = []
-    starts = []
     for robot in robots:
         s = robot.initial_state(rng.normal(size=(3, 3)))
         s = robot.step(s, rng.normal(size=(3, len(robot.command_names))), 0.3)  # moving
         cmd = rng.normal(size=(3, len(robot.command_names))) * 2
         cmd[1, 0] = np.inf  # non-finite: zero
-        starts.append((s, cmd))
-        compiled.append(robot.step(s, cmd, dt))
-    jit_off()
-    for robot, (s, cmd), fast in zip(robots, starts, compiled, strict=True):
-        plain = robot.step(s, cmd, dt)
-        np.testing.assert_allclose(plain.pose, fast.pose, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(plain.velocity, fast.velocity, rtol=0, atol=1e-12)
+        got = robot.step(s, cmd, dt)
+        assert not np.shares_memory(got.pose, s.pose)
         if dt == 0:
-            assert np.array_equal(plain.pose, s.pose) and np.array_equal(fast.pose, s.pose)
-        else:
-            assert not np.allclose(fast.pose, s.pose)
-        assert not np.shares_memory(fast.pose, s.pose)
+            assert np.array_equal(got.pose, s.pose) and np.array_equal(got.velocity, s.velocity)
+            continue
+        k = max(1, math.ceil(dt / robot.max_step - 1e-9))
+        _, _, want = Rollout(robot, dt / k, k, backend="numba")(s, cmd)
+        np.testing.assert_allclose(got.pose, want.pose, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got.velocity, want.velocity, rtol=0, atol=1e-12)
+        assert not np.allclose(got.pose, s.pose)
 
 
 def test_backend_auto_follows_the_jit_switch(jit_on, jit_off):

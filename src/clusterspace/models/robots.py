@@ -193,7 +193,8 @@ class HolonomicRobot:
         recursion: the velocity moves by ``(cmd - vel) g``, ``g = 1 - exp(-h / tau)``, its
         translational part bounded by ``max_accel h``, then by the limits; the pose moves
         with that velocity at the mid-step heading. The recursion is written once, in
-        :mod:`clusterspace.models.rollout` (:func:`~clusterspace.models.rollout.model_step`).
+        :mod:`clusterspace.models.rollout` (:func:`~clusterspace.models.rollout.model_step`,
+        its numpy closed form).
         """
         from clusterspace.models.rollout import model_step
 
@@ -327,7 +328,7 @@ class DifferentialDriveRobot:
         (``g = 1 - exp(-h / tau)``), bounded by the acceleration limits, then by the speed and
         turn-rate limits; the robot moves along the exact arc of that ``(v, omega)``. The
         recursion is written once, in :mod:`clusterspace.models.rollout`
-        (:func:`~clusterspace.models.rollout.model_step`).
+        (:func:`~clusterspace.models.rollout.model_step`, its numpy closed form).
         """
         from clusterspace.models.rollout import model_step
 

@@ -332,38 +332,39 @@ def _kernel_args(robot: DifferentialDriveRobot | HolonomicRobot, h: float, k: in
     return (h, k, g, robot.max_accel * h, robot.max_speed, robot.max_turn_rate)
 
 
-#: Longest numpy rollout a model step is cut into (its arrays are (k, n, 3)).
+#: Longest rollout a model step is cut into (its arrays are (k, n, 3)).
 _STEP_CHUNK = 64
+#: Rollouts model_step built lately, by (robot, h, k) (the plain plant steps with one h).
+_STEP_ROLLOUTS: dict[tuple, Rollout] = {}
 
 
 def model_step(robot: DifferentialDriveRobot | HolonomicRobot, state: RobotState,
                cmd: NDArray[np.float64], dt: float) -> RobotState:
     """``robot.step``: ``dt`` as ``k`` equal internal steps no longer than ``robot.max_step``
-    of the model's one recursion, the compiled kernel when numba is available (and
-    ``CLUSTERSPACE_JIT`` is not ``0``), else the numpy closed form of :class:`Rollout`.
-    ``cmd`` is a float array of the model's command shape. ``dt = 0`` changes nothing."""
-    n = robot.n
-    pose0, vel0 = state.pose, state.velocity
+    of the model's one recursion, by the numpy closed form of :class:`Rollout` (in pieces of
+    at most 64 steps). ``cmd`` is a float array of the model's command shape. ``dt = 0``
+    changes nothing.
+
+    Always numpy, never the compiled kernel: ``step`` is what real-time loops (a ROS robot
+    node) call with their wall-clock period, and loading compiled code on a first call would
+    stall such a loop; the servo-rate simulation integrates with :class:`Rollout` instead.
+    """
     if dt == 0:
-        return RobotState(np.array(pose0, dtype=float), np.array(vel0, dtype=float))
+        return RobotState(np.array(state.pose, dtype=float), np.array(state.velocity, dtype=float))
     k = max(1, math.ceil(dt / robot.max_step - 1e-9))
     h = dt / k
-    kernel = compiled_kernel(
-        "diff_drive" if isinstance(robot, DifferentialDriveRobot) else "holonomic")
-    if kernel is None:
-        # the closed form, in pieces of at most _STEP_CHUNK internal steps
-        done = 0
-        while done < k:
-            piece = min(_STEP_CHUNK, k - done)
-            state = Rollout(robot, h, piece, backend="numpy")(state, cmd)[2]
-            done += piece
-        return state
-    cmd = np.ascontiguousarray(cmd, dtype=float).reshape(n, -1)
-    pose0 = np.ascontiguousarray(pose0, dtype=float).reshape(n, 3)
-    vel0 = np.ascontiguousarray(vel0, dtype=float).reshape(n, 3)
-    out = np.empty((2, 1, n, 3))  # the final step only
-    kernel(pose0, vel0, cmd, out, *_kernel_args(robot, h, k))
-    return RobotState(out[0, 0], out[1, 0])
+    done = 0
+    while done < k:
+        piece = min(_STEP_CHUNK, k - done)
+        key = (id(robot), h, piece)
+        roll = _STEP_ROLLOUTS.get(key)
+        if roll is None or roll.robot is not robot:
+            if len(_STEP_ROLLOUTS) >= 8:
+                del _STEP_ROLLOUTS[next(iter(_STEP_ROLLOUTS))]  # the oldest
+            roll = _STEP_ROLLOUTS[key] = Rollout(robot, h, piece, backend="numpy")
+        state = roll(state, cmd)[2]
+        done += piece
+    return state
 
 
 _COMPILED: dict[str, Any] = {}

@@ -258,6 +258,8 @@ class _Sampled:
         self.backend: str = "numpy" if self._kernels is None else "numba"
         """Which sampling arithmetic runs: ``"numba"`` (compiled kernels) or ``"numpy"``
         (the reference). The measurements and the random draws are the same."""
+        if self._kernels is not None:
+            _warm_up(self._kernels)
         self.rate_hz = _check_rate(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.latency_s = _check_nonneg(latency_s, "latency_s")
@@ -618,6 +620,23 @@ _NO_NOISE_1D = np.zeros(0)
 
 def _contiguous(P: NDArray[np.float64]) -> NDArray[np.float64]:
     return P if P.flags.c_contiguous else np.ascontiguousarray(P)
+
+
+_WARM: set[int] = set()
+
+
+def _warm_up(kernels: dict) -> None:
+    """Run each sensor kernel once on tiny inputs of the types polls pass, so that numba
+    compiles (or loads from its cache) at construction, not in a (real-time) loop's first
+    poll; once per family."""
+    if id(kernels) in _WARM:
+        return
+    P, idx, Z = np.zeros((1, 3)), np.zeros(1, dtype=np.intp), np.zeros((1, 3))
+    kernels["_due_robots"](np.zeros(1), -1.0, 1.0, np.empty(1, dtype=np.intp))
+    kernels["_gps_values"](P, idx, 1.0, Z[:, :2].copy(), np.empty((1, 2)))
+    kernels["_compass_values"](P, idx, 1.0, 0.0, np.zeros(1), np.empty((1, 1)))
+    kernels["_odometry_values"](P, idx, 1.0, 1.0, 1.0, 0.0, Z, np.empty((1, 3)))
+    _WARM.add(id(kernels))
 
 
 def _due_robots(nxt, due, period, idx):
