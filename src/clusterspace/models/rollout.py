@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import os
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -128,12 +129,7 @@ class Rollout:
         self._cmd_shape = (n, 2 if self.diff else 3)
         self.backend = "numpy" if kernel is None else "numba"
         """The backend in use, ``"numba"`` or ``"numpy"``."""
-        if self.diff:
-            self._args: tuple = (self.h, k, g, robot.max_accel * h, robot.max_angular_accel * h,
-                                 robot.max_speed, robot.max_turn_rate)
-        else:
-            self._args = (self.h, k, g, robot.max_accel * h, robot.max_speed,
-                          robot.max_turn_rate)
+        self._args = _kernel_args(robot, self.h, k)
 
     def _profile(self, mag0: NDArray[np.float64]) -> NDArray[np.float64]:
         """|gap| after steps 1..k of ``gap <- gap - clip(gap g, -a, a)``."""
@@ -247,14 +243,16 @@ class Rollout:
 
 
 def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
-    """``k`` steps of DifferentialDriveRobot.step's recursion.
+    """``k`` steps of the differential drive's recursion (DifferentialDriveRobot.step).
 
-    Writes poses to ``out[0]`` and velocities to ``out[1]``, shape (k, n, 3) each (filled in
-    place: returning arrays from compiled code costs more than computing them here).
+    Writes poses to ``out[0]`` and velocities to ``out[1]``, shape (kk, n, 3) each: the last
+    ``kk <= k`` steps (all of them for a rollout, the final one for a step; filled in place:
+    returning arrays from compiled code costs more than computing them here).
     """
     n = pose0.shape[0]
     poses = out[0]
     vel = out[1]
+    skip = k - poses.shape[0]  # steps not recorded
     for i in range(n):
         tv = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         tw = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -272,19 +270,22 @@ def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
             x += chord * math.cos(thm)
             y += chord * math.sin(thm)
             th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
-            poses[j, i, 0] = x
-            poses[j, i, 1] = y
-            poses[j, i, 2] = th
-            vel[j, i, 0] = v
-            vel[j, i, 1] = 0.0
-            vel[j, i, 2] = w
+            if j >= skip:
+                poses[j - skip, i, 0] = x
+                poses[j - skip, i, 1] = y
+                poses[j - skip, i, 2] = th
+                vel[j - skip, i, 0] = v
+                vel[j - skip, i, 1] = 0.0
+                vel[j - skip, i, 2] = w
 
 
 def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
-    """``k`` steps of HolonomicRobot.step's recursion (output as the differential drive's)."""
+    """``k`` steps of the holonomic robot's recursion (HolonomicRobot.step; output as the
+    differential drive's)."""
     n = pose0.shape[0]
     poses = out[0]
     vel = out[1]
+    skip = k - poses.shape[0]  # steps not recorded
     for i in range(n):
         cx = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         cy = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -313,12 +314,57 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
             x += h * (c * vx - s * vy)
             y += h * (s * vx + c * vy)
             th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
-            poses[j, i, 0] = x
-            poses[j, i, 1] = y
-            poses[j, i, 2] = th
-            vel[j, i, 0] = vx
-            vel[j, i, 1] = vy
-            vel[j, i, 2] = w
+            if j >= skip:
+                poses[j - skip, i, 0] = x
+                poses[j - skip, i, 1] = y
+                poses[j - skip, i, 2] = th
+                vel[j - skip, i, 0] = vx
+                vel[j - skip, i, 1] = vy
+                vel[j - skip, i, 2] = w
+
+
+def _kernel_args(robot: DifferentialDriveRobot | HolonomicRobot, h: float, k: int) -> tuple:
+    """The scalar arguments of the model's kernel after ``(pose0, vel0, cmd, out)``."""
+    g = 1.0 - math.exp(-h / robot.tau) if robot.tau > 0 else 1.0
+    if isinstance(robot, DifferentialDriveRobot):
+        return (h, k, g, robot.max_accel * h, robot.max_angular_accel * h, robot.max_speed,
+                robot.max_turn_rate)
+    return (h, k, g, robot.max_accel * h, robot.max_speed, robot.max_turn_rate)
+
+
+#: Longest rollout a model step is cut into (its arrays are (k, n, 3)).
+_STEP_CHUNK = 64
+#: Rollouts model_step built lately, by (robot, h, k) (the plain plant steps with one h).
+_STEP_ROLLOUTS: dict[tuple, Rollout] = {}
+
+
+def model_step(robot: DifferentialDriveRobot | HolonomicRobot, state: RobotState,
+               cmd: NDArray[np.float64], dt: float) -> RobotState:
+    """``robot.step``: ``dt`` as ``k`` equal internal steps no longer than ``robot.max_step``
+    of the model's one recursion, by the numpy closed form of :class:`Rollout` (in pieces of
+    at most 64 steps). ``cmd`` is a float array of the model's command shape. ``dt = 0``
+    changes nothing.
+
+    Always numpy, never the compiled kernel: ``step`` is what real-time loops (a ROS robot
+    node) call with their wall-clock period, and loading compiled code on a first call would
+    stall such a loop; the servo-rate simulation integrates with :class:`Rollout` instead.
+    """
+    if dt == 0:
+        return RobotState(np.array(state.pose, dtype=float), np.array(state.velocity, dtype=float))
+    k = max(1, math.ceil(dt / robot.max_step - 1e-9))
+    h = dt / k
+    done = 0
+    while done < k:
+        piece = min(_STEP_CHUNK, k - done)
+        key = (id(robot), h, piece)
+        roll = _STEP_ROLLOUTS.get(key)
+        if roll is None or roll.robot is not robot:
+            if len(_STEP_ROLLOUTS) >= 8:
+                del _STEP_ROLLOUTS[next(iter(_STEP_ROLLOUTS))]  # the oldest
+            roll = _STEP_ROLLOUTS[key] = Rollout(robot, h, piece, backend="numpy")
+        state = roll(state, cmd)[2]
+        done += piece
+    return state
 
 
 _COMPILED: dict[str, Any] = {}
@@ -359,18 +405,64 @@ def compiled_kernel(name: str) -> Callable[..., Any] | None:
     """
     if name not in ("diff_drive", "holonomic"):
         raise ValueError(f"name: expected 'diff_drive' or 'holonomic', got {name!r}")
+    py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
+    family = compiled_family(name, (py,))
+    return None if family is None else family[py.__name__]
+
+
+def compiled_family(name: str, functions: tuple[Callable[..., Any], ...]
+                    ) -> dict[str, Callable[..., Any]] | None:
+    """Plain-Python kernels compiled by numba, as ``{function name: compiled function}``, or
+    None without numba (or with ``CLUSTERSPACE_JIT=0``).
+
+    ``functions`` are written in the subset of Python that numba compiles and may call one
+    another by their module-global names: each is compiled with those names bound to the
+    compiled others (so a kernel's helpers are compiled once, and the plain functions stay
+    plain Python, the uncompiled reference). Built once per process under ``name``;
+    compilation itself is lazy (numba compiles a function on its first call) and cached on
+    disk (``cache=True``), so later processes only load it. Float arithmetic follows numpy's
+    rules (``error_model="numpy"``: a division by zero gives inf or NaN, as in the numpy
+    reference, rather than raising).
+    """
     if name not in _COMPILED:
-        fn = None
-        if os.environ.get("CLUSTERSPACE_JIT", "1") != "0":
-            try:
-                import numba
-            except ImportError:
-                numba = None
-            if numba is not None:
-                py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
-                try:
-                    fn = numba.njit(cache=True)(py)
-                except RuntimeError:  # no writable cache directory: compile in every process
-                    fn = numba.njit(py)
-        _COMPILED[name] = fn
+        _COMPILED[name] = _jit_family(functions)
     return _COMPILED[name]
+
+
+def family_backend(backend: str, name: str, functions: tuple[Callable[..., Any], ...]
+                   ) -> dict[str, Callable[..., Any]] | None:
+    """:func:`backend_kernel` for a family of kernels (:func:`compiled_family`): the compiled
+    family that ``backend`` asks for, or None for the numpy (reference) path."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numpy":
+        return None
+    family = compiled_family(name, functions)
+    if family is None and backend == "numba":
+        raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                         "and CLUSTERSPACE_JIT not set to 0")
+    return family
+
+
+def _jit_family(functions: tuple[Callable[..., Any], ...]) -> dict[str, Any] | None:
+    if os.environ.get("CLUSTERSPACE_JIT", "1") == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    out: dict[str, Any] = {}
+    namespaces = []
+    for fn in functions:
+        g = dict(fn.__globals__)
+        clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
+        clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
+        try:
+            out[fn.__name__] = numba.njit(cache=True, error_model="numpy")(clone)
+        except RuntimeError:  # no writable cache directory: compile in every process
+            out[fn.__name__] = numba.njit(error_model="numpy")(clone)
+        namespaces.append(g)
+    for g in namespaces:  # each clone calls the compiled others by name
+        g.update(out)
+    return out
