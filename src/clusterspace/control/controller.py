@@ -70,7 +70,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError, wrap_angle_array
-from clusterspace.kinematics.cluster import Cluster
+from clusterspace.kinematics.cluster import Cluster, code_digest, jit_kernel
 
 __all__ = [
     "BACKENDS",
@@ -407,8 +407,7 @@ class ExactInverse:
             Ji = cluster.inverse_jacobian(C)
         except SingularConfigurationError:
             return None, math.inf
-        s = _singular_values(Ji)  # largest first
-        kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+        kappa = condition_number(Ji)
         if not math.isfinite(kappa):
             return None, math.inf
         return Ji, kappa
@@ -434,6 +433,78 @@ def _checked_svals_kernel() -> Callable[[NDArray[np.float64]], NDArray[np.float6
 
 
 _singular_values = _checked_svals_kernel()
+
+
+def condition_number(M: NDArray[np.float64]) -> float:
+    """2-norm condition number ``sigma_max / sigma_min`` of a square matrix, from numpy's SVD
+    (the reference); ``inf`` where ``sigma_min = 0`` or the ratio overflows.
+
+    Examples
+    --------
+    >>> condition_number(np.diag([4.0, 2.0, 0.5]))
+    8.0
+    """
+    s = _singular_values(M)  # largest first
+    kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+    return kappa if math.isfinite(kappa) else math.inf
+
+
+def jacobi_condition(M: NDArray[np.float64]) -> float:
+    """:func:`condition_number` by one-sided Jacobi rotations (Hestenes), the form compiled
+    into the fused tick.
+
+    LAPACK's SVD costs tens of microseconds on a 9 x 9 matrix in call overhead alone; these
+    plain loops, compiled, take a few. The columns of a copy of ``M`` are rotated pairwise
+    until all are orthogonal (to a relative ``1e-15``); the singular values are then their
+    norms. One-sided Jacobi computes small singular values to high relative accuracy, at
+    least as accurately as the SVD. Non-finite ``M`` gives ``inf``, like a zero
+    ``sigma_min``.
+    """
+    n = M.shape[0]
+    U = np.empty((n, n))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
+    d = np.zeros(n)
+    for i in range(n):
+        for j in range(n):
+            v = M[i, j]
+            if not math.isfinite(v):
+                return math.inf
+            U[j, i] = v
+            d[j] += v * v
+    for _sweep in range(80):
+        rotated = False
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                a, b = d[i], d[j]
+                if a == 0.0 or b == 0.0:
+                    continue
+                g = 0.0
+                for k in range(n):
+                    g += U[i, k] * U[j, k]
+                if abs(g) <= 1e-15 * math.sqrt(a * b):
+                    continue
+                rotated = True
+                zeta = (b - a) / (2.0 * g)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                sn = c * t
+                for k in range(n):
+                    x, y = U[i, k], U[j, k]
+                    U[i, k] = c * x - sn * y
+                    U[j, k] = sn * x + c * y
+                d[i], d[j] = a - t * g, b + t * g
+        for i in range(n):  # the norms afresh (no drift from the updates)
+            acc = 0.0
+            for k in range(n):
+                acc += U[i, k] * U[i, k]
+            d[i] = acc
+        if not rotated:
+            break
+    hi, lo = 0.0, math.inf
+    for i in range(n):
+        hi, lo = max(hi, d[i]), min(lo, d[i])
+    hi, lo = math.sqrt(hi), math.sqrt(lo)
+    kappa = hi / lo if lo > 0.0 else math.inf
+    return kappa if math.isfinite(kappa) else math.inf
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
@@ -648,7 +719,123 @@ def robot_limits_and_windup(
     return dR, dC_cmd, i_next, float(scale), saturated, finite
 
 
-LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "robot_limits_and_windup")
+#: What a tick did (``StepInfo.reason``), by the code the kernels return.
+REASONS = ("", "no input", "singular", "ill-conditioned")
+OK, NO_INPUT, SINGULAR, ILL_CONDITIONED = range(4)
+
+
+def singularity_guard(
+    dR: NDArray[np.float64], usable: bool, kappa: float, condition_limit: float
+) -> tuple[NDArray[np.float64], bool, int, float]:
+    """Step 7: the singularity guard on ``dR = J^-1 u``.
+
+    No usable J^-1 (``usable`` False): zero command, reason :data:`SINGULAR`. Above
+    ``condition_limit`` the command fades as ``condition_limit / kappa`` (reason
+    :data:`ILL_CONDITIONED`); ``condition_limit = inf`` for a strategy that bounds its own
+    gains. Returns ``(dR, guard, reason, scale)``.
+    """
+    if not usable:
+        return np.zeros_like(dR), True, SINGULAR, 0.0
+    if kappa > condition_limit:
+        scale = condition_limit / kappa
+        return dR * scale, True, ILL_CONDITIONED, scale
+    return dR, False, OK, 1.0
+
+
+# Entries of ClusterController's tick constants (``_config``), for the fused tick.
+D_FILTER, SPEED, TURN_RATE, CONDITION_LIMIT = range(4)
+
+
+def control_tick(
+    law: NDArray[np.float64],
+    config: NDArray[np.float64],
+    C_hat: NDArray[np.float64],
+    C_des: NDArray[np.float64],
+    dC_des: NDArray[np.float64],
+    e_prev: NDArray[np.float64],
+    de_prev: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    has_prev: bool,
+    dt: float,
+    Ji_held: NDArray[np.float64],
+    kappa_held: float,
+    evaluate: bool,
+    layout: NDArray[np.int64],
+    out: NDArray[np.float64],
+) -> tuple[int, float, float, bool, bool]:
+    """Steps 1-10 of a tick (module docstring, paper Fig. 2) in one compiled call: the law
+    kernels composed with a cluster's generated closed-form J^-1 (``inverse_jacobian1``, a
+    global replaced per cluster in the compiled copy, see :func:`compiled_tick`) and its
+    condition number. For the ``"exact"`` strategy on a dense J^-1, without extra terms.
+
+    ``out`` (fresh each tick, shape ``(5 + N, N)``, or ``(5, N)`` when J^-1 is held) receives
+    the rows ``dR, dC_cmd, error, de_filtered, integral`` and, when ``evaluate``, J^-1.
+    Returns ``(reason, kappa, scale, saturated, guard)``; ``reason`` indexes :data:`REASONS`.
+    """
+    N = C_hat.size
+    # 1. input check: NaN/inf in dC_des means no feed-forward (in C_hat or C_des: no input)
+    if not np.isfinite(dC_des).all():
+        dC_des = np.zeros(N)
+    # 2-3. wrapped error, PID law with feed-forward
+    ok, e, u, de_f, i_next = cluster_law(law, C_hat, C_des, dC_des, e_prev, de_prev, integral,
+                                         dt, config[D_FILTER], has_prev)
+    if not ok:
+        return NO_INPUT, math.inf, 0.0, False, False
+    # 5. cluster-rate saturation
+    u_sat, saturated = cluster_rate_limit(law, u)
+    # 6. J^-1 and its condition number, or the held ones (dual rate)
+    if evaluate:
+        Ji = out[5:]
+        values = inverse_jacobian1(C_hat)  # noqa: F821 (the cluster's generated kernel)
+        for k in range(N * N):
+            Ji[k // N, k % N] = values[k]
+        kappa = condition_number(Ji)
+    else:
+        Ji, kappa = Ji_held, kappa_held
+    # 7. singularity guard
+    dR, guard, reason, scale = singularity_guard(Ji @ u_sat, math.isfinite(kappa), kappa,
+                                                 config[CONDITION_LIMIT])
+    # 9-10. robot speed and turn-rate limits (one factor), anti-windup
+    dR, dC_cmd, i_new, scale, saturated, finite = robot_limits_and_windup(
+        law, dR, u_sat, u, e, integral, i_next, layout, config[SPEED], config[TURN_RATE], scale,
+        saturated, guard)
+    if not finite:  # never NaN or inf
+        guard = True
+        if reason == OK:
+            reason = SINGULAR
+    out[0] = dR
+    out[1] = dC_cmd
+    out[2] = e
+    out[3] = de_f
+    out[4] = i_new
+    return reason, kappa, scale, saturated, guard
+
+
+_COMPILED_TICKS: dict[str, Any] = {}
+
+
+def compiled_tick(cluster: Cluster) -> Any | None:
+    """:func:`control_tick` compiled by numba for ``cluster``'s generated J^-1 kernel (shared by
+    every cluster with the same kernel), or None: no numba, ``CLUSTERSPACE_JIT=0``, or a
+    cluster without a scalar closed-form J^-1 (``planar``, relabelled, compass convention)."""
+    k1 = getattr(cluster, "_inverse_jacobian1", None)
+    if k1 is None or cluster._conv is not None:
+        return None
+    kernels = law_kernels("auto")
+    if kernels.backend != "numba":
+        return None
+    key = code_digest(k1)
+    if key not in _COMPILED_TICKS:
+        replace = {name: getattr(kernels, name) for name in LAW_KERNELS}
+        replace["condition_number"] = kernels.jacobi_condition
+        replace["inverse_jacobian1"] = jit_kernel(k1, error_model="numpy")
+        _COMPILED_TICKS[key] = jit_kernel(control_tick, replace=replace, variant=key,
+                                          error_model="numpy")
+    return _COMPILED_TICKS[key]
+
+
+LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "singularity_guard",
+               "robot_limits_and_windup")
 BACKENDS = ("auto", "numba", "numpy")
 _COMPILED: dict[str, SimpleNamespace | None] = {}
 
@@ -714,6 +901,7 @@ def _compile_kernels() -> SimpleNamespace | None:
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
         out[name] = jit(clone)
+    out["jacobi_condition"] = jit(jacobi_condition)
     return SimpleNamespace(backend="numba", **out)
 
 
@@ -864,8 +1052,26 @@ class ClusterController:
         self._kernels = law_kernels(backend)
         self.backend: str = self._kernels.backend
         """Which law kernels run: ``"numba"`` (compiled) or ``"numpy"``."""
+        # the constants of the fused tick, indexed by D_FILTER, SPEED, TURN_RATE,
+        # CONDITION_LIMIT
+        self._config = np.array([self.gains.d_filter_s, self._speed, self._turn_rate,
+                                 self.condition_limit])
+        # The whole tick as one compiled call (control_tick) where it applies: the exact
+        # closed-form J^-1 of a small generated cluster and no extra terms. Otherwise the
+        # steps run one by one (any strategy, operator J^-1, extra terms).
+        self._tick = None
+        if (self.backend == "numba" and not terms and type(self.inverse) is ExactInverse
+                and N <= self.inverse.dense_limit):
+            self._tick = compiled_tick(cluster)
+        self._no_matrix = np.zeros((N, N))  # what the fused tick reads when J^-1 is evaluated
+        self._zeros_in = np.zeros(N)  # writable zeros: numba types read-only arrays apart
         if self.backend == "numba":
             self._warm_up()
+
+    @property
+    def fused(self) -> bool:
+        """Whether a tick is one compiled call (:func:`control_tick`)."""
+        return self._tick is not None
 
     def _warm_up(self) -> None:
         """Run each compiled kernel once on this controller's types, so that numba compiles
@@ -873,8 +1079,16 @@ class ClusterController:
         k, z = self._kernels, self._zeros
         _, e, u, _, i_next = k.cluster_law(self.law, z, z, z, z, z, z, 0.1, 0.0, True)
         k.cluster_rate_limit(self.law, u)
+        k.singularity_guard(u, True, 1.0, 1.0)
         k.robot_limits_and_windup(self.law, np.zeros(self.cluster.size), u, u, e, z, i_next,
                                   self._layout, 1.0, 1.0, 1.0, False, False)
+        if self._tick is not None:
+            state = self.initial_state()
+            C = np.ones(self.cluster.size)
+            for _ in range(2):  # without, then with, derivative history
+                _, state, _ = self.step(state, C, C, None, 0.1)
+            self._tick(self.law, self._config, C, C, C, C, C, C, True, 0.1, self._no_matrix,
+                       1.0, False, self._layout, np.empty((5, self.cluster.size)))
 
     # ------------------------------------------------------------------ state
     @property
@@ -932,6 +1146,15 @@ class ClusterController:
         info : StepInfo
             Command in cluster space, condition number, saturation and guard flags.
         """
+        tick_kernel = self._tick
+        if (tick_kernel is not None and type(C_hat) is np.ndarray and C_hat.dtype is _F64
+                and type(C_des) is np.ndarray and C_des.dtype is _F64
+                and C_hat.shape == C_des.shape == self._shape
+                and (dC_des is None or (type(dC_des) is np.ndarray and dC_des.dtype is _F64
+                                        and dC_des.shape == self._shape))
+                and dt > 0 and dt < math.inf):
+            # the servo loop's case: (N,) float64 arrays in, everything else in one call
+            return self._step_fused(state, C_hat, C_des, dC_des, dt)
         k = self._kernels
         # 1. input check (a controller that loses its inputs commands zero velocity)
         C_hat, C_des = self._check(C_hat, "C_hat"), self._check(C_des, "C_des")
@@ -965,6 +1188,7 @@ class ClusterController:
             Ji, kappa = self.inverse.evaluate(self.cluster, C_hat)
         # 7. singularity guard
         dR, guard, reason, scale = self._inverse_with_guard(Ji, kappa, u_sat)
+        reason = REASONS[reason]
         # 8. robot-space extra terms
         for term in self.robot_terms:
             dR = dR + self._term_value(term, ctx)
@@ -978,6 +1202,54 @@ class ClusterController:
         info = _frozen(StepInfo, _INFO_FIELDS, dC_cmd, e, kappa, saturated, guard, scale, reason)
         return dR, new, info
 
+    def _step_fused(
+        self,
+        state: ControllerState,
+        C_hat: NDArray[np.float64],
+        C_des: NDArray[np.float64],
+        dC_des: NDArray[np.float64] | None,
+        dt: float,
+    ) -> tuple[NDArray[np.float64], ControllerState, StepInfo]:
+        """:meth:`step` as one compiled call (:func:`control_tick`), inputs already checked.
+
+        The results are rows of one array made fresh each tick, so states and infos handed
+        out earlier never change (``ControllerState`` stays immutable in effect).
+        """
+        tick = state.tick + 1
+        e_prev, de_prev, integral = state.e_prev, state.de_filtered, state.integral
+        has_prev = e_prev is not None
+        if not has_prev:
+            e_prev = self._zeros_in
+        if not (type(de_prev) is np.ndarray and de_prev.dtype is _F64
+                and de_prev.shape == self._shape):
+            de_prev = self._check(de_prev, "state.de_filtered")
+        if not (type(integral) is np.ndarray and integral.dtype is _F64
+                and integral.shape == self._shape):
+            integral = self._check(integral, "state.integral")
+        if not (type(e_prev) is np.ndarray and e_prev.dtype is _F64
+                and e_prev.shape == self._shape):
+            e_prev = self._check(e_prev, "state.e_prev")
+        Ji = state.inverse_jacobian
+        evaluate = Ji is None or (tick - 1) % self.jacobian_every == 0
+        N = self.cluster.size
+        if not evaluate and not (type(Ji) is np.ndarray and Ji.dtype is _F64
+                                 and Ji.shape == (N, N)):
+            Ji = np.array(Ji, dtype=float)  # a held J^-1 given as anything array-like
+        out = np.empty((N + 5, N) if evaluate else (5, N))
+        reason, kappa, scale, saturated, guard = self._tick(
+            self.law, self._config, C_hat, C_des, self._zeros_in if dC_des is None else dC_des,
+            e_prev, de_prev, integral, has_prev, float(dt),
+            self._no_matrix if evaluate else Ji, state.condition, evaluate, self._layout, out)
+        if reason == NO_INPUT:
+            return self._no_input(state, tick)
+        if evaluate:
+            Ji = out[5:] if kappa < math.inf else None
+        dR, dC_cmd, e, de_f, integral = out[0], out[1], out[2], out[3], out[4]
+        new = _frozen(ControllerState, _STATE_FIELDS, tick, integral, e, de_f, Ji, kappa)
+        info = _frozen(StepInfo, _INFO_FIELDS, dC_cmd, e, kappa, saturated, guard, scale,
+                       REASONS[reason])
+        return dR, new, info
+
     def _no_input(self, state: ControllerState, tick: int) -> tuple:
         """Zero command; forget the derivative history and the held J^-1, keep the integral."""
         zeros = np.zeros(self.cluster.size)
@@ -986,20 +1258,17 @@ class ClusterController:
 
     def _inverse_with_guard(
         self, Ji: Any, kappa: float, u: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], bool, str, float]:
+    ) -> tuple[NDArray[np.float64], bool, int, float]:
         """``(dR, guard, reason, scale)``: ``dR = J^-1 u``, faded out above condition_limit."""
+        dR = self._zeros_in
         if Ji is not None:
             try:
                 dR = np.asarray(Ji @ u, dtype=float)
             except SingularConfigurationError:
                 Ji = None
-        if Ji is None:
-            return np.zeros(self.cluster.size), True, "singular", 0.0
         # a strategy that bounds its own gains (``bounded = True``, e.g. "dls") needs no fade
-        if kappa > self.condition_limit and not getattr(self.inverse, "bounded", False):
-            scale = self.condition_limit / kappa
-            return dR * scale, True, "ill-conditioned", scale
-        return dR, False, "", 1.0
+        limit = math.inf if getattr(self.inverse, "bounded", False) else self.condition_limit
+        return self._kernels.singularity_guard(dR, Ji is not None, float(kappa), limit)
 
     def _term_value(self, term: ExtraTerm, ctx: TermContext) -> NDArray[np.float64]:
         v = np.asarray(term(ctx), dtype=float)

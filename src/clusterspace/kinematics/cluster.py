@@ -34,9 +34,13 @@ signed shape angles change sign); positions are unchanged.
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Mapping, Sequence
+import os
+import types
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,12 +49,85 @@ from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError, as_vector_batch
 from clusterspace.kinematics.dof import DOF, KINDS, dof
 
-__all__ = ["CONVENTIONS", "Cluster", "RelabelledCluster", "Variable"]
+__all__ = ["CONVENTIONS", "Cluster", "RelabelledCluster", "Variable", "jit_kernel"]
 
 CONVENTIONS = ("enu", "compass")
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _SINGULAR_COND = 1.0 / np.finfo(float).eps
+
+
+def code_digest(*fns: Callable[..., Any]) -> str:
+    """A short digest of functions' compiled code (bytecode, constants, names), stable across
+    processes: it names compiled variants whose numba cache must not outlive a change."""
+    h = hashlib.sha1()
+    for fn in fns:
+        code = fn.__code__
+        h.update(repr((code.co_code, code.co_consts, code.co_names)).encode())
+    return h.hexdigest()[:12]
+
+
+def jit_kernel(
+    fn: Callable[..., Any],
+    *,
+    replace: Mapping[str, Any] | None = None,
+    variant: str = "",
+    error_model: str = "python",
+) -> Any | None:
+    """``fn`` compiled by numba (``cache=True``), or None without numba or with
+    ``CLUSTERSPACE_JIT=0``.
+
+    Parameters
+    ----------
+    fn : function
+        A function in the subset of Python and numpy that numba compiles.
+    replace : mapping of str to object, optional
+        Globals of ``fn`` to replace in the compiled copy (compiled twins of the functions it
+        calls, or the generated kernels of one cluster).
+    variant : str
+        Appended to the compiled copy's qualified name: numba's on-disk cache is keyed by it
+        (and by ``fn``'s source file), so each distinct ``replace`` needs its own ``variant``
+        (for example a :func:`code_digest` of the replaced kernels).
+    error_model : {"python", "numpy"}
+        numba's division semantics: ``"numpy"`` gives inf or NaN where Python raises.
+
+    Returns
+    -------
+    numba dispatcher or None
+        Compiled on first call (or loaded from numba's cache).
+    """
+    if os.environ.get("CLUSTERSPACE_JIT", "1") == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    if replace or variant:
+        clone = types.FunctionType(fn.__code__, {**fn.__globals__, **(replace or {})},
+                                   fn.__name__, fn.__defaults__)
+        clone.__qualname__ = fn.__qualname__ + (f"_{variant}" if variant else "")
+        clone.__module__ = fn.__module__
+        fn = clone
+    try:
+        return numba.njit(cache=True, error_model=error_model)(fn)
+    except RuntimeError:  # no cache locator (source not in a file) or no writable directory
+        return numba.njit(error_model=error_model)(fn)
+
+
+def _forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
+                  angles: NDArray[np.int64]) -> bool:
+    """KIN of one configuration into ``out`` through the cluster's generated scalar kernel
+    ``forward1`` (a global replaced per cluster in the compiled copy), angles wrapped onto
+    (-pi, pi] as :meth:`Cluster.forward` does. Returns whether every value is finite."""
+    vals = forward1(R)  # noqa: F821 (replaced by the cluster's kernel in the compiled copy)
+    ok = True
+    for i in range(out.size):
+        v = vals[i]
+        ok = ok and math.isfinite(v)
+        out[i] = v
+    for i in angles:
+        out[i] = _PI - ((_PI - out[i]) % _TWO_PI)
+    return ok
 
 
 @dataclass(frozen=True)
@@ -427,6 +504,15 @@ class Cluster:
             which a cluster variable is undefined.
         """
         k1 = self._forward1
+        if k1 is not None and type(R) is np.ndarray and R.dtype is _F64 and R.shape == (self.size,):
+            compiled = self._compiled_forward
+            if compiled is None:
+                compiled = self._compile_forward()
+            if compiled and self._conv is None:
+                out = np.empty(self.size)
+                if compiled(R, out, self._c_angle_index):
+                    return out
+                # NaN or inf: the paths below name the problem
         if k1 is not None and (lst := self._fast_list(R)) is not None:
             # the scalar path, inlined (hot in every control tick)
             try:
@@ -441,6 +527,19 @@ class Cluster:
             return self._scalar(k1, (lst,), "KIN", self._c_angles, False)  # raises
         R = self._r_in(self._arg(R, "R"))
         return self._c_out(self._eval("forward", "KIN", (R,), self._c_angles, False))
+
+    # the scalar forward kernel compiled by numba: None until first use, False if unavailable
+    _compiled_forward: Any = None
+
+    def _compile_forward(self) -> Any:
+        """Compile (or load from numba's cache) :func:`_forward_into` on this cluster's
+        generated ``forward1``; ``False`` (and the Python scalar path) without numba."""
+        k1 = self._forward1
+        compiled = jit_kernel(_forward_into, error_model="numpy", variant=code_digest(k1),
+                              replace={"forward1": jit_kernel(k1, error_model="numpy")})
+        self._compiled_forward = compiled if compiled is not None else False
+        self._c_angle_index = np.array(self._c_angles, dtype=np.int64)
+        return self._compiled_forward
 
     def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray[np.float64]:
         """Inverse position kinematics, INVKIN (paper Eq. 7).
