@@ -491,7 +491,7 @@ def jacobi_condition(M: NDArray[np.float64]) -> float:
                     x, y = U[i, k], U[j, k]
                     U[i, k] = c * x - sn * y
                     U[j, k] = sn * x + c * y
-                d[i], d[j] = a - t * g, b + t * g
+                d[i], d[j] = max(a - t * g, 0.0), b + t * g  # (a rounding step below 0)
         for i in range(n):  # the norms afresh (no drift from the updates)
             acc = 0.0
             for k in range(n):
