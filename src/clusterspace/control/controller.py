@@ -787,8 +787,9 @@ def control_tick(
     if evaluate:
         Ji = out[5:]
         values = inverse_jacobian1(C_hat)  # noqa: F821 (the cluster's generated kernel)
+        flat = Ji.reshape(N * N)  # a view: Ji is contiguous
         for k in range(N * N):
-            Ji[k // N, k % N] = values[k]
+            flat[k] = values[k]
         kappa = condition_number(Ji)
     else:
         Ji, kappa = Ji_held, kappa_held
