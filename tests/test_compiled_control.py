@@ -85,7 +85,9 @@ def assert_same_tick(a, b, rtol: float = 1e-9, atol: float = 1e-11) -> None:
     np.testing.assert_allclose(ia.dC_cmd, ib.dC_cmd, rtol=rtol, atol=atol)
     np.testing.assert_allclose(ia.error, ib.error, rtol=0, atol=1e-12)
     assert ia.scale == pytest.approx(ib.scale, rel=rtol, abs=atol)
-    if math.isfinite(ib.condition):
+    if ib.condition > 1e15:  # singular to working precision: the digits are noise
+        assert ia.condition > 1e15
+    elif math.isfinite(ib.condition):
         assert ia.condition == pytest.approx(ib.condition, rel=rtol)
     else:
         assert ia.condition == ib.condition
@@ -288,8 +290,10 @@ def test_jacobi_condition_equals_the_svd_condition_number():
         assert got == jacobi_condition(M)  # the plain function is the compiled one's source
         if ref < 1e6:
             assert got == pytest.approx(ref, rel=1e-10)
-        else:  # the SVD's sigma_min is accurate to eps * sigma_max only
+        elif ref < 1e15:  # the SVD's sigma_min is accurate to eps * sigma_max only
             assert got == pytest.approx(ref, rel=1e-16 * ref * 50)
+        else:  # singular to working precision: both say so, the digits are noise
+            assert got > 1e15
     singular = [np.zeros((3, 3)), np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones((4, 4))]
     for M in singular:
         assert fast(M) > 1e15 and condition_number(M) > 1e15
@@ -353,3 +357,44 @@ def test_compiled_forward_rejects_non_finite_robot_poses_naming_them():
         R2[4] = bad
         with pytest.raises(ValueError, match="R: expected finite values"):
             cl.forward(R2)
+
+
+@pytest.mark.parametrize("name", GENERATED)
+def test_reduced_condition_of_the_fused_tick_equals_the_svd(name):
+    """Every built-in's J^-1 has headings ``theta_i = thc + phi_i``: the fused tick takes the
+    condition number from the smaller block (heading_reduced_condition), equal to numpy's
+    SVD of the whole J^-1, near the singular set too."""
+    from clusterspace.control.controller import compiled_condition, heading_structure
+
+    cl = cs.cluster(name)
+    structure = heading_structure(cl)
+    assert structure is not None and structure["PHI"].size == cl.n
+    fast = compiled_condition(cl)
+    full = law_kernels("numba").jacobi_condition
+    assert fast is not full
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        try:
+            M = cl.inverse_jacobian(cl.forward(random_robots(rng, cl)))
+        except SingularConfigurationError:
+            continue
+        ref = condition_number(M)
+        for got in (fast(M), full(M)):
+            if ref > 1e15:  # singular to working precision: both say so, digits are noise
+                assert got > 1e15
+            else:
+                assert got == pytest.approx(ref, rel=max(1e-10, 1e-14 * ref))
+    M[4, 0] = np.nan
+    assert fast(M) == math.inf
+
+
+def test_reduced_condition_needs_the_structure_in_the_source():
+    """A cluster defined at run time has no source file to read the structure from: the
+    full Jacobi condition runs (and a structure that does not hold is refused)."""
+    from clusterspace.control.controller import compiled_condition, heading_structure
+    from clusterspace.kinematics.builtins import BUILTINS
+
+    cl = cs.define_cluster(**{**BUILTINS["line2"].define_args(), "name": "pair_no_source"})
+    assert heading_structure(cl) is None
+    assert compiled_condition(cl) is law_kernels("numba").jacobi_condition
+    assert heading_structure(cs.cluster("planar", n=5)) is None

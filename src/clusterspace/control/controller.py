@@ -46,8 +46,15 @@ One servo tick of :class:`ClusterController` does, in order:
 The result is never NaN or inf: a last check replaces a non-finite command by zero.
 
 The steps are written once, as functions over numpy arrays (:func:`cluster_law`,
-:func:`cluster_rate_limit`, :func:`robot_limits_and_windup`); with numba installed the
-controller runs the same functions compiled (:func:`law_kernels`).
+:func:`cluster_rate_limit`, :func:`singularity_guard`, :func:`robot_limits_and_windup`); with
+numba installed the controller runs the same functions compiled (:func:`law_kernels`). For a
+small cluster with a generated closed-form J^-1 (every built-in but ``planar``, and clusters
+from :func:`~clusterspace.kinematics.symbolic.define_cluster` with an inverse), the
+``"exact"`` strategy and no extra terms, the whole tick is one compiled call
+(:func:`control_tick`, ``ClusterController.fused``): the same kernels composed with the
+cluster's generated J^-1 kernel and :func:`jacobi_condition` (the condition number by Jacobi
+rotations; numpy's SVD, :func:`condition_number`, is its reference). The numpy functions are
+the reference the tests hold the compiled ones to.
 
 The controller is an object with explicit state (python-control / Drake style): it holds only
 its configuration; everything that changes from tick to tick is in :class:`ControllerState`,
@@ -77,6 +84,7 @@ __all__ = [
     "INVERSE_STRATEGIES",
     "LAW_KERNELS",
     "LAW_ROWS",
+    "REASONS",
     "ClusterController",
     "CommandLimits",
     "ControllerState",
@@ -90,10 +98,19 @@ __all__ = [
     "cluster_law",
     "cluster_rate_limit",
     "cluster_term",
+    "compiled_condition",
+    "compiled_tick",
+    "condition_number",
+    "control_tick",
+    "heading_reduced_condition",
+    "heading_structure",
+    "jacobi_condition",
+    "jacobi_extreme_singular_values",
     "law_kernels",
     "register_inverse",
     "robot_limits_and_windup",
     "robot_term",
+    "singularity_guard",
 ]
 
 
@@ -450,15 +467,23 @@ def condition_number(M: NDArray[np.float64]) -> float:
 
 
 def jacobi_condition(M: NDArray[np.float64]) -> float:
-    """:func:`condition_number` by one-sided Jacobi rotations (Hestenes), the form compiled
-    into the fused tick.
+    """:func:`condition_number` by one-sided Jacobi rotations
+    (:func:`jacobi_extreme_singular_values`), the form compiled into the fused tick."""
+    hi, lo = jacobi_extreme_singular_values(M)
+    kappa = hi / lo if lo > 0.0 else math.inf
+    return kappa if math.isfinite(kappa) else math.inf
+
+
+def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float]:
+    """``(sigma_max, sigma_min)`` of a square matrix by one-sided Jacobi rotations (Hestenes).
 
     LAPACK's SVD costs tens of microseconds on a 9 x 9 matrix in call overhead alone; these
     plain loops, compiled, take a few. The columns of a copy of ``M`` are rotated pairwise
-    until all are orthogonal (to a relative ``1e-15``); the singular values are then their
-    norms. One-sided Jacobi computes small singular values to high relative accuracy, at
-    least as accurately as the SVD. Non-finite ``M`` gives ``inf``, like a zero
-    ``sigma_min``.
+    until all are orthogonal (a sweep that finds no pair further than ``1e-8`` from
+    orthogonal ends it: convergence is quadratic, so the last rotations moved the norms by
+    rounding only); the singular values are then their norms. One-sided Jacobi computes
+    small singular values to high relative accuracy, at least as accurately as the SVD.
+    Non-finite ``M`` gives ``(inf, 0)``.
     """
     n = M.shape[0]
     U = np.empty((n, n))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
@@ -467,11 +492,11 @@ def jacobi_condition(M: NDArray[np.float64]) -> float:
         for j in range(n):
             v = M[i, j]
             if not math.isfinite(v):
-                return math.inf
+                return math.inf, 0.0
             U[j, i] = v
             d[j] += v * v
     for _sweep in range(80):
-        rotated = False
+        off = 0.0  # largest |cos| of the angle between two columns in this sweep
         for i in range(n - 1):
             for j in range(i + 1, n):
                 a, b = d[i], d[j]
@@ -480,9 +505,10 @@ def jacobi_condition(M: NDArray[np.float64]) -> float:
                 g = 0.0
                 for k in range(n):
                     g += U[i, k] * U[j, k]
-                if abs(g) <= 1e-15 * math.sqrt(a * b):
+                cos = abs(g) / (math.sqrt(a) * math.sqrt(b))
+                if cos <= 1e-15:
                     continue
-                rotated = True
+                off = max(off, cos)
                 zeta = (b - a) / (2.0 * g)
                 t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
@@ -497,14 +523,88 @@ def jacobi_condition(M: NDArray[np.float64]) -> float:
             for k in range(n):
                 acc += U[i, k] * U[i, k]
             d[i] = acc
-        if not rotated:
+        # Convergence is quadratic: after a sweep whose columns were all within 1e-8 of
+        # orthogonal, the norms are the singular values to rounding (errors O(off^2)).
+        if off <= 1e-8:
             break
     hi, lo = 0.0, math.inf
     for i in range(n):
         hi, lo = max(hi, d[i]), min(lo, d[i])
-    hi, lo = math.sqrt(hi), math.sqrt(lo)
+    return math.sqrt(hi), math.sqrt(lo)
+
+
+def heading_reduced_condition(M: NDArray[np.float64]) -> float:
+    """:func:`condition_number` of a J^-1 whose robot headings are ``theta_i = w C + phi_i``
+    (the same ``w`` for every robot, ``phi_i`` a cluster variable moving heading i only),
+    from a smaller matrix: exact, and about half the work of :func:`jacobi_condition`.
+
+    With the rows split into positions ``P`` and headings, the columns into the ``phi`` and
+    the rest, ``J^-1 = [[A, 0], [1 w, I]]``. An orthogonal change of the ``phi`` (and heading)
+    coordinates whose first axis is ``1 / sqrt(n)`` turns it into
+    ``diag([[A, 0], [sqrt(n) w, 1]], I_(n-1))``: the singular values are ``n - 1`` ones and
+    those of the ``(N - n + 1)``-square block. The index arrays ``POS``, ``HEAD``, ``PHI``,
+    ``REST`` are globals set per cluster in the compiled copy (:func:`heading_structure`).
+    """
+    n_rest = REST.size  # noqa: F821 (globals of the compiled copy)
+    k = n_rest + 1
+    B = np.empty((k, k))
+    for r in range(n_rest):
+        for c in range(n_rest):
+            B[r, c] = M[POS[r], REST[c]]  # noqa: F821
+        B[r, n_rest] = 0.0
+    root = math.sqrt(HEAD.size)  # noqa: F821
+    for c in range(n_rest):
+        B[n_rest, c] = root * M[HEAD[0], REST[c]]  # noqa: F821
+    B[n_rest, n_rest] = 1.0
+    hi, lo = jacobi_extreme_singular_values(B)
+    hi, lo = max(hi, 1.0), min(lo, 1.0)
     kappa = hi / lo if lo > 0.0 else math.inf
     return kappa if math.isfinite(kappa) else math.inf
+
+
+def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
+    """The index arrays of :func:`heading_reduced_condition` for ``cluster``, read off the
+    constant entries of its generated J^-1 kernel (its source), or None where the structure
+    does not hold or the source is not available (then the full Jacobi runs).
+
+    Requires: each heading row is ``e_phi_i`` on the ``phi`` columns and the same constants
+    on the others; positions do not depend on the ``phi`` (constant 0).
+    """
+    import ast
+    import inspect
+
+    k1 = getattr(cluster, "_inverse_jacobian1", None)
+    try:
+        tree = ast.parse(inspect.getsource(k1))
+    except (OSError, TypeError):
+        return None
+    ret = [node for node in ast.walk(tree) if isinstance(node, ast.Return)]
+    if len(ret) != 1 or not isinstance(ret[0].value, ast.List):
+        return None
+    N = cluster.size
+    if len(ret[0].value.elts) != N * N:
+        return None
+    const = np.full((N, N), np.nan)  # NaN: an expression, not a constant
+    for k, elt in enumerate(ret[0].value.elts):
+        try:
+            const[k // N, k % N] = float(ast.literal_eval(elt))
+        except (ValueError, TypeError, SyntaxError):
+            pass
+    head = np.flatnonzero(cluster.robot_angle_mask)
+    pos = np.flatnonzero(~cluster.robot_angle_mask)
+    if head.size < 2:
+        return None
+    phi = []
+    for h in head:  # the phi column of heading h: constant e_h
+        cols = [c for c in range(N) if np.array_equal(const[:, c], np.eye(N)[h])]
+        if len(cols) != 1:
+            return None
+        phi.append(cols[0])
+    rest = np.array([c for c in range(N) if c not in phi])
+    shared = const[np.ix_(head, rest)]
+    if np.isnan(shared).any() or not (shared == shared[0]).all() or rest.size != pos.size:
+        return None
+    return {"POS": pos, "HEAD": head, "PHI": np.array(phi), "REST": rest}
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
@@ -815,6 +915,20 @@ def control_tick(
 _COMPILED_TICKS: dict[str, Any] = {}
 
 
+def compiled_condition(cluster: Cluster) -> Any:
+    """The compiled condition number the fused tick uses on ``cluster``'s J^-1:
+    :func:`heading_reduced_condition` where :func:`heading_structure` finds the structure,
+    else :func:`jacobi_condition`. Needs numba (:func:`law_kernels`)."""
+    kernels = law_kernels("numba")
+    structure = heading_structure(cluster)
+    if structure is None:
+        return kernels.jacobi_condition
+    key = code_digest(cluster._inverse_jacobian1)
+    return jit_kernel(heading_reduced_condition, variant=key, error_model="numpy",
+                      replace={**structure, "jacobi_extreme_singular_values":
+                               kernels.jacobi_extreme_singular_values})
+
+
 def compiled_tick(cluster: Cluster) -> Any | None:
     """:func:`control_tick` compiled by numba for ``cluster``'s generated J^-1 kernel (shared by
     every cluster with the same kernel), or None: no numba, ``CLUSTERSPACE_JIT=0``, or a
@@ -828,7 +942,7 @@ def compiled_tick(cluster: Cluster) -> Any | None:
     key = code_digest(k1)
     if key not in _COMPILED_TICKS:
         replace = {name: getattr(kernels, name) for name in LAW_KERNELS}
-        replace["condition_number"] = kernels.jacobi_condition
+        replace["condition_number"] = compiled_condition(cluster)
         replace["inverse_jacobian1"] = jit_kernel(k1, error_model="numpy")
         _COMPILED_TICKS[key] = jit_kernel(control_tick, replace=replace, variant=key,
                                           error_model="numpy")
@@ -902,7 +1016,12 @@ def _compile_kernels() -> SimpleNamespace | None:
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
         out[name] = jit(clone)
-    out["jacobi_condition"] = jit(jacobi_condition)
+    svals = jit(jacobi_extreme_singular_values)
+    out["jacobi_extreme_singular_values"] = svals
+    g = {**jacobi_condition.__globals__, "jacobi_extreme_singular_values": svals}
+    clone = types.FunctionType(jacobi_condition.__code__, g, "jacobi_condition")
+    clone.__qualname__, clone.__module__ = "jacobi_condition", jacobi_condition.__module__
+    out["jacobi_condition"] = jit(clone)
     return SimpleNamespace(backend="numba", **out)
 
 
