@@ -318,6 +318,9 @@ _STATE_FIELDS = tuple(f.name for f in fields(ControllerState))
 _INFO_FIELDS = tuple(f.name for f in fields(StepInfo))
 
 
+_new = object.__new__
+
+
 def _frozen(cls: type, names: tuple[str, ...], *values: Any) -> Any:
     """``cls(*values)`` for a frozen dataclass given every field, in order, already checked.
 
@@ -1266,13 +1269,11 @@ class ClusterController:
         info : StepInfo
             Command in cluster space, condition number, saturation and guard flags.
         """
-        tick_kernel = self._tick
-        if (tick_kernel is not None and type(C_hat) is np.ndarray and C_hat.dtype is _F64
-                and type(C_des) is np.ndarray and C_des.dtype is _F64
-                and C_hat.shape == C_des.shape == self._shape
+        if (self._tick is not None and type(C_hat) is type(C_des) is np.ndarray
+                and C_hat.dtype is C_des.dtype is _F64 and C_hat.shape == C_des.shape == self._shape
                 and (dC_des is None or (type(dC_des) is np.ndarray and dC_des.dtype is _F64
                                         and dC_des.shape == self._shape))
-                and dt > 0 and dt < math.inf):
+                and 0 < dt < math.inf):
             # the servo loop's case: (N,) float64 arrays in, everything else in one call
             return self._step_fused(state, C_hat, C_des, dC_des, dt)
         k = self._kernels
@@ -1340,15 +1341,13 @@ class ClusterController:
         has_prev = e_prev is not None
         if not has_prev:
             e_prev = self._zeros_in
-        if not (type(de_prev) is np.ndarray and de_prev.dtype is _F64
-                and de_prev.shape == self._shape):
-            de_prev = self._check(de_prev, "state.de_filtered")
-        if not (type(integral) is np.ndarray and integral.dtype is _F64
-                and integral.shape == self._shape):
-            integral = self._check(integral, "state.integral")
-        if not (type(e_prev) is np.ndarray and e_prev.dtype is _F64
-                and e_prev.shape == self._shape):
+        # one check of the state's arrays (the last tick's, in the servo loop)
+        if not (type(e_prev) is type(de_prev) is type(integral) is np.ndarray
+                and e_prev.dtype is de_prev.dtype is integral.dtype is _F64
+                and e_prev.shape == de_prev.shape == integral.shape == self._shape):
             e_prev = self._check(e_prev, "state.e_prev")
+            de_prev = self._check(de_prev, "state.de_filtered")
+            integral = self._check(integral, "state.integral")
         Ji = state.inverse_jacobian
         evaluate = Ji is None or (tick - 1) % self.jacobian_every == 0
         N = self.cluster.size
@@ -1364,10 +1363,13 @@ class ClusterController:
             return self._no_input(state, tick)
         if evaluate:
             Ji = out[5:] if kappa < math.inf else None
-        dR, dC_cmd, e, de_f, integral = out[0], out[1], out[2], out[3], out[4]
-        new = _frozen(ControllerState, _STATE_FIELDS, tick, integral, e, de_f, Ji, kappa)
-        info = _frozen(StepInfo, _INFO_FIELDS, dC_cmd, e, kappa, saturated, guard, scale,
-                       REASONS[reason])
+        dR, dC_cmd, e, de_f, integral = out[:5]
+        new = _new(ControllerState)
+        new.__dict__.update(tick=tick, integral=integral, e_prev=e, de_filtered=de_f,
+                            inverse_jacobian=Ji, condition=kappa)
+        info = _new(StepInfo)
+        info.__dict__.update(dC_cmd=dC_cmd, error=e, condition=kappa, saturated=saturated,
+                             guard_active=guard, scale=scale, reason=REASONS[reason])
         return dR, new, info
 
     def _no_input(self, state: ControllerState, tick: int) -> tuple:
