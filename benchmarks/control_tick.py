@@ -12,7 +12,8 @@ each robot in a dict, forward kinematics and J^-1 of ``triangle3`` from ``sympy.
 for the guard, and the robot speed limit in a Python loop.
 
 The two run in alternating passes over the same batches (machine load hits both alike). Prints
-the medians, p99s and the ratio, and writes them to JSON.
+the medians, p99s and the ratio, and writes them to JSON; a separate pass times our tick's stages
+(estimate, KIN, controller step) one by one.
 
 Usage::
 
@@ -64,6 +65,31 @@ def our_tick(scenario: str = "paper-fig7"):
             _, box[0], _ = ctrl.step(box[0], cl.forward(R_hat), C_des, dC_des, dt)
 
     return tick, s.desired, ctrl
+
+
+def our_stages(tick_parts, motion, batches) -> dict[str, float]:
+    """Median time of each stage of our tick (estimate, KIN, controller step), us: a separate
+    pass, so that the timers do not touch the whole-tick figures."""
+    est, cl, ctrl, dt = tick_parts
+    state = ctrl.initial_state()
+    perf = time.perf_counter
+    t_est, t_kin, t_step = [], [], []
+    for t, meas in batches:
+        C_des, dC_des = motion(t)
+        t0 = perf()
+        R_hat = est.update(t, meas)
+        t1 = perf()
+        if not est.ready:
+            continue
+        C = cl.forward(R_hat)
+        t2 = perf()
+        _, state, _ = ctrl.step(state, C, C_des, dC_des, dt)
+        t3 = perf()
+        t_est.append(t1 - t0)
+        t_kin.append(t2 - t1)
+        t_step.append(t3 - t2)
+    return {k: float(np.median(v) * 1e6) for k, v in
+            (("estimate", t_est), ("kin", t_kin), ("step", t_step))}
 
 
 def naive_tick(ctrl):
@@ -141,6 +167,11 @@ def main() -> None:
         ours_t.append(time_pass(tick, motion, batches))
         naive_t.append(time_pass(naive_tick(ctrl), motion, records))
     ours_a, naive_a = np.concatenate(ours_t), np.concatenate(naive_t)
+    s = build_session("paper-fig7")
+    parts = (s.estimator, s.cluster, s.controller, s.dt)
+    our_stages(parts, s.desired, batches[:50])  # warm-up
+    s = build_session("paper-fig7")
+    stages = our_stages((s.estimator, s.cluster, s.controller, s.dt), s.desired, batches)
     res = {
         "ticks_timed": int(ours_a.size),
         "law_backend": ctrl.backend,
@@ -150,6 +181,8 @@ def main() -> None:
         "naive_p99_us": float(np.percentile(naive_a, 99) * 1e6),
         "passes_median_us": {"ours": [float(np.median(a) * 1e6) for a in ours_t],
                              "naive": [float(np.median(a) * 1e6) for a in naive_t]},
+        "fused_tick": bool(getattr(ctrl, "fused", False)),
+        "ours_stages_median_us": stages,
     }
     res["ratio_naive_over_ours"] = res["naive_median_us"] / res["ours_median_us"]
     res["machine"] = {"python": platform.python_version(), "numpy": np.__version__,
@@ -160,6 +193,9 @@ def main() -> None:
     print(f"  naive  median {res['naive_median_us']:7.1f} us   p99 {res['naive_p99_us']:7.1f} us"
           "   (sympy lambdify KIN and J^-1, numpy.linalg.cond)")
     print(f"  ratio  {res['ratio_naive_over_ours']:.1f}x")
+    print("  ours by stage (separate pass), median: "
+          + ", ".join(f"{k} {v:.1f} us" for k, v in stages.items())
+          + f"; controller step fused: {res['fused_tick']}")
     args.out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {args.out}")
 
