@@ -398,3 +398,14 @@ def test_reduced_condition_needs_the_structure_in_the_source():
     assert heading_structure(cl) is None
     assert compiled_condition(cl) is law_kernels("numba").jacobi_condition
     assert heading_structure(cs.cluster("planar", n=5)) is None
+
+
+def test_compiled_select_equals_numpy_where():
+    """The law's element choice: compiled as a loop, numpy.where in the reference."""
+    fast = law_kernels("numba").select
+    rng = np.random.default_rng(9)
+    for n in (1, 6, 9, 300):
+        mask = rng.random(n) < 0.5
+        a, b = rng.normal(size=n), rng.normal(size=n)
+        a[0], b[-1] = np.nan, -np.inf
+        np.testing.assert_array_equal(fast(mask, a, b), np.where(mask, a, b))

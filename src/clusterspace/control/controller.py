@@ -110,6 +110,8 @@ __all__ = [
     "register_inverse",
     "robot_limits_and_windup",
     "robot_term",
+    "select",
+    "select_loop",
     "singularity_guard",
 ]
 
@@ -706,6 +708,27 @@ ANGLE, CONTROLLED, FEEDFORWARD, KP, KD, KI, I_BOUND, RATE = range(8)
 LAW_ROWS = ("angle", "controlled", "feedforward", "kp", "kd", "ki", "i_bound", "rate")
 
 
+def select(
+    mask: NDArray[np.bool_], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``numpy.where(mask, a, b)`` for 1-D arrays of one length: the law's element choice.
+
+    Compiled, it is :func:`select_loop` (numba's ``where`` broadcasts generically and costs
+    several times the rest of a small law).
+    """
+    return np.where(mask, a, b)
+
+
+def select_loop(
+    mask: NDArray[np.bool_], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:func:`select` as a loop, the form compiled into the law kernels."""
+    out = np.empty(a.size)
+    for i in range(a.size):
+        out[i] = a[i] if mask[i] else b[i]
+    return out
+
+
 def cluster_law(
     law: NDArray[np.float64],
     C_hat: NDArray[np.float64],
@@ -730,17 +753,18 @@ def cluster_law(
         return False, z, z, z, z
     angle = law[ANGLE] > 0.0
     e = C_des - C_hat
-    e = np.where(angle, wrap_angle_array(e), e) * law[CONTROLLED]
+    e = select(angle, wrap_angle_array(e), e) * law[CONTROLLED]
     if has_prev:
         de = e - e_prev
-        de = np.where(angle, wrap_angle_array(de), de)
+        de = select(angle, wrap_angle_array(de), de)
         alpha = dt / (d_filter_s + dt) if d_filter_s > 0.0 else 1.0
         de_f = de_prev + alpha * (de / dt - de_prev)
     else:
         de_f = np.zeros_like(e)
     u = law[FEEDFORWARD] * dC_des + law[KP] * e + law[KD] * de_f + law[KI] * integral
     bound = law[I_BOUND]
-    i_next = np.where(law[KI] > 0.0, np.minimum(np.maximum(integral + e * dt, -bound), bound), 0.0)
+    i_next = select(law[KI] > 0.0, np.minimum(np.maximum(integral + e * dt, -bound), bound),
+                    np.zeros_like(e))
     return True, e, u, de_f, i_next
 
 
@@ -818,7 +842,7 @@ def robot_limits_and_windup(
         # conditional integration: freeze variables whose command was cut while pushing in
         # the direction of their error (the integrator would only wind up)
         frozen = (np.abs(dC_cmd) < np.abs(u_raw) - 1e-12) & (np.sign(e) == np.sign(u_raw))
-        i_next = np.where(frozen, integral, i_next)
+        i_next = select(frozen, integral, i_next)
     return dR, dC_cmd, i_next, float(scale), saturated, finite
 
 
@@ -1010,12 +1034,14 @@ def _compile_kernels() -> SimpleNamespace | None:
         except RuntimeError:  # no writable cache directory: compile in every process
             return numba.njit(fn)
 
-    # the kernels call base.wrap_angle_array: compiled code calls its compiled twin
+    # the kernels call base.wrap_angle_array and select: compiled code calls their compiled
+    # forms
     wrap = jit(wrap_angle_array)
-    out = {}
+    choose = jit(select_loop)
+    out = {"select": choose}
     for name in LAW_KERNELS:
         fn = globals()[name]
-        g = {**fn.__globals__, "wrap_angle_array": wrap}
+        g = {**fn.__globals__, "wrap_angle_array": wrap, "select": choose}
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
         out[name] = jit(clone)
