@@ -46,8 +46,15 @@ One servo tick of :class:`ClusterController` does, in order:
 The result is never NaN or inf: a last check replaces a non-finite command by zero.
 
 The steps are written once, as functions over numpy arrays (:func:`cluster_law`,
-:func:`cluster_rate_limit`, :func:`robot_limits_and_windup`); with numba installed the
-controller runs the same functions compiled (:func:`law_kernels`).
+:func:`cluster_rate_limit`, :func:`singularity_guard`, :func:`robot_limits_and_windup`); with
+numba installed the controller runs the same functions compiled (:func:`law_kernels`). For a
+small cluster with a generated closed-form J^-1 (every built-in but ``planar``, and clusters
+from :func:`~clusterspace.kinematics.symbolic.define_cluster` with an inverse), the
+``"exact"`` strategy and no extra terms, the whole tick is one compiled call
+(:func:`control_tick`, ``ClusterController.fused``): the same kernels composed with the
+cluster's generated J^-1 kernel and :func:`jacobi_condition` (the condition number by Jacobi
+rotations; numpy's SVD, :func:`condition_number`, is its reference). The numpy functions are
+the reference the tests hold the compiled ones to.
 
 The controller is an object with explicit state (python-control / Drake style): it holds only
 its configuration; everything that changes from tick to tick is in :class:`ControllerState`,
@@ -70,13 +77,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError, wrap_angle_array
-from clusterspace.kinematics.cluster import Cluster
+from clusterspace.kinematics.cluster import Cluster, code_digest, jit_kernel
 
 __all__ = [
     "BACKENDS",
     "INVERSE_STRATEGIES",
     "LAW_KERNELS",
     "LAW_ROWS",
+    "REASONS",
     "ClusterController",
     "CommandLimits",
     "ControllerState",
@@ -90,10 +98,21 @@ __all__ = [
     "cluster_law",
     "cluster_rate_limit",
     "cluster_term",
+    "compiled_condition",
+    "compiled_tick",
+    "condition_number",
+    "control_tick",
+    "heading_reduced_condition",
+    "heading_structure",
+    "jacobi_condition",
+    "jacobi_extreme_singular_values",
     "law_kernels",
     "register_inverse",
     "robot_limits_and_windup",
     "robot_term",
+    "select",
+    "select_loop",
+    "singularity_guard",
 ]
 
 
@@ -301,6 +320,9 @@ _STATE_FIELDS = tuple(f.name for f in fields(ControllerState))
 _INFO_FIELDS = tuple(f.name for f in fields(StepInfo))
 
 
+_new = object.__new__
+
+
 def _frozen(cls: type, names: tuple[str, ...], *values: Any) -> Any:
     """``cls(*values)`` for a frozen dataclass given every field, in order, already checked.
 
@@ -407,8 +429,7 @@ class ExactInverse:
             Ji = cluster.inverse_jacobian(C)
         except SingularConfigurationError:
             return None, math.inf
-        s = _singular_values(Ji)  # largest first
-        kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+        kappa = condition_number(Ji)
         if not math.isfinite(kappa):
             return None, math.inf
         return Ji, kappa
@@ -434,6 +455,161 @@ def _checked_svals_kernel() -> Callable[[NDArray[np.float64]], NDArray[np.float6
 
 
 _singular_values = _checked_svals_kernel()
+
+
+def condition_number(M: NDArray[np.float64]) -> float:
+    """2-norm condition number ``sigma_max / sigma_min`` of a square matrix, from numpy's SVD
+    (the reference); ``inf`` where ``sigma_min = 0`` or the ratio overflows.
+
+    Examples
+    --------
+    >>> condition_number(np.diag([4.0, 2.0, 0.5]))
+    8.0
+    """
+    s = _singular_values(M)  # largest first
+    kappa = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+    return kappa if math.isfinite(kappa) else math.inf
+
+
+def jacobi_condition(M: NDArray[np.float64]) -> float:
+    """:func:`condition_number` by one-sided Jacobi rotations
+    (:func:`jacobi_extreme_singular_values`), the form compiled into the fused tick."""
+    hi, lo = jacobi_extreme_singular_values(M)
+    kappa = hi / lo if lo > 0.0 else math.inf
+    return kappa if math.isfinite(kappa) else math.inf
+
+
+def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float]:
+    """``(sigma_max, sigma_min)`` of a square matrix by one-sided Jacobi rotations (Hestenes).
+
+    LAPACK's SVD costs tens of microseconds on a 9 x 9 matrix in call overhead alone; these
+    plain loops, compiled, take a few. The columns of a copy of ``M`` are rotated pairwise
+    until all are orthogonal (a sweep that finds no pair further than ``1e-8`` from
+    orthogonal ends it: convergence is quadratic, so the last rotations moved the norms by
+    rounding only); the singular values are then their norms. One-sided Jacobi computes
+    small singular values to high relative accuracy, at least as accurately as the SVD.
+    Non-finite ``M`` gives ``(inf, 0)``.
+    """
+    n = M.shape[0]
+    U = np.empty((n, n))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
+    d = np.zeros(n)
+    for i in range(n):
+        for j in range(n):
+            v = M[i, j]
+            if not math.isfinite(v):
+                return math.inf, 0.0
+            U[j, i] = v
+            d[j] += v * v
+    for _sweep in range(80):
+        off = 0.0  # largest |cos| of the angle between two columns in this sweep
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                a, b = d[i], d[j]
+                if a == 0.0 or b == 0.0:
+                    continue
+                g = 0.0
+                for k in range(n):
+                    g += U[i, k] * U[j, k]
+                cos = abs(g) / (math.sqrt(a) * math.sqrt(b))
+                if cos <= 1e-15:
+                    continue
+                off = max(off, cos)
+                zeta = (b - a) / (2.0 * g)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                sn = c * t
+                for k in range(n):
+                    x, y = U[i, k], U[j, k]
+                    U[i, k] = c * x - sn * y
+                    U[j, k] = sn * x + c * y
+                d[i], d[j] = max(a - t * g, 0.0), b + t * g  # (a rounding step below 0)
+        for i in range(n):  # the norms afresh (no drift from the updates)
+            acc = 0.0
+            for k in range(n):
+                acc += U[i, k] * U[i, k]
+            d[i] = acc
+        # Convergence is quadratic: after a sweep whose columns were all within 1e-8 of
+        # orthogonal, the norms are the singular values to rounding (errors O(off^2)).
+        if off <= 1e-8:
+            break
+    hi, lo = 0.0, math.inf
+    for i in range(n):
+        hi, lo = max(hi, d[i]), min(lo, d[i])
+    return math.sqrt(hi), math.sqrt(lo)
+
+
+def heading_reduced_condition(M: NDArray[np.float64]) -> float:
+    """:func:`condition_number` of a J^-1 whose robot headings are ``theta_i = w C + phi_i``
+    (the same ``w`` for every robot, ``phi_i`` a cluster variable moving heading i only),
+    from a smaller matrix: exact, and about half the work of :func:`jacobi_condition`.
+
+    With the rows split into positions ``P`` and headings, the columns into the ``phi`` and
+    the rest, ``J^-1 = [[A, 0], [1 w, I]]``. An orthogonal change of the ``phi`` (and heading)
+    coordinates whose first axis is ``1 / sqrt(n)`` turns it into
+    ``diag([[A, 0], [sqrt(n) w, 1]], I_(n-1))``: the singular values are ``n - 1`` ones and
+    those of the ``(N - n + 1)``-square block. The index arrays ``POS``, ``HEAD``, ``PHI``,
+    ``REST`` are globals set per cluster in the compiled copy (:func:`heading_structure`).
+    """
+    n_rest = REST.size  # noqa: F821 (globals of the compiled copy)
+    k = n_rest + 1
+    B = np.empty((k, k))
+    for r in range(n_rest):
+        for c in range(n_rest):
+            B[r, c] = M[POS[r], REST[c]]  # noqa: F821
+        B[r, n_rest] = 0.0
+    root = math.sqrt(HEAD.size)  # noqa: F821
+    for c in range(n_rest):
+        B[n_rest, c] = root * M[HEAD[0], REST[c]]  # noqa: F821
+    B[n_rest, n_rest] = 1.0
+    hi, lo = jacobi_extreme_singular_values(B)
+    hi, lo = max(hi, 1.0), min(lo, 1.0)
+    kappa = hi / lo if lo > 0.0 else math.inf
+    return kappa if math.isfinite(kappa) else math.inf
+
+
+def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
+    """The index arrays of :func:`heading_reduced_condition` for ``cluster``, read off the
+    constant entries of its generated J^-1 kernel (its source), or None where the structure
+    does not hold or the source is not available (then the full Jacobi runs).
+
+    Requires: each heading row is ``e_phi_i`` on the ``phi`` columns and the same constants
+    on the others; positions do not depend on the ``phi`` (constant 0).
+    """
+    import ast
+    import inspect
+
+    k1 = getattr(cluster, "_inverse_jacobian1", None)
+    try:
+        tree = ast.parse(inspect.getsource(k1))
+    except (OSError, TypeError):
+        return None
+    ret = [node for node in ast.walk(tree) if isinstance(node, ast.Return)]
+    if len(ret) != 1 or not isinstance(ret[0].value, ast.List):
+        return None
+    N = cluster.size
+    if len(ret[0].value.elts) != N * N:
+        return None
+    const = np.full((N, N), np.nan)  # NaN: an expression, not a constant
+    for k, elt in enumerate(ret[0].value.elts):
+        try:
+            const[k // N, k % N] = float(ast.literal_eval(elt))
+        except (ValueError, TypeError, SyntaxError):
+            pass
+    head = np.flatnonzero(cluster.robot_angle_mask)
+    pos = np.flatnonzero(~cluster.robot_angle_mask)
+    if head.size < 2:
+        return None
+    phi = []
+    for h in head:  # the phi column of heading h: constant e_h
+        cols = [c for c in range(N) if np.array_equal(const[:, c], np.eye(N)[h])]
+        if len(cols) != 1:
+            return None
+        phi.append(cols[0])
+    rest = np.array([c for c in range(N) if c not in phi])
+    shared = const[np.ix_(head, rest)]
+    if np.isnan(shared).any() or not (shared == shared[0]).all() or rest.size != pos.size:
+        return None
+    return {"POS": pos, "HEAD": head, "PHI": np.array(phi), "REST": rest}
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
@@ -532,6 +708,27 @@ ANGLE, CONTROLLED, FEEDFORWARD, KP, KD, KI, I_BOUND, RATE = range(8)
 LAW_ROWS = ("angle", "controlled", "feedforward", "kp", "kd", "ki", "i_bound", "rate")
 
 
+def select(
+    mask: NDArray[np.bool_], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``numpy.where(mask, a, b)`` for 1-D arrays of one length: the law's element choice.
+
+    Compiled, it is :func:`select_loop` (numba's ``where`` broadcasts generically and costs
+    several times the rest of a small law).
+    """
+    return np.where(mask, a, b)
+
+
+def select_loop(
+    mask: NDArray[np.bool_], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:func:`select` as a loop, the form compiled into the law kernels."""
+    out = np.empty(a.size)
+    for i in range(a.size):
+        out[i] = a[i] if mask[i] else b[i]
+    return out
+
+
 def cluster_law(
     law: NDArray[np.float64],
     C_hat: NDArray[np.float64],
@@ -556,17 +753,18 @@ def cluster_law(
         return False, z, z, z, z
     angle = law[ANGLE] > 0.0
     e = C_des - C_hat
-    e = np.where(angle, wrap_angle_array(e), e) * law[CONTROLLED]
+    e = select(angle, wrap_angle_array(e), e) * law[CONTROLLED]
     if has_prev:
         de = e - e_prev
-        de = np.where(angle, wrap_angle_array(de), de)
+        de = select(angle, wrap_angle_array(de), de)
         alpha = dt / (d_filter_s + dt) if d_filter_s > 0.0 else 1.0
         de_f = de_prev + alpha * (de / dt - de_prev)
     else:
         de_f = np.zeros_like(e)
     u = law[FEEDFORWARD] * dC_des + law[KP] * e + law[KD] * de_f + law[KI] * integral
     bound = law[I_BOUND]
-    i_next = np.where(law[KI] > 0.0, np.minimum(np.maximum(integral + e * dt, -bound), bound), 0.0)
+    i_next = select(law[KI] > 0.0, np.minimum(np.maximum(integral + e * dt, -bound), bound),
+                    np.zeros_like(e))
     return True, e, u, de_f, i_next
 
 
@@ -644,11 +842,142 @@ def robot_limits_and_windup(
         # conditional integration: freeze variables whose command was cut while pushing in
         # the direction of their error (the integrator would only wind up)
         frozen = (np.abs(dC_cmd) < np.abs(u_raw) - 1e-12) & (np.sign(e) == np.sign(u_raw))
-        i_next = np.where(frozen, integral, i_next)
+        i_next = select(frozen, integral, i_next)
     return dR, dC_cmd, i_next, float(scale), saturated, finite
 
 
-LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "robot_limits_and_windup")
+#: What a tick did (``StepInfo.reason``), by the code the kernels return.
+REASONS = ("", "no input", "singular", "ill-conditioned")
+OK, NO_INPUT, SINGULAR, ILL_CONDITIONED = range(4)
+
+
+def singularity_guard(
+    dR: NDArray[np.float64], usable: bool, kappa: float, condition_limit: float
+) -> tuple[NDArray[np.float64], bool, int, float]:
+    """Step 7: the singularity guard on ``dR = J^-1 u``.
+
+    No usable J^-1 (``usable`` False): zero command, reason :data:`SINGULAR`. Above
+    ``condition_limit`` the command fades as ``condition_limit / kappa`` (reason
+    :data:`ILL_CONDITIONED`); ``condition_limit = inf`` for a strategy that bounds its own
+    gains. Returns ``(dR, guard, reason, scale)``.
+    """
+    if not usable:
+        return np.zeros_like(dR), True, SINGULAR, 0.0
+    if kappa > condition_limit:
+        scale = condition_limit / kappa
+        return dR * scale, True, ILL_CONDITIONED, scale
+    return dR, False, OK, 1.0
+
+
+# Entries of ClusterController's tick constants (``_config``), for the fused tick.
+D_FILTER, SPEED, TURN_RATE, CONDITION_LIMIT = range(4)
+
+
+def control_tick(
+    law: NDArray[np.float64],
+    config: NDArray[np.float64],
+    C_hat: NDArray[np.float64],
+    C_des: NDArray[np.float64],
+    dC_des: NDArray[np.float64],
+    e_prev: NDArray[np.float64],
+    de_prev: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    has_prev: bool,
+    dt: float,
+    Ji_held: NDArray[np.float64],
+    kappa_held: float,
+    evaluate: bool,
+    layout: NDArray[np.int64],
+    out: NDArray[np.float64],
+) -> tuple[int, float, float, bool, bool]:
+    """Steps 1-10 of a tick (module docstring, paper Fig. 2) in one compiled call: the law
+    kernels composed with a cluster's generated closed-form J^-1 (``inverse_jacobian1``, a
+    global replaced per cluster in the compiled copy, see :func:`compiled_tick`) and its
+    condition number. For the ``"exact"`` strategy on a dense J^-1, without extra terms.
+
+    ``out`` (fresh each tick, shape ``(5 + N, N)``, or ``(5, N)`` when J^-1 is held) receives
+    the rows ``dR, dC_cmd, error, de_filtered, integral`` and, when ``evaluate``, J^-1.
+    Returns ``(reason, kappa, scale, saturated, guard)``; ``reason`` indexes :data:`REASONS`.
+    """
+    N = C_hat.size
+    # 1. input check: NaN/inf in dC_des means no feed-forward (in C_hat or C_des: no input)
+    if not np.isfinite(dC_des).all():
+        dC_des = np.zeros(N)
+    # 2-3. wrapped error, PID law with feed-forward
+    ok, e, u, de_f, i_next = cluster_law(law, C_hat, C_des, dC_des, e_prev, de_prev, integral,
+                                         dt, config[D_FILTER], has_prev)
+    if not ok:
+        return NO_INPUT, math.inf, 0.0, False, False
+    # 5. cluster-rate saturation
+    u_sat, saturated = cluster_rate_limit(law, u)
+    # 6. J^-1 and its condition number, or the held ones (dual rate)
+    if evaluate:
+        Ji = out[5:]
+        values = inverse_jacobian1(C_hat)  # noqa: F821 (the cluster's generated kernel)
+        flat = Ji.reshape(N * N)  # a view: Ji is contiguous
+        for k in range(N * N):
+            flat[k] = values[k]
+        kappa = condition_number(Ji)
+    else:
+        Ji, kappa = Ji_held, kappa_held
+    # 7. singularity guard
+    dR, guard, reason, scale = singularity_guard(Ji @ u_sat, math.isfinite(kappa), kappa,
+                                                 config[CONDITION_LIMIT])
+    # 9-10. robot speed and turn-rate limits (one factor), anti-windup
+    dR, dC_cmd, i_new, scale, saturated, finite = robot_limits_and_windup(
+        law, dR, u_sat, u, e, integral, i_next, layout, config[SPEED], config[TURN_RATE], scale,
+        saturated, guard)
+    if not finite:  # never NaN or inf
+        guard = True
+        if reason == OK:
+            reason = SINGULAR
+    out[0] = dR
+    out[1] = dC_cmd
+    out[2] = e
+    out[3] = de_f
+    out[4] = i_new
+    return reason, kappa, scale, saturated, guard
+
+
+_COMPILED_TICKS: dict[str, Any] = {}
+
+
+def compiled_condition(cluster: Cluster) -> Any:
+    """The compiled condition number the fused tick uses on ``cluster``'s J^-1:
+    :func:`heading_reduced_condition` where :func:`heading_structure` finds the structure,
+    else :func:`jacobi_condition`. Needs numba (:func:`law_kernels`)."""
+    kernels = law_kernels("numba")
+    structure = heading_structure(cluster)
+    if structure is None:
+        return kernels.jacobi_condition
+    key = code_digest(cluster._inverse_jacobian1)
+    return jit_kernel(heading_reduced_condition, variant=key, error_model="numpy",
+                      replace={**structure, "jacobi_extreme_singular_values":
+                               kernels.jacobi_extreme_singular_values})
+
+
+def compiled_tick(cluster: Cluster) -> Any | None:
+    """:func:`control_tick` compiled by numba for ``cluster``'s generated J^-1 kernel (shared by
+    every cluster with the same kernel), or None: no numba, ``CLUSTERSPACE_JIT=0``, or a
+    cluster without a scalar closed-form J^-1 (``planar``, relabelled, compass convention)."""
+    k1 = getattr(cluster, "_inverse_jacobian1", None)
+    if k1 is None or cluster._conv is not None:
+        return None
+    kernels = law_kernels("auto")
+    if kernels.backend != "numba":
+        return None
+    key = code_digest(k1)
+    if key not in _COMPILED_TICKS:
+        replace = {name: getattr(kernels, name) for name in LAW_KERNELS}
+        replace["condition_number"] = compiled_condition(cluster)
+        replace["inverse_jacobian1"] = jit_kernel(k1, error_model="numpy")
+        _COMPILED_TICKS[key] = jit_kernel(control_tick, replace=replace, variant=key,
+                                          error_model="numpy")
+    return _COMPILED_TICKS[key]
+
+
+LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "singularity_guard",
+               "robot_limits_and_windup")
 BACKENDS = ("auto", "numba", "numpy")
 _COMPILED: dict[str, SimpleNamespace | None] = {}
 
@@ -705,15 +1034,23 @@ def _compile_kernels() -> SimpleNamespace | None:
         except RuntimeError:  # no writable cache directory: compile in every process
             return numba.njit(fn)
 
-    # the kernels call base.wrap_angle_array: compiled code calls its compiled twin
+    # the kernels call base.wrap_angle_array and select: compiled code calls their compiled
+    # forms
     wrap = jit(wrap_angle_array)
-    out = {}
+    choose = jit(select_loop)
+    out = {"select": choose}
     for name in LAW_KERNELS:
         fn = globals()[name]
-        g = {**fn.__globals__, "wrap_angle_array": wrap}
+        g = {**fn.__globals__, "wrap_angle_array": wrap, "select": choose}
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         clone.__qualname__, clone.__module__ = fn.__qualname__, fn.__module__
         out[name] = jit(clone)
+    svals = jit(jacobi_extreme_singular_values)
+    out["jacobi_extreme_singular_values"] = svals
+    g = {**jacobi_condition.__globals__, "jacobi_extreme_singular_values": svals}
+    clone = types.FunctionType(jacobi_condition.__code__, g, "jacobi_condition")
+    clone.__qualname__, clone.__module__ = "jacobi_condition", jacobi_condition.__module__
+    out["jacobi_condition"] = jit(clone)
     return SimpleNamespace(backend="numba", **out)
 
 
@@ -864,8 +1201,26 @@ class ClusterController:
         self._kernels = law_kernels(backend)
         self.backend: str = self._kernels.backend
         """Which law kernels run: ``"numba"`` (compiled) or ``"numpy"``."""
+        # the constants of the fused tick, indexed by D_FILTER, SPEED, TURN_RATE,
+        # CONDITION_LIMIT
+        self._config = np.array([self.gains.d_filter_s, self._speed, self._turn_rate,
+                                 self.condition_limit])
+        # The whole tick as one compiled call (control_tick) where it applies: the exact
+        # closed-form J^-1 of a small generated cluster and no extra terms. Otherwise the
+        # steps run one by one (any strategy, operator J^-1, extra terms).
+        self._tick = None
+        if (self.backend == "numba" and not terms and type(self.inverse) is ExactInverse
+                and N <= self.inverse.dense_limit):
+            self._tick = compiled_tick(cluster)
+        self._no_matrix = np.zeros((N, N))  # what the fused tick reads when J^-1 is evaluated
+        self._zeros_in = np.zeros(N)  # writable zeros: numba types read-only arrays apart
         if self.backend == "numba":
             self._warm_up()
+
+    @property
+    def fused(self) -> bool:
+        """Whether a tick is one compiled call (:func:`control_tick`)."""
+        return self._tick is not None
 
     def _warm_up(self) -> None:
         """Run each compiled kernel once on this controller's types, so that numba compiles
@@ -873,8 +1228,16 @@ class ClusterController:
         k, z = self._kernels, self._zeros
         _, e, u, _, i_next = k.cluster_law(self.law, z, z, z, z, z, z, 0.1, 0.0, True)
         k.cluster_rate_limit(self.law, u)
+        k.singularity_guard(u, True, 1.0, 1.0)
         k.robot_limits_and_windup(self.law, np.zeros(self.cluster.size), u, u, e, z, i_next,
                                   self._layout, 1.0, 1.0, 1.0, False, False)
+        if self._tick is not None:
+            state = self.initial_state()
+            C = np.ones(self.cluster.size)
+            for _ in range(2):  # without, then with, derivative history
+                _, state, _ = self.step(state, C, C, None, 0.1)
+            self._tick(self.law, self._config, C, C, C, C, C, C, True, 0.1, self._no_matrix,
+                       1.0, False, self._layout, np.empty((5, self.cluster.size)))
 
     # ------------------------------------------------------------------ state
     @property
@@ -932,6 +1295,13 @@ class ClusterController:
         info : StepInfo
             Command in cluster space, condition number, saturation and guard flags.
         """
+        if (self._tick is not None and type(C_hat) is type(C_des) is np.ndarray
+                and C_hat.dtype is C_des.dtype is _F64 and C_hat.shape == C_des.shape == self._shape
+                and (dC_des is None or (type(dC_des) is np.ndarray and dC_des.dtype is _F64
+                                        and dC_des.shape == self._shape))
+                and 0 < dt < math.inf):
+            # the servo loop's case: (N,) float64 arrays in, everything else in one call
+            return self._step_fused(state, C_hat, C_des, dC_des, dt)
         k = self._kernels
         # 1. input check (a controller that loses its inputs commands zero velocity)
         C_hat, C_des = self._check(C_hat, "C_hat"), self._check(C_des, "C_des")
@@ -965,6 +1335,7 @@ class ClusterController:
             Ji, kappa = self.inverse.evaluate(self.cluster, C_hat)
         # 7. singularity guard
         dR, guard, reason, scale = self._inverse_with_guard(Ji, kappa, u_sat)
+        reason = REASONS[reason]
         # 8. robot-space extra terms
         for term in self.robot_terms:
             dR = dR + self._term_value(term, ctx)
@@ -978,6 +1349,55 @@ class ClusterController:
         info = _frozen(StepInfo, _INFO_FIELDS, dC_cmd, e, kappa, saturated, guard, scale, reason)
         return dR, new, info
 
+    def _step_fused(
+        self,
+        state: ControllerState,
+        C_hat: NDArray[np.float64],
+        C_des: NDArray[np.float64],
+        dC_des: NDArray[np.float64] | None,
+        dt: float,
+    ) -> tuple[NDArray[np.float64], ControllerState, StepInfo]:
+        """:meth:`step` as one compiled call (:func:`control_tick`), inputs already checked.
+
+        The results are rows of one array made fresh each tick, so states and infos handed
+        out earlier never change (``ControllerState`` stays immutable in effect).
+        """
+        tick = state.tick + 1
+        e_prev, de_prev, integral = state.e_prev, state.de_filtered, state.integral
+        has_prev = e_prev is not None
+        if not has_prev:
+            e_prev = self._zeros_in
+        # one check of the state's arrays (the last tick's, in the servo loop)
+        if not (type(e_prev) is type(de_prev) is type(integral) is np.ndarray
+                and e_prev.dtype is de_prev.dtype is integral.dtype is _F64
+                and e_prev.shape == de_prev.shape == integral.shape == self._shape):
+            e_prev = self._check(e_prev, "state.e_prev")
+            de_prev = self._check(de_prev, "state.de_filtered")
+            integral = self._check(integral, "state.integral")
+        Ji = state.inverse_jacobian
+        evaluate = Ji is None or (tick - 1) % self.jacobian_every == 0
+        N = self.cluster.size
+        if not evaluate and not (type(Ji) is np.ndarray and Ji.dtype is _F64
+                                 and Ji.shape == (N, N)):
+            Ji = np.array(Ji, dtype=float)  # a held J^-1 given as anything array-like
+        out = np.empty((N + 5, N) if evaluate else (5, N))
+        reason, kappa, scale, saturated, guard = self._tick(
+            self.law, self._config, C_hat, C_des, self._zeros_in if dC_des is None else dC_des,
+            e_prev, de_prev, integral, has_prev, float(dt),
+            self._no_matrix if evaluate else Ji, state.condition, evaluate, self._layout, out)
+        if reason == NO_INPUT:
+            return self._no_input(state, tick)
+        if evaluate:
+            Ji = out[5:] if kappa < math.inf else None
+        dR, dC_cmd, e, de_f, integral = out[:5]
+        new = _new(ControllerState)
+        new.__dict__.update(tick=tick, integral=integral, e_prev=e, de_filtered=de_f,
+                            inverse_jacobian=Ji, condition=kappa)
+        info = _new(StepInfo)
+        info.__dict__.update(dC_cmd=dC_cmd, error=e, condition=kappa, saturated=saturated,
+                             guard_active=guard, scale=scale, reason=REASONS[reason])
+        return dR, new, info
+
     def _no_input(self, state: ControllerState, tick: int) -> tuple:
         """Zero command; forget the derivative history and the held J^-1, keep the integral."""
         zeros = np.zeros(self.cluster.size)
@@ -986,20 +1406,17 @@ class ClusterController:
 
     def _inverse_with_guard(
         self, Ji: Any, kappa: float, u: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], bool, str, float]:
+    ) -> tuple[NDArray[np.float64], bool, int, float]:
         """``(dR, guard, reason, scale)``: ``dR = J^-1 u``, faded out above condition_limit."""
+        dR = self._zeros_in
         if Ji is not None:
             try:
                 dR = np.asarray(Ji @ u, dtype=float)
             except SingularConfigurationError:
                 Ji = None
-        if Ji is None:
-            return np.zeros(self.cluster.size), True, "singular", 0.0
         # a strategy that bounds its own gains (``bounded = True``, e.g. "dls") needs no fade
-        if kappa > self.condition_limit and not getattr(self.inverse, "bounded", False):
-            scale = self.condition_limit / kappa
-            return dR * scale, True, "ill-conditioned", scale
-        return dR, False, "", 1.0
+        limit = math.inf if getattr(self.inverse, "bounded", False) else self.condition_limit
+        return self._kernels.singularity_guard(dR, Ji is not None, float(kappa), limit)
 
     def _term_value(self, term: ExtraTerm, ctx: TermContext) -> NDArray[np.float64]:
         v = np.asarray(term(ctx), dtype=float)
