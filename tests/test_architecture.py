@@ -99,14 +99,30 @@ def _module_name(path: Path) -> str:
 MODULES = {_module_name(p): p for p in SOURCES}
 
 
+def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` except those under ``if TYPE_CHECKING:`` (imports for type
+    hints only, which never run)."""
+    out, todo = [], [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        for child in ast.iter_child_nodes(node):
+            if (isinstance(child, ast.If) and isinstance(child.test, ast.Name)
+                    and child.test.id == "TYPE_CHECKING"):
+                todo.extend(child.orelse)
+                continue
+            todo.append(child)
+    return out
+
+
 def module_graph() -> dict[str, set[str]]:
-    """Which source modules each one imports: ``from a.b import c`` imports ``a.b``, and
-    ``a.b.c`` too when that is a module (a package's own ``__init__`` importing its
-    submodules is how packages work, not a circle, so parents are not counted)."""
+    """Which source modules each one imports when it runs: ``from a.b import c`` imports
+    ``a.b``, and ``a.b.c`` too when that is a module (a package's own ``__init__`` importing
+    its submodules is how packages work, not a circle, so parents are not counted)."""
     graph = {}
     for name, path in MODULES.items():
         out = set()
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        for node in _runtime_nodes(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 out.add(node.module)
                 out.update(f"{node.module}.{a.name}" for a in node.names)
@@ -158,6 +174,13 @@ def test_no_import_circle():
 def test_the_cycle_check_finds_a_circle():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert cycles(graph) == [["a", "b", "c"]]
+
+
+def test_imports_for_type_hints_only_do_not_count_as_running():
+    tree = ast.parse("from typing import TYPE_CHECKING\nimport x\nif TYPE_CHECKING:\n"
+                     "    import y\nelse:\n    import z\n")
+    names = {a.name for n in _runtime_nodes(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert names == {"x", "z"}
 
 
 @pytest.mark.parametrize("user", ["io", "pilot"])

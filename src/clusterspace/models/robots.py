@@ -17,13 +17,13 @@ frame (x forward, y left), like a ROS ``geometry_msgs/Twist``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 from clusterspace.kinematics.cluster import Cluster
+from clusterspace.models.rollout import RobotState, model_step
 
 __all__ = [
     "DifferentialDriveRobot",
@@ -33,27 +33,6 @@ __all__ = [
 ]
 
 _PI = math.pi
-
-
-@dataclass(frozen=True)
-class RobotState:
-    """State of all robots of a cluster.
-
-    Attributes
-    ----------
-    pose : ndarray, shape (n, 3)
-        ``(x, y, yaw)`` per robot, ENU, yaw wrapped to (-pi, pi].
-    velocity : ndarray, shape (n, 3)
-        Actual body-frame velocity ``(vx, vy, omega)`` per robot (``vy = 0`` for a
-        differential-drive robot).
-    """
-
-    pose: NDArray[np.float64]
-    velocity: NDArray[np.float64]
-
-    def R(self) -> NDArray[np.float64]:
-        """The robot vector ``(x1, y1, th1, x2, ...)`` (paper Eq. 8)."""
-        return self.pose.reshape(-1).copy()
 
 
 def _poses(value: ArrayLike, n: int, name: str = "pose") -> NDArray[np.float64]:
@@ -139,6 +118,8 @@ class HolonomicRobot:
     [[1.0, 0.0, 1.570796]]
     """
 
+    #: The model's name (a scenario's ``robots.model``), which picks its recursion.
+    model = "holonomic"
     command_names = ("vx", "vy", "omega")
     uncontrollable_kinds: tuple[str, ...] = ()
 
@@ -196,8 +177,6 @@ class HolonomicRobot:
         :mod:`clusterspace.models.rollout` (:func:`~clusterspace.models.rollout.model_step`,
         its numpy closed form).
         """
-        from clusterspace.models.rollout import model_step
-
         cmd = np.asarray(commands, dtype=float).reshape(self.n, 3)
         if not (dt >= 0):
             raise ValueError(f"dt: expected >= 0, got {dt!r}")
@@ -266,6 +245,8 @@ class DifferentialDriveRobot:
     ([[1.0, 0.0, 0.0]], [[0.5, 0.0, 0.0]])
     """
 
+    #: The model's name (a scenario's ``robots.model``), which picks its recursion.
+    model = "differential_drive"
     command_names = ("v", "omega")
     uncontrollable_kinds: tuple[str, ...] = ("relative",)
 
@@ -330,8 +311,6 @@ class DifferentialDriveRobot:
         recursion is written once, in :mod:`clusterspace.models.rollout`
         (:func:`~clusterspace.models.rollout.model_step`, its numpy closed form).
         """
-        from clusterspace.models.rollout import model_step
-
         cmd = np.asarray(commands, dtype=float).reshape(self.n, 2)
         if not (dt >= 0):
             raise ValueError(f"dt: expected >= 0, got {dt!r}")

@@ -34,14 +34,17 @@ import math
 import os
 import types
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import wrap_angle
-from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot, RobotState
+
+if TYPE_CHECKING:
+    from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
 
 __all__ = ["Rollout"]
 
@@ -49,6 +52,32 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 # Stands in for an infinite acceleration bound: with it the saturated phase has 0 steps.
 _BIG = 1e300
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """State of all robots of a cluster.
+
+    Attributes
+    ----------
+    pose : ndarray, shape (n, 3)
+        ``(x, y, yaw)`` per robot, ENU, yaw wrapped to (-pi, pi].
+    velocity : ndarray, shape (n, 3)
+        Actual body-frame velocity ``(vx, vy, omega)`` per robot (``vy = 0`` for a
+        differential-drive robot).
+    """
+
+    pose: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+
+    def R(self) -> NDArray[np.float64]:
+        """The robot vector ``(x1, y1, th1, x2, ...)`` (paper Eq. 8)."""
+        return self.pose.reshape(-1).copy()
+
+
+
+#: The kernel of each robot model (``robot.model``).
+_KERNELS = {"differential_drive": "diff_drive", "holonomic": "holonomic"}
 
 
 class Rollout:
@@ -87,9 +116,10 @@ class Rollout:
         *,
         backend: str = "auto",
     ) -> None:
-        kernel = backend_kernel(
-            backend, "diff_drive" if isinstance(robot, DifferentialDriveRobot) else "holonomic"
-        )
+        model = getattr(robot, "model", None)
+        if model not in _KERNELS:
+            raise ValueError(f"robot: no vectorised rollout for {type(robot).__name__}")
+        kernel = backend_kernel(backend, _KERNELS[model])
         if not (h > 0 and math.isfinite(h)):
             raise ValueError(f"h: expected a positive step, got {h!r}")
         if not (isinstance(k, int) and k >= 1):
@@ -97,10 +127,8 @@ class Rollout:
         # (the model's step takes one internal step up to max_step (1 + 1e-9): so does this)
         if h > robot.max_step * (1 + 1e-9):
             raise ValueError(f"h: {h} exceeds the model's max_step {robot.max_step}")
-        if not isinstance(robot, DifferentialDriveRobot | HolonomicRobot):
-            raise ValueError(f"robot: no vectorised rollout for {type(robot).__name__}")
         self.robot, self.h, self.k = robot, float(h), k
-        self.diff = isinstance(robot, DifferentialDriveRobot)
+        self.diff = model == "differential_drive"
         n = robot.n
         g = 1.0 - math.exp(-h / robot.tau) if robot.tau > 0 else 1.0
         self.g = g
@@ -326,7 +354,7 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
 def _kernel_args(robot: DifferentialDriveRobot | HolonomicRobot, h: float, k: int) -> tuple:
     """The scalar arguments of the model's kernel after ``(pose0, vel0, cmd, out)``."""
     g = 1.0 - math.exp(-h / robot.tau) if robot.tau > 0 else 1.0
-    if isinstance(robot, DifferentialDriveRobot):
+    if robot.model == "differential_drive":
         return (h, k, g, robot.max_accel * h, robot.max_angular_accel * h, robot.max_speed,
                 robot.max_turn_rate)
     return (h, k, g, robot.max_accel * h, robot.max_speed, robot.max_turn_rate)
