@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -51,3 +52,56 @@ def test_robot_stops_after_command_timeout_and_commands_are_clamped(tmp_path, mo
     poses = [e["pose"] for e in entries if "pose" in e and e["wall"] > timeouts[0] + 1.0]
     assert len(poses) >= 3
     assert max(abs(p[0] - poses[0][0]) + abs(p[1] - poses[0][1]) for p in poses) < 0.01
+
+
+def test_a_stalled_robot_never_integrates_its_stall_with_a_newer_or_stale_command(tmp_path,
+                                                                                  monkeypatch):
+    """The robot process is frozen (SIGSTOP) for 3 s while commands keep coming at 0.8 m/s:
+    on waking it applies the old command only up to its 0.5 s timeout and the queued ones
+    from then on, so it never jumps by the 2.4 m a stall-long step would give."""
+    import os
+    import signal
+
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_env()["CYCLONEDDS_URI"])
+    from clusterspace.io.ros2.transport import ControllerEndpoints, VelocityBounds
+
+    domain = fresh_domain()
+    log = tmp_path / "robot.jsonl"
+    procs = Procs()
+    ep = ControllerEndpoints(["/solo"], domain, topics=("odom",),
+                             bounds=VelocityBounds(linear=0.8, angular=1.0))
+    try:
+        robot = procs.start(["-m", "clusterspace.io.ros2.robot_node", str(SCENARIO), "--index",
+                             "0", "--namespace", "/solo", "--domain-id", str(domain),
+                             "--duration", "90", "--log", str(log)], tmp_path / "robot.out")
+        assert wait_for(lambda: ep.matched_robots() == [True] and ep.poll(), 40), \
+            (tmp_path / "robot.out").read_text()
+
+        def drive(seconds: float) -> None:
+            t_end = time.time() + seconds
+            while time.time() < t_end:
+                ep.publish_cmd(0, 0.8, 0.0, 0.0)
+                time.sleep(0.05)
+
+        drive(2.0)
+        os.killpg(robot.pid, signal.SIGSTOP)
+        t_stop = time.time()
+        drive(3.0)
+        os.killpg(robot.pid, signal.SIGCONT)
+        t_cont = time.time()
+        drive(2.0)
+        assert wait_for(lambda: any(json.loads(x).get("wall", 0) > t_cont + 1.5
+                                    for x in log.read_text().splitlines()), 30)
+        entries = [json.loads(x) for x in log.read_text().splitlines()]
+    finally:
+        procs.close()
+        ep.close()
+    poses = [(e["wall"], e["pose"]) for e in entries if "pose" in e]
+    before = [p for w, p in poses if w < t_stop]
+    after = [p for w, p in poses if w > t_cont]
+    assert before and after
+    jump = math.hypot(after[0][0] - before[-1][0], after[0][1] - before[-1][1])
+    # at most the old command's 0.5 s at 0.8 m/s, plus a tick or two either side
+    assert jump < 0.8 * (0.5 + 0.3), (jump, before[-3:], after[:3])
+    # and it drives on with the commands that came after the stall
+    assert math.hypot(after[-1][0] - after[0][0], after[-1][1] - after[0][1]) > 0.3

@@ -238,11 +238,20 @@ class SimulatedRobotNode:
                 break
             if parent is not None and tick % 25 == 0 and os.getppid() != parent:
                 break  # the fleet that started us is gone: do not run on as an orphan
-            self._receive(wall0 + t)
             dt = t - t_prev
             if dt > 0:
-                self.state = self.parts.robot.step(self.state, self.cmd, dt)
+                # The command in force since the last step holds until its timeout, then the
+                # robot is commanded to stop; commands that arrived meanwhile act from now on.
+                # So a stalled loop (a loaded machine) never integrates its stall with a
+                # newer command, nor with an old one past its timeout.
+                deadline = self.last_cmd_time - t0 + self.timeout
+                held = min(dt, max(0.0, deadline - t_prev))
+                if held > 0:
+                    self.state = self.parts.robot.step(self.state, self.cmd, held)
+                if dt - held > 0:
+                    self.state = self.parts.robot.step(self.state, 0.0 * self.cmd, dt - held)
             t_prev = t
+            self._receive(wall0 + t)
             for sensor in self.parts.sensors:
                 for m in sensor.poll(t, self.state.pose, self.state.velocity, self.parts.rng):
                     self._publish(m, wall0)
