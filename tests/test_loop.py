@@ -184,3 +184,46 @@ def test_every_argument_of_the_loop_api_is_documented(obj):
     for arg in inspect.signature(f).parameters:
         if arg != "self":
             assert arg in doc, f"{obj}: argument {arg!r} is not documented"
+
+
+def test_the_session_refuses_missing_parts_and_parts_of_another_size():
+    from clusterspace.control import ClusterController, Gains
+    from clusterspace.models import RawEstimator
+
+    cl = cs.cluster("triangle3")
+    R0 = cl.inverse([0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 4.0, 4.0, 1.0])
+    s = _session_on(KinematicPlant(R0), cl, cl.forward(R0))
+    kw = {"servo_rate_hz": 10.0, "adapter": s.adapter, "command_names": s.command_names}
+    with pytest.raises(TypeError, match=r"session: missing part\(s\) estimator, plant"):
+        Session(cl, s.controller, None, None, s.desired, **kw)
+    four = KinematicPlant(np.zeros(12))
+    with pytest.raises(ValueError, match="plant: drives 4 robots, the cluster has 3"):
+        Session(cl, s.controller, s.estimator, four, s.desired, **kw)
+    with pytest.raises(ValueError, match="estimator: estimates 4 robots, the cluster has 3"):
+        Session(cl, s.controller, RawEstimator(4), s.plant, s.desired, **kw)
+    line2 = ClusterController(cs.cluster("line2"), Gains(kp={"xc": 1.0}))
+    with pytest.raises(ValueError, match="controller: controls a cluster of 6 variables, the "
+                                         "session's has 9"):
+        Session(cl, line2, s.estimator, s.plant, s.desired, **kw)
+    with pytest.raises(TypeError, match="adapter: expected a callable"):
+        Session(cl, s.controller, s.estimator, s.plant, s.desired, servo_rate_hz=10.0,
+                adapter="body frame", command_names=s.command_names)
+
+
+def test_an_adapter_that_returns_the_wrong_shape_is_named():
+    cl = cs.cluster("line2")
+    plant = KinematicPlant(cl.inverse([0.0, 0.0, 0.0, 0.0, 0.0, 2.0]))
+    s = _session_on(plant, cl, [1.0, 0.0, 0.0, 0.0, 0.0, 2.0])
+    s.adapter = lambda poses, dR: dR.reshape(-1)  # (6,) instead of (2, 3)
+    with pytest.raises(ValueError, match=r"adapter: expected robot commands of shape \(2, 3\)"):
+        for _ in range(5):
+            s.step()
+    s.close()
+    assert np.abs(plant.commands).max() == 0.0  # closing sends zero commands
+
+
+def test_check_parts_wants_methods_to_be_callable():
+    plant = KinematicPlant(np.zeros(6))
+    plant.sense = None
+    with pytest.raises(TypeError, match="plant: missing sense"):
+        check_parts(plant=plant)

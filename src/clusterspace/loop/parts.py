@@ -94,13 +94,17 @@ class CommandedEstimator(Estimator, Protocol):
     """An estimator that also predicts with the commanded velocities (no odometry)."""
 
     def command(self, t: float, commands: NDArray[np.float64]) -> None:
-        """The ``(n, k)`` robot commands sent at ``t``."""
+        """The ``(n, k)`` robot commands sent at ``t``, in the session's ``command_names``
+        (the library's fused estimator reads them as body-frame ``(vx, vy, omega)`` or
+        ``(v, omega)``, what the robot models' adapters give)."""
         ...
 
 
 @runtime_checkable
 class ControlInfo(Protocol):
-    """What a controller tick did, as the session records it."""
+    """What a controller tick did, as the session records it: the third thing
+    :meth:`Controller.step` returns (a :class:`~clusterspace.control.StepInfo` for the
+    library's controller; any object with these attributes for yours)."""
 
     condition: float
     saturated: bool
@@ -147,14 +151,23 @@ def check_parts(*, plant: Any = None, estimator: Any = None, controller: Any = N
             continue
         if proto is Motion:
             if not callable(part):
-                problems.append("motion: expected a callable motion(t) -> (C_des, dC_des)")
+                problems.append("motion: expected a callable motion(t) -> (C_des, dC_des) "
+                                "(a Session also takes a constant C_des array)")
             continue
-        missing = [m for m in _members(proto) if not hasattr(part, m)]
+        missing = [m for m in _members(proto) if not _has(part, proto, m)]
         if missing:
             problems.append(f"{name}: missing {', '.join(missing)} (a clusterspace.loop."
                             f"{proto.__name__} has {', '.join(_members(proto))})")
     if problems:
         raise TypeError("; ".join(problems))
+
+
+def _has(part: Any, proto: type, name: str) -> bool:
+    """``part`` has ``name``; callable where the protocol declares a method."""
+    if not hasattr(part, name):
+        return False
+    declared = vars(proto).get(name)
+    return not callable(declared) or callable(getattr(part, name))
 
 
 def _members(proto: type) -> list[str]:

@@ -41,15 +41,17 @@ class TickRecord:
         zero while held.
     commands : ndarray (n, k)
         What was sent to the robots (``(v, omega)`` per differential-drive robot,
-        ``(xdot, ydot, thdot)`` per holonomic robot).
+        body-frame ``(vx, vy, omega)`` per holonomic robot: ``session.command_names``).
     condition : float
         Condition number of J^-1 at ``C_hat`` (nan when not evaluated).
     held : bool
         True when the commands were forced to zero this tick.
     reason : str
-        Why they were held (``""`` when not held): the latched :meth:`Session.hold` reason, or
+        Why they were held (``""`` when not held): the latched :meth:`Session.hold` reason;
         ``"no fresh input: <why>"`` when the estimator finds its estimate unfit (naming the
-        robot: a stale input, a position uncertainty over the fused estimator's bound).
+        robot: a stale input, a position uncertainty over the fused estimator's bound);
+        ``"singular estimate"`` (KIN of the estimate undefined); ``"controller: no input"``
+        (a non-finite desired state) or ``"controller: singular"`` (J^-1 undefined).
     compute_time : float
         Wall time of the control computation of this tick (estimate, KIN, law, J^-1, limits,
         adapters), s.

@@ -3,11 +3,13 @@
 Every tick at ``t = t0 + k / servo_rate``::
 
     measurements = plant.sense(t)                         # sensors, each at its own rate
-    R_hat = estimator.update(t, measurements)             # robot space
-    C_hat = KIN(R_hat)                                    # cluster space
     C_des, dC_des = session.desired(t)                    # regulation, trajectory or pilot
-    dR_cmd = controller.step(C_hat, C_des, dC_des)        # law -> J^-1 -> limits
+    R_hat = estimator.update(t, measurements)             # robot space
+    why = estimator.fault(t)                              # None while the estimate is fit
+    C_hat = KIN(R_hat)                                    # cluster space
+    dR_cmd, state, info = controller.step(state, C_hat, C_des, dC_des, dt)  # law, J^-1, limits
     commands = adapter(R_hat, dR_cmd)                     # (v, omega) per diff-drive robot
+    estimator.command(t, commands)                        # a CommandedEstimator hears them
     plant.actuate(t, commands); plant.advance(t + dt)
 
 The session holds no control math: it sequences the control layer's controller, the models
@@ -97,6 +99,34 @@ class _Constant:
         return self.C, self.dC
 
 
+def _check_fit(cluster: Any, controller: Any, estimator: Any, plant: Any, desired: Any,
+               adapter: Any) -> None:
+    """Every part given, each fitting its interface and the cluster's size, before a tick."""
+    given = {"cluster": cluster, "controller": controller, "estimator": estimator,
+             "plant": plant, "desired": desired, "adapter": adapter}
+    none = [k for k, v in given.items() if v is None]
+    if none:
+        raise TypeError(f"session: missing part(s) {', '.join(none)} (None given)")
+    check_parts(plant=plant, estimator=estimator, controller=controller,
+                motion=desired if callable(desired) else None)
+    if not callable(adapter):
+        raise TypeError("adapter: expected a callable adapter(poses (n, 3), dR (n, 3)) -> "
+                        "(n, k) robot commands")
+    n = cluster.n
+    problems = []
+    if plant.n != n:
+        problems.append(f"plant: drives {plant.n} robots, the cluster has {n}")
+    est_n = getattr(estimator, "n", n)
+    if est_n != n:
+        problems.append(f"estimator: estimates {est_n} robots, the cluster has {n}")
+    own = getattr(controller, "cluster", None)
+    if own is not None and getattr(own, "size", cluster.size) != cluster.size:
+        problems.append(f"controller: controls a cluster of {own.size} variables, the "
+                        f"session's has {cluster.size}")
+    if problems:
+        raise ValueError("; ".join(problems))
+
+
 class Session:
     """One closed loop: controller, estimator, adapter and plant at a fixed servo rate.
 
@@ -142,8 +172,7 @@ class Session:
     ) -> None:
         if not servo_rate_hz > 0:
             raise ValueError(f"servo_rate_hz: expected a positive rate, got {servo_rate_hz}")
-        check_parts(plant=plant, estimator=estimator, controller=controller, motion=desired
-                    if callable(desired) else None)
+        _check_fit(cluster, controller, estimator, plant, desired, adapter)
         self.cluster = cluster
         self.controller = controller
         self.estimator = estimator
@@ -286,6 +315,10 @@ class Session:
                 poses = R_hat.reshape(cl.n, -1)
                 dR_robot = np.asarray(dR).reshape(cl.n, -1)
                 commands = np.asarray(self.adapter(poses, dR_robot), float)
+                if commands.shape != self._zero_cmd.shape:
+                    raise ValueError(
+                        f"adapter: expected robot commands of shape {self._zero_cmd.shape} "
+                        f"(n, len(command_names)), got {commands.shape}")
         if reason:
             # Zero commands; reset the controller so it resumes without a kick.
             self._state = self.controller.initial_state()

@@ -2,8 +2,9 @@
 
 The station needs a session that steps the loop of the paper's Fig. 2 one servo tick at a time
 and accepts a new desired motion and holds; the :class:`clusterspace.loop.Session` is
-exactly that (the same loop and controller as ``clusterspace run``), over whichever plant it
-was built with: the simulator's (``clusterspace pilot``) or robots over ROS 2.
+exactly that (the same loop and controller as ``clusterspace run``), here built from a
+scenario (:func:`clusterspace.scenario.build_session`) on the simulator's plant
+(``clusterspace pilot``).
 :class:`LiveSession` adds what the page shows beside it: the scenario's name, obstacles and
 trajectory.
 """
