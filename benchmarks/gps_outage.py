@@ -29,7 +29,7 @@ from clusterspace.sim import build_session, parse_scenario
 
 
 def _data(name: str) -> dict:
-    text = (resources.files("clusterspace.sim") / "scenarios" / f"{name}.toml").read_text()
+    text = (resources.files("clusterspace.scenario") / "scenarios" / f"{name}.toml").read_text()
     return tomllib.loads(text)
 
 

@@ -79,7 +79,7 @@ def test_memory_grows_by_the_compact_recording_only(tmp_path):
 def test_the_csv_grows_while_the_run_goes(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
     scen = tmp_path / "long.toml"
-    text = (Path(SRC) / "clusterspace" / "sim" / "scenarios" / "paper-fig7.toml").read_text()
+    text = (Path(SRC) / "clusterspace" / "scenario" / "scenarios" / "paper-fig7.toml").read_text()
     scen.write_text(text.replace("duration = 105.0", "duration = 3000.0"))
     proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "run", str(scen), "--out",
                              str(tmp_path / "res"), "-q"], env=env)
