@@ -101,7 +101,8 @@ def test_a_stalled_robot_never_integrates_its_stall_with_a_newer_or_stale_comman
     after = [p for w, p in poses if w > t_cont]
     assert before and after
     jump = math.hypot(after[0][0] - before[-1][0], after[0][1] - before[-1][1])
-    # at most the old command's 0.5 s at 0.8 m/s, plus a tick or two either side
-    assert jump < 0.8 * (0.5 + 0.3), (jump, before[-3:], after[:3])
+    # The old command's 0.5 s at 0.8 m/s, plus the 0.1 s between pose logs on either side and
+    # the velocity loop's run-out once stopped: under 1 m, where a stall-long step gives 2.4 m.
+    assert jump < 1.0, (jump, before[-3:], after[:3])
     # and it drives on with the commands that came after the stall
     assert math.hypot(after[-1][0] - after[0][0], after[-1][1] - after[0][1]) > 0.3

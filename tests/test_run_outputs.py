@@ -249,7 +249,10 @@ def test_interrupted_run_leaves_no_result(tmp_path: Path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, err
+    # Interrupted either way: 130 from the command line, or death by SIGINT, which CPython
+    # chooses at exit when the interrupt escaped code a C extension ran (numba compiling)
+    assert proc.returncode in (130, -2), err
+    assert "interrupted" in err.strip().splitlines()[-1], err
     assert not out.exists()
     assert list((tmp_path / "results").iterdir()) == []
 
