@@ -21,8 +21,7 @@ scenario file around any plant.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from clusterspace.base import lazy_exports
 
 _EXPORTS = {
     "Session": "clusterspace.loop.session",
@@ -43,14 +42,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'clusterspace.loop' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -10,8 +10,7 @@ foxglove-sdk load only when a plot or a log is written).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from clusterspace.base import lazy_exports
 
 _EXPORTS = {
     "compute_metrics": "clusterspace.results.metrics",
@@ -27,14 +26,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'clusterspace.results' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -15,8 +15,7 @@ Names load on first use (pydantic loads only when a scenario is read).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from clusterspace.base import lazy_exports
 
 _EXPORTS = {
     "Scenario": "clusterspace.scenario.schema",
@@ -32,14 +31,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'clusterspace.scenario' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
