@@ -8,6 +8,7 @@ new beside it.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -157,6 +158,54 @@ def test_an_interrupted_run_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+# A command stuck in compiled code that releases the GIL and never returns to Python, where
+# Ctrl-C would act: what numba's LLVM passes are while a first run compiles its kernels.
+STUCK_COMMAND = """
+import sys
+from numba import njit
+from clusterspace.cli import interrupt_watchdog
+from clusterspace.results.folder import prepare_output
+
+@njit(cache=False, nogil=True)
+def spin(n):
+    x = 0.0
+    for i in range(n):
+        x = (x + i) % 7.0
+    return x
+
+spin(10)  # compiled before the interrupt can land
+with interrupt_watchdog(grace=float(sys.argv[1])):
+    prepare_output("res", force=False)
+    announced = False
+    while True:
+        try:
+            if not announced:
+                announced = True
+                print("stuck", flush=True)
+            spin(10**15)
+        except KeyboardInterrupt:  # landed before spin began: be stuck all the same
+            pass
+"""
+
+
+@pytest.mark.parametrize(("grace", "presses"), [(3.0, 1), (3600.0, 2)])
+def test_ctrl_c_ends_a_command_stuck_in_compiled_code(tmp_path, grace, presses):
+    # One Ctrl-C ends it once the grace time has passed; a second one at once. Either way the
+    # results folder it was writing is gone.
+    proc = subprocess.Popen([sys.executable, "-c", STUCK_COMMAND, str(grace)], cwd=tmp_path,
+                            env=dict(os.environ, PYTHONPATH=SRC), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
+    assert proc.stdout.readline() == "stuck\n", proc.communicate(timeout=60)
+    assert any(p.name.startswith(".res.partial-") for p in tmp_path.iterdir())
+    for _ in range(presses):
+        proc.send_signal(2)
+        time.sleep(0.5)  # two separate presses, not one
+    err = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130, err
+    assert f"interrupted (not ended {grace:g} s after Ctrl-C" in err.splitlines()[-1], err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_bundled_name_is_not_hidden_by_a_local_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "paper-fig7").mkdir()
@@ -217,6 +266,20 @@ def test_ctrl_c_inside_a_library_clean_up_is_still_an_interruption(tmp_path, mon
     monkeypatch.setattr(runner, "run", interrupted_compile)
     assert main(["run", "paper-fig7", "--out", str(tmp_path / "res")]) == 130
     assert "interrupted" in capsys.readouterr().err
+
+    def interrupt_swallowed_then_failed(*args, **kwargs):
+        # a library caught the KeyboardInterrupt and failed later with no trace of it
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(60)  # the handler raises long before this ends
+        except KeyboardInterrupt:
+            pass
+        raise RuntimeError("no compiled object yet for <Library 'select_loop'>")
+
+    monkeypatch.setattr(runner, "run", interrupt_swallowed_then_failed)
+    assert main(["run", "paper-fig7", "--out", str(tmp_path / "res")]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
     def plain_bug(*args, **kwargs):
         raise RuntimeError("a real bug")

@@ -9,9 +9,15 @@ heavy libraries load inside the command functions).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import signal
+import socket
 import sys
+import threading
 import traceback
+from collections.abc import Iterator
 
 # Modules that provide subcommands, in the order they appear in --help.
 COMMAND_MODULES = (
@@ -54,20 +60,109 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:
-        if not _interrupted(exc):
+    with interrupt_watchdog() as interrupt:
+        try:
+            return int(args.func(args) or 0)
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130
+        except Exception as exc:
+            if interrupt.is_set() or _interrupted(exc):
+                # Ctrl-C during a library's own work (numba interrupted while compiling
+                # fails later with an error of its own) is still an interruption.
+                print("interrupted", file=sys.stderr)
+                return 130
             if not isinstance(exc, ValueError | OSError):
                 raise
             return _user_error(args, exc)
-        # Ctrl-C during a library's own clean-up (numba interrupted while compiling raises
-        # its own error on the way out) is still an interruption.
-        print("interrupted", file=sys.stderr)
-        return 130
+
+
+#: Seconds a command has, after the first Ctrl-C, to clean up and exit before it is ended.
+INTERRUPT_GRACE = 10.0
+
+
+@contextlib.contextmanager
+def interrupt_watchdog(grace: float = INTERRUPT_GRACE) -> Iterator[threading.Event]:
+    """Bound the time from Ctrl-C to the end of the command.
+
+    Python acts on Ctrl-C only between the main thread's bytecodes, so an interrupt that lands
+    in a long compiled call (numba compiling a kernel for tens of seconds on a first run, a
+    compiled loop) waits until it returns, and a library interrupted half-way may fail to
+    unwind. Here a watcher thread also sees the signal at once (``signal.set_wakeup_fd``).
+    If the command has not ended ``grace`` seconds after the first Ctrl-C, or at a second
+    one, the watcher removes the results folders still being written
+    (:func:`clusterspace.results.folder.discard_unfinished`), prints ``interrupted`` and ends
+    the process with exit code 130. A command that installs its own SIGINT handler (the
+    ROS 2 nodes stop their robots first) is left to it. The watcher needs the GIL, which
+    numba's compiler releases often (gaps under 0.4 s measured over a first run's compile);
+    compiled kernels that hold it run for milliseconds a call.
+
+    Parameters
+    ----------
+    grace : float
+        Seconds from the first Ctrl-C to the forced exit.
+
+    Yields
+    ------
+    threading.Event
+        Set once a Ctrl-C was seen (before the KeyboardInterrupt it raises).
+    """
+    seen = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield seen  # signals reach only the main thread: nothing to watch
+        return
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield seen  # Ctrl-C ignored or handled by the embedding program: leave it so
+        return
+
+    def on_sigint(signum: int, frame: object) -> None:
+        seen.set()
+        raise KeyboardInterrupt
+
+    receive, send = socket.socketpair()
+    send.setblocking(False)
+    previous = signal.set_wakeup_fd(send.fileno(), warn_on_full_buffer=False)
+    signal.signal(signal.SIGINT, on_sigint)
+    finished = threading.Event()
+
+    def watch() -> None:
+        interrupts = 0
+        while True:
+            try:
+                data = receive.recv(64)
+            except TimeoutError:
+                break  # the grace time ran out
+            except OSError:
+                return
+            if not data or finished.is_set():
+                return
+            if signal.getsignal(signal.SIGINT) is not on_sigint:
+                continue  # the command handles Ctrl-C itself
+            interrupts += data.count(signal.SIGINT)
+            if interrupts:
+                if interrupts > 1:
+                    break
+                receive.settimeout(grace)
+        if finished.is_set():
+            return
+        from clusterspace.results.folder import discard_unfinished
+
+        discard_unfinished()
+        os.write(2, f"interrupted (not ended {grace:g} s after Ctrl-C: stopped)\n".encode())
+        os._exit(130)
+
+    watcher = threading.Thread(target=watch, name="clusterspace-interrupt", daemon=True)
+    watcher.start()
+    try:
+        yield seen
+    finally:
+        finished.set()
+        if signal.getsignal(signal.SIGINT) is on_sigint:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.set_wakeup_fd(previous)
+        send.close()  # the watcher's recv returns b"" and it ends
+        watcher.join(timeout=5)
+        receive.close()
 
 
 def _interrupted(exc: BaseException) -> bool:

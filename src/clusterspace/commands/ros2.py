@@ -297,9 +297,9 @@ def run_control(args: argparse.Namespace) -> int:
     try:
         return _control_loop(args, sc, names, state, config, out, tmp)
     except BaseException:
-        import shutil
+        from clusterspace.results.folder import discard_output
 
-        shutil.rmtree(tmp, ignore_errors=True)  # nothing half-written passes for a result
+        discard_output(tmp)  # nothing half-written passes for a result
         raise
 
 

@@ -33,11 +33,16 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["MARKER", "OutputError", "check_output", "commit_output", "is_results_folder",
-           "open_live_folder", "prepare_output", "results_folder"]
+__all__ = ["MARKER", "OutputError", "check_output", "commit_output", "discard_output",
+           "discard_unfinished", "is_results_folder", "open_live_folder", "prepare_output",
+           "results_folder"]
 
 #: The file that marks a folder as one clusterspace wrote (JSON: tool, version, time).
 MARKER = ".clusterspace-results"
+
+# Temporary folders made by prepare_output and neither committed nor discarded yet: what a
+# forced exit (the command line's interrupt watchdog) removes when clean-up cannot run.
+_UNFINISHED: set[Path] = set()
 
 
 class OutputError(ValueError):
@@ -86,7 +91,7 @@ def prepare_output(out: str | os.PathLike, force: bool, *, label: str = "out",
     -------
     Path
         A new, empty temporary folder beside ``out``, holding the marker already. Fill it and
-        finish with :func:`commit_output`, or remove it (``shutil.rmtree``) on failure.
+        finish with :func:`commit_output`, or remove it with :func:`discard_output` on failure.
 
     Raises
     ------
@@ -106,7 +111,31 @@ def prepare_output(out: str | os.PathLike, force: bool, *, label: str = "out",
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         raise OutputError(f"{where}: cannot write there ({exc.strerror or exc})") from None
+    _UNFINISHED.add(tmp)
     return tmp
+
+
+def discard_output(tmp: str | os.PathLike) -> None:
+    """Remove a temporary folder from :func:`prepare_output` that will not be committed.
+
+    A folder already committed, or kept because its destination changed meanwhile (as
+    :func:`commit_output`'s error says), is left alone: a failed run's clean-up never
+    removes results the user was told are kept.
+    """
+    tmp = Path(tmp)
+    if tmp in _UNFINISHED:
+        shutil.rmtree(tmp, ignore_errors=True)
+        _UNFINISHED.discard(tmp)
+
+
+def discard_unfinished() -> None:
+    """Remove every temporary folder of this process not yet committed or discarded.
+
+    For a process that must exit at once (a second Ctrl-C, or clean-up that did not finish
+    in time): what it was writing is not left behind as a half-written folder.
+    """
+    for tmp in list(_UNFINISHED):
+        discard_output(tmp)
 
 
 def check_output(out: str | os.PathLike, force: bool, *, label: str = "out") -> str:
@@ -179,9 +208,11 @@ def commit_output(tmp: str | os.PathLike, out: str | os.PathLike) -> None:
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
             out.rename(old / "x")
         else:
+            _UNFINISHED.discard(tmp)  # kept for the user, as the message says
             raise OutputError(f"out {str(out)!r}: changed while the results were written; "
                               f"they are kept in {str(tmp)!r}")
     tmp.rename(out)
+    _UNFINISHED.discard(tmp)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 
@@ -198,6 +229,6 @@ def results_folder(out: str | os.PathLike, force: bool, *, label: str = "out",
     try:
         yield tmp
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        discard_output(tmp)
         raise
     commit_output(tmp, out)

@@ -16,7 +16,8 @@ from clusterspace.loop.record import Recording, RecordingBuffer
 from clusterspace.results import folder
 from clusterspace.scenario.schema import RegulationConfig, Scenario
 
-__all__ = ["PLOT_ROWS", "commit_output", "prepare_output", "score", "write_results"]
+__all__ = ["PLOT_ROWS", "commit_output", "discard_output", "prepare_output", "score",
+           "write_results"]
 
 
 def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str, Any]]:
@@ -80,6 +81,7 @@ def prepare_output(out: Path, force: bool) -> Path:
 
 
 commit_output = folder.commit_output
+discard_output = folder.discard_output
 
 
 #: Plots of longer runs draw every k-th tick (their memory and time stay bounded).

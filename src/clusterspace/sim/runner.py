@@ -14,7 +14,6 @@ Folder contents: ``metrics.json`` (:mod:`clusterspace.results.metrics`), ``times
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,7 +21,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from clusterspace.loop.record import Recording, RecordingBuffer
-from clusterspace.results.run import PLOT_ROWS, commit_output, prepare_output, score, write_results
+from clusterspace.results.run import (
+    PLOT_ROWS,
+    commit_output,
+    discard_output,
+    prepare_output,
+    score,
+    write_results,
+)
 from clusterspace.scenario.build import as_scenario
 from clusterspace.scenario.schema import Scenario
 
@@ -160,10 +166,10 @@ def run(
         if progress:
             print(f"{sc.name}: plotting", file=sys.stderr, flush=True)
         write_results(tmp, sc, rec, metrics, session, logs=False, plot_rows=PLOT_ROWS)
-        commit_output(tmp, out)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        discard_output(tmp)
         raise
+    commit_output(tmp, out)  # outside: a destination that changed meanwhile keeps tmp
     return metrics
 
 
@@ -240,8 +246,8 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         (tmp / "summary.json").write_text(
             json.dumps({"paper": PAPER_FIG7_MSE, **metrics}, indent=2) + "\n"
         )
-        commit_output(tmp, out)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        discard_output(tmp)
         raise
+    commit_output(tmp, out)
     return table, out.resolve()
