@@ -195,12 +195,16 @@ def test_ctrl_c_ends_a_command_stuck_in_compiled_code(tmp_path, grace, presses):
     proc = subprocess.Popen([sys.executable, "-c", STUCK_COMMAND, str(grace)], cwd=tmp_path,
                             env=dict(os.environ, PYTHONPATH=SRC), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
-    assert proc.stdout.readline() == "stuck\n", proc.communicate(timeout=60)
-    assert any(p.name.startswith(".res.partial-") for p in tmp_path.iterdir())
-    for _ in range(presses):
-        proc.send_signal(2)
-        time.sleep(0.5)  # two separate presses, not one
-    err = proc.communicate(timeout=120)[1]
+    try:
+        assert proc.stdout.readline() == "stuck\n", proc.communicate(timeout=60)
+        assert any(p.name.startswith(".res.partial-") for p in tmp_path.iterdir())
+        for _ in range(presses):
+            proc.send_signal(2)
+            time.sleep(0.5)  # two separate presses, not one
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        proc.kill()  # a failed check must not leave it spinning
+        proc.communicate()
     assert proc.returncode == 130, err
     assert f"interrupted (not ended {grace:g} s after Ctrl-C" in err.splitlines()[-1], err
     assert list(tmp_path.iterdir()) == []
