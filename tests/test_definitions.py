@@ -228,6 +228,12 @@ def public_callables():
     for meth in ("forward", "inverse", "jacobian", "inverse_jacobian", "cluster_velocity",
                  "robot_velocity", "condition", "index", "vector", "with_convention", "describe"):
         yield f"Cluster.{meth}", getattr(cs.Cluster, meth)
+    import clusterspace.models as models
+
+    for name in models.__all__:  # robots, sensors, estimators: the class documents __init__
+        obj = getattr(models, name)
+        if inspect.isclass(obj) and obj.__init__ is not object.__init__:
+            yield f"models.{name}", obj
 
 
 @pytest.mark.parametrize("name,obj", list(public_callables()))

@@ -17,6 +17,12 @@ and call sequence give the same measurements.
 The paper's testbed (Sec. VI): GPS at 5 Hz with 0.95 m CEP, a digital compass at 10 Hz with
 +-5 deg accuracy.
 
+Beyond white noise, each sensor has the errors real ones show (all off by default, so the
+defaults are the paper's white-noise model; docs/sensors.md gives the models and sources):
+GPS a time-correlated error (:class:`GaussMarkov`), partly common to every receiver; the
+compass a heading-dependent deviation (hard and soft iron) and local magnetic disturbances;
+odometry a wheel-base (turn-rate scale) error and time-correlated wheel slip.
+
 The sampling arithmetic (which robots are due, their noisy values) runs in small numba-compiled
 kernels (``backend="auto"``, the default, when numba is installed and ``CLUSTERSPACE_JIT`` is
 not ``0``) or in plain numpy (``backend="numpy"``, the reference): the same measurements
@@ -43,6 +49,7 @@ __all__ = [
     "Compass",
     "CompassReading",
     "GPSFix",
+    "GaussMarkov",
     "Measurement",
     "MeasurementBatch",
     "Odometry",
@@ -145,6 +152,36 @@ def _check_nonneg(value: float, name: str) -> float:
     return float(value)
 
 
+def _check_finite(value: float, name: str) -> float:
+    if not (isinstance(value, int | float) and math.isfinite(value)):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _check_pair(value, name: str) -> tuple[float, float]:
+    try:
+        a, b = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a pair of numbers, got {value!r}") from None
+    return _check_finite(a, f"{name}[0]"), _check_finite(b, f"{name}[1]")
+
+
+def _check_disturbances(items) -> tuple[tuple[float, float, float, float], ...]:
+    out = []
+    for k, d in enumerate(items or ()):
+        try:
+            x, y, radius, peak = d
+        except (TypeError, ValueError):
+            raise ValueError(f"disturbances[{k}]: expected (x, y, radius_m, peak_rad), got "
+                             f"{d!r}") from None
+        x, y, peak = (_check_finite(v, f"disturbances[{k}]") for v in (x, y, peak))
+        if not (isinstance(radius, int | float) and 0 < radius < math.inf):
+            raise ValueError(f"disturbances[{k}]: expected a positive finite radius_m, got "
+                             f"{radius!r}")
+        out.append((x, y, float(radius), peak))
+    return tuple(out)
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class MeasurementBatch:
     """Measurements of one kind taken at one time ``t`` by several robots, as arrays.
@@ -241,6 +278,75 @@ _FIELDS: dict[type, tuple[str, ...]] = {
 }
 
 
+class GaussMarkov:
+    """First-order Gauss-Markov processes (exponentially correlated noise), sampled exactly at
+    irregular times.
+
+    Each of ``n`` channels is an independent stationary process of ``width`` components with
+    standard deviation ``sigma`` and autocorrelation ``exp(-|dt| / tau_s)``: the solution of
+    ``dx = -x / tau dt + sigma sqrt(2 / tau) dW``. A channel sampled at ``t`` after its last
+    sample at ``t0`` moves as ``x = phi x0 + sigma sqrt(1 - phi^2) w`` with
+    ``phi = exp(-(t - t0) / tau)`` and ``w ~ N(0, 1)``: the exact transition for any gap, so
+    the statistics do not depend on when or how often it is sampled. A channel's first sample
+    is drawn from the stationary law ``N(0, sigma^2)``. ``tau_s = inf`` gives a random constant
+    (drawn at the first sample, then held).
+
+    Parameters
+    ----------
+    sigma : float
+        Standard deviation of each component, >= 0 (0: always zero, no draws).
+    tau_s : float
+        Correlation time, s, > 0 (``inf`` allowed).
+    width : int
+        Components per channel (2 for a horizontal position error).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> gm = GaussMarkov(sigma=1.0, tau_s=60.0, width=2)
+    >>> rng = np.random.default_rng(0)
+    >>> x0 = gm.sample(0.0, np.array([0, 1]), 2, rng)   # two channels, first samples
+    >>> x1 = gm.sample(0.1, np.array([0, 1]), 2, rng)   # 0.1 s later: almost the same
+    >>> bool(np.abs(x1 - x0).max() < 0.2)
+    True
+    """
+
+    def __init__(self, sigma: float, tau_s: float, width: int = 1) -> None:
+        self.sigma = _check_nonneg(sigma, "sigma")
+        if not (isinstance(tau_s, int | float) and tau_s > 0):
+            raise ValueError(f"tau_s: expected a positive correlation time (s), got {tau_s!r}")
+        self.tau_s = float(tau_s)
+        if not (isinstance(width, int) and width >= 1):
+            raise ValueError(f"width: expected a positive integer, got {width!r}")
+        self.width = width
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every channel's state (the next samples are first samples)."""
+        self._x = np.zeros((0, self.width))
+        self._t = np.zeros(0)
+
+    def sample(self, t: float, idx: NDArray[np.intp], n: int,
+               rng: np.random.Generator) -> NDArray[np.float64]:
+        """The values of channels ``idx`` (each at most once) at time ``t``, shape
+        ``(len(idx), width)``, out of ``n`` channels; one ``standard_normal((len(idx),
+        width))`` draw (none when ``sigma`` is 0)."""
+        m = len(idx)
+        if self.sigma == 0.0:
+            return np.zeros((m, self.width))
+        if len(self._t) != n:
+            self._x = np.zeros((n, self.width))
+            self._t = np.full(n, -math.inf)
+        z = rng.standard_normal((m, self.width))
+        last = self._t[idx]
+        with np.errstate(invalid="ignore"):
+            phi = np.where(np.isfinite(last), np.exp(-(t - last) / self.tau_s), 0.0)
+        x = phi[:, None] * self._x[idx] + (self.sigma * np.sqrt(1.0 - phi * phi))[:, None] * z
+        self._x[idx] = x
+        self._t[idx] = t
+        return x
+
+
 class _Sampled:
     """Shared scheduling: per-robot sample times, dropouts, outages, latency queue.
 
@@ -274,10 +380,17 @@ class _Sampled:
         self._queue: deque[tuple[float, MeasurementBatch]] = deque()
 
     def reset(self) -> None:
-        """Forget the schedule and anything in flight (next poll starts afresh)."""
+        """Forget the schedule, anything in flight and the correlated errors' states (next
+        poll starts afresh)."""
         self._next = None
         self._next_min = -math.inf
         self._queue = deque()
+        for process in self._processes():
+            process.reset()
+
+    def _processes(self) -> tuple[GaussMarkov, ...]:
+        """The sensor's time-correlated error processes (reset with it)."""
+        return ()
 
     def next_event(self) -> float:
         """Earliest time at which a sample is due or a measurement arrives.
@@ -301,9 +414,9 @@ class _Sampled:
             t = min(t, self._queue[0][0])
         return t
 
-    def _values(self, idx: NDArray[np.intp], P: NDArray[np.float64], velocity,
+    def _values(self, t: float, idx: NDArray[np.intp], P: NDArray[np.float64], velocity,
                 rng: np.random.Generator) -> NDArray[np.float64]:
-        """The ``values`` rows of the robots ``idx`` sampled now (true state ``P``)."""
+        """The ``values`` rows of the robots ``idx`` sampled at ``t`` (true state ``P``)."""
         raise NotImplementedError
 
     kind: type = GPSFix
@@ -402,7 +515,8 @@ class _Sampled:
             if self.dropout > 0 and idx.size:
                 idx = idx[rng.random(idx.size) >= self.dropout]
             if idx.size:
-                batch = MeasurementBatch(self.kind, t, idx, self._values(idx, P, velocity, rng))
+                batch = MeasurementBatch(self.kind, t, idx,
+                                         self._values(t, idx, P, velocity, rng))
                 queue.append((t + self.latency_s, batch))
         out: list[MeasurementBatch] = []
         while queue and queue[0][0] <= due:
@@ -429,9 +543,31 @@ class GPS(_Sampled):
     outages : sequence of (start, end)
         Time windows ``[start, end)``, s, in which every receiver is silent (a GPS outage:
         under trees or a bridge, a jammer); samples due then are lost.
+    correlated_sigma_m : float
+        Per-axis standard deviation of the time-correlated error, m (0, the default: white
+        noise only, the paper's model). Real receivers' errors (satellite orbits and clocks,
+        the ionosphere and troposphere, multipath) drift over minutes rather than changing
+        from fix to fix.
+    correlation_time_s : float
+        Its correlation time, s (a first-order Gauss-Markov process, :class:`GaussMarkov`;
+        ``inf``: a random offset held for the whole run).
+    common_fraction : float
+        The share of its variance common to every receiver, in [0, 1]: the correlation of two
+        receivers' correlated errors (nearby receivers see the same satellites through the
+        same atmosphere, which is why relative positions are better known than absolute
+        ones). The common part is one process; each receiver adds its own.
     backend : {"auto", "numba", "numpy"}
         The sampling arithmetic: numba-compiled kernels or the numpy reference (see the
         module docstring); the choice made is :attr:`backend`.
+
+    Notes
+    -----
+    A fix is ``truth + white + common + own``: the white part ``N(0, sigma^2)`` per axis from
+    ``cep_m``, the common and own parts Gauss-Markov processes of standard deviations
+    ``correlated_sigma_m * sqrt(common_fraction)`` and ``correlated_sigma_m *
+    sqrt(1 - common_fraction)``. Random draws per batch of ``m`` fixes, in order: the white
+    noise ``(m, 2)``, then (if there is a correlated error) the common part ``(1, 2)`` and each
+    receiver's own ``(m, 2)``, each only where its standard deviation is not 0.
 
     Examples
     --------
@@ -454,24 +590,45 @@ class GPS(_Sampled):
         *,
         stagger: bool = True,
         outages: Sequence[tuple[float, float]] = (),
+        correlated_sigma_m: float = 0.0,
+        correlation_time_s: float = 120.0,
+        common_fraction: float = 0.0,
         backend: str = "auto",
     ) -> None:
         super().__init__(rate_hz, latency_s, dropout, stagger, outages, backend)
         self.cep_m = _check_nonneg(cep_m, "cep_m")
         self.sigma = cep_to_sigma(self.cep_m)
+        self.correlated_sigma_m = _check_nonneg(correlated_sigma_m, "correlated_sigma_m")
+        if not (isinstance(common_fraction, int | float) and 0.0 <= common_fraction <= 1.0):
+            raise ValueError(f"common_fraction: expected a fraction in [0, 1], got "
+                             f"{common_fraction!r}")
+        self.common_fraction = float(common_fraction)
+        if not (isinstance(correlation_time_s, int | float) and correlation_time_s > 0):
+            raise ValueError(f"correlation_time_s: expected a positive time (s), got "
+                             f"{correlation_time_s!r}")
+        self.correlation_time_s = float(correlation_time_s)
+        sig, rho, tau = self.correlated_sigma_m, self.common_fraction, self.correlation_time_s
+        self._common = GaussMarkov(sig * math.sqrt(rho), tau, width=2)
+        self._own = GaussMarkov(sig * math.sqrt(1.0 - rho), tau, width=2)
 
     kind = GPSFix
 
-    def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+    def _processes(self) -> tuple[GaussMarkov, ...]:
+        return (self._common, self._own)
+
+    def _values(self, t, idx, P, velocity, rng) -> NDArray[np.float64]:
         # (x, y) noise robot by robot: sigma * standard_normal is numpy's normal(0, sigma)
         Z = rng.standard_normal((idx.size, 2)) if self.sigma > 0 else _NO_NOISE
         if self._kernels is not None:
-            out = np.empty((idx.size, 2))
-            self._kernels["_gps_values"](_contiguous(P), idx, self.sigma, Z, out)
-            return out
-        xy = P[idx, :2]
-        if self.sigma > 0:
-            xy = xy + self.sigma * Z
+            xy = np.empty((idx.size, 2))
+            self._kernels["_gps_values"](_contiguous(P), idx, self.sigma, Z, xy)
+        else:
+            xy = P[idx, :2]
+            if self.sigma > 0:
+                xy = xy + self.sigma * Z
+        if self.correlated_sigma_m > 0:
+            xy = (xy + self._common.sample(t, _ONE_CHANNEL, 1, rng)
+                  + self._own.sample(t, idx, P.shape[0], rng))
         return xy
 
 
@@ -487,8 +644,25 @@ class Compass(_Sampled):
         that as one sigma (5 deg = 0.0873 rad).
     bias_rad : float
         Constant offset added to every reading (a miscalibrated compass), rad.
+    hard_iron_rad : (float, float)
+        Amplitudes ``(a1, b1)`` of the one-cycle deviation ``a1 cos(yaw) + b1 sin(yaw)``, rad:
+        the error a magnetized part of the robot (a hard-iron field turning with it) adds.
+    soft_iron_rad : (float, float)
+        Amplitudes ``(a2, b2)`` of the two-cycle deviation ``a2 cos(2 yaw) + b2 sin(2 yaw)``,
+        rad: the error of magnetically soft material near the sensor (soft iron).
+    disturbances : sequence of (x, y, radius_m, peak_rad)
+        Local magnetic disturbances fixed in the world (steel structures, buried pipes,
+        power lines): a robot at distance ``r`` from ``(x, y)`` reads an extra
+        ``peak_rad * exp(-r^2 / (2 radius_m^2))``.
     latency_s, dropout, stagger, outages, backend
         As for :class:`GPS`.
+
+    Notes
+    -----
+    A reading is ``wrap(yaw + bias + deviation(yaw) + disturbance(x, y) + noise)`` at the true
+    pose: the classical deviation curve of a ship's compass (a constant, one- and two-cycle
+    terms; here in ENU yaw rather than clockwise heading) plus a field of local anomalies.
+    One random draw per reading (the noise), as without these errors.
 
     Examples
     --------
@@ -496,6 +670,9 @@ class Compass(_Sampled):
     >>> c = Compass(sigma_rad=0.0, stagger=False)
     >>> [r.yaw for r in c.poll(0.0, [[0, 0, 1.0]], None, np.random.default_rng(0))]
     [1.0]
+    >>> c = Compass(sigma_rad=0.0, stagger=False, hard_iron_rad=(0.1, 0.0))
+    >>> [round(r.yaw, 6) for r in c.poll(0.0, [[0, 0, 0.0]], None, np.random.default_rng(0))]
+    [0.1]
     """
 
     def __init__(
@@ -506,25 +683,58 @@ class Compass(_Sampled):
         dropout: float = 0.0,
         *,
         bias_rad: float = 0.0,
+        hard_iron_rad: tuple[float, float] = (0.0, 0.0),
+        soft_iron_rad: tuple[float, float] = (0.0, 0.0),
+        disturbances: Sequence[tuple[float, float, float, float]] = (),
         stagger: bool = True,
         outages: Sequence[tuple[float, float]] = (),
         backend: str = "auto",
     ) -> None:
         super().__init__(rate_hz, latency_s, dropout, stagger, outages, backend)
         self.sigma_rad = _check_nonneg(sigma_rad, "sigma_rad")
-        self.bias_rad = float(bias_rad)
+        self.bias_rad = _check_finite(bias_rad, "bias_rad")
+        self.hard_iron_rad = _check_pair(hard_iron_rad, "hard_iron_rad")
+        self.soft_iron_rad = _check_pair(soft_iron_rad, "soft_iron_rad")
+        self.disturbances = _check_disturbances(disturbances)
+        self._deviates = bool(any(self.hard_iron_rad) or any(self.soft_iron_rad)
+                              or self.disturbances)
 
     kind = CompassReading
 
-    def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+    def deviation(self, pose: ArrayLike) -> NDArray[np.float64]:
+        """The systematic error of a reading at each true pose: bias, hard- and soft-iron
+        deviation and local disturbances (rad, not wrapped), shape ``(n,)``.
+
+        Examples
+        --------
+        >>> c = Compass(bias_rad=0.01, soft_iron_rad=(0.02, 0.0), disturbances=[(0, 0, 1, 0.1)])
+        >>> [round(v, 4) for v in c.deviation([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0]]).tolist()]
+        [0.13, 0.03]
+        """
+        P = np.asarray(pose, dtype=float).reshape(-1, 3)
+        return self._offsets(np.arange(P.shape[0]), P)
+
+    def _offsets(self, idx: NDArray[np.intp], P: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self._deviates:
+            return np.full(idx.size, self.bias_rad)
+        yaw = P[idx, 2]
+        (a1, b1), (a2, b2) = self.hard_iron_rad, self.soft_iron_rad
+        off = self.bias_rad + (a1 * np.cos(yaw) + b1 * np.sin(yaw)
+                               + a2 * np.cos(2.0 * yaw) + b2 * np.sin(2.0 * yaw))
+        for x0, y0, radius, peak in self.disturbances:
+            r2 = (P[idx, 0] - x0) ** 2 + (P[idx, 1] - y0) ** 2
+            off = off + peak * np.exp(-r2 / (2.0 * radius * radius))
+        return off
+
+    def _values(self, t, idx, P, velocity, rng) -> NDArray[np.float64]:
+        offset = self._offsets(idx, P)
         if self._kernels is not None:
             Z = rng.standard_normal(idx.size) if self.sigma_rad > 0 else _NO_NOISE_1D
             out = np.empty((idx.size, 1))
-            self._kernels["_compass_values"](_contiguous(P), idx, self.sigma_rad, self.bias_rad,
-                                             Z, out)
+            self._kernels["_compass_values"](_contiguous(P), idx, self.sigma_rad, offset, Z, out)
             return out
         noise = self.sigma_rad * rng.standard_normal(idx.size) if self.sigma_rad > 0 else 0.0
-        yaw = P[idx, 2] + self.bias_rad + noise
+        yaw = P[idx, 2] + offset + noise
         return wrap_angle(yaw).reshape(-1, 1)
 
 
@@ -546,8 +756,27 @@ class Odometry(_Sampled):
         Speed scale factor (wheel radius error), 1 = exact.
     omega_bias : float
         Turn-rate bias, rad/s (unequal wheels).
+    turn_scale : float
+        Turn-rate scale factor, 1 = exact: a differential drive's wheel-base error (the
+        effective wheel base over the one the odometry assumes).
+    slip_sigma : float
+        Standard deviation of wheel slip, a relative speed error (0.02: 2 %), 0 = none: the
+        wheels' travel that does not move the robot (or the ground that moves it without
+        them), changing with the surface.
+    slip_time_s : float
+        Correlation time of the slip, s (a first-order Gauss-Markov process per robot,
+        :class:`GaussMarkov`).
     latency_s, dropout, stagger, outages, backend
         As for :class:`GPS`.
+
+    Notes
+    -----
+    A reading is ``v = scale (1 + slip) v_true + noise``, ``vy`` likewise (for robots that
+    move sideways), ``omega = turn_scale omega_true + omega_bias + noise``. The systematic
+    errors (``scale``, ``turn_scale``, ``omega_bias``) are the two dominant ones of
+    differential-drive odometry, unequal wheel diameters and an uncertain wheel base, as
+    Borenstein and Feng measure them. Random draws per batch of ``m`` readings: the noise
+    ``(m, k)`` as before, then the slip ``(m, 1)`` if ``slip_sigma`` is not 0.
 
     Examples
     --------
@@ -568,6 +797,9 @@ class Odometry(_Sampled):
         *,
         scale: float = 1.0,
         omega_bias: float = 0.0,
+        turn_scale: float = 1.0,
+        slip_sigma: float = 0.0,
+        slip_time_s: float = 2.0,
         stagger: bool = True,
         outages: Sequence[tuple[float, float]] = (),
         backend: str = "auto",
@@ -575,12 +807,21 @@ class Odometry(_Sampled):
         super().__init__(rate_hz, latency_s, dropout, stagger, outages, backend)
         self.sigma_v = _check_nonneg(sigma_v, "sigma_v")
         self.sigma_omega = _check_nonneg(sigma_omega, "sigma_omega")
-        self.scale = float(scale)
-        self.omega_bias = float(omega_bias)
+        self.scale = _check_finite(scale, "scale")
+        self.omega_bias = _check_finite(omega_bias, "omega_bias")
+        self.turn_scale = _check_finite(turn_scale, "turn_scale")
+        self.slip_sigma = _check_nonneg(slip_sigma, "slip_sigma")
+        if not (isinstance(slip_time_s, int | float) and slip_time_s > 0):
+            raise ValueError(f"slip_time_s: expected a positive time (s), got {slip_time_s!r}")
+        self.slip_time_s = float(slip_time_s)
+        self._slip = GaussMarkov(self.slip_sigma, self.slip_time_s, width=1)
 
     kind = OdometryReading
 
-    def _values(self, idx, P, velocity, rng) -> NDArray[np.float64]:
+    def _processes(self) -> tuple[GaussMarkov, ...]:
+        return (self._slip,)
+
+    def _values(self, t, idx, P, velocity, rng) -> NDArray[np.float64]:
         if velocity is None:
             raise ValueError("velocity: odometry needs the true body velocities (n, 3)")
         V = velocity
@@ -591,20 +832,25 @@ class Odometry(_Sampled):
         # per robot, in order: speed and lateral noise (if sigma_v), turn-rate noise
         k = (2 if self.sigma_v > 0 else 0) + (1 if self.sigma_omega > 0 else 0)
         Z = rng.standard_normal((m, k)) if k else np.zeros((m, 0))
+        # each reading's speed factor: the scale, with this moment's slip
+        speed = np.full(m, self.scale)
+        if self.slip_sigma > 0:
+            speed = speed * (1.0 + self._slip.sample(t, idx, P.shape[0], rng)[:, 0])
         if self._kernels is not None:
             if V.shape[1:] != (3,) or V.shape[0] < P.shape[0]:
                 raise ValueError(f"velocity: expected shape (n, 3), got {np.shape(velocity)}")
             out = np.empty((m, 3))
-            self._kernels["_odometry_values"](V, idx, self.sigma_v, self.sigma_omega,
-                                              self.scale, self.omega_bias, Z, out)
+            self._kernels["_odometry_values"](V, idx, self.sigma_v, self.sigma_omega, speed,
+                                              self.turn_scale, self.omega_bias, Z, out)
             return out
         V = V.reshape(-1, 3)[idx]
         zero = np.zeros(m)
         nv, nvy = (self.sigma_v * Z[:, 0], self.sigma_v * Z[:, 1]) if self.sigma_v > 0 else (
             zero, zero)
         nw = self.sigma_omega * Z[:, k - 1] if self.sigma_omega > 0 else zero
-        vy = np.where(V[:, 1] != 0.0, self.scale * V[:, 1] + nvy, 0.0)
-        return np.column_stack([self.scale * V[:, 0] + nv, V[:, 2] + self.omega_bias + nw, vy])
+        vy = np.where(V[:, 1] != 0.0, speed * V[:, 1] + nvy, 0.0)
+        return np.column_stack([speed * V[:, 0] + nv,
+                                self.turn_scale * V[:, 2] + self.omega_bias + nw, vy])
 
 
 # ----------------------------------------------------------------------------- compiled path
@@ -616,6 +862,7 @@ class Odometry(_Sampled):
 
 _NO_NOISE = np.zeros((0, 2))
 _NO_NOISE_1D = np.zeros(0)
+_ONE_CHANNEL = np.zeros(1, dtype=np.intp)
 
 
 def _contiguous(P: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -634,8 +881,8 @@ def _warm_up(kernels: dict) -> None:
     P, idx, Z = np.zeros((1, 3)), np.zeros(1, dtype=np.intp), np.zeros((1, 3))
     kernels["_due_robots"](np.zeros(1), -1.0, 1.0, np.empty(1, dtype=np.intp))
     kernels["_gps_values"](P, idx, 1.0, Z[:, :2].copy(), np.empty((1, 2)))
-    kernels["_compass_values"](P, idx, 1.0, 0.0, np.zeros(1), np.empty((1, 1)))
-    kernels["_odometry_values"](P, idx, 1.0, 1.0, 1.0, 0.0, Z, np.empty((1, 3)))
+    kernels["_compass_values"](P, idx, 1.0, np.zeros(1), np.zeros(1), np.empty((1, 1)))
+    kernels["_odometry_values"](P, idx, 1.0, 1.0, np.ones(1), 1.0, 0.0, Z, np.empty((1, 3)))
     _WARM.add(id(kernels))
 
 
@@ -670,18 +917,19 @@ def _gps_values(P, idx, sigma, Z, out):
             out[j, 1] = P[i, 1]
 
 
-def _compass_values(P, idx, sigma, bias, Z, out):
-    """Compass._values: ``wrap(P[idx, 2] + bias + sigma Z)`` into ``out`` (m, 1)."""
+def _compass_values(P, idx, sigma, offset, Z, out):
+    """Compass._values: ``wrap(P[idx, 2] + offset + sigma Z)`` into ``out`` (m, 1), with
+    ``offset`` (m,) each reading's systematic error."""
     m = idx.shape[0]
     for j in range(m):
         noise = sigma * Z[j] if sigma > 0 else 0.0
-        out[j, 0] = wrap_angle_float(P[idx[j], 2] + bias + noise)
+        out[j, 0] = wrap_angle_float(P[idx[j], 2] + offset[j] + noise)
 
 
-def _odometry_values(V, idx, sigma_v, sigma_omega, scale, omega_bias, Z, out):
+def _odometry_values(V, idx, sigma_v, sigma_omega, speed, turn_scale, omega_bias, Z, out):
     """Odometry._values: rows ``(v, omega, vy)`` into ``out`` from the body velocities
-    ``V[idx]`` and the standard normal draws ``Z`` (speed and lateral noise if ``sigma_v``,
-    then turn rate)."""
+    ``V[idx]``, each reading's speed factor ``speed`` (m,) and the standard normal draws
+    ``Z`` (speed and lateral noise if ``sigma_v``, then turn rate)."""
     m = idx.shape[0]
     k = Z.shape[1]
     for j in range(m):
@@ -689,9 +937,9 @@ def _odometry_values(V, idx, sigma_v, sigma_omega, scale, omega_bias, Z, out):
         nv = sigma_v * Z[j, 0] if sigma_v > 0 else 0.0
         nvy = sigma_v * Z[j, 1] if sigma_v > 0 else 0.0
         nw = sigma_omega * Z[j, k - 1] if sigma_omega > 0 else 0.0
-        out[j, 0] = scale * V[i, 0] + nv
-        out[j, 1] = V[i, 2] + omega_bias + nw
-        out[j, 2] = scale * V[i, 1] + nvy if V[i, 1] != 0.0 else 0.0
+        out[j, 0] = speed[j] * V[i, 0] + nv
+        out[j, 1] = turn_scale * V[i, 2] + omega_bias + nw
+        out[j, 2] = speed[j] * V[i, 1] + nvy if V[i, 1] != 0.0 else 0.0
 
 
 _SENSOR_KERNELS = (wrap_angle_float, _due_robots, _gps_values, _compass_values,

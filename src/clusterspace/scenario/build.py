@@ -160,9 +160,12 @@ def make_sensors(sc: Scenario) -> list[Any]:
     s = sc.sensors
     out: list[Any] = []
     if s.gps is not None:
-        out.append(GPS(s.gps.rate_hz, s.gps.cep_m, s.gps.latency_s, s.gps.dropout,
-                       stagger=not s.gps.synchronized,
-                       outages=[tuple(w) for w in s.gps.outages]))
+        g = s.gps
+        out.append(GPS(g.rate_hz, g.cep_m, g.latency_s, g.dropout,
+                       stagger=not g.synchronized, outages=[tuple(w) for w in g.outages],
+                       correlated_sigma_m=g.correlated_sigma_m,
+                       correlation_time_s=g.correlation_time_s,
+                       common_fraction=g.common_fraction))
     if s.compass is not None:
         out.append(
             Compass(
@@ -171,6 +174,10 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 s.compass.latency_s,
                 s.compass.dropout,
                 bias_rad=math.radians(s.compass.bias_deg),
+                hard_iron_rad=tuple(math.radians(v) for v in s.compass.hard_iron_deg),
+                soft_iron_rad=tuple(math.radians(v) for v in s.compass.soft_iron_deg),
+                disturbances=[(d.x, d.y, d.radius_m, math.radians(d.peak_deg))
+                              for d in s.compass.disturbances],
                 stagger=not s.compass.synchronized,
                 outages=[tuple(w) for w in s.compass.outages],
             )
@@ -184,6 +191,9 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 math.radians(o.turn_sigma_deg),
                 scale=o.scale,
                 omega_bias=math.radians(o.turn_bias_deg),
+                turn_scale=o.turn_scale,
+                slip_sigma=o.slip_sigma,
+                slip_time_s=o.slip_time_s,
                 stagger=not o.synchronized,
             )
         )

@@ -139,6 +139,23 @@ class GPSConfig(_Strict):
     synchronized: bool = True
     """All receivers fix at the same instants (GPS receivers output on GPS-time epochs);
     ``false``: each robot's receiver has its own random phase."""
+    correlated_sigma_m: NonNegFloat = 0.0
+    """Per-axis standard deviation of the time-correlated error, m (0: white noise only, the
+    paper's model; see docs/sensors.md)."""
+    correlation_time_s: Annotated[float, Field(gt=0)] = 120.0
+    """Correlation time of that error, s (``inf``: a random offset held for the run)."""
+    common_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
+    """Share of the correlated error's variance common to every receiver, in [0, 1]."""
+
+
+class MagneticDisturbance(_Strict):
+    """A local anomaly of the magnetic field: a robot at distance ``r`` from ``(x, y)`` reads
+    ``peak_deg * exp(-r^2 / (2 radius_m^2))`` more."""
+
+    x: Finite
+    y: Finite
+    radius_m: PosFloat
+    peak_deg: Finite
 
 
 class CompassConfig(_Strict):
@@ -147,6 +164,14 @@ class CompassConfig(_Strict):
     """Standard deviation of the heading noise, deg (the paper's +-5 deg read as one sigma)."""
     bias_deg: Finite = 0.0
     """Constant offset of every reading, deg (a miscalibrated compass)."""
+    hard_iron_deg: Pair = Field(default_factory=lambda: [0.0, 0.0])
+    """Amplitudes ``[a1, b1]`` of the one-cycle deviation ``a1 cos(yaw) + b1 sin(yaw)``, deg
+    (hard iron)."""
+    soft_iron_deg: Pair = Field(default_factory=lambda: [0.0, 0.0])
+    """Amplitudes ``[a2, b2]`` of the two-cycle deviation ``a2 cos(2 yaw) + b2 sin(2 yaw)``,
+    deg (soft iron)."""
+    disturbances: list[MagneticDisturbance] = Field(default_factory=list)
+    """Local magnetic disturbances fixed in the world (steel, pipes, power lines)."""
     latency_s: NonNegFloat = 0.0
     dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
     outages: list[Outage] = Field(default_factory=list)
@@ -166,6 +191,12 @@ class OdometryConfig(_Strict):
     """Speed scale factor (wheel radius error); 1 = exact."""
     turn_bias_deg: Finite = 0.0
     """Turn-rate bias, deg/s (unequal wheels)."""
+    turn_scale: PosFloat = 1.0
+    """Turn-rate scale factor (wheel-base error); 1 = exact."""
+    slip_sigma: NonNegFloat = 0.0
+    """Standard deviation of wheel slip, a relative speed error (0.02: 2 %)."""
+    slip_time_s: PosFloat = 2.0
+    """Correlation time of the slip, s."""
     synchronized: bool = False
     """All robots' odometry read at the same instants."""
 
