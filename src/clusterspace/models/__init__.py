@@ -6,6 +6,8 @@
   the measurement records.
 - :mod:`~clusterspace.models.estimators`: :class:`RawEstimator` (the paper's pass-through)
   and :class:`FusedEstimator` (per-robot EKF).
+- :mod:`~clusterspace.models.cluster_estimator`: :class:`ClusterEstimator` (one EKF of the
+  whole cluster vector, with process noise per kind of variable).
 
 Examples
 --------
@@ -18,6 +20,7 @@ Examples
 [1.0, 2.0, nan, 3.0, 4.0, nan]
 """
 
+from clusterspace.models.cluster_estimator import ClusterEstimator
 from clusterspace.models.estimators import FusedEstimator, RawEstimator
 from clusterspace.models.robots import (
     DifferentialDriveRobot,
@@ -43,6 +46,7 @@ from clusterspace.models.sensors import (
 __all__ = [
     "CEP_TO_SIGMA",
     "GPS",
+    "ClusterEstimator",
     "Compass",
     "CompassReading",
     "DifferentialDriveRobot",

@@ -200,15 +200,16 @@ def make_sensors(sc: Scenario) -> list[Any]:
     return out
 
 
-def make_estimator(sc: Scenario, n: int) -> Any:
-    """The scenario's estimator with its own timeouts; the fused one is told the scenario's
-    sensor noise and its position-uncertainty bound."""
-    from clusterspace.models import FusedEstimator, RawEstimator, cep_to_sigma
+def make_estimator(sc: Scenario, n: int, cluster: Any = None) -> Any:
+    """The scenario's estimator with its own timeouts; the fused and cluster ones are told the
+    scenario's sensor noise (the fused one also its position-uncertainty bound). The cluster
+    estimator needs ``cluster``."""
+    from clusterspace.models import ClusterEstimator, FusedEstimator, RawEstimator, cep_to_sigma
 
     e = sc.estimator
     heading_timeout = e.heading_timeout_s if e.heading_timeout_s is not None else e.timeout_s
+    position_timeout = e.position_timeout_s if e.position_timeout_s is not None else e.timeout_s
     if e.type == "raw":
-        position_timeout = e.position_timeout_s if e.position_timeout_s is not None else e.timeout_s
         return RawEstimator(n, position_timeout=position_timeout, heading_timeout=heading_timeout)
     s = sc.sensors
     kw: dict[str, Any] = {}
@@ -216,6 +217,11 @@ def make_estimator(sc: Scenario, n: int) -> Any:
         kw["gps_sigma"] = cep_to_sigma(s.gps.cep_m)
     if s.compass is not None and s.compass.sigma_deg > 0:
         kw["compass_sigma"] = math.radians(s.compass.sigma_deg)
+    if e.type == "cluster":
+        if cluster is None:
+            raise ValueError("estimator.type: 'cluster' needs the cluster (pass cluster=)")
+        return ClusterEstimator(cluster, **kw, **e.params, position_timeout=position_timeout,
+                                heading_timeout=heading_timeout)
     if s.odometry is not None:
         kw["odometry_sigma_v"] = s.odometry.speed_sigma
         kw["odometry_sigma_omega"] = math.radians(s.odometry.turn_sigma_deg)
@@ -323,7 +329,7 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
     session = Session(
         cl,
         controller,
-        make_estimator(sc, cl.n),
+        make_estimator(sc, cl.n, cl),
         plant,
         make_desired(sc, cl, C0),
         servo_rate_hz=sc.servo_rate_hz,

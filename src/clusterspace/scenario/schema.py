@@ -209,9 +209,11 @@ class SensorsConfig(_Strict):
 
 # ---------------------------------------------------------------------------- estimator
 class EstimatorConfig(_Strict):
-    type: Literal["raw", "fused"] = "raw"
-    """``raw``: latest fix per robot, as the paper; ``fused``: extended Kalman filter of GPS,
-    compass and odometry (or the commanded velocities)."""
+    type: Literal["raw", "fused", "cluster"] = "raw"
+    """``raw``: latest fix per robot, as the paper; ``fused``: an extended Kalman filter per
+    robot of GPS, compass and odometry (or the commanded velocities); ``cluster``: one
+    extended Kalman filter of the whole cluster vector, with its own process noise per kind
+    of variable (:class:`clusterspace.models.ClusterEstimator`)."""
     timeout_s: PosFloat = 1.0
     """Default age limit, s, of a robot's last position fix and heading: past it the session
     commands zero velocity until they are fresh again ("no fresh input: robot 2: ..."). The
@@ -226,9 +228,10 @@ class EstimatorConfig(_Strict):
     """``fused`` only: bound on every robot's one-sigma position uncertainty, m (default 1 m);
     beyond it the session commands zero velocity until fixes bring it back."""
     params: dict[str, Finite] = Field(default_factory=dict)
-    """Tuning of the ``fused`` estimator, passed by name to
+    """Tuning of the ``fused`` or ``cluster`` estimator, passed by name to
     :class:`clusterspace.models.FusedEstimator` (``q_xy``, ``q_yaw``, ``gate_sigma``,
-    ``coast_sigma_v``, ...)."""
+    ``coast_sigma_v``, ...) or :class:`clusterspace.models.ClusterEstimator` (``q_position``,
+    ``q_orientation``, ``q_relative``, ``q_shape``, ``odometry_timeout``)."""
 
     @model_validator(mode="after")
     def _known_params(self) -> EstimatorConfig:
@@ -240,14 +243,16 @@ class EstimatorConfig(_Strict):
         if self.params:
             import inspect
 
-            from clusterspace.models import FusedEstimator
+            from clusterspace.models import ClusterEstimator, FusedEstimator
 
             own = {"max_position_sigma": "max_position_sigma_m",
                    "position_timeout": "position_timeout_s",
                    "heading_timeout": "heading_timeout_s"}
-            known = set(inspect.signature(FusedEstimator).parameters) - {"n"} - set(own)
-            if self.type != "fused":
-                raise ValueError("params: only the 'fused' estimator takes params")
+            if self.type == "raw":
+                raise ValueError("params: the 'raw' estimator takes none (only 'fused' and "
+                                 "'cluster' do)")
+            cls = FusedEstimator if self.type == "fused" else ClusterEstimator
+            known = set(inspect.signature(cls).parameters) - {"n", "cluster"} - set(own)
             for k in sorted(set(self.params) & set(own)):
                 raise ValueError(f"params.{k}: set estimator.{own[k]} instead")
             bad = sorted(set(self.params) - known)

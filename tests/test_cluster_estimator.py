@@ -1,0 +1,131 @@
+"""The cluster-space estimator: one EKF of the cluster vector, fed by every robot's fixes.
+
+Exact without noise, following the commands between fixes, holding a formation's shape
+better than a per-robot filter can (its own process noise per kind of variable), healthy and
+faulty as the loop needs, and selectable in scenarios.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import clusterspace as cs
+from clusterspace.loop import CommandedEstimator, check_parts
+from clusterspace.models import ClusterEstimator, FusedEstimator
+from clusterspace.models.sensors import GPS, Compass, CompassReading, GPSFix
+from clusterspace.scenario.build import make_estimator
+from clusterspace.scenario.schema import Scenario, load_scenario
+from clusterspace.sim.runner import simulate
+
+TRIANGLE = cs.cluster("triangle3")
+C0 = TRIANGLE.vector({"xc": 1.0, "yc": -2.0, "thc": 0.3, "phi1": 0.1, "phi2": -0.2,
+                      "phi3": 0.5, "p": 10.0, "q": 8.0, "beta": 1.2})
+
+
+def fixes(R: np.ndarray, t: float) -> list:
+    """Noise-free GPS fixes and compass readings of every robot at ``R``."""
+    P = R.reshape(-1, 3)
+    return ([GPSFix(i, t, float(x), float(y)) for i, (x, y, _) in enumerate(P)]
+            + [CompassReading(i, t, float(th)) for i, (_, _, th) in enumerate(P)])
+
+
+def test_without_noise_the_estimate_is_the_truth_and_waits_for_every_robot():
+    est = ClusterEstimator(TRIANGLE)
+    R = TRIANGLE.inverse(C0)
+    partial = est.update(0.0, [f for f in fixes(R, 0.0) if f.robot < 2])
+    assert not est.ready and np.isnan(partial[6:]).all()
+    assert est.fault(0.0) == "robot 3: no position fix yet"
+    for k in range(5):
+        out = est.update(0.1 * k, fixes(R, 0.1 * k))
+    assert est.ready and est.fault(0.4) is None
+    np.testing.assert_allclose(out, R, atol=1e-9)
+
+
+def test_between_fixes_it_follows_the_commanded_velocities():
+    est = ClusterEstimator(cs.cluster("line2"))
+    R = np.array([2.0, 0.0, math.pi / 2, -2.0, 0.0, math.pi / 2])  # both facing north
+    est.update(0.0, fixes(R, 0.0))
+    est.command(0.0, np.array([[0.5, 0.0], [0.5, 0.0]]))  # (v, omega): 0.5 m/s ahead
+    out = est.update(2.0, [])
+    np.testing.assert_allclose(out, R + np.array([0, 1.0, 0, 0, 1.0, 0]), atol=1e-9)
+    # a fix older than two seconds makes it unfit, naming the robot
+    assert est.fault(2.0) == "robot 1: no position fix for 2 s, over the 1 s position timeout"
+
+
+def shape_errors(est, seed: int, seconds: float = 120.0) -> np.ndarray:
+    """Estimated minus true (p, q, beta) of a still triangle under the paper's GPS and
+    compass, from 30 s on (after the filter has settled)."""
+    rng = np.random.default_rng(seed)
+    gps, compass = GPS(cep_m=0.95), Compass()
+    R = TRIANGLE.inverse(C0)
+    P = R.reshape(3, 3)
+    errs = []
+    for k in range(int(seconds * 10)):
+        t = 0.1 * k
+        meas = gps.poll(t, P, None, rng) + compass.poll(t, P, None, rng)
+        est.command(t, np.zeros((3, 2)))
+        R_hat = est.update(t, meas)
+        if t >= 30.0:
+            errs.append(TRIANGLE.forward(R_hat)[6:] - C0[6:])
+    return np.array(errs)
+
+
+def test_a_held_formation_keeps_its_shape_better_than_per_robot_filters_do():
+    cluster_mse = np.mean([(shape_errors(ClusterEstimator(TRIANGLE), s) ** 2).mean(axis=0)
+                           for s in range(3)], axis=0)
+    fused_mse = np.mean([(shape_errors(FusedEstimator(3), s) ** 2).mean(axis=0)
+                         for s in range(3)], axis=0)
+    # the shape's small process noise averages it over many more fixes
+    assert (cluster_mse < 0.5 * fused_mse).all(), (cluster_mse, fused_mse)
+    loose = ClusterEstimator(TRIANGLE, q_shape=2e-3)  # the shape as free as the position
+    loose_mse = (shape_errors(loose, 0) ** 2).mean(axis=0)
+    assert (cluster_mse < loose_mse).all()
+
+
+def test_it_is_a_commanded_estimator_of_the_loop():
+    est = ClusterEstimator(TRIANGLE)
+    check_parts(estimator=est)
+    assert isinstance(est, CommandedEstimator)
+
+
+@pytest.mark.parametrize(("kwargs", "names"), [
+    ({"gps_sigma": 0.0}, "gps_sigma"),
+    ({"q_shape": -1.0}, "q_shape"),
+    ({"q_position": math.inf}, "q_position"),
+    ({"position_timeout": -1.0}, "position_timeout"),
+])
+def test_bad_parameters_are_refused_naming_them(kwargs, names):
+    with pytest.raises(ValueError, match=names):
+        ClusterEstimator(TRIANGLE, **kwargs)
+
+
+def test_bad_inputs_are_refused_naming_them():
+    est = ClusterEstimator(TRIANGLE)
+    with pytest.raises(ValueError, match=r"measurement robot: expected an index in \[0, 3\)"):
+        est.update(0.0, [GPSFix(5, 0.0, 1.0, 1.0)])
+    with pytest.raises(ValueError, match=r"body_velocity: expected shape \(3, 3\) or \(3, 2\)"):
+        est.command(0.0, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="cluster: expected a Cluster"):
+        ClusterEstimator("triangle3")
+
+
+def test_scenarios_select_it_and_check_its_params():
+    d = load_scenario("paper-fig7-tuned").model_dump(mode="json")
+    d["duration"] = 20.0
+    d["estimator"] = {"type": "cluster", "params": {"q_shape": 1e-6}}
+    sc = Scenario.model_validate(d)
+    est = make_estimator(sc, 3, cs.cluster("triangle3"))
+    assert isinstance(est, ClusterEstimator) and est.q["shape"] == 1e-6
+    _, metrics, session = simulate(sc)
+    assert isinstance(session.estimator, ClusterEstimator)
+    assert metrics["estimator"] == "cluster"
+    assert all(math.isfinite(v["mse_true"]) for v in metrics["variables"].values())
+    d["estimator"]["params"] = {"q_xy": 1e-3}  # a fused-estimator parameter
+    with pytest.raises(ValueError, match=r"params: unknown \['q_xy'\]"):
+        Scenario.model_validate(d)
+    d["estimator"] = {"type": "raw", "params": {"q_shape": 1e-6}}
+    with pytest.raises(ValueError, match="params: the 'raw' estimator takes none"):
+        Scenario.model_validate(d)
