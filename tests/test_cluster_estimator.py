@@ -129,3 +129,41 @@ def test_scenarios_select_it_and_check_its_params():
     d["estimator"] = {"type": "raw", "params": {"q_shape": 1e-6}}
     with pytest.raises(ValueError, match="params: the 'raw' estimator takes none"):
         Scenario.model_validate(d)
+
+
+def test_the_commanded_formation_is_a_prior_on_the_shape():
+    # robots placed in formation: the first fixes (0.8 m noise) barely move a shape known to
+    # 0.05 m, in the given cluster's angle convention (compass here)
+    compass = TRIANGLE.with_convention("compass")
+    formation = compass.forward(TRIANGLE.inverse(C0))  # the same formation, compass angles
+    rng = np.random.default_rng(11)
+    R = TRIANGLE.inverse(C0)
+    noisy = R + np.tile([0.8, 0.8, 0.0], 3) * rng.standard_normal(9)
+    with_prior = ClusterEstimator(compass, formation=formation, formation_sigma_m=0.05,
+                                  formation_sigma_rad=0.01)
+    without = ClusterEstimator(compass)
+    shape = slice(6, 9)
+    for est in (with_prior, without):
+        est.update(0.0, fixes(noisy, 0.0))
+    err_prior = TRIANGLE.forward(with_prior.estimate())[shape] - C0[shape]
+    err_none = TRIANGLE.forward(without.estimate())[shape] - C0[shape]
+    assert np.abs(err_prior[:2]).max() < 0.15 and abs(err_prior[2]) < 0.03
+    assert np.abs(err_none).max() > 3 * np.abs(err_prior).max()
+    with pytest.raises(ValueError, match="formation: expected a cluster vector of shape"):
+        ClusterEstimator(TRIANGLE, formation=np.zeros(4))
+
+
+def test_scenarios_give_the_desired_start_as_the_formation_prior():
+    d = load_scenario("paper-fig7-tuned").model_dump(mode="json")
+    d["duration"] = 10.0
+    d["estimator"] = {"type": "cluster", "formation_prior": True,
+                      "params": {"formation_sigma_m": 0.2}}
+    _, metrics, session = simulate(Scenario.model_validate(d))
+    est = session.estimator
+    assert est.formation is not None
+    np.testing.assert_allclose(est.formation[6:8], [10.0, 10.0])  # p, q of the desired start
+    assert abs(abs(est.formation[8]) - math.pi / 2) < 1e-9  # beta (ENU) of the right angle
+    assert all(math.isfinite(v["mse_true"]) for v in metrics["variables"].values())
+    d["estimator"] = {"type": "fused", "formation_prior": True}
+    with pytest.raises(ValueError, match="formation_prior: only the 'cluster' estimator"):
+        Scenario.model_validate(d)

@@ -66,6 +66,15 @@ class ClusterEstimator:
     position_timeout, heading_timeout : float or None
         Age, s, beyond which a robot's last position fix or heading makes the estimate unfit
         to control with (:meth:`fault`); None: never.
+    formation : array_like, shape (N,), optional
+        The commanded formation the robots start in: a cluster vector (in ``cluster``'s angle
+        convention) whose shape variables
+        are a prior on the shape, fused with the first fixes. It is worth many fixes: a
+        shape known to 0.1 m from placing the robots is the information of about 25 s of the
+        paper's GPS. Only its shape entries are read.
+    formation_sigma_m, formation_sigma_rad : float
+        How well the robots were placed in that formation: the prior's standard deviation on
+        each length and each angle shape variable.
 
     Examples
     --------
@@ -91,6 +100,9 @@ class ClusterEstimator:
         odometry_timeout: float = 0.5,
         position_timeout: float | None = 1.0,
         heading_timeout: float | None = 1.0,
+        formation: ArrayLike | None = None,
+        formation_sigma_m: float = 0.1,
+        formation_sigma_rad: float = math.radians(1.0),
     ) -> None:
         if not isinstance(cluster, Cluster):
             raise ValueError(f"cluster: expected a Cluster, got {type(cluster).__name__}")
@@ -114,6 +126,20 @@ class ClusterEstimator:
         self.position_timeout = _check_timeout("position_timeout", position_timeout)
         self.heading_timeout = _check_timeout("heading_timeout", heading_timeout)
         self._angle = self.cluster.angle_mask
+        self._shape = np.flatnonzero(np.array(self.cluster.kinds) == "shape")
+        self.formation: NDArray[np.float64] | None = None
+        if formation is not None:
+            f = np.asarray(formation, dtype=float)
+            if f.shape == (self.cluster.size,):
+                f = cluster._c_in(f)  # from the given cluster's angle convention to ENU
+            if f.shape != (self.cluster.size,) or not np.isfinite(f[self._shape]).all():
+                raise ValueError(f"formation: expected a cluster vector of shape "
+                                 f"({self.cluster.size},) with finite shape variables, got "
+                                 f"{np.array2string(f, precision=3)}")
+            self.formation = f
+        sig_m = _positive(formation_sigma_m, "formation_sigma_m")
+        sig_rad = _positive(formation_sigma_rad, "formation_sigma_rad")
+        self._formation_var = np.where(self._angle[self._shape], sig_rad, sig_m) ** 2
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -229,6 +255,12 @@ class ClusterEstimator:
             return  # wait for fixes away from the singular configuration
         var = np.tile([self.gps_var, self.gps_var, self.compass_var], self.n)
         self._C, self._P, self._t = C, (J * var) @ J.T, t
+        if self.formation is not None:
+            # the commanded formation as a measurement of the shape variables themselves
+            H = np.eye(self.cluster.size)[self._shape]
+            y = self.formation[self._shape] - C[self._shape]
+            y[self._angle[self._shape]] = wrap_angle(y[self._angle[self._shape]])
+            self._update(H, y, self._formation_var)
 
     def _predict(self, t: float) -> None:
         """Move the state to ``t`` with each robot's odometry (if recent) or command."""
@@ -263,6 +295,11 @@ class ClusterEstimator:
         y = z - h
         heading = rows % 3 == 2
         y[heading] = wrap_angle(y[heading])
+        self._update(H, y, var)
+
+    def _update(self, H: NDArray[np.float64], y: NDArray[np.float64],
+                var: NDArray[np.float64]) -> None:
+        """The Kalman update with innovation ``y``, Jacobian ``H``, noise variances ``var``."""
         S = H @ self._P @ H.T + np.diag(var)
         K = np.linalg.solve(S, H @ self._P).T  # P H^T S^-1 (S symmetric)
         IKH = np.eye(self.cluster.size) - K @ H
@@ -278,7 +315,8 @@ class ClusterEstimator:
     def describe(self) -> dict[str, Any]:
         """The configuration as plain data."""
         return {"type": "cluster", "cluster": self.cluster.name, "gps_var": self.gps_var,
-                "compass_var": self.compass_var, **{f"q_{k}": v for k, v in self.q.items()}}
+                "compass_var": self.compass_var, **{f"q_{k}": v for k, v in self.q.items()},
+                "formation_prior": self.formation is not None}
 
 
 def _positive(v: float, name: str) -> float:

@@ -200,10 +200,11 @@ def make_sensors(sc: Scenario) -> list[Any]:
     return out
 
 
-def make_estimator(sc: Scenario, n: int, cluster: Any = None) -> Any:
+def make_estimator(sc: Scenario, n: int, cluster: Any = None, formation: Any = None) -> Any:
     """The scenario's estimator with its own timeouts; the fused and cluster ones are told the
     scenario's sensor noise (the fused one also its position-uncertainty bound). The cluster
-    estimator needs ``cluster``."""
+    estimator needs ``cluster``, and with ``estimator.formation_prior`` the desired cluster
+    vector at the start, ``formation``."""
     from clusterspace.models import ClusterEstimator, FusedEstimator, RawEstimator, cep_to_sigma
 
     e = sc.estimator
@@ -220,8 +221,12 @@ def make_estimator(sc: Scenario, n: int, cluster: Any = None) -> Any:
     if e.type == "cluster":
         if cluster is None:
             raise ValueError("estimator.type: 'cluster' needs the cluster (pass cluster=)")
+        if e.formation_prior and formation is None:
+            raise ValueError("estimator.formation_prior: needs the desired formation at the "
+                             "start (pass formation=)")
         return ClusterEstimator(cluster, **kw, **e.params, position_timeout=position_timeout,
-                                heading_timeout=heading_timeout)
+                                heading_timeout=heading_timeout,
+                                formation=formation if e.formation_prior else None)
     if s.odometry is not None:
         kw["odometry_sigma_v"] = s.odometry.speed_sigma
         kw["odometry_sigma_omega"] = math.radians(s.odometry.turn_sigma_deg)
@@ -326,12 +331,16 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
     robot = make_robot(sc, cl.n)
     C0 = cl.forward(initial_poses(sc, cl))
     controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
+    desired = make_desired(sc, cl, C0)
+    formation = None
+    if sc.estimator.formation_prior:
+        formation = np.asarray(desired(0.0)[0], dtype=float)  # the formation at the start
     session = Session(
         cl,
         controller,
-        make_estimator(sc, cl.n, cl),
+        make_estimator(sc, cl.n, cl, formation),
         plant,
-        make_desired(sc, cl, C0),
+        desired,
         servo_rate_hz=sc.servo_rate_hz,
         adapter=robot.command,
         command_names=robot.command_names,

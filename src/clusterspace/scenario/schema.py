@@ -227,6 +227,10 @@ class EstimatorConfig(_Strict):
     max_position_sigma_m: PosFloat | None = None
     """``fused`` only: bound on every robot's one-sigma position uncertainty, m (default 1 m);
     beyond it the session commands zero velocity until fixes bring it back."""
+    formation_prior: bool = False
+    """``cluster`` only: the robots start in the desired formation (to within
+    ``params.formation_sigma_m`` and ``formation_sigma_rad``, default 0.1 m and 1 deg), so the
+    desired shape at the start is a prior of the estimate."""
     params: dict[str, Finite] = Field(default_factory=dict)
     """Tuning of the ``fused`` or ``cluster`` estimator, passed by name to
     :class:`clusterspace.models.FusedEstimator` (``q_xy``, ``q_yaw``, ``gate_sigma``,
@@ -235,6 +239,9 @@ class EstimatorConfig(_Strict):
 
     @model_validator(mode="after")
     def _known_params(self) -> EstimatorConfig:
+        if self.formation_prior and self.type != "cluster":
+            raise ValueError("formation_prior: only the 'cluster' estimator takes a formation "
+                             "prior")
         if self.type != "fused" and self.max_position_sigma_m is not None:
             raise ValueError(
                 "max_position_sigma_m: only the 'fused' estimator has a position covariance; "
