@@ -7,7 +7,10 @@ For each of paper-fig6 and paper-fig7 and each GPS model, three loops run on see
 - **best**: its ``-tuned`` twin (fused estimator, PD with feed-forward);
 - **best+odometry**: the same with wheel odometry at Amigobot-like figures fused in
   (``--odometry-sigma`` m/s and ``--odometry-turn-deg`` deg/s at 10 Hz), the filter trusting
-  its prediction more (``q_xy`` ``--q-xy``).
+  its prediction more (``q_xy`` ``--q-xy``);
+- **cluster+odometry**: that odometry with the cluster-space estimator instead
+  (:class:`clusterspace.models.ClusterEstimator`: one filter of the cluster vector, the shape
+  held by a small process noise, the commanded formation at the start as a prior).
 
 **white**: the scenario's GPS as it is (the paper's 0.95 m CEP). **correlated**: the same
 per-axis variance split into a Gauss-Markov part (``--sigma`` m, ``--tau`` s, ``--common`` of
@@ -38,7 +41,7 @@ from clusterspace.scenario.schema import Scenario, load_scenario
 from clusterspace.sim.runner import PAPER_FIG7_MSE, simulate
 
 FIGURES = ("paper-fig6", "paper-fig7")
-LOOPS = ("faithful", "best", "best+odometry")
+LOOPS = ("faithful", "best", "best+odometry", "cluster+odometry")
 
 
 def scenario(figure: str, loop: str, noise: str, args: argparse.Namespace) -> Scenario:
@@ -52,10 +55,15 @@ def scenario(figure: str, loop: str, noise: str, args: argparse.Namespace) -> Sc
         gps.update(cep_m=math.sqrt(total**2 - args.sigma**2) / CEP_TO_SIGMA,
                    correlated_sigma_m=args.sigma, correlation_time_s=args.tau,
                    common_fraction=args.common)
-    if loop == "best+odometry":
+    if loop in ("best+odometry", "cluster+odometry"):
         d["sensors"]["odometry"] = {"rate_hz": 10.0, "speed_sigma": args.odometry_sigma,
                                     "turn_sigma_deg": args.odometry_turn_deg}
         d["estimator"]["params"] = {**d["estimator"].get("params", {}), "q_xy": args.q_xy}
+    if loop == "cluster+odometry":
+        d["estimator"] = {"type": "cluster", "timeout_s": d["estimator"]["timeout_s"],
+                          "formation_prior": True,
+                          "params": {"q_position": args.q_xy, "q_orientation": args.q_xy / 10,
+                                     "q_relative": args.q_xy / 10, "q_shape": args.q_shape}}
     return Scenario.model_validate(d)
 
 
@@ -66,17 +74,20 @@ def seed_means(sc: Scenario, seeds: int) -> dict[str, dict[str, float]]:
 
 
 def table(figure: str, noise: str, cells: dict) -> list[str]:
-    f, b, o = (cells[loop] for loop in LOOPS)
+    f, b, o, c = (cells[loop] for loop in LOOPS)
     paper = figure == "paper-fig7" and noise == "white"
     head = (f"  {'var':5} {'sensed':>9} {'sensed':>9} {'true':>9} {'true':>9} {'true':>9}"
-            f" {'gain':>7} {'gain':>7}" + (f" {'sensed':>8}" if paper else ""))
+            f" {'true':>9} {'gain':>7} {'gain':>7} {'gain':>7}"
+            + (f" {'sensed':>8}" if paper else ""))
     sub = (f"  {'':5} {'faithful':>9} {'best':>9} {'faithful':>9} {'best':>9} {'best+odo':>9}"
-           f" {'best':>7} {'+odo':>7}" + (f" {'/paper':>8}" if paper else ""))
+           f" {'clus+odo':>9} {'best':>7} {'+odo':>7} {'clus':>7}"
+           + (f" {'/paper':>8}" if paper else ""))
     lines = [f"{figure}, GPS {noise}:", head, sub]
     for v in f:
         row = (f"  {v:5} {f[v]['estimated']:9.4f} {b[v]['estimated']:9.4f} {f[v]['true']:9.4f}"
-               f" {b[v]['true']:9.4f} {o[v]['true']:9.4f}"
-               f" {f[v]['true'] / b[v]['true']:6.1f}x {f[v]['true'] / o[v]['true']:6.1f}x")
+               f" {b[v]['true']:9.4f} {o[v]['true']:9.4f} {c[v]['true']:9.4f}"
+               f" {f[v]['true'] / b[v]['true']:6.1f}x {f[v]['true'] / o[v]['true']:6.1f}x"
+               f" {f[v]['true'] / c[v]['true']:6.1f}x")
         if paper:
             row += f" {f[v]['estimated'] / PAPER_FIG7_MSE[v]:8.2f}"
         lines.append(row)
@@ -93,6 +104,8 @@ def main() -> None:
     ap.add_argument("--odometry-turn-deg", type=float, default=1.0, help="turn noise, deg/s")
     ap.add_argument("--q-xy", type=float, default=1e-4,
                     help="position process noise of the filter with odometry, m^2/s")
+    ap.add_argument("--q-shape", type=float, default=2e-6,
+                    help="shape process noise of the cluster-space estimator, m^2/s")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/like_for_like.json"))
     args = ap.parse_args()
     t0 = time.perf_counter()
