@@ -46,14 +46,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import FLOAT64 as _F64
-from clusterspace.base import SingularConfigurationError, as_vector_batch
+from clusterspace.base import (
+    SingularConfigurationError,
+    as_vector_batch,
+    wrap_angle_array,
+    wrap_angle_float,
+)
 from clusterspace.kinematics.dof import DOF, KINDS, dof
 
 __all__ = ["CONVENTIONS", "Cluster", "RelabelledCluster", "Variable", "jit_kernel"]
 
 CONVENTIONS = ("enu", "compass")
 _PI = math.pi
-_TWO_PI = 2.0 * math.pi
 _SINGULAR_COND = 1.0 / np.finfo(float).eps
 
 
@@ -126,7 +130,7 @@ def _forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
         ok = ok and math.isfinite(v)
         out[i] = v
     for i in angles:
-        out[i] = _PI - ((_PI - out[i]) % _TWO_PI)
+        out[i] = wrap_angle_float(out[i])
     return ok
 
 
@@ -182,13 +186,13 @@ class _Convention:
 
 def _wrap_list(values: list[float], idx: tuple[int, ...]) -> list[float]:
     for i in idx:
-        values[i] = _PI - ((_PI - values[i]) % _TWO_PI)
+        values[i] = wrap_angle_float(values[i])
     return values
 
 
 def _wrap_array(arr: NDArray[np.float64], idx: tuple[int, ...]) -> NDArray[np.float64]:
     if idx:
-        arr[..., idx] = _PI - np.mod(_PI - arr[..., idx], _TWO_PI)
+        arr[..., idx] = wrap_angle_array(arr[..., idx])
     return arr
 
 
@@ -522,7 +526,7 @@ class Cluster:
             total = sum(out)
             if total - total == 0.0 or all(map(math.isfinite, out)):
                 for i in self._c_angles:
-                    out[i] = _PI - ((_PI - out[i]) % _TWO_PI)
+                    out[i] = wrap_angle_float(out[i])
                 return np.array(out, dtype=float)
             return self._scalar(k1, (lst,), "KIN", self._c_angles, False)  # raises
         R = self._r_in(self._arg(R, "R"))
@@ -536,7 +540,8 @@ class Cluster:
         generated ``forward1``; ``False`` (and the Python scalar path) without numba."""
         k1 = self._forward1
         compiled = jit_kernel(_forward_into, error_model="numpy", variant=code_digest(k1),
-                              replace={"forward1": jit_kernel(k1, error_model="numpy")})
+                              replace={"forward1": jit_kernel(k1, error_model="numpy"),
+                                       "wrap_angle_float": jit_kernel(wrap_angle_float)})
         self._compiled_forward = compiled if compiled is not None else False
         self._c_angle_index = np.array(self._c_angles, dtype=np.int64)
         return self._compiled_forward

@@ -41,15 +41,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import FLOAT64 as _F64
-from clusterspace.base import wrap_angle
+from clusterspace.base import wrap_angle, wrap_angle_float
 
 if TYPE_CHECKING:
     from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
 
 __all__ = ["Rollout"]
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 # Stands in for an infinite acceleration bound: with it the saturated phase has 0 steps.
 _BIG = 1e300
 
@@ -297,7 +295,7 @@ def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
             thm = th + half
             x += chord * math.cos(thm)
             y += chord * math.sin(thm)
-            th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
+            th = wrap_angle_float(th + h * w)
             if j >= skip:
                 poses[j - skip, i, 0] = x
                 poses[j - skip, i, 1] = y
@@ -341,7 +339,7 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
             c, s = math.cos(thm), math.sin(thm)
             x += h * (c * vx - s * vy)
             y += h * (s * vx + c * vy)
-            th = _PI - ((_PI - (th + h * w)) % _TWO_PI)
+            th = wrap_angle_float(th + h * w)
             if j >= skip:
                 poses[j - skip, i, 0] = x
                 poses[j - skip, i, 1] = y
@@ -434,7 +432,7 @@ def compiled_kernel(name: str) -> Callable[..., Any] | None:
     if name not in ("diff_drive", "holonomic"):
         raise ValueError(f"name: expected 'diff_drive' or 'holonomic', got {name!r}")
     py = _diff_drive_kernel if name == "diff_drive" else _holonomic_kernel
-    family = compiled_family(name, (py,))
+    family = compiled_family(name, (wrap_angle_float, py))
     return None if family is None else family[py.__name__]
 
 
