@@ -17,17 +17,45 @@ That is 2 + 1 + n + (1 + 2(n - 2)) = 3n variables, with the shape count 2(n-1) -
 paper's Eq. 5. Singular configuration: ``d = 0`` (robot 1 at the centroid), where ``thc`` is
 undefined. Every map is written out per robot, so ``forward``, ``inverse``,
 ``cluster_velocity`` and ``robot_velocity`` cost O(n); ``jacobian`` and ``inverse_jacobian``
-form dense (3n x 3n) matrices on request, and ``condition`` takes an SVD of one (O(n^3)).
+form dense (3n x 3n) matrices on request; ``condition`` is exact and O(n) from the structure.
+
+Two paths compute ``forward``, ``robot_velocity`` and ``condition``: the batched numpy methods
+(``_forwardn`` and the like, the reference) and, for one configuration (a 1-D float64
+contiguous array, ENU convention), plain-Python loops over the robots compiled by numba
+(:func:`planar_forward_into`, :func:`planar_robot_velocity_into`, :func:`planar_condition`),
+which ``tests/test_planar_kernels.py`` compares with the reference. :attr:`PlanarCluster.backend`
+says which one a cluster's 1-D calls take.
 """
 
 from __future__ import annotations
 
+import math
+from types import SimpleNamespace
+from typing import Any
+
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.kinematics.cluster import Cluster, Variable
+from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import wrap_angle_float
+from clusterspace.kinematics.cluster import (
+    _SINGULAR_COND,
+    Cluster,
+    Variable,
+    code_digest,
+    jit_kernel,
+)
 
-__all__ = ["PlanarCluster", "planar_variables"]
+__all__ = [
+    "PlanarCluster",
+    "planar_condition",
+    "planar_forward_into",
+    "planar_kernels",
+    "planar_robot_velocity_into",
+    "planar_variables",
+]
+
+BACKENDS = ("auto", "numba", "numpy")
 
 
 def planar_variables(n: int) -> tuple[tuple[Variable, ...], tuple[Variable, ...]]:
@@ -66,12 +94,34 @@ class PlanarCluster(Cluster):
         Number of robots, at least 2.
     convention : {"enu", "compass"}
         Angle convention of inputs and outputs.
+    backend : {"auto", "numba", "numpy"}
+        What ``forward``, ``robot_velocity`` and ``condition`` of one ENU configuration (a
+        1-D float64 contiguous array) run: the compiled kernels (``"numba"``; ``ValueError``
+        without numba or with ``CLUSTERSPACE_JIT=0``), the numpy reference (``"numpy"``), or
+        the kernels where numba is available (``"auto"``). Batches, other inputs and the
+        compass convention always take the numpy path. The choice made is :attr:`backend`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> cl = PlanarCluster(4)
+    >>> C = cl.forward(np.arange(12.0))
+    >>> ref = PlanarCluster(4, backend="numpy")
+    >>> bool(np.allclose(C, ref.forward(np.arange(12.0)), rtol=1e-12, atol=1e-12))
+    True
     """
 
-    def __init__(self, n: int, convention: str = "enu") -> None:
+    def __init__(self, n: int, convention: str = "enu", backend: str = "auto") -> None:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
             raise ValueError(f"n: expected an integer number of robots >= 2, got {n!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
         n = int(n)
+        # the compiled kernels: None until first needed (numba imported then), False for none
+        self._kernels: Any = False if backend == "numpy" else None
+        if backend == "numba" and self._load_kernels() is False:
+            raise ValueError("backend: 'numba' needs numba (pip install numba), "
+                             "and CLUSTERSPACE_JIT not set to 0")
         robot, cluster = planar_variables(n)
         super().__init__(
             "planar",
@@ -85,6 +135,67 @@ class PlanarCluster(Cluster):
             singularities=("d = 0: robot 1 at the centroid (thc undefined)",),
             convention=convention,
         )
+
+    @property
+    def backend(self) -> str:
+        """``"numba"`` if one ENU configuration takes the compiled kernels, else ``"numpy"``."""
+        kernels = self._kernels
+        if kernels is None:
+            kernels = self._load_kernels()
+        return "numba" if kernels and self._conv is None else "numpy"
+
+    def _load_kernels(self) -> Any:
+        kernels = planar_kernels()
+        self._kernels = kernels if kernels is not None else False
+        return self._kernels
+
+    # ------------------------------------------------------------ public API, compiled path
+    # One ENU configuration as a 1-D float64 contiguous array takes a compiled kernel; when it
+    # reports a problem (NaN or inf, d = 0) or for any other input the general path of
+    # :class:`Cluster` runs, which validates fully and raises naming what is wrong.
+    def forward(self, R: ArrayLike) -> NDArray[np.float64]:
+        """Forward position kinematics, KIN: :meth:`Cluster.forward`, compiled for one
+        configuration (:attr:`backend`)."""
+        if (type(R) is np.ndarray and R.shape == (self.size,) and R.dtype is _F64
+                and self._conv is None and R.flags.c_contiguous):
+            kernels = self._kernels
+            if kernels is None:
+                kernels = self._load_kernels()
+            if kernels:
+                out = np.empty(self.size)
+                if kernels.forward_into(R, out):
+                    return out
+        return super().forward(R)
+
+    def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray[np.float64]:
+        """Robot velocity ``J^-1(C) dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for
+        one configuration (:attr:`backend`)."""
+        size = self.size
+        if (type(C) is np.ndarray and type(dC) is np.ndarray and C.shape == (size,)
+                and dC.shape == (size,) and C.dtype is _F64 and dC.dtype is _F64
+                and self._conv is None and C.flags.c_contiguous and dC.flags.c_contiguous):
+            kernels = self._kernels
+            if kernels is None:
+                kernels = self._load_kernels()
+            if kernels:
+                out = np.empty(size)
+                if kernels.robot_velocity_into(C, dC, out):
+                    return out
+        return super().robot_velocity(C, dC)
+
+    def condition(self, C: ArrayLike) -> NDArray[np.float64] | float:
+        """2-norm condition number of ``J^-1(C)``, exact and O(n): :meth:`Cluster.condition`,
+        compiled for one configuration (:attr:`backend`)."""
+        if (type(C) is np.ndarray and C.shape == (self.size,) and C.dtype is _F64
+                and self._conv is None and C.flags.c_contiguous):
+            kernels = self._kernels
+            if kernels is None:
+                kernels = self._load_kernels()
+            if kernels:
+                cond = kernels.condition(C)
+                if cond == cond:  # NaN: non-finite input, which the general path names
+                    return cond
+        return super().condition(C)
 
     # Index helpers: the shape block after the n relative variables.
     def _split_c(self, C: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
@@ -214,13 +325,22 @@ class PlanarCluster(Cluster):
         ``A^T A`` is therefore the identity except on the span of ``e_thc``, the ``phi``
         block's ones, ``e_x``, ``e_y`` and ``q = B^T p``, which it keeps invariant. An
         orthonormal basis of the image of that span is found in closed form, so the nonzero
-        part of A there is a 5 x 5 triangular matrix; its singular values, ``sqrt(n)`` and 1
-        are all of A's. Accuracy is that of a dense SVD (nothing is squared); the tests
-        compare it with :meth:`Cluster._conditionn` on the dense J^-1.
+        part of A there is a 5 x 5 upper triangular matrix ``T``; its singular values,
+        ``sqrt(n)`` and 1 are all of A's. (For n = 2 there are no along-y shape variables and
+        ``q_perp = 0``: those two rows and columns of ``T`` stand as the identity, whose
+        singular values 1 never set the extremes.)
+
+        Near the singular set ``d -> 0`` the smallest singular value is found without
+        cancellation: the part ``r`` of ``p`` outside the image of B is robot 1 moving by
+        ``(0, d)`` and every other robot by ``(0, -d / (n-1))``, so ``T[4, 4] = |r| = |d|
+        sqrt(n / (n-1))`` and ``det T = n |d|``; the other four singular values are at least 1
+        (interlacing: ``T T^T`` is ``diag(1, n, n-1, 1, 0)`` plus a rank-one term), so the
+        SVD finds them to rounding and the smallest is ``n |d|`` over their product. The
+        condition number is therefore accurate to rounding at any ``d``, not only to
+        ``eps * kappa`` as a dense SVD; the tests compare it with :meth:`Cluster._conditionn`
+        on the dense J^-1 and with the compiled :func:`planar_condition`.
         """
         n = self.n
-        if n < 3:
-            return super()._conditionn(C)
         _, _, _, d, uv = self._split_c(C)
         lead = C.shape[:-1]
         # p: robot velocities for a unit thc rate, cluster frame, robots 1 .. n as (n, 2)
@@ -233,34 +353,213 @@ class PlanarCluster(Cluster):
         q = p[..., : n - 1, :] - p[..., n - 1 : n, :]
         q[..., 0, 1] = 0.0
         a = q[..., :, 0].sum(axis=-1)  # q . e_x
-        b = q[..., :, 1].sum(axis=-1)  # q . e_y
+        b = q[..., :, 1].sum(axis=-1)  # q . e_y (0 for n = 2)
         q_perp = q.copy()
         q_perp[..., :, 0] -= (a / (n - 1))[..., None]
-        q_perp[..., 1:, 1] -= (b / (n - 2))[..., None]
+        if n > 2:
+            q_perp[..., 1:, 1] -= (b / (n - 2))[..., None]
         g = np.sqrt((q_perp**2).sum(axis=(-2, -1)))
-        # r: p minus its projection on the orthogonal B e_x, B e_y, B q_perp (image of B);
-        # B maps shape coordinates w (as q) to robot moves: robots 1 .. n-1 by w, n by -sum
-        w = q_perp.copy()
-        w[..., :, 0] += (a / (n * (n - 1)))[..., None]
-        w[..., 1:, 1] += (b / ((n - 1) * (n - 2)))[..., None]
-        r = p.copy()
-        r[..., : n - 1, :] -= w
-        r[..., n - 1, :] += w.sum(axis=-2)
         # A on the invariant part, in orthonormal coordinates: columns e_phi-ones/sqrt(n),
         # B e_x/sqrt(n-1), B e_y/sqrt(n-2), B q_perp/g and e_thc
         T = np.zeros(lead + (5, 5))
         T[..., 0, 0] = 1.0
         T[..., 1, 1] = np.sqrt(n)
-        T[..., 2, 2] = np.sqrt(n - 1)
+        T[..., 2, 2] = np.sqrt(n - 1) if n > 2 else 1.0
         T[..., 3, 3] = 1.0
         T[..., 0, 4] = np.sqrt(n)
         T[..., 1, 4] = a / np.sqrt(n * (n - 1))
-        T[..., 2, 4] = b / np.sqrt((n - 1) * (n - 2))
+        if n > 2:
+            T[..., 2, 4] = b / np.sqrt((n - 1) * (n - 2))
         T[..., 3, 4] = g
-        T[..., 4, 4] = np.sqrt((r**2).sum(axis=(-2, -1)))
+        T[..., 4, 4] = np.abs(d) * np.sqrt(n / (n - 1))
         s = np.linalg.svd(T, compute_uv=False)
         hi = np.maximum(s[..., 0], np.sqrt(n))
-        lo = np.minimum(s[..., -1], 1.0)
+        lo = np.minimum(n * np.abs(d) / s[..., :4].prod(axis=-1), 1.0)
         with np.errstate(divide="ignore"):
             cond = hi / lo
         return np.where(np.isfinite(C).all(axis=-1) & (d != 0), cond, np.inf)
+
+
+# ---------------------------------------------------------------------- compiled kernels
+# One configuration, one loop over the robots: plain Python in the subset numba compiles
+# (compiled by :func:`planar_kernels`); the numpy methods above are the reference they are
+# tested against. Sums run robot by robot, as numpy's reductions over the robot axis do.
+
+
+def planar_forward_into(R: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+    """KIN of one configuration ``R`` (shape (3n,)) into ``out``, angles wrapped onto
+    (-pi, pi] as :meth:`PlanarCluster.forward` does. Returns whether every value is finite
+    (NaN or inf anywhere in ``R`` makes one of them non-finite)."""
+    n = R.shape[0] // 3
+    sx = 0.0
+    sy = 0.0
+    for i in range(n):
+        sx += R[3 * i]
+        sy += R[3 * i + 1]
+    cx = sx / n
+    cy = sy / n
+    vx = R[0] - cx
+    vy = R[1] - cy
+    thc = math.atan2(vy, vx)
+    d = math.hypot(vx, vy)
+    ct = math.cos(thc)
+    st = math.sin(thc)
+    out[0] = cx
+    out[1] = cy
+    out[2] = wrap_angle_float(thc)
+    total = cx + cy + d
+    for i in range(n):
+        phi = R[3 * i + 2] - thc
+        total += phi
+        out[3 + i] = wrap_angle_float(phi)
+    out[3 + n] = d
+    for i in range(1, n - 1):
+        rx = R[3 * i] - cx
+        ry = R[3 * i + 1] - cy
+        u = ct * rx + st * ry
+        w = -st * rx + ct * ry
+        total += u + w
+        out[2 + n + 2 * i] = u
+        out[3 + n + 2 * i] = w
+    return total - total == 0.0
+
+
+def planar_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
+                               out: NDArray[np.float64]) -> bool:
+    """``J^-1(C) dC`` of one configuration into ``out`` (shapes (3n,)). Returns whether it is
+    defined: False for NaN or inf in ``C`` or ``dC`` and at ``d = 0`` (``out`` is then NaN,
+    as :meth:`PlanarCluster._robot_velocityn` gives)."""
+    n = C.shape[0] // 3
+    total = 0.0
+    for i in range(3 * n):
+        total += C[i]
+    thc = C[2]
+    d = C[3 + n]
+    ct = math.cos(thc)
+    st = math.sin(thc)
+    dcx = dC[0]
+    dcy = dC[1]
+    dt = dC[2]
+    dd = dC[3 + n]
+    # r1 = c + d e(thc)
+    x = dcx + dd * ct - d * dt * st
+    y = dcy + dd * st + d * dt * ct
+    out[0] = x
+    out[1] = y
+    sx = x
+    sy = y
+    # r_i = c + R(thc) (u, v)
+    for i in range(1, n - 1):
+        k = 2 + n + 2 * i
+        u = C[k]
+        w = C[k + 1]
+        du = dC[k]
+        dw = dC[k + 1]
+        x = dcx + ct * du - st * dw + dt * (-st * u - ct * w)
+        y = dcy + st * du + ct * dw + dt * (ct * u - st * w)
+        out[3 * i] = x
+        out[3 * i + 1] = y
+        sx += x
+        sy += y
+    out[3 * n - 3] = n * dcx - sx
+    out[3 * n - 2] = n * dcy - sy
+    for i in range(n):
+        h = dt + dC[3 + i]
+        out[3 * i + 2] = h
+        total += h
+    total += out[3 * n - 3] + out[3 * n - 2]
+    ok = total - total == 0.0 and d != 0.0
+    if d == 0.0:
+        # thc (hence every rotated term) is undefined at d = 0: report, do not guess.
+        for i in range(3 * n):
+            out[i] = math.nan
+    return ok
+
+
+def planar_condition(C: NDArray[np.float64]) -> float:
+    """2-norm condition number of J^-1 at one configuration ``C`` (shape (3n,)), as
+    :meth:`PlanarCluster.condition` gives it: the structured 5 x 5 reduction of
+    :meth:`PlanarCluster._conditionn` built in one loop over the robots (for n = 2 the blocks
+    of the along-y and ``q_perp`` shape directions are empty and stand as singular values 1,
+    which never set the extremes). ``inf`` at ``d = 0`` and beyond 1/eps; NaN for NaN or inf
+    in ``C`` (the public method then raises, naming it)."""
+    n = C.shape[0] // 3
+    total = 0.0
+    for i in range(3 * n):
+        total += C[i]
+    if total - total != 0.0:
+        return math.nan
+    d = C[3 + n]
+    if d == 0.0:
+        return math.inf
+    # p: robot velocities for a unit thc rate, cluster frame: robot 1 (0, d), robot i
+    # (-v_i, u_i), robot n keeps the centroid
+    px = 0.0
+    py = d
+    for i in range(1, n - 1):
+        k = 2 + n + 2 * i
+        px += -C[k + 1]
+        py += C[k]
+    lx = -px  # robot n
+    ly = -py
+    # q = B^T p, as (n-1, 2): row 0 (d, x only) and the (u_i, v_i); a = q . e_x, b = q . e_y
+    a = 0.0 - lx
+    b = 0.0
+    for i in range(1, n - 1):
+        k = 2 + n + 2 * i
+        a += -C[k + 1] - lx
+        b += C[k] - ly
+    ax = a / (n - 1)
+    bx = b / (n - 2) if n > 2 else 0.0
+    # g = |q_perp|, q_perp = q - a/(n-1) e_x - b/(n-2) e_y
+    qx = (0.0 - lx) - ax
+    g2 = qx * qx
+    for i in range(1, n - 1):
+        k = 2 + n + 2 * i
+        qx = (-C[k + 1] - lx) - ax
+        qy = (C[k] - ly) - bx
+        g2 += qx * qx + qy * qy
+    T = np.zeros((5, 5))
+    T[0, 0] = 1.0
+    T[1, 1] = math.sqrt(n)
+    T[2, 2] = math.sqrt(n - 1) if n > 2 else 1.0
+    T[3, 3] = 1.0
+    T[0, 4] = math.sqrt(n)
+    T[1, 4] = a / math.sqrt(n * (n - 1))
+    T[2, 4] = b / math.sqrt((n - 1) * (n - 2)) if n > 2 else 0.0
+    T[3, 4] = math.sqrt(g2)
+    T[4, 4] = abs(d) * math.sqrt(n / (n - 1))
+    for i in range(5):
+        if not math.isfinite(T[i, 4]):
+            return math.inf  # overflow: singular to working precision
+    s = np.linalg.svd(T)[1]
+    hi = max(s[0], math.sqrt(n))
+    lo = min(n * abs(d) / (s[0] * s[1] * s[2] * s[3]), 1.0)
+    cond = hi / lo
+    return cond if cond < _SINGULAR_COND else math.inf
+
+
+_PLANAR_KERNELS: list[Any] = []
+
+
+def planar_kernels() -> SimpleNamespace | None:
+    """The planar kernels compiled by numba (``cache=True``: compiled on a machine's first use,
+    loaded from numba's cache afterwards) as ``forward_into``, ``robot_velocity_into`` and
+    ``condition``, or None without numba or with ``CLUSTERSPACE_JIT=0``. Built once a process;
+    they call the project's one angle wrap, :func:`clusterspace.base.wrap_angle_float`,
+    compiled."""
+    if not _PLANAR_KERNELS:
+        wrap = jit_kernel(wrap_angle_float, error_model="numpy")
+        if wrap is None:
+            _PLANAR_KERNELS.append(None)
+        else:
+            replace = {"wrap_angle_float": wrap}
+            variant = code_digest(wrap_angle_float)
+            _PLANAR_KERNELS.append(SimpleNamespace(
+                forward_into=jit_kernel(planar_forward_into, replace=replace, variant=variant,
+                                        error_model="numpy"),
+                robot_velocity_into=jit_kernel(planar_robot_velocity_into,
+                                               error_model="numpy"),
+                condition=jit_kernel(planar_condition, error_model="numpy"),
+            ))
+    return _PLANAR_KERNELS[0]
