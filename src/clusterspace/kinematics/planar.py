@@ -430,9 +430,6 @@ def planar_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
     defined: False for NaN or inf in ``C`` or ``dC`` and at ``d = 0`` (``out`` is then NaN,
     as :meth:`PlanarCluster._robot_velocityn` gives)."""
     n = C.shape[0] // 3
-    total = 0.0
-    for i in range(3 * n):
-        total += C[i]
     thc = C[2]
     d = C[3 + n]
     ct = math.cos(thc)
@@ -448,6 +445,9 @@ def planar_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
     out[1] = y
     sx = x
     sy = y
+    # NaN or inf anywhere makes this sum NaN: every entry of dC reaches the output, and the
+    # entries of C that do not (xc, yc, phi) are added in
+    total = C[0] + C[1]
     # r_i = c + R(thc) (u, v)
     for i in range(1, n - 1):
         k = 2 + n + 2 * i
@@ -463,35 +463,30 @@ def planar_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
         sy += y
     out[3 * n - 3] = n * dcx - sx
     out[3 * n - 2] = n * dcy - sy
+    total += out[3 * n - 3] + out[3 * n - 2]
     for i in range(n):
         h = dt + dC[3 + i]
         out[3 * i + 2] = h
-        total += h
-    total += out[3 * n - 3] + out[3 * n - 2]
-    ok = total - total == 0.0 and d != 0.0
+        total += h + C[3 + i]
     if d == 0.0:
         # thc (hence every rotated term) is undefined at d = 0: report, do not guess.
         for i in range(3 * n):
             out[i] = math.nan
-    return ok
+        return False
+    return total - total == 0.0
 
 
 def planar_condition(C: NDArray[np.float64]) -> float:
     """2-norm condition number of J^-1 at one configuration ``C`` (shape (3n,)), as
-    :meth:`PlanarCluster.condition` gives it: the structured 5 x 5 reduction of
-    :meth:`PlanarCluster._conditionn` built in one loop over the robots (for n = 2 the blocks
-    of the along-y and ``q_perp`` shape directions are empty and stand as singular values 1,
-    which never set the extremes). ``inf`` at ``d = 0`` and beyond 1/eps; NaN for NaN or inf
-    in ``C`` (the public method then raises, naming it)."""
+    :meth:`PlanarCluster.condition` gives it: the 5 x 5 reduction of
+    :meth:`PlanarCluster._conditionn` built in two loops over the robots, its SVD by LAPACK.
+    ``inf`` at ``d = 0`` and beyond 1/eps; NaN for NaN or inf in ``C`` (the public method
+    then raises, naming it)."""
     n = C.shape[0] // 3
-    total = 0.0
-    for i in range(3 * n):
-        total += C[i]
-    if total - total != 0.0:
-        return math.nan
     d = C[3 + n]
-    if d == 0.0:
-        return math.inf
+    total = C[0] + C[1] + C[2] + d
+    for i in range(n):
+        total += C[3 + i]
     # p: robot velocities for a unit thc rate, cluster frame: robot 1 (0, d), robot i
     # (-v_i, u_i), robot n keeps the centroid
     px = 0.0
@@ -500,15 +495,16 @@ def planar_condition(C: NDArray[np.float64]) -> float:
         k = 2 + n + 2 * i
         px += -C[k + 1]
         py += C[k]
+    if total + px + py - (total + px + py) != 0.0:
+        return math.nan
+    if d == 0.0:
+        return math.inf
     lx = -px  # robot n
     ly = -py
-    # q = B^T p, as (n-1, 2): row 0 (d, x only) and the (u_i, v_i); a = q . e_x, b = q . e_y
-    a = 0.0 - lx
-    b = 0.0
-    for i in range(1, n - 1):
-        k = 2 + n + 2 * i
-        a += -C[k + 1] - lx
-        b += C[k] - ly
+    # q = B^T p, as (n-1, 2): row 0 (d, x only), rows i the (u_i, v_i); its sums along x and
+    # along y, a = q . e_x and b = q . e_y, follow from robot n's p in closed form
+    a = -n * lx
+    b = -d - (n - 1) * ly
     ax = a / (n - 1)
     bx = b / (n - 2) if n > 2 else 0.0
     # g = |q_perp|, q_perp = q - a/(n-1) e_x - b/(n-2) e_y
