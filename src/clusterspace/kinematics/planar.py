@@ -49,6 +49,7 @@ from clusterspace.kinematics.cluster import (
 __all__ = [
     "PlanarCluster",
     "planar_condition",
+    "planar_extreme_eigenvalues",
     "planar_forward_into",
     "planar_kernels",
     "planar_robot_velocity_into",
@@ -152,12 +153,14 @@ class PlanarCluster(Cluster):
     # ------------------------------------------------------------ public API, compiled path
     # One ENU configuration as a 1-D float64 contiguous array takes a compiled kernel; when it
     # reports a problem (NaN or inf, d = 0) or for any other input the general path of
-    # :class:`Cluster` runs, which validates fully and raises naming what is wrong.
+    # :class:`Cluster` runs, which validates fully and raises naming what is wrong. (The
+    # dtype test falls back on ``==``: arrays from numba kernels loaded from numba's cache
+    # carry a float64 dtype that is equal to, but not, numpy's singleton.)
     def forward(self, R: ArrayLike) -> NDArray[np.float64]:
         """Forward position kinematics, KIN: :meth:`Cluster.forward`, compiled for one
         configuration (:attr:`backend`)."""
-        if (type(R) is np.ndarray and R.shape == (self.size,) and R.dtype is _F64
-                and self._conv is None and R.flags.c_contiguous):
+        if (type(R) is np.ndarray and R.shape == (self.size,) and self._conv is None
+                and (R.dtype is _F64 or R.dtype == _F64) and R.flags.c_contiguous):
             kernels = self._kernels
             if kernels is None:
                 kernels = self._load_kernels()
@@ -172,8 +175,9 @@ class PlanarCluster(Cluster):
         one configuration (:attr:`backend`)."""
         size = self.size
         if (type(C) is np.ndarray and type(dC) is np.ndarray and C.shape == (size,)
-                and dC.shape == (size,) and C.dtype is _F64 and dC.dtype is _F64
-                and self._conv is None and C.flags.c_contiguous and dC.flags.c_contiguous):
+                and dC.shape == (size,) and self._conv is None
+                and (C.dtype is _F64 or C.dtype == _F64) and (dC.dtype is _F64 or dC.dtype == _F64)
+                and C.flags.c_contiguous and dC.flags.c_contiguous):
             kernels = self._kernels
             if kernels is None:
                 kernels = self._load_kernels()
@@ -186,8 +190,8 @@ class PlanarCluster(Cluster):
     def condition(self, C: ArrayLike) -> NDArray[np.float64] | float:
         """2-norm condition number of ``J^-1(C)``, exact and O(n): :meth:`Cluster.condition`,
         compiled for one configuration (:attr:`backend`)."""
-        if (type(C) is np.ndarray and C.shape == (self.size,) and C.dtype is _F64
-                and self._conv is None and C.flags.c_contiguous):
+        if (type(C) is np.ndarray and C.shape == (self.size,) and self._conv is None
+                and (C.dtype is _F64 or C.dtype == _F64) and C.flags.c_contiguous):
             kernels = self._kernels
             if kernels is None:
                 kernels = self._load_kernels()
@@ -478,10 +482,14 @@ def planar_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
 
 def planar_condition(C: NDArray[np.float64]) -> float:
     """2-norm condition number of J^-1 at one configuration ``C`` (shape (3n,)), as
-    :meth:`PlanarCluster.condition` gives it: the 5 x 5 reduction of
-    :meth:`PlanarCluster._conditionn` built in two loops over the robots, its SVD by LAPACK.
-    ``inf`` at ``d = 0`` and beyond 1/eps; NaN for NaN or inf in ``C`` (the public method
-    then raises, naming it)."""
+    :meth:`PlanarCluster.condition` gives it, in two loops over the robots.
+
+    The 5 x 5 triangular ``T`` of :meth:`PlanarCluster._conditionn` is ``D + t e_5^T`` with
+    ``D = diag(1, sqrt(n), sqrt(n-1), 1, 0)``, so ``T T^T = D^2 + t t^T``: a diagonal plus a
+    rank-one term, whose extreme eigenvalues :func:`planar_extreme_eigenvalues` finds from
+    the secular equation (no SVD, no LAPACK call). ``inf`` at ``d = 0`` and beyond 1/eps; NaN
+    for NaN or inf in ``C`` (the public method then raises, naming it).
+    """
     n = C.shape[0] // 3
     d = C[3 + n]
     total = C[0] + C[1] + C[2] + d
@@ -507,7 +515,7 @@ def planar_condition(C: NDArray[np.float64]) -> float:
     b = -d - (n - 1) * ly
     ax = a / (n - 1)
     bx = b / (n - 2) if n > 2 else 0.0
-    # g = |q_perp|, q_perp = q - a/(n-1) e_x - b/(n-2) e_y
+    # g^2 = |q_perp|^2, q_perp = q - a/(n-1) e_x - b/(n-2) e_y
     qx = (0.0 - lx) - ax
     g2 = qx * qx
     for i in range(1, n - 1):
@@ -515,24 +523,77 @@ def planar_condition(C: NDArray[np.float64]) -> float:
         qx = (-C[k + 1] - lx) - ax
         qy = (C[k] - ly) - bx
         g2 += qx * qx + qy * qy
-    T = np.zeros((5, 5))
-    T[0, 0] = 1.0
-    T[1, 1] = math.sqrt(n)
-    T[2, 2] = math.sqrt(n - 1) if n > 2 else 1.0
-    T[3, 3] = 1.0
-    T[0, 4] = math.sqrt(n)
-    T[1, 4] = a / math.sqrt(n * (n - 1))
-    T[2, 4] = b / math.sqrt((n - 1) * (n - 2)) if n > 2 else 0.0
-    T[3, 4] = math.sqrt(g2)
-    T[4, 4] = abs(d) * math.sqrt(n / (n - 1))
-    for i in range(5):
-        if not math.isfinite(T[i, 4]):
-            return math.inf  # overflow: singular to working precision
-    s = np.linalg.svd(T)[1]
-    hi = max(s[0], math.sqrt(n))
-    lo = min(n * abs(d) / (s[0] * s[1] * s[2] * s[3]), 1.0)
+    # the squares of T's last column, at the distinct diagonal entries 0, 1, n-1 and n of D^2
+    # (the two 1s take t_0^2 = n and t_3^2 = g^2 together; for n = 2, n-1 = 1 has no weight)
+    w0 = d * d * (n / (n - 1))
+    w1 = n + g2
+    w2 = b * b / ((n - 1) * (n - 2)) if n > 2 else 0.0
+    w3 = a * a / (n * (n - 1))
+    if not math.isfinite(w0 + w1 + w2 + w3):
+        return math.inf  # overflow: beyond working precision
+    lam_max, lam_min = planar_extreme_eigenvalues(w0, w1, w2, w3, n)
+    hi = max(math.sqrt(lam_max), math.sqrt(n))
+    lo = min(math.sqrt(lam_min), 1.0)
     cond = hi / lo
     return cond if cond < _SINGULAR_COND else math.inf
+
+
+def planar_extreme_eigenvalues(w0: float, w1: float, w2: float, w3: float,
+                               n: int) -> tuple[float, float]:
+    """Largest and smallest eigenvalue of ``diag(0, 1, n-1, n) + z z^T`` with ``z_j^2 = w_j``
+    (``w0, w1 > 0``), each to a few units of rounding, relative.
+
+    Both are roots of the secular equation ``1 + sum_j w_j / (delta_j - lam) = 0``, found by
+    Newton's method from a side where it converges monotonically:
+
+    * the largest, above every pole: ``phi(lam) = sum_j w_j / (lam - delta_j) = 1`` with
+      ``phi`` decreasing and convex, from a lower bound (``delta + w`` at the top pole with
+      weight, and the Rayleigh quotient at ``z``), so every step stays below the root;
+    * the smallest, in (0, 1): ``h(lam) = lam (1 + sum_{j>0} w_j / (delta_j - lam)) - w0 =
+      0`` with ``h`` increasing and convex, from an upper bound (the root of ``h`` with the
+      poles n-1 and n left out), so every step stays above the root. Every term of ``h`` is
+      positive, so the root is found to rounding however small it is (near ``d = 0``).
+    """
+    d2 = n - 1.0
+    d3 = float(n)
+    total = w0 + w1 + w2 + w3
+    top = 1.0
+    w_top = w1
+    if w2 > 0.0 and d2 > top:
+        top, w_top = d2, w2
+    if w3 > 0.0:
+        top, w_top = d3, w3
+    lam = max(top + w_top, (w1 + d2 * w2 + d3 * w3) / total + total)
+    for _ in range(200):
+        r0 = 1.0 / lam
+        r1 = 1.0 / (lam - 1.0)
+        r2 = 1.0 / (lam - d2) if w2 > 0.0 else 0.0
+        r3 = 1.0 / (lam - d3) if w3 > 0.0 else 0.0
+        phi = w0 * r0 + w1 * r1 + w2 * r2 + w3 * r3
+        dphi = w0 * r0 * r0 + w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3
+        step = (phi - 1.0) / dphi
+        if not step > 0.0:
+            break
+        lam += step
+        if step < 1e-14 * lam:
+            break
+    lam_max = lam
+    s = 1.0 + w1 + w0
+    lam = 2.0 * w0 / (s + math.sqrt((s - 2.0 * math.sqrt(w0)) * (s + 2.0 * math.sqrt(w0))))
+    for _ in range(200):
+        r1 = 1.0 / (1.0 - lam)
+        r2 = 1.0 / (d2 - lam) if w2 > 0.0 else 0.0
+        r3 = 1.0 / (d3 - lam) if w3 > 0.0 else 0.0
+        sig = 1.0 + w1 * r1 + w2 * r2 + w3 * r3
+        h = lam * sig - w0
+        dh = sig + lam * (w1 * r1 * r1 + w2 * r2 * r2 + w3 * r3 * r3)
+        step = h / dh
+        if not step > 0.0:
+            break
+        lam -= step
+        if step < 1e-14 * lam:
+            break
+    return lam_max, lam
 
 
 _PLANAR_KERNELS: list[Any] = []
@@ -556,6 +617,10 @@ def planar_kernels() -> SimpleNamespace | None:
                                         error_model="numpy"),
                 robot_velocity_into=jit_kernel(planar_robot_velocity_into,
                                                error_model="numpy"),
-                condition=jit_kernel(planar_condition, error_model="numpy"),
+                condition=jit_kernel(
+                    planar_condition, error_model="numpy",
+                    variant=code_digest(planar_extreme_eigenvalues),
+                    replace={"planar_extreme_eigenvalues": jit_kernel(
+                        planar_extreme_eigenvalues, error_model="numpy")}),
             ))
     return _PLANAR_KERNELS[0]
