@@ -601,26 +601,25 @@ _PLANAR_KERNELS: list[Any] = []
 
 def planar_kernels() -> SimpleNamespace | None:
     """The planar kernels compiled by numba (``cache=True``: compiled on a machine's first use,
-    loaded from numba's cache afterwards) as ``forward_into``, ``robot_velocity_into`` and
-    ``condition``, or None without numba or with ``CLUSTERSPACE_JIT=0``. Built once a process;
-    they call the project's one angle wrap, :func:`clusterspace.base.wrap_angle_float`,
-    compiled."""
+    loaded from numba's cache afterwards) as ``forward_into``, ``robot_velocity_into``,
+    ``condition`` and its helper ``extreme_eigenvalues``, or None without numba or with
+    ``CLUSTERSPACE_JIT=0``. Built once a process; ``forward_into`` calls the project's one
+    angle wrap, :func:`clusterspace.base.wrap_angle_float`, compiled."""
     if not _PLANAR_KERNELS:
         wrap = jit_kernel(wrap_angle_float, error_model="numpy")
         if wrap is None:
             _PLANAR_KERNELS.append(None)
         else:
-            replace = {"wrap_angle_float": wrap}
-            variant = code_digest(wrap_angle_float)
+            eigen = jit_kernel(planar_extreme_eigenvalues, error_model="numpy")
             _PLANAR_KERNELS.append(SimpleNamespace(
-                forward_into=jit_kernel(planar_forward_into, replace=replace, variant=variant,
-                                        error_model="numpy"),
+                forward_into=jit_kernel(planar_forward_into, error_model="numpy",
+                                        replace={"wrap_angle_float": wrap},
+                                        variant=code_digest(wrap_angle_float)),
                 robot_velocity_into=jit_kernel(planar_robot_velocity_into,
                                                error_model="numpy"),
-                condition=jit_kernel(
-                    planar_condition, error_model="numpy",
-                    variant=code_digest(planar_extreme_eigenvalues),
-                    replace={"planar_extreme_eigenvalues": jit_kernel(
-                        planar_extreme_eigenvalues, error_model="numpy")}),
+                condition=jit_kernel(planar_condition, error_model="numpy",
+                                     replace={"planar_extreme_eigenvalues": eigen},
+                                     variant=code_digest(planar_extreme_eigenvalues)),
+                extreme_eigenvalues=eigen,
             ))
     return _PLANAR_KERNELS[0]
