@@ -227,6 +227,27 @@ def test_fused_tick_accepts_what_the_general_path_accepts():
         a.step(a.initial_state(), C, C, None, float("nan"))
 
 
+def test_float64_arrays_from_numbas_cache_take_the_fused_tick(monkeypatch):
+    """Arrays that numba kernels loaded from its disk cache return carry an unpickled float64
+    dtype (equal to numpy's, not the same object): the servo loop's fast path still takes
+    them, with the same command."""
+    import pickle
+
+    cl = cs.cluster("triangle3")
+    a = ClusterController(cl, Gains(kp={v: 1.0 for v in ("xc", "yc", "p")}), backend="numba")
+    f64 = pickle.loads(pickle.dumps(np.dtype(np.float64)))
+    C = cl.forward(np.array([0.0, 0, 0, 5, 1, 0, 1, 5, 0]))
+    odd = [np.zeros(9, dtype=f64) for _ in range(3)]
+    odd[0][:], odd[1][:] = C, C + 0.1
+    assert odd[0].dtype is not np.dtype(np.float64)
+    calls = []
+    fused = a._step_fused
+    monkeypatch.setattr(a, "_step_fused", lambda *args: calls.append(1) or fused(*args))
+    got = a.step(a.initial_state(), *odd, 0.1)
+    assert calls == [1]
+    assert_same_tick(got, a.step(a.initial_state(), C, C + 0.1, np.zeros(9), 0.1))
+
+
 def test_extra_terms_other_strategies_and_planar_take_the_step_by_step_path():
     cl = cs.cluster("triangle3")
     g = Gains(kp={"xc": 1.0})

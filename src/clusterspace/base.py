@@ -24,6 +24,7 @@ __all__ = [
     "SingularConfigurationError",
     "as_vector_batch",
     "compass_to_yaw",
+    "is_float64",
     "is_loopback",
     "wrap_angle",
     "wrap_angle_array",
@@ -32,9 +33,26 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
-# numpy's float64 dtype: a singleton, so ``a.dtype is FLOAT64`` is the cheapest type check in the
-# per-tick fast paths
+# numpy's float64 dtype (see is_float64)
 FLOAT64 = np.dtype(np.float64)
+
+
+def is_float64(a: np.ndarray) -> bool:
+    """True if the array ``a`` holds float64: the per-tick fast paths' type check.
+
+    Identity first (numpy's own float64 arrays, the common case, cost one ``is``), then
+    equality: arrays that numba kernels loaded from its on-disk cache return carry an
+    unpickled float64 dtype, equal to numpy's but not the same object.
+
+    Examples
+    --------
+    >>> import pickle, numpy as np
+    >>> a = np.zeros(3, dtype=pickle.loads(pickle.dumps(np.dtype(np.float64))))
+    >>> a.dtype is FLOAT64, is_float64(a), is_float64(np.zeros(3, dtype=np.float32))
+    (False, True, False)
+    """
+    d = a.dtype
+    return d is FLOAT64 or d == FLOAT64
 
 #: A robot's footprint radius, m, wherever nothing names one (the avoidance field and safety
 #: filter, a scenario's ``avoidance.robot_radius``, the pilot's setpoint separation check).

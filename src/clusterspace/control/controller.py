@@ -75,8 +75,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import SingularConfigurationError, wrap_angle_array
+from clusterspace.base import is_float64 as _f64
 from clusterspace.kinematics.cluster import Cluster, code_digest, jit_kernel
 
 __all__ = [
@@ -1258,7 +1258,7 @@ class ClusterController:
     # ------------------------------------------------------------------ tick
     def _check(self, value: ArrayLike, name: str) -> NDArray[np.float64]:
         # an (N,) float64 array (what the servo loop passes) needs no conversion
-        if type(value) is np.ndarray and value.dtype is _F64 and value.shape == self._shape:
+        if type(value) is np.ndarray and _f64(value) and value.shape == self._shape:
             return value
         arr = np.asarray(value, dtype=float)
         if arr.shape != self._shape:
@@ -1296,8 +1296,8 @@ class ClusterController:
             Command in cluster space, condition number, saturation and guard flags.
         """
         if (self._tick is not None and type(C_hat) is type(C_des) is np.ndarray
-                and C_hat.dtype is C_des.dtype is _F64 and C_hat.shape == C_des.shape == self._shape
-                and (dC_des is None or (type(dC_des) is np.ndarray and dC_des.dtype is _F64
+                and _f64(C_hat) and _f64(C_des) and C_hat.shape == C_des.shape == self._shape
+                and (dC_des is None or (type(dC_des) is np.ndarray and _f64(dC_des)
                                         and dC_des.shape == self._shape))
                 and 0 < dt < math.inf):
             # the servo loop's case: (N,) float64 arrays in, everything else in one call
@@ -1369,7 +1369,7 @@ class ClusterController:
             e_prev = self._zeros_in
         # one check of the state's arrays (the last tick's, in the servo loop)
         if not (type(e_prev) is type(de_prev) is type(integral) is np.ndarray
-                and e_prev.dtype is de_prev.dtype is integral.dtype is _F64
+                and _f64(e_prev) and _f64(de_prev) and _f64(integral)
                 and e_prev.shape == de_prev.shape == integral.shape == self._shape):
             e_prev = self._check(e_prev, "state.e_prev")
             de_prev = self._check(de_prev, "state.de_filtered")
@@ -1377,7 +1377,7 @@ class ClusterController:
         Ji = state.inverse_jacobian
         evaluate = Ji is None or (tick - 1) % self.jacobian_every == 0
         N = self.cluster.size
-        if not evaluate and not (type(Ji) is np.ndarray and Ji.dtype is _F64
+        if not evaluate and not (type(Ji) is np.ndarray and _f64(Ji)
                                  and Ji.shape == (N, N)):
             Ji = np.array(Ji, dtype=float)  # a held J^-1 given as anything array-like
         out = np.empty((N + 5, N) if evaluate else (5, N))

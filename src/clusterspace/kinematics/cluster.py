@@ -45,13 +45,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import (
     SingularConfigurationError,
     as_vector_batch,
     wrap_angle_array,
     wrap_angle_float,
 )
+from clusterspace.base import is_float64 as _f64
 from clusterspace.kinematics.dof import DOF, KINDS, dof
 
 __all__ = ["CONVENTIONS", "Cluster", "RelabelledCluster", "Variable", "jit_kernel"]
@@ -451,7 +451,7 @@ class Cluster:
             type(value) is np.ndarray
             and value.ndim == 1
             and value.shape[0] == self.size
-            and value.dtype is _F64
+            and _f64(value)
             and self._conv is None
         ):
             lst = value.tolist()
@@ -508,7 +508,7 @@ class Cluster:
             which a cluster variable is undefined.
         """
         k1 = self._forward1
-        if k1 is not None and type(R) is np.ndarray and R.dtype is _F64 and R.shape == (self.size,):
+        if k1 is not None and type(R) is np.ndarray and _f64(R) and R.shape == (self.size,):
             compiled = self._compiled_forward
             if compiled is None:
                 compiled = self._compile_forward()

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import is_float64 as _f64
 from clusterspace.base import wrap_angle_float
 from clusterspace.kinematics.cluster import (
     _SINGULAR_COND,
@@ -160,7 +160,7 @@ class PlanarCluster(Cluster):
         """Forward position kinematics, KIN: :meth:`Cluster.forward`, compiled for one
         configuration (:attr:`backend`)."""
         if (type(R) is np.ndarray and R.shape == (self.size,) and self._conv is None
-                and (R.dtype is _F64 or R.dtype == _F64) and R.flags.c_contiguous):
+                and _f64(R) and R.flags.c_contiguous):
             kernels = self._kernels
             if kernels is None:
                 kernels = self._load_kernels()
@@ -176,7 +176,7 @@ class PlanarCluster(Cluster):
         size = self.size
         if (type(C) is np.ndarray and type(dC) is np.ndarray and C.shape == (size,)
                 and dC.shape == (size,) and self._conv is None
-                and (C.dtype is _F64 or C.dtype == _F64) and (dC.dtype is _F64 or dC.dtype == _F64)
+                and _f64(C) and _f64(dC)
                 and C.flags.c_contiguous and dC.flags.c_contiguous):
             kernels = self._kernels
             if kernels is None:
@@ -191,7 +191,7 @@ class PlanarCluster(Cluster):
         """2-norm condition number of ``J^-1(C)``, exact and O(n): :meth:`Cluster.condition`,
         compiled for one configuration (:attr:`backend`)."""
         if (type(C) is np.ndarray and C.shape == (self.size,) and self._conv is None
-                and (C.dtype is _F64 or C.dtype == _F64) and C.flags.c_contiguous):
+                and _f64(C) and C.flags.c_contiguous):
             kernels = self._kernels
             if kernels is None:
                 kernels = self._load_kernels()

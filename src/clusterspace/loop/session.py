@@ -50,8 +50,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import Motion, SingularConfigurationError
+from clusterspace.base import is_float64 as _f64
 from clusterspace.loop.parts import CommandedEstimator, Controller, Estimator, Plant, check_parts
 from clusterspace.loop.record import TickRecord
 
@@ -69,21 +69,21 @@ SINGULAR_ESTIMATE = "singular estimate"
 
 def _flat(a: ArrayLike) -> NDArray[np.float64]:
     """``a`` as a flat float array (a view of it when it already is a float array)."""
-    if type(a) is np.ndarray and a.dtype is _F64:
+    if type(a) is np.ndarray and _f64(a):
         return a.reshape(-1)
     return np.asarray(a, dtype=float).reshape(-1)
 
 
 def _array_copy(a: ArrayLike) -> NDArray[np.float64]:
     """A float copy of ``a`` (``ndarray.copy`` when it already is a float array)."""
-    if type(a) is np.ndarray and a.dtype is _F64:
+    if type(a) is np.ndarray and _f64(a):
         return a.copy()
     return np.array(a, dtype=float)
 
 
 def _vector_copy(a: ArrayLike) -> NDArray[np.float64]:
     """A flat float copy of ``a`` (``ndarray.copy`` when it already is a flat float array)."""
-    if type(a) is np.ndarray and a.ndim == 1 and a.dtype is _F64:
+    if type(a) is np.ndarray and a.ndim == 1 and _f64(a):
         return a.copy()
     return np.array(a, dtype=float).reshape(-1)
 
@@ -226,9 +226,9 @@ class Session:
         N = self.cluster.size
         C_des, dC_des = motion(t)
         # (N,) float arrays, what every motion of the control layer returns, need no conversion
-        if not (type(C_des) is np.ndarray and C_des.dtype is _F64):
+        if not (type(C_des) is np.ndarray and _f64(C_des)):
             C_des = np.asarray(C_des, dtype=float)
-        if not (type(dC_des) is np.ndarray and dC_des.dtype is _F64):
+        if not (type(dC_des) is np.ndarray and _f64(dC_des)):
             dC_des = np.asarray(dC_des, dtype=float)
         if C_des.shape != (N,) or dC_des.shape != (N,):
             raise ValueError(

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import is_float64 as _f64
 from clusterspace.kinematics.cluster import Cluster
 from clusterspace.models.rollout import RobotState, model_step
 
@@ -51,7 +51,7 @@ def _adapter_inputs(pose: ArrayLike, dR: ArrayLike, n: int
     """The adapters' inputs as columns: headings ``th`` (checked poses) and the world-frame
     velocities ``xdot, ydot, thdot`` of ``dR`` ((N,) or (n, 3)), each shape (n,)."""
     P = pose
-    if not (type(P) is np.ndarray and P.dtype is _F64 and P.shape == (n, 3)
+    if not (type(P) is np.ndarray and _f64(P) and P.shape == (n, 3)
             and math.isfinite(P.sum())):  # a finite sum: no NaN or inf (else checked in full)
         P = _poses(pose, n)
     V = np.asarray(dR, dtype=float).reshape(n, 3)

@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import is_float64 as _f64
 from clusterspace.base import wrap_angle, wrap_angle_float
 
 if TYPE_CHECKING:
@@ -206,8 +206,8 @@ class Rollout:
             pose0, vel0 = state.pose, state.velocity
             if not (cmd.shape == self._cmd_shape and cmd.flags.c_contiguous):
                 cmd = np.ascontiguousarray(cmd.reshape(self._cmd_shape))
-            if not (pose0.shape == vel0.shape == (n, 3) and pose0.dtype is _F64
-                    and vel0.dtype is _F64 and pose0.flags.c_contiguous
+            if not (pose0.shape == vel0.shape == (n, 3) and _f64(pose0)
+                    and _f64(vel0) and pose0.flags.c_contiguous
                     and vel0.flags.c_contiguous):
                 pose0 = np.ascontiguousarray(pose0, dtype=float).reshape(n, 3)
                 vel0 = np.ascontiguousarray(vel0, dtype=float).reshape(n, 3)

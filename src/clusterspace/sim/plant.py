@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from clusterspace.base import FLOAT64 as _F64
+from clusterspace.base import is_float64 as _f64
 
 __all__ = ["SimulatedPlant", "build_plant"]
 
@@ -128,7 +128,7 @@ class SimulatedPlant:
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
         self._check_open()
         cmd = commands
-        if not (type(cmd) is np.ndarray and cmd.dtype is _F64):
+        if not (type(cmd) is np.ndarray and _f64(cmd)):
             cmd = np.asarray(commands, dtype=float)
         if cmd.shape != self._cmd.shape:
             raise ValueError(f"commands: expected shape {self._cmd.shape}, got {cmd.shape}")
