@@ -210,6 +210,35 @@ def test_ctrl_c_ends_a_command_stuck_in_compiled_code(tmp_path, grace, presses):
     assert list(tmp_path.iterdir()) == []
 
 
+# A command that handles Ctrl-C itself (as `control` does: stop, then write the results).
+OWN_HANDLER_COMMAND = """
+import signal, time
+from clusterspace.cli import interrupt_watchdog
+
+seen = []
+with interrupt_watchdog(grace=0.5):
+    signal.signal(signal.SIGINT, lambda *_: seen.append(time.monotonic()))
+    print("ready", flush=True)
+    while not seen or time.monotonic() - seen[0] < 3.0:  # a long clean-up after Ctrl-C
+        time.sleep(0.01)
+print("finished", flush=True)
+"""
+
+
+def test_a_command_that_handles_ctrl_c_itself_is_not_cut_short(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", OWN_HANDLER_COMMAND], cwd=tmp_path,
+                            env=dict(os.environ, PYTHONPATH=SRC), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
+    try:
+        assert proc.stdout.readline() == "ready\n", proc.communicate(timeout=60)
+        proc.send_signal(2)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert proc.returncode == 0 and out == "finished\n", err
+
+
 def test_a_bundled_name_is_not_hidden_by_a_local_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "paper-fig7").mkdir()

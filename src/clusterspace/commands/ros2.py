@@ -294,6 +294,10 @@ def run_control(args: argparse.Namespace) -> int:
     state = config.state
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-ros2"
     tmp = _prepare_results(out, args.force)  # fail early, before any robot moves
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C ends the run and saves its results, however long writing them takes: this
+        # command handles it itself, so the command line's forced exit stays out of it
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return _control_loop(args, sc, names, state, config, out, tmp)
     except BaseException:
