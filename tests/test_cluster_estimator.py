@@ -16,7 +16,7 @@ import clusterspace as cs
 from clusterspace.loop import CommandedEstimator, check_parts
 from clusterspace.models import ClusterEstimator, FusedEstimator
 from clusterspace.models.sensors import GPS, Compass, CompassReading, GPSFix
-from clusterspace.scenario.build import make_estimator
+from clusterspace.scenario.build import initial_poses, make_estimator
 from clusterspace.scenario.schema import Scenario, load_scenario
 from clusterspace.sim.runner import simulate
 
@@ -102,6 +102,16 @@ def test_bad_parameters_are_refused_naming_them(kwargs, names):
         ClusterEstimator(TRIANGLE, **kwargs)
 
 
+def test_a_non_finite_fix_is_dropped_not_fused():
+    est = ClusterEstimator(TRIANGLE)
+    R = TRIANGLE.inverse(C0)
+    est.update(0.0, fixes(R, 0.0))
+    est.update(0.1, [GPSFix(0, 0.1, math.nan, 0.0), CompassReading(1, 0.1, math.inf)])
+    assert est.age(0.1)[:2] == pytest.approx([0.1, 0.1])  # neither refreshed a robot
+    np.testing.assert_allclose(est.update(0.2, fixes(R, 0.2)), R, atol=1e-9)
+    assert est.fault(0.2) is None
+
+
 def test_bad_inputs_are_refused_naming_them():
     est = ClusterEstimator(TRIANGLE)
     with pytest.raises(ValueError, match=r"measurement robot: expected an index in \[0, 3\)"):
@@ -123,6 +133,11 @@ def test_scenarios_select_it_and_check_its_params():
     assert isinstance(session.estimator, ClusterEstimator)
     assert metrics["estimator"] == "cluster"
     assert all(math.isfinite(v["mse_true"]) for v in metrics["variables"].values())
+    d["estimator"]["params"] = {"q_shape": 1e-6, "gps_sigma": 0.5}  # the filter's own noise
+    assert make_estimator(Scenario.model_validate(d), 3, cs.cluster("triangle3")).gps_var == 0.25
+    d["estimator"]["params"] = {"formation": 1.0}
+    with pytest.raises(ValueError, match=r"params: unknown \['formation'\]"):
+        Scenario.model_validate(d)
     d["estimator"]["params"] = {"q_xy": 1e-3}  # a fused-estimator parameter
     with pytest.raises(ValueError, match=r"params: unknown \['q_xy'\]"):
         Scenario.model_validate(d)
@@ -153,7 +168,7 @@ def test_the_commanded_formation_is_a_prior_on_the_shape():
         ClusterEstimator(TRIANGLE, formation=np.zeros(4))
 
 
-def test_scenarios_give_the_desired_start_as_the_formation_prior():
+def test_scenarios_give_the_placed_start_as_the_formation_prior():
     d = load_scenario("paper-fig7-tuned").model_dump(mode="json")
     d["duration"] = 10.0
     d["estimator"] = {"type": "cluster", "formation_prior": True,
@@ -162,7 +177,8 @@ def test_scenarios_give_the_desired_start_as_the_formation_prior():
     est = session.estimator
     assert est.formation is not None
     np.testing.assert_allclose(est.formation[6:8], [10.0, 10.0])  # p, q of the desired start
-    assert abs(abs(est.formation[8]) - math.pi / 2) < 1e-9  # beta (ENU) of the right angle
+    C0_enu = session.cluster.forward(initial_poses(Scenario.model_validate(d), session.cluster))
+    np.testing.assert_allclose(est.formation[6:], C0_enu[6:])  # the placed start, ENU
     assert all(math.isfinite(v["mse_true"]) for v in metrics["variables"].values())
     d["estimator"] = {"type": "fused", "formation_prior": True}
     with pytest.raises(ValueError, match="formation_prior: only the 'cluster' estimator"):

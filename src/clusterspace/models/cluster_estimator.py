@@ -59,8 +59,13 @@ class ClusterEstimator:
         Compass noise, rad (default 5 deg).
     q_position, q_orientation, q_relative, q_shape : float
         Process noise densities of each kind of cluster variable (``cluster.kinds``), in
-        unit^2/s: how far each strays per second from where the commanded velocities take it.
-        The default shape density is a hundredth of the position one: a held formation.
+        unit^2/s (m^2/s for lengths, rad^2/s for angles: ``q_shape`` is one density for both,
+        so an angle shape variable of a 10 m formation is held about 100x more loosely than
+        its lengths): how far each strays per second from where the commanded velocities take
+        it. The default shape density is a hundredth of the position one: a held formation.
+        The covariance grows as a random walk, ``P += diag(Q) dt`` (no transition Jacobian:
+        the state moves by the commanded ``dC``, which does not depend on ``C`` to first
+        order at the sensors' rates).
     odometry_timeout : float
         Odometry older than this, s, is no longer used for prediction; the command is.
     position_timeout, heading_timeout : float or None
@@ -69,9 +74,9 @@ class ClusterEstimator:
     formation : array_like, shape (N,), optional
         The commanded formation the robots start in: a cluster vector (in ``cluster``'s angle
         convention) whose shape variables
-        are a prior on the shape, fused with the first fixes. It is worth many fixes: a
-        shape known to 0.1 m from placing the robots is the information of about 25 s of the
-        paper's GPS. Only its shape entries are read.
+        are a prior on the shape, fused with the first fixes. It is worth many fixes: for
+        paper-fig7's p, a shape known to 0.1 m from placing the robots is the information of
+        about 26 s of the paper's GPS. Only its shape entries are read.
     formation_sigma_m, formation_sigma_rad : float
         How well the robots were placed in that formation: the prior's standard deviation on
         each length and each angle shape variable.
@@ -219,6 +224,11 @@ class ClusterEstimator:
     # -------------------------------------------------------------- the filter
     def _fuse(self, b: MeasurementBatch, tm: float) -> None:
         i, v = b.robot, np.asarray(b.values, dtype=float)
+        ok = np.isfinite(v).all(axis=1)  # a NaN or inf reading carries nothing: dropped
+        if not ok.all():
+            i, v = i[ok], v[ok]
+        if not i.size:
+            return
         if b.kind is OdometryReading:
             newer = tm >= self._t_odo[i]
             self._predict(tm)

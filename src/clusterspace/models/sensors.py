@@ -741,8 +741,9 @@ class Compass(_Sampled):
 class Odometry(_Sampled):
     """Wheel odometry, one per robot: measured body-frame speed and turn rate.
 
-    ``v_meas = scale * v + N(0, sigma_v)``, ``omega_meas = omega + omega_bias +
-    N(0, sigma_omega)``; ``vy`` likewise with ``sigma_v`` (0 for differential drive).
+    ``v_meas = scale (1 + slip) v + N(0, sigma_v)``, ``omega_meas = turn_scale omega +
+    omega_bias + N(0, sigma_omega)``; ``vy`` likewise with ``sigma_v`` (0 for differential
+    drive).
 
     Parameters
     ----------
@@ -755,7 +756,7 @@ class Odometry(_Sampled):
     scale : float
         Speed scale factor (wheel radius error), 1 = exact.
     omega_bias : float
-        Turn-rate bias, rad/s (unequal wheels).
+        Constant turn-rate bias, rad/s (counter-clockwise positive).
     turn_scale : float
         Turn-rate scale factor, 1 = exact: a differential drive's wheel-base error (the
         effective wheel base over the one the odometry assumes).
@@ -773,10 +774,12 @@ class Odometry(_Sampled):
     -----
     A reading is ``v = scale (1 + slip) v_true + noise``, ``vy`` likewise (for robots that
     move sideways), ``omega = turn_scale omega_true + omega_bias + noise``. The systematic
-    errors (``scale``, ``turn_scale``, ``omega_bias``) are the two dominant ones of
-    differential-drive odometry, unequal wheel diameters and an uncertain wheel base, as
-    Borenstein and Feng measure them. Random draws per batch of ``m`` readings: the noise
-    ``(m, k)`` as before, then the slip ``(m, 1)`` if ``slip_sigma`` is not 0.
+    errors: ``scale`` (the wheel radius), ``turn_scale`` (an uncertain wheel base, one of the
+    two dominant errors of differential-drive odometry that Borenstein and Feng measure) and
+    ``omega_bias`` (a constant turn-rate offset; the other dominant one, unequal wheel
+    diameters, gives a turn error proportional to speed and is not modelled here). Random
+    draws per batch of ``m`` readings: the noise ``(m, k)`` as before, then the slip
+    ``(m, 1)`` if ``slip_sigma`` is not 0.
 
     Examples
     --------

@@ -203,8 +203,8 @@ def make_sensors(sc: Scenario) -> list[Any]:
 def make_estimator(sc: Scenario, n: int, cluster: Any = None, formation: Any = None) -> Any:
     """The scenario's estimator with its own timeouts; the fused and cluster ones are told the
     scenario's sensor noise (the fused one also its position-uncertainty bound). The cluster
-    estimator needs ``cluster``, and with ``estimator.formation_prior`` the desired cluster
-    vector at the start, ``formation``."""
+    estimator needs ``cluster``, and with ``estimator.formation_prior`` the cluster vector the
+    robots were placed in (the scenario's initial configuration), ``formation``."""
     from clusterspace.models import ClusterEstimator, FusedEstimator, RawEstimator, cep_to_sigma
 
     e = sc.estimator
@@ -222,9 +222,10 @@ def make_estimator(sc: Scenario, n: int, cluster: Any = None, formation: Any = N
         if cluster is None:
             raise ValueError("estimator.type: 'cluster' needs the cluster (pass cluster=)")
         if e.formation_prior and formation is None:
-            raise ValueError("estimator.formation_prior: needs the desired formation at the "
-                             "start (pass formation=)")
-        return ClusterEstimator(cluster, **kw, **e.params, position_timeout=position_timeout,
+            raise ValueError("estimator.formation_prior: needs the formation the robots were "
+                             "placed in (pass formation=)")
+        kw.update(e.params)  # the filter's own noise figures may differ from the sensors'
+        return ClusterEstimator(cluster, **kw, position_timeout=position_timeout,
                                 heading_timeout=heading_timeout,
                                 formation=formation if e.formation_prior else None)
     if s.odometry is not None:
@@ -332,9 +333,7 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
     C0 = cl.forward(initial_poses(sc, cl))
     controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
     desired = make_desired(sc, cl, C0)
-    formation = None
-    if sc.estimator.formation_prior:
-        formation = np.asarray(desired(0.0)[0], dtype=float)  # the formation at the start
+    formation = C0 if sc.estimator.formation_prior else None  # where the robots were placed
     session = Session(
         cl,
         controller,

@@ -142,8 +142,9 @@ class GPSConfig(_Strict):
     correlated_sigma_m: NonNegFloat = 0.0
     """Per-axis standard deviation of the time-correlated error, m (0: white noise only, the
     paper's model; see docs/sensors.md)."""
-    correlation_time_s: Annotated[float, Field(gt=0)] = 120.0
-    """Correlation time of that error, s (``inf``: a random offset held for the run)."""
+    correlation_time_s: PosFloat = 120.0
+    """Correlation time of that error, s (finite; a time far beyond the run's length gives a
+    random offset held for the run)."""
     common_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
     """Share of the correlated error's variance common to every receiver, in [0, 1]."""
 
@@ -163,13 +164,14 @@ class CompassConfig(_Strict):
     sigma_deg: NonNegFloat = 5.0
     """Standard deviation of the heading noise, deg (the paper's +-5 deg read as one sigma)."""
     bias_deg: Finite = 0.0
-    """Constant offset of every reading, deg (a miscalibrated compass)."""
+    """Constant offset of every reading, deg, added to the ENU yaw (counter-clockwise
+    positive) whatever the scenario's ``heading_convention``; likewise the terms below."""
     hard_iron_deg: Pair = Field(default_factory=lambda: [0.0, 0.0])
-    """Amplitudes ``[a1, b1]`` of the one-cycle deviation ``a1 cos(yaw) + b1 sin(yaw)``, deg
-    (hard iron)."""
+    """Amplitudes ``[a1, b1]`` of the one-cycle deviation ``a1 cos(yaw) + b1 sin(yaw)``, deg,
+    ``yaw`` the ENU yaw (hard iron)."""
     soft_iron_deg: Pair = Field(default_factory=lambda: [0.0, 0.0])
     """Amplitudes ``[a2, b2]`` of the two-cycle deviation ``a2 cos(2 yaw) + b2 sin(2 yaw)``,
-    deg (soft iron)."""
+    deg, ``yaw`` the ENU yaw (soft iron)."""
     disturbances: list[MagneticDisturbance] = Field(default_factory=list)
     """Local magnetic disturbances fixed in the world (steel, pipes, power lines)."""
     latency_s: NonNegFloat = 0.0
@@ -190,7 +192,8 @@ class OdometryConfig(_Strict):
     scale: PosFloat = 1.0
     """Speed scale factor (wheel radius error); 1 = exact."""
     turn_bias_deg: Finite = 0.0
-    """Turn-rate bias, deg/s (unequal wheels)."""
+    """Constant turn-rate bias, deg/s, counter-clockwise positive whatever the
+    ``heading_convention``."""
     turn_scale: PosFloat = 1.0
     """Turn-rate scale factor (wheel-base error); 1 = exact."""
     slip_sigma: NonNegFloat = 0.0
@@ -228,9 +231,10 @@ class EstimatorConfig(_Strict):
     """``fused`` only: bound on every robot's one-sigma position uncertainty, m (default 1 m);
     beyond it the session commands zero velocity until fixes bring it back."""
     formation_prior: bool = False
-    """``cluster`` only: the robots start in the desired formation (to within
-    ``params.formation_sigma_m`` and ``formation_sigma_rad``, default 0.1 m and 1 deg), so the
-    desired shape at the start is a prior of the estimate."""
+    """``cluster`` only: the robots were placed in the scenario's initial configuration
+    (``[initial]``) to within ``params.formation_sigma_m`` (m, default 0.1) and
+    ``params.formation_sigma_rad`` (radians, default 0.01745 = 1 deg), so its shape is a prior
+    of the estimate. Set it only if that is true of your robots."""
     params: dict[str, Finite] = Field(default_factory=dict)
     """Tuning of the ``fused`` or ``cluster`` estimator, passed by name to
     :class:`clusterspace.models.FusedEstimator` (``q_xy``, ``q_yaw``, ``gate_sigma``,
@@ -244,8 +248,8 @@ class EstimatorConfig(_Strict):
                              "prior")
         if self.type != "fused" and self.max_position_sigma_m is not None:
             raise ValueError(
-                "max_position_sigma_m: only the 'fused' estimator has a position covariance; "
-                "the 'raw' one is bounded by position_timeout_s"
+                "max_position_sigma_m: only the 'fused' estimator coasts on its position "
+                "covariance; the 'raw' and 'cluster' ones are bounded by position_timeout_s"
             )
         if self.params:
             import inspect
@@ -259,7 +263,8 @@ class EstimatorConfig(_Strict):
                 raise ValueError("params: the 'raw' estimator takes none (only 'fused' and "
                                  "'cluster' do)")
             cls = FusedEstimator if self.type == "fused" else ClusterEstimator
-            known = set(inspect.signature(cls).parameters) - {"n", "cluster"} - set(own)
+            known = (set(inspect.signature(cls).parameters) - {"n", "cluster", "formation"}
+                     - set(own))
             for k in sorted(set(self.params) & set(own)):
                 raise ValueError(f"params.{k}: set estimator.{own[k]} instead")
             bad = sorted(set(self.params) - known)
