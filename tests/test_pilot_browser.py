@@ -268,15 +268,19 @@ def test_keyboard_piloting_moves_the_cluster_east_then_north(browser, station):
     page = open_page(browser, station.url)
     set_mode(page, "pilot")
     x0 = var(station, "xc")
-    xd0, yd0 = var(station, "xc", "C_des"), var(station, "yc", "C_des")
     page.keyboard.down("Space")
     page.keyboard.down("ArrowRight")
     drive_until(page, station, lambda: var(station, "xc") > x0 + 1.5, "cluster moving east")
+
+    # The direction from the piloted velocity: the true centroid wanders with the GPS noise
+    # the loop follows (about 0.5 m in xc and yc with the paper's sensors), and a re-pressed
+    # deadman re-anchors the setpoint at the (noisy) estimate.
+    def east() -> bool:
+        vx, vy, _, _ = station.call(lambda: station.station.live.session.desired.velocity)
+        return vx > 0.0 and vy == 0.0
+
+    wait_until(east, timeout=SOON, what="an eastward piloted velocity")
     page.keyboard.up("ArrowRight")
-    # The direction from the commanded (desired) state: the true one also wanders with the
-    # GPS noise the loop follows (about 0.5 m in xc and yc with the paper's sensors).
-    xd1, yd1 = var(station, "xc", "C_des"), var(station, "yc", "C_des")
-    assert xd1 - xd0 > 1.0 and abs(yd1 - yd0) < 0.1 * (xd1 - xd0)
     y1 = var(station, "yc")
     page.keyboard.down("KeyW")
     drive_until(page, station, lambda: var(station, "yc") > y1 + 1.5, "cluster moving north")
