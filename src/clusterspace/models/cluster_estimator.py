@@ -180,12 +180,9 @@ class ClusterEstimator:
     def command(self, t: float, body_velocity: ArrayLike) -> None:
         """Tell the filter the commanded body velocities ``(n, 3)`` (vx, vy, omega) or
         ``(n, 2)`` (v, omega), used for prediction when a robot has no recent odometry."""
-        V = np.asarray(body_velocity, dtype=float)
-        if V.shape == (self.n, 2):
-            V = np.column_stack([V[:, 0], np.zeros(self.n), V[:, 1]])
-        if V.shape != (self.n, 3):
-            raise ValueError(
-                f"body_velocity: expected shape ({self.n}, 3) or ({self.n}, 2), got {V.shape}")
+        from clusterspace.models.estimators import body_velocities
+
+        V = body_velocities(body_velocity, self.n)
         self._predict(float(t))  # the old command applies up to t
         self._cmd = np.where(np.isfinite(V), V, 0.0)
 

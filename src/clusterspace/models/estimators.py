@@ -128,6 +128,17 @@ def _check_batches(batches: list[MeasurementBatch], n: int) -> None:
                 f"{len(r)} {b.kind.__name__} robots, got {np.shape(b.values)}")
 
 
+def body_velocities(body_velocity: ArrayLike, n: int) -> NDArray[np.float64]:
+    """Commanded body velocities as ``(n, 3)`` (vx, vy, omega), from ``(n, 3)`` or ``(n, 2)``
+    (v, omega); else ``ValueError`` naming ``body_velocity``."""
+    V = np.asarray(body_velocity, dtype=float)
+    if V.shape == (n, 2):
+        V = _columns([V[:, 0], np.zeros(n), V[:, 1]])
+    if V.shape != (n, 3):
+        raise ValueError(f"body_velocity: expected shape ({n}, 3) or ({n}, 2), got {V.shape}")
+    return V
+
+
 def _columns(cols: list[NDArray[np.float64]]) -> NDArray[np.float64]:
     """Equal-length 1-d arrays as the columns of one (m, k) array (``numpy.column_stack``
     at a third of its call cost; a transposed view)."""
@@ -741,13 +752,7 @@ class FusedEstimator:
     def command(self, t: float, body_velocity: ArrayLike) -> None:
         """Tell the filter the commanded body velocities ``(n, 3)`` (vx, vy, omega) or
         ``(n, 2)`` (v, omega), used for prediction when a robot has no recent odometry."""
-        V = np.asarray(body_velocity, dtype=float)
-        if V.shape == (self.n, 2):
-            V = _columns([V[:, 0], np.zeros(self.n), V[:, 1]])
-        if V.shape != (self.n, 3):
-            raise ValueError(
-                f"body_velocity: expected shape ({self.n}, 3) or ({self.n}, 2), got {V.shape}"
-            )
+        V = body_velocities(body_velocity, self.n)
         if self._kernels is not None:
             if not V.flags.c_contiguous:
                 V = np.ascontiguousarray(V)
