@@ -21,8 +21,14 @@ _domains = itertools.count()
 
 
 def fresh_domain() -> int:
-    """A DDS domain id unlikely to be used by another test run on this machine."""
-    return 100 + (os.getpid() * 7 + next(_domains)) % 120
+    """A DDS domain id unlikely to be used by another test run on this machine.
+
+    Each pytest-xdist worker (``PYTEST_XDIST_WORKER`` = ``gw0`` .. ``gw3``) draws from its own
+    30 ids in 100-219, so tests running at once in one suite never share a domain.
+    """
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    slot = int(worker[2:]) % 4 if worker[2:].isdigit() else 0
+    return 100 + 30 * slot + (os.getpid() * 7 + next(_domains)) % 30
 
 
 def loopback_env() -> dict[str, str]:

@@ -152,16 +152,19 @@ class SimulatedRobotNode:
             return np.array([[vx, wz]])
         return np.array([[vx, vy, wz]])
 
-    def _receive(self, wall: float) -> None:
+    def _receive(self, wall: float, now: float) -> None:
+        # ``now`` is the loop's clock (monotonic s) at the step just taken, not the clock when
+        # the message is read: a process frozen between the two would otherwise date a command
+        # after its stall and let the next step integrate the whole stall with it.
         for tw in self.ep.take_commands():
             self.cmd = self._twist_to_command(tw)
-            self.last_cmd_time = time.monotonic()
+            self.last_cmd_time = now
             self.stopped_by_timeout = False
             if self.log is not None:
                 self.log.write(json.dumps({
                     "wall": wall, "vx": tw.linear.x, "vy": tw.linear.y, "wz": tw.angular.z,
                 }) + "\n")
-        if time.monotonic() - self.last_cmd_time > self.timeout and not self.stopped_by_timeout:
+        if now - self.last_cmd_time > self.timeout and not self.stopped_by_timeout:
             self.cmd = np.zeros((1, self.k))
             self.stopped_by_timeout = True
             if self.log is not None:
@@ -251,7 +254,7 @@ class SimulatedRobotNode:
                 if dt - held > 0:
                     self.state = self.parts.robot.step(self.state, 0.0 * self.cmd, dt - held)
             t_prev = t
-            self._receive(wall0 + t)
+            self._receive(wall0 + t, t0 + t)
             for sensor in self.parts.sensors:
                 for m in sensor.poll(t, self.state.pose, self.state.velocity, self.parts.rng):
                     self._publish(m, wall0)
