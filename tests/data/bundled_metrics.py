@@ -9,19 +9,24 @@ into its own package and the sensing, estimation and control kernels were compil
 
 Regenerate it only for a change that is meant to change results, and say so in its commit.
 Changed since: ``paper-fig7-tuned`` (its estimator's ``q_xy`` retuned from a sweep, 20d14cf),
-rewritten alone with this script's loop body for that one scenario.
+rewritten alone for that one scenario. A scenario added later is added alone, leaving the
+others as they are::
+
+    PYTHONPATH=src python tests/data/bundled_metrics.py tests/data/bundled_metrics.json NAME...
 """
 
 import json
 import sys
+from pathlib import Path
 
 from clusterspace.sim import bundled_scenarios, simulate
 
-out = {}
-for name in bundled_scenarios():
+path, only = Path(sys.argv[1]), sys.argv[2:]
+out = json.loads(path.read_text()) if only and path.exists() else {}
+for name in only or bundled_scenarios():
     _, metrics, _ = simulate(name)
     metrics.pop("compute_time")  # wall-clock time of this machine, not a result
     out[name] = metrics
-with open(sys.argv[1], "w") as f:
+with open(path, "w") as f:
     json.dump(out, f, indent=1, sort_keys=True, allow_nan=True)
     f.write("\n")

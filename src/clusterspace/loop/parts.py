@@ -6,8 +6,11 @@ no base class needed. The library's own parts satisfy them (the simulator's
 :class:`~clusterspace.sim.SimulatedPlant`, the ROS 2 plant, both estimators of
 :mod:`clusterspace.models.estimators`, :class:`~clusterspace.control.ClusterController` and
 :class:`~clusterspace.control.templates.TemplateSwitcher`); ``tests/test_loop.py`` checks each
-with :func:`check_parts`. The desired motion's interface is :class:`clusterspace.base.Motion`.
-All arrays are ENU, SI, radians.
+with :func:`check_parts`. The desired motion's interface is :class:`clusterspace.base.Motion`;
+a motion that also has ``observe(t, measurements, R_hat)`` (a reactive one, such as
+:class:`~clusterspace.control.navigation.FieldNavigator`) is handed each tick's measurements
+and estimate (None when not fresh) before its setpoint is read. All arrays are ENU, SI,
+radians.
 """
 
 from __future__ import annotations

@@ -127,6 +127,12 @@ def _check_fit(cluster: Any, controller: Any, estimator: Any, plant: Any, desire
         raise ValueError("; ".join(problems))
 
 
+def _observer(motion: Motion) -> Callable[[float, list, NDArray | None], None] | None:
+    """A reactive motion's ``observe(t, measurements, R_hat)``, or None."""
+    fn = getattr(motion, "observe", None)
+    return fn if callable(fn) else None
+
+
 class Session:
     """One closed loop: controller, estimator, adapter and plant at a fixed servo rate.
 
@@ -190,6 +196,7 @@ class Session:
         self._zero_cmd = np.zeros((cluster.n, self.command_size))
         self._zero_dR = np.zeros(cluster.size)
         self._desired: Motion = self._check_motion(desired)
+        self._observe = _observer(self._desired)
         # Estimators that predict with the commanded velocities (no odometry) hear them.
         self._commanded = estimator if isinstance(estimator, CommandedEstimator) else None
         self.scenario: Any = None
@@ -209,6 +216,7 @@ class Session:
     @desired.setter
     def desired(self, motion: Motion | ArrayLike) -> None:
         self._desired = self._check_motion(motion)
+        self._observe = _observer(self._desired)
 
     def _check_motion(self, motion: Motion | ArrayLike) -> Motion:
         N = self.cluster.size
@@ -271,9 +279,6 @@ class Session:
         measurements = plant.sense(t)
         true = plant.true_poses()
         R_true = None if true is None else _flat(true)
-        # Checked in full when set; per tick only the shape (a non-finite C_des later on makes
-        # the controller command zero velocity, reason "no input").
-        C_des, dC_des = self._evaluate(self._desired, t, check_finite=False)
 
         c0 = time.perf_counter()
         R_hat = estimator.update(t, measurements)
@@ -291,6 +296,13 @@ class Session:
             R_hat = _vector_copy(R_hat)
         else:
             R_hat = None
+        if self._observe is not None:
+            # a motion that reacts to what the robots measure (a field-seeking cluster) sees
+            # this tick's measurements and estimate before it is asked for the setpoint
+            self._observe(t, measurements, R_hat if fresh else None)
+        # Checked in full when set; per tick only the shape (a non-finite C_des later on makes
+        # the controller command zero velocity, reason "no input").
+        C_des, dC_des = self._evaluate(self._desired, t, check_finite=False)
         if fresh:
             try:
                 C_hat = cl.forward(R_hat)

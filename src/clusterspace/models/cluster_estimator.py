@@ -190,7 +190,8 @@ class ClusterEstimator:
                ) -> NDArray[np.float64]:
         """Fuse the measurements that arrived by ``t`` (in stamp order); ``R_hat`` at ``t``."""
         t = float(t)
-        batches = batches_of(measurements)
+        batches = batches_of(measurements, (GPSFix, CompassReading, PoseReading,
+                                                          OdometryReading))
         for b in batches:
             if b.robot.size and (b.robot.min() < 0 or b.robot.max() >= self.n):
                 raise ValueError(f"measurement robot: expected an index in [0, {self.n}), got "

@@ -109,7 +109,7 @@ def _too_old(t: float, stamps: NDArray, timeout: float, what: str) -> str | None
 def _batches(measurements: Measurements, n: int) -> list[MeasurementBatch]:
     """The measurements as batches (:func:`~clusterspace.models.sensors.batches_of`), checked
     (:func:`_check_batches`)."""
-    out = batches_of(measurements)
+    out = batches_of(measurements, _WIDTH)
     _check_batches(out, n)
     return out
 
@@ -225,7 +225,7 @@ class RawEstimator:
         """
         if self._kernels is None:
             return self._update_reference(measurements)
-        bs = batches_of(measurements)
+        bs = batches_of(measurements, _WIDTH)
         packed = _packed(bs)
         if packed is None or self._kernels["_raw_update_kernel"](
                 self._R.reshape(self.n, 3), self._tp, *packed):
@@ -826,7 +826,7 @@ class FusedEstimator:
         """
         if self._kernels is None:
             return self._update_reference(t, measurements)
-        bs = batches_of(measurements)
+        bs = batches_of(measurements, _WIDTH)
         packed = _packed(bs)
         out = np.empty(3 * self.n)
         status = -1 if packed is None else self._kernels["_fused_update_kernel"](

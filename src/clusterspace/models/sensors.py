@@ -48,6 +48,7 @@ __all__ = [
     "GPS",
     "Compass",
     "CompassReading",
+    "FieldSample",
     "GPSFix",
     "GaussMarkov",
     "Measurement",
@@ -120,7 +121,19 @@ class PoseReading:
     yaw: float
 
 
-Measurement = Union[GPSFix, CompassReading, OdometryReading, PoseReading]  # noqa: UP007
+@dataclass(frozen=True, slots=True)
+class FieldSample:
+    """A scalar field's value (a concentration, a temperature, a depth) measured by one robot
+    at its position at ``t`` (:class:`clusterspace.models.fields.FieldSensor`). Estimators
+    ignore it; a field-seeking motion (:mod:`clusterspace.control.navigation`) reads it."""
+
+    robot: int
+    t: float
+    value: float
+
+
+Measurement = Union[  # noqa: UP007
+    GPSFix, CompassReading, OdometryReading, PoseReading, FieldSample]
 
 
 def _check_rate(rate_hz: float) -> float:
@@ -225,9 +238,14 @@ class MeasurementBatch:
                                                   strict=True)]
 
 
-def batches_of(measurements: Iterable[Measurement | MeasurementBatch]) -> list[MeasurementBatch]:
+def batches_of(measurements: Iterable[Measurement | MeasurementBatch],
+               kinds: Iterable[type] | None = None) -> list[MeasurementBatch]:
     """Measurements as batches, in the same order: batches pass through, and consecutive
     per-robot records of one kind and stamp (each robot once) become one batch.
+
+    ``kinds``: the record types to keep (a reader's own: an estimator passes the kinds it
+    fuses, so a :class:`FieldSample` beside the fixes is left to whoever reads it); None keeps
+    every kind.
 
     Examples
     --------
@@ -252,13 +270,17 @@ def batches_of(measurements: Iterable[Measurement | MeasurementBatch]) -> list[M
             run.clear()
             seen.clear()
 
+    keep = None if kinds is None else frozenset(kinds)
     for m in measurements:
         if type(m) is MeasurementBatch:
             flush()
-            out.append(m)
+            if keep is None or m.kind in keep:
+                out.append(m)
             continue
         if type(m) not in _FIELDS:
             raise ValueError(f"measurements: expected sensor records, got {type(m).__name__}")
+        if keep is not None and type(m) not in keep:
+            continue
         if not isinstance(m.robot, int | np.integer) or isinstance(m.robot, bool):
             raise ValueError(f"measurement robot: expected an integer index, got {m.robot!r}")
         if run and (type(m) is not type(run[0]) or m.t != run[0].t or m.robot in seen):
@@ -275,6 +297,7 @@ _FIELDS: dict[type, tuple[str, ...]] = {
     CompassReading: ("yaw",),
     OdometryReading: ("v", "omega", "vy"),
     PoseReading: ("x", "y", "yaw"),
+    FieldSample: ("value",),
 }
 
 

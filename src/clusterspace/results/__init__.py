@@ -15,6 +15,7 @@ from clusterspace.base import lazy_exports
 _EXPORTS = {
     "compute_metrics": "clusterspace.results.metrics",
     "safety_metrics": "clusterspace.results.metrics",
+    "field_metrics": "clusterspace.results.metrics",
     "write_csv": "clusterspace.results.outputs",
     "write_mcap": "clusterspace.results.outputs",
     "LiveView": "clusterspace.results.outputs",

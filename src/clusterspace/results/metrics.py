@@ -169,3 +169,50 @@ def safety_metrics(rec: Any, sc: Any) -> dict[str, Any]:
         out["accel_limit_mps2"] = sc.templates.accel_limit
         out["switches"] = [{"t": s.at, "to": s.name} for s in sc.templates.switch]
     return out
+
+
+def field_metrics(rec: Any, sc: Any, *, near_m: float = 2.0) -> dict[str, Any]:
+    """How a run in a scalar field went, scored on the robots' true centroid (the centre of
+    the sampling array): its distance to the field's peak (plumes) at the end, at its
+    closest and when it first came within ``near_m``; for a contour run the relative error
+    ``|f(c) - level| / |level|`` over the scoring window (mean and max); in a ridge field the
+    distance from the crest line over the scoring window (mean and max)."""
+    from clusterspace.scenario.navigation import field_landmarks
+
+    marks = field_landmarks(sc)
+    field = marks["field"]
+    t = np.asarray(rec.t, dtype=float)
+    R = np.asarray(rec.R_true, dtype=float)
+    ok = np.isfinite(R).all(axis=1)
+    t, R = t[ok], R[ok]
+    if not len(t):
+        return {}
+    m = 3
+    c = R.reshape(len(R), -1, m)[:, :, :2].mean(axis=1)
+    values = field.value(c)
+    out: dict[str, Any] = {"value_final": float(values[-1]),
+                           "centroid_final_m": c[-1].round(6).tolist()}
+    if "peak" in marks:
+        dist = np.hypot(*(c - marks["peak"]).T)
+        near = np.flatnonzero(dist <= near_m)
+        out.update({
+            "peak_m": marks["peak"].round(6).tolist(),
+            "peak_distance_final_m": float(dist[-1]),
+            "peak_distance_min_m": float(dist.min()),
+            f"within_{near_m:g}m_at_s": float(t[near[0]]) if len(near) else None,
+        })
+    if hasattr(field, "coordinates"):  # a ridge: how far off its crest line
+        end = sc.scoring.end if sc.scoring.end is not None else math.inf
+        w = (t >= sc.scoring.start) & (t <= end)
+        offset = np.abs(field.coordinates(c)[1][w])
+        out.update({"crest_offset_mean_m": float(offset.mean()) if offset.size else None,
+                    "crest_offset_max_m": float(offset.max()) if offset.size else None})
+    if "level" in marks:
+        level = marks["level"]
+        end = sc.scoring.end if sc.scoring.end is not None else math.inf
+        w = (t >= sc.scoring.start) & (t <= end)
+        err = np.abs(values[w] - level) / max(abs(level), 1e-12)
+        out.update({"level": level,
+                    "level_error_mean": float(err.mean()) if err.size else None,
+                    "level_error_max": float(err.max()) if err.size else None})
+    return out

@@ -72,6 +72,10 @@ def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str,
         from clusterspace.results.metrics import safety_metrics
 
         metrics["safety"] = safety_metrics(rec, sc)
+    if sc.field is not None:
+        from clusterspace.results.metrics import field_metrics
+
+        metrics["field"] = field_metrics(rec, sc)
     return rec, metrics
 
 

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from clusterspace.base import wrap_angle
+from clusterspace.scenario.navigation import FieldSeekConfig, make_field_sensor, make_navigator
 from clusterspace.scenario.schema import (
     CircleConfig,
     RegulationConfig,
@@ -154,7 +155,7 @@ def make_robot(sc: Scenario, n: int) -> Any:
 
 
 def make_sensors(sc: Scenario) -> list[Any]:
-    """The scenario's sensor models (GPS, compass, odometry), in that order."""
+    """The scenario's sensor models (GPS, compass, odometry, field sampler), in that order."""
     from clusterspace.models import GPS, Compass, Odometry
 
     s = sc.sensors
@@ -197,6 +198,9 @@ def make_sensors(sc: Scenario) -> list[Any]:
                 stagger=not o.synchronized,
             )
         )
+    field = make_field_sensor(sc)
+    if field is not None:
+        out.append(field)
     return out
 
 
@@ -301,6 +305,8 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
         return WaypointTrajectory.through(
             cl, [tuple(p) for p in d.points], d.speed, start_time=d.start_time, fixed=fixed
         )
+    if isinstance(d, FieldSeekConfig):
+        return make_navigator(sc, cl, C0, cluster_values(cl, d.values, conv))
     assert isinstance(d, TimeTableConfig)
     defaults = {k: float(C0[cl.index(k)]) for k in cl.cluster_vars}
     return TimeTable.from_csv(

@@ -47,6 +47,12 @@ from pydantic import (
     model_validator,
 )
 
+from clusterspace.scenario.navigation import (
+    FieldConfig,
+    FieldSeekConfig,
+    FieldSensorConfig,
+    check_navigation,
+)
 from clusterspace.scenario.sections import (
     AvoidanceConfig,
     ObstacleConfig,
@@ -208,6 +214,8 @@ class SensorsConfig(_Strict):
     gps: GPSConfig | None = Field(default_factory=GPSConfig)
     compass: CompassConfig | None = Field(default_factory=CompassConfig)
     odometry: OdometryConfig | None = None
+    field: FieldSensorConfig | None = None
+    """A scalar-field sampler on every robot (clusterspace.scenario.navigation)."""
 
 
 # ---------------------------------------------------------------------------- estimator
@@ -375,7 +383,7 @@ class TimeTableConfig(_Strict):
 
 
 Desired = Annotated[
-    RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig,
+    RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig | FieldSeekConfig,
     Field(discriminator="type"),
 ]
 
@@ -417,6 +425,8 @@ class Scenario(_Strict):
     avoidance: AvoidanceConfig | None = None
     templates: TemplatesConfig | None = None
     shape_policy: ShapePolicyConfig | None = None
+    # adaptive navigation (clusterspace.scenario.navigation): a scalar field in the world
+    field: FieldConfig | None = None
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 
@@ -479,6 +489,9 @@ class Scenario(_Strict):
             check("desired.shape", d.shape)
         elif isinstance(d, WaypointsConfig):
             check("desired.fixed", d.fixed)
+        elif isinstance(d, FieldSeekConfig):
+            check("desired.values", d.values)
+        problems.extend(check_navigation(self))
         if not (c.kp or c.kd or c.ki):
             problems.append("controller: no gains; name at least one variable in kp")
         if self.scoring.start >= self.duration:
