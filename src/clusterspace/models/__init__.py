@@ -12,6 +12,9 @@
   :class:`RigidBodyRobot`), :mod:`~clusterspace.models.sensors3d` (:class:`GPS3D`,
   :class:`Barometer`, :class:`AttitudeSensor`), :mod:`~clusterspace.models.estimator3d`
   (:class:`RawEstimator3D`, :class:`FusedEstimator3D`).
+- :mod:`~clusterspace.models.fields`: scalar fields in the world (:class:`GaussianPlume`,
+  :class:`Ridge`, :class:`Saddle`, :class:`GridField`) and :class:`FieldSensor`, their
+  per-robot sampler.
 - :mod:`~clusterspace.models.dynamics`: force-driven robots (:func:`amigobot`, :func:`otter_usv`,
   :class:`PlanarBody`) and the cluster-space dynamic model :class:`ClusterDynamics`
   (docs/dynamics.md).
@@ -31,6 +34,14 @@ from clusterspace.models.cluster_estimator import ClusterEstimator
 from clusterspace.models.dynamics import ClusterDynamics, PlanarBody, amigobot, otter_usv
 from clusterspace.models.estimator3d import FusedEstimator3D, RawEstimator3D
 from clusterspace.models.estimators import FusedEstimator, RawEstimator
+from clusterspace.models.fields import (
+    FieldSensor,
+    FieldSum,
+    GaussianPlume,
+    GridField,
+    Ridge,
+    Saddle,
+)
 from clusterspace.models.robots import (
     DifferentialDriveRobot,
     HolonomicRobot,
@@ -48,6 +59,7 @@ from clusterspace.models.sensors import (
     GPS,
     Compass,
     CompassReading,
+    FieldSample,
     GaussMarkov,
     GPSFix,
     Measurement,
@@ -80,11 +92,16 @@ __all__ = [
     "Compass",
     "CompassReading",
     "DifferentialDriveRobot",
+    "FieldSample",
+    "FieldSensor",
+    "FieldSum",
     "FusedEstimator",
     "FusedEstimator3D",
     "GPSFix",
     "GPSFix3D",
     "GaussMarkov",
+    "GaussianPlume",
+    "GridField",
     "HolonomicRobot",
     "Measurement",
     "MeasurementBatch",
@@ -95,9 +112,11 @@ __all__ = [
     "PoseReading",
     "RawEstimator",
     "RawEstimator3D",
+    "Ridge",
     "RigidBodyRobot",
     "RigidBodyState",
     "RobotState",
+    "Saddle",
     "amigobot",
     "cep_to_sigma",
     "otter_usv",

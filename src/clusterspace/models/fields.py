@@ -144,7 +144,13 @@ class GaussianPlume:
 
 @dataclass(frozen=True)
 class FieldSum:
-    """The sum of several fields (e.g. plumes from several sources)."""
+    """The sum of several fields (e.g. plumes from several sources).
+
+    Parameters
+    ----------
+    parts : sequence of ScalarField
+        The fields added (at least one).
+    """
 
     parts: Sequence[ScalarField]
 
@@ -334,6 +340,8 @@ class FieldSensor(_Sampled):
         Standard deviation of the white noise, in the field's units (>= 0).
     latency_s, dropout, stagger
         As for :class:`~clusterspace.models.sensors.GPS`.
+    backend : {"auto", "numba", "numpy"}
+        The scheduling arithmetic, as for :class:`~clusterspace.models.sensors.GPS`.
 
     Examples
     --------
