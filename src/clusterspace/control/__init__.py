@@ -37,15 +37,19 @@ from clusterspace.control.controller import (
 )
 from clusterspace.control.dynamic_control import DynamicClusterController
 from clusterspace.control.trajectories import (
+    AttitudeBump,
     CircleTrajectory,
+    HelixTrajectory,
     Motion,
     Regulation,
     TimeTable,
+    TumbleTrajectory,
     WaypointTrajectory,
 )
 
 __all__ = [
     "INVERSE_STRATEGIES",
+    "AttitudeBump",
     "CircleTrajectory",
     "ClusterController",
     "CommandLimits",
@@ -53,12 +57,14 @@ __all__ = [
     "DynamicClusterController",
     "ExactInverse",
     "Gains",
+    "HelixTrajectory",
     "InverseStrategy",
     "Motion",
     "Regulation",
     "StepInfo",
     "TermContext",
     "TimeTable",
+    "TumbleTrajectory",
     "WaypointTrajectory",
     "cluster_term",
     "register_inverse",

@@ -11,6 +11,9 @@ Every generator here returns two float arrays of shape ``(N,)`` in cluster-vecto
   angles take the short way round.
 - :class:`TimeTable`: a waypoint table read from CSV, linear or step (``"previous"``)
   interpolation.
+- 3-D clusters: :class:`HelixTrajectory` (the centre on a helix, the heading turning, the
+  attitude tilted and back by :class:`AttitudeBump` s) and :class:`TumbleTrajectory` (a slow
+  tumble about all three axes at a fixed place).
 """
 
 from __future__ import annotations
@@ -26,7 +29,16 @@ from numpy.typing import ArrayLike, NDArray
 from clusterspace.base import Motion, wrap_angle_array, wrap_angle_float
 from clusterspace.kinematics.cluster import Cluster
 
-__all__ = ["CircleTrajectory", "Motion", "Regulation", "TimeTable", "WaypointTrajectory"]
+__all__ = [
+    "AttitudeBump",
+    "CircleTrajectory",
+    "HelixTrajectory",
+    "Motion",
+    "Regulation",
+    "TimeTable",
+    "TumbleTrajectory",
+    "WaypointTrajectory",
+]
 
 
 def _wrap(arr: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -486,3 +498,281 @@ class TimeTable(WaypointTrajectory):
         table.columns = tuple(cluster.cluster_vars[c[0]] for c in cols)
         table.source = where
         return table
+
+
+# ------------------------------------------------------------------------ 3-D motions
+def _orientation_indices(cluster: Cluster, what: str, need: int) -> list[int]:
+    """Indices of the cluster's orientation variables (yaw, pitch[, roll] of a 3-D cluster)."""
+    ori = [j for j, k in enumerate(cluster.kinds) if k == "orientation"]
+    pos = [j for j, k in enumerate(cluster.kinds) if k == "position"]
+    if len(pos) != 3 or len(ori) < need:
+        raise ValueError(f"{cluster.name}: {what} needs a 3-D cluster (three position "
+                         f"variables and at least {need} orientation variables)")
+    return ori
+
+
+class AttitudeBump:
+    """A smooth excursion of one cluster variable and back: rise, hold, return.
+
+    Over ``rise`` s from ``start`` the variable moves from 0 to ``amplitude`` along a half
+    cosine, holds it for ``hold`` s, and returns to 0 along a half cosine in ``rise`` s. Both
+    the offset and its rate are continuous, and the rate is zero at each end of a ramp (no
+    step in the commanded velocity). Added to a motion's value of that variable (the plane
+    of a triangle tilting in pitch or roll and back).
+
+    Parameters
+    ----------
+    variable : str
+        Cluster variable (``"pitchc"``, ``"rollc"``, ...).
+    amplitude : float
+        Peak offset (rad for angles).
+    start, rise, hold : float
+        Start time, ramp time (> 0) and hold time (>= 0), s.
+
+    Examples
+    --------
+    >>> b = AttitudeBump("pitchc", 0.5, start=10.0, rise=5.0, hold=2.0)
+    >>> [round(b(t)[0], 3) for t in (0.0, 12.5, 15.0, 16.0, 19.5, 30.0)]
+    [0.0, 0.25, 0.5, 0.5, 0.25, 0.0]
+    """
+
+    def __init__(self, variable: str, amplitude: float, *, start: float, rise: float,
+                 hold: float = 0.0) -> None:
+        for name, v in (("amplitude", amplitude), ("start", start)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number, got {v!r}")
+        if not (rise > 0 and math.isfinite(rise)):
+            raise ValueError(f"rise: expected a positive time, got {rise!r}")
+        if not (hold >= 0 and math.isfinite(hold)):
+            raise ValueError(f"hold: expected a non-negative time, got {hold!r}")
+        self.variable = variable
+        self.amplitude = float(amplitude)
+        self.start, self.rise, self.hold = float(start), float(rise), float(hold)
+
+    @property
+    def end(self) -> float:
+        """When the variable is back at 0, s."""
+        return self.start + 2 * self.rise + self.hold
+
+    def __call__(self, t: float) -> tuple[float, float]:
+        """The offset and its rate at ``t``."""
+        a, T = self.amplitude, self.rise
+        s = t - self.start
+        if s <= 0 or t >= self.end:
+            return 0.0, 0.0
+        if s < T:  # rising
+            x = math.pi * s / T
+            return a * (1 - math.cos(x)) / 2, a * math.pi * math.sin(x) / (2 * T)
+        if s <= T + self.hold:
+            return a, 0.0
+        x = math.pi * (s - T - self.hold) / T  # returning
+        return a * (1 + math.cos(x)) / 2, -a * math.pi * math.sin(x) / (2 * T)
+
+
+def _add_bumps(cluster: Cluster, bumps: Sequence[AttitudeBump], C: NDArray, dC: NDArray,
+               t: float) -> None:
+    for b in bumps:
+        j = cluster.index(b.variable)
+        v, dv = b(t)
+        C[j] += v
+        dC[j] += dv
+
+
+class HelixTrajectory:
+    """A 3-D cluster's centre on a helix, its heading turning, its attitude bumped.
+
+    ``xc = cx + r cos(a0 + w t)``, ``yc = cy + r sin(a0 + w t)``, ``w = direction speed /
+    r``, ``zc = z0 + climb_rate t``; the cluster heading (its first orientation variable,
+    ``yawc``) is ``yaw0 + rotation_rate t``; every other variable holds its value in
+    ``fixed``, plus the offsets of ``bumps`` (:class:`AttitudeBump`: the cluster's plane
+    tilting in pitch or roll and back).
+
+    Parameters
+    ----------
+    cluster : Cluster
+        A 3-D cluster (``line2_4dof``, ``triangle3_4dof``, ...).
+    center : (float, float)
+        Axis of the helix, m.
+    diameter : float
+        Diameter of the helix, m.
+    speed : float
+        Horizontal speed of the centre along the circle, m/s.
+    climb_rate : float
+        Vertical speed of the centre, m/s (negative: descending).
+    z0 : float
+        Altitude of the centre at t = 0, m.
+    yaw0, rotation_rate : float
+        Cluster heading at t = 0 (rad) and its rate (rad/s).
+    phase0 : float
+        Angle of the centre on the circle at t = 0, rad (0: east of the axis).
+    direction : {1, -1}
+        1 counter-clockwise seen from above, -1 clockwise.
+    fixed : mapping of str to float
+        Values of the other variables (attitude, relative orientations, shape); default 0.
+    bumps : sequence of AttitudeBump
+        Excursions added to named variables.
+
+    Examples
+    --------
+    >>> import numpy as np, clusterspace as cs
+    >>> cl = cs.cluster("triangle3_4dof")
+    >>> h = HelixTrajectory(cl, diameter=10, speed=0.5, climb_rate=0.1, z0=10.0,
+    ...                     fixed={"p": 6, "q": 6, "beta": np.pi / 3})
+    >>> C, dC = h(0.0)
+    >>> C[:3].tolist(), dC[:3].round(3).tolist()
+    ([5.0, 0.0, 10.0], [-0.0, 0.5, 0.1])
+    """
+
+    def __init__(
+        self,
+        cluster: Cluster,
+        *,
+        center: tuple[float, float] = (0.0, 0.0),
+        diameter: float = 10.0,
+        speed: float = 0.5,
+        climb_rate: float = 0.0,
+        z0: float = 0.0,
+        yaw0: float = 0.0,
+        rotation_rate: float = 0.0,
+        phase0: float = 0.0,
+        direction: int = 1,
+        fixed: Mapping[str, float] | None = None,
+        bumps: Sequence[AttitudeBump] = (),
+    ) -> None:
+        if not (diameter > 0 and math.isfinite(diameter)):
+            raise ValueError(f"diameter: expected a positive number, got {diameter!r}")
+        if not (speed >= 0 and math.isfinite(speed)):
+            raise ValueError(f"speed: expected a non-negative number, got {speed!r}")
+        if direction not in (1, -1):
+            raise ValueError(f"direction: expected 1 or -1, got {direction!r}")
+        for name, v in (("climb_rate", climb_rate), ("z0", z0), ("yaw0", yaw0),
+                        ("rotation_rate", rotation_rate), ("phase0", phase0)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number, got {v!r}")
+        ori = _orientation_indices(cluster, "a helix", 1)
+        for b in bumps:
+            cluster.index(b.variable)  # a KeyError/ValueError naming an unknown variable
+        self.cluster = cluster
+        self._iyaw = ori[0]
+        self.center = (float(center[0]), float(center[1]))
+        self.radius = diameter / 2.0
+        self.omega = direction * float(speed) / self.radius
+        self.climb_rate, self.z0 = float(climb_rate), float(z0)
+        self.yaw0, self.rotation_rate = float(yaw0), float(rotation_rate)
+        self.phase0 = float(phase0)
+        self.bumps = tuple(bumps)
+        self._base = _wrap(_vector(cluster, fixed or {}, None, "fixed"), cluster.angle_mask)
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        a = self.phase0 + self.omega * t
+        C = self._base.copy()
+        dC = np.zeros(self.cluster.size)
+        c, s = math.cos(a), math.sin(a)
+        C[0] = self.center[0] + self.radius * c
+        C[1] = self.center[1] + self.radius * s
+        C[2] = self.z0 + self.climb_rate * t
+        dC[0] = -self.radius * self.omega * s
+        dC[1] = self.radius * self.omega * c
+        dC[2] = self.climb_rate
+        C[self._iyaw] = self.yaw0 + self.rotation_rate * t
+        dC[self._iyaw] = self.rotation_rate
+        _add_bumps(self.cluster, self.bumps, C, dC, t)
+        return _wrap(C, self.cluster.angle_mask), dC
+
+
+class TumbleTrajectory:
+    """A 3-D cluster tumbling slowly about all three axes at a fixed place.
+
+    ``yawc = yaw0 + yaw_rate t`` and ``rollc = roll0 + roll_rate t`` turn all the way round;
+    ``pitchc = pitch0 + pitch_amplitude sin(2 pi t / pitch_period)`` swings, so the cluster
+    frame turns about all three axes while its pitch stays clear of +-90 deg (where the
+    yaw-pitch-roll angles of the cluster lose a degree of freedom: docs/kinematics-3d.md).
+    The centre holds ``center``; every other variable (relative orientations, shape) holds
+    its value in ``fixed``: robots holding fixed attitudes in the cluster frame tumble with
+    it.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        A 3-D cluster with yaw, pitch and roll (``triangle3_4dof``, ``triangle3_6dof``); a
+        line (no roll) takes ``roll_rate = 0``.
+    center : (float, float, float)
+        Where the centre holds, m.
+    yaw0, pitch0, roll0 : float
+        Cluster attitude at t = 0, rad.
+    yaw_rate, roll_rate : float
+        Rates of the cluster heading and roll, rad/s.
+    pitch_amplitude : float
+        Amplitude of the pitch swing, rad (``|pitch0| + amplitude`` below pi/2).
+    pitch_period : float
+        Period of the pitch swing, s.
+    fixed : mapping of str to float
+        Values of the other variables; default 0.
+
+    Examples
+    --------
+    >>> import numpy as np, clusterspace as cs
+    >>> cl = cs.cluster("triangle3_6dof")
+    >>> m = TumbleTrajectory(cl, center=(0, 0, 20), yaw_rate=0.02, roll_rate=0.03,
+    ...                      pitch_amplitude=0.5, pitch_period=120.0,
+    ...                      fixed={"p": 8, "q": 8, "beta": np.pi / 3})
+    >>> C, dC = m(0.0)
+    >>> C[:6].round(3).tolist(), dC[3:6].round(4).tolist()
+    ([0.0, 0.0, 20.0, 0.0, 0.0, 0.0], [0.02, 0.0262, 0.03])
+    """
+
+    def __init__(
+        self,
+        cluster: Cluster,
+        *,
+        center: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        yaw0: float = 0.0,
+        pitch0: float = 0.0,
+        roll0: float = 0.0,
+        yaw_rate: float = 0.0,
+        roll_rate: float = 0.0,
+        pitch_amplitude: float = 0.0,
+        pitch_period: float = 60.0,
+        fixed: Mapping[str, float] | None = None,
+    ) -> None:
+        for name, v in (("yaw0", yaw0), ("pitch0", pitch0), ("roll0", roll0),
+                        ("yaw_rate", yaw_rate), ("roll_rate", roll_rate),
+                        ("pitch_amplitude", pitch_amplitude), *(
+                            (f"center[{i}]", c) for i, c in enumerate(center))):
+            if not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number, got {v!r}")
+        if len(center) != 3:
+            raise ValueError(f"center: expected (x, y, z), got {center!r}")
+        if not (pitch_period > 0 and math.isfinite(pitch_period)):
+            raise ValueError(f"pitch_period: expected a positive time, got {pitch_period!r}")
+        if abs(pitch0) + abs(pitch_amplitude) >= math.pi / 2:
+            raise ValueError("pitch_amplitude: |pitch0| + |pitch_amplitude| must stay below "
+                             "90 deg (the cluster attitude's gimbal lock)")
+        ori = _orientation_indices(cluster, "a tumble", 2)
+        if len(ori) < 3 and (roll_rate or roll0):
+            raise ValueError(f"roll_rate: {cluster.name} has no roll (a line's roll is "
+                             "undefined); give 0")
+        self.cluster = cluster
+        self._ori = ori
+        self.center = tuple(float(c) for c in center)
+        self.yaw0, self.pitch0, self.roll0 = float(yaw0), float(pitch0), float(roll0)
+        self.yaw_rate, self.roll_rate = float(yaw_rate), float(roll_rate)
+        self.pitch_amplitude = float(pitch_amplitude)
+        self.pitch_period = float(pitch_period)
+        self._base = _wrap(_vector(cluster, fixed or {}, None, "fixed"), cluster.angle_mask)
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        C = self._base.copy()
+        dC = np.zeros(self.cluster.size)
+        C[:3] = self.center
+        w = 2 * math.pi / self.pitch_period
+        iy, ip = self._ori[0], self._ori[1]
+        C[iy] = self.yaw0 + self.yaw_rate * t
+        dC[iy] = self.yaw_rate
+        C[ip] = self.pitch0 + self.pitch_amplitude * math.sin(w * t)
+        dC[ip] = self.pitch_amplitude * w * math.cos(w * t)
+        if len(self._ori) > 2:
+            ir = self._ori[2]
+            C[ir] = self.roll0 + self.roll_rate * t
+            dC[ir] = self.roll_rate
+        return _wrap(C, self.cluster.angle_mask), dC

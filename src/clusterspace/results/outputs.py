@@ -239,8 +239,7 @@ class ClusterLog:
         if np.isfinite(R_true).all():
             entities.append(_entity(t, R_true, n, "true", _TRUE_COLOR))
             self._poses.log(PosesInFrame(timestamp=_stamp(t), frame_id="world",
-                                         poses=[_pose(*R_true[3 * i: 3 * i + 3])
-                                                for i in range(n)]), log_time=ns)
+                                         poses=_robot_poses(R_true, n)), log_time=ns)
         if np.isfinite(R_hat).all():
             entities.append(_entity(t, R_hat, n, "estimated", _EST_COLOR))
         if entities:
@@ -255,8 +254,7 @@ class ClusterLog:
         ns = round(wall * 1e9)
         stamp = _stamp(wall)
         self._poses.log(PosesInFrame(timestamp=stamp, frame_id="world",
-                                     poses=[_pose(*R[3 * i: 3 * i + 3]) for i in range(n)]),
-                        log_time=ns)
+                                     poses=_robot_poses(R, n)), log_time=ns)
         self._scene.log(SceneUpdate(entities=[_entity(wall, R, n, "true", _TRUE_COLOR)]),
                         log_time=ns)
 
@@ -371,11 +369,40 @@ def _stamp(t: float) -> Any:
     return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def _pose(x: float, y: float, yaw: float) -> Any:
+def _pose(x: float, y: float, yaw: float, z: float = 0.0, roll: float = 0.0,
+          pitch: float = 0.0) -> Any:
+    """A Foxglove pose: position and the quaternion of ``Rz(yaw) Ry(pitch) Rx(roll)``."""
     from foxglove.messages import Pose, Quaternion, Vector3
 
-    return Pose(position=Vector3(x=float(x), y=float(y), z=0.0),
-                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return Pose(position=Vector3(x=float(x), y=float(y), z=float(z)),
+                orientation=Quaternion(x=sr * cp * cy - cr * sp * sy,
+                                       y=cr * sp * cy + sr * cp * sy,
+                                       z=cr * cp * sy - sr * sp * cy,
+                                       w=cr * cp * cy + sr * sp * sy))
+
+
+def _robot_blocks(R: np.ndarray, n: int) -> list[tuple[float, ...]]:
+    """Each robot's ``(x, y, z, roll, pitch, yaw)`` from its block of the robot vector:
+    planar ``(x, y, yaw)``, 4-DOF ``(x, y, z, yaw)`` or 6-DOF ``(x, y, z, roll, pitch, yaw)``."""
+    m = R.size // n
+    out = []
+    for i in range(n):
+        b = [float(v) for v in R[m * i: m * i + m]]
+        if m == 3:
+            out.append((b[0], b[1], 0.0, 0.0, 0.0, b[2]))
+        elif m == 4:
+            out.append((b[0], b[1], b[2], 0.0, 0.0, b[3]))
+        else:
+            out.append(tuple(b[:6]))
+    return out
+
+
+def _robot_poses(R: np.ndarray, n: int) -> list:
+    return [_pose(x, y, yaw, z=z, roll=r, pitch=p)
+            for x, y, z, r, p, yaw in _robot_blocks(R, n)]
 
 
 def _entity(t: float, R: np.ndarray, n: int, ident: str, rgba: tuple) -> Any:
@@ -389,12 +416,13 @@ def _entity(t: float, R: np.ndarray, n: int, ident: str, rgba: tuple) -> Any:
     )
 
     color = Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
-    poses = [(float(R[3 * i]), float(R[3 * i + 1]), float(R[3 * i + 2])) for i in range(n)]
-    arrows = [ArrowPrimitive(pose=_pose(*p), shaft_length=0.6, shaft_diameter=0.15,
-                             head_length=0.3, head_diameter=0.35, color=color) for p in poses]
+    blocks = _robot_blocks(R, n)  # full 3-D poses of 4-DOF and 6-DOF robots
+    arrows = [ArrowPrimitive(pose=p, shaft_length=0.6, shaft_diameter=0.15,
+                             head_length=0.3, head_diameter=0.35, color=color)
+              for p in _robot_poses(R, n)]
     shape = LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0, 0.0),
                           thickness=0.08, scale_invariant=False,
-                          points=[Point3(x=x, y=y, z=0.0) for x, y, _ in poses], color=color)
+                          points=[Point3(x=b[0], y=b[1], z=b[2]) for b in blocks], color=color)
     return SceneEntity(timestamp=_stamp(t), frame_id="world", id=ident, arrows=arrows,
                        lines=[shape])
 

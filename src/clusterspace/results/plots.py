@@ -8,6 +8,10 @@
 ``history.png``
     each controlled variable against time: estimated, true and desired (angles in degrees, in
     the scenario's heading convention).
+``paths3d.png``
+    3-D clusters, instead of ``overhead.png``: a perspective view of every robot's true path,
+    the true and desired centroid paths and the formation (with each robot's forward axis) at
+    snapshots, beside its top (x-y) and side (x-z) projections (:func:`spatial_figure`).
 ``obstacles.png``
     scenarios with obstacles: the obstacles, robot paths and footprints to scale at snapshots.
 ``demo/history.png``
@@ -49,6 +53,7 @@ __all__ = [
     "read_results",
     "robot_color",
     "snapshot_indices",
+    "spatial_figure",
     "write_comparison_history",
     "write_plots",
     "write_run_plots",
@@ -567,8 +572,14 @@ def write_plots(
     shapes: int = 7,
     obstacles: Sequence[Any] = (),
 ) -> list[Path]:
-    """Write ``overhead.png`` and ``history.png`` into ``folder``; returns their paths."""
+    """Write ``overhead.png`` (3-D clusters: ``paths3d.png``) and ``history.png`` into
+    ``folder``; returns their paths."""
     folder = Path(folder)
+    if cluster.p != 2:
+        return [_save(spatial_figure(rec, cluster, title=title, shapes=shapes),
+                      folder / "paths3d.png"),
+                _save(history_figure(rec, cluster, controlled, convention, title),
+                      folder / "history.png")]
     return [
         _save(overhead_figure(rec, cluster, obstacles=obstacles, title=title, shapes=shapes),
               folder / "overhead.png"),
@@ -662,3 +673,109 @@ def write_comparison_history(path: Path, folders: Sequence[Path], labels: Sequen
                              ) -> Path:
     """Write :func:`comparison_history_figure` to ``path``."""
     return _save(comparison_history_figure(folders, labels), Path(path))
+
+
+# ------------------------------------------------------------------------------ 3-D runs
+def _robot_frames(R: NDArray, n: int) -> tuple[NDArray, NDArray]:
+    """Positions ``(K, n, 3)`` and forward (body x) axes ``(K, n, 3)`` of 4-DOF ``(x, y, z,
+    yaw)`` or 6-DOF ``(x, y, z, roll, pitch, yaw)`` robots (``R = Rz Ry Rx``)."""
+    m = R.shape[1] // n
+    B = R.reshape(len(R), n, m)
+    P = B[:, :, :3]
+    yaw = B[:, :, m - 1]
+    pitch = B[:, :, 4] if m == 6 else np.zeros_like(yaw)
+    fwd = np.stack([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)],
+                   axis=-1)
+    return P, fwd
+
+
+def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 7) -> Any:
+    """The paths of a 3-D run (``paths3d.png``): perspective view, top and side projections.
+
+    The perspective view (left) shows every robot's true path, the true and desired centroid
+    paths, and the formation at evenly spaced snapshots (outline coloured by time, each
+    robot's forward axis as an arrow); the top view (x-y) and side view (x-z) on the right
+    show the same paths and outlines, with the snapshot times labelled in the top view.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        With its layout final and ``fig.time_labels`` (the Text per snapshot in the top view,
+        None where it was left out).
+    """
+    plt = _pyplot()
+    n = cluster.n
+    R = np.asarray(rec.R_true, dtype=float)
+    P, fwd = _robot_frames(R, n)
+    fig = plt.figure(figsize=(14.0, 7.6), dpi=DPI)
+    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.0, 1.05], left=0.02, right=0.98,
+                          bottom=0.14, top=0.92, wspace=0.28, hspace=0.3)
+    ax3 = fig.add_subplot(gs[:, :2], projection="3d")
+    top = fig.add_subplot(gs[0, 2])
+    side = fig.add_subplot(gs[1, 2])
+    ix, iy, iz = cluster.index("xc"), cluster.index("yc"), cluster.index("zc")
+    ok = np.isfinite(P.reshape(len(P), -1)).all(axis=1)
+    pts = P[ok].reshape(-1, 3)
+    extent = float(np.ptp(pts, axis=0).max()) if len(pts) else 1.0
+    arrow = 0.07 * max(extent, 5.0)
+    good = np.flatnonzero(ok)
+    snaps = ([int(k) for k in np.unique(good[np.linspace(0, len(good) - 1, shapes)
+                                             .round().astype(int)])]
+             if len(good) and shapes > 0 else [])
+    cols, cmap, norm = _snapshot_colors(rec.t, [(a, a) for a in snaps])
+    views = ((top, 0, 1, "x east (m)", "y north (m)", "top view (x-y)"),
+             (side, 0, 2, "x east (m)", "z up (m)", "side view (x-z)"))
+    for i in range(n):
+        lab = f"robot {i + 1} true path"
+        ax3.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], color=robot_color(i), lw=1.2, label=lab)
+        for ax, a, b, *_ in views:
+            ax.plot(P[:, i, a], P[:, i, b], color=robot_color(i), lw=1.1, label=lab)
+    for C, style, col, lab in ((rec.C_des, "--", DESIRED_COLOR, "desired centroid"),
+                               (rec.C_true, "-", TRUE_COLOR, "true centroid")):
+        ax3.plot(C[:, ix], C[:, iy], C[:, iz], style, color=col, lw=1.0, label=lab)
+        for ax, a, b, *_ in views:
+            c = C[:, [ix, iy, iz]]
+            ax.plot(c[:, a], c[:, b], style, color=col, lw=0.9, label=lab)
+    anchors, avoid = [], []
+    for k, col in zip(snaps, cols, strict=True):
+        loop = np.vstack([P[k], P[k][:1]])
+        ax3.plot(loop[:, 0], loop[:, 1], loop[:, 2], color=col, lw=1.2,
+                 label="formation at snapshot time")
+        ax3.quiver(P[k, :, 0], P[k, :, 1], P[k, :, 2], fwd[k, :, 0], fwd[k, :, 1],
+                   fwd[k, :, 2], length=arrow, color=[robot_color(i) for i in range(n)],
+                   arrow_length_ratio=0.35, lw=1.0, label="robot forward axis at snapshot")
+        for ax, a, b, *_ in views:
+            ax.plot(loop[:, a], loop[:, b], color=col, lw=1.0,
+                    label="formation at snapshot time")
+        c = P[k].mean(axis=0)
+        anchors.append(np.vstack([c[:2], _edge_samples(P[k][:, :2], 4)[1:]]))
+        avoid.append(_edge_samples(P[k][:, :2]))
+    for i in range(n):
+        avoid.append(_finite_rows(P[:: max(5, len(P) // 400), i, :2]))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1.0) * 1.05
+    ax3.set_xlim(mid[0] - half, mid[0] + half)
+    ax3.set_ylim(mid[1] - half, mid[1] + half)
+    ax3.set_zlim(mid[2] - half, mid[2] + half)
+    ax3.set_box_aspect((1, 1, 1))
+    ax3.view_init(elev=24, azim=-58)
+    ax3.set_xlabel("x east (m)")
+    ax3.set_ylabel("y north (m)")
+    ax3.set_zlabel("z up (m)")
+    ax3.set_title(f"{title}: robot paths in 3-D" if title else "robot paths in 3-D")
+    for ax, _a, _b, xl, yl, tt in views:
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.set_title(tt, fontsize=10)
+        ax.grid(True, alpha=0.3)
+    legend_with_every_series(ax3, fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0))
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    cax = fig.add_axes((0.12, 0.06, 0.45, 0.018))
+    cb = fig.colorbar(sm, cax=cax, orientation="horizontal")
+    cb.set_label("snapshot time (s): formation outlines and their time labels")
+    _freeze_layout(fig)
+    texts = [f"t={rec.t[k]:.0f} s" for k in snaps]
+    fig.time_labels = place_labels(top, anchors, texts, cols,
+                                   np.vstack(avoid) if avoid else None)
+    return fig

@@ -28,6 +28,12 @@ from clusterspace.scenario.schema import (
     load_scenario,
 )
 from clusterspace.scenario.sections import AvoidanceConfig
+from clusterspace.scenario.sections3d import (
+    ATTITUDE_MODELS,
+    HelixConfig,
+    MovesConfig,
+    TumbleConfig,
+)
 
 if TYPE_CHECKING:
     from clusterspace.loop import Plant, Session
@@ -41,10 +47,14 @@ __all__ = [
     "make_cluster",
     "make_controller",
     "make_desired",
+    "make_desired_3d",
     "make_estimator",
+    "make_estimator_3d",
     "make_obstacles",
     "make_robot",
+    "make_robot_3d",
     "make_sensors",
+    "make_sensors_3d",
     "supervise",
 ]
 
@@ -114,6 +124,8 @@ def _vector(cl: Any, values: dict[str, float], default: np.ndarray | None = None
 def initial_poses(sc: Scenario, cl: Any) -> np.ndarray:
     """The robots' initial poses ``R0`` (N,), ENU."""
     conv = sc.heading_convention
+    if sc.initial.poses is not None and cl.p != 2:
+        return _spatial_poses(sc)
     if sc.initial.poses is not None:
         R = []
         for x, y, h in sc.initial.poses:
@@ -132,6 +144,8 @@ def make_robot(sc: Scenario, n: int) -> Any:
     from clusterspace.models import DifferentialDriveRobot, HolonomicRobot
 
     r = sc.robots
+    if r.model in _SPATIAL_MODELS:
+        return make_robot_3d(sc, n)
     if r.model == "differential_drive":
         return DifferentialDriveRobot(
             n,
@@ -158,6 +172,8 @@ def make_sensors(sc: Scenario) -> list[Any]:
     from clusterspace.models import GPS, Compass, Odometry
 
     s = sc.sensors
+    if sc.robots.model in _SPATIAL_MODELS:
+        return make_sensors_3d(sc)
     out: list[Any] = []
     if s.gps is not None:
         g = s.gps
@@ -208,6 +224,8 @@ def make_estimator(sc: Scenario, n: int, cluster: Any = None, formation: Any = N
     from clusterspace.models import ClusterEstimator, FusedEstimator, RawEstimator, cep_to_sigma
 
     e = sc.estimator
+    if sc.robots.model in _SPATIAL_MODELS:
+        return make_estimator_3d(sc, n)
     heading_timeout = e.heading_timeout_s if e.heading_timeout_s is not None else e.timeout_s
     position_timeout = e.position_timeout_s if e.position_timeout_s is not None else e.timeout_s
     if e.type == "raw":
@@ -277,6 +295,8 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
 
     conv = sc.heading_convention
     d = sc.desired
+    if isinstance(d, HelixConfig | TumbleConfig | MovesConfig):
+        return make_desired_3d(sc, cl, C0)
     if isinstance(d, RegulationConfig):
         base = _vector(cl, cluster_values(cl, d.values, conv), C0)
         steps = [(s.t, cluster_values(cl, s.values, conv)) for s in d.steps]
@@ -480,3 +500,145 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
         accel_limit=accel, angular_accel_limit=None if ang is None else math.radians(ang),
         safety=safety, policy=policy,
     )
+
+
+# ------------------------------------------------------------------------------ 3-D parts
+_SPATIAL_MODELS = tuple(ATTITUDE_MODELS)
+
+
+def _spatial_poses(sc: Scenario) -> np.ndarray:
+    """The initial robot vector from ``[x, y, z, yaw]`` or ``[x, y, z, roll, pitch, yaw]``
+    poses in degrees (ENU)."""
+    R: list[float] = []
+    for pose in sc.initial.poses or ():
+        R += [float(v) for v in pose[:3]]
+        R += [float(wrap_angle(math.radians(a))) for a in pose[3:]]
+    return np.array(R)
+
+
+def _given(cfg: Any, mapping: dict[str, tuple[str, Any]]) -> dict[str, Any]:
+    """Keyword arguments for the fields of ``cfg`` the file gives, converted."""
+    return {kw: conv(getattr(cfg, f)) for f, (kw, conv) in mapping.items()
+            if f in cfg.model_fields_set and getattr(cfg, f) is not None}
+
+
+def make_robot_3d(sc: Scenario, n: int) -> Any:
+    """The scenario's 3-D robot model (:mod:`clusterspace.models.robots3d`) for ``n``
+    robots: the fields ``[robots]`` gives, the model's own defaults for the rest; its
+    integration step is ``robots.internal_step``."""
+    from clusterspace.models import BlimpRobot, MultirotorRobot, RigidBodyRobot
+
+    r = sc.robots
+    same = (lambda v: float(v))  # noqa: E731
+    rad = math.radians
+    common = {"velocity_time_constant": ("tau", same), "max_speed": ("max_speed", same),
+              "max_accel": ("max_accel", same)}
+    if r.model == "rigid_body":
+        kw = _given(r, {**common, "max_turn_rate": ("max_angular_rate", rad),
+                        "max_angular_accel": ("max_angular_accel", rad)})
+        return RigidBodyRobot(n, max_step=r.internal_step, **kw)
+    four = {**common, "max_climb_rate": ("max_climb_rate", same),
+            "max_descent_rate": ("max_descent_rate", same),
+            "max_turn_rate": ("max_yaw_rate", rad), "max_angular_accel": ("max_yaw_accel", rad)}
+    if r.model == "blimp":
+        kw = _given(r, {**four, "look_ahead": ("lookahead", same)})
+        return BlimpRobot(n, max_step=r.internal_step, **kw)
+    return MultirotorRobot(n, max_step=r.internal_step, **_given(r, four))
+
+
+def make_sensors_3d(sc: Scenario) -> list[Any]:
+    """The 3-D sensor models: GPS with its vertical error, barometer, AHRS, in that order."""
+    from clusterspace.models import GPS3D, AttitudeSensor, Barometer
+
+    s = sc.sensors
+    out: list[Any] = []
+    if s.gps is not None:
+        g = s.gps
+        out.append(GPS3D(g.rate_hz, g.cep_m, g.latency_s, g.dropout, hdop=g.hdop, vdop=g.vdop,
+                         stagger=not g.synchronized, outages=[tuple(w) for w in g.outages],
+                         correlated_sigma_m=g.correlated_sigma_m,
+                         correlation_time_s=g.correlation_time_s))
+    if s.barometer is not None:
+        b = s.barometer
+        out.append(Barometer(b.rate_hz, b.sigma_m, b.latency_s, b.dropout, bias_m=b.bias_m,
+                             bias_sigma_m=b.bias_sigma_m,
+                             drift_m_per_sqrt_s=b.drift_m_per_sqrt_s,
+                             stagger=not b.synchronized))
+    if s.attitude is not None:
+        a = s.attitude
+        out.append(AttitudeSensor(a.rate_hz, math.radians(a.sigma_roll_pitch_deg),
+                                  math.radians(a.sigma_yaw_deg), a.latency_s, a.dropout,
+                                  yaw_bias_rad=math.radians(a.yaw_bias_deg),
+                                  stagger=not a.synchronized))
+    return out
+
+
+def make_estimator_3d(sc: Scenario, n: int) -> Any:
+    """The 3-D estimator (:mod:`clusterspace.models.estimator3d`): ``raw`` passes the latest
+    fix and attitude through; ``fused`` filters them, told the scenario's sensor noise (where
+    it is not zero: a filter needs a positive variance) and the robot model, whose limits
+    bound the commands it predicts with."""
+    from clusterspace.models import GPS3D, FusedEstimator3D, RawEstimator3D, cep_to_sigma
+
+    e = sc.estimator
+    dof = ATTITUDE_MODELS[sc.robots.model]
+    heading_timeout = e.heading_timeout_s if e.heading_timeout_s is not None else e.timeout_s
+    position_timeout = e.position_timeout_s if e.position_timeout_s is not None else e.timeout_s
+    if e.type == "raw":
+        return RawEstimator3D(n, dof=dof, position_timeout=position_timeout,
+                              heading_timeout=heading_timeout)
+    s = sc.sensors
+    kw: dict[str, Any] = {}
+    if s.gps is not None and s.gps.cep_m > 0:
+        kw["gps_sigma"] = cep_to_sigma(s.gps.cep_m)
+        kw["gps_vertical_sigma"] = GPS3D(cep_m=s.gps.cep_m, hdop=s.gps.hdop,
+                                         vdop=s.gps.vdop).vertical_sigma_m
+    if s.barometer is not None and s.barometer.sigma_m > 0:
+        kw["barometer_sigma"] = s.barometer.sigma_m
+    if s.attitude is not None:
+        if s.attitude.sigma_roll_pitch_deg > 0:
+            kw["attitude_sigma_roll_pitch"] = math.radians(s.attitude.sigma_roll_pitch_deg)
+        if s.attitude.sigma_yaw_deg > 0:
+            kw["attitude_sigma_yaw"] = math.radians(s.attitude.sigma_yaw_deg)
+    if e.max_position_sigma_m is not None:
+        kw["max_position_sigma"] = e.max_position_sigma_m
+    kw.update(e.params)
+    return FusedEstimator3D(n, dof=dof, heading_timeout=heading_timeout,
+                            position_timeout=e.position_timeout_s,
+                            robot=make_robot_3d(sc, n), **kw)
+
+
+def make_desired_3d(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
+    """The 3-D desired motions (``helix``, ``tumble``) and smooth ``moves`` (any cluster),
+    ENU; variables a motion does not set hold their initial value ``C0`` (``moves``) or
+    their ``shape`` value (default 0)."""
+    from clusterspace.control import AttitudeBump, HelixTrajectory, TumbleTrajectory
+    from clusterspace.control.templates import SmoothMoves
+
+    conv = sc.heading_convention
+    d = sc.desired
+    if isinstance(d, MovesConfig):
+        legs = [(leg.duration, cluster_values(cl, leg.values, conv)) for leg in d.legs]
+        return SmoothMoves(cl, np.array(C0, dtype=float), legs, d.start_time)
+    fixed = cluster_values(cl, d.shape, conv)
+    if isinstance(d, HelixConfig):
+        bumps = []
+        for t in d.tilts:
+            amp = t.amplitude
+            if _var(cl, t.variable).is_angle:
+                amp = math.radians(amp)
+            bumps.append(AttitudeBump(t.variable, amp, start=t.start, rise=t.rise,
+                                      hold=t.hold))
+        z0 = float(C0[cl.index("zc")]) if d.altitude is None else d.altitude
+        return HelixTrajectory(
+            cl, center=(d.center[0], d.center[1]), diameter=d.diameter, speed=d.speed,
+            climb_rate=d.climb_rate, z0=z0, yaw0=math.radians(d.heading),
+            rotation_rate=math.radians(d.rotation_rate), phase0=math.radians(d.start_angle),
+            direction=1 if d.direction == "ccw" else -1, fixed=fixed, bumps=bumps)
+    assert isinstance(d, TumbleConfig)
+    center = tuple(float(v) for v in (C0[:3] if d.center is None else d.center))
+    return TumbleTrajectory(
+        cl, center=center, yaw0=math.radians(d.heading), pitch0=math.radians(d.pitch),
+        roll0=math.radians(d.roll), yaw_rate=math.radians(d.yaw_rate),
+        roll_rate=math.radians(d.roll_rate), pitch_amplitude=math.radians(d.pitch_amplitude),
+        pitch_period=d.pitch_period, fixed=fixed)

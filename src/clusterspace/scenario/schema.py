@@ -53,6 +53,15 @@ from clusterspace.scenario.sections import (
     ShapePolicyConfig,
     TemplatesConfig,
 )
+from clusterspace.scenario.sections3d import (
+    AttitudeConfig,
+    BarometerConfig,
+    HelixConfig,
+    MovesConfig,
+    TumbleConfig,
+    desired_names,
+    spatial_problems,
+)
 
 __all__ = [
     "Scenario",
@@ -84,7 +93,11 @@ class _Strict(BaseModel):
 class RobotsConfig(_Strict):
     """The robots: one model for all of them (the paper's Amigobots are identical)."""
 
-    model: Literal["differential_drive", "holonomic"] = "differential_drive"
+    model: Literal["differential_drive", "holonomic", "multirotor", "blimp",
+                   "rigid_body"] = "differential_drive"
+    """Planar clusters: ``differential_drive``, ``holonomic``; 3-D clusters: ``multirotor``,
+    ``blimp`` (4-DOF), ``rigid_body`` (6-DOF), whose fields not given here take the model's
+    own defaults (:mod:`clusterspace.models.robots3d`)."""
     max_speed: PosFloat = 1.0
     """On-board speed limit, m/s."""
     max_turn_rate: PosFloat = 100.0
@@ -99,6 +112,10 @@ class RobotsConfig(_Strict):
     """Look-ahead distance of the differential-drive adapter, m."""
     internal_step: PosFloat = 0.005
     """Integration step of the simulated plant, s (finer than the servo period)."""
+    max_climb_rate: PosFloat | None = None
+    """3-D robots: bound on the climb rate, m/s (default: the model's)."""
+    max_descent_rate: PosFloat | None = None
+    """3-D robots: bound on the descent rate, m/s (default: the model's)."""
 
 
 # ------------------------------------------------------------------------------ initial
@@ -107,8 +124,9 @@ class InitialConfig(_Strict):
 
     cluster: dict[str, Finite] | None = None
     """Cluster variables by name (angles in degrees); missing relative orientations are 0."""
-    poses: list[Triple] | None = None
-    """Per robot ``[x, y, heading]`` (m, m, deg)."""
+    poses: list[Annotated[list[_F], Field(min_length=3, max_length=6)]] | None = None
+    """Per robot ``[x, y, heading]`` (m, m, deg); 3-D: ``[x, y, z, yaw]`` (4-DOF) or
+    ``[x, y, z, roll, pitch, yaw]`` (6-DOF)."""
 
     @model_validator(mode="after")
     def _one_of(self) -> InitialConfig:
@@ -147,6 +165,11 @@ class GPSConfig(_Strict):
     random offset held for the run)."""
     common_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
     """Share of the correlated error's variance common to every receiver, in [0, 1]."""
+    hdop: PosFloat = 1.0
+    """3-D clusters: horizontal dilution of precision."""
+    vdop: PosFloat = 1.5
+    """3-D clusters: vertical dilution of precision; the vertical sigma is
+    ``sqrt(2) (vdop / hdop)`` times the horizontal per-axis one."""
 
 
 class MagneticDisturbance(_Strict):
@@ -208,6 +231,10 @@ class SensorsConfig(_Strict):
     gps: GPSConfig | None = Field(default_factory=GPSConfig)
     compass: CompassConfig | None = Field(default_factory=CompassConfig)
     odometry: OdometryConfig | None = None
+    barometer: BarometerConfig | None = None
+    """3-D clusters: a barometric altimeter per robot."""
+    attitude: AttitudeConfig | None = None
+    """3-D clusters: an attitude sensor (AHRS) per robot (they need one)."""
 
 
 # ---------------------------------------------------------------------------- estimator
@@ -265,6 +292,11 @@ class EstimatorConfig(_Strict):
             cls = FusedEstimator if self.type == "fused" else ClusterEstimator
             known = (set(inspect.signature(cls).parameters) - {"n", "cluster", "formation"}
                      - set(own))
+            if self.type == "fused":  # the 3-D filter's own (checked per cluster: sections3d)
+                from clusterspace.models import FusedEstimator3D
+
+                known |= set(inspect.signature(FusedEstimator3D).parameters) - {
+                    "n", "dof", "robot", "horizontal_options"} - set(own)
             for k in sorted(set(self.params) & set(own)):
                 raise ValueError(f"params.{k}: set estimator.{own[k]} instead")
             bad = sorted(set(self.params) - known)
@@ -375,7 +407,8 @@ class TimeTableConfig(_Strict):
 
 
 Desired = Annotated[
-    RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig,
+    RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig | HelixConfig
+    | TumbleConfig | MovesConfig,
     Field(discriminator="type"),
 ]
 
@@ -437,13 +470,8 @@ class Scenario(_Strict):
             cl = make_cluster(self.cluster, **self.cluster_params)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"cluster_params: {exc}") from exc
-        if cl.p != 2:
-            raise ValueError(
-                f"cluster: {self.cluster!r} is a 3-D cluster; scenarios (the simulator, the "
-                "pilot station, ROS 2) run planar clusters so far. Use it from Python: "
-                "docs/kinematics-3d.md")
         names = set(cl.cluster_vars)
-        problems: list[str] = []
+        problems: list[str] = spatial_problems(self, cl) if cl.p != 2 else []
 
         def check(where: str, keys: Any) -> None:
             for k in keys:
@@ -479,6 +507,26 @@ class Scenario(_Strict):
             check("desired.shape", d.shape)
         elif isinstance(d, WaypointsConfig):
             check("desired.fixed", d.fixed)
+        for where, keys in desired_names(d):
+            check(where, keys)
+        if cl.p == 2 and isinstance(d, HelixConfig | TumbleConfig):
+            problems.append(f"desired.type: {d.type!r} needs a 3-D cluster")
+        if cl.p == 2 and (self.robots.model not in ("differential_drive", "holonomic")):
+            problems.append(f"robots.model: {self.robots.model!r} robots fly 3-D clusters; "
+                            f"{self.cluster!r} is planar")
+        if cl.p == 2 and self.initial.poses is not None and any(
+                len(p) != 3 for p in self.initial.poses):
+            problems.append("initial.poses: expected [x, y, heading] per robot")
+        if cl.p == 2 and self.estimator.type == "fused" and self.estimator.params:
+            import inspect
+
+            from clusterspace.models import FusedEstimator
+
+            bad = sorted(set(self.estimator.params)
+                         - set(inspect.signature(FusedEstimator).parameters))
+            if bad:
+                problems.append(f"estimator.params: {bad} are the 3-D fused estimator's; "
+                                f"{self.cluster!r} is planar")
         if not (c.kp or c.kd or c.ki):
             problems.append("controller: no gains; name at least one variable in kp")
         if self.scoring.start >= self.duration:
@@ -494,7 +542,7 @@ class Scenario(_Strict):
             )
         if self.sensors.gps is None:
             problems.append("sensors.gps: every estimator needs position fixes")
-        if self.sensors.compass is None and self.estimator.type == "raw":
+        if self.sensors.compass is None and self.estimator.type == "raw" and cl.p == 2:
             problems.append("sensors.compass: the raw estimator needs compass headings")
         if self.robots.model == "differential_drive":
             rel = {v.name for v in cl.cluster_variables if v.kind == "relative"}

@@ -25,11 +25,12 @@ class SimulatedPlant:
 
     Parameters
     ----------
-    robot : HolonomicRobot or DifferentialDriveRobot
-        The robot model of all ``n`` robots (``clusterspace.models.robots``):
+    robot : HolonomicRobot, DifferentialDriveRobot or a 3-D model
+        The robot model of all ``n`` robots (``clusterspace.models.robots``,
+        ``clusterspace.models.robots3d``):
         ``initial_state(pose)``, ``step(state, commands, dt) -> RobotState``,
         ``command_names``.
-    pose : array_like, shape (n, 3) or (3 n,)
+    pose : array_like, shape (n, m) or (m n,)
         Initial true poses (robots at rest).
     sensors : sequence
         Sensor models (``clusterspace.models.sensors``): each has
@@ -229,7 +230,7 @@ def build_plant(
     scenario: Any,
     rng: np.random.Generator | None = None,
     *,
-    vectorised: bool = True,
+    vectorised: bool | None = None,
     backend: str = "auto",
 ) -> SimulatedPlant:
     """The :class:`SimulatedPlant` a scenario describes.
@@ -240,7 +241,11 @@ def build_plant(
         Validated scenario, bundled name or TOML path.
     rng : numpy.random.Generator, optional
         Its random generator; default ``numpy.random.default_rng(scenario.seed)``.
-    vectorised, backend
+    vectorised : bool or None
+        Passed to the plant; None (default): the vectorised rollout for the planar models
+        that have one, the plain path for the 3-D models
+        (:mod:`clusterspace.models.robots3d`), which have none.
+    backend
         Passed to the plant.
     """
     from clusterspace.scenario.build import (
@@ -255,6 +260,10 @@ def build_plant(
     cl = make_cluster(sc)
     robot = make_robot(sc, cl.n)
     rng = np.random.default_rng(sc.seed) if rng is None else rng
+    if vectorised is None:
+        from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
+
+        vectorised = isinstance(robot, DifferentialDriveRobot | HolonomicRobot)
     return SimulatedPlant(
         robot, initial_poses(sc, cl), make_sensors(sc), rng,
         internal_step=sc.robots.internal_step, vectorised=vectorised, backend=backend,
