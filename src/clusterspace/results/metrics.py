@@ -21,7 +21,7 @@ regulation scenario also get
     same for ``C_hat``.
 
 Run-wide: ``max_robot_speed_commanded`` (largest world-frame speed ``hypot(xdot, ydot)`` of any
-robot command, m/s), ``compute_time`` (per-tick wall time of estimate, KIN, law, J^-1, limits
+robot command, m/s; 3-D clusters: the norm of ``(xdot, ydot, zdot)``), ``compute_time`` (per-tick wall time of estimate, KIN, law, J^-1, limits
 and adapters: ``median`` and ``p99`` in s), ``held_ticks``.
 """
 
@@ -119,7 +119,11 @@ def compute_metrics(
             )
         out["variables"][name] = v
     n = cluster.n
-    speeds = np.hypot(rec.dR_cmd[:, 0::3][:, :n], rec.dR_cmd[:, 1::3][:, :n])
+    if cluster.p == 2:
+        speeds = np.hypot(rec.dR_cmd[:, 0::3][:, :n], rec.dR_cmd[:, 1::3][:, :n])
+    else:  # 3-D robots: the norm of (xdot, ydot, zdot), the first three of each block
+        blocks = rec.dR_cmd.reshape(len(rec.dR_cmd), n, cluster.m)
+        speeds = np.linalg.norm(blocks[:, :, :3], axis=2)
     ct = rec.compute_time[np.isfinite(rec.compute_time)]
     out.update(
         scoring_window=[float(window[0]), float(window[1])],

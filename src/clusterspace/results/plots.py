@@ -576,7 +576,7 @@ def write_plots(
     ``folder``; returns their paths."""
     folder = Path(folder)
     if cluster.p != 2:
-        return [_save(spatial_figure(rec, cluster, title=title, shapes=shapes),
+        return [_save(spatial_figure(rec, cluster, title=title, shapes=min(shapes, 5)),
                       folder / "paths3d.png"),
                 _save(history_figure(rec, cluster, controlled, convention, title),
                       folder / "history.png")]
@@ -689,11 +689,12 @@ def _robot_frames(R: NDArray, n: int) -> tuple[NDArray, NDArray]:
     return P, fwd
 
 
-def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 7) -> Any:
+def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 5) -> Any:
     """The paths of a 3-D run (``paths3d.png``): perspective view, top and side projections.
 
     The perspective view (left) shows every robot's true path, the true and desired centroid
-    paths, and the formation at evenly spaced snapshots (outline coloured by time, each
+    paths, and the formation at snapshots spaced by how far the robots moved
+    (:func:`snapshot_indices`) (outline coloured by time, each
     robot's forward axis as an arrow); the top view (x-y) and side view (x-z) on the right
     show the same paths and outlines, with the snapshot times labelled in the top view.
 
@@ -707,9 +708,9 @@ def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 7) 
     n = cluster.n
     R = np.asarray(rec.R_true, dtype=float)
     P, fwd = _robot_frames(R, n)
-    fig = plt.figure(figsize=(14.0, 7.6), dpi=DPI)
-    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.0, 1.05], left=0.02, right=0.98,
-                          bottom=0.14, top=0.92, wspace=0.28, hspace=0.3)
+    fig = plt.figure(figsize=(15.0, 8.0), dpi=DPI)
+    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.0, 1.3], left=0.02, right=0.98,
+                          bottom=0.14, top=0.92, wspace=0.22, hspace=0.3)
     ax3 = fig.add_subplot(gs[:, :2], projection="3d")
     top = fig.add_subplot(gs[0, 2])
     side = fig.add_subplot(gs[1, 2])
@@ -718,11 +719,11 @@ def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 7) 
     pts = P[ok].reshape(-1, 3)
     extent = float(np.ptp(pts, axis=0).max()) if len(pts) else 1.0
     arrow = 0.07 * max(extent, 5.0)
-    good = np.flatnonzero(ok)
-    snaps = ([int(k) for k in np.unique(good[np.linspace(0, len(good) - 1, shapes)
-                                             .round().astype(int)])]
-             if len(good) and shapes > 0 else [])
-    cols, cmap, norm = _snapshot_colors(rec.t, [(a, a) for a in snaps])
+    # snapshots spaced by how far the robots moved horizontally, as in the overhead view
+    pairs = snapshot_indices(rec.t, P.reshape(len(P), 3 * n), n, target=shapes,
+                             min_step=0.05 * max(extent, 1.0))
+    snaps = [a for a, _b in pairs]
+    cols, cmap, norm = _snapshot_colors(rec.t, pairs)
     views = ((top, 0, 1, "x east (m)", "y north (m)", "top view (x-y)"),
              (side, 0, 2, "x east (m)", "z up (m)", "side view (x-z)"))
     for i in range(n):
@@ -747,8 +748,9 @@ def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 7) 
         for ax, a, b, *_ in views:
             ax.plot(loop[:, a], loop[:, b], color=col, lw=1.0,
                     label="formation at snapshot time")
+        # robot 1 first: a cluster tumbling in place keeps its centroid at one point
         c = P[k].mean(axis=0)
-        anchors.append(np.vstack([c[:2], _edge_samples(P[k][:, :2], 4)[1:]]))
+        anchors.append(np.vstack([P[k][:1, :2], c[:2], _edge_samples(P[k][:, :2], 4)[1:]]))
         avoid.append(_edge_samples(P[k][:, :2]))
     for i in range(n):
         avoid.append(_finite_rows(P[:: max(5, len(P) // 400), i, :2]))
@@ -771,11 +773,11 @@ def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 7) 
         ax.grid(True, alpha=0.3)
     legend_with_every_series(ax3, fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0))
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-    cax = fig.add_axes((0.12, 0.06, 0.45, 0.018))
+    cax = fig.add_axes((0.12, 0.06, 0.45, 0.018), label="<colorbar>")
     cb = fig.colorbar(sm, cax=cax, orientation="horizontal")
     cb.set_label("snapshot time (s): formation outlines and their time labels")
     _freeze_layout(fig)
-    texts = [f"t={rec.t[k]:.0f} s" for k in snaps]
+    texts = [_time_text(rec.t, a, b) for a, b in pairs]
     fig.time_labels = place_labels(top, anchors, texts, cols,
                                    np.vstack(avoid) if avoid else None)
     return fig

@@ -504,6 +504,8 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
 
 # ------------------------------------------------------------------------------ 3-D parts
 _SPATIAL_MODELS = tuple(ATTITUDE_MODELS)
+#: What the fused 3-D estimator is told of a sensor the scenario makes exact (sigma 0).
+_EXACT_SIGMA_M, _EXACT_SIGMA_DEG = 0.001, 0.01
 
 
 def _spatial_poses(sc: Scenario) -> np.ndarray:
@@ -577,7 +579,9 @@ def make_estimator_3d(sc: Scenario, n: int) -> Any:
     """The 3-D estimator (:mod:`clusterspace.models.estimator3d`): ``raw`` passes the latest
     fix and attitude through; ``fused`` filters them, told the scenario's sensor noise (where
     it is not zero: a filter needs a positive variance) and the robot model, whose limits
-    bound the commands it predicts with."""
+    bound the commands it predicts with (an exact sensor, sigma 0, is told as 1 mm or
+    0.01 deg). ``estimator.params`` of the planar filter
+    (``q_xy``, ``q_yaw``, ...) go to its horizontal filter."""
     from clusterspace.models import GPS3D, FusedEstimator3D, RawEstimator3D, cep_to_sigma
 
     e = sc.estimator
@@ -589,21 +593,29 @@ def make_estimator_3d(sc: Scenario, n: int) -> Any:
                               heading_timeout=heading_timeout)
     s = sc.sensors
     kw: dict[str, Any] = {}
-    if s.gps is not None and s.gps.cep_m > 0:
-        kw["gps_sigma"] = cep_to_sigma(s.gps.cep_m)
-        kw["gps_vertical_sigma"] = GPS3D(cep_m=s.gps.cep_m, hdop=s.gps.hdop,
-                                         vdop=s.gps.vdop).vertical_sigma_m
-    if s.barometer is not None and s.barometer.sigma_m > 0:
-        kw["barometer_sigma"] = s.barometer.sigma_m
+    # An exact sensor is told as the floor (a filter needs a positive variance), so a
+    # noise-free scenario's filter follows its sensors instead of its predictions.
+    m_floor, deg_floor = _EXACT_SIGMA_M, math.radians(_EXACT_SIGMA_DEG)
+    if s.gps is not None:
+        cep = s.gps.cep_m
+        kw["gps_sigma"] = max(cep_to_sigma(cep), m_floor)
+        kw["gps_vertical_sigma"] = max(GPS3D(cep_m=cep, hdop=s.gps.hdop,
+                                             vdop=s.gps.vdop).vertical_sigma_m, m_floor)
+    if s.barometer is not None:
+        kw["barometer_sigma"] = max(s.barometer.sigma_m, m_floor)
     if s.attitude is not None:
-        if s.attitude.sigma_roll_pitch_deg > 0:
-            kw["attitude_sigma_roll_pitch"] = math.radians(s.attitude.sigma_roll_pitch_deg)
-        if s.attitude.sigma_yaw_deg > 0:
-            kw["attitude_sigma_yaw"] = math.radians(s.attitude.sigma_yaw_deg)
+        kw["attitude_sigma_roll_pitch"] = max(math.radians(s.attitude.sigma_roll_pitch_deg),
+                                              deg_floor)
+        kw["attitude_sigma_yaw"] = max(math.radians(s.attitude.sigma_yaw_deg), deg_floor)
     if e.max_position_sigma_m is not None:
         kw["max_position_sigma"] = e.max_position_sigma_m
-    kw.update(e.params)
+    import inspect
+
+    own = set(inspect.signature(FusedEstimator3D).parameters)
+    kw.update({k: v for k, v in e.params.items() if k in own})
+    horizontal = {k: v for k, v in e.params.items() if k not in own}  # q_xy, q_yaw, ...
     return FusedEstimator3D(n, dof=dof, heading_timeout=heading_timeout,
+                            horizontal_options=horizontal,
                             position_timeout=e.position_timeout_s,
                             robot=make_robot_3d(sc, n), **kw)
 

@@ -227,12 +227,16 @@ def spatial_problems(sc: Any, cl: Any) -> list[str]:
     if e.type == "fused" and e.params:
         import inspect
 
-        from clusterspace.models import FusedEstimator3D
+        from clusterspace.models import FusedEstimator, FusedEstimator3D
 
         own = {"n", "dof", "robot", "backend", "gps_sigma", "gps_vertical_sigma",
                "barometer_sigma", "attitude_sigma_roll_pitch", "attitude_sigma_yaw",
-               "max_position_sigma", "heading_timeout", "position_timeout"}
-        known = set(inspect.signature(FusedEstimator3D).parameters) - own
+               "max_position_sigma", "heading_timeout", "position_timeout",
+               "horizontal_options", "compass_sigma", "odometry_sigma_v",
+               "odometry_sigma_omega", "odometry_timeout"}
+        # the horizontal filter's own (q_xy, q_yaw, ...) go to it (horizontal_options)
+        known = (set(inspect.signature(FusedEstimator3D).parameters)
+                 | set(inspect.signature(FusedEstimator).parameters)) - own
         bad = sorted(set(e.params) - known)
         if bad:
             problems.append(f"estimator.params: unknown {bad} for the 3-D fused estimator; "
