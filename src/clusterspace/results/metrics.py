@@ -22,7 +22,8 @@ regulation scenario also get
 
 Run-wide: ``max_robot_speed_commanded`` (largest world-frame speed ``hypot(xdot, ydot)`` of any
 robot command, m/s; 3-D clusters: the norm of ``(xdot, ydot, zdot)``), ``compute_time``
-(per-tick wall time of estimate, KIN, law, J^-1, limits and adapters: ``median`` and ``p99`` in s), ``held_ticks``.
+(per-tick wall time of estimate, KIN, law, J^-1, limits and adapters: ``median`` and ``p99``
+in s), ``held_ticks``.
 """
 
 from __future__ import annotations
