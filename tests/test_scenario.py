@@ -150,10 +150,16 @@ def test_timetable_scenario_reads_its_csv_next_to_the_file(tmp_path):
     assert abs(rec.C_true[late, cl.index("p")].mean() - 11.0) < 0.4
 
 
-def test_a_3d_cluster_is_refused_by_scenarios_with_a_pointer_to_python():
+def test_a_planar_scenario_turned_3d_is_told_what_a_3d_scenario_needs():
     from clusterspace.scenario.schema import ScenarioError, load_scenario, parse_scenario
 
     data = load_scenario("paper-fig7").model_dump(mode="json")
     data["cluster"] = "triangle3_4dof"
-    with pytest.raises(ScenarioError, match=r"'triangle3_4dof' is a 3-D cluster.*kinematics-3d"):
+    with pytest.raises(ScenarioError) as exc:
         parse_scenario(data, "drones.toml")
+    msg = str(exc.value)
+    for part in ("heading_convention: 'triangle3_4dof' is a 3-D cluster",
+                 "robots.model: 'differential_drive' is a planar robot",
+                 "sensors.attitude: 3-D robots need an attitude sensor",
+                 "controller.kp.thc: unknown cluster variable"):
+        assert part in msg, msg
