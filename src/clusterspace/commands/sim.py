@@ -68,7 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="simulate a scenario and write its results folder",
         description="Simulate SCENARIO (a TOML file or a bundled name: see 'clusterspace "
         "scenarios') and write scenario.json, timeseries.csv, log.mcap (Foxglove), "
-        "overhead.png, history.png, obstacles.png (scenarios with obstacles) and metrics.json "
+        "overhead.png (3-D clusters: paths3d.png), history.png, obstacles.png (scenarios with "
+        "obstacles) and metrics.json "
         "into OUT. The folder appears only when complete.",
     )
     p.add_argument("scenario", metavar="SCENARIO", help="TOML file or bundled scenario name")

@@ -6,7 +6,8 @@ failed or interrupted run leaves no half-written result passed off as complete; 
 scenario fails before anything is created.
 
 Folder contents: ``metrics.json`` (:mod:`clusterspace.results.metrics`), ``timeseries.csv``,
-``log.mcap`` (:mod:`clusterspace.results.outputs`), ``overhead.png``, ``history.png``
+``log.mcap`` (:mod:`clusterspace.results.outputs`), ``overhead.png`` (3-D clusters:
+``paths3d.png``), ``history.png``
 (:mod:`clusterspace.results.plots`) and
 ``scenario.json`` (the validated scenario as run).
 """
