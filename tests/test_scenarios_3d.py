@@ -96,6 +96,8 @@ def _minimal(**over) -> dict:
     ({"desired": {"type": "tumble", "pitch_amplitude": 89.5}}, "pitch_amplitude: |pitch|"),
     ({"desired": {"type": "moves", "legs": [{"duration": 5, "values": {"thc": 1}}]}},
      "desired.legs.0.values.thc"),
+    ({"desired": {"type": "circle"}}, "desired.type: 'circle' is a planar motion"),
+    ({"avoidance": {}}, "avoidance: planar only"),
 ])
 def test_the_schema_names_the_field_of_every_3d_mistake(over, field):
     with pytest.raises(ScenarioError) as exc:

@@ -241,6 +241,13 @@ def spatial_problems(sc: Any, cl: Any) -> list[str]:
         if bad:
             problems.append(f"estimator.params: unknown {bad} for the 3-D fused estimator; "
                             f"expected some of {sorted(known)}")
+    for section in ("obstacles", "avoidance", "templates", "shape_policy"):
+        if getattr(sc, section):
+            problems.append(f"{section}: planar only so far (2-D obstacles, fields and "
+                            "templates); remove it for a 3-D cluster")
+    if sc.desired.type in ("circle", "waypoints"):
+        problems.append(f"desired.type: {sc.desired.type!r} is a planar motion; 3-D clusters "
+                        "take 'helix', 'tumble', 'moves', 'regulation' or 'timetable'")
     if model == "blimp":
         rel = {v.name for v in cl.cluster_variables if v.kind == "relative"}
         for g in ("kp", "kd", "ki"):
