@@ -3,7 +3,9 @@ the obstacle, avoidance and template sections in :mod:`~clusterspace.scenario.se
 builders that turn one into running parts around a plant (:mod:`~clusterspace.scenario.build`).
 
 The bundled scenarios (``paper-fig6``, ``paper-fig7``, their ``-tuned`` versions, ``line-up``,
-``narrow-passage``) ship in ``clusterspace/scenario/scenarios``.
+``narrow-passage``, and the 3-D ``blimps-2``, ``drones-3``, ``spacecraft-3``) ship in
+``clusterspace/scenario/scenarios``; the 3-D sections are in
+:mod:`~clusterspace.scenario.sections3d`.
 
 >>> from clusterspace.scenario import load_scenario
 >>> sc = load_scenario("paper-fig7")
