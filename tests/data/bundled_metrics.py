@@ -9,8 +9,9 @@ into its own package and the sensing, estimation and control kernels were compil
 
 Regenerate it only for a change that is meant to change results, and say so in its commit.
 Changed since: ``paper-fig7-tuned`` (its estimator's ``q_xy`` retuned from a sweep, 20d14cf),
-rewritten alone for that one scenario. A scenario added later is added alone, leaving the
-others as they are::
+rewritten alone for that one scenario. A scenario added later (``plume-3``, the 3-D
+``blimps-2``, ``drones-3`` and ``spacecraft-3``, ...) is added alone, leaving the others as
+they are::
 
     PYTHONPATH=src python tests/data/bundled_metrics.py tests/data/bundled_metrics.json NAME...
 """
