@@ -1,4 +1,4 @@
-"""``clusterspace run``, ``demo``, ``sweep`` and ``scenarios``."""
+"""``clusterspace run``, ``demo``, ``sweep``, ``compare`` and ``scenarios``."""
 
 from __future__ import annotations
 
@@ -51,6 +51,28 @@ def _sweep(args: argparse.Namespace) -> int:
     print(f"{len(result.rows)} runs ({failed} failed) in {result.wall_s:.1f} s "
           f"({rate:.1f} runs/s on {result.workers} worker(s)); wrote {args.out}")
     return 1 if failed else 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from clusterspace.results.folder import results_folder
+    from clusterspace.scenario.build import as_scenario
+    from clusterspace.sim.compare import compare, markdown_table, parse_laws, parse_step, with_law
+
+    laws = parse_laws(args.laws)
+    step = parse_step(args.step) if args.step is not None else None
+    sc = as_scenario(args.scenario)
+    for law in laws:  # a law the scenario cannot run fails before anything is written
+        with_law(sc, law)
+    with results_folder(args.out, args.force, label="--out", tool="clusterspace compare") as tmp:
+        from clusterspace.sim.compare import write_comparison
+
+        result = compare(sc, laws, step=step, step_time=args.step_time,
+                         step_duration=args.step_duration, duration=args.duration,
+                         progress=not args.quiet)
+        write_comparison(result, tmp)
+    print(markdown_table(result))
+    print(f"wrote {args.out}")
+    return 0
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -118,6 +140,37 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "clusterspace did not write)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_sweep)
+
+    p = sub.add_parser(
+        "compare",
+        help="run several control laws on one scenario and seed, and compare them",
+        description="Run SCENARIO once per law (velocity: the velocity-level law its gains "
+        "make, on the robots' own velocity loops; jacobian_transpose, partitioned: the force "
+        "laws, which need a [dynamics] section), then a decoupling experiment per law (a step "
+        "in one cluster variable's setpoint, against the same run without it), and write "
+        "compare.csv, compare.md, compare.json (one table: tracking error per variable, peak "
+        "actuator commands, energy, decoupling) and compare.png into OUT. The folder appears "
+        "only when complete.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="TOML file or bundled scenario name")
+    p.add_argument("--laws", default="velocity,jacobian_transpose,partitioned",
+                   metavar="LAWS", help="comma-separated laws (default: all three)")
+    p.add_argument("--out", required=True, metavar="DIR", help="results folder")
+    p.add_argument("--step", default=None, metavar="VAR=SIZE",
+                   help="the decoupling step, in the file's units (m or deg), e.g. d=1 "
+                        "(default: the first shape length, by a fifth of its initial value)")
+    p.add_argument("--step-time", type=float, default=15.0, metavar="S",
+                   help="when the step comes, s (default 15)")
+    p.add_argument("--step-duration", type=float, default=40.0, metavar="S",
+                   help="how long the decoupling experiment runs after the step, s "
+                        "(default 40)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="run the scenario for this long instead of its duration, s")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier results folder (never a file or a folder "
+                        "clusterspace did not write)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_compare)
 
     p = sub.add_parser("scenarios", help="list the bundled scenarios")
     p.set_defaults(func=_list)

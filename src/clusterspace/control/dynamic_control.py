@@ -49,6 +49,9 @@ __all__ = [
     "LAWS",
     "ClusterModel",
     "DynamicClusterController",
+    "ForceLawController",
+    "ForceLawState",
+    "ForceStepInfo",
     "cluster_error",
     "critically_damped_gains",
     "jacobian_transpose_force",
@@ -271,3 +274,159 @@ class DynamicClusterController:
             self.e_int += cluster_error(self.model, C, C_des) * float(dt)
         self.last = dict(C=C, dC=dC, F_c=F_c, F_r=applied, scale=scale)
         return u
+
+
+# ---------------------------------------------------------------------------- in the loop
+class ForceLawState:
+    """The changing state of a :class:`ForceLawController`: the velocity observer, the
+    integral of the error and the last desired velocity (for ``C_ddot_des``).
+
+    Attributes
+    ----------
+    C, dC : ndarray or None
+        The observer's cluster pose and velocity (None before the first estimate).
+    ddC : ndarray
+        The acceleration the model predicts for the forces applied last tick.
+    e_int : ndarray
+        Integral of the error (partitioned law with integral action).
+    dC_des : ndarray or None
+        The desired velocity of the previous tick.
+    """
+
+    __slots__ = ("C", "dC", "dC_des", "ddC", "e_int")
+
+    def __init__(self, size: int) -> None:
+        self.C: NDArray[np.float64] | None = None
+        self.dC: NDArray[np.float64] | None = None
+        self.ddC = np.zeros(size)
+        self.e_int = np.zeros(size)
+        self.dC_des: NDArray[np.float64] | None = None
+
+
+class ForceStepInfo:
+    """What a :class:`ForceLawController` tick did (the session's ``ControlInfo``)."""
+
+    __slots__ = ("F_c", "condition", "reason", "saturated", "scale")
+
+    def __init__(self, condition: float, saturated: bool, reason: str, scale: float,
+                 F_c: NDArray[np.float64] | None) -> None:
+        self.condition = condition
+        self.saturated = saturated
+        self.reason = reason
+        self.scale = scale
+        self.F_c = F_c
+
+
+class ForceLawController:
+    """A force-level law as a servo-loop controller (``clusterspace.loop.Controller``).
+
+    The session hands a controller the estimated cluster pose only; the force laws also need
+    its velocity. A second-order Luenberger observer per cluster variable gives it, driven
+    by the acceleration the controller's model predicts for the forces it applied,
+    ``C_ddot_m = M_c^-1 (F_c - V_c - G_c)`` (so it does not lag while the cluster
+    accelerates), both poles at ``-observer_bandwidth``::
+
+        C_o' = dC_o + 2 w_o (C_hat - C_o),   dC_o' = C_ddot_m + w_o^2 (C_hat - C_o)
+
+    integrated once per tick. Its output takes the place of the velocity-level law's
+    ``dR_cmd``: the applied world-frame robot forces ``F_r = J^T F_c`` (N, N m), already
+    scaled as one vector into the actuator limits (:func:`limit_forces`);
+    :meth:`actuator_commands` is the matching adapter (the session's ``adapter``), which
+    allocates them to the actuators. ``C_ddot_des`` is the difference of successive desired
+    velocities.
+
+    Parameters
+    ----------
+    model : ClusterModel
+        The controller's model (a ``ClusterDynamics``, possibly mismatched with the plant).
+    law : {"partitioned", "jacobian_transpose"}
+    C0 : array, (N,)
+        The cluster pose the Jacobian-transpose gains are taken at (its ``diag(M_c)``).
+    bandwidth : float or array
+        Closed-loop bandwidth per variable, rad/s (critically damped).
+    integral : bool
+        Integral action (partitioned law), ``(s + w)^3``.
+    observer_bandwidth : float
+        Bandwidth of the velocity observer, rad/s.
+    condition_limit : float
+        Above this condition number of ``J^-1`` the tick commands zero ("singular").
+    """
+
+    def __init__(self, model: ClusterModel, law: str, C0: ArrayLike, *,
+                 bandwidth: ArrayLike = 0.5, integral: bool = False,
+                 observer_bandwidth: float = 4.0, condition_limit: float = 1e3) -> None:
+        if law not in LAWS:
+            raise ValueError(f"law: expected one of {LAWS}, got {law!r}")
+        if not (np.isfinite(observer_bandwidth) and observer_bandwidth > 0):
+            raise ValueError(f"observer_bandwidth: expected a number > 0 (rad/s), got "
+                             f"{observer_bandwidth!r}")
+        self.model = model
+        self.cluster = model.cluster
+        self.law = law
+        N = self.cluster.size
+        self.Kp, self.Kv, self.Ki = critically_damped_gains(bandwidth, N, integral=integral)
+        if law == "jacobian_transpose":
+            # the same nominal response as the partitioned law at C0 (DynamicClusterController)
+            M_c, _, _ = model.terms(np.asarray(C0, dtype=float), np.zeros(N))
+            m = np.diag(M_c)
+            self.stiffness = m * self.Kp
+            self.damping = 2 * np.sqrt(self.stiffness * m)
+        self.observer_bandwidth = float(observer_bandwidth)
+        self.condition_limit = float(condition_limit)
+
+    def initial_state(self) -> ForceLawState:
+        """A fresh state: no observer estimate, no integral."""
+        return ForceLawState(self.cluster.size)
+
+    def _observe(self, state: ForceLawState, C_hat: NDArray[np.float64], dt: float) -> None:
+        if state.C is None:
+            state.C, state.dC = C_hat.copy(), np.zeros_like(C_hat)
+            return
+        w = self.observer_bandwidth
+        C_p = state.C + state.dC * dt + 0.5 * state.ddC * dt * dt  # predicted by the model
+        dC_p = state.dC + state.ddC * dt
+        r = cluster_error(self.model, C_p, C_hat)  # wrapped residual
+        state.C = C_p + 2 * w * dt * r
+        state.dC = dC_p + w * w * dt * r
+        mask = self.cluster.angle_mask
+        state.C[mask] = wrap_angle_array(state.C[mask])
+
+    def step(self, state: ForceLawState, C_hat: NDArray[np.float64], C_des: NDArray[np.float64],
+             dC_des: NDArray[np.float64], dt: float
+             ) -> tuple[NDArray[np.float64], ForceLawState, ForceStepInfo]:
+        """``(F_r, state, info)``: the applied robot forces (N,) for this tick."""
+        N = self.cluster.size
+        zero = np.zeros(N)
+        if not (np.isfinite(C_des).all() and np.isfinite(dC_des).all()):
+            return zero, self.initial_state(), ForceStepInfo(float("nan"), False, "no input",
+                                                             0.0, None)
+        C_hat = np.asarray(C_hat, dtype=float)
+        cond = float(self.cluster.condition(C_hat))  # inf where J^-1 is undefined
+        if not cond <= self.condition_limit:
+            return zero, self.initial_state(), ForceStepInfo(cond, False, "singular", 0.0, None)
+        self._observe(state, C_hat, dt)
+        C, dC = state.C, state.dC
+        ddC_des = zero if state.dC_des is None else (dC_des - state.dC_des) / dt
+        state.dC_des = np.array(dC_des, dtype=float)
+        if self.law == "partitioned":
+            F_c = partitioned_force(self.model, C, dC, C_des, dC_des, ddC_des, self.Kp,
+                                    self.Kv, self.Ki, state.e_int)
+        else:
+            F_c = jacobian_transpose_force(self.model, C, dC, C_des, dC_des, self.stiffness,
+                                           self.damping)
+        R = self.cluster.inverse(C)
+        _, F_r, scale = limit_forces(self.model, R, self.model.robot_forces(C, F_c))
+        M_c, V_c, G_c = self.model.terms(C, dC)
+        # the model's acceleration under the applied forces (fully actuated: scale F_c)
+        state.ddC = np.linalg.solve(M_c, scale * F_c - V_c - G_c)
+        if self.Ki.any() and scale >= 1.0:  # conditional integration: no wind-up
+            state.e_int = state.e_int + cluster_error(self.model, C, C_des) * float(dt)
+        return F_r, state, ForceStepInfo(cond, scale < 1.0, "", scale, F_c)
+
+    def actuator_commands(self, poses: ArrayLike, F_r: ArrayLike) -> NDArray[np.float64]:
+        """The adapter: actuator commands ``(n, k)`` for robot forces ``F_r`` at ``poses``
+        (``(n, 3)``; ``F_r`` as ``(n, 3)`` or ``(N,)``); zero forces give zero commands."""
+        R = np.asarray(poses, dtype=float).reshape(-1)
+        u = self.model.actuator_commands(R, np.asarray(F_r, dtype=float).reshape(-1))
+        act = self.model.model.actuation
+        return np.clip(u, act.lower, act.upper)  # rounding of the limited forces

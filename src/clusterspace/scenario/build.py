@@ -27,7 +27,7 @@ from clusterspace.scenario.schema import (
     WaypointsConfig,
     load_scenario,
 )
-from clusterspace.scenario.sections import AvoidanceConfig
+from clusterspace.scenario.sections import FORCE_LAWS, AvoidanceConfig
 
 if TYPE_CHECKING:
     from clusterspace.loop import Plant, Session
@@ -38,10 +38,12 @@ __all__ = [
     "cluster_rates",
     "cluster_values",
     "initial_poses",
+    "make_body",
     "make_cluster",
     "make_controller",
     "make_desired",
     "make_estimator",
+    "make_force_controller",
     "make_obstacles",
     "make_robot",
     "make_sensors",
@@ -331,7 +333,13 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
     cl = make_cluster(sc)
     robot = make_robot(sc, cl.n)
     C0 = cl.forward(initial_poses(sc, cl))
-    controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
+    adapter, command_names = robot.command, robot.command_names
+    if sc.controller.law in FORCE_LAWS:  # forces F_r, allocated to the actuators
+        controller = make_force_controller(sc, cl, C0)
+        adapter = controller.actuator_commands
+        command_names = controller.model.model.actuation.names
+    else:
+        controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
     desired = make_desired(sc, cl, C0)
     formation = C0 if sc.estimator.formation_prior else None  # where the robots were placed
     session = Session(
@@ -341,8 +349,8 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
         plant,
         desired,
         servo_rate_hz=sc.servo_rate_hz,
-        adapter=robot.command,
-        command_names=robot.command_names,
+        adapter=adapter,
+        command_names=command_names,
     )
     session.scenario = sc
     if hasattr(controller, "clock"):
@@ -480,3 +488,78 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
         accel_limit=accel, angular_accel_limit=None if ang is None else math.radians(ang),
         safety=safety, policy=policy,
     )
+
+
+# ------------------------------------------------------------ robot dynamics, force laws
+def make_body(sc: Scenario, *, model_of_controller: bool = False) -> Any:
+    """The robots' dynamic model (:class:`~clusterspace.models.dynamics.PlanarBody`) a
+    scenario's ``[dynamics]`` and ``[environment]`` describe, with the mean current and wind.
+
+    With ``model_of_controller`` it is the force laws' model instead: scaled by
+    ``controller.dynamic.mismatch`` and, for ``environment = "calm"``, without current and
+    wind.
+    """
+    from clusterspace.models.dynamics import (
+        Environment,
+        PlanarBody,
+        generalized_actuation,
+        otter_usv,
+    )
+
+    d = sc.dynamics
+    if d is None:
+        raise ValueError("dynamics: the scenario has no [dynamics] section")
+    e = sc.environment
+    env = Environment() if e is None else Environment(list(e.current), list(e.wind))
+    if d.preset == "otter":
+        body = otter_usv(payload=25.0 if d.payload is None else d.payload,
+                         fully_actuated=True, environment=env)
+    elif d.preset == "amigobot":
+        m = 3.6  # models.dynamics.amigobot's figures, on omni wheels
+        body = PlanarBody(name="AmigoBot (omni)", mass=m, inertia=m * (0.33**2 + 0.28**2) / 12,
+                          added_mass=np.zeros(3), linear_damping=np.array([4.0, 4.0, 0.1]),
+                          quadratic_damping=np.zeros(3),
+                          actuation=generalized_actuation(4.0, 4.0, 0.56), environment=env)
+    else:
+        body = PlanarBody(
+            name=d.kind or "rover", mass=float(d.mass), inertia=float(d.inertia),  # type: ignore[arg-type]
+            added_mass=np.asarray(d.added_mass or (0.0, 0.0, 0.0), dtype=float),
+            linear_damping=np.asarray(d.linear_damping, dtype=float),
+            quadratic_damping=np.asarray(d.quadratic_damping or (0.0, 0.0, 0.0), dtype=float),
+            actuation=generalized_actuation(*d.force_max),  # type: ignore[misc]
+            environment=env,
+            wind_area=np.asarray(d.wind_area or (0.0, 0.0, 0.0), dtype=float))
+    changes: dict[str, Any] = {}
+    for k in ("mass", "inertia", "added_mass", "linear_damping", "quadratic_damping",
+              "wind_area"):
+        v = getattr(d, k)
+        if v is not None and d.preset is not None:
+            changes[k] = float(v) if np.isscalar(v) else np.asarray(v, dtype=float)
+    if d.force_max is not None and d.preset is not None:
+        changes["actuation"] = generalized_actuation(*d.force_max)
+    if changes:
+        body = body.with_(**changes)
+    if model_of_controller:
+        mm = sc.controller.dynamic.mismatch
+        if mm.environment == "calm":
+            body = body.with_(current=np.zeros(2), wind=np.zeros(2))
+        body = body.with_(mass_scale=mm.mass, drag_scale=mm.drag)
+    return body
+
+
+def make_force_controller(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
+    """The scenario's force-level controller
+    (:class:`~clusterspace.control.dynamic_control.ForceLawController`) with its own model of
+    the robots (:func:`make_body` with ``model_of_controller``)."""
+    from clusterspace.control.dynamic_control import ForceLawController
+    from clusterspace.models.dynamics import ClusterDynamics
+
+    c = sc.controller
+    f = c.dynamic
+    w = np.full(cl.size, f.bandwidth)
+    for k, v in f.bandwidths.items():
+        w[cl.index(k)] = v
+    model = ClusterDynamics(cl, make_body(sc, model_of_controller=True))
+    return ForceLawController(model, c.law, C0, bandwidth=w, integral=f.integral,
+                              observer_bandwidth=f.observer_bandwidth,
+                              condition_limit=c.condition_limit)

@@ -49,9 +49,13 @@ from pydantic import (
 
 from clusterspace.scenario.sections import (
     AvoidanceConfig,
+    DynamicsConfig,
+    EnvironmentConfig,
+    ForceControlConfig,
     ObstacleConfig,
     ShapePolicyConfig,
     TemplatesConfig,
+    dynamics_problems,
 )
 
 __all__ = [
@@ -284,7 +288,11 @@ class LimitsConfig(_Strict):
 
 
 class ControllerConfig(_Strict):
-    law: Literal["P", "PD", "PID"] = "P"
+    law: Literal["P", "PD", "PID", "velocity", "jacobian_transpose", "partitioned"] = "P"
+    """The velocity-level law (``P``, ``PD``, ``PID``; ``velocity``: the one the gains
+    given make), or a force-level law on robots with ``[dynamics]``: ``jacobian_transpose``
+    or ``partitioned`` (``controller.dynamic``; the gains then serve the velocity law that
+    ``clusterspace compare`` runs beside them)."""
     feedforward: bool = True
     """Add the desired cluster velocity dC_des to the command (as ``ClusterController``;
     ``false`` is the paper's law)."""
@@ -302,6 +310,8 @@ class ControllerConfig(_Strict):
     inverse: Literal["exact", "dls"] = "exact"
     jacobian_every: Annotated[int, Field(ge=1)] = 1
     """Re-evaluate J^-1 every this many servo ticks (dual rate, paper Sec. VIII-C)."""
+    dynamic: ForceControlConfig = Field(default_factory=ForceControlConfig)
+    """The force laws' settings (``clusterspace.scenario.sections``)."""
 
     @model_validator(mode="after")
     def _law_matches_gains(self) -> ControllerConfig:
@@ -417,6 +427,9 @@ class Scenario(_Strict):
     avoidance: AvoidanceConfig | None = None
     templates: TemplatesConfig | None = None
     shape_policy: ShapePolicyConfig | None = None
+    # robots as rigid bodies with force inputs, and the water and air around them
+    dynamics: DynamicsConfig | None = None
+    environment: EnvironmentConfig | None = None
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 
@@ -506,6 +519,7 @@ class Scenario(_Strict):
                             "relative orientations (their heading follows their motion); "
                             "leave it uncontrolled"
                         )
+        problems += dynamics_problems(self, tuple(cl.cluster_vars))
         if problems:
             raise ValueError("; ".join(problems))
         return self
@@ -594,7 +608,7 @@ def load_scenario(spec: str | Path) -> Scenario:
             )
         text = (_bundled_folder() / f"{spec_s}.toml").read_text()
         source = spec_s
-        base = None
+        base = Path(str(_bundled_folder()))  # a bundled timetable's CSV lies beside it
     else:
         if path.is_dir():
             raise ScenarioError(f"scenario {spec_s!r}: is a directory, not a scenario file "

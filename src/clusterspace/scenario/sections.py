@@ -54,13 +54,19 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from clusterspace.control.avoidance import RepulsiveField, SafetyFilter
 
 __all__ = [
+    "FORCE_LAWS",
     "AvoidanceConfig",
     "CircleObstacle",
+    "DynamicsConfig",
+    "EnvironmentConfig",
     "EquivalentGeometryConfig",
+    "ForceControlConfig",
+    "MismatchConfig",
     "PolygonObstacle",
     "ShapePolicyConfig",
     "SwitchConfig",
     "TemplatesConfig",
+    "dynamics_problems",
 ]
 
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -189,3 +195,173 @@ class TemplatesConfig(_Strict):
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+
+# ------------------------------------------------------------- robot dynamics, force laws
+# ``[dynamics]``, ``[environment]`` and ``[controller.dynamic]`` (docs/dynamics.md): robots
+# integrated as rigid bodies with force inputs, the water and air they move in, and the
+# force-level laws' settings. Without ``[dynamics]`` a scenario runs the kinematic robots.
+
+#: The force-level values of ``controller.law`` (the others are the velocity-level law).
+FORCE_LAWS = ("jacobian_transpose", "partitioned")
+
+Triple3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Pair2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
+class _StrictTyped(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class DynamicsConfig(_StrictTyped):
+    """Every robot's dynamic model (one for all): a named preset, or a kind and parameters.
+
+    Presets (fully actuated, as the force laws need; docs/dynamics.md gives the sources):
+    ``"otter"``, the Maritime Robotics Otter USV with azimuthing thrusters
+    (:func:`~clusterspace.models.dynamics.otter_usv` with ``fully_actuated = true``);
+    ``"amigobot"``, the paper's AmigoBot's mass, inertia and rolling losses on omni wheels,
+    twice its wheel force along each axis. Parameters given beside a preset replace its own.
+    """
+
+    preset: Literal["otter", "amigobot"] | None = None
+    kind: Literal["rover", "vessel"] | None = None
+    """``rover``: no added mass, no current or wind load; ``vessel``: Fossen's 3-DOF form."""
+    mass: PosFloat | None = None
+    """Rigid-body mass, kg."""
+    inertia: PosFloat | None = None
+    """Yaw moment of inertia, kg m^2."""
+    added_mass: Triple3 | None = None
+    """``(-X_udot, -Y_vdot, -N_rdot)`` >= 0 (vessel)."""
+    linear_damping: Triple3 | None = None
+    """``(-X_u, -Y_v, -N_r)`` >= 0, N s/m and N m s."""
+    quadratic_damping: Triple3 | None = None
+    """``(-X_|u|u, -Y_|v|v, -N_|r|r)`` >= 0 (vessel)."""
+    force_max: Triple3 | None = None
+    """Largest surge force, sway force (N) and yaw moment (N m), each > 0."""
+    payload: NonNegFloat | None = None
+    """``otter`` only: payload mass, kg (default 25)."""
+    wind_area: Triple3 | None = None
+    """Vessel: ``(A_F, A_L, L_oa)``, frontal and lateral areas above water (m^2) and length
+    overall (m), for the wind load."""
+    velocity_bandwidth: PosFloat = 2.0
+    """The robots' own velocity loop (a PI autopilot tracking the velocity law's body-frame
+    ``(vx, vy, omega)`` commands at the integration step), rad/s; unused by the force laws."""
+
+    def problems(self) -> list[str]:
+        """What is missing or wrong, each naming its field (``dynamics.mass: ...``)."""
+        problems = []
+        if self.preset is None:
+            if self.kind is None:
+                problems.append("kind: give a preset ('otter', 'amigobot') or a kind "
+                                "('rover', 'vessel') with its parameters")
+            for k in ("mass", "inertia", "linear_damping", "force_max"):
+                if getattr(self, k) is None:
+                    problems.append(f"{k}: required without a preset")
+        elif self.kind is not None and self.kind != self.kind_of_preset:
+            problems.append(f"kind: preset {self.preset!r} is a {self.kind_of_preset}, got "
+                            f"{self.kind!r}")
+        if self.payload is not None and self.preset != "otter":
+            problems.append("payload: only the 'otter' preset takes a payload")
+        for k in ("added_mass", "linear_damping", "quadratic_damping", "wind_area"):
+            v = getattr(self, k)
+            if v is not None and min(v) < 0:
+                problems.append(f"{k}: expected values >= 0, got {v}")
+        if self.force_max is not None and min(self.force_max) <= 0:
+            problems.append(f"force_max: expected values > 0, got {self.force_max}")
+        if self.kind_of_preset == "rover":
+            for k in ("added_mass", "quadratic_damping", "wind_area"):
+                if getattr(self, k) is not None:
+                    problems.append(f"{k}: a rover has none (kind 'vessel' has)")
+        return [f"dynamics.{p}" for p in problems]
+
+    @property
+    def kind_of_preset(self) -> str:
+        """The model kind: the preset's, else ``kind``."""
+        if self.preset is not None:
+            return "vessel" if self.preset == "otter" else "rover"
+        return self.kind or "rover"
+
+
+class EnvironmentConfig(_StrictTyped):
+    """The water and air the robots move in (vessels only): constant current, wind, gusts.
+
+    Vectors are world-frame ``[east, north]`` velocities, m/s, where the water or air goes
+    (whatever the ``heading_convention``)."""
+
+    current: Pair2 = Field(default_factory=lambda: [0.0, 0.0])
+    wind: Pair2 = Field(default_factory=lambda: [0.0, 0.0])
+    """Mean wind."""
+    gust_sigma: NonNegFloat = 0.0
+    """Standard deviation of the gusts on each wind axis, m/s (a first-order Gauss-Markov
+    process per axis, the same for every robot, seeded by the scenario's seed)."""
+    gust_time_s: PosFloat = 5.0
+    """Correlation time of the gusts, s."""
+
+    @property
+    def calm(self) -> bool:
+        """No current, wind or gusts."""
+        return not (any(self.current) or any(self.wind) or self.gust_sigma > 0)
+
+
+class MismatchConfig(_StrictTyped):
+    """How the force laws' model of the robots differs from the plant's robots."""
+
+    mass: PosFloat = 1.0
+    """Factor on mass, inertia and added mass (1.3: the model is 30% heavier)."""
+    drag: PosFloat = 1.0
+    """Factor on linear and quadratic damping."""
+    environment: Literal["known", "calm"] = "known"
+    """``known``: the model has the scenario's current and mean wind (not the gusts);
+    ``calm``: it knows no current or wind (integral action then removes their offset)."""
+
+
+class ForceControlConfig(_StrictTyped):
+    """``[controller.dynamic]``: the force laws' bandwidths, integral action and model."""
+
+    bandwidth: PosFloat = 0.5
+    """Closed-loop bandwidth of every cluster variable, rad/s (critically damped)."""
+    bandwidths: dict[str, PosFloat] = Field(default_factory=dict)
+    """Per-variable bandwidths replacing ``bandwidth``, rad/s."""
+    integral: bool = False
+    """Integral action in the partitioned law (poles ``(s + w)^3``)."""
+    observer_bandwidth: PosFloat = 4.0
+    """The velocity observer's bandwidth, rad/s (the loop hands the law poses only)."""
+    mismatch: MismatchConfig = Field(default_factory=MismatchConfig)
+
+
+def dynamics_problems(sc: object, cluster_vars: tuple[str, ...]) -> list[str]:
+    """What is wrong with a scenario's dynamics, environment and force-law settings, each
+    naming its field (called by the scenario's validator)."""
+    problems: list[str] = []
+    c = sc.controller  # type: ignore[attr-defined]
+    dyn: DynamicsConfig | None = sc.dynamics  # type: ignore[attr-defined]
+    env: EnvironmentConfig | None = sc.environment  # type: ignore[attr-defined]
+    force = c.law in FORCE_LAWS
+    for k in c.dynamic.bandwidths:
+        if k not in cluster_vars:
+            problems.append(f"controller.dynamic.bandwidths.{k}: unknown cluster variable; "
+                            f"expected one of {list(cluster_vars)}")
+    if force and dyn is None:
+        problems.append(f"controller.law: {c.law!r} commands forces; it needs a [dynamics] "
+                        "section (the robots' dynamic model)")
+    if env is not None and dyn is None:
+        problems.append("environment: needs a [dynamics] section (kinematic robots feel no "
+                        "current or wind)")
+    if dyn is not None:
+        problems += dyn.problems()
+        if sc.robots.model != "holonomic":  # type: ignore[attr-defined]
+            problems.append("robots.model: robots with [dynamics] are fully actuated; expected "
+                            "'holonomic' (whose body-frame commands the velocity law sends)")
+        if env is not None and not env.calm and dyn.kind_of_preset == "rover":
+            problems.append("environment: a rover has no current or wind load; expected a "
+                            "vessel (kind 'vessel' or preset 'otter')")
+    if force:
+        if sc.estimator.type != "raw":  # type: ignore[attr-defined]
+            problems.append(f"estimator.type: the {sc.estimator.type!r} estimator "  # type: ignore[attr-defined]
+                            "predicts with commanded velocities, and force laws command "
+                            "forces; expected 'raw'")
+        if (sc.obstacles or sc.avoidance is not None  # type: ignore[attr-defined]
+                or sc.templates is not None or sc.shape_policy is not None):  # type: ignore[attr-defined]
+            problems.append(f"controller.law: {c.law!r} runs without obstacles, avoidance, "
+                            "templates or shape_policy (velocity-level sections)")
+    return problems

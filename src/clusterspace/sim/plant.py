@@ -232,7 +232,8 @@ def build_plant(
     vectorised: bool = True,
     backend: str = "auto",
 ) -> SimulatedPlant:
-    """The :class:`SimulatedPlant` a scenario describes.
+    """The :class:`SimulatedPlant` a scenario describes (for a scenario with ``[dynamics]``,
+    the :class:`~clusterspace.sim.dynamic_plant.DynamicPlant`).
 
     Parameters
     ----------
@@ -252,6 +253,10 @@ def build_plant(
     )
 
     sc = as_scenario(scenario)
+    if sc.dynamics is not None:  # rigid bodies with force inputs
+        from clusterspace.sim.dynamic_plant import build_dynamic_plant
+
+        return build_dynamic_plant(sc, rng)  # type: ignore[return-value]
     cl = make_cluster(sc)
     robot = make_robot(sc, cl.n)
     rng = np.random.default_rng(sc.seed) if rng is None else rng

@@ -35,7 +35,8 @@ from clusterspace.scenario.schema import Scenario
 if TYPE_CHECKING:
     from clusterspace.loop import Plant, Session
 
-__all__ = ["PAPER_FIG7_MSE", "build_session", "demo", "demo_table", "run", "simulate"]
+__all__ = ["PAPER_FIG7_MSE", "build_session", "demo", "demo_table", "dynamic_metrics", "run",
+           "simulate"]
 
 #: The paper's published Fig. 7 "mean square errors" (Sec. VII-B), read as mean squares of the
 #: sensed cluster state against the desired one, in m^2 and rad^2 (docs/design.md §4).
@@ -125,7 +126,29 @@ def simulate(
             bar.close()
         session.close()
     rec, metrics = score(sc, buf, session)
-    return rec, metrics, session
+    return rec, dynamic_metrics(sc, metrics, session.plant), session
+
+
+def dynamic_metrics(sc: Scenario, metrics: dict[str, Any], plant: Any) -> dict[str, Any]:
+    """``metrics`` of a run on rigid-body robots (``[dynamics]``), with the actuators' effort
+    (:attr:`~clusterspace.sim.dynamic_plant.DynamicPlant.effort`); under a force law the
+    robot-space output is a force (``dR_cmd`` holds ``F_r``), so its largest planar size is
+    ``max_robot_force_commanded`` (N), not a speed. Other runs' metrics are returned as
+    they are."""
+    effort = getattr(plant, "effort", None)
+    if sc.dynamics is None or effort is None:
+        return metrics
+    from clusterspace.scenario.sections import FORCE_LAWS
+
+    out = dict(metrics)
+    if sc.controller.law in FORCE_LAWS:
+        out["max_robot_force_commanded"] = out.pop("max_robot_speed_commanded")
+    out["effort"] = {
+        "peak": {k: float(v) for k, v in zip(effort["names"], effort["peak"], strict=True)},
+        "energy_J": float(effort["energy_J"]),
+        "effort_N2s": float(effort["effort_N2s"]),
+    }
+    return out
 
 
 def run(
