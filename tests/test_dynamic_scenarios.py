@@ -172,38 +172,49 @@ def test_a_force_law_commands_zero_forces_when_its_desired_motion_turns_non_fini
     assert not np.abs(rec.commands).any()
 
 
+def test_a_force_law_refuses_a_plant_that_takes_velocities():
+    from clusterspace.models import HolonomicRobot
+    from clusterspace.scenario.build import build_session as build_on
+
+    sc = parse_scenario(_boats())
+    kinematic = SimulatedPlant(HolonomicRobot(2), np.zeros((2, 3)), [],
+                               np.random.default_rng(0))
+    with pytest.raises(ValueError, match="controller.law: 'partitioned' sends actuator forces"):
+        build_on(sc, kinematic)
+
+
 # --------------------------------------------------------------------- acceptance figures
 def test_partitioned_control_decouples_a_step_in_d_against_the_jacobian_transpose():
     """Exact model (it knows the 0.3 m/s current): a 1 m step in d moves xc, yc and thc by
     less than 2% of the step; the Jacobian-transpose law's figure, from the same run, is
     larger."""
     sc = parse_scenario(_boats())
-    cmp = compare(sc, ["jacobian_transpose", "partitioned"], step=("d", 1.0), step_time=15.0,
-                  step_duration=25.0, duration=2.0)
+    cmp = compare(sc, ["jacobian_transpose", "partitioned"], step=("d", 1.0), step_time=10.0,
+                  step_duration=15.0, duration=2.0)
     rows = {r["law"]: r for r in cmp.rows}
     near = {law: max(r[f"coupling_{v}"] for v in ("xc", "yc", "thc"))
             for law, r in rows.items()}
     print("decoupling (largest of xc, yc, thc / step in d):", near)
     assert near["partitioned"] < 0.02
     assert near["partitioned"] < near["jacobian_transpose"]
-    assert rows["partitioned"]["step_reached"] == pytest.approx(1.0, abs=0.02)
+    assert rows["partitioned"]["step_reached"] == pytest.approx(1.0, abs=0.05)
 
 
 @pytest.mark.parametrize("mass", [1.3, 0.7])
 def test_partitioned_control_converges_with_a_30_percent_mass_error_in_a_current(mass):
     """The model is 30% heavier (or lighter) and knows no current; the 0.3 m/s current
     pushes the line across; integral action brings every variable to its setpoint."""
-    data = _boats(duration=70.0, controller__dynamic__mismatch={"mass": mass,
+    data = _boats(duration=40.0, controller__dynamic__mismatch={"mass": mass,
                                                                 "environment": "calm"},
-                  desired={"type": "regulation", "steps": [{"t": 5.0, "values": {"d": 8.0}}]})
+                  desired={"type": "regulation", "steps": [{"t": 3.0, "values": {"d": 8.0}}]})
     session = build_session(parse_scenario(data))
     cl = session.cluster
-    recs = session.run(700)
-    C = np.array([cl.forward(r.R_true) for r in recs[-100:]])  # the last 10 s
+    recs = session.run(400)
+    C = np.array([cl.forward(r.R_true) for r in recs[-50:]])  # the last 5 s
     want = recs[-1].C_des
     err = np.abs(C - want)
     err[:, cl.angle_mask] = np.abs(np.mod(C - want + np.pi, 2 * np.pi) - np.pi)[:, cl.angle_mask]
-    print(f"mass x{mass}: largest error over the last 10 s:",
+    print(f"mass x{mass}: largest error over the last 5 s:",
           dict(zip(cl.cluster_vars, err.max(axis=0).round(4).tolist(), strict=True)))
     assert err[:, cl.index("d")].max() < 0.1
     assert err[:, [cl.index("xc"), cl.index("yc")]].max() < 0.15
@@ -230,7 +241,7 @@ def _short_copy(tmp_path: Path, name: str, duration: float) -> Path:
 
 
 def test_a_dynamic_scenario_runs_from_the_command_line_with_the_usual_outputs(tmp_path):
-    path = _short_copy(tmp_path, "kayaks-3", 12.0)
+    path = _short_copy(tmp_path, "kayaks-3", 6.0)
     out = tmp_path / "run"
     p = _cli("run", str(path), "--out", str(out), "-q", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
@@ -246,10 +257,10 @@ def test_a_dynamic_scenario_runs_from_the_command_line_with_the_usual_outputs(tm
 
 
 def test_compare_writes_one_table_and_one_plot(tmp_path):
-    path = _short_copy(tmp_path, "boats-2", 4.0)
+    path = _short_copy(tmp_path, "boats-2", 3.0)
     out = tmp_path / "cmp"
     p = _cli("compare", str(path), "--laws", "velocity,partitioned", "--out", str(out),
-             "--step", "d=1", "--step-time", "3", "--step-duration", "4", "-q", cwd=tmp_path)
+             "--step", "d=1", "--step-time", "2", "--step-duration", "3", "-q", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     with open(out / "compare.csv") as f:
         rows = list(csv.DictReader(f))

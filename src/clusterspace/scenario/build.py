@@ -338,6 +338,12 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
         controller = make_force_controller(sc, cl, C0)
         adapter = controller.actuator_commands
         command_names = controller.model.model.actuation.names
+        takes = tuple(getattr(plant, "command_names", ()))
+        if takes != tuple(command_names):  # never send forces as velocities
+            raise ValueError(
+                f"controller.law: {sc.controller.law!r} sends actuator forces "
+                f"{command_names}; this plant takes {takes or 'unnamed commands'} (the force "
+                "laws drive the simulator's rigid-body plant only)")
     else:
         controller = supervise(sc, cl, robot, make_controller(sc, cl, robot))
     desired = make_desired(sc, cl, C0)
