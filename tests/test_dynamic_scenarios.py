@@ -223,7 +223,7 @@ def test_partitioned_control_converges_with_a_30_percent_mass_error_in_a_current
 
 # --------------------------------------------------------------------- command line
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), CLUSTERSPACE_JIT="0")
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
     return subprocess.run([sys.executable, "-m", "clusterspace", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=600)
 

@@ -287,7 +287,8 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> None:
         f"clusterspace compare {cmp.scenario}: mse_* = mean square true error over the "
         "scoring window (m^2, rad^2); peak_* = largest actuator command (N, N m); energy_J = "
         "int sum |tau . nu_r| dt; effort_N2s = int sum |u|^2 dt; coupling_* = largest "
-        f"excursion after a {size_file:g} step in {name} (at t = {t_step:g} s, "
+        f"excursion after a step of {size_file:g} (m, or deg for an angle) in {name} (at "
+        f"t = {t_step:g} s, "
         f"{t_dur:g} s run) as a fraction of the step (SI units); step_reached = the stepped "
         "variable's final change over the step.")
     (out / "compare.md").write_text(caption + "\n\n" + markdown_table(cmp) + "\n")
