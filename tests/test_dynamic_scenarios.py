@@ -179,7 +179,7 @@ def test_a_force_law_refuses_a_plant_that_takes_velocities():
     sc = parse_scenario(_boats())
     kinematic = SimulatedPlant(HolonomicRobot(2), np.zeros((2, 3)), [],
                                np.random.default_rng(0))
-    with pytest.raises(ValueError, match="controller.law: 'partitioned' sends actuator forces"):
+    with pytest.raises(ValueError, match=r"controller\.law: 'partitioned' sends actuator forces"):
         build_on(sc, kinematic)
 
 
