@@ -17,8 +17,9 @@ in the convention named by ``heading_convention``:
 :func:`load_scenario` returns a :class:`Scenario` (the validated file, in the file's units);
 :mod:`clusterspace.scenario.build` converts it to ENU radians when it builds the parts. Bundled
 scenarios (``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``,
-``line-up``, ``narrow-passage``, and the 3-D ``blimps-2``, ``drones-3``, ``spacecraft-3``,
-whose sections are in :mod:`clusterspace.scenario.sections3d`) ship inside the package;
+``line-up``, ``narrow-passage``, ``plume-3``, the 3-D ``blimps-2``, ``drones-3``,
+``spacecraft-3``, whose sections are in :mod:`clusterspace.scenario.sections3d`, and on
+rigid-body robots ``boats-2``, ``kayaks-3``, ``rovers-3-dynamic``) ship inside the package;
 :func:`bundled_scenarios` lists them.
 
 Example
@@ -57,9 +58,13 @@ from clusterspace.scenario.navigation import (
 )
 from clusterspace.scenario.sections import (
     AvoidanceConfig,
+    DynamicsConfig,
+    EnvironmentConfig,
+    ForceControlConfig,
     ObstacleConfig,
     ShapePolicyConfig,
     TemplatesConfig,
+    dynamics_problems,
 )
 from clusterspace.scenario.sections3d import (
     AttitudeConfig,
@@ -326,7 +331,11 @@ class LimitsConfig(_Strict):
 
 
 class ControllerConfig(_Strict):
-    law: Literal["P", "PD", "PID"] = "P"
+    law: Literal["P", "PD", "PID", "velocity", "jacobian_transpose", "partitioned"] = "P"
+    """The velocity-level law (``P``, ``PD``, ``PID``; ``velocity``: the one the gains
+    given make), or a force-level law on robots with ``[dynamics]``: ``jacobian_transpose``
+    or ``partitioned`` (``controller.dynamic``; the gains then serve the velocity law that
+    ``clusterspace compare`` runs beside them)."""
     feedforward: bool = True
     """Add the desired cluster velocity dC_des to the command (as ``ClusterController``;
     ``false`` is the paper's law)."""
@@ -344,6 +353,8 @@ class ControllerConfig(_Strict):
     inverse: Literal["exact", "dls"] = "exact"
     jacobian_every: Annotated[int, Field(ge=1)] = 1
     """Re-evaluate J^-1 every this many servo ticks (dual rate, paper Sec. VIII-C)."""
+    dynamic: ForceControlConfig = Field(default_factory=ForceControlConfig)
+    """The force laws' settings (``clusterspace.scenario.sections``)."""
 
     @model_validator(mode="after")
     def _law_matches_gains(self) -> ControllerConfig:
@@ -462,6 +473,9 @@ class Scenario(_Strict):
     shape_policy: ShapePolicyConfig | None = None
     # adaptive navigation (clusterspace.scenario.navigation): a scalar field in the world
     field: FieldConfig | None = None
+    # robots as rigid bodies with force inputs, and the water and air around them
+    dynamics: DynamicsConfig | None = None
+    environment: EnvironmentConfig | None = None
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 
@@ -569,6 +583,7 @@ class Scenario(_Strict):
                             "relative orientations (their heading follows their motion); "
                             "leave it uncontrolled"
                         )
+        problems += dynamics_problems(self, tuple(cl.cluster_vars))
         if problems:
             raise ValueError("; ".join(problems))
         return self
@@ -657,7 +672,7 @@ def load_scenario(spec: str | Path) -> Scenario:
             )
         text = (_bundled_folder() / f"{spec_s}.toml").read_text()
         source = spec_s
-        base = None
+        base = Path(str(_bundled_folder()))  # a bundled timetable's CSV lies beside it
     else:
         if path.is_dir():
             raise ScenarioError(f"scenario {spec_s!r}: is a directory, not a scenario file "
