@@ -19,10 +19,11 @@ undefined. Every map is written out per robot, so ``forward``, ``inverse``,
 ``cluster_velocity`` and ``robot_velocity`` cost O(n); ``jacobian`` and ``inverse_jacobian``
 form dense (3n x 3n) matrices on request; ``condition`` is exact and O(n) from the structure.
 
-Two paths compute ``forward``, ``robot_velocity`` and ``condition``: the batched numpy methods
-(``_forwardn`` and the like, the reference) and, for one configuration (a 1-D float64
-contiguous array, ENU convention), plain-Python loops over the robots compiled by numba
-(:func:`planar_forward_into`, :func:`planar_robot_velocity_into`, :func:`planar_condition`),
+Two paths compute ``forward``, ``inverse``, ``robot_velocity`` and ``condition``: the batched
+numpy methods (``_forwardn`` and the like, the reference) and, for one configuration (a 1-D
+float64 contiguous array, ENU convention), plain-Python loops over the robots compiled by numba
+(:func:`planar_forward_into`, :func:`planar_inverse_into`, :func:`planar_robot_velocity_into`,
+:func:`planar_condition`),
 which ``tests/test_planar_kernels.py`` compares with the reference. :attr:`PlanarCluster.backend`
 says which one a cluster's 1-D calls take.
 """
@@ -52,6 +53,7 @@ __all__ = [
     "planar_condition",
     "planar_extreme_eigenvalues",
     "planar_forward_into",
+    "planar_inverse_into",
     "planar_kernels",
     "planar_robot_velocity_into",
     "planar_variables",
@@ -97,8 +99,8 @@ class PlanarCluster(Cluster):
     convention : {"enu", "compass"}
         Angle convention of inputs and outputs.
     backend : {"auto", "numba", "numpy"}
-        What ``forward``, ``robot_velocity`` and ``condition`` of one ENU configuration (a
-        1-D float64 contiguous array) run: the compiled kernels (``"numba"``; ``ValueError``
+        What ``forward``, ``inverse``, ``robot_velocity`` and ``condition`` of one ENU
+        configuration (a 1-D float64 contiguous array) run: the compiled kernels (``"numba"``; ``ValueError``
         without numba or with ``CLUSTERSPACE_JIT=0``), the numpy reference (``"numpy"``), or
         the kernels where numba is available (``"auto"``). Batches, other inputs and the
         compass convention always take the numpy path. The choice made is :attr:`backend`.
@@ -170,6 +172,20 @@ class PlanarCluster(Cluster):
                 if kernels.forward_into(R, out):
                     return out
         return super().forward(R)
+
+    def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Inverse position kinematics, INVKIN: :meth:`Cluster.inverse`, compiled for one
+        configuration (:attr:`backend`; the closed form ignores ``guess``)."""
+        if (type(C) is np.ndarray and C.shape == (self.size,) and self._conv is None
+                and _f64(C) and C.flags.c_contiguous):
+            kernels = self._kernels
+            if kernels is None:
+                kernels = self._load_kernels()
+            if kernels:
+                out = np.empty(self.size)
+                if kernels.inverse_into(C, out):
+                    return out
+        return super().inverse(C, guess)
 
     def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray[np.float64]:
         """Robot velocity ``J^-1(C) dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for
@@ -424,6 +440,43 @@ def planar_forward_into(R: NDArray[np.float64], out: NDArray[np.float64]) -> boo
     return total - total == 0.0
 
 
+def planar_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+    """INVKIN of one configuration ``C`` (shape (3n,)) into ``out``, headings wrapped onto
+    (-pi, pi] as :meth:`PlanarCluster.inverse` does. Returns whether every value is finite."""
+    n = C.shape[0] // 3
+    cx = C[0]
+    cy = C[1]
+    thc = C[2]
+    d = C[3 + n]
+    ct = math.cos(thc)
+    st = math.sin(thc)
+    # r1 = c + d e(thc); r_i = c + R(thc) (u_i, v_i); robot n keeps the centroid
+    x = cx + d * ct
+    y = cy + d * st
+    out[0] = x
+    out[1] = y
+    sx = x
+    sy = y
+    for i in range(1, n - 1):
+        k = 2 + n + 2 * i
+        u = C[k]
+        w = C[k + 1]
+        x = cx + ct * u - st * w
+        y = cy + st * u + ct * w
+        out[3 * i] = x
+        out[3 * i + 1] = y
+        sx += x
+        sy += y
+    out[3 * n - 3] = n * cx - sx
+    out[3 * n - 2] = n * cy - sy
+    total = out[3 * n - 3] + out[3 * n - 2]
+    for i in range(n):
+        h = thc + C[3 + i]
+        total += h
+        out[3 * i + 2] = wrap_angle_float(h)
+    return total - total == 0.0
+
+
 def planar_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
                                out: NDArray[np.float64]) -> bool:
     """``J^-1(C) dC`` of one configuration into ``out`` (shapes (3n,)). Returns whether it is
@@ -597,7 +650,8 @@ _PLANAR_KERNELS: list[Any] = []
 
 def planar_kernels() -> SimpleNamespace | None:
     """The planar kernels compiled by numba (``cache=True``: compiled on a machine's first use,
-    loaded from numba's cache afterwards) as ``forward_into``, ``robot_velocity_into``,
+    loaded from numba's cache afterwards) as ``forward_into``, ``inverse_into``,
+    ``robot_velocity_into``,
     ``condition`` and its helper ``extreme_eigenvalues``, or None without numba or with
     ``CLUSTERSPACE_JIT=0``. Built once a process; ``forward_into`` calls the project's one
     angle wrap, :func:`clusterspace.base.wrap_angle_float`, compiled."""
@@ -613,6 +667,9 @@ def planar_kernels() -> SimpleNamespace | None:
                                         variant=code_digest(wrap_angle_float)),
                 robot_velocity_into=jit_kernel(planar_robot_velocity_into,
                                                error_model="numpy"),
+                inverse_into=jit_kernel(planar_inverse_into, error_model="numpy",
+                                        replace={"wrap_angle_float": wrap},
+                                        variant=code_digest(wrap_angle_float)),
                 condition=jit_kernel(planar_condition, error_model="numpy",
                                      replace={"planar_extreme_eigenvalues": eigen},
                                      variant=code_digest(planar_extreme_eigenvalues)),

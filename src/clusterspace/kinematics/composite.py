@@ -1,0 +1,762 @@
+"""Clusters of clusters: a planar cluster composed from sub-clusters (:func:`compose`).
+
+A composite cluster is a tree. Its leaves are single robots or any planar cluster definition
+(``line2``, ``triangle3``, ``planar(n)``, a user's ``define_cluster`` result...); each inner
+node groups two or more *parts* (leaves or inner nodes). Every part has a frame: a robot's
+own pose, a cluster's frame ``(xc, yc, thc)`` (the first three entries of its cluster
+vector). An inner node treats its parts' frames as the "robots" of a ``planar(K)`` cluster
+(:class:`~clusterspace.kinematics.planar.PlanarCluster`, K parts):
+
+* ``xc, yc``: the centroid of the parts' origins (position);
+* ``thc``: the direction from that centroid to part 1's origin (orientation);
+* ``psi_k = thc_k - thc``: part k's orientation relative to the whole (for a single robot
+  its heading relative to the whole: kind *relative*; for a sub-cluster, kind *shape*);
+* ``d, u_i, v_i``: part 1's distance from the centroid and the origins of parts 2 .. K-1 in
+  the whole's frame (shape); part K's origin follows from the centroid;
+
+then come each part's own variables after its frame (its relative robot orientations and its
+shape), named ``<part>_<variable>`` (parts are ``s1, s2, ...`` unless named), recursively.
+Turning the whole (``thc``) turns every part with it, a rigid rotation: the parts'
+orientations are relative, not absolute.
+
+KIN, INVKIN, J dR and J^-1 dC are the chain rule over the tree through the parts' own maps, so
+their cost is O(total robots) and nothing is derived symbolically: building a tree is
+bookkeeping (microseconds per node). The dense J and J^-1 are formed from those maps on
+request. Two paths compute them, as for ``planar``: the batched numpy composition (the
+reference, readable, for any planar part) and, for one ENU configuration of a tree whose
+leaves are robots, built-in planar clusters or ``planar(n)``, one loop over the tree's nodes
+compiled by numba that calls those parts' compiled kernels (:func:`composite_forward_into` and
+its siblings); ``tests/test_composite.py`` compares them.
+
+Singular configurations: those of every part, and at every inner node ``d = 0`` (part 1's
+origin at the centroid of the parts' origins: ``thc`` undefined). Put a hub that sits at the
+centre of its spokes anywhere but first.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Sequence
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.base import wrap_angle_float
+from clusterspace.kinematics.cluster import Cluster, Variable, jit_kernel, matrix_of_map
+from clusterspace.kinematics.planar import (
+    PlanarCluster,
+    planar_forward_into,
+    planar_inverse_into,
+    planar_robot_velocity_into,
+    planar_variables,
+)
+
+__all__ = [
+    "ROBOT",
+    "CompositeCluster",
+    "compose",
+    "composite_forward_into",
+    "composite_inverse_into",
+    "composite_inverse_jacobian_into",
+    "composite_robot_velocity_into",
+]
+
+_F64 = np.dtype(np.float64)
+
+
+class _Robot:
+    """A single planar robot as a part: its frame is its pose ``(x, y, th)``."""
+
+    n = 1
+    size = 3
+    name = "robot"
+
+    def __repr__(self) -> str:
+        return "ROBOT"
+
+
+ROBOT = _Robot()
+"""The single-robot leaf of a composite (also spelled ``1`` or ``"robot"`` in a tree)."""
+
+# node kinds of the compiled program; the generated built-ins are called by name
+KIND_ROBOT = 0
+KIND_PLANAR = 1
+_GENERATED_KINDS = {"line2": 2, "triangle3": 3, "line3": 4, "triangle3_skew": 5, "cross4": 6}
+
+
+def _part(spec: Any, where: str) -> Any:
+    """A part from a tree item: a Cluster, ROBOT, or a nested sequence (an inner node)."""
+    from clusterspace.kinematics.builtins import cluster
+
+    if spec is ROBOT or isinstance(spec, Cluster):
+        part = spec
+    elif isinstance(spec, bool):
+        raise ValueError(f"{where}: expected a part (1, 2, 3, a cluster name, a Cluster or a "
+                         f"list of parts), got {spec!r}")
+    elif isinstance(spec, int | np.integer):
+        n = int(spec)
+        if n < 1:
+            raise ValueError(f"{where}: expected a number of robots >= 1, got {n}")
+        part = ROBOT if n == 1 else cluster("line2") if n == 2 else (
+            cluster("triangle3") if n == 3 else PlanarCluster(n))
+    elif isinstance(spec, str):
+        if spec == "robot":
+            part = ROBOT
+        else:
+            try:
+                part = cluster(spec)
+            except ValueError as exc:
+                raise ValueError(f"{where}: {exc}") from None
+    elif isinstance(spec, Sequence):
+        part = compose(*spec, where=where)
+    else:
+        raise ValueError(f"{where}: expected a part (1, 2, 3, a cluster name, a Cluster or a "
+                         f"list of parts), got {spec!r}")
+    if part is not ROBOT:
+        if (part.m, part.p, part.r) != (3, 2, 1):
+            raise ValueError(f"{where}: {part.name!r} is not a planar cluster (m = 3, p = 2, "
+                             f"r = 1); got m = {part.m}, p = {part.p}, r = {part.r}")
+        if part.kinds[:3] != ("position", "position", "orientation"):
+            raise ValueError(f"{where}: {part.name!r} does not start with its frame (xc, yc: "
+                             f"position, thc: orientation); its kinds are {part.kinds[:3]}")
+        if part.convention != "enu":
+            raise ValueError(f"{where}: parts use the ENU convention; give the composite's "
+                             "convention to compose(..., convention=...) instead")
+    return part
+
+
+def compose(*parts: Any, names: Sequence[str] | None = None, convention: str = "enu",
+            where: str = "parts") -> CompositeCluster:
+    """A planar cluster of clusters from its parts (see the module docstring).
+
+    Parameters
+    ----------
+    *parts
+        Two or more parts. Each is ``1`` or ``"robot"`` (a single robot), ``2`` (``line2``),
+        ``3`` (``triangle3``), ``n >= 4`` (``planar(n)``), a built-in cluster name, any planar
+        :class:`~clusterspace.kinematics.cluster.Cluster` (including another composite), or a
+        list or tuple of parts (a nested composite), to any depth.
+    names : sequence of str, optional
+        Names of the parts, prefixing their variables (default ``s1, s2, ...``).
+    convention : {"enu", "compass"}
+        Angle convention of the composite's inputs and outputs.
+    where : str
+        Name of the input, for error messages.
+
+    Returns
+    -------
+    CompositeCluster
+
+    Raises
+    ------
+    ValueError
+        Fewer than two parts, a part that is not a planar cluster, or repeated names, naming
+        the place in the tree.
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> cl = cs.compose((2, 2), (2, 2), (2, 2))
+    >>> cl.n, cl.size, cl.cluster_vars[:6]
+    (12, 36, ('xc', 'yc', 'thc', 'psi1', 'psi2', 'psi3'))
+    >>> cs.compose("triangle3", "triangle3").cluster_vars[6:12]
+    ('s1_phi1', 's1_phi2', 's1_phi3', 's1_p', 's1_q', 's1_beta')
+    """
+    if len(parts) < 2:
+        raise ValueError(f"{where}: a composite needs at least 2 parts, got {len(parts)}")
+    built = tuple(_part(p, f"{where}[{k}]") for k, p in enumerate(parts))
+    if names is None:
+        names = tuple(f"s{k + 1}" for k in range(len(built)))
+    names = tuple(str(x) for x in names)
+    if len(names) != len(built):
+        raise ValueError(f"names: expected {len(built)} names, got {len(names)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"names: expected distinct names, got {list(names)}")
+    bad = [x for x in names if not x.isidentifier()]
+    if bad:
+        raise ValueError(f"names: expected identifiers (letters, digits, _), got {bad}")
+    return CompositeCluster(built, names, convention=convention)
+
+
+def _tree_text(part: Any) -> str:
+    if part is ROBOT:
+        return "robot"
+    if isinstance(part, CompositeCluster):
+        return "(" + ", ".join(_tree_text(p) for p in part.parts) + ")"
+    return part.name if part.name != "planar" else f"planar({part.n})"
+
+
+class CompositeCluster(Cluster):
+    """A planar cluster composed from parts (built by :func:`compose`; see the module
+    docstring for the variables).
+
+    Parameters
+    ----------
+    parts : tuple
+        The parts: :data:`ROBOT` or planar ENU clusters (composites included).
+    names : tuple of str
+        The parts' names, prefixing their variables.
+    convention : {"enu", "compass"}
+        Angle convention of inputs and outputs.
+
+    Attributes
+    ----------
+    parts, part_names : tuple
+    top : PlanarCluster
+        The ``planar(K)`` map from the parts' frames to this node's own variables.
+    tree : str
+        The tree, for example ``"((line2, line2), (line2, line2))"``.
+    """
+
+    def __init__(self, parts: tuple[Any, ...], names: tuple[str, ...],
+                 convention: str = "enu") -> None:
+        self.parts = tuple(parts)
+        self.part_names = tuple(names)
+        K = len(self.parts)
+        self.top = PlanarCluster(K, backend="numpy")
+        n = sum(p.n for p in self.parts)
+        self.tree = _tree_text(self)
+        robot, _ = planar_variables(n)
+        _, top_vars = planar_variables(K)
+        cluster_vars: list[Variable] = [
+            Variable("xc", "position", "m", doc="centroid of the parts' origins, east"),
+            Variable("yc", "position", "m", doc="centroid of the parts' origins, north"),
+            Variable("thc", "orientation", "rad", "heading",
+                     "direction from that centroid to part 1's origin"),
+        ]
+        for k, (nm, p) in enumerate(zip(self.part_names, self.parts, strict=True), 1):
+            kind = "relative" if p is ROBOT else "shape"
+            what = "heading" if p is ROBOT else "frame orientation"
+            cluster_vars.append(Variable(f"psi{k}", kind, "rad", "negate",
+                                         f"{what} of part {nm} minus thc"))
+        cluster_vars.append(Variable("d", "shape", "m",
+                                     doc="distance from the centroid to part 1's origin"))
+        for v in top_vars[3 + K + 1:]:
+            i = v.name[1:]
+            axis = "x" if v.name[0] == "u" else "y"
+            cluster_vars.append(Variable(v.name, "shape", "m",
+                                         doc=f"origin of part {self.part_names[int(i) - 1]} "
+                                             f"along the frame's {axis} axis"))
+        singular = ["d = 0: part 1's origin at the centroid of the parts' origins "
+                    "(thc undefined)"]
+        for nm, p in zip(self.part_names, self.parts, strict=True):
+            if p is ROBOT:
+                continue
+            for v in p.cluster_variables[3:]:
+                cluster_vars.append(Variable(f"{nm}_{v.name}", v.kind, v.unit, v.compass,
+                                             f"part {nm}: {v.doc}" if v.doc else f"part {nm}"))
+            singular += [f"part {nm}: {s}" for s in p.singularities]
+        names_seen = [v.name for v in cluster_vars]
+        dup = sorted({x for x in names_seen if names_seen.count(x) > 1})
+        if dup:
+            raise ValueError(f"names: parts' variables collide ({dup}); name the parts apart")
+        doc = (f"Composite cluster {self.tree}: {n} robots in {K} parts "
+               f"({', '.join(self.part_names)}).\n"
+               "Frame: centroid of the parts' origins, x axis towards part 1's origin; psi_k "
+               "is part k's\norientation relative to it; d, u_i, v_i place the parts' origins"
+               " (planar(K) over the parts'\nframes); then each part's own variables, "
+               "prefixed by its name.")
+        super().__init__("composite", robot, tuple(cluster_vars), n=n, m=3, p=2, r=1,
+                         doc=doc, singularities=tuple(singular), convention=convention)
+        # slices of R and C per part (C: the part's variables after its frame)
+        self._r_slices = []
+        self._c_slices = []
+        r0, c0 = 0, 3 * K
+        for p in self.parts:
+            self._r_slices.append(slice(r0, r0 + 3 * p.n))
+            self._c_slices.append(slice(c0, c0 + 3 * p.n - 3))
+            r0 += 3 * p.n
+            c0 += 3 * p.n - 3
+        program = _program(self)
+        self._kernels: Any = None if program is not None else False
+        self._prog, self._xsize = program if program is not None else (None, 0)
+        self._c_angle_index = np.array(self._c_angles, dtype=np.int64)
+        self._r_angle_index = np.array(self._r_angles, dtype=np.int64)
+
+    def __repr__(self) -> str:
+        return (f"<CompositeCluster {self.tree}: n={self.n}, size={self.size}, "
+                f"convention={self.convention}>")
+
+    @property
+    def backend(self) -> str:
+        """``"numba"`` if one ENU configuration takes the compiled tree kernels, else
+        ``"numpy"`` (no numba, ``CLUSTERSPACE_JIT=0``, or a leaf without a compiled kernel)."""
+        return "numba" if self._ready() else "numpy"
+
+    def _load_kernels(self) -> Any:
+        kernels = composite_kernels()
+        self._kernels = kernels if kernels is not None else False
+        return self._kernels
+
+    def dof_accounting(self) -> dict[str, tuple[int, int]]:
+        """Per kind of variable: (count here, count of the paper's Eq. 4-5 for n robots).
+
+        Examples
+        --------
+        >>> import clusterspace as cs
+        >>> cs.compose(3, 3, 3, 3).dof_accounting()["shape"]
+        (21, 21)
+        """
+        from clusterspace.kinematics.dof import KINDS
+
+        return {k: (sum(1 for v in self.cluster_variables if v.kind == k), getattr(self.dof, k))
+                for k in KINDS}
+
+    def describe(self) -> str:
+        """:meth:`Cluster.describe` plus the DOF accounting of the composite by kind."""
+        rows = [f"  {k:<11} {a} here, {b} by Eq. 4-5" + ("" if a == b else "  DIFFERS")
+                for k, (a, b) in self.dof_accounting().items()]
+        return super().describe() + "\n\nDOF accounting of the tree:\n" + "\n".join(rows)
+
+    # ------------------------------------------------------------ compiled path, one config
+    # One ENU configuration as a 1-D float64 array takes the compiled tree kernels (loaded on
+    # first use: building a composite stays bookkeeping); when a kernel reports a problem
+    # (wrong size, NaN or inf, a singular configuration) or for any other input the general
+    # path of :class:`Cluster` runs, which validates fully and raises naming what is wrong.
+    _k_forward: Any = None
+    _k_inverse: Any = None
+    _k_robot_velocity: Any = None
+    _k_inverse_jacobian: Any = None
+
+    def _ready(self) -> bool:
+        """Load the compiled kernels if this tree can take them; whether it can."""
+        if self._kernels is None:
+            kernels = self._load_kernels()
+            if kernels:
+                self._k_forward = kernels.forward_into
+                self._k_inverse = kernels.inverse_into
+                self._k_robot_velocity = kernels.robot_velocity_into
+                self._k_inverse_jacobian = kernels.inverse_jacobian_into
+        return bool(self._kernels) and self._conv is None
+
+    def forward(self, R: ArrayLike) -> NDArray[np.float64]:
+        """KIN: :meth:`Cluster.forward`, compiled for one configuration (:attr:`backend`)."""
+        k = self._k_forward
+        if (k is not None and type(R) is np.ndarray and R.ndim == 1 and R.dtype is _F64
+                and self._conv is None):
+            out = np.empty(self.size)
+            if k(R, out, self._prog, self._c_angle_index, self._xsize):
+                return out
+        elif k is None and self._kernels is None and self._ready():
+            return self.forward(R)
+        return super().forward(R)
+
+    def inverse(self, C: ArrayLike, guess: ArrayLike | None = None) -> NDArray[np.float64]:
+        """INVKIN: :meth:`Cluster.inverse`, compiled for one configuration; closed form
+        (``guess`` is ignored)."""
+        k = self._k_inverse
+        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and C.dtype is _F64
+                and self._conv is None):
+            out = np.empty(self.size)
+            if k(C, out, self._prog, self._r_angle_index, self._xsize):
+                return out
+        elif k is None and self._kernels is None and self._ready():
+            return self.inverse(C)
+        return super().inverse(C)
+
+    def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray[np.float64]:
+        """``J^-1(C) dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for one
+        configuration."""
+        k = self._k_robot_velocity
+        if (k is not None and type(C) is np.ndarray and type(dC) is np.ndarray
+                and C.ndim == 1 and dC.ndim == 1 and C.dtype is _F64 and dC.dtype is _F64
+                and self._conv is None):
+            out = np.empty(self.size)
+            if k(C, dC, out, self._prog, self._xsize):
+                return out
+        elif k is None and self._kernels is None and self._ready():
+            return self.robot_velocity(C, dC)
+        return super().robot_velocity(C, dC)
+
+    def inverse_jacobian(self, C: ArrayLike) -> NDArray[np.float64]:
+        """Dense ``J^-1(C)``: :meth:`Cluster.inverse_jacobian`, compiled for one
+        configuration (column by column from ``J^-1 e_k``)."""
+        k = self._k_inverse_jacobian
+        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and C.dtype is _F64
+                and self._conv is None):
+            out = np.empty((self.size, self.size))
+            if C.shape[0] == self.size and k(C, out, self._prog, self._xsize):
+                return out
+        elif k is None and self._kernels is None and self._ready():
+            return self.inverse_jacobian(C)
+        return super().inverse_jacobian(C)
+
+    def _conditionn(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        if C.ndim == 1 and self._ready():
+            try:
+                Ji = self.inverse_jacobian(np.ascontiguousarray(C))
+            except ValueError:
+                return np.asarray(np.inf)
+            return np.asarray(np.linalg.cond(Ji))
+        return super()._conditionn(C)
+
+    # ------------------------------------------------------------ the numpy reference
+    # The chain rule over the tree through each part's public (batched numpy) maps. One
+    # configuration is given a batch dimension, so every part takes its numpy path.
+    def _split(self, X: NDArray) -> list[tuple[Any, NDArray, NDArray]]:
+        """(part, part's frame block of X's top, the part's own variables) per part."""
+        out = []
+        for k, (p, cs_) in enumerate(zip(self.parts, self._c_slices, strict=True)):
+            out.append((p, X[..., 3 * k: 3 * k + 3], X[..., cs_]))
+        return out
+
+    def _forwardn(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        one = R.ndim == 1
+        R = np.atleast_2d(R)
+        frames, own = [], []
+        for p, rs in zip(self.parts, self._r_slices, strict=True):
+            Ck = R[..., rs] if p is ROBOT else p.forward(R[..., rs])
+            frames.append(Ck[..., :3])
+            own.append(Ck[..., 3:])
+        top = self.top.forward(np.concatenate(frames, axis=-1))
+        C = np.concatenate([top, *own], axis=-1)
+        return C[0] if one else C
+
+    def _inversen(self, C: NDArray[np.float64], guess: NDArray | None = None) -> NDArray:
+        one = C.ndim == 1
+        C = np.atleast_2d(C)
+        K = len(self.parts)
+        frames = self.top.inverse(C[..., : 3 * K])
+        R = []
+        for k, p in enumerate(self.parts):
+            fk = frames[..., 3 * k: 3 * k + 3]
+            R.append(fk if p is ROBOT else
+                     p.inverse(np.concatenate([fk, C[..., self._c_slices[k]]], axis=-1)))
+        out = np.concatenate(R, axis=-1)
+        return out[0] if one else out
+
+    def _robot_velocityn(self, C: NDArray, dC: NDArray) -> NDArray[np.float64]:
+        one = C.ndim == 1
+        C, dC = np.atleast_2d(C), np.atleast_2d(dC)
+        K = len(self.parts)
+        top, dtop = C[..., : 3 * K], dC[..., : 3 * K]
+        frames = self.top.inverse(top)
+        dframes = self.top.robot_velocity(top, dtop)
+        dR = []
+        for k, p in enumerate(self.parts):
+            f, df = frames[..., 3 * k: 3 * k + 3], dframes[..., 3 * k: 3 * k + 3]
+            if p is ROBOT:
+                dR.append(df)
+            else:
+                cs_ = self._c_slices[k]
+                dR.append(p.robot_velocity(np.concatenate([f, C[..., cs_]], axis=-1),
+                                           np.concatenate([df, dC[..., cs_]], axis=-1)))
+        out = np.concatenate(dR, axis=-1)
+        return out[0] if one else out
+
+    def _cluster_velocityn(self, R: NDArray, dR: NDArray) -> NDArray[np.float64]:
+        one = R.ndim == 1
+        R, dR = np.atleast_2d(R), np.atleast_2d(dR)
+        frames, dframes, down = [], [], []
+        for p, rs in zip(self.parts, self._r_slices, strict=True):
+            if p is ROBOT:
+                frames.append(R[..., rs])
+                dframes.append(dR[..., rs])
+                continue
+            Ck = p.forward(R[..., rs])
+            dCk = p.cluster_velocity(R[..., rs], dR[..., rs])
+            frames.append(Ck[..., :3])
+            dframes.append(dCk[..., :3])
+            down.append(dCk[..., 3:])
+        dtop = self.top.cluster_velocity(np.concatenate(frames, axis=-1),
+                                         np.concatenate(dframes, axis=-1))
+        out = np.concatenate([dtop, *down], axis=-1)
+        return out[0] if one else out
+
+    def _jacobiann(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        return matrix_of_map(self._cluster_velocityn, R, self.size)
+
+    def _inverse_jacobiann(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        return matrix_of_map(self._robot_velocityn, C, self.size)
+
+
+# ---------------------------------------------------------------------- compiled program
+# The tree as a table, one row per node in pre-order (a node before its parts):
+# (kind, size, x_in, pose, c_off). A node maps the block X[x_in : x_in + size] of a work
+# vector X (the robots' poses R, then per inner node its parts' frames, contiguous) to its
+# own cluster vector of the same size: the first three entries (its frame) go to X[pose:]
+# (its slot in its parent's block; pose = -1 for the root, whose frame is C[0:3]) and the
+# rest to C[c_off : c_off + size - 3]. KIN runs the rows backwards (parts before the whole);
+# INVKIN and J^-1 dC forwards.
+def _program(cl: CompositeCluster) -> tuple[NDArray[np.int64], int] | None:
+    rows: list[list[int]] = []
+    free = [3 * cl.n]
+
+    def leaf_kind(p: Any) -> int | None:
+        if type(p) is PlanarCluster:
+            return KIND_PLANAR
+        kind = _GENERATED_KINDS.get(p.name)
+        if kind is None:
+            return None
+        mod = importlib.import_module(f"clusterspace.kinematics._generated.{p.name}")
+        if getattr(p, "_forward1", None) is not mod.forward1:
+            return None
+        # line2 is planar(2), variable for variable (centroid, thc towards robot 1, d half the
+        # separation): its leaves take planar's array kernels, which skip the generated
+        # kernels' list results (the tests hold the two to rounding)
+        return KIND_PLANAR if p.name == "line2" else kind
+
+    def visit(node: Any, pose: int, c_off: int, r_off: int) -> tuple[int, int] | None:
+        if isinstance(node, CompositeCluster):
+            K = len(node.parts)
+            block = free[0]
+            free[0] += 3 * K
+            rows.append([KIND_PLANAR, 3 * K, block, pose, c_off])
+            c, r = c_off + 3 * K - 3, r_off
+            for k, part in enumerate(node.parts):
+                res = visit(part, block + 3 * k, c, r)
+                if res is None:
+                    return None
+                c, r = res
+            return c, r
+        if node is ROBOT:
+            rows.append([KIND_ROBOT, 3, r_off, pose, c_off])
+            return c_off, r_off + 3
+        kind = leaf_kind(node)
+        if kind is None:
+            return None
+        rows.append([kind, node.size, r_off, pose, c_off])
+        return c_off + node.size - 3, r_off + node.size
+
+    if visit(cl, -1, 3, 0) is None:
+        return None
+    return np.array(rows, dtype=np.int64), free[0]
+
+
+def _copy_values(vals: Any, out: NDArray[np.float64]) -> None:
+    for i in range(len(vals)):
+        out[i] = vals[i]
+
+
+def composite_node_forward(kind: int, x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """One node's KIN: ``out[:x.size]`` from its block ``x`` (its robots, or its parts'
+    frames for an inner node), through the node's own compiled kernel."""
+    if kind == 0:
+        out[0] = x[0]
+        out[1] = x[1]
+        out[2] = x[2]
+    elif kind == 1:
+        planar_forward_into(x, out)
+    elif kind == 2:
+        _copy_values(line2_forward1(x), out)  # noqa: F821 (generated kernels, replaced)
+    elif kind == 3:
+        _copy_values(triangle3_forward1(x), out)  # noqa: F821
+    elif kind == 4:
+        _copy_values(line3_forward1(x), out)  # noqa: F821
+    elif kind == 5:
+        _copy_values(triangle3_skew_forward1(x), out)  # noqa: F821
+    else:
+        _copy_values(cross4_forward1(x), out)  # noqa: F821
+
+
+def composite_node_inverse(kind: int, c: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """One node's INVKIN: its block ``out`` from its cluster vector ``c``."""
+    if kind == 0:
+        out[0] = c[0]
+        out[1] = c[1]
+        out[2] = c[2]
+    elif kind == 1:
+        planar_inverse_into(c, out)
+    elif kind == 2:
+        _copy_values(line2_inverse1(c), out)  # noqa: F821
+    elif kind == 3:
+        _copy_values(triangle3_inverse1(c), out)  # noqa: F821
+    elif kind == 4:
+        _copy_values(line3_inverse1(c), out)  # noqa: F821
+    elif kind == 5:
+        _copy_values(triangle3_skew_inverse1(c), out)  # noqa: F821
+    else:
+        _copy_values(cross4_inverse1(c), out)  # noqa: F821
+
+
+def composite_node_robot_velocity(kind: int, c: NDArray[np.float64], dc: NDArray[np.float64],
+                                  out: NDArray[np.float64]) -> None:
+    """One node's ``J^-1 dC``: its block's rates ``out`` from its cluster vector ``c`` and
+    rates ``dc``."""
+    if kind == 0:
+        out[0] = dc[0]
+        out[1] = dc[1]
+        out[2] = dc[2]
+    elif kind == 1:
+        planar_robot_velocity_into(c, dc, out)
+    elif kind == 2:
+        _copy_values(line2_robot_velocity1(c, dc), out)  # noqa: F821
+    elif kind == 3:
+        _copy_values(triangle3_robot_velocity1(c, dc), out)  # noqa: F821
+    elif kind == 4:
+        _copy_values(line3_robot_velocity1(c, dc), out)  # noqa: F821
+    elif kind == 5:
+        _copy_values(triangle3_skew_robot_velocity1(c, dc), out)  # noqa: F821
+    else:
+        _copy_values(cross4_robot_velocity1(c, dc), out)  # noqa: F821
+
+
+def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
+                           prog: NDArray[np.int64], angles: NDArray[np.int64],
+                           xsize: int) -> bool:
+    """KIN of one configuration of a composite through its program ``prog`` (see
+    ``_program``), angles ``angles`` of ``out`` wrapped. Returns whether every value is
+    finite."""
+    size = out.shape[0]
+    if R.shape[0] != size:
+        return False
+    X = np.empty(xsize)
+    tmp = np.empty(size)
+    for i in range(size):
+        X[i] = R[i]
+    for j in range(prog.shape[0] - 1, -1, -1):
+        kind = prog[j, 0]
+        m = prog[j, 1]
+        xin = prog[j, 2]
+        pose = prog[j, 3]
+        c_off = prog[j, 4]
+        composite_node_forward(kind, X[xin: xin + m], tmp)
+        if pose < 0:
+            out[0] = tmp[0]
+            out[1] = tmp[1]
+            out[2] = tmp[2]
+        else:
+            X[pose] = tmp[0]
+            X[pose + 1] = tmp[1]
+            X[pose + 2] = tmp[2]
+        for i in range(3, m):
+            out[c_off + i - 3] = tmp[i]
+    total = 0.0
+    for i in range(size):
+        total += out[i]
+    for i in angles:
+        out[i] = wrap_angle_float(out[i])
+    return total - total == 0.0
+
+
+def _node_vector(C: NDArray[np.float64], X: NDArray[np.float64], pose: int, c_off: int, m: int,
+                 out: NDArray[np.float64]) -> None:
+    """A node's cluster vector: its frame (C[0:3] at the root, else its slot of X), then its
+    own variables from C."""
+    src = C if pose < 0 else X
+    p = 0 if pose < 0 else pose
+    out[0] = src[p]
+    out[1] = src[p + 1]
+    out[2] = src[p + 2]
+    for i in range(3, m):
+        out[i] = C[c_off + i - 3]
+
+
+def composite_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64],
+                           prog: NDArray[np.int64], angles: NDArray[np.int64],
+                           xsize: int) -> bool:
+    """INVKIN of one configuration of a composite, robot angles ``angles`` wrapped. Returns
+    whether every value is finite."""
+    size = out.shape[0]
+    if C.shape[0] != size:
+        return False
+    X = np.empty(xsize)
+    tmp = np.empty(size)
+    for j in range(prog.shape[0]):
+        m = prog[j, 1]
+        xin = prog[j, 2]
+        _node_vector(C, X, prog[j, 3], prog[j, 4], m, tmp)
+        composite_node_inverse(prog[j, 0], tmp[:m], X[xin: xin + m])
+    total = 0.0
+    for i in range(size):
+        out[i] = X[i]
+        total += X[i]
+    for i in angles:
+        out[i] = wrap_angle_float(out[i])
+    return total - total == 0.0
+
+
+def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
+                                  out: NDArray[np.float64], prog: NDArray[np.int64],
+                                  xsize: int) -> bool:
+    """``J^-1(C) dC`` of one configuration of a composite: each inner node's INVKIN places
+    its parts' frames, its J^-1 their rates, down to the robots. Returns whether it is
+    defined (False at a singular configuration or for NaN or inf)."""
+    size = out.shape[0]
+    if C.shape[0] != size or dC.shape[0] != size:
+        return False
+    X = np.empty(xsize)
+    dX = np.empty(xsize)
+    tc = np.empty(size)
+    td = np.empty(size)
+    for j in range(prog.shape[0]):
+        kind = prog[j, 0]
+        m = prog[j, 1]
+        xin = prog[j, 2]
+        _node_vector(C, X, prog[j, 3], prog[j, 4], m, tc)
+        _node_vector(dC, dX, prog[j, 3], prog[j, 4], m, td)
+        if kind == 1 and xin >= size:  # an inner node: its parts' frames, for the parts
+            planar_inverse_into(tc[:m], X[xin: xin + m])
+        composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
+    total = 0.0
+    for i in range(size):
+        out[i] = dX[i]
+        total += dX[i] + C[i]
+    return total - total == 0.0
+
+
+def composite_inverse_jacobian_into(C: NDArray[np.float64], out: NDArray[np.float64],
+                                    prog: NDArray[np.int64], xsize: int) -> bool:
+    """The dense J^-1 of one configuration into ``out`` (size x size), column k from
+    ``J^-1 e_k``. Returns whether it is defined."""
+    size = C.shape[0]
+    e = np.zeros(size)
+    col = np.empty(size)
+    for k in range(size):
+        e[k] = 1.0
+        if not composite_robot_velocity_into(C, e, col, prog, xsize):
+            return False
+        e[k] = 0.0
+        for i in range(size):
+            out[i, k] = col[i]
+    return True
+
+
+_COMPOSITE_KERNELS: list[Any] = []
+
+
+def composite_kernels() -> SimpleNamespace | None:
+    """The composite's compiled kernels (``forward_into``, ``inverse_into``,
+    ``robot_velocity_into``, ``inverse_jacobian_into``), compiled by numba on a machine's
+    first use and loaded from numba's cache afterwards, or None without numba or with
+    ``CLUSTERSPACE_JIT=0``. They call the built-ins' generated scalar kernels and the planar
+    kernels, compiled."""
+    if _COMPOSITE_KERNELS:
+        return _COMPOSITE_KERNELS[0]
+    wrap = jit_kernel(wrap_angle_float, error_model="numpy")
+    if wrap is None:
+        _COMPOSITE_KERNELS.append(None)
+        return None
+    from clusterspace.kinematics.planar import planar_kernels
+
+    pk = planar_kernels()
+    gen: dict[str, Any] = {}
+    for name in _GENERATED_KINDS:
+        mod = importlib.import_module(f"clusterspace.kinematics._generated.{name}")
+        for k in ("forward1", "inverse1", "robot_velocity1"):
+            gen[f"{name}_{k}"] = jit_kernel(getattr(mod, k), error_model="numpy")
+    copy = jit_kernel(_copy_values)
+    base = {**gen, "_copy_values": copy, "planar_forward_into": pk.forward_into,
+            "planar_inverse_into": pk.inverse_into,
+            "planar_robot_velocity_into": pk.robot_velocity_into}
+    fwd = jit_kernel(composite_node_forward, replace=base, error_model="numpy")
+    inv = jit_kernel(composite_node_inverse, replace=base, error_model="numpy")
+    rv = jit_kernel(composite_node_robot_velocity, replace=base, error_model="numpy")
+    vec = jit_kernel(_node_vector)
+    rv_into = jit_kernel(composite_robot_velocity_into, error_model="numpy",
+                         replace={"composite_node_robot_velocity": rv, "_node_vector": vec,
+                                  "planar_inverse_into": pk.inverse_into})
+    _COMPOSITE_KERNELS.append(SimpleNamespace(
+        forward_into=jit_kernel(composite_forward_into, error_model="numpy",
+                                replace={"composite_node_forward": fwd,
+                                         "wrap_angle_float": wrap}),
+        inverse_into=jit_kernel(composite_inverse_into, error_model="numpy",
+                                replace={"composite_node_inverse": inv, "_node_vector": vec,
+                                         "wrap_angle_float": wrap}),
+        robot_velocity_into=rv_into,
+        inverse_jacobian_into=jit_kernel(composite_inverse_jacobian_into, error_model="numpy",
+                                         replace={"composite_robot_velocity_into": rv_into}),
+    ))
+    return _COMPOSITE_KERNELS[0]
