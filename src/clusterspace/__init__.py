@@ -26,6 +26,7 @@ from clusterspace.kinematics import (
     ConvergenceError,
     cluster,
     cluster_names,
+    compose,
     define_cluster,
     dof,
 )
@@ -43,6 +44,7 @@ __all__ = [
     "cluster",
     "cluster_names",
     "compass_to_yaw",
+    "compose",
     "define_cluster",
     "dof",
     "wrap_angle",

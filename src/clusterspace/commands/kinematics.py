@@ -16,6 +16,14 @@ def _info(args: argparse.Namespace) -> int:
     params = {"n": args.n} if args.n is not None else {}
     if args.name in ("planar", "spatial") and not params:
         params = {"n": 3}
+    if args.name == "composite":
+        import json
+
+        try:
+            params = {"parts": json.loads(args.parts or "[3, 3]")}
+        except ValueError:
+            raise ValueError(f"--parts: expected a JSON list such as [[2, 2], [2, 2]], got "
+                             f"{args.parts!r}") from None
     if args.name not in cluster_names():
         raise ValueError(f"unknown cluster {args.name!r}; expected one of {list(cluster_names())}")
     cl = cluster(args.name, **params)
@@ -72,4 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("name", nargs="?", metavar="NAME", help="built-in cluster name")
     p.add_argument("-n", type=int, default=None,
                    help="number of robots (planar and spatial only; default 3)")
+    p.add_argument("--parts", default=None, metavar="TREE",
+                   help='composite only: the tree as JSON, e.g. "[[2, 2], [2, 2], [2, 2]]" '
+                        '(default [3, 3])')
     p.set_defaults(func=_info)

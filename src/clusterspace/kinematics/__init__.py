@@ -5,6 +5,7 @@ This layer holds no time and no state: a cluster is a fixed model evaluated by p
 
 from clusterspace.kinematics.builtins import cluster, cluster_names, cluster_summaries
 from clusterspace.kinematics.cluster import Cluster, Variable
+from clusterspace.kinematics.composite import CompositeCluster, compose
 from clusterspace.kinematics.dof import DOF, KINDS, TABLE_I, dof
 from clusterspace.kinematics.planar import PlanarCluster
 from clusterspace.kinematics.spatial import SpatialCluster
@@ -21,6 +22,7 @@ __all__ = [
     "TABLE_I",
     "Cluster",
     "ClusterVariable",
+    "CompositeCluster",
     "ConvergenceError",
     "GeneratedCluster",
     "PlanarCluster",
@@ -29,6 +31,7 @@ __all__ = [
     "cluster",
     "cluster_names",
     "cluster_summaries",
+    "compose",
     "define_cluster",
     "dof",
 ]

@@ -698,6 +698,8 @@ BUILTINS: dict[str, Builtin] = {
 
 _PLANAR_SUMMARY = "any n >= 2 planar robots: centroid frame, O(n) maps (parameter n)"
 _SPATIAL_SUMMARY = "any n >= 3 4-DOF robots (x, y, z, yaw) in 3-D: O(n) maps (parameter n)"
+_COMPOSITE_SUMMARY = ("a cluster of clusters: a tree of robots and planar clusters "
+                      "(parameter parts; docs/composite.md)")
 _PARAMETERISED = {"planar": (PlanarCluster, _PLANAR_SUMMARY),
                   "spatial": (SpatialCluster, _SPATIAL_SUMMARY)}
 
@@ -710,15 +712,16 @@ def cluster_names() -> tuple[str, ...]:
     >>> import clusterspace as cs
     >>> cs.cluster_names()  # doctest: +NORMALIZE_WHITESPACE
     ('line2', 'line3', 'triangle3', 'triangle3_skew', 'cross4', 'line2_4dof', 'line2_6dof',
-     'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial')
+     'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial', 'composite')
     """
-    return (*BUILTINS, *_PARAMETERISED)
+    return (*BUILTINS, *_PARAMETERISED, "composite")
 
 
 def cluster_summaries() -> dict[str, str]:
     """One line per built-in cluster."""
     return {**{k: b.summary for k, b in BUILTINS.items()},
-            **{k: summary for k, (_, summary) in _PARAMETERISED.items()}}
+            **{k: summary for k, (_, summary) in _PARAMETERISED.items()},
+            "composite": _COMPOSITE_SUMMARY}
 
 
 _CACHE: dict[tuple[str, str], Cluster] = {}
@@ -748,7 +751,8 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
     convention : {"enu", "compass"}
         Angle convention of inputs and outputs (ENU / REP-103 by default).
     **params
-        Parameters of parameterised clusters: ``n`` for ``planar`` and ``spatial``.
+        Parameters of parameterised clusters: ``n`` for ``planar`` and ``spatial``; ``parts``
+        for ``composite`` (the tree given to :func:`~clusterspace.kinematics.compose`).
 
     Returns
     -------
@@ -768,6 +772,14 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
     >>> cs.cluster("planar", n=10).size
     30
     """
+    if name == "composite":
+        from clusterspace.kinematics.composite import compose
+
+        if set(params) != {"parts"} or isinstance(params["parts"], str | int):
+            raise ValueError("composite: expected the parameter parts, a list of parts (1, 2, "
+                             "3, cluster names, nested lists), for example [[2, 2], [2, 2]]; "
+                             f"got {sorted(params)}")
+        return compose(*params["parts"], convention=convention)
     if name in _PARAMETERISED:
         unknown = set(params) - {"n"}
         if unknown or "n" not in params:

@@ -180,6 +180,13 @@ def compose(*parts: Any, names: Sequence[str] | None = None, convention: str = "
     return CompositeCluster(built, names, convention=convention)
 
 
+def _in_part(name: str, text: str) -> str:
+    """``text`` (a variable's doc, a singularity) said of part ``name``."""
+    if text.startswith("part ") and ": " in text:
+        return f"part {name}.{text[5:]}"
+    return f"part {name}: {text}" if text else f"part {name}"
+
+
 def _tree_text(part: Any) -> str:
     if part is ROBOT:
         return "robot"
@@ -246,8 +253,8 @@ class CompositeCluster(Cluster):
                 continue
             for v in p.cluster_variables[3:]:
                 cluster_vars.append(Variable(f"{nm}_{v.name}", v.kind, v.unit, v.compass,
-                                             f"part {nm}: {v.doc}" if v.doc else f"part {nm}"))
-            singular += [f"part {nm}: {s}" for s in p.singularities]
+                                             _in_part(nm, v.doc)))
+            singular += [_in_part(nm, s) for s in p.singularities]
         names_seen = [v.name for v in cluster_vars]
         dup = sorted({x for x in names_seen if names_seen.count(x) > 1})
         if dup:

@@ -398,7 +398,10 @@ class Scenario(_Strict):
     description: str = ""
     cluster: str
     """Built-in cluster name (``clusterspace info`` lists them)."""
-    cluster_params: dict[str, int] = Field(default_factory=dict)
+    cluster_params: dict[str, int | list[Any]] = Field(default_factory=dict)
+    """Parameters of a parameterised cluster: ``n`` for ``planar``; ``parts`` for
+    ``composite``, its tree (``[[2, 2], [2, 2]]``, ``["triangle3", "triangle3"]``; see
+    docs/composite.md)."""
     heading_convention: Literal["compass", "enu"]
     duration: PosFloat
     """Simulated time, s."""
