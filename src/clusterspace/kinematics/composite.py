@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import is_float64 as _f64
 from clusterspace.base import wrap_angle_float
 from clusterspace.kinematics.cluster import Cluster, Variable, jit_kernel, matrix_of_map
 from clusterspace.kinematics.planar import (
@@ -341,7 +342,7 @@ class CompositeCluster(Cluster):
     def forward(self, R: ArrayLike) -> NDArray[np.float64]:
         """KIN: :meth:`Cluster.forward`, compiled for one configuration (:attr:`backend`)."""
         k = self._k_forward
-        if (k is not None and type(R) is np.ndarray and R.ndim == 1 and R.dtype is _F64
+        if (k is not None and type(R) is np.ndarray and R.ndim == 1 and _f64(R)
                 and self._conv is None):
             out = np.empty(self.size)
             if k(R, out, self._prog, self._c_angle_index, self._xsize):
@@ -354,7 +355,7 @@ class CompositeCluster(Cluster):
         """INVKIN: :meth:`Cluster.inverse`, compiled for one configuration; closed form
         (``guess`` is ignored)."""
         k = self._k_inverse
-        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and C.dtype is _F64
+        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and _f64(C)
                 and self._conv is None):
             out = np.empty(self.size)
             if k(C, out, self._prog, self._r_angle_index, self._xsize):
@@ -368,7 +369,7 @@ class CompositeCluster(Cluster):
         configuration."""
         k = self._k_robot_velocity
         if (k is not None and type(C) is np.ndarray and type(dC) is np.ndarray
-                and C.ndim == 1 and dC.ndim == 1 and C.dtype is _F64 and dC.dtype is _F64
+                and C.ndim == 1 and dC.ndim == 1 and _f64(C) and _f64(dC)
                 and self._conv is None):
             out = np.empty(self.size)
             if k(C, dC, out, self._prog, self._xsize):
@@ -381,7 +382,7 @@ class CompositeCluster(Cluster):
         """Dense ``J^-1(C)``: :meth:`Cluster.inverse_jacobian`, compiled for one
         configuration (column by column from ``J^-1 e_k``)."""
         k = self._k_inverse_jacobian
-        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and C.dtype is _F64
+        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and _f64(C)
                 and self._conv is None):
             out = np.empty((self.size, self.size))
             if C.shape[0] == self.size and k(C, out, self._prog, self._xsize):
