@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kinematics_helpers import angle_diff, numjac
 
 import clusterspace as cs
 from clusterspace.base import SingularConfigurationError
 from clusterspace.kinematics import KINDS
 from clusterspace.kinematics.composite import ROBOT, CompositeCluster
 from clusterspace.kinematics.planar import PlanarCluster
+from kinematics_helpers import angle_diff, numjac
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
