@@ -43,7 +43,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.base import is_float64 as _f64
 from clusterspace.base import wrap_angle_float
 from clusterspace.kinematics.cluster import Cluster, Variable, jit_kernel, matrix_of_map
 from clusterspace.kinematics.planar import (
@@ -64,6 +63,8 @@ __all__ = [
     "composite_robot_velocity_into",
 ]
 
+# numpy's float64; arrays from numba kernels loaded from numba's cache carry an equal dtype
+# that is not this object, hence the equality after the identity test
 _F64 = np.dtype(np.float64)
 
 
@@ -342,8 +343,8 @@ class CompositeCluster(Cluster):
     def forward(self, R: ArrayLike) -> NDArray[np.float64]:
         """KIN: :meth:`Cluster.forward`, compiled for one configuration (:attr:`backend`)."""
         k = self._k_forward
-        if (k is not None and type(R) is np.ndarray and R.ndim == 1 and _f64(R)
-                and self._conv is None):
+        if (k is not None and type(R) is np.ndarray and R.ndim == 1
+                and (R.dtype is _F64 or R.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
             if k(R, out, self._prog, self._c_angle_index, self._xsize):
                 return out
@@ -355,8 +356,8 @@ class CompositeCluster(Cluster):
         """INVKIN: :meth:`Cluster.inverse`, compiled for one configuration; closed form
         (``guess`` is ignored)."""
         k = self._k_inverse
-        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and _f64(C)
-                and self._conv is None):
+        if (k is not None and type(C) is np.ndarray and C.ndim == 1
+                and (C.dtype is _F64 or C.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
             if k(C, out, self._prog, self._r_angle_index, self._xsize):
                 return out
@@ -369,8 +370,8 @@ class CompositeCluster(Cluster):
         configuration."""
         k = self._k_robot_velocity
         if (k is not None and type(C) is np.ndarray and type(dC) is np.ndarray
-                and C.ndim == 1 and dC.ndim == 1 and _f64(C) and _f64(dC)
-                and self._conv is None):
+                and C.ndim == 1 and dC.ndim == 1 and (C.dtype is _F64 or C.dtype == _F64)
+                and (dC.dtype is _F64 or dC.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
             if k(C, dC, out, self._prog, self._xsize):
                 return out
@@ -382,8 +383,8 @@ class CompositeCluster(Cluster):
         """Dense ``J^-1(C)``: :meth:`Cluster.inverse_jacobian`, compiled for one
         configuration (column by column from ``J^-1 e_k``)."""
         k = self._k_inverse_jacobian
-        if (k is not None and type(C) is np.ndarray and C.ndim == 1 and _f64(C)
-                and self._conv is None):
+        if (k is not None and type(C) is np.ndarray and C.ndim == 1
+                and (C.dtype is _F64 or C.dtype == _F64) and self._conv is None):
             out = np.empty((self.size, self.size))
             if C.shape[0] == self.size and k(C, out, self._prog, self._xsize):
                 return out
