@@ -43,12 +43,14 @@ def per_call(fn, number: int) -> float:
     return (time.perf_counter() - t0) / number
 
 
-def interleaved(fn, baseline, repeat: int, number: int) -> tuple[float, float]:
-    """Median seconds per call of ``fn`` and of ``baseline``, in alternating batches."""
+def interleaved(fn, baseline, repeat: int, number: int,
+                base_number: int = 100) -> tuple[float, float]:
+    """Median seconds per call of ``fn`` and of ``baseline``, in alternating batches of
+    ``number`` and ``base_number`` calls."""
     ours, base = [], []
     for _ in range(repeat):
         ours.append(per_call(fn, number))
-        base.append(per_call(baseline, max(number // 4, 20)))
+        base.append(per_call(baseline, base_number))
     return statistics.median(ours), statistics.median(base)
 
 
@@ -102,8 +104,9 @@ def main() -> int:
                                                                  cl.robot_velocity(C, dC)),
                                  lambda cl=cl, R1=R1, C1=C1, dC1=dC1: (
                                      cl._forwardn(R1), cl._robot_velocityn(C1, dC1)),
-                                 repeat, number)
-        f_only, _ = interleaved(lambda cl=cl, R=R: cl.forward(R), lambda: None, repeat, number)
+                                 repeat, number, 20)
+        f_only, _ = interleaved(lambda cl=cl, R=R: cl.forward(R), lambda: None, repeat, number,
+                                1)
         results["tick_us"][label] = {"compiled": ours * 1e6, "numpy_reference": base * 1e6,
                                      "forward_compiled": f_only * 1e6}
         print(f"  {label:<38} {ours * 1e6:7.2f}   {base * 1e6:12.1f}   {base / ours:6.1f}x"

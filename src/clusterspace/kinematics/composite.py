@@ -35,6 +35,7 @@ centre of its spokes anywhere but first.
 
 from __future__ import annotations
 
+import functools
 import importlib
 from collections.abc import Sequence
 from types import SimpleNamespace
@@ -94,6 +95,8 @@ def _part(spec: Any, where: str) -> Any:
 
     if spec is ROBOT or isinstance(spec, Cluster):
         part = spec
+    elif type(spec) is tuple or type(spec) is list:
+        part = compose(*spec, where=where)
     elif isinstance(spec, bool):
         raise ValueError(f"{where}: expected a part (1, 2, 3, a cluster name, a Cluster or a "
                          f"list of parts), got {spec!r}")
@@ -224,7 +227,6 @@ class CompositeCluster(Cluster):
         self.parts = tuple(parts)
         self.part_names = tuple(names)
         K = len(self.parts)
-        self.top = PlanarCluster(K, backend="numpy")
         n = sum(p.n for p in self.parts)
         self.tree = _tree_text(self)
         robot, _ = planar_variables(n)
@@ -257,8 +259,8 @@ class CompositeCluster(Cluster):
                 cluster_vars.append(Variable(f"{nm}_{v.name}", v.kind, v.unit, v.compass,
                                              _in_part(nm, v.doc)))
             singular += [_in_part(nm, s) for s in p.singularities]
-        names_seen = [v.name for v in cluster_vars]
-        dup = sorted({x for x in names_seen if names_seen.count(x) > 1})
+        seen: set[str] = set()
+        dup = sorted({v.name for v in cluster_vars if v.name in seen or seen.add(v.name)})
         if dup:
             raise ValueError(f"names: parts' variables collide ({dup}); name the parts apart")
         doc = (f"Composite cluster {self.tree}: {n} robots in {K} parts "
@@ -278,9 +280,10 @@ class CompositeCluster(Cluster):
             self._c_slices.append(slice(c0, c0 + 3 * p.n - 3))
             r0 += 3 * p.n
             c0 += 3 * p.n - 3
-        program = _program(self)
-        self._kernels: Any = None if program is not None else False
-        self._prog, self._xsize = program if program is not None else (None, 0)
+        # the compiled program (the tree as a table of nodes) and kernels: on first use
+        self._kernels: Any = None
+        self._prog: Any = None
+        self._xsize = 0
         self._c_angle_index = np.array(self._c_angles, dtype=np.int64)
         self._r_angle_index = np.array(self._r_angles, dtype=np.int64)
 
@@ -329,9 +332,20 @@ class CompositeCluster(Cluster):
     _k_robot_velocity: Any = None
     _k_inverse_jacobian: Any = None
 
+    @functools.cached_property
+    def top(self) -> PlanarCluster:
+        """The ``planar(K)`` map from the parts' frames to this node's own variables (numpy
+        reference path)."""
+        return PlanarCluster(len(self.parts), backend="numpy")
+
     def _ready(self) -> bool:
         """Load the compiled kernels if this tree can take them; whether it can."""
         if self._kernels is None:
+            program = _program(self)
+            if program is None:
+                self._kernels = False
+                return False
+            self._prog, self._xsize = program
             kernels = self._load_kernels()
             if kernels:
                 self._k_forward = kernels.forward_into
