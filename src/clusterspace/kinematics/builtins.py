@@ -698,10 +698,19 @@ BUILTINS: dict[str, Builtin] = {
 
 _PLANAR_SUMMARY = "any n >= 2 planar robots: centroid frame, O(n) maps (parameter n)"
 _SPATIAL_SUMMARY = "any n >= 3 4-DOF robots (x, y, z, yaw) in 3-D: O(n) maps (parameter n)"
-_COMPOSITE_SUMMARY = ("a cluster of clusters: a tree of robots and planar clusters "
-                      "(parameter parts; docs/composite.md)")
 _PARAMETERISED = {"planar": (PlanarCluster, _PLANAR_SUMMARY),
                   "spatial": (SpatialCluster, _SPATIAL_SUMMARY)}
+
+
+# clusters that other modules of this layer register (the composite of
+# clusterspace.kinematics.composite, which imports this module): name -> (factory, summary)
+_REGISTERED: dict[str, tuple[Callable[..., Cluster], str]] = {}
+
+
+def register_cluster(name: str, factory: Callable[..., Cluster], summary: str) -> None:
+    """Make ``cluster(name, convention=..., **params)`` call ``factory(convention=...,
+    **params)``, and list ``name`` with ``summary`` among the built-ins."""
+    _REGISTERED[name] = (factory, summary)
 
 
 def cluster_names() -> tuple[str, ...]:
@@ -714,14 +723,14 @@ def cluster_names() -> tuple[str, ...]:
     ('line2', 'line3', 'triangle3', 'triangle3_skew', 'cross4', 'line2_4dof', 'line2_6dof',
      'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial', 'composite')
     """
-    return (*BUILTINS, *_PARAMETERISED, "composite")
+    return (*BUILTINS, *_PARAMETERISED, *_REGISTERED)
 
 
 def cluster_summaries() -> dict[str, str]:
     """One line per built-in cluster."""
     return {**{k: b.summary for k, b in BUILTINS.items()},
             **{k: summary for k, (_, summary) in _PARAMETERISED.items()},
-            "composite": _COMPOSITE_SUMMARY}
+            **{k: summary for k, (_, summary) in _REGISTERED.items()}}
 
 
 _CACHE: dict[tuple[str, str], Cluster] = {}
@@ -772,14 +781,8 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
     >>> cs.cluster("planar", n=10).size
     30
     """
-    if name == "composite":
-        from clusterspace.kinematics.composite import compose
-
-        if set(params) != {"parts"} or isinstance(params["parts"], str | int):
-            raise ValueError("composite: expected the parameter parts, a list of parts (1, 2, "
-                             "3, cluster names, nested lists), for example [[2, 2], [2, 2]]; "
-                             f"got {sorted(params)}")
-        return compose(*params["parts"], convention=convention)
+    if name in _REGISTERED:
+        return _REGISTERED[name][0](convention=convention, **params)
     if name in _PARAMETERISED:
         unknown = set(params) - {"n"}
         if unknown or "n" not in params:

@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import wrap_angle_float
+from clusterspace.kinematics.builtins import cluster, register_cluster
 from clusterspace.kinematics.cluster import Cluster, Variable, jit_kernel, matrix_of_map
 from clusterspace.kinematics.planar import (
     PlanarCluster,
@@ -91,8 +92,6 @@ _GENERATED_KINDS = {"line2": 2, "triangle3": 3, "line3": 4, "triangle3_skew": 5,
 
 def _part(spec: Any, where: str) -> Any:
     """A part from a tree item: a Cluster, ROBOT, or a nested sequence (an inner node)."""
-    from clusterspace.kinematics.builtins import cluster
-
     if spec is ROBOT or isinstance(spec, Cluster):
         part = spec
     elif type(spec) is tuple or type(spec) is list:
@@ -783,3 +782,17 @@ def composite_kernels() -> SimpleNamespace | None:
                                          replace={"composite_robot_velocity_into": rv_into}),
     ))
     return _COMPOSITE_KERNELS[0]
+
+
+def _registered_composite(convention: str = "enu", **params: Any) -> CompositeCluster:
+    """``cluster("composite", parts=[...])``: :func:`compose` of the tree ``parts``."""
+    if set(params) != {"parts"} or isinstance(params["parts"], str | int):
+        raise ValueError("composite: expected the parameter parts, a list of parts (1, 2, 3, "
+                         "cluster names, nested lists), for example [[2, 2], [2, 2]]; got "
+                         f"{sorted(params)}")
+    return compose(*params["parts"], convention=convention)
+
+
+register_cluster("composite", _registered_composite,
+                 "a cluster of clusters: a tree of robots and planar clusters (parameter parts;"
+                 " docs/composite.md)")

@@ -100,10 +100,11 @@ class PlanarCluster(Cluster):
         Angle convention of inputs and outputs.
     backend : {"auto", "numba", "numpy"}
         What ``forward``, ``inverse``, ``robot_velocity`` and ``condition`` of one ENU
-        configuration (a 1-D float64 contiguous array) run: the compiled kernels (``"numba"``; ``ValueError``
-        without numba or with ``CLUSTERSPACE_JIT=0``), the numpy reference (``"numpy"``), or
-        the kernels where numba is available (``"auto"``). Batches, other inputs and the
-        compass convention always take the numpy path. The choice made is :attr:`backend`.
+        configuration (a 1-D float64 contiguous array) run: the compiled kernels
+        (``"numba"``; ``ValueError`` without numba or with ``CLUSTERSPACE_JIT=0``), the numpy
+        reference (``"numpy"``), or the kernels where numba is available (``"auto"``).
+        Batches, other inputs and the compass convention always take the numpy path. The
+        choice made is :attr:`backend`.
 
     Examples
     --------
