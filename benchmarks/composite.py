@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -43,14 +44,19 @@ def per_call(fn, number: int) -> float:
     return (time.perf_counter() - t0) / number
 
 
+BEST: dict[str, float] = {}
+
+
 def interleaved(fn, baseline, repeat: int, number: int,
                 base_number: int = 100) -> tuple[float, float]:
     """Median seconds per call of ``fn`` and of ``baseline``, in alternating batches of
-    ``number`` and ``base_number`` calls."""
+    ``number`` and ``base_number`` calls (the fastest batch of each in ``BEST``: the figure
+    least touched by the other jobs on a shared machine)."""
     ours, base = [], []
     for _ in range(repeat):
         ours.append(per_call(fn, number))
         base.append(per_call(baseline, base_number))
+    BEST["ours"], BEST["base"] = min(ours), min(base)
     return statistics.median(ours), statistics.median(base)
 
 
@@ -76,7 +82,9 @@ def main() -> int:
     repeat, number = (5, 300) if args.quick else (11, 3000)
     rng = np.random.default_rng(0)
     results: dict = {"machine": platform.machine(), "python": platform.python_version(),
+                     "load_average_1min_at_start": os.getloadavg()[0],
                      "build_ms": {}, "tick_us": {}, "planar_tick_us": {}}
+    print(f"load average (1 min) at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
     print("build of a composite (ms)                first   warm (median of 50)")
     for label, tree in TREES.items():
@@ -89,7 +97,8 @@ def main() -> int:
         results["build_ms"][label] = {"first_in_process": first, "warm": statistics.median(warm)}
         print(f"  {label:<38} {first:6.2f}  {statistics.median(warm):6.3f}")
 
-    print("\none configuration: forward + J^-1 dC (us)  compiled   numpy reference   ratio")
+    print("\none configuration: forward + J^-1 dC (us)  compiled (fastest batch)   "
+          "numpy reference   ratio")
     for label, tree in TREES.items():
         cl = cs.compose(*tree)
         assert cl.backend == "numba"
@@ -105,14 +114,17 @@ def main() -> int:
                                  lambda cl=cl, R1=R1, C1=C1, dC1=dC1: (
                                      cl._forwardn(R1), cl._robot_velocityn(C1, dC1)),
                                  repeat, number, 20)
+        best = BEST["ours"]
         f_only, _ = interleaved(lambda cl=cl, R=R: cl.forward(R), lambda: None, repeat, number,
                                 1)
-        results["tick_us"][label] = {"compiled": ours * 1e6, "numpy_reference": base * 1e6,
+        results["tick_us"][label] = {"compiled": ours * 1e6, "compiled_fastest": best * 1e6,
+                                     "numpy_reference": base * 1e6,
                                      "forward_compiled": f_only * 1e6}
-        print(f"  {label:<38} {ours * 1e6:7.2f}   {base * 1e6:12.1f}   {base / ours:6.1f}x"
-              f"   (forward alone {f_only * 1e6:.2f})")
+        print(f"  {label:<38} {ours * 1e6:7.2f} ({best * 1e6:5.2f})   {base * 1e6:12.1f}"
+              f"   {base / ours:6.1f}x   (forward alone {f_only * 1e6:.2f})")
 
-    print("\nplanar(n), forward + J^-1 dC (us)           compiled   numpy reference   ratio")
+    print("\nplanar(n), forward + J^-1 dC (us)           compiled (fastest batch)   "
+          "numpy reference   ratio")
     for n in (2, 3, 4, 6, 8, 12):
         fast, ref = PlanarCluster(n), PlanarCluster(n, backend="numpy")
         assert fast.backend == "numba"
@@ -126,8 +138,11 @@ def main() -> int:
                                  lambda r=ref, R=R, C=C, dC=dC: (r.forward(R),
                                                                  r.robot_velocity(C, dC)),
                                  repeat, number)
-        results["planar_tick_us"][str(n)] = {"compiled": ours * 1e6, "numpy_reference": base * 1e6}
-        print(f"  n = {n:<34} {ours * 1e6:7.2f}   {base * 1e6:12.1f}   {base / ours:6.1f}x")
+        results["planar_tick_us"][str(n)] = {"compiled": ours * 1e6,
+                                             "compiled_fastest": BEST["ours"] * 1e6,
+                                             "numpy_reference": base * 1e6}
+        print(f"  n = {n:<34} {ours * 1e6:7.2f} ({BEST['ours'] * 1e6:5.2f})   "
+              f"{base * 1e6:12.1f}   {base / ours:6.1f}x")
 
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
