@@ -36,12 +36,19 @@ import numpy as np
 TREES = {"((2,2),(2,2),(2,2))": ((2, 2), (2, 2), (2, 2)), "(3,3,3,3)": (3, 3, 3, 3)}
 
 
+CPU: list[float] = []
+
+
 def per_call(fn, number: int) -> float:
-    """Seconds per call of ``fn()`` over ``number`` calls."""
+    """Wall seconds per call of ``fn()`` over ``number`` calls (CPU seconds per call of this
+    process appended to ``CPU``: on a shared machine, the cost without the waits for a core)."""
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for _ in range(number):
         fn()
-    return (time.perf_counter() - t0) / number
+    wall = (time.perf_counter() - t0) / number
+    CPU.append((time.process_time() - c0) / number)
+    return wall
 
 
 BEST: dict[str, float] = {}
@@ -52,11 +59,12 @@ def interleaved(fn, baseline, repeat: int, number: int,
     """Median seconds per call of ``fn`` and of ``baseline``, in alternating batches of
     ``number`` and ``base_number`` calls (the fastest batch of each in ``BEST``: the figure
     least touched by the other jobs on a shared machine)."""
-    ours, base = [], []
+    ours, base, cpu = [], [], []
     for _ in range(repeat):
         ours.append(per_call(fn, number))
+        cpu.append(CPU[-1])
         base.append(per_call(baseline, base_number))
-    BEST["ours"], BEST["base"] = min(ours), min(base)
+    BEST["ours"], BEST["base"], BEST["cpu"] = min(ours), min(base), statistics.median(cpu)
     return statistics.median(ours), statistics.median(base)
 
 
@@ -114,14 +122,15 @@ def main() -> int:
                                  lambda cl=cl, R1=R1, C1=C1, dC1=dC1: (
                                      cl._forwardn(R1), cl._robot_velocityn(C1, dC1)),
                                  repeat, number, 20)
-        best = BEST["ours"]
+        best, cpu = BEST["ours"], BEST["cpu"]
         f_only, _ = interleaved(lambda cl=cl, R=R: cl.forward(R), lambda: None, repeat, number,
                                 1)
         results["tick_us"][label] = {"compiled": ours * 1e6, "compiled_fastest": best * 1e6,
+                                     "compiled_cpu": cpu * 1e6,
                                      "numpy_reference": base * 1e6,
                                      "forward_compiled": f_only * 1e6}
         print(f"  {label:<38} {ours * 1e6:7.2f} ({best * 1e6:5.2f})   {base * 1e6:12.1f}"
-              f"   {base / ours:6.1f}x   (forward alone {f_only * 1e6:.2f})")
+              f"   {base / ours:6.1f}x   (CPU {cpu * 1e6:.2f}; forward alone {f_only * 1e6:.2f})")
 
     print("\nplanar(n), forward + J^-1 dC (us)           compiled (fastest batch)   "
           "numpy reference   ratio")
@@ -140,9 +149,10 @@ def main() -> int:
                                  repeat, number)
         results["planar_tick_us"][str(n)] = {"compiled": ours * 1e6,
                                              "compiled_fastest": BEST["ours"] * 1e6,
+                                             "compiled_cpu": BEST["cpu"] * 1e6,
                                              "numpy_reference": base * 1e6}
         print(f"  n = {n:<34} {ours * 1e6:7.2f} ({BEST['ours'] * 1e6:5.2f})   "
-              f"{base * 1e6:12.1f}   {base / ours:6.1f}x")
+              f"{base * 1e6:12.1f}   {base / ours:6.1f}x   (CPU {BEST['cpu'] * 1e6:.2f})")
 
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
