@@ -360,3 +360,23 @@ def test_triangles_12_moves_as_one_body_regroups_and_converges(tmp_path):
     assert float(last["true_d"]) == pytest.approx(15.0, abs=0.1)
     assert float(last["true_u2"]) == pytest.approx(5.0, abs=0.1)
     assert float(last["true_thc"]) == pytest.approx(math.radians(45.0), abs=0.02)
+
+
+def test_without_numba_the_numpy_reference_serves_the_same_values():
+    cl = make("four-triangles")
+    R = random_poses(cl, np.random.default_rng(13))
+    C = cl.forward(R)
+    code = ("import json, sys, numpy as np, clusterspace as cs\n"
+            "cl = cs.compose(3, 3, 3, 3)\n"
+            "R = np.array(json.loads(sys.argv[1]))\n"
+            "C = cl.forward(R)\n"
+            "dR = cl.robot_velocity(C, np.ones(36))\n"
+            "print(json.dumps([cl.backend, C.tolist(), dR.tolist()]))")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(R.tolist())],
+                         capture_output=True, text=True, timeout=300,
+                         env={"PYTHONPATH": str(SRC), "CLUSTERSPACE_JIT": "0"})
+    assert out.returncode == 0, out.stderr
+    backend, C0, dR0 = json.loads(out.stdout)
+    assert backend == "numpy"
+    np.testing.assert_allclose(angle_diff(C0, C, cl.angle_mask), 0, atol=1e-12)
+    np.testing.assert_allclose(dR0, cl.robot_velocity(C, np.ones(36)), atol=1e-10)
