@@ -702,6 +702,17 @@ _PARAMETERISED = {"planar": (PlanarCluster, _PLANAR_SUMMARY),
                   "spatial": (SpatialCluster, _SPATIAL_SUMMARY)}
 
 
+# clusters that other modules of this layer register (the composite of
+# clusterspace.kinematics.composite, which imports this module): name -> (factory, summary)
+_REGISTERED: dict[str, tuple[Callable[..., Cluster], str]] = {}
+
+
+def register_cluster(name: str, factory: Callable[..., Cluster], summary: str) -> None:
+    """Make ``cluster(name, convention=..., **params)`` call ``factory(convention=...,
+    **params)``, and list ``name`` with ``summary`` among the built-ins."""
+    _REGISTERED[name] = (factory, summary)
+
+
 def cluster_names() -> tuple[str, ...]:
     """Names of the built-in clusters.
 
@@ -710,15 +721,16 @@ def cluster_names() -> tuple[str, ...]:
     >>> import clusterspace as cs
     >>> cs.cluster_names()  # doctest: +NORMALIZE_WHITESPACE
     ('line2', 'line3', 'triangle3', 'triangle3_skew', 'cross4', 'line2_4dof', 'line2_6dof',
-     'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial')
+     'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial', 'composite')
     """
-    return (*BUILTINS, *_PARAMETERISED)
+    return (*BUILTINS, *_PARAMETERISED, *_REGISTERED)
 
 
 def cluster_summaries() -> dict[str, str]:
     """One line per built-in cluster."""
     return {**{k: b.summary for k, b in BUILTINS.items()},
-            **{k: summary for k, (_, summary) in _PARAMETERISED.items()}}
+            **{k: summary for k, (_, summary) in _PARAMETERISED.items()},
+            **{k: summary for k, (_, summary) in _REGISTERED.items()}}
 
 
 _CACHE: dict[tuple[str, str], Cluster] = {}
@@ -748,7 +760,8 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
     convention : {"enu", "compass"}
         Angle convention of inputs and outputs (ENU / REP-103 by default).
     **params
-        Parameters of parameterised clusters: ``n`` for ``planar`` and ``spatial``.
+        Parameters of parameterised clusters: ``n`` for ``planar`` and ``spatial``; ``parts``
+        for ``composite`` (the tree given to :func:`~clusterspace.kinematics.compose`).
 
     Returns
     -------
@@ -768,6 +781,8 @@ def cluster(name: str, *, convention: str = "enu", **params: Any) -> Cluster:
     >>> cs.cluster("planar", n=10).size
     30
     """
+    if name in _REGISTERED:
+        return _REGISTERED[name][0](convention=convention, **params)
     if name in _PARAMETERISED:
         unknown = set(params) - {"n"}
         if unknown or "n" not in params:
