@@ -310,3 +310,17 @@ def test_ridge_following_rides_the_crest():
     heading = R[-1] - R[t.searchsorted(60.0)]
     assert heading[0] > 30.0  # east along the crest, as initial_heading = 0 says
     assert abs(math.degrees(math.atan2(heading[1], heading[0])) - 20.0) < 5.0
+
+
+def test_kayaks_find_the_plumes_peak_with_boat_dynamics_in_current_and_wind():
+    rec, metrics, _ = simulate("kayaks-plume")
+    m = metrics["field"]
+    assert m["within_2m_at_s"] is not None and m["peak_distance_final_m"] < 2.0, m
+    t = np.asarray(rec.t)
+    R = np.asarray(rec.R_true).reshape(len(t), 3, 3)[:, :, :2].mean(axis=1)
+    after = t >= m["within_2m_at_s"] + 10.0
+    assert after.sum() > 200
+    assert np.hypot(*(R[after] - [60.0, 40.0]).T).max() < 2.0
+    # the boats are driven by forces (the partitioned law) and hold the triangle while seeking
+    assert metrics["controller"].startswith("partitioned")
+    assert metrics["variables"]["p"]["mse_true"] < 0.01
