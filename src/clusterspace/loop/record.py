@@ -125,6 +125,28 @@ def _true_cluster(R: NDArray[np.float64], cl: Any) -> NDArray[np.float64]:
     return out
 
 
+def _true_cluster_segments(R: NDArray[np.float64],
+                           segments: list[tuple[int, Any]]) -> NDArray[np.float64]:
+    """:func:`_true_cluster` of each run of rows that shares one cluster (``(first row,
+    cluster)`` pairs in order: a membership change switches the cluster mid-run)."""
+    if len(segments) == 1:
+        return _true_cluster(R, segments[0][1])
+    out = np.full_like(R, np.nan)
+    ends = [k for k, _ in segments[1:]] + [len(R)]
+    for (k0, cl), k1 in zip(segments, ends, strict=True):
+        out[k0:k1] = _true_cluster(R[k0:k1], cl)
+    return out
+
+
+def _segments(ticks: list) -> list[tuple[int, Any]]:
+    """``(first row, cluster)`` of each run of ticks with the same record cluster."""
+    out: list[tuple[int, Any]] = []
+    for k, r in enumerate(ticks):
+        if not out or r.cluster is not out[-1][1]:
+            out.append((k, r.cluster))
+    return out
+
+
 def _stack(rows: list, size: int) -> NDArray[np.float64]:
     """Rows of length ``size`` as a matrix; None rows are NaN."""
     out = np.full((len(rows), size), np.nan)
@@ -172,7 +194,7 @@ class Recording:
             t=np.array([r.t for r in ticks]),
             R_true=R_true,
             R_hat=_stack([r.R_hat for r in ticks], size),
-            C_true=_true_cluster(R_true, ticks[0].cluster),
+            C_true=_true_cluster_segments(R_true, _segments(ticks)),
             C_hat=_stack([r.C_hat for r in ticks], size),
             C_des=_stack([r.C_des for r in ticks], size),
             dC_des=_stack([r.dC_des for r in ticks], size),
@@ -249,6 +271,7 @@ class RecordingBuffer:
         self._n = 0
         self._cap = max(1, int(capacity))
         self._cluster: Any = None
+        self._segments: list[tuple[int, Any]] = []  # (first row, cluster): see _segments
         self._arrays: dict[str, NDArray] = {}
         self.reasons: list[str] = []
 
@@ -280,6 +303,8 @@ class RecordingBuffer:
         elif self._n == self._cap:
             self._grow()
         k, a = self._n, self._arrays
+        if not self._segments or tick.cluster is not self._segments[-1][1]:
+            self._segments.append((k, tick.cluster))
         for name in self._VECTORS:
             v = getattr(tick, name)
             if v is not None:
@@ -301,7 +326,7 @@ class RecordingBuffer:
         a = {name: arr[: self._n] for name, arr in self._arrays.items()}
         return Recording(
             t=a["t"], R_true=a["R_true"], R_hat=a["R_hat"],
-            C_true=_true_cluster(a["R_true"], self._cluster), C_hat=a["C_hat"],
+            C_true=_true_cluster_segments(a["R_true"], self._segments), C_hat=a["C_hat"],
             C_des=a["C_des"], dC_des=a["dC_des"], dR_cmd=a["dR_cmd"], commands=a["commands"],
             condition=a["condition"], held=a["held"], reasons=list(self.reasons),
             compute_time=a["compute_time"], saturated=a["saturated"])

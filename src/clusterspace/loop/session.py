@@ -193,6 +193,9 @@ class Session:
         # Estimators that predict with the commanded velocities (no odometry) hear them.
         self._commanded = estimator if isinstance(estimator, CommandedEstimator) else None
         self.scenario: Any = None
+        self.membership: Any = None
+        """A :class:`~clusterspace.loop.membership.Membership` (robots leaving and joining),
+        or None: every robot of the plant is in the cluster."""
 
     # ---------------------------------------------------------------------- time
     @property
@@ -262,6 +265,12 @@ class Session:
     # ---------------------------------------------------------------------- loop
     def step(self) -> TickRecord:
         """Run one servo tick and advance the plant to the next; returns its record."""
+        if self.membership is not None:  # the tick on the member robots' cluster
+            return self.membership.step(self, self._tick)
+        return self._tick()
+
+    def _tick(self) -> TickRecord:
+        """:meth:`step` on the session's own parts."""
         if self._closed:
             raise RuntimeError("session: closed")
         t = self.t0 + self.tick * self.dt  # self.t, inlined

@@ -42,6 +42,7 @@ __all__ = [
     "make_controller",
     "make_desired",
     "make_estimator",
+    "make_membership",
     "make_obstacles",
     "make_robot",
     "make_sensors",
@@ -240,19 +241,32 @@ def make_estimator(sc: Scenario, n: int, cluster: Any = None, formation: Any = N
     return FusedEstimator(n, **kw)
 
 
-def make_controller(sc: Scenario, cl: Any, robot: Any) -> Any:
-    """The scenario's cluster-space controller (gains in 1/s; limits converted to SI)."""
+def make_controller(sc: Scenario, cl: Any, robot: Any, base: Any = None) -> Any:
+    """The scenario's cluster-space controller (gains in 1/s; limits converted to SI).
+
+    ``base``: the scenario's own cluster when ``cl`` is the cluster over some of its robots
+    (a membership change); the gains and rate limits, named for ``base``, are mapped to
+    ``cl``'s variables (:func:`clusterspace.control.membership.subset_gains`).
+    """
     from clusterspace.control import ClusterController, CommandLimits, Gains
     from clusterspace.models import uncontrollable_variables
 
     c = sc.controller
     lim = c.limits
+    kp, kd, ki, cluster_rates, i_limit = c.kp, c.kd, c.ki, lim.cluster, c.i_limit
+    if base is not None:
+        from clusterspace.control.membership import subset_gains
+
+        kp, kd, ki, cluster_rates = (subset_gains(base, cl, g) for g in (kp, kd, ki,
+                                                                        cluster_rates))
+        if isinstance(i_limit, dict):
+            i_limit = subset_gains(base, cl, i_limit)
     rates = {}
-    for k, v in lim.cluster.items():
+    for k, v in cluster_rates.items():
         rates[k] = math.radians(v) if _var(cl, k).is_angle else float(v)
     return ClusterController(
         cl,
-        gains=Gains(kp=dict(c.kp), kd=dict(c.kd), ki=dict(c.ki), i_limit=c.i_limit,
+        gains=Gains(kp=dict(kp), kd=dict(kd), ki=dict(ki), i_limit=i_limit,
                     d_filter_s=c.d_filter_s),
         feedforward=c.feedforward,
         limits=CommandLimits(
@@ -347,7 +361,33 @@ def build_session(scenario: Scenario | str | Path, plant: Plant) -> Session:
     session.scenario = sc
     if hasattr(controller, "clock"):
         controller.clock = lambda: session.t  # template switches follow the loop's time
+    if sc.membership is not None:
+        make_membership(sc, session, robot)
     return session
+
+
+def make_membership(sc: Scenario, session: Session, robot: Any) -> Any:
+    """The scenario's :class:`~clusterspace.loop.membership.Membership`, attached to
+    ``session``: its loss detector, scheduled events, and a controller for any subset of the
+    robots built from the scenario's gains (robots 1-based in the file, 0-based here)."""
+    from clusterspace.control.membership import LossDetector
+    from clusterspace.loop.membership import Membership
+
+    m = sc.membership
+    assert m is not None
+    base = session.cluster
+
+    def controller_for(cl: Any, members: tuple[int, ...]) -> Any:
+        return supervise(sc, cl, robot, make_controller(sc, cl, robot, base=base))
+
+    detector = LossDetector(
+        base.n, session.dt, silent_after=m.silent_after_s, stuck_window=m.stuck_window_s,
+        stuck_min_commanded=m.stuck_min_commanded_m, stuck_ratio=m.stuck_ratio)
+    return Membership(
+        session, controller_for=controller_for,
+        members=None if m.members is None else [r - 1 for r in m.members],
+        detector=detector,
+        schedule=[(e.t, e.robot - 1, e.action) for e in m.events])
 
 
 # ----------------------------------------------------------------------------- builders

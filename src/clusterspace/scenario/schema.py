@@ -49,6 +49,8 @@ from pydantic import (
 
 from clusterspace.scenario.sections import (
     AvoidanceConfig,
+    FaultConfig,
+    MembershipConfig,
     ObstacleConfig,
     ShapePolicyConfig,
     TemplatesConfig,
@@ -417,6 +419,9 @@ class Scenario(_Strict):
     avoidance: AvoidanceConfig | None = None
     templates: TemplatesConfig | None = None
     shape_policy: ShapePolicyConfig | None = None
+    # robots leaving and joining the running cluster, and the plant faults that lose them
+    membership: MembershipConfig | None = None
+    faults: list[FaultConfig] = Field(default_factory=list)
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 
@@ -506,9 +511,32 @@ class Scenario(_Strict):
                             "relative orientations (their heading follows their motion); "
                             "leave it uncontrolled"
                         )
+        problems += self._membership_problems(cl)
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _membership_problems(self, cl: Any) -> list[str]:
+        """What is wrong with the ``membership`` and ``faults`` sections for cluster ``cl``."""
+        problems = []
+        robots = [(f"faults.{i}.robot", f.robot) for i, f in enumerate(self.faults)]
+        m = self.membership
+        if m is not None:
+            robots += [(f"membership.events.{i}.robot", e.robot)
+                       for i, e in enumerate(m.events)]
+            robots += [(f"membership.members.{i}", r) for i, r in enumerate(m.members or [])]
+            if m.members is not None and len(set(m.members)) != len(m.members):
+                problems.append("membership.members: a robot appears twice")
+            if m.members is not None and len(m.members) < 2:
+                problems.append("membership.members: a cluster needs at least 2 robots")
+            if self.templates is not None:
+                problems.append("membership: not with templates (a template switch and a "
+                                "membership change would each re-express the cluster)")
+        for where, r in robots:
+            if r > cl.n:
+                problems.append(f"{where}: robot {r} does not exist; {self.cluster} has "
+                                f"{cl.n} robots (numbered from 1)")
+        return problems
 
     @property
     def controlled(self) -> tuple[str, ...]:

@@ -57,6 +57,9 @@ __all__ = [
     "AvoidanceConfig",
     "CircleObstacle",
     "EquivalentGeometryConfig",
+    "FaultConfig",
+    "MembershipConfig",
+    "MembershipEventConfig",
     "PolygonObstacle",
     "ShapePolicyConfig",
     "SwitchConfig",
@@ -189,3 +192,46 @@ class TemplatesConfig(_Strict):
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+
+# --------------------------------------------------------------------------- membership
+class MembershipEventConfig(_Strict):
+    """A robot leaving or joining the cluster at a given time (by command)."""
+
+    t: NonNegFloat
+    """When, s."""
+    robot: Annotated[int, Field(ge=1)]
+    """Which robot, 1-based (as the scenario's robots and the estimators' messages count)."""
+    action: Literal["leave", "join"]
+
+
+class MembershipConfig(_Strict):
+    """Robots leaving and joining the running cluster (docs/membership.md).
+
+    .. code-block:: toml
+
+        [membership]
+        members = [1, 2, 3, 4]        # the members at the start (default: every robot)
+        silent_after_s = 3.0          # no fix for this long: the robot is lost (none: off)
+        stuck_window_s = 5.0          # commanded vs estimated motion over this window
+        stuck_min_commanded_m = 1.0   # judged only once commanded this far in the window
+        stuck_ratio = 0.25            # stuck: moved under this fraction of the commanded path
+        events = [ { t = 60.0, robot = 5, action = "join" } ]
+    """
+
+    members: list[Annotated[int, Field(ge=1)]] | None = None
+    silent_after_s: PosFloat | None = 3.0
+    stuck_window_s: PosFloat | None = 5.0
+    stuck_min_commanded_m: PosFloat = 1.0
+    stuck_ratio: Annotated[float, Field(gt=0, lt=1)] = 0.25
+    events: list[MembershipEventConfig] = Field(default_factory=list)
+
+
+class FaultConfig(_Strict):
+    """A fault the simulated plant injects: from ``t`` on, robot ``robot`` (1-based)
+    ``"stop"`` s dead (its commands are ignored: it brakes to rest within its acceleration
+    limits and stays there) or goes ``"silent"`` (none of its sensors reports any more)."""
+
+    t: NonNegFloat
+    robot: Annotated[int, Field(ge=1)]
+    kind: Literal["stop", "silent"]

@@ -56,6 +56,11 @@ class SimulatedPlant:
     backend : {"auto", "numba", "numpy"}
         Backend of the vectorised rollout (:class:`~clusterspace.models.rollout.Rollout`):
         ``"auto"`` is the numba-compiled one when numba is installed, else numpy.
+    faults : sequence of (t, robot, kind)
+        Injected faults (robot 0-based): from ``t`` on, a ``"stop"`` ped robot's commands
+        are ignored (taken as zero: it brakes to rest within its model's acceleration limits
+        and stays there); a ``"silent"`` robot's sensors deliver nothing taken at or after
+        ``t``.
     """
 
     def __init__(
@@ -69,6 +74,7 @@ class SimulatedPlant:
         t0: float = 0.0,
         vectorised: bool = True,
         backend: str = "auto",
+        faults: Sequence[tuple[float, int, str]] = (),
     ) -> None:
         if backend != "auto":
             # an unknown backend, or "numba" without numba, fails here rather than at the first
@@ -115,6 +121,7 @@ class SimulatedPlant:
         ]
         # each sensor's batched poll where it has one (one call for all robots), else poll
         self._polls = [getattr(s, "poll_batch", None) or s.poll for s in self.sensors]
+        self._stops, self._silences = _check_faults(faults, self.n)
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -123,6 +130,8 @@ class SimulatedPlant:
         if t > self.t + 1e-9:
             raise ValueError(f"t: {t} is ahead of the plant's time {self.t}; advance first")
         out, self._inbox = self._inbox, []
+        if self._silences:
+            out = _without_silent(out, self._silences)
         return out
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
@@ -137,6 +146,9 @@ class SimulatedPlant:
         if not math.isfinite(cmd.sum()) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
+        for t_fault, robot in self._stops:
+            if t >= t_fault - 1e-9:
+                self._cmd[robot] = 0.0
 
     def advance(self, t_next: float) -> None:
         self._check_open()
@@ -216,6 +228,48 @@ class SimulatedPlant:
         self._next_event = min(self._due, default=math.inf)
 
 
+def _check_faults(faults: Sequence[tuple[float, int, str]], n: int
+                  ) -> tuple[list[tuple[float, int]], dict[int, float]]:
+    """The plant's faults as (time, robot) stops and a robot -> time map of silences."""
+    stops, silences = [], {}
+    for i, item in enumerate(faults):
+        try:
+            t, robot, kind = item
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"faults.{i}: expected (t, robot, kind), got {item!r}") from exc
+        if isinstance(robot, bool) or not isinstance(robot, int | np.integer) or not (
+                0 <= robot < n):
+            raise ValueError(f"faults.{i}.robot: expected a robot index in 0..{n - 1}, got "
+                             f"{robot!r}")
+        if not math.isfinite(float(t)):
+            raise ValueError(f"faults.{i}.t: expected a finite time, got {t!r}")
+        if kind == "stop":
+            stops.append((float(t), int(robot)))
+        elif kind == "silent":
+            silences[int(robot)] = min(float(t), silences.get(int(robot), math.inf))
+        else:
+            raise ValueError(f"faults.{i}.kind: expected 'stop' or 'silent', got {kind!r}")
+    return stops, silences
+
+
+def _without_silent(measurements: list[Any], silences: dict[int, float]) -> list[Any]:
+    """The measurements less those of silent robots taken at or after their fault time."""
+    from clusterspace.models.sensors import MeasurementBatch
+
+    out = []
+    for mm in measurements:
+        if isinstance(mm, MeasurementBatch):
+            keep = np.array([not (mm.t >= silences.get(int(r), math.inf) - 1e-9)
+                             for r in mm.robot], dtype=bool)
+            if keep.all():
+                out.append(mm)
+            elif keep.any():
+                out.append(MeasurementBatch(mm.kind, mm.t, mm.robot[keep], mm.values[keep]))
+        elif not mm.t >= silences.get(int(mm.robot), math.inf) - 1e-9:
+            out.append(mm)
+    return out
+
+
 def _next_event(fn: Any) -> float:
     """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
 
@@ -258,4 +312,5 @@ def build_plant(
     return SimulatedPlant(
         robot, initial_poses(sc, cl), make_sensors(sc), rng,
         internal_step=sc.robots.internal_step, vectorised=vectorised, backend=backend,
+        faults=[(f.t, f.robot - 1, f.kind) for f in sc.faults],
     )
