@@ -274,6 +274,10 @@ class LossDetector:
         the estimated positions, its slope times the window) is under this fraction of the
         commanded displacement. Default 0.25: a robot tracking its commands shows about 1;
         one that does not move shows noise only.
+    stale_after : float
+        A position whose absolute measurement is older than this, s, is left out of the
+        stuck fit (default 0.5 s: two and a half GPS periods at 5 Hz); a window is judged only
+        when its latest position is fresh and at least half of its ticks' are.
 
     Notes
     -----
@@ -284,7 +288,7 @@ class LossDetector:
 
     def __init__(self, n: int, dt: float, *, silent_after: float | None = 3.0,
                  stuck_window: float | None = 5.0, stuck_min_commanded: float = 1.0,
-                 stuck_ratio: float = 0.25) -> None:
+                 stuck_ratio: float = 0.25, stale_after: float = 0.5) -> None:
         for name, v in (("silent_after", silent_after), ("stuck_window", stuck_window)):
             if v is not None and not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: expected a positive time in s or None, got {v!r}")
@@ -301,7 +305,8 @@ class LossDetector:
         self.stuck_window = stuck_window
         self.stuck_min_commanded = float(stuck_min_commanded)
         self.stuck_ratio = float(stuck_ratio)
-        k = 1 if stuck_window is None else max(3, int(round(stuck_window / dt)))
+        self.stale_after = float(stale_after)
+        k = 1 if stuck_window is None else max(3, round(stuck_window / dt))
         self._k = k
         self._t = np.full(k, np.nan)
         self._xy = np.full((k, self.n, 2), np.nan)
@@ -317,9 +322,13 @@ class LossDetector:
             self._count[robot] = 0
 
     def observe(self, t: float, positions: NDArray[np.float64] | None,
-                commanded: NDArray[np.float64] | None) -> None:
-        """One tick: estimated ``(n, 2)`` positions (None: none yet) and commanded ``(n, 2)``
-        world-frame velocities (zero while held)."""
+                commanded: NDArray[np.float64] | None,
+                ages: NDArray[np.float64] | None = None) -> None:
+        """One tick: estimated ``(n, 2)`` positions (None: none yet), commanded ``(n, 2)``
+        world-frame velocities (None: zero, the loop held) and the estimator's ``age`` of
+        each robot's last absolute measurement, s (a position older than ``stale_after`` is
+        left out of the fit: a silent robot's frozen estimate is not evidence of a stuck
+        one)."""
         if self.stuck_window is None:
             return
         h = self._head
@@ -328,6 +337,8 @@ class LossDetector:
             self._xy[h] = np.nan
         else:
             self._xy[h] = positions
+            if ages is not None:
+                self._xy[h][~(np.asarray(ages) <= self.stale_after)] = np.nan
         if commanded is None:
             self._step[h] = 0.0
         else:
@@ -350,7 +361,9 @@ class LossDetector:
                 continue
             xy = self._xy[order, r]
             ok = np.isfinite(xy).all(axis=1)
-            if ok.sum() < 3:
+            # judged on fresh evidence: the latest position fresh, and at least half the
+            # window's (a robot whose fixes stopped is the silent rule's)
+            if not ok[-1] or ok.sum() < max(3, self._k // 2):
                 continue
             tt = t[ok] - t[ok].mean()
             den = float(tt @ tt)

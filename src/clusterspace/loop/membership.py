@@ -326,8 +326,14 @@ class Membership:
             rec = tick()
         else:
             rec = self._member_tick(session, tick)
-        self._observe(rec)
+        self._observe(session, rec)
         return rec
+
+    def _ages(self, session: Any, t: float) -> NDArray[np.float64] | None:
+        """The estimator's ``age(t)`` of every robot (None if it has none)."""
+        est = session.estimator if self._views is None else self._views[1].estimator
+        age_of = getattr(est, "age", None)
+        return np.asarray(age_of(t), dtype=float) if callable(age_of) else None
 
     def _changes(self, session: Any, t: float) -> None:
         todo: list[tuple[int, str, str]] = []
@@ -339,9 +345,7 @@ class Membership:
             self._requests = []
         det = self.detector
         if det is not None:
-            age_of = getattr(session.estimator if self._views is None
-                             else self._views[1].estimator, "age", None)
-            ages = np.asarray(age_of(t), dtype=float) if callable(age_of) else None
+            ages = self._ages(session, t)
             for loss in (det.silent(self.members, ages, t - self._t_start)
                          + det.stuck(self.members)):
                 todo.append((loss.robot, "leave", loss.why))
@@ -449,13 +453,14 @@ class Membership:
             lay.embed(rec.dC_des), dR, plant_view.last_commands.copy(), rec.condition,
             rec.held, rec.reason, rec.compute_time, rec.saturated, lay)
 
-    def _observe(self, rec: TickRecord) -> None:
+    def _observe(self, session: Any, rec: TickRecord) -> None:
         if rec.R_hat is not None:
             self._last_R = rec.R_hat
         det = self.detector
         if det is None:
             return
+        ages = self._ages(session, rec.t)
         m = self.base.m
         pos = None if rec.R_hat is None else rec.R_hat.reshape(-1, m)[:, :2]
         cmd = None if rec.held else np.asarray(rec.dR_cmd).reshape(-1, m)[:, :2]
-        det.observe(rec.t, pos, cmd)
+        det.observe(rec.t, pos, cmd, ages)

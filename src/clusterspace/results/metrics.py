@@ -135,6 +135,29 @@ def compute_metrics(
     return out
 
 
+def membership_metrics(rec: Recording, cluster: Any, membership: Any,
+                       controlled: tuple[str, ...], window: tuple[float, float]
+                       ) -> dict[str, Any]:
+    """Robots leaving and joining (:class:`clusterspace.loop.membership.Membership`): the
+    members at the end (1-based), every change, and ``max_abs_error_true``: the largest
+    ``|C_true - C_des|`` (m or rad, angles wrapped) over the scoring window of each controlled
+    variable the members' cluster has at the end (the README's convergence figure)."""
+    out = membership.report()
+    t = rec.t
+    in_win = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    worst: dict[str, float | None] = {}
+    for name in controlled:
+        if name not in membership.cluster.cluster_vars:
+            continue
+        j = cluster.index(name)
+        e = np.abs(_err(rec.C_true[in_win, j], rec.C_des[in_win, j],
+                        bool(cluster.angle_mask[j])))
+        e = e[np.isfinite(e)]
+        worst[name] = float(e.max()) if e.size else None
+    out["max_abs_error_true"] = worst
+    return out
+
+
 def safety_metrics(rec: Any, sc: Any) -> dict[str, Any]:
     """Smallest robot-robot distance and obstacle clearance over a run (true poses)."""
     from clusterspace.control.avoidance import clearances

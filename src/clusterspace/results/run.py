@@ -68,6 +68,12 @@ def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str,
         "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
         **metrics,
     }
+    membership = getattr(session, "membership", None)
+    if membership is not None:
+        from clusterspace.results.metrics import membership_metrics
+
+        metrics["membership"] = membership_metrics(rec, session.cluster, membership,
+                                                   sc.controlled, (sc.scoring.start, end))
     if sc.obstacles or sc.avoidance is not None or sc.templates is not None:
         from clusterspace.results.metrics import safety_metrics
 
