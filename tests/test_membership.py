@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from importlib import resources
 
@@ -200,7 +201,7 @@ def test_a_robot_detached_by_command_leaves_at_that_tick():
     data["duration"] = 40.0
     data["membership"]["events"] = [{"t": 12.0, "robot": 1, "action": "leave"}]
     data["scoring"] = {"start": 25.0}
-    rec, metrics, session = simulate(parse_scenario(data, "<by command>"))
+    rec, _, session = simulate(parse_scenario(data, "<by command>"))
     (ev,) = session.membership.events  # no false loss of a robot that is healthy
     assert ev.t == pytest.approx(12.0) and ev.robot == 1 and ev.why == "scheduled"
     assert session.membership.members == (1, 2, 3, 4)
@@ -224,7 +225,7 @@ def test_detach_from_the_session_api_takes_effect_on_the_next_tick():
     session.step()
     assert m.members == (0, 1, 2, 3, 4) and m.cluster is session.cluster
     assert [e.action for e in m.events] == ["leave", "join"]
-    with pytest.raises(ValueError, match="robot: expected a robot index in 0..4"):
+    with pytest.raises(ValueError, match=re.escape("robot: expected a robot index in 0..4")):
         m.detach(5)
     session.close()
 
@@ -395,9 +396,11 @@ def test_bad_arguments_name_the_parameter():
     with pytest.raises(ValueError, match="silent_after: expected a positive time"):
         LossDetector(5, 0.1, silent_after=-1.0)
     session = build_session("paper-fig7")
-    with pytest.raises(ValueError, match="schedule.0.action: expected 'leave' or 'join'"):
+    with pytest.raises(ValueError,
+                       match=re.escape("schedule.0.action: expected 'leave' or 'join'")):
         Membership(session, controller_for=lambda cl, k: None, schedule=[(1.0, 0, "go")])
-    with pytest.raises(ValueError, match="schedule.0.robot: expected a robot index in 0..2"):
+    with pytest.raises(ValueError,
+                       match=re.escape("schedule.0.robot: expected a robot index in 0..2")):
         Membership(session, controller_for=lambda cl, k: None, schedule=[(1.0, 3, "leave")])
     with pytest.raises(TypeError, match="controller_for: expected a callable"):
         Membership(session, controller_for=None)
@@ -406,9 +409,44 @@ def test_bad_arguments_name_the_parameter():
     from clusterspace.sim.plant import SimulatedPlant
 
     robot = cs.models.HolonomicRobot(2)
-    with pytest.raises(ValueError, match="faults.0.kind: expected 'stop' or 'silent'"):
+    with pytest.raises(ValueError, match=re.escape("faults.0.kind: expected 'stop' or 'silent'")
+                       ):
         SimulatedPlant(robot, np.zeros((2, 3)), [], np.random.default_rng(0),
                        faults=[(1.0, 0, "melt")])
-    with pytest.raises(ValueError, match="faults.0.robot: expected a robot index in 0..1"):
+    with pytest.raises(ValueError,
+                       match=re.escape("faults.0.robot: expected a robot index in 0..1")):
         SimulatedPlant(robot, np.zeros((2, 3)), [], np.random.default_rng(0),
                        faults=[(1.0, 2, "stop")])
+
+
+@pytest.mark.parametrize("module", ["clusterspace.control.membership",
+                                    "clusterspace.loop.membership"])
+def test_docstring_examples_of_the_membership_modules_run(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_clusterspace_run_writes_the_scenario_and_its_membership_plot(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "flo"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    done = subprocess.run([sys.executable, "-m", "clusterspace", "run", "five-lose-one",
+                           "--out", str(out)], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr
+    for name in ("metrics.json", "history.png", "overhead.png", "membership.png",
+                 "timeseries.csv", "log.mcap", "scenario.json"):
+        assert (out / name).stat().st_size > 0, name
+    mm = json.loads((out / "metrics.json").read_text())["membership"]
+    assert mm["members"] == [1, 2, 4, 5]
+    worst = mm["max_abs_error_true"]
+    assert worst["thc"] <= TOL_ANGLE_RAD
+    assert all(v <= TOL_LENGTH_M for k, v in worst.items() if k != "thc")

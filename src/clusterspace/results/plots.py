@@ -662,3 +662,39 @@ def write_comparison_history(path: Path, folders: Sequence[Path], labels: Sequen
                              ) -> Path:
     """Write :func:`comparison_history_figure` to ``path``."""
     return _save(comparison_history_figure(folders, labels), Path(path))
+
+
+# --------------------------------------------------------------------------- membership
+def membership_figure(rec: Any, events: Sequence[dict[str, Any]], title: str,
+                      faults: Sequence[Any] = ()) -> Any:
+    """``membership.png``: every robot's commanded speed over the run, each membership change
+    (a robot leaving or joining, and why) marked where it happened, and each injected plant
+    fault (a scenario's ``[[faults]]``: ``t``, ``robot``, ``kind``) where it began."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 3.2), dpi=DPI, layout="constrained")
+    n = rec.R_true.shape[1] // 3
+    dR = np.asarray(rec.dR_cmd, dtype=float)
+    for i in range(n):
+        ax.plot(rec.t, np.hypot(dR[:, 3 * i], dR[:, 3 * i + 1]), lw=0.9, label=f"robot {i + 1}")
+    marks = [(f.t, "red", ":", f"t = {f.t:.1f} s: fault, robot {f.robot} "
+              + ("stops dead" if f.kind == "stop" else "goes silent")) for f in faults]
+    for e in events:
+        why = e["why"].split(" (")[0].split(": ", 1)[-1]
+        marks.append((e["t"], "k", "--",
+                      f"t = {e['t']:.1f} s: robot {e['robot']} {e['action']}s ({why})"))
+    for k, (t, color, ls, text) in enumerate(sorted(marks, key=lambda m: m[0])):
+        ax.axvline(t, color=color, ls=ls, lw=0.9)
+        ax.annotate(text, xy=(t, 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(4, -12 - 11 * k), textcoords="offset points", fontsize=7)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("commanded speed (m/s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=min(n, 6), loc="lower right")
+    ax.set_title(f"{title}: robots leaving and joining", fontsize=10)
+    return fig
+
+
+def write_membership_plot(folder: Path, rec: Any, events: Sequence[dict[str, Any]],
+                          title: str, faults: Sequence[Any] = ()) -> Path:
+    """Write :func:`membership_figure` to ``folder / "membership.png"``."""
+    return _save(membership_figure(rec, events, title, faults), Path(folder) / "membership.png")

@@ -113,4 +113,9 @@ def write_results(dest: Path, sc: Scenario, rec: Recording, metrics: dict, sessi
         write_mcap(dest / "log.mcap", rec, cl, names,
                    {"name": sc.name, "source": sc.source, "seed": sc.seed})
     write_run_plots(dest, sc, rec.thinned(plot_rows), cl)
+    if "membership" in metrics:  # robots leaving and joining: where and why
+        from clusterspace.results.plots import write_membership_plot
+
+        write_membership_plot(dest, rec.thinned(plot_rows), metrics["membership"]["events"],
+                              sc.name, sc.faults)
     (dest / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
