@@ -450,3 +450,17 @@ def test_clusterspace_run_writes_the_scenario_and_its_membership_plot(tmp_path):
     worst = mm["max_abs_error_true"]
     assert worst["thc"] <= TOL_ANGLE_RAD
     assert all(v <= TOL_LENGTH_M for k, v in worst.items() if k != "thc")
+
+
+def test_a_robot_never_seen_does_not_hold_the_members():
+    data = copy.deepcopy(bundled())
+    data["faults"] = [{"t": 0.0, "robot": 5, "kind": "silent"}]  # robot 5 never reports
+    data["duration"] = 30.0
+    data["membership"]["members"] = [1, 2, 3, 4]
+    data["scoring"] = {"start": 20.0}
+    rec, _, session = simulate(parse_scenario(data, "<never seen>"))
+    assert session.membership.events == []  # robot 5 is no member: not judged
+    assert np.isnan(rec.R_hat[rec.t > 5.0, 12:15]).all()
+    assert not rec.held[rec.t > 2.0].any()
+    assert np.all(rec.commands[:, 4] == 0.0)
+    assert_converged(rec, session, 20.0)

@@ -420,8 +420,9 @@ class Membership:
         m = self.base.m
 
         def member_adapter(poses: NDArray, dR: NDArray) -> NDArray:
-            # the robots' adapter takes every robot: the others' poses, zero velocity
-            full_poses = est_view.last.reshape(self._n, -1).copy()
+            # the robots' adapter takes every robot: the others at zero velocity (from any
+            # pose: an adapter gives zero commands for zero velocity; theirs may be unknown)
+            full_poses = np.zeros((self._n, m))
             full_poses[list(self.members)] = poses
             full_dR = np.zeros((self._n, m))
             full_dR[list(self.members)] = dR
