@@ -464,3 +464,30 @@ def test_a_robot_never_seen_does_not_hold_the_members():
     assert not rec.held[rec.t > 2.0].any()
     assert np.all(rec.commands[:, 4] == 0.0)
     assert_converged(rec, session, 20.0)
+
+
+def test_a_list_of_ticks_and_the_buffer_record_the_same_run():
+    from clusterspace.loop import Recording, RecordingBuffer
+
+    session = build_session(scenario(faults=None))
+    ticks = []
+    for k in range(120):
+        if k == 40:
+            session.membership.detach(0, "operator")  # robot 1: thc and d change meaning
+        if k == 80:
+            session.membership.attach(0)
+        ticks.append(session.step())
+    session.close()
+    buf = RecordingBuffer(session.cluster.size)
+    for tick in ticks:
+        buf.append(tick)
+    a, b = Recording.from_ticks(ticks, session.cluster.size), buf.recording()
+    for name in ("C_true", "C_hat", "C_des", "R_true", "commands"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    # C_true of each segment is its own cluster's: finite where the estimate was
+    ok = np.isfinite(a.C_hat[:, 0])
+    assert np.isfinite(a.C_true[ok, 0]).all()
+    assert np.isnan(a.C_true[41:80, session.cluster.index("phi5")]).all()
+    assert np.isfinite(a.C_true[81:, session.cluster.index("phi5")]).all()
+    assert [tick.C_true is not None for tick in ticks[50:51]] == [True]
+    assert ticks[50].C_true == pytest.approx(a.C_true[50], nan_ok=True)
