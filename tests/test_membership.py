@@ -391,6 +391,8 @@ def test_bad_arguments_name_the_parameter():
         check_keep(5, [0, 5])
     with pytest.raises(ValueError, match="keep: a robot index appears twice"):
         check_keep(5, [0, 1, 1])
+    with pytest.raises(ValueError, match="keep: expected robot indices"):
+        check_keep(5, [0.5, 1])
     with pytest.raises(ValueError, match="stuck_ratio: expected a fraction"):
         LossDetector(5, 0.1, stuck_ratio=2.0)
     with pytest.raises(ValueError, match="silent_after: expected a positive time"):

@@ -54,10 +54,11 @@ def check_keep(n: int, keep: Sequence[int], what: str = "keep") -> tuple[int, ..
     Raises ``ValueError`` naming ``what`` otherwise.
     """
     try:
-        idx = [int(k) for k in keep]
+        given = list(keep)
+        idx = [int(k) for k in given]
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}") from exc
-    if any(isinstance(k, bool) for k in keep):
+    if any(isinstance(k, bool) or int(k) != k for k in given):
         raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}")
     bad = [k for k in idx if not 0 <= k < n]
     if bad:
