@@ -11,8 +11,8 @@ Regenerate it only for a change that is meant to change results, and say so in i
 Changed since: ``paper-fig7-tuned`` (its estimator's ``q_xy`` retuned from a sweep, 20d14cf),
 rewritten alone for that one scenario. A scenario added later (``plume-3``, the 3-D
 ``blimps-2``, ``drones-3`` and ``spacecraft-3``, the rigid-body ``boats-2``, ``kayaks-3`` and
-``rovers-3-dynamic``, the composite ``triangles-12``, ...) is added alone, leaving the
-others as they are::
+``rovers-3-dynamic``, the composite ``triangles-12``, ``five-lose-one``, ...) is added alone,
+leaving the others as they are::
 
     PYTHONPATH=src python tests/data/bundled_metrics.py tests/data/bundled_metrics.json NAME...
 """

@@ -68,6 +68,12 @@ def score(sc: Scenario, ticks: list, session: Any) -> tuple[Recording, dict[str,
         "controller": sc.controller.law + ("+FF" if sc.controller.feedforward else ""),
         **metrics,
     }
+    membership = getattr(session, "membership", None)
+    if membership is not None:
+        from clusterspace.results.metrics import membership_metrics
+
+        metrics["membership"] = membership_metrics(rec, session.cluster, membership,
+                                                   sc.controlled, (sc.scoring.start, end))
     if sc.obstacles or sc.avoidance is not None or sc.templates is not None:
         from clusterspace.results.metrics import safety_metrics
 
@@ -111,4 +117,9 @@ def write_results(dest: Path, sc: Scenario, rec: Recording, metrics: dict, sessi
         write_mcap(dest / "log.mcap", rec, cl, names,
                    {"name": sc.name, "source": sc.source, "seed": sc.seed})
     write_run_plots(dest, sc, rec.thinned(plot_rows), cl)
+    if "membership" in metrics:  # robots leaving and joining: where and why
+        from clusterspace.results.plots import write_membership_plot
+
+        write_membership_plot(dest, rec.thinned(plot_rows), metrics["membership"]["events"],
+                              sc.name, sc.faults)
     (dest / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

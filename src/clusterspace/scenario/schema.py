@@ -17,9 +17,9 @@ in the convention named by ``heading_convention``:
 :func:`load_scenario` returns a :class:`Scenario` (the validated file, in the file's units);
 :mod:`clusterspace.scenario.build` converts it to ENU radians when it builds the parts. Bundled
 scenarios (``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``,
-``line-up``, ``narrow-passage``, ``plume-3``, the 3-D ``blimps-2``, ``drones-3``,
-``spacecraft-3``, whose sections are in :mod:`clusterspace.scenario.sections3d`, and on
-rigid-body robots ``boats-2``, ``kayaks-3``, ``rovers-3-dynamic``) ship inside the package;
+``line-up``, ``narrow-passage``, ``plume-3``, ``five-lose-one``, the 3-D ``blimps-2``,
+``drones-3``, ``spacecraft-3``, whose sections are in :mod:`clusterspace.scenario.sections3d`,
+and on rigid-body robots ``boats-2``, ``kayaks-3``, ``rovers-3-dynamic``) ship inside the package;
 :func:`bundled_scenarios` lists them.
 
 Example
@@ -60,7 +60,9 @@ from clusterspace.scenario.sections import (
     AvoidanceConfig,
     DynamicsConfig,
     EnvironmentConfig,
+    FaultConfig,
     ForceControlConfig,
+    MembershipConfig,
     ObstacleConfig,
     ShapePolicyConfig,
     TemplatesConfig,
@@ -479,6 +481,9 @@ class Scenario(_Strict):
     # robots as rigid bodies with force inputs, and the water and air around them
     dynamics: DynamicsConfig | None = None
     environment: EnvironmentConfig | None = None
+    # robots leaving and joining the running cluster, and the plant faults that lose them
+    membership: MembershipConfig | None = None
+    faults: list[FaultConfig] = Field(default_factory=list)
     source: str | None = Field(default=None, exclude=True)
     """Where the file came from (set by :func:`load_scenario`)."""
 
@@ -587,9 +592,32 @@ class Scenario(_Strict):
                             "leave it uncontrolled"
                         )
         problems += dynamics_problems(self, tuple(cl.cluster_vars))
+        problems += self._membership_problems(cl)
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _membership_problems(self, cl: Any) -> list[str]:
+        """What is wrong with the ``membership`` and ``faults`` sections for cluster ``cl``."""
+        problems = []
+        robots = [(f"faults.{i}.robot", f.robot) for i, f in enumerate(self.faults)]
+        m = self.membership
+        if m is not None:
+            robots += [(f"membership.events.{i}.robot", e.robot)
+                       for i, e in enumerate(m.events)]
+            robots += [(f"membership.members.{i}", r) for i, r in enumerate(m.members or [])]
+            if m.members is not None and len(set(m.members)) != len(m.members):
+                problems.append("membership.members: a robot appears twice")
+            if m.members is not None and len(m.members) < 2:
+                problems.append("membership.members: a cluster needs at least 2 robots")
+            if self.templates is not None:
+                problems.append("membership: not with templates (a template switch and a "
+                                "membership change would each re-express the cluster)")
+        for where, r in robots:
+            if r > cl.n:
+                problems.append(f"{where}: robot {r} does not exist; {self.cluster} has "
+                                f"{cl.n} robots (numbered from 1)")
+        return problems
 
     @property
     def controlled(self) -> tuple[str, ...]:
