@@ -517,10 +517,33 @@ class FusedEstimator:
             self.reacquire_after])
         # The state of every robot packed in one float row and one flag row (what the compiled
         # kernels take); the reference methods work on the named column views.
-        S = self._S = np.zeros((n, _NS))
-        F = self._F = np.zeros((n, _NF), dtype=bool)
+        S = np.zeros((n, _NS))
+        F = np.zeros((n, _NF), dtype=bool)
         S[:, [_T, _TFIX, _UT, _TPOS, _TYAW, _PRUNE]] = -math.inf
         S[:, [_REJ_POS, _REJ_YAW]] = math.inf  # no run of gated measurements
+        self._bind_state(S, F)
+        self._all = np.arange(n)
+        # The compiled path's history: a ring of (t, x, y, yaw) records per robot (its oldest
+        # slot and count in _S), grown when one runs short.
+        self._H = np.zeros((n, 8, 4))
+        S[:, _HEAD] = S[:, _COUNT] = 0.0
+        # State history for late measurements: a ring of slots, oldest first from _h_start;
+        # each slot holds one record (time, pose) for some robots (_hv). A robot's records
+        # older than _prune (its last record's time less history_s) are out of its window.
+        cap = 8
+        self._ht = np.full((cap, n), -math.inf)
+        self._hx = np.zeros((cap, n, 3))
+        self._hv = np.zeros((cap, n), dtype=bool)
+        self._h_start = 0
+        self._h_count = 0
+        self._last = np.full(n, -1, dtype=np.intp)  # slot of each robot's latest record
+        self._seen_all = False
+
+    def _bind_state(self, S: NDArray[np.float64], F: NDArray[np.bool_]) -> None:
+        """Make ``S`` (n, 27) and ``F`` (n, 5) the packed state and flags (what the compiled
+        kernels take), with the named column views the reference methods and :meth:`fault`
+        read. The batched simulator binds each run's rows here to judge its state."""
+        self._S, self._F = S, F
         self._x = S[:, _X:_X + 3]  # (x, y, yaw) per robot
         self._has_x = F[:, _HAS_X]
         self._P = S[:, _PC:_PC + 6]  # packed symmetric covariance: xx, xy, xth, yy, yth, thth
@@ -541,23 +564,7 @@ class FusedEstimator:
         self._pend_yaw = S[:, _PEND_YAW]
         self._pend_t = S[:, _PEND_T]
         self._has_pend = F[:, _HAS_PEND]
-        self._all = np.arange(n)
-        # The compiled path's history: a ring of (t, x, y, yaw) records per robot (its oldest
-        # slot and count in _S), grown when one runs short.
-        self._H = np.zeros((n, 8, 4))
-        S[:, _HEAD] = S[:, _COUNT] = 0.0
-        # State history for late measurements: a ring of slots, oldest first from _h_start;
-        # each slot holds one record (time, pose) for some robots (_hv). A robot's records
-        # older than _prune (its last record's time less history_s) are out of its window.
-        cap = 8
-        self._ht = np.full((cap, n), -math.inf)
-        self._hx = np.zeros((cap, n, 3))
-        self._hv = np.zeros((cap, n), dtype=bool)
-        self._h_start = 0
-        self._h_count = 0
-        self._last = np.full(n, -1, dtype=np.intp)  # slot of each robot's latest record
         self._prune = S[:, _PRUNE]
-        self._seen_all = False
 
     def _grow_history(self) -> None:
         """Double the compiled path's history rings (each robot's records from slot 0)."""

@@ -315,3 +315,23 @@ class DifferentialDriveRobot:
         if not (dt >= 0):
             raise ValueError(f"dt: expected >= 0, got {dt!r}")
         return model_step(self, state, cmd, float(dt))
+
+
+def diff_drive_command_kernel(pose, dR, lookahead, out):
+    """:meth:`DifferentialDriveRobot.command` as a loop over robots, in the subset of Python
+    that numba compiles (the batched simulator, :mod:`clusterspace.sim.batch`, runs it
+    compiled inside its tick; the numpy method is the reference it is tested against).
+
+    ``pose`` (n, 3), ``dR`` (3 n,) world-frame robot velocities; writes the ``(v, omega)``
+    commands to ``out`` (n, 2), non-finite entries as 0.
+    """
+    for i in range(pose.shape[0]):
+        th = pose[i, 2]
+        xd = dR[3 * i]
+        yd = dR[3 * i + 1]
+        c = math.cos(th)
+        s = math.sin(th)
+        v = c * xd + s * yd
+        w = (-s * xd + c * yd) / lookahead
+        out[i, 0] = v if math.isfinite(v) else 0.0
+        out[i, 1] = w if math.isfinite(w) else 0.0
