@@ -55,6 +55,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+# the parts' plain kernels, called by name in the batch loop (compiled: the compiled copies)
+from clusterspace.models.estimators import (
+    _fused_command_kernel,
+    _fused_health,
+    _fused_update_kernel,
+    _raw_health,
+    _raw_update_kernel,
+)
+from clusterspace.models.robots import diff_drive_command_kernel
+from clusterspace.models.rollout import _diff_drive_kernel
+from clusterspace.models.sensors import _compass_values, _due_robots, _gps_values
 from clusterspace.scenario.build import as_scenario
 from clusterspace.scenario.schema import Scenario
 
@@ -513,7 +524,7 @@ def _batch_loop(nxt0, Z, pose0, t_tick, t_adv, t_start, h_poll, steps, roll, v_m
                 if reason == 0:
                     tick_c += 1
                     evaluate = (not have_Ji) or (tick_c - 1) % every == 0
-                    rc, kappa, scale, saturated, guard = control_tick(  # noqa: F821
+                    rc, kappa, _scale, saturated, _guard = control_tick(  # noqa: F821
                         law, config, Chat, C_des[k], dC_des[k],
                         e_prev if has_prev else zeros_N, de_prev, integral, has_prev, dt,
                         no_matrix if evaluate else Ji, kappa_held, evaluate, layout, outbuf)
@@ -537,7 +548,7 @@ def _batch_loop(nxt0, Z, pose0, t_tick, t_adv, t_start, h_poll, steps, roll, v_m
                         else:
                             for i in range(N):
                                 o_dR[b, k, i] = outbuf[0, i]
-                            diff_drive_command_kernel(Rhat.reshape((n, 3)), outbuf[0],  # noqa
+                            diff_drive_command_kernel(Rhat.reshape((n, 3)), outbuf[0],
                                                       lookahead, cmd)
                 if reason != 0:  # zero commands; the controller restarts from rest
                     tick_c = 0
@@ -639,7 +650,6 @@ def _compiled_batch(cluster: Any, tick: Any) -> Any:
     from clusterspace.base import wrap_angle_float
     from clusterspace.kinematics.cluster import code_digest, jit_kernel
     from clusterspace.models import estimators, sensors
-    from clusterspace.models.robots import diff_drive_command_kernel
     from clusterspace.models.rollout import compiled_family, compiled_kernel
 
     key = code_digest(cluster._forward1)

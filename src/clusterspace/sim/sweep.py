@@ -1,12 +1,20 @@
 """Monte Carlo sweeps: one scenario over many seeds and a grid of parameter values.
 
 A sweep is a list of *grid points* (one value for each swept scenario field, every
-combination of the ``--set`` lists) times a list of seeds. Each run is one
-:func:`~clusterspace.sim.simulate` of the scenario with that point's values and that seed, so a
-sweep's row for ``(point, seed)`` holds exactly the metrics that ``clusterspace run`` with the
-same scenario and ``--seed`` writes. The runs are spread over worker processes (one per core
-by default); results come back as they finish, and a run that fails is recorded with its
-error instead of ending the sweep.
+combination of the ``--set`` lists) times a list of seeds. A sweep's row for ``(point,
+seed)`` holds exactly the metrics that :func:`~clusterspace.sim.simulate` of the scenario with
+that point's values and that seed gives (what ``clusterspace run`` with the same scenario and
+``--seed`` writes).
+
+Two engines run them. The **batched** engine (:mod:`clusterspace.sim.batch`) advances a chunk
+of runs of one grid point together in one compiled loop, calling the per-run path's own
+kernels, with the same random streams: the same numbers, many times faster. It covers the
+scenarios :func:`~clusterspace.sim.batch.batch_support` accepts (the bundled paper scenarios
+among them); any other grid point runs on the **per-run** engine (one
+:func:`~clusterspace.sim.simulate` a run), with a note saying why (``engine="auto"``, the
+default; :attr:`SweepResult.engines` and ``summary.json`` record which ran each point). The
+chunks are spread over worker processes (one per core by default); results come back as they
+finish, and a run that fails is recorded with its error instead of ending the sweep.
 
 Outputs (:func:`write_sweep`, atomically like ``clusterspace run``): ``runs.csv`` (one row a
 run: point, seed, the swept values, every scalar metric; also ``runs.parquet`` when pyarrow
@@ -214,21 +222,63 @@ def _flatten(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
     return out
 
 
-def _run_chunk(scenario_json: str, point: int, seeds: Sequence[int]) -> list[dict[str, Any]]:
-    """Simulate one grid point for ``seeds`` (in a worker process): one row per run."""
+#: The engines of :func:`run_sweep`.
+ENGINES = ("auto", "batched", "per-run")
+
+#: Batched plans built in this process, by scenario JSON (a worker builds each point's once).
+_PLANS: dict[str, Any] = {}
+
+
+def _plan(scenario_json: str, sc: Scenario) -> tuple[Any, str]:
+    """The batched plan of a grid point, or None and why the batched engine cannot run it."""
+    if scenario_json not in _PLANS:
+        from clusterspace.sim.batch import BatchPlan
+
+        try:
+            _PLANS[scenario_json] = (BatchPlan.build(sc), "")
+        except ValueError as exc:
+            _PLANS[scenario_json] = (None, str(exc))
+    return _PLANS[scenario_json]
+
+
+def _run_chunk(scenario_json: str, point: int, seeds: Sequence[int], engine: str = "auto"
+               ) -> tuple[list[dict[str, Any]], str]:
+    """Simulate one grid point for ``seeds`` (in a worker process): one row per run, and the
+    engine that ran them (``"batched"``, or ``"per-run"`` with why, after a colon)."""
     from clusterspace.sim.runner import simulate
 
     sc = parse_scenario(json.loads(scenario_json), "<sweep>")
+    used = "per-run"
+    if engine in ("auto", "batched"):
+        plan, why = _plan(scenario_json, sc)
+        if plan is None:
+            if engine == "batched":
+                raise ValueError(f"--engine batched: {why}")
+            used = f"per-run: {why}"
+        else:
+            from clusterspace.sim.batch import simulate_batch
+
+            try:
+                results = simulate_batch(sc, [int(s) for s in seeds], plan=plan)
+            except Exception as exc:  # the runs one by one say which failed, and why
+                used = f"per-run: the batch failed ({type(exc).__name__}: {exc})"
+            else:
+                rows = []
+                for s, metrics in zip(seeds, results, strict=True):
+                    row: dict[str, Any] = {"point": point, "seed": int(s), "error": ""}
+                    row.update(_flatten(metrics))
+                    rows.append(row)
+                return rows, "batched"
     rows = []
     for s in seeds:
-        row: dict[str, Any] = {"point": point, "seed": int(s), "error": ""}
+        row = {"point": point, "seed": int(s), "error": ""}
         try:
             _, metrics, _ = simulate(sc, seed=int(s))
             row.update(_flatten(metrics))
         except Exception as exc:  # recorded, and the sweep goes on (KeyboardInterrupt ends it)
             row["error"] = f"{type(exc).__name__}: {exc}"
         rows.append(row)
-    return rows
+    return rows, used
 
 
 @dataclass
@@ -245,6 +295,9 @@ class SweepResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
     wall_s: float = 0.0
     workers: int = 1
+    engines: dict[int, str] = field(default_factory=dict)
+    """The engine that ran each grid point: ``"batched"``, or ``"per-run"`` (with why the
+    batched engine did not, after a colon)."""
 
     @property
     def parameters(self) -> list[str]:
@@ -278,11 +331,19 @@ class SweepResult:
                             **{f"q{round(100 * a):02d}": float(v)
                                for a, v in zip(QUANTILES, q, strict=True)}}
             points.append({"point": p.index, "parameters": p.values, "runs": len(rows),
-                           "failed": sum(1 for r in rows if r["error"]), "metrics": stats})
+                           "failed": sum(1 for r in rows if r["error"]),
+                           "engine": self.engines.get(p.index, ""), "metrics": stats})
         return {"scenario": self.scenario.name, "source": self.scenario.source,
                 "parameters": self.parameters, "seeds": _seed_text(self.seeds),
                 "runs": len(self.rows), "failed": sum(1 for r in self.rows if r["error"]),
-                "workers": self.workers, "wall_s": self.wall_s, "points": points}
+                "workers": self.workers, "wall_s": self.wall_s, "engine": self.engine,
+                "points": points}
+
+    @property
+    def engine(self) -> str:
+        """The engine of the whole sweep: ``"batched"``, ``"per-run"`` or ``"mixed"``."""
+        kinds = {e.partition(":")[0] for e in self.engines.values()}
+        return kinds.pop() if len(kinds) == 1 else ("mixed" if kinds else "")
 
 
 def _seed_text(seeds: list[int]) -> str | list[int]:
@@ -303,6 +364,7 @@ def run_sweep(
     workers: int | None = None,
     progress: bool = False,
     on_rows: Callable[[list[dict[str, Any]]], None] | None = None,
+    engine: str = "auto",
 ) -> SweepResult:
     """Run every grid point of ``sets`` for every seed.
 
@@ -321,6 +383,10 @@ def run_sweep(
         A progress bar on stderr (runs done, rate, time left).
     on_rows : callable, optional
         Called in this process with each batch of finished rows as they arrive.
+    engine : {"auto", "batched", "per-run"}
+        ``"auto"``: the batched engine where it supports the grid point, else the per-run
+        engine (a note on stderr with ``progress`` says why); ``"batched"``: a point it does
+        not support is a ``ValueError``; ``"per-run"``: one ``simulate`` a run.
 
     Returns
     -------
@@ -335,6 +401,8 @@ def run_sweep(
     import time
 
     sc = as_scenario(scenario)
+    if engine not in ENGINES:
+        raise ValueError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
     seeds = [sc.seed] if seeds is None else [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds: expected at least one seed")
@@ -346,7 +414,8 @@ def run_sweep(
     workers = cores if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers: expected at least 1, got {workers}")
-    size = max(1, min(25, math.ceil(n_runs / (4 * workers))))
+    # (a batched chunk of 50 paper-fig7 runs takes about a second: the bar still moves)
+    size = max(1, min(25 if engine == "per-run" else 50, math.ceil(n_runs / (4 * workers))))
     tasks = [(p, chunk) for p in points for chunk in _chunks(seeds, size)]
     workers = min(workers, len(tasks))
     result = SweepResult(sc, points, seeds, workers=workers)
@@ -359,7 +428,17 @@ def run_sweep(
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
 
-    def take(got: list[dict[str, Any]], point: SweepPoint) -> None:
+    def take(got: list[dict[str, Any]], point: SweepPoint, used: str) -> None:
+        before = result.engines.get(point.index)
+        if before is None or (used != before and used != "batched"):
+            # (a per-run chunk of a batched point, its batch having failed, says why)
+            result.engines[point.index] = used
+            if progress:
+                what = f"point {point.index}" if len(points) > 1 else sc.name
+                note = ("batched engine (runs advanced together, compiled)" if used == "batched"
+                        else f"per-run engine ({used.partition(': ')[2] or 'asked for'})")
+                (bar.write if bar is not None else print)(f"sweep {what}: {note}",
+                                                          file=sys.stderr)
         for r in got:
             r.update({k: v for k, v in point.values.items()})
         rows.extend(got)
@@ -371,9 +450,10 @@ def run_sweep(
     try:
         if workers == 1:
             for p, chunk in tasks:
-                take(_run_chunk(p.scenario.model_dump_json(), p.index, chunk), p)
+                got, used = _run_chunk(p.scenario.model_dump_json(), p.index, chunk, engine)
+                take(got, p, used)
         else:
-            _run_parallel(tasks, workers, take)
+            _run_parallel(tasks, workers, take, engine)
     finally:
         if bar is not None:
             bar.close()
@@ -384,7 +464,8 @@ def run_sweep(
 
 
 def _run_parallel(tasks: list[tuple[SweepPoint, list[int]]], workers: int,
-                  take: Callable[[list[dict[str, Any]], SweepPoint], None]) -> None:
+                  take: Callable[[list[dict[str, Any]], SweepPoint, str], None],
+                  engine: str = "auto") -> None:
     """The tasks on ``workers`` fresh processes (spawned: no threads or locks of this process
     are inherited) that take them from one queue; results taken as they finish.
 
@@ -399,7 +480,7 @@ def _run_parallel(tasks: list[tuple[SweepPoint, list[int]]], workers: int,
     todo: Any = ctx.Queue()
     done: Any = ctx.Queue()
     for k, (p, chunk) in enumerate(tasks):
-        todo.put((k, p.scenario.model_dump_json(), p.index, chunk))
+        todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
     for _ in range(workers):
         todo.put(None)  # one stop sign each
     procs = [ctx.Process(target=_worker, args=(todo, done), daemon=True,
@@ -417,14 +498,16 @@ def _run_parallel(tasks: list[tuple[SweepPoint, list[int]]], workers: int,
         remaining = len(tasks)
         while remaining:
             try:
-                k, rows = done.get(timeout=0.5)
+                k, rows, used = done.get(timeout=0.5)
             except queues.Empty:
                 if not any(proc.is_alive() for proc in procs):
                     codes = [proc.exitcode for proc in procs]
                     raise RuntimeError(f"sweep: every worker process ended with {remaining} "
                                        f"chunk(s) of runs not done (exit codes {codes})") from None
                 continue
-            take(rows, tasks[k][0])
+            if isinstance(rows, BaseException):
+                raise rows  # (an engine asked for that cannot run a point)
+            take(rows, tasks[k][0], used)
             remaining -= 1
     except BaseException:
         for proc in procs:
@@ -447,8 +530,11 @@ def _worker(todo: Any, done: Any) -> None:
         item = todo.get()
         if item is None:
             return
-        k, scenario_json, point, seeds = item
-        done.put((k, _run_chunk(scenario_json, point, seeds)))
+        k, scenario_json, point, seeds, engine = item
+        try:
+            done.put((k, *_run_chunk(scenario_json, point, seeds, engine)))
+        except ValueError as exc:  # --engine batched on a point it does not support
+            done.put((k, exc, ""))
 
 
 def _ignore_interrupts() -> None:
