@@ -300,6 +300,7 @@ class BatchPlan:
         """Run the batch of ``seeds``; the recordings' arrays, shape ``(B, ticks, ...)``, and
         each run's ``status`` (0: done; else why it must be redone on the per-run path)."""
         a = self.args
+        seeds = _check_seeds(seeds)
         B, T, N, n = len(seeds), self.n_ticks, self.cluster.size, self.cluster.n
         nxt0, Z = self.streams(seeds)
         out = dict(
@@ -377,8 +378,8 @@ def simulate_batch(
     """
     from clusterspace.results.run import score
 
+    seeds = _check_seeds(seeds)
     plan = plan or BatchPlan.build(scenario)
-    seeds = [int(s) for s in seeds]
     out = plan.run(seeds)
     ns = SimpleNamespace(cluster=plan.cluster)
     results = []
@@ -391,6 +392,18 @@ def simulate_batch(
         else:
             results.append(score(sc, rec, ns)[1])
     return results
+
+
+def _check_seeds(seeds: Any) -> list[int]:
+    """``seeds`` as a list of ints, each a valid ``default_rng`` seed; else ``ValueError``."""
+    seeds = list(seeds)
+    if not seeds:
+        raise ValueError("seeds: expected at least one seed")
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int | np.integer)
+           or not 0 <= s < 2**32]
+    if bad:
+        raise ValueError(f"seeds: expected integers in 0 .. 2**32 - 1, got {bad[0]!r}")
+    return [int(s) for s in seeds]
 
 
 # ----------------------------------------------------------------------------- the kernel
