@@ -1,71 +1,153 @@
-"""Speed of ``clusterspace sweep`` against the same runs one after another in one process.
+"""Speed of ``clusterspace sweep`` (the whole command) against sequential in-memory runs.
 
-**Baseline**: ``simulate(scenario, seed=s)`` for each seed in turn, in this (warm) process,
-no output files. **Sweep**: :func:`clusterspace.sim.sweep.run_sweep` of the same seeds on
-``--workers`` processes (default: one per core), worker start-up included. Both give the same
-metrics per seed (checked here). Prints runs per second, the speed-up and robot-servo-ticks
-per second (robots x ticks x runs / wall time), and writes them to JSON.
+**Baseline**: ``simulate(scenario, seed=s)`` one after another in this warm process, no
+output files: a sample of ``--sample`` runs (half before the sweep, half after, so that a
+change in the machine's load between them shows in both), scaled to ``--runs``. **Sweep**:
+the command ``python -m clusterspace sweep SCENARIO --seeds 0:RUNS --out DIR -q`` in a fresh
+process, timed from start to exit (imports, worker start-up, the batched engine, writing
+``runs.csv``, ``summary.json`` and the plots). Checked here: the sweep's rows equal the
+baseline's runs seed by seed, and (for paper-fig7) the seed mean of each sensed mean square
+error is within 1.5x of the paper's Fig. 7 figure. Prints the speed-up (wall and CPU time),
+robot-servo-ticks per second (robots x ticks x runs / wall time) and writes them to JSON.
 
 Usage::
 
-    PYTHONPATH=src python benchmarks/sweep_speed.py [--runs 40] [--scenario paper-fig7]
+    PYTHONPATH=src python benchmarks/sweep_speed.py [--runs 1000] [--sample 20]
+        [--scenario paper-fig7] [--out benchmarks/sweep_speed.json]
+
+On a machine shared with other work both wall times stretch; the CPU-time ratio (this
+process's CPU time per baseline run against the command's, its workers included) is the
+steadier figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import math
 import os
 import platform
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 from clusterspace.scenario.schema import load_scenario
-from clusterspace.sim import build_session, simulate
-from clusterspace.sim.sweep import run_sweep
+from clusterspace.sim import PAPER_FIG7_MSE, simulate
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def _baseline(sc, seeds: list[int]) -> tuple[float, float, dict[int, dict]]:
+    """Wall and CPU seconds of ``simulate`` for each seed in turn, and their metrics."""
+    w, c = time.perf_counter(), time.process_time()
+    out = {s: simulate(sc, seed=s)[1] for s in seeds}
+    return time.perf_counter() - w, time.process_time() - c, out
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="paper-fig7")
-    ap.add_argument("--runs", type=int, default=40, help="seeds 0 .. RUNS-1")
+    ap.add_argument("--runs", type=int, default=1000, help="the sweep's seeds: 0 .. RUNS-1")
+    ap.add_argument("--sample", type=int, default=20, help="baseline runs actually timed")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/sweep_speed.json"))
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
-    seeds = list(range(args.runs))
-    simulate(sc, seed=seeds[0])  # warm: imports, compiled kernels
-    t0 = time.perf_counter()
-    seq = {s: simulate(sc, seed=s)[1] for s in seeds}
-    t_seq = time.perf_counter() - t0
-    res = run_sweep(sc, seeds, workers=args.workers)
-    t_sweep = res.wall_s
-    for r in res.rows:  # the same numbers as the runs one by one
-        for v, m in seq[r["seed"]]["variables"].items():
-            assert r[f"variables.{v}.mse_true"] == m["mse_true"], (r["seed"], v)
-    session = build_session(sc)
-    n_robots = session.cluster.n
-    session.close()
+    sample = list(range(min(args.sample, args.runs)))
+    half = len(sample) // 2
+    simulate(sc, seed=sample[0])  # warm: imports, compiled kernels
+    w1, c1, ref = _baseline(sc, sample[:half])
+
+    env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    with tempfile.TemporaryDirectory() as tmp:
+        out_dir = Path(tmp) / "sweep"
+        cmd = [sys.executable, "-m", "clusterspace", "sweep", args.scenario,
+               "--seeds", f"0:{args.runs}", "--out", str(out_dir), "-q"]
+        if args.workers is not None:
+            cmd += ["--workers", str(args.workers)]
+        cpu0 = _children_cpu()
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        t_sweep = time.perf_counter() - t0
+        cpu_sweep = _children_cpu() - cpu0
+        if proc.returncode:
+            raise SystemExit(f"sweep failed ({proc.returncode}):\n{proc.stderr}")
+        summary = json.loads((out_dir / "summary.json").read_text())
+        with open(out_dir / "runs.csv") as f:
+            rows = {int(r["seed"]): r for r in csv.DictReader(f)}
+
+    w2, c2, ref2 = _baseline(sc, sample[half:])
+    ref.update(ref2)
+    t_seq, cpu_seq = (w1 + w2) / len(sample), (c1 + c2) / len(sample)  # per run
+    # the same numbers as the runs one by one
+    worst = 0.0
+    for s, metrics in ref.items():
+        for v, m in metrics["variables"].items():
+            for key in ("mse_true", "mse_estimated"):
+                got = float(rows[s][f"variables.{v}.{key}"])
+                worst = max(worst, abs(got - m[key]) / max(abs(m[key]), 1e-300))
+    assert worst <= 1e-9, f"sweep rows differ from simulate by {worst:.3g} (relative)"
+
+    stats = summary["points"][0]["metrics"]
+    sensed = {v: stats[f"variables.{v}.mse_estimated"]["mean"] for v in PAPER_FIG7_MSE
+              if f"variables.{v}.mse_estimated" in stats}
+    vs_paper = {v: x / PAPER_FIG7_MSE[v] for v, x in sensed.items()}
+    n_robots = _robots(sc)
     ticks = sc.n_ticks
+    rst = n_robots * ticks * args.runs
+    base_total = t_seq * args.runs
     out = {
-        "scenario": sc.name, "runs": args.runs, "workers": res.workers,
-        "cores": os.cpu_count(),
-        "sequential_s": t_seq, "sweep_s": t_sweep, "speedup": t_seq / t_sweep,
-        "runs_per_s": {"sequential": args.runs / t_seq, "sweep": args.runs / t_sweep},
-        "robot_servo_ticks_per_s": {"sequential": n_robots * ticks * args.runs / t_seq,
-                                    "sweep": n_robots * ticks * args.runs / t_sweep},
+        "scenario": sc.name, "runs": args.runs, "baseline_sample": len(sample),
+        "engine": summary.get("engine"), "workers": summary["workers"], "cores": os.cpu_count(),
+        "baseline_s_per_run": t_seq, "baseline_cpu_s_per_run": cpu_seq,
+        "baseline_s_total_estimated": base_total,
+        "sweep_command_s": t_sweep, "sweep_command_cpu_s": cpu_sweep,
+        "sweep_runs_s": summary["wall_s"],
+        "speedup_wall": base_total / t_sweep,
+        "speedup_cpu": cpu_seq * args.runs / cpu_sweep if cpu_sweep > 0 else math.inf,
+        "robot_servo_ticks_per_s": {"sweep_command": rst / t_sweep,
+                                    "baseline": n_robots * ticks / t_seq},
+        "max_relative_difference_vs_simulate": worst,
+        "sensed_mse_seed_mean": sensed, "sensed_mse_vs_paper": vs_paper,
+        "within_1_5x_of_paper": bool(vs_paper) and all(1 / 1.5 <= r <= 1.5
+                                                       for r in vs_paper.values()),
+        "load_average": os.getloadavg(),
         "machine": {"python": platform.python_version(),
                     "processor": platform.processor() or platform.machine()},
     }
-    print(f"{sc.name}: {args.runs} runs, {n_robots} robots x {ticks} ticks each")
-    print(f"  one by one in this process   {t_seq:7.2f} s  ({out['runs_per_s']['sequential']:.2f}"
-          " runs/s)")
-    print(f"  sweep on {res.workers} worker(s)         {t_sweep:7.2f} s  "
-          f"({out['runs_per_s']['sweep']:.2f} runs/s), {out['speedup']:.2f}x")
-    print(f"  robot-servo-ticks per second: {out['robot_servo_ticks_per_s']['sweep']:.3g} "
-          f"(one by one: {out['robot_servo_ticks_per_s']['sequential']:.3g})")
+    print(f"{sc.name}: {args.runs} runs, {n_robots} robots x {ticks} ticks each "
+          f"(load average {out['load_average'][0]:.1f} on {os.cpu_count()} cores)")
+    print(f"  baseline: simulate one by one  {t_seq * 1e3:8.1f} ms/run wall, "
+          f"{cpu_seq * 1e3:.1f} ms CPU ({len(sample)} timed) -> {base_total:.1f} s for "
+          f"{args.runs}")
+    print(f"  sweep command ({out['engine']} engine, {out['workers']} workers)  "
+          f"{t_sweep:7.1f} s wall, {cpu_sweep:.1f} s CPU (runs alone {summary['wall_s']:.1f} s)")
+    print(f"  speed-up: {out['speedup_wall']:.1f}x wall, {out['speedup_cpu']:.1f}x CPU "
+          "(target 30x wall)")
+    print(f"  robot-servo-ticks per second: {rst / t_sweep:.3g} (target 1e6; one by one: "
+          f"{out['robot_servo_ticks_per_s']['baseline']:.3g})")
+    print(f"  rows equal simulate's to {worst:.1g} (relative)")
+    if vs_paper:
+        print("  seed-mean sensed MSE / paper Fig. 7: "
+              + ", ".join(f"{v} {r:.2f}" for v, r in vs_paper.items())
+              + f" (within 1.5x: {out['within_1_5x_of_paper']})")
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
+
+
+def _robots(sc) -> int:
+    from clusterspace.scenario.build import make_cluster
+
+    return make_cluster(sc).n
 
 
 if __name__ == "__main__":

@@ -106,7 +106,7 @@ def test_support_names_what_the_batched_engine_does_not_run():
     assert batch_support("paper-fig7-tuned") is None
     assert "dropout" in batch_support(_point("paper-fig7", sensors__gps__dropout=0.2))
     assert "latency" in batch_support(_point("paper-fig7", sensors__compass__latency_s=0.1))
-    with pytest.raises(ValueError, match="batched engine: sensors.gps: latency, dropout"):
+    with pytest.raises(ValueError, match=r"batched engine: sensors\.gps: latency, dropout"):
         BatchPlan.build(_point("paper-fig7", sensors__gps__dropout=0.2))
 
 
@@ -123,14 +123,14 @@ def test_unsupported_point_falls_back_to_the_per_run_engine_with_its_reason(caps
         ref = simulate(pts[r["point"]].scenario, seed=r["seed"])[1]
         for v, m in ref["variables"].items():
             assert r[f"variables.{v}.mse_true"] == pytest.approx(m["mse_true"], rel=1e-9)
-    with pytest.raises(ValueError, match="--engine batched: batched engine: sensors.gps"):
+    with pytest.raises(ValueError, match=r"--engine batched: batched engine: sensors\.gps"):
         run_sweep("paper-fig7", [0], sets, workers=1, engine="batched")
     with pytest.raises(ValueError, match="engine: expected one of auto, batched, per-run"):
         run_sweep("paper-fig7", [0], engine="gpu")
 
 
 def test_bad_seeds_are_refused_naming_the_seed():
-    with pytest.raises(ValueError, match="seeds: expected integers in 0 .. 2\\*\\*32 - 1"):
+    with pytest.raises(ValueError, match=r"seeds: expected integers in 0 \.\. 2\*\*32 - 1"):
         simulate_batch("paper-fig6", [1, -3])
     with pytest.raises(ValueError, match="seeds: expected at least one seed"):
         simulate_batch("paper-fig6", [])

@@ -117,7 +117,7 @@ def test_a_failed_run_is_recorded_and_the_sweep_goes_on(monkeypatch, tmp_path):
         return real(sc, seed=seed, **kw)
 
     monkeypatch.setattr(runner, "simulate", flaky)
-    res = run_sweep("paper-fig7", [0, 1, 2], {"duration": [6.0]}, workers=1)
+    res = run_sweep("paper-fig7", [0, 1, 2], {"duration": [6.0]}, workers=1, engine="per-run")
     assert [r["error"] for r in res.rows] == ["", "RuntimeError: robot 2 fell over", ""]
     assert "variables.xc.mse_true" in res.rows[0] and "variables.xc.mse_true" not in res.rows[1]
     s = res.summary()
