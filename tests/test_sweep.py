@@ -138,7 +138,7 @@ def test_sweep_command_writes_its_folder(tmp_path):
            "--workers", "2", "-q"]
     done = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    assert "4 runs (0 failed)" in done.stdout
+    assert "4 runs (0 failed)" in done.stdout and "batched engine" in done.stdout
     names = {p.name for p in out.iterdir()}
     assert {"runs.csv", "summary.json", "scenario.json", "sweep.png",
             "distributions.png"} <= names
@@ -146,7 +146,7 @@ def test_sweep_command_writes_its_folder(tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and {r["controller.kp.beta"] for r in rows} == {"0.25", "0.75"}
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["seeds"] == "0:2" and summary["runs"] == 4
+    assert summary["seeds"] == "0:2" and summary["runs"] == 4 and summary["engine"] == "batched"
     for pt in summary["points"]:
         x = [float(r["variables.beta.mse_true"]) for r in rows if int(r["point"]) == pt["point"]]
         assert math.isclose(pt["metrics"]["variables.beta.mse_true"]["mean"], np.mean(x))

@@ -49,7 +49,8 @@ def _sweep(args: argparse.Namespace) -> int:
     failed = sum(1 for r in result.rows if r["error"])
     rate = len(result.rows) / result.wall_s if result.wall_s > 0 else float("inf")
     print(f"{len(result.rows)} runs ({failed} failed) in {result.wall_s:.1f} s "
-          f"({rate:.1f} runs/s on {result.workers} worker(s)); wrote {args.out}")
+          f"({rate:.1f} runs/s on {result.workers} worker(s), {result.engine} engine); "
+          f"wrote {args.out}")
     return 1 if failed else 0
 
 
