@@ -13,7 +13,11 @@ robot-servo-ticks per second (robots x ticks x runs / wall time) and writes them
 Usage::
 
     PYTHONPATH=src python benchmarks/sweep_speed.py [--runs 1000] [--sample 20]
-        [--scenario paper-fig7] [--out benchmarks/sweep_speed.json]
+        [--scenario paper-fig7] [--out benchmarks/sweep_speed.json] [--profile]
+
+``--profile`` also prints where a batched tick's time goes: the batch loop's CPU time per
+tick against the kernels it calls, each timed alone in a compiled loop, and the Python per
+run around it (random streams, recordings, metrics).
 
 On a machine shared with other work both wall times stretch; the CPU-time ratio (this
 process's CPU time per baseline run against the command's, its workers included) is the
@@ -60,8 +64,11 @@ def main() -> None:
     ap.add_argument("--sample", type=int, default=20, help="baseline runs actually timed")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/sweep_speed.json"))
+    ap.add_argument("--profile", action="store_true",
+                    help="also time the batch loop per tick against its parts alone")
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
+    prof = profile(args.scenario) if args.profile else None
     sample = list(range(min(args.sample, args.runs)))
     half = len(sample) // 2
     simulate(sc, seed=sample[0])  # warm: imports, compiled kernels
@@ -121,6 +128,7 @@ def main() -> None:
         "within_1_5x_of_paper": bool(vs_paper) and all(1 / 1.5 <= r <= 1.5
                                                        for r in vs_paper.values()),
         "load_average": os.getloadavg(),
+        "profile": prof,
         "machine": {"python": platform.python_version(),
                     "processor": platform.processor() or platform.machine()},
     }
@@ -140,8 +148,113 @@ def main() -> None:
         print("  seed-mean sensed MSE / paper Fig. 7: "
               + ", ".join(f"{v} {r:.2f}" for v, r in vs_paper.items())
               + f" (within 1.5x: {out['within_1_5x_of_paper']})")
+    if prof is not None:
+        print(f"  where a batched tick goes (CPU us; {sc.name}, one run):"
+              f" the batch loop {prof['per_tick_batch_loop_s'] * 1e6:.1f} us a tick")
+        for name, v in prof["parts_per_tick_s"].items():
+            print(f"    {name:<52} {v * 1e6:6.1f} us")
+        print("  and per run, in Python: " + ", ".join(
+            f"{k} {v * 1e3:.2f} ms" for k, v in prof["per_run_python_s"].items()))
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
+
+
+def profile(scenario: str, runs: int = 100) -> dict:
+    """Where a batched run's time goes: the batch loop per tick against its parts' kernels
+    timed alone in compiled loops, and the Python around it (streams, recordings, metrics).
+    CPU seconds of this process; the parts are timed at one configuration of the run."""
+    import math as m
+
+    import numba
+    import numpy as np
+
+    from clusterspace.control.controller import compiled_condition
+    from clusterspace.kinematics.cluster import jit_kernel
+    from clusterspace.models.rollout import _kernel_args, compiled_kernel
+    from clusterspace.results.run import score
+    from clusterspace.sim import build_session
+    from clusterspace.sim.batch import BatchPlan
+
+    def cpu(fn, reps: int = 1) -> float:
+        c = time.process_time()
+        fn()
+        return (time.process_time() - c) / reps
+
+    plan = BatchPlan.build(scenario)
+    seeds = list(range(runs))
+    plan.run(seeds[:1])  # loaded from numba's cache (or compiled) here
+    T = plan.n_ticks
+    streams = cpu(lambda: plan.streams(seeds), runs)
+    box = {}
+    loop = cpu(lambda: box.update(out=plan.run(seeds)), runs) - streams
+    recs = []
+    rec_s = cpu(lambda: recs.extend(plan.recordings(box["out"])), runs)
+    ns = type("S", (), {"cluster": plan.cluster})
+    sc = plan.scenario
+    score_s = cpu(lambda: [score(sc, r, ns) for r in recs], runs)
+    # the parts alone, at the session's state after 30 ticks
+    s = build_session(scenario)
+    for _ in range(30):
+        s.step()
+    c, cl = s.controller, s.cluster
+    N = cl.size
+    C = cl.forward(np.ascontiguousarray(s.plant.state.pose.reshape(-1)))
+    Cd, dCd = s.desired(s.t)
+    tick, cond = c._tick, compiled_condition(cl)
+    ij = jit_kernel(cl._inverse_jacobian1, error_model="numpy")
+    roll = compiled_kernel("diff_drive")
+    fwd, ang = cl._compiled_forward, np.array(cl._c_angles, dtype=np.int64)
+    steps = round(s.dt / s.plant.internal_step)
+    args = _kernel_args(s.plant.robot, s.dt / steps, steps)
+
+    @numba.njit
+    def tick_loop(reps, law, config, C, Cd, dCd, layout):
+        out = np.empty((N + 5, N))
+        z = np.zeros(N)
+        Ji = np.zeros((N, N))
+        for _ in range(reps):
+            tick(law, config, C, Cd, dCd, z, z, z, False, 0.1, Ji, m.inf, True, layout, out)
+
+    @numba.njit
+    def cond_loop(reps, Ji):
+        for _ in range(reps):
+            cond(Ji)
+
+    @numba.njit
+    def ij_loop(reps, C):
+        for _ in range(reps):
+            ij(C)
+
+    @numba.njit
+    def roll_loop(reps, pose, vel, cmd, h, k, g, av, aw, vm, wm):
+        for _ in range(reps):
+            roll(pose, vel, cmd, np.empty((2, k, pose.shape[0], 3)), h, k, g, av, aw, vm, wm)
+
+    @numba.njit
+    def fwd_loop(reps, R, ang):
+        out = np.empty(R.size)
+        for _ in range(reps):
+            fwd(R, out, ang)
+
+    Ji = np.ascontiguousarray(cl.inverse_jacobian(C))
+    pose, vel = s.plant.state.pose.copy(), s.plant.state.velocity.copy()
+    cmd = np.full((cl.n, 2), 0.3)
+    R = np.ascontiguousarray(s.plant.state.pose.reshape(-1))
+    reps = 20000
+    parts = {}
+    for name, fn, a in (("control tick (law, J^-1, condition, guard, limits)", tick_loop,
+                         (c.law, c._config, C, Cd, dCd, c._layout)),
+                        ("  of which the condition number", cond_loop, (Ji,)),
+                        ("  of which the generated J^-1", ij_loop, (C,)),
+                        ("robot model, one servo period of internal steps", roll_loop,
+                         (pose, vel, cmd, *args)),
+                        ("KIN", fwd_loop, (R, ang))):
+        fn(10, *a)
+        parts[name] = cpu(lambda fn=fn, a=a: fn(reps, *a), reps)
+    s.close()
+    return {"per_tick_batch_loop_s": loop / T, "parts_per_tick_s": parts,
+            "per_run_python_s": {"random streams": streams, "recordings": rec_s,
+                                 "metrics (score)": score_s}}
 
 
 def _robots(sc) -> int:
