@@ -31,7 +31,8 @@ def _point(name: str, **values):
     return sweep_points(name, {k.replace("__", "."): [v] for k, v in values.items()})[0].scenario
 
 
-@pytest.mark.parametrize("name", ["paper-fig7", "paper-fig6", "paper-fig7-tuned"])
+@pytest.mark.parametrize("name", ["paper-fig7", "paper-fig6", "paper-fig7-tuned",
+                                  "paper-fig6-tuned"])
 def test_batched_runs_equal_simulate_seed_by_seed(name):
     seeds = [0, 5, 11]
     plan = BatchPlan.build(name)
