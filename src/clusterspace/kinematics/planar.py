@@ -202,6 +202,71 @@ class PlanarCluster(Cluster):
                     return cond
         return super().condition(C)
 
+    def inverse_jacobian_sparse(self, C: ArrayLike) -> Any:
+        """``J^-1(C)`` as a ``scipy.sparse`` CSR matrix, built in O(n) (ENU convention).
+
+        The same matrix as :meth:`inverse_jacobian`, without forming the dense (3n x 3n)
+        array: about 12 n nonzeros. Column ``xc`` (``yc``) moves every robot by ``e_x``
+        (``e_y``); ``phi_i`` turns robot i; a shape variable moves its robot and, opposite,
+        robot n (which keeps the centroid); ``thc`` turns every heading and moves every
+        position by ``p``. Needs scipy (the ``sim`` extra).
+
+        Raises
+        ------
+        ValueError
+            For a shape other than (3n,), NaN or inf, ``d = 0`` (singular), or the compass
+            convention.
+        """
+        from scipy.sparse import csr_matrix
+
+        if self._conv is not None:
+            raise ValueError("inverse_jacobian_sparse: ENU clusters only (convention='enu')")
+        C = np.asarray(C, dtype=float)
+        n, size = self.n, self.size
+        if C.shape != (size,):
+            raise ValueError(f"C: expected shape ({size},), got {C.shape}")
+        if not np.isfinite(C).all():
+            raise ValueError("C: expected finite values")
+        _, thc, _, d, uv = self._split_c(C)
+        if d == 0:
+            raise ValueError("C: singular at d = 0 (robot 1 at the centroid)")
+        ct, st = math.cos(thc), math.sin(thc)
+        u, w = uv[:, 0], uv[:, 1]
+        mid = np.arange(1, n - 1)  # robots 2 .. n-1 (0-based)
+        ku = 2 + n + 2 * mid  # their u column; v is the next
+        last = n - 1
+        thx = np.concatenate(([-d * st], -st * u - ct * w))  # thc column, x rows 1 .. n-1
+        thy = np.concatenate(([d * ct], ct * u - st * w))
+        rows, cols, vals = [], [], []
+
+        def put(r: Any, c: Any, v: Any) -> None:
+            r, c, v = np.broadcast_arrays(np.asarray(r), np.asarray(c), np.asarray(v, float))
+            rows.append(r.ravel())
+            cols.append(c.ravel())
+            vals.append(v.ravel())
+
+        every = np.arange(n)
+        put(3 * every, 0, 1.0)  # xc
+        put(3 * every + 1, 1, 1.0)  # yc
+        put(3 * every + 2, 2, 1.0)  # thc turns every heading
+        put(3 * every + 2, 3 + every, 1.0)  # phi_i
+        head = np.arange(n - 1)
+        put(3 * head, 2, thx)
+        put(3 * head + 1, 2, thy)
+        put(3 * last, 2, -thx.sum())
+        put(3 * last + 1, 2, -thy.sum())
+        put([0, 1, 3 * last, 3 * last + 1], 3 + n, [ct, st, -ct, -st])  # d
+        put(3 * mid, ku, ct)  # u_i, v_i: robot i, and robot n opposite
+        put(3 * mid, ku + 1, -st)
+        put(3 * mid + 1, ku, st)
+        put(3 * mid + 1, ku + 1, ct)
+        put(3 * last, ku, -ct)
+        put(3 * last, ku + 1, st)
+        put(3 * last + 1, ku, -st)
+        put(3 * last + 1, ku + 1, -ct)
+        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(size, size))
+
     # Index helpers: the shape block after the n relative variables.
     def _split_c(self, C: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
         n = self.n
