@@ -421,6 +421,12 @@ class SafetyFilter:
         apart can enter: the same corrections in the same order, so the same velocities.
         ``"auto"``: neighbours above ``NEIGHBOUR_MIN_ROBOTS`` robots (with scipy), else all
         pairs.
+    points : callable, optional
+        The points the constraints hold on, ``points(R) -> (k, 2)``, whose velocity is the
+        commanded one: None for the robots' centres (holonomic robots); for
+        differential-drive robots their look-ahead points (the point the command drives;
+        the centre trails it by the look-ahead distance ``L``, so centres keep
+        ``min_distance - 2 L`` and obstacle clearance ``margin - L``).
     """
 
     obstacles: Sequence[Obstacle] = field(default_factory=tuple)
@@ -431,6 +437,7 @@ class SafetyFilter:
     buffer: float = 0.1
     passes: int = 4
     method: str = "auto"
+    points: Any = None
     active: int = 0  # constraints corrected at the last call (for logs)
 
     def __post_init__(self) -> None:
@@ -450,7 +457,7 @@ class SafetyFilter:
 
     def apply(self, R: ArrayLike, dR: ArrayLike, m: int = 3) -> NDArray:
         """Corrected robot velocities (N,), world frame."""
-        P = _positions(R, m)
+        P = _positions(R, m) if self.points is None else np.asarray(self.points(R), float)
         V = np.array(dR, dtype=float).reshape(-1, m)
         k = len(P)
         g = self.gamma

@@ -391,6 +391,9 @@ def overhead_figure(
         With its layout final and time labels placed (``fig.time_labels``: the Text per
         snapshot, None where it was left out).
     """
+    if cluster.n > SWARM_MIN_ROBOTS:
+        return swarm_overhead_figure(rec, cluster, obstacles=obstacles, title=title,
+                                     shapes=shapes)
     plt = _pyplot()
     n = cluster.n
     R = np.asarray(rec.R_true, dtype=float)
@@ -461,6 +464,8 @@ def history_figure(
     rec: Any, cluster: Any, controlled: Sequence[str], convention: str, title: str
 ) -> Any:
     """The time history (``history.png``): each controlled variable, estimated/true/desired."""
+    if cluster.n > SWARM_MIN_ROBOTS:
+        return swarm_history_figure(rec, cluster, controlled, convention, title)
     plt = _pyplot()
     k = len(controlled)
     fig, axes = plt.subplots(k, 1, figsize=(7.5, 1.9 * k + 0.8), sharex=True, squeeze=False,
@@ -470,6 +475,130 @@ def history_figure(
     legend_with_every_series(axes[0, 0], fontsize=7, loc="lower left",
                              bbox_to_anchor=(0.0, 1.02), ncol=3, borderaxespad=0.0)
     fig.suptitle(f"{title}: controlled variables ({convention} angles)", fontsize=11)
+    axes[-1, 0].set_xlabel("t (s)")
+    return fig
+
+
+# ------------------------------------------------------------------------------- swarms
+#: Above this many robots the overhead view draws formation snapshots (robots as dots, the
+#: cluster frame) instead of every robot's trail, and the history sums the shape up.
+SWARM_MIN_ROBOTS = 20
+
+
+def swarm_overhead_figure(rec: Any, cluster: Any, *, obstacles: Sequence[Any] = (),
+                          title: str = "", shapes: int = 7) -> Any:
+    """The overhead view of a swarm: the formation at ``shapes`` evenly spaced times (robots
+    as dots, the cluster frame's origin and x axis), the desired and true centroid paths.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        As :func:`overhead_figure` (``fig.time_labels``).
+    """
+    plt = _pyplot()
+    n = cluster.n
+    R = np.asarray(rec.R_true, dtype=float)
+    fig, ax = plt.subplots(figsize=(9.0, 6.2), dpi=DPI, layout="constrained")
+    _draw_obstacles(ax, obstacles)
+    ix, iy, it = cluster.index("xc"), cluster.index("yc"), cluster.index("thc")
+    ax.plot(rec.C_des[:, ix], rec.C_des[:, iy], "--", color=DESIRED_COLOR, lw=1.1,
+            label="desired centroid", zorder=3)
+    ax.plot(rec.C_true[:, ix], rec.C_true[:, iy], "-", color=TRUE_COLOR, lw=1.0, alpha=0.8,
+            label="true centroid", zorder=3)
+    ok = np.flatnonzero(np.isfinite(R).all(axis=1))
+    picks = np.unique(ok[np.linspace(0, len(ok) - 1, max(1, shapes)).round().astype(int)]) \
+        if len(ok) else np.zeros(0, dtype=int)
+    snaps = [(int(a), int(a)) for a in picks]
+    cols, cmap, norm = _snapshot_colors(rec.t, snaps)
+    P_all = R[picks].reshape(len(picks), n, 3)[:, :, :2] if len(picks) else np.zeros((0, n, 2))
+    extent = float(np.ptp(P_all.reshape(-1, 2), axis=0).max()) if len(picks) else 1.0
+    arrow = 0.08 * max(extent, 5.0)
+    dot = float(np.clip(600.0 / n, 1.5, 9.0))
+    anchors, avoid, weight = [], [], []
+    for (a, _b), col, P in zip(snaps, cols, P_all, strict=True):
+        ax.scatter(P[:, 0], P[:, 1], s=dot, color=col, lw=0, zorder=4,
+                   label="robots at labelled time")
+        c = rec.C_true[a, [ix, iy]]
+        th = rec.C_true[a, it]
+        if not np.isfinite([*c, th]).all():
+            c, th = P.mean(axis=0), 0.0
+        ax.plot(*c, "o", color=col, mec="black", mew=0.6, ms=5, zorder=6,
+                label="cluster frame origin at labelled time")
+        ax.quiver([c[0]], [c[1]], [arrow * np.cos(th)], [arrow * np.sin(th)], color=col,
+                  angles="xy", scale_units="xy", scale=1.0, width=0.005, zorder=6,
+                  label="cluster frame x axis at labelled time")
+        hull = P[np.argsort(np.arctan2(*(P - c).T[::-1]))]
+        anchors.append(np.vstack([c, hull[:: max(1, n // 24)]]))
+        avoid.append(P)
+        weight.append(np.full(n, 2.0))
+    ob = _obstacle_points(obstacles)
+    avoid.append(ob)
+    weight.append(np.full(len(ob), 2.0))
+    _fit_to_data(fig, ax, extra_w=3.6, extra_h=1.9)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    head = f"{title}: " if title else ""
+    ax.set_title(f"{head}overhead view, {n} robots (formation snapshots)")
+    ax.grid(True, alpha=0.3)
+    legend_with_every_series(ax, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                             borderaxespad=0.0)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    cb = fig.colorbar(sm, ax=ax, location="bottom", fraction=0.035, aspect=40, shrink=0.8)
+    cb.set_label("snapshot time (s): robots, cluster frames and their time labels")
+    _freeze_layout(fig)
+    texts = [_time_text(rec.t, a, b) for a, b in snaps]
+    fig.time_labels = place_labels(ax, anchors, texts, cols,
+                                   np.vstack(avoid) if avoid else None,
+                                   np.concatenate(weight) if weight else None)
+    return fig
+
+
+def _min_robot_distance(R: NDArray, n: int, samples: int = 400) -> tuple[NDArray, NDArray]:
+    """Ticks (at most ``samples``, evenly spaced) and the smallest robot-robot distance."""
+    from clusterspace.control.avoidance import clearances
+
+    idx = np.unique(np.linspace(0, len(R) - 1, min(samples, len(R))).round().astype(int))
+    d = np.array([clearances(R[k], ())[0] if np.isfinite(R[k]).all() else np.nan
+                  for k in idx])
+    return idx, d
+
+
+def swarm_history_figure(rec: Any, cluster: Any, controlled: Sequence[str], convention: str,
+                         title: str) -> Any:
+    """The history of a swarm: each controlled position and orientation variable, the RMS
+    error of the controlled shape variables (true and estimated against desired), and the
+    smallest distance between any two robots (true poses)."""
+    plt = _pyplot()
+    kinds = dict(zip(cluster.cluster_vars, cluster.kinds, strict=True))
+    single = [v for v in controlled if kinds[v] != "shape"]
+    shape = [cluster.index(v) for v in controlled if kinds[v] == "shape"]
+    k = len(single) + bool(shape) + 1
+    fig, axes = plt.subplots(k, 1, figsize=(7.5, 1.9 * k + 0.8), sharex=True, squeeze=False,
+                             dpi=DPI, layout="constrained")
+    for ax, name in zip(axes[:, 0], single, strict=False):
+        _history_axes(ax, cluster, convention, name, rec.t, rec.C_hat, rec.C_true, rec.C_des)
+    row = len(single)
+    if shape:
+        ax = axes[row, 0]
+        des = rec.C_des[:, shape]
+        for C, col, lw, lab in ((rec.C_hat, ESTIMATED_COLOR, 0.6, "estimated"),
+                                (rec.C_true, TRUE_COLOR, 1.2, "true")):
+            err = np.sqrt(np.mean((C[:, shape] - des) ** 2, axis=1))
+            ax.plot(rec.t, err, color=col, lw=lw, label=lab)
+        ax.set_ylabel(f"shape RMS error\n({len(shape)} variables, m)")
+        ax.grid(True, alpha=0.3)
+        row += 1
+    ax = axes[row, 0]
+    R = np.asarray(rec.R_true, dtype=float)
+    idx, dmin = _min_robot_distance(R, cluster.n)
+    ax.plot(rec.t[idx], dmin, color=TRUE_COLOR, lw=1.2, label="smallest robot distance (true)")
+    ax.set_ylabel("min distance (m)")
+    ax.grid(True, alpha=0.3)
+    legend_with_every_series(ax, fontsize=7, loc="lower right")
+    legend_with_every_series(axes[0, 0], fontsize=7, loc="lower left",
+                             bbox_to_anchor=(0.0, 1.02), ncol=3, borderaxespad=0.0)
+    fig.suptitle(f"{title}: {cluster.n} robots ({convention} angles)", fontsize=11)
     axes[-1, 0].set_xlabel("t (s)")
     return fig
 

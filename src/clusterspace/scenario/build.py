@@ -27,7 +27,7 @@ from clusterspace.scenario.schema import (
     WaypointsConfig,
     load_scenario,
 )
-from clusterspace.scenario.sections import AvoidanceConfig
+from clusterspace.scenario.sections import AvoidanceConfig, expand_kind_gains
 
 if TYPE_CHECKING:
     from clusterspace.loop import Plant, Session
@@ -37,6 +37,7 @@ __all__ = [
     "build_session",
     "cluster_rates",
     "cluster_values",
+    "formation_values",
     "initial_poses",
     "make_cluster",
     "make_controller",
@@ -111,6 +112,26 @@ def _vector(cl: Any, values: dict[str, float], default: np.ndarray | None = None
     return C
 
 
+def formation_values(cl: Any, spec: Any, convention: str) -> dict[str, float]:
+    """The orientation and shape variables (ENU SI) of a formation
+    (:class:`~clusterspace.scenario.sections.FormationConfig`), by forward kinematics of its
+    layout turned to its heading; ``{}`` for None."""
+    from clusterspace.scenario.sections import formation_positions
+
+    if spec is None:
+        return {}
+    yaw = heading_to_yaw(spec.heading, convention)
+    c, s = math.cos(yaw), math.sin(yaw)
+    P = formation_positions(spec, cl.n)
+    R = np.zeros((cl.n, 3))
+    R[:, 0] = c * P[:, 0] - s * P[:, 1]
+    R[:, 1] = s * P[:, 0] + c * P[:, 1]
+    R[:, 2] = yaw
+    C = cl.forward(R.reshape(-1))
+    return {v.name: float(C[i]) for i, v in enumerate(cl.cluster_variables)
+            if v.kind in ("orientation", "shape")}
+
+
 def initial_poses(sc: Scenario, cl: Any) -> np.ndarray:
     """The robots' initial poses ``R0`` (N,), ENU."""
     conv = sc.heading_convention
@@ -119,7 +140,8 @@ def initial_poses(sc: Scenario, cl: Any) -> np.ndarray:
         for x, y, h in sc.initial.poses:
             R += [float(x), float(y), heading_to_yaw(h, conv)]
         return np.array(R)
-    C0 = _vector(cl, cluster_values(cl, dict(sc.initial.cluster or {}), conv))
+    C0 = _vector(cl, {**formation_values(cl, sc.initial.formation, conv),
+                      **cluster_values(cl, dict(sc.initial.cluster or {}), conv)})
     try:
         return cl.inverse(C0)
     except ValueError as exc:
@@ -252,7 +274,8 @@ def make_controller(sc: Scenario, cl: Any, robot: Any) -> Any:
         rates[k] = math.radians(v) if _var(cl, k).is_angle else float(v)
     return ClusterController(
         cl,
-        gains=Gains(kp=dict(c.kp), kd=dict(c.kd), ki=dict(c.ki), i_limit=c.i_limit,
+        gains=Gains(kp=expand_kind_gains(cl, c.kp), kd=expand_kind_gains(cl, c.kd),
+                    ki=expand_kind_gains(cl, c.ki), i_limit=c.i_limit,
                     d_filter_s=c.d_filter_s),
         feedforward=c.feedforward,
         limits=CommandLimits(
@@ -278,8 +301,10 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
     conv = sc.heading_convention
     d = sc.desired
     if isinstance(d, RegulationConfig):
-        base = _vector(cl, cluster_values(cl, d.values, conv), C0)
-        steps = [(s.t, cluster_values(cl, s.values, conv)) for s in d.steps]
+        base = _vector(cl, {**formation_values(cl, d.formation, conv),
+                            **cluster_values(cl, d.values, conv)}, C0)
+        steps = [(s.t, {**formation_values(cl, s.formation, conv),
+                        **cluster_values(cl, s.values, conv)}) for s in d.steps]
         return Regulation(cl, base, steps)
     if isinstance(d, CircleConfig):
         heading = cluster_values(cl, {"thc": d.heading}, conv)["thc"]
@@ -378,8 +403,9 @@ def _with_terms(ctrl: Any, *terms: Any) -> Any:
     """The same controller with more extra terms (a controller's configuration is fixed)."""
     from clusterspace.control import ClusterController
 
+    gained = set(ctrl.gains.controlled(ctrl.cluster))  # once: O(n) a call for many robots
     forced = [v for v, on in zip(ctrl.cluster.cluster_vars, ctrl.controlled, strict=True)
-              if not on and v in ctrl.gains.controlled(ctrl.cluster)]
+              if not on and v in gained]
     return ClusterController(
         ctrl.cluster, ctrl.gains, feedforward=ctrl.feedforward, limits=ctrl.limits,
         condition_limit=ctrl.condition_limit, inverse=ctrl.inverse,
@@ -469,9 +495,13 @@ def supervise(sc: Any, cl: Any, robot: Any, controller: Any) -> Any:
     safety = None
     if avoid and (sc.avoidance is None or sc.avoidance.safety_filter):
         a = sc.avoidance or AvoidanceConfig()
-        safety = SafetyFilter(field.obstacles, min_distance=a.min_distance,
-                              robot_radius=a.robot_radius, margin=a.margin, gamma=a.gamma,
-                              buffer=a.buffer)
+        # differential-drive robots: the constraints hold on the look-ahead points their
+        # commands drive, widened so that the centres (L behind) keep the asked distances
+        L = getattr(robot, "lookahead", 0.0) if sc.robots.model == "differential_drive" else 0.0
+        safety = SafetyFilter(field.obstacles, min_distance=a.min_distance + 2.0 * L,
+                              robot_radius=a.robot_radius, margin=a.margin + L, gamma=a.gamma,
+                              buffer=a.buffer, passes=a.passes,
+                              points=robot.lookahead_points if L > 0 else None)
     accel = t_cfg.accel_limit if t_cfg is not None else None
     ang = t_cfg.angular_accel_limit if t_cfg is not None else None
     return TemplateSwitcher(

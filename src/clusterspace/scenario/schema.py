@@ -49,9 +49,12 @@ from pydantic import (
 
 from clusterspace.scenario.sections import (
     AvoidanceConfig,
+    FormationConfig,
     ObstacleConfig,
     ShapePolicyConfig,
     TemplatesConfig,
+    expand_kind_gains,
+    formation_problems,
 )
 
 __all__ = [
@@ -109,6 +112,8 @@ class InitialConfig(_Strict):
     """Cluster variables by name (angles in degrees); missing relative orientations are 0."""
     poses: list[Triple] | None = None
     """Per robot ``[x, y, heading]`` (m, m, deg)."""
+    formation: FormationConfig | None = None
+    """With ``cluster``: the orientation and shape as a formation (sections.FormationConfig)."""
 
     @model_validator(mode="after")
     def _one_of(self) -> InitialConfig:
@@ -316,14 +321,18 @@ class ControllerConfig(_Strict):
 class StepConfig(_Strict):
     t: NonNegFloat
     """Time of the step change, s."""
-    values: dict[str, Finite]
+    values: dict[str, Finite] = Field(default_factory=dict)
     """New setpoints by cluster variable (angles in degrees)."""
+    formation: FormationConfig | None = None
+    """New orientation and shape as a formation (sections.FormationConfig)."""
 
 
 class RegulationConfig(_Strict):
     type: Literal["regulation"]
     values: dict[str, Finite] = Field(default_factory=dict)
     """Setpoints from t = 0 (angles in degrees); variables not named hold their initial value."""
+    formation: FormationConfig | None = None
+    """Orientation and shape from t = 0 as a formation (sections.FormationConfig)."""
     steps: list[StepConfig] = Field(default_factory=list)
 
     @field_validator("steps")
@@ -405,6 +414,9 @@ class Scenario(_Strict):
     servo_rate_hz: PosFloat
     """Fixed rate of the control loop, Hz."""
     seed: Annotated[int, Field(ge=0)] = 0
+    log_every: Annotated[int, Field(ge=1)] = 1
+    """Write every this many servo ticks to ``timeseries.csv`` and ``log.mcap`` (large
+    swarms: a row of 1000 robots is 13 000 columns); metrics and plots still see every tick."""
     robots: RobotsConfig = Field(default_factory=RobotsConfig)
     initial: InitialConfig
     sensors: SensorsConfig = Field(default_factory=SensorsConfig)
@@ -454,14 +466,29 @@ class Scenario(_Strict):
                     )
 
         c = self.controller
-        check("controller.kp", c.kp)
-        check("controller.kd", c.kd)
-        check("controller.ki", c.ki)
+        # a gain table may also name a kind of variable (sections.expand_kind_gains)
+        for g in ("kp", "kd", "ki"):
+            check(f"controller.{g}", expand_kind_gains(cl, getattr(c, g)))
         check("controller.limits.cluster", c.limits.cluster)
         check("scoring.settle_band", self.scoring.settle_band)
+        # formations (sections.FormationConfig): the variables they set are not named
+        ini = self.initial
+        if ini.formation is not None and ini.cluster is None:
+            problems.append("initial.formation: give the position in initial.cluster with it")
+        found, formed = formation_problems("initial.formation", ini.formation, cl,
+                                           ini.cluster or {}, "initial.cluster")
+        problems += found
+        if isinstance(self.desired, RegulationConfig):
+            d = self.desired
+            problems += formation_problems("desired.formation", d.formation, cl, d.values,
+                                           "desired.values")[0]
+            for i, s in enumerate(d.steps):
+                problems += formation_problems(f"desired.steps.{i}.formation", s.formation, cl,
+                                               s.values, f"desired.steps.{i}.values")[0]
         if self.initial.cluster is not None:
             check("initial.cluster", self.initial.cluster)
-            shape = [v.name for v in cl.cluster_variables if v.kind != "relative"]
+            shape = [v.name for v in cl.cluster_variables
+                     if v.kind != "relative" and v.name not in formed]
             missing = [k for k in shape if k not in self.initial.cluster]
             if missing:
                 problems.append(f"initial.cluster: missing {missing}")
@@ -499,7 +526,7 @@ class Scenario(_Strict):
         if self.robots.model == "differential_drive":
             rel = {v.name for v in cl.cluster_variables if v.kind == "relative"}
             for g in ("kp", "kd", "ki"):
-                for k in getattr(c, g):
+                for k in expand_kind_gains(cl, getattr(c, g)):
                     if k in rel:
                         problems.append(
                             f"controller.{g}.{k}: differential-drive robots cannot hold "
@@ -516,8 +543,9 @@ class Scenario(_Strict):
         from clusterspace.kinematics import cluster as make_cluster
 
         cl = make_cluster(self.cluster, **self.cluster_params)
-        c = self.controller
-        return tuple(v for v in cl.cluster_vars if v in c.kp or v in c.kd or v in c.ki)
+        named = {k for g in (self.controller.kp, self.controller.kd, self.controller.ki)
+                 for k in expand_kind_gains(cl, g)}
+        return tuple(v for v in cl.cluster_vars if v in named)
 
     @property
     def servo_period(self) -> float:

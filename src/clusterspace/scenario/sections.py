@@ -47,7 +47,8 @@ controller the session runs; :func:`clusterspace.results.metrics.safety_metrics`
 from __future__ import annotations
 
 import itertools
-from typing import Annotated, Literal
+import math
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -57,10 +58,14 @@ __all__ = [
     "AvoidanceConfig",
     "CircleObstacle",
     "EquivalentGeometryConfig",
+    "FormationConfig",
     "PolygonObstacle",
     "ShapePolicyConfig",
     "SwitchConfig",
     "TemplatesConfig",
+    "expand_kind_gains",
+    "formation_positions",
+    "formation_problems",
 ]
 
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -104,6 +109,8 @@ class AvoidanceConfig(_Strict):
     gamma: PosFloat = _FILTER.gamma
     buffer: NonNegFloat = _FILTER.buffer
     """Distance the safety filter keeps on top of min_distance and margin, m (lag, noise)."""
+    passes: Annotated[int, Field(ge=1)] = _FILTER.passes
+    """Gauss-Seidel passes of the safety filter (crowds of robots need more)."""
     safety_filter: bool = True
 
     @model_validator(mode="after")
@@ -189,3 +196,93 @@ class TemplatesConfig(_Strict):
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+
+# ---------------------------------------------------------------------------- formations
+class FormationConfig(_Strict):
+    """A formation of many robots by its layout, for ``[initial]``, ``[desired]`` and each
+    of ``desired.steps`` (``formation = { type = "grid", spacing = 3.0 }``).
+
+    The robots' positions are laid out in the formation's own frame (x forward, y left, m):
+
+    * ``grid``: robot k (0-based) at ``(col * spacing, -row * spacing)``, ``row = k //
+      columns``, ``col = k % columns`` (``columns`` default: ``ceil(sqrt(n))``);
+    * ``ring``: robot k at angle ``360 k / n`` deg on a circle of ``radius`` (robot 1 ahead);
+    * ``poses``: ``positions``, one ``[x, y]`` per robot.
+
+    That frame turned to ``heading`` (deg, the file's convention; default 0) gives, through
+    the cluster's forward kinematics, the cluster's orientation (``thc``) and every shape
+    variable; the position (``xc``, ``yc``) and relative orientations stay with ``values``
+    (or ``initial.cluster``), which may not name what the formation sets.
+    """
+
+    type: Literal["grid", "ring", "poses"]
+    spacing: PosFloat | None = None
+    """Distance between neighbours of a ``grid``, m."""
+    columns: Annotated[int, Field(ge=1)] | None = None
+    """Robots per row of a ``grid``."""
+    radius: PosFloat | None = None
+    """Radius of a ``ring``, m."""
+    positions: list[tuple[Finite, Finite]] | None = None
+    """Per robot ``[x, y]`` of ``poses``, m, in the formation's frame."""
+    heading: Finite = 0.0
+    """Heading of the formation's frame, deg."""
+
+    @model_validator(mode="after")
+    def _layout(self) -> FormationConfig:
+        need = {"grid": "spacing", "ring": "radius", "poses": "positions"}[self.type]
+        if getattr(self, need) is None:
+            raise ValueError(f"{need}: a {self.type!r} formation needs it")
+        for other in ("spacing", "columns", "radius", "positions"):
+            if other != need and getattr(self, other) is not None and not (
+                    self.type == "grid" and other == "columns"):
+                raise ValueError(f"{other}: not a setting of a {self.type!r} formation")
+        return self
+
+
+def formation_positions(spec: FormationConfig, n: int) -> Any:
+    """The ``n`` robots' positions (n, 2) in the formation's frame, m (see
+    :class:`FormationConfig`)."""
+    import numpy as np
+
+    k = np.arange(n)
+    if spec.type == "grid":
+        cols = spec.columns or math.ceil(math.sqrt(n))
+        return np.stack([(k % cols) * spec.spacing, -(k // cols) * spec.spacing], axis=1)
+    if spec.type == "ring":
+        a = 2.0 * math.pi * k / n
+        return spec.radius * np.stack([np.cos(a), np.sin(a)], axis=1)
+    return np.asarray(spec.positions, dtype=float).reshape(-1, 2)
+
+
+def formation_problems(where: str, spec: FormationConfig | None, cl: Any, named: Any,
+                       named_where: str) -> tuple[list[str], set[str]]:
+    """Problems of a formation given at ``where`` for cluster ``cl`` (``named``: the
+    variables the same section names at ``named_where``), and the variables it sets."""
+    if spec is None:
+        return [], set()
+    problems = []
+    sets = {v.name for v in cl.cluster_variables if v.kind in ("orientation", "shape")}
+    if spec.type == "poses" and len(spec.positions or ()) != cl.n:
+        problems.append(f"{where}.positions: expected {cl.n} positions, one per robot, got "
+                        f"{len(spec.positions or ())}")
+    elif len({tuple(p) for p in formation_positions(spec, cl.n).tolist()}) < cl.n:
+        problems.append(f"{where}.positions: two robots at the same position")
+    for k in sorted(sets & set(named)):
+        problems.append(f"{named_where}.{k}: set by {where}; leave it out (turn the "
+                        "formation with its heading)")
+    return problems, sets
+
+
+GAIN_KINDS = ("position", "orientation", "relative", "shape")
+
+
+def expand_kind_gains(cl: Any, gains: dict[str, float]) -> dict[str, float]:
+    """Gains by variable from a gain table that may also name a kind of variable
+    (``shape = 0.4``: every shape variable not named on its own), for clusters with many
+    variables (``planar`` with 100 robots has 197 shape variables)."""
+    out = {k: v for k, v in gains.items() if k not in GAIN_KINDS}
+    for var in cl.cluster_variables:
+        if var.kind in gains and var.name not in out:
+            out[var.name] = gains[var.kind]
+    return out

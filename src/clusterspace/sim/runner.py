@@ -111,11 +111,13 @@ def simulate(
             writers.append(TimeseriesCsv(logs / "timeseries.csv", session.cluster, names))
             writers.append(McapLog(logs / "log.mcap", session.cluster, names,
                                    {"name": sc.name, "source": sc.source, "seed": sc.seed}))
-        for _ in range(n):
+        every = sc.log_every
+        for i in range(n):
             tick = session.step()
             buf.append(tick)
-            for w in writers:
-                w.write(tick)
+            if i % every == 0:
+                for w in writers:
+                    w.write(tick)
             if bar is not None:
                 bar.update(1)
     finally:
