@@ -245,8 +245,17 @@ class RepulsiveField:
         mag = np.where(x < span, self.gain * (1.0 / x - 1.0 / span) / (x * x), 0.0)
         return np.minimum(mag, self.max_push)
 
-    def robot_velocity(self, R: ArrayLike, m: int = 3) -> tuple[NDArray, float]:
-        """Repulsive robot velocity (N,) and the room factor ``c`` in [0, 1] (0: at a limit)."""
+    def robot_velocity(self, R: ArrayLike, m: int = 3,
+                       method: str = "auto") -> tuple[NDArray, float]:
+        """Repulsive robot velocity (N,) and the room factor ``c`` in [0, 1] (0: at a limit).
+
+        ``method`` as :class:`SafetyFilter`'s: ``"all-pairs"`` (the reference, k x k
+        arrays), ``"neighbours"`` (only the pairs closer than ``pair_influence``, beyond
+        which the field is zero, from a spatial index), ``"auto"`` (neighbours above
+        ``NEIGHBOUR_MIN_ROBOTS`` robots).
+        """
+        if method not in SAFETY_METHODS:
+            raise ValueError(f"method: expected one of {SAFETY_METHODS}, got {method!r}")
         P = _positions(R, m)
         k = len(P)
         v = np.zeros((k, 2))
@@ -257,7 +266,11 @@ class RepulsiveField:
             v += self._firas(h, self.margin, self.influence)[:, None] * n
             room = min(room, float(np.clip((h.min() - self.margin)
                                            / (self.influence - self.margin), 0.0, 1.0)))
-        tree = _tree(P) if k > NEIGHBOUR_MIN_ROBOTS else None
+        tree = None
+        if method == "neighbours" or (method == "auto" and k > NEIGHBOUR_MIN_ROBOTS):
+            tree = _tree(P)
+            if tree is None and method == "neighbours":
+                raise ValueError("method: 'neighbours' needs scipy and finite poses")
         if tree is not None:
             # the field is zero beyond pair_influence: only those pairs push (O(k log k))
             pairs = neighbour_pairs(P, self.pair_influence, tree)

@@ -483,6 +483,8 @@ def history_figure(
 #: Above this many robots the overhead view draws formation snapshots (robots as dots, the
 #: cluster frame) instead of every robot's trail, and the history sums the shape up.
 SWARM_MIN_ROBOTS = 20
+#: Largest number of formation snapshots in a swarm's overhead view.
+SWARM_SNAPSHOTS = 4
 
 
 def swarm_overhead_figure(rec: Any, cluster: Any, *, obstacles: Sequence[Any] = (),
@@ -506,6 +508,7 @@ def swarm_overhead_figure(rec: Any, cluster: Any, *, obstacles: Sequence[Any] = 
     ax.plot(rec.C_true[:, ix], rec.C_true[:, iy], "-", color=TRUE_COLOR, lw=1.0, alpha=0.8,
             label="true centroid", zorder=3)
     ok = np.flatnonzero(np.isfinite(R).all(axis=1))
+    shapes = min(shapes, SWARM_SNAPSHOTS)  # each snapshot is n dots: a few stay readable
     picks = np.unique(ok[np.linspace(0, len(ok) - 1, max(1, shapes)).round().astype(int)]) \
         if len(ok) else np.zeros(0, dtype=int)
     snaps = [(int(a), int(a)) for a in picks]
@@ -567,26 +570,31 @@ def _min_robot_distance(R: NDArray, n: int, samples: int = 400) -> tuple[NDArray
 def swarm_history_figure(rec: Any, cluster: Any, controlled: Sequence[str], convention: str,
                          title: str) -> Any:
     """The history of a swarm: each controlled position and orientation variable, the RMS
-    error of the controlled shape variables (true and estimated against desired), and the
-    smallest distance between any two robots (true poses)."""
+    error of the controlled relative and shape variables (true and estimated against
+    desired), and the smallest distance between any two robots (true poses)."""
     plt = _pyplot()
     kinds = dict(zip(cluster.cluster_vars, cluster.kinds, strict=True))
-    single = [v for v in controlled if kinds[v] != "shape"]
-    shape = [cluster.index(v) for v in controlled if kinds[v] == "shape"]
-    k = len(single) + bool(shape) + 1
+    single = [v for v in controlled if kinds[v] in ("position", "orientation")]
+    groups = [(kind, [cluster.index(v) for v in controlled if kinds[v] == kind])
+              for kind in ("relative", "shape")]
+    groups = [(kind, idx) for kind, idx in groups if idx]
+    k = len(single) + len(groups) + 1
     fig, axes = plt.subplots(k, 1, figsize=(7.5, 1.9 * k + 0.8), sharex=True, squeeze=False,
                              dpi=DPI, layout="constrained")
     for ax, name in zip(axes[:, 0], single, strict=False):
         _history_axes(ax, cluster, convention, name, rec.t, rec.C_hat, rec.C_true, rec.C_des)
     row = len(single)
-    if shape:
+    for kind, idx in groups:
         ax = axes[row, 0]
-        des = rec.C_des[:, shape]
+        angle = kind == "relative"
         for C, col, lw, lab in ((rec.C_hat, ESTIMATED_COLOR, 0.6, "estimated"),
                                 (rec.C_true, TRUE_COLOR, 1.2, "true")):
-            err = np.sqrt(np.mean((C[:, shape] - des) ** 2, axis=1))
-            ax.plot(rec.t, err, color=col, lw=lw, label=lab)
-        ax.set_ylabel(f"shape RMS error\n({len(shape)} variables, m)")
+            e = C[:, idx] - rec.C_des[:, idx]
+            if angle:
+                e = np.degrees((e + np.pi) % (2 * np.pi) - np.pi)
+            ax.plot(rec.t, np.sqrt(np.mean(e**2, axis=1)), color=col, lw=lw, label=lab)
+        unit = "deg" if angle else "m"
+        ax.set_ylabel(f"{kind} RMS error\n({len(idx)} variables, {unit})")
         ax.grid(True, alpha=0.3)
         row += 1
     ax = axes[row, 0]
