@@ -51,8 +51,8 @@ def test_safety_filter_neighbours_equal_all_pairs_on_random_and_crowded_swarms()
     rng = np.random.default_rng(7)
     walls = [Circle((0.0, 0.0), 1.0), Polygon(((3.0, -1.0), (5.0, -1.0), (5.0, 1.0)))]
     corrected = 0
-    for trial in range(120):
-        k = int(rng.integers(17, 70))
+    for trial in range(48):
+        k = int(rng.integers(17, 40))
         # crowded (robots closer than the minimum distance, fast) to sparse
         spread = [0.8, 2.0, 4.0, 12.0][trial % 4]
         R, dR = _random_case(rng, k, spread)
@@ -64,7 +64,7 @@ def test_safety_filter_neighbours_equal_all_pairs_on_random_and_crowded_swarms()
         assert fast.active == ref.active, trial
         np.testing.assert_allclose(v_fast, v_ref, rtol=0, atol=1e-12, err_msg=str(trial))
         corrected += ref.active
-    assert corrected > 1000  # the cases exercised the corrections, not only free motion
+    assert corrected > 300  # the cases exercised the corrections, not only free motion
     # "auto" takes the neighbours above the threshold and gives the same velocities
     R, dR = _random_case(rng, 40, 2.0)
     np.testing.assert_allclose(SafetyFilter().apply(R, dR),

@@ -9,7 +9,8 @@ into its own package and the sensing, estimation and control kernels were compil
 
 Regenerate it only for a change that is meant to change results, and say so in its commit.
 Changed since: ``paper-fig7-tuned`` (its estimator's ``q_xy`` retuned from a sweep, 20d14cf),
-rewritten alone with this script's loop body for that one scenario.
+rewritten alone with this script's loop body for that one scenario; ``swarm-100`` and
+``swarm-1000`` added the same way when they were bundled.
 """
 
 import json
