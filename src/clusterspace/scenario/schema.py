@@ -17,7 +17,8 @@ in the convention named by ``heading_convention``:
 :func:`load_scenario` returns a :class:`Scenario` (the validated file, in the file's units);
 :mod:`clusterspace.scenario.build` converts it to ENU radians when it builds the parts. Bundled
 scenarios (``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``,
-``line-up``, ``narrow-passage``) ship inside the package; :func:`bundled_scenarios` lists them.
+``line-up``, ``narrow-passage``, ``swarm-100``, ``swarm-1000``) ship inside the package;
+:func:`bundled_scenarios` lists them.
 
 Example
 -------
