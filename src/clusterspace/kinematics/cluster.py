@@ -303,7 +303,17 @@ class Cluster:
     @property
     def cluster_vars(self) -> tuple[str, ...]:
         """Names of the cluster variables, in cluster-vector order (docs/design.md §2)."""
-        return tuple(v.name for v in self.cluster_variables)
+        return self._names()[0]
+
+    def _names(self) -> tuple[tuple[str, ...], dict[str, int]]:
+        # names and their positions, built once per tuple of variables: index() is called
+        # per variable by builders, metrics and plots (O(n^2) for 1000 robots otherwise)
+        cached = self.__dict__.get("_names_cache")
+        if cached is None or cached[0] is not self.cluster_variables:
+            names = tuple(v.name for v in self.cluster_variables)
+            cached = (self.cluster_variables, names, {k: i for i, k in enumerate(names)})
+            self.__dict__["_names_cache"] = cached
+        return cached[1], cached[2]
 
     @property
     def kinds(self) -> tuple[str, ...]:
@@ -318,7 +328,12 @@ class Cluster:
     @property
     def angle_mask(self) -> NDArray[np.bool_]:
         """Boolean mask of the cluster variables that are angles (wrapped in errors)."""
-        return np.array([v.is_angle for v in self.cluster_variables])
+        cached = self.__dict__.get("_angle_mask_cache")
+        if cached is None or cached[0] is not self.cluster_variables:
+            cached = (self.cluster_variables,
+                      np.array([v.is_angle for v in self.cluster_variables]))
+            self.__dict__["_angle_mask_cache"] = cached
+        return cached[1].copy()
 
     @property
     def robot_angle_mask(self) -> NDArray[np.bool_]:
@@ -333,13 +348,14 @@ class Cluster:
         ValueError
             If ``name`` is not a cluster variable.
         """
-        try:
-            return self.cluster_vars.index(name)
-        except ValueError:
+        names, position = self._names()
+        i = position.get(name) if isinstance(name, str) else None
+        if i is None:
             raise ValueError(
                 f"{self.name}: unknown cluster variable {name!r}; expected one of "
-                f"{list(self.cluster_vars)}"
-            ) from None
+                f"{list(names)}"
+            )
+        return i
 
     def vector(
         self, values: Mapping[str, float], base: ArrayLike | None = None, what: str = "values"
