@@ -17,9 +17,10 @@ in the convention named by ``heading_convention``:
 :func:`load_scenario` returns a :class:`Scenario` (the validated file, in the file's units);
 :mod:`clusterspace.scenario.build` converts it to ENU radians when it builds the parts. Bundled
 scenarios (``paper-fig6``, ``paper-fig7``, ``paper-fig6-tuned``, ``paper-fig7-tuned``,
-``line-up``, ``narrow-passage``, ``plume-3``, ``five-lose-one``, the 3-D ``blimps-2``,
-``drones-3``, ``spacecraft-3``, whose sections are in :mod:`clusterspace.scenario.sections3d`,
-and on rigid-body robots ``boats-2``, ``kayaks-3``, ``rovers-3-dynamic``) ship inside the package;
+``line-up``, ``narrow-passage``, ``plume-3``, ``five-lose-one``, ``swarm-100``,
+``swarm-1000``, the 3-D ``blimps-2``, ``drones-3``, ``spacecraft-3``, whose sections are in
+:mod:`clusterspace.scenario.sections3d`, and on rigid-body robots ``boats-2``, ``kayaks-3``,
+``rovers-3-dynamic``) ship inside the package;
 :func:`bundled_scenarios` lists them.
 
 Example
@@ -62,11 +63,14 @@ from clusterspace.scenario.sections import (
     EnvironmentConfig,
     FaultConfig,
     ForceControlConfig,
+    FormationConfig,
     MembershipConfig,
     ObstacleConfig,
     ShapePolicyConfig,
     TemplatesConfig,
     dynamics_problems,
+    expand_kind_gains,
+    formation_problems,
 )
 from clusterspace.scenario.sections3d import (
     AttitudeConfig,
@@ -142,6 +146,8 @@ class InitialConfig(_Strict):
     poses: list[Annotated[list[_F], Field(min_length=3, max_length=6)]] | None = None
     """Per robot ``[x, y, heading]`` (m, m, deg); 3-D: ``[x, y, z, yaw]`` (4-DOF) or
     ``[x, y, z, roll, pitch, yaw]`` (6-DOF)."""
+    formation: FormationConfig | None = None
+    """With ``cluster``: the orientation and shape as a formation (sections.FormationConfig)."""
 
     @model_validator(mode="after")
     def _one_of(self) -> InitialConfig:
@@ -371,14 +377,18 @@ class ControllerConfig(_Strict):
 class StepConfig(_Strict):
     t: NonNegFloat
     """Time of the step change, s."""
-    values: dict[str, Finite]
+    values: dict[str, Finite] = Field(default_factory=dict)
     """New setpoints by cluster variable (angles in degrees)."""
+    formation: FormationConfig | None = None
+    """New orientation and shape as a formation (sections.FormationConfig)."""
 
 
 class RegulationConfig(_Strict):
     type: Literal["regulation"]
     values: dict[str, Finite] = Field(default_factory=dict)
     """Setpoints from t = 0 (angles in degrees); variables not named hold their initial value."""
+    formation: FormationConfig | None = None
+    """Orientation and shape from t = 0 as a formation (sections.FormationConfig)."""
     steps: list[StepConfig] = Field(default_factory=list)
 
     @field_validator("steps")
@@ -464,6 +474,9 @@ class Scenario(_Strict):
     servo_rate_hz: PosFloat
     """Fixed rate of the control loop, Hz."""
     seed: Annotated[int, Field(ge=0)] = 0
+    log_every: Annotated[int, Field(ge=1)] = 1
+    """Write every this many servo ticks to ``timeseries.csv`` and ``log.mcap`` (large
+    swarms: a row of 1000 robots is 13 000 columns); metrics and plots still see every tick."""
     robots: RobotsConfig = Field(default_factory=RobotsConfig)
     initial: InitialConfig
     sensors: SensorsConfig = Field(default_factory=SensorsConfig)
@@ -516,14 +529,29 @@ class Scenario(_Strict):
                     )
 
         c = self.controller
-        check("controller.kp", c.kp)
-        check("controller.kd", c.kd)
-        check("controller.ki", c.ki)
+        # a gain table may also name a kind of variable (sections.expand_kind_gains)
+        for g in ("kp", "kd", "ki"):
+            check(f"controller.{g}", expand_kind_gains(cl, getattr(c, g)))
         check("controller.limits.cluster", c.limits.cluster)
         check("scoring.settle_band", self.scoring.settle_band)
+        # formations (sections.FormationConfig): the variables they set are not named
+        ini = self.initial
+        if ini.formation is not None and ini.cluster is None:
+            problems.append("initial.formation: give the position in initial.cluster with it")
+        found, formed = formation_problems("initial.formation", ini.formation, cl,
+                                           ini.cluster or {}, "initial.cluster")
+        problems += found
+        if isinstance(self.desired, RegulationConfig):
+            d = self.desired
+            problems += formation_problems("desired.formation", d.formation, cl, d.values,
+                                           "desired.values")[0]
+            for i, s in enumerate(d.steps):
+                problems += formation_problems(f"desired.steps.{i}.formation", s.formation, cl,
+                                               s.values, f"desired.steps.{i}.values")[0]
         if self.initial.cluster is not None:
             check("initial.cluster", self.initial.cluster)
-            shape = [v.name for v in cl.cluster_variables if v.kind != "relative"]
+            shape = [v.name for v in cl.cluster_variables
+                     if v.kind != "relative" and v.name not in formed]
             missing = [k for k in shape if k not in self.initial.cluster]
             if missing:
                 problems.append(f"initial.cluster: missing {missing}")
@@ -584,7 +612,7 @@ class Scenario(_Strict):
         if self.robots.model == "differential_drive":
             rel = {v.name for v in cl.cluster_variables if v.kind == "relative"}
             for g in ("kp", "kd", "ki"):
-                for k in getattr(c, g):
+                for k in expand_kind_gains(cl, getattr(c, g)):
                     if k in rel:
                         problems.append(
                             f"controller.{g}.{k}: differential-drive robots cannot hold "
@@ -625,8 +653,9 @@ class Scenario(_Strict):
         from clusterspace.kinematics import cluster as make_cluster
 
         cl = make_cluster(self.cluster, **self.cluster_params)
-        c = self.controller
-        return tuple(v for v in cl.cluster_vars if v in c.kp or v in c.kd or v in c.ki)
+        named = {k for g in (self.controller.kp, self.controller.kd, self.controller.ki)
+                 for k in expand_kind_gains(cl, g)}
+        return tuple(v for v in cl.cluster_vars if v in named)
 
     @property
     def servo_period(self) -> float:
