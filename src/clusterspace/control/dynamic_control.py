@@ -291,6 +291,11 @@ class ForceLawState:
         Integral of the error (partitioned law with integral action).
     dC_des : ndarray or None
         The desired velocity of the previous tick.
+
+    Parameters
+    ----------
+    size : int
+        Number of cluster variables.
     """
 
     __slots__ = ("C", "dC", "dC_des", "ddC", "e_int")
@@ -304,7 +309,21 @@ class ForceLawState:
 
 
 class ForceStepInfo:
-    """What a :class:`ForceLawController` tick did (the session's ``ControlInfo``)."""
+    """What a :class:`ForceLawController` tick did (the session's ``ControlInfo``).
+
+    Parameters
+    ----------
+    condition : float
+        Condition number of J^-1 at the estimate.
+    saturated : bool
+        True if the force limits scaled the command down.
+    reason : str
+        Why the tick commanded zero force ("" when it did not).
+    scale : float
+        The factor the force limits applied (1: none).
+    F_c : ndarray or None
+        The cluster-space force commanded (None when none was).
+    """
 
     __slots__ = ("F_c", "condition", "reason", "saturated", "scale")
 

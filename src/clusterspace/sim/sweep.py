@@ -394,7 +394,8 @@ def run_sweep(
 
     Examples
     --------
-    >>> res = run_sweep("paper-fig7", seeds=[0, 1], sets={"duration": [6.0]}, workers=1)
+    >>> res = run_sweep("paper-fig7", seeds=[0, 1], sets={"duration": [6.0]}, workers=1,
+    ...                 engine="per-run")  # (the batched engine's rows are the same)
     >>> [(r["point"], r["seed"], r["duration"], r["error"]) for r in res.rows]
     [(0, 0, 6.0, ''), (0, 1, 6.0, '')]
     """
