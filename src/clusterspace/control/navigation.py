@@ -125,11 +125,14 @@ def fit_field(P: ArrayLike, values: ArrayLike, center: ArrayLike | None = None, 
     ones = np.ones(len(v))
     plane = np.column_stack([ones, u])
     quad = np.column_stack([plane, 0.5 * u[:, 0] ** 2, u[:, 0] * u[:, 1], 0.5 * u[:, 1] ** 2])
-    use_quad = quadratic
-    if use_quad is None:
-        use_quad = len(v) >= 6 and np.linalg.cond(quad) < max_condition
+    quad_ok = None  # the quadric design's conditioning, checked at most once
+    if quadratic is None:
+        quad_ok = len(v) >= 6 and np.linalg.cond(quad) < max_condition
+    use_quad = quad_ok if quadratic is None else quadratic
     X = quad if use_quad else plane
-    if len(v) < X.shape[1] or not np.linalg.cond(X) < max_condition:
+    if len(v) < X.shape[1]:
+        return None
+    if not (quad_ok if use_quad and quad_ok is not None else np.linalg.cond(X) < max_condition):
         return None
     coef, *_ = np.linalg.lstsq(X, v, rcond=None)
     rms = float(np.sqrt(np.mean((X @ coef - v) ** 2)))

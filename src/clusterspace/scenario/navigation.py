@@ -40,6 +40,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from clusterspace.scenario.sections import Finite, NonNegFloat, Pair2, PosFloat
+
 __all__ = [
     "FieldConfig",
     "FieldSeekConfig",
@@ -50,11 +52,7 @@ __all__ = [
     "make_navigator",
 ]
 
-_F = Annotated[float, Field(allow_inf_nan=False)]
-Pair = Annotated[list[_F], Field(min_length=2, max_length=2)]
-PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+Pair = Pair2
 
 
 class _Strict(BaseModel):
