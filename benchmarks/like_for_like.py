@@ -47,6 +47,8 @@ LOOPS = ("faithful", "best", "best+odometry", "cluster+odometry")
 def scenario(figure: str, loop: str, noise: str, args: argparse.Namespace) -> Scenario:
     """The scenario of one cell of the study."""
     d = load_scenario(figure if loop == "faithful" else f"{figure}-tuned").model_dump(mode="json")
+    # every loop starts from the same robots, put down as well as a tape measure allows
+    d["initial"].update(placement_sigma_m=args.placement_m, placement_sigma_deg=args.placement_deg)
     if noise == "correlated":
         gps = d["sensors"]["gps"]
         total = gps["cep_m"] * CEP_TO_SIGMA
@@ -106,11 +108,16 @@ def main() -> None:
                     help="position process noise of the filter with odometry, m^2/s")
     ap.add_argument("--q-shape", type=float, default=2e-6,
                     help="shape process noise of the cluster-space estimator, m^2/s")
+    ap.add_argument("--placement-m", type=float, default=0.05,
+                    help="how well each robot is put at its start, per axis, m")
+    ap.add_argument("--placement-deg", type=float, default=2.0,
+                    help="how well each robot's heading is set at the start, deg")
+    ap.add_argument("--figures", nargs="+", choices=FIGURES, default=list(FIGURES))
     ap.add_argument("--out", type=Path, default=Path("benchmarks/like_for_like.json"))
     args = ap.parse_args()
     t0 = time.perf_counter()
-    res: dict = {"settings": {k: v for k, v in vars(args).items() if k != "out"}}
-    for figure in FIGURES:
+    res: dict = {"settings": {k: v for k, v in vars(args).items() if k not in ("out", "figures")}}
+    for figure in args.figures:
         for noise in ("white", "correlated"):
             cells = {loop: seed_means(scenario(figure, loop, noise, args), args.seeds)
                      for loop in LOOPS}

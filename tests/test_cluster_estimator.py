@@ -15,8 +15,8 @@ import pytest
 import clusterspace as cs
 from clusterspace.loop import CommandedEstimator, check_parts
 from clusterspace.models import ClusterEstimator, FusedEstimator
-from clusterspace.models.sensors import GPS, Compass, CompassReading, GPSFix
-from clusterspace.scenario.build import initial_poses, make_estimator
+from clusterspace.models.sensors import GPS, Compass, CompassReading, GPSFix, OdometryReading
+from clusterspace.scenario.build import initial_poses, make_cluster, make_estimator, placed_poses
 from clusterspace.scenario.schema import Scenario, load_scenario
 from clusterspace.sim.runner import simulate
 
@@ -182,4 +182,92 @@ def test_scenarios_give_the_placed_start_as_the_formation_prior():
     assert all(math.isfinite(v["mse_true"]) for v in metrics["variables"].values())
     d["estimator"] = {"type": "fused", "formation_prior": True}
     with pytest.raises(ValueError, match="formation_prior: only the 'cluster' estimator"):
+        Scenario.model_validate(d)
+
+
+def test_its_covariance_follows_odometry_driving_like_a_monte_carlo_of_the_robots():
+    """Two robots drive and turn on noisy odometry for 4 s from an uncertain start (5 deg
+    headings): the filter's covariance of the cluster vector matches the spread of 4000
+    sampled robot pairs driven by the same readings, heading error turning into position
+    and shape drift included."""
+    line = cs.cluster("line2")
+    sig_v, sig_w, dt, steps = 0.05, math.radians(2.0), 0.1, 40
+    est = ClusterEstimator(line, gps_sigma=0.05, compass_sigma=math.radians(5.0),
+                           q_position=0.0, q_orientation=0.0, q_relative=0.0, q_shape=0.0,
+                           odometry_sigma_v=sig_v, odometry_sigma_omega=sig_w)
+    R0 = np.array([3.0, 0.0, 1.2, -3.0, 0.0, 0.4])
+    est.update(0.0, fixes(R0, 0.0))
+    C0_hat, P0 = line.forward(est.estimate()), est.covariance()
+    v, w = np.array([0.8, 0.5]), np.array([0.1, -0.2])
+    for k in range(steps):
+        est.update(k * dt, [OdometryReading(i, k * dt, float(v[i]), float(w[i]))
+                            for i in range(2)])
+    est.update(steps * dt, [])
+    P = est.covariance()
+    rng = np.random.default_rng(3)
+    samples = rng.multivariate_normal(C0_hat, P0, size=4000)
+    R = np.array([line.inverse(c) for c in samples]).reshape(-1, 2, 3)
+    for _ in range(steps):
+        vs = v + sig_v * rng.standard_normal(R.shape[:2])
+        ws = w + sig_w * rng.standard_normal(R.shape[:2])
+        R[..., 0] += dt * vs * np.cos(R[..., 2])
+        R[..., 1] += dt * vs * np.sin(R[..., 2])
+        R[..., 2] += dt * ws
+    C = np.array([line.forward(r) for r in R.reshape(-1, 6)])
+    for k in np.flatnonzero(line.angle_mask):
+        C[:, k] = np.unwrap(C[:, k])  # no spread by wrapping near +-pi
+    spread = np.cov(C.T)
+    # every variance within 12 % (sampling error about 2 %, linearization the rest) and
+    # the drift it stands for far beyond the start's (the heading error's doing)
+    np.testing.assert_allclose(np.diag(P), np.diag(spread), rtol=0.12)
+    assert np.diag(P)[line.index("xc")] > 4 * P0[line.index("xc"), line.index("xc")]
+    corr = spread / np.sqrt(np.outer(np.diag(spread), np.diag(spread)))
+    corr_f = P / np.sqrt(np.outer(np.diag(P), np.diag(P)))
+    np.testing.assert_allclose(corr_f, corr, atol=0.08)
+
+
+def test_a_placement_error_is_a_full_shape_prior_fused_exactly():
+    """Robots put down to 0.05 m and 2 deg each: the shape prior is that error through the
+    shape rows of J (p, q, beta correlated), fused with the first fixes as a Kalman update."""
+    sig_m, sig_rad = 0.05, math.radians(2.0)
+    R = TRIANGLE.inverse(C0)
+    est = ClusterEstimator(TRIANGLE, formation=C0, placement_sigma_m=sig_m,
+                           placement_sigma_rad=sig_rad)
+    est.update(0.0, fixes(R, 0.0))
+    J = TRIANGLE.jacobian(R)
+    P_fix = (J * np.tile([est.gps_var, est.gps_var, est.compass_var], 3)) @ J.T
+    shape = [TRIANGLE.index(v) for v in ("p", "q", "beta")]
+    Js = J[shape]
+    prior = (Js * np.tile([sig_m**2, sig_m**2, sig_rad**2], 3)) @ Js.T
+    assert abs(prior[0, 2]) > 0.1 * math.sqrt(prior[0, 0] * prior[2, 2])  # correlated
+    H = np.eye(TRIANGLE.size)[shape]
+    gain = P_fix @ H.T @ np.linalg.inv(H @ P_fix @ H.T + prior)
+    expected = P_fix - gain @ H @ P_fix
+    np.testing.assert_allclose(est.covariance(), expected, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="placement_sigma_m, placement_sigma_rad: give both"):
+        ClusterEstimator(TRIANGLE, formation=C0, placement_sigma_m=0.05)
+
+
+def test_a_scenario_places_its_robots_off_their_poses_as_it_says():
+    d = load_scenario("paper-fig7").model_dump(mode="json")
+    exact = Scenario.model_validate(d)
+    d["initial"].update(placement_sigma_m=0.05, placement_sigma_deg=2.0)
+    placed = Scenario.model_validate(d)
+    cl = make_cluster(exact)
+    R0 = initial_poses(exact, cl)
+    np.testing.assert_array_equal(placed_poses(exact, cl), R0)  # 0: exactly on the poses
+    offs = np.array([placed_poses(placed.model_copy(update={"seed": s}), cl) - R0
+                     for s in range(400)]).reshape(-1, 3)
+    np.testing.assert_allclose(offs.std(axis=0), [0.05, 0.05, math.radians(2.0)], rtol=0.08)
+    np.testing.assert_allclose(offs.mean(axis=0), 0.0, atol=0.01)
+    again = placed_poses(placed.model_copy(update={"seed": 3}), cl)
+    np.testing.assert_array_equal(again, placed_poses(placed.model_copy(update={"seed": 3}), cl))
+    # the simulated robots start there, and the cluster estimator takes it as its prior
+    session = cs.sim.build_session(placed.model_copy(update={"seed": 3}))
+    np.testing.assert_allclose(session.plant.true_poses().ravel(), again)
+    d["estimator"] = {"type": "cluster", "formation_prior": True}
+    est = make_estimator(Scenario.model_validate(d), cl.n, cl, cl.forward(R0))
+    assert est._formation_var.shape == (3, 3)
+    d["initial"]["placement_sigma_m"] = -1.0
+    with pytest.raises(ValueError, match="placement_sigma_m"):
         Scenario.model_validate(d)

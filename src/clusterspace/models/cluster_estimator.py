@@ -63,9 +63,13 @@ class ClusterEstimator:
         so an angle shape variable of a 10 m formation is held about 100x more loosely than
         its lengths): how far each strays per second from where the commanded velocities take
         it. The default shape density is a hundredth of the position one: a held formation.
-        The covariance grows as a random walk, ``P += diag(Q) dt`` (no transition Jacobian:
-        the state moves by the commanded ``dC``, which does not depend on ``C`` to first
-        order at the sensors' rates).
+        They add to the propagated covariance, ``P = F P F^T + G Q_odo G^T + diag(Q) dt``:
+        ``F`` carries each robot's heading error into its displacement (what makes a
+        heading error a position and shape drift) and ``Q_odo`` is the odometry's noise.
+    odometry_sigma_v, odometry_sigma_omega : float
+        Noise of one odometry reading, m/s and rad/s (as for
+        :class:`~clusterspace.models.FusedEstimator`); a prediction step of ``dt`` on
+        odometry adds ``(sigma dt)^2`` to the robot's displacement in robot space.
     odometry_timeout : float
         Odometry older than this, s, is no longer used for prediction; the command is.
     position_timeout, heading_timeout : float or None
@@ -80,6 +84,11 @@ class ClusterEstimator:
     formation_sigma_m, formation_sigma_rad : float
         How well the robots were placed in that formation: the prior's standard deviation on
         each length and each angle shape variable.
+    placement_sigma_m, placement_sigma_rad : float, optional
+        How well each robot was placed instead, per axis (m) and on its heading (rad): the
+        shape prior is then this placement error mapped through the shape rows of ``J``
+        (a full covariance, the shape variables correlated as the robots make them), in
+        place of ``formation_sigma_*``.
 
     Examples
     --------
@@ -102,12 +111,16 @@ class ClusterEstimator:
         q_orientation: float = 1e-4,
         q_relative: float = 1e-4,
         q_shape: float = 2e-5,
+        odometry_sigma_v: float = 0.02,
+        odometry_sigma_omega: float = 0.02,
         odometry_timeout: float = 0.5,
         position_timeout: float | None = 1.0,
         heading_timeout: float | None = 1.0,
         formation: ArrayLike | None = None,
         formation_sigma_m: float = 0.1,
         formation_sigma_rad: float = math.radians(1.0),
+        placement_sigma_m: float | None = None,
+        placement_sigma_rad: float | None = None,
     ) -> None:
         if not isinstance(cluster, Cluster):
             raise ValueError(f"cluster: expected a Cluster, got {type(cluster).__name__}")
@@ -125,6 +138,9 @@ class ClusterEstimator:
                 raise ValueError(f"q_{kind}: expected a non-negative density, got {v!r}")
         self.q = q
         self._Q = np.array([float(q[k]) for k in self.cluster.kinds])
+        self.odometry_var = np.array([_non_negative(odometry_sigma_v, "odometry_sigma_v"),
+                                      _non_negative(odometry_sigma_omega,
+                                                    "odometry_sigma_omega")]) ** 2
         self.odometry_timeout = _positive(odometry_timeout, "odometry_timeout")
         from clusterspace.models.estimators import _check_timeout
 
@@ -145,6 +161,13 @@ class ClusterEstimator:
         sig_m = _positive(formation_sigma_m, "formation_sigma_m")
         sig_rad = _positive(formation_sigma_rad, "formation_sigma_rad")
         self._formation_var = np.where(self._angle[self._shape], sig_rad, sig_m) ** 2
+        if (placement_sigma_m is None) != (placement_sigma_rad is None):
+            raise ValueError("placement_sigma_m, placement_sigma_rad: give both or neither")
+        if placement_sigma_m is not None and self.formation is not None:
+            pm = _positive(placement_sigma_m, "placement_sigma_m")
+            pr = _positive(placement_sigma_rad, "placement_sigma_rad")
+            J = self.cluster.jacobian(self.cluster.inverse(self.formation))[self._shape]
+            self._formation_var = (J * np.tile([pm**2, pm**2, pr**2], self.n)) @ J.T
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -271,24 +294,57 @@ class ClusterEstimator:
             self._update(H, y, self._formation_var)
 
     def _predict(self, t: float) -> None:
-        """Move the state to ``t`` with each robot's odometry (if recent) or command."""
+        """Move the state to ``t`` with each robot's odometry (if recent) or command.
+
+        The step is taken in robot space and mapped back, ``C' = KIN(R + dt dR)``, and the
+        covariance goes with it: ``F = J(R') F_R J^-1(C)``, where ``F_R`` turns a heading
+        error into a displacement error (``d(dx)/dth = -dy``, ``d(dy)/dth = dx``); the
+        odometry's noise enters in robot space, ``J(R') Q_odo J(R')^T``."""
         if self._C is None or t <= self._t:
             return
         dt = t - self._t
+        n = self.n
         fresh = (self._t - self._t_odo) <= self.odometry_timeout
         V = np.where(fresh[:, None], self._odo, self._cmd)
-        R = self.cluster.inverse(self._C)
+        try:
+            R = self.cluster.inverse(self._C)
+            Jinv = self.cluster.inverse_jacobian(self._C)
+        except SingularConfigurationError:
+            return self._coast(dt, t)
         th = R[2::3]
         c, s = np.cos(th), np.sin(th)
-        dR = np.empty(3 * self.n)
-        dR[0::3] = c * V[:, 0] - s * V[:, 1]
-        dR[1::3] = s * V[:, 0] + c * V[:, 1]
-        dR[2::3] = V[:, 2]
+        step = np.empty(3 * n)  # the robots' displacements over dt
+        step[0::3] = dt * (c * V[:, 0] - s * V[:, 1])
+        step[1::3] = dt * (s * V[:, 0] + c * V[:, 1])
+        step[2::3] = dt * V[:, 2]
+        step = np.where(np.isfinite(step), step, 0.0)
+        R1 = R + step
         try:
-            dC = self.cluster.cluster_velocity(R, dR)
+            C1 = self.cluster.forward(R1)
+            J1 = self.cluster.jacobian(R1)
         except SingularConfigurationError:
-            dC = np.zeros(self.cluster.size)
-        self._C = self._wrapped(self._C + dt * np.where(np.isfinite(dC), dC, 0.0))
+            return self._coast(dt, t)
+        F_R = np.eye(3 * n)
+        F_R[0::3, 2::3][np.diag_indices(n)] = -step[1::3]
+        F_R[1::3, 2::3][np.diag_indices(n)] = step[0::3]
+        F = J1 @ F_R @ Jinv
+        # odometry noise in the world frame: the speed's along the heading, a sideways
+        # speed's (robots that move sideways) across it, the turn rate's on the heading
+        sv, sw = self.odometry_var * dt**2
+        Q_R = np.zeros((3 * n, 3 * n))
+        for i in np.flatnonzero(fresh):
+            along, across = np.array([c[i], s[i]]), np.array([-s[i], c[i]])
+            block = np.outer(along, along) + (V[i, 1] != 0.0) * np.outer(across, across)
+            Q_R[3 * i:3 * i + 2, 3 * i:3 * i + 2] = sv * block
+            Q_R[3 * i + 2, 3 * i + 2] = sw
+        self._C = C1
+        self._P = F @ self._P @ F.T + J1 @ Q_R @ J1.T + np.diag(self._Q * dt)
+        self._P = 0.5 * (self._P + self._P.T)
+        self._t = t
+        return None
+
+    def _coast(self, dt: float, t: float) -> None:
+        """No usable linearization: hold the state, let the uncertainty grow."""
         self._P = self._P + np.diag(self._Q * dt)
         self._t = t
 
@@ -307,12 +363,14 @@ class ClusterEstimator:
 
     def _update(self, H: NDArray[np.float64], y: NDArray[np.float64],
                 var: NDArray[np.float64]) -> None:
-        """The Kalman update with innovation ``y``, Jacobian ``H``, noise variances ``var``."""
-        S = H @ self._P @ H.T + np.diag(var)
+        """The Kalman update with innovation ``y``, Jacobian ``H`` and the measurement noise
+        ``var``: variances (independent measurements) or a covariance matrix."""
+        noise = np.diag(var) if var.ndim == 1 else var
+        S = H @ self._P @ H.T + noise
         K = np.linalg.solve(S, H @ self._P).T  # P H^T S^-1 (S symmetric)
         IKH = np.eye(self.cluster.size) - K @ H
         self._C = self._wrapped(self._C + K @ y)
-        self._P = IKH @ self._P @ IKH.T + (K * var) @ K.T  # Joseph form: stays symmetric
+        self._P = IKH @ self._P @ IKH.T + K @ noise @ K.T  # Joseph form: stays symmetric
         self._P = 0.5 * (self._P + self._P.T)
 
     def _wrapped(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -325,6 +383,12 @@ class ClusterEstimator:
         return {"type": "cluster", "cluster": self.cluster.name, "gps_var": self.gps_var,
                 "compass_var": self.compass_var, **{f"q_{k}": v for k, v in self.q.items()},
                 "formation_prior": self.formation is not None}
+
+
+def _non_negative(v: float, name: str) -> float:
+    if not (isinstance(v, int | float) and 0 <= v < math.inf):
+        raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
+    return float(v)
 
 
 def _positive(v: float, name: str) -> float:

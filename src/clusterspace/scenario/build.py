@@ -164,6 +164,28 @@ def initial_poses(sc: Scenario, cl: Any) -> np.ndarray:
         raise ValueError(f"initial.cluster: {exc}") from None
 
 
+#: Stream of the placement error's draws: apart from the sensors' so that placing the robots
+#: exactly (0) leaves every other draw of a seed as it was.
+_PLACEMENT_STREAM = 0x504C4143
+
+
+def placed_poses(sc: Scenario, cl: Any) -> np.ndarray:
+    """Where the simulated robots start: :func:`initial_poses` off by the placement error of
+    ``[initial]`` (``placement_sigma_m`` per axis, ``placement_sigma_deg`` on the heading),
+    drawn from the scenario's seed."""
+    R = initial_poses(sc, cl)
+    i = sc.initial
+    if i.placement_sigma_m == 0 and i.placement_sigma_deg == 0:
+        return R
+    if cl.m != 3:
+        raise ValueError("initial.placement_sigma_m, placement_sigma_deg: expected 0 for "
+                         f"robots with {cl.m} variables (planar robots only)")
+    rng = np.random.default_rng([sc.seed, _PLACEMENT_STREAM])
+    sigma = np.tile([i.placement_sigma_m, i.placement_sigma_m,
+                     math.radians(i.placement_sigma_deg)], cl.n)
+    return R + sigma * rng.standard_normal(R.size)
+
+
 # ------------------------------------------------------------------------------- parts
 def make_robot(sc: Scenario, n: int) -> Any:
     """The scenario's robot model for ``n`` robots."""
@@ -271,6 +293,15 @@ def make_estimator(sc: Scenario, n: int, cluster: Any = None, formation: Any = N
         if e.formation_prior and formation is None:
             raise ValueError("estimator.formation_prior: needs the formation the robots were "
                              "placed in (pass formation=)")
+        if s.odometry is not None:
+            kw["odometry_sigma_v"] = s.odometry.speed_sigma
+            kw["odometry_sigma_omega"] = math.radians(s.odometry.turn_sigma_deg)
+        placed = sc.initial
+        if e.formation_prior and (placed.placement_sigma_m > 0 or placed.placement_sigma_deg > 0):
+            # the prior is what the placement error makes of the shape (a floor keeps it
+            # proper when one of the two is exactly 0)
+            kw["placement_sigma_m"] = max(placed.placement_sigma_m, 1e-6)
+            kw["placement_sigma_rad"] = max(math.radians(placed.placement_sigma_deg), 1e-6)
         kw.update(e.params)  # the filter's own noise figures may differ from the sensors'
         return ClusterEstimator(cluster, **kw, position_timeout=position_timeout,
                                 heading_timeout=heading_timeout,

@@ -148,6 +148,12 @@ class InitialConfig(_Strict):
     ``[x, y, z, roll, pitch, yaw]`` (6-DOF)."""
     formation: FormationConfig | None = None
     """With ``cluster``: the orientation and shape as a formation (sections.FormationConfig)."""
+    placement_sigma_m: NonNegFloat = 0.0
+    """How well the robots are put at these poses (planar robots): each simulated robot
+    starts off its pose by a normal error of this standard deviation per axis, m, drawn
+    from the run's seed (0: exactly on it)."""
+    placement_sigma_deg: NonNegFloat = 0.0
+    """The same for each robot's heading, deg."""
 
     @model_validator(mode="after")
     def _one_of(self) -> InitialConfig:

@@ -266,10 +266,10 @@ def build_dynamic_plant(scenario: Any, rng: np.random.Generator | None = None) -
     """
     from clusterspace.scenario.build import (
         as_scenario,
-        initial_poses,
         make_body,
         make_cluster,
         make_sensors,
+        placed_poses,
     )
     from clusterspace.scenario.sections import FORCE_LAWS
 
@@ -284,7 +284,7 @@ def build_dynamic_plant(scenario: Any, rng: np.random.Generator | None = None) -
     if e is not None and e.gust_sigma > 0:
         gusts = GustProcess(e.gust_sigma, e.gust_time_s, np.random.default_rng([sc.seed, 1]))
     return DynamicPlant(
-        make_body(sc), initial_poses(sc, cl), make_sensors(sc), rng,
+        make_body(sc), placed_poses(sc, cl), make_sensors(sc), rng,
         mode="force" if sc.controller.law in FORCE_LAWS else "velocity",
         internal_step=sc.robots.internal_step,
         velocity_bandwidth=sc.dynamics.velocity_bandwidth,

@@ -305,10 +305,10 @@ def build_plant(
     """
     from clusterspace.scenario.build import (
         as_scenario,
-        initial_poses,
         make_cluster,
         make_robot,
         make_sensors,
+        placed_poses,
     )
 
     sc = as_scenario(scenario)
@@ -324,7 +324,7 @@ def build_plant(
 
         vectorised = isinstance(robot, DifferentialDriveRobot | HolonomicRobot)
     return SimulatedPlant(
-        robot, initial_poses(sc, cl), make_sensors(sc), rng,
+        robot, placed_poses(sc, cl), make_sensors(sc), rng,
         internal_step=sc.robots.internal_step, vectorised=vectorised, backend=backend,
         faults=[(f.t, f.robot - 1, f.kind) for f in sc.faults],
     )
