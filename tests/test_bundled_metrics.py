@@ -14,6 +14,17 @@ import pytest
 from clusterspace.sim import bundled_scenarios, simulate
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "bundled_metrics.json").read_text())
+#: Metric keys added after the reference was written: compared where the reference has them
+#: (a scenario regenerated since), left out of the comparison where it does not.
+ADDED_SINCE_REFERENCE = frozenset({"final_error"})
+
+
+def without_added_keys(ref, got):
+    """``got`` less the keys of :data:`ADDED_SINCE_REFERENCE` that ``ref`` does not have."""
+    if isinstance(ref, dict) and isinstance(got, dict):
+        return {k: without_added_keys(ref.get(k), v) for k, v in got.items()
+                if k in ref or k not in ADDED_SINCE_REFERENCE}
+    return got
 
 
 def differences(ref, got, path=""):
@@ -48,10 +59,21 @@ def test_the_comparison_sees_a_change_in_the_tenth_digit():
     assert differences(ref, {"mse": {}, "settled": [1, None]})
 
 
+def test_only_metrics_added_since_the_reference_are_left_out():
+    ref = {"variables": {"xc": {"mse_true": 0.5}}}
+    got = {"variables": {"xc": {"mse_true": 0.5, "final_error": 0.01, "other": 1}}}
+    assert without_added_keys(ref, got) == {"variables": {"xc": {"mse_true": 0.5, "other": 1}}}
+    assert differences(ref, without_added_keys(ref, got))  # an unknown new key still differs
+    kept = {"variables": {"xc": {"mse_true": 0.5, "final_error": 0.02}}}
+    assert differences(kept, without_added_keys(kept, got | {"variables": {"xc": {
+        "mse_true": 0.5, "final_error": 0.01}}})) == [
+        ".variables.xc.final_error: 0.02 != 0.01"]
+
+
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_a_bundled_scenario_gives_the_metrics_it_always_gave(name):
     _, metrics, _ = simulate(name)
     metrics.pop("compute_time")
     # through JSON, as the reference went (tuples become lists, inf stays inf)
     got = json.loads(json.dumps(metrics, allow_nan=True))
-    assert differences(REFERENCE[name], got) == []
+    assert differences(REFERENCE[name], without_added_keys(REFERENCE[name], got)) == []

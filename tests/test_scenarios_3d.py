@@ -198,9 +198,14 @@ def test_a_bundled_3d_scenario_converges_without_noise(name):
     cl = session.cluster
     err = _final_errors(rec, cl, sc.controlled)
     assert len(err) >= (6 if name == "blimps-2" else 12)
+    assert sorted(metrics["variables"]) == sorted(err)
     for v, e in err.items():
-        bound = 1.0 if cl.angle_mask[cl.index(v)] else 0.1
+        angle = bool(cl.angle_mask[cl.index(v)])
+        bound = 1.0 if angle else 0.1
         assert abs(e) < bound, (v, e, err)
+        # metrics.json reports the same final true error, in SI (rad for angles)
+        reported = metrics["variables"][v]["final_error"]
+        assert (math.degrees(reported) if angle else reported) == pytest.approx(e, abs=1e-9)
     # the cluster really went through its motion: climbed, tilted, tumbled
     for v, least in MOTION_SPAN[name].items():
         x = rec.C_true[:, cl.index(v)]
@@ -235,6 +240,8 @@ def test_run_writes_3d_metrics_paths_figure_and_history(short_runs, name):
     assert "zc" in variables and "pitchc" in variables
     for v in variables.values():  # under noise: finite, positive
         assert 0 < v["mse_true"] < 1 and 0 < v["mse_estimated"] < 10
+        # the final true error: finite, and not larger than the run's worst error allows
+        assert math.isfinite(v["final_error"]) and v["final_error"] != 0.0
     assert 0 < metrics["max_robot_speed_commanded"] <= 2.0 + 1e-9
     assert_real_picture(folder / "paths3d.png")
     assert_real_picture(folder / "history.png")
@@ -287,3 +294,18 @@ def test_the_mcap_scene_holds_full_3d_poses(short_runs):
                       [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
         np.testing.assert_allclose(M, rotation_matrix(*R[i, 3:]), atol=1e-6)
     assert np.ptp([pp.position.z for pp in got]) > 0.1  # the robots are not all at one height
+
+
+def test_final_error_is_the_true_error_at_the_last_tick_of_a_planar_run():
+    from clusterspace.sim import simulate
+
+    sc = load_scenario("paper-fig7")
+    rec, metrics, session = simulate(sc)
+    cl = session.cluster
+    for v in sc.controlled:
+        j = cl.index(v)
+        e = rec.C_true[-1, j] - rec.C_des[-1, j]
+        if cl.angle_mask[j]:
+            e = math.remainder(e, 2 * math.pi)
+        assert metrics["variables"][v]["final_error"] == pytest.approx(float(e), abs=1e-12)
+    assert any(v["final_error"] != 0.0 for v in metrics["variables"].values())

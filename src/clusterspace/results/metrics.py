@@ -9,6 +9,11 @@ the scenario's scoring window:
     mean of ``(C_hat - C_des)^2``: what the controller saw. The paper's published "mean square
     errors" are of this kind (its only measurement was the sensed state: docs/design.md §4).
 
+``final_error``
+    signed ``C_true - C_des`` at the last tick whose true state is known (SI, the variable's
+    ``unit``; positive: the variable ended above its setpoint): where the run left the
+    cluster. ``null`` without a true state (a run on real robots).
+
 Angle errors are wrapped to (-pi, pi] before squaring. Variables with a step change in a
 regulation scenario also get
 
@@ -48,6 +53,12 @@ def step_changes(C_des: np.ndarray, t: np.ndarray, j: int, is_angle: bool) -> li
     """Tick indices where the desired value of variable ``j`` jumps (regulation steps)."""
     d = np.abs(_err(C_des[1:, j], C_des[:-1, j], is_angle))
     return [int(i) + 1 for i in np.flatnonzero(d > 1e-9)]
+
+
+def _final(e: np.ndarray) -> float | None:
+    """The last finite value of an error series (the end of the run), or None."""
+    ok = np.flatnonzero(np.isfinite(e))
+    return float(e[ok[-1]]) if ok.size else None
 
 
 def _mse(e: np.ndarray) -> float | None:
@@ -95,6 +106,7 @@ def compute_metrics(
             "unit": "rad" if ang else "m",
             "mse_true": _mse(e_true[in_win]),
             "mse_estimated": _mse(e_hat[in_win]),
+            "final_error": _final(e_true),
         }
         steps = step_changes(rec.C_des, t, j, ang) if stepped else []
         if steps:
