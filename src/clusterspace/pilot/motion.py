@@ -7,7 +7,8 @@ in ``clusterspace run``. Three sources:
 
 - :class:`Setpoint`: constant cluster setpoints (regulation), edited from the page;
 - :class:`PilotedMotion`: a setpoint moved by the operator's cluster-velocity demand (gamepad or
-  keyboard), with rate and acceleration limits applied here, on the server;
+  keyboard), with rate and acceleration limits applied here, on the server: translation,
+  heading and size for every cluster, and climb, pitch and roll for 3-D clusters;
 - :class:`PausableMotion`: the scenario's own trajectory with pause and resume.
 """
 
@@ -24,11 +25,14 @@ from clusterspace.kinematics import Cluster
 
 __all__ = [
     "MAX_SETPOINT_ANGLE",
+    "PILOT_AXES",
     "PausableMotion",
     "PilotLimits",
     "PilotedMotion",
     "Setpoint",
     "check_setpoint",
+    "heading_variable",
+    "pilot_axes",
 ]
 
 
@@ -56,6 +60,22 @@ class PilotLimits:
         ``max_size`` in magnitude.
     workspace : float
         Setpoint positions must satisfy ``|xc|, |yc| <= workspace``, m.
+    climb_rate : float
+        Largest piloted climb or descent rate of the cluster centre (``zc``), m/s (3-D
+        clusters).
+    climb_accel : float
+        Largest change of the piloted climb rate, m/s^2.
+    tilt_rate : float
+        Largest piloted rate of the cluster's pitch and roll (``pitchc``, ``rollc``), rad/s.
+    tilt_accel : float
+        Largest change of the piloted tilt rates, rad/s^2.
+    max_tilt : float
+        Piloting tilts the cluster no further than ``|pitchc|, |rollc| <= max_tilt``, rad (a
+        tilt already beyond it, from a trajectory or a setpoint, may only come back).
+    min_altitude : float
+        The cluster centre's height ``zc`` stays at or above this, m: piloting stops there and
+        a setpoint below it is refused (3-D clusters). Use a negative value for robots below
+        the reference (underwater).
     condition_limit : float
         A setpoint whose ``cond(J^-1)`` exceeds this is refused (too close to a singularity).
     min_separation : float or None
@@ -73,16 +93,29 @@ class PilotLimits:
     min_size: float = 1.0
     max_size: float = 60.0
     workspace: float = 1000.0
+    climb_rate: float = 0.3
+    climb_accel: float = 0.6
+    tilt_rate: float = math.radians(10.0)
+    tilt_accel: float = math.radians(20.0)
+    max_tilt: float = math.radians(60.0)
+    min_altitude: float = 0.0
     condition_limit: float = 1e3
     min_separation: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("speed", "accel", "turn_rate", "turn_accel", "size_rate", "size_accel",
-                     "min_size", "max_size", "workspace", "condition_limit"):
+                     "min_size", "max_size", "workspace", "climb_rate", "climb_accel",
+                     "tilt_rate", "tilt_accel", "max_tilt", "condition_limit"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PilotLimits.{name}: expected a positive finite number, "
                                  f"got {value!r}")
+        if not math.isfinite(self.min_altitude):
+            raise ValueError(f"PilotLimits.min_altitude: expected a finite number of metres, "
+                             f"got {self.min_altitude!r}")
+        if self.max_tilt >= math.pi / 2:
+            raise ValueError("PilotLimits.max_tilt: expected less than 90 deg (pi/2 rad): at "
+                             "+-90 deg pitch the cluster's yaw and roll are not separable")
         if self.min_size >= self.max_size:
             raise ValueError("PilotLimits.min_size: expected less than max_size")
         sep = self.min_separation
@@ -119,9 +152,10 @@ def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits, *,
     ValueError
         Naming the variable: not finite, an angle beyond +-360 deg (refused rather than
         wrapped: a value that large is a typo or a unit mistake), a position outside the
-        workspace, a length beyond ``max_size``, a pose the cluster cannot take
-        (``forward(inverse(C)) != C``, for example a negative size), one too close to a
-        singularity, or one that puts two robots closer than ``min_separation`` (naming them).
+        workspace, a cluster centre below ``min_altitude`` (3-D), a length beyond
+        ``max_size``, a pose the cluster cannot take (``forward(inverse(C)) != C``, for
+        example a negative size), one too close to a singularity, or one that puts two
+        robots closer than ``min_separation`` (naming them).
 
     Examples
     --------
@@ -148,6 +182,9 @@ def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits, *,
         if kind == "position" and abs(C[i]) > limits.workspace:
             raise ValueError(f"setpoint {name}: expected |{name}| <= {limits.workspace} m, "
                              f"got {C[i]:g}")
+    if "zc" in cl.cluster_vars and C[cl.index("zc")] < limits.min_altitude:
+        raise ValueError(f"setpoint zc: expected at least {limits.min_altitude:g} m (the "
+                         f"minimum altitude of the cluster centre), got {C[cl.index('zc')]:g}")
     lengths = _length_mask(cl)
     for i in np.flatnonzero(lengths):
         if abs(C[i]) > limits.max_size:
@@ -169,8 +206,9 @@ def check_setpoint(cl: Cluster, C: ArrayLike, limits: PilotLimits, *,
         raise ValueError(f"setpoint {name}: {C[bad[0]]:g} is not a pose this cluster can take "
                          f"(it would come back as {back[bad[0]]:g})")
     if min_separation > 0.0 and cl.n > 1:
-        P = np.asarray(cl.inverse(C), dtype=float).reshape(cl.n, 3)[:, :2]
-        gaps = np.hypot(*(P[:, None, :] - P[None, :, :]).transpose(2, 0, 1))
+        # robot positions: the first p (2 planar, 3 spatial) of each robot's m variables
+        P = np.asarray(cl.inverse(C), dtype=float).reshape(cl.n, cl.m)[:, :cl.p]
+        gaps = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)
         gaps[np.diag_indices(cl.n)] = np.inf
         i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
         if gaps[i, j] < min_separation:
@@ -201,14 +239,47 @@ def _approach(v: NDArray, target: NDArray, step: float) -> NDArray:
     return v + delta * (step / norm)
 
 
+#: The operator's demand axes, in the order :meth:`PilotedMotion.demand` takes them, and the
+#: cluster variable each one moves (``grow`` scales every length of the shape together).
+PILOT_AXES = ("vx", "vy", "wz", "grow", "vz", "pitch", "roll")
+_AXIS_VARIABLE = {"vx": "xc", "vy": "yc", "vz": "zc", "pitch": "pitchc", "roll": "rollc"}
+
+
+def pilot_axes(cl: Cluster) -> tuple[str, ...]:
+    """The demand axes a cluster can be piloted along.
+
+    Every cluster has ``vx``, ``vy`` (its centre east and north), ``wz`` (its heading:
+    ``thc`` planar, ``yawc`` in 3-D) and ``grow`` (its lengths, if it has any); a 3-D cluster
+    adds ``vz`` (``zc``), and ``pitch`` and ``roll`` where it has ``pitchc`` and ``rollc``.
+
+    Examples
+    --------
+    >>> import clusterspace
+    >>> pilot_axes(clusterspace.cluster("triangle3"))
+    ('vx', 'vy', 'wz', 'grow')
+    >>> pilot_axes(clusterspace.cluster("line2_4dof"))  # a line has no roll
+    ('vx', 'vy', 'wz', 'grow', 'vz', 'pitch')
+    """
+    names = set(cl.cluster_vars)
+    return tuple(a for a in PILOT_AXES
+                 if a in ("wz", "grow") or _AXIS_VARIABLE[a] in names)
+
+
+def heading_variable(cl: Cluster) -> str:
+    """The cluster's heading: ``thc`` (planar) or ``yawc`` (3-D)."""
+    return "thc" if "thc" in cl.cluster_vars else "yawc"
+
+
 class PilotedMotion:
     """A cluster setpoint driven by the operator's cluster-velocity demand.
 
-    The demand (``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow`` resize, each
-    in [-1, 1]) is scaled by :class:`PilotLimits`; the piloted velocity approaches it no faster
+    The demand (``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow`` resize and,
+    for 3-D clusters, ``vz`` climb, ``pitch`` and ``roll`` rates of the cluster frame, each in
+    [-1, 1]) is scaled by :class:`PilotLimits`; the piloted velocity approaches it no faster
     than the acceleration limits allow, and the setpoint integrates it. Resizing scales every
     length of the shape together (the shape's proportions are kept) while the size stays in
-    ``[min_size, max_size]``. The other variables (relative orientations, shape angles) hold
+    ``[min_size, max_size]``; the centre's height stays at or above ``min_altitude`` and the
+    tilts within ``max_tilt``. The other variables (relative orientations, shape angles) hold
     their values.
 
     Calling the object with the session time ``t`` advances the integration to ``t`` and
@@ -222,19 +293,39 @@ class PilotedMotion:
         self.dC = np.zeros_like(self.C)
         self._t = float(t0)
         self._ix, self._iy = cl.index("xc"), cl.index("yc")
-        self._ith = cl.index("thc")
+        self._ith = cl.index(heading_variable(cl))
+        names = cl.cluster_vars
+        self._iz = cl.index("zc") if "zc" in names else None
+        #: Indices of the piloted tilts (pitchc, rollc) the cluster has, with their demand slot.
+        self._tilts = [(5 + k, cl.index(v)) for k, v in enumerate(("pitchc", "rollc"))
+                       if v in names]
         self._lengths = _length_mask(cl)
-        self._demand = np.zeros(4)
+        self._demand = np.zeros(len(PILOT_AXES))
         self._v = np.zeros(2)  # piloted translation velocity, m/s (east, north)
         self._w = 0.0  # piloted turn rate, rad/s
         self._s = 0.0  # piloted size rate, m/s
+        self._vz = 0.0  # piloted climb rate, m/s
+        self._tilt_rates = np.zeros(2)  # piloted pitch and roll rates, rad/s
 
-    def demand(self, vx: float, vy: float, wz: float, grow: float) -> None:
-        """Set the operator's demand (each in [-1, 1]; values beyond are clipped)."""
-        self._demand = np.clip(np.array([vx, vy, wz, grow], dtype=float), -1.0, 1.0)
+    def demand(self, vx: float, vy: float, wz: float, grow: float, vz: float = 0.0,
+               pitch: float = 0.0, roll: float = 0.0) -> None:
+        """Set the operator's demand (each in [-1, 1]; values beyond are clipped).
+
+        Axes the cluster does not have (``vz``, ``pitch``, ``roll`` of a planar cluster) move
+        nothing.
+        """
+        d = np.clip(np.array([vx, vy, wz, grow, vz, pitch, roll], dtype=float), -1.0, 1.0)
+        self._demand = np.where(np.isfinite(d), d, 0.0)
+
+    def _pose_indices(self) -> list[int]:
+        out = [self._ix, self._iy, self._ith]
+        if self._iz is not None:
+            out.append(self._iz)
+        return out + [i for _, i in self._tilts]
 
     def reanchor(self, C: ArrayLike) -> None:
-        """Move the piloted position and heading (``xc``, ``yc``, ``thc``) to ``C``'s.
+        """Move the piloted pose (``xc``, ``yc``, the heading and, in 3-D, ``zc``, ``pitchc``,
+        ``rollc``) to ``C``'s.
 
         Called when piloting starts again after a stop, with the current estimate: the
         cluster then moves from where it is, never back to where the piloted setpoint had got
@@ -242,10 +333,11 @@ class PilotedMotion:
         ``C`` are ignored.
         """
         C = np.asarray(C, dtype=float)
-        for i in (self._ix, self._iy, self._ith):
+        for i in self._pose_indices():
             if math.isfinite(C[i]):
                 self.C[i] = C[i]
-        self.C[self._ith] = wrap_angle(self.C[self._ith])
+        for i in [self._ith] + [i for _, i in self._tilts]:
+            self.C[i] = wrap_angle(self.C[i])
 
     def stop(self) -> None:
         """Zero the demand and the piloted velocity at once (deadman released)."""
@@ -253,6 +345,8 @@ class PilotedMotion:
         self._v[:] = 0.0
         self._w = 0.0
         self._s = 0.0
+        self._vz = 0.0
+        self._tilt_rates[:] = 0.0
         self.dC[:] = 0.0
 
     @property
@@ -260,10 +354,25 @@ class PilotedMotion:
         """The piloted (vx, vy, wz, size rate) after the limits."""
         return float(self._v[0]), float(self._v[1]), self._w, self._s
 
+    @property
+    def rates(self) -> dict[str, float]:
+        """Every piloted rate after the limits, by demand axis (SI: m/s, rad/s).
+
+        ``grow`` is the size rate (m/s); ``vz``, ``pitch``, ``roll`` are 0 for a cluster
+        without them.
+        """
+        return {"vx": float(self._v[0]), "vy": float(self._v[1]), "wz": self._w,
+                "grow": self._s, "vz": self._vz, "pitch": float(self._tilt_rates[0]),
+                "roll": float(self._tilt_rates[1])}
+
     def _size(self) -> float:
         if not self._lengths.any():
             return 0.0
         return float(np.max(np.abs(self.C[self._lengths])))
+
+    @staticmethod
+    def _ramp(rate: float, target: float, step: float) -> float:
+        return float(_approach(np.array([rate]), np.array([target]), step)[0])
 
     def advance(self, t: float) -> None:
         """Integrate the piloted setpoint up to time ``t``."""
@@ -277,10 +386,8 @@ class PilotedMotion:
         if np.linalg.norm(target_v) > lim.speed:  # diagonal stick: cap the speed, not each axis
             target_v *= lim.speed / np.linalg.norm(target_v)
         self._v = _approach(self._v, target_v, lim.accel * dt)
-        self._w = float(_approach(np.array([self._w]), np.array([d[2] * lim.turn_rate]),
-                                  lim.turn_accel * dt)[0])
-        self._s = float(_approach(np.array([self._s]), np.array([d[3] * lim.size_rate]),
-                                  lim.size_accel * dt)[0])
+        self._w = self._ramp(self._w, d[2] * lim.turn_rate, lim.turn_accel * dt)
+        self._s = self._ramp(self._s, d[3] * lim.size_rate, lim.size_accel * dt)
         size = self._size()
         if size > 0.0:
             # The size may not leave [min_size, max_size]: clip the rate at the bounds.
@@ -289,12 +396,32 @@ class PilotedMotion:
                 new = min(max(new, lim.min_size), lim.max_size)
                 self._s = (new - size) / dt if abs(new - size) > 1e-12 else 0.0
         dC = np.zeros_like(self.C)
+        if self._iz is not None:
+            self._vz = self._ramp(self._vz, d[4] * lim.climb_rate, lim.climb_accel * dt)
+            z = self.C[self._iz]
+            if z + self._vz * dt < lim.min_altitude and self._vz < 0.0:
+                # the floor: descend no further (a centre already below it may only climb)
+                self._vz = max(lim.min_altitude - z, 0.0) / dt if z > lim.min_altitude else 0.0
+            dC[self._iz] = self._vz
+        for slot, i in self._tilts:
+            k = slot - 5
+            rate = self._ramp(float(self._tilt_rates[k]), d[slot] * lim.tilt_rate,
+                              lim.tilt_accel * dt)
+            a = float(self.C[i])
+            new = a + rate * dt
+            if abs(new) > lim.max_tilt and abs(new) > abs(a):
+                # tilt no further than max_tilt (one already beyond it may only come back)
+                rate = (math.copysign(lim.max_tilt, new) - a) / dt if abs(a) < lim.max_tilt \
+                    else 0.0
+            self._tilt_rates[k] = rate
+            dC[i] = rate
         dC[self._ix], dC[self._iy] = self._v
         dC[self._ith] = self._w
         if size > 0.0:
             dC[self._lengths] = self.C[self._lengths] * (self._s / size)
         self.C = self.C + dC * dt
-        self.C[self._ith] = wrap_angle(self.C[self._ith])
+        for i in [self._ith] + [i for _, i in self._tilts]:
+            self.C[i] = wrap_angle(self.C[i])
         self.dC = dC
 
     def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

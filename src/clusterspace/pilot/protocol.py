@@ -9,9 +9,12 @@ Page -> station
 ---------------
 ``heartbeat``   ``{seq, t, visible}``: the page is alive (sent every 100 ms); answered by
                 ``pong`` echoing ``seq`` and ``t`` (the page measures the round trip).
-``pilot``       ``{vx, vy, wz, grow, deadman, source}``: the operator's cluster-velocity
-                demand, each axis in [-1, 1] (a fraction of the station's rate limit);
-                ``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow`` resize.
+``pilot``       ``{vx, vy, wz, grow, vz, pitch, roll, deadman, source}``: the operator's
+                cluster-velocity demand, each axis in [-1, 1] (a fraction of the station's
+                rate limit); ``vx`` east, ``vy`` north, ``wz`` counter-clockwise turn, ``grow``
+                resize; 3-D clusters only: ``vz`` climb (``zc``), ``pitch`` and ``roll`` (the
+                rates of ``pitchc``, ``rollc``). A non-zero axis the cluster does not have
+                (``vz`` for a planar cluster, ``roll`` for a line) is refused by the station.
                 Sent every 50 ms in pilot mode; outside it (a page that has not yet seen a
                 mode change) it is ignored.
 ``mode``        ``{mode}``: ``"setpoint"``, ``"pilot"`` or ``"trajectory"``.
@@ -78,6 +81,9 @@ class Pilot(_Msg):
     vy: Axis = 0.0
     wz: Axis = 0.0
     grow: Axis = 0.0
+    vz: Axis = 0.0
+    pitch: Axis = 0.0
+    roll: Axis = 0.0
     deadman: bool
     source: Literal["keyboard", "gamepad"] = "keyboard"
 

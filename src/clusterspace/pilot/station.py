@@ -62,11 +62,14 @@ import numpy as np
 from clusterspace.base import SingularConfigurationError
 from clusterspace.pilot.live import DEFAULT_ROBOT_RADIUS, LiveSession, shape_edges
 from clusterspace.pilot.motion import (
+    PILOT_AXES,
     PausableMotion,
     PilotedMotion,
     PilotLimits,
     Setpoint,
     check_setpoint,
+    heading_variable,
+    pilot_axes,
 )
 from clusterspace.pilot.protocol import (
     EStop,
@@ -81,7 +84,7 @@ from clusterspace.pilot.protocol import (
     Visibility,
 )
 
-__all__ = ["HEARTBEAT_TIMEOUT", "PilotStation", "TickSample"]
+__all__ = ["HEARTBEAT_TIMEOUT", "PilotStation", "TickSample", "robot_layout"]
 
 log = logging.getLogger("clusterspace.pilot")
 
@@ -125,6 +128,34 @@ def _vec(x: Any) -> list[float] | None:
         return None
     a = np.asarray(x, dtype=float).ravel()
     return [float(v) if math.isfinite(v) else None for v in a]  # type: ignore[misc]
+
+
+def robot_layout(cl: Any) -> dict[str, Any]:
+    """Where each robot's pose sits in a robot vector, for the page to draw it.
+
+    ``stride`` is the number of variables per robot (3 planar, 4 or 6 in 3-D); ``x``, ``y``,
+    ``z``, ``yaw``, ``pitch``, ``roll`` are offsets within a robot's block (None where the
+    robot has no such variable; a planar robot's heading is its ``yaw``).
+
+    Examples
+    --------
+    >>> import clusterspace
+    >>> robot_layout(clusterspace.cluster("triangle3_6dof"))
+    {'stride': 6, 'x': 0, 'y': 1, 'z': 2, 'yaw': 5, 'pitch': 4, 'roll': 3}
+    >>> robot_layout(clusterspace.cluster("triangle3"))["yaw"]
+    2
+    """
+    first = [str(v) for v in cl.robot_vars[: cl.m]]
+    stems = [v[:-1] if v.endswith("1") else v for v in first]
+
+    def at(*names: str) -> int | None:
+        return next((stems.index(n) for n in names if n in stems), None)
+
+    yaw = at("yaw", "theta", "th", "psi")
+    if yaw is None and cl.p == 2:
+        yaw = 2  # a planar robot is (x, y, heading)
+    return {"stride": int(cl.m), "x": 0, "y": 1, "z": at("z") if cl.p == 3 else None,
+            "yaw": yaw, "pitch": at("pitch"), "roll": at("roll")}
 
 
 class PilotStation:
@@ -203,6 +234,8 @@ class PilotStation:
         self._trajectory = PausableMotion(live.trajectory, 0.0)
         self._trajectory.pause(0.0)  # nothing moves until the operator asks
         self._pilot: PilotedMotion | None = None
+        #: The demand axes this cluster can be piloted along (3-D clusters add vz, pitch, roll).
+        self.pilot_axes = pilot_axes(self.cluster)
         self.mode = "trajectory"
         self._C_des = np.asarray(live.trajectory(0.0)[0], dtype=float)
         self.live.session.desired = self._trajectory
@@ -470,8 +503,17 @@ class PilotStation:
         self.mode = mode
         self.record_event("mode", mode=mode)
 
+    def _check_pilot_axes(self, msg: Pilot) -> None:
+        """Refuse a demand along an axis this cluster does not have (nothing changes)."""
+        for axis in PILOT_AXES:
+            if axis not in self.pilot_axes and getattr(msg, axis) != 0.0:
+                raise ValueError(
+                    f"pilot {axis}: this cluster ({self.cluster.name}) cannot be piloted along "
+                    f"{axis}; expected 0 (its axes: {', '.join(self.pilot_axes)})")
+
     def _on_pilot(self, msg: Pilot, now: float) -> None:
         assert self._pilot is not None
+        self._check_pilot_axes(msg)
         self._last_pilot = now
         if not msg.deadman:
             self._armed = True
@@ -481,7 +523,7 @@ class PilotStation:
             self._deadman = True
             self._gamepad_lost = False  # a fresh deadman press re-arms after a lost gamepad
             self._await_start = False
-            self._pilot.demand(msg.vx, msg.vy, msg.wz, msg.grow)
+            self._pilot.demand(msg.vx, msg.vy, msg.wz, msg.grow, msg.vz, msg.pitch, msg.roll)
         else:
             # Held since before a safety stop: the operator must let go and press again.
             self._deadman = False
@@ -600,6 +642,7 @@ class PilotStation:
             and math.isfinite(float(rec.condition)) else None,
             "tick_rate": self.tick_rate(),
             "pilot_velocity": self._pilot.velocity if self._pilot is not None else None,
+            "pilot_rates": self._pilot.rates if self._pilot is not None else None,
             "hint": self.hint(),
             "controller": self.controller,
             "controller_label": None if self.controller is None else self.label(self.controller),
@@ -635,7 +678,13 @@ class PilotStation:
             "heartbeat_timeout": self.heartbeat_timeout,
             "limits": {"speed": lim.speed, "turn_rate": lim.turn_rate,
                        "size_rate": lim.size_rate, "min_size": lim.min_size,
-                       "max_size": lim.max_size},
+                       "max_size": lim.max_size, "climb_rate": lim.climb_rate,
+                       "tilt_rate": lim.tilt_rate, "max_tilt": lim.max_tilt,
+                       "min_altitude": lim.min_altitude},
+            "spatial": cl.p == 3,
+            "pilot_axes": list(self.pilot_axes),
+            "heading": heading_variable(cl),
+            "robot_layout": robot_layout(cl),
             "min_separation": self.min_separation,
             "mode": self.mode,
         }

@@ -63,6 +63,7 @@
     $("scenario").textContent = `${m.scenario} · ${m.cluster} (${m.n} robots)`;
     buildSetpointForm(m);
     buildPlots(m);
+    sideSetup(m);
   }
 
   function onAck(m) {
@@ -86,7 +87,7 @@
     if (R && S.init) {
       for (let i = 0; i < S.init.n; i++) {
         const tr = S.trails[i];
-        tr.push([R[3 * i], R[3 * i + 1]]);
+        tr.push([px(R, i), py(R, i), pz(R, i)]);
         if (tr.length > TRAIL) tr.shift();
       }
     }
@@ -307,6 +308,15 @@
     }
   }
 
+  // ------------------------------------------------------------------ robot poses
+  // Where each robot's pose sits in a robot vector (init.robot_layout): 3 variables a robot
+  // planar (x, y, heading), 4 or 6 in 3-D (x, y, z, yaw / x, y, z, roll, pitch, yaw).
+  const layout = () => (S.init && S.init.robot_layout) || { stride: 3, x: 0, y: 1, z: null, yaw: 2 };
+  const at = (R, i, key) => { const L = layout(); return L[key] == null ? null : R[L.stride * i + L[key]]; };
+  const px = (R, i) => at(R, i, "x"), py = (R, i) => at(R, i, "y");
+  const pz = (R, i) => at(R, i, "z") ?? 0, pyaw = (R, i) => at(R, i, "yaw") ?? 0;
+  const headingIndex = () => (S.init ? Math.max(0, S.init.vars.indexOf(S.init.heading || "thc")) : 2);
+
   // ------------------------------------------------------------------ map
   const map = $("map");
   function robotsXY() {
@@ -314,11 +324,11 @@
     if (!st || !S.init) return [];
     const R = st.R_true || st.R_hat;
     if (!R) return [];
-    return Array.from({ length: S.init.n }, (_, i) => [R[3 * i], R[3 * i + 1], R[3 * i + 2]]);
+    return Array.from({ length: S.init.n }, (_, i) => [px(R, i), py(R, i), pyaw(R, i)]);
   }
   function fitView() {
     const pts = robotsXY();
-    if (S.state && S.state.R_des) for (let i = 0; i < S.init.n; i++) pts.push([S.state.R_des[3 * i], S.state.R_des[3 * i + 1]]);
+    if (S.state && S.state.R_des) for (let i = 0; i < S.init.n; i++) pts.push([px(S.state.R_des, i), py(S.state.R_des, i)]);
     for (const ob of (S.init && S.init.obstacles) || []) {
       if (ob.type === "circle") pts.push([ob.x - ob.r, ob.y - ob.r], [ob.x + ob.r, ob.y + ob.r]);
       else if (ob.type === "polygon") pts.push(...ob.points);
@@ -388,7 +398,7 @@
     const drawShape = (R, style, dash, width) => {
       ctx.strokeStyle = style; ctx.setLineDash(dash); ctx.lineWidth = width; ctx.beginPath();
       for (const [a, b] of edges) {
-        const [ax, ay] = toScreen(R[3 * a], R[3 * a + 1]), [bx, by] = toScreen(R[3 * b], R[3 * b + 1]);
+        const [ax, ay] = toScreen(px(R, a), py(R, a)), [bx, by] = toScreen(px(R, b), py(R, b));
         ctx.moveTo(ax, ay); ctx.lineTo(bx, by);
       }
       ctx.stroke(); ctx.setLineDash([]);
@@ -404,7 +414,7 @@
     if (C) {
       const [ox, oy] = toScreen(C[0], C[1]);
       const L = Math.max(30, Math.min(80, 1.5 * sc));
-      const th = C[2];
+      const th = C[headingIndex()];
       const arrow = (ang, col, label) => {
         const ex = ox + L * Math.cos(ang), ey = oy - L * Math.sin(ang);
         ctx.strokeStyle = col; ctx.fillStyle = col; ctx.lineWidth = 2;
@@ -425,12 +435,12 @@
     for (let i = 0; i < S.init.n; i++) {
       const col = COLORS[i % COLORS.length];
       if (S.state.R_true && S.state.R_hat) {
-        const [ex, ey] = toScreen(S.state.R_hat[3 * i], S.state.R_hat[3 * i + 1]);
+        const [ex, ey] = toScreen(px(S.state.R_hat, i), py(S.state.R_hat, i));
         ctx.strokeStyle = col; ctx.lineWidth = 1; ctx.setLineDash([2, 2]);
         ctx.beginPath(); ctx.arc(ex, ey, rs * 0.6, 0, 2 * Math.PI); ctx.stroke(); ctx.setLineDash([]);
       }
-      const [sx, sy] = toScreen(R[3 * i], R[3 * i + 1]);
-      const th = R[3 * i + 2];
+      const [sx, sy] = toScreen(px(R, i), py(R, i));
+      const th = pyaw(R, i);
       const c = Math.cos(th), s = Math.sin(th);
       const P = (fx, fy) => [sx + rs * (fx * c - fy * s), sy - rs * (fx * s + fy * c)];
       ctx.fillStyle = col; ctx.strokeStyle = "#0f172a"; ctx.lineWidth = 1;
@@ -475,10 +485,147 @@
   }, { passive: false });
   $("fit").addEventListener("click", fitView);
 
+  // ------------------------------------------------------------------ 3-D: side view
+  // 3-D clusters get a side view beside the top-down map: a vertical plane seen from the
+  // south (east to the right), from the east (north to the right) or from the cluster's right
+  // side (its heading to the right); up on screen is up (+z). Same drawing as the map: trails,
+  // the desired shape dashed, the true shape solid, robots in their colours, the cluster frame
+  // (x_C red, z_C blue) showing its pitch and roll. Exposed as S.side for tests.
+  const side = $("side");
+  function sideShown() { return !!(S.init && S.init.spatial); }
+  function sideSetup(m) {
+    $("sidewrap").hidden = !m.spatial;
+    document.body.classList.toggle("spatial", !!m.spatial);
+    for (const el of document.querySelectorAll(".only3d"))  // help rows of the axes it has
+      el.hidden = !m.spatial || (!!el.dataset.axis && !(m.pilot_axes || []).includes(el.dataset.axis));
+    S.sideView = null;
+  }
+  function sideAzimuth() {  // direction of the screen's right, rad counter-clockwise from east
+    const from = $("side-from").value;
+    if (from === "east") return Math.PI / 2;
+    if (from === "cluster") {
+      const C = S.state && (S.state.C_true || S.state.C_hat);
+      return C ? C[headingIndex()] : 0;
+    }
+    return 0;  // from the south
+  }
+  function frameAxes(C) {  // x_C and z_C of R_c = Rz(yaw) Ry(pitch) Rx(roll), world ENU
+    const v = S.init.vars, g = (n) => (v.includes(n) ? C[v.indexOf(n)] : 0);
+    const y = g("yawc"), p = g("pitchc"), r = g("rollc");
+    const cy = Math.cos(y), sy = Math.sin(y), cp = Math.cos(p), sp = Math.sin(p);
+    const cr = Math.cos(r), sr = Math.sin(r);
+    return { x: [cy * cp, sy * cp, -sp],
+             z: [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr] };
+  }
+  function drawSide() {
+    if (!sideShown()) { S.side = null; return; }
+    const w = side.clientWidth, h = side.clientHeight, dpr = window.devicePixelRatio || 1;
+    if (side.width !== Math.round(w * dpr) || side.height !== Math.round(h * dpr)) {
+      side.width = Math.round(w * dpr); side.height = Math.round(h * dpr);
+    }
+    const ctx = side.getContext("2d");
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, w, h);
+    const st = S.state, R = st && (st.R_true || st.R_hat);
+    if (!R || !w || !h) { S.side = null; return; }
+    const a = sideAzimuth(), ca = Math.cos(a), sa = Math.sin(a);
+    const hz = (x, y) => x * ca + y * sa;  // horizontal coordinate on screen, m
+    const n = S.init.n, pts = [];
+    for (let i = 0; i < n; i++) pts.push([hz(px(R, i), py(R, i)), pz(R, i)]);
+    if (st.R_des) for (let i = 0; i < n; i++) pts.push([hz(px(st.R_des, i), py(st.R_des, i)), pz(st.R_des, i)]);
+    let h0 = Infinity, h1 = -Infinity, z0 = Infinity, z1 = -Infinity;
+    for (const [u, z] of pts) { h0 = Math.min(h0, u); h1 = Math.max(h1, u); z0 = Math.min(z0, z); z1 = Math.max(z1, z); }
+    // Refit only when the robots leave the middle of the view or shrink well inside it, so the
+    // picture does not breathe with every tick.
+    const want = Math.min(w / (Math.max(h1 - h0, 4) * 1.6 + 2), h / (Math.max(z1 - z0, 4) * 1.6 + 2));
+    let V = S.sideView;
+    const inside = V && [[h0, z0], [h1, z1]].every(([u, z]) =>
+      Math.abs(u - V.ch) * V.scale < 0.42 * w && Math.abs(z - V.cz) * V.scale < 0.42 * h);
+    if (!V || !inside || V.scale < 0.6 * want || V.azimuth !== a && $("side-from").value !== "cluster")
+      V = S.sideView = { ch: (h0 + h1) / 2, cz: (z0 + z1) / 2, scale: want, azimuth: a };
+    const toS = (u, z) => [w / 2 + (u - V.ch) * V.scale, h / 2 - (z - V.cz) * V.scale];
+    S.sideToScreen = (x, y, z) => toS(hz(x, y), z);
+    // grid, the ground (z = 0) and the piloting floor (limits.min_altitude)
+    const step = niceStep(60 / V.scale);
+    ctx.lineWidth = 1;
+    const uL = V.ch - w / 2 / V.scale, uR = V.ch + w / 2 / V.scale;
+    const zB = V.cz - h / 2 / V.scale, zT = V.cz + h / 2 / V.scale;
+    for (let u = Math.floor(uL / step) * step; u <= uR; u += step) {
+      const [sx] = toS(u, 0); ctx.strokeStyle = "#f1f3f6";
+      ctx.beginPath(); ctx.moveTo(sx, 0); ctx.lineTo(sx, h); ctx.stroke();
+    }
+    for (let z = Math.floor(zB / step) * step; z <= zT; z += step) {
+      const [, sy] = toS(0, z); ctx.strokeStyle = "#f1f3f6";
+      ctx.beginPath(); ctx.moveTo(0, sy); ctx.lineTo(w, sy); ctx.stroke();
+      ctx.fillStyle = "#94a3b8"; ctx.font = "10px system-ui"; ctx.fillText(`${+z.toFixed(6)} m`, 3, sy - 2);
+    }
+    const floor = S.init.limits && S.init.limits.min_altitude;
+    if (floor != null && floor >= zB && floor <= zT) {
+      const [, sy] = toS(0, floor);
+      ctx.fillStyle = "rgba(120,113,108,.15)"; ctx.fillRect(0, sy, w, h - sy);
+      ctx.strokeStyle = "#78716c"; ctx.lineWidth = 1.5; ctx.setLineDash([6, 3]);
+      ctx.beginPath(); ctx.moveTo(0, sy); ctx.lineTo(w, sy); ctx.stroke(); ctx.setLineDash([]);
+      ctx.fillStyle = "#57534e"; ctx.fillText(`floor ${floor} m`, w - 70, sy - 3);
+    }
+    // trails
+    S.trails.forEach((tr, i) => {
+      if (tr.length < 2) return;
+      ctx.strokeStyle = COLORS[i % COLORS.length] + "66"; ctx.lineWidth = 1.5; ctx.beginPath();
+      tr.forEach(([x, y, z], j) => { const [sx, sy] = toS(hz(x, y), z); if (j) ctx.lineTo(sx, sy); else ctx.moveTo(sx, sy); });
+      ctx.stroke();
+    });
+    const shape = (Rv, style, dash, width) => {
+      ctx.strokeStyle = style; ctx.setLineDash(dash); ctx.lineWidth = width; ctx.beginPath();
+      for (const [i, j] of S.init.edges) {
+        const [ax, ay] = toS(hz(px(Rv, i), py(Rv, i)), pz(Rv, i));
+        const [bx, by] = toS(hz(px(Rv, j), py(Rv, j)), pz(Rv, j));
+        ctx.moveTo(ax, ay); ctx.lineTo(bx, by);
+      }
+      ctx.stroke(); ctx.setLineDash([]);
+    };
+    if (st.R_des) shape(st.R_des, "#f59e0b", [8, 5], 2);
+    if (st.R_true && st.R_hat) shape(st.R_hat, "#94a3b8", [2, 3], 1);
+    shape(R, "#334155", [], 2.5);
+    // the cluster frame: x_C (red) and z_C (blue) from the centre
+    const C = st.C_true || st.C_hat;
+    if (C) {
+      const v = S.init.vars, c = [C[v.indexOf("xc")], C[v.indexOf("yc")], C[v.indexOf("zc")]];
+      const [ox, oy] = toS(hz(c[0], c[1]), c[2]);
+      const ax = frameAxes(C), L = Math.max(24, Math.min(60, 1.5 * V.scale)) / V.scale;
+      for (const [vec, col, label] of [[ax.x, "#b91c1c", "xC"], [ax.z, "#1d4ed8", "zC"]]) {
+        const [ex, ey] = toS(hz(c[0] + L * vec[0], c[1] + L * vec[1]), c[2] + L * vec[2]);
+        ctx.strokeStyle = col; ctx.fillStyle = col; ctx.lineWidth = 2;
+        ctx.beginPath(); ctx.moveTo(ox, oy); ctx.lineTo(ex, ey); ctx.stroke();
+        ctx.font = "11px system-ui"; ctx.fillText(label, ex + 3, ey - 3);
+      }
+      ctx.fillStyle = "#111"; ctx.beginPath(); ctx.arc(ox, oy, 3.5, 0, 2 * Math.PI); ctx.fill();
+    }
+    const drawn = [], rs = Math.max(7, Math.min(14, 0.4 * V.scale));
+    for (let i = 0; i < n; i++) {
+      const col = COLORS[i % COLORS.length];
+      const [sx, sy] = toS(hz(px(R, i), py(R, i)), pz(R, i));
+      ctx.fillStyle = col; ctx.strokeStyle = "#0f172a"; ctx.lineWidth = 1;
+      ctx.beginPath(); ctx.arc(sx, sy, rs, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+      ctx.fillStyle = "#0f172a"; ctx.font = "bold 11px system-ui";
+      ctx.fillText(String(i + 1), sx + rs * 0.9, sy - rs * 0.9);
+      drawn.push({ i, sx, sy, z: pz(R, i), color: col });
+    }
+    const zi = S.init.vars.indexOf("zc");
+    ctx.fillStyle = "#111"; ctx.font = "12px system-ui";
+    ctx.fillText(`up ↑ · right → ${{ south: "east", east: "north", cluster: "cluster heading" }[$("side-from").value]}` +
+      (C && zi >= 0 ? ` · zc ${C[zi].toFixed(2)} m` : ""), 8, h - 8);
+    S.side = { robots: drawn, t: st.t, scale: V.scale, azimuth: a, from: $("side-from").value,
+               zc: C && zi >= 0 ? C[zi] : null };
+  }
+  $("side-from").addEventListener("change", () => { S.sideView = null; });
+
   // ------------------------------------------------------------------ piloting input
   const KEYS = { KeyW: "up", ArrowUp: "up", KeyS: "down", ArrowDown: "down", KeyA: "left",
                  ArrowLeft: "left", KeyD: "right", ArrowRight: "right", KeyQ: "ccw", KeyE: "cw",
-                 KeyR: "grow", KeyF: "shrink", Space: "deadman" };
+                 KeyR: "grow", KeyF: "shrink", Space: "deadman",
+                 // 3-D clusters: climb/descend (zc), pitch (pitchc) and roll (rollc)
+                 KeyT: "climb", PageUp: "climb", KeyG: "descend", PageDown: "descend",
+                 KeyI: "pitchdown", KeyK: "pitchup", KeyL: "rollright", KeyJ: "rollleft" };
   const inField = (ev) => ev.target && (ev.target.tagName === "INPUT" || ev.target.tagName === "TEXTAREA");
   window.addEventListener("keydown", (ev) => {
     if (ev.code === "Escape") { ev.preventDefault(); estop(); return; }
@@ -495,7 +642,8 @@
   function keyboardInput() {
     const k = S.keys, a = (p, n) => (k.has(p) ? 1 : 0) - (k.has(n) ? 1 : 0);
     return { vx: a("right", "left"), vy: a("up", "down"), wz: a("ccw", "cw"),
-             grow: a("grow", "shrink"), deadman: k.has("deadman"), source: "keyboard" };
+             grow: a("grow", "shrink"), vz: a("climb", "descend"), pitch: a("pitchdown", "pitchup"),
+             roll: a("rollright", "rollleft"), deadman: k.has("deadman"), source: "keyboard" };
   }
   function deadzone(x, y) {
     const r = Math.hypot(x, y), dz = 0.12;
@@ -510,16 +658,38 @@
   }
   function gamepadInput(pad) {
     // W3C standard mapping: axes 0/1 left stick, 2/3 right stick (down/right positive);
-    // buttons 4/5 shoulders (deadman), 6/7 triggers (resize: RT grows, LT shrinks).
+    // buttons 4/5 shoulders (deadman), 6/7 triggers (resize: RT grows, LT shrinks);
+    // 3-D clusters also: right stick up/down climbs/descends (zc), D-pad (buttons 12-15)
+    // up/down pitches the cluster nose down/up (pitchc +/-), right/left rolls it (rollc +/-).
+    // docs/pilot-safety.md has the table.
     const ax = (i) => (pad.axes && pad.axes.length > i ? pad.axes[i] : 0);
     const bt = (i) => (pad.buttons && pad.buttons.length > i ? pad.buttons[i] : { pressed: false, value: 0 });
     const val = (b) => (typeof b === "number" ? b : (b.value ?? (b.pressed ? 1 : 0)));
     const prs = (b) => (typeof b === "number" ? b > 0.5 : !!b.pressed);
     const [lx, ly] = deadzone(ax(0), ax(1));
-    const [rx] = deadzone(ax(2), ax(3));
+    const [rx, ry] = deadzone(ax(2), ax(3));
+    const dpad = (plus, minus) => (prs(bt(plus)) ? 1 : 0) - (prs(bt(minus)) ? 1 : 0);
     return { vx: clamp1(lx), vy: clamp1(-ly), wz: clamp1(-rx), grow: clamp1(val(bt(7)) - val(bt(6))),
+             vz: clamp1(-ry), pitch: dpad(12, 13), roll: dpad(15, 14),
              deadman: prs(bt(4)) || prs(bt(5)), source: "gamepad" };
   }
+  const AXES = ["vx", "vy", "wz", "grow", "vz", "pitch", "roll"];
+  function forCluster(inp) {
+    // Axes this cluster cannot be piloted along (vz, pitch, roll of a planar cluster, roll of
+    // a line) are sent as 0: the station refuses anything else.
+    const have = (S.init && S.init.pilot_axes) || ["vx", "vy", "wz", "grow"];
+    const out = { ...inp };
+    for (const a of AXES) if (!have.includes(a)) out[a] = 0;
+    return out;
+  }
+  function stopped(inp) {
+    const out = { ...inp };
+    for (const a of AXES) out[a] = 0;
+    return out;
+  }
+  // The mappings as pure functions, for the page's tests (a synthetic gamepad state in, the
+  // pilot message's axes out).
+  S.mapping = { gamepadInput, keyboardInput, forCluster, axes: AXES };
   function pollGamepad() {
     const pad = currentPad();
     const was = S.pad.connected;
@@ -548,15 +718,17 @@
     if (pad) {
       const gp = gamepadInput(pad);
       if (S.pad.mustRelease && !gp.deadman) S.pad.mustRelease = false;
-      if (S.pad.mustRelease) gp.vx = gp.vy = gp.wz = gp.grow = 0;  // held since it came back
+      if (S.pad.mustRelease) Object.assign(gp, stopped(gp));  // held since it came back
       if (gp.deadman || !kb.deadman) inp = gp;
     }
-    if (!inp.deadman) inp = { ...inp, vx: 0, vy: 0, wz: 0, grow: 0 };
+    if (!inp.deadman) inp = stopped(inp);
+    inp = forCluster(inp);
     S.lastInput = inp;
     send({ type: "pilot", ...inp });
     $("pilot-state").textContent = `input: ${inp.source} · deadman: ${inp.deadman ? "HELD" : "released"}` +
       (inp.source === "gamepad" && S.pad.mustRelease ? " · release it, then press again" : "") +
-      (inp.deadman ? ` · v=(${inp.vx.toFixed(2)}, ${inp.vy.toFixed(2)}) w=${inp.wz.toFixed(2)} s=${inp.grow.toFixed(2)}` : "");
+      (inp.deadman ? ` · v=(${inp.vx.toFixed(2)}, ${inp.vy.toFixed(2)}) w=${inp.wz.toFixed(2)} s=${inp.grow.toFixed(2)}` : "") +
+      (inp.deadman && S.init && S.init.spatial ? ` · climb=${inp.vz.toFixed(2)} pitch=${inp.pitch.toFixed(2)} roll=${inp.roll.toFixed(2)}` : "");
   }
   setInterval(inputTick, 50);
   setInterval(() => {
@@ -600,10 +772,12 @@
   function frame() {
     const v = S.view;
     const key = `${S.state ? S.state.tick : -1}|${v ? [v.cx, v.cy, v.scale].join() : ""}|` +
-      `${map.clientWidth}x${map.clientHeight}|${$("follow").checked}`;
+      `${map.clientWidth}x${map.clientHeight}|${$("follow").checked}|` +
+      `${side.clientWidth}x${side.clientHeight}|${$("side-from").value}`;
     if (key !== drawnKey) {
       drawnKey = key;
       drawMap();
+      drawSide();
       if (!S.state || S.state.tick % 2 === 0 || !S.plotted) { drawPlots(); S.plotted = true; }
     }
     requestAnimationFrame(frame);
