@@ -82,7 +82,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=(
             "One page at a time drives: press Take control on it (the others are viewers). "
             "Keys on the page: hold Space (gamepad: LB or RB) to move; W/A/S/D or arrows "
-            "translate (up is north), Q/E turn left/right, R/F grow/shrink; Esc is the e-stop "
+            "translate (up is north), Q/E turn left/right, R/F grow/shrink; 3-D clusters (a side "
+            "view beside the map) also T/G (or PgUp/PgDn) climb/descend, I/K pitch nose "
+            "down/up, J/L roll left/right. Gamepad: left stick translates, right stick turns "
+            "(and climbs in 3-D), RT/LT grow/shrink, D-pad pitches and rolls in 3-D "
+            "(docs/pilot-safety.md has the full mapping). Esc is the e-stop "
             "(any page); after Reset nothing moves until you start again. "
             "Security: only 127.0.0.1 by default; any other --host needs a token (given with "
             "--token or generated and printed), checked on every request."

@@ -270,6 +270,15 @@ def heading_variable(cl: Cluster) -> str:
     return "thc" if "thc" in cl.cluster_vars else "yawc"
 
 
+def _braking_speed(gap: float, accel: float, dt: float) -> float:
+    """The fastest approach to a bound ``gap`` away that can still stop there, slowing by
+    ``accel * dt`` a step of ``dt`` (the discrete form of ``sqrt(2 accel gap)``)."""
+    if gap <= 0.0:
+        return 0.0
+    step = accel * dt
+    return step * (math.sqrt(0.25 + 2.0 * gap / (step * dt)) - 0.5)
+
+
 class PilotedMotion:
     """A cluster setpoint driven by the operator's cluster-velocity demand.
 
@@ -397,17 +406,25 @@ class PilotedMotion:
                 self._s = (new - size) / dt if abs(new - size) > 1e-12 else 0.0
         dC = np.zeros_like(self.C)
         if self._iz is not None:
-            self._vz = self._ramp(self._vz, d[4] * lim.climb_rate, lim.climb_accel * dt)
             z = self.C[self._iz]
+            target = d[4] * lim.climb_rate
+            if target < 0.0:  # brake ahead of the floor within the acceleration limit
+                target = max(target, -_braking_speed(z - lim.min_altitude, lim.climb_accel,
+                                                      dt))
+            self._vz = self._ramp(self._vz, target, lim.climb_accel * dt)
             if z + self._vz * dt < lim.min_altitude and self._vz < 0.0:
                 # the floor: descend no further (a centre already below it may only climb)
                 self._vz = max(lim.min_altitude - z, 0.0) / dt if z > lim.min_altitude else 0.0
             dC[self._iz] = self._vz
         for slot, i in self._tilts:
             k = slot - 5
-            rate = self._ramp(float(self._tilt_rates[k]), d[slot] * lim.tilt_rate,
-                              lim.tilt_accel * dt)
             a = float(self.C[i])
+            target = d[slot] * lim.tilt_rate
+            if target != 0.0 and math.copysign(1.0, target) == math.copysign(1.0, a):
+                # tilting further out: brake ahead of max_tilt within the acceleration limit
+                room = _braking_speed(lim.max_tilt - abs(a), lim.tilt_accel, dt)
+                target = math.copysign(min(abs(target), room), target)
+            rate = self._ramp(float(self._tilt_rates[k]), target, lim.tilt_accel * dt)
             new = a + rate * dt
             if abs(new) > lim.max_tilt and abs(new) > abs(a):
                 # tilt no further than max_tilt (one already beyond it may only come back)
