@@ -232,6 +232,8 @@ def side_pixels(page) -> list:
 
 
 def test_a_3d_page_shows_the_side_view_and_a_keyboard_climb_raises_zc(browser, drones):  # noqa: F811
+    """The side view, the keyboard's climb and pitch, then the setpoint fields of zc, rollc and
+    the shape."""
     page = open_page(browser, drones.url)
     n = drones.station.cluster.n
     page.wait_for_function(f"window.__pilot.side && window.__pilot.side.robots.length === {n}",
@@ -272,6 +274,19 @@ def test_a_3d_page_shows_the_side_view_and_a_keyboard_climb_raises_zc(browser, d
     wait_until(lambda: samples(drones)[-1].reason == "deadman released", timeout=SOON,
                what="deadman hold")
     assert np.all(np.asarray(samples(drones)[-1].dR_cmd) == 0.0)
+    # the setpoint fields set zc, a tilt and the 3-D shape (degrees on the page)
+    z1, p1 = var(drones, "zc"), var(drones, "p")
+    page.fill("#sp-zc", f"{z1 - 1.0:.3f}")
+    page.fill("#sp-rollc", "10")
+    page.fill("#sp-p", f"{p1 + 1.0:.3f}")
+    page.click("#sp-apply")
+    page.wait_for_function("window.__pilot.state.mode === 'setpoint'", timeout=SOON * 1000)
+    wait_until(lambda: abs(var(drones, "rollc", "C_des") - math.radians(10)) < 1e-6,
+               timeout=SOON, what="the setpoints applied")
+    wait_until(lambda: abs(var(drones, "zc") - (z1 - 1.0)) < 0.3
+               and abs(var(drones, "p") - (p1 + 1.0)) < 0.3
+               and abs(var(drones, "rollc") - math.radians(10)) < math.radians(4),
+               timeout=FAR, what="the simulated cluster at the new zc, rollc and p")
     assert page.pilot_errors == [] and page.pilot_outside == []
 
 

@@ -1,9 +1,10 @@
 """The pilot station: drive and watch a cluster live from a browser, with a gamepad.
 
 ``clusterspace pilot [SCENARIO]`` serves a page (static files shipped in this package, no
-build step, no CDN) that shows the cluster on a top-down map and plots every cluster variable
-against its setpoint, and lets one operator pilot the cluster's velocity (gamepad or keyboard),
-edit its setpoints, or run the scenario's trajectory with pause and resume. The station holds
+build step, no CDN) that shows the cluster on a top-down map (3-D clusters: and a side view)
+and plots every cluster variable against its setpoint, and lets one operator pilot the
+cluster's velocity (gamepad or keyboard; 3-D clusters also climb, pitch and roll), edit its
+setpoints, or run the scenario's trajectory with pause and resume. The station holds
 no control math: it hands a desired motion and holds to the ``Session``, which runs
 the same loop and controller as ``clusterspace run``.
 
