@@ -211,11 +211,10 @@ def run_fleet(args: argparse.Namespace) -> int:
 
 
 def _command_names(sc: Any) -> tuple[str, ...]:
-    """What each robot of ``sc`` is sent (the robot model's command names)."""
-    from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
+    """What each robot of ``sc`` is sent (the robot model's command names, planar or 3-D)."""
+    from clusterspace.scenario.build import make_robot
 
-    model = DifferentialDriveRobot if sc.robots.model == "differential_drive" else HolonomicRobot
-    return tuple(model.command_names)
+    return tuple(make_robot(sc, 1).command_names)
 
 
 def _view_tick(view: Any, rec: Any) -> None:

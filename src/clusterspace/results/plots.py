@@ -829,7 +829,8 @@ def _robot_frames(R: NDArray, n: int) -> tuple[NDArray, NDArray]:
 def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 5) -> Any:
     """The paths of a 3-D run (``paths3d.png``): perspective view, top and side projections.
 
-    The perspective view (left) shows every robot's true path, the true and desired centroid
+    The perspective view (left) shows every robot's true path (its estimated path when the
+    run has no ground truth, robots over ROS 2), the true and desired centroid
     paths, and the formation at snapshots spaced by how far the robots moved
     (:func:`snapshot_indices`) (outline coloured by time, each
     robot's forward axis as an arrow); the top view (x-y) and side view (x-z) on the right
@@ -844,6 +845,9 @@ def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 5) 
     plt = _pyplot()
     n = cluster.n
     R = np.asarray(rec.R_true, dtype=float)
+    source = "true"
+    if not np.isfinite(R).all(axis=1).any():  # robots over a network: no ground truth
+        R, source = np.asarray(rec.R_hat, dtype=float), "estimated"
     P, fwd = _robot_frames(R, n)
     fig = plt.figure(figsize=(15.0, 8.0), dpi=DPI)
     gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.0, 1.3], left=0.02, right=0.98,
@@ -864,7 +868,7 @@ def spatial_figure(rec: Any, cluster: Any, *, title: str = "", shapes: int = 5) 
     views = ((top, 0, 1, "x east (m)", "y north (m)", "top view (x-y)"),
              (side, 0, 2, "x east (m)", "z up (m)", "side view (x-z)"))
     for i in range(n):
-        lab = f"robot {i + 1} true path"
+        lab = f"robot {i + 1} {source} path"
         ax3.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], color=robot_color(i), lw=1.2, label=lab)
         for ax, a, b, *_ in views:
             ax.plot(P[:, i, a], P[:, i, b], color=robot_color(i), lw=1.1, label=lab)

@@ -50,7 +50,10 @@ __all__ = [
     "TwistStamped",
     "TwistWithCovariance",
     "Vector3",
+    "euler_from_quaternion",
+    "quaternion_from_euler",
     "quaternion_from_yaw",
+    "rotation_from_quaternion",
     "stamp_from_seconds",
     "stamp_to_seconds",
     "yaw_from_quaternion",
@@ -301,6 +304,72 @@ def yaw_from_quaternion(q: Quaternion) -> float:
     the heading.
     """
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> Quaternion:
+    """The unit quaternion of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (rad; REP-103 body axes in
+    the ENU world), as ``q = qz(yaw) qy(pitch) qx(roll)`` with ``w >= 0``.
+
+    Examples
+    --------
+    >>> q = quaternion_from_euler(0.0, 0.0, math.pi / 2)
+    >>> [round(c, 6) for c in (q.x, q.y, q.z, q.w)]
+    [0.0, 0.0, 0.707107, 0.707107]
+    """
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    w = cr * cp * cy + sr * sp * sy
+    if w < 0.0:  # q and -q are the same rotation: one sign, so equal poses give equal bytes
+        x, y, z, w = -x, -y, -z, -w
+    return Quaternion(x, y, z, w)
+
+
+def rotation_from_quaternion(q: Quaternion):
+    """The rotation matrix (numpy ``(3, 3)``) of a quaternion, normalised first.
+
+    Raises
+    ------
+    ValueError
+        If the quaternion is not finite or has (near) zero norm.
+    """
+    import numpy as np
+
+    v = np.array([q.w, q.x, q.y, q.z], dtype=float)
+    norm = float(np.sqrt(v @ v)) if np.all(np.isfinite(v)) else math.nan
+    if not (math.isfinite(norm) and norm > 1e-9):
+        raise ValueError(f"orientation: expected a finite non-zero quaternion, got "
+                         f"({q.x}, {q.y}, {q.z}, {q.w})")
+    w, x, y, z = v / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def euler_from_quaternion(q: Quaternion) -> tuple[float, float, float]:
+    """``(roll, pitch, yaw)`` (rad) of a quaternion in the Z-Y-X convention of
+    :func:`quaternion_from_euler`: pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi].
+
+    The angles come from the quaternion's rotation matrix through
+    :func:`clusterspace.models.robots3d.euler_angles` (one extraction for the whole project),
+    so at pitch +-90 deg (gimbal lock, where only ``roll -+ yaw`` is defined) they are still
+    finite and rebuild the same rotation.
+
+    Examples
+    --------
+    >>> r, p, y = euler_from_quaternion(quaternion_from_euler(0.1, -0.2, 3.0))
+    >>> [round(a, 9) for a in (r, p, y)]
+    [0.1, -0.2, 3.0]
+    """
+    from clusterspace.models.robots3d import euler_angles
+
+    roll, pitch, yaw = (float(a) for a in euler_angles(rotation_from_quaternion(q)))
+    return roll, pitch, yaw
 
 
 def stamp_from_seconds(seconds: float) -> Time:

@@ -21,9 +21,18 @@ Time: the plant's clock ``t`` is ``time.monotonic()`` minus its start. A measure
 by its header stamp mapped onto that clock (wall-clock offset taken at start), capped at its
 arrival time so that a robot whose clock leads cannot date measurements in the future.
 
-Robot commands are what the models layer's adapters produce: ``(n, 2)`` ``(v, omega)`` for
-differential drive (``linear.x``, ``angular.z``), ``(n, 3)`` body-frame ``(vx, vy, omega)`` for
-holonomic robots (``linear.x``, ``linear.y``, ``angular.z``).
+Robot commands are what the models layer's adapters produce, mapped onto the body-frame
+``Twist`` by their names (:data:`TWIST_FIELDS`): ``(n, 2)`` ``(v, omega)`` for differential
+drive (``linear.x``, ``angular.z``), ``(n, 3)`` ``(vx, vy, omega)`` for holonomic robots
+(``linear.x``, ``linear.y``, ``angular.z``); 3-D robots (:mod:`clusterspace.models.robots3d`)
+``(vx, vy, vz, yaw_rate)`` (multirotor, in its yawed frame), ``(v, vz, yaw_rate)`` (blimp) and
+``(vx, vy, vz, wx, wy, wz)`` (rigid body, body frame).
+
+3-D robots (``dof`` 4 or 6) report their state as 3-D: a ``nav_msgs/Odometry`` pose becomes a
+:class:`~clusterspace.models.sensors3d.GPSFix3D` ``(x, y, z)`` and an
+:class:`~clusterspace.models.sensors3d.AttitudeReading` (roll, pitch, yaw of the quaternion,
+Z-Y-X); a ``NavSatFix`` a ``GPSFix3D`` (its altitude is ENU up about the origin), an ``Imu``
+an ``AttitudeReading``: what the 3-D estimators take.
 """
 
 from __future__ import annotations
@@ -43,7 +52,15 @@ from clusterspace.io.ros2.transport import ControllerEndpoints, VelocityBounds
 from clusterspace.io.ros2.validate import PlausibilityLimits, Rejection, StateValidator
 from clusterspace.io.ros2.watchdog import Watchdog, WatchdogEvent
 
-__all__ = ["DEFAULT_ORIGIN", "Ros2Plant", "Ros2PlantConfig"]
+__all__ = ["DEFAULT_ORIGIN", "TWIST_FIELDS", "Ros2Plant", "Ros2PlantConfig"]
+
+TWIST_FIELDS: dict[str, tuple[str, int]] = {
+    "v": ("linear", 0), "vx": ("linear", 0), "vy": ("linear", 1), "vz": ("linear", 2),
+    "wx": ("angular", 0), "wy": ("angular", 1), "wz": ("angular", 2),
+    "omega": ("angular", 2), "yaw_rate": ("angular", 2),
+}
+"""Where each robot command (by the robot model's ``command_names``) goes in the body-frame
+``geometry_msgs/Twist``: ``(vector, index)``, index 0, 1, 2 = x, y, z."""
 
 
 
@@ -73,9 +90,29 @@ class Ros2PlantConfig:
     body_frames: tuple[str, ...] = ("base_link", "base_footprint")
     """Accepted ``Odometry.child_frame_id`` (the twist's frame), bare or prefixed by the
     robot's namespace (``robot1/base_link``)."""
+    dof: int = 3
+    """Degrees of freedom of each robot's pose: 3 planar ``(x, y, yaw)``, 4 ``(x, y, z,
+    yaw)`` or 6 ``(x, y, z, roll, pitch, yaw)``; 4 and 6 report 3-D measurements."""
+    command_names: tuple[str, ...] = ()
+    """The robot model's command names (keys of :data:`TWIST_FIELDS`); empty: planar, by the
+    width of the commands (2: ``(v, omega)``, 3: ``(vx, vy, omega)``)."""
 
     def __post_init__(self) -> None:
         from clusterspace.io.ros2.transport import CMD_TYPES
+
+        if self.dof not in (3, 4, 6):
+            raise ValueError(f"dof: expected 3 (planar), 4 or 6, got {self.dof!r}")
+        unknown = [c for c in self.command_names if c not in TWIST_FIELDS]
+        if unknown:
+            raise ValueError(f"command_names: {unknown} have no Twist field; expected names "
+                             f"among {sorted(TWIST_FIELDS)}")
+        if self.dof != 3 and not self.command_names:
+            raise ValueError(f"command_names: {self.dof}-DOF robots need the robot model's "
+                             "command names")
+        want = {3: "planar", 4: "4dof", 6: "6dof"}[self.dof]
+        if self.bounds.dof != want:
+            raise ValueError(f"bounds: {self.dof}-DOF robots need VelocityBounds(dof={want!r}), "
+                             f"got dof={self.bounds.dof!r}")
 
         if self.state not in ("odom", "gps"):
             raise ValueError(f"state: expected 'odom' or 'gps', got {self.state!r}")
@@ -116,6 +153,8 @@ class Ros2PlantConfig:
             plausibility limits are twice those plus a margin.
         """
         from clusterspace.kinematics import cluster
+        from clusterspace.scenario.build import make_robot
+        from clusterspace.scenario.sections3d import ATTITUDE_MODELS
 
         n = cluster(scenario.cluster, **scenario.cluster_params).n
         names = tuple(namespaces) if namespaces is not None else tuple(
@@ -123,15 +162,26 @@ class Ros2PlantConfig:
         if len(names) != n:
             raise ValueError(f"namespaces: the scenario has {n} robots, got {len(names)}")
         s = scenario.sensors
+        dof = ATTITUDE_MODELS.get(scenario.robots.model, 3)
         if state == "auto":
-            state = "gps" if (s.gps is not None and s.compass is not None) else "odom"
-        speed = float(scenario.robots.max_speed)
-        turn = math.radians(float(scenario.robots.max_turn_rate))
-        options.setdefault("bounds", VelocityBounds(linear=speed, angular=turn))
-        options.setdefault("limits", PlausibilityLimits(max_speed=2.0 * speed + 0.5,
+            heading = s.compass if dof == 3 else getattr(s, "attitude", None)
+            state = "gps" if (s.gps is not None and heading is not None) else "odom"
+        model = make_robot(scenario, 1)
+        options.setdefault("command_names", tuple(model.command_names))
+        if dof == 3:
+            speed = float(scenario.robots.max_speed)
+            turn = math.radians(float(scenario.robots.max_turn_rate))
+            options.setdefault("bounds", VelocityBounds(linear=speed, angular=turn))
+            plausible_speed = speed
+        else:
+            options.setdefault("bounds", VelocityBounds.for_robot_model(model))
+            b = options["bounds"]
+            speed, turn = b.linear, b.angular
+            plausible_speed = speed if dof == 6 else math.hypot(speed, max(b.climb, b.descent))
+        options.setdefault("limits", PlausibilityLimits(max_speed=2.0 * plausible_speed + 0.5,
                                                         max_turn_rate=2.0 * turn + 1.0))
-        options.setdefault("use_odometry_twist", s.odometry is not None)
-        return cls(namespaces=names, state=state, **options)
+        options.setdefault("use_odometry_twist", getattr(s, "odometry", None) is not None)
+        return cls(namespaces=names, state=state, dof=dof, **options)
 
     @property
     def topics(self) -> tuple[str, ...]:
@@ -166,7 +216,7 @@ class Ros2Plant:
         self.rejections: list[Rejection] = []
         self._lock = threading.RLock()
         self._queue: list = []
-        self._last_cmd = np.zeros((self.n, 3))
+        self._last_cmd = np.zeros((self.n, 6))  # (linear xyz, angular xyz) as sent
         self._pose_topics = ("odom",) if config.state == "odom" else ("fix", "imu")
         self._arrival = np.full((self.n, len(self._pose_topics)), -np.inf)
         self._t0_mono = time.monotonic()
@@ -253,6 +303,7 @@ class Ros2Plant:
         from clusterspace.models import sensors as S
 
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        spatial = self.config.dof != 3
         out = []
         if topic == "odom":
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -261,19 +312,24 @@ class Ros2Plant:
             if reason is not None:
                 self._report(Rejection(robot, topic, t, reason))
                 return
+            if self.config.state != "odom":
+                position = None
+            else:
+                position = (p.x, p.y, p.z) if spatial else (p.x, p.y)
             reason = self.validator.check(
-                robot, topic, now_wall=wall, stamp=stamp,
-                position=(p.x, p.y) if self.config.state == "odom" else None,
-                quaternion=(q.x, q.y, q.z, q.w),
-                speeds=(math.hypot(tw.linear.x, tw.linear.y), tw.angular.z),
+                robot, topic, now_wall=wall, stamp=stamp, position=position,
+                quaternion=(q.x, q.y, q.z, q.w), speeds=self._speeds(tw),
                 covariances=((msg.pose.covariance, 6, False), (msg.twist.covariance, 6, False)),
             )
             if reason is None:
                 tm = self._meas_time(stamp, t)
                 if self.config.state == "odom":
-                    yaw = yaw_from_quaternion(q)
-                    out.append(S.PoseReading(robot=robot, t=tm, x=p.x, y=p.y, yaw=yaw))
-                if self.config.use_odometry_twist:
+                    if spatial:
+                        out.extend(self._spatial_pose(robot, tm, (p.x, p.y, p.z), q))
+                    else:
+                        yaw = yaw_from_quaternion(q)
+                        out.append(S.PoseReading(robot=robot, t=tm, x=p.x, y=p.y, yaw=yaw))
+                if self.config.use_odometry_twist and not spatial:
                     out.append(S.OdometryReading(robot=robot, t=tm, v=tw.linear.x,
                                                  omega=tw.angular.z, vy=tw.linear.y))
         elif topic == "fix":
@@ -282,8 +338,8 @@ class Ros2Plant:
             pos = None
             if all(math.isfinite(c) for c in (*ll, msg.altitude)) and abs(ll[0]) <= 90 \
                     and abs(ll[1]) <= 180:
-                e, nn, _ = self.config.origin.to_enu(msg.latitude, msg.longitude, msg.altitude)
-                pos = (e, nn)
+                e, nn, u = self.config.origin.to_enu(msg.latitude, msg.longitude, msg.altitude)
+                pos = (e, nn, u) if spatial else (e, nn)
             reason = self.validator.check(
                 robot, topic, now_wall=wall, stamp=stamp, latlon=ll,
                 fix_status=int(msg.status.status), position=pos,
@@ -292,7 +348,13 @@ class Ros2Plant:
             if reason is None and pos is None:
                 reason = "altitude not finite"
             if reason is None:
-                out.append(S.GPSFix(robot=robot, t=self._meas_time(stamp, t), x=pos[0], y=pos[1]))
+                tm = self._meas_time(stamp, t)
+                if spatial:
+                    from clusterspace.models.sensors3d import GPSFix3D
+
+                    out.append(GPSFix3D(robot=robot, t=tm, x=pos[0], y=pos[1], z=pos[2]))
+                else:
+                    out.append(S.GPSFix(robot=robot, t=tm, x=pos[0], y=pos[1]))
         elif topic == "imu":
             q = msg.orientation
             reason = self.validator.check(
@@ -300,8 +362,12 @@ class Ros2Plant:
                 covariances=((msg.orientation_covariance, 3, True),),
             )
             if reason is None:
-                yaw = yaw_from_quaternion(q)
-                out.append(S.CompassReading(robot=robot, t=self._meas_time(stamp, t), yaw=yaw))
+                tm = self._meas_time(stamp, t)
+                if spatial:
+                    out.append(self._attitude(robot, tm, q))
+                else:
+                    yaw = yaw_from_quaternion(q)
+                    out.append(S.CompassReading(robot=robot, t=tm, yaw=yaw))
         else:  # pragma: no cover - endpoints only subscribe to known topics
             reason = f"unknown topic {topic}"
         if reason is not None:
@@ -314,6 +380,31 @@ class Ros2Plant:
         if topic in self._pose_topics:
             self._arrival[robot, self._pose_topics.index(topic)] = t
             self.watchdog.feed(robot, float(self._arrival[robot].min()))
+
+    def _speeds(self, tw) -> tuple[float, float]:
+        """``(speed, turn rate)`` of a reported twist, as the validator bounds them: planar
+        ``|(x, y)|`` and ``|angular.z|``; 4-DOF ``|(x, y, z)|`` and ``|angular.z|``; 6-DOF
+        the norms of the linear and angular velocity."""
+        lin, ang = tw.linear, tw.angular
+        if self.config.dof == 3:
+            return math.hypot(lin.x, lin.y), ang.z
+        speed = math.sqrt(lin.x * lin.x + lin.y * lin.y + lin.z * lin.z)
+        if self.config.dof == 4:
+            return speed, ang.z
+        return speed, math.sqrt(ang.x * ang.x + ang.y * ang.y + ang.z * ang.z)
+
+    def _attitude(self, robot: int, tm: float, q):
+        from clusterspace.io.ros2.msgs import euler_from_quaternion
+        from clusterspace.models.sensors3d import AttitudeReading
+
+        roll, pitch, yaw = euler_from_quaternion(q)
+        return AttitudeReading(robot=robot, t=tm, roll=roll, pitch=pitch, yaw=yaw)
+
+    def _spatial_pose(self, robot: int, tm: float, xyz, q) -> list:
+        from clusterspace.models.sensors3d import GPSFix3D
+
+        return [GPSFix3D(robot=robot, t=tm, x=xyz[0], y=xyz[1], z=xyz[2]),
+                self._attitude(robot, tm, q)]
 
     def _odom_frames_reason(self, robot: int, msg) -> str | None:
         """Why an Odometry's frames do not fit the configuration (None if they do)."""
@@ -333,8 +424,23 @@ class Ros2Plant:
 
     def _publish_zero(self) -> None:
         for i in range(self.n):
-            self.endpoints.publish_cmd(i, 0.0, 0.0, 0.0)
+            self.endpoints.publish_twist(i, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self._last_cmd[:] = 0.0
+
+    @property
+    def command_names(self) -> tuple[str, ...]:
+        """What :meth:`actuate` takes per robot (the robot model's command names)."""
+        return self.config.command_names
+
+    def _twist(self, row: np.ndarray) -> tuple[list[float], list[float]]:
+        """The body-frame ``(linear, angular)`` of one robot's command row."""
+        names = self.config.command_names or (("v", "omega") if row.size == 2
+                                              else ("vx", "vy", "omega"))
+        vec = {"linear": [0.0, 0.0, 0.0], "angular": [0.0, 0.0, 0.0]}
+        for name, value in zip(names, row, strict=True):
+            which, k = TWIST_FIELDS[name]
+            vec[which][k] = float(value)
+        return vec["linear"], vec["angular"]
 
     # ------------------------------------------------------------------ Plant interface
     def sense(self, t: float) -> list:
@@ -352,9 +458,12 @@ class Ros2Plant:
     def actuate(self, t: float, commands: np.ndarray) -> None:
         """Publish one command per robot (zeros while the watchdog is not ``ok``)."""
         cmd = np.asarray(commands, dtype=float)
-        if cmd.ndim != 2 or cmd.shape[0] != self.n or cmd.shape[1] not in (2, 3):
-            raise ValueError(f"commands: expected shape ({self.n}, 2) or ({self.n}, 3), "
-                             f"got {cmd.shape}")
+        names = self.config.command_names
+        widths = (len(names),) if names else (2, 3)
+        if cmd.ndim != 2 or cmd.shape[0] != self.n or cmd.shape[1] not in widths:
+            want = " or ".join(f"({self.n}, {w})" for w in widths)
+            what = f" ({', '.join(names)})" if names else ""
+            raise ValueError(f"commands: expected shape {want}{what}, got {cmd.shape}")
         c0 = time.perf_counter()
         try:
             self._actuate(cmd)
@@ -369,11 +478,8 @@ class Ros2Plant:
                 self._publish_zero()
                 return
             for i in range(self.n):
-                if cmd.shape[1] == 2:
-                    vx, vy, wz = cmd[i, 0], 0.0, cmd[i, 1]
-                else:
-                    vx, vy, wz = cmd[i]
-                self._last_cmd[i] = self.endpoints.publish_cmd(i, vx, vy, wz)
+                lin, ang = self.endpoints.publish_twist(i, *self._twist(cmd[i]))
+                self._last_cmd[i] = (*lin, *ang)
 
     def advance(self, t_next: float) -> None:
         """Wait (wall clock) until the plant's clock reaches ``t_next``."""

@@ -54,14 +54,25 @@ class RobotParts:
     """What one simulated robot is made of (from a scenario)."""
 
     robot: Any
-    """A ``clusterspace.models.robots`` model with ``n = 1``."""
+    """A ``clusterspace.models.robots`` (or ``robots3d``) model with ``n = 1``."""
     sensors: list[Any]
-    """``clusterspace.models.sensors`` models (GPS, Compass, Odometry)."""
+    """``clusterspace.models.sensors`` models (GPS, Compass, Odometry), or
+    ``clusterspace.models.sensors3d`` models (GPS3D, Barometer, AttitudeSensor)."""
     pose0: np.ndarray
-    """Initial pose (x, y, yaw), ENU."""
+    """Initial pose, ENU: (x, y, yaw); 4-DOF (x, y, z, yaw); 6-DOF (x, y, z, roll, pitch,
+    yaw)."""
     rng: np.random.Generator
     gps_sigma: float = 0.0
     compass_sigma: float = 0.0
+    """Heading sigma (planar compass; the AHRS yaw of a 3-D robot), rad."""
+    gps_vertical_sigma: float = 0.0
+    tilt_sigma: float = 0.0
+    """The AHRS roll and pitch sigma of a 3-D robot, rad."""
+
+    @property
+    def dof(self) -> int:
+        """Degrees of freedom of the pose: 3 (planar), 4 or 6."""
+        return int(self.pose0.size)
 
 
 def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
@@ -77,22 +88,46 @@ def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
     cl = build.make_cluster(sc)
     if not 0 <= index < cl.n:
         raise ValueError(f"robot index: expected 0..{cl.n - 1}, got {index}")
-    R0 = np.asarray(build.initial_poses(sc, cl), dtype=float).reshape(cl.n, 3)
     robot = build.make_robot(sc, 1)
+    width = len(getattr(robot, "pose_names", ("x", "y", "yaw")))
+    R0 = np.asarray(build.initial_poses(sc, cl), dtype=float).reshape(cl.n, width)
     sensors = build.make_sensors(sc)
     rng = np.random.default_rng(np.random.SeedSequence([int(sc.seed), 1000 + index]))
-    gps_sigma = next((float(s.sigma) for s in sensors if hasattr(s, "cep_m")), 0.0)
-    compass_sigma = next((float(s.sigma_rad) for s in sensors if hasattr(s, "sigma_rad")), 0.0)
-    return RobotParts(robot, list(sensors), R0[index].copy(), rng, gps_sigma, compass_sigma)
+    kinds = {type(s).__name__: s for s in sensors}
+    gps = kinds.get("GPS") or kinds.get("GPS3D")
+    gps_sigma = float(getattr(gps, "sigma", getattr(gps, "sigma_m", 0.0))) if gps else 0.0
+    gps_vertical = float(getattr(gps, "vertical_sigma_m", 0.0)) if gps else 0.0
+    if "AttitudeSensor" in kinds:
+        heading = float(kinds["AttitudeSensor"].sigma_yaw_rad)
+        tilt = float(kinds["AttitudeSensor"].sigma_roll_pitch_rad)
+    else:
+        heading = float(getattr(kinds.get("Compass"), "sigma_rad", 0.0))
+        tilt = 0.0
+    return RobotParts(robot, list(sensors), R0[index].copy(), rng, gps_sigma, heading,
+                      gps_vertical, tilt)
+
+
+def _diagonal_covariance(variances) -> list[float]:
+    """Row-major 6x6 diagonal over (x, y, z, rotX, rotY, rotZ)."""
+    cov = [0.0] * 36
+    for i, v in enumerate(variances):
+        cov[7 * i] = float(v)
+    return cov
 
 
 def _planar_covariance(x_var: float, y_var: float, yaw_var: float) -> list[float]:
     """Row-major 6x6 diagonal over (x, y, z, rotX, rotY, rotZ); 1e6 where a ground robot
     estimates nothing (z, roll, pitch)."""
-    cov = [0.0] * 36
-    for i, v in enumerate((x_var, y_var, 1e6, 1e6, 1e6, yaw_var)):
-        cov[7 * i] = float(v)
-    return cov
+    return _diagonal_covariance((x_var, y_var, 1e6, 1e6, 1e6, yaw_var))
+
+
+def _spatial_covariance(dof: int, lin_var: float, ang_var: float,
+                        no_sideways: bool = False) -> list[float]:
+    """6x6 diagonal of a 3-D robot's pose or twist: 1e6 on roll and pitch of a 4-DOF robot
+    (not estimated), 1e-9 on the lateral speed of one without sideways thrust (a blimp)."""
+    tilt = ang_var if dof == 6 else 1e6
+    lateral = 1e-9 if no_sideways else lin_var
+    return _diagonal_covariance((lin_var, lateral, lin_var, tilt, tilt, ang_var))
 
 
 class SimulatedRobotNode:
@@ -124,8 +159,17 @@ class SimulatedRobotNode:
         self.odom_period = 1.0 / float(odom_hz)
         self.log = log
         self.base_frame = f"{frame_prefix}/base_link" if frame_prefix else "base_link"
-        self.state = parts.robot.initial_state(parts.pose0.reshape(1, 3))
+        self.dof = parts.dof
+        self.state = parts.robot.initial_state(parts.pose0.reshape(1, self.dof))
         self.k = len(parts.robot.command_names)
+        self.command_names = tuple(parts.robot.command_names)
+        if self.dof == 3:
+            self.bounds = None  # planar models apply their own limits (the controller clamps)
+        else:
+            from clusterspace.io.ros2.transport import VelocityBounds
+
+            self.bounds = VelocityBounds.for_robot_model(parts.robot)
+        self.rejected_commands = 0
         self.cmd = np.zeros((1, self.k))
         self.last_cmd_time = -math.inf
         self.stopped_by_timeout = True
@@ -138,32 +182,61 @@ class SimulatedRobotNode:
         sw = float(getattr(odo, "sigma_omega", 0.01) or 0.01)
         vy_var = sv**2 if self.k == 3 else 1e-9
         self.twist_covariance = _planar_covariance(sv**2, vy_var, sw**2)
+        if self.dof != 3:  # the true body velocity
+            self.twist_covariance = _spatial_covariance(
+                self.dof, 1e-4, 1e-4, no_sideways="vy" not in self.command_names)
         self.next_odom = 0.0
         self.next_pose_log = 0.0
         self.running = True
         self.exit_with_parent = False
 
     # ------------------------------------------------------------------ commands
-    def _twist_to_command(self, tw) -> np.ndarray:
-        vx, vy, wz = float(tw.linear.x), float(tw.linear.y), float(tw.angular.z)
-        if not all(math.isfinite(c) for c in (vx, vy, wz)):
-            return np.zeros((1, self.k))  # a driver refuses garbage: stop
-        if self.k == 2:
-            return np.array([[vx, wz]])
-        return np.array([[vx, vy, wz]])
+    def twist_to_command(self, tw) -> tuple[np.ndarray, str | None]:
+        """The robot model's command for a received ``Twist``, and why it was rejected.
+
+        A planar robot takes ``linear.x`` (``linear.y`` if holonomic) and ``angular.z``. A
+        4-DOF robot takes ``linear.x``, ``linear.y`` (not a blimp, which has no sideways
+        thrust), ``linear.z`` and ``angular.z``; it ignores roll and pitch rates
+        (``angular.x``, ``angular.y``), which its autopilot keeps at zero. A 6-DOF robot
+        takes all six. A twist with any non-finite component, or (3-D robots) a component
+        beyond the robot's limits, is rejected: the command is zero (the robot stops) and
+        the reason names the field and the bound.
+        """
+        lin = (float(tw.linear.x), float(tw.linear.y), float(tw.linear.z))
+        ang = (float(tw.angular.x), float(tw.angular.y), float(tw.angular.z))
+        if self.bounds is not None:
+            reason = self.bounds.violation(lin, ang)
+        else:
+            bad = next((f"{v}.{a} = {c}" for v, vec in (("linear", lin), ("angular", ang))
+                        for a, c in zip("xyz", vec, strict=True) if not math.isfinite(c)), None)
+            reason = None if bad is None else f"{bad}: expected a finite number"
+        if reason is not None:
+            return np.zeros((1, self.k)), reason  # a driver refuses garbage: stop
+        from clusterspace.io.ros2.plant import TWIST_FIELDS
+
+        vec = {"linear": lin, "angular": ang}
+        row = [vec[which][k] for which, k in (TWIST_FIELDS[c] for c in self.command_names)]
+        return np.array([row]), None
 
     def _receive(self, wall: float, now: float) -> None:
         # ``now`` is the loop's clock (monotonic s) at the step just taken, not the clock when
         # the message is read: a process frozen between the two would otherwise date a command
         # after its stall and let the next step integrate the whole stall with it.
         for tw in self.ep.take_commands():
-            self.cmd = self._twist_to_command(tw)
+            self.cmd, reason = self.twist_to_command(tw)
             self.last_cmd_time = now
             self.stopped_by_timeout = False
+            if reason is not None:
+                self.rejected_commands += 1
+                print(f"robot {self.base_frame}: cmd_vel rejected ({reason}); stopping",
+                      file=sys.stderr, flush=True)
             if self.log is not None:
-                self.log.write(json.dumps({
-                    "wall": wall, "vx": tw.linear.x, "vy": tw.linear.y, "wz": tw.angular.z,
-                }) + "\n")
+                entry = {"wall": wall, "vx": tw.linear.x, "vy": tw.linear.y, "wz": tw.angular.z}
+                if self.dof != 3:
+                    entry.update(vz=tw.linear.z, wx=tw.angular.x, wy=tw.angular.y)
+                if reason is not None:
+                    entry["rejected"] = reason
+                self.log.write(json.dumps(entry) + "\n")
         if now - self.last_cmd_time > self.timeout and not self.stopped_by_timeout:
             self.cmd = np.zeros((1, self.k))
             self.stopped_by_timeout = True
@@ -196,10 +269,59 @@ class SimulatedRobotNode:
                 msgs.Vector3(), [-1.0] + [0.0] * 8, msgs.Vector3(), [-1.0] + [0.0] * 8))
         elif isinstance(m, S.OdometryReading):
             self.odo_twist = np.array([m.v, getattr(m, "vy", 0.0), m.omega])
+        else:
+            self._publish_3d(m, t_wall)
+
+    def _publish_3d(self, m, t_wall: float) -> None:
+        """A 3-D sensor reading on ``fix`` (GPS3D: altitude = ENU up about the origin) or
+        ``imu`` (AHRS: the quaternion of roll, pitch, yaw); barometer readings have no topic."""
+        from clusterspace.io.ros2 import msgs
+        from clusterspace.models import sensors3d as S3
+
+        if isinstance(m, S3.GPSFix3D):
+            lat, lon, alt = self.origin.to_geodetic(m.x, m.y, m.z)
+            h, v = self.parts.gps_sigma**2, self.parts.gps_vertical_sigma**2
+            self.ep.publish("fix", msgs.NavSatFix(
+                self._header(t_wall, "gps"), msgs.NavSatStatus(0, 1), lat, lon, alt,
+                [h, 0.0, 0.0, 0.0, h, 0.0, 0.0, 0.0, v],
+                msgs.NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN))
+        elif isinstance(m, S3.AttitudeReading):
+            t, yv = self.parts.tilt_sigma**2, self.parts.compass_sigma**2
+            self.ep.publish("imu", msgs.Imu(
+                self._header(t_wall, self.base_frame),
+                msgs.quaternion_from_euler(m.roll, m.pitch, m.yaw),
+                [t, 0.0, 0.0, 0.0, t, 0.0, 0.0, 0.0, yv],
+                msgs.Vector3(), [-1.0] + [0.0] * 8, msgs.Vector3(), [-1.0] + [0.0] * 8))
+
+    def _publish_odom_3d(self, t_wall: float) -> None:
+        """The true 3-D pose (frame ``map``) and body-frame twist (a simulator's perfect
+        odometry; 3-D robots have no odometry sensor model)."""
+        from clusterspace.io.ros2 import msgs
+
+        pose = [float(c) for c in self.state.pose[0]]
+        vel = [float(c) for c in self.state.velocity[0]]
+        if self.dof == 4:  # (x, y, z, yaw); velocity (vx, vy, vz, yaw_rate) in the yawed
+            # frame, which is the body frame of a level robot
+            roll = pitch = 0.0
+            yaw = pose[3]
+            lin, ang = vel[:3], [0.0, 0.0, vel[3]]
+        else:
+            roll, pitch, yaw = pose[3:]
+            lin, ang = vel[:3], vel[3:]
+        self.ep.publish("odom", msgs.Odometry(
+            self._header(t_wall, "map"), self.base_frame,
+            msgs.PoseWithCovariance(
+                msgs.Pose(msgs.Point(*pose[:3]), msgs.quaternion_from_euler(roll, pitch, yaw)),
+                _spatial_covariance(self.dof, 1e-4, 1e-4)),
+            msgs.TwistWithCovariance(msgs.Twist(msgs.Vector3(*lin), msgs.Vector3(*ang)),
+                                     self.twist_covariance)))
 
     def _publish_odom(self, t_wall: float, dt: float) -> None:
         from clusterspace.io.ros2 import msgs
 
+        if self.dof != 3:
+            self._publish_odom_3d(t_wall)
+            return
         if self.has_odometry_sensor:
             vx, vy, w = self.odo_twist
             # Dead reckoning from the odometry readings, as a wheel-odometry driver does.
@@ -265,8 +387,11 @@ class SimulatedRobotNode:
                 if self.next_odom < t:
                     self.next_odom = t + self.odom_period
             if self.log is not None and t >= self.next_pose_log:
-                x, y, yaw = (float(c) for c in self.state.pose[0])
-                self.log.write(json.dumps({"wall": wall0 + t, "pose": [x, y, yaw]}) + "\n")
+                pose = [float(c) for c in self.state.pose[0]]
+                entry = {"wall": wall0 + t, "pose": pose}
+                if self.dof != 3:
+                    entry["velocity"] = [float(c) for c in self.state.velocity[0]]
+                self.log.write(json.dumps(entry) + "\n")
                 self.next_pose_log = max(self.next_pose_log + 0.1, t)
             tick += 1
             delay = t0 + tick * period - time.monotonic()
@@ -305,8 +430,9 @@ def main(argv: list[str] | None = None) -> int:
     ensure_dds_config()
     ns = normalize_namespace(args.namespace)
     parts = parts_from_scenario(args.scenario, args.index)
-    topics = ["odom"] + (["fix"] if any(hasattr(s, "cep_m") for s in parts.sensors) else []) \
-        + (["imu"] if any(hasattr(s, "sigma_rad") for s in parts.sensors) else [])
+    kinds = {type(s).__name__ for s in parts.sensors}
+    topics = ["odom"] + (["fix"] if kinds & {"GPS", "GPS3D"} else []) \
+        + (["imu"] if kinds & {"Compass", "AttitudeSensor"} else [])
     ep = RobotEndpoints(ns, resolve_domain_id(args.domain_id), publish=topics)
     log = open(args.log, "a", buffering=1) if args.log else None
     node = SimulatedRobotNode(parts, ep, parse_origin(args.origin), timeout=args.timeout,

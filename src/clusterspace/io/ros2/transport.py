@@ -16,7 +16,9 @@ topic          type                         robot (driver) side  controller side
 
 ``cmd_vel`` is in the robot's body frame (REP-103 ``base_link``: x forward, y left, z up):
 ``linear.x`` forward speed, ``linear.y`` lateral speed (holonomic robots only), ``angular.z``
-turn rate, counter-clockwise positive. :class:`VelocityBounds` clamps every command before it
+turn rate, counter-clockwise positive; 3-D robots also get ``linear.z`` (climb rate, 4-DOF
+robots in their yawed frame) and, 6-DOF robots, ``angular.x``, ``angular.y`` (body rates).
+:class:`VelocityBounds` clamps every command before it
 is published, whatever the caller asked for. A robot configured for
 ``geometry_msgs/TwistStamped`` (ROS 2 Jazzy's ``diff_drive_controller`` and Nav2 default)
 gets the stamp of the publishing time and ``frame_id`` ``<ns>/base_link``.
@@ -30,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from clusterspace.io.ros2.conventions import (
     dds_topic,
@@ -38,39 +41,177 @@ from clusterspace.io.ros2.conventions import (
     sensor_data_qos,
 )
 
-__all__ = ["CMD_TYPES", "ControllerEndpoints", "RobotEndpoints", "VelocityBounds", "participant"]
+__all__ = [
+    "CMD_TYPES",
+    "DOF_KINDS",
+    "ControllerEndpoints",
+    "RobotEndpoints",
+    "VelocityBounds",
+    "participant",
+]
 
 CMD_TYPES = ("twist", "twist_stamped")
 """``cmd_vel`` message types: ``geometry_msgs/Twist`` or ``geometry_msgs/TwistStamped``."""
 
 
+DOF_KINDS = ("planar", "4dof", "6dof")
+"""What a :class:`VelocityBounds` bounds: a ground robot, a 4-DOF or a 6-DOF robot."""
+
+
 @dataclass(frozen=True)
 class VelocityBounds:
-    """Bounds applied to every ``cmd_vel`` at the transport (m/s, rad/s)."""
+    """Bounds applied to every ``cmd_vel`` at the transport (m/s, rad/s).
+
+    By ``dof``:
+
+    ``"planar"`` (ground robots)
+        ``|(linear.x, linear.y)| <= linear``, ``|angular.z| <= angular``; ``linear.z``,
+        ``angular.x`` and ``angular.y`` are sent as 0.
+    ``"4dof"`` (multirotors, blimps, AUVs: pose ``(x, y, z, yaw)``)
+        ``|(linear.x, linear.y)| <= linear``, ``-descent <= linear.z <= climb``,
+        ``|angular.z| <= angular``; ``angular.x`` and ``angular.y`` (roll and pitch rates,
+        which such a robot does not take) are sent as 0.
+    ``"6dof"`` (rigid bodies)
+        ``|(linear.x, linear.y, linear.z)| <= linear`` and ``|(angular.x, angular.y,
+        angular.z)| <= angular`` (norms, as the robot model's limits).
+
+    A vector over its norm bound is scaled down (its direction kept); a command with any
+    non-finite entry becomes zero.
+    """
 
     linear: float = 1.0
-    """Bound on the norm of (linear.x, linear.y)."""
+    """Bound on the horizontal speed (planar, 4dof) or on the 3-D speed (6dof)."""
     angular: float = math.pi
-    """Bound on |angular.z|."""
+    """Bound on |angular.z| (planar, 4dof) or on the angular-rate norm (6dof)."""
+    climb: float = 0.0
+    """Bound on upward ``linear.z`` (4dof), m/s."""
+    descent: float = 0.0
+    """Bound on downward ``linear.z`` (4dof, a positive number), m/s."""
+    dof: str = "planar"
+    """``"planar"``, ``"4dof"`` or ``"6dof"``."""
 
     def __post_init__(self) -> None:
-        for name in ("linear", "angular"):
+        if self.dof not in DOF_KINDS:
+            raise ValueError(f"velocity bound dof: expected one of {DOF_KINDS}, got {self.dof!r}")
+        names = ("linear", "angular") + (("climb", "descent") if self.dof == "4dof" else ())
+        for name in names:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"velocity bound {name}: expected a positive number, got {v}")
 
     def clamp(self, vx: float, vy: float, wz: float) -> tuple[float, float, float, bool]:
-        """Bounded ``(vx, vy, wz, changed)``; any non-finite input gives a zero command."""
-        if not all(math.isfinite(c) for c in (vx, vy, wz)):
-            return 0.0, 0.0, 0.0, True
-        changed = False
-        speed = math.hypot(vx, vy)
-        if speed > self.linear:
-            s = self.linear / speed
-            vx, vy, changed = vx * s, vy * s, True
-        if abs(wz) > self.angular:
-            wz, changed = math.copysign(self.angular, wz), True
-        return float(vx), float(vy), float(wz), changed
+        """Bounded planar ``(vx, vy, wz, changed)``; any non-finite input gives a zero command."""
+        (vx, vy, _), (_, _, wz), changed = self.clamp_twist((vx, vy, 0.0), (0.0, 0.0, wz))
+        return vx, vy, wz, changed
+
+    def clamp_twist(
+        self, linear: Sequence[float], angular: Sequence[float]
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float], bool]:
+        """Bounded ``(linear, angular, changed)`` of a body-frame twist (see the class).
+
+        Examples
+        --------
+        >>> b = VelocityBounds(linear=3.0, angular=1.0, climb=2.0, descent=1.0, dof="4dof")
+        >>> b.clamp_twist((3.0, 4.0, -5.0), (0.3, 0.0, 2.0))
+        ((1.8, 2.4, -1.0), (0.0, 0.0, 1.0), True)
+        """
+        lin = [float(c) for c in linear]
+        ang = [float(c) for c in angular]
+        if len(lin) != 3 or len(ang) != 3:
+            raise ValueError(f"twist: expected 3 linear and 3 angular components, got "
+                             f"{len(lin)} and {len(ang)}")
+        zero = (0.0, 0.0, 0.0)
+        if not all(math.isfinite(c) for c in lin + ang):
+            return zero, zero, True
+        before = (tuple(lin), tuple(ang))
+        if self.dof == "6dof":
+            lin = _scaled(lin, self.linear)
+            ang = _scaled(ang, self.angular)
+        else:
+            lin[:2] = _scaled(lin[:2], self.linear)
+            if self.dof == "planar":
+                lin[2] = 0.0
+            else:
+                lin[2] = min(max(lin[2], -self.descent), self.climb)
+            ang = [0.0, 0.0, min(max(ang[2], -self.angular), self.angular)]
+        changed = (tuple(lin), tuple(ang)) != before
+        return (lin[0], lin[1], lin[2]), (ang[0], ang[1], ang[2]), changed
+
+
+    def violation(self, linear: Sequence[float], angular: Sequence[float]) -> str | None:
+        """Why a received twist is unacceptable (``None`` if it is within the bounds).
+
+        Names the field and the bound: any non-finite component (``"angular.y = nan:
+        expected a finite number"``), or a component over its bound. The components a robot
+        of this ``dof`` does not take (planar: ``linear.z``, ``angular.x``, ``angular.y``;
+        4dof: ``angular.x``, ``angular.y``) are only checked for being finite.
+        """
+        comps = [("linear", "xyz"[k], float(c)) for k, c in enumerate(linear)] + \
+            [("angular", "xyz"[k], float(c)) for k, c in enumerate(angular)]
+        for vec, axis, c in comps:
+            if not math.isfinite(c):
+                return f"{vec}.{axis} = {c}: expected a finite number"
+        lin, ang = [c for _, _, c in comps[:3]], [c for _, _, c in comps[3:]]
+
+        def over(value: float, bound: float) -> bool:
+            return value > bound * (1.0 + 1e-9) + 1e-9
+
+        if self.dof == "6dof":
+            v, w = math.sqrt(sum(c * c for c in lin)), math.sqrt(sum(c * c for c in ang))
+            if over(v, self.linear):
+                return f"|linear| = {v:.3g} m/s: expected at most {self.linear:g} m/s"
+            if over(w, self.angular):
+                return f"|angular| = {w:.3g} rad/s: expected at most {self.angular:g} rad/s"
+            return None
+        v = math.hypot(lin[0], lin[1])
+        if over(v, self.linear):
+            return (f"|(linear.x, linear.y)| = {v:.3g} m/s: expected at most "
+                    f"{self.linear:g} m/s")
+        if self.dof == "4dof":
+            if over(lin[2], self.climb):
+                return f"linear.z = {lin[2]:.3g} m/s: expected a climb of at most {self.climb:g}"
+            if over(-lin[2], self.descent):
+                return (f"linear.z = {lin[2]:.3g} m/s: expected a descent of at most "
+                        f"{self.descent:g}")
+        if over(abs(ang[2]), self.angular):
+            return f"angular.z = {ang[2]:.3g} rad/s: expected at most {self.angular:g} in size"
+        return None
+
+    @classmethod
+    def for_robot_model(cls, model: Any) -> VelocityBounds:
+        """The bounds of a 3-D robot model (:mod:`clusterspace.models.robots3d`): its own
+        limits. A limit the model leaves unbounded (``None``) is refused: a robot driven over
+        the network is bounded.
+
+        Raises
+        ------
+        ValueError
+            If the model is not a 3-D model, or a limit is ``None``.
+        """
+        def limit(name: str) -> float:
+            value = getattr(model, name, None)
+            if value is None:
+                raise ValueError(f"robots.{name}: a robot driven over ROS 2 needs a finite "
+                                 "bound")
+            return float(value)
+
+        kind = getattr(model, "model", "")
+        if kind == "rigid_body":
+            return cls(linear=limit("max_speed"), angular=limit("max_angular_rate"),
+                       dof="6dof")
+        if kind in ("multirotor", "blimp"):
+            return cls(linear=limit("max_speed"), angular=limit("max_yaw_rate"),
+                       climb=limit("max_climb_rate"), descent=limit("max_descent_rate"),
+                       dof="4dof")
+        raise ValueError(f"robot model: expected a 3-D model (multirotor, blimp, rigid_body), "
+                         f"got {kind!r}")
+
+
+def _scaled(v: list[float], bound: float) -> list[float]:
+    norm = math.sqrt(sum(c * c for c in v))
+    if norm <= bound:
+        return list(v)
+    return [c * bound / norm for c in v]
 
 
 def participant(domain_id: int):
@@ -155,7 +296,16 @@ class ControllerEndpoints:
     def publish_cmd(
         self, robot: int, vx: float, vy: float, wz: float
     ) -> tuple[float, float, float]:
-        """Publish a body-frame command to ``robot`` after clamping; returns what was sent."""
+        """Publish a planar body-frame command to ``robot`` after clamping; returns what was
+        sent."""
+        (vx, vy, _), (_, _, wz) = self.publish_twist(robot, (vx, vy, 0.0), (0.0, 0.0, wz))
+        return vx, vy, wz
+
+    def publish_twist(
+        self, robot: int, linear: Sequence[float], angular: Sequence[float]
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Publish a body-frame twist to ``robot`` after clamping
+        (:meth:`VelocityBounds.clamp_twist`); returns what was sent, ``(linear, angular)``."""
         import time
 
         from clusterspace.io.ros2.msgs import (
@@ -166,13 +316,13 @@ class ControllerEndpoints:
             stamp_from_seconds,
         )
 
-        vx, vy, wz, changed = self.bounds.clamp(vx, vy, wz)
+        lin, ang, changed = self.bounds.clamp_twist(linear, angular)
         self.sent_clamped += int(changed)
-        tw = Twist(Vector3(vx, vy, 0.0), Vector3(0.0, 0.0, wz))
+        tw = Twist(Vector3(*lin), Vector3(*ang))
         if self.cmd_types[robot] == "twist_stamped":
             tw = TwistStamped(Header(stamp_from_seconds(time.time()), self._cmd_frames[robot]), tw)
         self._writers[robot].write(tw)
-        return vx, vy, wz
+        return lin, ang
 
     def poll(self) -> list[tuple[int, str, object]]:
         """Every state sample received since the last call: ``(robot, topic, message)``."""

@@ -8,9 +8,12 @@ goes silent in the watchdog's eyes. The checks:
 - the stamp: nanoseconds below 1e9, not later than the receiver's clock plus
   ``future_tolerance``, not older than ``max_age``, and strictly after the last accepted stamp
   of the same topic (DDS best effort may reorder or duplicate);
-- the position: within ``max_coordinate`` of the origin, and not jumping from the last
+- the position (``(x, y)``, or ``(x, y, z)`` of a 3-D robot): within ``max_coordinate`` of
+  the origin, and not jumping from the last
   accepted one by more than ``max_speed * dt + max_jump`` (``max_jump`` covers sensor noise);
-- speeds: ``|v| <= max_speed`` and ``|omega| <= max_turn_rate``;
+- speeds: ``|v| <= max_speed`` and ``|omega| <= max_turn_rate`` (3-D robots: ``v`` is the
+  norm of the 3-D linear velocity; ``omega`` the yaw rate of a 4-DOF robot, the norm of a
+  6-DOF robot's angular velocity);
 - the quaternion: norm within 10 % of 1 (ROS does not normalise, but a zero or scaled
   quaternion is a bug upstream);
 - covariances: finite, symmetric, non-negative diagonal; all zeros is allowed (ROS's "unknown"
@@ -96,8 +99,7 @@ def check_covariance(cov: Sequence[float], size: int, allow_unknown_marker: bool
 @dataclass
 class _TopicState:
     stamp: float | None = None
-    x: float | None = None
-    y: float | None = None
+    position: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -120,7 +122,7 @@ class StateValidator:
         *,
         now_wall: float,
         stamp: tuple[int, int] | None,
-        position: tuple[float, float] | None = None,
+        position: tuple[float, ...] | None = None,
         quaternion: tuple[float, float, float, float] | None = None,
         speeds: tuple[float, float] | None = None,
         covariances: Sequence[tuple[Sequence[float], int, bool]] = (),
@@ -137,11 +139,12 @@ class StateValidator:
             The receiver's wall clock, s since the epoch.
         stamp : (sec, nanosec) or None
             The header stamp.
-        position : (x, y), optional
-            ENU position, m (after any geodetic conversion).
+        position : (x, y) or (x, y, z), optional
+            ENU position, m (after any geodetic conversion); 3-D robots give ``z`` too.
         quaternion : (x, y, z, w), optional
         speeds : (v, omega), optional
-            Speed (m/s, norm of the linear velocity) and turn rate (rad/s).
+            Speed (m/s, norm of the linear velocity) and turn rate (rad/s; for 6-DOF robots
+            the norm of the angular velocity).
         covariances : sequence of (values, size, allow_unknown_marker)
         fix_status : int, optional
             ``NavSatStatus.status``.
@@ -174,14 +177,14 @@ class StateValidator:
         if position is not None:
             if not _finite(position):
                 return "position not finite"
-            x, y = float(position[0]), float(position[1])
-            r = math.hypot(x, y)
+            pos = tuple(float(c) for c in position)
+            r = math.sqrt(sum(c * c for c in pos))
             if r > lim.max_coordinate:
                 return f"position {r:.3g} m from the origin (> {lim.max_coordinate:g})"
-            if prev.x is not None and prev.y is not None:
+            if prev.position is not None and len(prev.position) == len(pos):
                 dt = (t_msg - prev.stamp) if (t_msg is not None and prev.stamp is not None) else 1.0
                 bound = lim.max_speed * max(dt, 0.0) + lim.max_jump
-                jump = math.hypot(x - prev.x, y - prev.y)
+                jump = math.dist(pos, prev.position)
                 if jump > bound:
                     return f"position jumped {jump:.3g} m in {dt:.3g} s (bound {bound:.3g} m)"
         if quaternion is not None:
@@ -203,8 +206,9 @@ class StateValidator:
             if reason:
                 return reason
         # Accepted: remember it.
-        state = _TopicState(stamp=t_msg if t_msg is not None else prev.stamp, x=prev.x, y=prev.y)
+        state = _TopicState(stamp=t_msg if t_msg is not None else prev.stamp,
+                            position=prev.position)
         if position is not None:
-            state.x, state.y = float(position[0]), float(position[1])
+            state.position = tuple(float(c) for c in position)
         self._last[key] = state
         return None
