@@ -238,6 +238,14 @@ class RosHost:
         return self.procs.start_cmd(self._prefix() + [sys.executable, "-m", "clusterspace",
                                                       *args], log, env, **kw)
 
+    def start_robot_node(self, args: list[str], log: Path) -> subprocess.Popen:
+        """Start one simulated robot, ``python -m clusterspace.io.ros2.robot_node ARGS``."""
+        if not self.isolated:
+            args = [*args, "--domain-id", str(self.domain)]
+        return self.procs.start_cmd(self._prefix() + [sys.executable, "-m",
+                                                      "clusterspace.io.ros2.robot_node", *args],
+                                    log, loopback_env())
+
     def start_script(self, script: str, args: list[str], log: Path) -> subprocess.Popen:
         """Start ``tests/ros2_scripts/<script>`` with clusterspace's Python and defaults."""
         env = loopback_env()

@@ -159,22 +159,22 @@ class VelocityBounds:
         if self.dof == "6dof":
             v, w = math.sqrt(sum(c * c for c in lin)), math.sqrt(sum(c * c for c in ang))
             if over(v, self.linear):
-                return f"|linear| = {v:.3g} m/s: expected at most {self.linear:g} m/s"
+                return f"|linear| = {v:.3g} m/s: expected at most {self.linear:.3g} m/s"
             if over(w, self.angular):
-                return f"|angular| = {w:.3g} rad/s: expected at most {self.angular:g} rad/s"
+                return f"|angular| = {w:.3g} rad/s: expected at most {self.angular:.3g} rad/s"
             return None
         v = math.hypot(lin[0], lin[1])
         if over(v, self.linear):
             return (f"|(linear.x, linear.y)| = {v:.3g} m/s: expected at most "
-                    f"{self.linear:g} m/s")
+                    f"{self.linear:.3g} m/s")
         if self.dof == "4dof":
             if over(lin[2], self.climb):
-                return f"linear.z = {lin[2]:.3g} m/s: expected a climb of at most {self.climb:g}"
+                return f"linear.z = {lin[2]:.3g} m/s: expected a climb of at most {self.climb:.3g}"
             if over(-lin[2], self.descent):
                 return (f"linear.z = {lin[2]:.3g} m/s: expected a descent of at most "
-                        f"{self.descent:g}")
+                        f"{self.descent:.3g}")
         if over(abs(ang[2]), self.angular):
-            return f"angular.z = {ang[2]:.3g} rad/s: expected at most {self.angular:g} in size"
+            return f"angular.z = {ang[2]:.3g} rad/s: expected at most {self.angular:.3g} in size"
         return None
 
     @classmethod
