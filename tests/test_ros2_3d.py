@@ -331,22 +331,23 @@ def test_a_6dof_robot_node_flies_refuses_bad_twists_and_stops_on_command_timeout
     monkeypatch.setenv("CYCLONEDDS_URI", loopback_env()["CYCLONEDDS_URI"])
     import time
 
+    from clusterspace.io.ros2 import msgs
     from clusterspace.io.ros2.transport import ControllerEndpoints
 
     domain = fresh_domain()
     log = tmp_path / "robot.jsonl"
     procs = Procs()
-    # wide bounds: this test sends what a careless client would, past the robot's limits
-    ep = ControllerEndpoints(["/craft"], domain, topics=("odom",),
-                             bounds=VelocityBounds(linear=50.0, angular=50.0, dof="6dof"))
+    ep = ControllerEndpoints(["/craft"], domain, topics=("odom",))
 
     def entries() -> list[dict]:
         return read_jsonl(log)
 
     def drive(lin, ang, seconds: float) -> None:
+        # straight to the cmd_vel writer, past the controller's clamp: what a careless
+        # client could send
         t_end = time.time() + seconds
         while time.time() < t_end:
-            ep.publish_twist(0, lin, ang)
+            ep._writers[0].write(msgs.Twist(msgs.Vector3(*lin), msgs.Vector3(*ang)))
             time.sleep(0.05)
 
     try:
