@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -168,8 +169,16 @@ max_descent_rate = 1.0
 max_turn_rate = 45.0
 internal_step = 0.02
 
-[initial]
-cluster = { xc = 0.0, yc = 0.0, zc = 5.0, yawc = 0.0, pitchc = 0.0, rollc = 0.0, p = 4.0, q = 4.0, beta = 60.0 }
+[initial.cluster]
+xc = 0.0
+yc = 0.0
+zc = 5.0
+yawc = 0.0
+pitchc = 0.0
+rollc = 0.0
+p = 4.0
+q = 4.0
+beta = 60.0
 
 [sensors.gps]
 rate_hz = 10.0
@@ -185,7 +194,20 @@ type = "fused"
 
 [controller]
 law = "P"
-kp = { xc = 0.8, yc = 0.8, zc = 0.8, yawc = 0.8, pitchc = 0.8, rollc = 0.8, phi1 = 0.8, phi2 = 0.8, phi3 = 0.8, p = 0.8, q = 0.8, beta = 0.8 }
+
+[controller.kp]
+xc = 0.8
+yc = 0.8
+zc = 0.8
+yawc = 0.8
+pitchc = 0.8
+rollc = 0.8
+phi1 = 0.8
+phi2 = 0.8
+phi3 = 0.8
+p = 0.8
+q = 0.8
+beta = 0.8
 
 [controller.limits]
 robot_speed = 1.5
@@ -193,7 +215,16 @@ robot_turn_rate = 40.0
 
 [desired]
 type = "regulation"
-values = { xc = 2.0, yc = 1.0, zc = 7.0, yawc = 30.0, pitchc = 10.0, rollc = -8.0, p = 5.0, q = 5.0 }
+
+[desired.values]
+xc = 2.0
+yc = 1.0
+zc = 7.0
+yawc = 30.0
+pitchc = 10.0
+rollc = -8.0
+p = 5.0
+q = 5.0
 """
 
 SPACECRAFT = """
@@ -213,8 +244,13 @@ max_accel = 1.0
 max_angular_accel = 90.0
 internal_step = 0.02
 
-[initial]
-cluster = { xc = 0.0, yc = 0.0, zc = 10.0, yawc = 0.0, pitchc = 0.0, d = 4.0 }
+[initial.cluster]
+xc = 0.0
+yc = 0.0
+zc = 10.0
+yawc = 0.0
+pitchc = 0.0
+d = 4.0
 
 [sensors.gps]
 rate_hz = 10.0
@@ -230,7 +266,20 @@ type = "fused"
 
 [controller]
 law = "P"
-kp = { xc = 0.8, yc = 0.8, zc = 0.8, yawc = 0.8, pitchc = 0.8, rel_roll1 = 0.8, rel_pitch1 = 0.8, rel_yaw1 = 0.8, rel_roll2 = 0.8, rel_pitch2 = 0.8, rel_yaw2 = 0.8, d = 0.8 }
+
+[controller.kp]
+xc = 0.8
+yc = 0.8
+zc = 0.8
+yawc = 0.8
+pitchc = 0.8
+rel_roll1 = 0.8
+rel_pitch1 = 0.8
+rel_yaw1 = 0.8
+rel_roll2 = 0.8
+rel_pitch2 = 0.8
+rel_yaw2 = 0.8
+d = 0.8
 
 [controller.limits]
 robot_speed = 0.9
@@ -238,7 +287,16 @@ robot_turn_rate = 35.0
 
 [desired]
 type = "regulation"
-values = { xc = 1.0, yc = -0.5, zc = 11.0, yawc = 20.0, pitchc = 10.0, rel_roll1 = 15.0, rel_yaw2 = -10.0, d = 5.0 }
+
+[desired.values]
+xc = 1.0
+yc = -0.5
+zc = 11.0
+yawc = 20.0
+pitchc = 10.0
+rel_roll1 = 15.0
+rel_yaw2 = -10.0
+d = 5.0
 """
 
 
@@ -258,11 +316,11 @@ def _true_cluster(cl, logs: Path) -> np.ndarray | None:
 def test_3d_fleet_and_controller_over_dds_converge(tmp_path, procs, text, state):
     """``clusterspace fleet`` runs the 3-D robots, ``clusterspace control --transport ros2``
     flies them over DDS to the commanded 3-D cluster (observed in the robots' true poses)."""
-    from clusterspace.scenario import parse_scenario
+    from clusterspace.scenario import load_scenario
 
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(text)
-    sc = parse_scenario(text, "test")
+    sc = load_scenario(scenario)
     cl = cs.cluster(sc.cluster)
     want = dict(zip(cl.cluster_vars, _desired(sc, cl), strict=True))
     domain = fresh_domain()
@@ -277,6 +335,7 @@ def test_3d_fleet_and_controller_over_dds_converge(tmp_path, procs, text, state)
                        clog)
     assert wait_for(lambda: "all robots present" in clog.read_text(), 180), \
         clog.read_text() + (tmp_path / "fleet.log").read_text()
+    t_start = time.monotonic()
 
     def errors() -> dict[str, float] | None:
         C = _true_cluster(cl, logs)
@@ -293,7 +352,8 @@ def test_3d_fleet_and_controller_over_dds_converge(tmp_path, procs, text, state)
             for k, v in enumerate(cl.cluster_vars))
 
     assert wait_for(converged, 90, interval=0.25), (errors(), clog.read_text())
-    print("converged:", {k: round(v, 4) for k, v in errors().items()})
+    print(f"converged {time.monotonic() - t_start:.1f} s after the start:",
+          {k: round(float(v), 4) for k, v in errors().items()})
     ctrl.send_signal(signal.SIGTERM)  # the operator ends the run: results are written
     assert ctrl.wait(90) == 0, clog.read_text()
     assert fleet.poll() is None, (tmp_path / "fleet.log").read_text()
@@ -329,8 +389,6 @@ def test_a_6dof_robot_node_flies_refuses_bad_twists_and_stops_on_command_timeout
     NaN twist and one beyond its limits are refused with the field and bound named (the
     robot stops); when commands stop it times out to zero velocity and stands still."""
     monkeypatch.setenv("CYCLONEDDS_URI", loopback_env()["CYCLONEDDS_URI"])
-    import time
-
     from clusterspace.io.ros2 import msgs
     from clusterspace.io.ros2.transport import ControllerEndpoints
 
@@ -351,7 +409,7 @@ def test_a_6dof_robot_node_flies_refuses_bad_twists_and_stops_on_command_timeout
             time.sleep(0.05)
 
     try:
-        robot = procs.start(["-m", "clusterspace.io.ros2.robot_node", "spacecraft-3", "--index",
+        procs.start(["-m", "clusterspace.io.ros2.robot_node", "spacecraft-3", "--index",
                              "0", "--namespace", "/craft", "--domain-id", str(domain),
                              "--duration", "120", "--log", str(log)], tmp_path / "robot.out")
         assert wait_for(lambda: ep.matched_robots() == [True] and ep.poll(), 60), \
@@ -474,7 +532,8 @@ def test_rclpy_flies_a_4dof_robot_and_reads_its_3d_odometry(tmp_path, host):
     dz = last["position"][2] - first["position"][2]
     assert 0.4 < dz < 1.6, r
     q0, q1 = (Quaternion(*d["quaternion"]) for d in (first, last))
-    (r0, p0, y0), (r1, p1, y1) = euler_from_quaternion(q0), euler_from_quaternion(q1)
+    y0 = euler_from_quaternion(q0)[2]
+    r1, p1, y1 = euler_from_quaternion(q1)
     assert 0.3 < wrap_angle(y1 - y0) < 1.3, (y0, y1)
     assert abs(r1) < 1e-9 and abs(p1) < 1e-9  # roll/pitch rates ignored by a 4-DOF body
     # the twist: climb rate and yaw rate in the body frame, no roll/pitch rate
