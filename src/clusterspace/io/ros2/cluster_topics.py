@@ -6,7 +6,8 @@ to the cluster namespace (default ``/cluster``):
 =========================== ============================= ===================================
 topic                       type                          content
 =========================== ============================= ===================================
-``cluster/estimated_pose``  ``geometry_msgs/PoseStamped`` cluster frame (xc, yc, thc) in
+``cluster/estimated_pose``  ``geometry_msgs/PoseStamped`` cluster frame (xc, yc, thc; 3-D:
+                                                          xc, yc, zc, yawc, pitchc, rollc) in
                                                           ``map``, from the estimated poses
 ``cluster/desired_pose``    ``geometry_msgs/PoseStamped`` desired cluster frame in ``map``
 ``cluster/estimated_state`` ``sensor_msgs/JointState``    the full cluster vector, named
@@ -30,7 +31,8 @@ topic                type                          effect
 ==================== ============================= =========================================
 ``/goal_pose``       ``geometry_msgs/PoseStamped`` move the cluster frame there (RViz's
                                                    "2D Goal Pose"), shape kept; ``frame_id``
-                                                   must be ``map``
+                                                   must be ``map``; x, y and heading only
+                                                   (a 3-D cluster keeps zc, pitchc, rollc)
 ``cluster/setpoint`` ``sensor_msgs/JointState``    the full cluster vector: every variable
                                                    once, finite, angles within +-360 deg
 ``cluster/estop``    ``std_msgs/Bool``             ``true``: e-stop (latched)
@@ -131,10 +133,7 @@ class ClusterTopics:
         self.min_separation = float(min_separation)
         self.robot_frames = tuple(f"{normalize_namespace(ns).strip('/')}/base_link_estimate"
                                   for ns in namespaces)
-        try:
-            self._frame_index = tuple(self.names.index(v) for v in ("xc", "yc", "thc"))
-        except ValueError:
-            self._frame_index = None  # a cluster without a planar frame: no pose topics
+        self._frame_index = _frame_indices(self.names)  # None: no pose topics
         self._on_estop, self._on_resume = on_estop, on_resume
         ns = normalize_namespace(namespace)
         q = default_qos()
@@ -267,7 +266,8 @@ class ClusterTopics:
         from clusterspace.io.ros2.msgs import yaw_from_quaternion
 
         if self._frame_index is None:
-            return f"cluster {self.cluster.name} has no planar frame (xc, yc, thc)"
+            return (f"cluster {self.cluster.name} has no cluster frame (xc, yc and thc or "
+                    "yawc)")
         if m.header.frame_id.lstrip("/") != self.world_frame:
             return (f"header.frame_id {m.header.frame_id!r}: expected {self.world_frame!r}")
         p, q = m.pose.position, m.pose.orientation
@@ -281,7 +281,9 @@ class ClusterTopics:
             base = self._base.copy() if getattr(self, "_base", None) is not None else None
         if base is None:
             return "no desired state yet (the controller has not ticked)"
-        ix, iy, it = self._frame_index
+        # x, y and heading only: a 3-D cluster keeps its altitude, pitch and roll (RViz's
+        # "2D Goal Pose" sends z = 0; full 3-D setpoints go through cluster/setpoint)
+        ix, iy, _iz, it, _ip, _ir = self._frame_index
         base[ix], base[iy], base[it] = p.x, p.y, yaw_from_quaternion(q)
         return base
 
@@ -312,7 +314,7 @@ class ClusterTopics:
             R = np.asarray(self.cluster.inverse(C), dtype=float).reshape(self.cluster.n, -1)
         except Exception as exc:
             return f"no robot poses for this cluster state ({exc})"
-        xy = R[:, :2]
+        xy = R[:, :2] if R.shape[1] == 3 else R[:, :3]  # 3-D robots: (x, y, z)
         d = np.sqrt(((xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1))
         d[np.diag_indices_from(d)] = np.inf
         if d.min() < self.min_separation:
@@ -339,21 +341,25 @@ class ClusterTopics:
             self._w["estimated_state"].write(msgs.JointState(
                 hdr, list(self.names), [float(v) for v in C_hat], [], []))
         if self._frame_index is not None:
-            ix, iy, it = self._frame_index
+            ix, iy, iz, it, ip, ir = self._frame_index
             for key, C, frame in (("desired_pose", C_des, "cluster_desired"),
                                   ("estimated_pose", rec.C_hat, "cluster")):
                 if C is None:
                     continue
-                q = msgs.quaternion_from_yaw(float(C[it]))
+                C = np.asarray(C, dtype=float)
+                z = 0.0 if iz is None else float(C[iz])
+                q = _orientation(float(C[it]), None if ip is None else float(C[ip]),
+                                 None if ir is None else float(C[ir]))
                 self._w[key].write(msgs.PoseStamped(
-                    hdr, msgs.Pose(msgs.Point(float(C[ix]), float(C[iy]), 0.0), q)))
+                    hdr, msgs.Pose(msgs.Point(float(C[ix]), float(C[iy]), z), q)))
                 tfs.append(msgs.TransformStamped(hdr, frame, msgs.Transform(
-                    msgs.Vector3(float(C[ix]), float(C[iy]), 0.0), q)))
+                    msgs.Vector3(float(C[ix]), float(C[iy]), z), q)))
         if rec.R_hat is not None:
             R = np.asarray(rec.R_hat, dtype=float).reshape(self.cluster.n, -1)
-            for frame, (x, y, th) in zip(self.robot_frames, R[:, :3], strict=False):
+            for frame, pose in zip(self.robot_frames, R, strict=False):
+                xyz, q = _robot_frame(pose)
                 tfs.append(msgs.TransformStamped(hdr, frame, msgs.Transform(
-                    msgs.Vector3(float(x), float(y), 0.0), msgs.quaternion_from_yaw(float(th)))))
+                    msgs.Vector3(*xyz), q)))
         if tfs:
             self._w["tf"].write(msgs.TFMessage(tfs))
         self.published_ticks += 1
@@ -363,3 +369,36 @@ class ClusterTopics:
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=2.0)
+
+
+def _frame_indices(names: tuple[str, ...]) -> tuple | None:
+    """Indices of the cluster frame's ``(xc, yc, zc, heading, pitchc, rollc)`` in the cluster
+    vector (``None`` for those a cluster lacks; heading is ``thc`` or, 3-D, ``yawc``), or
+    ``None`` without a cluster frame."""
+    def at(v: str) -> int | None:
+        return names.index(v) if v in names else None
+
+    heading = at("thc") if "thc" in names else at("yawc")
+    if at("xc") is None or at("yc") is None or heading is None:
+        return None
+    return at("xc"), at("yc"), at("zc"), heading, at("pitchc"), at("rollc")
+
+
+def _orientation(yaw: float, pitch: float | None, roll: float | None):
+    """The quaternion of a frame: yaw only (planar) or ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    from clusterspace.io.ros2 import msgs
+
+    if pitch is None and roll is None:
+        return msgs.quaternion_from_yaw(yaw)
+    return msgs.quaternion_from_euler(roll or 0.0, pitch or 0.0, yaw)
+
+
+def _robot_frame(pose: np.ndarray):
+    """``((x, y, z), quaternion)`` of a robot's pose: ``(x, y, yaw)``, ``(x, y, z, yaw)`` or
+    ``(x, y, z, roll, pitch, yaw)``."""
+    p = [float(v) for v in pose]
+    if len(p) == 3:
+        return (p[0], p[1], 0.0), _orientation(p[2], None, None)
+    if len(p) == 4:
+        return (p[0], p[1], p[2]), _orientation(p[3], None, None)
+    return (p[0], p[1], p[2]), _orientation(p[5], p[4], p[3])
