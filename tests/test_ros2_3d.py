@@ -544,3 +544,71 @@ def test_rclpy_flies_a_4dof_robot_and_reads_its_3d_odometry(tmp_path, host):
     assert 0 < last["pose_cov_diag"][2] < 0.01
     cmds = [d for d in read_jsonl(log) if "vz" in d]
     assert any(abs(d["vz"] - 0.5) < 1e-12 and abs(d["wx"] - 0.3) < 1e-12 for d in cmds)
+
+
+# ----------------------------------------------------------------------------- cluster topics
+def test_cluster_topics_carry_the_3d_cluster_frame_and_robot_poses(monkeypatch):
+    """/tf and /cluster/estimated_pose of a 6-DOF cluster: position with zc, the quaternion
+    of (rollc, pitchc, yawc), each robot's full 3-D pose; a /goal_pose keeps zc."""
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_env()["CYCLONEDDS_URI"])
+    from types import SimpleNamespace
+
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+
+    from clusterspace.io.ros2 import msgs
+    from clusterspace.io.ros2.cluster_topics import ClusterTopics
+    from clusterspace.io.ros2.conventions import default_qos
+
+    cl = cs.cluster("triangle3_6dof")
+    values = {"xc": 1.0, "yc": 2.0, "zc": 10.0, "yawc": 0.4, "pitchc": -0.2, "rollc": 0.3,
+              "p": 8.0, "q": 8.0, "beta": 1.0}
+    C = np.array([values.get(v, 0.0) for v in cl.cluster_vars])
+    R = np.asarray(cl.inverse(C), dtype=float)
+    dp = DomainParticipant(fresh_domain())
+    ct = ClusterTopics(dp, cl, ["/craft1", "/craft2", "/craft3"], on_estop=lambda r: None,
+                       on_resume=lambda: None)
+    q = default_qos()
+    try:
+        tf = DataReader(dp, Topic(dp, "rt/tf", msgs.TFMessage, qos=q), qos=q)
+        pose = DataReader(dp, Topic(dp, "rt/cluster/estimated_pose", msgs.PoseStamped, qos=q),
+                          qos=q)
+        goal = DataWriter(dp, Topic(dp, "rt/goal_pose", msgs.PoseStamped, qos=q), qos=q)
+        rec = SimpleNamespace(C_des=C, dC_des=np.zeros_like(C), C_hat=C, R_hat=R)
+        got: dict = {}
+
+        def received() -> bool:
+            ct.publish_tick(rec, 1_800_000_000.0)
+            for m in tf.take(N=10):
+                got.update({t.child_frame_id: t.transform for t in m.transforms})
+            for m in pose.take(N=10):
+                got["pose"] = m.pose
+            return "pose" in got and "craft3/base_link_estimate" in got
+
+        assert wait_for(received, 20, interval=0.1), got
+        want_q = quaternion_from_euler(0.3, -0.2, 0.4)
+        for p, o in ((got["pose"].position, got["pose"].orientation),
+                     (got["cluster"].translation, got["cluster"].rotation)):
+            assert (p.x, p.y, p.z) == pytest.approx((1.0, 2.0, 10.0))
+            assert (o.x, o.y, o.z, o.w) == pytest.approx((want_q.x, want_q.y, want_q.z,
+                                                           want_q.w))
+        for i in range(3):
+            t = got[f"craft{i + 1}/base_link_estimate"]
+            x, y, z, roll, pitch, yaw = R[6 * i: 6 * i + 6]
+            assert (t.translation.x, t.translation.y, t.translation.z) == pytest.approx(
+                (x, y, z))
+            assert np.allclose(rotation_from_quaternion(t.rotation),
+                               rotation_matrix(roll, pitch, yaw), atol=1e-12)
+        assert wait_for(lambda: bool(goal.get_matched_subscriptions()), 20)
+        goal.write(msgs.PoseStamped(msgs.Header(frame_id="map"), msgs.Pose(
+            msgs.Point(3.0, -1.0, 0.0), quaternion_from_yaw(1.0))))
+        sp = []
+        assert wait_for(lambda: sp.append(ct.take_setpoint()) or sp[-1] is not None, 20), \
+            ct.events
+        new = dict(zip(cl.cluster_vars, sp[-1], strict=True))
+        assert (new["xc"], new["yc"], new["yawc"]) == pytest.approx((3.0, -1.0, 1.0))
+        assert (new["zc"], new["pitchc"], new["rollc"]) == pytest.approx((10.0, -0.2, 0.3))
+    finally:
+        ct.close()
