@@ -27,9 +27,19 @@ dead-reckoned pose (1 cm)^2 plus (2 % of the distance travelled)^2 and (0.01 rad
 (1 cm/s)^2 and (0.01 rad/s)^2 for the true velocity), and 1e-9 on ``linear.y`` of a
 differential-drive robot, which cannot slide sideways.
 
+3-D robots (4-DOF multirotors and blimps, 6-DOF rigid bodies; :mod:`clusterspace.models.
+robots3d`) take ``linear.x, y, z`` and ``angular.z`` (4-DOF; roll and pitch rates are
+ignored, a blimp also ignores ``linear.y``) or the whole twist (6-DOF) in the body frame,
+refuse a twist with a non-finite component or one beyond their limits (zero command, the
+reason on stderr and in the log), and publish ``odom`` with the true 3-D pose (frame ``map``,
+quaternion of ``Rz(yaw) Ry(pitch) Rx(roll)``) and body twist, ``fix`` with the GPS3D fix's
+altitude and ``imu`` with the AHRS attitude; barometer readings are not published.
+
 Optionally the robot writes a JSON-lines log (``--log``): every received command, every
 command timeout, and its true pose at 10 Hz (the ground truth a real robot lacks), with
-wall-clock times; the tests read it to see what the robot received and did.
+wall-clock times (3-D robots: also ``vz, wx, wy`` of each command, ``"rejected"`` with the
+reason of a refused one, and their body velocity beside the pose); the tests read it to see
+what the robot received and did.
 """
 
 from __future__ import annotations
