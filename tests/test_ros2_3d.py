@@ -151,6 +151,30 @@ def test_plant_configuration_of_the_bundled_3d_scenarios():
         Ros2PlantConfig(namespaces=("/a",), dof=6, command_names=craft.command_names)
 
 
+def test_robot_nodes_of_the_bundled_3d_scenarios_map_twists_to_their_commands():
+    """Each 3-D model takes its Twist fields (4-DOF: roll and pitch rates ignored; a blimp
+    ignores linear.y) and refuses NaN or out-of-bounds twists, naming the field."""
+    from clusterspace.io.ros2.geo import DEFAULT_ORIGIN
+    from clusterspace.io.ros2.msgs import Twist, Vector3
+    from clusterspace.io.ros2.robot_node import SimulatedRobotNode, parts_from_scenario
+
+    tw = Twist(Vector3(0.3, 0.2, -0.4), Vector3(0.05, -0.06, 0.1))
+    expect = {"drones-3": (4, [[0.3, 0.2, -0.4, 0.1]]),
+              "blimps-2": (4, [[0.3, -0.4, 0.1]]),
+              "spacecraft-3": (6, [[0.3, 0.2, -0.4, 0.05, -0.06, 0.1]])}
+    for name, (dof, row) in expect.items():
+        parts = parts_from_scenario(name, 1)
+        assert parts.dof == dof and parts.pose0.shape == (dof,)
+        node = SimulatedRobotNode(parts, None, DEFAULT_ORIGIN)
+        cmd, reason = node.twist_to_command(tw)
+        assert reason is None, (name, reason)
+        np.testing.assert_allclose(cmd, row, err_msg=name)
+        bad, reason = node.twist_to_command(Twist(Vector3(0.0, 0.0, math.inf), Vector3()))
+        assert reason == "linear.z = inf: expected a finite number" and not bad.any()
+        fast, reason = node.twist_to_command(Twist(Vector3(0.0, 0.0, 9.0), Vector3()))
+        assert reason is not None and "9" in reason and not fast.any(), name
+
+
 # ----------------------------------------------------------------------------- fleets
 DRONES = """
 name = "ros2-drones"
