@@ -4,7 +4,9 @@
     Starts the scenario's robots as separate processes, one per robot
     (:mod:`.robot_node`), each a simulated ROS 2 driver on ``<ns>/cmd_vel`` and ``<ns>/odom``
     (plus ``fix`` and ``imu``). Runs until interrupted (or ``--duration``); a robot process
-    that dies is reported and the others keep running, as on a real field.
+    that dies is reported and the others keep running, as on a real field. 3-D scenarios
+    (4-DOF multirotors and blimps, 6-DOF rigid bodies) start 3-D robots: full 3-D ``Twist``
+    in, 3-D ``Odometry``, ``NavSatFix`` with altitude and ``Imu`` attitude out.
 
 ``control SCENARIO --transport ros2``
     Runs the cluster controller (the sim layer's ``Session``) against robots over DDS with a
