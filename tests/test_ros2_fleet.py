@@ -144,16 +144,19 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
                         "--domain-id", str(domain), "--out", str(out), "--duration", "60"],
                        clog, stdin=subprocess.PIPE)
     assert wait_for(lambda: "all robots present" in clog.read_text(), 100), clog.read_text()
-    time.sleep(3.0)  # moving along the trajectory
     pids = _pids(flog)
     assert pids and len(pids) == 3
-    assert any(abs(c[1]) > 0.05 for c in robot_commands(logs / "robot1.jsonl"))
+    # moving along the trajectory
+    assert wait_for(lambda: any(abs(c[1]) > 0.05
+                                for c in robot_commands(logs / "robot1.jsonl")), 30, interval=0.2)
     t_kill = time.time()
     os.kill(pids[1], signal.SIGKILL)  # robot 2 dies without a word
 
     assert wait_for(lambda: "watchdog tripped" in clog.read_text(), 5), clog.read_text()
     assert "/robot2 silent" in clog.read_text()
-    time.sleep(1.0)
+    assert wait_for(lambda: all(any(c[0] > t_kill and c[1:] == (0.0, 0.0, 0.0)
+                                    for c in robot_commands(logs / f"{r}.jsonl"))
+                                for r in ("robot1", "robot3")), 15, interval=0.2)
     for r in ("robot1", "robot3"):
         cmds = [c for c in robot_commands(logs / f"{r}.jsonl") if c[0] > t_kill]
         zero = [c for c in cmds if c[1:] == (0.0, 0.0, 0.0)]
@@ -171,9 +174,11 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
                  "--namespace", "/robot2", "--domain-id", str(domain), "--duration", "120", "--log",
                  str(logs / "robot2-restarted.jsonl")], tmp_path / "robot2b.log")
     assert wait_for(lambda: "/robot2 reporting again" in clog.read_text(), 40), clog.read_text()
-    time.sleep(1.0)
-    held = [c for c in robot_commands(logs / "robot1.jsonl") if c[0] > t_back]
-    assert held and all(c[1:] == (0.0, 0.0, 0.0) for c in held)
+    def held() -> list:
+        return [c for c in robot_commands(logs / "robot1.jsonl") if c[0] > t_back]
+
+    assert wait_for(lambda: len(held()) >= 5, 15, interval=0.2)  # half a second of commands or more
+    assert all(c[1:] == (0.0, 0.0, 0.0) for c in held())
 
     def resume() -> bool:
         # Refused while any robot is silent (a loaded machine can starve one briefly): retry.
@@ -184,9 +189,12 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
 
     assert wait_for(resume, 15, interval=0.2), clog.read_text()
     t_resume = time.time()
-    time.sleep(1.5)
-    after = [c for c in robot_commands(logs / "robot1.jsonl") if c[0] > t_resume + 0.2]
-    assert any(abs(c[1]) > 0.01 or abs(c[3]) > 0.01 for c in after), after[:5]
+
+    def moving_again() -> bool:
+        return any(abs(c[1]) > 0.01 or abs(c[3]) > 0.01 for c in robot_commands(
+            logs / "robot1.jsonl") if c[0] > t_resume + 0.2)
+
+    assert wait_for(moving_again, 20, interval=0.2), robot_commands(logs / "robot1.jsonl")[-5:]
 
     ctrl.send_signal(signal.SIGTERM)  # the operator ends the run: results are written
     assert ctrl.wait(60) == 0, clog.read_text()
