@@ -16,8 +16,10 @@ Usage::
 
     PYTHONPATH=src python benchmarks/bench_sim.py [--repeats 3] [--out benchmarks/bench_sim.json]
 
-Prints the figures and writes them to JSON. Timings on a shared machine vary with its load:
-compare the figures with their baseline, measured in the same run.
+``simulate("paper-fig7")``, the public path (the loop, the compact recording and the
+metrics), is timed the same way. Prints the figures and writes them to JSON. Timings on a
+shared machine vary with its load: compare the figures with their baseline, measured in the
+same run.
 """
 
 from __future__ import annotations
@@ -56,6 +58,24 @@ def sim_speed(repeats: int, **plant_options) -> dict:
             "speed_x_real_time": sim_t / best}
 
 
+def simulate_speed(repeats: int) -> dict:
+    """Simulated seconds per wall second of ``clusterspace.sim.simulate("paper-fig7")``, the
+    public path (building the session, the loop, the compact recording and the metrics),
+    best of ``repeats``."""
+    from clusterspace.sim import simulate
+
+    sc = load_scenario("paper-fig7")
+    simulate(sc)  # load the compiled parts first
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate(sc)
+        walls.append(time.perf_counter() - t0)
+    sim_t = sc.n_ticks / sc.servo_rate_hz
+    return {"simulated_s": sim_t, "wall_s_best": min(walls), "wall_s_all": walls,
+            "speed_x_real_time": sim_t / min(walls)}
+
+
 _FIRST_RUN = """
 import time
 t0 = time.perf_counter()
@@ -91,6 +111,7 @@ def main() -> None:
 
     speed = sim_speed(args.repeats)
     speed["rollout_backend"] = build_plant("paper-fig7")._rollout(0.005, 20).backend
+    public = simulate_speed(args.repeats)
     numpy_rollout = sim_speed(args.repeats, backend="numpy")
     base = sim_speed(args.repeats, vectorised=False)
     first = first_run()
@@ -98,6 +119,7 @@ def main() -> None:
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
                     "processor": platform.processor() or platform.machine()},
         "paper_fig7_speed": speed,
+        "paper_fig7_simulate_speed": public,
         "paper_fig7_speed_numpy_rollout": numpy_rollout,
         "paper_fig7_speed_baseline_plain_plant": base,
         "paper_fig7_first_run_in_a_fresh_process": first,
@@ -108,6 +130,8 @@ def main() -> None:
           f"rollout (numpy rollout: {numpy_rollout['speed_x_real_time']:.0f}x; "
           f"plain plant: {base['speed_x_real_time']:.0f}x; "
           f"{result['plant_speedup_vs_baseline']:.1f}x faster)")
+    print(f"paper-fig7 through simulate() (metrics included): {public['wall_s_best']:.3f} s "
+          f"= {public['speed_x_real_time']:.0f}x real time")
     print(f"paper-fig7 once in a fresh process (loading numba's cached rollout included): "
           f"{first['wall_s']:.2f} s = {first['speed_x_real_time']:.0f}x real time")
     args.out.write_text(json.dumps(result, indent=2) + "\n")

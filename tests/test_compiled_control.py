@@ -209,6 +209,32 @@ def test_fused_tick_leaves_earlier_states_and_infos_unchanged():
     assert kept[2][1].inverse_jacobian is not kept[1][1].inverse_jacobian
 
 
+def test_fused_tick_takes_its_own_last_state_as_it_takes_any_other():
+    """The servo loop hands back the state the fused tick returned (taken without checks);
+    the same states rebuilt as new objects (checked), and an older state given again, give
+    the same ticks."""
+    from dataclasses import replace
+
+    cl = cs.cluster("triangle3")
+    gains = Gains(kp={"xc": 1.0, "p": 0.5}, kd={"yc": 0.3}, ki={"q": 0.2}, d_filter_s=0.3)
+    a = ClusterController(cl, gains, backend="numba", jacobian_every=3)
+    b = ClusterController(cl, gains, backend="numba", jacobian_every=3)
+    C = cl.forward(np.array([0, 0, 0, 10, 0, 0, 0, 10, 0.0]))
+    sa, sb = a.initial_state(), b.initial_state()
+    states = []
+    for k in range(9):
+        C_hat = C + 0.02 * k
+        ra = a.step(sa, C_hat, C + 1.0, None, 0.1)
+        rb = b.step(replace(sb), C_hat, C + 1.0, None, 0.1)  # never b's own last state
+        assert_same_tick(ra, rb)
+        sa, sb = ra[1], rb[1]
+        states.append(sa)
+    again = a.step(states[4], C, C + 1.0, None, 0.1)  # an older state: the checked path
+    assert_same_tick(again, b.step(replace(states[4]), C, C + 1.0, None, 0.1))
+    assert_same_tick(a.step(sa, C, C + 1.0, None, 0.1), b.step(replace(sa), C, C + 1.0,
+                                                              None, 0.1))
+
+
 def test_fused_tick_accepts_what_the_general_path_accepts():
     """Lists, integer arrays and states built by hand take the checked path and give the
     same command; bad shapes are refused naming the input."""

@@ -143,6 +143,34 @@ def test_raw_kernel_equals_the_numpy_reference(n):
 
 
 @pytest.mark.parametrize("cls", [FusedEstimator, RawEstimator])
+def test_a_list_of_batches_is_fused_as_the_same_records(cls):
+    """What the simulated plant delivers (a list of batches only, a field sample's among
+    them) gives the estimate the same measurements give as per-robot records, compiled and
+    plain; the field samples are left alone."""
+    from clusterspace.models.sensors import FieldSample
+
+    rng = np.random.default_rng(3)
+    n = 4
+    ests = {(form, b): cls(n, backend=b) for form in ("batches", "records")
+            for b in ("numba", "numpy")}
+    for k in range(40):
+        t = 0.1 * k
+        batches = [
+            MeasurementBatch(GPSFix, t - 0.05, rng.permutation(n)[:3].astype(np.intp),
+                             rng.normal(0, 5, (3, 2))),
+            MeasurementBatch(FieldSample, t, np.arange(n, dtype=np.intp), rng.random((n, 1))),
+            MeasurementBatch(CompassReading, t, np.arange(n, dtype=np.intp),
+                             rng.uniform(-4, 4, (n, 1))),
+        ]
+        records = [r for b in batches if b.kind is not FieldSample for r in b.records()]
+        got = {key: est.update(t, batches if key[0] == "batches" else records)
+               for key, est in ests.items()}
+        for value in got.values():
+            _same(value, got[("records", "numpy")])
+    assert all(est.ready for est in ests.values())
+
+
+@pytest.mark.parametrize("cls", [FusedEstimator, RawEstimator])
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_bad_measurements_are_refused_naming_the_field_and_change_nothing(cls, backend):
     est = cls(3, backend=backend)

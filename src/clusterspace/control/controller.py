@@ -75,6 +75,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clusterspace.base import FLOAT64 as _F64
 from clusterspace.base import (
     SingularConfigurationError,
     kernel_digest,
@@ -1250,6 +1251,10 @@ class ClusterController:
                 and N <= self.inverse.dense_limit):
             self._tick = compiled_tick(cluster)
         self._no_matrix = np.zeros((N, N))  # what the fused tick reads when J^-1 is evaluated
+        self._square = (N, N)
+        self._out_shape, self._out_shape_held = (N + 5, N), (5, N)
+        # the state the fused tick returned last: the next tick takes it without checks
+        self._last_fused: ControllerState | None = None
         self._zeros_in = np.zeros(N)  # writable zeros: numba types read-only arrays apart
         if self.backend == "numba":
             self._warm_up()
@@ -1333,9 +1338,10 @@ class ClusterController:
             Command in cluster space, condition number, saturation and guard flags.
         """
         if (self._tick is not None and type(C_hat) is type(C_des) is np.ndarray
-                and _f64(C_hat) and _f64(C_des) and C_hat.shape == C_des.shape == self._shape
-                and (dC_des is None or (type(dC_des) is np.ndarray and _f64(dC_des)
-                                        and dC_des.shape == self._shape))
+                and C_hat.shape == C_des.shape == self._shape
+                and (C_hat.dtype is _F64 or _f64(C_hat)) and (C_des.dtype is _F64 or _f64(C_des))
+                and (dC_des is None or (type(dC_des) is np.ndarray and dC_des.shape == self._shape
+                                        and (dC_des.dtype is _F64 or _f64(dC_des))))
                 and 0 < dt < math.inf):
             # the servo loop's case: (N,) float64 arrays in, everything else in one call
             return self._step_fused(state, C_hat, C_des, dC_des, dt)
@@ -1400,39 +1406,53 @@ class ClusterController:
         out earlier never change (``ControllerState`` stays immutable in effect).
         """
         tick = state.tick + 1
-        e_prev, de_prev, integral = state.e_prev, state.de_filtered, state.integral
-        has_prev = e_prev is not None
-        if not has_prev:
-            e_prev = self._zeros_in
-        # one check of the state's arrays (the last tick's, in the servo loop)
-        if not (type(e_prev) is type(de_prev) is type(integral) is np.ndarray
-                and _f64(e_prev) and _f64(de_prev) and _f64(integral)
-                and e_prev.shape == de_prev.shape == integral.shape == self._shape):
-            e_prev = self._check(e_prev, "state.e_prev")
-            de_prev = self._check(de_prev, "state.de_filtered")
-            integral = self._check(integral, "state.integral")
-        Ji = state.inverse_jacobian
+        if state is self._last_fused:
+            # the state this path returned last (the servo loop's case): its arrays are rows
+            # of the last tick's output, (N,) float64 already, and its J^-1 a dense matrix
+            e_prev, de_prev, integral = state.e_prev, state.de_filtered, state.integral
+            has_prev = True
+            Ji = state.inverse_jacobian
+        else:
+            e_prev, de_prev, integral = state.e_prev, state.de_filtered, state.integral
+            has_prev = e_prev is not None
+            if not has_prev:
+                e_prev = self._zeros_in
+            # one check of the state's arrays
+            if not (type(e_prev) is type(de_prev) is type(integral) is np.ndarray
+                    and _f64(e_prev) and _f64(de_prev) and _f64(integral)
+                    and e_prev.shape == de_prev.shape == integral.shape == self._shape):
+                e_prev = self._check(e_prev, "state.e_prev")
+                de_prev = self._check(de_prev, "state.de_filtered")
+                integral = self._check(integral, "state.integral")
+            Ji = state.inverse_jacobian
+            if Ji is not None and not (type(Ji) is np.ndarray and _f64(Ji)
+                                       and Ji.shape == self._square):
+                Ji = np.array(Ji, dtype=float)  # a held J^-1 given as anything array-like
         evaluate = Ji is None or (tick - 1) % self.jacobian_every == 0
-        N = self.cluster.size
-        if not evaluate and not (type(Ji) is np.ndarray and _f64(Ji)
-                                 and Ji.shape == (N, N)):
-            Ji = np.array(Ji, dtype=float)  # a held J^-1 given as anything array-like
-        out = np.empty((N + 5, N) if evaluate else (5, N))
+        if evaluate:
+            out = np.empty(self._out_shape)
+            Ji = self._no_matrix
+        else:
+            out = np.empty(self._out_shape_held)
         reason, kappa, scale, saturated, guard = self._tick(
             self.law, self._config, C_hat, C_des, self._zeros_in if dC_des is None else dC_des,
-            e_prev, de_prev, integral, has_prev, float(dt),
-            self._no_matrix if evaluate else Ji, state.condition, evaluate, self._layout, out)
+            e_prev, de_prev, integral, has_prev, float(dt), Ji, state.condition, evaluate,
+            self._layout, out)
         if reason == NO_INPUT:
+            self._last_fused = None
             return self._no_input(state, tick)
         if evaluate:
             Ji = out[5:] if kappa < math.inf else None
-        dR, dC_cmd, e, de_f, integral = out[:5]
+        row = out.__getitem__
+        dR, e = row(0), row(2)
         new = _new(ControllerState)
-        new.__dict__.update(tick=tick, integral=integral, e_prev=e, de_filtered=de_f,
+        new.__dict__.update(tick=tick, integral=row(4), e_prev=e, de_filtered=row(3),
                             inverse_jacobian=Ji, condition=kappa)
         info = _new(StepInfo)
-        info.__dict__.update(dC_cmd=dC_cmd, error=e, condition=kappa, saturated=saturated,
+        info.__dict__.update(dC_cmd=row(1), error=e, condition=kappa, saturated=saturated,
                              guard_active=guard, scale=scale, reason=REASONS[reason])
+        # (a held J^-1 of None is re-evaluated next tick: the fast path above handles it)
+        self._last_fused = new
         return dR, new, info
 
     def _no_input(self, state: ControllerState, tick: int) -> tuple:

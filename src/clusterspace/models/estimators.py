@@ -212,6 +212,7 @@ class RawEstimator:
     def reset(self) -> None:
         """Forget every measurement."""
         self._R = np.full(3 * self.n, np.nan)
+        self._R3 = self._R.reshape(self.n, 3)  # (the kernel's view of it)
         self._tp = np.full((self.n, 2), -math.inf)  # stamps of position, heading
         self._t_pos = self._tp[:, 0]
         self._t_yaw = self._tp[:, 1]
@@ -225,11 +226,9 @@ class RawEstimator:
         """
         if self._kernels is None:
             return self._update_reference(measurements)
-        bs = batches_of(measurements, _WIDTH)
-        packed = _packed(bs)
-        if packed is None or self._kernels["_raw_update_kernel"](
-                self._R.reshape(self.n, 3), self._tp, *packed):
-            _check_batches(bs, self.n)  # raises, saying which (nothing was changed)
+        packed = _packed_measurements(measurements)
+        if packed is None or self._kernels["_raw_update_kernel"](self._R3, self._tp, *packed):
+            _check_batches(batches_of(measurements, _WIDTH), self.n)  # raises, saying which
             raise AssertionError("unreachable: the batches passed their checks")
         return self._R.copy()
 
@@ -833,8 +832,7 @@ class FusedEstimator:
         """
         if self._kernels is None:
             return self._update_reference(t, measurements)
-        bs = batches_of(measurements, _WIDTH)
-        packed = _packed(bs)
+        packed = _packed_measurements(measurements)
         out = np.empty(3 * self.n)
         status = -1 if packed is None else self._kernels["_fused_update_kernel"](
             self._S, self._F, self._H, *packed, float(t), self._prm, out)
@@ -842,7 +840,8 @@ class FusedEstimator:
             if status == 1:
                 self._grow_history()
             else:
-                _check_batches(bs, self.n)  # raises, saying which (nothing was changed)
+                # raises, saying which (nothing was changed)
+                _check_batches(batches_of(measurements, _WIDTH), self.n)
                 raise AssertionError("unreachable: the batches passed their checks")
         return out
 
@@ -1514,3 +1513,18 @@ def _packed(batches: list[MeasurementBatch]) -> tuple[NDArray, NDArray] | None:
 
 
 _NO_BATCHES = (np.zeros((0, 3)), np.zeros(0))
+
+
+def _packed_measurements(measurements: Measurements) -> tuple[NDArray, NDArray] | None:
+    """:func:`_packed` of ``batches_of(measurements, _WIDTH)``: what ``update`` hands its
+    kernel. A list of batches only (what the simulated plant delivers each tick) is packed
+    as it is, without the regrouping pass; anything else goes through
+    :func:`~clusterspace.models.sensors.batches_of` first."""
+    if type(measurements) is list:
+        batch = MeasurementBatch
+        for b in measurements:
+            if type(b) is not batch:
+                break
+        else:  # (batches of other kinds, a field sample's, are for other readers)
+            return _packed([b for b in measurements if b.kind in _WIDTH])
+    return _packed(batches_of(measurements, _WIDTH))
