@@ -1425,8 +1425,8 @@ class ClusterController:
                 de_prev = self._check(de_prev, "state.de_filtered")
                 integral = self._check(integral, "state.integral")
             Ji = state.inverse_jacobian
-            if Ji is not None and not (type(Ji) is np.ndarray and _f64(Ji)
-                                       and Ji.shape == self._square):
+            if (Ji is not None and (tick - 1) % self.jacobian_every
+                    and not (type(Ji) is np.ndarray and _f64(Ji) and Ji.shape == self._square)):
                 Ji = np.array(Ji, dtype=float)  # a held J^-1 given as anything array-like
         evaluate = Ji is None or (tick - 1) % self.jacobian_every == 0
         if evaluate:
@@ -1451,7 +1451,6 @@ class ClusterController:
         info = _new(StepInfo)
         info.__dict__.update(dC_cmd=row(1), error=e, condition=kappa, saturated=saturated,
                              guard_active=guard, scale=scale, reason=REASONS[reason])
-        # (a held J^-1 of None is re-evaluated next tick: the fast path above handles it)
         self._last_fused = new
         return dR, new, info
 
