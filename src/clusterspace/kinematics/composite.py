@@ -48,7 +48,9 @@ from clusterspace.base import wrap_angle_float
 from clusterspace.kinematics.builtins import cluster, register_cluster
 from clusterspace.kinematics.cluster import Cluster, Variable, jit_kernel, matrix_of_map
 from clusterspace.kinematics.planar import (
+    OneConfiguration,
     PlanarCluster,
+    fixed_kernel,
     planar_forward_into,
     planar_inverse_into,
     planar_robot_velocity_into,
@@ -59,6 +61,7 @@ __all__ = [
     "ROBOT",
     "CompositeCluster",
     "compose",
+    "composite_fixed_kernels",
     "composite_forward_into",
     "composite_inverse_into",
     "composite_inverse_jacobian_into",
@@ -281,10 +284,8 @@ class CompositeCluster(Cluster):
             c0 += 3 * p.n - 3
         # the compiled program (the tree as a table of nodes) and kernels: on first use
         self._kernels: Any = None
-        self._prog: Any = None
-        self._xsize = 0
-        self._c_angle_index = np.array(self._c_angles, dtype=np.int64)
-        self._r_angle_index = np.array(self._r_angles, dtype=np.int64)
+        self._model: Any = None
+        self._work: Any = None
 
     def __repr__(self) -> str:
         return (f"<CompositeCluster {self.tree}: n={self.n}, size={self.size}, "
@@ -340,11 +341,12 @@ class CompositeCluster(Cluster):
     def _ready(self) -> bool:
         """Load the compiled kernels if this tree can take them; whether it can."""
         if self._kernels is None:
-            program = _program(self)
-            if program is None:
+            model = _program(self)
+            if model is None:
                 self._kernels = False
                 return False
-            self._prog, self._xsize = program
+            self._model = model
+            self._work = np.empty(composite_work_size(model, self.size))
             kernels = self._load_kernels()
             if kernels:
                 self._k_forward = kernels.forward_into
@@ -353,13 +355,35 @@ class CompositeCluster(Cluster):
                 self._k_inverse_jacobian = kernels.inverse_jacobian_into
         return bool(self._kernels) and self._conv is None
 
+    def one_configuration(self) -> OneConfiguration:
+        """This composite's one-configuration maps as one compiled call each over buffers
+        allocated once (:class:`~clusterspace.kinematics.planar.OneConfiguration`): the
+        control tick's path. The tree is the flat model array built once; the object holds
+        its own work array, so two of them can be used side by side.
+
+        Examples
+        --------
+        >>> import numpy as np, clusterspace as cs
+        >>> cl = cs.compose((2, 2), (2, 2), (2, 2))
+        >>> kin = cl.one_configuration()
+        >>> R = np.random.default_rng(0).normal(0, 10, cl.size)
+        >>> bool(np.allclose(kin.forward(R), cl._forwardn(R[None])[0]))
+        True
+        """
+        fixed = composite_fixed_kernels() if self._ready() else None
+        if fixed is None:
+            return OneConfiguration(self, None, None, None)
+        work = np.empty(composite_work_size(self._model, self.size))
+        return OneConfiguration(self, fixed.forward_into, fixed.inverse_into,
+                                fixed.robot_velocity_into, (self._model, work))
+
     def forward(self, R: ArrayLike) -> NDArray[np.float64]:
         """KIN: :meth:`Cluster.forward`, compiled for one configuration (:attr:`backend`)."""
         k = self._k_forward
         if (k is not None and type(R) is np.ndarray and R.ndim == 1
                 and (R.dtype is _F64 or R.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
-            if k(R, out, self._prog, self._c_angle_index, self._xsize):
+            if k(R, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.forward(R)
@@ -372,21 +396,21 @@ class CompositeCluster(Cluster):
         if (k is not None and type(C) is np.ndarray and C.ndim == 1
                 and (C.dtype is _F64 or C.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
-            if k(C, out, self._prog, self._r_angle_index, self._xsize):
+            if k(C, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.inverse(C)
         return super().inverse(C)
 
     def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray[np.float64]:
-        """``J^-1(C) dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for one
+        """``J^-1 dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for one
         configuration."""
         k = self._k_robot_velocity
         if (k is not None and type(C) is np.ndarray and type(dC) is np.ndarray
                 and C.ndim == 1 and dC.ndim == 1 and (C.dtype is _F64 or C.dtype == _F64)
                 and (dC.dtype is _F64 or dC.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
-            if k(C, dC, out, self._prog, self._xsize):
+            if k(C, dC, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.robot_velocity(C, dC)
@@ -399,7 +423,7 @@ class CompositeCluster(Cluster):
         if (k is not None and type(C) is np.ndarray and C.ndim == 1
                 and (C.dtype is _F64 or C.dtype == _F64) and self._conv is None):
             out = np.empty((self.size, self.size))
-            if C.shape[0] == self.size and k(C, out, self._prog, self._xsize):
+            if C.shape[0] == self.size and k(C, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.inverse_jacobian(C)
@@ -501,8 +525,8 @@ class CompositeCluster(Cluster):
 # own cluster vector of the same size: the first three entries (its frame) go to X[pose:]
 # (its slot in its parent's block; pose = -1 for the root, whose frame is C[0:3]) and the
 # rest to C[c_off : c_off + size - 3]. KIN runs the rows backwards (parts before the whole);
-# INVKIN and J^-1 dC forwards.
-def _program(cl: CompositeCluster) -> tuple[NDArray[np.int64], int] | None:
+# INVKIN and J^-1 dC forwards. The table is stored flat in the model (see _HEAD below).
+def _program(cl: CompositeCluster) -> NDArray[np.int64] | None:
     rows: list[list[int]] = []
     free = [3 * cl.n]
 
@@ -544,7 +568,9 @@ def _program(cl: CompositeCluster) -> tuple[NDArray[np.int64], int] | None:
 
     if visit(cl, -1, 3, 0) is None:
         return None
-    return np.array(rows, dtype=np.int64), free[0]
+    head = [len(rows), free[0], len(cl._c_angles), len(cl._r_angles)]
+    flat = [x for row in rows for x in row]
+    return np.array(head + flat + list(cl._c_angles) + list(cl._r_angles), dtype=np.int64)
 
 
 def _copy_values(vals: Any, out: NDArray[np.float64]) -> None:
@@ -615,25 +641,42 @@ def composite_node_robot_velocity(kind: int, c: NDArray[np.float64], dc: NDArray
         _copy_values(cross4_robot_velocity1(c, dc), out)  # noqa: F821
 
 
+# The tree as one flat int64 array, the composite's *model* (fixed once built), read by the
+# kernels below; their scratch space is one float64 *work* array (the data, preallocated by
+# the caller), so one configuration costs one compiled call and no allocation:
+#
+# model = [nrows, xsize, n_c_angles, n_r_angles, rows (5 per node), c angles, r angles]
+# work  = [X (xsize), dX (xsize), tc (size), td (size)]
+_HEAD = 4
+_ROW = 5
+
+
+def composite_work_size(model: NDArray[np.int64], size: int) -> int:
+    """Length of the work array the kernels need for a composite of ``size`` variables."""
+    return 2 * int(model[1]) + 2 * size
+
+
 def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
-                           prog: NDArray[np.int64], angles: NDArray[np.int64],
-                           xsize: int) -> bool:
-    """KIN of one configuration of a composite through its program ``prog`` (see
-    ``_program``), angles ``angles`` of ``out`` wrapped. Returns whether every value is
-    finite."""
+                           model: NDArray[np.int64], work: NDArray[np.float64]) -> bool:
+    """KIN of one configuration of a composite through its ``model`` (see ``_program``),
+    cluster angles wrapped, with ``work`` as scratch. Returns whether every value is finite
+    (False, too, for a wrong size)."""
     size = out.shape[0]
-    if R.shape[0] != size:
+    nrows = model[0]
+    xsize = model[1]
+    if R.shape[0] != size or work.shape[0] < 2 * xsize + 2 * size:
         return False
-    X = np.empty(xsize)
-    tmp = np.empty(size)
+    X = work[:xsize]
+    tmp = work[2 * xsize: 2 * xsize + size]
     for i in range(size):
         X[i] = R[i]
-    for j in range(prog.shape[0] - 1, -1, -1):
-        kind = prog[j, 0]
-        m = prog[j, 1]
-        xin = prog[j, 2]
-        pose = prog[j, 3]
-        c_off = prog[j, 4]
+    for j in range(nrows - 1, -1, -1):
+        r = _HEAD + _ROW * j
+        kind = model[r]
+        m = model[r + 1]
+        xin = model[r + 2]
+        pose = model[r + 3]
+        c_off = model[r + 4]
         composite_node_forward(kind, X[xin: xin + m], tmp)
         if pose < 0:
             out[0] = tmp[0]
@@ -648,7 +691,9 @@ def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
     total = 0.0
     for i in range(size):
         total += out[i]
-    for i in angles:
+    a0 = _HEAD + _ROW * nrows
+    for k in range(a0, a0 + model[2]):
+        i = model[k]
         out[i] = wrap_angle_float(out[i])
     return total - total == 0.0
 
@@ -667,48 +712,55 @@ def _node_vector(C: NDArray[np.float64], X: NDArray[np.float64], pose: int, c_of
 
 
 def composite_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64],
-                           prog: NDArray[np.int64], angles: NDArray[np.int64],
-                           xsize: int) -> bool:
-    """INVKIN of one configuration of a composite, robot angles ``angles`` wrapped. Returns
-    whether every value is finite."""
+                           model: NDArray[np.int64], work: NDArray[np.float64]) -> bool:
+    """INVKIN of one configuration of a composite, robot angles wrapped, with ``work`` as
+    scratch. Returns whether every value is finite."""
     size = out.shape[0]
-    if C.shape[0] != size:
+    nrows = model[0]
+    xsize = model[1]
+    if C.shape[0] != size or work.shape[0] < 2 * xsize + 2 * size:
         return False
-    X = np.empty(xsize)
-    tmp = np.empty(size)
-    for j in range(prog.shape[0]):
-        m = prog[j, 1]
-        xin = prog[j, 2]
-        _node_vector(C, X, prog[j, 3], prog[j, 4], m, tmp)
-        composite_node_inverse(prog[j, 0], tmp[:m], X[xin: xin + m])
+    X = work[:xsize]
+    tmp = work[2 * xsize: 2 * xsize + size]
+    for j in range(nrows):
+        r = _HEAD + _ROW * j
+        m = model[r + 1]
+        xin = model[r + 2]
+        _node_vector(C, X, model[r + 3], model[r + 4], m, tmp)
+        composite_node_inverse(model[r], tmp[:m], X[xin: xin + m])
     total = 0.0
     for i in range(size):
         out[i] = X[i]
         total += X[i]
-    for i in angles:
+    a0 = _HEAD + _ROW * nrows + model[2]
+    for k in range(a0, a0 + model[3]):
+        i = model[k]
         out[i] = wrap_angle_float(out[i])
     return total - total == 0.0
 
 
 def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
-                                  out: NDArray[np.float64], prog: NDArray[np.int64],
-                                  xsize: int) -> bool:
+                                  out: NDArray[np.float64], model: NDArray[np.int64],
+                                  work: NDArray[np.float64]) -> bool:
     """``J^-1(C) dC`` of one configuration of a composite: each inner node's INVKIN places
-    its parts' frames, its J^-1 their rates, down to the robots. Returns whether it is
-    defined (False at a singular configuration or for NaN or inf)."""
+    its parts' frames, its J^-1 their rates, down to the robots (``work`` as scratch).
+    Returns whether it is defined (False at a singular configuration or for NaN or inf)."""
     size = out.shape[0]
-    if C.shape[0] != size or dC.shape[0] != size:
+    nrows = model[0]
+    xsize = model[1]
+    if C.shape[0] != size or dC.shape[0] != size or work.shape[0] < 2 * xsize + 2 * size:
         return False
-    X = np.empty(xsize)
-    dX = np.empty(xsize)
-    tc = np.empty(size)
-    td = np.empty(size)
-    for j in range(prog.shape[0]):
-        kind = prog[j, 0]
-        m = prog[j, 1]
-        xin = prog[j, 2]
-        _node_vector(C, X, prog[j, 3], prog[j, 4], m, tc)
-        _node_vector(dC, dX, prog[j, 3], prog[j, 4], m, td)
+    X = work[:xsize]
+    dX = work[xsize: 2 * xsize]
+    tc = work[2 * xsize: 2 * xsize + size]
+    td = work[2 * xsize + size: 2 * xsize + 2 * size]
+    for j in range(nrows):
+        r = _HEAD + _ROW * j
+        kind = model[r]
+        m = model[r + 1]
+        xin = model[r + 2]
+        _node_vector(C, X, model[r + 3], model[r + 4], m, tc)
+        _node_vector(dC, dX, model[r + 3], model[r + 4], m, td)
         if kind == 1 and xin >= size:  # an inner node: its parts' frames, for the parts
             planar_inverse_into(tc[:m], X[xin: xin + m])
         composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
@@ -720,7 +772,8 @@ def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64
 
 
 def composite_inverse_jacobian_into(C: NDArray[np.float64], out: NDArray[np.float64],
-                                    prog: NDArray[np.int64], xsize: int) -> bool:
+                                    model: NDArray[np.int64],
+                                    work: NDArray[np.float64]) -> bool:
     """The dense J^-1 of one configuration into ``out`` (size x size), column k from
     ``J^-1 e_k``. Returns whether it is defined."""
     size = C.shape[0]
@@ -728,7 +781,7 @@ def composite_inverse_jacobian_into(C: NDArray[np.float64], out: NDArray[np.floa
     col = np.empty(size)
     for k in range(size):
         e[k] = 1.0
-        if not composite_robot_velocity_into(C, e, col, prog, xsize):
+        if not composite_robot_velocity_into(C, e, col, model, work):
             return False
         e[k] = 0.0
         for i in range(size):
@@ -796,3 +849,27 @@ def _registered_composite(convention: str = "enu", **params: Any) -> CompositeCl
 register_cluster("composite", _registered_composite,
                  "a cluster of clusters: a tree of robots and planar clusters (parameter parts;"
                  " docs/composite.md)")
+
+
+_COMPOSITE_FIXED: list[Any] = []
+
+
+def composite_fixed_kernels() -> SimpleNamespace | None:
+    """:func:`composite_kernels`' ``forward_into``, ``inverse_into`` and
+    ``robot_velocity_into`` pinned to 1-D contiguous arrays (float64, the model int64) by
+    :func:`~clusterspace.kinematics.planar.fixed_kernel`, for
+    :class:`~clusterspace.kinematics.planar.OneConfiguration`; None without numba."""
+    if not _COMPOSITE_FIXED:
+        ck = composite_kernels()
+        if ck is None:
+            _COMPOSITE_FIXED.append(None)
+        else:
+            import numba
+
+            a, i = numba.float64[::1], numba.int64[::1]
+            _COMPOSITE_FIXED.append(SimpleNamespace(
+                forward_into=fixed_kernel(ck.forward_into, a, a, i, a),
+                inverse_into=fixed_kernel(ck.inverse_into, a, a, i, a),
+                robot_velocity_into=fixed_kernel(ck.robot_velocity_into, a, a, a, i, a),
+            ))
+    return _COMPOSITE_FIXED[0]

@@ -49,9 +49,11 @@ from clusterspace.kinematics.cluster import (
 )
 
 __all__ = [
+    "OneConfiguration",
     "PlanarCluster",
     "planar_condition",
     "planar_extreme_eigenvalues",
+    "planar_fixed_kernels",
     "planar_forward_into",
     "planar_inverse_into",
     "planar_kernels",
@@ -218,6 +220,23 @@ class PlanarCluster(Cluster):
                 if cond == cond:  # NaN: non-finite input, which the general path names
                     return cond
         return super().condition(C)
+
+    def one_configuration(self) -> OneConfiguration:
+        """This cluster's one-configuration maps as one compiled call each over buffers
+        allocated once (:class:`OneConfiguration`): the control tick's path.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> kin = PlanarCluster(12).one_configuration()
+        >>> C = kin.forward(np.arange(36.0))
+        >>> C is kin.C
+        True
+        """
+        k = None if self._kernels is False else planar_fixed_kernels()
+        if k is None:
+            return OneConfiguration(self, None, None, None)
+        return OneConfiguration(self, k.forward_into, k.inverse_into, k.robot_velocity_into)
 
     def inverse_jacobian_sparse(self, C: ArrayLike) -> Any:
         """``J^-1(C)`` as a ``scipy.sparse`` CSR matrix, built in O(n) (ENU convention).
@@ -742,3 +761,199 @@ def planar_kernels() -> SimpleNamespace | None:
                 extreme_eigenvalues=eigen,
             ))
     return _PLANAR_KERNELS[0]
+
+
+# ---------------------------------------------------------------------- one configuration
+# The cluster is the fixed model; a OneConfiguration is its data: output buffers allocated
+# once, and the compiled kernels above pinned to 1-D contiguous float64 arrays, so a control
+# tick costs one compiled call per map, no allocation and no Python-side checks (a call with
+# any other input raises TypeError inside numba's dispatcher, and the general path then runs).
+
+
+def fixed_kernel(dispatcher: Any, *argtypes: Any) -> Any:
+    """A copy of the numba kernel ``dispatcher`` compiled (or loaded from numba's cache) for
+    ``argtypes`` only: called with other types it raises ``TypeError`` instead of compiling
+    another specialization. None if ``dispatcher`` is None (no numba)."""
+    if dispatcher is None:
+        return None
+    import numba
+
+    options = {k: v for k, v in dispatcher.targetoptions.items()
+               if k not in ("nopython", "cache")}
+    fixed = numba.njit(cache=True, **options)(dispatcher.py_func)
+    fixed.compile(tuple(argtypes))
+    fixed.disable_compile()
+    return fixed
+
+
+def planar_forward_checked(R: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+    """:func:`planar_forward_into` if ``R`` and ``out`` have one size, 3n with n >= 2 (else
+    False): the sizes, checked inside the compiled call."""
+    size = out.shape[0]
+    if R.shape[0] != size or size < 6 or size % 3 != 0:
+        return False
+    return planar_forward_into(R, out)
+
+
+def planar_inverse_checked(C: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+    """:func:`planar_inverse_into` if ``C`` and ``out`` have one size, 3n with n >= 2."""
+    size = out.shape[0]
+    if C.shape[0] != size or size < 6 or size % 3 != 0:
+        return False
+    return planar_inverse_into(C, out)
+
+
+def planar_robot_velocity_checked(C: NDArray[np.float64], dC: NDArray[np.float64],
+                                  out: NDArray[np.float64]) -> bool:
+    """:func:`planar_robot_velocity_into` if ``C``, ``dC`` and ``out`` have one size, 3n
+    with n >= 2."""
+    size = out.shape[0]
+    if C.shape[0] != size or dC.shape[0] != size or size < 6 or size % 3 != 0:
+        return False
+    return planar_robot_velocity_into(C, dC, out)
+
+
+class OneConfiguration:
+    """KIN, INVKIN and ``J^-1 dC`` of one configuration of a cluster, one compiled call each,
+    into buffers allocated once (the cluster is the model, this object its data).
+
+    Built by :meth:`PlanarCluster.one_configuration` and
+    :meth:`~clusterspace.kinematics.composite.CompositeCluster.one_configuration`. The
+    kernels are the cluster's own compiled one-configuration kernels (the ones its
+    ``forward`` and the like call for a 1-D array), so the values are those of the cluster's
+    methods; only the Python around the call is gone. Input that the kernels do not take (not
+    a 1-D contiguous float64 array of the cluster's size, NaN or inf, a singular
+    configuration) or a cluster without kernels (no numba, the compass convention) takes the
+    cluster's general method, which raises naming the problem.
+
+    Each method writes its result into ``out`` if given, else into this object's buffer
+    (:attr:`C`, :attr:`R` or :attr:`dR`) and returns it: the next call overwrites it, so copy
+    a result to keep it.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        The model.
+    forward, inverse, robot_velocity : numba kernel or None
+        ``forward(R, out, *extra)``, ``inverse(C, out, *extra)`` and
+        ``robot_velocity(C, dC, out, *extra)``, each returning whether the result is valid.
+    extra : tuple
+        Further arguments of every kernel (a composite's model and work arrays).
+
+    Attributes
+    ----------
+    cluster : Cluster
+    C, R, dR : ndarray, shape (N,)
+        The default outputs of :meth:`forward`, :meth:`inverse` and :meth:`robot_velocity`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> cl = PlanarCluster(3)
+    >>> kin = cl.one_configuration()
+    >>> R = np.array([1.0, 0, 0, -1, 1, 0, -1, -1, 0])
+    >>> bool(np.allclose(kin.forward(R), cl.forward(R)))
+    True
+    >>> dR = kin.robot_velocity(kin.C, np.ones(9))
+    >>> bool(np.allclose(dR, cl.robot_velocity(cl.forward(R), np.ones(9))))
+    True
+    """
+
+    __slots__ = ("C", "R", "_extra", "_forward", "_inverse", "_robot_velocity", "cluster", "dR")
+
+    def __init__(self, cluster: Cluster, forward: Any, inverse: Any, robot_velocity: Any,
+                 extra: tuple[Any, ...] = ()) -> None:
+        self.cluster = cluster
+        self.C = np.empty(cluster.size)
+        self.R = np.empty(cluster.size)
+        self.dR = np.empty(cluster.size)
+        off = cluster._conv is not None
+        self._forward = None if off else forward
+        self._inverse = None if off else inverse
+        self._robot_velocity = None if off else robot_velocity
+        self._extra = tuple(extra)
+
+    @property
+    def backend(self) -> str:
+        """``"numba"`` if the calls take the compiled kernels, else ``"numpy"``."""
+        return "numpy" if self._forward is None else "numba"
+
+    def forward(self, R: NDArray[np.float64],
+                out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """KIN of one configuration ``R`` (shape (N,)) into ``out`` (default :attr:`C`)."""
+        if out is None:
+            out = self.C
+        elif np.shape(out) != self.C.shape:
+            raise ValueError(f"out: expected an array of shape {self.C.shape}, got "
+                             f"{np.shape(out)}")
+        try:
+            if self._forward(R, out, *self._extra):
+                return out
+        except TypeError:  # not the kernels' input (or no kernels): the general path
+            pass
+        out[...] = self.cluster.forward(R)
+        return out
+
+    def inverse(self, C: NDArray[np.float64],
+                out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """INVKIN of one configuration ``C`` into ``out`` (default :attr:`R`)."""
+        if out is None:
+            out = self.R
+        elif np.shape(out) != self.R.shape:
+            raise ValueError(f"out: expected an array of shape {self.R.shape}, got "
+                             f"{np.shape(out)}")
+        try:
+            if self._inverse(C, out, *self._extra):
+                return out
+        except TypeError:
+            pass
+        out[...] = self.cluster.inverse(C)
+        return out
+
+    def robot_velocity(self, C: NDArray[np.float64], dC: NDArray[np.float64],
+                       out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """``J^-1(C) dC`` of one configuration into ``out`` (default :attr:`dR`)."""
+        if out is None:
+            out = self.dR
+        elif np.shape(out) != self.dR.shape:
+            raise ValueError(f"out: expected an array of shape {self.dR.shape}, got "
+                             f"{np.shape(out)}")
+        try:
+            if self._robot_velocity(C, dC, out, *self._extra):
+                return out
+        except TypeError:
+            pass
+        out[...] = self.cluster.robot_velocity(C, dC)
+        return out
+
+
+_PLANAR_FIXED: list[Any] = []
+
+
+def planar_fixed_kernels() -> SimpleNamespace | None:
+    """:func:`planar_kernels`' ``forward_into``, ``inverse_into`` and
+    ``robot_velocity_into`` behind a size check (:func:`planar_forward_checked` and the
+    like), pinned to 1-D contiguous float64 arrays (:func:`fixed_kernel`), for
+    :class:`OneConfiguration`; None without numba. Built once a process."""
+    if not _PLANAR_FIXED:
+        pk = planar_kernels()
+        if pk is None:
+            _PLANAR_FIXED.append(None)
+        else:
+            import numba
+
+            a = numba.float64[::1]
+            fwd = jit_kernel(planar_forward_checked, error_model="numpy",
+                             replace={"planar_forward_into": pk.forward_into},
+                             variant=code_digest(wrap_angle_float))
+            inv = jit_kernel(planar_inverse_checked, error_model="numpy",
+                             replace={"planar_inverse_into": pk.inverse_into},
+                             variant=code_digest(wrap_angle_float))
+            rv = jit_kernel(planar_robot_velocity_checked, error_model="numpy",
+                            replace={"planar_robot_velocity_into": pk.robot_velocity_into})
+            _PLANAR_FIXED.append(SimpleNamespace(
+                forward_into=fixed_kernel(fwd, a, a),
+                inverse_into=fixed_kernel(inv, a, a),
+                robot_velocity_into=fixed_kernel(rv, a, a, a),
+            ))
+    return _PLANAR_FIXED[0]
