@@ -225,6 +225,76 @@ def test_compiled_path_matches_the_numpy_reference(name):
         assert cl.condition(C) == pytest.approx(float(cl.condition(C[None])[0]), rel=1e-9)
 
 
+@pytest.mark.parametrize("name", sorted(TREES))
+def test_one_configuration_matches_the_numpy_reference_on_random_batches(name):
+    cl = make(name)
+    kin = cl.one_configuration()
+    assert kin.backend == "numba"
+    rng = np.random.default_rng(14)
+    Rb = np.stack([random_poses(cl, rng) for _ in range(30)])
+    Cb = cl._forwardn(Rb)
+    dCb = rng.normal(size=Cb.shape)
+    Rref, dRref = cl._inversen(Cb), cl._robot_velocityn(Cb, dCb)
+    for R, C, dC, Ri, dRi in zip(Rb, Cb, dCb, Rref, dRref, strict=True):
+        got = kin.forward(R)
+        assert got is kin.C  # its own buffer, no allocation
+        np.testing.assert_allclose(angle_diff(got, C, cl.angle_mask), 0, atol=1e-12)
+        np.testing.assert_allclose(angle_diff(kin.inverse(C), Ri, cl.robot_angle_mask), 0,
+                                   atol=1e-10)
+        np.testing.assert_allclose(kin.robot_velocity(C, dC), dRi, atol=1e-10)
+    # out= writes where it is told; two objects do not share their buffers
+    out = np.empty(cl.size)
+    assert kin.forward(Rb[0], out=out) is out
+    other = cl.one_configuration()
+    other.forward(Rb[1])
+    np.testing.assert_allclose(angle_diff(kin.forward(Rb[0]), Cb[0], cl.angle_mask), 0,
+                               atol=1e-12)
+    assert not np.allclose(other.C, kin.C)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 7, 12])
+def test_planar_one_configuration_matches_its_reference_on_random_batches(n):
+    fast, ref = PlanarCluster(n), PlanarCluster(n, backend="numpy")
+    kin = fast.one_configuration()
+    assert kin.backend == "numba"
+    rng = np.random.default_rng(100 + n)
+    Rb = rng.normal(0, 5, (30, 3 * n))
+    Cb = ref.forward(Rb)
+    dCb = rng.normal(size=Cb.shape)
+    Rref, dRref = ref.inverse(Cb), ref.robot_velocity(Cb, dCb)
+    mask = ref.angle_mask
+    for R, C, dC, Ri, dRi in zip(Rb, Cb, dCb, Rref, dRref, strict=True):
+        np.testing.assert_allclose(angle_diff(kin.forward(R), C, mask), 0, atol=1e-12)
+        np.testing.assert_allclose(angle_diff(kin.inverse(C), Ri, ref.robot_angle_mask), 0,
+                                   atol=1e-10)
+        np.testing.assert_allclose(kin.robot_velocity(C, dC), dRi, atol=1e-10)
+
+
+@pytest.mark.parametrize("cl", [PlanarCluster(4), cs.compose(3, 3)], ids=["planar", "composite"])
+def test_one_configuration_names_bad_input_and_serves_other_input(cl):
+    kin = cl.one_configuration()
+    R = random_poses(cl, np.random.default_rng(15)) if isinstance(cl, CompositeCluster) else (
+        np.random.default_rng(15).normal(0, 5, cl.size))
+    want = cl.forward(R)
+    # input the pinned kernels do not take goes the general way, with the same values
+    for other in (list(R), R.astype(np.float32).astype(np.float64)[::-1][::-1].copy(),
+                  np.repeat(R, 2)[::2]):
+        np.testing.assert_allclose(angle_diff(kin.forward(other), want, cl.angle_mask), 0,
+                                   atol=1e-6)
+    with pytest.raises(ValueError, match="R"):
+        kin.forward(np.ones(cl.size - 3))
+    with pytest.raises(ValueError, match="R"):
+        kin.forward(np.full(cl.size, np.nan))
+    with pytest.raises(ValueError, match="out: expected an array of shape"):
+        kin.forward(R, out=np.empty(cl.size + 1))
+    with pytest.raises(ValueError):
+        kin.robot_velocity(np.ones(cl.size), np.ones(cl.size - 1))
+    # the compass convention has no pinned kernels: the cluster's own methods serve it
+    compass = cl.with_convention("compass").one_configuration()
+    assert compass.backend == "numpy"
+    np.testing.assert_allclose(compass.forward(R), compass.cluster.forward(R))
+
+
 def test_the_reference_is_the_chain_rule_written_out():
     # a plain composition, by hand, of two triangles through planar(2)
     cl = cs.compose(3, 3)
@@ -259,6 +329,69 @@ def test_leaves_without_a_compiled_kernel_take_the_numpy_path():
     np.testing.assert_allclose(cl.inverse_jacobian(C),
                                numjac(cl.inverse, C, cl.robot_angle_mask), atol=1e-6,
                                rtol=1e-5)
+
+
+# ------------------------------------------------------------------ robots leaving a composite
+def test_subcluster_shrinks_or_removes_the_leaves_that_lose_robots():
+    body = make("four-triangles")
+    every = list(range(12))
+    assert body.subcluster(every) is body
+    # a triangle that loses a robot becomes line2; its siblings keep their variables' names
+    eleven = body.without(4)
+    assert eleven.tree == "(triangle3, line2, triangle3, triangle3)" and eleven.n == 11
+    assert "s2_d" in eleven.cluster_vars and "s2_beta" not in eleven.cluster_vars
+    # one robot left: a single-robot part, its psi its heading relative to the whole
+    ten = eleven.without(3)
+    assert ten.tree == "(triangle3, robot, triangle3, triangle3)"
+    assert ten.cluster_variables[ten.index("psi2")].kind == "relative"
+    assert not any(v.startswith("s2_") for v in ten.cluster_vars)
+    # none left: the part is removed and the later parts are numbered anew
+    nine = ten.without(3)
+    assert nine.tree == "(triangle3, triangle3, triangle3)"
+    assert nine.part_names == ("s1", "s3", "s4") and "s3_beta" in nine.cluster_vars
+    # an inner node left with one part is that part; the root left with one is that part
+    pairs = make("pairs-of-pairs")
+    assert pairs.subcluster([0, 1, 4, 5, 6, 7, 8, 9, 10, 11]).tree == (
+        "(line2, (line2, line2), (line2, line2))")
+    assert pairs.subcluster([0, 1]).name == "line2"
+    mixed = make("mixed-depth")
+    assert mixed.subcluster([0, 2, 3, 4, 5]).tree == "(robot, (line2, (robot, robot)))"
+    assert mixed.subcluster([4, 5, 6]).tree == "(robot, line2)"
+    assert make("every-leaf").subcluster(range(1, 14)).tree == (
+        "(line2, triangle3_skew, cross4, robot, planar(3))")  # planar(4) keeps planar
+    # the convention is kept; bad indices are named
+    assert body.with_convention("compass").without(0).convention == "compass"
+    for keep, message in (([0], "at least 2 robots"), ([0, 12], "out of range"),
+                          ([1, 1, 2], "appears twice")):
+        with pytest.raises(ValueError, match=message):
+            body.subcluster(keep)
+    with pytest.raises(ValueError, match=r"robot: expected a robot index in 0\.\.11"):
+        body.without(12)
+
+
+@pytest.mark.parametrize("keep", [[0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11], [0, 1, 2, 3, 6, 7, 8],
+                                  [1, 2, 4, 8, 9, 10, 11]])
+def test_a_composite_subcluster_keeps_the_kept_robots_desired_motion(keep):
+    from clusterspace.control.membership import ReexpressedMotion, robot_rows
+
+    body = make("four-triangles")
+    sub = body.subcluster(keep)
+    assert sub.n == len(keep) and sub.backend == "numba"
+    rng = np.random.default_rng(16)
+    R = well_conditioned(body, rng)
+    C, dC = body.forward(R), rng.normal(size=body.size)
+    motion = ReexpressedMotion(lambda t: (C, dC), body, sub, keep)
+    Ck, dCk = motion(0.0)
+    rows = robot_rows(body, keep)
+    # exactly the kept robots' poses and velocities, in the smaller tree's variables
+    np.testing.assert_allclose(angle_diff(sub.inverse(Ck), R[rows], sub.robot_angle_mask), 0,
+                               atol=1e-9)
+    np.testing.assert_allclose(sub.robot_velocity(Ck, dCk), body.robot_velocity(C, dC)[rows],
+                               atol=1e-9)
+    # a leaf untouched by the change keeps its own variables' values
+    for name in ("s1_p", "s1_q", "s1_beta", "s4_beta"):
+        if name in sub.cluster_vars:
+            assert Ck[sub.index(name)] == pytest.approx(C[body.index(name)], abs=1e-9)
 
 
 def test_compass_convention_flips_the_angles():

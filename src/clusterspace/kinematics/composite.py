@@ -202,6 +202,33 @@ def _tree_text(part: Any) -> str:
     return part.name if part.name != "planar" else f"planar({part.n})"
 
 
+def _kept(part: Any, keep: set[int], first: int, where: str) -> tuple[Any, int]:
+    """``part`` (robots ``first ..`` of the tree) with only the robots in ``keep``: the part,
+    ROBOT, or None when none is kept; and the robot count of ``part``."""
+    n = part.n
+    local = [i - first for i in range(first, first + n) if i in keep]
+    if len(local) == n:
+        return part, n
+    if not local:
+        return None, n
+    if len(local) == 1:
+        return ROBOT, n
+    if isinstance(part, CompositeCluster):
+        parts, names, r = [], [], first
+        for nm, p in zip(part.part_names, part.parts, strict=True):
+            sub, k = _kept(p, keep, r, where)
+            r += k
+            if sub is not None:
+                parts.append(sub)
+                names.append(nm)
+        if len(parts) == 1:
+            return parts[0], n
+        return CompositeCluster(tuple(parts), tuple(names)), n
+    from clusterspace.control.membership import subcluster
+
+    return subcluster(part, local), n
+
+
 class CompositeCluster(Cluster):
     """A planar cluster composed from parts (built by :func:`compose`; see the module
     docstring for the variables).
@@ -315,6 +342,77 @@ class CompositeCluster(Cluster):
 
         return {k: (sum(1 for v in self.cluster_variables if v.kind == k), getattr(self.dof, k))
                 for k in KINDS}
+
+    def subcluster(self, keep: Sequence[int]) -> Cluster:
+        """The cluster over the robots ``keep`` (0-based, at least two): this tree with the
+        other robots taken out of their leaves, what a running cluster becomes when robots
+        leave it (:func:`clusterspace.control.membership.subcluster` calls this).
+
+        Leaf by leaf (robots keep their depth-first order):
+
+        * a leaf that keeps every robot stays as it is; one that keeps none is removed;
+        * a cluster leaf that keeps two or more robots becomes its own subset (``planar(n)``
+          gives ``planar(k)``, a planar built-in ``line2`` for 2 robots, ``triangle3`` for 3,
+          ``planar(k)`` beyond: :func:`~clusterspace.control.membership.subcluster`'s rules);
+        * a leaf that keeps one robot becomes a single-robot part: its frame is that robot's
+          pose, so its ``psi`` (kind *relative* from then on) is the robot's heading minus
+          the parent's ``thc`` and its position enters the parent's ``d, u, v``; the leaf's
+          own variables (``<part>_p``, ``<part>_beta``...) are gone;
+        * an inner node left with one part is replaced by that part; the root left with one
+          part is that part (a plain cluster, or a composite one level down).
+
+        Parts keep their names, so a leaf's own variables keep theirs (``s3_beta`` stays
+        ``s3_beta``). A node that loses a whole part numbers its remaining parts' ``psi_k``,
+        ``u_i, v_i`` anew (they are positional): after taking out part 2 of four, ``psi2``
+        is part ``s3``'s.
+
+        Parameters
+        ----------
+        keep : sequence of int
+            Robot indices to keep.
+
+        Returns
+        -------
+        Cluster
+            In this composite's convention.
+
+        Raises
+        ------
+        ValueError
+            Indices out of range, repeated, or fewer than two.
+
+        Examples
+        --------
+        >>> import clusterspace as cs
+        >>> body = cs.compose(3, 3, 3, 3)
+        >>> body.subcluster([0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11]).tree
+        '(triangle3, line2, triangle3, triangle3)'
+        >>> body.without(4).without(3).tree
+        '(triangle3, robot, triangle3, triangle3)'
+        """
+        from clusterspace.control.membership import check_keep
+
+        keep = check_keep(self.n, keep)
+        if keep == tuple(range(self.n)):
+            return self
+        part = _kept(self, set(keep), 0, "keep")[0]
+        if part is ROBOT:  # unreachable: check_keep keeps two robots at least
+            raise ValueError("keep: a cluster needs at least 2 robots")
+        return part.with_convention(self.convention) if self.convention != "enu" else part
+
+    def without(self, robot: int) -> Cluster:
+        """This cluster without robot ``robot`` (0-based): :meth:`subcluster` of the others.
+
+        Examples
+        --------
+        >>> import clusterspace as cs
+        >>> cs.compose((2, 2), (2, 2)).without(0).tree
+        '((robot, line2), (line2, line2))'
+        """
+        if isinstance(robot, bool) or not isinstance(robot, int | np.integer) or not (
+                0 <= robot < self.n):
+            raise ValueError(f"robot: expected a robot index in 0..{self.n - 1}, got {robot!r}")
+        return self.subcluster([i for i in range(self.n) if i != robot])
 
     def describe(self) -> str:
         """:meth:`Cluster.describe` plus the DOF accounting of the composite by kind."""
