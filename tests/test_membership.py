@@ -493,3 +493,65 @@ def test_a_list_of_ticks_and_the_buffer_record_the_same_run():
     assert np.isfinite(a.C_true[81:, session.cluster.index("phi5")]).all()
     assert [tick.C_true is not None for tick in ticks[50:51]] == [True]
     assert ticks[50].C_true == pytest.approx(a.C_true[50], nan_ok=True)
+
+
+# ----------------------------------------------------------------------------- composites
+def test_a_composite_of_triangles_loses_robots_and_the_rest_converge():
+    # triangles-12 (four triangles of three) moving east as one body; robot 5 (triangle 2's
+    # second robot) leaves at 15 s, mid-move: triangle 2 goes on as line2 of robots 4 and 6;
+    # robot 4 leaves at 25 s: triangle 2 is robot 6 alone, a single-robot part of the whole
+    data = noise_free(copy.deepcopy(bundled("triangles-12")))
+    data["duration"] = 45.0
+    data["desired"]["steps"] = [{"t": 5.0, "values": {"xc": 10.0}}]
+    data["membership"] = {"events": [{"t": 15.0, "robot": 5, "action": "leave"},
+                                     {"t": 25.0, "robot": 4, "action": "leave"}]}
+    data["scoring"] = {"start": 35.0}
+    rec, metrics, session = simulate(parse_scenario(data, "<triangles-lose-two>"))
+    m = session.membership
+    first, second = m.events
+    assert (first.robot, first.action, second.robot, second.action) == (5, "leave", 4, "leave")
+    assert first.t == pytest.approx(15.0) and second.t == pytest.approx(25.0)
+    keep = [0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11]
+    base = session.cluster
+    active = subcluster(base, keep)
+    assert active.tree == "(triangle3, line2, triangle3, triangle3)"
+    # robot 5 is commanded zero from the switch on; it was driven before
+    k = int(np.searchsorted(rec.t, first.t - 1e-9))  # the first tick of the smaller tree
+    assert np.all(rec.commands[k:, 4] == 0.0)
+    assert np.any(rec.commands[k - 20:k, 4] != 0.0)
+    # bumpless for the robots that stay: their desired poses go on from where they were
+    # (the whole's INVKIN before, the smaller tree's after, one tick's motion apart at the
+    # body's 0.5 m/s), so on a body in formation their commands do not change at the switch
+    C_k, _ = ReexpressedMotion(session.desired, base, active, keep)(rec.t[k])
+    for name in active.cluster_vars:  # what the record holds is the smaller tree's desired
+        if name in base.cluster_vars:
+            assert rec.C_des[k, base.index(name)] == pytest.approx(C_k[active.index(name)],
+                                                                   abs=1e-9)
+    R_before = base.inverse(rec.C_des[k - 1]).reshape(12, 3)[keep]
+    R_after = active.inverse(C_k).reshape(11, 3)
+    assert np.abs(R_after[:, :2] - R_before[:, :2]).max() < 0.5 * 0.1 + 1e-6
+    jump = np.abs(rec.commands[k, keep] - rec.commands[k - 1, keep]).max()
+    assert jump < 1e-6
+    # line2's d: half the separation of robots 4 and 6 (q = 3 m of their triangle), held
+    rows = np.array([3 * r + j for r in keep for j in range(3)])
+    mid = (rec.t >= 20.0) & (rec.t < second.t - 1e-9)
+    d = active.forward(rec.R_true[mid][:, rows])[:, active.index("s2_d")]
+    assert np.abs(d - 1.5).max() < TOL_LENGTH_M
+    # after the second leave triangle 2 is robot 6 alone: its psi is now its heading
+    # relative to the whole (kind relative), its own variables are gone
+    ten = [0, 1, 2, 5, 6, 7, 8, 9, 10, 11]
+    assert m.members == tuple(ten) and metrics["membership"]["members"] == [r + 1 for r in ten]
+    assert m.cluster.tree == "(triangle3, robot, triangle3, triangle3)"
+    assert m.cluster.cluster_variables[m.cluster.index("psi2")].kind == "relative"
+    k2 = int(np.searchsorted(rec.t, second.t - 1e-9))
+    assert np.all(rec.commands[k2:, 3] == 0.0)
+    assert np.isnan(rec.C_des[k2:, base.index("s2_p")]).all()
+    # and the rest converge: every controlled variable the last tree has
+    assert_converged(rec, session, 35.0)
+    assert "psi2" in worst_errors(rec, session, 35.0)
+    # it moved on as one body: every member 10 m east of where it started; robot 5 was
+    # left behind mid-move, and both detached robots came to rest where they were left
+    x = rec.R_true[:, 0::3]
+    assert np.abs(x[-1, ten] - x[0, ten] - 10.0).max() < TOL_LENGTH_M
+    assert x[-1, 4] - x[0, 4] < 10.0 - 2.0
+    assert np.ptp(x[rec.t >= second.t + 3.0][:, [3, 4]], axis=0).max() < 1e-3
