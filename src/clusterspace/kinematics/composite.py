@@ -93,6 +93,11 @@ KIND_PLANAR = 1
 _GENERATED_KINDS = {"line2": 2, "triangle3": 3, "line3": 4, "triangle3_skew": 5, "cross4": 6}
 
 
+# planar's variables (frozen) by number of robots, made once a process: a tree's nodes ask for
+# the same few again and again, and making them is most of a first build's time
+_planar_variables = functools.lru_cache(maxsize=64)(planar_variables)
+
+
 def _part(spec: Any, where: str) -> Any:
     """A part from a tree item: a Cluster, ROBOT, or a nested sequence (an inner node)."""
     if spec is ROBOT or isinstance(spec, Cluster):
@@ -258,8 +263,8 @@ class CompositeCluster(Cluster):
         K = len(self.parts)
         n = sum(p.n for p in self.parts)
         self.tree = _tree_text(self)
-        robot, _ = planar_variables(n)
-        _, top_vars = planar_variables(K)
+        robot, _ = _planar_variables(n)
+        _, top_vars = _planar_variables(K)
         cluster_vars: list[Variable] = [
             Variable("xc", "position", "m", doc="centroid of the parts' origins, east"),
             Variable("yc", "position", "m", doc="centroid of the parts' origins, north"),
@@ -775,7 +780,10 @@ def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
         xin = model[r + 2]
         pose = model[r + 3]
         c_off = model[r + 4]
-        composite_node_forward(kind, X[xin: xin + m], tmp)
+        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
+            planar_forward_into(X[xin: xin + m], tmp[:m])
+        else:
+            composite_node_forward(kind, X[xin: xin + m], tmp)
         if pose < 0:
             out[0] = tmp[0]
             out[1] = tmp[1]
@@ -800,11 +808,14 @@ def _node_vector(C: NDArray[np.float64], X: NDArray[np.float64], pose: int, c_of
                  out: NDArray[np.float64]) -> None:
     """A node's cluster vector: its frame (C[0:3] at the root, else its slot of X), then its
     own variables from C."""
-    src = C if pose < 0 else X
-    p = 0 if pose < 0 else pose
-    out[0] = src[p]
-    out[1] = src[p + 1]
-    out[2] = src[p + 2]
+    if pose < 0:
+        out[0] = C[0]
+        out[1] = C[1]
+        out[2] = C[2]
+    else:
+        out[0] = X[pose]
+        out[1] = X[pose + 1]
+        out[2] = X[pose + 2]
     for i in range(3, m):
         out[i] = C[c_off + i - 3]
 
@@ -822,10 +833,14 @@ def composite_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64],
     tmp = work[2 * xsize: 2 * xsize + size]
     for j in range(nrows):
         r = _HEAD + _ROW * j
+        kind = model[r]
         m = model[r + 1]
         xin = model[r + 2]
         _node_vector(C, X, model[r + 3], model[r + 4], m, tmp)
-        composite_node_inverse(model[r], tmp[:m], X[xin: xin + m])
+        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
+            planar_inverse_into(tmp[:m], X[xin: xin + m])
+        else:
+            composite_node_inverse(kind, tmp[:m], X[xin: xin + m])
     total = 0.0
     for i in range(size):
         out[i] = X[i]
@@ -859,9 +874,12 @@ def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64
         xin = model[r + 2]
         _node_vector(C, X, model[r + 3], model[r + 4], m, tc)
         _node_vector(dC, dX, model[r + 3], model[r + 4], m, td)
-        if kind == 1 and xin >= size:  # an inner node: its parts' frames, for the parts
-            planar_inverse_into(tc[:m], X[xin: xin + m])
-        composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
+        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
+            if xin >= size:  # an inner node: its parts' frames, for the parts
+                planar_inverse_into(tc[:m], X[xin: xin + m])
+            planar_robot_velocity_into(tc[:m], td[:m], dX[xin: xin + m])
+        else:
+            composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
     total = 0.0
     for i in range(size):
         out[i] = dX[i]
@@ -917,16 +935,31 @@ def composite_kernels() -> SimpleNamespace | None:
     fwd = jit_kernel(composite_node_forward, replace=base, error_model="numpy")
     inv = jit_kernel(composite_node_inverse, replace=base, error_model="numpy")
     rv = jit_kernel(composite_node_robot_velocity, replace=base, error_model="numpy")
-    vec = jit_kernel(_node_vector)
+    import numba
+
+    # inlined into the tree loops (numba IR inlining): a call per node, with its array
+    # arguments, costs more than a small node's arithmetic. The planar kernels are the same
+    # functions as planar_kernels()' (the same source, compiled into the loop).
+    def inline(dispatcher: Any) -> Any:
+        return numba.njit(inline="always", **{k: v for k, v in dispatcher.targetoptions.items()
+                                              if k in ("error_model", "boundscheck")}
+                          )(dispatcher.py_func)
+
+    vec = numba.njit(inline="always")(_node_vector)
+    p_fwd, p_inv, p_rv = (inline(pk.forward_into), inline(pk.inverse_into),
+                          inline(pk.robot_velocity_into))
     rv_into = jit_kernel(composite_robot_velocity_into, error_model="numpy",
                          replace={"composite_node_robot_velocity": rv, "_node_vector": vec,
-                                  "planar_inverse_into": pk.inverse_into})
+                                  "planar_inverse_into": p_inv,
+                                  "planar_robot_velocity_into": p_rv})
     _COMPOSITE_KERNELS.append(SimpleNamespace(
         forward_into=jit_kernel(composite_forward_into, error_model="numpy",
                                 replace={"composite_node_forward": fwd,
+                                         "planar_forward_into": p_fwd,
                                          "wrap_angle_float": wrap}),
         inverse_into=jit_kernel(composite_inverse_into, error_model="numpy",
                                 replace={"composite_node_inverse": inv, "_node_vector": vec,
+                                         "planar_inverse_into": p_inv,
                                          "wrap_angle_float": wrap}),
         robot_velocity_into=rv_into,
         inverse_jacobian_into=jit_kernel(composite_inverse_jacobian_into, error_model="numpy",
