@@ -35,6 +35,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+# the subset rules are kinematics (a composite cluster applies them to its leaves); they are
+# part of this module's interface too
+from clusterspace.kinematics.composite import check_keep, subcluster
+
 __all__ = [
     "Loss",
     "LossDetector",
@@ -48,72 +52,10 @@ __all__ = [
 ]
 
 
-def check_keep(n: int, keep: Sequence[int], what: str = "keep") -> tuple[int, ...]:
-    """``keep`` as a sorted tuple of distinct robot indices in ``0 .. n-1``, at least two.
-
-    Raises ``ValueError`` naming ``what`` otherwise.
-    """
-    try:
-        given = list(keep)
-        idx = [int(k) for k in given]
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}") from exc
-    if any(isinstance(k, bool) or int(k) != k for k in given):
-        raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}")
-    bad = [k for k in idx if not 0 <= k < n]
-    if bad:
-        raise ValueError(f"{what}: robot indices {bad} out of range 0..{n - 1}")
-    if len(set(idx)) != len(idx):
-        raise ValueError(f"{what}: a robot index appears twice in {idx}")
-    if len(idx) < 2:
-        raise ValueError(f"{what}: a cluster needs at least 2 robots, got {len(idx)}")
-    return tuple(sorted(idx))
-
-
 def robot_rows(cluster: Any, keep: Sequence[int]) -> NDArray[np.intp]:
     """Indices into the robot vector of ``cluster`` of the kept robots' blocks, in order."""
     m = cluster.m
     return np.array([k * m + j for k in keep for j in range(m)], dtype=np.intp)
-
-
-def subcluster(cluster: Any, keep: Sequence[int]) -> Any:
-    """The cluster over the robots ``keep`` (0-based indices of ``cluster``'s robots).
-
-    The kept robots are numbered in the order of ``keep`` (sorted): robot ``keep[0]`` is the
-    new robot 1. Rules, first match:
-
-    1. all robots kept: ``cluster`` itself;
-    2. the cluster has a ``subcluster(keep)`` method (a composite cluster dropping a leaf,
-       any user cluster): its answer;
-    3. ``planar(n)``: ``planar(len(keep))``;
-    4. any other planar cluster of 3-DOF robots (the built-ins ``line2``, ``line3``,
-       ``triangle3``, ``triangle3_skew``, ``cross4``, relabelled ones): ``line2`` for 2 robots,
-       ``triangle3`` for 3, ``planar(k)`` beyond.
-
-    The angle convention is kept. Anything else is a ``ValueError`` naming the cluster.
-    """
-    from clusterspace.kinematics import cluster as builtin
-    from clusterspace.kinematics.planar import PlanarCluster
-
-    keep = check_keep(cluster.n, keep)
-    if keep == tuple(range(cluster.n)):
-        return cluster
-    own = getattr(cluster, "subcluster", None)
-    if callable(own):
-        return own(keep)
-    k = len(keep)
-    conv = cluster.convention
-    if isinstance(cluster, PlanarCluster):
-        return PlanarCluster(k, convention=conv)
-    if cluster.m == 3 and cluster.p == 2:
-        if k == 2:
-            return builtin("line2").with_convention(conv)
-        if k == 3:
-            return builtin("triangle3").with_convention(conv)
-        return PlanarCluster(k, convention=conv)
-    raise ValueError(
-        f"cluster: no rule for a subset of {cluster.name!r} (robots of {cluster.m} DOF in "
-        f"{cluster.p}-D); give the cluster a subcluster(keep) method or pass subcluster=")
 
 
 def _reexpress(base: Any, active: Any, rows: NDArray[np.intp], C: NDArray, dC: NDArray

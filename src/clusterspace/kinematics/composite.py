@@ -60,12 +60,14 @@ from clusterspace.kinematics.planar import (
 __all__ = [
     "ROBOT",
     "CompositeCluster",
+    "check_keep",
     "compose",
     "composite_fixed_kernels",
     "composite_forward_into",
     "composite_inverse_into",
     "composite_inverse_jacobian_into",
     "composite_robot_velocity_into",
+    "subcluster",
 ]
 
 # numpy's float64; arrays from numba kernels loaded from numba's cache carry an equal dtype
@@ -207,6 +209,65 @@ def _tree_text(part: Any) -> str:
     return part.name if part.name != "planar" else f"planar({part.n})"
 
 
+def check_keep(n: int, keep: Sequence[int], what: str = "keep") -> tuple[int, ...]:
+    """``keep`` as a sorted tuple of distinct robot indices in ``0 .. n-1``, at least two.
+
+    Raises ``ValueError`` naming ``what`` otherwise.
+    """
+    try:
+        given = list(keep)
+        idx = [int(k) for k in given]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}") from exc
+    if any(isinstance(k, bool) or int(k) != k for k in given):
+        raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}")
+    bad = [k for k in idx if not 0 <= k < n]
+    if bad:
+        raise ValueError(f"{what}: robot indices {bad} out of range 0..{n - 1}")
+    if len(set(idx)) != len(idx):
+        raise ValueError(f"{what}: a robot index appears twice in {idx}")
+    if len(idx) < 2:
+        raise ValueError(f"{what}: a cluster needs at least 2 robots, got {len(idx)}")
+    return tuple(sorted(idx))
+
+
+def subcluster(whole: Any, keep: Sequence[int]) -> Any:
+    """The cluster over the robots ``keep`` (0-based indices of ``whole``'s robots).
+
+    The kept robots are numbered in the order of ``keep`` (sorted): robot ``keep[0]`` is the
+    new robot 1. Rules, first match:
+
+    1. all robots kept: ``whole`` itself;
+    2. the cluster has a ``subcluster(keep)`` method (a composite cluster dropping a leaf,
+       any user cluster): its answer;
+    3. ``planar(n)``: ``planar(len(keep))``;
+    4. any other planar cluster of 3-DOF robots (the built-ins ``line2``, ``line3``,
+       ``triangle3``, ``triangle3_skew``, ``cross4``, relabelled ones): ``line2`` for 2 robots,
+       ``triangle3`` for 3, ``planar(k)`` beyond.
+
+    The angle convention is kept. Anything else is a ``ValueError`` naming the cluster.
+    """
+    keep = check_keep(whole.n, keep)
+    if keep == tuple(range(whole.n)):
+        return whole
+    own = getattr(whole, "subcluster", None)
+    if callable(own):
+        return own(keep)
+    k = len(keep)
+    conv = whole.convention
+    if isinstance(whole, PlanarCluster):
+        return PlanarCluster(k, convention=conv)
+    if whole.m == 3 and whole.p == 2:
+        if k == 2:
+            return cluster("line2").with_convention(conv)
+        if k == 3:
+            return cluster("triangle3").with_convention(conv)
+        return PlanarCluster(k, convention=conv)
+    raise ValueError(
+        f"cluster: no rule for a subset of {whole.name!r} (robots of {whole.m} DOF in "
+        f"{whole.p}-D); give the cluster a subcluster(keep) method or pass subcluster=")
+
+
 def _kept(part: Any, keep: set[int], first: int, where: str) -> tuple[Any, int]:
     """``part`` (robots ``first ..`` of the tree) with only the robots in ``keep``: the part,
     ROBOT, or None when none is kept; and the robot count of ``part``."""
@@ -229,8 +290,6 @@ def _kept(part: Any, keep: set[int], first: int, where: str) -> tuple[Any, int]:
         if len(parts) == 1:
             return parts[0], n
         return CompositeCluster(tuple(parts), tuple(names)), n
-    from clusterspace.control.membership import subcluster
-
     return subcluster(part, local), n
 
 
@@ -351,14 +410,14 @@ class CompositeCluster(Cluster):
     def subcluster(self, keep: Sequence[int]) -> Cluster:
         """The cluster over the robots ``keep`` (0-based, at least two): this tree with the
         other robots taken out of their leaves, what a running cluster becomes when robots
-        leave it (:func:`clusterspace.control.membership.subcluster` calls this).
+        leave it (:func:`subcluster`, which the membership machinery uses, calls this).
 
         Leaf by leaf (robots keep their depth-first order):
 
         * a leaf that keeps every robot stays as it is; one that keeps none is removed;
         * a cluster leaf that keeps two or more robots becomes its own subset (``planar(n)``
           gives ``planar(k)``, a planar built-in ``line2`` for 2 robots, ``triangle3`` for 3,
-          ``planar(k)`` beyond: :func:`~clusterspace.control.membership.subcluster`'s rules);
+          ``planar(k)`` beyond: :func:`subcluster`'s rules);
         * a leaf that keeps one robot becomes a single-robot part: its frame is that robot's
           pose, so its ``psi`` (kind *relative* from then on) is the robot's heading minus
           the parent's ``thc`` and its position enters the parent's ``d, u, v``; the leaf's
@@ -395,8 +454,6 @@ class CompositeCluster(Cluster):
         >>> body.without(4).without(3).tree
         '(triangle3, robot, triangle3, triangle3)'
         """
-        from clusterspace.control.membership import check_keep
-
         keep = check_keep(self.n, keep)
         if keep == tuple(range(self.n)):
             return self

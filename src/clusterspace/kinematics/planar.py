@@ -780,7 +780,10 @@ def fixed_kernel(dispatcher: Any, *argtypes: Any) -> Any:
 
     options = {k: v for k, v in dispatcher.targetoptions.items()
                if k not in ("nopython", "cache")}
-    fixed = numba.njit(cache=True, **options)(dispatcher.py_func)
+    try:
+        fixed = numba.njit(cache=True, **options)(dispatcher.py_func)
+    except RuntimeError:  # no cache locator or no writable directory, as in jit_kernel
+        fixed = numba.njit(**options)(dispatcher.py_func)
     fixed.compile(tuple(argtypes))
     fixed.disable_compile()
     return fixed
