@@ -48,7 +48,9 @@ from clusterspace.base import wrap_angle_float
 from clusterspace.kinematics.builtins import cluster, register_cluster
 from clusterspace.kinematics.cluster import Cluster, Variable, jit_kernel, matrix_of_map
 from clusterspace.kinematics.planar import (
+    OneConfiguration,
     PlanarCluster,
+    fixed_kernel,
     planar_forward_into,
     planar_inverse_into,
     planar_robot_velocity_into,
@@ -58,11 +60,14 @@ from clusterspace.kinematics.planar import (
 __all__ = [
     "ROBOT",
     "CompositeCluster",
+    "check_keep",
     "compose",
+    "composite_fixed_kernels",
     "composite_forward_into",
     "composite_inverse_into",
     "composite_inverse_jacobian_into",
     "composite_robot_velocity_into",
+    "subcluster",
 ]
 
 # numpy's float64; arrays from numba kernels loaded from numba's cache carry an equal dtype
@@ -88,6 +93,11 @@ ROBOT = _Robot()
 KIND_ROBOT = 0
 KIND_PLANAR = 1
 _GENERATED_KINDS = {"line2": 2, "triangle3": 3, "line3": 4, "triangle3_skew": 5, "cross4": 6}
+
+
+# planar's variables (frozen) by number of robots, made once a process: a tree's nodes ask for
+# the same few again and again, and making them is most of a first build's time
+_planar_variables = functools.lru_cache(maxsize=64)(planar_variables)
 
 
 def _part(spec: Any, where: str) -> Any:
@@ -199,6 +209,90 @@ def _tree_text(part: Any) -> str:
     return part.name if part.name != "planar" else f"planar({part.n})"
 
 
+def check_keep(n: int, keep: Sequence[int], what: str = "keep") -> tuple[int, ...]:
+    """``keep`` as a sorted tuple of distinct robot indices in ``0 .. n-1``, at least two.
+
+    Raises ``ValueError`` naming ``what`` otherwise.
+    """
+    try:
+        given = list(keep)
+        idx = [int(k) for k in given]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}") from exc
+    if any(isinstance(k, bool) or int(k) != k for k in given):
+        raise ValueError(f"{what}: expected robot indices (integers), got {keep!r}")
+    bad = [k for k in idx if not 0 <= k < n]
+    if bad:
+        raise ValueError(f"{what}: robot indices {bad} out of range 0..{n - 1}")
+    if len(set(idx)) != len(idx):
+        raise ValueError(f"{what}: a robot index appears twice in {idx}")
+    if len(idx) < 2:
+        raise ValueError(f"{what}: a cluster needs at least 2 robots, got {len(idx)}")
+    return tuple(sorted(idx))
+
+
+def subcluster(whole: Any, keep: Sequence[int]) -> Any:
+    """The cluster over the robots ``keep`` (0-based indices of ``whole``'s robots).
+
+    The kept robots are numbered in the order of ``keep`` (sorted): robot ``keep[0]`` is the
+    new robot 1. Rules, first match:
+
+    1. all robots kept: ``whole`` itself;
+    2. the cluster has a ``subcluster(keep)`` method (a composite cluster dropping a leaf,
+       any user cluster): its answer;
+    3. ``planar(n)``: ``planar(len(keep))``;
+    4. any other planar cluster of 3-DOF robots (the built-ins ``line2``, ``line3``,
+       ``triangle3``, ``triangle3_skew``, ``cross4``, relabelled ones): ``line2`` for 2 robots,
+       ``triangle3`` for 3, ``planar(k)`` beyond.
+
+    The angle convention is kept. Anything else is a ``ValueError`` naming the cluster.
+    """
+    keep = check_keep(whole.n, keep)
+    if keep == tuple(range(whole.n)):
+        return whole
+    own = getattr(whole, "subcluster", None)
+    if callable(own):
+        return own(keep)
+    k = len(keep)
+    conv = whole.convention
+    if isinstance(whole, PlanarCluster):
+        return PlanarCluster(k, convention=conv)
+    if whole.m == 3 and whole.p == 2:
+        if k == 2:
+            return cluster("line2").with_convention(conv)
+        if k == 3:
+            return cluster("triangle3").with_convention(conv)
+        return PlanarCluster(k, convention=conv)
+    raise ValueError(
+        f"cluster: no rule for a subset of {whole.name!r} (robots of {whole.m} DOF in "
+        f"{whole.p}-D); give the cluster a subcluster(keep) method or pass subcluster=")
+
+
+def _kept(part: Any, keep: set[int], first: int, where: str) -> tuple[Any, int]:
+    """``part`` (robots ``first ..`` of the tree) with only the robots in ``keep``: the part,
+    ROBOT, or None when none is kept; and the robot count of ``part``."""
+    n = part.n
+    local = [i - first for i in range(first, first + n) if i in keep]
+    if len(local) == n:
+        return part, n
+    if not local:
+        return None, n
+    if len(local) == 1:
+        return ROBOT, n
+    if isinstance(part, CompositeCluster):
+        parts, names, r = [], [], first
+        for nm, p in zip(part.part_names, part.parts, strict=True):
+            sub, k = _kept(p, keep, r, where)
+            r += k
+            if sub is not None:
+                parts.append(sub)
+                names.append(nm)
+        if len(parts) == 1:
+            return parts[0], n
+        return CompositeCluster(tuple(parts), tuple(names)), n
+    return subcluster(part, local), n
+
+
 class CompositeCluster(Cluster):
     """A planar cluster composed from parts (built by :func:`compose`; see the module
     docstring for the variables).
@@ -228,8 +322,8 @@ class CompositeCluster(Cluster):
         K = len(self.parts)
         n = sum(p.n for p in self.parts)
         self.tree = _tree_text(self)
-        robot, _ = planar_variables(n)
-        _, top_vars = planar_variables(K)
+        robot, _ = _planar_variables(n)
+        _, top_vars = _planar_variables(K)
         cluster_vars: list[Variable] = [
             Variable("xc", "position", "m", doc="centroid of the parts' origins, east"),
             Variable("yc", "position", "m", doc="centroid of the parts' origins, north"),
@@ -281,10 +375,8 @@ class CompositeCluster(Cluster):
             c0 += 3 * p.n - 3
         # the compiled program (the tree as a table of nodes) and kernels: on first use
         self._kernels: Any = None
-        self._prog: Any = None
-        self._xsize = 0
-        self._c_angle_index = np.array(self._c_angles, dtype=np.int64)
-        self._r_angle_index = np.array(self._r_angles, dtype=np.int64)
+        self._model: Any = None
+        self._work: Any = None
 
     def __repr__(self) -> str:
         return (f"<CompositeCluster {self.tree}: n={self.n}, size={self.size}, "
@@ -315,6 +407,75 @@ class CompositeCluster(Cluster):
         return {k: (sum(1 for v in self.cluster_variables if v.kind == k), getattr(self.dof, k))
                 for k in KINDS}
 
+    def subcluster(self, keep: Sequence[int]) -> Cluster:
+        """The cluster over the robots ``keep`` (0-based, at least two): this tree with the
+        other robots taken out of their leaves, what a running cluster becomes when robots
+        leave it (:func:`subcluster`, which the membership machinery uses, calls this).
+
+        Leaf by leaf (robots keep their depth-first order):
+
+        * a leaf that keeps every robot stays as it is; one that keeps none is removed;
+        * a cluster leaf that keeps two or more robots becomes its own subset (``planar(n)``
+          gives ``planar(k)``, a planar built-in ``line2`` for 2 robots, ``triangle3`` for 3,
+          ``planar(k)`` beyond: :func:`subcluster`'s rules);
+        * a leaf that keeps one robot becomes a single-robot part: its frame is that robot's
+          pose, so its ``psi`` (kind *relative* from then on) is the robot's heading minus
+          the parent's ``thc`` and its position enters the parent's ``d, u, v``; the leaf's
+          own variables (``<part>_p``, ``<part>_beta``...) are gone;
+        * an inner node left with one part is replaced by that part; the root left with one
+          part is that part (a plain cluster, or a composite one level down).
+
+        Parts keep their names, so a leaf's own variables keep theirs (``s3_beta`` stays
+        ``s3_beta``). A node that loses a whole part numbers its remaining parts' ``psi_k``,
+        ``u_i, v_i`` anew (they are positional): after taking out part 2 of four, ``psi2``
+        is part ``s3``'s.
+
+        Parameters
+        ----------
+        keep : sequence of int
+            Robot indices to keep.
+
+        Returns
+        -------
+        Cluster
+            In this composite's convention.
+
+        Raises
+        ------
+        ValueError
+            Indices out of range, repeated, or fewer than two.
+
+        Examples
+        --------
+        >>> import clusterspace as cs
+        >>> body = cs.compose(3, 3, 3, 3)
+        >>> body.subcluster([0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11]).tree
+        '(triangle3, line2, triangle3, triangle3)'
+        >>> body.without(4).without(3).tree
+        '(triangle3, robot, triangle3, triangle3)'
+        """
+        keep = check_keep(self.n, keep)
+        if keep == tuple(range(self.n)):
+            return self
+        part = _kept(self, set(keep), 0, "keep")[0]
+        if part is ROBOT:  # unreachable: check_keep keeps two robots at least
+            raise ValueError("keep: a cluster needs at least 2 robots")
+        return part.with_convention(self.convention) if self.convention != "enu" else part
+
+    def without(self, robot: int) -> Cluster:
+        """This cluster without robot ``robot`` (0-based): :meth:`subcluster` of the others.
+
+        Examples
+        --------
+        >>> import clusterspace as cs
+        >>> cs.compose((2, 2), (2, 2)).without(0).tree
+        '((robot, line2), (line2, line2))'
+        """
+        if isinstance(robot, bool) or not isinstance(robot, int | np.integer) or not (
+                0 <= robot < self.n):
+            raise ValueError(f"robot: expected a robot index in 0..{self.n - 1}, got {robot!r}")
+        return self.subcluster([i for i in range(self.n) if i != robot])
+
     def describe(self) -> str:
         """:meth:`Cluster.describe` plus the DOF accounting of the composite by kind."""
         rows = [f"  {k:<11} {a} here, {b} by Eq. 4-5" + ("" if a == b else "  DIFFERS")
@@ -340,11 +501,12 @@ class CompositeCluster(Cluster):
     def _ready(self) -> bool:
         """Load the compiled kernels if this tree can take them; whether it can."""
         if self._kernels is None:
-            program = _program(self)
-            if program is None:
+            model = _program(self)
+            if model is None:
                 self._kernels = False
                 return False
-            self._prog, self._xsize = program
+            self._model = model
+            self._work = np.empty(composite_work_size(model, self.size))
             kernels = self._load_kernels()
             if kernels:
                 self._k_forward = kernels.forward_into
@@ -353,13 +515,35 @@ class CompositeCluster(Cluster):
                 self._k_inverse_jacobian = kernels.inverse_jacobian_into
         return bool(self._kernels) and self._conv is None
 
+    def one_configuration(self) -> OneConfiguration:
+        """This composite's one-configuration maps as one compiled call each over buffers
+        allocated once (:class:`~clusterspace.kinematics.planar.OneConfiguration`): the
+        control tick's path. The tree is the flat model array built once; the object holds
+        its own work array, so two of them can be used side by side.
+
+        Examples
+        --------
+        >>> import numpy as np, clusterspace as cs
+        >>> cl = cs.compose((2, 2), (2, 2), (2, 2))
+        >>> kin = cl.one_configuration()
+        >>> R = np.random.default_rng(0).normal(0, 10, cl.size)
+        >>> bool(np.allclose(kin.forward(R), cl._forwardn(R[None])[0]))
+        True
+        """
+        fixed = composite_fixed_kernels() if self._ready() else None
+        if fixed is None:
+            return OneConfiguration(self, None, None, None)
+        work = np.empty(composite_work_size(self._model, self.size))
+        return OneConfiguration(self, fixed.forward_into, fixed.inverse_into,
+                                fixed.robot_velocity_into, (self._model, work))
+
     def forward(self, R: ArrayLike) -> NDArray[np.float64]:
         """KIN: :meth:`Cluster.forward`, compiled for one configuration (:attr:`backend`)."""
         k = self._k_forward
         if (k is not None and type(R) is np.ndarray and R.ndim == 1
                 and (R.dtype is _F64 or R.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
-            if k(R, out, self._prog, self._c_angle_index, self._xsize):
+            if k(R, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.forward(R)
@@ -372,21 +556,21 @@ class CompositeCluster(Cluster):
         if (k is not None and type(C) is np.ndarray and C.ndim == 1
                 and (C.dtype is _F64 or C.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
-            if k(C, out, self._prog, self._r_angle_index, self._xsize):
+            if k(C, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.inverse(C)
         return super().inverse(C)
 
     def robot_velocity(self, C: ArrayLike, dC: ArrayLike) -> NDArray[np.float64]:
-        """``J^-1(C) dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for one
+        """``J^-1 dC`` in O(n): :meth:`Cluster.robot_velocity`, compiled for one
         configuration."""
         k = self._k_robot_velocity
         if (k is not None and type(C) is np.ndarray and type(dC) is np.ndarray
                 and C.ndim == 1 and dC.ndim == 1 and (C.dtype is _F64 or C.dtype == _F64)
                 and (dC.dtype is _F64 or dC.dtype == _F64) and self._conv is None):
             out = np.empty(self.size)
-            if k(C, dC, out, self._prog, self._xsize):
+            if k(C, dC, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.robot_velocity(C, dC)
@@ -399,7 +583,7 @@ class CompositeCluster(Cluster):
         if (k is not None and type(C) is np.ndarray and C.ndim == 1
                 and (C.dtype is _F64 or C.dtype == _F64) and self._conv is None):
             out = np.empty((self.size, self.size))
-            if C.shape[0] == self.size and k(C, out, self._prog, self._xsize):
+            if C.shape[0] == self.size and k(C, out, self._model, self._work):
                 return out
         elif k is None and self._kernels is None and self._ready():
             return self.inverse_jacobian(C)
@@ -501,8 +685,8 @@ class CompositeCluster(Cluster):
 # own cluster vector of the same size: the first three entries (its frame) go to X[pose:]
 # (its slot in its parent's block; pose = -1 for the root, whose frame is C[0:3]) and the
 # rest to C[c_off : c_off + size - 3]. KIN runs the rows backwards (parts before the whole);
-# INVKIN and J^-1 dC forwards.
-def _program(cl: CompositeCluster) -> tuple[NDArray[np.int64], int] | None:
+# INVKIN and J^-1 dC forwards. The table is stored flat in the model (see _HEAD below).
+def _program(cl: CompositeCluster) -> NDArray[np.int64] | None:
     rows: list[list[int]] = []
     free = [3 * cl.n]
 
@@ -544,7 +728,9 @@ def _program(cl: CompositeCluster) -> tuple[NDArray[np.int64], int] | None:
 
     if visit(cl, -1, 3, 0) is None:
         return None
-    return np.array(rows, dtype=np.int64), free[0]
+    head = [len(rows), free[0], len(cl._c_angles), len(cl._r_angles)]
+    flat = [x for row in rows for x in row]
+    return np.array(head + flat + list(cl._c_angles) + list(cl._r_angles), dtype=np.int64)
 
 
 def _copy_values(vals: Any, out: NDArray[np.float64]) -> None:
@@ -615,26 +801,46 @@ def composite_node_robot_velocity(kind: int, c: NDArray[np.float64], dc: NDArray
         _copy_values(cross4_robot_velocity1(c, dc), out)  # noqa: F821
 
 
+# The tree as one flat int64 array, the composite's *model* (fixed once built), read by the
+# kernels below; their scratch space is one float64 *work* array (the data, preallocated by
+# the caller), so one configuration costs one compiled call and no allocation:
+#
+# model = [nrows, xsize, n_c_angles, n_r_angles, rows (5 per node), c angles, r angles]
+# work  = [X (xsize), dX (xsize), tc (size), td (size)]
+_HEAD = 4
+_ROW = 5
+
+
+def composite_work_size(model: NDArray[np.int64], size: int) -> int:
+    """Length of the work array the kernels need for a composite of ``size`` variables."""
+    return 2 * int(model[1]) + 2 * size
+
+
 def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
-                           prog: NDArray[np.int64], angles: NDArray[np.int64],
-                           xsize: int) -> bool:
-    """KIN of one configuration of a composite through its program ``prog`` (see
-    ``_program``), angles ``angles`` of ``out`` wrapped. Returns whether every value is
-    finite."""
+                           model: NDArray[np.int64], work: NDArray[np.float64]) -> bool:
+    """KIN of one configuration of a composite through its ``model`` (see ``_program``),
+    cluster angles wrapped, with ``work`` as scratch. Returns whether every value is finite
+    (False, too, for a wrong size)."""
     size = out.shape[0]
-    if R.shape[0] != size:
+    nrows = model[0]
+    xsize = model[1]
+    if R.shape[0] != size or work.shape[0] < 2 * xsize + 2 * size:
         return False
-    X = np.empty(xsize)
-    tmp = np.empty(size)
+    X = work[:xsize]
+    tmp = work[2 * xsize: 2 * xsize + size]
     for i in range(size):
         X[i] = R[i]
-    for j in range(prog.shape[0] - 1, -1, -1):
-        kind = prog[j, 0]
-        m = prog[j, 1]
-        xin = prog[j, 2]
-        pose = prog[j, 3]
-        c_off = prog[j, 4]
-        composite_node_forward(kind, X[xin: xin + m], tmp)
+    for j in range(nrows - 1, -1, -1):
+        r = _HEAD + _ROW * j
+        kind = model[r]
+        m = model[r + 1]
+        xin = model[r + 2]
+        pose = model[r + 3]
+        c_off = model[r + 4]
+        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
+            planar_forward_into(X[xin: xin + m], tmp[:m])
+        else:
+            composite_node_forward(kind, X[xin: xin + m], tmp)
         if pose < 0:
             out[0] = tmp[0]
             out[1] = tmp[1]
@@ -648,7 +854,9 @@ def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
     total = 0.0
     for i in range(size):
         total += out[i]
-    for i in angles:
+    a0 = _HEAD + _ROW * nrows
+    for k in range(a0, a0 + model[2]):
+        i = model[k]
         out[i] = wrap_angle_float(out[i])
     return total - total == 0.0
 
@@ -657,61 +865,78 @@ def _node_vector(C: NDArray[np.float64], X: NDArray[np.float64], pose: int, c_of
                  out: NDArray[np.float64]) -> None:
     """A node's cluster vector: its frame (C[0:3] at the root, else its slot of X), then its
     own variables from C."""
-    src = C if pose < 0 else X
-    p = 0 if pose < 0 else pose
-    out[0] = src[p]
-    out[1] = src[p + 1]
-    out[2] = src[p + 2]
+    if pose < 0:
+        out[0] = C[0]
+        out[1] = C[1]
+        out[2] = C[2]
+    else:
+        out[0] = X[pose]
+        out[1] = X[pose + 1]
+        out[2] = X[pose + 2]
     for i in range(3, m):
         out[i] = C[c_off + i - 3]
 
 
 def composite_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64],
-                           prog: NDArray[np.int64], angles: NDArray[np.int64],
-                           xsize: int) -> bool:
-    """INVKIN of one configuration of a composite, robot angles ``angles`` wrapped. Returns
-    whether every value is finite."""
+                           model: NDArray[np.int64], work: NDArray[np.float64]) -> bool:
+    """INVKIN of one configuration of a composite, robot angles wrapped, with ``work`` as
+    scratch. Returns whether every value is finite."""
     size = out.shape[0]
-    if C.shape[0] != size:
+    nrows = model[0]
+    xsize = model[1]
+    if C.shape[0] != size or work.shape[0] < 2 * xsize + 2 * size:
         return False
-    X = np.empty(xsize)
-    tmp = np.empty(size)
-    for j in range(prog.shape[0]):
-        m = prog[j, 1]
-        xin = prog[j, 2]
-        _node_vector(C, X, prog[j, 3], prog[j, 4], m, tmp)
-        composite_node_inverse(prog[j, 0], tmp[:m], X[xin: xin + m])
+    X = work[:xsize]
+    tmp = work[2 * xsize: 2 * xsize + size]
+    for j in range(nrows):
+        r = _HEAD + _ROW * j
+        kind = model[r]
+        m = model[r + 1]
+        xin = model[r + 2]
+        _node_vector(C, X, model[r + 3], model[r + 4], m, tmp)
+        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
+            planar_inverse_into(tmp[:m], X[xin: xin + m])
+        else:
+            composite_node_inverse(kind, tmp[:m], X[xin: xin + m])
     total = 0.0
     for i in range(size):
         out[i] = X[i]
         total += X[i]
-    for i in angles:
+    a0 = _HEAD + _ROW * nrows + model[2]
+    for k in range(a0, a0 + model[3]):
+        i = model[k]
         out[i] = wrap_angle_float(out[i])
     return total - total == 0.0
 
 
 def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64],
-                                  out: NDArray[np.float64], prog: NDArray[np.int64],
-                                  xsize: int) -> bool:
+                                  out: NDArray[np.float64], model: NDArray[np.int64],
+                                  work: NDArray[np.float64]) -> bool:
     """``J^-1(C) dC`` of one configuration of a composite: each inner node's INVKIN places
-    its parts' frames, its J^-1 their rates, down to the robots. Returns whether it is
-    defined (False at a singular configuration or for NaN or inf)."""
+    its parts' frames, its J^-1 their rates, down to the robots (``work`` as scratch).
+    Returns whether it is defined (False at a singular configuration or for NaN or inf)."""
     size = out.shape[0]
-    if C.shape[0] != size or dC.shape[0] != size:
+    nrows = model[0]
+    xsize = model[1]
+    if C.shape[0] != size or dC.shape[0] != size or work.shape[0] < 2 * xsize + 2 * size:
         return False
-    X = np.empty(xsize)
-    dX = np.empty(xsize)
-    tc = np.empty(size)
-    td = np.empty(size)
-    for j in range(prog.shape[0]):
-        kind = prog[j, 0]
-        m = prog[j, 1]
-        xin = prog[j, 2]
-        _node_vector(C, X, prog[j, 3], prog[j, 4], m, tc)
-        _node_vector(dC, dX, prog[j, 3], prog[j, 4], m, td)
-        if kind == 1 and xin >= size:  # an inner node: its parts' frames, for the parts
-            planar_inverse_into(tc[:m], X[xin: xin + m])
-        composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
+    X = work[:xsize]
+    dX = work[xsize: 2 * xsize]
+    tc = work[2 * xsize: 2 * xsize + size]
+    td = work[2 * xsize + size: 2 * xsize + 2 * size]
+    for j in range(nrows):
+        r = _HEAD + _ROW * j
+        kind = model[r]
+        m = model[r + 1]
+        xin = model[r + 2]
+        _node_vector(C, X, model[r + 3], model[r + 4], m, tc)
+        _node_vector(dC, dX, model[r + 3], model[r + 4], m, td)
+        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
+            if xin >= size:  # an inner node: its parts' frames, for the parts
+                planar_inverse_into(tc[:m], X[xin: xin + m])
+            planar_robot_velocity_into(tc[:m], td[:m], dX[xin: xin + m])
+        else:
+            composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
     total = 0.0
     for i in range(size):
         out[i] = dX[i]
@@ -720,7 +945,8 @@ def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64
 
 
 def composite_inverse_jacobian_into(C: NDArray[np.float64], out: NDArray[np.float64],
-                                    prog: NDArray[np.int64], xsize: int) -> bool:
+                                    model: NDArray[np.int64],
+                                    work: NDArray[np.float64]) -> bool:
     """The dense J^-1 of one configuration into ``out`` (size x size), column k from
     ``J^-1 e_k``. Returns whether it is defined."""
     size = C.shape[0]
@@ -728,7 +954,7 @@ def composite_inverse_jacobian_into(C: NDArray[np.float64], out: NDArray[np.floa
     col = np.empty(size)
     for k in range(size):
         e[k] = 1.0
-        if not composite_robot_velocity_into(C, e, col, prog, xsize):
+        if not composite_robot_velocity_into(C, e, col, model, work):
             return False
         e[k] = 0.0
         for i in range(size):
@@ -766,16 +992,31 @@ def composite_kernels() -> SimpleNamespace | None:
     fwd = jit_kernel(composite_node_forward, replace=base, error_model="numpy")
     inv = jit_kernel(composite_node_inverse, replace=base, error_model="numpy")
     rv = jit_kernel(composite_node_robot_velocity, replace=base, error_model="numpy")
-    vec = jit_kernel(_node_vector)
+    import numba
+
+    # inlined into the tree loops (numba IR inlining): a call per node, with its array
+    # arguments, costs more than a small node's arithmetic. The planar kernels are the same
+    # functions as planar_kernels()' (the same source, compiled into the loop).
+    def inline(dispatcher: Any) -> Any:
+        return numba.njit(inline="always", **{k: v for k, v in dispatcher.targetoptions.items()
+                                              if k in ("error_model", "boundscheck")}
+                          )(dispatcher.py_func)
+
+    vec = numba.njit(inline="always")(_node_vector)
+    p_fwd, p_inv, p_rv = (inline(pk.forward_into), inline(pk.inverse_into),
+                          inline(pk.robot_velocity_into))
     rv_into = jit_kernel(composite_robot_velocity_into, error_model="numpy",
                          replace={"composite_node_robot_velocity": rv, "_node_vector": vec,
-                                  "planar_inverse_into": pk.inverse_into})
+                                  "planar_inverse_into": p_inv,
+                                  "planar_robot_velocity_into": p_rv})
     _COMPOSITE_KERNELS.append(SimpleNamespace(
         forward_into=jit_kernel(composite_forward_into, error_model="numpy",
                                 replace={"composite_node_forward": fwd,
+                                         "planar_forward_into": p_fwd,
                                          "wrap_angle_float": wrap}),
         inverse_into=jit_kernel(composite_inverse_into, error_model="numpy",
                                 replace={"composite_node_inverse": inv, "_node_vector": vec,
+                                         "planar_inverse_into": p_inv,
                                          "wrap_angle_float": wrap}),
         robot_velocity_into=rv_into,
         inverse_jacobian_into=jit_kernel(composite_inverse_jacobian_into, error_model="numpy",
@@ -796,3 +1037,27 @@ def _registered_composite(convention: str = "enu", **params: Any) -> CompositeCl
 register_cluster("composite", _registered_composite,
                  "a cluster of clusters: a tree of robots and planar clusters (parameter parts;"
                  " docs/composite.md)")
+
+
+_COMPOSITE_FIXED: list[Any] = []
+
+
+def composite_fixed_kernels() -> SimpleNamespace | None:
+    """:func:`composite_kernels`' ``forward_into``, ``inverse_into`` and
+    ``robot_velocity_into`` pinned to 1-D contiguous arrays (float64, the model int64) by
+    :func:`~clusterspace.kinematics.planar.fixed_kernel`, for
+    :class:`~clusterspace.kinematics.planar.OneConfiguration`; None without numba."""
+    if not _COMPOSITE_FIXED:
+        ck = composite_kernels()
+        if ck is None:
+            _COMPOSITE_FIXED.append(None)
+        else:
+            import numba
+
+            a, i = numba.float64[::1], numba.int64[::1]
+            _COMPOSITE_FIXED.append(SimpleNamespace(
+                forward_into=fixed_kernel(ck.forward_into, a, a, i, a),
+                inverse_into=fixed_kernel(ck.inverse_into, a, a, i, a),
+                robot_velocity_into=fixed_kernel(ck.robot_velocity_into, a, a, a, i, a),
+            ))
+    return _COMPOSITE_FIXED[0]
