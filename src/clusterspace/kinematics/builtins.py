@@ -704,7 +704,18 @@ _PARAMETERISED = {"planar": (PlanarCluster, _PLANAR_SUMMARY),
 
 # clusters that other modules of this layer register (the composite of
 # clusterspace.kinematics.composite, which imports this module): name -> (factory, summary)
-_REGISTERED: dict[str, tuple[Callable[..., Cluster], str]] = {}
+def _triangle3_redundant(**params: Any) -> Cluster:
+    from clusterspace.kinematics.redundant import redundant_triangle
+
+    return redundant_triangle(**params)
+
+
+_REGISTERED: dict[str, tuple[Callable[..., Cluster], str]] = {
+    "triangle3_redundant": (
+        _triangle3_redundant,
+        "3 planar robots as a triangle by 3 sides and 3 angles (12 variables, 9 DOF): "
+        "regular where triangle3 is singular (parameter weights)"),
+}
 
 
 def register_cluster(name: str, factory: Callable[..., Cluster], summary: str) -> None:
@@ -721,7 +732,8 @@ def cluster_names() -> tuple[str, ...]:
     >>> import clusterspace as cs
     >>> cs.cluster_names()  # doctest: +NORMALIZE_WHITESPACE
     ('line2', 'line3', 'triangle3', 'triangle3_skew', 'cross4', 'line2_4dof', 'line2_6dof',
-     'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial', 'composite')
+     'triangle3_4dof', 'triangle3_6dof', 'planar', 'spatial', 'triangle3_redundant',
+     'composite')
     """
     return (*BUILTINS, *_PARAMETERISED, *_REGISTERED)
 

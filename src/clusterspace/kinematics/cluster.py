@@ -257,6 +257,9 @@ class Cluster:
         Angle convention of every input and output.
     """
 
+    #: True for a cluster described by more variables than its DOF (``cluster_size > size``)
+    redundant: bool = False
+
     def __init__(
         self,
         name: str,
@@ -277,10 +280,16 @@ class Cluster:
         self.size = n * m
         self.robot_variables = tuple(robot_vars)
         self.cluster_variables = tuple(cluster_vars)
-        if len(self.robot_variables) != self.size or len(self.cluster_variables) != self.size:
+        #: length of the cluster vector: ``size`` (n m) for a minimal set of cluster
+        #: variables, more for a redundant one (kinematics.redundant)
+        self.cluster_size = len(self.cluster_variables)
+        wrong_c = (self.cluster_size < self.size if self.redundant
+                   else self.cluster_size != self.size)
+        if len(self.robot_variables) != self.size or wrong_c:
             raise ValueError(
-                f"{name}: expected {self.size} robot and cluster variables, got "
-                f"{len(self.robot_variables)} and {len(self.cluster_variables)}"
+                f"{name}: expected {self.size} robot and "
+                f"{'at least ' if self.redundant else ''}{self.size} cluster variables, got "
+                f"{len(self.robot_variables)} and {self.cluster_size}"
             )
         self.doc = doc
         self.singularities = tuple(singularities)
