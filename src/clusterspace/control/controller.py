@@ -130,7 +130,7 @@ def _per_variable(
     cluster: Cluster, values: Mapping[str, float] | float | None, what: str, default: float
 ) -> NDArray[np.float64]:
     """Resolve a {name: value} mapping (or one value for all) to a cluster-ordered array."""
-    out = np.full(cluster.size, default, dtype=float)
+    out = np.full(getattr(cluster, "cluster_size", cluster.size), default, dtype=float)
     if values is None:
         return out
     if isinstance(values, int | float):
@@ -1199,7 +1199,7 @@ class ClusterController:
         self.cluster_terms = tuple(t for t in terms if t.space == "cluster")
         self.robot_terms = tuple(t for t in terms if t.space == "robot")
 
-        N = cluster.size
+        N = getattr(cluster, "cluster_size", cluster.size)  # > size for a redundant cluster
         kp, kd, ki = self.gains.arrays(cluster)
         free = {cluster.index(nm) for nm in uncontrolled}
         named = set(self.gains.controlled(cluster))
@@ -1251,6 +1251,9 @@ class ClusterController:
             self._tick = compiled_tick(cluster)
         self._no_matrix = np.zeros((N, N))  # what the fused tick reads when J^-1 is evaluated
         self._zeros_in = np.zeros(N)  # writable zeros: numba types read-only arrays apart
+        self._zero_dR = np.zeros(cluster.size)
+        # a redundant cluster's setpoints go onto its consistent shapes before the law
+        self._project = getattr(cluster, "project_setpoint", None)
         if self.backend == "numba":
             self._warm_up()
 
@@ -1285,7 +1288,7 @@ class ClusterController:
 
     def initial_state(self) -> ControllerState:
         """A fresh state: zero integral, no derivative history, no held J^-1."""
-        N = self.cluster.size
+        N = self._shape[0]
         return ControllerState(0, np.zeros(N), None, np.zeros(N))
 
     def reset(self, state: ControllerState) -> ControllerState:
@@ -1299,7 +1302,7 @@ class ClusterController:
             return value
         arr = np.asarray(value, dtype=float)
         if arr.shape != self._shape:
-            raise ValueError(f"{name}: expected shape ({self.cluster.size},), got {arr.shape}")
+            raise ValueError(f"{name}: expected shape ({self._shape[0]},), got {arr.shape}")
         return arr
 
     def step(
@@ -1343,6 +1346,8 @@ class ClusterController:
         # 1. input check (a controller that loses its inputs commands zero velocity)
         C_hat, C_des = self._check(C_hat, "C_hat"), self._check(C_des, "C_des")
         dC_des = self._zeros if dC_des is None else self._check(dC_des, "dC_des")
+        if self._project is not None:
+            C_des, dC_des = self._project(C_des, dC_des)
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite period, got {dt!r}")
         tick = state.tick + 1
@@ -1437,15 +1442,16 @@ class ClusterController:
 
     def _no_input(self, state: ControllerState, tick: int) -> tuple:
         """Zero command; forget the derivative history and the held J^-1, keep the integral."""
-        zeros = np.zeros(self.cluster.size)
+        zeros = np.zeros(self._shape[0])
         new = ControllerState(tick, state.integral, None, zeros)
-        return zeros, new, StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input")
+        return (self._zero_dR.copy(), new,
+                StepInfo(zeros, zeros, math.inf, False, False, 0.0, "no input"))
 
     def _inverse_with_guard(
         self, Ji: Any, kappa: float, u: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], bool, int, float]:
         """``(dR, guard, reason, scale)``: ``dR = J^-1 u``, faded out above condition_limit."""
-        dR = self._zeros_in
+        dR = self._zero_dR
         if Ji is not None:
             try:
                 dR = np.asarray(Ji @ u, dtype=float)

@@ -391,9 +391,10 @@ class Cluster:
         >>> cs.cluster("line2").vector({"d": 5.0}).tolist()
         [0.0, 0.0, 0.0, 0.0, 0.0, 5.0]
         """
-        out = np.zeros(self.size) if base is None else np.array(base, dtype=float)
-        if out.shape != (self.size,):
-            raise ValueError(f"{what}: base expected shape ({self.size},), got {out.shape}")
+        k = self.cluster_size
+        out = np.zeros(k) if base is None else np.array(base, dtype=float)
+        if out.shape != (k,):
+            raise ValueError(f"{what}: base expected shape ({k},), got {out.shape}")
         for name, v in values.items():
             j = self.index(name)  # raises ValueError naming the variable
             try:

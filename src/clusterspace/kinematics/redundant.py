@@ -95,39 +95,36 @@ _A, _B, _C = 6, 7, 8
 _AL1, _AL2, _AL3 = 9, 10, 11
 
 
-def _cross(u: NDArray, w: NDArray) -> NDArray:
-    return u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
+# Edge k runs from vertex _TAIL[k] to vertex _HEAD[k]: the sides a (2 -> 3), b (3 -> 1) and
+# c (1 -> 2). The angle at vertex v is arg(edge out of v, reversed next) - arg(...): at robot 1
+# from side 1-2 (edge c) to side 1-3 (edge b reversed), and cyclically.
+_TAIL = np.array([1, 2, 0])
+_HEAD = np.array([2, 0, 1])
 
 
-def _dot(u: NDArray, w: NDArray) -> NDArray:
-    return u[..., 0] * w[..., 0] + u[..., 1] * w[..., 1]
-
-
-def _perp_over_sq(u: NDArray) -> NDArray:
-    """Gradient of ``atan2(u_y, u_x)`` with respect to ``u``: ``(-u_y, u_x) / |u|^2``."""
-    sq = _dot(u, u)[..., None]
-    return np.stack([-u[..., 1], u[..., 0]], axis=-1) / sq
+def _points(R: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """Positions ``(..., 3, 2)`` and headings ``(..., 3)`` of the robots."""
+    r = R.reshape(*R.shape[:-1], 3, 3)
+    return r[..., :2], r[..., 2]
 
 
 def triangle_forward(R: NDArray[np.float64]) -> NDArray[np.float64]:
     """KIN of ``triangle3_redundant`` in ENU, on ``(..., 9)`` robot poses: ``(..., 12)``,
     angles wrapped to (-pi, pi]. NaN where a side length is 0 and atan2 has no direction."""
-    r = R.reshape(*R.shape[:-1], 3, 3)
-    p1, p2, p3 = r[..., 0, :2], r[..., 1, :2], r[..., 2, :2]
-    th = r[..., :, 2]
-    d23 = p2 - p3
-    thc = np.arctan2(-d23[..., 0], d23[..., 1])
-    cen = (p1 + p2 + p3) / 3.0
+    P, th = _points(R)
+    E = P[..., _HEAD, :] - P[..., _TAIL, :]  # edges a, b, c
     out = np.empty(R.shape[:-1] + (12,))
-    out[..., 0:2] = cen
+    out[..., 0:2] = P.mean(axis=-2)
+    # thc: the base's direction r2 - r3 = -edge a, turned by -90 deg
+    thc = np.arctan2(E[..., 0, 0], -E[..., 0, 1])
     out[..., _THC] = thc
     out[..., 3:6] = th - thc[..., None]
-    out[..., _A] = np.hypot(*np.moveaxis(p3 - p2, -1, 0))
-    out[..., _B] = np.hypot(*np.moveaxis(p1 - p3, -1, 0))
-    out[..., _C] = np.hypot(*np.moveaxis(p2 - p1, -1, 0))
-    for k, (v, u_to, w_to) in enumerate(((p1, p2, p3), (p2, p3, p1), (p3, p1, p2))):
-        u, w = u_to - v, w_to - v
-        out[..., _AL1 + k] = np.arctan2(_cross(u, w), _dot(u, w))
+    out[..., 6:9] = np.sqrt((E * E).sum(axis=-1))
+    # angle at vertex i: from the edge leaving it (u) to the reversed edge arriving (w)
+    u = E[..., [2, 0, 1], :]   # at 1: c (1 -> 2); at 2: a (2 -> 3); at 3: b (3 -> 1)
+    w = -E[..., [1, 2, 0], :]  # at 1: -b (1 -> 3); at 2: -c (2 -> 1); at 3: -a (3 -> 2)
+    out[..., 9:12] = np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0],
+                                (u * w).sum(axis=-1))
     ang = [2, 3, 4, 5, 9, 10, 11]
     out[..., ang] = wrap_angle_array(out[..., ang])
     return out
@@ -136,34 +133,32 @@ def triangle_forward(R: NDArray[np.float64]) -> NDArray[np.float64]:
 def triangle_jacobian(R: NDArray[np.float64]) -> NDArray[np.float64]:
     """Analytic ``J = dC/dR`` of ``triangle3_redundant`` in ENU: ``(..., 12, 9)``; non-finite
     where two robots coincide."""
-    r = R.reshape(*R.shape[:-1], 3, 3)
-    pts = [r[..., i, :2] for i in range(3)]
-    J = np.zeros(R.shape[:-1] + (12, 9))
-    pos = [slice(0, 2), slice(3, 5), slice(6, 8)]  # (x_i, y_i) columns
-    for i in range(3):
-        J[..., _XC, 3 * i] = 1.0 / 3.0
-        J[..., _YC, 3 * i + 1] = 1.0 / 3.0
-    # thc = atan2(d_y, d_x) - pi/2 for d = r2 - r3
-    g = _perp_over_sq(pts[1] - pts[2])
-    J[..., _THC, pos[1]] = g
-    J[..., _THC, pos[2]] = -g
+    P, _ = _points(R)
+    E = P[..., _HEAD, :] - P[..., _TAIL, :]
+    sq = (E * E).sum(axis=-1)[..., None]
+    unit = E / np.sqrt(sq)                       # d|e|/d(head), per edge
+    perp = np.stack([-E[..., 1], E[..., 0]], axis=-1) / sq  # d arg(e)/d(head), per edge
+    J = np.zeros(R.shape[:-1] + (12, 3, 3))      # rows x robots x (x, y, th)
+    J[..., 0, :, 0] = 1.0 / 3.0
+    J[..., 1, :, 1] = 1.0 / 3.0
+    # thc = arg(-e_a) - pi/2: d/d(head of a = robot 3) = perp_a, d/d(tail = robot 2) = -perp_a
+    J[..., _THC, 2, :2] = perp[..., 0, :]
+    J[..., _THC, 1, :2] = -perp[..., 0, :]
     for i in range(3):  # phi_i = th_i - thc
-        J[..., 3 + i, :] = -J[..., _THC, :]
-        J[..., 3 + i, 3 * i + 2] = 1.0
-    # side lengths: a = |r3 - r2|, b = |r1 - r3|, c = |r2 - r1|
-    for row, (i, j) in ((_A, (1, 2)), (_B, (2, 0)), (_C, (0, 1))):
-        u = pts[j] - pts[i]
-        e = u / np.sqrt(_dot(u, u))[..., None]
-        J[..., row, pos[j]] = e
-        J[..., row, pos[i]] = -e
-    # signed angle at v from u = p - v to w = q - v: arg(w) - arg(u)
-    for row, (v, p, q) in ((_AL1, (0, 1, 2)), (_AL2, (1, 2, 0)), (_AL3, (2, 0, 1))):
-        gu = _perp_over_sq(pts[p] - pts[v])
-        gw = _perp_over_sq(pts[q] - pts[v])
-        J[..., row, pos[q]] = gw
-        J[..., row, pos[p]] = -gu
-        J[..., row, pos[v]] = gu - gw
-    return J
+        J[..., 3 + i, :, :] = -J[..., _THC, :, :]
+        J[..., 3 + i, i, 2] = 1.0
+    for k in range(3):  # side lengths
+        J[..., 6 + k, _HEAD[k], :2] = unit[..., k, :]
+        J[..., 6 + k, _TAIL[k], :2] = -unit[..., k, :]
+    # alpha at vertex v = arg(w) - arg(u), u the edge leaving v, w the edge arriving, reversed
+    # (the same direction as that edge, so the same perp); each edge's ends move its arg
+    for v, (eu, ew) in enumerate(((2, 1), (0, 2), (1, 0))):
+        row = 9 + v
+        J[..., row, _HEAD[ew], :2] += perp[..., ew, :]
+        J[..., row, _TAIL[ew], :2] -= perp[..., ew, :]
+        J[..., row, _HEAD[eu], :2] -= perp[..., eu, :]
+        J[..., row, _TAIL[eu], :2] += perp[..., eu, :]
+    return J.reshape(R.shape[:-1] + (12, 9))
 
 
 def _closed_form_guess(C: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -356,16 +351,18 @@ class RedundantTriangle(Cluster):
                 C[[_A, _B, _C]] > 0).all():
             return C_des, dC_des
         try:
-            R = self.inverse(C)
+            R = self._solve(self._c_in(C), None)  # ENU robot poses
         except (SingularConfigurationError, ConvergenceError):
             return C_des, dC_des
-        Cp = self.forward(R)
+        Cp = self._c_out(triangle_forward(R))
         if dC_des is None:
             return Cp, None
         dC = np.asarray(dC_des, dtype=float)
         if dC.shape != (self.cluster_size,) or not np.isfinite(dC).all():
             return Cp, dC_des
-        return Cp, self.cluster_velocity(R, self.robot_velocity(Cp, dC))
+        J = triangle_jacobian(R)
+        slope = 1.0 if self._conv is None else self._conv.c_slope
+        return Cp, slope * (J @ (self._pinv(J) @ (slope * dC)))
 
     def jacobian(self, R: ArrayLike) -> NDArray[np.float64]:
         """``J = dC/dR``, shape ``(..., 12, 9)`` (analytic).
