@@ -185,7 +185,7 @@ def run_passage(s: PassageSettings, cluster_name: str, gps_sigma: float = 0.0
         limits=CommandLimits(robot_speed=s.robot_speed), condition_limit=s.condition_limit,
         inverse="exact")
     dt = 1.0 / s.servo_rate_hz
-    n_ticks = int(round(s.duration * s.servo_rate_hz))
+    n_ticks = round(s.duration * s.servo_rate_hz)
     rng = np.random.default_rng(s.seed)
     R, _ = desired_robots(s, 0.0)
     R = R.copy()

@@ -23,6 +23,8 @@ def _analyze(args: argparse.Namespace) -> int:
         cl = make_cluster(args.cluster)  # built-ins and relabelled clusters
     else:
         cl = cluster(args.cluster, **params)
+    if args.compare or args.passage:
+        return _compare(args, cl)
     dx, dy = default_axes(cl) if (args.x is None or args.y is None) else (None, None)
     x = Axis.parse(args.x, cl) if args.x else dx
     y = Axis.parse(args.y, cl) if args.y else dy
@@ -47,6 +49,48 @@ def _analyze(args: argparse.Namespace) -> int:
         print(f"  condition: {nm.condition.min():.3g} .. {nm.condition.max():.3g}")
     for key, p in paths.items():
         print(f"wrote {key}: {p}")
+    return 0
+
+
+def _compare(args: argparse.Namespace, cl) -> int:
+    """``--compare`` / ``--passage``: condition maps side by side and the passage table."""
+    import numpy as np
+
+    from clusterspace.analysis.conditioning import (
+        compare_axes,
+        condition_maps,
+        save_condition_maps,
+    )
+    from clusterspace.analysis.noise import Axis
+    from clusterspace.analysis.passage import load_passage, passage_table, write_passage
+    from clusterspace.kinematics import cluster as make_cluster
+    from clusterspace.results.folder import results_folder
+
+    others = [make_cluster(name.strip()) for name in (args.compare or "").split(",")
+              if name.strip()]
+    passage = load_passage(args.passage) if args.passage else None  # errors before any work
+    dx, dy = compare_axes(cl) if (args.x is None or args.y is None) else (None, None)
+    x = Axis.parse(args.x, cl) if args.x else dx
+    y = Axis.parse(args.y, cl) if args.y else dy
+    with results_folder(args.out, args.force, label="--out", tool="clusterspace analyze") as tmp:
+        written = {}
+        if others:
+            cm = condition_maps(cl, others, x, y)
+            written.update(save_condition_maps(cm, tmp, cl))
+            print(f"condition over {len(cm.x_values)} x {len(cm.y_values)} robot poses "
+                  f"(grid over {cl.name}'s {x.name} and {y.name}):")
+            for name in cm.clusters:
+                c = cm.condition[name]
+                fin = c[np.isfinite(c)]
+                print(f"  {name}: {fin.min():.3g} .. {fin.max():.3g}, "
+                      f"{int((~np.isfinite(c)).sum())} singular points")
+        if passage is not None:
+            rows = passage_table(passage)
+            written.update({f"passage {k}": p
+                            for k, p in write_passage(passage, rows, tmp).items()})
+            print((Path(tmp) / "passage.md").read_text().rstrip())
+    for key, p in written.items():
+        print(f"wrote {key}: {Path(args.out) / p.name}")
     return 0
 
 
@@ -75,4 +119,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=2000, help="Monte Carlo draws per point")
     p.add_argument("--seed", type=seed, default=0, help="random seed")
     p.add_argument("-n", type=int, default=None, help="number of robots (planar only; default 3)")
+    p.add_argument("--compare", default=None, metavar="CLUSTER[,CLUSTER]",
+                   help="instead of the noise map: condition maps of CLUSTER and these "
+                        "clusters at the same robot poses, side by side "
+                        "(condition_compare.png/.csv/.json), e.g. triangle3_redundant")
+    p.add_argument("--passage", default=None, metavar="NAME|FILE",
+                   help="also drive the robots through a bundled passage experiment (e.g. "
+                        "triangle-through-singularity) with each parameterization it names "
+                        "and write the table (passage.md/.csv/.json/.png)")
     p.set_defaults(func=_analyze)
