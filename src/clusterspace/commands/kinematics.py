@@ -65,6 +65,12 @@ def table_i_comparison(cl: Any) -> list[str]:
         agree = agree and len(paper) == len(ours[k])
         out.append(f"  {k:<11} {len(paper)}: paper ({', '.join(paper)}); "
                    f"here ({', '.join(ours[k])})")
+    if getattr(cl, "redundant", False):
+        extra = {k: len(ours[k]) - getattr(cl.dof, k) for k in KINDS if len(ours[k]) !=
+                 getattr(cl.dof, k)}
+        out.append("  DOF agree with Table I; redundant: " + ", ".join(
+            f"{k} by {len(ours[k])} variables for {getattr(cl.dof, k)} DOF" for k in extra))
+        return out
     out.append("  counts agree with Table I" if agree else "  counts DIFFER from Table I")
     return out
 

@@ -205,7 +205,7 @@ class RedundantTriangle(Cluster):
     redundant = True
 
     def __init__(self, weights: Mapping[str, float] | None = None, *, convention: str = "enu",
-                 tol: float = 1e-12, max_iter: int = 30) -> None:
+                 tol: float = 1e-10, max_iter: int = 100) -> None:
         super().__init__(
             "triangle3_redundant",
             robot_variables([f"{a}{i}" for i in (1, 2, 3) for a in ("x", "y", "th")], 3, 2),

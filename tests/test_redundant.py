@@ -1,0 +1,342 @@
+"""The redundant triangle (three sides and three angles): its 12 x 9 map, the weighted
+pseudo-inverse, the projection onto consistent shapes, its conditioning where triangle3 is
+singular, the controller on it, the side-by-side condition maps and the passage experiment."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinematics_helpers import angle_diff, numjac
+
+import clusterspace as cs
+from clusterspace.analysis.passage import (
+    PASSAGES,
+    desired_robots,
+    load_passage,
+    passage_table,
+    write_passage,
+)
+from clusterspace.base import SingularConfigurationError
+from clusterspace.control import ClusterController, CommandLimits, Gains
+from clusterspace.kinematics.redundant import RedundantTriangle
+
+TRI = cs.cluster("triangle3")
+RED = cs.cluster("triangle3_redundant")
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+
+def random_triangles(n: int, seed: int) -> np.ndarray:
+    """Robot poses of ``n`` random triangles whose sides are at least 1 m."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        R = rng.uniform(-15, 15, 9)
+        P = R.reshape(3, 3)[:, :2]
+        d = [np.linalg.norm(P[i] - P[j]) for i, j in ((0, 1), (1, 2), (2, 0))]
+        if min(d) > 1.0:
+            out.append(R)
+    return np.array(out)
+
+
+def singular_line(p: float = 8.0) -> np.ndarray:
+    """Robots in a line with robot 1 at the centroid: triangle3's singular configuration."""
+    return np.array([0.0, 0.0, 0.3, 0.0, p, -0.2, 0.0, -p, 1.0])
+
+
+# ----------------------------------------------------------------------------- the map
+def test_redundant_cluster_has_twelve_variables_for_nine_dof():
+    assert (RED.size, RED.cluster_size, RED.redundant) == (9, 12, True)
+    assert RED.cluster_vars[6:] == ("a", "b", "c", "alpha1", "alpha2", "alpha3")
+    assert RED.dof.total == 9 and RED.dof.shape == 3
+    assert RED.forward(random_triangles(1, 0)[0]).shape == (12,)
+    assert RED.jacobian(random_triangles(4, 1)).shape == (4, 12, 9)
+    assert (TRI.redundant, TRI.cluster_size) == (False, 9)
+
+
+@pytest.mark.parametrize("convention", ["enu", "compass"])
+def test_jacobian_matches_finite_differences_on_random_configurations(convention):
+    cl = RED.with_convention(convention)
+    for R in random_triangles(25, 2):
+        J = cl.jacobian(R)
+        Jn = numjac(cl.forward, R, cl.angle_mask)
+        np.testing.assert_allclose(J, Jn, atol=2e-7, rtol=1e-6)
+
+
+def test_jacobian_matches_finite_differences_at_triangle3s_singular_configuration():
+    R = singular_line()
+    np.testing.assert_allclose(RED.jacobian(R), numjac(RED.forward, R, RED.angle_mask),
+                               atol=2e-7)
+    # triangle3 has no J there at all
+    with pytest.raises(SingularConfigurationError):
+        TRI.jacobian(R)
+
+
+def test_batched_maps_equal_the_single_ones():
+    Rs = random_triangles(6, 3)
+    C = RED.forward(Rs)
+    for k in range(6):
+        np.testing.assert_allclose(C[k], RED.forward(Rs[k]))
+        np.testing.assert_allclose(RED.jacobian(Rs)[k], RED.jacobian(Rs[k]))
+    np.testing.assert_allclose(RED.inverse_jacobian(C)[2], RED.inverse_jacobian(C[2]))
+
+
+def test_forward_obeys_the_triangle_identities():
+    C = RED.forward(random_triangles(50, 4))
+    a, b, c, a1, a2, a3 = C[:, 6:].T
+    np.testing.assert_allclose(a**2, b**2 + c**2 - 2 * b * c * np.cos(a1), rtol=1e-9)
+    np.testing.assert_allclose(b**2, a**2 + c**2 - 2 * a * c * np.cos(a2), rtol=1e-9)
+    total = a1 + a2 + a3
+    np.testing.assert_allclose(np.abs(total), np.pi, atol=1e-9)
+    assert ((np.sign(a1) == np.sign(a2)) & (np.sign(a2) == np.sign(a3))).all()
+
+
+def test_alpha1_is_triangle3s_beta_and_thc_agrees_for_isosceles_triangles():
+    for beta in (0.4, 1.5, 2.9, -2.0):
+        Ct = np.array([3.0, -2.0, 0.7, 0.1, 0.2, 0.3, 9.0, 9.0, beta])
+        Cr = RED.forward(TRI.inverse(Ct))
+        assert Cr[9] == pytest.approx(beta, abs=1e-12)
+        np.testing.assert_allclose(Cr[:2], Ct[:2], atol=1e-12)
+        if beta > 0:  # the base normal points at robot 1: triangle3's thc
+            assert Cr[2] == pytest.approx(0.7, abs=1e-12)
+
+
+def test_inverse_recovers_the_robots_of_consistent_shapes():
+    Rs = random_triangles(30, 5)
+    back = RED.inverse(RED.forward(Rs))
+    mask = RED.robot_angle_mask
+    np.testing.assert_allclose(angle_diff(back, Rs, mask), 0.0, atol=1e-9)
+    # at triangle3's singular configuration too
+    R = singular_line()
+    np.testing.assert_allclose(angle_diff(RED.inverse(RED.forward(R)), R, mask), 0, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- pseudo-inverse
+def test_pseudo_inverse_is_a_left_inverse_and_exact_on_consistent_velocities():
+    rng = np.random.default_rng(6)
+    for R in random_triangles(10, 7):
+        C = RED.forward(R)
+        J, P = RED.jacobian(R), RED.inverse_jacobian(C)
+        assert P.shape == (9, 12)
+        np.testing.assert_allclose(P @ J, np.eye(9), atol=1e-9)
+        dR = rng.normal(size=9)
+        np.testing.assert_allclose(RED.robot_velocity(C, J @ dR), dR, atol=1e-9)
+
+
+def test_weighted_pseudo_inverse_solves_the_weighted_least_squares():
+    w = {"alpha1": 40.0, "a": 0.2, "thc": 5.0}
+    cl = RedundantTriangle(w)
+    W = np.ones(12)
+    for k, v in w.items():
+        W[cl.index(k)] = v
+    rng = np.random.default_rng(8)
+    R = random_triangles(1, 9)[0]
+    J = cl.jacobian(R)
+    dC = rng.normal(size=12)  # inconsistent: not in the range of J
+    dR = cl.robot_velocity(cl.forward(R), dC)
+    ref, *_ = np.linalg.lstsq(np.sqrt(W)[:, None] * J, np.sqrt(W) * dC, rcond=None)
+    np.testing.assert_allclose(dR, ref, atol=1e-10)
+    # and it differs from the unweighted one: the weights matter
+    assert not np.allclose(dR, RED.robot_velocity(RED.forward(R), dC), atol=1e-3)
+
+
+def test_condition_is_the_singular_value_ratio_of_the_rectangular_jacobian():
+    for R in random_triangles(5, 10):
+        s = np.linalg.svd(RED.jacobian(R), compute_uv=False)
+        assert RED.condition(RED.forward(R)) == pytest.approx(s[0] / s[-1], rel=1e-9)
+        assert RED.jacobian_condition(R) == pytest.approx(s[0] / s[-1], rel=1e-9)
+
+
+# ----------------------------------------------------------------------------- conditioning
+@pytest.mark.parametrize("gap", [1e-2, 1e-4, 1e-8, 0.0])
+def test_redundant_triangle_stays_well_conditioned_where_triangle3_is_singular(gap):
+    # robots in a line with robot 1 at (or ``gap`` from) the centroid, p = q = 8 m
+    R = singular_line()
+    R[0] = gap
+    kt = TRI.condition(TRI.forward(R))
+    kr = RED.condition(RED.forward(R))
+    assert kt > 1e3
+    assert kr < 100
+    assert RED.condition(RED.forward(R)) == pytest.approx(RED.jacobian_condition(R), rel=1e-6)
+
+
+def test_condition_is_inf_only_where_robots_coincide():
+    R = singular_line()
+    R[3:5] = R[6:8] = (0.0, 5.0)  # robots 2 and 3 on top of each other
+    assert RED.condition(RED.forward(R)) == math.inf
+    with pytest.raises(SingularConfigurationError):
+        RED.jacobian(R)
+
+
+# ----------------------------------------------------------------------------- projection
+def test_projection_keeps_consistent_shapes_and_mends_inconsistent_ones():
+    C = RED.forward(TRI.inverse([1, 2, 0.5, 0, 0, 0, 8, 8, 1.0]))
+    np.testing.assert_allclose(RED.project(C), C, atol=1e-12)
+    assert RED.inconsistency(C) < 1e-12
+    bad = C.copy()
+    bad[9] += 0.3   # alpha1 alone
+    bad[6] += 0.5   # and side a
+    fixed = RED.project(bad)
+    assert RED.inconsistency(bad) > 0.1
+    assert RED.inconsistency(fixed) < 1e-10
+    a, b, c, a1, a2, a3 = fixed[6:]
+    assert a**2 == pytest.approx(b**2 + c**2 - 2 * b * c * math.cos(a1), rel=1e-9)
+    assert a1 + a2 + a3 == pytest.approx(math.pi, abs=1e-9)
+
+
+def test_projection_is_the_weighted_nearest_consistent_shape():
+    C = RED.forward(random_triangles(1, 11)[0])
+    bad = C + np.random.default_rng(12).normal(scale=0.2, size=12)
+    for cl in (RED, RedundantTriangle({"alpha1": 50.0, "b": 0.1})):
+        R = cl.inverse(bad)
+        W = cl.weights
+
+        def dist(Rx, cl=cl, W=W):
+            d = angle_diff(bad, cl.forward(Rx), cl.angle_mask)
+            return float(np.sum(W * d * d))
+
+        best = dist(R)
+        rng = np.random.default_rng(13)
+        for _ in range(200):  # every nearby consistent shape is farther
+            assert dist(R + rng.normal(scale=1e-3, size=9)) >= best - 1e-12
+    # weighting alpha1 heavily keeps it nearer its setpoint
+    heavy = RedundantTriangle({"alpha1": 50.0}).project(bad)
+    light = RED.project(bad)
+    assert abs(heavy[9] - bad[9]) < abs(light[9] - bad[9])
+
+
+def test_setpoint_projection_puts_the_velocity_on_the_tangent():
+    R = random_triangles(1, 14)[0]
+    C = RED.forward(R)
+    dC = np.random.default_rng(15).normal(size=12)
+    Cp, dCp = RED.project_setpoint(C, dC)
+    J = RED.jacobian(R)
+    # dCp is J dR for the least-squares dR, and projecting twice changes nothing
+    dR, *_ = np.linalg.lstsq(J, dC, rcond=None)
+    np.testing.assert_allclose(dCp, J @ dR, atol=1e-10)
+    np.testing.assert_allclose(RED.project_setpoint(Cp, dCp)[1], dCp, atol=1e-10)
+    # no input passes unchanged (the controller's input check handles it)
+    nan = np.full(12, np.nan)
+    assert RED.project_setpoint(nan, None)[0] is nan
+
+
+def test_bad_input_names_the_field():
+    C = RED.forward(random_triangles(1, 16)[0])
+    C[7] = -1.0
+    with pytest.raises(ValueError, match=r"\['b'\].*side length > 0"):
+        RED.inverse(C)
+    assert RED.condition(C) == math.inf
+    with pytest.raises(ValueError, match="expected shape|12"):
+        RED.inverse(np.zeros(9))
+    with pytest.raises(ValueError, match=r"weights\['alpha1'\]"):
+        RedundantTriangle({"alpha1": -1.0})
+    with pytest.raises(ValueError, match="unknown cluster variable 'beta'"):
+        RedundantTriangle({"beta": 1.0})
+    with pytest.raises(ValueError, match="expected weights"):
+        cs.cluster("triangle3_redundant", n=3)
+
+
+# ----------------------------------------------------------------------------- control
+def test_controller_drives_robots_onto_the_projected_setpoint():
+    ctrl = ClusterController(RED, Gains.uniform(RED.cluster_vars, kp=1.0),
+                             limits=CommandLimits(robot_speed=2.0))
+    R = TRI.inverse([0, 0, -0.4, 0.1, -0.1, 0.2, 9, 6, 0.8])  # counter-clockwise, as the goal
+    goal = RED.forward(TRI.inverse([2, 1, 0.3, 0, 0, 0, 7, 9, 1.2]))
+    asked = goal.copy()
+    asked[9] += 0.2  # an inconsistent request: alpha1 alone changed
+    target = RED.project(asked)
+    state = ctrl.initial_state()
+    for _ in range(150):
+        dR, state, info = ctrl.step(state, RED.forward(R), asked, None, 0.1)
+        assert dR.shape == (9,) and info.dC_cmd.shape == (12,) and np.isfinite(dR).all()
+        R = R + dR * 0.1
+    # the error the controller reports is against the projected setpoint: it goes to zero
+    assert np.abs(info.error).max() < 1e-3
+    np.testing.assert_allclose(angle_diff(RED.forward(R), target, RED.angle_mask), 0,
+                               atol=1e-3)
+    # lost inputs: zero robot command of the robots' size
+    dR, _, info = ctrl.step(state, np.full(12, np.nan), asked, None, 0.1)
+    assert dR.shape == (9,) and not dR.any() and info.reason == "no input"
+    with pytest.raises(ValueError, match=r"C_des: expected shape \(12,\)"):
+        ctrl.step(state, RED.forward(R), np.zeros(9), None, 0.1)
+
+
+# ----------------------------------------------------------------------------- passage
+SHORT = dict(duration=16.0, cross_start=2.0, cross_end=12.0, height_m=3.0,
+             gps_sigma=(0.0,), window=(3.0, 4.0))
+
+
+def test_bundled_passage_crosses_triangle3s_singular_configuration():
+    assert "triangle-through-singularity" in PASSAGES
+    s = load_passage("triangle-through-singularity")
+    assert s.clusters == ("triangle3", "triangle3_redundant")
+    R, _ = desired_robots(s, s.t_cross)
+    # at the crossing robot 1 is at the centroid: p = q, beta = pi for triangle3
+    C = TRI.forward(R)
+    assert C[6] == pytest.approx(C[7]) and abs(abs(C[8]) - math.pi) < 1e-9
+    assert np.linalg.norm(R[:2] - (R[3:5] + R[6:8]) / 2) < 1e-9
+
+
+def test_redundant_triangle_passes_the_singular_configuration_and_triangle3_does_not(tmp_path):
+    s = dataclasses.replace(load_passage("triangle-through-singularity"), **SHORT)
+    rows = passage_table(s)
+    tri, red = rows
+    assert (tri["cluster"], red["cluster"]) == ("triangle3", "triangle3_redundant")
+    # condition number: below 100 for the redundant set, beyond 1e3 for triangle3
+    assert red["peak_condition"] < 100 and red["peak_condition_desired"] < 100
+    assert tri["peak_condition_desired"] > 1e3
+    # tracking error reported for both; the redundant one tracks the passage closely
+    for r in rows:
+        assert math.isfinite(r["max_error_m"]) and math.isfinite(r["rms_error_m"])
+    assert red["max_error_m"] < 0.1
+    assert tri["max_error_m"] > 10 * red["max_error_m"]
+    assert red["peak_speed_mps"] <= s.robot_speed + 1e-9
+    assert tri["peak_speed_mps"] <= s.robot_speed + 1e-9
+    paths = write_passage(s, rows, tmp_path)
+    table = paths["md"].read_text()
+    assert "`triangle3`" in table and "`triangle3_redundant`" in table
+    data = json.loads(paths["json"].read_text())
+    assert [r["cluster"] for r in data["rows"]] == ["triangle3", "triangle3_redundant"]
+    assert paths["png"].stat().st_size > 10_000
+
+
+def test_passage_file_errors_name_the_key(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text('name = "x"\nspeed = 1.0\n')
+    with pytest.raises(ValueError, match=r"unknown keys \['speed'\]"):
+        load_passage(f)
+    f.write_text('name = "x"\ncross_start = 50.0\ncross_end = 40.0\n')
+    with pytest.raises(ValueError, match="cross_start, cross_end"):
+        load_passage(f)
+    with pytest.raises(ValueError, match="triangle-through-singularity"):
+        load_passage("no-such-passage")
+
+
+def test_analyze_compare_writes_both_condition_maps_and_the_passage_table(tmp_path):
+    f = tmp_path / "short.toml"
+    f.write_text('name = "short"\nduration = 8.0\ncross_start = 1.0\ncross_end = 6.0\n'
+                 'height_m = 1.5\ngps_sigma = [0.0]\nwindow = [1.0, 1.0]\n')
+    out = tmp_path / "cmp"
+    env = {**os.environ, "PYTHONPATH": SRC}
+    proc = subprocess.run(
+        [sys.executable, "-m", "clusterspace", "analyze", "triangle3", "--compare",
+         "triangle3_redundant", "--x", "beta:170:190:5", "--y", "q/p:0.8:1.2:5",
+         "--passage", str(f), "--out", str(out)],
+        capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "condition_compare.json").read_text())
+    assert data["clusters"] == ["triangle3", "triangle3_redundant"]
+    assert data["singular_points"] == {"triangle3": 1, "triangle3_redundant": 0}
+    assert data["max_finite"]["triangle3_redundant"] < 100
+    assert data["max_finite"]["triangle3"] > 1e2
+    assert len(data["condition"]["triangle3"]) == 5
+    assert (out / "condition_compare.png").stat().st_size > 10_000
+    assert "`triangle3_redundant`" in (out / "passage.md").read_text()
+    assert "triangle3_redundant: " in proc.stdout
