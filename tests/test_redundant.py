@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kinematics_helpers import angle_diff, numjac
 
 import clusterspace as cs
 from clusterspace.analysis.passage import (
@@ -27,6 +26,7 @@ from clusterspace.analysis.passage import (
 from clusterspace.base import SingularConfigurationError
 from clusterspace.control import ClusterController, CommandLimits, Gains
 from clusterspace.kinematics.redundant import RedundantTriangle
+from kinematics_helpers import angle_diff, numjac
 
 TRI = cs.cluster("triangle3")
 RED = cs.cluster("triangle3_redundant")
@@ -233,7 +233,7 @@ def test_bad_input_names_the_field():
     with pytest.raises(ValueError, match=r"\['b'\].*side length > 0"):
         RED.inverse(C)
     assert RED.condition(C) == math.inf
-    with pytest.raises(ValueError, match="expected shape|12"):
+    with pytest.raises(ValueError, match=r"expected .*12"):
         RED.inverse(np.zeros(9))
     with pytest.raises(ValueError, match=r"weights\['alpha1'\]"):
         RedundantTriangle({"alpha1": -1.0})
@@ -253,7 +253,7 @@ def test_controller_drives_robots_onto_the_projected_setpoint():
     asked[9] += 0.2  # an inconsistent request: alpha1 alone changed
     target = RED.project(asked)
     state = ctrl.initial_state()
-    for _ in range(150):
+    for _ in range(100):
         dR, state, info = ctrl.step(state, RED.forward(R), asked, None, 0.1)
         assert dR.shape == (9,) and info.dC_cmd.shape == (12,) and np.isfinite(dR).all()
         R = R + dR * 0.1
@@ -269,7 +269,7 @@ def test_controller_drives_robots_onto_the_projected_setpoint():
 
 
 # ----------------------------------------------------------------------------- passage
-SHORT = dict(duration=16.0, cross_start=2.0, cross_end=12.0, height_m=3.0,
+SHORT = dict(duration=16.0, cross_start=2.0, cross_end=12.0, height_m=3.0, servo_rate_hz=5.0,
              gps_sigma=(0.0,), window=(3.0, 4.0))
 
 
@@ -319,18 +319,17 @@ def test_passage_file_errors_name_the_key(tmp_path):
         load_passage("no-such-passage")
 
 
-def test_analyze_compare_writes_both_condition_maps_and_the_passage_table(tmp_path):
+def test_analyze_compare_writes_both_condition_maps_and_the_passage_table(tmp_path, capsys):
+    from clusterspace.cli import main
+
     f = tmp_path / "short.toml"
-    f.write_text('name = "short"\nduration = 8.0\ncross_start = 1.0\ncross_end = 6.0\n'
-                 'height_m = 1.5\ngps_sigma = [0.0]\nwindow = [1.0, 1.0]\n')
+    f.write_text('name = "short"\nduration = 6.0\ncross_start = 1.0\ncross_end = 5.0\n'
+                 'height_m = 1.0\ngps_sigma = [0.0]\nwindow = [1.0, 1.0]\n')
     out = tmp_path / "cmp"
-    env = {**os.environ, "PYTHONPATH": SRC}
-    proc = subprocess.run(
-        [sys.executable, "-m", "clusterspace", "analyze", "triangle3", "--compare",
-         "triangle3_redundant", "--x", "beta:170:190:5", "--y", "q/p:0.8:1.2:5",
-         "--passage", str(f), "--out", str(out)],
-        capture_output=True, text=True, env=env, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    code = main(["analyze", "triangle3", "--compare", "triangle3_redundant",
+                 "--x", "beta:170:190:5", "--y", "q/p:0.8:1.2:5", "--passage", str(f),
+                 "--out", str(out)])
+    assert code == 0
     data = json.loads((out / "condition_compare.json").read_text())
     assert data["clusters"] == ["triangle3", "triangle3_redundant"]
     assert data["singular_points"] == {"triangle3": 1, "triangle3_redundant": 0}
@@ -339,4 +338,15 @@ def test_analyze_compare_writes_both_condition_maps_and_the_passage_table(tmp_pa
     assert len(data["condition"]["triangle3"]) == 5
     assert (out / "condition_compare.png").stat().st_size > 10_000
     assert "`triangle3_redundant`" in (out / "passage.md").read_text()
-    assert "triangle3_redundant: " in proc.stdout
+    assert "triangle3_redundant: " in capsys.readouterr().out
+
+
+def test_analyze_compare_on_the_command_line_rejects_an_unknown_passage(tmp_path):
+    env = {**os.environ, "PYTHONPATH": SRC}
+    proc = subprocess.run(
+        [sys.executable, "-m", "clusterspace", "analyze", "triangle3", "--compare",
+         "triangle3_redundant", "--passage", "no-such", "--out", str(tmp_path / "o")],
+        capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode != 0
+    assert "triangle-through-singularity" in proc.stderr
+    assert not (tmp_path / "o").exists()
