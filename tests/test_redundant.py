@@ -350,3 +350,15 @@ def test_analyze_compare_on_the_command_line_rejects_an_unknown_passage(tmp_path
     assert proc.returncode != 0
     assert "triangle-through-singularity" in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_scenario_with_the_redundant_cluster_is_refused_by_name():
+    import tomllib
+
+    from clusterspace.scenario.schema import ScenarioError, parse_scenario
+
+    path = Path(SRC) / "clusterspace/scenario/scenarios/line-up.toml"
+    data = tomllib.loads(path.read_text())
+    data["cluster"] = "triangle3_redundant"
+    with pytest.raises(ScenarioError, match="redundant clusters are not yet supported"):
+        parse_scenario(data)

@@ -507,6 +507,10 @@ class Scenario(_Strict):
 
         if v not in cluster_names():
             raise ValueError(f"unknown cluster {v!r}; expected one of {list(cluster_names())}")
+        if v == "triangle3_redundant":  # its 12-variable vector does not fit the 9-wide records
+            raise ValueError(f"cluster {v!r}: redundant clusters are not yet supported in "
+                             "scenarios; use triangle3, or compare them with `clusterspace "
+                             "analyze triangle3 --compare triangle3_redundant --passage NAME`")
         return v
 
     @model_validator(mode="after")
