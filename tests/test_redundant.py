@@ -362,3 +362,12 @@ def test_a_scenario_with_the_redundant_cluster_is_refused_by_name():
     data["cluster"] = "triangle3_redundant"
     with pytest.raises(ScenarioError, match="redundant clusters are not yet supported"):
         parse_scenario(data)
+
+
+def test_docstring_examples_of_the_redundant_triangle_run():
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module("clusterspace.kinematics.redundant"),
+                             optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
