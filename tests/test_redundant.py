@@ -264,6 +264,11 @@ def test_controller_drives_robots_onto_the_projected_setpoint():
     # lost inputs: zero robot command of the robots' size
     dR, _, info = ctrl.step(state, np.full(12, np.nan), asked, None, 0.1)
     assert dR.shape == (9,) and not dR.any() and info.reason == "no input"
+    # two robots on top of each other: no J^+, zero command, never an exception
+    Rc = R.copy()
+    Rc[6:8] = Rc[3:5]
+    dR, _, info = ctrl.step(ctrl.initial_state(), RED.forward(Rc), asked, None, 0.1)
+    assert dR.shape == (9,) and not dR.any() and info.reason == "singular"
     with pytest.raises(ValueError, match=r"C_des: expected shape \(12,\)"):
         ctrl.step(state, RED.forward(R), np.zeros(9), None, 0.1)
 

@@ -255,8 +255,10 @@ class RedundantTriangle(Cluster):
     def _check_sides(self, C: NDArray, what: str) -> None:
         for j, name in ((_A, "a"), (_B, "b"), (_C, "c")):
             if not (C[..., j] > 0).all():
-                raise ValueError(f"{self.name}: {what}[{name!r}]: expected a side length > 0, "
-                                 f"got {C[..., j].min()!r}")
+                # 0 is two robots on top of each other (a singular configuration), < 0 a typo
+                err = (SingularConfigurationError if (C[..., j] >= 0).all() else ValueError)
+                raise err(f"{self.name}: {what}[{name!r}]: expected a side length > 0, "
+                          f"got {C[..., j].min()!r}")
 
     def _solve(self, C: NDArray, guess: NDArray | None) -> NDArray:
         """ENU robot poses minimising ``|C - KIN(R)|_W`` (angles wrapped), Gauss-Newton."""
@@ -384,7 +386,11 @@ class RedundantTriangle(Cluster):
         consistent, ``J J^+ dC = dC``)."""
         Ce = self._c_arg(C, "C")
         self._check_sides(Ce, "C")
-        P = self._pinv(self._jac(self._solve(Ce, None)))
+        try:
+            R = self._solve(Ce, None)
+        except ConvergenceError as exc:  # a controller then commands zero, never raises
+            raise SingularConfigurationError(f"{self.name}: J^+ is undefined: {exc}") from exc
+        P = self._pinv(self._jac(R))
         _check_finite(P, "J^+", self.name, matrix=True)
         if self._conv is not None:
             P = self._conv.r_slope[:, None] * P * self._conv.c_slope
