@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "clusterspace.commands.sim",
     "clusterspace.commands.ros2",
     "clusterspace.commands.pilot",
+    "clusterspace.commands.voice",
     "clusterspace.commands.analysis",
 )
 

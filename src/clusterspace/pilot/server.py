@@ -57,6 +57,7 @@ from aiohttp.http_exceptions import HttpProcessingError
 
 from clusterspace.base import is_loopback
 from clusterspace.pilot.audit import json_safe
+from clusterspace.pilot.language import VerbalCommander, parse_verbal_message
 from clusterspace.pilot.live import LiveSession
 from clusterspace.pilot.protocol import MAX_MESSAGE_BYTES, ProtocolError, parse_message
 from clusterspace.pilot.station import PilotStation
@@ -146,6 +147,7 @@ class ClientLink:
         self.refusals_suppressed = 0  # refusals not recorded one by one since the last record
         self.drop_reason: str | None = None
         self.task: asyncio.Task | None = None
+        self.voice: Any = None  # this page's StreamingRecognizer while its microphone streams
 
     def offer_state(self, text: str) -> None:
         """Make ``text`` the next state frame to send, replacing one not yet sent."""
@@ -161,6 +163,14 @@ class ClientLink:
             await self.room.wait()
         self.replies.append(json.dumps(json_safe(reply), allow_nan=False))
         self.wake.set()
+
+    def post_reply(self, reply: dict[str, Any]) -> bool:
+        """Queue a reply without waiting (from the event loop); False if the queue is full."""
+        if len(self.replies) >= MAX_PENDING_REPLIES or self.drop_reason is not None:
+            return False
+        self.replies.append(json.dumps(json_safe(reply), allow_nan=False))
+        self.wake.set()
+        return True
 
     def stalled_for(self, now: float) -> float:
         """Seconds the current send has been waiting (0 when not sending)."""
@@ -252,6 +262,8 @@ class PilotServer:
         self.token = token
         self.speed = float(speed)
         self.station = PilotStation(live, **station_kwargs)
+        #: Typed and spoken commands (read back, confirmed, applied through the station).
+        self.commander = VerbalCommander(self.station)
         self.ping_interval = float(ping_interval)
         self.out = None if out is None else Path(out)
         self.recorder: Any = None  # the AuditRecorder once started with an output folder
@@ -400,6 +412,8 @@ class PilotServer:
                 link.received += 1
                 if frame.type == WSMsgType.TEXT:
                     reply = self._dispatch(link, frame.data)
+                elif frame.type == WSMsgType.BINARY and link.voice is not None:
+                    reply = self._audio(link, frame.data)
                 else:
                     reply = self._refuse(link, "message: expected a JSON text frame", None)
                 if reply is not None:
@@ -415,6 +429,8 @@ class PilotServer:
             reason = "internal error"
         finally:
             self._clients.pop(cid, None)
+            self._stop_voice(link)
+            self.commander.pending.pop(cid, None)
             reason = self._close_reason(link, reason)
             if link.task is not None:
                 link.task.cancel()
@@ -450,6 +466,12 @@ class PilotServer:
     def _dispatch(self, link: ClientLink, raw: str) -> dict[str, Any] | None:
         cid = link.cid
         try:
+            verbal = parse_verbal_message(raw) if len(raw) <= MAX_MESSAGE_BYTES else None
+        except ValueError as exc:
+            return self._refuse(link, str(exc), None)
+        if verbal is not None:
+            return self._verbal(link, verbal)
+        try:
             msg = parse_message(raw)
         except ProtocolError as exc:
             return self._refuse(link, str(exc), None)
@@ -460,6 +482,69 @@ class PilotServer:
         except Exception as exc:  # never let one message stop the station
             log.exception("pilot message %r from client %d failed", msg.type, cid)
             return self._refuse(link, f"internal error: {type(exc).__name__}", msg.type)
+
+    # ------------------------------------------------------------------ verbal commands
+    def _verbal(self, link: ClientLink, msg: Any) -> dict[str, Any] | None:
+        """A ``command``, ``confirm`` or ``voice`` message (see :mod:`.language`)."""
+        try:
+            if msg.type == "command":
+                return self.commander.command(link.cid, msg.text, msg.source)
+            if msg.type == "confirm":
+                return self.commander.confirm(link.cid, msg.id, msg.accept)
+            if msg.action == "stop":
+                self._stop_voice(link)
+                return {"type": "voice", "listening": False}
+            return self._start_voice(link, msg.rate)
+        except ValueError as exc:
+            return self._refuse(link, str(exc), msg.type)
+        except Exception as exc:  # never let one message stop the station
+            log.exception("pilot %s message from client %d failed", msg.type, link.cid)
+            return self._refuse(link, f"internal error: {type(exc).__name__}", msg.type)
+
+    def _start_voice(self, link: ClientLink, rate: int) -> dict[str, Any]:
+        from clusterspace.pilot.speech import SAMPLE_RATE, StreamingRecognizer
+
+        if rate != SAMPLE_RATE:
+            raise ValueError(f"voice rate: expected {SAMPLE_RATE} Hz audio, got {rate}")
+        if link.voice is None:
+            try:
+                loop = asyncio.get_running_loop()
+                link.voice = StreamingRecognizer(
+                    self.station.cluster,
+                    lambda words: loop.call_soon_threadsafe(self._heard, link, words))
+            except ImportError:
+                raise ValueError("voice: speech recognition needs PocketSphinx (pip install "
+                                 "'clusterspace[voice]')") from None
+            self.station.record_event("voice", client=link.cid, listening=True)
+        return {"type": "voice", "listening": True, "rate": SAMPLE_RATE}
+
+    def _stop_voice(self, link: ClientLink) -> None:
+        voice, link.voice = link.voice, None
+        if voice is not None:
+            threading.Thread(target=voice.close, daemon=True).start()  # never wait here
+            self.station.record_event("voice", client=link.cid, listening=False)
+
+    def _audio(self, link: ClientLink, data: bytes) -> dict[str, Any] | None:
+        if len(data) % 2:
+            return self._refuse(link, "voice audio: expected 16-bit PCM (an even number of "
+                                "bytes)", "voice")
+        link.voice.feed(data)
+        return None
+
+    def _heard(self, link: ClientLink, words: str) -> None:
+        """An utterance recognized from ``link``'s microphone (on the event loop)."""
+        if link.cid not in self._clients:
+            return
+        self.station.record_event("heard", client=link.cid, words=words)
+        try:
+            reply = self.commander.command(link.cid, words, "spoken")
+        except ValueError as exc:
+            reply = self._refuse(link, str(exc), "command")
+            reply["heard"] = words
+        except Exception as exc:
+            log.exception("spoken command from client %d failed", link.cid)
+            reply = self._refuse(link, f"internal error: {type(exc).__name__}", "command")
+        link.post_reply(reply)
 
     def _refuse(self, link: ClientLink, message: str, of: str | None) -> dict[str, Any]:
         """The error reply to a refused message, recorded in the audit trail.

@@ -17,6 +17,9 @@
     errors: [], ticksSeen: [], me: null, inControl: false, controller: null,
   };
   window.__pilot = S;
+  // Hooks for page parts in their own files (voice.js): send a message, hear every message.
+  S.send = (obj) => send(obj);
+  S.listeners = [];
 
   // ------------------------------------------------------------------ messages
   function note(text, cls = "info") {
@@ -52,6 +55,7 @@
       else if (m.type === "pong") S.latency = performance.now() - m.t;
       else if (m.type === "error") { S.errors.push(m); note("error: " + m.message, "err"); }
       else if (m.type === "ack") onAck(m);
+      for (const f of S.listeners) { try { f(m); } catch (e) { console.error(e); } }
     };
   }
 

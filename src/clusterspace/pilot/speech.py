@@ -1,0 +1,260 @@
+"""Offline speech recognition of pilot commands: PocketSphinx constrained by the command grammar.
+
+The recognizer hears only what the command language (:mod:`clusterspace.pilot.language`) can
+say for this cluster: the JSGF grammar is rendered from the same grammar tree that parses typed
+commands, with the cluster's own variable names. Audio is mono 16-bit PCM at 16 kHz (the page
+resamples the microphone with Web Audio; :func:`resample` converts files). An endpointer
+(PocketSphinx's voice-activity detector) cuts the stream into utterances; each one is decoded
+as it ends and its words handed on. Nothing leaves the machine: PocketSphinx's Python package
+ships its English acoustic model and dictionary.
+
+Needs the ``voice`` extra (``pip install clusterspace[voice]``).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clusterspace.pilot.language import jsgf_grammar
+
+__all__ = ["SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer", "add_noise", "resample",
+           "synthesize", "write_wav"]
+
+#: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
+SAMPLE_RATE = 16000
+#: An utterance longer than this is cut and decoded (no command takes this long to say), s.
+MAX_UTTERANCE = 8.0
+
+
+def resample(pcm: ArrayLike, rate: int) -> NDArray[np.int16]:
+    """Mono PCM at ``rate`` Hz as 16-bit samples at :data:`SAMPLE_RATE`."""
+    from math import gcd
+
+    from scipy.signal import resample_poly
+
+    x = np.asarray(pcm, dtype=float)
+    if rate != SAMPLE_RATE:
+        g = gcd(SAMPLE_RATE, int(rate))
+        x = resample_poly(x, SAMPLE_RATE // g, int(rate) // g)
+    return np.clip(np.round(x), -32768, 32767).astype(np.int16)
+
+
+class SpeechRecognizer:
+    """PocketSphinx with the command grammar of one cluster.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        Whose variables the grammar names.
+
+    Attributes
+    ----------
+    grammar : str
+        The JSGF text in use (words the dictionary lacks are left out of it).
+    """
+
+    def __init__(self, cluster: Any) -> None:
+        from pocketsphinx import Decoder, Endpointer
+
+        self.cluster = cluster
+        self.decoder = Decoder(loglevel="FATAL", lm=None, samprate=SAMPLE_RATE)
+        self.grammar = jsgf_grammar(
+            cluster, known=lambda w: self.decoder.lookup_word(w) is not None)
+        self.decoder.add_jsgf_string("command", self.grammar)
+        self.decoder.activate_search("command")
+        self.endpointer = Endpointer(sample_rate=SAMPLE_RATE)
+        self._buf = b""
+        self._frames = 0
+        self._in_utt = False
+
+    def decode(self, pcm: ArrayLike) -> str | None:
+        """The words of one whole utterance (16 kHz samples), or None if nothing matched."""
+        data = np.asarray(pcm, dtype=np.int16).tobytes()
+        self.decoder.start_utt()
+        self.decoder.process_raw(data, full_utt=True)
+        self.decoder.end_utt()
+        hyp = self.decoder.hyp()
+        return hyp.hypstr if hyp is not None and hyp.hypstr else None
+
+    def feed(self, data: bytes) -> list[str]:
+        """Stream audio (16-bit little-endian PCM bytes); return utterances that ended in it.
+
+        The endpointer opens an utterance when speech starts and closes it after a short
+        silence (or :data:`MAX_UTTERANCE`); each closed utterance is decoded and its words, if
+        any, returned.
+        """
+        out: list[str] = []
+        ep, dec = self.endpointer, self.decoder
+        self._buf += data
+        n = ep.frame_bytes
+        max_frames = int(MAX_UTTERANCE / ep.frame_length)
+        while len(self._buf) >= n:
+            frame, self._buf = self._buf[:n], self._buf[n:]
+            was = ep.in_speech
+            speech = ep.process(frame)
+            if speech is None:
+                continue
+            if not was or not self._in_utt:
+                dec.start_utt()
+                self._in_utt, self._frames = True, 0
+            dec.process_raw(speech)
+            self._frames += 1
+            if not ep.in_speech or self._frames >= max_frames:
+                dec.end_utt()
+                self._in_utt = False
+                hyp = dec.hyp()
+                if hyp is not None and hyp.hypstr:
+                    out.append(hyp.hypstr)
+        return out
+
+    def flush(self) -> list[str]:
+        """End the stream: decode an utterance still open."""
+        out: list[str] = []
+        speech = self.endpointer.end_stream(self._buf) if self._buf else None
+        self._buf = b""
+        if self._in_utt:
+            if speech:
+                self.decoder.process_raw(speech)
+            self.decoder.end_utt()
+            self._in_utt = False
+            hyp = self.decoder.hyp()
+            if hyp is not None and hyp.hypstr:
+                out.append(hyp.hypstr)
+        return out
+
+    def transcribe(self, pcm: ArrayLike, chunk: int = 4096) -> list[str]:
+        """Stream a whole recording through :meth:`feed` as the station would; every utterance.
+
+        Parameters
+        ----------
+        pcm : array_like
+            16 kHz 16-bit samples.
+        chunk : int
+            Samples per chunk (the page sends 4096-sample chunks).
+        """
+        data = np.asarray(pcm, dtype=np.int16)
+        out: list[str] = []
+        for i in range(0, len(data), chunk):
+            out += self.feed(data[i:i + chunk].tobytes())
+        return out + self.flush()
+
+
+class StreamingRecognizer:
+    """A :class:`SpeechRecognizer` on its own thread, fed audio chunks without waiting.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        Whose command grammar to hear.
+    heard : callable
+        ``heard(words)`` for each recognized utterance, called on the worker thread (the
+        server hands it to its event loop).
+    max_backlog : int
+        Chunks queued beyond this are dropped (the recognizer fell behind); counted in
+        :attr:`dropped`.
+    """
+
+    def __init__(self, cluster: Any, heard: Callable[[str], None], max_backlog: int = 64
+                 ) -> None:
+        self.recognizer = SpeechRecognizer(cluster)
+        self.heard = heard
+        self.dropped = 0
+        self._q: queue.Queue[bytes | None] = queue.Queue(maxsize=max_backlog)
+        self._thread = threading.Thread(target=self._run, name="clusterspace-speech",
+                                        daemon=True)
+        self._thread.start()
+
+    def feed(self, data: bytes) -> None:
+        """Queue a chunk of 16 kHz 16-bit PCM (never waits)."""
+        try:
+            self._q.put_nowait(bytes(data))
+        except queue.Full:
+            self.dropped += 1
+
+    def close(self) -> None:
+        """Stop the worker thread (pending audio is decoded first)."""
+        try:
+            self._q.put(None, timeout=1.0)
+        except queue.Full:
+            pass
+        self._thread.join(5.0)
+
+    def _run(self) -> None:
+        import logging
+
+        while True:
+            data = self._q.get()
+            try:
+                words = self.recognizer.flush() if data is None else self.recognizer.feed(data)
+                for w in words:
+                    self.heard(w)
+            except Exception:  # a decoder failure drops the audio, never the station
+                logging.getLogger("clusterspace.pilot").exception("speech recognition failed")
+            if data is None:
+                return
+
+
+def synthesize(text: str, voice: str = "en-us", speed: int = 160, pad: float = 0.5
+               ) -> NDArray[np.int16]:
+    """Speech for ``text`` from espeak-ng (offline), as 16 kHz 16-bit samples.
+
+    Parameters
+    ----------
+    text : str
+        What to say.
+    voice : str
+        An espeak-ng voice (``en-us``, ``en``, ``en-us+m3``, ``en+f3``, ...).
+    speed : int
+        Words per minute.
+    pad : float
+        Seconds of silence before and after.
+
+    Raises
+    ------
+    FileNotFoundError
+        espeak-ng is not installed (Debian package ``espeak-ng``).
+    """
+    import io
+    import subprocess
+    import wave
+
+    out = subprocess.run(["espeak-ng", "-v", voice, "-s", str(int(speed)), "--stdout", text],
+                         capture_output=True, check=True, timeout=60).stdout
+    with wave.open(io.BytesIO(out)) as w:
+        rate = w.getframerate()
+        x = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
+    silence = np.zeros(int(pad * SAMPLE_RATE), dtype=np.int16)
+    return np.concatenate([silence, resample(x, rate), silence])
+
+
+def add_noise(pcm: ArrayLike, snr_db: float | None, rng: np.random.Generator
+              ) -> NDArray[np.int16]:
+    """``pcm`` with white Gaussian noise at ``snr_db`` below its speech power (None: clean).
+
+    The speech power is the mean square of the samples louder than 1 % of full scale, so
+    the silent padding does not dilute it.
+    """
+    x = np.asarray(pcm, dtype=float)
+    if snr_db is None:
+        return np.asarray(pcm, dtype=np.int16)
+    loud = x[np.abs(x) > 327.0]
+    power = float(np.mean(loud**2)) if loud.size else 1.0
+    noise = rng.normal(0.0, np.sqrt(power / 10 ** (snr_db / 10.0)), size=x.shape)
+    return np.clip(np.round(x + noise), -32768, 32767).astype(np.int16)
+
+
+def write_wav(path: Any, pcm: ArrayLike, rate: int = SAMPLE_RATE) -> None:
+    """Write mono 16-bit PCM as a WAV file (what Chromium's fake microphone plays)."""
+    import wave
+
+    with wave.open(str(path), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(np.asarray(pcm, dtype="<i2").tobytes())
