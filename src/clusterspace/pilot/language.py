@@ -785,12 +785,13 @@ class VerbalCommander:
             sign = 1.0 if beta >= 0 else -1.0
             if cmd.shape == "line":
                 values = {"beta": sign * LINE_ANGLE}
-                said = "form a line: beta to 170 degrees"
+                said = f"form a line: beta to {math.degrees(sign * LINE_ANGLE):.4g} degrees"
             else:
                 values = {"beta": sign * TRIANGLE_ANGLE}
                 if "p" in cl.cluster_vars and "q" in cl.cluster_vars and self._controlled("q"):
                     values["q"] = float(C[cl.index("p")])
-                said = "form a triangle: beta to 60 degrees, q equal to p"
+                said = (f"form a triangle: beta to {math.degrees(sign * TRIANGLE_ANGLE):.4g} "
+                        "degrees" + (", q equal to p" if "q" in values else ""))
             return self._setpoint(values, said)
         if cmd.kind == "follow":
             return Trajectory(type="trajectory", action="start"), \

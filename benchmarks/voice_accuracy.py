@@ -1,0 +1,141 @@
+"""How well the pilot station hears spoken commands: accuracy and e-stop recall, synthesized.
+
+Synthesizes a set of commands offline with espeak-ng at several voices and speeds, adds white
+Gaussian noise at several signal-to-noise ratios (seeded), streams each clip through the
+station's own recognition path (:meth:`SpeechRecognizer.transcribe`: the endpointer, then
+PocketSphinx constrained by the cluster's JSGF command grammar) and compares what was heard
+with what was said, as commands (the parsed kind, number, variable, direction...; "meter" and
+"meters" are the same command). A clip counts as correct only when exactly one utterance was
+heard and it is the command said.
+
+E-stop figures, per noise level:
+
+- stop recall: stop clips ("stop", "emergency stop") on which a stop was heard (the station
+  latches the e-stop on any utterance heard as stop);
+- missed-stop rate: 1 - recall;
+- false-stop rate: non-stop clips, and clips of noise alone, on which a stop was heard.
+
+Baseline in the same run: the clean condition. Prints a table and writes ``voice_accuracy.json``
+(or the path given).
+
+    PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import clusterspace as cs
+from clusterspace.pilot.language import parse_command
+from clusterspace.pilot.speech import SpeechRecognizer, add_noise, synthesize
+
+COMMANDS = [
+    "move north five meters", "move west twelve meters", "go east two point five meters",
+    "move forward three meters", "go back seven meters", "turn to heading ninety",
+    "turn to heading minus forty five", "turn left thirty degrees", "turn right fifteen degrees",
+    "stretch p to twelve", "set q to eight", "set beta to minus sixty", "stretch p to twenty",
+    "make the triangle wider", "make the triangle smaller", "form a line", "form a triangle",
+    "follow the circle", "hold", "hold position", "pause", "resume", "yes", "cancel",
+]
+STOPS = ["stop", "emergency stop"]
+VOICES = ["en-us", "en", "en-us+m3", "en+f3"]
+SPEEDS = [140, 170, 200]
+NOISE = [None, 20.0, 10.0, 5.0]  # SNR in dB; None is clean
+#: Seconds of noise alone per noise-only clip.
+NOISE_ONLY_SECONDS = 3.0
+
+
+def key(text: str, cluster) -> tuple | None:
+    """A command as the tuple of what it means, or None if it is not one."""
+    try:
+        c = parse_command(text, cluster)
+    except ValueError:
+        return None
+    return (c.kind, c.number, c.var, c.dir, c.noun, c.how, c.shape)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="voice_accuracy.json")
+    ap.add_argument("--quick", action="store_true",
+                    help="one voice, one speed, fewer commands (a smoke run)")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    cluster = cs.cluster("triangle3")
+    rec = SpeechRecognizer(cluster)
+    voices, speeds, commands = VOICES, SPEEDS, COMMANDS
+    if args.quick:
+        voices, speeds, commands = ["en-us"], [160], COMMANDS[::4]
+    rng = np.random.default_rng(args.seed)
+    clips = [(text, v, s, synthesize(text, v, s)) for v in voices for s in speeds
+             for text in [*commands, *STOPS]]
+    rows = []
+    misses: list[dict] = []
+    t0 = time.perf_counter()
+    audio_seconds = 0.0
+    for snr in NOISE:
+        label = "clean" if snr is None else f"{snr:g} dB"
+        ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = 0
+        for text, v, s, pcm in clips:
+            x = add_noise(pcm, snr, rng)
+            audio_seconds += len(x) / 16000
+            heard = rec.transcribe(x)
+            keys = [key(h, cluster) for h in heard]
+            heard_stop = any(k is not None and k[0] == "stop" for k in keys)
+            want = key(text, cluster)
+            good = len(keys) == 1 and keys[0] == want
+            if text in STOPS:
+                n_stop += 1
+                stop_hit += heard_stop
+            else:
+                n_nonstop += 1
+                false_stop += heard_stop
+            n_cmd += 1
+            ok += good
+            if not good:
+                misses.append({"noise": label, "voice": v, "speed": s, "said": text,
+                               "heard": heard})
+        noise_false = 0
+        n_noise = 0 if snr is None else 10
+        ref = np.asarray(clips[0][3], dtype=float)
+        loud = ref[np.abs(ref) > 327.0]
+        for _ in range(n_noise):  # noise alone, as loud as the noise added to the clips
+            sigma = np.sqrt(np.mean(loud**2) / 10 ** (snr / 10.0))
+            x = np.clip(rng.normal(0.0, sigma, int(NOISE_ONLY_SECONDS * 16000)), -32768,
+                        32767).astype(np.int16)
+            heard = rec.transcribe(x)
+            noise_false += any((k := key(h, cluster)) is not None and k[0] == "stop"
+                               for h in heard)
+        rows.append({
+            "noise": label, "snr_db": snr, "clips": n_cmd,
+            "command_accuracy": ok / n_cmd,
+            "stop_recall": stop_hit / n_stop, "missed_stop_rate": 1 - stop_hit / n_stop,
+            "false_stop_rate": false_stop / n_nonstop, "stop_clips": n_stop,
+            "noise_only_clips": n_noise,
+            "noise_only_false_stops": noise_false,
+        })
+    wall = time.perf_counter() - t0
+    print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'stop recall':>12} "
+          f"{'missed stop':>12} {'false stop':>11} {'noise-only stops':>17}")
+    for r in rows:
+        print(f"{r['noise']:>8} {r['clips']:>6} {r['command_accuracy']:>12.1%} "
+              f"{r['stop_recall']:>12.1%} {r['missed_stop_rate']:>12.1%} "
+              f"{r['false_stop_rate']:>11.1%} "
+              f"{r['noise_only_false_stops']:>8}/{r['noise_only_clips']}")
+    print(f"voices {voices}, speeds {speeds} wpm, {len(commands)} commands + {len(STOPS)} stop "
+          f"phrases; {audio_seconds:.0f} s of audio decoded in {wall:.0f} s "
+          f"({audio_seconds / wall:.1f}x real time)")
+    out = {"cluster": cluster.name, "voices": voices, "speeds_wpm": speeds,
+           "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
+           "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,365 @@
+"""Typed and spoken commands for the pilot station: the language, the recognizer, the page.
+
+The parser is checked on many phrasings and on bad input; the JSGF grammar rendered from the
+same grammar is loaded into PocketSphinx; a few utterances synthesized offline with espeak-ng
+are recognized through the same streaming path the station uses (the full set, with voices,
+speeds and noise levels, lives in benchmarks/voice_accuracy.py); typed commands drive a running
+station over its WebSocket and through ``clusterspace say``; and in a real Chromium with a fake
+microphone playing a synthesized WAV file, a spoken command is read back, confirmed and obeyed,
+and a spoken "stop" latches the e-stop without confirmation.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import clusterspace as cs
+from clusterspace.pilot.language import (
+    CommandError,
+    jsgf_grammar,
+    normalize,
+    number_words,
+    parse_command,
+    spoken_name,
+    words_to_number,
+)
+from pilot_helpers import CHROMIUM, CHROMIUM_ARGS, running_server, samples, var, wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+TRIANGLE = cs.cluster("triangle3")
+LINE = cs.cluster("line2")
+#: Deadline (s) for the station or the page to react; for the cluster to get somewhere.
+SOON = 30.0
+FAR = 90.0
+
+needs_speech = pytest.mark.skipif(
+    shutil.which("espeak-ng") is None, reason="espeak-ng is not installed (scripts/test "
+    "installs it)")
+
+
+# ---------------------------------------------------------------------------- the language
+@pytest.mark.parametrize("text, kind, fields", [
+    ("move north five meters", "move", {"dir": "north", "number": 5.0, "unit": "m"}),
+    ("Move North 5 m", "move", {"dir": "north", "number": 5.0, "unit": "m"}),
+    ("go east 2.5m", "move", {"dir": "east", "number": 2.5}),
+    ("move the cluster forward twelve", "move", {"dir": "forward", "number": 12.0, "unit": None}),
+    ("go back one hundred and five metres", "move", {"dir": "back", "number": 105.0}),
+    ("turn to heading ninety", "turn_to", {"number": 90.0}),
+    ("turn to 45°", "turn_to", {"number": 45.0, "unit": "deg"}),
+    ("turn left thirty degrees", "turn_by", {"dir": "left", "number": 30.0}),
+    ("turn right 7.5 deg", "turn_by", {"dir": "right", "number": 7.5}),
+    ("stretch p to twelve", "set", {"var": "p", "number": 12.0}),
+    ("set the q to eight point two five meters", "set", {"var": "q", "number": 8.25}),
+    ("set beta to -60", "set", {"var": "beta", "number": -60.0}),
+    ("change heading to minus ninety degrees", "set", {"var": "thc", "number": -90.0}),
+    ("set phi two to 10", "set", {"var": "phi2", "number": 10.0}),
+    ("make the triangle wider", "resize", {"noun": "triangle", "how": "wider"}),
+    ("make the cluster smaller", "resize", {"noun": "cluster", "how": "smaller"}),
+    ("form a line", "form", {"shape": "line"}),
+    ("form a triangle", "form", {"shape": "triangle"}),
+    ("follow the circle", "follow", {}),
+    ("hold", "hold", {}),
+    ("hold position", "hold", {}),
+    ("stop", "stop", {}),
+    ("STOP!", "stop", {}),
+    ("e-stop", "stop", {}),
+    ("emergency stop", "stop", {}),
+    ("pause", "pause", {}),
+    ("resume", "resume", {}),
+    ("yes", "yes", {}),
+    ("cancel", "no", {}),
+])
+def test_phrasings_parse_to_the_command_meant(text, kind, fields):
+    cmd = parse_command(text, TRIANGLE)
+    assert cmd.kind == kind
+    for name, value in fields.items():
+        assert getattr(cmd, name) == value, (name, cmd)
+
+
+def test_variables_come_from_the_cluster_itself():
+    assert parse_command("stretch d to four", LINE).var == "d"
+    with pytest.raises(CommandError, match=r"expected a cluster variable \('x', 'y', "
+                                           r"'heading', 'phi one', 'phi two', 'd'\), got 'p'"):
+        parse_command("stretch p to twelve", LINE)
+    with pytest.raises(CommandError, match="got 'd'"):
+        parse_command("stretch d to four", TRIANGLE)
+    assert spoken_name("phi3") == "phi three" and spoken_name("xc") == "x"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "empty; expected a command"),
+    ("fly north five meters", "at the start: expected a command .*got 'fly'"),
+    ("move up five", r"after 'move': expected a direction \(.*north.*\).*got 'up'"),
+    ("move north fiv meters", "after 'move north': expected a number, got 'fiv'"),
+    ("move north five degrees", "expected 'meter' or 'meters' or 'metre' or 'metres', got "
+                                "'degrees'"),
+    ("turn to", "after 'turn to': expected a number or 'heading', got nothing more"),
+    ("stretch p twelve", "after 'stretch p': expected 'to', got 'twelve'"),
+    ("set p to 1000", "number '1000': expected a number between -999 and 999"),
+    ("make the triangle taller", "expected .*'wider'.*got 'taller'"),
+    ("stop now", "after 'stop': expected the end of the command, got 'now'"),
+])
+def test_bad_input_says_where_and_what_was_expected(text, message):
+    with pytest.raises(CommandError, match=message):
+        parse_command(text, TRIANGLE)
+
+
+def test_numbers_round_trip_through_words():
+    for x in (0, 3, 10, 13, 20, 47, 99, 100, 101, 110, 999, -0.5, 2.25, -120.75):
+        assert words_to_number(number_words(x)) == pytest.approx(x)
+    assert normalize("Go North 2.5m!") == ["go", "north", "two", "point", "five", "meters"]
+
+
+# ---------------------------------------------------------------------------- the recognizer
+def test_the_jsgf_grammar_is_accepted_by_pocketsphinx_with_every_word_known():
+    from clusterspace.pilot.speech import SpeechRecognizer
+
+    for cl in (TRIANGLE, LINE, cs.cluster("line3")):
+        rec = SpeechRecognizer(cl)
+        assert rec.grammar == jsgf_grammar(cl)  # nothing was left out for this cluster
+        assert rec.decoder.current_search() == "command"
+        words = set(re.findall(r"[a-z]+", rec.grammar.split("public", 1)[1])) - {"public"}
+        unknown = [w for w in words if rec.decoder.lookup_word(w) is None]
+        assert unknown == [], unknown
+    assert "<variable> = (x | y | heading | phi one | phi two | d);" in jsgf_grammar(LINE)
+
+
+
+@pytest.fixture(scope="module")
+def recognizer():
+    from clusterspace.pilot.speech import SpeechRecognizer
+
+    return SpeechRecognizer(TRIANGLE)
+
+
+def _same(heard: list[str], text: str) -> bool:
+    want = parse_command(text, TRIANGLE)
+    if len(heard) != 1:
+        return False
+    got = parse_command(heard[0], TRIANGLE)
+    return (got.kind, got.number, got.var, got.dir, got.noun, got.how, got.shape) == (
+        want.kind, want.number, want.var, want.dir, want.noun, want.how, want.shape)
+
+
+@needs_speech
+@pytest.mark.parametrize("text", ["move north five meters", "turn to heading ninety",
+                                  "stretch p to twelve", "make the triangle wider", "stop"])
+def test_synthesized_commands_are_recognized_through_the_streaming_path(recognizer, text):
+    from clusterspace.pilot.speech import synthesize
+
+    heard = recognizer.transcribe(synthesize(text, "en-us", 160))
+    assert _same(heard, text), heard
+
+
+@needs_speech
+def test_stop_is_heard_in_noise(recognizer):
+    from clusterspace.pilot.speech import add_noise, synthesize
+
+    rng = np.random.default_rng(7)
+    missed = []
+    for voice, speed in (("en-us", 150), ("en+f3", 180), ("en-us+m3", 200)):
+        clean = synthesize("stop", voice, speed)
+        for snr in (20, 10, 5):
+            heard = recognizer.transcribe(add_noise(clean, snr, rng))
+            if not any(parse_command(h, TRIANGLE).kind == "stop" for h in heard):
+                missed.append((voice, speed, snr, heard))
+    assert missed == []
+
+
+# ---------------------------------------------------------------------------- typed commands
+async def _ws_session(url: str, script):
+    import aiohttp
+
+    async with aiohttp.ClientSession() as s, s.ws_connect(
+            url.replace("http", "ws", 1).split("?")[0] + "ws",
+            headers={"Origin": url.split("?")[0].rstrip("/")}) as ws:
+        async def reply(*kinds):
+            while True:
+                m = await asyncio.wait_for(ws.receive_json(), SOON)
+                if m["type"] in kinds:
+                    return m
+        await reply("init")
+        return await script(ws, reply)
+
+
+@pytest.fixture(scope="module")
+def station():
+    with running_server(heartbeat_timeout=60.0) as server:
+        yield server
+
+
+def test_typed_commands_are_read_back_validated_and_applied_only_on_confirmation(station):
+    cl = station.station.cluster
+    yc = cl.index("yc")
+
+    async def script(ws, reply):
+        out = {}
+        await ws.send_json({"type": "command", "text": "move north 5 m"})
+        out["viewer"] = await reply("command", "error")
+        await ws.send_json({"type": "take_control"})
+        await reply("ack")
+        before = samples(station)[-1].C_des[yc]
+        await ws.send_json({"type": "command", "text": "move north five meters"})
+        out["proposal"] = prop = await reply("command", "error")
+        await asyncio.sleep(0.5)  # nothing happens before the operator confirms
+        out["unchanged"] = samples(station)[-1].C_des[yc] == before
+        await ws.send_json({"type": "confirm", "id": prop["id"] + 7})
+        out["wrong_id"] = await reply("command", "error")
+        await ws.send_json({"type": "confirm", "id": prop["id"]})
+        out["applied"] = await reply("command", "error")
+        out["target"] = before + 5.0
+        await ws.send_json({"type": "command", "text": "set p to 500"})
+        out["too_big"] = await reply("command", "error")
+        await ws.send_json({"type": "command", "text": "stretch zz to 5"})
+        out["unknown"] = await reply("command", "error")
+        await ws.send_json({"type": "command", "text": "form a line"})
+        form = await reply("command", "error")
+        await ws.send_json({"type": "confirm", "id": form["id"], "accept": False})
+        out["cancelled"] = await reply("command", "error")
+        await ws.send_json({"type": "command", "text": "bogus", "extra": 1})
+        out["extra_field"] = await reply("command", "error")
+        await ws.send_json({"type": "command", "text": "stop"})
+        out["stop"] = await reply("command", "error")
+        return out
+
+    out = asyncio.run(_ws_session(station.url, script))
+    assert out["viewer"]["preview"] and "take control" in out["viewer"]["why"]
+    prop = out["proposal"]
+    assert prop["type"] == "command" and not prop["applied"] and prop["id"] >= 1
+    assert prop["readback"].startswith("move north 5 meters, to x ")
+    assert out["unchanged"]
+    assert out["wrong_id"]["type"] == "error" and "no command" in out["wrong_id"]["message"]
+    assert out["applied"]["applied"] and out["applied"]["readback"].startswith("done: move")
+    assert samples(station)[-1].C_des[cl.index("yc")] == pytest.approx(out["target"])
+    # Refused by the station's own setpoint check, named.
+    assert out["too_big"]["type"] == "error" and "setpoint p" in out["too_big"]["message"]
+    assert "expected a cluster variable" in out["unknown"]["message"]
+    assert out["cancelled"]["cancelled"]
+    assert out["extra_field"]["type"] == "error" and "extra" in out["extra_field"]["message"]
+    assert out["stop"]["applied"] and out["stop"]["kind"] == "stop"
+    assert station.call(lambda: station.station.estop)
+    kinds = [e["kind"] for e in station.call(lambda: list(station.station.events))]
+    assert "command_confirmed" in kinds and "estop" in kinds
+
+
+def test_say_checks_a_command_against_a_running_station_and_stop_latches(tmp_path):
+    with running_server(heartbeat_timeout=60.0) as server:
+        env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+
+        def say(*args):
+            return subprocess.run([sys.executable, "-m", "clusterspace", "say", *args,
+                                   "--url", server.url], capture_output=True, text=True,
+                                  env=env, timeout=120)
+
+        ok = say("stretch p to twelve")
+        assert ok.returncode == 0, ok.stderr
+        assert "paper-fig7 (triangle3): set p to 12 meters" in ok.stdout
+        assert "not applied" in ok.stdout
+        bad = say("stretch p to 500")
+        assert bad.returncode == 1 and "setpoint p" in bad.stderr
+        garbled = say("stretch p twelve")
+        assert garbled.returncode == 1 and "expected 'to', got 'twelve'" in garbled.stderr
+        assert not server.call(lambda: server.station.estop)
+        stop = say("stop")
+        assert stop.returncode == 0 and "emergency stop latched" in stop.stdout
+        assert server.call(lambda: server.station.estop)
+    nowhere = subprocess.run([sys.executable, "-m", "clusterspace", "say", "hold", "--url",
+                              "http://127.0.0.1:9/"], capture_output=True, text=True,
+                             env=env, timeout=60)
+    assert nowhere.returncode == 2 and "cannot talk to the station" in nowhere.stderr
+
+
+# ---------------------------------------------------------------------------- the page, by voice
+def _voice_browser(wav: Path):
+    from playwright.sync_api import sync_playwright
+
+    args = [*CHROMIUM_ARGS, "--use-fake-ui-for-media-stream", "--use-fake-device-for-media-stream",
+            f"--use-file-for-fake-audio-capture={wav}",
+            "--autoplay-policy=no-user-gesture-required"]
+    pw = sync_playwright().start()
+    return pw, pw.chromium.launch(executable_path=CHROMIUM, args=args, headless=True)
+
+
+def _open(browser, url):
+    page = browser.new_page(viewport={"width": 1280, "height": 900}, bypass_csp=True)
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_function("window.__pilot && window.__pilot.init && window.__voice",
+                           timeout=SOON * 1000)
+    page.click("#take-control")
+    page.wait_for_function("window.__pilot.inControl", timeout=SOON * 1000)
+    return page, errors
+
+
+def _wav(tmp_path: Path, text: str) -> Path:
+    from clusterspace.pilot.speech import synthesize, write_wav
+
+    # Silence after the words: Chromium loops the file, and the endpointer needs a pause.
+    path = tmp_path / (text.replace(" ", "_") + ".wav")
+    write_wav(path, np.concatenate([synthesize(text, "en-us", 160, pad=0.6),
+                                    np.zeros(16000, np.int16)]))
+    return path
+
+
+@needs_speech
+def test_a_spoken_command_is_read_back_confirmed_and_obeyed_in_the_browser(tmp_path):
+    wav = _wav(tmp_path, "move north five meters")
+    with running_server(heartbeat_timeout=3.0) as server:
+        pw, browser = _voice_browser(wav)
+        try:
+            page, errors = _open(browser, server.url)
+            y0 = var(server, "yc")
+            page.click("#voice-listen")
+            page.wait_for_function("window.__voice.listening && window.__voice.chunks > 0",
+                                   timeout=SOON * 1000)
+            page.wait_for_selector("#cmd-pending:not([hidden])", timeout=FAR * 1000)
+            readback = page.inner_text("#cmd-readback")
+            assert readback.startswith("move north 5 meters"), readback
+            said = page.evaluate("window.__voice.said")
+            assert any(s.startswith("move north 5 meters") for s in said), said
+            # Heard and read back, not yet applied: the cluster has not been sent north.
+            assert abs(samples(server)[-1].C_des[server.station.cluster.index("yc")] - y0) < 1
+            page.click("#voice-listen")  # stop listening: the file loops, say it only once
+            page.click("#cmd-confirm")
+            page.wait_for_function("window.__voice.replies.some(r => r.applied)",
+                                   timeout=SOON * 1000)
+            wait_until(lambda: abs(var(server, "yc") - (y0 + 5.0)) < 0.5, timeout=FAR,
+                       what="the cluster to move 5 m north")
+            assert errors == []
+        finally:
+            browser.close()
+            pw.stop()
+
+
+@needs_speech
+def test_spoken_stop_latches_the_estop_without_confirmation(tmp_path):
+    wav = _wav(tmp_path, "stop")
+    with running_server(heartbeat_timeout=3.0) as server:
+        pw, browser = _voice_browser(wav)
+        try:
+            page, errors = _open(browser, server.url)
+            assert not server.call(lambda: server.station.estop)
+            page.click("#voice-listen")
+            wait_until(lambda: server.call(lambda: server.station.estop), timeout=FAR,
+                       what="the spoken stop to latch the e-stop")
+            page.wait_for_function("window.__pilot.state && window.__pilot.state.estop",
+                                   timeout=SOON * 1000)
+            evs = server.call(lambda: list(server.station.events))
+            assert any(e["kind"] == "heard" and e["words"] == "stop" for e in evs)
+            assert not any(e["kind"] == "command_confirmed" for e in evs)
+            assert page.is_visible("#estop-banner")
+            assert errors == []
+        finally:
+            browser.close()
+            pw.stop()
+
