@@ -127,7 +127,8 @@ def test_the_jsgf_grammar_is_accepted_by_pocketsphinx_with_every_word_known():
         rec = SpeechRecognizer(cl)
         assert rec.grammar == jsgf_grammar(cl)  # nothing was left out for this cluster
         assert rec.decoder.current_search() == "command"
-        words = set(re.findall(r"[a-z]+", rec.grammar.split("public", 1)[1])) - {"public"}
+        body = re.sub(r"<[a-z0-9_]+>", " ", rec.grammar.split("public", 1)[1])
+        words = set(re.findall(r"[a-z]+", body))
         unknown = [w for w in words if rec.decoder.lookup_word(w) is None]
         assert unknown == [], unknown
     assert "<variable> = (x | y | heading | phi one | phi two | d);" in jsgf_grammar(LINE)

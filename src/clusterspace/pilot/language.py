@@ -376,19 +376,20 @@ def command_grammar(cluster: Any, *, known: Callable[[str], bool] | None = None
             Alt(*(Tag("dir", d, d) for d in (*WORLD_DIRECTIONS, *BODY_DIRECTIONS))),
             Num(), Opt(Rule("length_unit")))),
         "turn": Alt(
-            Tag("kind", "turn_to", Seq("turn to", Opt("heading"), Num(),
+            Tag("kind", "turn_to", Seq("turn", Alt(Seq("to", Opt("heading")), "heading"), Num(),
                                        Opt(Rule("angle_unit")))),
             Tag("kind", "turn_by", Seq("turn", Alt(Tag("dir", "left", "left"),
                                                    Tag("dir", "right", "right")),
                                        Num(), Opt(Rule("angle_unit"))))),
         "set": Tag("kind", "set", Seq(
-            _words(SET_VERBS), Opt("the"), Rule("variable"), "to",
+            _words(SET_VERBS), Opt("the"), Rule("variable"), Opt("to"),
             Num(), Opt(Alt(Rule("length_unit"), Rule("angle_unit"))))),
         "resize": Tag("kind", "resize", Seq(
-            "make the", Alt(*(Tag("noun", n, n) for n in SHAPE_NOUNS)),
+            "make", Opt("the"), Alt(*(Tag("noun", n, n) for n in SHAPE_NOUNS)),
             Alt(*(Tag("how", w, w) for w in RESIZE)))),
-        "form": Tag("kind", "form", Seq("form a", Alt(*(Tag("shape", s, s) for s in FORMATIONS)))),
-        "follow": Tag("kind", "follow", Seq("follow the", _words(TRAJECTORY_NOUNS))),
+        "form": Tag("kind", "form", Seq("form", Opt("a"), Alt(*(Tag("shape", s, s)
+                                                               for s in FORMATIONS)))),
+        "follow": Tag("kind", "follow", Seq("follow", Opt("the"), _words(TRAJECTORY_NOUNS))),
         "pause": Alt(Tag("kind", "pause", "pause"), Tag("kind", "resume", "resume")),
         "answer": Alt(Tag("kind", "yes", _words(YES)), Tag("kind", "no", _words(NO))),
     }
