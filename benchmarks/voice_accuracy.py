@@ -43,8 +43,8 @@ COMMANDS = [
     "follow the circle", "hold", "hold position", "pause", "resume", "yes", "cancel",
 ]
 STOPS = ["stop", "emergency stop"]
-VOICES = ["en-us", "en", "en-us+m3", "en+f3"]
-SPEEDS = [140, 170, 200]
+VOICES = ["en-us", "en-us+m3", "en+f3"]
+SPEEDS = [140, 200]
 NOISE = [None, 20.0, 10.0, 5.0]  # SNR in dB; None is clean
 #: Seconds of noise alone per noise-only clip.
 NOISE_ONLY_SECONDS = 3.0

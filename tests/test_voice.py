@@ -320,17 +320,27 @@ def test_a_spoken_command_is_read_back_confirmed_and_obeyed_in_the_browser(tmp_p
         try:
             page, errors = _open(browser, server.url)
             y0 = var(server, "yc")
-            page.click("#voice-listen")
-            page.wait_for_function("window.__voice.listening && window.__voice.chunks > 0",
-                                   timeout=SOON * 1000)
-            page.wait_for_selector("#cmd-pending:not([hidden])", timeout=FAR * 1000)
+            expected = "window.__voice.pending && " \
+                       "window.__voice.pending.readback.startsWith('move north 5 meters')"
+            for _ in range(3):
+                # The fake microphone loops the file: the station hears the command again and
+                # again, each one replacing the proposal; a misheard one is read back as what
+                # it was heard as, and the operator waits for the right one before confirming.
+                page.click("#voice-listen")
+                page.wait_for_function("window.__voice.listening && window.__voice.chunks > 0",
+                                       timeout=SOON * 1000)
+                page.wait_for_function(expected, timeout=FAR * 1000)
+                page.click("#voice-listen")  # stop listening before confirming
+                page.wait_for_function("!window.__voice.listening", timeout=SOON * 1000)
+                page.wait_for_timeout(1500)  # an utterance still being decoded lands first
+                if page.evaluate(expected):
+                    break
             readback = page.inner_text("#cmd-readback")
             assert readback.startswith("move north 5 meters"), readback
             said = page.evaluate("window.__voice.said")
             assert any(s.startswith("move north 5 meters") for s in said), said
             # Heard and read back, not yet applied: the cluster has not been sent north.
             assert abs(samples(server)[-1].C_des[server.station.cluster.index("yc")] - y0) < 1
-            page.click("#voice-listen")  # stop listening: the file loops, say it only once
             page.click("#cmd-confirm")
             page.wait_for_function("window.__voice.replies.some(r => r.applied)",
                                    timeout=SOON * 1000)

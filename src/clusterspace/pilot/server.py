@@ -507,14 +507,15 @@ class PilotServer:
         if rate != SAMPLE_RATE:
             raise ValueError(f"voice rate: expected {SAMPLE_RATE} Hz audio, got {rate}")
         if link.voice is None:
-            try:
-                loop = asyncio.get_running_loop()
-                link.voice = StreamingRecognizer(
-                    self.station.cluster,
-                    lambda words: loop.call_soon_threadsafe(self._heard, link, words))
-            except ImportError:
+            import importlib.util
+
+            if importlib.util.find_spec("pocketsphinx") is None:
                 raise ValueError("voice: speech recognition needs PocketSphinx (pip install "
-                                 "'clusterspace[voice]')") from None
+                                 "'clusterspace[voice]')")
+            loop = asyncio.get_running_loop()
+            link.voice = StreamingRecognizer(
+                self.station.cluster,
+                lambda words: loop.call_soon_threadsafe(self._heard, link, words))
             self.station.record_event("voice", client=link.cid, listening=True)
         return {"type": "voice", "listening": True, "rate": SAMPLE_RATE}
 

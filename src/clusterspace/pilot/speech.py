@@ -162,7 +162,8 @@ class StreamingRecognizer:
 
     def __init__(self, cluster: Any, heard: Callable[[str], None], max_backlog: int = 64
                  ) -> None:
-        self.recognizer = SpeechRecognizer(cluster)
+        self.cluster = cluster
+        self.recognizer: SpeechRecognizer | None = None  # built on the worker thread
         self.heard = heard
         self.dropped = 0
         self._q: queue.Queue[bytes | None] = queue.Queue(maxsize=max_backlog)
@@ -188,10 +189,17 @@ class StreamingRecognizer:
     def _run(self) -> None:
         import logging
 
+        # Loading the acoustic model takes a second or more: never on the caller's thread
+        # (the station's event loop); audio that arrives meanwhile waits in the queue.
+        try:
+            self.recognizer = rec = SpeechRecognizer(self.cluster)
+        except Exception:
+            logging.getLogger("clusterspace.pilot").exception("speech recognizer failed to load")
+            return
         while True:
             data = self._q.get()
             try:
-                words = self.recognizer.flush() if data is None else self.recognizer.feed(data)
+                words = rec.flush() if data is None else rec.feed(data)
                 for w in words:
                     self.heard(w)
             except Exception:  # a decoder failure drops the audio, never the station
