@@ -58,6 +58,9 @@ needs_speech = pytest.mark.skipif(
     ("turn left thirty degrees", "turn_by", {"dir": "left", "number": 30.0}),
     ("turn right 7.5 deg", "turn_by", {"dir": "right", "number": 7.5}),
     ("stretch p to twelve", "set", {"var": "p", "number": 12.0}),
+    ("stretch p twelve", "set", {"var": "p", "number": 12.0}),
+    ("turn heading ninety", "turn_to", {"number": 90.0}),
+    ("form line", "form", {"shape": "line"}),
     ("set the q to eight point two five meters", "set", {"var": "q", "number": 8.25}),
     ("set beta to -60", "set", {"var": "beta", "number": -60.0}),
     ("change heading to minus ninety degrees", "set", {"var": "thc", "number": -90.0}),
@@ -103,7 +106,7 @@ def test_variables_come_from_the_cluster_itself():
     ("move north five degrees", "expected 'meter' or 'meters' or 'metre' or 'metres', got "
                                 "'degrees'"),
     ("turn to", "after 'turn to': expected a number or 'heading', got nothing more"),
-    ("stretch p twelve", "after 'stretch p': expected 'to', got 'twelve'"),
+    ("stretch p by twelve", "after 'stretch p': expected a number or 'to', got 'by'"),
     ("set p to 1000", "number '1000': expected a number between -999 and 999"),
     ("make the triangle taller", "expected .*'wider'.*got 'taller'"),
     ("stop now", "after 'stop': expected the end of the command, got 'now'"),
@@ -267,9 +270,15 @@ def test_say_checks_a_command_against_a_running_station_and_stop_latches(tmp_pat
         assert "not applied" in ok.stdout
         bad = say("stretch p to 500")
         assert bad.returncode == 1 and "setpoint p" in bad.stderr
-        garbled = say("stretch p twelve")
-        assert garbled.returncode == 1 and "expected 'to', got 'twelve'" in garbled.stderr
+        garbled = say("stretch p by twelve")
+        assert garbled.returncode == 1 and "expected a number or 'to', got 'by'" in garbled.stderr
         assert not server.call(lambda: server.station.estop)
+        applied = say("stretch p to twelve", "--take-control", "--wait", "3")
+        assert applied.returncode == 0, applied.stderr
+        assert "done: set p to 12 meters" in applied.stdout
+        assert "leaving control: the station holds the robots" in applied.stdout
+        p = server.station.cluster.index("p")
+        assert samples(server)[-1].C_des[p] == pytest.approx(12.0)
         stop = say("stop")
         assert stop.returncode == 0 and "emergency stop latched" in stop.stdout
         assert server.call(lambda: server.station.estop)

@@ -69,7 +69,8 @@ async def _say(url: str, text: str, take_control: bool, wait: float) -> int:
                 seq += 1
                 st = await next_reply(ws, ("state",))
                 hat, des = st.get("C_hat"), st.get("C_des")
-                if st.get("held") and st.get("reason") not in ("", None):
+                settled_in = time.monotonic() - (deadline - wait) > 1.0  # past the old ticks
+                if settled_in and st.get("held") and st.get("reason") not in ("", None):
                     print(f"held: {st['reason']}", flush=True)
                     break
                 if hat and des and all(
