@@ -19,6 +19,7 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 (or the path given).
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
+        [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5]
 """
 
 from __future__ import annotations
@@ -43,9 +44,9 @@ COMMANDS = [
     "follow the circle", "hold", "hold position", "pause", "resume", "yes", "cancel",
 ]
 STOPS = ["stop", "emergency stop"]
-VOICES = ["en-us", "en-us+m3", "en+f3"]
-SPEEDS = [140, 200]
-NOISE = [None, 20.0, 10.0, 5.0]  # SNR in dB; None is clean
+VOICES = ["en-us", "en+f3", "en-us+m3"]
+SPEEDS = [150, 190]
+NOISE = ["clean", "20", "10", "5"]  # SNR in dB
 #: Seconds of noise alone per noise-only clip.
 NOISE_ONLY_SECONDS = 3.0
 
@@ -65,20 +66,30 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true",
                     help="one voice, one speed, fewer commands (a smoke run)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--voices", default=",".join(VOICES), help="espeak-ng voices, comma separated")
+    ap.add_argument("--speeds", default=",".join(map(str, SPEEDS)),
+                    help="words per minute, comma separated")
+    ap.add_argument("--noise", default=",".join(NOISE),
+                    help="noise levels: 'clean' or an SNR in dB, comma separated")
+    ap.add_argument("--noise-only", type=int, default=5,
+                    help="clips of noise alone per noisy level (false stops from noise)")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
     rec = SpeechRecognizer(cluster)
-    voices, speeds, commands = VOICES, SPEEDS, COMMANDS
+    voices = args.voices.split(",")
+    speeds = [int(x) for x in args.speeds.split(",")]
+    levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
+    commands = COMMANDS
     if args.quick:
         voices, speeds, commands = ["en-us"], [160], COMMANDS[::4]
-    rng = np.random.default_rng(args.seed)
+    rng = np.random.default_rng([args.seed, *(0 if x is None else int(x) for x in levels)])
     clips = [(text, v, s, synthesize(text, v, s)) for v in voices for s in speeds
              for text in [*commands, *STOPS]]
     rows = []
     misses: list[dict] = []
     t0 = time.perf_counter()
     audio_seconds = 0.0
-    for snr in NOISE:
+    for snr in levels:
         label = "clean" if snr is None else f"{snr:g} dB"
         ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = 0
         for text, v, s, pcm in clips:
@@ -101,7 +112,7 @@ def main() -> None:
                 misses.append({"noise": label, "voice": v, "speed": s, "said": text,
                                "heard": heard})
         noise_false = 0
-        n_noise = 0 if snr is None else 10
+        n_noise = 0 if snr is None else args.noise_only
         ref = np.asarray(clips[0][3], dtype=float)
         loud = ref[np.abs(ref) > 327.0]
         for _ in range(n_noise):  # noise alone, as loud as the noise added to the clips
