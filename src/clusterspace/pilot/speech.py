@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clusterspace.pilot.language import jsgf_grammar
+from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
 __all__ = ["SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer", "add_noise", "resample",
            "synthesize", "write_wav"]
@@ -73,14 +73,27 @@ class SpeechRecognizer:
         self._frames = 0
         self._in_utt = False
 
+    def _words(self, hyp: Any) -> str | None:
+        """A hypothesis's words if they are a whole command, else None.
+
+        When no path reaches the grammar's end (a clip cut short, noise), PocketSphinx returns
+        the best partial path ("follow"); that is not a command and is dropped.
+        """
+        if hyp is None or not hyp.hypstr:
+            return None
+        try:
+            parse_command(hyp.hypstr.split(), self.cluster)
+        except CommandError:
+            return None
+        return hyp.hypstr
+
     def decode(self, pcm: ArrayLike) -> str | None:
         """The words of one whole utterance (16 kHz samples), or None if nothing matched."""
         data = np.asarray(pcm, dtype=np.int16).tobytes()
         self.decoder.start_utt()
         self.decoder.process_raw(data, full_utt=True)
         self.decoder.end_utt()
-        hyp = self.decoder.hyp()
-        return hyp.hypstr if hyp is not None and hyp.hypstr else None
+        return self._words(self.decoder.hyp())
 
     def feed(self, data: bytes) -> list[str]:
         """Stream audio (16-bit little-endian PCM bytes); return utterances that ended in it.
@@ -108,9 +121,9 @@ class SpeechRecognizer:
             if not ep.in_speech or self._frames >= max_frames:
                 dec.end_utt()
                 self._in_utt = False
-                hyp = dec.hyp()
-                if hyp is not None and hyp.hypstr:
-                    out.append(hyp.hypstr)
+                words = self._words(dec.hyp())
+                if words is not None:
+                    out.append(words)
         return out
 
     def flush(self) -> list[str]:
@@ -123,9 +136,9 @@ class SpeechRecognizer:
                 self.decoder.process_raw(speech)
             self.decoder.end_utt()
             self._in_utt = False
-            hyp = self.decoder.hyp()
-            if hyp is not None and hyp.hypstr:
-                out.append(hyp.hypstr)
+            words = self._words(self.decoder.hyp())
+            if words is not None:
+                out.append(words)
         return out
 
     def transcribe(self, pcm: ArrayLike, chunk: int = 4096) -> list[str]:
