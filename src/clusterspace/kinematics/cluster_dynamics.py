@@ -10,7 +10,8 @@ multiplying by ``J^-T`` gives the cluster-space model::
 (:func:`cluster_space_terms`). ``d/dt J^-1 = sum_k (dJ^-1/dc_k) dc_k`` is the one new
 kinematic quantity; :func:`inverse_jacobian_rate` gives it for any cluster:
 
-- the built-ins defined in sympy (``line2``, ``triangle3``, ...): generated symbolically from
+- the built-ins defined in sympy (``line2``, ``triangle3``, ..., and the 4-DOF
+  ``line2_4dof`` and ``triangle3_4dof``): generated symbolically from
   the inverse kinematics, like their Jacobians, and stored in ``_generated/rates/`` so that
   using them needs numpy only (``python -m clusterspace.kinematics.cluster_dynamics --write``
   regenerates; the tests check stored against fresh);
@@ -52,6 +53,7 @@ from clusterspace.kinematics.planar import PlanarCluster
 
 __all__ = [
     "RATE_BUILTINS",
+    "RATE_BUILTINS_SLOW",
     "InverseJacobianRate",
     "cluster_space_terms",
     "define_inverse_jacobian_rate",
@@ -60,8 +62,12 @@ __all__ = [
     "planar_acceleration_bias",
 ]
 
-#: Built-ins whose ``d/dt J^-1`` kernels are stored in ``_generated/rates/``.
-RATE_BUILTINS = ("line2", "line3", "triangle3", "triangle3_skew", "cross4")
+#: Built-ins whose ``d/dt J^-1`` kernels are stored in ``_generated/rates/`` (the test suite
+#: regenerates these and compares).
+RATE_BUILTINS = ("line2", "line3", "triangle3", "triangle3_skew", "cross4", "line2_4dof")
+#: Stored too, but minutes to regenerate with sympy (``--write`` and the check of
+#: :func:`main` cover them; the tests check them against finite differences instead).
+RATE_BUILTINS_SLOW = ("triangle3_4dof",)
 _STORED = Path(__file__).with_name("_generated") / "rates"
 
 
@@ -307,7 +313,7 @@ def builtin_rate_source(name: str) -> str:
     b = BUILTINS[name]
     args = b.define_args()
     return _definition_source(args["name"], args["robot_vars"], args["cluster_vars"],
-                              args["inverse"], 3, 2, 1)
+                              args["inverse"], b.m, b.p, b.r)
 
 
 def stored_rate_source(name: str) -> str:
@@ -381,7 +387,8 @@ def inverse_jacobian_rate(cluster: Cluster) -> InverseJacobianRate:
         return InverseJacobianRate(cluster, "relabelled",
                                    base=inverse_jacobian_rate(cluster.base))
     module = getattr(getattr(cluster, "_forwardn", None), "__module__", "") or ""
-    if cluster.name in RATE_BUILTINS and module.endswith(f"_generated.{cluster.name}"):
+    stored = RATE_BUILTINS + RATE_BUILTINS_SLOW
+    if cluster.name in stored and module.endswith(f"_generated.{cluster.name}"):
         mod = importlib.import_module(f"clusterspace.kinematics._generated.rates.{cluster.name}")
         return InverseJacobianRate(cluster, "stored", **_kernels(vars(mod)))
     raise ValueError(
@@ -396,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--write", action="store_true", help="write _generated/rates/*.py")
     args = parser.parse_args(argv)
     stale = []
-    for name in RATE_BUILTINS:
+    for name in RATE_BUILTINS + RATE_BUILTINS_SLOW:
         src = builtin_rate_source(name)
         path = _STORED / f"{name}.py"
         if args.write:

@@ -71,19 +71,25 @@ from clusterspace.kinematics.cluster_dynamics import (
 
 __all__ = [
     "Actuation",
+    "Body",
     "ClusterDynamics",
     "Environment",
+    "FourDOFBody",
     "G",
     "PlanarBody",
     "actuator_commands",
     "amigobot",
+    "bluerov2_heavy",
     "body_acceleration",
     "body_bias",
+    "body_rotation",
     "coriolis_matrix",
     "damping",
     "derivative",
     "differential_actuation",
+    "four_dof_actuation",
     "generalized_actuation",
+    "indoor_blimp",
     "kinetic_energy",
     "otter_usv",
     "rotation",
@@ -131,8 +137,9 @@ class Actuation:
 
     Attributes
     ----------
-    B : ndarray, shape (3, k)
-        Body-frame generalized force ``(X, Y, N)`` of a unit command of each actuator.
+    B : ndarray, shape (3, k) or (4, k)
+        Body-frame generalized force ``(X, Y, N)`` (planar) or ``(X, Y, Z, N)`` (4-DOF) of a
+        unit command of each actuator.
     lower, upper : ndarray, shape (k,)
         Actuator limits (N for thrusters and wheels); ``lower < 0 < upper``.
     names : tuple of str
@@ -146,8 +153,9 @@ class Actuation:
 
     def __post_init__(self) -> None:
         B = np.asarray(self.B, dtype=float)
-        if B.ndim != 2 or B.shape[0] != 3 or not np.isfinite(B).all():
-            raise ValueError(f"actuation.B: expected a finite (3, k) matrix, got {B.shape}")
+        if B.ndim != 2 or B.shape[0] not in (3, 4) or not np.isfinite(B).all():
+            raise ValueError(f"actuation.B: expected a finite (3, k) or (4, k) matrix, got "
+                             f"{B.shape}")
         k = B.shape[1]
         lo = _vector(self.lower, k, "actuation.lower")
         hi = _vector(self.upper, k, "actuation.upper")
@@ -172,13 +180,14 @@ class Actuation:
         return np.clip(np.asarray(u, dtype=float), self.lower, self.upper)
 
     def forces(self, u: ArrayLike) -> NDArray[np.float64]:
-        """Body forces ``tau = B clip(u)``, shape (..., 3)."""
+        """Body forces ``tau = B clip(u)``, shape (..., 3) or (..., 4)."""
         return self.saturate(u) @ self.B.T
 
     def allocate(self, tau: ArrayLike) -> NDArray[np.float64]:
         """Least-squares actuator commands for desired body forces (unclipped), (..., k).
 
-        Force components the actuators cannot make (sway for two propellers) are dropped.
+        Force components the actuators cannot make (sway for two propellers or a blimp) are
+        dropped.
         """
         return np.asarray(tau, dtype=float) @ np.linalg.pinv(self.B).T
 
@@ -217,6 +226,25 @@ def generalized_actuation(x_max: float, y_max: float, n_max: float) -> Actuation
     lim = np.array([_finite_positive(x_max, "x_max"), _finite_positive(y_max, "y_max"),
                     _finite_positive(n_max, "n_max")])
     return Actuation(np.eye(3), -lim, lim, ("X", "Y", "N"))
+
+
+def four_dof_actuation(x_max: float, y_max: float, z_max: float, n_max: float
+                       ) -> Actuation:
+    """A 4-DOF body's generalized-force limits: commands ``(X, Y, Z, N)``, each limited to
+    ``+-max`` (an ROV's vectored thrusters); ``y_max = 0`` leaves the sway actuator out,
+    commands ``(X, Z, N)`` (a blimp: no sideways thrust).
+
+    Parameters
+    ----------
+    x_max, y_max, z_max, n_max : float
+        Largest surge, sway and heave force (N) and yaw moment (N m); ``y_max`` may be 0.
+    """
+    lim = [_finite_positive(x_max, "x_max"), _finite_positive(y_max, "y_max", allow_zero=True),
+           _finite_positive(z_max, "z_max"), _finite_positive(n_max, "n_max")]
+    keep = [i for i in range(4) if lim[i] > 0]
+    B = np.eye(4)[:, keep]
+    hi = np.array([lim[i] for i in keep])
+    return Actuation(B, -hi, hi, tuple("XYZN"[i] for i in keep))
 
 
 @dataclass(frozen=True)
@@ -317,6 +345,9 @@ class PlanarBody:
         s(self, "_M", M)
         s(self, "_Minv", np.linalg.inv(M))
 
+    #: Degrees of freedom of the pose ``(x, y, psi)``.
+    dof = 3
+
     @property
     def M(self) -> NDArray[np.float64]:
         """Body-frame mass matrix ``M_RB + M_A`` (3, 3), constant and diagonal."""
@@ -347,6 +378,111 @@ class PlanarBody:
         return replace(self, **changes)  # type: ignore[arg-type]
 
 
+@dataclass(frozen=True)
+class FourDOFBody:
+    """A 4-DOF rigid body (surge, sway, heave, yaw): a blimp, an AUV/ROV, a multirotor-like
+    fully actuated vehicle, whose roll and pitch are held level by its own restoring moment
+    (centre of gravity below the centre of buoyancy) or attitude loop.
+
+    Pose ``(x, y, z, psi)`` (world ENU), body velocity ``nu = (u, v, w, r)`` (REP-103: x
+    forward, y left, z up). With roll and pitch zero Fossen's 6-DOF equations reduce to the
+    3-DOF ones plus a heave equation, ``(m - Z_wdot) w_dot + D_w(w) w + (W - B) = Z``, whose
+    net weight ``W - B`` is a constant vertical force (:func:`body_bias`); heave does not
+    couple into the horizontal motion (the Coriolis terms with ``w`` need roll or pitch
+    rates). Build with :func:`bluerov2_heavy` or :func:`indoor_blimp`.
+
+    Attributes
+    ----------
+    name : str
+        What the body is.
+    mass : float
+        Rigid-body mass ``m`` (kg).
+    inertia : float
+        Yaw moment of inertia ``I_z`` (kg m^2).
+    added_mass : (4,) array
+        ``(-X_udot, -Y_vdot, -Z_wdot, -N_rdot)``, all >= 0.
+    linear_damping : (4,) array
+        ``(-X_u, -Y_v, -Z_w, -N_r)`` >= 0.
+    quadratic_damping : (4,) array
+        ``(-X_|u|u, -Y_|v|v, -Z_|w|w, -N_|r|r)`` >= 0.
+    net_weight : float
+        Weight minus buoyancy ``W - B`` (N): positive sinks, negative rises, 0 neutral.
+    actuation : Actuation
+        Actuators and their limits (``B`` with 4 rows): :func:`four_dof_actuation`.
+    environment : Environment
+        The surrounding fluid's horizontal ``current`` (water for an AUV, the air mass for a
+        blimp: a blimp's wind is its current); ``wind`` must be zero (no separate wind load).
+    """
+
+    name: str
+    mass: float
+    inertia: float
+    added_mass: NDArray[np.float64]
+    linear_damping: NDArray[np.float64]
+    quadratic_damping: NDArray[np.float64]
+    net_weight: float
+    actuation: Actuation
+    environment: Environment = field(default_factory=Environment)
+
+    #: Degrees of freedom of the pose ``(x, y, z, psi)``.
+    dof = 4
+    #: No tyres (the generic damping formula's friction limit).
+    lateral_force_max = math.inf
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "mass", _finite_positive(self.mass, "mass"))
+        s(self, "inertia", _finite_positive(self.inertia, "inertia"))
+        for k in ("added_mass", "linear_damping", "quadratic_damping"):
+            s(self, k, _vector(getattr(self, k), 4, k, nonnegative=True))
+        w = float(self.net_weight)
+        if not math.isfinite(w):
+            raise ValueError(f"net_weight: expected a finite number (N), got "
+                             f"{self.net_weight!r}")
+        s(self, "net_weight", w)
+        if not isinstance(self.actuation, Actuation) or self.actuation.B.shape[0] != 4:
+            raise ValueError(f"actuation: expected an Actuation with 4 body axes (X, Y, Z, N), "
+                             f"got {self.actuation!r}")
+        if not isinstance(self.environment, Environment):
+            raise ValueError(f"environment: expected an Environment, got {self.environment!r}")
+        if self.environment.wind.any():
+            raise ValueError("environment.wind: a 4-DOF body has no separate wind load; give "
+                             "the air's motion as the current (a blimp moves in it)")
+        M = np.diag([self.mass, self.mass, self.mass, self.inertia]) + np.diag(self.added_mass)
+        M.setflags(write=False)
+        s(self, "_M", M)
+        s(self, "_Minv", np.linalg.inv(M))
+
+    @property
+    def M(self) -> NDArray[np.float64]:
+        """Body-frame mass matrix ``M_RB + M_A`` (4, 4), constant and diagonal."""
+        return self._M  # type: ignore[attr-defined]
+
+    def with_(self, **changes: object) -> FourDOFBody:
+        """A copy with some parameters changed: as :meth:`PlanarBody.with_` (``current=``,
+        ``mass_scale=`` and ``drag_scale=``; ``wind=`` must stay zero). ``mass_scale`` scales
+        the inertia only: the net weight (a trim, set by ballast) is kept."""
+        env = self.environment
+        if "current" in changes or "wind" in changes:
+            env = Environment(changes.pop("current", env.current),  # type: ignore[arg-type]
+                              changes.pop("wind", env.wind))  # type: ignore[arg-type]
+            changes["environment"] = env
+        k = float(changes.pop("mass_scale", 1.0))  # type: ignore[arg-type]
+        if k != 1.0:
+            changes.setdefault("mass", self.mass * k)
+            changes.setdefault("inertia", self.inertia * k)
+            changes.setdefault("added_mass", self.added_mass * k)
+        k = float(changes.pop("drag_scale", 1.0))  # type: ignore[arg-type]
+        if k != 1.0:
+            changes.setdefault("linear_damping", self.linear_damping * k)
+            changes.setdefault("quadratic_damping", self.quadratic_damping * k)
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+#: A planar body or a 4-DOF one: what every formula below takes.
+Body = PlanarBody | FourDOFBody
+
+
 # ---------------------------------------------------------------------------- the formulas
 def rotation(psi: ArrayLike) -> NDArray[np.float64]:
     """``T(psi)``, body to world for ``(x, y, psi)``: shape (..., 3, 3)."""
@@ -358,22 +494,44 @@ def rotation(psi: ArrayLike) -> NDArray[np.float64]:
     return T
 
 
+def body_rotation(model: Body, psi: ArrayLike) -> NDArray[np.float64]:
+    """``T(psi)``, body to world for the model's pose: :func:`rotation` for a planar body,
+    ``diag(R_z(psi), 1, 1)`` for ``(x, y, z, psi)``, shape (..., dof, dof).
+
+    Parameters
+    ----------
+    model : PlanarBody or FourDOFBody
+        The robot's parameters (only its ``dof`` is used).
+    psi : array, (...)
+        Headings (rad, ENU).
+    """
+    if model.dof == 3:
+        return rotation(psi)
+    psi = np.asarray(psi, dtype=float)
+    c, s = np.cos(psi), np.sin(psi)
+    T = np.zeros(psi.shape + (4, 4))
+    T[..., 0, 0], T[..., 0, 1], T[..., 1, 0], T[..., 1, 1] = c, -s, s, c
+    T[..., 2, 2] = T[..., 3, 3] = 1.0
+    return T
+
+
 def _to_body(psi: NDArray, vec2: NDArray) -> tuple[NDArray, NDArray]:
     """A world-frame horizontal vector in body axes."""
     c, s = np.cos(psi), np.sin(psi)
     return c * vec2[0] + s * vec2[1], -s * vec2[0] + c * vec2[1]
 
 
-def damping(model: PlanarBody, nu_r: ArrayLike) -> NDArray[np.float64]:
-    """``D(nu_r) nu_r``: linear plus quadratic damping (and a rover's tyre force), (..., 3).
+def damping(model: Body, nu_r: ArrayLike) -> NDArray[np.float64]:
+    """``D(nu_r) nu_r``: linear plus quadratic damping (and a rover's tyre force),
+    (..., dof).
 
     Dissipative: ``nu_r . D(nu_r) nu_r >= 0``.
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    nu_r : array, (..., 3)
+    nu_r : array, (..., dof)
         Velocity relative to the water (the ground for a rover).
     """
     nu_r = np.asarray(nu_r, dtype=float)
@@ -385,40 +543,45 @@ def damping(model: PlanarBody, nu_r: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
-def coriolis_matrix(model: PlanarBody, nu: ArrayLike, nu_r: ArrayLike | None = None
+def coriolis_matrix(model: Body, nu: ArrayLike, nu_r: ArrayLike | None = None
                     ) -> NDArray[np.float64]:
-    """``C_RB(nu) + C_A(nu_r)`` (Fossen 2011, Ch. 6, in 3 DOF), skew-symmetric,
-    shape (..., 3, 3).
+    """``C_RB(nu) + C_A(nu_r)`` (Fossen 2011, Ch. 6, in 3 DOF; in 4 DOF the same with a
+    heave row and column of zeros, roll and pitch rates being zero), skew-symmetric,
+    shape (..., dof, dof).
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    nu : array, (..., 3)
+    nu : array, (..., dof)
         Body velocity.
-    nu_r : array, (..., 3), optional
+    nu_r : array, (..., dof), optional
         Velocity relative to the water (default ``nu``).
     """
     nu = np.asarray(nu, dtype=float)
     nu_r = nu if nu_r is None else np.asarray(nu_r, dtype=float)
     m = model.mass
-    au, av, _ = model.added_mass
-    C = np.zeros(nu.shape[:-1] + (3, 3))
-    C[..., 0, 2] = -m * nu[..., 1] - av * nu_r[..., 1]
-    C[..., 1, 2] = m * nu[..., 0] + au * nu_r[..., 0]
-    C[..., 2, 0] = -C[..., 0, 2]
-    C[..., 2, 1] = -C[..., 1, 2]
+    au, av = model.added_mass[0], model.added_mass[1]
+    k = model.dof
+    C = np.zeros(nu.shape[:-1] + (k, k))
+    C[..., 0, k - 1] = -m * nu[..., 1] - av * nu_r[..., 1]
+    C[..., 1, k - 1] = m * nu[..., 0] + au * nu_r[..., 0]
+    C[..., k - 1, 0] = -C[..., 0, k - 1]
+    C[..., k - 1, 1] = -C[..., 1, k - 1]
     return C
 
 
-def _coriolis_vector(model: PlanarBody, nu: NDArray, nu_r: NDArray) -> NDArray[np.float64]:
+def _coriolis_vector(model: Body, nu: NDArray, nu_r: NDArray) -> NDArray[np.float64]:
     """``C_RB(nu) nu + C_A(nu_r) nu_r`` (the current is irrotational: ``r_r = r``)."""
     m = model.mass
-    au, av, _ = model.added_mass
-    u, v, r = nu[..., 0], nu[..., 1], nu[..., 2]
+    au, av = model.added_mass[0], model.added_mass[1]
+    u, v, r = nu[..., 0], nu[..., 1], nu[..., -1]
     ur, vr = nu_r[..., 0], nu_r[..., 1]
-    return np.stack([-m * v * r - av * vr * r, m * u * r + au * ur * r,
-                     (av - au) * ur * vr], axis=-1)
+    out = np.zeros(nu.shape)
+    out[..., 0] = -m * v * r - av * vr * r
+    out[..., 1] = m * u * r + au * ur * r
+    out[..., -1] = (av - au) * ur * vr
+    return out
 
 
 def wind_force(model: PlanarBody, psi: ArrayLike, nu: ArrayLike) -> NDArray[np.float64]:
@@ -453,89 +616,101 @@ def wind_force(model: PlanarBody, psi: ArrayLike, nu: ArrayLike) -> NDArray[np.f
     return out
 
 
-def body_bias(model: PlanarBody, psi: ArrayLike, nu: ArrayLike, *, calm: bool = False
+def body_bias(model: Body, psi: ArrayLike, nu: ArrayLike, *, calm: bool = False
               ) -> NDArray[np.float64]:
-    """``b`` with ``M nu_dot + b = tau``, (..., 3): Coriolis of the rigid body and of the
-    added mass, damping on the relative velocity, minus the current's and the wind's loads.
+    """``b`` with ``M nu_dot + b = tau``, (..., dof): Coriolis of the rigid body and of the
+    added mass, damping on the relative velocity, minus the current's and the wind's loads;
+    for a 4-DOF body plus the net weight ``(0, 0, W - B, 0)`` (heave is vertical in the body
+    frame too: no roll, no pitch).
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
     psi : array, (...)
         Headings (rad, ENU).
-    nu : array, (..., 3)
+    nu : array, (..., dof)
         Body velocities.
     calm : bool
-        The same in still water and air (``b_calm``).
+        The body's own terms only (``b_calm``): still water and air, and no net weight.
     """
     psi = np.asarray(psi, dtype=float)
     nu = np.asarray(nu, dtype=float)
     env = model.environment
     if calm or env.calm:
-        return _coriolis_vector(model, nu, nu) + damping(model, nu)
-    uc, vc = _to_body(psi, env.current)
-    nu_r = nu.copy()
-    nu_r[..., 0] -= uc
-    nu_r[..., 1] -= vc
-    # M_RB nu_dot + M_A nu_r_dot = M nu_dot - M_A nu_c_dot, nu_c_dot = (r v_c, -r u_c, 0)
-    nu_c_dot = np.stack([nu[..., 2] * vc, -nu[..., 2] * uc, np.zeros_like(uc)], axis=-1)
-    cor = _coriolis_vector(model, nu, nu_r)
-    return (cor + damping(model, nu_r) - model.added_mass * nu_c_dot
-            - wind_force(model, psi, nu))
+        b = _coriolis_vector(model, nu, nu) + damping(model, nu)
+    else:
+        uc, vc = _to_body(psi, env.current)
+        nu_r = nu.copy()
+        nu_r[..., 0] -= uc
+        nu_r[..., 1] -= vc
+        # M_RB nu_dot + M_A nu_r_dot = M nu_dot - M_A nu_c_dot, nu_c_dot = (r v_c, -r u_c, 0)
+        nu_c_dot = np.zeros(nu.shape)
+        nu_c_dot[..., 0] = nu[..., -1] * vc
+        nu_c_dot[..., 1] = -nu[..., -1] * uc
+        b = (_coriolis_vector(model, nu, nu_r) + damping(model, nu_r)
+             - model.added_mass * nu_c_dot)
+        if isinstance(model, PlanarBody):
+            b = b - wind_force(model, psi, nu)
+    if not calm and isinstance(model, FourDOFBody) and model.net_weight != 0.0:
+        b = b.copy()
+        b[..., 2] += model.net_weight
+    return b
 
 
-def body_acceleration(model: PlanarBody, psi: ArrayLike, nu: ArrayLike, tau: ArrayLike
+def body_acceleration(model: Body, psi: ArrayLike, nu: ArrayLike, tau: ArrayLike
                       ) -> NDArray[np.float64]:
-    """``nu_dot = M^-1 (tau - b(psi, nu))``, (..., 3): the equations of motion.
+    """``nu_dot = M^-1 (tau - b(psi, nu))``, (..., dof): the equations of motion.
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
     psi : array, (...)
         Headings (rad, ENU).
-    nu : array, (..., 3)
+    nu : array, (..., dof)
         Body velocities.
-    tau : array, (..., 3)
-        Body forces ``(X, Y, N)`` of the actuators.
+    tau : array, (..., dof)
+        Body forces ``(X, Y, N)`` or ``(X, Y, Z, N)`` of the actuators.
     """
     b = body_bias(model, psi, nu)
     return (np.asarray(tau, dtype=float) - b) @ model._Minv.T  # type: ignore[attr-defined]
 
 
-def derivative(model: PlanarBody, X: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-    """Time derivative of the state ``X = (x, y, psi, u, v, r)`` (..., 6) under actuator
-    commands ``u`` (..., k), which are saturated to the actuator limits.
+def derivative(model: Body, X: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    """Time derivative of the state ``X = (x, y, psi, u, v, r)`` (..., 6), or
+    ``(x, y, z, psi, u, v, w, r)`` (..., 8) for a 4-DOF body, under actuator commands ``u``
+    (..., k), which are saturated to the actuator limits.
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    X : array, (..., 6)
+    X : array, (..., 2 dof)
         Poses and body velocities.
     u : array, (..., k)
         Actuator commands.
     """
     X = np.asarray(X, dtype=float)
-    psi, nu = X[..., 2], X[..., 3:6]
+    k = model.dof
+    psi, nu = X[..., k - 1], X[..., k:2 * k]
     tau = model.actuation.forces(u)
     out = np.empty(X.shape)
-    out[..., 0:3] = (rotation(psi) @ nu[..., None])[..., 0]
-    out[..., 3:6] = body_acceleration(model, psi, nu, tau)
+    out[..., 0:k] = (body_rotation(model, psi) @ nu[..., None])[..., 0]
+    out[..., k:2 * k] = body_acceleration(model, psi, nu, tau)
     return out
 
 
-def step(model: PlanarBody, X: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1
+def step(model: Body, X: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1
          ) -> NDArray[np.float64]:
     """The state after ``dt`` with ``u`` held: classical Runge-Kutta (RK4), ``substeps``
     equal steps. (Stiff tyres want ``dt / substeps`` below ``m / Y_v``.)
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    X : array, (..., 6)
+    X : array, (..., 2 dof)
         Poses and body velocities at the start.
     u : array, (..., k)
         Actuator commands, held over ``dt``.
@@ -555,14 +730,14 @@ def step(model: PlanarBody, X: ArrayLike, u: ArrayLike, dt: float, substeps: int
     return X
 
 
-def kinetic_energy(model: PlanarBody, nu: ArrayLike) -> NDArray[np.float64]:
+def kinetic_energy(model: Body, nu: ArrayLike) -> NDArray[np.float64]:
     """``nu^T M nu / 2`` (rigid body plus added mass), (...).
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    nu : array, (..., 3)
+    nu : array, (..., dof)
         Body velocities.
     """
     nu = np.asarray(nu, dtype=float)
@@ -570,99 +745,105 @@ def kinetic_energy(model: PlanarBody, nu: ArrayLike) -> NDArray[np.float64]:
 
 
 # ---------------------------------------------------------------------------- robot space
-def world_terms(model: PlanarBody, R: ArrayLike, dR: ArrayLike
+def world_terms(model: Body, R: ArrayLike, dR: ArrayLike
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """``M_r(R)``, ``V_r(R, dR)``, ``G_r(R, dR)`` of ``M_r R_ddot + V_r + G_r = F_r`` in the
-    world frame, for poses ``R`` and velocities ``dR`` of shape (..., 3).
+    world frame, for poses ``R`` and velocities ``dR`` of shape (..., dof).
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    R, dR : array, (..., 3)
-        Poses ``(x, y, psi)`` and their rates.
+    R, dR : array, (..., dof)
+        Poses ``(x, y, psi)`` or ``(x, y, z, psi)`` and their rates.
 
     Returns
     -------
-    M_r : ndarray, (..., 3, 3)
+    M_r : ndarray, (..., dof, dof)
         ``T M T^T``, symmetric positive definite.
-    V_r : ndarray, (..., 3)
+    V_r : ndarray, (..., dof)
         Coriolis/centripetal and damping in still water and air, ``T (b_calm - M S(r) nu)``.
-    G_r : ndarray, (..., 3)
-        Disturbances (current and wind), ``T (b - b_calm)``; zero in a calm environment.
+    G_r : ndarray, (..., dof)
+        Disturbances and gravity, ``T (b - b_calm)``: the current and wind loads, and a 4-DOF
+        body's net weight ``(0, 0, W - B, 0)``; zero in a calm environment at neutral
+        buoyancy.
 
     The generalized force is ``F_r = T(psi) tau`` (world-frame force and the yaw moment).
     """
     R = np.asarray(R, dtype=float)
     dR = np.asarray(dR, dtype=float)
-    T = rotation(R[..., 2])
+    T = body_rotation(model, R[..., -1])
     nu = (dR[..., None, :] @ T)[..., 0, :]  # T^T dR
     M = model.M
     Mr = T @ M @ np.swapaxes(T, -1, -2)
-    r = nu[..., 2]
-    Snu = np.stack([-r * nu[..., 1], r * nu[..., 0], np.zeros_like(r)], axis=-1)
-    b_calm = body_bias(model, R[..., 2], nu, calm=True)
+    r = nu[..., -1]
+    Snu = np.zeros(nu.shape)
+    Snu[..., 0], Snu[..., 1] = -r * nu[..., 1], r * nu[..., 0]
+    b_calm = body_bias(model, R[..., -1], nu, calm=True)
     Vr = (T @ (b_calm - Snu @ M.T)[..., None])[..., 0]
-    if model.environment.calm:
+    if model.environment.calm and not getattr(model, "net_weight", 0.0):
         Gr = np.zeros(R.shape)
     else:
-        Gr = (T @ (body_bias(model, R[..., 2], nu) - b_calm)[..., None])[..., 0]
+        Gr = (T @ (body_bias(model, R[..., -1], nu) - b_calm)[..., None])[..., 0]
     return Mr, Vr, Gr
 
 
-def world_coriolis_matrix(model: PlanarBody, R: ArrayLike, dR: ArrayLike
+def world_coriolis_matrix(model: Body, R: ArrayLike, dR: ArrayLike
                           ) -> NDArray[np.float64]:
     """The Coriolis/centripetal part of ``V_r`` as a matrix, ``C_r dR``:
-    ``C_r = T (C(nu) - M S(r)) T^T`` (Fossen 2011, Ch. 7), (..., 3, 3).
+    ``C_r = T (C(nu) - M S(r)) T^T`` (Fossen 2011, Ch. 7), (..., dof, dof).
 
     ``dM_r/dt - 2 C_r`` is skew-symmetric.
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    R, dR : array, (..., 3)
+    R, dR : array, (..., dof)
         Poses and their rates.
     """
     R = np.asarray(R, dtype=float)
     dR = np.asarray(dR, dtype=float)
-    T = rotation(R[..., 2])
+    T = body_rotation(model, R[..., -1])
     nu = (dR[..., None, :] @ T)[..., 0, :]
-    S = np.zeros(nu.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 1, 0] = -nu[..., 2], nu[..., 2]
+    k = model.dof
+    S = np.zeros(nu.shape[:-1] + (k, k))
+    S[..., 0, 1], S[..., 1, 0] = -nu[..., -1], nu[..., -1]
     return T @ (coriolis_matrix(model, nu) - model.M @ S) @ np.swapaxes(T, -1, -2)
 
 
-def world_forces(model: PlanarBody, R: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-    """``F_r = T(psi) tau``: the world-frame generalized force of actuator commands, (..., 3).
+def world_forces(model: Body, R: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    """``F_r = T(psi) tau``: the world-frame generalized force of actuator commands,
+    (..., dof).
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    R : array, (..., 3)
+    R : array, (..., dof)
         Poses.
     u : array, (..., k)
         Actuator commands (saturated).
     """
     R = np.asarray(R, dtype=float)
-    return (rotation(R[..., 2]) @ model.actuation.forces(u)[..., None])[..., 0]
+    return (body_rotation(model, R[..., -1]) @ model.actuation.forces(u)[..., None])[..., 0]
 
 
-def actuator_commands(model: PlanarBody, R: ArrayLike, F_r: ArrayLike) -> NDArray[np.float64]:
+def actuator_commands(model: Body, R: ArrayLike, F_r: ArrayLike) -> NDArray[np.float64]:
     """Least-squares actuator commands (unclipped) for world-frame forces ``F_r``.
 
     Parameters
     ----------
-    model : PlanarBody
+    model : PlanarBody or FourDOFBody
         The robot's parameters.
-    R : array, (..., 3)
+    R : array, (..., dof)
         Poses.
-    F_r : array, (..., 3)
+    F_r : array, (..., dof)
         World-frame forces and yaw moments.
     """
     R = np.asarray(R, dtype=float)
-    tau = (np.asarray(F_r, dtype=float)[..., None, :] @ rotation(R[..., 2]))[..., 0, :]
+    T = body_rotation(model, R[..., -1])
+    tau = (np.asarray(F_r, dtype=float)[..., None, :] @ T)[..., 0, :]
     return model.actuation.allocate(tau)
 
 
@@ -794,17 +975,96 @@ def otter_usv(*, payload: float = 25.0, fully_actuated: bool = False,
     )
 
 
+RHO_FRESH_WATER = 1000.0  # kg/m^3
+
+
+def bluerov2_heavy(*, environment: Environment | None = None) -> FourDOFBody:
+    """The Blue Robotics BlueROV2 in its Heavy configuration (8 thrusters: 4 vectored
+    horizontal, 4 vertical) as a fully actuated 4-DOF body, in fresh water.
+
+    Mass 13.5 kg, displaced volume 0.0134 m^3 (net weight ``13.5 g - 1000 * 0.0134 g``
+    = 0.98 N: slightly heavy), yaw inertia 0.37 kg m^2, added mass ``(6.36, 7.12, 18.68)``
+    kg and 0.222 kg m^2, linear damping ``(13.7, 0, 33.0, 0)``, quadratic damping
+    ``(141, 217, 190, 1.5)``: the parameter table of von Benzon et al., "An Open-Source
+    Benchmark Simulator: Control of a BlueROV2 Underwater Robot", J. Mar. Sci. Eng. 10 (2022)
+    1898 (docs/dynamics.md). Force limits are our estimate from Blue Robotics' T200 thruster
+    figures (about 40 N reverse at 16 V, the weaker direction, so the same either way):
+    surge and sway ``4 * 40 cos 45 deg`` = 113 N, heave ``4 * 40`` = 160 N, yaw moment
+    ``113 N * 0.2 m`` = 22.6 N m (a 0.2 m lever: an assumption).
+
+    Parameters
+    ----------
+    environment : Environment, optional
+        The water's horizontal current (no wind).
+    """
+    m, V = 13.5, 0.0134
+    t_rev = 40.0
+    surge = 4 * t_rev * math.cos(math.radians(45.0))
+    return FourDOFBody(
+        name="BlueROV2 Heavy", mass=m, inertia=0.37,
+        added_mass=np.array([6.36, 7.12, 18.68, 0.222]),
+        linear_damping=np.array([13.7, 0.0, 33.0, 0.0]),
+        quadratic_damping=np.array([141.0, 217.0, 190.0, 1.5]),
+        net_weight=(m - RHO_FRESH_WATER * V) * G,
+        actuation=four_dof_actuation(surge, surge, 4 * t_rev, 0.2 * surge),
+        environment=environment or Environment(),
+    )
+
+
+def indoor_blimp(*, length: float = 2.0, diameter: float = 1.0, heaviness: float = 0.02,
+                 environment: Environment | None = None) -> FourDOFBody:
+    """A small helium blimp (a prolate-spheroid envelope with a gondola) as a 4-DOF body with
+    no sideways thrust: two forward propellers (surge and yaw) and a vertical one.
+
+    Every number is our estimate, from the envelope's size (docs/dynamics.md): the body
+    mass is the displaced air's ``rho_air V`` plus ``heaviness`` (ballast: the net weight is
+    ``heaviness g``); yaw inertia ``m (a^2 + b^2) / 5`` of a spheroid with semi-axes
+    ``a = length / 2``, ``b = diameter / 2``; added mass from Lamb's coefficients of a
+    spheroid of fineness 2 (``k1 = 0.21`` along the axis, ``k2 = 0.70`` across,
+    ``k' = 0.24`` in yaw) times the displaced air's mass and inertia; quadratic drag
+    ``rho_air C_D A / 2`` with ``C_D`` 0.1 along the axis (frontal area, gondola included)
+    and 0.5 across (side area); linear damping 0.3 N s/m in surge, sway and heave,
+    0.05 N m s in yaw; thrust 0.5 N forward/back and up/down, 0.1 N m yaw.
+
+    Parameters
+    ----------
+    length, diameter : float
+        Envelope size, m.
+    heaviness : float
+        Mass beyond neutral buoyancy, kg (>= 0).
+    environment : Environment, optional
+        The air mass's horizontal motion as the current (no wind).
+    """
+    a = _finite_positive(length, "length") / 2
+    b = _finite_positive(diameter, "diameter") / 2
+    V = 4.0 / 3.0 * math.pi * a * b * b
+    m_air = RHO_AIR * V
+    m = m_air + _finite_positive(heaviness, "heaviness", allow_zero=True)
+    I_air = m_air * (a * a + b * b) / 5
+    frontal, side = math.pi * b * b, math.pi * a * b
+    return FourDOFBody(
+        name="indoor blimp", mass=m, inertia=m * (a * a + b * b) / 5,
+        added_mass=np.array([0.21 * m_air, 0.70 * m_air, 0.70 * m_air, 0.24 * I_air]),
+        linear_damping=np.array([0.3, 0.3, 0.3, 0.05]),
+        quadratic_damping=np.array([0.5 * RHO_AIR * 0.1 * frontal, 0.5 * RHO_AIR * 0.5 * side,
+                                    0.5 * RHO_AIR * 0.5 * side, 0.05]),
+        net_weight=(m - m_air) * G,
+        actuation=four_dof_actuation(0.5, 0.0, 0.5, 0.1),
+        environment=environment or Environment(),
+    )
+
+
 #: A callable giving a model's actuator commands at time t (for simulations).
 InputSignal = Callable[[float], NDArray[np.float64]]
 
 
 # ---------------------------------------------------------------------------- cluster space
 def _block_diagonal(blocks: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(..., n, 3, 3) -> (..., 3n, 3n)."""
-    n = blocks.shape[-3]
-    out = np.zeros(blocks.shape[:-3] + (3 * n, 3 * n))
+    """(..., n, m, m) -> (..., m n, m n)."""
+    n, m = blocks.shape[-3], blocks.shape[-1]
+    out = np.zeros(blocks.shape[:-3] + (m * n, m * n))
     for i in range(n):
-        out[..., 3 * i:3 * i + 3, 3 * i:3 * i + 3] = blocks[..., i, :, :]
+        out[..., m * i:m * i + m, m * i:m * i + m] = blocks[..., i, :, :]
     return out
 
 
@@ -817,8 +1077,10 @@ class ClusterDynamics:
     Parameters
     ----------
     cluster : Cluster
-        A planar cluster (``m = 3``: robots ``(x, y, psi)``), ENU.
-    model : PlanarBody
+        A planar cluster (``m = 3``: robots ``(x, y, psi)``) for a :class:`PlanarBody`, or a
+        4-DOF one (``m = 4``: ``(x, y, z, psi)``, ``line2_4dof``, ``triangle3_4dof``) for a
+        :class:`FourDOFBody`; ENU.
+    model : PlanarBody or FourDOFBody
         Every robot's dynamics.
     rate : InverseJacobianRate, optional
         ``d/dt J^-1``; by default :func:`~clusterspace.kinematics.cluster_dynamics.
@@ -835,13 +1097,15 @@ class ClusterDynamics:
     True
     """
 
-    def __init__(self, cluster: Cluster, model: PlanarBody,
+    def __init__(self, cluster: Cluster, model: Body,
                  rate: InverseJacobianRate | None = None) -> None:
-        if not isinstance(cluster, Cluster) or cluster.m != 3 or cluster.p != 2:
-            raise ValueError(f"cluster: expected a planar Cluster (m = 3, p = 2), got "
-                             f"{cluster!r}")
-        if not isinstance(model, PlanarBody):
-            raise ValueError(f"model: expected a PlanarBody, got {model!r}")
+        if not isinstance(model, (PlanarBody, FourDOFBody)):
+            raise ValueError(f"model: expected a PlanarBody or a FourDOFBody, got {model!r}")
+        k = model.dof
+        if not isinstance(cluster, Cluster) or cluster.m != k or cluster.p != k - 1:
+            kind = "planar" if k == 3 else "4-DOF"
+            raise ValueError(f"cluster: expected a {kind} Cluster (m = {k}, p = {k - 1}) for "
+                             f"{model.name}, got {cluster!r}")
         self.cluster = cluster
         self.model = model
         self.rate = rate if rate is not None else inverse_jacobian_rate(cluster)
@@ -856,7 +1120,7 @@ class ClusterDynamics:
         """``M_r`` (..., N, N) block diagonal, ``V_r`` and ``G_r`` (..., N) of all robots."""
         R = np.asarray(R, dtype=float)
         dR = np.asarray(dR, dtype=float)
-        shape = R.shape[:-1] + (self.n, 3)
+        shape = R.shape[:-1] + (self.n, self.model.dof)
         Mr, Vr, Gr = world_terms(self.model, R.reshape(shape), dR.reshape(shape))
         return _block_diagonal(Mr), Vr.reshape(R.shape), Gr.reshape(R.shape)
 
@@ -891,12 +1155,13 @@ class ClusterDynamics:
         """Robot forces ``F_r`` (..., N) of actuator commands ``u`` (..., n, k) at poses ``R``
         (..., N)."""
         R = np.asarray(R, dtype=float)
-        F = world_forces(self.model, R.reshape(R.shape[:-1] + (self.n, 3)), u)
+        F = world_forces(self.model, R.reshape(R.shape[:-1] + (self.n, self.model.dof)), u)
         return F.reshape(R.shape)
 
     def actuator_commands(self, R: ArrayLike, F_r: ArrayLike) -> NDArray[np.float64]:
         """Least-squares actuator commands (n, k) for robot forces ``F_r`` (N,)."""
-        R = np.asarray(R, dtype=float).reshape(-1, self.n, 3)
-        F = np.asarray(F_r, dtype=float).reshape(-1, self.n, 3)
+        k = self.model.dof
+        R = np.asarray(R, dtype=float).reshape(-1, self.n, k)
+        F = np.asarray(F_r, dtype=float).reshape(-1, self.n, k)
         out = actuator_commands(self.model, R, F)
         return out.reshape(np.shape(F_r)[:-1] + (self.n, self.model.actuation.size))

@@ -748,7 +748,8 @@ def make_desired_3d(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
         pitch_period=d.pitch_period, fixed=fixed)
 # ------------------------------------------------------------ robot dynamics, force laws
 def make_body(sc: Scenario, *, model_of_controller: bool = False) -> Any:
-    """The robots' dynamic model (:class:`~clusterspace.models.dynamics.PlanarBody`) a
+    """The robots' dynamic model (:class:`~clusterspace.models.dynamics.PlanarBody` or
+    :class:`~clusterspace.models.dynamics.FourDOFBody`) a
     scenario's ``[dynamics]`` and ``[environment]`` describe, with the mean current and wind.
 
     With ``model_of_controller`` it is the force laws' model instead: scaled by
@@ -758,7 +759,9 @@ def make_body(sc: Scenario, *, model_of_controller: bool = False) -> Any:
     from clusterspace.models.dynamics import (
         Environment,
         PlanarBody,
+        bluerov2_heavy,
         generalized_actuation,
+        indoor_blimp,
         otter_usv,
     )
 
@@ -767,7 +770,11 @@ def make_body(sc: Scenario, *, model_of_controller: bool = False) -> Any:
         raise ValueError("dynamics: the scenario has no [dynamics] section")
     e = sc.environment
     env = Environment() if e is None else Environment(list(e.current), list(e.wind))
-    if d.preset == "otter":
+    if d.preset == "bluerov2":  # 4-DOF presets: no overrides (DynamicsConfig.problems)
+        body = bluerov2_heavy(environment=env)
+    elif d.preset == "blimp":
+        body = indoor_blimp(environment=env)
+    elif d.preset == "otter":
         body = otter_usv(payload=25.0 if d.payload is None else d.payload,
                          fully_actuated=True, environment=env)
     elif d.preset == "amigobot":

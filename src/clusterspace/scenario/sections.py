@@ -231,9 +231,17 @@ class DynamicsConfig(_StrictTyped):
     (:func:`~clusterspace.models.dynamics.otter_usv` with ``fully_actuated = true``);
     ``"amigobot"``, the paper's AmigoBot's mass, inertia and rolling losses on omni wheels,
     twice its wheel force along each axis. Parameters given beside a preset replace its own.
+
+    4-DOF presets (``(x, y, z, yaw)`` robots, 4-DOF clusters; no parameter overrides):
+    ``"bluerov2"``, the BlueROV2 Heavy ROV, fully actuated
+    (:func:`~clusterspace.models.dynamics.bluerov2_heavy`; ``robots.model = "multirotor"``,
+    whose body-frame ``(vx, vy, vz, yaw_rate)`` the velocity law sends); ``"blimp"``, a small
+    indoor blimp with no sideways thrust (:func:`~clusterspace.models.dynamics.indoor_blimp`;
+    ``robots.model = "blimp"``, the velocity law through the look-ahead adapter only: the
+    force laws need sway force).
     """
 
-    preset: Literal["otter", "amigobot"] | None = None
+    preset: Literal["otter", "amigobot", "bluerov2", "blimp"] | None = None
     kind: Literal["rover", "vessel"] | None = None
     """``rover``: no added mass, no current or wind load; ``vessel``: Fossen's 3-DOF form."""
     mass: PosFloat | None = None
@@ -272,6 +280,12 @@ class DynamicsConfig(_StrictTyped):
                             f"{self.kind!r}")
         if self.payload is not None and self.preset != "otter":
             problems.append("payload: only the 'otter' preset takes a payload")
+        if self.kind_of_preset == "4dof":
+            for k in ("mass", "inertia", "added_mass", "linear_damping", "quadratic_damping",
+                      "force_max", "wind_area"):
+                if getattr(self, k) is not None:
+                    problems.append(f"{k}: the 4-DOF presets ('bluerov2', 'blimp') take no "
+                                    "parameter overrides")
         for k in ("added_mass", "linear_damping", "quadratic_damping", "wind_area"):
             v = getattr(self, k)
             if v is not None and min(v) < 0:
@@ -286,9 +300,9 @@ class DynamicsConfig(_StrictTyped):
 
     @property
     def kind_of_preset(self) -> str:
-        """The model kind: the preset's, else ``kind``."""
+        """The model kind: the preset's (``"4dof"`` for the 4-DOF ones), else ``kind``."""
         if self.preset is not None:
-            return "vessel" if self.preset == "otter" else "rover"
+            return {"otter": "vessel", "amigobot": "rover"}.get(self.preset, "4dof")
         return self.kind or "rover"
 
 
@@ -359,9 +373,21 @@ def dynamics_problems(sc: object, cluster_vars: tuple[str, ...]) -> list[str]:
                         "current or wind)")
     if dyn is not None:
         problems += dyn.problems()
-        if sc.robots.model != "holonomic":  # type: ignore[attr-defined]
-            problems.append("robots.model: robots with [dynamics] are fully actuated; expected "
-                            "'holonomic' (whose body-frame commands the velocity law sends)")
+        # the kinematic model whose body-frame commands the velocity law sends the bodies
+        want = {"bluerov2": "multirotor", "blimp": "blimp"}.get(dyn.preset or "", "holonomic")
+        if sc.robots.model != want:  # type: ignore[attr-defined]
+            what = ("fully actuated planar robots" if want == "holonomic" else
+                    f"the {dyn.preset!r} preset's robots")
+            problems.append(f"robots.model: {what} take the {want!r} model's body-frame "
+                            f"commands; expected {want!r}, got {sc.robots.model!r}")  # type: ignore[attr-defined]
+        if force and dyn.preset == "blimp":
+            problems.append(f"controller.law: {c.law!r} needs every robot's force in every "
+                            "direction, and a blimp has no sideways thrust; use the velocity "
+                            "law (look-ahead adapter) or a fully actuated preset ('bluerov2')")
+        if env is not None and dyn.kind_of_preset == "4dof" and (any(env.wind)
+                                                                 or env.gust_sigma > 0):
+            problems.append("environment.wind: a 4-DOF body has no separate wind load; give "
+                            "the air's or water's motion as environment.current")
         if env is not None and not env.calm and dyn.kind_of_preset == "rover":
             problems.append("environment: a rover has no current or wind load; expected a "
                             "vessel (kind 'vessel' or preset 'otter')")

@@ -2,7 +2,9 @@
 
 :class:`DynamicPlant` is the :class:`~clusterspace.loop.Plant` of scenarios with a
 ``[dynamics]`` section. Every robot is a :class:`~clusterspace.models.dynamics.PlanarBody`
-(Fossen's 3-DOF form: a rover or a vessel) integrated with classical Runge-Kutta at the
+(Fossen's 3-DOF form: a rover or a vessel) or a
+:class:`~clusterspace.models.dynamics.FourDOFBody` (surge, sway, heave, yaw: an ROV or a
+blimp, poses ``(x, y, z, psi)``) integrated with classical Runge-Kutta at the
 scenario's ``robots.internal_step``; the current and the wind (mean plus gusts) act on it as
 disturbances; the sensors are the kinematic runs' (sampled at their own rates from the same
 seeded generator, given the true pose and body velocity).
@@ -13,13 +15,18 @@ It takes one of two kinds of commands, held between servo ticks:
     actuator commands ``(n, k)`` (for the fully actuated presets ``(X, Y, N)``, body frame,
     N and N m), what the force laws send;
 ``"velocity"``
-    body-frame velocities ``(vx, vy, omega)``, what the velocity-level law sends to the
-    kinematic robots. Each robot then runs its own velocity loop, as a real robot's motor
+    body-frame velocities, what the velocity-level law sends to the kinematic robots:
+    ``(vx, vy, omega)`` (planar), ``(vx, vy, vz, yaw_rate)`` (4-DOF, the multirotor model's
+    commands) or ``(v, vz, yaw_rate)`` (a blimp: no sway command; its look-ahead adapter
+    turns the requested motion into these). Each robot then runs its own velocity loop,
+    as a real robot's motor
     controller or a boat's autopilot does, at the integration step: PI on the body
     velocity with the robot's own damping as feed-forward,
-    ``tau = D(nu_cmd) + M (2 w e + w^2 int e)``, ``e = nu_cmd - nu`` (both poles near
+    ``tau = D(nu_cmd) + M (2 w e + w^2 int e)`` (plus a 4-DOF body's net weight, trimmed
+    out as a depth or altitude hold does), ``e = nu_cmd - nu`` (both poles near
     ``-w``, ``w`` the ``dynamics.velocity_bandwidth``), each actuator clipped to its limit
-    and the integral held while it is. The velocity law is thus compared with the force laws
+    and the integral held while it is (a body without a sway actuator cannot follow a sway
+    error: the allocation drops it). The velocity law is thus compared with the force laws
     on the same rigid bodies, in the same water.
 
 Effort is accumulated as the run goes (:attr:`DynamicPlant.effort`): the largest command of
@@ -79,9 +86,9 @@ class DynamicPlant:
 
     Parameters
     ----------
-    body : PlanarBody
+    body : PlanarBody or FourDOFBody
         Every robot's dynamic model, with the mean current and wind in its environment.
-    pose : array_like, shape (n, 3) or (3 n,)
+    pose : array_like, shape (n, dof) or (dof n,)
         Initial true poses (robots at rest).
     sensors : sequence
         Sensor models (``clusterspace.models.sensors``), as for :class:`SimulatedPlant`.
@@ -89,13 +96,17 @@ class DynamicPlant:
         The sensors' random generator (seeded by the scenario).
     mode : {"force", "velocity"}
         What :meth:`actuate` takes (module docstring).
+    velocity_commands : tuple of str, optional
+        ``"velocity"`` mode: the names of the velocity commands, each one of ``vx`` (or
+        ``v``), ``vy``, ``vz``, ``omega`` (or ``yaw_rate``); default ``(vx, vy, omega)`` for a
+        planar body, ``(vx, vy, vz, yaw_rate)`` for a 4-DOF one.
     internal_step : float
         Runge-Kutta step, s; each servo period is split into equal steps no longer than it.
     velocity_bandwidth : float
         ``"velocity"`` mode: the robots' velocity loop, rad/s.
     max_speed, max_turn_rate : float
-        ``"velocity"`` mode: on-board limits of the commanded speed (m/s) and turn rate
-        (rad/s).
+        ``"velocity"`` mode: on-board limits of the commanded horizontal speed (m/s) and
+        turn rate (rad/s).
     gusts : GustProcess, optional
         Added to the mean wind at every step.
     t0 : float
@@ -106,23 +117,38 @@ class DynamicPlant:
                  *, mode: str = "force", internal_step: float = 0.01,
                  velocity_bandwidth: float = 2.0, max_speed: float = math.inf,
                  max_turn_rate: float = math.inf, gusts: GustProcess | None = None,
-                 t0: float = 0.0) -> None:
-        from clusterspace.models.dynamics import PlanarBody
+                 t0: float = 0.0, velocity_commands: tuple[str, ...] | None = None) -> None:
+        from clusterspace.models.dynamics import FourDOFBody, PlanarBody
 
-        if not isinstance(body, PlanarBody):
-            raise ValueError(f"body: expected a PlanarBody, got {body!r}")
+        if not isinstance(body, (PlanarBody, FourDOFBody)):
+            raise ValueError(f"body: expected a PlanarBody or a FourDOFBody, got {body!r}")
+        if gusts is not None and isinstance(body, FourDOFBody):
+            raise ValueError("gusts: a 4-DOF body has no wind load (give the air's motion as "
+                             "the current)")
         if mode not in ("force", "velocity"):
             raise ValueError(f"mode: expected 'force' or 'velocity', got {mode!r}")
         if not internal_step > 0:
             raise ValueError(f"internal_step: expected a positive step, got {internal_step}")
         if not velocity_bandwidth > 0:
             raise ValueError(f"velocity_bandwidth: expected > 0, got {velocity_bandwidth}")
-        P = np.array(pose, dtype=float).reshape(-1, 3)
+        k = self.dof = int(body.dof)
+        P = np.array(pose, dtype=float).reshape(-1, k)
         self.n = int(P.shape[0])
         self.body = body
         self.mode = mode
-        self.X = np.zeros((self.n, 6))
-        self.X[:, :3] = P
+        self.X = np.zeros((self.n, 2 * k))
+        self.X[:, :k] = P
+        if velocity_commands is None:
+            velocity_commands = ("vx", "vy", "omega") if k == 3 else ("vx", "vy", "vz",
+                                                                      "yaw_rate")
+        axes = {"vx": 0, "v": 0, "vy": 1, "omega": k - 1, "yaw_rate": k - 1}
+        if k == 4:
+            axes["vz"] = 2
+        bad = [c for c in velocity_commands if c not in axes]
+        if bad or len(set(velocity_commands)) != len(velocity_commands):
+            raise ValueError(f"velocity_commands: expected distinct names among "
+                             f"{sorted(axes)}, got {tuple(velocity_commands)}")
+        self._axes = [axes[c] for c in velocity_commands]
         self.sensors = list(sensors)
         self.rng = rng
         self.internal_step = float(internal_step)
@@ -132,9 +158,10 @@ class DynamicPlant:
         self.gusts = gusts
         self.t = float(t0)
         act = body.actuation
-        self.command_names = (tuple(act.names) if mode == "force" else ("vx", "vy", "omega"))
+        self.command_names = (tuple(act.names) if mode == "force"
+                              else tuple(velocity_commands))
         self._cmd = np.zeros((self.n, len(self.command_names)))
-        self._e_int = np.zeros((self.n, 3))
+        self._e_int = np.zeros((self.n, k))
         self._inbox: list[Any] = []
         self._closed = False
         self._mean_wind = body.environment.wind.copy()
@@ -188,13 +215,14 @@ class DynamicPlant:
         self.t = float(t_next)
 
     def true_poses(self) -> NDArray[np.float64]:
-        P = self.X[:, :3].copy()
-        P[:, 2] = np.mod(P[:, 2] + math.pi, 2 * math.pi) - math.pi
+        k = self.dof
+        P = self.X[:, :k].copy()
+        P[:, k - 1] = np.mod(P[:, k - 1] + math.pi, 2 * math.pi) - math.pi
         return P
 
     def true_velocities(self) -> NDArray[np.float64]:
-        """True body velocities ``(u, v, r)`` per robot, (n, 3)."""
-        return self.X[:, 3:].copy()
+        """True body velocities ``(u, v, r)`` or ``(u, v, w, r)`` per robot, (n, dof)."""
+        return self.X[:, self.dof:].copy()
 
     def close(self) -> None:
         if not self._closed:
@@ -213,16 +241,20 @@ class DynamicPlant:
             return act.saturate(self._cmd)
         from clusterspace.models.dynamics import damping
 
-        cmd = self._cmd.copy()
+        k = self.dof
+        cmd = np.zeros((self.n, k))  # the commanded body velocity
+        cmd[:, self._axes] = self._cmd
         sp = np.hypot(cmd[:, 0], cmd[:, 1])
         over = sp > self.max_speed
         if over.any():
             cmd[over, :2] *= (self.max_speed / sp[over])[:, None]
-        cmd[:, 2] = np.clip(cmd[:, 2], -self.max_turn_rate, self.max_turn_rate)
-        nu = self.X[:, 3:]
+        cmd[:, k - 1] = np.clip(cmd[:, k - 1], -self.max_turn_rate, self.max_turn_rate)
+        nu = self.X[:, k:]
         e = cmd - nu
         w = self.velocity_bandwidth
         tau = damping(body, cmd) + (2 * w * e + w * w * self._e_int) @ body.M.T
+        if k == 4:  # the autopilot trims the net weight (a depth or altitude hold's job)
+            tau[:, 2] += body.net_weight
         u_req = act.allocate(tau)
         u = act.saturate(u_req)
         free = np.all(u == u_req, axis=1)  # conditional integration per robot (anti-windup)
@@ -233,11 +265,12 @@ class DynamicPlant:
                  h: float) -> None:
         from clusterspace.models.dynamics import rotation
 
+        k = self.dof
         eff = self.effort
         np.maximum(eff["peak"], np.abs(u).max(axis=0), out=eff["peak"])
         tau = body.actuation.forces(u)
-        nu = 0.5 * (X0[:, 3:] + self.X[:, 3:])
-        psi = 0.5 * (X0[:, 2] + self.X[:, 2])
+        nu = 0.5 * (X0[:, k:] + self.X[:, k:])
+        psi = 0.5 * (X0[:, k - 1] + self.X[:, k - 1])
         cur = body.environment.current
         if cur.any():  # the current in body axes
             Tt = np.swapaxes(rotation(psi), -1, -2)
@@ -247,7 +280,7 @@ class DynamicPlant:
         eff["effort_N2s"] += float((u * u).sum()) * h
 
     def _poll(self) -> None:
-        pose, vel = self.true_poses(), self.X[:, 3:].copy()
+        pose, vel = self.true_poses(), self.X[:, self.dof:].copy()
         for poll in self._polls:
             self._inbox.extend(poll(self.t, pose, vel, self.rng))
 
@@ -269,6 +302,7 @@ def build_dynamic_plant(scenario: Any, rng: np.random.Generator | None = None) -
         initial_poses,
         make_body,
         make_cluster,
+        make_robot,
         make_sensors,
     )
     from clusterspace.scenario.sections import FORCE_LAWS
@@ -283,9 +317,11 @@ def build_dynamic_plant(scenario: Any, rng: np.random.Generator | None = None) -
     gusts = None
     if e is not None and e.gust_sigma > 0:
         gusts = GustProcess(e.gust_sigma, e.gust_time_s, np.random.default_rng([sc.seed, 1]))
+    force = sc.controller.law in FORCE_LAWS
     return DynamicPlant(
         make_body(sc), initial_poses(sc, cl), make_sensors(sc), rng,
-        mode="force" if sc.controller.law in FORCE_LAWS else "velocity",
+        mode="force" if force else "velocity",
+        velocity_commands=None if force else tuple(make_robot(sc, cl.n).command_names),
         internal_step=sc.robots.internal_step,
         velocity_bandwidth=sc.dynamics.velocity_bandwidth,
         max_speed=sc.robots.max_speed, max_turn_rate=math.radians(sc.robots.max_turn_rate),
