@@ -18,10 +18,9 @@ from clusterspace.control.dynamic_control import (
 from clusterspace.kinematics import cluster
 from clusterspace.kinematics.cluster_dynamics import inverse_jacobian_rate
 from clusterspace.models.dynamics import (
-    G,
     ClusterDynamics,
     Environment,
-    FourDOFBody,
+    G,
     bluerov2_heavy,
     body_rotation,
     derivative,
@@ -83,7 +82,7 @@ def test_bad_4dof_parameters_are_rejected_naming_the_field():
         rov.with_(added_mass=np.ones(3))
     with pytest.raises(ValueError, match="net_weight"):
         rov.with_(net_weight=float("nan"))
-    with pytest.raises(ValueError, match="environment.wind"):
+    with pytest.raises(ValueError, match=r"environment\.wind"):
         rov.with_(wind=[1.0, 0.0])
     with pytest.raises(ValueError, match="actuation: expected an Actuation with 4 body axes"):
         rov.with_(actuation=otter_usv(fully_actuated=True).actuation)
@@ -277,7 +276,7 @@ def test_the_dynamic_plant_integrates_4dof_bodies_in_force_mode():
 def test_a_blimp_follows_forward_climb_and_yaw_commands_but_has_no_sway():
     blimp = indoor_blimp()
     plant = DynamicPlant(blimp, [0, 0, 5, 0], [], np.random.default_rng(0), mode="velocity",
-                         velocity_commands=("v", "vz", "yaw_rate"), internal_step=0.05,
+                         velocity_commands=("v", "vz", "yaw_rate"), internal_step=0.1,
                          velocity_bandwidth=1.0)
     assert plant.command_names == ("v", "vz", "yaw_rate")
     plant.actuate(0.0, np.array([[0.5, 0.2, 0.0]]))
