@@ -321,3 +321,24 @@ def test_a_blimp_scenario_validates_with_the_velocity_law_only():
         data["controller"]["kp"].pop(k)
     sc = parse_scenario(data, "blimps")
     assert sc.dynamics.kind_of_preset == "4dof"
+
+
+def test_compare_runs_every_law_on_the_4dof_auv_scenario():
+    """``clusterspace compare auvs-2``, shortened: every law runs on the ROVs, the table has
+    the 4-DOF cluster's variables and the ROVs' four actuators, and the partitioned law
+    follows a 0.4 m step in ``d`` while the other variables stay within a few percent."""
+    from clusterspace.sim.compare import compare
+
+    cmp = compare("auvs-2", ["velocity", "jacobian_transpose", "partitioned"],
+                  step=("d", 0.4), step_time=3.0, step_duration=10.0, duration=2.0)
+    rows = {r["law"]: r for r in cmp.rows}
+    assert set(rows) == {"velocity", "jacobian_transpose", "partitioned"}
+    for row in rows.values():
+        assert {f"peak_{a}" for a in "XYZN"} <= set(row)
+        assert {f"coupling_{v}" for v in ("xc", "yc", "zc", "yawc", "pitchc")} <= set(row)
+        assert np.isfinite(row["coupling_max"]) and row["energy_J"] > 0
+    part = rows["partitioned"]
+    print("auvs-2 partitioned, 0.4 m step in d: reached", round(part["step_reached"], 3),
+          "largest coupling", round(part["coupling_max"], 4))
+    assert part["step_reached"] > 0.8
+    assert part["coupling_max"] < 0.05
