@@ -19,8 +19,10 @@ would otherwise bend it and couple the variables). The laws are plain functions 
 :class:`DynamicClusterController` holds the integral state on top.
 
 The laws assume actuators that make any ``F_r`` (fully actuated robots, for example
-:func:`~clusterspace.models.dynamics.otter_usv` with ``fully_actuated=True``): with two
-propellers or wheels the sway component of each robot's force is dropped by the allocation.
+:func:`~clusterspace.models.dynamics.otter_usv` with ``fully_actuated=True``, or the 4-DOF
+:func:`~clusterspace.models.dynamics.bluerov2_heavy`, whose net weight the partitioned law
+holds through ``G_c``): with two propellers or wheels, or a blimp's missing sideways
+thrust, the sway component of each robot's force is dropped by the allocation.
 
 Examples
 --------

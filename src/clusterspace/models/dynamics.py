@@ -1,6 +1,7 @@
-"""Robot dynamics with force and torque inputs: planar rovers and surface vessels.
+"""Robot dynamics with force and torque inputs: planar rovers and surface vessels, and 4-DOF
+ROVs and blimps.
 
-Every model here is one rigid body moving in the plane, written in Fossen's 3-DOF form
+Every planar model here is one rigid body moving in the plane, written in Fossen's 3-DOF form
 (*Handbook of Marine Craft Hydrodynamics and Motion Control*, Wiley 2011/2021, Ch. 6-10)::
 
     M_RB nu_dot + C_RB(nu) nu + M_A nu_r_dot + C_A(nu_r) nu_r + D(nu_r) nu_r = tau + tau_wind
@@ -38,6 +39,11 @@ Models:
   rigid-body and added mass, Coriolis of both, linear plus quadratic damping, thrust and yaw
   moment limits (two propellers or generalized-force limits), current and wind (Fossen's
   low-speed wind coefficients).
+- :class:`FourDOFBody` (:func:`bluerov2_heavy`, the BlueROV2 Heavy ROV, fully actuated;
+  :func:`indoor_blimp`, no sideways thrust): surge, sway, heave and yaw, pose
+  ``(x, y, z, psi)``, roll and pitch held level; the same equations plus heave, whose net
+  weight ``W - B`` is a constant vertical force in ``G_r``. Every formula below takes either
+  kind of body (``model.dof`` is 3 or 4).
 
 All functions take leading batch dimensions (one row per robot, or more); a model holds fixed
 parameters only (MuJoCo-like model/data split: the state is passed in and returned).
