@@ -307,7 +307,8 @@ class DynamicsConfig(_StrictTyped):
 
 
 class EnvironmentConfig(_StrictTyped):
-    """The water and air the robots move in (vessels only): constant current, wind, gusts.
+    """The water and air the robots move in (vessels; the 4-DOF presets take the current
+    only, the fluid they move in): constant current, wind, gusts.
 
     Vectors are world-frame ``[east, north]`` velocities, m/s, where the water or air goes
     (whatever the ``heading_convention``)."""
