@@ -43,13 +43,19 @@ def _sweep(args: argparse.Namespace) -> int:
 
     sc = as_scenario(args.scenario)
     sweep_points(sc, sets)  # a bad --set fails before anything is written or run
+    if args.engine == "ray":  # no cluster to run on fails before anything is written
+        from clusterspace.sim.ray_engine import resolve_address
+
+        resolve_address(args.ray_address)
     with results_folder(args.out, args.force, label="--out", tool="clusterspace sweep") as tmp:
-        result = run_sweep(sc, seeds, sets, workers=args.workers, progress=not args.quiet)
+        result = run_sweep(sc, seeds, sets, workers=args.workers, progress=not args.quiet,
+                           engine=args.engine, ray_address=args.ray_address)
         write_sweep(result, tmp)
     failed = sum(1 for r in result.rows if r["error"])
     rate = len(result.rows) / result.wall_s if result.wall_s > 0 else float("inf")
     print(f"{len(result.rows)} runs ({failed} failed) in {result.wall_s:.1f} s "
-          f"({rate:.1f} runs/s on {result.workers} worker(s), {result.engine} engine); "
+          f"({rate:.1f} runs/s on {result.workers} worker(s), {result.engine} engine"
+          f"{' on the Ray cluster at ' + result.ray_address if result.ray_address else ''}); "
           f"wrote {args.out}")
     return 1 if failed else 0
 
@@ -136,7 +142,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="sweep a scenario field (dotted path, values as in TOML), e.g. "
                         "controller.kp.p=0.25,0.5,1; several make a grid")
     p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="worker processes (default: one per core; 1: in this process)")
+                   help="worker processes (default: one per core; 1: in this process; "
+                        "--engine ray: tasks in flight, default the cluster's CPUs)")
+    p.add_argument("--engine", choices=("auto", "batched", "per-run", "ray"), default="auto",
+                   help="auto (default): the batched engine where it supports the scenario, "
+                        "else one simulate a run; batched: refuse what it does not support; "
+                        "per-run: one simulate a run; ray: auto's chunks as tasks on a running "
+                        "Ray cluster (--ray-address), the same rows")
+    p.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                   help="the Ray cluster of --engine ray (default: $RAY_ADDRESS; neither is "
+                        "an error: a sweep never starts a cluster). Needs the 'ray' extra")
     p.add_argument("--force", action="store_true",
                    help="replace an earlier results folder (never a file or a folder "
                         "clusterspace did not write)")

@@ -222,8 +222,9 @@ def _flatten(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
     return out
 
 
-#: The engines of :func:`run_sweep`.
-ENGINES = ("auto", "batched", "per-run")
+#: The engines of :func:`run_sweep` (``"ray"``: the ``"auto"`` engine's chunks on a Ray
+#: cluster, :mod:`clusterspace.sim.ray_engine`).
+ENGINES = ("auto", "batched", "per-run", "ray")
 
 #: Batched plans built in this process, by scenario JSON (a worker builds each point's once).
 _PLANS: dict[str, Any] = {}
@@ -298,6 +299,8 @@ class SweepResult:
     engines: dict[int, str] = field(default_factory=dict)
     """The engine that ran each grid point: ``"batched"``, or ``"per-run"`` (with why the
     batched engine did not, after a colon)."""
+    ray_address: str = ""
+    """The Ray cluster that ran the chunks (``engine="ray"``); empty: local processes."""
 
     @property
     def parameters(self) -> list[str]:
@@ -337,7 +340,7 @@ class SweepResult:
                 "parameters": self.parameters, "seeds": _seed_text(self.seeds),
                 "runs": len(self.rows), "failed": sum(1 for r in self.rows if r["error"]),
                 "workers": self.workers, "wall_s": self.wall_s, "engine": self.engine,
-                "points": points}
+                "ray_address": self.ray_address, "points": points}
 
     @property
     def engine(self) -> str:
@@ -365,6 +368,7 @@ def run_sweep(
     progress: bool = False,
     on_rows: Callable[[list[dict[str, Any]]], None] | None = None,
     engine: str = "auto",
+    ray_address: str | None = None,
 ) -> SweepResult:
     """Run every grid point of ``sets`` for every seed.
 
@@ -378,7 +382,8 @@ def run_sweep(
         The swept fields (:func:`sweep_points`); none: one grid point, the scenario as it is.
     workers : int, optional
         Worker processes (default: one per core, at most one per chunk of runs); 1 runs
-        everything in this process.
+        everything in this process. With ``engine="ray"``: the tasks in flight that the
+        chunk size is made for (default: the cluster's CPUs).
     progress : bool
         A progress bar on stderr (runs done, rate, time left).
     on_rows : callable, optional
@@ -386,7 +391,14 @@ def run_sweep(
     engine : {"auto", "batched", "per-run"}
         ``"auto"``: the batched engine where it supports the grid point, else the per-run
         engine (a note on stderr with ``progress`` says why); ``"batched"``: a point it does
-        not support is a ``ValueError``; ``"per-run"``: one ``simulate`` a run.
+        not support is a ``ValueError``; ``"per-run"``: one ``simulate`` a run; ``"ray"``:
+        ``"auto"``'s chunks as tasks on the Ray cluster at ``ray_address``
+        (:mod:`clusterspace.sim.ray_engine`), the same rows.
+    ray_address : str, optional
+        The Ray cluster of ``engine="ray"`` (``HOST:PORT``; default: ``RAY_ADDRESS``). None
+        and no ``RAY_ADDRESS`` is a :class:`~clusterspace.sim.ray_engine.RayAddressError`
+        (a sweep never starts a cluster); a process already connected by ``ray.init`` uses
+        its cluster.
 
     Returns
     -------
@@ -399,8 +411,6 @@ def run_sweep(
     >>> [(r["point"], r["seed"], r["duration"], r["error"]) for r in res.rows]
     [(0, 0, 6.0, ''), (0, 1, 6.0, '')]
     """
-    import time
-
     sc = as_scenario(scenario)
     if engine not in ENGINES:
         raise ValueError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
@@ -409,29 +419,61 @@ def run_sweep(
         raise ValueError("seeds: expected at least one seed")
     points = sweep_points(sc, sets)
     n_runs = len(points) * len(seeds)
+    on_ray, connected = engine == "ray", False
+    if on_ray:
+        from clusterspace.sim import ray_engine
+
+        ray_address, connected = ray_engine.connect(ray_address)
+        engine = "auto"  # (what each task runs; the rows are the local engine's)
+    try:
+        return _sweep(sc, points, seeds, n_runs, workers, progress, on_rows, engine,
+                      ray_address if on_ray else None)
+    finally:
+        if connected:
+            import ray
+
+            ray.shutdown()
+
+
+def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int,
+           workers: int | None, progress: bool,
+           on_rows: Callable[[list[dict[str, Any]]], None] | None, engine: str,
+           ray_address: str | None) -> SweepResult:
+    """:func:`run_sweep` once its arguments are checked (and a Ray cluster connected)."""
+    import time
+
     # chunks small enough to keep every worker busy and the bar moving, large enough that a
     # worker's process start-up is paid once per many runs
-    cores = os.cpu_count() or 1
-    workers = cores if workers is None else int(workers)
+    if workers is None:
+        if ray_address is not None:
+            from clusterspace.sim.ray_engine import cluster_cpus
+
+            workers = cluster_cpus()
+        else:
+            workers = os.cpu_count() or 1
+    workers = int(workers)
     if workers < 1:
         raise ValueError(f"workers: expected at least 1, got {workers}")
     # (a batched chunk of 50 paper-fig7 runs takes about a second: the bar still moves)
     size = max(1, min(25 if engine == "per-run" else 50, math.ceil(n_runs / (4 * workers))))
     tasks = [(p, chunk) for p in points for chunk in _chunks(seeds, size)]
     workers = min(workers, len(tasks))
-    result = SweepResult(sc, points, seeds, workers=workers)
+    result = SweepResult(sc, points, seeds, workers=workers, ray_address=ray_address or "")
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n_runs, desc=f"sweep {sc.name}", unit="run", file=sys.stderr,
                    mininterval=0.25)
+        if ray_address is not None:
+            bar.write(f"sweep {sc.name}: {len(tasks)} task(s) on the Ray cluster at "
+                      f"{ray_address}", file=sys.stderr)
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
 
     def take(got: list[dict[str, Any]], point: SweepPoint, used: str) -> None:
         before = result.engines.get(point.index)
-        if before is None or (used != before and used != "batched"):
+        if used and (before is None or (used != before and used != "batched")):
             # (a per-run chunk of a batched point, its batch having failed, says why)
             result.engines[point.index] = used
             if progress:
@@ -449,7 +491,11 @@ def run_sweep(
             bar.update(len(got))
 
     try:
-        if workers == 1:
+        if ray_address is not None:
+            from clusterspace.sim.ray_engine import run_on_ray
+
+            run_on_ray(tasks, take, engine)
+        elif workers == 1:
             for p, chunk in tasks:
                 got, used = _run_chunk(p.scenario.model_dump_json(), p.index, chunk, engine)
                 take(got, p, used)
