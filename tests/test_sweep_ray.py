@@ -39,7 +39,7 @@ def _free_port() -> int:
 
 def _stop(proc: subprocess.Popen) -> None:
     """The head and every process it started (one process group): TERM, then KILL."""
-    for sig, wait in ((signal.SIGTERM, 20), (signal.SIGKILL, 20)):
+    for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 20)):
         try:
             os.killpg(proc.pid, sig)
         except ProcessLookupError:
@@ -169,7 +169,7 @@ _FAULTY_SWEEP = textwrap.dedent("""
 
     ray.init(address=sys.argv[1], _node_ip_address="127.0.0.1", log_to_driver=False,
              runtime_env={"worker_process_setup_hook": faults})
-    res = run_sweep("paper-fig7", [0, 1, 2], {"duration": [6.0, 7.0]}, engine="ray")
+    res = run_sweep("paper-fig7", [0, 1, 2], {"duration": [3.0, 4.0]}, engine="ray")
     print(json.dumps({"rows": res.rows, "engines": res.engines}))
 """)
 
@@ -190,4 +190,4 @@ def test_runs_failing_on_ray_workers_are_recorded_and_the_others_go_on(ray_head,
     assert got["engines"]["0"].startswith("per-run: the batch failed")
     # a task that fails as a whole: each of its runs carries the error, the others went on
     assert [r["error"] for r in rows[3:]] == ["OSError: the node lost its disk"] * 3
-    assert all(r["duration"] == 7.0 for r in rows[3:])
+    assert all(r["duration"] == 4.0 for r in rows[3:])
