@@ -3,12 +3,13 @@
 ``run_sweep(..., engine="ray", ray_address=...)`` (``clusterspace sweep --engine ray
 --ray-address HOST:PORT``) connects to a running Ray cluster and ships each chunk of runs the
 local engine would give one of its worker processes, as plain data: the grid point's validated
-scenario as its JSON text, the point's index and the chunk's seeds. A Ray task
-(:func:`sweep_chunk`, one CPU each) parses the scenario again and runs the chunk with the local
-engine's own code (the batched engine where it supports the point, else one ``simulate`` a
-run), so a row is the same numbers whichever machine ran it; rows come back as they finish and
-the sweep orders them by point and seed. Every node needs the same clusterspace (and numba)
-installed as the machine that starts the sweep; nothing of the driver's objects is pickled.
+scenario as its JSON text, the point's index and the chunk's seeds. A Ray task (one CPU each)
+runs the local engine's own chunk function on them, which parses the scenario again and runs
+the chunk (the batched engine where it supports the point, else one ``simulate`` a run), so a
+row is the same numbers whichever machine ran it; rows come back as they finish and the sweep
+orders them by point and seed. Every node needs the same clusterspace (and numba) installed as
+the machine that starts the sweep: Ray ships the function by its module and name, and nothing
+of the driver's objects is pickled.
 
 No cluster is ever started here: without an address (``ray_address`` or ``RAY_ADDRESS``) the
 sweep is refused with how to start one. A run that raises is recorded by the local engine's
@@ -26,7 +27,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["START_HEAD", "RayAddressError", "cluster_cpus", "connect", "resolve_address",
-           "run_on_ray", "sweep_chunk"]
+           "run_on_ray"]
 
 #: How to start a Ray head bound to this machine's loopback only (dashboard off).
 START_HEAD = ("ray get-auth-token --generate; RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 ray start "
@@ -128,27 +129,19 @@ def cluster_cpus() -> int:
     return cpus
 
 
-_REMOTE: dict[str, Any] = {}
+_REMOTE: dict[Callable[..., Any], Any] = {}
 
 
-def _remote_chunk() -> Any:
-    """:func:`sweep_chunk` as a Ray remote function (made once, when ray is first needed)."""
-    if "f" not in _REMOTE:
+def _remote(chunk: Callable[..., Any]) -> Any:
+    """``chunk`` as a Ray remote function (made once). Ray ships it by reference, module and
+    name: each node imports its own clusterspace, nothing of this process is pickled."""
+    if chunk not in _REMOTE:
         import ray
 
         # one CPU a task, as one worker process locally; a worker that dies is retried (the
         # same seeds give the same rows), an exception in the task is not
-        _REMOTE["f"] = ray.remote(num_cpus=1, max_retries=2, retry_exceptions=False)(
-            sweep_chunk)
-    return _REMOTE["f"]
-
-
-def sweep_chunk(scenario_json: str, point: int, seeds: Sequence[int], engine: str = "auto"
-                ) -> tuple[list[dict[str, Any]], str]:
-    """One chunk of runs on a Ray node: the local engine's chunk, from plain data."""
-    from clusterspace.sim import sweep
-
-    return sweep._run_chunk(scenario_json, point, [int(s) for s in seeds], engine)
+        _REMOTE[chunk] = ray.remote(num_cpus=1, max_retries=2, retry_exceptions=False)(chunk)
+    return _REMOTE[chunk]
 
 
 def _task_error(exc: BaseException) -> str:
@@ -162,29 +155,32 @@ def _task_error(exc: BaseException) -> str:
 
 def run_on_ray(tasks: Sequence[tuple[Any, list[int]]],
                take: Callable[[list[dict[str, Any]], Any, str], None],
+               chunk: Callable[..., tuple[list[dict[str, Any]], str]],
                engine: str = "auto") -> None:
-    """Run the sweep's ``tasks`` (grid point, seeds) as Ray tasks; ``take`` each chunk's rows
-    as it finishes (a failed task: one row per seed with its error).
+    """Run the sweep's ``tasks`` (grid point, seeds) as Ray tasks of ``chunk`` (the local
+    engine's ``(scenario_json, point, seeds, engine) -> (rows, engine used)``, a module-level
+    function); ``take`` each chunk's rows as it finishes (a failed task: one row per seed with
+    its error).
 
     On any exception here (Ctrl-C among them) the unfinished tasks are cancelled.
     """
     import ray
 
-    remote = _remote_chunk()
-    refs = {remote.remote(p.scenario.model_dump_json(), p.index, list(chunk), engine): k
-            for k, (p, chunk) in enumerate(tasks)}
+    remote = _remote(chunk)
+    refs = {remote.remote(p.scenario.model_dump_json(), p.index, [int(s) for s in seeds],
+                          engine): k for k, (p, seeds) in enumerate(tasks)}
     pending = list(refs)
     try:
         while pending:
             ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
             for ref in ready:
-                point, chunk = tasks[refs[ref]]
+                point, seeds = tasks[refs[ref]]
                 try:
                     rows, used = ray.get(ref)
                 except Exception as exc:  # the task as a whole: each of its runs says why
                     err = _task_error(exc)
                     rows = [{"point": point.index, "seed": int(s), "error": err}
-                            for s in chunk]
+                            for s in seeds]
                     used = ""  # (which engine would have run them is not known)
                 take(rows, point, used)
     except BaseException:

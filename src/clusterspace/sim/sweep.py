@@ -494,7 +494,7 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
         if ray_address is not None:
             from clusterspace.sim.ray_engine import run_on_ray
 
-            run_on_ray(tasks, take, engine)
+            run_on_ray(tasks, take, _run_chunk, engine)
         elif workers == 1:
             for p, chunk in tasks:
                 got, used = _run_chunk(p.scenario.model_dump_json(), p.index, chunk, engine)
