@@ -388,7 +388,7 @@ def run_sweep(
         A progress bar on stderr (runs done, rate, time left).
     on_rows : callable, optional
         Called in this process with each batch of finished rows as they arrive.
-    engine : {"auto", "batched", "per-run"}
+    engine : {"auto", "batched", "per-run", "ray"}
         ``"auto"``: the batched engine where it supports the grid point, else the per-run
         engine (a note on stderr with ``progress`` says why); ``"batched"``: a point it does
         not support is a ``ValueError``; ``"per-run"``: one ``simulate`` a run; ``"ray"``:
