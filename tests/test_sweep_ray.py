@@ -54,36 +54,58 @@ def _stop(proc: subprocess.Popen) -> None:
         pass
 
 
+def _start_head(tmp: Path, env: dict[str, str]) -> tuple[subprocess.Popen, int]:
+    """``ray start --head --block`` on 127.0.0.1 with 2 CPUs and ports of its own, in its own
+    process group, once it says it started; tried again on fresh ports when it gives up
+    (Ray waits a fixed 30 s for its raylet to register, which a loaded machine can miss)."""
+    ray_bin = Path(sys.executable).with_name("ray")  # (this python's, as in a venv)
+    ray_bin = str(ray_bin) if ray_bin.exists() else shutil.which("ray")
+    logs = []
+    for attempt in range(3):
+        port = _free_port()
+        cmd = [ray_bin, "start", "--head", "--block", "--node-ip-address=127.0.0.1",
+               f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+               "--disable-usage-stats", f"--temp-dir={tmp / f'ray{attempt}'}",
+               f"--node-manager-port={_free_port()}", f"--object-manager-port={_free_port()}",
+               f"--dashboard-agent-listen-port={_free_port()}",
+               f"--dashboard-agent-grpc-port={_free_port()}",
+               f"--metrics-export-port={_free_port()}", f"--runtime-env-agent-port={_free_port()}",
+               "--object-store-memory=200000000"]
+        log_path = tmp / f"head{attempt}.log"
+        with open(log_path, "w") as log:
+            proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                    start_new_session=True, cwd=tmp)
+        deadline = time.monotonic() + 180
+        try:
+            while "Ray runtime started" not in log_path.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(log_path.read_text()[-2000:])
+                time.sleep(0.5)
+        except RuntimeError as exc:
+            _stop(proc)
+            logs.append(str(exc))
+            continue
+        except BaseException:
+            _stop(proc)
+            raise
+        return proc, port
+    raise AssertionError("the Ray head did not start in 3 attempts:\n" + "\n---\n".join(logs))
+
+
 @pytest.fixture(scope="module")
 def ray_head() -> Iterator[dict[str, str]]:
     """A Ray head with 2 CPUs on 127.0.0.1: its own ports, temp dir and auth token, so heads of
     other test workers (or other users of the machine) do not meet it. Yields the environment
-    a driver needs (RAY_AUTH_TOKEN, loopback) with ``address``."""
+    a driver needs (RAY_AUTH_TOKEN, loopback) with ``address``; stops the head after."""
     tmp = Path(tempfile.mkdtemp(prefix="cs-ray-", dir="/tmp"))  # (short: Ray's unix sockets)
-    port = _free_port()
     env = _env(RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    cmd = ["ray", "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={port}",
-           "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats",
-           f"--temp-dir={tmp / 'ray'}", f"--node-manager-port={_free_port()}",
-           f"--object-manager-port={_free_port()}",
-           f"--dashboard-agent-listen-port={_free_port()}",
-           f"--dashboard-agent-grpc-port={_free_port()}", f"--metrics-export-port={_free_port()}",
-           f"--runtime-env-agent-port={_free_port()}", "--object-store-memory=200000000"]
-    ray_bin = Path(sys.executable).with_name("ray")  # (this python's, as in a venv)
-    ray_bin = str(ray_bin) if ray_bin.exists() else shutil.which("ray")
-    log = open(tmp / "head.log", "w")  # (closed at teardown)
-    proc = subprocess.Popen([ray_bin, *cmd[1:]], env=env, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True, cwd=tmp)
+    proc = None
     try:
-        deadline = time.monotonic() + 180
-        while "Ray runtime started" not in (tmp / "head.log").read_text():
-            assert proc.poll() is None, (tmp / "head.log").read_text()[-3000:]
-            assert time.monotonic() < deadline, "the Ray head did not start in 180 s"
-            time.sleep(0.5)
-        yield {**env, "address": f"127.0.0.1:{port}", "tmp": str(tmp)}
+        proc, port = _start_head(tmp, env)
+        yield {**env, "address": f"127.0.0.1:{port}"}
     finally:
-        _stop(proc)
-        log.close()
+        if proc is not None:
+            _stop(proc)
         shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -111,7 +133,7 @@ def test_ray_engine_without_an_address_is_refused_and_writes_nothing(tmp_path):
 
 
 def test_ray_engine_rows_equal_the_local_engine_for_50_seeds(ray_head, tmp_path):
-    env = {k: v for k, v in ray_head.items() if k not in ("address", "tmp")}
+    env = {k: v for k, v in ray_head.items() if k != "address"}
     t0 = time.perf_counter()
     on_ray = _sweep(tmp_path / "ray", env, "--engine", "ray", "--ray-address",
                     ray_head["address"])
@@ -169,13 +191,13 @@ _FAULTY_SWEEP = textwrap.dedent("""
 
     ray.init(address=sys.argv[1], _node_ip_address="127.0.0.1", log_to_driver=False,
              runtime_env={"worker_process_setup_hook": faults})
-    res = run_sweep("paper-fig7", [0, 1, 2], {"duration": [3.0, 4.0]}, engine="ray")
+    res = run_sweep("paper-fig7", [0, 1, 2], {"duration": [6.0, 7.0]}, engine="ray")
     print(json.dumps({"rows": res.rows, "engines": res.engines}))
 """)
 
 
 def test_runs_failing_on_ray_workers_are_recorded_and_the_others_go_on(ray_head, tmp_path):
-    env = {k: v for k, v in ray_head.items() if k not in ("address", "tmp")}
+    env = {k: v for k, v in ray_head.items() if k != "address"}
     script = tmp_path / "faulty_sweep.py"
     script.write_text(_FAULTY_SWEEP)
     done = subprocess.run([sys.executable, str(script), ray_head["address"]], env=env,
@@ -190,4 +212,4 @@ def test_runs_failing_on_ray_workers_are_recorded_and_the_others_go_on(ray_head,
     assert got["engines"]["0"].startswith("per-run: the batch failed")
     # a task that fails as a whole: each of its runs carries the error, the others went on
     assert [r["error"] for r in rows[3:]] == ["OSError: the node lost its disk"] * 3
-    assert all(r["duration"] == 4.0 for r in rows[3:])
+    assert all(r["duration"] == 7.0 for r in rows[3:])
