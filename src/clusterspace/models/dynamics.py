@@ -367,21 +367,7 @@ class PlanarBody:
         Friction and actuator limits are kept as they are (a rover's ``lateral_force_max``
         does not follow a changed mass).
         """
-        env = self.environment
-        if "current" in changes or "wind" in changes:
-            env = Environment(changes.pop("current", env.current),  # type: ignore[arg-type]
-                              changes.pop("wind", env.wind))  # type: ignore[arg-type]
-            changes["environment"] = env
-        k = float(changes.pop("mass_scale", 1.0))  # type: ignore[arg-type]
-        if k != 1.0:
-            changes.setdefault("mass", self.mass * k)
-            changes.setdefault("inertia", self.inertia * k)
-            changes.setdefault("added_mass", self.added_mass * k)
-        k = float(changes.pop("drag_scale", 1.0))  # type: ignore[arg-type]
-        if k != 1.0:
-            changes.setdefault("linear_damping", self.linear_damping * k)
-            changes.setdefault("quadratic_damping", self.quadratic_damping * k)
-        return replace(self, **changes)  # type: ignore[arg-type]
+        return _with_changes(self, changes)
 
 
 @dataclass(frozen=True)
@@ -468,25 +454,30 @@ class FourDOFBody:
         """A copy with some parameters changed: as :meth:`PlanarBody.with_` (``current=``,
         ``mass_scale=`` and ``drag_scale=``; ``wind=`` must stay zero). ``mass_scale`` scales
         the inertia only: the net weight (a trim, set by ballast) is kept."""
-        env = self.environment
-        if "current" in changes or "wind" in changes:
-            env = Environment(changes.pop("current", env.current),  # type: ignore[arg-type]
-                              changes.pop("wind", env.wind))  # type: ignore[arg-type]
-            changes["environment"] = env
-        k = float(changes.pop("mass_scale", 1.0))  # type: ignore[arg-type]
-        if k != 1.0:
-            changes.setdefault("mass", self.mass * k)
-            changes.setdefault("inertia", self.inertia * k)
-            changes.setdefault("added_mass", self.added_mass * k)
-        k = float(changes.pop("drag_scale", 1.0))  # type: ignore[arg-type]
-        if k != 1.0:
-            changes.setdefault("linear_damping", self.linear_damping * k)
-            changes.setdefault("quadratic_damping", self.quadratic_damping * k)
-        return replace(self, **changes)  # type: ignore[arg-type]
+        return _with_changes(self, changes)
 
 
 #: A planar body or a 4-DOF one: what every formula below takes.
 Body = PlanarBody | FourDOFBody
+
+
+def _with_changes(body: Body, changes: dict) -> Body:
+    """``body.with_(**changes)``: the environment's fields and the mass and drag scales
+    resolved into the dataclass fields they change."""
+    env = body.environment
+    if "current" in changes or "wind" in changes:
+        env = Environment(changes.pop("current", env.current), changes.pop("wind", env.wind))
+        changes["environment"] = env
+    k = float(changes.pop("mass_scale", 1.0))
+    if k != 1.0:
+        changes.setdefault("mass", body.mass * k)
+        changes.setdefault("inertia", body.inertia * k)
+        changes.setdefault("added_mass", body.added_mass * k)
+    k = float(changes.pop("drag_scale", 1.0))
+    if k != 1.0:
+        changes.setdefault("linear_damping", body.linear_damping * k)
+        changes.setdefault("quadratic_damping", body.quadratic_damping * k)
+    return replace(body, **changes)
 
 
 # ---------------------------------------------------------------------------- the formulas
