@@ -17,6 +17,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -226,6 +227,12 @@ def test_typed_commands_are_read_back_validated_and_applied_only_on_confirmation
         await ws.send_json({"type": "confirm", "id": prop["id"]})
         out["applied"] = await reply("command", "error")
         out["target"] = before + 5.0
+        # the setpoint lands on the station's next tick: wait for a tick that shows it
+        deadline = time.monotonic() + 30.0
+        while (samples(station)[-1].C_des[yc] != pytest.approx(out["target"])
+               and time.monotonic() < deadline):
+            await asyncio.sleep(0.05)
+        out["desired"] = samples(station)[-1].C_des[yc]
         await ws.send_json({"type": "command", "text": "set p to 500"})
         out["too_big"] = await reply("command", "error")
         await ws.send_json({"type": "command", "text": "stretch zz to 5"})
@@ -248,7 +255,7 @@ def test_typed_commands_are_read_back_validated_and_applied_only_on_confirmation
     assert out["unchanged"]
     assert out["wrong_id"]["type"] == "error" and "no command" in out["wrong_id"]["message"]
     assert out["applied"]["applied"] and out["applied"]["readback"].startswith("done: move")
-    assert samples(station)[-1].C_des[cl.index("yc")] == pytest.approx(out["target"])
+    assert out["desired"] == pytest.approx(out["target"])
     # Refused by the station's own setpoint check, named.
     assert out["too_big"]["type"] == "error" and "setpoint p" in out["too_big"]["message"]
     assert "expected a cluster variable" in out["unknown"]["message"]
