@@ -331,12 +331,18 @@ class ClusterEstimator:
         # odometry noise in the world frame: the speed's along the heading, a sideways
         # speed's (robots that move sideways) across it, the turn rate's on the heading
         sv, sw = self.odometry_var * dt**2
+        # per fresh robot i, the 2 x 2 block sv (a a^T + [sideways] b b^T) on its x, y entries
+        # (a = (cos, sin) along the heading, b = (-sin, cos) across it) and sw on its heading
+        i = np.flatnonzero(fresh)
+        ci, si = c[i], s[i]
+        side = V[i, 1] != 0.0
+        xy = sv * (ci * si + side * (-si * ci))
         Q_R = np.zeros((3 * n, 3 * n))
-        for i in np.flatnonzero(fresh):
-            along, across = np.array([c[i], s[i]]), np.array([-s[i], c[i]])
-            block = np.outer(along, along) + (V[i, 1] != 0.0) * np.outer(across, across)
-            Q_R[3 * i:3 * i + 2, 3 * i:3 * i + 2] = sv * block
-            Q_R[3 * i + 2, 3 * i + 2] = sw
+        Q_R[3 * i, 3 * i] = sv * (ci * ci + side * (si * si))
+        Q_R[3 * i + 1, 3 * i + 1] = sv * (si * si + side * (ci * ci))
+        Q_R[3 * i, 3 * i + 1] = xy
+        Q_R[3 * i + 1, 3 * i] = xy
+        Q_R[3 * i + 2, 3 * i + 2] = sw
         self._C = C1
         self._P = F @ self._P @ F.T + J1 @ Q_R @ J1.T + np.diag(self._Q * dt)
         self._P = 0.5 * (self._P + self._P.T)
