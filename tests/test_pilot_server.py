@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 import clusterspace
 from clusterspace.pilot.motion import PausableMotion, PilotedMotion, PilotLimits, check_setpoint
@@ -295,7 +296,8 @@ def test_cli_help_documents_every_option():
     env = dict(os.environ, PYTHONPATH=SRC)
     out = subprocess.run([sys.executable, "-m", "clusterspace", "pilot", "--help"], env=env,
                          capture_output=True, text=True, timeout=30, check=True).stdout
-    for opt in ("SCENARIO", "--host", "--port", "--token", "--speed", "--out", "127.0.0.1",
+    for opt in ("SCENARIO", "--host", "--port", "--token", "--speed", "--out", "--limit",
+                "127.0.0.1",
                 "Space"):
         assert opt in out
 
@@ -304,7 +306,8 @@ def test_cli_serves_on_port_zero_and_prints_the_url(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
     out_dir = tmp_path / "session"
     proc = subprocess.Popen([sys.executable, "-m", "clusterspace", "pilot", "--port", "0",
-                             "--out", str(out_dir)],
+                             "--out", str(out_dir), "--limit", "speed=0.3",
+                             "--limit", "min_altitude=-30"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines: list[str] = []
@@ -324,10 +327,33 @@ def test_cli_serves_on_port_zero_and_prints_the_url(tmp_path):
         kinds = [json.loads(ln)["kind"] for ln in (out_dir / "events.jsonl").read_text()
                  .splitlines()]
         assert kinds[-1] == "stopped" and (out_dir / "log.mcap").stat().st_size > 0
+        with open(out_dir / "log.mcap", "rb") as fh:  # the session's limits are on record
+            meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}["session"]
+        limits = json.loads(meta["limits"])
+        assert limits["speed"] == 0.3 and limits["min_altitude"] == -30.0
+        assert limits["turn_rate"] == PilotLimits().turn_rate  # the others keep their defaults
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+
+
+@pytest.mark.parametrize("item, says", [
+    ("speed", "expected NAME=VALUE"),
+    ("top_speed=1", "unknown limit 'top_speed'"),
+    ("speed=fast", "expected a number for speed"),
+    ("speed=-1", "PilotLimits.speed: expected a positive finite number"),
+])
+def test_a_bad_pilot_limit_is_refused_in_one_line_naming_it(tmp_path, item, says):
+    out_dir = tmp_path / "session"
+    res = subprocess.run([sys.executable, "-m", "clusterspace", "pilot", "--port", "0",
+                          "--out", str(out_dir), "--limit", item],
+                         env=dict(os.environ, PYTHONPATH=SRC), capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2
+    assert len([ln for ln in res.stderr.splitlines() if ln.strip()]) == 1
+    assert "--limit" in res.stderr and says in res.stderr and "Traceback" not in res.stderr
+    assert not out_dir.exists()  # nothing started, nothing written
 
 
 def iter_lines(proc, lines):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from clusterspace.arguments import port
 
@@ -25,12 +26,13 @@ def _pilot(args: argparse.Namespace) -> int:
         # Refuse a bad scenario or output folder before anything is written or started; the
         # station creates the folder when it starts.
         check_output(out, False, label="--out")
+        limits = pilot_limits(args.limit)
         live = live_session(build_session(args.scenario))
     except (ValueError, OSError) as exc:
         print(f"clusterspace pilot: error: {exc}", file=sys.stderr)
         return 2
     server = PilotServer(live, host=args.host, port=args.port, token=args.token,
-                         speed=args.speed, out=out, foxglove=args.foxglove)
+                         speed=args.speed, out=out, foxglove=args.foxglove, limits=limits)
 
     async def main() -> None:
         import signal
@@ -65,6 +67,67 @@ def _pilot(args: argparse.Namespace) -> int:
     with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(main())
     return 0
+
+
+def _limit_names() -> list[str]:
+    from dataclasses import fields
+
+    from clusterspace.pilot.motion import PilotLimits
+
+    return [f.name for f in fields(PilotLimits)]
+
+
+def pilot_limits(items: list[str]) -> Any:
+    """:class:`~clusterspace.pilot.motion.PilotLimits` from ``NAME=VALUE`` strings.
+
+    Parameters
+    ----------
+    items : list of str
+        Each ``NAME=VALUE``: a field of ``PilotLimits`` and a number (``none`` for
+        ``min_separation``'s scenario default).
+
+    Returns
+    -------
+    PilotLimits
+        The defaults with those fields changed (checked by ``PilotLimits`` itself).
+
+    Raises
+    ------
+    ValueError
+        An item that is not ``NAME=VALUE``, an unknown name or a value that is not a number,
+        naming ``--limit`` and the item; or a value ``PilotLimits`` refuses.
+
+    Examples
+    --------
+    >>> pilot_limits(["min_altitude=-30", "speed=0.3"]).min_altitude
+    -30.0
+    """
+    from dataclasses import replace
+
+    from clusterspace.pilot.motion import PilotLimits
+
+    names = _limit_names()
+    changes: dict[str, float | None] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(f"--limit {item!r}: expected NAME=VALUE, e.g. min_altitude=-30")
+        if name not in names:
+            raise ValueError(f"--limit {item!r}: unknown limit {name!r}; expected one of "
+                             + ", ".join(names))
+        if name == "min_separation" and text.strip().lower() == "none":
+            changes[name] = None
+            continue
+        try:
+            changes[name] = float(text)
+        except ValueError:
+            raise ValueError(f"--limit {item!r}: expected a number for {name}, got "
+                             f"{text!r}") from None
+    try:
+        return replace(PilotLimits(), **changes)
+    except ValueError as exc:
+        raise ValueError(f"--limit: {exc}") from None
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -111,4 +174,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="folder for the session's audit trail (events.jsonl, log.mcap); must be "
                         "new or empty (default: a fresh out/pilot/<UTC time>-<scenario>/)")
+    p.add_argument("--limit", action="append", default=[], metavar="NAME=VALUE",
+                   help="change one of the station's piloting limits (repeatable), in SI units "
+                        "with angles in rad, e.g. --limit min_altitude=-30 for robots under "
+                        "water or --limit speed=0.3; the names are PilotLimits' fields "
+                        "(docs/pilot-safety.md)")
     p.set_defaults(func=_pilot)

@@ -141,7 +141,9 @@ class AuditRecorder:
         self._fh = open(self.mcap_path, "wb")
         self._mcap = Writer(self._fh, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="clusterspace")
-        self._mcap.add_metadata("session", {str(k): str(v) for k, v in (meta or {}).items()})
+        # MCAP metadata values are strings: anything else as JSON, so a reader can parse it
+        self._mcap.add_metadata("session", {
+            str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (meta or {}).items()})
         self._ch_events = self._channel("/events", _EVENT_SCHEMA)
         self._ch_state = self._channel("/pilot/state", _STATE_SCHEMA)
         self._seq = 0

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import hmac
 import itertools
 import json
@@ -644,7 +645,8 @@ class PilotServer:
 
             self.recorder = AuditRecorder(self.out, {
                 "scenario": self.live.name, "cluster": self.live.cluster.name,
-                "dt": self.live.dt, "speed": self.speed, "host": self.host})
+                "dt": self.live.dt, "speed": self.speed, "host": self.host,
+                "limits": dataclasses.asdict(self.station.limits)})
             self.station.event_sinks.append(self.recorder.event)
         if self.foxglove_port is not None and self.live_view is None:
             from clusterspace.results.outputs import LiveView
