@@ -106,3 +106,21 @@ def test_a_stalled_robot_never_integrates_its_stall_with_a_newer_or_stale_comman
     assert jump < 1.0, (jump, before[-3:], after[:3])
     # and it drives on with the commands that came after the stall
     assert math.hypot(after[-1][0] - after[0][0], after[-1][1] - after[0][1]) > 0.3
+
+
+def test_a_fleet_robot_starts_where_the_simulator_puts_it_placement_error_included():
+    import numpy as np
+
+    from clusterspace.io.ros2.robot_node import parts_from_scenario
+    from clusterspace.scenario import Scenario, load_scenario
+    from clusterspace.sim import build_session
+
+    d = load_scenario("paper-fig7").model_dump(mode="json")
+    d["initial"].update(placement_sigma_m=0.05, placement_sigma_deg=2.0)
+    sc = Scenario.model_validate(d)
+    simulated = np.asarray(build_session(sc).plant.true_poses(), dtype=float).reshape(-1, 3)
+    nominal = load_scenario("paper-fig7")
+    for i in range(simulated.shape[0]):
+        np.testing.assert_array_equal(parts_from_scenario(sc, i).pose0, simulated[i])
+        # and not the nominal start: the placement error is there
+        assert not np.allclose(parts_from_scenario(nominal, i).pose0, simulated[i], atol=1e-4)

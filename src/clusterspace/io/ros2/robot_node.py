@@ -86,7 +86,7 @@ class RobotParts:
 
 
 def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
-    """The robot model, sensors and initial pose of robot ``index`` of a scenario.
+    """The robot model, sensors and start pose of robot ``index`` of a scenario.
 
     Built by the scenario's own builders (``clusterspace.scenario.build.make_robot`` and
     ``make_sensors``), as the simulator builds them, so a fleet robot is the simulator's
@@ -100,7 +100,8 @@ def parts_from_scenario(scenario: Any, index: int) -> RobotParts:
         raise ValueError(f"robot index: expected 0..{cl.n - 1}, got {index}")
     robot = build.make_robot(sc, 1)
     width = len(getattr(robot, "pose_names", ("x", "y", "yaw")))
-    R0 = np.asarray(build.initial_poses(sc, cl), dtype=float).reshape(cl.n, width)
+    # where the simulator puts its robots: the nominal start off by [initial]'s placement error
+    R0 = np.asarray(build.placed_poses(sc, cl), dtype=float).reshape(cl.n, width)
     sensors = build.make_sensors(sc)
     rng = np.random.default_rng(np.random.SeedSequence([int(sc.seed), 1000 + index]))
     kinds = {type(s).__name__: s for s in sensors}
