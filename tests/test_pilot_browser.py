@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clusterspace.pilot.protocol import parse_message
 from pilot_helpers import (
     CHROMIUM,
     CHROMIUM_ARGS,
@@ -337,6 +338,17 @@ def test_editing_a_shape_setpoint_changes_the_cluster_shape(browser, station):
         page.press(f"#sp-{ang}", "Enter")
         wait_until(lambda: abs(samples(station)[-1].C_des[cl.index(ang)] - math.radians(75))
                    < 1e-9, timeout=SOON, what="angle setpoint in radians")
+    # While the operator is in one field, a setpoint applied elsewhere (here handed to the
+    # station as the page in control would send it) shows in every other field.
+    page.focus(f"#sp-{shape}")
+    xc_new = round(var(station, "xc", "C_des") + 2.0, 3)
+    st = station.station
+    msg = parse_message(json.dumps({"type": "setpoint", "values": {"xc": xc_new}}))
+    station.call(lambda: st.handle(st.controller, msg))
+    page.wait_for_function(
+        f"Math.abs(Number(document.getElementById('sp-xc').value) - {xc_new}) < 1e-3",
+        timeout=SOON * 1000)
+    assert page.evaluate("document.activeElement.id") == f"sp-{shape}"
     assert page.pilot_errors == []
 
 

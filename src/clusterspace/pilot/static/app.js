@@ -152,7 +152,7 @@
     $("traj-state").textContent = st.mode === "trajectory"
       ? `trajectory t=${(st.trajectory_t ?? 0).toFixed(1)} s · ${st.paused ? "paused" : "running"}`
       : "not in trajectory mode";
-    if (!document.activeElement || document.activeElement.tagName !== "INPUT") loadSetpoints(true);
+    loadSetpoints(true);
     updatePlotValues();
   }
 
@@ -197,8 +197,9 @@
   function loadSetpoints(onlyClean = false) {
     if (!S.state || !S.init) return;
     S.init.vars.forEach((name, i) => {
-      if (onlyClean && S.dirty.has(name)) return;
       const el = $("sp-" + name);
+      // the field being typed in is the operator's, the others follow the station
+      if (onlyClean && (S.dirty.has(name) || el === document.activeElement)) return;
       const v = S.state.C_des[i];
       if (el && v != null) el.value = (isAngle(i) ? v * DEG : v).toFixed(isAngle(i) ? 2 : 3);
     });
