@@ -143,3 +143,37 @@ def test_the_example_in_the_docs_prints_what_the_docs_say():
                          env={"PYTHONPATH": str(root / "src")}, timeout=600)
     assert out.returncode == 0, out.stderr
     assert out.stdout == printed
+
+
+def test_faults_stop_and_silence_rigid_body_robots_as_they_do_kinematic_ones():
+    """``[[faults]]`` on a scenario with ``[dynamics]``: the stopped robot's commands are
+    zero from its fault time on (its velocity loop brakes it to rest), the silent one's
+    measurements stop coming, and the others go on as commanded."""
+    from clusterspace.scenario import Scenario, load_scenario
+    from clusterspace.sim import build_plant
+    from clusterspace.sim.dynamic_plant import DynamicPlant
+
+    d = load_scenario("rovers-3-dynamic").model_dump(mode="json")
+    d["faults"] = [{"t": 1.0, "robot": 1, "kind": "stop"},
+                   {"t": 1.0, "robot": 2, "kind": "silent"}]
+    plant = build_plant(Scenario.model_validate(d))
+    assert isinstance(plant, DynamicPlant) and plant.mode == "velocity"
+    cmd = np.zeros((plant.n, len(plant.command_names)))
+    cmd[:, 0] = 0.3  # every robot asked to drive ahead
+    heard: dict[int, list[float]] = {0: [], 1: [], 2: []}
+    t, dt = 0.0, 0.05
+    while t < 6.0 - 1e-9:
+        plant.actuate(t, cmd)
+        plant.advance(t + dt)
+        t += dt
+        for mm in plant.sense(t):
+            robots = getattr(mm, "robot", None)
+            for r in np.atleast_1d(robots):
+                heard[int(r)].append(float(mm.t))
+    speed = np.linalg.norm(plant.true_velocities()[:, :2], axis=1)
+    assert speed[0] < 0.02 and speed[1] > 0.25 and speed[2] > 0.25
+    assert heard[1] and max(heard[1]) < 1.0  # silent from t = 1 s on
+    assert max(heard[0]) > 5.5 and max(heard[2]) > 5.5  # the others still report
+    with pytest.raises(ValueError, match=r"faults\.0\.robot: expected a robot index in 0\.\.2"):
+        DynamicPlant(plant.body, plant.true_poses(), [], np.random.default_rng(0),
+                     faults=[(1.0, 3, "stop")])

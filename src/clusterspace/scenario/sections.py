@@ -438,7 +438,10 @@ class MembershipConfig(_Strict):
 class FaultConfig(_Strict):
     """A fault the simulated plant injects: from ``t`` on, robot ``robot`` (1-based)
     ``"stop"`` s dead (its commands are ignored: it brakes to rest within its acceleration
-    limits and stays there) or goes ``"silent"`` (none of its sensors reports any more)."""
+    limits and stays there) or goes ``"silent"`` (none of its sensors reports any more).
+    With ``[dynamics]`` a stopped robot's commands are zero: under the velocity-level law its
+    own velocity loop brakes it to rest in the water or air, under a force law it coasts and
+    drifts with the current."""
 
     t: NonNegFloat
     robot: Annotated[int, Field(ge=1)]

@@ -111,14 +111,21 @@ class DynamicPlant:
         Added to the mean wind at every step.
     t0 : float
         Start time, s.
+    faults : sequence of (t, robot, kind)
+        Injected faults (robot 0-based), as for :class:`~clusterspace.sim.plant.SimulatedPlant`:
+        from ``t`` on, a ``"stop"`` ped robot's commands are zero (a force-driven one then
+        coasts and drifts with the current; in ``"velocity"`` mode its own loop brakes it to
+        rest in the water) and a ``"silent"`` one's measurements are dropped.
     """
 
     def __init__(self, body: Any, pose: Any, sensors: Sequence[Any], rng: np.random.Generator,
                  *, mode: str = "force", internal_step: float = 0.01,
                  velocity_bandwidth: float = 2.0, max_speed: float = math.inf,
                  max_turn_rate: float = math.inf, gusts: GustProcess | None = None,
-                 t0: float = 0.0, velocity_commands: tuple[str, ...] | None = None) -> None:
+                 t0: float = 0.0, velocity_commands: tuple[str, ...] | None = None,
+                 faults: Sequence[tuple[float, int, str]] = ()) -> None:
         from clusterspace.models.dynamics import FourDOFBody, PlanarBody
+        from clusterspace.sim.plant import _check_faults
 
         if not isinstance(body, (PlanarBody, FourDOFBody)):
             raise ValueError(f"body: expected a PlanarBody or a FourDOFBody, got {body!r}")
@@ -171,14 +178,19 @@ class DynamicPlant:
             "peak": np.zeros(k), "energy_J": 0.0, "effort_N2s": 0.0, "names": act.names,
         }
         self._polls = [getattr(s, "poll_batch", None) or s.poll for s in self.sensors]
+        self._stops, self._silences = _check_faults(faults, self.n)
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
     def sense(self, t: float) -> list[Any]:
+        from clusterspace.sim.plant import _without_silent
+
         self._check_open()
         if t > self.t + 1e-9:
             raise ValueError(f"t: {t} is ahead of the plant's time {self.t}; advance first")
         out, self._inbox = self._inbox, []
+        if self._silences:
+            out = _without_silent(out, self._silences)
         return out
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
@@ -189,6 +201,9 @@ class DynamicPlant:
         if not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
+        for t_fault, robot in self._stops:
+            if t >= t_fault - 1e-9:
+                self._cmd[robot] = 0.0
 
     def advance(self, t_next: float) -> None:
         from clusterspace.models.dynamics import step
@@ -326,4 +341,5 @@ def build_dynamic_plant(scenario: Any, rng: np.random.Generator | None = None) -
         velocity_bandwidth=sc.dynamics.velocity_bandwidth,
         max_speed=sc.robots.max_speed, max_turn_rate=math.radians(sc.robots.max_turn_rate),
         gusts=gusts,
+        faults=[(f.t, f.robot - 1, f.kind) for f in sc.faults],
     )
