@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from clusterspace.cli import main
 from clusterspace.results.folder import (
     MARKER,
     OutputError,
@@ -50,6 +51,29 @@ def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=300)
 
 
+@pytest.fixture
+def cli_here(monkeypatch, capfd):
+    """``clusterspace ARGS`` run by :func:`clusterspace.cli.main` inside this process.
+
+    For checks of what a command decides (refusals, messages, files left alone), which the
+    same code makes in a process of its own; the tests of process behaviour (exit status,
+    interrupts, no traceback) start real processes with :func:`cli`. An exception escaping
+    ``main`` (what a process would print as a traceback) fails the test.
+    """
+
+    def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+        monkeypatch.chdir(cwd)
+        capfd.readouterr()  # only this command's output
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse's usage errors
+            code = exc.code if isinstance(exc.code, int) else 1
+        out, err = capfd.readouterr()
+        return subprocess.CompletedProcess(["clusterspace", *args], code, out, err)
+
+    return run
+
+
 def snapshot(root: Path) -> dict[str, bytes | None]:
     return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None)
             for p in sorted(root.rglob("*"))}
@@ -75,21 +99,39 @@ BAD_OUT = [
 CASES = [(c, f) for c in sorted(COMMANDS) for f in (False, True) if not (c in NO_FORCE and f)]
 
 
-@pytest.mark.parametrize(("command", "force"), CASES)
-@pytest.mark.parametrize(("out", "reason"), BAD_OUT)
-def test_a_bad_destination_is_refused_in_one_line_and_nothing_changes(
-        tmp_path, command, force, out, reason):
-    user_files(tmp_path)
-    before = snapshot(tmp_path)
-    args = [*COMMANDS[command], "--out", out] + (["--force"] if force else [])
-    res = cli(*args, cwd=tmp_path)
+def assert_refused_in_one_line(res: subprocess.CompletedProcess, command: str,
+                               reason: str) -> None:
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1, res.stderr
     assert lines[0].startswith(f"clusterspace {command}: error: --out ")
     assert reason in lines[0]
     assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize(("command", "force"), CASES)
+@pytest.mark.parametrize(("out", "reason"), BAD_OUT)
+def test_a_bad_destination_is_refused_in_one_line_and_nothing_changes(
+        tmp_path, cli_here, command, force, out, reason):
+    user_files(tmp_path)
+    before = snapshot(tmp_path)
+    args = [*COMMANDS[command], "--out", out] + (["--force"] if force else [])
+    res = cli_here(*args, cwd=tmp_path)
+    assert_refused_in_one_line(res, command, reason)
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_a_command_process_refusing_its_destination_exits_2_in_one_line(tmp_path, command):
+    # The same refusals as above, by the real command line: exit status 2, one line on
+    # stderr, no traceback, nothing changed.
+    user_files(tmp_path)
+    before = snapshot(tmp_path)
+    res = cli(*COMMANDS[command], "--out", "notes.txt/sub", cwd=tmp_path)
+    assert_refused_in_one_line(res, command, "'notes.txt' is a file")
+    assert snapshot(tmp_path) == before
+
+
 
 
 def test_force_replaces_only_an_earlier_result(tmp_path):
@@ -267,7 +309,22 @@ def test_a_bundled_name_is_not_hidden_by_a_local_folder(tmp_path, monkeypatch):
     (["pilot", "nosuch", "--port", "0"], "'nosuch'"),
     (["pilot", "--port", "99999"], "--port"),
 ])
-def test_user_errors_are_one_line_naming_the_flag_or_file(tmp_path, args, names):
+def test_user_errors_are_one_line_naming_the_flag_or_file(tmp_path, cli_here, args, names):
+    user_files(tmp_path)
+    (tmp_path / "bin.toml").write_bytes(b"\xd0\xcf\x11\xe0")
+    before = snapshot(tmp_path)
+    res = cli_here(*args, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], res.stderr
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["run", "paper-fig6", "--out", "r", "--seed", "x"], "--seed"),  # argparse's check
+    (["run", "bin.toml", "--out", "r"], "'bin.toml': not a TOML text file"),  # the command's
+])
+def test_a_user_error_ends_the_process_with_status_2_in_one_line(tmp_path, args, names):
     user_files(tmp_path)
     (tmp_path / "bin.toml").write_bytes(b"\xd0\xcf\x11\xe0")
     before = snapshot(tmp_path)
@@ -275,6 +332,7 @@ def test_user_errors_are_one_line_naming_the_flag_or_file(tmp_path, args, names)
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and names in lines[0], res.stderr
+    assert "Traceback" not in res.stderr
     assert snapshot(tmp_path) == before
 
 
