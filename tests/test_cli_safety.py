@@ -134,14 +134,14 @@ def test_a_command_process_refusing_its_destination_exits_2_in_one_line(tmp_path
 
 
 
-def test_force_replaces_only_an_earlier_result(tmp_path):
-    res = cli("run", "paper-fig6", "-q", "--out", "res", cwd=tmp_path)
+def test_force_replaces_only_an_earlier_result(tmp_path, cli_here):
+    res = cli_here("run", "paper-fig6", "-q", "--out", "res", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "res" / MARKER).is_file()
-    again = cli("run", "paper-fig6", "-q", "--out", "res", cwd=tmp_path)
+    again = cli_here("run", "paper-fig6", "-q", "--out", "res", cwd=tmp_path)
     assert again.returncode == 2 and "pass --force" in again.stderr
     (tmp_path / "res" / "metrics.json").write_text("stale")
-    forced = cli("run", "paper-fig6", "-q", "--out", "res", "--force", cwd=tmp_path)
+    forced = cli_here("run", "paper-fig6", "-q", "--out", "res", "--force", cwd=tmp_path)
     assert forced.returncode == 0, forced.stderr
     assert (tmp_path / "res" / "metrics.json").read_text() != "stale"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # nothing left beside it

@@ -200,6 +200,11 @@ def _through_the_user_path(name):
     return cs.define_cluster(**builtins.BUILTINS[name].define_args())
 
 
+# Both tests that use the derivation above run on one test worker, so it is derived once.
+through_the_user_path = pytest.mark.xdist_group("definitions-through-the-user-path")
+
+
+@through_the_user_path
 @pytest.mark.parametrize("name", builtins.BUILTINS)
 def test_stored_kernels_are_what_the_sympy_definition_generates(name):
     assert builtins.stored_source(name) == _through_the_user_path(name).source, (
@@ -209,6 +214,7 @@ def test_stored_kernels_are_what_the_sympy_definition_generates(name):
         assert builtins.generated_source(name) == builtins.stored_source(name)
 
 
+@through_the_user_path
 @pytest.mark.parametrize("name", builtins.BUILTINS)
 def test_builtins_equal_their_definition_through_the_user_path(name):
     built = cs.cluster(name)
