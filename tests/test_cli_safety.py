@@ -177,6 +177,23 @@ def test_a_failed_write_leaves_nothing_behind(tmp_path):
     assert list((tmp_path / "res").iterdir()) == []
 
 
+def test_ctrl_c_while_the_folder_is_being_made_leaves_nothing(tmp_path, monkeypatch):
+    # The window the test below can hit on a loaded machine: the temporary folder exists
+    # (what it waits for) but its marker is not written yet.
+    import clusterspace.results.folder as folder
+
+    def interrupted(tmp, tool):
+        (Path(tmp) / "half").write_text("")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(folder, "_write_marker", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        prepare_output(tmp_path / "res", force=False)
+    assert list(tmp_path.iterdir()) == []
+    folder.discard_unfinished()  # nothing of it is left registered either
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_an_interrupted_run_leaves_nothing(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
     scen = tmp_path.parent / f"{tmp_path.name}-long.toml"  # outside the folder checked below

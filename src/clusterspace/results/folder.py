@@ -106,12 +106,14 @@ def prepare_output(out: str | os.PathLike, force: bool, *, label: str = "out",
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     except OSError as exc:
         raise OutputError(f"{where}: cannot create it ({exc.strerror or exc})") from None
+    _UNFINISHED.add(tmp)  # from now on a Ctrl-C (or a forced exit) removes it
     try:
         _write_marker(tmp, tool)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise OutputError(f"{where}: cannot write there ({exc.strerror or exc})") from None
-    _UNFINISHED.add(tmp)
+    except BaseException as exc:
+        discard_output(tmp)
+        if isinstance(exc, OSError):
+            raise OutputError(f"{where}: cannot write there ({exc.strerror or exc})") from None
+        raise
     return tmp
 
 
