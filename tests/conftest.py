@@ -33,7 +33,7 @@ def pytest_collection_modifyitems(config, items):
     scenarios) no longer keeps one worker busy while the other waits. A fixture computed
     once per module (a scenario run, a browser) would be computed again on each worker that
     gets one of its tests, so such modules go to one worker whole (an ``xdist_group``
-    named after the module).
+    named after the file).
     """
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
@@ -42,4 +42,4 @@ def pytest_collection_modifyitems(config, items):
         shared = any(fixturedef.scope in ("module", "class", "package")
                      for defs in info.name2fixturedefs.values() for fixturedef in defs)
         if shared:
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
