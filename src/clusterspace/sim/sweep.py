@@ -459,6 +459,9 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
     tasks = [(p, chunk) for p in points for chunk in _chunks(seeds, size)]
     workers = min(workers, len(tasks))
     result = SweepResult(sc, points, seeds, workers=workers, ray_address=ray_address or "")
+    t0 = time.perf_counter()
+    # local workers start before the progress bar: forked ones must not inherit its thread
+    pool = _Workers(tasks, workers, engine) if ray_address is None and workers > 1 else None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -468,7 +471,6 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
         if ray_address is not None:
             bar.write(f"sweep {sc.name}: {len(tasks)} task(s) on the Ray cluster at "
                       f"{ray_address}", file=sys.stderr)
-    t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
 
     def take(got: list[dict[str, Any]], point: SweepPoint, used: str) -> None:
@@ -500,8 +502,10 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
                 got, used = _run_chunk(p.scenario.model_dump_json(), p.index, chunk, engine)
                 take(got, p, used)
         else:
-            _run_parallel(tasks, workers, take, engine)
+            pool.collect(take)
     finally:
+        if pool is not None:
+            pool.close()
         if bar is not None:
             bar.close()
     result.wall_s = time.perf_counter() - t0
@@ -510,64 +514,114 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
     return result
 
 
-def _run_parallel(tasks: list[tuple[SweepPoint, list[int]]], workers: int,
-                  take: Callable[[list[dict[str, Any]], SweepPoint, str], None],
-                  engine: str = "auto") -> None:
-    """The tasks on ``workers`` fresh processes (spawned: no threads or locks of this process
-    are inherited) that take them from one queue; results taken as they finish.
+def _fork_ok() -> bool:
+    """Whether workers may be forked from this process: a platform with ``fork`` and this
+    process running one thread (a fork copies no other thread, nor frees the locks they
+    hold, so a process with more threads gets spawned workers instead)."""
+    import multiprocessing
+    import threading
+
+    return ("fork" in multiprocessing.get_all_start_methods()
+            and threading.active_count() == 1
+            and os.environ.get("CLUSTERSPACE_SWEEP_START", "") != "spawn")
+
+
+def _warm(tasks: list[tuple[SweepPoint, list[int]]], engine: str) -> None:
+    """Load in this process what every forked worker needs: the modules of both engines and
+    the first grid point's batched plan (numba's compiled kernels load once here, not once
+    per worker; the other points' plans are built by the workers, in parallel)."""
+    import clusterspace.sim.runner  # noqa: F401 (the per-run engine's modules)
+
+    if engine in ("auto", "batched") and tasks:
+        p = tasks[0][0]
+        _plan(p.scenario.model_dump_json(), p.scenario)
+
+
+class _Workers:
+    """The tasks on ``workers`` local processes that take them from one queue; results are
+    taken as they finish (:meth:`collect`).
+
+    The workers are forked once this process has loaded the engines and the first grid
+    point's plan (:func:`_warm`), so they start at once, sharing its compiled kernels; when
+    forking is not safe (:func:`_fork_ok`) they are spawned, fresh processes that load
+    everything themselves. ``CLUSTERSPACE_SWEEP_START=spawn`` asks for spawned ones.
 
     A plain pool of processes and queues rather than ``ProcessPoolExecutor``: on Ctrl-C (or
     any exception here) the workers are terminated and the queues abandoned at once, where an
     executor's shutdown can wait forever on workers killed half way.
     """
-    import multiprocessing
-    import queue as queues
 
-    ctx = multiprocessing.get_context("spawn")
-    todo: Any = ctx.Queue()
-    done: Any = ctx.Queue()
-    for k, (p, chunk) in enumerate(tasks):
-        todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
-    for _ in range(workers):
-        todo.put(None)  # one stop sign each
-    procs = [ctx.Process(target=_worker, args=(todo, done), daemon=True,
-                         name=f"clusterspace-sweep-{w}") for w in range(workers)]
-    # the workers start with SIGINT blocked (inherited through fork and exec), so a Ctrl-C
-    # during their start-up cannot interrupt their imports half way; here it waits and is
-    # delivered after (they ignore it once started: the sweep's own process ends them)
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        for proc in procs:
-            proc.start()
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    try:
-        remaining = len(tasks)
-        while remaining:
-            try:
-                k, rows, used = done.get(timeout=0.5)
-            except queues.Empty:
-                if not any(proc.is_alive() for proc in procs):
-                    codes = [proc.exitcode for proc in procs]
-                    raise RuntimeError(f"sweep: every worker process ended with {remaining} "
-                                       f"chunk(s) of runs not done (exit codes {codes})") from None
+    def __init__(self, tasks: list[tuple[SweepPoint, list[int]]], workers: int,
+                 engine: str = "auto") -> None:
+        import multiprocessing
+
+        self.tasks = tasks
+        forked = _fork_ok()
+        if forked:
+            _warm(tasks, engine)
+        self.start_method = "fork" if forked else "spawn"
+        ctx = multiprocessing.get_context(self.start_method)
+        self.todo: Any = ctx.Queue()
+        self.done: Any = ctx.Queue()
+        for k, (p, chunk) in enumerate(tasks):
+            self.todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
+        for _ in range(workers):
+            self.todo.put(None)  # one stop sign each
+        self.procs = [ctx.Process(target=_worker, args=(self.todo, self.done), daemon=True,
+                                  name=f"clusterspace-sweep-{w}") for w in range(workers)]
+        # the workers start with SIGINT blocked (inherited through fork and exec), so a
+        # Ctrl-C during their start-up cannot interrupt their imports half way; here it waits
+        # and is delivered after (they ignore it once started: the sweep's own process ends
+        # them)
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            for proc in self.procs:
+                proc.start()
+        except BaseException:
+            self.close(terminate=True)
+            raise
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+    def collect(self, take: Callable[[list[dict[str, Any]], SweepPoint, str], None]) -> None:
+        """Every task's rows, given to ``take`` as they arrive."""
+        import queue as queues
+
+        try:
+            remaining = len(self.tasks)
+            while remaining:
+                try:
+                    k, rows, used = self.done.get(timeout=0.5)
+                except queues.Empty:
+                    if not any(proc.is_alive() for proc in self.procs):
+                        codes = [proc.exitcode for proc in self.procs]
+                        raise RuntimeError(
+                            f"sweep: every worker process ended with {remaining} chunk(s) of "
+                            f"runs not done (exit codes {codes})") from None
+                    continue
+                if isinstance(rows, BaseException):
+                    raise rows  # (an engine asked for that cannot run a point)
+                take(rows, self.tasks[k][0], used)
+                remaining -= 1
+        except BaseException:
+            self.close(terminate=True)
+            raise
+
+    def close(self, terminate: bool = False) -> None:
+        """End the workers (at once with ``terminate``) and abandon the queues."""
+        for proc in self.procs:
+            if terminate and proc.pid is not None:
+                proc.terminate()
+        for proc in self.procs:
+            if proc.pid is None:
                 continue
-            if isinstance(rows, BaseException):
-                raise rows  # (an engine asked for that cannot run a point)
-            take(rows, tasks[k][0], used)
-            remaining -= 1
-    except BaseException:
-        for proc in procs:
-            proc.terminate()
-        raise
-    finally:
-        for proc in procs:
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.kill()
-        for q in (todo, done):
+        for q in (self.todo, self.done):
             q.cancel_join_thread()  # (never wait at exit to flush what no one will read)
             q.close()
+        self.procs = []
 
 
 def _worker(todo: Any, done: Any) -> None:
@@ -643,6 +697,20 @@ def _label(path: str) -> str:
     return " + ".join(fields)
 
 
+def _plain_log_labels(axis: Any) -> None:
+    """A log axis labelled in plain numbers (``0.02``, ``1e-05``) rather than matplotlib's
+    default ``10^k`` mathtext: the same ticks, without the mathtext parser, which took most
+    of the time of writing a sweep's plots (seconds per plot)."""
+    from matplotlib.ticker import LogFormatter
+
+    class PlainLog(LogFormatter):  # LogFormatter's choice of ticks to label, written %.3g
+        def __call__(self, x: float, pos: int | None = None) -> str:
+            return f"{x:.3g}" if super().__call__(x, pos) else ""
+
+    axis.set_major_formatter(PlainLog(labelOnlyBase=False))
+    axis.set_minor_formatter(PlainLog(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
+
+
 def _plot_sweep(result: SweepResult, path: Path) -> None:
     """Each variable's true MSE against each swept numeric parameter: every run, and the seed
     mean (with its quartile band when nothing else is swept) of each combination of the other
@@ -691,7 +759,10 @@ def _plot_sweep(result: SweepResult, path: Path) -> None:
                 xv = x[np.isfinite(x)]
                 if xv.size and xv.min() > 0 and xv.max() / xv.min() >= 10:
                     ax.set_xscale("log")  # (values spread over decades, as gains and noises)
-            ax.set_yscale("log" if np.nanmin(y, initial=np.inf) > 0 else "linear")
+                    _plain_log_labels(ax.xaxis)
+            if np.nanmin(y, initial=np.inf) > 0:
+                ax.set_yscale("log")
+                _plain_log_labels(ax.yaxis)
             ax.set_xlabel(_label(p))
             ax.set_ylabel(f"{v} MSE true")
             ax.grid(alpha=0.3)
@@ -722,7 +793,9 @@ def _plot_distributions(result: SweepResult, path: Path) -> None:
             y = y[np.isfinite(y)]
             if y.size:
                 label = ", ".join(f"{a}={b}" for a, b in p.values.items()) or "all runs"
-                ax.hist(y, bins=min(30, max(5, y.size // 4)), alpha=0.5, label=label)
+                # (one filled outline a histogram: drawn as one patch, not one a bin)
+                ax.hist(y, bins=min(30, max(5, y.size // 4)), histtype="stepfilled",
+                        alpha=0.5, label=label)
         ax.set_xlabel(f"{v} MSE true")
         ax.set_ylabel("runs")
         ax.grid(alpha=0.3)
