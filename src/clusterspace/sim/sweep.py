@@ -556,6 +556,8 @@ class _Workers:
         import multiprocessing
 
         self.tasks = tasks
+        self.finished = False  # (every task's rows taken: the queues are drained)
+        self.procs: list[Any] = []
         forked = _fork_ok()
         if forked:
             _warm(tasks, engine)
@@ -563,10 +565,6 @@ class _Workers:
         ctx = multiprocessing.get_context(self.start_method)
         self.todo: Any = ctx.Queue()
         self.done: Any = ctx.Queue()
-        for k, (p, chunk) in enumerate(tasks):
-            self.todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
-        for _ in range(workers):
-            self.todo.put(None)  # one stop sign each
         self.procs = [ctx.Process(target=_worker, args=(self.todo, self.done), daemon=True,
                                   name=f"clusterspace-sweep-{w}") for w in range(workers)]
         # the workers start with SIGINT blocked (inherited through fork and exec), so a
@@ -582,6 +580,12 @@ class _Workers:
             raise
         finally:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        # (queued once the workers are started: the queue's feeder thread starts with the
+        # first item, and a fork must not find it running)
+        for k, (p, chunk) in enumerate(tasks):
+            self.todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
+        for _ in range(workers):
+            self.todo.put(None)  # one stop sign each
 
     def collect(self, take: Callable[[list[dict[str, Any]], SweepPoint, str], None]) -> None:
         """Every task's rows, given to ``take`` as they arrive."""
@@ -603,12 +607,15 @@ class _Workers:
                     raise rows  # (an engine asked for that cannot run a point)
                 take(rows, self.tasks[k][0], used)
                 remaining -= 1
+            self.finished = True
         except BaseException:
             self.close(terminate=True)
             raise
 
     def close(self, terminate: bool = False) -> None:
-        """End the workers (at once with ``terminate``) and abandon the queues."""
+        """End the workers (at once with ``terminate``, or when their tasks are not all
+        done) and close the queues."""
+        terminate = terminate or not self.finished
         for proc in self.procs:
             if terminate and proc.pid is not None:
                 proc.terminate()
@@ -619,8 +626,11 @@ class _Workers:
             if proc.is_alive():
                 proc.kill()
         for q in (self.todo, self.done):
-            q.cancel_join_thread()  # (never wait at exit to flush what no one will read)
             q.close()
+            if terminate:
+                q.cancel_join_thread()  # (never wait at exit to flush what no one will read)
+            else:
+                q.join_thread()  # (every item was read: its feeder thread ends at once)
         self.procs = []
 
 
@@ -647,8 +657,63 @@ def _ignore_interrupts() -> None:
 
 def write_sweep(result: SweepResult, folder: str | Path) -> None:
     """Write a sweep's ``runs.csv`` (and ``runs.parquet`` with pyarrow), ``summary.json``,
-    ``sweep.png`` and ``distributions.png`` into ``folder`` (which must exist)."""
+    ``sweep.png`` and ``distributions.png`` into ``folder`` (which must exist).
+
+    The plots are drawn in forked processes while the tables are written, where forking is
+    safe (:func:`_fork_ok`); else one after the other, here."""
     folder = Path(folder)
+    plots = [(_plot_sweep, folder / "sweep.png"),
+             (_plot_distributions, folder / "distributions.png")]
+    painters = _start_plots(result, plots) if _fork_ok() else []
+    try:
+        _write_tables(result, folder)
+        if not painters:
+            for plot, path in plots:
+                plot(result, path)
+        for proc, (_, path) in zip(painters, plots, strict=False):
+            proc.join()
+            if proc.exitcode:
+                raise RuntimeError(f"sweep: drawing {path.name} failed (its process ended "
+                                   f"with exit code {proc.exitcode}; its error is above)")
+    finally:
+        for proc in painters:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+
+
+def _start_plots(result: SweepResult, plots: list[tuple[Callable[..., None], Path]]
+                 ) -> list[Any]:
+    """Each plot drawn in a process forked from this one (they share ``result`` and the
+    imported matplotlib), while this one writes the tables: on two cores the plots take
+    the time of the longer one, not of both."""
+    import multiprocessing
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    ctx = multiprocessing.get_context("fork")
+    procs = [ctx.Process(target=_draw, args=(plot, result, path), daemon=True,
+                         name=f"clusterspace-sweep-{path.stem}") for plot, path in plots]
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # (as the workers: see there)
+    try:
+        for proc in procs:
+            proc.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return procs
+
+
+def _draw(plot: Callable[..., None], result: SweepResult, path: Path) -> None:
+    """A plot's process: draw it (a Ctrl-C ends it through the sweep's own process)."""
+    _ignore_interrupts()
+    plot(result, path)
+
+
+def _write_tables(result: SweepResult, folder: Path) -> None:
+    """``runs.csv`` (and ``runs.parquet``), ``summary.json`` and ``scenario.json``."""
     head = ["point", "seed", *result.parameters, "error"]
     metrics = sorted({k for r in result.rows for k in r} - set(head))
     cols = head + metrics
@@ -667,8 +732,6 @@ def write_sweep(result: SweepResult, folder: str | Path) -> None:
         pq.write_table(table, folder / "runs.parquet")
     (folder / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
     (folder / "scenario.json").write_text(result.scenario.model_dump_json(indent=2))
-    _plot_sweep(result, folder / "sweep.png")
-    _plot_distributions(result, folder / "distributions.png")
 
 
 def _cell(v: Any) -> Any:
