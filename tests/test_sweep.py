@@ -106,6 +106,48 @@ def test_parallel_sweep_rows_equal_single_runs_of_the_same_point_and_seed():
     assert math.isclose(st["q50"], float(np.median(b)))
 
 
+def _same_rows(a: list[dict], b: list[dict]) -> bool:
+    """Rows equal key by key and value by value (NaN equal to NaN; lists as JSON has them)."""
+    def same(x, y):
+        if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+            return True
+        return json.dumps(x) == json.dumps(y)
+
+    return len(a) == len(b) and all(
+        ra.keys() == rb.keys() and all(same(ra[k], rb[k]) for k in ra)
+        for ra, rb in zip(a, b, strict=True))
+
+
+def test_forked_and_spawned_workers_give_the_same_rows(monkeypatch):
+    import threading
+
+    sets = {"duration": [6.0], "controller.kp.p": [0.3, 0.8]}
+    # a process running another thread spawns its workers (a fork would copy none of it)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, daemon=True)
+    other.start()
+    try:
+        spawned = run_sweep("paper-fig7", [0, 1], sets, workers=2)
+    finally:
+        stop.set()
+        other.join(timeout=30)
+    assert spawned.start_method == "spawn"
+    # a process of one thread (a fresh one: a test runner may run threads of its own) forks
+    script = ("import json, sys; from clusterspace.sim.sweep import run_sweep; "
+              f"r = run_sweep('paper-fig7', [0, 1], {sets!r}, workers=2); "
+              "json.dump({'start': r.start_method, 'rows': r.rows}, sys.stdout)")
+    done = subprocess.run([sys.executable, "-c", script], env=_env(), capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    forked = json.loads(done.stdout)
+    assert forked["start"] == "fork"
+    assert _same_rows(forked["rows"], spawned.rows)  # (floats through JSON: repr, exact)
+    monkeypatch.setenv("CLUSTERSPACE_SWEEP_START", "spawn")
+    asked = run_sweep("paper-fig7", [0, 1], sets, workers=2)
+    assert asked.start_method == "spawn" and asked.rows == spawned.rows
+    assert run_sweep("paper-fig7", [0], sets, workers=1).start_method == ""
+
+
 def test_a_failed_run_is_recorded_and_the_sweep_goes_on(monkeypatch, tmp_path):
     import clusterspace.sim.runner as runner
 

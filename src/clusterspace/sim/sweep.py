@@ -301,6 +301,9 @@ class SweepResult:
     batched engine did not, after a colon)."""
     ray_address: str = ""
     """The Ray cluster that ran the chunks (``engine="ray"``); empty: local processes."""
+    start_method: str = ""
+    """How the local worker processes were started: ``"fork"`` (from this process, once it
+    had loaded the engines), ``"spawn"`` (fresh processes) or empty (no worker processes)."""
 
     @property
     def parameters(self) -> list[str]:
@@ -502,6 +505,7 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
                 got, used = _run_chunk(p.scenario.model_dump_json(), p.index, chunk, engine)
                 take(got, p, used)
         else:
+            result.start_method = pool.start_method
             pool.collect(take)
     finally:
         if pool is not None:
@@ -514,15 +518,24 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
     return result
 
 
+#: Threads a fork may leave behind: the command line's Ctrl-C watchdog
+#: (:func:`clusterspace.cli.interrupt_watchdog`) waits on its own socket and holds no lock
+#: a worker takes.
+_FORK_SAFE_THREADS = frozenset({"clusterspace-interrupt"})
+
+
 def _fork_ok() -> bool:
-    """Whether workers may be forked from this process: a platform with ``fork`` and this
-    process running one thread (a fork copies no other thread, nor frees the locks they
-    hold, so a process with more threads gets spawned workers instead)."""
+    """Whether workers may be forked from this process: a platform with ``fork`` and no
+    thread running here but the main one (and :data:`_FORK_SAFE_THREADS`): a fork copies no
+    other thread, nor frees the locks they hold, so a process with other threads gets
+    spawned workers instead."""
     import multiprocessing
     import threading
 
+    others = [t for t in threading.enumerate()
+              if t is not threading.main_thread() and t.name not in _FORK_SAFE_THREADS]
     return ("fork" in multiprocessing.get_all_start_methods()
-            and threading.active_count() == 1
+            and threading.current_thread() is threading.main_thread() and not others
             and os.environ.get("CLUSTERSPACE_SWEEP_START", "") != "spawn")
 
 
@@ -652,6 +665,7 @@ def _ignore_interrupts() -> None:
     """A worker's start: Ctrl-C in a terminal reaches the whole process group, and the
     sweep's own process ends the workers (no traceback from each of them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.set_wakeup_fd(-1)  # (a forked worker's signals are not the command's watchdog's)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (now ignored, not held)
 
 
