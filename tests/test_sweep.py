@@ -107,14 +107,16 @@ def test_parallel_sweep_rows_equal_single_runs_of_the_same_point_and_seed():
 
 
 def _same_rows(a: list[dict], b: list[dict]) -> bool:
-    """Rows equal key by key and value by value (NaN equal to NaN; lists as JSON has them)."""
+    """Rows equal key by key and value by value (NaN equal to NaN; lists as JSON has them),
+    but for the wall-clock compute times (a batched run's share of its batch's wall time)."""
     def same(x, y):
         if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
             return True
         return json.dumps(x) == json.dumps(y)
 
     return len(a) == len(b) and all(
-        ra.keys() == rb.keys() and all(same(ra[k], rb[k]) for k in ra)
+        ra.keys() == rb.keys()
+        and all(same(ra[k], rb[k]) for k in ra if not k.startswith("compute_time."))
         for ra, rb in zip(a, b, strict=True))
 
 
@@ -144,7 +146,7 @@ def test_forked_and_spawned_workers_give_the_same_rows(monkeypatch):
     assert _same_rows(forked["rows"], spawned.rows)  # (floats through JSON: repr, exact)
     monkeypatch.setenv("CLUSTERSPACE_SWEEP_START", "spawn")
     asked = run_sweep("paper-fig7", [0, 1], sets, workers=2)
-    assert asked.start_method == "spawn" and asked.rows == spawned.rows
+    assert asked.start_method == "spawn" and _same_rows(asked.rows, spawned.rows)
     assert run_sweep("paper-fig7", [0], sets, workers=1).start_method == ""
 
 
