@@ -301,6 +301,9 @@ class SweepResult:
     batched engine did not, after a colon)."""
     ray_address: str = ""
     """The Ray cluster that ran the chunks (``engine="ray"``); empty: local processes."""
+    start_method: str = ""
+    """How the local worker processes were started: ``"fork"`` (from this process, once it
+    had loaded the engines), ``"spawn"`` (fresh processes) or empty (no worker processes)."""
 
     @property
     def parameters(self) -> list[str]:
@@ -459,6 +462,9 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
     tasks = [(p, chunk) for p in points for chunk in _chunks(seeds, size)]
     workers = min(workers, len(tasks))
     result = SweepResult(sc, points, seeds, workers=workers, ray_address=ray_address or "")
+    t0 = time.perf_counter()
+    # local workers start before the progress bar: forked ones must not inherit its thread
+    pool = _Workers(tasks, workers, engine) if ray_address is None and workers > 1 else None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -468,7 +474,6 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
         if ray_address is not None:
             bar.write(f"sweep {sc.name}: {len(tasks)} task(s) on the Ray cluster at "
                       f"{ray_address}", file=sys.stderr)
-    t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
 
     def take(got: list[dict[str, Any]], point: SweepPoint, used: str) -> None:
@@ -500,8 +505,11 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
                 got, used = _run_chunk(p.scenario.model_dump_json(), p.index, chunk, engine)
                 take(got, p, used)
         else:
-            _run_parallel(tasks, workers, take, engine)
+            result.start_method = pool.start_method
+            pool.collect(take)
     finally:
+        if pool is not None:
+            pool.close()
         if bar is not None:
             bar.close()
     result.wall_s = time.perf_counter() - t0
@@ -510,64 +518,133 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
     return result
 
 
-def _run_parallel(tasks: list[tuple[SweepPoint, list[int]]], workers: int,
-                  take: Callable[[list[dict[str, Any]], SweepPoint, str], None],
-                  engine: str = "auto") -> None:
-    """The tasks on ``workers`` fresh processes (spawned: no threads or locks of this process
-    are inherited) that take them from one queue; results taken as they finish.
+#: Threads a fork may leave behind: the command line's Ctrl-C watchdog
+#: (:func:`clusterspace.cli.interrupt_watchdog`) waits on its own socket and holds no lock
+#: a worker takes.
+_FORK_SAFE_THREADS = frozenset({"clusterspace-interrupt"})
+
+
+def _fork_ok() -> bool:
+    """Whether workers may be forked from this process: a platform with ``fork`` and no
+    thread running here but the main one (and :data:`_FORK_SAFE_THREADS`): a fork copies no
+    other thread, nor frees the locks they hold, so a process with other threads gets
+    spawned workers instead."""
+    import multiprocessing
+    import threading
+
+    others = [t for t in threading.enumerate()
+              if t is not threading.main_thread() and t.name not in _FORK_SAFE_THREADS]
+    return ("fork" in multiprocessing.get_all_start_methods()
+            and threading.current_thread() is threading.main_thread() and not others
+            and os.environ.get("CLUSTERSPACE_SWEEP_START", "") != "spawn")
+
+
+def _warm(tasks: list[tuple[SweepPoint, list[int]]], engine: str) -> None:
+    """Load in this process what every forked worker needs: the modules of both engines and
+    the first grid point's batched plan (numba's compiled kernels load once here, not once
+    per worker; the other points' plans are built by the workers, in parallel)."""
+    import clusterspace.sim.runner  # noqa: F401 (the per-run engine's modules)
+
+    if engine in ("auto", "batched") and tasks:
+        p = tasks[0][0]
+        _plan(p.scenario.model_dump_json(), p.scenario)
+
+
+class _Workers:
+    """The tasks on ``workers`` local processes that take them from one queue; results are
+    taken as they finish (:meth:`collect`).
+
+    The workers are forked once this process has loaded the engines and the first grid
+    point's plan (:func:`_warm`), so they start at once, sharing its compiled kernels; when
+    forking is not safe (:func:`_fork_ok`) they are spawned, fresh processes that load
+    everything themselves. ``CLUSTERSPACE_SWEEP_START=spawn`` asks for spawned ones.
 
     A plain pool of processes and queues rather than ``ProcessPoolExecutor``: on Ctrl-C (or
     any exception here) the workers are terminated and the queues abandoned at once, where an
     executor's shutdown can wait forever on workers killed half way.
     """
-    import multiprocessing
-    import queue as queues
 
-    ctx = multiprocessing.get_context("spawn")
-    todo: Any = ctx.Queue()
-    done: Any = ctx.Queue()
-    for k, (p, chunk) in enumerate(tasks):
-        todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
-    for _ in range(workers):
-        todo.put(None)  # one stop sign each
-    procs = [ctx.Process(target=_worker, args=(todo, done), daemon=True,
-                         name=f"clusterspace-sweep-{w}") for w in range(workers)]
-    # the workers start with SIGINT blocked (inherited through fork and exec), so a Ctrl-C
-    # during their start-up cannot interrupt their imports half way; here it waits and is
-    # delivered after (they ignore it once started: the sweep's own process ends them)
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        for proc in procs:
-            proc.start()
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    try:
-        remaining = len(tasks)
-        while remaining:
-            try:
-                k, rows, used = done.get(timeout=0.5)
-            except queues.Empty:
-                if not any(proc.is_alive() for proc in procs):
-                    codes = [proc.exitcode for proc in procs]
-                    raise RuntimeError(f"sweep: every worker process ended with {remaining} "
-                                       f"chunk(s) of runs not done (exit codes {codes})") from None
+    def __init__(self, tasks: list[tuple[SweepPoint, list[int]]], workers: int,
+                 engine: str = "auto") -> None:
+        import multiprocessing
+
+        self.tasks = tasks
+        self.finished = False  # (every task's rows taken: the queues are drained)
+        self.procs: list[Any] = []
+        forked = _fork_ok()
+        if forked:
+            _warm(tasks, engine)
+        self.start_method = "fork" if forked else "spawn"
+        ctx = multiprocessing.get_context(self.start_method)
+        self.todo: Any = ctx.Queue()
+        self.done: Any = ctx.Queue()
+        self.procs = [ctx.Process(target=_worker, args=(self.todo, self.done), daemon=True,
+                                  name=f"clusterspace-sweep-{w}") for w in range(workers)]
+        # the workers start with SIGINT blocked (inherited through fork and exec), so a
+        # Ctrl-C during their start-up cannot interrupt their imports half way; here it waits
+        # and is delivered after (they ignore it once started: the sweep's own process ends
+        # them)
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            for proc in self.procs:
+                proc.start()
+        except BaseException:
+            self.close(terminate=True)
+            raise
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        # (queued once the workers are started: the queue's feeder thread starts with the
+        # first item, and a fork must not find it running)
+        for k, (p, chunk) in enumerate(tasks):
+            self.todo.put((k, p.scenario.model_dump_json(), p.index, chunk, engine))
+        for _ in range(workers):
+            self.todo.put(None)  # one stop sign each
+
+    def collect(self, take: Callable[[list[dict[str, Any]], SweepPoint, str], None]) -> None:
+        """Every task's rows, given to ``take`` as they arrive."""
+        import queue as queues
+
+        try:
+            remaining = len(self.tasks)
+            while remaining:
+                try:
+                    k, rows, used = self.done.get(timeout=0.5)
+                except queues.Empty:
+                    if not any(proc.is_alive() for proc in self.procs):
+                        codes = [proc.exitcode for proc in self.procs]
+                        raise RuntimeError(
+                            f"sweep: every worker process ended with {remaining} chunk(s) of "
+                            f"runs not done (exit codes {codes})") from None
+                    continue
+                if isinstance(rows, BaseException):
+                    raise rows  # (an engine asked for that cannot run a point)
+                take(rows, self.tasks[k][0], used)
+                remaining -= 1
+            self.finished = True
+        except BaseException:
+            self.close(terminate=True)
+            raise
+
+    def close(self, terminate: bool = False) -> None:
+        """End the workers (at once with ``terminate``, or when their tasks are not all
+        done) and close the queues."""
+        terminate = terminate or not self.finished
+        for proc in self.procs:
+            if terminate and proc.pid is not None:
+                proc.terminate()
+        for proc in self.procs:
+            if proc.pid is None:
                 continue
-            if isinstance(rows, BaseException):
-                raise rows  # (an engine asked for that cannot run a point)
-            take(rows, tasks[k][0], used)
-            remaining -= 1
-    except BaseException:
-        for proc in procs:
-            proc.terminate()
-        raise
-    finally:
-        for proc in procs:
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.kill()
-        for q in (todo, done):
-            q.cancel_join_thread()  # (never wait at exit to flush what no one will read)
+        for q in (self.todo, self.done):
             q.close()
+            if terminate:
+                q.cancel_join_thread()  # (never wait at exit to flush what no one will read)
+            else:
+                q.join_thread()  # (every item was read: its feeder thread ends at once)
+        self.procs = []
 
 
 def _worker(todo: Any, done: Any) -> None:
@@ -588,13 +665,69 @@ def _ignore_interrupts() -> None:
     """A worker's start: Ctrl-C in a terminal reaches the whole process group, and the
     sweep's own process ends the workers (no traceback from each of them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.set_wakeup_fd(-1)  # (a forked worker's signals are not the command's watchdog's)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (now ignored, not held)
 
 
 def write_sweep(result: SweepResult, folder: str | Path) -> None:
     """Write a sweep's ``runs.csv`` (and ``runs.parquet`` with pyarrow), ``summary.json``,
-    ``sweep.png`` and ``distributions.png`` into ``folder`` (which must exist)."""
+    ``sweep.png`` and ``distributions.png`` into ``folder`` (which must exist).
+
+    The plots are drawn in forked processes while the tables are written, where forking is
+    safe (:func:`_fork_ok`); else one after the other, here."""
     folder = Path(folder)
+    plots = [(_plot_sweep, folder / "sweep.png"),
+             (_plot_distributions, folder / "distributions.png")]
+    painters = _start_plots(result, plots) if _fork_ok() else []
+    try:
+        _write_tables(result, folder)
+        if not painters:
+            for plot, path in plots:
+                plot(result, path)
+        for proc, (_, path) in zip(painters, plots, strict=False):
+            proc.join()
+            if proc.exitcode:
+                raise RuntimeError(f"sweep: drawing {path.name} failed (its process ended "
+                                   f"with exit code {proc.exitcode}; its error is above)")
+    finally:
+        for proc in painters:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+
+
+def _start_plots(result: SweepResult, plots: list[tuple[Callable[..., None], Path]]
+                 ) -> list[Any]:
+    """Each plot drawn in a process forked from this one (they share ``result`` and the
+    imported matplotlib), while this one writes the tables: on two cores the plots take
+    the time of the longer one, not of both."""
+    import multiprocessing
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    ctx = multiprocessing.get_context("fork")
+    procs = [ctx.Process(target=_draw, args=(plot, result, path), daemon=True,
+                         name=f"clusterspace-sweep-{path.stem}") for plot, path in plots]
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # (as the workers: see there)
+    try:
+        for proc in procs:
+            proc.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return procs
+
+
+def _draw(plot: Callable[..., None], result: SweepResult, path: Path) -> None:
+    """A plot's process: draw it (a Ctrl-C ends it through the sweep's own process)."""
+    _ignore_interrupts()
+    plot(result, path)
+
+
+def _write_tables(result: SweepResult, folder: Path) -> None:
+    """``runs.csv`` (and ``runs.parquet``), ``summary.json`` and ``scenario.json``."""
     head = ["point", "seed", *result.parameters, "error"]
     metrics = sorted({k for r in result.rows for k in r} - set(head))
     cols = head + metrics
@@ -613,8 +746,6 @@ def write_sweep(result: SweepResult, folder: str | Path) -> None:
         pq.write_table(table, folder / "runs.parquet")
     (folder / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
     (folder / "scenario.json").write_text(result.scenario.model_dump_json(indent=2))
-    _plot_sweep(result, folder / "sweep.png")
-    _plot_distributions(result, folder / "distributions.png")
 
 
 def _cell(v: Any) -> Any:
@@ -641,6 +772,20 @@ def _label(path: str) -> str:
     if len(heads) == 1 and "" not in heads:
         return f"{heads.pop()}.{{{','.join(f.rpartition('.')[2] for f in fields)}}}"
     return " + ".join(fields)
+
+
+def _plain_log_labels(axis: Any) -> None:
+    """A log axis labelled in plain numbers (``0.02``, ``1e-05``) rather than matplotlib's
+    default ``10^k`` mathtext: the same ticks, without the mathtext parser, which took most
+    of the time of writing a sweep's plots (seconds per plot)."""
+    from matplotlib.ticker import LogFormatter
+
+    class PlainLog(LogFormatter):  # LogFormatter's choice of ticks to label, written %.3g
+        def __call__(self, x: float, pos: int | None = None) -> str:
+            return f"{x:.3g}" if super().__call__(x, pos) else ""
+
+    axis.set_major_formatter(PlainLog(labelOnlyBase=False))
+    axis.set_minor_formatter(PlainLog(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
 
 
 def _plot_sweep(result: SweepResult, path: Path) -> None:
@@ -691,7 +836,10 @@ def _plot_sweep(result: SweepResult, path: Path) -> None:
                 xv = x[np.isfinite(x)]
                 if xv.size and xv.min() > 0 and xv.max() / xv.min() >= 10:
                     ax.set_xscale("log")  # (values spread over decades, as gains and noises)
-            ax.set_yscale("log" if np.nanmin(y, initial=np.inf) > 0 else "linear")
+                    _plain_log_labels(ax.xaxis)
+            if np.nanmin(y, initial=np.inf) > 0:
+                ax.set_yscale("log")
+                _plain_log_labels(ax.yaxis)
             ax.set_xlabel(_label(p))
             ax.set_ylabel(f"{v} MSE true")
             ax.grid(alpha=0.3)
@@ -722,7 +870,9 @@ def _plot_distributions(result: SweepResult, path: Path) -> None:
             y = y[np.isfinite(y)]
             if y.size:
                 label = ", ".join(f"{a}={b}" for a, b in p.values.items()) or "all runs"
-                ax.hist(y, bins=min(30, max(5, y.size // 4)), alpha=0.5, label=label)
+                # (one filled outline a histogram: drawn as one patch, not one a bin)
+                ax.hist(y, bins=min(30, max(5, y.size // 4)), histtype="stepfilled",
+                        alpha=0.5, label=label)
         ax.set_xlabel(f"{v} MSE true")
         ax.set_ylabel("runs")
         ax.grid(alpha=0.3)
