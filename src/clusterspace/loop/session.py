@@ -191,6 +191,10 @@ class Session:
         self.t0 = float(t0)
         self.tick = 0
         self._state = controller.initial_state()
+        # the estimate-to-command part as one compiled call where the parts allow it
+        # (FusedServoTick), rebuilt when a part is replaced; its controller state when active
+        self._servo: Any = None
+        self._servo_parts: tuple = ()
         self._hold_reason: str | None = None
         self._closed = False
         self._zero_cmd = np.zeros((cluster.n, self.command_size))
@@ -284,19 +288,117 @@ class Session:
         t = self.t0 + self.tick * self.dt  # self.t, inlined
         cl = self.cluster
         plant = self.plant
-        estimator = self.estimator
         measurements = plant.sense(t)
         true = plant.true_poses()
         R_true = None if true is None else _flat(true)
 
         c0 = time.perf_counter()
+        servo = self._fused_servo()
+        if servo is not None:
+            R_hat, C_hat, C_des, dC_des, reason, dR, condition, saturated = self._fused_part(
+                servo, t, measurements)
+        else:
+            R_hat, C_hat, C_des, dC_des, reason, dR, condition, saturated = self._parts(
+                t, measurements)
+        commands = self._zero_cmd
+        if not reason:
+            poses = R_hat.reshape(cl.n, -1)
+            dR_robot = np.asarray(dR).reshape(cl.n, -1)
+            commands = np.asarray(self.adapter(poses, dR_robot), float)
+            if commands.shape != self._zero_cmd.shape:
+                raise ValueError(
+                    f"adapter: expected robot commands of shape {self._zero_cmd.shape} "
+                    f"(n, len(command_names)), got {commands.shape}")
+        if reason:
+            # Zero commands; reset the controller so it resumes without a kick.
+            if servo is not None:
+                servo.reset()
+            else:
+                self._state = self.controller.initial_state()
+        compute = time.perf_counter() - c0
+        if self._commanded is not None:
+            self._commanded.command(t, commands)
+
+        plant.actuate(t, commands)
+        self.tick += 1
+        plant.advance(self.t0 + self.tick * self.dt)
+        # The record owns its arrays: copies of anything the loop's parts may reuse or mutate
+        # (constant setpoints, the zero buffers).
+        return TickRecord._of(
+            t, R_true, R_hat, C_hat, C_des.copy(), dC_des.copy(), _vector_copy(dR),
+            _array_copy(commands), condition, bool(reason), reason, compute,
+            saturated, cl,
+        )
+
+    def _fused_servo(self) -> Any:
+        """The :class:`~clusterspace.loop.servo.FusedServoTick` of the current parts, or None
+        where they (or a reactive motion, which must see each estimate) need the parts' path.
+        The controller's state passes between the two paths when that changes."""
+        parts = (self.estimator, self.cluster, self.controller, self._observe)
+        held = self._servo_parts
+        if len(held) == 4 and all(a is b for a, b in zip(parts, held, strict=True)):
+            return self._servo
+        from clusterspace.loop.servo import FusedServoTick
+
+        if self._servo is not None:  # the state goes on where the ticks go on
+            self._state = self._servo.state()
+        servo = None
+        if self._observe is None and FusedServoTick.applies(*parts[:3]):
+            servo = FusedServoTick(*parts[:3], self.dt)
+            servo.set_state(self._state)
+        self._servo, self._servo_parts = servo, parts
+        return servo
+
+    def _fused_part(self, servo: Any, t: float, measurements: Any) -> tuple:
+        """:meth:`_parts` as one compiled call (:class:`~clusterspace.loop.servo.FusedServoTick`),
+        the same results; the parts say why where the tick stops early."""
+        from clusterspace.loop import servo as sv
+
+        C_des, dC_des = self._evaluate(self._desired, t, check_finite=False)
+        latched = self._hold_reason  # read once: hold() may come from another thread
+        stage, out, code, kappa, _scale, sat, _guard = servo(
+            t, measurements, C_des, dC_des, latched is None)
+        R_hat = C_hat = None
+        reason = ""
+        condition = _NAN
+        saturated = False
+        dR = self._zero_dR
+        if stage >= sv.UNFIT:
+            R_hat = out[sv.R_HAT].copy()  # the record's own (not a view of the whole output)
+        if stage <= sv.UNFIT:
+            why = self.estimator.fault(t)
+            reason = NO_FRESH_INPUT if why is None else f"{NO_FRESH_INPUT}: {why}"
+        elif stage == sv.NO_KIN:
+            try:
+                self.cluster.forward(R_hat)  # raises, saying why
+                raise AssertionError("unreachable: KIN refused a pose cluster.forward took")
+            except SingularConfigurationError:
+                reason = SINGULAR_ESTIMATE
+        else:
+            C_hat = out[sv.C_HAT].copy()
+        if latched is not None:
+            reason = latched
+        elif stage == sv.CONTROLLED:
+            condition = float(kappa)
+            saturated = bool(sat)
+            why = sv.REASONS[code]
+            if why in ("no input", "singular"):
+                reason = f"controller: {why}"
+            else:
+                dR = out[sv.CONTROL]
+        return R_hat, C_hat, C_des, dC_des, reason, dR, condition, saturated
+
+    def _parts(self, t: float, measurements: Any) -> tuple:
+        """Estimate, KIN and controller step of a tick, part by part: ``(R_hat, C_hat, C_des,
+        dC_des, reason, dR, condition, saturated)``."""
+        cl = self.cluster
+        estimator = self.estimator
         R_hat = estimator.update(t, measurements)
         reason = ""
         C_hat = None
         condition = _NAN
         saturated = False
         dR = self._zero_dR
-        commands = self._zero_cmd
         ready = bool(estimator.ready)
         why = estimator.fault(t)
         fresh = why is None and ready and R_hat is not None
@@ -332,31 +434,7 @@ class Session:
                 # J^-1): report it like any other forced stop.
                 reason = f"controller: {why}"
                 dR = self._zero_dR
-            else:
-                poses = R_hat.reshape(cl.n, -1)
-                dR_robot = np.asarray(dR).reshape(cl.n, -1)
-                commands = np.asarray(self.adapter(poses, dR_robot), float)
-                if commands.shape != self._zero_cmd.shape:
-                    raise ValueError(
-                        f"adapter: expected robot commands of shape {self._zero_cmd.shape} "
-                        f"(n, len(command_names)), got {commands.shape}")
-        if reason:
-            # Zero commands; reset the controller so it resumes without a kick.
-            self._state = self.controller.initial_state()
-        compute = time.perf_counter() - c0
-        if self._commanded is not None:
-            self._commanded.command(t, commands)
-
-        plant.actuate(t, commands)
-        self.tick += 1
-        plant.advance(self.t0 + self.tick * self.dt)
-        # The record owns its arrays: copies of anything the loop's parts may reuse or mutate
-        # (constant setpoints, the zero buffers).
-        return TickRecord._of(
-            t, R_true, R_hat, C_hat, C_des.copy(), dC_des.copy(), _vector_copy(dR),
-            _array_copy(commands), condition, bool(reason), reason, compute,
-            saturated, cl,
-        )
+        return R_hat, C_hat, C_des, dC_des, reason, dR, condition, saturated
 
     def run(self, ticks: int, callback: Callable[[TickRecord], None] | None = None) -> list:
         """Run ``ticks`` servo ticks; returns their records (``callback`` sees each one)."""
