@@ -1,8 +1,9 @@
 """Time one control tick for 3 robots (estimate, KIN, law, J^-1, monitor, limits) against a naive
 implementation of the same tick, both in this process, alternated.
 
-**Ours**: the paper-fig7 session's estimator (``est.update``), ``cluster.forward`` and
-:meth:`ClusterController.step` (PID law with feed-forward, cluster-rate limit, J^-1 through the
+**Ours**: what the paper-fig7 session runs between sensing and actuating, one compiled call
+(:class:`clusterspace.loop.servo.FusedServoTick`): its raw estimator's update and health check,
+KIN and the controller's step (PID law with feed-forward, cluster-rate limit, J^-1 through the
 ``"exact"`` strategy with its condition-number monitor and guard, robot speed limits,
 anti-windup), on the measurement batches a real paper-fig7 run saw, tick by tick.
 
@@ -12,8 +13,9 @@ each robot in a dict, forward kinematics and J^-1 of ``triangle3`` from ``sympy.
 for the guard, and the robot speed limit in a Python loop.
 
 The two run in alternating passes over the same batches (machine load hits both alike). Prints
-the medians, p99s and the ratio, and writes them to JSON; a separate pass times our tick's stages
-(estimate, KIN, controller step) one by one.
+the medians, p99s and the ratio, and writes them to JSON; a separate pass times the same tick
+part by part through the public calls (``est.update``, ``est.fault``, ``cluster.forward``,
+:meth:`ClusterController.step`), stage by stage.
 
 Usage::
 
@@ -32,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 import clusterspace as cs
+from clusterspace.loop.servo import FusedServoTick
 from clusterspace.scenario.schema import load_scenario
 from clusterspace.sim import build_session
 
@@ -54,22 +57,17 @@ def record_batches(scenario: str = "paper-fig7") -> list[tuple[float, list]]:
 
 
 def our_tick(scenario: str = "paper-fig7"):
-    """``tick(t, meas)`` of a fresh session's estimator, KIN and controller; and its motion."""
+    """``tick(t, meas, C_des, dC_des)`` of a fresh session's fused servo tick (estimate, health
+    check, KIN, controller step); its motion and its controller."""
     s = build_session(scenario)
-    est, cl, ctrl, dt = s.estimator, s.cluster, s.controller, s.dt
-    box = [ctrl.initial_state()]
-
-    def tick(t, meas, C_des, dC_des):
-        R_hat = est.update(t, meas)
-        if est.ready:
-            _, box[0], _ = ctrl.step(box[0], cl.forward(R_hat), C_des, dC_des, dt)
-
-    return tick, s.desired, ctrl
+    servo = FusedServoTick(s.estimator, s.cluster, s.controller, s.dt)
+    return servo, s.desired, s.controller
 
 
 def our_stages(tick_parts, motion, batches) -> dict[str, float]:
-    """Median time of each stage of our tick (estimate, KIN, controller step), us: a separate
-    pass, so that the timers do not touch the whole-tick figures."""
+    """Median time of each stage of our tick called part by part (estimate with its health
+    check, KIN, controller step), us, and of their sum: a separate pass, so that the timers do
+    not touch the whole-tick figures."""
     est, cl, ctrl, dt = tick_parts
     state = ctrl.initial_state()
     perf = time.perf_counter
@@ -78,9 +76,9 @@ def our_stages(tick_parts, motion, batches) -> dict[str, float]:
         C_des, dC_des = motion(t)
         t0 = perf()
         R_hat = est.update(t, meas)
-        t1 = perf()
-        if not est.ready:
+        if not est.ready or est.fault(t) is not None:
             continue
+        t1 = perf()
         C = cl.forward(R_hat)
         t2 = perf()
         _, state, _ = ctrl.step(state, C, C_des, dC_des, dt)
@@ -88,8 +86,9 @@ def our_stages(tick_parts, motion, batches) -> dict[str, float]:
         t_est.append(t1 - t0)
         t_kin.append(t2 - t1)
         t_step.append(t3 - t2)
+    t_all = np.add(np.add(t_est, t_kin), t_step)
     return {k: float(np.median(v) * 1e6) for k, v in
-            (("estimate", t_est), ("kin", t_kin), ("step", t_step))}
+            (("estimate", t_est), ("kin", t_kin), ("step", t_step), ("sum", t_all))}
 
 
 def naive_tick(ctrl):
@@ -193,7 +192,7 @@ def main() -> None:
     print(f"  naive  median {res['naive_median_us']:7.1f} us   p99 {res['naive_p99_us']:7.1f} us"
           "   (sympy lambdify KIN and J^-1, numpy.linalg.cond)")
     print(f"  ratio  {res['ratio_naive_over_ours']:.1f}x")
-    print("  ours by stage (separate pass), median: "
+    print("  ours part by part (separate pass), median: "
           + ", ".join(f"{k} {v:.1f} us" for k, v in stages.items())
           + f"; controller step fused: {res['fused_tick']}")
     args.out.write_text(json.dumps(res, indent=2) + "\n")
