@@ -1513,6 +1513,9 @@ def _packed(batches: list[MeasurementBatch]) -> tuple[NDArray, NDArray] | None:
 
 
 _NO_BATCHES = (np.zeros((0, 3)), np.zeros(0))
+# each fused kind's code in the packed head and its values per row
+_CODE_WIDTH = {kind: (float(code), _WIDTH[kind]) for kind, code in _KIND_CODE.items()
+               if kind in _WIDTH}
 
 
 def _packed_measurements(measurements: Measurements) -> tuple[NDArray, NDArray] | None:
@@ -1521,10 +1524,34 @@ def _packed_measurements(measurements: Measurements) -> tuple[NDArray, NDArray] 
     as it is, without the regrouping pass; anything else goes through
     :func:`~clusterspace.models.sensors.batches_of` first."""
     if type(measurements) is list:
-        batch = MeasurementBatch
-        for b in measurements:
-            if type(b) is not batch:
-                break
-        else:  # (batches of other kinds, a field sample's, are for other readers)
-            return _packed([b for b in measurements if b.kind in _WIDTH])
+        packed = _packed_batch_list(measurements)
+        if packed is not False:
+            return packed
     return _packed(batches_of(measurements, _WIDTH))
+
+
+def _packed_batch_list(measurements: list) -> tuple[NDArray, NDArray] | bool | None:
+    """:func:`_packed` of a list of batches in one pass (the servo loop's case, every tick),
+    or False when the list holds anything but batches. Batches of other kinds (a field
+    sample's) are left to other readers."""
+    head: list[tuple[float, float, int]] = []
+    body: list[NDArray] = []
+    kinds = _CODE_WIDTH
+    for b in measurements:
+        if type(b) is not MeasurementBatch:
+            return False
+        kind = kinds.get(b.kind)
+        if kind is None:
+            continue
+        r, x = b.robot, b.values
+        m = r.size
+        if not m:
+            continue
+        if r.dtype.kind not in "iu" or r.ndim != 1 or x.shape != (m, kind[1]):
+            return None
+        head.append((kind[0], b.t, m))
+        body.append(r)
+        body.append(x.reshape(-1))
+    if not head:
+        return _NO_BATCHES
+    return np.array(head), np.concatenate(body, dtype=float, casting="unsafe")
