@@ -190,11 +190,10 @@ class Session:
         self.dt = 1.0 / self.servo_rate_hz
         self.t0 = float(t0)
         self.tick = 0
-        self._state = controller.initial_state()
         # the estimate-to-command part as one compiled call where the parts allow it
-        # (FusedServoTick), rebuilt when a part is replaced; its controller state when active
-        self._servo: Any = None
-        self._servo_parts: tuple = ()
+        # (FusedServoTick), rebuilt when a part is replaced; it holds the controller's state
+        # while it is active (``_state`` reads it there)
+        self._state = controller.initial_state()
         self._hold_reason: str | None = None
         self._closed = False
         self._zero_cmd = np.zeros((cluster.n, self.command_size))
@@ -207,6 +206,19 @@ class Session:
         self.membership: Any = None
         """A :class:`~clusterspace.loop.membership.Membership` (robots leaving and joining),
         or None: every robot of the plant is in the cluster."""
+
+    @property
+    def _state(self) -> Any:
+        """The controller's state (a copy while the fused servo tick holds it)."""
+        servo = self._servo
+        return self._parts_state if servo is None else servo.state()
+
+    @_state.setter
+    def _state(self, state: Any) -> None:
+        # (a fused servo tick is rebuilt from it on the next tick: the state given may be
+        # for the next tick's parts, a member cluster's controller)
+        self._parts_state = state
+        self._servo, self._servo_parts = None, ()
 
     # ---------------------------------------------------------------------- time
     @property
@@ -340,13 +352,12 @@ class Session:
             return self._servo
         from clusterspace.loop.servo import FusedServoTick
 
-        if self._servo is not None:  # the state goes on where the ticks go on
-            self._state = self._servo.state()
+        state = self._state  # the state goes on where the ticks go on
         servo = None
         if self._observe is None and FusedServoTick.applies(*parts[:3]):
             servo = FusedServoTick(*parts[:3], self.dt)
-            servo.set_state(self._state)
-        self._servo, self._servo_parts = servo, parts
+            servo.set_state(state)
+        self._servo, self._servo_parts, self._parts_state = servo, parts, state
         return servo
 
     def _fused_part(self, servo: Any, t: float, measurements: Any) -> tuple:
