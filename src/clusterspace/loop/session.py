@@ -193,6 +193,8 @@ class Session:
         # the estimate-to-command part as one compiled call where the parts allow it
         # (FusedServoTick), rebuilt when a part is replaced; it holds the controller's state
         # while it is active (``_state`` reads it there)
+        self._servo: Any = None
+        self._servo_parts: tuple = ()
         self._state = controller.initial_state()
         self._hold_reason: str | None = None
         self._closed = False
@@ -218,7 +220,8 @@ class Session:
         # (a fused servo tick is rebuilt from it on the next tick: the state given may be
         # for the next tick's parts, a member cluster's controller)
         self._parts_state = state
-        self._servo, self._servo_parts = None, ()
+        if self._servo is not None:
+            self._servo, self._servo_parts = None, ()
 
     # ---------------------------------------------------------------------- time
     @property
