@@ -65,9 +65,17 @@ def build_session(scenario: Scenario | str | Path, plant: Plant | None = None) -
     return build(sc, build_plant(sc) if plant is None else plant)
 
 
+#: The simulation engines of :func:`simulate`.
+ENGINES = ("session", "batch", "auto")
+#: Batch plans kept by :func:`simulate` for its batched engine, by scenario (seed aside: a
+#: plan serves every seed), most recent last.
+_PLANS: dict[str, Any] = {}
+_PLANS_KEPT = 8
+
+
 def simulate(
     scenario: Scenario | str | Path, *, progress: bool = False, seed: int | None = None,
-    logs: Path | None = None,
+    logs: Path | None = None, engine: str = "session",
 ) -> tuple[Recording, dict[str, Any], Any]:
     """Simulate a scenario.
 
@@ -82,6 +90,18 @@ def simulate(
     logs : Path, optional
         A folder to stream ``timeseries.csv`` and ``log.mcap`` into as the run goes (memory
         stays bounded by the compact recording, about 0.6 KB a tick for three robots).
+    engine : {"session", "batch", "auto"}
+        ``"session"`` (the reference): the servo loop of :class:`~clusterspace.loop.Session`
+        tick by tick in Python. ``"batch"``: the same loop as one compiled kernel
+        (:mod:`clusterspace.sim.batch`, a batch of one run), for a scenario that
+        :func:`~clusterspace.sim.batch.batch_support` accepts (else ``ValueError`` saying
+        why) and without ``progress`` or ``logs``; some 10x faster in the steady state of a
+        process, with the same trajectory, commands and metrics (bit for bit on the machines
+        tested), but each held tick's reason only in short (``"no fresh input"``, not which
+        robot lacked what) and each tick's compute time the kernel's time shared over the
+        ticks. A process's first batched run of a cluster loads the compiled kernel (about
+        0.2 s), or compiles it on a machine's first run (tens of seconds). ``"auto"``: the
+        batched engine where it applies, else the session.
 
     Returns
     -------
@@ -90,11 +110,24 @@ def simulate(
     metrics : dict
         What ``metrics.json`` holds.
     session : Session
-        The (closed) session, for its cluster and parts.
+        The (closed) session, for its cluster and parts (the batched engine builds it and
+        closes it unstepped: its parts hold their initial state).
     """
+    if engine not in ENGINES:
+        raise ValueError(f"engine: expected one of {', '.join(map(repr, ENGINES))}, "
+                         f"got {engine!r}")
     sc = as_scenario(scenario)
     if seed is not None:
         sc = sc.model_copy(update={"seed": int(seed)})
+    if engine != "session":
+        if progress or logs is not None:
+            if engine == "batch":
+                raise ValueError("engine: 'batch' runs without progress or logs; use "
+                                 "'session' or 'auto' for a run that streams them")
+        else:
+            batched = _simulate_batched(sc, strict=engine == "batch")
+            if batched is not None:
+                return batched
     session = build_session(sc)
     n = sc.n_ticks
     buf = RecordingBuffer(session.cluster.size, capacity=min(n, 4096))  # grows by doubling
@@ -130,6 +163,36 @@ def simulate(
         session.close()
     rec, metrics = score(sc, buf, session)
     return rec, dynamic_metrics(sc, metrics, session.plant), session
+
+
+def _simulate_batched(
+    sc: Scenario, *, strict: bool,
+) -> tuple[Recording, dict[str, Any], Any] | None:
+    """:func:`simulate` of ``sc`` on the batched engine, or None for the session to run it:
+    a scenario the engine does not support (``ValueError`` when ``strict``), or a run it
+    could not finish (its state left what the kernel handles)."""
+    from clusterspace.sim.batch import BatchPlan, batch_support
+
+    key = sc.model_copy(update={"seed": 0}).model_dump_json()
+    plan = _PLANS.pop(key, None)
+    session = build_session(sc)
+    session.close()
+    if plan is None:
+        why = batch_support(sc, session)
+        if why is not None:
+            if strict:
+                raise ValueError(f"engine: the batched engine cannot run {sc.name!r}: {why}")
+            return None
+        plan = BatchPlan.build(sc)
+    _PLANS[key] = plan  # (re)inserted last: the most recently used
+    while len(_PLANS) > _PLANS_KEPT:
+        del _PLANS[next(iter(_PLANS))]
+    out = plan.run([sc.seed])
+    rec = plan.recordings(out)[0]
+    if rec is None:
+        return None
+    rec, metrics = score(sc, rec, session)
+    return rec, metrics, session
 
 
 def dynamic_metrics(sc: Scenario, metrics: dict[str, Any], plant: Any) -> dict[str, Any]:
