@@ -17,7 +17,9 @@ Usage::
     PYTHONPATH=src python benchmarks/bench_sim.py [--repeats 3] [--out benchmarks/bench_sim.json]
 
 ``simulate("paper-fig7")``, the public path (the loop, the compact recording and the
-metrics), is timed the same way. Prints the figures and writes them to JSON. Timings on a
+metrics), is timed the same way, on its reference engine (the session, tick by tick) and with
+``engine="auto"`` (the batched engine: the same loop as one compiled kernel, a batch of one
+run), each with its CPU time beside the wall time. Prints the figures and writes them to JSON. Timings on a
 shared machine vary with its load: compare the figures with their baseline, measured in the
 same run.
 """
@@ -58,22 +60,25 @@ def sim_speed(repeats: int, **plant_options) -> dict:
             "speed_x_real_time": sim_t / best}
 
 
-def simulate_speed(repeats: int) -> dict:
-    """Simulated seconds per wall second of ``clusterspace.sim.simulate("paper-fig7")``, the
-    public path (building the session, the loop, the compact recording and the metrics),
-    best of ``repeats``."""
+def simulate_speed(repeats: int, engine: str = "session") -> dict:
+    """Simulated seconds per wall second of ``clusterspace.sim.simulate("paper-fig7",
+    engine=engine)``, the public path (building the session, the loop, the compact recording
+    and the metrics), best of ``repeats``; with the CPU time of each run (``process_time``:
+    on a shared machine, less affected by descheduling than the wall time)."""
     from clusterspace.sim import simulate
 
     sc = load_scenario("paper-fig7")
-    simulate(sc)  # load the compiled parts first
-    walls = []
+    simulate(sc, engine=engine)  # load the compiled parts (and keep the batch plan) first
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        simulate(sc)
+        t0, c0 = time.perf_counter(), time.process_time()
+        simulate(sc, engine=engine)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
     sim_t = sc.n_ticks / sc.servo_rate_hz
-    return {"simulated_s": sim_t, "wall_s_best": min(walls), "wall_s_all": walls,
-            "speed_x_real_time": sim_t / min(walls)}
+    return {"engine": engine, "simulated_s": sim_t, "wall_s_best": min(walls),
+            "wall_s_all": walls, "speed_x_real_time": sim_t / min(walls),
+            "cpu_s_best": min(cpus), "speed_x_real_time_cpu": sim_t / min(cpus)}
 
 
 _FIRST_RUN = """
@@ -112,6 +117,7 @@ def main() -> None:
     speed = sim_speed(args.repeats)
     speed["rollout_backend"] = build_plant("paper-fig7")._rollout(0.005, 20).backend
     public = simulate_speed(args.repeats)
+    batched = simulate_speed(args.repeats, engine="auto")
     numpy_rollout = sim_speed(args.repeats, backend="numpy")
     base = sim_speed(args.repeats, vectorised=False)
     first = first_run()
@@ -120,6 +126,7 @@ def main() -> None:
                     "processor": platform.processor() or platform.machine()},
         "paper_fig7_speed": speed,
         "paper_fig7_simulate_speed": public,
+        "paper_fig7_simulate_speed_batched_engine": batched,
         "paper_fig7_speed_numpy_rollout": numpy_rollout,
         "paper_fig7_speed_baseline_plain_plant": base,
         "paper_fig7_first_run_in_a_fresh_process": first,
@@ -130,8 +137,10 @@ def main() -> None:
           f"rollout (numpy rollout: {numpy_rollout['speed_x_real_time']:.0f}x; "
           f"plain plant: {base['speed_x_real_time']:.0f}x; "
           f"{result['plant_speedup_vs_baseline']:.1f}x faster)")
-    print(f"paper-fig7 through simulate() (metrics included): {public['wall_s_best']:.3f} s "
-          f"= {public['speed_x_real_time']:.0f}x real time")
+    for label, f in (("simulate()", public), ('simulate(engine="auto")', batched)):
+        print(f"paper-fig7 through {label} (metrics included): {f['wall_s_best']:.3f} s "
+              f"= {f['speed_x_real_time']:.0f}x real time (CPU time {f['cpu_s_best']:.3f} s "
+              f"= {f['speed_x_real_time_cpu']:.0f}x)")
     print(f"paper-fig7 once in a fresh process (loading numba's cached rollout included): "
           f"{first['wall_s']:.2f} s = {first['speed_x_real_time']:.0f}x real time")
     args.out.write_text(json.dumps(result, indent=2) + "\n")
