@@ -126,7 +126,7 @@ def test_fused_kernels_history_grows_for_fast_updates():
         items.append(OdometryReading(int(rng.integers(n)), t, 0.5, 0.1))
         _same(fast.update(t, items), ref.update(t, items))
         _same(fast.covariance(), ref.covariance())
-    assert fast._H.shape[1] > 8 * 16  # grown: 2 s at 200 Hz is 400 records
+    assert fast._H.shape[0] > 8 * 16  # grown: 2 s at 200 Hz is 400 records
 
 
 @pytest.mark.parametrize("n", [1, 3, 50])

@@ -523,8 +523,11 @@ class FusedEstimator:
         self._bind_state(S, F)
         self._all = np.arange(n)
         # The compiled path's history: a ring of (t, x, y, yaw) records per robot (its oldest
-        # slot and count in _S), grown when one runs short.
-        self._H = np.zeros((n, 8, 4))
+        # slot and count in _S), grown when one runs short. Slot-major, H[slot, robot]: the
+        # robots move in step, so one tick's records of all of them lie side by side (robot-
+        # major rings put each robot's in its own cache line: twice the update's time at
+        # n = 1000).
+        self._H = np.zeros((8, n, 4))
         S[:, _HEAD] = S[:, _COUNT] = 0.0
         # State history for late measurements: a ring of slots, oldest first from _h_start;
         # each slot holds one record (time, pose) for some robots (_hv). A robot's records
@@ -567,11 +570,11 @@ class FusedEstimator:
 
     def _grow_history(self) -> None:
         """Double the compiled path's history rings (each robot's records from slot 0)."""
-        n, cap, _ = self._H.shape
+        cap, n, _ = self._H.shape
         head = self._S[:, _HEAD].astype(np.intp)
-        order = (head[:, None] + np.arange(cap)) % cap  # each robot's records oldest first
-        H = np.zeros((n, 2 * cap, 4))
-        H[:, :cap] = self._H[np.arange(n)[:, None], order]
+        order = (head + np.arange(cap)[:, None]) % cap  # each robot's records oldest first
+        H = np.zeros((2 * cap, n, 4))
+        H[:cap] = self._H[order, np.arange(n)]
         self._H = H
         self._S[:, _HEAD] = 0.0
 
@@ -1204,13 +1207,13 @@ def _fused_correct_yaw(S, i, z, ref_yaw, r, tm, prm):
 
 
 def _fused_remember(S, H, i, history_s):
-    """One history record of robot ``i`` at its filter time, in its ring ``H[i]`` (slots of
+    """One history record of robot ``i`` at its filter time, in its ring ``H[:, i]`` (slots of
     ``(t, x, y, yaw)``); records older than the window are dropped."""
-    cap = H.shape[1]
+    cap = H.shape[0]
     t = S[i, _T]
     head, cnt = int(S[i, _HEAD]), int(S[i, _COUNT])
     last = (head + cnt - 1) % cap
-    if cnt > 0 and H[i, last, 0] >= t:
+    if cnt > 0 and H[last, i, 0] >= t:
         k = last  # same time as the latest record: keep the new (corrected) state only
     else:
         if cnt == cap:  # (never: the update keeps two slots free, see _fused_update_kernel)
@@ -1218,13 +1221,13 @@ def _fused_remember(S, H, i, history_s):
             cnt -= 1
         k = (head + cnt) % cap
         cnt += 1
-    H[i, k, 0] = t
-    H[i, k, 1] = S[i, _X]
-    H[i, k, 2] = S[i, _X + 1]
-    H[i, k, 3] = S[i, _X + 2]
+    H[k, i, 0] = t
+    H[k, i, 1] = S[i, _X]
+    H[k, i, 2] = S[i, _X + 1]
+    H[k, i, 3] = S[i, _X + 2]
     prune = t - history_s
     S[i, _PRUNE] = prune
-    while cnt > 0 and H[i, head, 0] < prune:
+    while cnt > 0 and H[head, i, 0] < prune:
         head = (head + 1) % cap
         cnt -= 1
     S[i, _HEAD] = head
@@ -1233,31 +1236,31 @@ def _fused_remember(S, H, i, history_s):
 
 def _fused_past(S, H, i, tq):
     """FusedEstimator._past of robot ``i`` at ``tq``: ``(ok, x, y, yaw)``."""
-    cap = H.shape[1]
+    cap = H.shape[0]
     head, cnt = int(S[i, _HEAD]), int(S[i, _COUNT])
-    if cnt == 0 or tq < H[i, head, 0]:
+    if cnt == 0 or tq < H[head, i, 0]:
         return False, 0.0, 0.0, 0.0
     last = (head + cnt - 1) % cap
-    if tq >= H[i, last, 0]:
-        return True, H[i, last, 1], H[i, last, 2], H[i, last, 3]
+    if tq >= H[last, i, 0]:
+        return True, H[last, i, 1], H[last, i, 2], H[last, i, 3]
     # the first record at or after tq (a binary search: the record times increase, the first
     # is at or before tq and the last after it)
     lo, j = 0, cnt - 1
     while lo < j:
         mid = (lo + j) // 2
-        if H[i, (head + mid) % cap, 0] < tq:
+        if H[(head + mid) % cap, i, 0] < tq:
             lo = mid + 1
         else:
             j = mid
     k = (head + j) % cap
     if j == 0:
-        return True, H[i, k, 1], H[i, k, 2], H[i, k, 3]
+        return True, H[k, i, 1], H[k, i, 2], H[k, i, 3]
     p = (head + j - 1) % cap
-    a = (tq - H[i, p, 0]) / (H[i, k, 0] - H[i, p, 0])
-    dth = wrap_angle_float(H[i, k, 3] - H[i, p, 3])
-    return (True, H[i, p, 1] + a * (H[i, k, 1] - H[i, p, 1]),
-            H[i, p, 2] + a * (H[i, k, 2] - H[i, p, 2]),
-            wrap_angle_float(H[i, p, 3] + a * dth))
+    a = (tq - H[p, i, 0]) / (H[k, i, 0] - H[p, i, 0])
+    dth = wrap_angle_float(H[k, i, 3] - H[p, i, 3])
+    return (True, H[p, i, 1] + a * (H[k, i, 1] - H[p, i, 1]),
+            H[p, i, 2] + a * (H[k, i, 2] - H[p, i, 2]),
+            wrap_angle_float(H[p, i, 3] + a * dth))
 
 
 def _fused_init(S, F, H, kind, i, tm, v0, v1, v2, t, prm):
@@ -1375,7 +1378,7 @@ def _fused_update_kernel(S, F, H, head, body, t, prm, out):
             v2 = body[v + 2] if width > 2 else 0.0
             v += width
             _fused_measurement(S, F, H, kind, int(body[r]), tm, v0, v1, v2, t, prm)
-    cap = H.shape[1]
+    cap = H.shape[0]
     for i in range(n):
         if F[i, _HAS_X]:
             _fused_predict(S, F, i, t, prm)

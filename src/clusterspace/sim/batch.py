@@ -461,7 +461,7 @@ def _batch_loop(nxt0, Z, pose0, t_tick, t_adv, t_start, h_poll, steps, roll, v_m
         tp = np.full((n, 2), -math.inf)
         S = S0.copy()
         F = F0.copy()
-        H = np.zeros((n, slots, 4))
+        H = np.zeros((slots, n, 4))  # slot-major, as FusedEstimator._H
         Rhat = np.empty(N)
         # controller state (ControllerState)
         tick_c = 0
