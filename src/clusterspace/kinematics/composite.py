@@ -733,11 +733,6 @@ def _program(cl: CompositeCluster) -> NDArray[np.int64] | None:
     return np.array(head + flat + list(cl._c_angles) + list(cl._r_angles), dtype=np.int64)
 
 
-def _copy_values(vals: Any, out: NDArray[np.float64]) -> None:
-    for i in range(len(vals)):
-        out[i] = vals[i]
-
-
 def composite_node_forward(kind: int, x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     """One node's KIN: ``out[:x.size]`` from its block ``x`` (its robots, or its parts'
     frames for an inner node), through the node's own compiled kernel."""
@@ -748,15 +743,15 @@ def composite_node_forward(kind: int, x: NDArray[np.float64], out: NDArray[np.fl
     elif kind == 1:
         planar_forward_into(x, out)
     elif kind == 2:
-        _copy_values(line2_forward1(x), out)  # noqa: F821 (generated kernels, replaced)
+        line2_forward1_into(x, out)  # noqa: F821 (generated kernels, replaced)
     elif kind == 3:
-        _copy_values(triangle3_forward1(x), out)  # noqa: F821
+        triangle3_forward1_into(x, out)  # noqa: F821
     elif kind == 4:
-        _copy_values(line3_forward1(x), out)  # noqa: F821
+        line3_forward1_into(x, out)  # noqa: F821
     elif kind == 5:
-        _copy_values(triangle3_skew_forward1(x), out)  # noqa: F821
+        triangle3_skew_forward1_into(x, out)  # noqa: F821
     else:
-        _copy_values(cross4_forward1(x), out)  # noqa: F821
+        cross4_forward1_into(x, out)  # noqa: F821
 
 
 def composite_node_inverse(kind: int, c: NDArray[np.float64], out: NDArray[np.float64]) -> None:
@@ -768,15 +763,15 @@ def composite_node_inverse(kind: int, c: NDArray[np.float64], out: NDArray[np.fl
     elif kind == 1:
         planar_inverse_into(c, out)
     elif kind == 2:
-        _copy_values(line2_inverse1(c), out)  # noqa: F821
+        line2_inverse1_into(c, out)  # noqa: F821
     elif kind == 3:
-        _copy_values(triangle3_inverse1(c), out)  # noqa: F821
+        triangle3_inverse1_into(c, out)  # noqa: F821
     elif kind == 4:
-        _copy_values(line3_inverse1(c), out)  # noqa: F821
+        line3_inverse1_into(c, out)  # noqa: F821
     elif kind == 5:
-        _copy_values(triangle3_skew_inverse1(c), out)  # noqa: F821
+        triangle3_skew_inverse1_into(c, out)  # noqa: F821
     else:
-        _copy_values(cross4_inverse1(c), out)  # noqa: F821
+        cross4_inverse1_into(c, out)  # noqa: F821
 
 
 def composite_node_robot_velocity(kind: int, c: NDArray[np.float64], dc: NDArray[np.float64],
@@ -790,15 +785,15 @@ def composite_node_robot_velocity(kind: int, c: NDArray[np.float64], dc: NDArray
     elif kind == 1:
         planar_robot_velocity_into(c, dc, out)
     elif kind == 2:
-        _copy_values(line2_robot_velocity1(c, dc), out)  # noqa: F821
+        line2_robot_velocity1_into(c, dc, out)  # noqa: F821
     elif kind == 3:
-        _copy_values(triangle3_robot_velocity1(c, dc), out)  # noqa: F821
+        triangle3_robot_velocity1_into(c, dc, out)  # noqa: F821
     elif kind == 4:
-        _copy_values(line3_robot_velocity1(c, dc), out)  # noqa: F821
+        line3_robot_velocity1_into(c, dc, out)  # noqa: F821
     elif kind == 5:
-        _copy_values(triangle3_skew_robot_velocity1(c, dc), out)  # noqa: F821
+        triangle3_skew_robot_velocity1_into(c, dc, out)  # noqa: F821
     else:
-        _copy_values(cross4_robot_velocity1(c, dc), out)  # noqa: F821
+        cross4_robot_velocity1_into(c, dc, out)  # noqa: F821
 
 
 # The tree as one flat int64 array, the composite's *model* (fixed once built), read by the
@@ -983,10 +978,9 @@ def composite_kernels() -> SimpleNamespace | None:
     gen: dict[str, Any] = {}
     for name in _GENERATED_KINDS:
         mod = importlib.import_module(f"clusterspace.kinematics._generated.{name}")
-        for k in ("forward1", "inverse1", "robot_velocity1"):
+        for k in ("forward1_into", "inverse1_into", "robot_velocity1_into"):
             gen[f"{name}_{k}"] = jit_kernel(getattr(mod, k), error_model="numpy")
-    copy = jit_kernel(_copy_values)
-    base = {**gen, "_copy_values": copy, "planar_forward_into": pk.forward_into,
+    base = {**gen, "planar_forward_into": pk.forward_into,
             "planar_inverse_into": pk.inverse_into,
             "planar_robot_velocity_into": pk.robot_velocity_into}
     fwd = jit_kernel(composite_node_forward, replace=base, error_model="numpy")

@@ -21,6 +21,19 @@ def forward1(R):
         (1/2)*sqrt(_t0**2 + _t1**2),
     ]
 
+def forward1_into(R, out):
+    r0, r1, r2, r3, r4, r5, = R
+    _t0 = r1 - r4
+    _t1 = r0 - r3
+    _t2 = atan2(_t0, _t1)
+    _t3 = -_t2
+    out[0] = (1/2)*(r0 + r3)
+    out[1] = (1/2)*(r1 + r4)
+    out[2] = _t2
+    out[3] = _t3 + r2
+    out[4] = _t3 + r5
+    out[5] = (1/2)*sqrt(_t0**2 + _t1**2)
+
 def forwardn(R):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -155,6 +168,23 @@ def cluster_velocity1(R, dR):
         (1/2)*(_t0*dr0 - _t0*dr3 + _t1*dr1 - _t1*dr4)/sqrt(_t2),
     ]
 
+def cluster_velocity1_into(R, dR, out):
+    r0, r1, r2, r3, r4, r5, = R
+    dr0, dr1, dr2, dr3, dr4, dr5, = dR
+    _t0 = r0 - r3
+    _t1 = r1 - r4
+    _t2 = _t0**2 + _t1**2
+    _t3 = 1/_t2
+    _t4 = _t1*dr0
+    _t5 = _t0*dr4
+    _t6 = -_t0*_t3*dr1 - _t1*_t3*dr3 + _t3*_t4 + _t3*_t5
+    out[0] = (1/2)*(dr0 + dr3)
+    out[1] = (1/2)*(dr1 + dr4)
+    out[2] = _t3*(_t0*dr1 + _t1*dr3 - _t4 - _t5)
+    out[3] = _t6 + dr2
+    out[4] = _t6 + dr5
+    out[5] = (1/2)*(_t0*dr0 - _t0*dr3 + _t1*dr1 - _t1*dr4)/sqrt(_t2)
+
 def cluster_velocityn(R, dR):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -196,6 +226,17 @@ def inverse1(C):
         -_t1 + c1,
         c2 + c4,
     ]
+
+def inverse1_into(C, out):
+    c0, c1, c2, c3, c4, c5, = C
+    _t0 = c5*cos(c2)
+    _t1 = c5*sin(c2)
+    out[0] = _t0 + c0
+    out[1] = _t1 + c1
+    out[2] = c2 + c3
+    out[3] = -_t0 + c0
+    out[4] = -_t1 + c1
+    out[5] = c2 + c4
 
 def inversen(C):
     c0 = C[..., 0]
@@ -307,6 +348,22 @@ def robot_velocity1(C, dC):
         -_t5 + dc1,
         dc2 + dc4,
     ]
+
+def robot_velocity1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, = dC
+    _t0 = cos(c2)
+    _t1 = _t0*dc5
+    _t2 = sin(c2)
+    _t3 = c5*dc2
+    _t4 = _t2*_t3
+    _t5 = _t0*_t3 + _t2*dc5
+    out[0] = _t1 - _t4 + dc0
+    out[1] = _t5 + dc1
+    out[2] = dc2 + dc3
+    out[3] = -_t1 + _t4 + dc0
+    out[4] = -_t5 + dc1
+    out[5] = dc2 + dc4
 
 def robot_velocityn(C, dC):
     c0 = C[..., 0]

@@ -25,6 +25,23 @@ def forward1(R):
         (1/2)*sqrt(_t3**2 + _t4),
     ]
 
+def forward1_into(R, out):
+    r0, r1, r2, r3, r4, r5, r6, r7, = R
+    _t0 = r1 - r5
+    _t1 = r0 - r4
+    _t2 = atan2(_t0, _t1)
+    _t3 = r2 - r6
+    _t4 = _t0**2 + _t1**2
+    _t5 = -_t2
+    out[0] = (1/2)*(r0 + r4)
+    out[1] = (1/2)*(r1 + r5)
+    out[2] = (1/2)*(r2 + r6)
+    out[3] = _t2
+    out[4] = atan2(-_t3, sqrt(_t4))
+    out[5] = _t5 + r3
+    out[6] = _t5 + r7
+    out[7] = (1/2)*sqrt(_t3**2 + _t4)
+
 def forwardn(R):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -233,6 +250,33 @@ def cluster_velocity1(R, dR):
         (1/2)*(_t11 - _t12 - _t13 + _t6*dr2 - _t6*dr6 + _t9)/sqrt(_t7),
     ]
 
+def cluster_velocity1_into(R, dR, out):
+    r0, r1, r2, r3, r4, r5, r6, r7, = R
+    dr0, dr1, dr2, dr3, dr4, dr5, dr6, dr7, = dR
+    _t0 = r0 - r4
+    _t1 = r1 - r5
+    _t2 = _t0**2 + _t1**2
+    _t3 = 1/_t2
+    _t4 = _t1*dr0
+    _t5 = _t0*dr5
+    _t6 = r2 - r6
+    _t7 = _t2 + _t6**2
+    _t8 = sqrt(_t2)
+    _t9 = _t0*dr0
+    _t10 = _t6/_t8
+    _t11 = _t1*dr1
+    _t12 = _t0*dr4
+    _t13 = _t1*dr5
+    _t14 = -_t0*_t3*dr1 - _t1*_t3*dr4 + _t3*_t4 + _t3*_t5
+    out[0] = (1/2)*(dr0 + dr4)
+    out[1] = (1/2)*(dr1 + dr5)
+    out[2] = (1/2)*(dr2 + dr6)
+    out[3] = _t3*(_t0*dr1 + _t1*dr4 - _t4 - _t5)
+    out[4] = (_t10*_t11 - _t10*_t12 - _t10*_t13 + _t10*_t9 - _t8*dr2 + _t8*dr6)/_t7
+    out[5] = _t14 + dr3
+    out[6] = _t14 + dr7
+    out[7] = (1/2)*(_t11 - _t12 - _t13 + _t6*dr2 - _t6*dr6 + _t9)/sqrt(_t7)
+
 def cluster_velocityn(R, dR):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -292,6 +336,21 @@ def inverse1(C):
         _t3 + c2,
         c3 + c6,
     ]
+
+def inverse1_into(C, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, = C
+    _t0 = c7*cos(c4)
+    _t1 = _t0*cos(c3)
+    _t2 = _t0*sin(c3)
+    _t3 = c7*sin(c4)
+    out[0] = _t1 + c0
+    out[1] = _t2 + c1
+    out[2] = -_t3 + c2
+    out[3] = c3 + c5
+    out[4] = -_t1 + c0
+    out[5] = -_t2 + c1
+    out[6] = _t3 + c2
+    out[7] = c3 + c6
 
 def inversen(C):
     c0 = C[..., 0]
@@ -472,6 +531,29 @@ def robot_velocity1(C, dC):
         _t10 + dc2,
         dc3 + dc6,
     ]
+
+def robot_velocity1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, dc6, dc7, = dC
+    _t0 = cos(c3)
+    _t1 = cos(c4)
+    _t2 = _t1*dc7
+    _t3 = sin(c3)
+    _t4 = _t1*c7
+    _t5 = _t4*dc3
+    _t6 = sin(c4)
+    _t7 = _t6*c7*dc4
+    _t8 = -_t0*_t2 + _t0*_t7 + _t3*_t5
+    _t9 = _t0*_t5 + _t2*_t3 - _t3*_t7
+    _t10 = _t4*dc4 + _t6*dc7
+    out[0] = -_t8 + dc0
+    out[1] = _t9 + dc1
+    out[2] = -_t10 + dc2
+    out[3] = dc3 + dc5
+    out[4] = _t8 + dc0
+    out[5] = -_t9 + dc1
+    out[6] = _t10 + dc2
+    out[7] = dc3 + dc6
 
 def robot_velocityn(C, dC):
     c0 = C[..., 0]

@@ -30,6 +30,28 @@ def forward1(R):
         -_t9*(-_t2*_t7 + _t3*_t8),
     ]
 
+def forward1_into(R, out):
+    r0, r1, r2, r3, r4, r5, r6, r7, r8, = R
+    _t0 = r0 + r6
+    _t1 = r1 + r7
+    _t2 = r1 - r7
+    _t3 = r0 - r6
+    _t4 = atan2(_t2, _t3)
+    _t5 = -_t4
+    _t6 = sqrt(_t2**2 + _t3**2)
+    _t7 = _t0 - 2*r3
+    _t8 = _t1 - 2*r4
+    _t9 = (1/2)/_t6
+    out[0] = (1/3)*_t0 + (1/3)*r3
+    out[1] = (1/3)*_t1 + (1/3)*r4
+    out[2] = _t4
+    out[3] = _t5 + r2
+    out[4] = _t5 + r5
+    out[5] = _t5 + r8
+    out[6] = _t6
+    out[7] = -_t9*(_t2*_t8 + _t3*_t7)
+    out[8] = -_t9*(-_t2*_t7 + _t3*_t8)
+
 def forwardn(R):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -292,6 +314,46 @@ def cluster_velocity1(R, dR):
         _t7*(_t0*dr4 - _t1*dr3 - _t18*(-_t19 - _t26) - _t20*(_t12 + _t16 + _t24*_t25) - _t22*(_t26 + _t8) + (1/2)*dr6*(-_t11 - _t21 - _t23*_t25)),
     ]
 
+def cluster_velocity1_into(R, dR, out):
+    r0, r1, r2, r3, r4, r5, r6, r7, r8, = R
+    dr0, dr1, dr2, dr3, dr4, dr5, dr6, dr7, dr8, = dR
+    _t0 = r0 - r6
+    _t1 = r1 - r7
+    _t2 = _t0**2 + _t1**2
+    _t3 = 1/_t2
+    _t4 = _t1*dr0
+    _t5 = _t0*dr7
+    _t6 = -_t0*_t3*dr1 - _t1*_t3*dr6 + _t3*_t4 + _t3*_t5
+    _t7 = 1/sqrt(_t2)
+    _t8 = -2*r6
+    _t9 = 2*r3
+    _t10 = -_t9 + r0 + r6
+    _t11 = 2*r4
+    _t12 = -_t11
+    _t13 = _t12 + r1 + r7
+    _t14 = _t3*(_t0*_t10 + _t1*_t13)
+    _t15 = _t0*_t14 + _t9
+    _t16 = 2*r7
+    _t17 = _t1*_t14 + _t11
+    _t18 = (1/2)*dr7
+    _t19 = -2*r0
+    _t20 = (1/2)*dr0
+    _t21 = -2*r1
+    _t22 = (1/2)*dr1
+    _t23 = _t0*_t13 - _t1*_t10
+    _t24 = -_t23
+    _t25 = _t0*_t3
+    _t26 = _t1*_t24*_t3 + _t9
+    out[0] = (1/3)*(dr0 + dr3 + dr6)
+    out[1] = (1/3)*(dr1 + dr4 + dr7)
+    out[2] = _t3*(_t0*dr1 + _t1*dr6 - _t4 - _t5)
+    out[3] = _t6 + dr2
+    out[4] = _t6 + dr5
+    out[5] = _t6 + dr8
+    out[6] = _t7*(_t0*dr0 - _t0*dr6 + _t1*dr1 - _t1*dr7)
+    out[7] = _t7*(_t0*dr3 + _t1*dr4 - _t18*(-_t16 + _t17) - _t20*(-_t15 - _t19) - _t22*(-_t17 - _t21) - 1/2*dr6*(_t15 + _t8))
+    out[8] = _t7*(_t0*dr4 - _t1*dr3 - _t18*(-_t19 - _t26) - _t20*(_t12 + _t16 + _t24*_t25) - _t22*(_t26 + _t8) + (1/2)*dr6*(-_t11 - _t21 - _t23*_t25))
+
 def cluster_velocityn(R, dR):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -375,6 +437,30 @@ def inverse1(C):
         -_t7 - _t8 - _t9 + c1,
         c2 + c5,
     ]
+
+def inverse1_into(C, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, = C
+    _t0 = cos(c2)
+    _t1 = (1/2)*c6
+    _t2 = _t0*_t1
+    _t3 = (1/3)*c7
+    _t4 = sin(c2)
+    _t5 = (1/3)*c8
+    _t6 = -_t0*_t3 + _t4*_t5 + c0
+    _t7 = _t1*_t4
+    _t8 = _t3*_t4
+    _t9 = _t0*_t5
+    _t10 = (2/3)*_t0
+    _t11 = (2/3)*_t4
+    out[0] = _t2 + _t6
+    out[1] = _t7 - _t8 - _t9 + c1
+    out[2] = c2 + c3
+    out[3] = _t10*c7 - _t11*c8 + c0
+    out[4] = _t10*c8 + _t11*c7 + c1
+    out[5] = c2 + c4
+    out[6] = -_t2 + _t6
+    out[7] = -_t7 - _t8 - _t9 + c1
+    out[8] = c2 + c5
 
 def inversen(C):
     c0 = C[..., 0]
@@ -617,6 +703,43 @@ def robot_velocity1(C, dC):
         -_t13 - _t14 - _t15 - _t9*(_t16 + _t18 - _t20) + dc1,
         dc2 + dc5,
     ]
+
+def robot_velocity1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, dc6, dc7, dc8, = dC
+    _t0 = cos(c2)
+    _t1 = (1/2)*dc6
+    _t2 = _t0*_t1
+    _t3 = sin(c2)
+    _t4 = 3*c6
+    _t5 = _t3*_t4
+    _t6 = _t3*c7
+    _t7 = _t0*c8
+    _t8 = 2*_t6 + 2*_t7
+    _t9 = (1/6)*dc2
+    _t10 = (1/3)*dc7
+    _t11 = (1/3)*dc8
+    _t12 = -_t0*_t10 + _t11*_t3 + dc0
+    _t13 = _t1*_t3
+    _t14 = _t10*_t3
+    _t15 = _t0*_t11
+    _t16 = _t0*_t4
+    _t17 = _t0*c7
+    _t18 = 2*_t17
+    _t19 = _t3*c8
+    _t20 = 2*_t19
+    _t21 = (2/3)*_t0
+    _t22 = (2/3)*_t3
+    _t23 = (2/3)*dc2
+    out[0] = _t12 + _t2 + _t9*(-_t5 + _t8)
+    out[1] = _t13 - _t14 - _t15 + _t9*(_t16 - _t18 + _t20) + dc1
+    out[2] = dc2 + dc3
+    out[3] = _t21*dc7 - _t22*dc8 - _t23*(_t6 + _t7) + dc0
+    out[4] = _t21*dc8 + _t22*dc7 + _t23*(_t17 - _t19) + dc1
+    out[5] = dc2 + dc4
+    out[6] = _t12 - _t2 + _t9*(_t5 + _t8)
+    out[7] = -_t13 - _t14 - _t15 - _t9*(_t16 + _t18 - _t20) + dc1
+    out[8] = dc2 + dc5
 
 def robot_velocityn(C, dC):
     c0 = C[..., 0]

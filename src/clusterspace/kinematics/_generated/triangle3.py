@@ -28,6 +28,26 @@ def forward1(R):
         atan2(_t4*_t7 - _t5*_t6, _t4*_t6 + _t5*_t7),
     ]
 
+def forward1_into(R, out):
+    r0, r1, r2, r3, r4, r5, r6, r7, r8, = R
+    _t0 = r3 + r6
+    _t1 = r4 + r7
+    _t2 = atan2(-1/3*_t1 + (2/3)*r1, -1/3*_t0 + (2/3)*r0)
+    _t3 = -_t2
+    _t4 = r0 - r3
+    _t5 = r1 - r4
+    _t6 = r0 - r6
+    _t7 = r1 - r7
+    out[0] = (1/3)*_t0 + (1/3)*r0
+    out[1] = (1/3)*_t1 + (1/3)*r1
+    out[2] = _t2
+    out[3] = _t3 + r2
+    out[4] = _t3 + r5
+    out[5] = _t3 + r8
+    out[6] = sqrt(_t4**2 + _t5**2)
+    out[7] = sqrt(_t6**2 + _t7**2)
+    out[8] = atan2(_t4*_t7 - _t5*_t6, _t4*_t6 + _t5*_t7)
+
 def forwardn(R):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -290,6 +310,38 @@ def cluster_velocity1(R, dR):
         (dr0*(_t0*_t17 + _t16*(_t14 + r4)) - dr1*(-_t1*_t18 + _t16*(_t12 + r3)) + dr3*(_t13*_t17 - _t15*_t16) + dr4*(_t13*_t16 + _t15*_t17) + dr6*(_t10*_t17 + _t11*_t16) - dr7*(_t10*_t16 - _t11*_t18))/(_t16**2 + _t17**2),
     ]
 
+def cluster_velocity1_into(R, dR, out):
+    r0, r1, r2, r3, r4, r5, r6, r7, r8, = R
+    dr0, dr1, dr2, dr3, dr4, dr5, dr6, dr7, dr8, = dR
+    _t0 = -2*r0 + r3 + r6
+    _t1 = -2*r1 + r4 + r7
+    _t2 = 1/(_t0**2 + _t1**2)
+    _t3 = _t0*dr4
+    _t4 = _t0*dr7
+    _t5 = 2*_t1*dr0
+    _t6 = 2*_t0*dr1
+    _t7 = _t1*dr3
+    _t8 = _t1*dr6
+    _t9 = -_t2*_t3 - _t2*_t4 - _t2*_t5 + _t2*_t6 + _t2*_t7 + _t2*_t8
+    _t10 = r0 - r3
+    _t11 = r1 - r4
+    _t12 = -r6
+    _t13 = _t12 + r0
+    _t14 = -r7
+    _t15 = _t14 + r1
+    _t16 = _t10*_t13 + _t11*_t15
+    _t17 = _t10*_t15 - _t11*_t13
+    _t18 = _t10*_t15 - _t11*_t13
+    out[0] = (1/3)*(dr0 + dr3 + dr6)
+    out[1] = (1/3)*(dr1 + dr4 + dr7)
+    out[2] = _t2*(_t3 + _t4 + _t5 - _t6 - _t7 - _t8)
+    out[3] = _t9 + dr2
+    out[4] = _t9 + dr5
+    out[5] = _t9 + dr8
+    out[6] = (_t10*dr0 - _t10*dr3 + _t11*dr1 - _t11*dr4)/sqrt(_t10**2 + _t11**2)
+    out[7] = (_t13*dr0 - _t13*dr6 + _t15*dr1 - _t15*dr7)/sqrt(_t13**2 + _t15**2)
+    out[8] = (dr0*(_t0*_t17 + _t16*(_t14 + r4)) - dr1*(-_t1*_t18 + _t16*(_t12 + r3)) + dr3*(_t13*_t17 - _t15*_t16) + dr4*(_t13*_t16 + _t15*_t17) + dr6*(_t10*_t17 + _t11*_t16) - dr7*(_t10*_t16 - _t11*_t18))/(_t16**2 + _t17**2)
+
 def cluster_velocityn(R, dR):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -359,6 +411,24 @@ def inverse1(C):
         _t3 - c7*sin(_t5),
         c2 + c5,
     ]
+
+def inverse1_into(C, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, = C
+    _t0 = c7*cos(c8)
+    _t1 = (1/3)*sqrt(2*_t0*c6 + c6**2 + c7**2)
+    _t2 = _t1*cos(c2) + c0
+    _t3 = _t1*sin(c2) + c1
+    _t4 = c2 - atan2(c7*sin(c8), _t0 + c6)
+    _t5 = _t4 + c8
+    out[0] = _t2
+    out[1] = _t3
+    out[2] = c2 + c3
+    out[3] = _t2 - c6*cos(_t4)
+    out[4] = _t3 - c6*sin(_t4)
+    out[5] = c2 + c4
+    out[6] = _t2 - c7*cos(_t5)
+    out[7] = _t3 - c7*sin(_t5)
+    out[8] = c2 + c5
 
 def inversen(C):
     c0 = C[..., 0]
@@ -676,6 +746,70 @@ def robot_velocity1(C, dC):
         -_t17*(_t43 + _t47*_t48) - _t19*(-_t23 + 3*_t45 - _t48*_t49) - _t36*(_t11*_t21*c6 - _t48*_t50) - _t40 - _t7*(_t42 + _t48*c7),
         dc2 + dc5,
     ]
+
+def robot_velocity1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, dc6, dc7, dc8, = dC
+    _t0 = sin(c2)
+    _t1 = c6**2
+    _t2 = c7**2
+    _t3 = cos(c8)
+    _t4 = _t3*c7
+    _t5 = sqrt(_t1 + _t2 + 2*_t4*c6)
+    _t6 = _t0*_t5
+    _t7 = (1/3)*dc2
+    _t8 = cos(c2)
+    _t9 = 1/_t5
+    _t10 = _t8*_t9
+    _t11 = sin(c8)
+    _t12 = _t11*c7
+    _t13 = (1/3)*dc8
+    _t14 = _t12*_t13*c6
+    _t15 = _t4 + c6
+    _t16 = _t10*_t15
+    _t17 = (1/3)*dc6
+    _t18 = _t3*c6 + c7
+    _t19 = (1/3)*dc7
+    _t20 = _t5*_t8
+    _t21 = _t0*_t9
+    _t22 = _t15*_t21
+    _t23 = _t18*_t21
+    _t24 = c2 - atan2(_t12, _t15)
+    _t25 = 3*sin(_t24)
+    _t26 = _t25*c6
+    _t27 = -_t6
+    _t28 = -_t18*_t8*_t9
+    _t29 = _t11**2
+    _t30 = _t2*_t29
+    _t31 = 1/(_t15**2 + _t30)
+    _t32 = _t11*_t31
+    _t33 = _t1*_t32
+    _t34 = _t10*_t11
+    _t35 = _t31*(_t15*_t3 + _t29*c7)
+    _t36 = _t13*c7
+    _t37 = _t36*c6
+    _t38 = 3*cos(_t24)
+    _t39 = _t12*_t31
+    _t40 = -dc1
+    _t41 = _t38*c6
+    _t42 = -_t20
+    _t43 = -_t22
+    _t44 = _t24 + c8
+    _t45 = sin(_t44)
+    _t46 = 3*_t45
+    _t47 = _t2*_t32
+    _t48 = 3*cos(_t44)
+    _t49 = _t39*c6
+    _t50 = _t15*_t31*_t4 + _t30*_t31 - 1
+    out[0] = -_t10*_t14 + _t10*_t18*_t19 + _t16*_t17 - _t6*_t7 + dc0
+    out[1] = -_t14*_t21 + _t17*_t22 + _t19*_t23 + _t20*_t7 + dc1
+    out[2] = dc2 + dc3
+    out[3] = _t17*(_t16 + _t26*_t39 - _t38) + _t19*(-_t25*_t33 - _t28) - _t37*(_t25*_t35 + _t34) + _t7*(_t26 + _t27) + dc0
+    out[4] = -_t17*(_t25 + _t39*_t41 + _t43) - _t37*(_t0*_t11*_t9 - _t35*_t38) - _t40 - _t7*(_t41 + _t42) + (1/3)*dc7*(_t23 + _t33*_t38)
+    out[5] = dc2 + dc4
+    out[6] = _t17*(_t16 + _t46*_t47) + _t19*(-_t28 - _t46*_t49 - _t48) - _t36*(_t34*c6 + _t46*_t50) + _t7*(_t27 + _t46*c7) + dc0
+    out[7] = -_t17*(_t43 + _t47*_t48) - _t19*(-_t23 + 3*_t45 - _t48*_t49) - _t36*(_t11*_t21*c6 - _t48*_t50) - _t40 - _t7*(_t42 + _t48*c7)
+    out[8] = dc2 + dc5
 
 def robot_velocityn(C, dC):
     c0 = C[..., 0]
