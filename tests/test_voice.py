@@ -395,3 +395,137 @@ def test_spoken_stop_latches_the_estop_without_confirmation(tmp_path):
             browser.close()
             pw.stop()
 
+
+
+# ---------------------------------------------------------------------------- clusterspace listen
+class _Listener:
+    """A running ``clusterspace listen`` whose output lines are collected as they come."""
+
+    def __init__(self, *args: str, env: dict | None = None) -> None:
+        import threading
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "clusterspace", "listen", *args], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**os.environ, "PYTHONPATH": str(ROOT / "src"), **(env or {})})
+        self.lines: list[str] = []
+        threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True).start()
+
+    def wait_for(self, prefix: str, timeout: float = FAR) -> str:
+        def found():
+            return next((ln for ln in list(self.lines) if ln.startswith(prefix)), None)
+        return wait_until(found, timeout=timeout, interval=0.1,
+                          what=f"listen to print {prefix!r}; printed {self.lines}")
+
+    def type(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> int:
+        if self.proc.poll() is None:
+            try:
+                self.type("quit")
+            except OSError:
+                pass
+        try:
+            return self.proc.wait(60)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait(10)
+
+
+def _speech(*texts: str) -> np.ndarray:
+    from clusterspace.pilot.speech import synthesize
+
+    gap = np.zeros(2 * 16000, np.int16)  # the endpointer closes an utterance on a pause
+    return np.concatenate([x for t in texts for x in (synthesize(t, "en-us", 160, pad=0.6),
+                                                      gap)])
+
+
+@needs_speech
+def test_listen_reads_a_wav_back_applies_it_on_typed_yes_and_the_cluster_obeys(tmp_path):
+    from clusterspace.pilot.speech import write_wav
+
+    wav = tmp_path / "move.wav"
+    write_wav(wav, _speech("move north five meters"))
+    with running_server(heartbeat_timeout=3.0) as server:
+        y0 = var(server, "yc")
+        yc = server.station.cluster.index("yc")
+        listener = _Listener("--station", server.url, "--wav", str(wav), "--take-control",
+                             "--wait", "120")
+        try:
+            listener.wait_for("in control", timeout=SOON)
+            readback = listener.wait_for("read back: ")
+            assert readback.startswith("read back: move north 5 meters, to x "), readback
+            assert any(ln.startswith("heard: move north five meters") for ln in listener.lines)
+            # Read back, not applied: nothing moves before the operator confirms.
+            assert abs(samples(server)[-1].C_des[yc] - y0) < 1.0
+            assert not any(e["kind"] == "command_confirmed"
+                           for e in server.call(lambda: list(server.station.events)))
+            listener.type("yes")
+            listener.wait_for("done: move north 5 meters", timeout=SOON)
+            wait_until(lambda: abs(var(server, "yc") - (y0 + 5.0)) < 0.5, timeout=FAR,
+                       what="the cluster to move 5 m north")
+            assert not server.call(lambda: server.station.estop)
+        finally:
+            code = listener.close()
+        assert code == 0, listener.lines
+        assert "leaving control: the station holds the robots\n" in listener.lines
+
+
+@needs_speech
+def test_listen_on_an_audio_device_confirms_by_voice_and_a_spoken_stop_latches_at_once(
+        tmp_path):
+    # An ALSA capture device that plays a file: PortAudio opens it like a microphone.
+    raw = tmp_path / "speech.raw"
+    raw.write_bytes(_speech("stretch p to twelve", "yes", "stop").astype("<i2").tobytes())
+    (tmp_path / ".asoundrc").write_text(
+        'pcm.speech {\n  type file\n  slave.pcm "null"\n  file "/dev/null"\n'
+        f'  infile "{raw}"\n  format "raw"\n}}\n')
+    with running_server(heartbeat_timeout=3.0) as server:
+        p = server.station.cluster.index("p")
+        listener = _Listener("--station", server.url, "--device", "speech", "--take-control",
+                             env={"HOME": str(tmp_path)})
+        try:
+            listener.wait_for("listening on speech (16000 Hz)", timeout=SOON)
+            listener.wait_for("read back: set p to 12 meters")
+            listener.wait_for("heard: yes")
+            listener.wait_for("done: set p to 12 meters", timeout=SOON)
+            wait_until(lambda: samples(server)[-1].C_des[p] == pytest.approx(12.0),
+                       timeout=SOON, what="the confirmed setpoint p = 12")
+            wait_until(lambda: server.call(lambda: server.station.estop), timeout=FAR,
+                       what="the spoken stop to latch the e-stop")
+            listener.wait_for("emergency stop latched", timeout=SOON)
+        finally:
+            code = listener.close()
+        assert code == 0, listener.lines
+        evs = server.call(lambda: list(server.station.events))
+        assert any(e["kind"] == "heard" for e in evs) is False  # heard here, not on the station
+        said = [e for e in evs if e["kind"] == "command"]
+        assert [e["text"] for e in said] == ["set p to twelve", "yes", "stop"], said
+        assert all(e["source"] == "spoken" for e in said)
+        confirmed = [e["text"] for e in evs if e["kind"] == "command_confirmed"]
+        assert confirmed == ["set p to twelve"]  # the stop needed no confirmation
+
+
+def test_listen_refuses_a_bad_wav_and_an_unreachable_station(tmp_path):
+    bad = tmp_path / "not.wav"
+    bad.write_text("not audio")
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+
+    def listen(*args):
+        return subprocess.run([sys.executable, "-m", "clusterspace", "listen", *args],
+                              capture_output=True, text=True, env=env, timeout=120,
+                              stdin=subprocess.DEVNULL)
+
+    r = listen("--wav", str(bad), "--station", "http://127.0.0.1:9/")
+    assert r.returncode == 2 and "--wav" in r.stderr and "expected a PCM WAV file" in r.stderr
+    from clusterspace.pilot.speech import write_wav
+
+    good = tmp_path / "ok.wav"
+    write_wav(good, np.zeros(1600, np.int16))
+    r = listen("--wav", str(good), "--station", "http://127.0.0.1:9/")
+    assert r.returncode == 2 and "cannot talk to the station" in r.stderr
+    r = listen("--station", "ftp://x")
+    assert r.returncode == 2 and "--station: expected http://HOST:PORT/" in r.stderr

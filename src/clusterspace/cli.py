@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "clusterspace.commands.ros2",
     "clusterspace.commands.pilot",
     "clusterspace.commands.voice",
+    "clusterspace.commands.listen",
     "clusterspace.commands.analysis",
 )
 
