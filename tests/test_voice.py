@@ -477,7 +477,9 @@ def test_listen_reads_a_wav_back_applies_it_on_typed_yes_and_the_cluster_obeys(t
 @needs_speech
 def test_listen_on_an_audio_device_confirms_by_voice_and_a_spoken_stop_latches_at_once(
         tmp_path):
-    # An ALSA capture device that plays a file: PortAudio opens it like a microphone.
+    # An ALSA capture device that plays a file: PortAudio opens it like a microphone. It
+    # delivers audio as fast as it is read (no clock), so listen drops what its recognizer
+    # cannot keep up with: the speech, at the start, is heard; the silence after it is dropped.
     raw = tmp_path / "speech.raw"
     raw.write_bytes(_speech("stretch p to twelve", "yes", "stop").astype("<i2").tobytes())
     (tmp_path / ".asoundrc").write_text(
@@ -501,12 +503,12 @@ def test_listen_on_an_audio_device_confirms_by_voice_and_a_spoken_stop_latches_a
             code = listener.close()
         assert code == 0, listener.lines
         evs = server.call(lambda: list(server.station.events))
-        assert any(e["kind"] == "heard" for e in evs) is False  # heard here, not on the station
+        assert not any(e["kind"] == "heard" for e in evs)  # heard by listen, not the station
         said = [e for e in evs if e["kind"] == "command"]
-        assert [e["text"] for e in said] == ["set p to twelve", "yes", "stop"], said
+        assert [e["text"] for e in said] == ["stretch p to twelve", "yes", "stop"], said
         assert all(e["source"] == "spoken" for e in said)
         confirmed = [e["text"] for e in evs if e["kind"] == "command_confirmed"]
-        assert confirmed == ["set p to twelve"]  # the stop needed no confirmation
+        assert confirmed == ["stretch p to twelve"]  # the stop needed no confirmation
 
 
 def test_listen_refuses_a_bad_wav_and_an_unreachable_station(tmp_path):

@@ -105,42 +105,80 @@ def _open_device(device: str | None, put: Any) -> Any:
     return stream
 
 
-def _recognize(cluster_name: str, audio: Any, words: Any) -> None:
-    """The recognizer process: 16 kHz PCM chunks from ``audio``, utterances to ``words``.
+def _recognize(cluster_name: str, device: str | None, audio: Any, words: Any,
+               max_backlog: int) -> None:
+    """The recognizer process: utterances heard to ``words``.
 
-    PocketSphinx holds Python's interpreter lock while it loads its model and decodes, which
-    would starve this command's event loop (its heartbeats and WebSocket pongs to the
-    station); in a process of its own it cannot.
+    Audio comes from the audio ``device`` (opened here) or, without one, as 16 kHz PCM chunks
+    from ``audio``; ``None`` on ``audio`` ends it. PocketSphinx holds Python's interpreter lock
+    while it loads its model and decodes, and a device's callback thread takes it for every
+    block: in the command's own process both would starve its event loop (its heartbeats and
+    the WebSocket pongs the station waits for); here they cannot. Chunks beyond
+    ``max_backlog`` waiting to be decoded are dropped and counted (as the station's own
+    recognizer does): a recognizer that fell behind must not hear a "stop" minutes late.
     """
+    import queue
+    import threading
+
     import clusterspace as cs
     from clusterspace.pilot.speech import SpeechRecognizer
 
-    rec = SpeechRecognizer(cs.cluster(cluster_name))
+    chunks: queue.Queue[bytes | None] = queue.Queue(maxsize=max_backlog)
+    dropped = 0
+
+    def put(data: bytes | None) -> None:
+        nonlocal dropped
+        try:
+            chunks.put_nowait(data)
+        except queue.Full:
+            dropped += 1
+
+    def relay() -> None:  # the parent's chunks, and its end of stream
+        while True:
+            data = audio.get()
+            if data is None:
+                chunks.put(None)
+                return
+            put(data)
+
+    stream = None
+    try:
+        rec = SpeechRecognizer(cs.cluster(cluster_name))
+        if device is not None:
+            stream = _open_device(None if device == "" else device, put)
+    except (ValueError, OSError) as exc:
+        words.put(("error", str(exc)))
+        return
+    threading.Thread(target=relay, daemon=True).start()
     words.put(("ready", None))
     while True:
-        data = audio.get()
+        data = chunks.get()
         for w in rec.flush() if data is None else rec.feed(data):
             words.put(("heard", w))
         if data is None:
-            words.put(("done", None))
-            return
+            break
+    if stream is not None:
+        stream.stop()
+        stream.close()
+    words.put(("done", dropped))
 
 
 class _Recognizer:
-    """:func:`_recognize` in a child process, fed without waiting; ``heard(words)`` per
-    utterance, called on a thread of this process."""
+    """:func:`_recognize` in a child process; ``heard(words)`` per utterance and ``failed(
+    message)`` if it cannot start, called on a thread of this process."""
 
-    def __init__(self, cluster_name: str, heard: Any) -> None:
+    def __init__(self, cluster_name: str, device: str | None, heard: Any, failed: Any,
+                 max_backlog: int = 64) -> None:
         import multiprocessing
         import threading
 
         ctx = multiprocessing.get_context("spawn")
         self._audio = ctx.Queue()
         self._words = ctx.Queue()
-        self._proc = ctx.Process(target=_recognize, args=(cluster_name, self._audio,
-                                                          self._words), daemon=True)
+        self._proc = ctx.Process(target=_recognize, daemon=True, args=(
+            cluster_name, device, self._audio, self._words, max_backlog))
         self._proc.start()
-        self._heard = heard
+        self._heard, self._failed = heard, failed
         self._thread = threading.Thread(target=self._relay, daemon=True)
         self._thread.start()
 
@@ -149,13 +187,18 @@ class _Recognizer:
             kind, value = self._words.get()
             if kind == "heard":
                 self._heard(value)
+            elif kind == "error":
+                self._failed(value)
+                return
             elif kind == "done":
                 return
 
     def feed(self, data: bytes) -> None:
+        """Queue a chunk of 16 kHz 16-bit PCM (never waits)."""
         self._audio.put(bytes(data))
 
     def close(self) -> None:
+        """End the stream (audio still queued is decoded) and the process."""
         self._audio.put(None)
         self._thread.join(10.0)
         self._proc.join(5.0)
@@ -228,7 +271,9 @@ async def _listen(args: argparse.Namespace) -> int:
             _say(f"{init['scenario']} ({init['cluster']}): say a command; 'stop' is the e-stop")
             if args.take_control:
                 await ws.send_json({"type": "take_control"})
-            recognizer = _Recognizer(cluster.name, lambda words: post("heard", words))
+            recognizer = _Recognizer(
+                cluster.name, None if args.wav is not None else (args.device or ""),
+                lambda words: post("heard", words), lambda message: post("failed", message))
 
             async def heartbeat() -> None:
                 seq = 0
@@ -239,14 +284,11 @@ async def _listen(args: argparse.Namespace) -> int:
                     await asyncio.sleep(HEARTBEAT_PERIOD)
 
             tasks.append(asyncio.create_task(heartbeat()))
-            stream = None
             if args.wav is not None:
                 async def play() -> None:
                     await _wav_source(pcm, recognizer.feed)
                     post("audio_ended")
                 tasks.append(asyncio.create_task(play()))
-            else:
-                stream = _open_device(args.device, recognizer.feed)
             threading.Thread(target=read_stdin, daemon=True).start()
             pending: int | None = None
             estop = False
@@ -275,6 +317,10 @@ async def _listen(args: argparse.Namespace) -> int:
                                                 "source": "typed"})
                     elif kind == "audio_ended":
                         quit_at = loop.time() + args.wait
+                    elif kind == "failed":
+                        print(f"clusterspace listen: error: {value}", file=sys.stderr)
+                        code = 2
+                        break
                     elif kind == "closed":
                         print("clusterspace listen: the station closed the connection",
                               file=sys.stderr)
@@ -304,9 +350,6 @@ async def _listen(args: argparse.Namespace) -> int:
             finally:
                 for task in tasks:
                     task.cancel()
-                if stream is not None:
-                    stream.stop()
-                    stream.close()
                 await asyncio.to_thread(recognizer.close)
             if args.take_control:
                 _say("leaving control: the station holds the robots")
