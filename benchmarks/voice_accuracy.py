@@ -19,7 +19,7 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 (or the path given).
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
-        [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5]
+        [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
 """
 
 from __future__ import annotations
@@ -73,9 +73,11 @@ def main() -> None:
                     help="noise levels: 'clean' or an SNR in dB, comma separated")
     ap.add_argument("--noise-only", type=int, default=5,
                     help="clips of noise alone per noisy level (false stops from noise)")
+    ap.add_argument("--denoise", action="store_true",
+                    help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
-    rec = SpeechRecognizer(cluster)
+    rec = SpeechRecognizer(cluster, denoise=args.denoise)
     voices = args.voices.split(",")
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
@@ -141,7 +143,8 @@ def main() -> None:
     print(f"voices {voices}, speeds {speeds} wpm, {len(commands)} commands + {len(STOPS)} stop "
           f"phrases; {audio_seconds:.0f} s of audio decoded in {wall:.0f} s "
           f"({audio_seconds / wall:.1f}x real time)")
-    out = {"cluster": cluster.name, "voices": voices, "speeds_wpm": speeds,
+    out = {"cluster": cluster.name, "front_end": "spectral subtraction" if args.denoise else "raw",
+           "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}
     Path(args.out).write_text(json.dumps(out, indent=2))

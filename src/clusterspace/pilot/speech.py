@@ -24,12 +24,46 @@ from numpy.typing import ArrayLike, NDArray
 from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
 __all__ = ["SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer", "add_noise", "resample",
-           "synthesize", "write_wav"]
+           "spectral_subtraction", "synthesize", "write_wav"]
 
 #: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
 SAMPLE_RATE = 16000
 #: An utterance longer than this is cut and decoded (no command takes this long to say), s.
 MAX_UTTERANCE = 8.0
+
+
+def spectral_subtraction(pcm: ArrayLike, over: float = 2.0, floor: float = 0.05
+                         ) -> NDArray[np.int16]:
+    """``pcm`` (16 kHz) with its stationary noise taken out by power spectral subtraction.
+
+    The noise power spectrum is the mean over the quietest fifth of the 32 ms frames (the
+    pauses around the words); each frame's power is reduced by ``over`` times it, keeping at
+    least ``floor`` of the power (a floor keeps "musical noise" down). Clean audio, whose
+    quiet frames are silent, passes unchanged.
+
+    Parameters
+    ----------
+    pcm : array_like
+        16-bit samples at :data:`SAMPLE_RATE`.
+    over : float
+        Over-subtraction factor.
+    floor : float
+        Smallest gain on any frequency bin's power.
+    """
+    from scipy.signal import istft, stft
+
+    x = np.asarray(pcm, dtype=float)
+    if len(x) < 2048:
+        return np.asarray(pcm, dtype=np.int16)
+    _, _, z = stft(x, fs=SAMPLE_RATE, nperseg=512, noverlap=384)
+    power = np.abs(z) ** 2
+    energy = power.sum(axis=0)
+    noise = power[:, energy <= np.percentile(energy, 20)].mean(axis=1, keepdims=True)
+    gain = np.maximum(1.0 - over * noise / np.maximum(power, 1e-12), floor)
+    _, y = istft(np.sqrt(gain) * z, fs=SAMPLE_RATE, nperseg=512, noverlap=384)
+    out = np.zeros_like(x)
+    out[:min(len(x), len(y))] = y[:len(x)]
+    return np.clip(np.round(out), -32768, 32767).astype(np.int16)
 
 
 def resample(pcm: ArrayLike, rate: int) -> NDArray[np.int16]:
@@ -52,6 +86,10 @@ class SpeechRecognizer:
     ----------
     cluster : Cluster
         Whose variables the grammar names.
+    denoise : bool
+        Take stationary noise out of each utterance (:func:`spectral_subtraction`, with the
+        noise measured on it and the second of audio before it) and decode it whole when it
+        ends; False (the default) decodes the raw audio as it streams in.
 
     Attributes
     ----------
@@ -59,10 +97,14 @@ class SpeechRecognizer:
         The JSGF text in use (words the dictionary lacks are left out of it).
     """
 
-    def __init__(self, cluster: Any) -> None:
+    def __init__(self, cluster: Any, denoise: bool = False) -> None:
         from pocketsphinx import Decoder, Endpointer
 
         self.cluster = cluster
+        self.denoise = denoise
+        self._speech: list[bytes] = []
+        self._recent = b""  # the last second of audio fed, for the noise before an utterance
+        self._context = b""
         self.decoder = Decoder(loglevel="FATAL", lm=None, samprate=SAMPLE_RATE)
         self.grammar = jsgf_grammar(
             cluster, known=lambda w: self.decoder.lookup_word(w) is not None)
@@ -103,8 +145,10 @@ class SpeechRecognizer:
         any, returned.
         """
         out: list[str] = []
-        ep, dec = self.endpointer, self.decoder
+        ep = self.endpointer
         self._buf += data
+        if self.denoise:
+            self._recent = (self._recent + data)[-2 * SAMPLE_RATE:]
         n = ep.frame_bytes
         max_frames = int(MAX_UTTERANCE / ep.frame_length)
         while len(self._buf) >= n:
@@ -114,17 +158,39 @@ class SpeechRecognizer:
             if speech is None:
                 continue
             if not was or not self._in_utt:
-                dec.start_utt()
-                self._in_utt, self._frames = True, 0
-            dec.process_raw(speech)
+                self._start()
+            self._process(speech)
             self._frames += 1
             if not ep.in_speech or self._frames >= max_frames:
-                dec.end_utt()
-                self._in_utt = False
-                words = self._words(dec.hyp())
+                words = self._end()
                 if words is not None:
                     out.append(words)
         return out
+
+    def _start(self) -> None:
+        self._in_utt, self._frames, self._speech = True, 0, []
+        self._context = self._recent
+        if not self.denoise:
+            self.decoder.start_utt()
+
+    def _process(self, speech: bytes) -> None:
+        if self.denoise:
+            self._speech.append(speech)
+        else:
+            self.decoder.process_raw(speech)
+
+    def _end(self) -> str | None:
+        """Close the open utterance; its words if they are a whole command."""
+        self._in_utt = False
+        if self.denoise:
+            # Denoised with the audio heard before it: its pauses give the noise spectrum.
+            k = len(self._context) // 2
+            pcm = spectral_subtraction(np.frombuffer(self._context + b"".join(self._speech),
+                                                     dtype="<i2"))[k:]
+            self._speech, self._context = [], b""
+            return self.decode(pcm)
+        self.decoder.end_utt()
+        return self._words(self.decoder.hyp())
 
     def flush(self) -> list[str]:
         """End the stream: decode an utterance still open."""
@@ -133,10 +199,8 @@ class SpeechRecognizer:
         self._buf = b""
         if self._in_utt:
             if speech:
-                self.decoder.process_raw(speech)
-            self.decoder.end_utt()
-            self._in_utt = False
-            words = self._words(self.decoder.hyp())
+                self._process(speech)
+            words = self._end()
             if words is not None:
                 out.append(words)
         return out
