@@ -185,6 +185,21 @@ def test_stop_is_heard_from_every_voice_and_noise_alone_is_no_stop(recognizer):
     assert not any(parse_command(h, TRIANGLE).kind == "stop" for h in heard), heard
 
 
+def test_spectral_subtraction_takes_out_stationary_noise_and_leaves_clean_audio_alone():
+    from clusterspace.pilot.speech import add_noise, spectral_subtraction
+
+    t = np.arange(3 * 16000) / 16000
+    tone = np.where((t > 1.0) & (t < 2.0), 8000 * np.sin(2 * np.pi * 440 * t), 0.0)
+    clean = tone.astype(np.int16)
+    assert np.max(np.abs(spectral_subtraction(clean).astype(float) - clean)) < 50
+    noisy = add_noise(clean, 5.0, np.random.default_rng(3))
+    out = spectral_subtraction(noisy).astype(float)
+    pause = (t < 0.9) | (t > 2.1)
+    # The noise in the pauses falls by more than 5 dB; the tone keeps most of its power.
+    assert np.mean(out[pause] ** 2) < 0.3 * np.mean(noisy[pause].astype(float) ** 2)
+    assert np.mean(out[~pause] ** 2) > 0.5 * np.mean(tone[~pause] ** 2)
+
+
 # ---------------------------------------------------------------------------- typed commands
 async def _ws_session(url: str, script):
     import aiohttp
