@@ -19,9 +19,9 @@ Usage::
 ``simulate("paper-fig7")``, the public path (the loop, the compact recording and the
 metrics), is timed the same way, on its reference engine (the session, tick by tick) and with
 ``engine="auto"`` (the batched engine: the same loop as one compiled kernel, a batch of one
-run), each with its CPU time beside the wall time. Prints the figures and writes them to JSON. Timings on a
-shared machine vary with its load: compare the figures with their baseline, measured in the
-same run.
+run), each with its CPU time beside the wall time. Prints the figures and writes them to
+JSON. Timings on a shared machine vary with its load: compare the figures with their baseline,
+measured in the same run.
 """
 
 from __future__ import annotations

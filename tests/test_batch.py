@@ -7,7 +7,8 @@ import pytest
 
 from clusterspace.models.robots import DifferentialDriveRobot, diff_drive_command_kernel
 from clusterspace.sim import simulate
-from clusterspace.sim.batch import BatchPlan, batch_support, simulate_batch
+from clusterspace.sim.batch import BatchPlan, batch_support
+from clusterspace.sim.runner import simulate_batch
 from clusterspace.sim.sweep import run_sweep, sweep_points
 
 #: Wall-clock figures: the only entries of a run's metrics that differ by engine.

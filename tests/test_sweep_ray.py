@@ -168,7 +168,6 @@ _FAULTY_SWEEP = textwrap.dedent("""
     from clusterspace.sim.sweep import run_sweep
 
     def faults():  # in each Ray worker process as it starts
-        import clusterspace.sim.batch as batch
         import clusterspace.sim.runner as runner
         import clusterspace.sim.sweep as sweep
 
@@ -187,7 +186,7 @@ _FAULTY_SWEEP = textwrap.dedent("""
                 raise OSError("the node lost its disk")
             return real_chunk(scenario_json, point, seeds, engine)
 
-        batch.simulate_batch, runner.simulate, sweep._run_chunk = no_batch, flaky, chunk
+        runner.simulate_batch, runner.simulate, sweep._run_chunk = no_batch, flaky, chunk
 
     ray.init(address=sys.argv[1], _node_ip_address="127.0.0.1", log_to_driver=False,
              runtime_env={"worker_process_setup_hook": faults})

@@ -1,6 +1,6 @@
 """The batched simulator: B runs of one scenario, seeds apart, advanced in one compiled loop.
 
-:func:`simulate_batch` gives, for each seed ``s``, the metrics that
+:func:`~clusterspace.sim.runner.simulate_batch` gives, for each seed ``s``, the metrics that
 :func:`~clusterspace.sim.simulate` ``(scenario, seed=s)`` gives (the reference path; tests
 compare them run by run), at a fraction of the cost: the servo loop of
 :class:`~clusterspace.loop.Session` over the :class:`~clusterspace.sim.SimulatedPlant` runs
@@ -49,7 +49,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -69,7 +68,7 @@ from clusterspace.models.sensors import _compass_values, _due_robots, _gps_value
 from clusterspace.scenario.build import as_scenario
 from clusterspace.scenario.schema import Scenario
 
-__all__ = ["BatchPlan", "batch_support", "simulate_batch"]
+__all__ = ["BatchPlan", "batch_support"]
 
 # hold reasons of a tick (what TickRecord.reason says, by code)
 _OK, _NO_FRESH, _SINGULAR_ESTIMATE, _CTRL_NO_INPUT, _CTRL_SINGULAR = range(5)
@@ -107,7 +106,7 @@ def batch_support(scenario: Scenario | str, session: Any = None) -> str | None:
         if getattr(sc, section, None):
             return f"{section}: not in the batched engine"
     if session is None:
-        from clusterspace.sim.runner import build_session
+        from clusterspace.sim.plant import build_session
 
         session = build_session(sc)
         try:
@@ -184,7 +183,7 @@ class BatchPlan:
     @classmethod
     def build(cls, scenario: Scenario | str) -> BatchPlan:
         """The plan of ``scenario``; ``ValueError`` saying why when it is not supported."""
-        from clusterspace.sim.runner import build_session
+        from clusterspace.sim.plant import build_session
 
         sc = as_scenario(scenario)
         session = build_session(sc)
@@ -346,52 +345,6 @@ class BatchPlan:
                 held=reason != _OK, reasons=[_REASON_TEXT[r] for r in reason.tolist()],
                 compute_time=ct, saturated=out["saturated"][b]))
         return recs
-
-
-def simulate_batch(
-    scenario: Scenario | str | BatchPlan, seeds: list[int], *, plan: BatchPlan | None = None,
-) -> list[dict[str, Any]]:
-    """The metrics of ``simulate(scenario, seed=s)`` for every seed, batched.
-
-    Parameters
-    ----------
-    scenario : Scenario or str
-        A scenario the batched engine supports (:func:`batch_support`; else ``ValueError``).
-    seeds : list of int
-        One run each.
-    plan : BatchPlan, optional
-        The scenario's plan, when the caller keeps one for several batches.
-
-    Returns
-    -------
-    list of dict
-        Each run's metrics, as ``metrics.json`` holds them, in seed order (a run the kernel
-        could not finish, see the module docstring, is run on the per-run path).
-
-    Examples
-    --------
-    >>> from clusterspace.sim import simulate
-    >>> m = simulate_batch("paper-fig6", [3, 4])
-    >>> m[1]["variables"]["d"]["mse_true"] == simulate("paper-fig6", seed=4)[1][
-    ...     "variables"]["d"]["mse_true"]
-    True
-    """
-    from clusterspace.results.run import score
-
-    seeds = _check_seeds(seeds)
-    plan = plan or BatchPlan.build(scenario)
-    out = plan.run(seeds)
-    ns = SimpleNamespace(cluster=plan.cluster)
-    results = []
-    for seed, rec in zip(seeds, plan.recordings(out), strict=True):
-        sc = plan.scenario.model_copy(update={"seed": seed})
-        if rec is None:
-            from clusterspace.sim.runner import simulate
-
-            results.append(simulate(sc)[1])
-        else:
-            results.append(score(sc, rec, ns)[1])
-    return results
 
 
 def _check_seeds(seeds: Any) -> list[int]:

@@ -45,6 +45,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from clusterspace.sim.faults import check_faults, without_silent
+
 __all__ = ["DynamicPlant", "GustProcess", "build_dynamic_plant"]
 
 
@@ -125,7 +127,6 @@ class DynamicPlant:
                  t0: float = 0.0, velocity_commands: tuple[str, ...] | None = None,
                  faults: Sequence[tuple[float, int, str]] = ()) -> None:
         from clusterspace.models.dynamics import FourDOFBody, PlanarBody
-        from clusterspace.sim.plant import _check_faults
 
         if not isinstance(body, (PlanarBody, FourDOFBody)):
             raise ValueError(f"body: expected a PlanarBody or a FourDOFBody, got {body!r}")
@@ -178,19 +179,17 @@ class DynamicPlant:
             "peak": np.zeros(k), "energy_J": 0.0, "effort_N2s": 0.0, "names": act.names,
         }
         self._polls = [getattr(s, "poll_batch", None) or s.poll for s in self.sensors]
-        self._stops, self._silences = _check_faults(faults, self.n)
+        self._stops, self._silences = check_faults(faults, self.n)
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
     def sense(self, t: float) -> list[Any]:
-        from clusterspace.sim.plant import _without_silent
-
         self._check_open()
         if t > self.t + 1e-9:
             raise ValueError(f"t: {t} is ahead of the plant's time {self.t}; advance first")
         out, self._inbox = self._inbox, []
         if self._silences:
-            out = _without_silent(out, self._silences)
+            out = without_silent(out, self._silences)
         return out
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:

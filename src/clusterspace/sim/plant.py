@@ -10,12 +10,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import is_float64 as _f64
+from clusterspace.sim.faults import check_faults, without_silent
+
+if TYPE_CHECKING:
+    from clusterspace.loop import Plant, Session
+    from clusterspace.scenario.schema import Scenario
 
 __all__ = ["SimulatedPlant", "build_plant"]
 
@@ -122,7 +128,7 @@ class SimulatedPlant:
         ]
         # each sensor's batched poll where it has one (one call for all robots), else poll
         self._polls = [getattr(s, "poll_batch", None) or s.poll for s in self.sensors]
-        self._stops, self._silences = _check_faults(faults, self.n)
+        self._stops, self._silences = check_faults(faults, self.n)
         self._poll()
 
     # -------------------------------------------------------------------- Plant API
@@ -132,7 +138,7 @@ class SimulatedPlant:
             raise ValueError(f"t: {t} is ahead of the plant's time {self.t}; advance first")
         out, self._inbox = self._inbox, []
         if self._silences:
-            out = _without_silent(out, self._silences)
+            out = without_silent(out, self._silences)
         return out
 
     def actuate(self, t: float, commands: NDArray[np.float64]) -> None:
@@ -229,48 +235,6 @@ class SimulatedPlant:
         self._next_event = min(self._due, default=math.inf)
 
 
-def _check_faults(faults: Sequence[tuple[float, int, str]], n: int
-                  ) -> tuple[list[tuple[float, int]], dict[int, float]]:
-    """The plant's faults as (time, robot) stops and a robot -> time map of silences."""
-    stops, silences = [], {}
-    for i, item in enumerate(faults):
-        try:
-            t, robot, kind = item
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"faults.{i}: expected (t, robot, kind), got {item!r}") from exc
-        if isinstance(robot, bool) or not isinstance(robot, int | np.integer) or not (
-                0 <= robot < n):
-            raise ValueError(f"faults.{i}.robot: expected a robot index in 0..{n - 1}, got "
-                             f"{robot!r}")
-        if not math.isfinite(float(t)):
-            raise ValueError(f"faults.{i}.t: expected a finite time, got {t!r}")
-        if kind == "stop":
-            stops.append((float(t), int(robot)))
-        elif kind == "silent":
-            silences[int(robot)] = min(float(t), silences.get(int(robot), math.inf))
-        else:
-            raise ValueError(f"faults.{i}.kind: expected 'stop' or 'silent', got {kind!r}")
-    return stops, silences
-
-
-def _without_silent(measurements: list[Any], silences: dict[int, float]) -> list[Any]:
-    """The measurements less those of silent robots taken at or after their fault time."""
-    from clusterspace.models.sensors import MeasurementBatch
-
-    out = []
-    for mm in measurements:
-        if isinstance(mm, MeasurementBatch):
-            keep = np.array([not (mm.t >= silences.get(int(r), math.inf) - 1e-9)
-                             for r in mm.robot], dtype=bool)
-            if keep.all():
-                out.append(mm)
-            elif keep.any():
-                out.append(MeasurementBatch(mm.kind, mm.t, mm.robot[keep], mm.values[keep]))
-        elif not mm.t >= silences.get(int(mm.robot), math.inf) - 1e-9:
-            out.append(mm)
-    return out
-
-
 def _next_event(fn: Any) -> float:
     """When a sensor next has a sample or an arrival due (``-inf``: unknown, poll every step).
 
@@ -328,3 +292,24 @@ def build_plant(
         internal_step=sc.robots.internal_step, vectorised=vectorised, backend=backend,
         faults=[(f.t, f.robot - 1, f.kind) for f in sc.faults],
     )
+
+
+def build_session(scenario: Scenario | str | Path, plant: Plant | None = None) -> Session:
+    """The :class:`~clusterspace.loop.Session` a scenario describes, on the simulator.
+
+    :func:`clusterspace.scenario.build_session` with ``plant`` defaulting to the scenario's
+    :class:`~clusterspace.sim.SimulatedPlant` (:func:`~clusterspace.sim.build_plant`).
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> session = cs.sim.build_session("paper-fig7")
+    >>> records = session.run(30)
+    >>> records[-1].held, round(records[-1].t, 1)
+    (False, 2.9)
+    """
+    from clusterspace.scenario.build import as_scenario
+    from clusterspace.scenario.build import build_session as build
+
+    sc = as_scenario(scenario)
+    return build(sc, build_plant(sc) if plant is None else plant)

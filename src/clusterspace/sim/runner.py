@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -32,9 +33,10 @@ from clusterspace.results.run import (
 )
 from clusterspace.scenario.build import as_scenario
 from clusterspace.scenario.schema import Scenario
+from clusterspace.sim.plant import build_session
 
 if TYPE_CHECKING:
-    from clusterspace.loop import Plant, Session
+    from clusterspace.sim.batch import BatchPlan
 
 __all__ = ["PAPER_FIG7_MSE", "build_session", "demo", "demo_table", "dynamic_metrics", "run",
            "simulate"]
@@ -42,27 +44,6 @@ __all__ = ["PAPER_FIG7_MSE", "build_session", "demo", "demo_table", "dynamic_met
 #: The paper's published Fig. 7 "mean square errors" (Sec. VII-B), read as mean squares of the
 #: sensed cluster state against the desired one, in m^2 and rad^2 (docs/design.md §4).
 PAPER_FIG7_MSE = {"xc": 0.504, "yc": 0.464, "thc": 0.038, "p": 1.589, "q": 1.224, "beta": 0.031}
-
-
-def build_session(scenario: Scenario | str | Path, plant: Plant | None = None) -> Session:
-    """The :class:`~clusterspace.loop.Session` a scenario describes, on the simulator.
-
-    :func:`clusterspace.scenario.build_session` with ``plant`` defaulting to the scenario's
-    :class:`~clusterspace.sim.SimulatedPlant` (:func:`~clusterspace.sim.build_plant`).
-
-    Examples
-    --------
-    >>> import clusterspace as cs
-    >>> session = cs.sim.build_session("paper-fig7")
-    >>> records = session.run(30)
-    >>> records[-1].held, round(records[-1].t, 1)
-    (False, 2.9)
-    """
-    from clusterspace.scenario.build import build_session as build
-    from clusterspace.sim.plant import build_plant
-
-    sc = as_scenario(scenario)
-    return build(sc, build_plant(sc) if plant is None else plant)
 
 
 #: The simulation engines of :func:`simulate`.
@@ -344,3 +325,49 @@ def demo(out_dir: str | Path = "out/demo", *, progress: bool = False) -> tuple[s
         raise
     commit_output(tmp, out)
     return table, out.resolve()
+
+
+def simulate_batch(
+    scenario: Scenario | str, seeds: list[int], *, plan: BatchPlan | None = None,
+) -> list[dict[str, Any]]:
+    """The metrics of ``simulate(scenario, seed=s)`` for every seed, batched.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        A scenario the batched engine supports
+        (:func:`~clusterspace.sim.batch.batch_support`; else ``ValueError``).
+    seeds : list of int
+        One run each.
+    plan : BatchPlan, optional
+        The scenario's plan, when the caller keeps one for several batches.
+
+    Returns
+    -------
+    list of dict
+        Each run's metrics, as ``metrics.json`` holds them, in seed order (a run the kernel
+        could not finish, see :mod:`clusterspace.sim.batch`, is run on the per-run path).
+
+    Examples
+    --------
+    >>> from clusterspace.sim import simulate
+    >>> m = simulate_batch("paper-fig6", [3, 4])
+    >>> m[1]["variables"]["d"]["mse_true"] == simulate("paper-fig6", seed=4)[1][
+    ...     "variables"]["d"]["mse_true"]
+    True
+    """
+    from clusterspace.results.run import score
+    from clusterspace.sim.batch import BatchPlan, _check_seeds
+
+    seeds = _check_seeds(seeds)
+    plan = plan or BatchPlan.build(scenario)
+    out = plan.run(seeds)
+    ns = SimpleNamespace(cluster=plan.cluster)
+    results = []
+    for seed, rec in zip(seeds, plan.recordings(out), strict=True):
+        sc = plan.scenario.model_copy(update={"seed": seed})
+        if rec is None:
+            results.append(simulate(sc)[1])
+        else:
+            results.append(score(sc, rec, ns)[1])
+    return results

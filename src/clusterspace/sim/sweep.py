@@ -257,7 +257,7 @@ def _run_chunk(scenario_json: str, point: int, seeds: Sequence[int], engine: str
                 raise ValueError(f"--engine batched: {why}")
             used = f"per-run: {why}"
         else:
-            from clusterspace.sim.batch import simulate_batch
+            from clusterspace.sim.runner import simulate_batch
 
             try:
                 results = simulate_batch(sc, [int(s) for s in seeds], plan=plan)
