@@ -30,12 +30,14 @@ class TickRecord:
         True robot poses at ``t`` (None when the plant cannot know them: real robots).
     R_hat : ndarray (N,) or None
         Estimated robot poses (None before every robot has been seen).
-    C_hat : ndarray (N,) or None
-        ``KIN(R_hat)``, what the controller acted on.
-    C_true : ndarray (N,) or None
+    C_hat : ndarray (K,) or None
+        ``KIN(R_hat)`` (``K = cluster.cluster_size``: ``N`` for a minimal cluster, more for a
+        redundant one), what the controller acted on.
+    C_true : ndarray (K,) or None
         ``KIN(R_true)`` (a property, evaluated on first use: the loop does not pay for it).
-    C_des, dC_des : ndarray (N,)
-        Desired cluster pose and velocity at ``t``.
+    C_des, dC_des : ndarray (K,)
+        Desired cluster pose and velocity at ``t`` (a redundant cluster's projected onto
+        consistent shapes).
     dR_cmd : ndarray (N,)
         Robot-space velocity command (world-frame xdot, ydot, thdot per robot) after limits;
         zero while held.
@@ -108,10 +110,15 @@ def _forward_or_none(cluster: Any, R: NDArray | None) -> NDArray[np.float64] | N
         return None
 
 
+def _cluster_width(cl: Any, R: NDArray[np.float64]) -> int:
+    """Length of ``cl``'s cluster vector (``R``'s row length without a cluster)."""
+    return int(getattr(cl, "cluster_size", R.shape[1]))
+
+
 def _true_cluster(R: NDArray[np.float64], cl: Any) -> NDArray[np.float64]:
     """KIN of every row of true poses ``R``, in one batched call where possible (NaN rows and
     singular configurations give NaN)."""
-    out = np.full_like(R, np.nan)
+    out = np.full((len(R), _cluster_width(cl, R)), np.nan)
     ok = np.isfinite(R).all(axis=1)
     if cl is None or not ok.any():
         return out
@@ -131,7 +138,7 @@ def _true_cluster_segments(R: NDArray[np.float64],
     cluster)`` pairs in order: a membership change switches the cluster mid-run)."""
     if len(segments) == 1:
         return _true_cluster(R, segments[0][1])
-    out = np.full_like(R, np.nan)
+    out = np.full((len(R), _cluster_width(segments[0][1], R)), np.nan)
     ends = [k for k, _ in segments[1:]] + [len(R)]
     for (k0, cl), k1 in zip(segments, ends, strict=True):
         out[k0:k1] = _true_cluster(R[k0:k1], cl)
@@ -185,19 +192,21 @@ class Recording:
 
     @classmethod
     def from_ticks(cls, ticks: list[TickRecord], size: int) -> Recording:
-        """Stack tick records (``size`` = length of the robot/cluster vectors)."""
+        """Stack tick records (``size`` = length of the robot vectors; the cluster vectors'
+        length is the first tick's ``C_des``'s, larger for a redundant cluster)."""
         if not ticks:
             raise ValueError("ticks: expected at least one tick record")
         k = ticks[0].commands.shape
+        csize = len(ticks[0].C_des)
         R_true = _stack([r.R_true for r in ticks], size)
         return cls(
             t=np.array([r.t for r in ticks]),
             R_true=R_true,
             R_hat=_stack([r.R_hat for r in ticks], size),
             C_true=_true_cluster_segments(R_true, _segments(ticks)),
-            C_hat=_stack([r.C_hat for r in ticks], size),
-            C_des=_stack([r.C_des for r in ticks], size),
-            dC_des=_stack([r.dC_des for r in ticks], size),
+            C_hat=_stack([r.C_hat for r in ticks], csize),
+            C_des=_stack([r.C_des for r in ticks], csize),
+            dC_des=_stack([r.dC_des for r in ticks], csize),
             dR_cmd=_stack([r.dR_cmd for r in ticks], size),
             commands=_stack_commands(ticks, k),
             condition=np.array([r.condition for r in ticks]),
@@ -248,7 +257,9 @@ class RecordingBuffer:
     Parameters
     ----------
     size : int
-        Length of the robot and cluster vectors (``cluster.size``).
+        Length of the robot vectors (``cluster.size``). The cluster vectors take the first
+        tick's ``C_des``'s length (``cluster.cluster_size``: more than ``size`` for a
+        redundant cluster).
     capacity : int
         Ticks to allocate for at first; the arrays double when full.
 
@@ -279,8 +290,9 @@ class RecordingBuffer:
         return self._n
 
     def _allocate(self, tick: TickRecord) -> None:
-        cap, size = self._cap, self.size
-        a = {name: np.full((cap, size), np.nan) for name in self._VECTORS}
+        cap, size, csize = self._cap, self.size, len(tick.C_des)
+        a = {name: np.full((cap, csize if name[0] == "C" or name[:2] == "dC" else size),
+                           np.nan) for name in self._VECTORS}
         a.update({name: np.zeros(cap) for name in self._SCALARS})
         a["held"] = np.zeros(cap, bool)
         a["saturated"] = np.zeros(cap, bool)

@@ -151,7 +151,10 @@ class Session:
     plant : Plant
         What the commands drive (:class:`~clusterspace.loop.Plant`).
     desired : callable or array_like
-        Desired motion ``motion(t) -> (C_des, dC_des)`` or a constant ``C_des``.
+        Desired motion ``motion(t) -> (C_des, dC_des)`` or a constant ``C_des``, each of
+        ``cluster.cluster_size`` entries (``cluster.size`` for a minimal cluster; more for a
+        redundant one, whose setpoints the session projects onto consistent shapes with
+        ``cluster.project_setpoint`` before the controller and the record see them).
     servo_rate_hz : float
         Fixed rate of the loop.
     adapter : callable
@@ -195,6 +198,10 @@ class Session:
         self._closed = False
         self._zero_cmd = np.zeros((cluster.n, self.command_size))
         self._zero_dR = np.zeros(cluster.size)
+        # A redundant cluster (more cluster variables than DOF) has its setpoints projected
+        # onto consistent shapes here, so the record holds what the controller tracks.
+        self._project_setpoint = (getattr(cluster, "project_setpoint", None)
+                                  if getattr(cluster, "redundant", False) else None)
         self._desired: Motion = self._check_motion(desired)
         self._observe = _observer(self._desired)
         # Estimators that predict with the commanded velocities (no odometry) hear them.
@@ -222,7 +229,7 @@ class Session:
         self._observe = _observer(self._desired)
 
     def _check_motion(self, motion: Motion | ArrayLike) -> Motion:
-        N = self.cluster.size
+        N = self.cluster.cluster_size
         if not callable(motion):
             C = np.asarray(motion, dtype=float)
             if C.shape != (N,) or not np.isfinite(C).all():
@@ -234,7 +241,7 @@ class Session:
     def _evaluate(
         self, motion: Motion, t: float, check_finite: bool = True
     ) -> tuple[NDArray, NDArray]:
-        N = self.cluster.size
+        N = self.cluster.cluster_size
         C_des, dC_des = motion(t)
         # (N,) float arrays, what every motion of the control layer returns, need no conversion
         if not (type(C_des) is np.ndarray and _f64(C_des)):
@@ -248,6 +255,8 @@ class Session:
             )
         if check_finite and not (np.isfinite(C_des).all() and np.isfinite(dC_des).all()):
             raise ValueError(f"desired: motion({t:g}) returned non-finite values")
+        if self._project_setpoint is not None:
+            C_des, dC_des = self._project_setpoint(C_des, dC_des)
         return C_des, dC_des
 
     # ---------------------------------------------------------------------- hold

@@ -62,17 +62,19 @@ class TimeseriesCsv:
 
     def __init__(self, path: Path, cluster: Any, command_names: tuple[str, ...]):
         self._size = cluster.size
+        self._csize = cluster.cluster_size  # more than size for a redundant cluster
         self._fh = open(path, "w", newline="")
         self._w = csv.writer(self._fh)
         self._w.writerow(csv_columns(cluster, command_names))
 
     def write(self, tick: Any) -> None:
         """One row: a :class:`~clusterspace.loop.record.TickRecord` or a ``Recording`` row."""
-        n = self._size
+        n, k = self._size, self._csize
         row = np.concatenate([
             [tick.t, float(tick.held), tick.condition],
-            *(_vector(getattr(tick, k), n) for k in
-              ("R_true", "R_hat", "C_true", "C_hat", "C_des", "dC_des", "dR_cmd")),
+            _vector(tick.R_true, n), _vector(tick.R_hat, n),
+            *(_vector(getattr(tick, c), k) for c in ("C_true", "C_hat", "C_des", "dC_des")),
+            _vector(tick.dR_cmd, n),
             np.asarray(tick.commands, dtype=float).ravel()])
         self._w.writerow(["" if not math.isfinite(x) else repr(x) for x in row.tolist()])
 
@@ -221,7 +223,8 @@ class ClusterLog:
         ns = self._ns(t)
 
         def block(x: Any) -> dict[str, float | None]:
-            return {c: _num(v) for c, v in zip(cv, _vector(x, size).tolist(), strict=True)}
+            return {c: _num(v) for c, v in
+                    zip(cv, _vector(x, cl.cluster_size).tolist(), strict=True)}
 
         self._state.log({
             "t": t, "held": bool(tick.held), "reason": tick.reason or "",

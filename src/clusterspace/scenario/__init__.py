@@ -25,6 +25,7 @@ _EXPORTS = {
     "load_scenario": "clusterspace.scenario.schema",
     "parse_scenario": "clusterspace.scenario.schema",
     "bundled_scenarios": "clusterspace.scenario.schema",
+    "with_cluster": "clusterspace.scenario.schema",
     "as_scenario": "clusterspace.scenario.build",
     "build_session": "clusterspace.scenario.build",
     "make_cluster": "clusterspace.scenario.build",

@@ -23,6 +23,7 @@ from clusterspace.scenario.navigation import FieldSeekConfig, make_field_sensor,
 from clusterspace.scenario.schema import (
     CircleConfig,
     RegulationConfig,
+    RobotPathConfig,
     Scenario,
     TimeTableConfig,
     WaypointsConfig,
@@ -40,6 +41,7 @@ if TYPE_CHECKING:
     from clusterspace.loop import Plant, Session
 
 __all__ = [
+    "RobotPath",
     "as_scenario",
     "build_session",
     "cluster_rates",
@@ -58,6 +60,7 @@ __all__ = [
     "make_obstacles",
     "make_robot",
     "make_robot_3d",
+    "make_robot_path",
     "make_sensors",
     "make_sensors_3d",
     "supervise",
@@ -120,7 +123,7 @@ def heading_to_yaw(h_deg: float, convention: str) -> float:
 
 
 def _vector(cl: Any, values: dict[str, float], default: np.ndarray | None = None) -> np.ndarray:
-    C = np.zeros(cl.size) if default is None else np.array(default, dtype=float)
+    C = np.zeros(cl.cluster_size) if default is None else np.array(default, dtype=float)
     for k, v in values.items():
         C[cl.index(k)] = v
     return C
@@ -362,6 +365,85 @@ def make_controller(sc: Scenario, cl: Any, robot: Any, base: Any = None) -> Any:
     )
 
 
+class RobotPath:
+    """A desired motion given in robot space, re-expressed in a cluster's variables.
+
+    Every robot moves on straight lines between its poses at the key times (the heading by the
+    shorter turn), at constant velocity on each segment; before the first key time the first
+    poses are held, after the last the last. ``motion(t)`` returns ``C_des = KIN(R_des)`` and
+    ``dC_des = J(R_des) dR_des``, or NaN feed-forward (no feed-forward: the law alone) where
+    J is undefined; :meth:`robots` gives ``(R_des, dR_des)``. The same path on two
+    parameterizations asks both for the same robot motion.
+
+    Parameters
+    ----------
+    cluster : Cluster
+        Planar cluster (``m = 3``), minimal or redundant.
+    times : array_like (K,)
+        Increasing key times, s.
+    poses : array_like (K, n, 3)
+        Robot poses ``(x, y, yaw)`` at the key times, ENU, radians.
+
+    Examples
+    --------
+    >>> import clusterspace as cs
+    >>> path = RobotPath(cs.cluster("line2"), [0.0, 10.0],
+    ...                  [[[0, 0, 0], [4, 0, 0]], [[0, 0, 0], [10, 0, 0]]])
+    >>> C, dC = path(5.0)
+    >>> float(C[cs.cluster("line2").index("d")]), float(dC[5])
+    (7.0, 0.6)
+    """
+
+    def __init__(self, cluster: Any, times: Any, poses: Any) -> None:
+        t = np.asarray(times, dtype=float)
+        P = np.asarray(poses, dtype=float)
+        if t.ndim != 1 or len(t) < 2 or not (np.diff(t) > 0).all():
+            raise ValueError("times: expected at least two increasing key times")
+        if P.shape != (len(t), cluster.n, 3):
+            raise ValueError(f"poses: expected shape ({len(t)}, {cluster.n}, 3), got {P.shape}")
+        P = P.reshape(len(t), -1).copy()
+        # headings unwrapped key to key: each segment turns the shorter way
+        for k in range(1, len(t)):
+            P[k, 2::3] = P[k - 1, 2::3] + np.asarray(wrap_angle(P[k, 2::3] - P[k - 1, 2::3]))
+        self.cluster = cluster
+        self.times = t
+        self.poses = P
+        self._rates = np.diff(P, axis=0) / np.diff(t)[:, None]
+
+    def robots(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_des, dR_des)`` at time ``t``, ENU (yaw wrapped)."""
+        times = self.times
+        if t <= times[0] or t >= times[-1]:
+            R = self.poses[0 if t <= times[0] else -1].copy()
+            dR = np.zeros(R.size)
+        else:
+            k = int(np.searchsorted(times, t, side="right")) - 1
+            dR = self._rates[k].copy()
+            R = self.poses[k] + dR * (t - times[k])
+        R[2::3] = wrap_angle(R[2::3])
+        return R, dR
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        from clusterspace.base import SingularConfigurationError
+
+        R, dR = self.robots(t)
+        C = self.cluster.forward(R)
+        try:
+            dC = self.cluster.cluster_velocity(R, dR)
+        except SingularConfigurationError:
+            dC = np.full(self.cluster.cluster_size, np.nan)  # J undefined: no feed-forward
+        return C, dC
+
+
+def make_robot_path(sc: Scenario, cl: Any) -> RobotPath:
+    """The :class:`RobotPath` of a ``desired.type = "robot_path"`` section (ENU, radians)."""
+    d = sc.desired
+    assert isinstance(d, RobotPathConfig)
+    conv = sc.heading_convention
+    poses = [[[x, y, heading_to_yaw(h, conv)] for x, y, h in key] for key in d.poses]
+    return RobotPath(cl, d.times, poses)
+
+
 def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
     """The scenario's desired motion ``motion(t) -> (C_des, dC_des)``, ENU.
 
@@ -373,6 +455,8 @@ def make_desired(sc: Scenario, cl: Any, C0: np.ndarray) -> Any:
     d = sc.desired
     if isinstance(d, HelixConfig | TumbleConfig | MovesConfig):
         return make_desired_3d(sc, cl, C0)
+    if isinstance(d, RobotPathConfig):
+        return make_robot_path(sc, cl)
     if isinstance(d, RegulationConfig):
         base = _vector(cl, {**formation_values(cl, d.formation, conv),
                             **cluster_values(cl, d.values, conv)}, C0)

@@ -88,6 +88,7 @@ __all__ = [
     "bundled_scenarios",
     "load_scenario",
     "parse_scenario",
+    "with_cluster",
 ]
 
 _F = Annotated[float, Field(allow_inf_nan=False)]
@@ -445,8 +446,35 @@ class TimeTableConfig(_Strict):
     interpolation: Literal["linear", "previous"] = "linear"
 
 
+class RobotPathConfig(_Strict):
+    """A desired motion given in robot space: every robot's pose at key times, straight lines
+    (and the shorter turn) between them; before the first key time the first poses are held,
+    after the last the last. Each parameterization re-expresses it: ``C_des = KIN(R_des)``,
+    ``dC_des = J(R_des) dR_des`` (no feed-forward where J is undefined), so clusters of
+    different variables are asked for the same robot motion."""
+
+    type: Literal["robot_path"]
+    times: list[NonNegFloat] = Field(min_length=2)
+    """Key times, s, increasing."""
+    poses: list[list[Triple]] = Field(min_length=2)
+    """At each key time, one ``[x, y, heading]`` per robot (m, degrees in the scenario's
+    ``heading_convention``)."""
+
+    @model_validator(mode="after")
+    def _keys_match(self) -> RobotPathConfig:
+        if len(self.times) != len(self.poses):
+            raise ValueError(f"poses: expected one list of poses per key time "
+                             f"({len(self.times)}), got {len(self.poses)}")
+        if any(b <= a for a, b in itertools.pairwise(self.times)):
+            raise ValueError("times: key times must increase")
+        if len({len(p) for p in self.poses}) != 1:
+            raise ValueError("poses: expected the same number of robots at every key time")
+        return self
+
+
 Desired = Annotated[
-    RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig | HelixConfig
+    RobotPathConfig | RegulationConfig | CircleConfig | WaypointsConfig | TimeTableConfig
+    | HelixConfig
     | TumbleConfig | MovesConfig | FieldSeekConfig,
     Field(discriminator="type"),
 ]
@@ -513,10 +541,6 @@ class Scenario(_Strict):
 
         if v not in cluster_names():
             raise ValueError(f"unknown cluster {v!r}; expected one of {list(cluster_names())}")
-        if v == "triangle3_redundant":  # its 12-variable vector does not fit the 9-wide records
-            raise ValueError(f"cluster {v!r}: redundant clusters are not yet supported in "
-                             "scenarios; use triangle3, or compare them with `clusterspace "
-                             "analyze triangle3 --compare triangle3_redundant --passage NAME`")
         return v
 
     @model_validator(mode="after")
@@ -629,11 +653,39 @@ class Scenario(_Strict):
                             "relative orientations (their heading follows their motion); "
                             "leave it uncontrolled"
                         )
+        if isinstance(d, RobotPathConfig) and len(d.poses[0]) != cl.n:
+            problems.append(f"desired.poses: expected {cl.n} poses per key time for "
+                            f"{self.cluster}, got {len(d.poses[0])}")
+        if isinstance(d, RobotPathConfig) and cl.p != 2:
+            problems.append("desired.type: 'robot_path' is for planar clusters")
+        if getattr(cl, "redundant", False):
+            problems += self._redundant_problems(cl)
         problems += dynamics_problems(self, tuple(cl.cluster_vars))
         problems += self._membership_problems(cl)
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _redundant_problems(self, cl: Any) -> list[str]:
+        """What a scenario on a redundant cluster (more cluster variables than DOF,
+        docs/redundant-shapes.md) may not use: the parts sized for a square J."""
+        problems = []
+        if not isinstance(self.desired, RobotPathConfig):
+            problems.append(f"desired.type: a redundant cluster ({self.cluster}) takes "
+                            f"'robot_path' (robot poses at key times), got "
+                            f"{self.desired.type!r}")
+        if self.initial.poses is None:
+            problems.append(f"initial.poses: a redundant cluster ({self.cluster}) starts from "
+                            "robot poses; initial.cluster is not supported")
+        unsupported = {"membership": self.membership, "faults": self.faults,
+                       "dynamics": self.dynamics, "templates": self.templates,
+                       "avoidance": self.avoidance, "shape_policy": self.shape_policy,
+                       "field": self.field, "obstacles": self.obstacles}
+        for name, section in unsupported.items():
+            if section:
+                problems.append(f"{name}: not supported with a redundant cluster "
+                                f"({self.cluster})")
+        return problems
 
     def _membership_problems(self, cl: Any) -> list[str]:
         """What is wrong with the ``membership`` and ``faults`` sections for cluster ``cl``."""
@@ -705,6 +757,23 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     except ValidationError as exc:
         raise ScenarioError(_format_error(exc, source)) from None
     return sc.model_copy(update={"source": source})
+
+
+def with_cluster(sc: Scenario, cluster: str) -> Scenario:
+    """``sc`` on another parameterization of the same robots (``cluster``: a cluster name),
+    validated again: a section that does not fit the new cluster's variables is refused by
+    name. ``clusterspace run --cluster`` and the passage comparison use it.
+
+    Raises
+    ------
+    ScenarioError
+        Naming every offending field.
+    """
+    if cluster == sc.cluster:
+        return sc
+    data = sc.model_dump()
+    data["cluster"] = cluster
+    return parse_scenario(data, f"{sc.source or sc.name} (cluster = {cluster!r})")
 
 
 def _bundled_folder() -> Any:
