@@ -69,6 +69,12 @@ def _compare(args: argparse.Namespace, cl) -> int:
     others = [make_cluster(name.strip()) for name in (args.compare or "").split(",")
               if name.strip()]
     passage = load_passage(args.passage) if args.passage else None  # errors before any work
+    clusters = [cl.name] + [o.name for o in others]
+    if passage is not None:
+        from clusterspace.scenario.schema import with_cluster
+
+        for name in clusters:  # a parameterization the scenario cannot run: before any work
+            with_cluster(passage, name)
     dx, dy = compare_axes(cl) if (args.x is None or args.y is None) else (None, None)
     x = Axis.parse(args.x, cl) if args.x else dx
     y = Axis.parse(args.y, cl) if args.y else dy
@@ -85,7 +91,7 @@ def _compare(args: argparse.Namespace, cl) -> int:
                 print(f"  {name}: {fin.min():.3g} .. {fin.max():.3g}, "
                       f"{int((~np.isfinite(c)).sum())} singular points")
         if passage is not None:
-            rows = passage_table(passage)
+            rows = passage_table(passage, clusters)
             written.update({f"passage {k}": p
                             for k, p in write_passage(passage, rows, tmp).items()})
             print((Path(tmp) / "passage.md").read_text().rstrip())
@@ -124,7 +130,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "clusters at the same robot poses, side by side "
                         "(condition_compare.png/.csv/.json), e.g. triangle3_redundant")
     p.add_argument("--passage", default=None, metavar="NAME|FILE",
-                   help="also drive the robots through a bundled passage experiment (e.g. "
-                        "triangle-through-singularity) with each parameterization it names "
-                        "and write the table (passage.md/.csv/.json/.png)")
+                   help="also run this scenario (bundled name or TOML file; its desired "
+                        "motion a robot_path, e.g. triangle-through-singularity) through the "
+                        "servo loop once on CLUSTER and once on each --compare cluster, and "
+                        "write one table: tracking error per variable, peak robot commands, "
+                        "peak condition number (passage.md/.csv/.json/.png)")
     p.set_defaults(func=_analyze)

@@ -11,7 +11,13 @@ from clusterspace.arguments import seed
 def _run(args: argparse.Namespace) -> int:
     from clusterspace.sim.runner import run
 
-    metrics = run(args.scenario, args.out, progress=not args.quiet, force=args.force,
+    scenario = args.scenario
+    if args.cluster is not None:  # another parameterization of the same robots
+        from clusterspace.scenario.build import as_scenario
+        from clusterspace.scenario.schema import with_cluster
+
+        scenario = with_cluster(as_scenario(scenario), args.cluster)
+    metrics = run(scenario, args.out, progress=not args.quiet, force=args.force,
                   seed=args.seed)
     if not args.quiet:
         summary = {
@@ -107,6 +113,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="replace an earlier results folder (never a file or a folder "
                         "clusterspace did not write)")
     p.add_argument("--seed", type=seed, default=None, help="override the scenario's seed")
+    p.add_argument("--cluster", default=None, metavar="NAME",
+                   help="run on another cluster definition of the same robots (e.g. "
+                        "triangle3_redundant for a triangle3 scenario whose desired motion "
+                        "is a robot_path); the scenario is validated again")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_run)
 
