@@ -1,10 +1,10 @@
 """The redundant triangle (three sides and three angles): its 12 x 9 map, the weighted
 pseudo-inverse, the projection onto consistent shapes, its conditioning where triangle3 is
-singular, the controller on it, the side-by-side condition maps and the passage experiment."""
+singular, the controller on it, the side-by-side condition maps, and the bundled scenario that
+drives a triangle through triangle3's singular configuration on both parameterizations."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -16,13 +16,6 @@ import numpy as np
 import pytest
 
 import clusterspace as cs
-from clusterspace.analysis.passage import (
-    PASSAGES,
-    desired_robots,
-    load_passage,
-    passage_table,
-    write_passage,
-)
 from clusterspace.base import SingularConfigurationError
 from clusterspace.control import ClusterController, CommandLimits, Gains
 from clusterspace.kinematics.redundant import RedundantTriangle
@@ -273,67 +266,142 @@ def test_controller_drives_robots_onto_the_projected_setpoint():
         ctrl.step(state, RED.forward(R), np.zeros(9), None, 0.1)
 
 
-# ----------------------------------------------------------------------------- passage
-SHORT = dict(duration=16.0, cross_start=2.0, cross_end=12.0, height_m=3.0, servo_rate_hz=5.0,
-             gps_sigma=(0.0,), window=(3.0, 4.0))
+# ------------------------------------------------------ the bundled passage scenario
+PASSAGE = "triangle-through-singularity"
+T_CROSS = 25.0  # robot 1 passes the base's midpoint (the file's key times 5 s and 45 s)
 
 
-def test_bundled_passage_crosses_triangle3s_singular_configuration():
-    assert "triangle-through-singularity" in PASSAGES
-    s = load_passage("triangle-through-singularity")
-    assert s.clusters == ("triangle3", "triangle3_redundant")
-    R, _ = desired_robots(s, s.t_cross)
-    # at the crossing robot 1 is at the centroid: p = q, beta = pi for triangle3
-    C = TRI.forward(R)
+def short_passage(tmp_path: Path, duration: float) -> Path:
+    """The bundled passage scenario cut to ``duration`` seconds, as a file."""
+    text = (Path(SRC) / "clusterspace/scenario/scenarios" / f"{PASSAGE}.toml").read_text()
+    f = tmp_path / "short.toml"
+    f.write_text(text.replace("duration = 60.0", f"duration = {duration}"))
+    return f
+
+
+@pytest.fixture(scope="module")
+def passage_runs():
+    """The bundled scenario run through the servo loop on each parameterization."""
+    from clusterspace.scenario.schema import load_scenario, with_cluster
+    from clusterspace.sim.runner import simulate
+
+    sc = load_scenario(PASSAGE)
+    return {name: (with_cluster(sc, name), *simulate(with_cluster(sc, name)))
+            for name in ("triangle3", "triangle3_redundant")}
+
+
+def test_bundled_scenario_drives_robot_1_through_triangle3s_singular_configuration():
+    from clusterspace.scenario.build import make_robot_path
+    from clusterspace.scenario.schema import load_scenario
+
+    sc = load_scenario(PASSAGE)
+    assert sc.cluster == "triangle3"
+    path = make_robot_path(sc, TRI)
+    R, _ = path.robots(T_CROSS)
+    C = TRI.forward(R)  # p = q, beta = pi: robot 1 at the centroid
     assert C[6] == pytest.approx(C[7]) and abs(abs(C[8]) - math.pi) < 1e-9
     assert np.linalg.norm(R[:2] - (R[3:5] + R[6:8]) / 2) < 1e-9
+    assert np.allclose(path.robots(0.0)[0], np.array(sc.initial.poses).ravel()
+                       * np.tile([1, 1, math.pi / 180], 3))
+    assert math.isinf(TRI.condition(C)) or TRI.condition(C) > 1e6
+    assert RED.condition(RED.forward(R)) < 100
 
 
-def test_redundant_triangle_passes_the_singular_configuration_and_triangle3_does_not(tmp_path):
-    s = dataclasses.replace(load_passage("triangle-through-singularity"), **SHORT)
-    rows = passage_table(s)
+@pytest.mark.parametrize("name", ["triangle3", "triangle3_redundant"])
+def test_robot_path_feed_forward_is_the_derivative_of_the_desired_pose(name):
+    from clusterspace.scenario.build import make_robot_path
+    from clusterspace.scenario.schema import load_scenario
+
+    cl = cs.cluster(name)
+    path = make_robot_path(load_scenario(PASSAGE), cl)
+    for t in (2.0, 15.0, 33.0, 50.0):
+        C, dC = path(t)
+        h = 1e-5
+        num = angle_diff(path(t + h)[0], path(t - h)[0], cl.angle_mask) / (2 * h)
+        assert np.allclose(dC, num, atol=1e-6), (t, dC, num)
+        assert C.shape == (cl.cluster_size,)
+
+
+def test_redundant_run_passes_where_triangle3s_recorded_condition_exceeds_1e3(passage_runs):
+    (_, rec3, m3, _), (_, recr, mr, sr) = passage_runs.values()
+    near = np.abs(rec3.t - T_CROSS) <= 5.0
+    # the condition numbers the controller recorded, tick by tick, in the same window
+    assert np.nanmax(rec3.condition[near]) > 1e3
+    assert np.nanmax(recr.condition) < 100
+    assert np.nanmax(recr.condition[near]) < 100
+    # tracking error reported for both, on every cluster variable of each
+    assert set(m3["variables"]) == set(TRI.cluster_vars)
+    assert set(mr["variables"]) == set(RED.cluster_vars)
+    for m in (m3, mr):
+        assert all(math.isfinite(v["mse_true"]) for v in m["variables"].values())
+    # the redundant run tracks the desired robot motion to centimetres; triangle3 does not
+    R_des = np.array([sr.desired.robots(float(t))[0] for t in recr.t])
+    err = np.abs(recr.R_true - R_des).reshape(len(recr.t), 3, 3)[:, :, :2].max()
+    assert err < 0.1
+    assert mr["variables"]["thc"]["mse_true"] < 1e-4 < m3["variables"]["thc"]["mse_true"]
+
+
+def test_a_redundant_runs_records_are_twelve_wide_and_consistent(passage_runs):
+    sc, rec, metrics, _ = passage_runs["triangle3_redundant"]
+    assert rec.C_des.shape == rec.C_hat.shape == rec.C_true.shape == (sc.n_ticks, 12)
+    assert rec.R_true.shape == rec.dR_cmd.shape == (sc.n_ticks, 9)
+    # the desired state is consistent (a robot path's KIN): its projection leaves it
+    for k in range(0, sc.n_ticks, 50):
+        assert np.allclose(RED.project(rec.C_des[k]), rec.C_des[k], atol=1e-9)
+    assert np.allclose(rec.C_true[10], RED.forward(rec.R_true[10]))
+    assert metrics["max_robot_speed_commanded"] <= sc.controller.limits.robot_speed + 1e-9
+
+
+def test_passage_rows_compare_both_parameterizations_in_one_table(passage_runs, tmp_path):
+    from clusterspace.analysis.passage import passage_row, write_passage
+
+    rows = [passage_row(*run) for run in passage_runs.values()]
     tri, red = rows
-    assert (tri["cluster"], red["cluster"]) == ("triangle3", "triangle3_redundant")
-    # condition number: below 100 for the redundant set, beyond 1e3 for triangle3
-    assert red["peak_condition"] < 100 and red["peak_condition_desired"] < 100
-    assert tri["peak_condition_desired"] > 1e3
-    # tracking error reported for both; the redundant one tracks the passage closely
-    for r in rows:
-        assert math.isfinite(r["max_error_m"]) and math.isfinite(r["rms_error_m"])
-    assert red["max_error_m"] < 0.1
-    assert tri["max_error_m"] > 10 * red["max_error_m"]
-    assert red["peak_speed_mps"] <= s.robot_speed + 1e-9
-    assert tri["peak_speed_mps"] <= s.robot_speed + 1e-9
-    paths = write_passage(s, rows, tmp_path)
+    assert tri["peak_condition"] > 1e3 > 100 > red["peak_condition"]
+    assert tri["over_limit_ticks"] > 0 and red["over_limit_ticks"] == 0
+    assert red["max_error_m"] < 0.1 < tri["max_error_m"]
+    assert set(red["variables"]) == set(RED.cluster_vars)
+    assert all(r["peak_speed_mps"] <= 1.0 + 1e-9 for r in rows)
+    sc = passage_runs["triangle3"][0]
+    paths = write_passage(sc, rows, tmp_path)
     table = paths["md"].read_text()
     assert "`triangle3`" in table and "`triangle3_redundant`" in table
+    assert "| `alpha1` | - |" in table and "| `beta` |" in table
     data = json.loads(paths["json"].read_text())
     assert [r["cluster"] for r in data["rows"]] == ["triangle3", "triangle3_redundant"]
+    with paths["csv"].open() as f:
+        head = f.readline().strip().split(",")
+    assert "rms_alpha1" in head and "rms_beta" in head and "peak_condition" in head
     assert paths["png"].stat().st_size > 10_000
 
 
-def test_passage_file_errors_name_the_key(tmp_path):
-    f = tmp_path / "p.toml"
-    f.write_text('name = "x"\nspeed = 1.0\n')
-    with pytest.raises(ValueError, match=r"unknown keys \['speed'\]"):
-        load_passage(f)
-    f.write_text('name = "x"\ncross_start = 50.0\ncross_end = 40.0\n')
-    with pytest.raises(ValueError, match="cross_start, cross_end"):
-        load_passage(f)
-    with pytest.raises(ValueError, match="triangle-through-singularity"):
-        load_passage("no-such-passage")
+def test_run_writes_a_redundant_clusters_results_folder(tmp_path):
+    from clusterspace.cli import main
+
+    out = tmp_path / "run"
+    code = main(["run", str(short_passage(tmp_path, 3.0)), "--cluster", "triangle3_redundant",
+                 "--out", str(out), "-q"])
+    assert code == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["variables"]) == set(RED.cluster_vars)
+    with (out / "timeseries.csv").open() as f:
+        head = f.readline().strip().split(",")
+        row = f.readline().strip().split(",")
+    assert len(row) == len(head)
+    assert [h for h in head if h.startswith("des_") and not h.startswith("des_rate")] == [
+        f"des_{v}" for v in RED.cluster_vars]
+    sc = json.loads((out / "scenario.json").read_text())
+    assert sc["cluster"] == "triangle3_redundant"
+    assert (out / "log.mcap").stat().st_size > 0 and (out / "history.png").exists()
 
 
 def test_analyze_compare_writes_both_condition_maps_and_the_passage_table(tmp_path, capsys):
     from clusterspace.cli import main
 
-    f = tmp_path / "short.toml"
-    f.write_text('name = "short"\nduration = 6.0\ncross_start = 1.0\ncross_end = 5.0\n'
-                 'height_m = 1.0\ngps_sigma = [0.0]\nwindow = [1.0, 1.0]\n')
     out = tmp_path / "cmp"
     code = main(["analyze", "triangle3", "--compare", "triangle3_redundant",
-                 "--x", "beta:170:190:5", "--y", "q/p:0.8:1.2:5", "--passage", str(f),
-                 "--out", str(out)])
+                 "--x", "beta:170:190:5", "--y", "q/p:0.8:1.2:5",
+                 "--passage", str(short_passage(tmp_path, 4.0)), "--out", str(out)])
     assert code == 0
     data = json.loads((out / "condition_compare.json").read_text())
     assert data["clusters"] == ["triangle3", "triangle3_redundant"]
@@ -342,8 +410,20 @@ def test_analyze_compare_writes_both_condition_maps_and_the_passage_table(tmp_pa
     assert data["max_finite"]["triangle3"] > 1e2
     assert len(data["condition"]["triangle3"]) == 5
     assert (out / "condition_compare.png").stat().st_size > 10_000
-    assert "`triangle3_redundant`" in (out / "passage.md").read_text()
+    table = (out / "passage.md").read_text()
+    assert "`triangle3_redundant`" in table and "`alpha2`" in table
+    passage = json.loads((out / "passage.json").read_text())
+    assert [len(r["series"]["t"]) for r in passage["rows"]] == [40, 40]
     assert "triangle3_redundant: " in capsys.readouterr().out
+
+
+def test_passage_refuses_a_scenario_without_a_robot_path():
+    from clusterspace.analysis.passage import load_passage
+
+    with pytest.raises(ValueError, match=r"desired\.type: expected 'robot_path'"):
+        load_passage("paper-fig7")
+    with pytest.raises(ValueError, match=PASSAGE):
+        load_passage("no-such-passage")
 
 
 def test_analyze_compare_on_the_command_line_rejects_an_unknown_passage(tmp_path):
@@ -353,11 +433,11 @@ def test_analyze_compare_on_the_command_line_rejects_an_unknown_passage(tmp_path
          "triangle3_redundant", "--passage", "no-such", "--out", str(tmp_path / "o")],
         capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode != 0
-    assert "triangle-through-singularity" in proc.stderr
+    assert PASSAGE in proc.stderr
     assert not (tmp_path / "o").exists()
 
 
-def test_a_scenario_with_the_redundant_cluster_is_refused_by_name():
+def test_a_redundant_scenario_refuses_what_it_cannot_run_by_name():
     import tomllib
 
     from clusterspace.scenario.schema import ScenarioError, parse_scenario
@@ -365,8 +445,42 @@ def test_a_scenario_with_the_redundant_cluster_is_refused_by_name():
     path = Path(SRC) / "clusterspace/scenario/scenarios/line-up.toml"
     data = tomllib.loads(path.read_text())
     data["cluster"] = "triangle3_redundant"
-    with pytest.raises(ScenarioError, match="redundant clusters are not yet supported"):
+    with pytest.raises(ScenarioError) as err:
         parse_scenario(data)
+    msg = str(err.value)
+    assert "desired.type: a redundant cluster (triangle3_redundant) takes 'robot_path'" in msg
+    assert "initial.poses: a redundant cluster" in msg
+    assert "templates: not supported with a redundant cluster" in msg
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda d: d.update(times=[0.0, 5.0, 5.0, 60.0]), "times: key times must increase"),
+        (lambda d: d.update(times=[0.0, 60.0]), "poses: expected one list of poses per key"),
+        (lambda d: d["poses"][1].pop(), "same number of robots at every key time"),
+        (lambda d: [p.pop() for p in d["poses"]], "desired.poses: expected 3 poses per key"),
+        (lambda d: d["poses"][0][0].append(1.0), "desired.robot_path.poses.0.0"),
+    ],
+)
+def test_robot_path_errors_name_the_field(edit, field):
+    import tomllib
+
+    from clusterspace.scenario.schema import ScenarioError, parse_scenario
+
+    text = (Path(SRC) / "clusterspace/scenario/scenarios" / f"{PASSAGE}.toml").read_text()
+    data = tomllib.loads(text)
+    edit(data["desired"])
+    with pytest.raises(ScenarioError, match=field):
+        parse_scenario(data)
+
+
+def test_run_on_a_cluster_that_does_not_fit_names_the_field(tmp_path):
+    from clusterspace.cli import main
+
+    code = main(["run", "paper-fig7", "--cluster", "triangle3_redundant",
+                 "--out", str(tmp_path / "o"), "-q"])
+    assert code != 0 and not (tmp_path / "o").exists()
 
 
 def test_docstring_examples_of_the_redundant_triangle_run():

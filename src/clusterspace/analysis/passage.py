@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["load_passage", "passage_table", "run_passage", "write_passage"]
+__all__ = ["load_passage", "markdown_table", "passage_row", "passage_table", "run_passage",
+           "write_passage"]
 
 
 def load_passage(spec: str | Path) -> Any:
@@ -67,6 +68,14 @@ def run_passage(sc: Any, cluster_name: str) -> dict[str, Any]:
 
     run_sc = with_cluster(sc, cluster_name)
     rec, metrics, session = simulate(run_sc)
+    return passage_row(run_sc, rec, metrics, session)
+
+
+def passage_row(sc: Any, rec: Any, metrics: dict[str, Any], session: Any) -> dict[str, Any]:
+    """The measured figures of one finished run (what :func:`run_passage` returns):
+    ``sc``, ``rec``, ``metrics``, ``session`` as :func:`clusterspace.sim.runner.simulate`
+    gave them for a scenario whose desired motion is a robot path."""
+    run_sc = sc
     cl = session.cluster
     n = cl.n
     R_des = np.array([session.desired.robots(float(t))[0] for t in rec.t])
