@@ -6,10 +6,12 @@ it through its midpoint (the robots in a line with robot 1 at the centroid: ``p 
 ``beta = pi``), while the whole cluster translates east. Its desired motion is a
 ``robot_path`` (robot poses at key times), which each parameterization re-expresses
 (``C_des = KIN(R_des)``, ``dC_des = J(R_des) dR_des``), so every run is asked for the same
-robot motion. :func:`run_passage` runs the scenario on one cluster definition through the
-project's own :class:`~clusterspace.loop.Session` (:func:`clusterspace.sim.runner.simulate`:
-the scenario's robots, sensors, estimator and controller), and :func:`passage_table` runs it
-on each cluster definition given.
+robot motion. ``clusterspace analyze CLUSTER --compare OTHER --passage SCENARIO`` runs the
+scenario on each cluster definition through the project's own
+:class:`~clusterspace.loop.Session` (:func:`clusterspace.sim.runner.simulate`: the scenario's
+robots, sensors, estimator and controller, :func:`clusterspace.scenario.with_cluster` choosing
+the parameterization); :func:`passage_row` measures each run and :func:`write_passage` writes
+the table.
 
 Measured per run (docs/redundant-shapes.md):
 
@@ -33,8 +35,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["load_passage", "markdown_table", "passage_row", "passage_table", "run_passage",
-           "write_passage"]
+__all__ = ["load_passage", "markdown_table", "passage_row", "write_passage"]
 
 
 def load_passage(spec: str | Path) -> Any:
@@ -60,21 +61,11 @@ def _wrapped(e: np.ndarray, angle: bool) -> np.ndarray:
     return (e + math.pi) % (2 * math.pi) - math.pi if angle else e
 
 
-def run_passage(sc: Any, cluster_name: str) -> dict[str, Any]:
-    """Run the scenario ``sc`` on cluster definition ``cluster_name``; the measured figures
-    and the time series (``t``, ``error``, ``speed``, ``condition``)."""
-    from clusterspace.scenario.schema import with_cluster
-    from clusterspace.sim.runner import simulate
-
-    run_sc = with_cluster(sc, cluster_name)
-    rec, metrics, session = simulate(run_sc)
-    return passage_row(run_sc, rec, metrics, session)
-
-
 def passage_row(sc: Any, rec: Any, metrics: dict[str, Any], session: Any) -> dict[str, Any]:
-    """The measured figures of one finished run (what :func:`run_passage` returns):
-    ``sc``, ``rec``, ``metrics``, ``session`` as :func:`clusterspace.sim.runner.simulate`
-    gave them for a scenario whose desired motion is a robot path."""
+    """The measured figures and the time series (``t``, ``error``, ``speed``, ``condition``)
+    of one finished run: ``sc`` the scenario as run (on one parameterization), ``rec``,
+    ``metrics``, ``session`` as :func:`clusterspace.sim.runner.simulate` gave them; its
+    desired motion a robot path."""
     run_sc = sc
     cl = session.cluster
     n = cl.n
@@ -113,16 +104,6 @@ def passage_row(sc: Any, rec: Any, metrics: dict[str, Any], session: Any) -> dic
         "series": {"t": rec.t.tolist(), "error": err.tolist(), "speed": speed.tolist(),
                    "condition": cond.tolist()},
     }
-
-
-def passage_table(sc: Any, clusters: list[str] | tuple[str, ...]) -> list[dict[str, Any]]:
-    """:func:`run_passage` of ``sc`` on every cluster definition of ``clusters``: one row
-    each. Every name is validated against the scenario before anything runs."""
-    from clusterspace.scenario.schema import with_cluster
-
-    for name in clusters:  # a parameterization that does not fit fails before any run
-        with_cluster(sc, name)
-    return [run_passage(sc, name) for name in clusters]
 
 
 _COLUMNS = (

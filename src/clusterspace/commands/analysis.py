@@ -62,7 +62,7 @@ def _compare(args: argparse.Namespace, cl) -> int:
         save_condition_maps,
     )
     from clusterspace.analysis.noise import Axis
-    from clusterspace.analysis.passage import load_passage, passage_table, write_passage
+    from clusterspace.analysis.passage import load_passage, passage_row, write_passage
     from clusterspace.kinematics import cluster as make_cluster
     from clusterspace.results.folder import results_folder
 
@@ -91,7 +91,12 @@ def _compare(args: argparse.Namespace, cl) -> int:
                 print(f"  {name}: {fin.min():.3g} .. {fin.max():.3g}, "
                       f"{int((~np.isfinite(c)).sum())} singular points")
         if passage is not None:
-            rows = passage_table(passage, clusters)
+            from clusterspace.sim.runner import simulate
+
+            rows = []
+            for name in clusters:  # the same scenario on each parameterization, in the loop
+                run_sc = with_cluster(passage, name)
+                rows.append(passage_row(run_sc, *simulate(run_sc)))
             written.update({f"passage {k}": p
                             for k, p in write_passage(passage, rows, tmp).items()})
             print((Path(tmp) / "passage.md").read_text().rstrip())
