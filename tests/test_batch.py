@@ -10,22 +10,7 @@ from clusterspace.sim import simulate
 from clusterspace.sim.batch import BatchPlan, batch_support
 from clusterspace.sim.runner import simulate_batch
 from clusterspace.sim.sweep import run_sweep, sweep_points
-
-#: Wall-clock figures: the only entries of a run's metrics that differ by engine.
-TIMING = ("compute_time",)
-
-
-def _same_metrics(a: dict, b: dict, path: str = "") -> None:
-    assert a.keys() == b.keys(), path
-    for k in a:
-        if k in TIMING:
-            continue
-        if isinstance(a[k], dict):
-            _same_metrics(a[k], b[k], f"{path}.{k}")
-        elif isinstance(a[k], float):
-            assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12, nan_ok=True), f"{path}.{k}"
-        else:
-            assert a[k] == b[k], f"{path}.{k}"
+from metrics_helpers import assert_same_metrics
 
 
 def _point(name: str, **values):
@@ -44,7 +29,7 @@ def test_batched_runs_equal_simulate_seed_by_seed(name):
     for seed, rec, metrics in zip(seeds, recs, batched, strict=True):
         ref_rec, ref_metrics, _ = simulate(name, seed=seed)
         assert metrics["seed"] == seed
-        _same_metrics(metrics, ref_metrics)
+        assert_same_metrics(metrics, ref_metrics)
         # the whole trajectory, tick by tick: truth, estimate, command, holds
         for field in ("t", "R_true", "R_hat", "C_hat", "C_true", "C_des", "dR_cmd", "commands",
                       "condition"):
@@ -67,14 +52,14 @@ def test_holds_mid_run_reset_the_controller_as_the_session_does():
     for seed, metrics in zip(seeds, simulate_batch(sc, seeds), strict=True):
         ref = simulate(sc, seed=seed)[1]
         assert ref["held_ticks"] > 5
-        _same_metrics(metrics, ref)
+        assert_same_metrics(metrics, ref)
 
 
 def test_fused_estimator_with_staggered_compass_and_gains_swept_equals_simulate():
     sc = _point("paper-fig7-tuned", duration=20.0, controller__kp__p=0.4,
                 estimator__params__q_xy=2e-3)
     for seed, metrics in zip([1, 9], simulate_batch(sc, [1, 9]), strict=True):
-        _same_metrics(metrics, simulate(sc, seed=seed)[1])
+        assert_same_metrics(metrics, simulate(sc, seed=seed)[1])
 
 
 def test_a_run_the_kernel_cannot_finish_is_rerun_on_the_per_run_path(monkeypatch):
@@ -87,7 +72,7 @@ def test_a_run_the_kernel_cannot_finish_is_rerun_on_the_per_run_path(monkeypatch
     out = plan.run([4])
     assert out["status"].tolist() == [batch._HISTORY_FULL]
     assert plan.recordings(out) == [None]
-    _same_metrics(simulate_batch(sc, [4], plan=plan)[0], simulate(sc, seed=4)[1])
+    assert_same_metrics(simulate_batch(sc, [4], plan=plan)[0], simulate(sc, seed=4)[1])
 
 
 def test_adapter_kernel_equals_the_differential_drive_command_on_random_batches():

@@ -7,22 +7,7 @@ import pytest
 
 from clusterspace.sim import simulate
 from clusterspace.sim.sweep import sweep_points
-
-#: Wall-clock figures: the only entries of a run's metrics that differ by engine.
-TIMING = ("compute_time",)
-
-
-def _same_metrics(a: dict, b: dict, path: str = "") -> None:
-    assert a.keys() == b.keys(), path
-    for k in a:
-        if k in TIMING:
-            continue
-        if isinstance(a[k], dict):
-            _same_metrics(a[k], b[k], f"{path}.{k}")
-        elif isinstance(a[k], float):
-            assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12, nan_ok=True), f"{path}.{k}"
-        else:
-            assert a[k] == b[k], f"{path}.{k}"
+from metrics_helpers import assert_same_metrics
 
 
 @pytest.mark.parametrize("engine", ["batch", "auto"])
@@ -30,7 +15,7 @@ def test_batched_simulate_gives_the_sessions_run(engine):
     for seed in (None, 3):  # the scenario's seed, then another one from the same kept plan
         ref_rec, ref_metrics, _ = simulate("paper-fig7", seed=seed, engine="session")
         rec, metrics, session = simulate("paper-fig7", seed=seed, engine=engine)
-        _same_metrics(metrics, ref_metrics)
+        assert_same_metrics(metrics, ref_metrics)
         for field in ("t", "R_true", "R_hat", "C_hat", "C_true", "C_des", "dC_des", "dR_cmd",
                       "commands", "condition"):
             np.testing.assert_allclose(getattr(rec, field), getattr(ref_rec, field),
@@ -49,7 +34,7 @@ def test_auto_runs_an_unsupported_scenario_on_the_session_and_batch_says_why():
     sc = sweep_points("paper-fig7", {"sensors.gps.dropout": [0.2]})[0].scenario
     rec, metrics, _ = simulate(sc, engine="auto")
     ref_rec, ref_metrics, _ = simulate(sc, engine="session")
-    _same_metrics(metrics, ref_metrics)
+    assert_same_metrics(metrics, ref_metrics)
     assert rec.reasons == ref_rec.reasons  # the session's own reasons, in full
     with pytest.raises(ValueError, match=r"engine: the batched engine cannot run .*dropout"):
         simulate(sc, engine="batch")
