@@ -101,6 +101,21 @@ def robot_acceleration_bias1(C, dC):
         0.0,
     ]
 
+def robot_acceleration_bias1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, = dC
+    _t0 = sin(c2)
+    _t1 = cos(c2)
+    _t2 = c5*dc2
+    _t3 = dc2*(2*_t0*dc5 + _t1*_t2)
+    _t4 = _t0*_t2 - 2*_t1*dc5
+    out[0] = -_t3
+    out[1] = -_t4*dc2
+    out[2] = 0.0
+    out[3] = _t3
+    out[4] = _t4*dc2
+    out[5] = 0.0
+
 def robot_acceleration_biasn(C, dC):
     c0 = C[..., 0]
     c1 = C[..., 1]

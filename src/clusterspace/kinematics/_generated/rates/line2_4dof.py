@@ -183,6 +183,35 @@ def robot_acceleration_bias1(C, dC):
         0.0,
     ]
 
+def robot_acceleration_bias1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, dc6, dc7, = dC
+    _t0 = cos(c4)
+    _t1 = sin(c3)
+    _t2 = _t0*_t1
+    _t3 = _t2*dc3
+    _t4 = cos(c3)
+    _t5 = sin(c4)
+    _t6 = _t4*_t5
+    _t7 = _t6*dc4
+    _t8 = _t0*_t4
+    _t9 = _t8*dc3
+    _t10 = _t1*_t5
+    _t11 = _t10*dc4
+    _t12 = c7*dc4
+    _t13 = c7*dc3
+    _t14 = dc3*(-_t11*c7 + _t2*dc7 + _t9*c7) + dc4*(-_t10*_t13 + _t12*_t8 + _t6*dc7) + dc7*(_t3 + _t7)
+    _t15 = dc3*(_t3*c7 + _t7*c7 - _t8*dc7) + dc4*(_t10*dc7 + _t12*_t2 + _t13*_t6) - dc7*(-_t11 + _t9)
+    _t16 = -2*_t0*dc7 + _t12*_t5
+    out[0] = -_t14
+    out[1] = -_t15
+    out[2] = _t16*dc4
+    out[3] = 0.0
+    out[4] = _t14
+    out[5] = _t15
+    out[6] = -_t16*dc4
+    out[7] = 0.0
+
 def robot_acceleration_biasn(C, dC):
     c0 = C[..., 0]
     c1 = C[..., 1]

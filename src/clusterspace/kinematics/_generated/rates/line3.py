@@ -228,6 +228,39 @@ def robot_acceleration_bias1(C, dC):
         0.0,
     ]
 
+def robot_acceleration_bias1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, dc6, dc7, dc8, = dC
+    _t0 = sin(c2)
+    _t1 = 6*dc6
+    _t2 = _t0*_t1
+    _t3 = cos(c2)
+    _t4 = 3*c6
+    _t5 = _t3*_t4
+    _t6 = _t3*c7
+    _t7 = 2*_t6
+    _t8 = 2*_t0*c8
+    _t9 = (1/6)*dc2
+    _t10 = _t0*_t4
+    _t11 = _t0*c7
+    _t12 = _t3*c8
+    _t13 = 2*_t11 + 2*_t12
+    _t14 = _t1*_t3
+    _t15 = 4*dc7
+    _t16 = 4*dc8
+    _t17 = _t0*_t16 - _t15*_t3
+    _t18 = 2*_t0
+    _t19 = (2/3)*dc2
+    out[0] = _t9*(4*_t0*dc7 - _t2 + 4*_t3*dc8 - dc2*(_t5 - _t7 + _t8))
+    out[1] = _t9*(_t14 + _t17 + dc2*(-_t10 + _t13))
+    out[2] = 0.0
+    out[3] = -_t19*(_t18*dc7 + 2*_t3*dc8 - dc2*(_t0*c8 - _t6))
+    out[4] = _t19*(-_t18*dc8 + 2*_t3*dc7 - dc2*(_t11 + _t12))
+    out[5] = 0.0
+    out[6] = _t9*(_t0*_t15 + _t16*_t3 + _t2 + dc2*(_t5 + _t7 - _t8))
+    out[7] = _t9*(-_t14 + _t17 + dc2*(_t10 + _t13))
+    out[8] = 0.0
+
 def robot_acceleration_biasn(C, dC):
     c0 = C[..., 0]
     c1 = C[..., 1]
