@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from clusterspace.sim.faults import check_faults, without_silent
+from clusterspace.sim.faults import check_faults, stop_stopped, without_silent
 
 __all__ = ["DynamicPlant", "GustProcess", "build_dynamic_plant"]
 
@@ -200,9 +200,7 @@ class DynamicPlant:
         if not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
-        for t_fault, robot in self._stops:
-            if t >= t_fault - 1e-9:
-                self._cmd[robot] = 0.0
+        stop_stopped(self._cmd, self._stops, t)
 
     def advance(self, t_next: float) -> None:
         from clusterspace.models.dynamics import step

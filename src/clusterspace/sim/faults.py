@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_faults", "without_silent"]
+__all__ = ["check_faults", "stop_stopped", "without_silent"]
 
 
 def check_faults(faults: Sequence[tuple[float, int, str]], n: int
@@ -55,3 +55,10 @@ def without_silent(measurements: list[Any], silences: dict[int, float]) -> list[
         elif not mm.t >= silences.get(int(mm.robot), math.inf) - 1e-9:
             out.append(mm)
     return out
+
+
+def stop_stopped(commands: np.ndarray, stops: list[tuple[float, int]], t: float) -> None:
+    """Zero, in place, the command rows of the robots stopped at or before ``t``."""
+    for t_fault, robot in stops:
+        if t >= t_fault - 1e-9:
+            commands[robot] = 0.0

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clusterspace.base import is_float64 as _f64
-from clusterspace.sim.faults import check_faults, without_silent
+from clusterspace.sim.faults import check_faults, stop_stopped, without_silent
 
 if TYPE_CHECKING:
     from clusterspace.loop import Plant, Session
@@ -153,9 +153,7 @@ class SimulatedPlant:
         if not math.isfinite(cmd.sum()) and not np.isfinite(cmd).all():
             raise ValueError("commands: expected finite values")
         self._cmd = cmd.copy()
-        for t_fault, robot in self._stops:
-            if t >= t_fault - 1e-9:
-                self._cmd[robot] = 0.0
+        stop_stopped(self._cmd, self._stops, t)
 
     def advance(self, t_next: float) -> None:
         self._check_open()
