@@ -176,6 +176,26 @@ def test_robot_nodes_of_the_bundled_3d_scenarios_map_twists_to_their_commands():
 
 
 # ----------------------------------------------------------------------------- fleets
+# What both fleets share: GPS and attitude sensing, the fused estimator, P control with one
+# gain for every kind of variable.
+FLEET_SENSING_AND_CONTROL = """
+[sensors.gps]
+rate_hz = 10.0
+cep_m = 0.05
+
+[sensors.attitude]
+rate_hz = 20.0
+sigma_roll_pitch_deg = 0.2
+sigma_yaw_deg = 0.2
+
+[estimator]
+type = "fused"
+
+[controller]
+law = "P"
+kp = { position = 0.8, orientation = 0.8, relative = 0.8, shape = 0.8 }
+"""
+
 DRONES = """
 name = "ros2-drones"
 cluster = "triangle3_4dof"
@@ -203,36 +223,7 @@ rollc = 0.0
 p = 4.0
 q = 4.0
 beta = 60.0
-
-[sensors.gps]
-rate_hz = 10.0
-cep_m = 0.05
-
-[sensors.attitude]
-rate_hz = 20.0
-sigma_roll_pitch_deg = 0.2
-sigma_yaw_deg = 0.2
-
-[estimator]
-type = "fused"
-
-[controller]
-law = "P"
-
-[controller.kp]
-xc = 0.8
-yc = 0.8
-zc = 0.8
-yawc = 0.8
-pitchc = 0.8
-rollc = 0.8
-phi1 = 0.8
-phi2 = 0.8
-phi3 = 0.8
-p = 0.8
-q = 0.8
-beta = 0.8
-
+""" + FLEET_SENSING_AND_CONTROL + """
 [controller.limits]
 robot_speed = 1.5
 robot_turn_rate = 40.0
@@ -275,36 +266,7 @@ zc = 10.0
 yawc = 0.0
 pitchc = 0.0
 d = 4.0
-
-[sensors.gps]
-rate_hz = 10.0
-cep_m = 0.05
-
-[sensors.attitude]
-rate_hz = 20.0
-sigma_roll_pitch_deg = 0.2
-sigma_yaw_deg = 0.2
-
-[estimator]
-type = "fused"
-
-[controller]
-law = "P"
-
-[controller.kp]
-xc = 0.8
-yc = 0.8
-zc = 0.8
-yawc = 0.8
-pitchc = 0.8
-rel_roll1 = 0.8
-rel_pitch1 = 0.8
-rel_yaw1 = 0.8
-rel_roll2 = 0.8
-rel_pitch2 = 0.8
-rel_yaw2 = 0.8
-d = 0.8
-
+""" + FLEET_SENSING_AND_CONTROL + """
 [controller.limits]
 robot_speed = 0.9
 robot_turn_rate = 35.0
@@ -499,7 +461,7 @@ def test_bad_3d_odometry_is_rejected_and_good_3d_odometry_reaches_the_estimator(
     procs = Procs()
     received = []
     try:
-        inj = procs.start([str(SCRIPTS / "inject_state_3d.py"), str(domain), "/bot"],
+        inj = procs.start([str(SCRIPTS / "inject_state.py"), str(domain), "/bot", "3d"],
                           tmp_path / "inject.log")
 
         def done():
