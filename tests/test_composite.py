@@ -295,6 +295,43 @@ def test_one_configuration_names_bad_input_and_serves_other_input(cl):
     np.testing.assert_allclose(compass.forward(R), compass.cluster.forward(R))
 
 
+@pytest.mark.parametrize("cl", [PlanarCluster(2), PlanarCluster(12), make("pairs-of-pairs"),
+                                make("four-triangles"), make("every-leaf")],
+                         ids=["planar2", "planar12", "pairs-of-pairs", "four-triangles",
+                              "every-leaf"])
+def test_forward_robot_velocity_is_the_two_calls_in_one(cl):
+    kin = cl.one_configuration()
+    rng = np.random.default_rng(16)
+    for _ in range(10):
+        R = random_poses(cl, rng)
+        dC = rng.normal(size=cl.size)
+        C_two = kin.forward(R).copy()
+        dR_two = kin.robot_velocity(C_two, dC).copy()
+        C, dR = kin.forward_robot_velocity(R, dC)
+        assert C is kin.C and dR is kin.dR
+        # the same kernels: the same values, bit for bit
+        np.testing.assert_array_equal(C, C_two)
+        np.testing.assert_array_equal(dR, dR_two)
+    out = (np.empty(cl.size), np.empty(cl.size))
+    got = kin.forward_robot_velocity(R, dC, out=out)
+    assert got[0] is out[0] and got[1] is out[1]
+    np.testing.assert_array_equal(out[1], dR_two)
+    # other input goes the general way with the same values, bad input is named
+    C, dR = kin.forward_robot_velocity(list(R), list(dC))
+    np.testing.assert_allclose(angle_diff(C, C_two, cl.angle_mask), 0, atol=1e-12)
+    np.testing.assert_allclose(dR, dR_two, atol=1e-10)
+    with pytest.raises(ValueError, match="R"):
+        kin.forward_robot_velocity(np.full(cl.size, np.nan), dC)
+    with pytest.raises(ValueError):
+        kin.forward_robot_velocity(R, np.ones(cl.size - 1))
+    with pytest.raises(ValueError, match="out: expected two arrays of shape"):
+        kin.forward_robot_velocity(R, dC, out=(np.empty(cl.size), np.empty(cl.size + 1)))
+    compass = cl.with_convention("compass").one_configuration()
+    C, dR = compass.forward_robot_velocity(R, dC)
+    np.testing.assert_allclose(C, compass.cluster.forward(R))
+    np.testing.assert_allclose(dR, compass.cluster.robot_velocity(C, dC), atol=1e-10)
+
+
 def test_the_reference_is_the_chain_rule_written_out():
     # a plain composition, by hand, of two triangles through planar(2)
     cl = cs.compose(3, 3)

@@ -64,6 +64,7 @@ __all__ = [
     "compose",
     "composite_fixed_kernels",
     "composite_forward_into",
+    "composite_forward_robot_velocity_into",
     "composite_inverse_into",
     "composite_inverse_jacobian_into",
     "composite_robot_velocity_into",
@@ -535,7 +536,8 @@ class CompositeCluster(Cluster):
             return OneConfiguration(self, None, None, None)
         work = np.empty(composite_work_size(self._model, self.size))
         return OneConfiguration(self, fixed.forward_into, fixed.inverse_into,
-                                fixed.robot_velocity_into, (self._model, work))
+                                fixed.robot_velocity_into, (self._model, work),
+                                forward_robot_velocity=fixed.forward_robot_velocity_into)
 
     def forward(self, R: ArrayLike) -> NDArray[np.float64]:
         """KIN: :meth:`Cluster.forward`, compiled for one configuration (:attr:`backend`)."""
@@ -939,6 +941,18 @@ def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64
     return total - total == 0.0
 
 
+def composite_forward_robot_velocity_into(R: NDArray[np.float64], dC: NDArray[np.float64],
+                                          C: NDArray[np.float64], dR: NDArray[np.float64],
+                                          model: NDArray[np.int64],
+                                          work: NDArray[np.float64]) -> bool:
+    """KIN of ``R`` into ``C``, then ``J^-1(C) dC`` into ``dR``: a tick's two maps in one
+    compiled call (the same kernels, so the values of the two calls bit for bit). Returns
+    whether both are defined."""
+    if not composite_forward_into(R, C, model, work):
+        return False
+    return composite_robot_velocity_into(C, dC, dR, model, work)
+
+
 def composite_inverse_jacobian_into(C: NDArray[np.float64], out: NDArray[np.float64],
                                     model: NDArray[np.int64],
                                     work: NDArray[np.float64]) -> bool:
@@ -1003,11 +1017,11 @@ def composite_kernels() -> SimpleNamespace | None:
                          replace={"composite_node_robot_velocity": rv, "_node_vector": vec,
                                   "planar_inverse_into": p_inv,
                                   "planar_robot_velocity_into": p_rv})
+    fwd_into = jit_kernel(composite_forward_into, error_model="numpy",
+                          replace={"composite_node_forward": fwd, "planar_forward_into": p_fwd,
+                                   "wrap_angle_float": wrap})
     _COMPOSITE_KERNELS.append(SimpleNamespace(
-        forward_into=jit_kernel(composite_forward_into, error_model="numpy",
-                                replace={"composite_node_forward": fwd,
-                                         "planar_forward_into": p_fwd,
-                                         "wrap_angle_float": wrap}),
+        forward_into=fwd_into,
         inverse_into=jit_kernel(composite_inverse_into, error_model="numpy",
                                 replace={"composite_node_inverse": inv, "_node_vector": vec,
                                          "planar_inverse_into": p_inv,
@@ -1015,6 +1029,10 @@ def composite_kernels() -> SimpleNamespace | None:
         robot_velocity_into=rv_into,
         inverse_jacobian_into=jit_kernel(composite_inverse_jacobian_into, error_model="numpy",
                                          replace={"composite_robot_velocity_into": rv_into}),
+        forward_robot_velocity_into=jit_kernel(
+            composite_forward_robot_velocity_into, error_model="numpy",
+            replace={"composite_forward_into": fwd_into,
+                     "composite_robot_velocity_into": rv_into}),
     ))
     return _COMPOSITE_KERNELS[0]
 
@@ -1053,5 +1071,7 @@ def composite_fixed_kernels() -> SimpleNamespace | None:
                 forward_into=fixed_kernel(ck.forward_into, a, a, i, a),
                 inverse_into=fixed_kernel(ck.inverse_into, a, a, i, a),
                 robot_velocity_into=fixed_kernel(ck.robot_velocity_into, a, a, a, i, a),
+                forward_robot_velocity_into=fixed_kernel(ck.forward_robot_velocity_into,
+                                                         a, a, a, a, i, a),
             ))
     return _COMPOSITE_FIXED[0]

@@ -236,7 +236,8 @@ class PlanarCluster(Cluster):
         k = None if self._kernels is False else planar_fixed_kernels()
         if k is None:
             return OneConfiguration(self, None, None, None)
-        return OneConfiguration(self, k.forward_into, k.inverse_into, k.robot_velocity_into)
+        return OneConfiguration(self, k.forward_into, k.inverse_into, k.robot_velocity_into,
+                                forward_robot_velocity=k.forward_robot_velocity_into)
 
     def inverse_jacobian_sparse(self, C: ArrayLike) -> Any:
         """``J^-1(C)`` as a ``scipy.sparse`` CSR matrix, built in O(n) (ENU convention).
@@ -816,6 +817,17 @@ def planar_robot_velocity_checked(C: NDArray[np.float64], dC: NDArray[np.float64
     return planar_robot_velocity_into(C, dC, out)
 
 
+def planar_forward_robot_velocity_checked(R: NDArray[np.float64], dC: NDArray[np.float64],
+                                          C: NDArray[np.float64],
+                                          dR: NDArray[np.float64]) -> bool:
+    """KIN of ``R`` into ``C``, then ``J^-1(C) dC`` into ``dR``: the two maps of a tick in one
+    compiled call (the same kernels, so the values of the two calls bit for bit). False if
+    the sizes differ or either map reports a problem."""
+    if not planar_forward_checked(R, C):
+        return False
+    return planar_robot_velocity_checked(C, dC, dR)
+
+
 class OneConfiguration:
     """KIN, INVKIN and ``J^-1 dC`` of one configuration of a cluster, one compiled call each,
     into buffers allocated once (the cluster is the model, this object its data).
@@ -862,10 +874,11 @@ class OneConfiguration:
     True
     """
 
-    __slots__ = ("C", "R", "_extra", "_forward", "_inverse", "_robot_velocity", "cluster", "dR")
+    __slots__ = ("C", "R", "_extra", "_forward", "_forward_robot_velocity", "_inverse",
+                 "_robot_velocity", "cluster", "dR")
 
     def __init__(self, cluster: Cluster, forward: Any, inverse: Any, robot_velocity: Any,
-                 extra: tuple[Any, ...] = ()) -> None:
+                 extra: tuple[Any, ...] = (), forward_robot_velocity: Any = None) -> None:
         self.cluster = cluster
         self.C = np.empty(cluster.size)
         self.R = np.empty(cluster.size)
@@ -874,6 +887,7 @@ class OneConfiguration:
         self._forward = None if off else forward
         self._inverse = None if off else inverse
         self._robot_velocity = None if off else robot_velocity
+        self._forward_robot_velocity = None if off else forward_robot_velocity
         self._extra = tuple(extra)
 
     @property
@@ -929,6 +943,46 @@ class OneConfiguration:
         out[...] = self.cluster.robot_velocity(C, dC)
         return out
 
+    def forward_robot_velocity(
+            self, R: NDArray[np.float64], dC: NDArray[np.float64],
+            out: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``C = KIN(R)`` and ``dR = J^-1(C) dC`` in one compiled call: :meth:`forward` then
+        :meth:`robot_velocity` at the configuration just found, with the same values (the
+        same kernels, one dispatch instead of two).
+
+        For a tick whose cluster-rate command ``dC`` is known before this tick's ``C`` (a
+        feed-forward rate, a command computed from the previous measurement); a law that needs
+        this tick's ``C`` first calls :meth:`forward`, then :meth:`robot_velocity`.
+
+        Parameters
+        ----------
+        R, dC : ndarray, shape (N,)
+            Robot configuration and cluster rates.
+        out : (ndarray, ndarray), optional
+            Where ``C`` and ``dR`` go (default :attr:`C` and :attr:`dR`).
+
+        Returns
+        -------
+        C, dR : ndarray, shape (N,)
+        """
+        if out is None:
+            C, dR = self.C, self.dR
+        else:
+            C, dR = out
+            if np.shape(C) != self.C.shape or np.shape(dR) != self.dR.shape:
+                raise ValueError(f"out: expected two arrays of shape {self.C.shape}, got "
+                                 f"{np.shape(C)} and {np.shape(dR)}")
+        k = self._forward_robot_velocity
+        try:
+            if k(R, dC, C, dR, *self._extra):
+                return C, dR
+        except TypeError:  # not the kernels' input (or no kernels): the general path
+            pass
+        C[...] = self.cluster.forward(R)
+        dR[...] = self.cluster.robot_velocity(C, dC)
+        return C, dR
+
 
 _PLANAR_FIXED: list[Any] = []
 
@@ -954,9 +1008,14 @@ def planar_fixed_kernels() -> SimpleNamespace | None:
                              variant=code_digest(wrap_angle_float))
             rv = jit_kernel(planar_robot_velocity_checked, error_model="numpy",
                             replace={"planar_robot_velocity_into": pk.robot_velocity_into})
+            both = jit_kernel(planar_forward_robot_velocity_checked, error_model="numpy",
+                              replace={"planar_forward_checked": fwd,
+                                       "planar_robot_velocity_checked": rv},
+                              variant=code_digest(wrap_angle_float))
             _PLANAR_FIXED.append(SimpleNamespace(
                 forward_into=fixed_kernel(fwd, a, a),
                 inverse_into=fixed_kernel(inv, a, a),
                 robot_velocity_into=fixed_kernel(rv, a, a, a),
+                forward_robot_velocity_into=fixed_kernel(both, a, a, a, a),
             ))
     return _PLANAR_FIXED[0]
