@@ -6,22 +6,24 @@ against the plain numpy reference measured in the same run.
   which also loads the built-ins' stored kernels; wall and CPU time) and warm (median of
   repeated builds). A cold process also pays the import and, on the first compiled call, the
   kernels' load from numba's cache: printed too.
-* Per tick: ``forward(R)`` + ``robot_velocity(C, dC)`` of one configuration through
-  ``cl.one_configuration()`` (one compiled call per map over buffers allocated once), through
-  the cluster's own methods (the same kernels behind the general method's checks and a fresh
-  output array), and through the numpy reference (the chain rule over the tree through the
-  parts' batched numpy maps, ``CompositeCluster._forwardn`` and ``_robot_velocityn``) that
-  the tests compare them with.
-* ``planar(n)``, n = 2 ... 12: the same three, the reference being
+* Per tick: ``forward(R)`` then ``robot_velocity(C, dC)`` of one configuration through
+  ``cl.one_configuration()`` (one compiled call per map over buffers allocated once), the
+  two as one compiled call (``kin.forward_robot_velocity(R, dC)``), through the cluster's own
+  methods (the same kernels behind the general methods' checks and a fresh output array),
+  and through the numpy reference (the chain rule over the tree through the parts' batched
+  numpy maps, ``CompositeCluster._forwardn`` and ``_robot_velocityn``) that the tests
+  compare them with.
+* ``planar(n)``, n = 2 ... 12: the same four, the reference being
   ``PlanarCluster(n, backend="numpy")``.
 
 Run:  PYTHONPATH=src python benchmarks/composite.py [--json benchmarks/composite.json] [--quick]
 
-Figures are medians of interleaved batches (the paths alternate, so that load on the shared
-machine hits them alike), with the fastest batch and the CPU time of this process per call
-(the cost without the waits for a core); compare the columns of one run, not runs with each
-other. The compiled kernels are compiled on a machine's first use (seconds) and loaded from
-numba's cache afterwards; the benchmark warms them up before timing.
+Each path is a tight loop of its calls (3000 a batch, 20 for the reference); the figures are
+medians over interleaved batches (the paths alternate, so that load on the shared machine
+hits them alike) of the CPU time of this thread per call (the cost without the waits for a
+core) and of the wall time, each with its fastest batch; compare the columns of one run, not
+runs with each other. The compiled kernels are compiled on a machine's first use (seconds)
+and loaded from numba's cache afterwards; the benchmark warms them up before timing.
 """
 
 from __future__ import annotations
@@ -41,32 +43,34 @@ import numpy as np
 TREES = {"((2,2),(2,2),(2,2))": ((2, 2), (2, 2), (2, 2)), "(3,3,3,3)": (3, 3, 3, 3)}
 
 
-CPU: list[float] = []
-
-
-def per_call(fn, number: int) -> float:
-    """Wall seconds per call of ``fn()`` over ``number`` calls (CPU seconds per call of this
-    process appended to ``CPU``: on a shared machine, the cost without the waits for a core)."""
-    c0 = time.process_time()
+def timed(loop, number: int) -> tuple[float, float]:
+    """(wall, CPU) seconds per call of ``loop(number)``, a tight loop of ``number`` calls. The
+    CPU time is this thread's (``time.thread_time``): on a shared machine, the cost without
+    the waits for a core."""
+    c0 = time.thread_time()
     t0 = time.perf_counter()
-    for _ in range(number):
-        fn()
+    loop(number)
     wall = (time.perf_counter() - t0) / number
-    CPU.append((time.process_time() - c0) / number)
-    return wall
+    return wall, (time.thread_time() - c0) / number
 
 
-def interleaved(fns: dict, repeat: int, numbers: dict) -> dict:
-    """Per name of ``fns``: (median, fastest, median CPU) seconds per call, in alternating
-    batches of ``numbers[name]`` calls."""
-    wall: dict = {k: [] for k in fns}
-    cpu: dict = {k: [] for k in fns}
+def interleaved(loops: dict, repeat: int, numbers: dict) -> dict:
+    """Per name of ``loops``: per-call wall and CPU seconds of ``repeat`` batches of
+    ``numbers[name]`` calls, the loops alternating batch by batch (so that load on the
+    machine hits them alike): ``{"wall": [...], "cpu": [...]}``."""
+    got: dict = {k: {"wall": [], "cpu": []} for k in loops}
     for _ in range(repeat):
-        for k, fn in fns.items():
-            wall[k].append(per_call(fn, numbers[k]))
-            cpu[k].append(CPU[-1])
-    return {k: (statistics.median(wall[k]), min(wall[k]), statistics.median(cpu[k]))
-            for k in fns}
+        for k, loop in loops.items():
+            wall, cpu = timed(loop, numbers[k])
+            got[k]["wall"].append(wall)
+            got[k]["cpu"].append(cpu)
+    return got
+
+
+def summary(t: dict) -> dict:
+    """Median and fastest batch of the wall and CPU times per call, us."""
+    return {"cpu": statistics.median(t["cpu"]) * 1e6, "cpu_fastest": min(t["cpu"]) * 1e6,
+            "wall": statistics.median(t["wall"]) * 1e6, "wall_fastest": min(t["wall"]) * 1e6}
 
 
 def fresh_process(tree: tuple) -> dict:
@@ -131,48 +135,73 @@ def main() -> int:
           f"first one_configuration() + forward + J^-1 dC {cold['first_tick']:.0f} ms "
           "(kernels from numba's cache)")
 
-    head = ("  one_configuration: median (fastest; CPU)   methods: median (CPU)   numpy "
-            "reference   ratio")
-    print("\none configuration, forward + J^-1 dC (us); target < 8 us at 12 robots "
-          "(clusterbuilder: 9.3 + 75.5)")
-    print(head)
+    print("\none configuration, forward + J^-1 dC, us per call: CPU median (fastest batch) / "
+          "wall median (fastest batch)\n  two calls: C = kin.forward(R); kin.robot_velocity(C, "
+          "dC)   one call: kin.forward_robot_velocity(R, dC)\n  methods: cl.forward, "
+          "cl.robot_velocity   reference: the numpy chain rule (CPU median)\n  target < 8 us at "
+          "12 robots and for planar(n <= 12) (clusterbuilder: 9.3 + 75.5)")
+    head = (f"  {'':<20} {'two calls':>25} {'one call':>25} {'methods':>9} {'reference':>10}"
+            "  ratio")
 
-    def row(label, cl, ref_fwd, ref_rv, R, C, dC, key):
+    def row(label, cl, ref_fwd, ref_rv, R, dC, key):
         kin = cl.one_configuration()
         assert kin.backend == "numba"
         # the same values on every path before timing them
-        np.testing.assert_allclose(kin.robot_velocity(C, dC), ref_rv(C, dC), atol=1e-9)
-        np.testing.assert_allclose(cl.robot_velocity(C, dC), ref_rv(C, dC), atol=1e-9)
-        got = interleaved({"one": lambda: (kin.forward(R), kin.robot_velocity(C, dC)),
-                           "methods": lambda: (cl.forward(R), cl.robot_velocity(C, dC)),
-                           "reference": lambda: (ref_fwd(R), ref_rv(C, dC))},
-                          repeat, {"one": number, "methods": number, "reference": 20})
-        one, meth, ref = got["one"], got["methods"], got["reference"]
-        results[key][label] = {
-            "one_configuration": one[0] * 1e6, "one_configuration_fastest": one[1] * 1e6,
-            "one_configuration_cpu": one[2] * 1e6, "methods": meth[0] * 1e6,
-            "methods_cpu": meth[2] * 1e6, "numpy_reference": ref[0] * 1e6}
-        print(f"  {label:<22} {one[0] * 1e6:7.2f} ({one[1] * 1e6:5.2f}; {one[2] * 1e6:5.2f})"
-              f"        {meth[0] * 1e6:7.2f} ({meth[2] * 1e6:5.2f})   {ref[0] * 1e6:12.1f}"
-              f"   {ref[0] / one[0]:6.0f}x")
+        C = cl.forward(R)
+        want = ref_rv(C, dC)
+        np.testing.assert_allclose(kin.robot_velocity(kin.forward(R), dC), want, atol=1e-9)
+        np.testing.assert_allclose(kin.forward_robot_velocity(R, dC)[1], want, atol=1e-9)
+        np.testing.assert_allclose(cl.robot_velocity(C, dC), want, atol=1e-9)
 
+        # each path a tight loop of its calls, as a control loop makes them
+        def two(number, fwd=kin.forward, rv=kin.robot_velocity):
+            for _ in range(number):
+                rv(fwd(R), dC)
+
+        def one(number, both=kin.forward_robot_velocity):
+            for _ in range(number):
+                both(R, dC)
+
+        def methods(number, fwd=cl.forward, rv=cl.robot_velocity):
+            for _ in range(number):
+                rv(fwd(R), dC)
+
+        def reference(number):
+            for _ in range(number):
+                ref_rv(ref_fwd(R), dC)
+
+        got = interleaved({"two_calls": two, "one_call": one, "methods": methods,
+                           "reference": reference}, repeat,
+                          {"two_calls": number, "one_call": number, "methods": number,
+                           "reference": 20})
+        res = {k: summary(v) for k, v in got.items()}
+        results[key][label] = res
+        a, b = res["two_calls"], res["one_call"]
+        print(f"  {label:<20} {a['cpu']:5.2f} ({a['cpu_fastest']:5.2f}) / {a['wall']:5.2f} "
+              f"({a['wall_fastest']:5.2f})  {b['cpu']:5.2f} ({b['cpu_fastest']:5.2f}) / "
+              f"{b['wall']:5.2f} ({b['wall_fastest']:5.2f})  {res['methods']['cpu']:7.2f}  "
+              f"{res['reference']['cpu']:10.1f}  {res['reference']['cpu'] / a['cpu']:5.0f}x")
+
+    print(head)
     for label, tree in TREES.items():
         cl = cs.compose(*tree)
         R = rng.normal(0.0, 10.0, cl.size)
-        C = cl.forward(R)
         dC = rng.normal(size=cl.size)
-        row(label, cl, lambda R, cl=cl: cl._forwardn(R[None]),
-            lambda C, dC, cl=cl: cl._robot_velocityn(C[None], dC[None])[0], R, C, dC,
-            "tick_us")
-
-    print("\nplanar(n), forward + J^-1 dC (us); target < 8 us for n <= 12")
-    print(head)
+        row(label, cl, lambda R, cl=cl: cl._forwardn(R[None])[0],
+            lambda C, dC, cl=cl: cl._robot_velocityn(C[None], dC[None])[0], R, dC, "tick_us")
     for n in (2, 3, 4, 6, 8, 12):
         fast, ref = PlanarCluster(n), PlanarCluster(n, backend="numpy")
         R = rng.normal(0.0, 10.0, 3 * n)
-        C = fast.forward(R)
         dC = rng.normal(size=3 * n)
-        row(f"n = {n}", fast, ref.forward, ref.robot_velocity, R, C, dC, "planar_tick_us")
+        row(f"planar({n})", fast, ref.forward, ref.robot_velocity, R, dC, "planar_tick_us")
+
+    worst = {path: max(r[path]["cpu"] for part in ("tick_us", "planar_tick_us")
+                       for r in results[part].values()) for path in ("two_calls", "one_call")}
+    results["worst_cpu_us"] = worst
+    results["load_average_1min_at_end"] = os.getloadavg()[0]
+    print(f"\nslowest case, CPU median per forward + J^-1 dC: two calls {worst['two_calls']:.2f} "
+          f"us, one call {worst['one_call']:.2f} us (target 8 us); load average (1 min) at "
+          f"end: {os.getloadavg()[0]:.1f}")
 
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(results, indent=1) + "\n")

@@ -735,69 +735,6 @@ def _program(cl: CompositeCluster) -> NDArray[np.int64] | None:
     return np.array(head + flat + list(cl._c_angles) + list(cl._r_angles), dtype=np.int64)
 
 
-def composite_node_forward(kind: int, x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
-    """One node's KIN: ``out[:x.size]`` from its block ``x`` (its robots, or its parts'
-    frames for an inner node), through the node's own compiled kernel."""
-    if kind == 0:
-        out[0] = x[0]
-        out[1] = x[1]
-        out[2] = x[2]
-    elif kind == 1:
-        planar_forward_into(x, out)
-    elif kind == 2:
-        line2_forward1_into(x, out)  # noqa: F821 (generated kernels, replaced)
-    elif kind == 3:
-        triangle3_forward1_into(x, out)  # noqa: F821
-    elif kind == 4:
-        line3_forward1_into(x, out)  # noqa: F821
-    elif kind == 5:
-        triangle3_skew_forward1_into(x, out)  # noqa: F821
-    else:
-        cross4_forward1_into(x, out)  # noqa: F821
-
-
-def composite_node_inverse(kind: int, c: NDArray[np.float64], out: NDArray[np.float64]) -> None:
-    """One node's INVKIN: its block ``out`` from its cluster vector ``c``."""
-    if kind == 0:
-        out[0] = c[0]
-        out[1] = c[1]
-        out[2] = c[2]
-    elif kind == 1:
-        planar_inverse_into(c, out)
-    elif kind == 2:
-        line2_inverse1_into(c, out)  # noqa: F821
-    elif kind == 3:
-        triangle3_inverse1_into(c, out)  # noqa: F821
-    elif kind == 4:
-        line3_inverse1_into(c, out)  # noqa: F821
-    elif kind == 5:
-        triangle3_skew_inverse1_into(c, out)  # noqa: F821
-    else:
-        cross4_inverse1_into(c, out)  # noqa: F821
-
-
-def composite_node_robot_velocity(kind: int, c: NDArray[np.float64], dc: NDArray[np.float64],
-                                  out: NDArray[np.float64]) -> None:
-    """One node's ``J^-1 dC``: its block's rates ``out`` from its cluster vector ``c`` and
-    rates ``dc``."""
-    if kind == 0:
-        out[0] = dc[0]
-        out[1] = dc[1]
-        out[2] = dc[2]
-    elif kind == 1:
-        planar_robot_velocity_into(c, dc, out)
-    elif kind == 2:
-        line2_robot_velocity1_into(c, dc, out)  # noqa: F821
-    elif kind == 3:
-        triangle3_robot_velocity1_into(c, dc, out)  # noqa: F821
-    elif kind == 4:
-        line3_robot_velocity1_into(c, dc, out)  # noqa: F821
-    elif kind == 5:
-        triangle3_skew_robot_velocity1_into(c, dc, out)  # noqa: F821
-    else:
-        cross4_robot_velocity1_into(c, dc, out)  # noqa: F821
-
-
 # The tree as one flat int64 array, the composite's *model* (fixed once built), read by the
 # kernels below; their scratch space is one float64 *work* array (the data, preallocated by
 # the caller), so one configuration costs one compiled call and no allocation:
@@ -834,10 +771,26 @@ def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
         xin = model[r + 2]
         pose = model[r + 3]
         c_off = model[r + 4]
-        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
-            planar_forward_into(X[xin: xin + m], tmp[:m])
+        # each node through its own compiled kernel, called here and not through a helper:
+        # every call that passes arrays costs reference counting, more than a small node's
+        # arithmetic (the copies below are written out for the same reason)
+        x = X[xin: xin + m]
+        if kind == 1:  # planar nodes: inner nodes, planar(n) and line2 leaves
+            planar_forward_into(x, tmp[:m])
+        elif kind == 0:
+            tmp[0] = x[0]
+            tmp[1] = x[1]
+            tmp[2] = x[2]
+        elif kind == 3:
+            triangle3_forward1_into(x, tmp)  # noqa: F821 (generated kernels, replaced)
+        elif kind == 4:
+            line3_forward1_into(x, tmp)  # noqa: F821
+        elif kind == 5:
+            triangle3_skew_forward1_into(x, tmp)  # noqa: F821
+        elif kind == 6:
+            cross4_forward1_into(x, tmp)  # noqa: F821
         else:
-            composite_node_forward(kind, X[xin: xin + m], tmp)
+            line2_forward1_into(x, tmp)  # noqa: F821
         if pose < 0:
             out[0] = tmp[0]
             out[1] = tmp[1]
@@ -858,22 +811,6 @@ def composite_forward_into(R: NDArray[np.float64], out: NDArray[np.float64],
     return total - total == 0.0
 
 
-def _node_vector(C: NDArray[np.float64], X: NDArray[np.float64], pose: int, c_off: int, m: int,
-                 out: NDArray[np.float64]) -> None:
-    """A node's cluster vector: its frame (C[0:3] at the root, else its slot of X), then its
-    own variables from C."""
-    if pose < 0:
-        out[0] = C[0]
-        out[1] = C[1]
-        out[2] = C[2]
-    else:
-        out[0] = X[pose]
-        out[1] = X[pose + 1]
-        out[2] = X[pose + 2]
-    for i in range(3, m):
-        out[i] = C[c_off + i - 3]
-
-
 def composite_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64],
                            model: NDArray[np.int64], work: NDArray[np.float64]) -> bool:
     """INVKIN of one configuration of a composite, robot angles wrapped, with ``work`` as
@@ -890,11 +827,36 @@ def composite_inverse_into(C: NDArray[np.float64], out: NDArray[np.float64],
         kind = model[r]
         m = model[r + 1]
         xin = model[r + 2]
-        _node_vector(C, X, model[r + 3], model[r + 4], m, tmp)
-        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
-            planar_inverse_into(tmp[:m], X[xin: xin + m])
+        # the node's cluster vector: its frame (C[0:3] at the root, else its slot of X),
+        # then its own variables from C (written out: see composite_forward_into)
+        pose = model[r + 3]
+        c_off = model[r + 4] - 3
+        if pose < 0:
+            for i in range(3):
+                tmp[i] = C[i]
         else:
-            composite_node_inverse(kind, tmp[:m], X[xin: xin + m])
+            for i in range(3):
+                tmp[i] = X[pose + i]
+        for i in range(3, m):
+            tmp[i] = C[c_off + i]
+        c = tmp[:m]
+        x = X[xin: xin + m]
+        if kind == 1:
+            planar_inverse_into(c, x)
+        elif kind == 0:
+            x[0] = c[0]
+            x[1] = c[1]
+            x[2] = c[2]
+        elif kind == 3:
+            triangle3_inverse1_into(c, x)  # noqa: F821
+        elif kind == 4:
+            line3_inverse1_into(c, x)  # noqa: F821
+        elif kind == 5:
+            triangle3_skew_inverse1_into(c, x)  # noqa: F821
+        elif kind == 6:
+            cross4_inverse1_into(c, x)  # noqa: F821
+        else:
+            line2_inverse1_into(c, x)  # noqa: F821
     total = 0.0
     for i in range(size):
         out[i] = X[i]
@@ -926,14 +888,42 @@ def composite_robot_velocity_into(C: NDArray[np.float64], dC: NDArray[np.float64
         kind = model[r]
         m = model[r + 1]
         xin = model[r + 2]
-        _node_vector(C, X, model[r + 3], model[r + 4], m, tc)
-        _node_vector(dC, dX, model[r + 3], model[r + 4], m, td)
-        if kind == 1:  # planar nodes (most of a tree) without the dispatch over kinds
-            if xin >= size:  # an inner node: its parts' frames, for the parts
-                planar_inverse_into(tc[:m], X[xin: xin + m])
-            planar_robot_velocity_into(tc[:m], td[:m], dX[xin: xin + m])
+        # the node's cluster vector and rates: its frame and its frame's rates (C[0:3] and
+        # dC[0:3] at the root, else its slots of X and dX), then its own from C and dC
+        pose = model[r + 3]
+        c_off = model[r + 4] - 3
+        if pose < 0:
+            for i in range(3):
+                tc[i] = C[i]
+                td[i] = dC[i]
         else:
-            composite_node_robot_velocity(kind, tc[:m], td[:m], dX[xin: xin + m])
+            for i in range(3):
+                tc[i] = X[pose + i]
+                td[i] = dX[pose + i]
+        for i in range(3, m):
+            tc[i] = C[c_off + i]
+            td[i] = dC[c_off + i]
+        c = tc[:m]
+        dc = td[:m]
+        dx = dX[xin: xin + m]
+        if kind == 1:
+            if xin >= size:  # an inner node: its parts' frames, for the parts
+                planar_inverse_into(c, X[xin: xin + m])
+            planar_robot_velocity_into(c, dc, dx)
+        elif kind == 0:
+            dx[0] = dc[0]
+            dx[1] = dc[1]
+            dx[2] = dc[2]
+        elif kind == 3:
+            triangle3_robot_velocity1_into(c, dc, dx)  # noqa: F821
+        elif kind == 4:
+            line3_robot_velocity1_into(c, dc, dx)  # noqa: F821
+        elif kind == 5:
+            triangle3_skew_robot_velocity1_into(c, dc, dx)  # noqa: F821
+        elif kind == 6:
+            cross4_robot_velocity1_into(c, dc, dx)  # noqa: F821
+        else:
+            line2_robot_velocity1_into(c, dc, dx)  # noqa: F821
     total = 0.0
     for i in range(size):
         out[i] = dX[i]
@@ -976,10 +966,10 @@ _COMPOSITE_KERNELS: list[Any] = []
 
 def composite_kernels() -> SimpleNamespace | None:
     """The composite's compiled kernels (``forward_into``, ``inverse_into``,
-    ``robot_velocity_into``, ``inverse_jacobian_into``), compiled by numba on a machine's
-    first use and loaded from numba's cache afterwards, or None without numba or with
-    ``CLUSTERSPACE_JIT=0``. They call the built-ins' generated scalar kernels and the planar
-    kernels, compiled."""
+    ``robot_velocity_into``, ``inverse_jacobian_into``, ``forward_robot_velocity_into``),
+    compiled by numba on a machine's first use and loaded from numba's cache afterwards, or
+    None without numba or with ``CLUSTERSPACE_JIT=0``. They call the built-ins' generated
+    scalar kernels and the planar kernels, compiled."""
     if _COMPOSITE_KERNELS:
         return _COMPOSITE_KERNELS[0]
     wrap = jit_kernel(wrap_angle_float, error_model="numpy")
@@ -994,12 +984,6 @@ def composite_kernels() -> SimpleNamespace | None:
         mod = importlib.import_module(f"clusterspace.kinematics._generated.{name}")
         for k in ("forward1_into", "inverse1_into", "robot_velocity1_into"):
             gen[f"{name}_{k}"] = jit_kernel(getattr(mod, k), error_model="numpy")
-    base = {**gen, "planar_forward_into": pk.forward_into,
-            "planar_inverse_into": pk.inverse_into,
-            "planar_robot_velocity_into": pk.robot_velocity_into}
-    fwd = jit_kernel(composite_node_forward, replace=base, error_model="numpy")
-    inv = jit_kernel(composite_node_inverse, replace=base, error_model="numpy")
-    rv = jit_kernel(composite_node_robot_velocity, replace=base, error_model="numpy")
     import numba
 
     # inlined into the tree loops (numba IR inlining): a call per node, with its array
@@ -1010,21 +994,18 @@ def composite_kernels() -> SimpleNamespace | None:
                                               if k in ("error_model", "boundscheck")}
                           )(dispatcher.py_func)
 
-    vec = numba.njit(inline="always")(_node_vector)
     p_fwd, p_inv, p_rv = (inline(pk.forward_into), inline(pk.inverse_into),
                           inline(pk.robot_velocity_into))
     rv_into = jit_kernel(composite_robot_velocity_into, error_model="numpy",
-                         replace={"composite_node_robot_velocity": rv, "_node_vector": vec,
-                                  "planar_inverse_into": p_inv,
+                         replace={**gen, "planar_inverse_into": p_inv,
                                   "planar_robot_velocity_into": p_rv})
     fwd_into = jit_kernel(composite_forward_into, error_model="numpy",
-                          replace={"composite_node_forward": fwd, "planar_forward_into": p_fwd,
+                          replace={**gen, "planar_forward_into": p_fwd,
                                    "wrap_angle_float": wrap})
     _COMPOSITE_KERNELS.append(SimpleNamespace(
         forward_into=fwd_into,
         inverse_into=jit_kernel(composite_inverse_into, error_model="numpy",
-                                replace={"composite_node_inverse": inv, "_node_vector": vec,
-                                         "planar_inverse_into": p_inv,
+                                replace={**gen, "planar_inverse_into": p_inv,
                                          "wrap_angle_float": wrap}),
         robot_velocity_into=rv_into,
         inverse_jacobian_into=jit_kernel(composite_inverse_jacobian_into, error_model="numpy",
