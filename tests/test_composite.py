@@ -326,6 +326,8 @@ def test_forward_robot_velocity_is_the_two_calls_in_one(cl):
         kin.forward_robot_velocity(R, np.ones(cl.size - 1))
     with pytest.raises(ValueError, match="out: expected two arrays of shape"):
         kin.forward_robot_velocity(R, dC, out=(np.empty(cl.size), np.empty(cl.size + 1)))
+    with pytest.raises(ValueError, match=r"out: expected two arrays \(C, dR\)"):
+        kin.forward_robot_velocity(R, dC, out=np.empty(cl.size))
     compass = cl.with_convention("compass").one_configuration()
     C, dR = compass.forward_robot_velocity(R, dC)
     np.testing.assert_allclose(C, compass.cluster.forward(R))

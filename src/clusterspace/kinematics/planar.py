@@ -969,7 +969,11 @@ class OneConfiguration:
         if out is None:
             C, dR = self.C, self.dR
         else:
-            C, dR = out
+            try:
+                C, dR = out
+            except (TypeError, ValueError):
+                raise ValueError(f"out: expected two arrays (C, dR) of shape {self.C.shape}, "
+                                 f"got {type(out).__name__}") from None
             if np.shape(C) != self.C.shape or np.shape(dR) != self.dR.shape:
                 raise ValueError(f"out: expected two arrays of shape {self.C.shape}, got "
                                  f"{np.shape(C)} and {np.shape(dR)}")
