@@ -36,49 +36,51 @@ from clusterspace.control.controller import (
     compiled_tick,
 )
 from clusterspace.kinematics.cluster import code_digest, jit_kernel
-from clusterspace.models.estimators import RawEstimator, _packed_measurements
+from clusterspace.models.estimators import RawEstimator, _stream
 
 __all__ = ["REASONS", "FusedServoTick", "servo_tick"]
 
 #: What :func:`servo_tick` got to (its first return value).
 BAD_MEASUREMENT, NOT_READY, UNFIT, NO_KIN, HELD, CONTROLLED = range(6)
-# entries of the scalar state: ticks since the last reset, derivative history, held kappa,
-# held J^-1
+# entries of the controller's state (FusedServoTick._state, flat): ticks since the last
+# reset, derivative history, held kappa, held J^-1; then e_prev, de_filtered, integral (N
+# each) and the held J^-1 (N x N, row by row)
 TICK, HAS_PREV, KAPPA, HAVE_JI = range(4)
+E_PREV = 4
 # rows of the per-tick output: R_hat, C_hat, then control_tick's rows (dR, dC_cmd, error,
 # de_filtered, integral, J^-1)
 R_HAT, C_HAT, CONTROL = 0, 1, 2
-# rows of the held controller state: e_prev, de_filtered, integral, then J^-1
-E_PREV, DE_PREV, INTEGRAL, JI = 0, 1, 2, 3
+# entries of the float model (FusedServoTick._model): the estimator's timeouts, the period,
+# the J^-1 period in ticks, the law's number of rows; then the controller's law (row by row)
+# and its tick constants (``_config``)
+POSITION_TIMEOUT, HEADING_TIMEOUT, DT, EVERY, LAW_ROWS, LAW = range(6)
+# the integer model (FusedServoTick._index): the number of KIN's angle outputs, their
+# indices, then the controller's layout (``_layout``)
+N_ANGLES, ANGLES = 0, 1
 
 
 def servo_tick(
     R3: NDArray[np.float64],
     tp: NDArray[np.float64],
-    head: NDArray[np.float64],
-    body: NDArray[np.float64],
+    stream: NDArray[np.float64],
     t: float,
-    timeouts: NDArray[np.float64],
-    angles: NDArray[np.int64],
-    law: NDArray[np.float64],
-    config: NDArray[np.float64],
     C_des: NDArray[np.float64],
     dC_des: NDArray[np.float64],
-    mem: NDArray[np.float64],
-    sc: NDArray[np.float64],
-    dt: float,
-    every: int,
-    layout: NDArray[np.int64],
+    state: NDArray[np.float64],
+    model: NDArray[np.float64],
+    index: NDArray[np.int64],
     control: bool,
     out: NDArray[np.float64],
 ) -> tuple[int, int, float, float, bool, bool]:
     """Estimate, health check, KIN and controller step of one tick, in this order, each by
     its part's own kernel (globals replaced by the compiled kernels in the compiled copy).
 
-    ``R3``, ``tp``: the raw estimator's poses and stamps (updated in place). ``mem`` (3 + N,
-    N) and ``sc`` (4,): the controller's state (rows ``e_prev, de_filtered, integral, J^-1``;
-    tick, has_prev, held kappa, held J^-1), updated in place after a step that did not lose
-    its input. ``out`` (7 + N, N), fresh each tick, receives ``R_hat``, ``C_hat`` and
+    ``R3``, ``tp``: the raw estimator's poses and stamps (updated in place); ``stream``: the
+    tick's batches, packed (``clusterspace.models.estimators._stream``). ``state``: the
+    controller's state, flat (entries ``tick, has_prev, held kappa, held J^-1``, then rows
+    ``e_prev, de_filtered, integral`` and the held J^-1), updated in place after a step that
+    did not lose its input. ``model`` (float) and ``index`` (integer): the parts' constants,
+    made once (:class:`FusedServoTick`). ``out`` (7 + N, N) receives ``R_hat``, ``C_hat`` and
     :func:`~clusterspace.control.controller.control_tick`'s rows. ``control`` False (a
     latched hold) stops before the step.
 
@@ -86,7 +88,7 @@ def servo_tick(
     (:data:`BAD_MEASUREMENT` ... :data:`CONTROLLED`) and, for a controlled tick, what
     ``control_tick`` returned.
     """
-    if _raw_update_kernel(R3, tp, head, body):  # noqa: F821 (compiled kernels, replaced)
+    if _raw_update_stream(R3, tp, stream):  # noqa: F821 (compiled kernels, replaced)
         return BAD_MEASUREMENT, 0, math.nan, 0.0, False, False
     n = R3.shape[0]
     for i in range(n):  # RawEstimator.ready
@@ -96,37 +98,49 @@ def servo_tick(
     for i in range(n):
         for j in range(3):
             R_hat[3 * i + j] = R3[i, j]
-    if not _raw_health(tp, t, timeouts[0], timeouts[1]):  # noqa: F821 (RawEstimator.fault)
+    if not _raw_health(  # noqa: F821 (RawEstimator.fault)
+            tp, t, model[POSITION_TIMEOUT], model[HEADING_TIMEOUT]):
         return UNFIT, 0, math.nan, 0.0, False, False
     C_hat = out[C_HAT]
-    if not forward_into(R_hat, C_hat, angles):  # noqa: F821 (the cluster's KIN)
+    n_angles = index[N_ANGLES]
+    if not forward_into(  # noqa: F821 (the cluster's KIN)
+            R_hat, C_hat, index[ANGLES:ANGLES + n_angles]):
         return NO_KIN, 0, math.nan, 0.0, False, False
     if not control:
         return HELD, 0, math.nan, 0.0, False, False
-    tick = int(sc[TICK]) + 1
-    evaluate = sc[HAVE_JI] == 0.0 or (tick - 1) % every == 0
     N = C_hat.size
+    # the constants and the state as the arrays control_tick takes (views, no copies)
+    rows_law = int(model[LAW_ROWS])
+    law = model[LAW:LAW + rows_law * N].reshape((rows_law, N))
+    config = model[LAW + rows_law * N:]
+    layout = index[ANGLES + n_angles:]
+    e_prev = state[E_PREV:E_PREV + N]
+    de_prev = state[E_PREV + N:E_PREV + 2 * N]
+    integral = state[E_PREV + 2 * N:E_PREV + 3 * N]
+    Ji = state[E_PREV + 3 * N:E_PREV + 3 * N + N * N].reshape((N, N))
+    tick = int(state[TICK]) + 1
+    evaluate = state[HAVE_JI] == 0.0 or (tick - 1) % int(model[EVERY]) == 0
     rows = out[CONTROL:]
     reason, kappa, scale, saturated, guard = control_tick(  # noqa: F821
-        law, config, C_hat, C_des, dC_des, mem[E_PREV], mem[DE_PREV], mem[INTEGRAL],
-        sc[HAS_PREV] != 0.0, dt, mem[JI:], sc[KAPPA], evaluate, layout, rows)
+        law, config, C_hat, C_des, dC_des, e_prev, de_prev, integral,
+        state[HAS_PREV] != 0.0, model[DT], Ji, state[KAPPA], evaluate, layout, rows)
     if reason == NO_INPUT:
         return CONTROLLED, reason, kappa, scale, saturated, guard
     # the state ClusterController._step_fused would return
-    sc[TICK] = tick
-    sc[HAS_PREV] = 1.0
+    state[TICK] = tick
+    state[HAS_PREV] = 1.0
     if evaluate:
         have = kappa < math.inf
-        sc[HAVE_JI] = 1.0 if have else 0.0
+        state[HAVE_JI] = 1.0 if have else 0.0
         if have:
             for r in range(N):
                 for c in range(N):
-                    mem[JI + r, c] = rows[5 + r, c]
-    sc[KAPPA] = kappa
+                    Ji[r, c] = rows[5 + r, c]
+    state[KAPPA] = kappa
     for c in range(N):
-        mem[E_PREV, c] = rows[2, c]
-        mem[DE_PREV, c] = rows[3, c]
-        mem[INTEGRAL, c] = rows[4, c]
+        e_prev[c] = rows[2, c]
+        de_prev[c] = rows[3, c]
+        integral[c] = rows[4, c]
     return CONTROLLED, reason, kappa, scale, saturated, guard
 
 
@@ -145,7 +159,7 @@ def _compiled_servo_tick(cluster: Any, tick: Any) -> Any:
         forward = cluster._compiled_forward
         if forward is None:
             forward = cluster._compile_forward()
-        replace = {"_raw_update_kernel": raw["_raw_update_kernel"],
+        replace = {"_raw_update_stream": raw["_raw_update_stream"],
                    "_raw_health": raw["_raw_health"], "forward_into": forward,
                    "control_tick": tick}
         import os
@@ -193,10 +207,22 @@ class FusedServoTick:
         N = cluster.size
         self._N = N
         self._kernel = _compiled_servo_tick(cluster, controller._tick)
-        self._timeouts = np.array([estimator.position_timeout, estimator.heading_timeout])
-        self._mem = np.zeros((3 + N, N))
-        self._sc = np.zeros(4)
-        self._out_shape = (CONTROL + 5 + N, N)
+        # the parts' constants, made once: one float and one integer array for the kernel
+        law = np.ascontiguousarray(controller.law, dtype=float)
+        self._model = np.concatenate((
+            [estimator.position_timeout, estimator.heading_timeout, self.dt,
+             controller.jacobian_every, law.shape[0]], law.ravel(),
+            np.asarray(controller._config, dtype=float)))
+        angles = np.asarray(cluster._c_angle_index, dtype=np.int64)
+        self._index = np.concatenate(([angles.size], angles,
+                                      np.asarray(controller._layout, dtype=np.int64)))
+        # the controller's state, flat (servo_tick's layout), and views of its parts
+        self._state = np.zeros(E_PREV + 3 * N + N * N)
+        self._sc = self._state[:E_PREV]
+        self._e_prev, self._de_prev, self._integral = (
+            self._state[E_PREV + k * N:E_PREV + (k + 1) * N] for k in range(3))
+        self._Ji = self._state[E_PREV + 3 * N:].reshape(N, N)
+        self._out = np.empty((CONTROL + 5 + N, N))
         self.reset()
 
     @staticmethod
@@ -214,7 +240,7 @@ class FusedServoTick:
 
     def reset(self) -> None:
         """The controller's state back to ``controller.initial_state()``."""
-        self._mem[:] = 0.0
+        self._state[:] = 0.0
         self._sc[:] = (0.0, 0.0, math.inf, 0.0)
 
     def set_state(self, state: ControllerState) -> None:
@@ -227,27 +253,27 @@ class FusedServoTick:
             An array of ``state`` without the cluster's shape, naming the field.
         """
         N = self._N
-        mem, sc = self._mem, self._sc
         arrays = [("integral", state.integral, (N,)), ("de_filtered", state.de_filtered, (N,)),
                   ("e_prev", state.e_prev, (N,)), ("inverse_jacobian", state.inverse_jacobian,
                                                    (N, N))]
         for name, a, shape in arrays:
             if a is not None and np.shape(a) != shape:
                 raise ValueError(f"state.{name}: expected shape {shape}, got {np.shape(a)}")
-        mem[INTEGRAL] = state.integral
-        mem[DE_PREV] = state.de_filtered
-        mem[E_PREV] = 0.0 if state.e_prev is None else state.e_prev
-        mem[JI:] = 0.0 if state.inverse_jacobian is None else np.asarray(state.inverse_jacobian)
-        sc[:] = (state.tick, state.e_prev is not None, state.condition,
-                 state.inverse_jacobian is not None)
+        self._integral[:] = state.integral
+        self._de_prev[:] = state.de_filtered
+        self._e_prev[:] = 0.0 if state.e_prev is None else state.e_prev
+        self._Ji[:] = 0.0 if state.inverse_jacobian is None else np.asarray(
+            state.inverse_jacobian)
+        self._sc[:] = (state.tick, state.e_prev is not None, state.condition,
+                       state.inverse_jacobian is not None)
 
     def state(self) -> ControllerState:
         """A copy of the controller's state, as :meth:`ClusterController.step` returns it."""
-        mem, sc = self._mem, self._sc
+        sc = self._sc
         have_prev = sc[HAS_PREV] != 0.0
         return ControllerState(
-            int(sc[TICK]), mem[INTEGRAL].copy(), mem[E_PREV].copy() if have_prev else None,
-            mem[DE_PREV].copy(), mem[JI:].copy() if sc[HAVE_JI] else None, float(sc[KAPPA]))
+            int(sc[TICK]), self._integral.copy(), self._e_prev.copy() if have_prev else None,
+            self._de_prev.copy(), self._Ji.copy() if sc[HAVE_JI] else None, float(sc[KAPPA]))
 
     def __call__(
         self, t: float, measurements: Any, C_des: NDArray[np.float64],
@@ -273,8 +299,9 @@ class FusedServoTick:
             (``estimator.fault(t)`` says why), :data:`NO_KIN` (``cluster.forward`` says
             why), :data:`HELD` or :data:`CONTROLLED`.
         out : ndarray, shape (7 + N, N)
-            Fresh each call: rows ``R_hat`` (from NOT_READY on: UNFIT and later), ``C_hat``
-            (HELD and CONTROLLED), ``dR, dC_cmd, error, de_filtered, integral`` (CONTROLLED).
+            The servo's own array, overwritten by the next call (copy what is kept): rows
+            ``R_hat`` (UNFIT and later), ``C_hat`` (HELD and CONTROLLED), ``dR, dC_cmd,
+            error, de_filtered, integral`` (CONTROLLED).
         reason, kappa, scale, saturated, guard
             The controller's (``StepInfo``), for a CONTROLLED tick.
 
@@ -284,14 +311,12 @@ class FusedServoTick:
             A measurement that names no robot or has the wrong shape (the estimator's message).
         """
         est = self.estimator
-        packed = _packed_measurements(measurements)
-        out = np.empty(self._out_shape)
-        if packed is not None:
+        stream = _stream(measurements)
+        if stream is not None:
+            out = self._out
             stage, reason, kappa, scale, saturated, guard = self._kernel(
-                est._R3, est._tp, packed[0], packed[1], t, self._timeouts,
-                self.cluster._c_angle_index, self.controller.law, self.controller._config,
-                C_des, dC_des, self._mem, self._sc, self.dt, self.controller.jacobian_every,
-                self.controller._layout, control, out)
+                est._R3, est._tp, stream, t, C_des, dC_des, self._state, self._model,
+                self._index, control, out)
             if stage != BAD_MEASUREMENT:
                 return stage, out, reason, kappa, scale, saturated, guard
         est.update(t, measurements)  # raises, saying which measurement

@@ -46,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from clusterspace.base import wrap_angle, wrap_angle_float
 from clusterspace.models.rollout import family_backend
 from clusterspace.models.sensors import (
+    _PACKED_KINDS,
     CompassReading,
     GPSFix,
     Measurement,
@@ -205,8 +206,8 @@ class RawEstimator:
         """Which update runs: ``"numba"`` (compiled kernel) or ``"numpy"`` (reference)."""
         self.reset()
         if self._kernels is not None:  # compile (or load from numba's cache) now
-            self._kernels["_raw_update_kernel"](self._R.reshape(self.n, 3), self._tp,
-                                                *_NO_BATCHES)
+            self._kernels["_raw_update_stream"](self._R.reshape(self.n, 3), self._tp,
+                                                _NO_STREAM)
             self._kernels["_raw_health"](self._tp, 0.0, 1.0, 1.0)
 
     def reset(self) -> None:
@@ -226,8 +227,8 @@ class RawEstimator:
         """
         if self._kernels is None:
             return self._update_reference(measurements)
-        packed = _packed_measurements(measurements)
-        if packed is None or self._kernels["_raw_update_kernel"](self._R3, self._tp, *packed):
+        stream = _stream(measurements)
+        if stream is None or self._kernels["_raw_update_stream"](self._R3, self._tp, stream):
             _check_batches(batches_of(measurements, _WIDTH), self.n)  # raises, saying which
             raise AssertionError("unreachable: the batches passed their checks")
         return self._R.copy()
@@ -1060,11 +1061,11 @@ _REJ_POS, _REJ_YAW = 25, 26  # first stamp of the current run of gated fixes, he
 _NS = 27
 _HAS_X, _HAS_YAW, _HAS_POS, _HAS_CMD, _HAS_PEND = 0, 1, 2, 3, 4
 _NF = 5
-# measurement kinds as codes; value widths
-_GPS, _COMPASS, _POSE, _ODOMETRY = 0, 1, 2, 3
-_KIND_CODE = {GPSFix: _GPS, CompassReading: _COMPASS, PoseReading: _POSE,
-              OdometryReading: _ODOMETRY}
-_WIDTH = {GPSFix: 2, CompassReading: 1, PoseReading: 3, OdometryReading: 3}
+# measurement kinds as codes; value widths (those of the batches' packed form)
+_GPS, _COMPASS, _POSE, _ODOMETRY = (int(_PACKED_KINDS[k][0]) for k in (
+    GPSFix, CompassReading, PoseReading, OdometryReading))
+_KIND_CODE = {kind: int(code) for kind, (code, _) in _PACKED_KINDS.items()}
+_WIDTH = {kind: width for kind, (_, width) in _PACKED_KINDS.items()}
 # parameters (FusedEstimator._prm)
 (_GPS_VAR, _COMPASS_VAR, _SV2, _SW2, _Q_XY, _Q_YAW, _Q_XY_NO, _Q_YAW_NO, _INIT_VAR_YAW,
  _ODO_TIMEOUT, _HISTORY_S, _GATE2, _COAST_VAR_V, _COAST_AFTER, _REACQUIRE) = range(15)
@@ -1489,7 +1490,40 @@ _FUSED_KERNELS = (wrap_angle_float, _width, _check_packed, _fused_predict, _fuse
                   _fused_correct_pos,
                   _fused_correct_yaw, _fused_remember, _fused_past, _fused_init,
                   _fused_measurement, _fused_update_kernel, _fused_command_kernel, _fused_health)
-_RAW_KERNELS = (wrap_angle_float, _width, _check_packed, _raw_update_kernel, _raw_health)
+def _unpacked(stream):
+    """A tick's packed batches (:func:`_stream`: the batches' :attr:`MeasurementBatch.packed`
+    rows one after the other) as the kernels' ``head`` and ``body`` (:func:`_packed`)."""
+    n_head = 0
+    n_body = 0
+    o = 0
+    while o < stream.shape[0]:
+        size = int(stream[o + 2]) * (1 + _width(int(stream[o])))
+        n_head += 1
+        n_body += size
+        o += 3 + size
+    head = np.empty((n_head, 3))
+    body = np.empty(n_body)
+    o = 0
+    k = 0
+    for b in range(n_head):
+        size = int(stream[o + 2]) * (1 + _width(int(stream[o])))
+        for j in range(3):
+            head[b, j] = stream[o + j]
+        for j in range(size):
+            body[k + j] = stream[o + 3 + j]
+        k += size
+        o += 3 + size
+    return head, body
+
+
+def _raw_update_stream(R, tp, stream):
+    """:func:`_raw_update_kernel` on a tick's packed batches as one row (:func:`_stream`)."""
+    head, body = _unpacked(stream)
+    return _raw_update_kernel(R, tp, head, body)
+
+
+_RAW_KERNELS = (wrap_angle_float, _width, _check_packed, _raw_update_kernel, _raw_health,
+                _unpacked, _raw_update_stream)
 
 
 def _packed(batches: list[MeasurementBatch]) -> tuple[NDArray, NDArray] | None:
@@ -1519,6 +1553,31 @@ _NO_BATCHES = (np.zeros((0, 3)), np.zeros(0))
 # each fused kind's code in the packed head and its values per row
 _CODE_WIDTH = {kind: (float(code), _WIDTH[kind]) for kind, code in _KIND_CODE.items()
                if kind in _WIDTH}
+
+
+_NO_STREAM = np.zeros(0)
+
+
+def _stream(measurements: Measurements) -> NDArray[np.float64] | None:
+    """The batches' packed forms (:attr:`~clusterspace.models.sensors.MeasurementBatch.packed`,
+    made where each batch was made) one after the other: what :func:`_raw_update_stream`
+    reads. A list of batches (what the simulated plant delivers each tick) costs one
+    concatenation; per-robot records are batched first
+    (:func:`~clusterspace.models.sensors.batches_of`). None if a batch has no packed form
+    (:func:`_check_batches` then says why)."""
+    if type(measurements) is list:
+        try:
+            pieces = [b.packed for b in measurements]
+        except AttributeError:  # records among the batches
+            pieces = [b.packed for b in batches_of(measurements, _WIDTH)]
+    else:
+        pieces = [b.packed for b in batches_of(measurements, _WIDTH)]
+    if not pieces:
+        return _NO_STREAM
+    try:
+        return np.concatenate(pieces)
+    except ValueError:  # (a None among them: numpy refuses it as a zero-dimensional array)
+        return None
 
 
 def _packed_measurements(measurements: Measurements) -> tuple[NDArray, NDArray] | None:

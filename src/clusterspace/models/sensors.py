@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Union
 
 import numpy as np
@@ -195,12 +195,22 @@ def _check_disturbances(items) -> tuple[tuple[float, float, float, float], ...]:
     return tuple(out)
 
 
+#: The kinds the estimators read, as their code in a batch's packed form and their values per
+#: row (:attr:`MeasurementBatch.packed`).
+_PACKED_KINDS: dict[type, tuple[float, int]] = {
+    GPSFix: (0.0, 2), CompassReading: (1.0, 1), PoseReading: (2.0, 3),
+    OdometryReading: (3.0, 3)}
+_NOT_READ = np.zeros(0)  # the packed form of a kind the estimators do not read
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class MeasurementBatch:
     """Measurements of one kind taken at one time ``t`` by several robots, as arrays.
 
     What the simulated sensors produce (one batch per sensor and sample time, for every robot
-    that took a sample then): the estimators take batches and per-robot records alike.
+    that took a sample then): the estimators take batches and per-robot records alike. A batch
+    is a record of what was measured: its arrays are not to be changed once it is made (its
+    packed form is taken then).
 
     Attributes
     ----------
@@ -214,6 +224,13 @@ class MeasurementBatch:
     values : ndarray, shape (m, k)
         One row per robot: the record's fields after ``robot`` and ``t``, in order
         (``(x, y)``, ``(yaw,)``, ``(v, omega, vy)`` or ``(x, y, yaw)``).
+    packed : ndarray or None
+        The batch as the estimators' compiled kernels read it, made once where the batch is
+        made (so that a servo tick hands its batches over with one concatenation, whatever
+        their number): one float row ``(kind code, t, m, robot indices, values row by
+        row)``; empty for an empty batch or a kind the estimators do not read (a
+        :class:`FieldSample`); None when ``robot`` is not one integer index per row of
+        ``values`` of the kind's width (the estimators then say what is wrong).
 
     Examples
     --------
@@ -221,12 +238,19 @@ class MeasurementBatch:
     >>> b = MeasurementBatch(GPSFix, 0.5, np.array([0, 2]), np.array([[1.0, 2.0], [3.0, 4.0]]))
     >>> b.records()
     [GPSFix(robot=0, t=0.5, x=1.0, y=2.0), GPSFix(robot=2, t=0.5, x=3.0, y=4.0)]
+    >>> b.packed.tolist()
+    [0.0, 0.5, 2.0, 0.0, 2.0, 1.0, 2.0, 3.0, 4.0]
     """
 
     kind: type
     t: float
     robot: NDArray[np.intp]
     values: NDArray[np.float64]
+    packed: NDArray[np.float64] | None = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "packed", _packed_batch(self.kind, self.t, self.robot,
+                                                         self.values))
 
     def __len__(self) -> int:
         return len(self.robot)
@@ -236,6 +260,32 @@ class MeasurementBatch:
         t, kind = self.t, self.kind
         return [kind(i, t, *row) for i, row in zip(self.robot.tolist(), self.values.tolist(),
                                                   strict=True)]
+
+
+def _packed_batch(kind: type, t: float, robot: NDArray, values: NDArray
+                  ) -> NDArray[np.float64] | None:
+    """:attr:`MeasurementBatch.packed` of these fields (robot indices as floats: exact below
+    2**53; indices that name no robot are the reader's to refuse)."""
+    code = _PACKED_KINDS.get(kind)
+    if code is None:
+        return _NOT_READ
+    try:
+        m = robot.size
+        if not m:
+            return _NOT_READ
+        if (robot.dtype.kind not in "iu" or robot.ndim != 1
+                or values.shape != (m, code[1])):
+            return None
+        # (one list for a few robots, the sensors' common case, is cheaper than array copies)
+        if m <= 8:
+            return np.array([code[0], t, m, *robot.tolist(), *values.ravel().tolist()])
+        out = np.empty(3 + m * (1 + code[1]))
+        out[:3] = (code[0], t, m)
+        out[3:3 + m] = robot
+        out[3 + m:] = values.ravel()
+        return out
+    except (AttributeError, TypeError, ValueError):
+        return None  # (not arrays, or t not a number: the readers say what is wrong)
 
 
 def batches_of(measurements: Iterable[Measurement | MeasurementBatch],
