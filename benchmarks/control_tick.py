@@ -5,7 +5,10 @@ implementation of the same tick, both in this process, alternated.
 (:class:`clusterspace.loop.servo.FusedServoTick`): its raw estimator's update and health check,
 KIN and the controller's step (PID law with feed-forward, cluster-rate limit, J^-1 through the
 ``"exact"`` strategy with its condition-number monitor and guard, robot speed limits,
-anti-windup), on the measurement batches a real paper-fig7 run saw, tick by tick.
+anti-windup), on the measurement batches a real paper-fig7 run saw, tick by tick. Each batch
+carries its packed form, made where the batch was made (``MeasurementBatch.packed``, in the
+sensors), so the tick hands its batches over with one concatenation; that packing is timed on
+its own and printed beside the figures (it is the sensors' work, not the tick's).
 
 **Naive**, written plainly here as one would from the paper: the latest GPS and compass fix of
 each robot in a dict, forward kinematics and J^-1 of ``triangle3`` from ``sympy.lambdify``
@@ -91,6 +94,23 @@ def our_stages(tick_parts, motion, batches) -> dict[str, float]:
             (("estimate", t_est), ("kin", t_kin), ("step", t_step), ("sum", t_all))}
 
 
+def packing_where_made(batches) -> float:
+    """Median time per tick, us, of packing the tick's batches where they are made
+    (``MeasurementBatch.packed``, computed once as each batch is made, by the sensors in a
+    session): work that left our tick for the sensors, timed here on its own so that it is
+    not lost from sight."""
+    from clusterspace.models.sensors import _packed_batch
+
+    perf = time.perf_counter
+    out = np.empty(len(batches))
+    for k, (_, meas) in enumerate(batches):
+        t0 = perf()
+        for b in meas:
+            _packed_batch(b.kind, b.t, b.robot, b.values)
+        out[k] = perf() - t0
+    return float(np.median(out) * 1e6)
+
+
 def naive_tick(ctrl):
     """The same tick written plainly: dict of fixes, lambdified KIN and J^-1, P law, cond."""
     import sympy as sp
@@ -171,6 +191,7 @@ def main() -> None:
     our_stages(parts, s.desired, batches[:50])  # warm-up
     s = build_session("paper-fig7")
     stages = our_stages((s.estimator, s.cluster, s.controller, s.dt), s.desired, batches)
+    packing = packing_where_made(batches)
     res = {
         "ticks_timed": int(ours_a.size),
         "law_backend": ctrl.backend,
@@ -182,6 +203,8 @@ def main() -> None:
                              "naive": [float(np.median(a) * 1e6) for a in naive_t]},
         "fused_tick": bool(getattr(ctrl, "fused", False)),
         "ours_stages_median_us": stages,
+        "packing_where_made_median_us": packing,
+        "batches_per_tick": float(np.mean([len(m) for _, m in batches])),
     }
     res["ratio_naive_over_ours"] = res["naive_median_us"] / res["ours_median_us"]
     res["machine"] = {"python": platform.python_version(), "numpy": np.__version__,
@@ -195,6 +218,8 @@ def main() -> None:
     print("  ours part by part (separate pass), median: "
           + ", ".join(f"{k} {v:.1f} us" for k, v in stages.items())
           + f"; controller step fused: {res['fused_tick']}")
+    print(f"  packing the batches where they are made (the sensors' side, not in ours), "
+          f"median {packing:.1f} us a tick ({res['batches_per_tick']:.1f} batches a tick)")
     args.out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {args.out}")
 

@@ -201,3 +201,48 @@ def test_parts_without_compiled_forms_take_the_parts_path():
     assert not FusedServoTick.applies(s.estimator, s.cluster, numpy_ctrl)
     with pytest.raises(ValueError, match="FusedServoTick: expected a compiled RawEstimator"):
         FusedServoTick(numpy_est, s.cluster, s.controller, s.dt)
+
+
+def _servo(s):
+    est = RawEstimator(s.cluster.n)
+    return FusedServoTick(est, s.cluster, s.controller, s.dt), est
+
+
+def test_records_and_a_field_sample_among_the_batches_give_what_the_batches_give():
+    from clusterspace.models.sensors import FieldSample
+
+    s = build_session("paper-fig7")
+    (a, est_a), (b, est_b) = _servo(s), _servo(s)
+    C, dC = s.desired(0.0)
+    xy = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.0]])
+    batches = [MeasurementBatch(GPSFix, 0.0, np.array([0, 1, 2]), xy),
+               MeasurementBatch(CompassReading, 0.0, np.array([2, 0, 1]),
+                                np.array([[0.1], [4.0], [-0.2]]))]
+    mixed = [GPSFix(i, 0.0, *xy[i]) for i in range(3)] + [
+        MeasurementBatch(FieldSample, 0.0, np.array([1]), np.array([[7.0]])), batches[1]]
+    got_a, got_b = a(0.0, batches, C, dC), b(0.0, mixed, C, dC)
+    assert got_a[0] == got_b[0] == sv.CONTROLLED
+    assert np.array_equal(got_a[1], got_b[1])
+    assert np.array_equal(est_a.estimate(), est_b.estimate())
+    assert est_a.estimate()[2] == pytest.approx(4.0 - 2 * math.pi)  # the heading wrapped
+
+
+def test_a_batch_whose_values_do_not_fit_its_kind_has_no_packed_form_and_raises_naming_them():
+    s = build_session("paper-fig7")
+    servo, est = _servo(s)
+    bad = MeasurementBatch(GPSFix, 0.0, np.array([0, 1]), np.zeros((2, 3)))
+    assert bad.packed is None
+    good = MeasurementBatch(CompassReading, 0.0, np.array([0, 1, 2]), np.zeros((3, 1)))
+    with pytest.raises(ValueError, match=r"measurement values: expected shape \(2, 2\)"):
+        servo(0.0, [good, bad], *s.desired(0.0))
+    assert np.isnan(est.estimate()).all()  # nothing taken, not even the good batch
+    with pytest.raises(ValueError, match=r"measurement values: expected shape \(2, 2\)"):
+        est.update(0.0, [good, bad])
+
+
+def test_the_packed_form_of_a_batch_is_its_kind_stamp_robots_and_values():
+    b = MeasurementBatch(CompassReading, 2.5, np.array([2, 0]), np.array([[0.5], [-1.0]]))
+    assert b.packed.tolist() == [1.0, 2.5, 2.0, 2.0, 0.0, 0.5, -1.0]
+    many = MeasurementBatch(GPSFix, 1.0, np.arange(20), np.arange(40.0).reshape(20, 2))
+    assert many.packed.tolist() == [0.0, 1.0, 20.0, *range(20), *np.arange(40.0)]
+    assert MeasurementBatch(GPSFix, 1.0, np.array([0.0]), np.ones((1, 2))).packed is None
