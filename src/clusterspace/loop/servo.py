@@ -7,17 +7,20 @@ per call and the copies between the parts cost several times the arithmetic on t
 :class:`FusedServoTick` runs them as one compiled call of :func:`servo_tick`, which composes
 the parts' own compiled kernels (nothing of them is written twice):
 
-- :func:`clusterspace.models.estimators._raw_update_kernel` and ``_raw_health``: the
+- :func:`clusterspace.models.estimators._raw_update_stream` and ``_raw_health``: the
   paper's raw estimator (:class:`~clusterspace.models.estimators.RawEstimator`), on its own
-  arrays, so that the estimator object stays current;
+  arrays, so that the estimator object stays current, fed the tick's batches as one row of
+  their packed forms (made where each batch was made:
+  :attr:`~clusterspace.models.sensors.MeasurementBatch.packed`);
 - the cluster's compiled KIN (``_forward_into`` of its generated ``forward1``);
 - :func:`clusterspace.control.controller.control_tick`: the controller's fused step.
 
-The controller's state lives in arrays the servo tick owns (``ControllerState`` is built only
-on request, :meth:`FusedServoTick.state`). It applies where every part has its compiled form
-(:meth:`FusedServoTick.applies`); the session takes the parts one by one otherwise, and for
-anything the fast path does not decide itself (a fault's message, a measurement that names no
-robot, a pose at which KIN is undefined) it asks the parts, which say why.
+The controller's state lives in one array the servo tick owns (``ControllerState`` is built
+only on request, :meth:`FusedServoTick.state`), the parts' constants in two made once. It
+applies where every part has its compiled form (:meth:`FusedServoTick.applies`); the session
+takes the parts one by one otherwise, and for anything the fast path does not decide itself
+(a fault's message, a measurement that names no robot, a pose at which KIN is undefined) it
+asks the parts, which say why.
 """
 
 from __future__ import annotations
