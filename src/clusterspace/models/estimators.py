@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import wrap_angle, wrap_angle_float
-from clusterspace.models.rollout import family_backend
+from clusterspace.models.rollout import family_backend, inline_when_compiled
 from clusterspace.models.sensors import (
     CompassReading,
     GPSFix,
@@ -1070,6 +1070,7 @@ _WIDTH = {GPSFix: 2, CompassReading: 1, PoseReading: 3, OdometryReading: 3}
  _ODO_TIMEOUT, _HISTORY_S, _GATE2, _COAST_VAR_V, _COAST_AFTER, _REACQUIRE) = range(15)
 
 
+@inline_when_compiled
 def _fused_predict(S, F, i, t, prm):
     """FusedEstimator._predict of robot ``i`` to time ``t``."""
     t_old = S[i, _T]
@@ -1206,6 +1207,7 @@ def _fused_correct_yaw(S, i, z, ref_yaw, r, tm, prm):
     return True
 
 
+@inline_when_compiled
 def _fused_remember(S, H, i, history_s):
     """One history record of robot ``i`` at its filter time, in its ring ``H[:, i]`` (slots of
     ``(t, x, y, yaw)``); records older than the window are dropped."""
@@ -1419,7 +1421,8 @@ def _fused_command_kernel(S, F, t, V, prm):
     """FusedEstimator.command: predict every robot to ``t``, then hold the commands ``V``
     (n, 3), non-finite entries as zero."""
     for i in range(S.shape[0]):
-        _fused_predict(S, F, i, t, prm)
+        if t > S[i, _T]:  # (the servo loop's update has predicted every robot to t already)
+            _fused_predict(S, F, i, t, prm)
         for j in range(3):
             S[i, _UCMD + j] = V[i, j] if math.isfinite(V[i, j]) else 0.0
         F[i, _HAS_CMD] = True

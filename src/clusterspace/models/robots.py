@@ -17,6 +17,7 @@ frame (x forward, y left), like a ROS ``geometry_msgs/Twist``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -145,13 +146,22 @@ class HolonomicRobot:
         self.max_turn_rate = _limit(max_turn_rate, "max_turn_rate")
         self.max_accel = _limit(max_accel, "max_accel")
         self.max_step = float(max_step)
+        _warm_up(self, 3)
 
     def initial_state(self, pose: ArrayLike) -> RobotState:
         """Robots at ``pose`` ((n, 3) or the robot vector), at rest."""
         return RobotState(_poses(pose, self.n).copy(), np.zeros((self.n, 3)))
 
     def command(self, pose: ArrayLike, dR: ArrayLike) -> NDArray[np.float64]:
-        """Adapter: world-frame ``dR`` (N,) to body-frame commands ``(n, 3)``."""
+        """Adapter: world-frame ``dR`` (N,) to body-frame commands ``(n, 3)``.
+
+        Float64 arrays (the servo loop's) take the compiled loop
+        (:func:`holonomic_command_kernel`) where numba is available; this numpy code is its
+        reference.
+        """
+        out = _compiled_command(self.n, pose, dR, 3, "holonomic")
+        if out is not None:
+            return out
         th, xd, yd, thd = _adapter_inputs(pose, dR, self.n)
         c, s = np.cos(th), np.sin(th)
         out = np.column_stack([c * xd + s * yd, -s * xd + c * yd, thd])
@@ -278,6 +288,7 @@ class DifferentialDriveRobot:
         self.max_accel = _limit(max_accel, "max_accel")
         self.max_angular_accel = _limit(max_angular_accel, "max_angular_accel")
         self.max_step = float(max_step)
+        _warm_up(self, 2)
 
     def initial_state(self, pose: ArrayLike) -> RobotState:
         """Robots at ``pose`` ((n, 3) or the robot vector), at rest."""
@@ -293,8 +304,13 @@ class DifferentialDriveRobot:
         """Adapter: world-frame ``dR`` (N,) to ``(v, omega)`` commands, shape ``(n, 2)``.
 
         ``thdot`` entries are ignored (see the class docstring). Not clipped here: the
-        robot's own limits apply in :meth:`step`.
+        robot's own limits apply in :meth:`step`. Float64 arrays (the servo loop's) take the
+        compiled loop (:func:`diff_drive_command_kernel`) where numba is available; this numpy
+        code is its reference.
         """
+        out = _compiled_command(self.n, pose, dR, 2, "diff_drive", self.lookahead)
+        if out is not None:
+            return out
         th, xd, yd, _ = _adapter_inputs(pose, dR, self.n)
         c, s = np.cos(th), np.sin(th)
         out = np.column_stack([c * xd + s * yd, (-s * xd + c * yd) / self.lookahead])
@@ -335,3 +351,65 @@ def diff_drive_command_kernel(pose, dR, lookahead, out):
         w = (-s * xd + c * yd) / lookahead
         out[i, 0] = v if math.isfinite(v) else 0.0
         out[i, 1] = w if math.isfinite(w) else 0.0
+
+
+def holonomic_command_kernel(pose, dR, out):
+    """:meth:`HolonomicRobot.command` as a loop over robots, in the subset of Python that
+    numba compiles (the numpy method is the reference it is tested against).
+
+    ``pose`` (n, 3), ``dR`` (3 n,) world-frame robot velocities; writes the body-frame
+    ``(vx, vy, omega)`` commands to ``out`` (n, 3), non-finite entries as 0.
+    """
+    for i in range(pose.shape[0]):
+        th = pose[i, 2]
+        xd = dR[3 * i]
+        yd = dR[3 * i + 1]
+        wd = dR[3 * i + 2]
+        c = math.cos(th)
+        s = math.sin(th)
+        vx = c * xd + s * yd
+        vy = -s * xd + c * yd
+        out[i, 0] = vx if math.isfinite(vx) else 0.0
+        out[i, 1] = vy if math.isfinite(vy) else 0.0
+        out[i, 2] = wd if math.isfinite(wd) else 0.0
+
+
+#: The adapters' compiled loops, by model: None until first used, False without numba.
+_COMMAND_KERNELS: dict[str, Any] = {}
+
+
+def _command_kernel(model: str) -> Any:
+    kernel = _COMMAND_KERNELS.get(model)
+    if kernel is None:
+        from clusterspace.kinematics.cluster import jit_kernel
+
+        py = holonomic_command_kernel if model == "holonomic" else diff_drive_command_kernel
+        kernel = jit_kernel(py, error_model="numpy") or False
+        _COMMAND_KERNELS[model] = kernel
+    return kernel
+
+
+def _warm_up(robot: Any, k: int) -> None:
+    """Compile (or load from numba's cache) the robot's adapter loop now, not in a servo
+    loop's first tick."""
+    model = "holonomic" if k == 3 else "diff_drive"
+    if model not in _COMMAND_KERNELS and _command_kernel(model):
+        args = () if k == 3 else (1.0,)
+        _COMMAND_KERNELS[model](np.zeros((1, 3)), np.zeros(3), *args, np.empty((1, k)))
+
+
+def _compiled_command(n: int, pose: Any, dR: Any, k: int, model: str,
+                      *args: float) -> NDArray[np.float64] | None:
+    """The adapter's commands ``(n, k)`` by its compiled loop, or None where the numpy path
+    must run: no numba, or inputs other than C-contiguous float64 arrays of finite poses
+    ``(n, 3)`` and ``3 n`` velocities (that path checks them and says what is wrong)."""
+    if not (type(pose) is np.ndarray and type(dR) is np.ndarray and pose.shape == (n, 3)
+            and dR.size == 3 * n and _f64(pose) and _f64(dR) and pose.flags.c_contiguous
+            and dR.flags.c_contiguous and math.isfinite(pose.sum())):
+        return None
+    kernel = _command_kernel(model)
+    if not kernel:
+        return None
+    out = np.empty((n, k))
+    kernel(pose, dR.reshape(3 * n), *args, out)
+    return out

@@ -35,7 +35,7 @@ import os
 import types
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +46,7 @@ from clusterspace.base import kernel_digest, wrap_angle, wrap_angle_float
 if TYPE_CHECKING:
     from clusterspace.models.robots import DifferentialDriveRobot, HolonomicRobot
 
-__all__ = ["Rollout"]
+__all__ = ["Rollout", "inline_when_compiled"]
 
 # Stands in for an infinite acceleration bound: with it the saturated phase has 0 steps.
 _BIG = 1e300
@@ -312,6 +312,11 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
     poses = out[0]
     vel = out[1]
     skip = k - poses.shape[0]  # steps not recorded
+    # Squared bounds a hair under the true ones: a norm whose square is below them is within
+    # its bound and needs no hypot (half the step's time); at or above, the exact test on the
+    # hypot decides, as always, so the results are the same bit for bit.
+    a2 = a * a * (1.0 - 1e-9)
+    v2 = v_max * v_max * (1.0 - 1e-9)
     for i in range(n):
         cx = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
         cy = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
@@ -325,15 +330,17 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
         vx, vy, w = vel0[i, 0], vel0[i, 1], vel0[i, 2]
         for j in range(k):
             dx, dy, dw = (cx - vx) * g, (cy - vy) * g, (cw - w) * g
-            na = math.hypot(dx, dy)
-            if na > a:
-                dx *= a / na
-                dy *= a / na
+            if not dx * dx + dy * dy < a2:
+                na = math.hypot(dx, dy)
+                if na > a:
+                    dx *= a / na
+                    dy *= a / na
             vx, vy, w = vx + dx, vy + dy, w + dw
-            sp = math.hypot(vx, vy)
-            if sp > v_max:
-                vx *= v_max / sp
-                vy *= v_max / sp
+            if not vx * vx + vy * vy < v2:
+                sp = math.hypot(vx, vy)
+                if sp > v_max:
+                    vx *= v_max / sp
+                    vy *= v_max / sp
             w = min(max(w, -w_max), w_max)
             thm = th + 0.5 * h * w
             c, s = math.cos(thm), math.sin(thm)
@@ -395,6 +402,20 @@ def model_step(robot: DifferentialDriveRobot | HolonomicRobot, state: RobotState
 
 _COMPILED: dict[str, Any] = {}
 BACKENDS = ("auto", "numba", "numpy")
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def inline_when_compiled(fn: _F) -> _F:
+    """Mark a kernel helper of a :func:`compiled_family` to be inlined into the compiled
+    kernels that call it (numba's ``inline="always"``); the plain function is unchanged.
+
+    For small helpers called once per robot in a kernel's loop: a compiled call passing
+    arrays costs about as much as the helper's own arithmetic (each array argument's
+    reference count is taken and dropped), about 60 ns a call.
+    """
+    fn._inline_when_compiled = True  # type: ignore[attr-defined]
+    return fn
 
 
 def backend_kernel(backend: str, name: str) -> Callable[..., Any] | None:
@@ -486,10 +507,13 @@ def _jit_family(functions: tuple[Callable[..., Any], ...]) -> dict[str, Any] | N
         # named by its code and its helpers' (numba's cache sees only the function's file)
         clone.__qualname__ = f"{fn.__qualname__}_{kernel_digest(fn)}"
         clone.__module__ = fn.__module__
+        opts: dict[str, Any] = {"error_model": "numpy"}
+        if getattr(fn, "_inline_when_compiled", False):
+            opts["inline"] = "always"
         try:
-            out[fn.__name__] = numba.njit(cache=True, error_model="numpy")(clone)
+            out[fn.__name__] = numba.njit(cache=True, **opts)(clone)
         except RuntimeError:  # no writable cache directory: compile in every process
-            out[fn.__name__] = numba.njit(error_model="numpy")(clone)
+            out[fn.__name__] = numba.njit(**opts)(clone)
         namespaces.append(g)
     for g in namespaces:  # each clone calls the compiled others by name
         g.update(out)
