@@ -119,6 +119,30 @@ def test_holonomic_adapter_and_limits():
     assert uncontrollable_variables(TRI, robot) == ()
 
 
+@pytest.mark.parametrize("make", [lambda n: HolonomicRobot(n),
+                                  lambda n: DifferentialDriveRobot(n, lookahead=0.4)])
+def test_adapter_compiled_loop_equals_its_numpy_reference(make):
+    from clusterspace.models import robots
+
+    n = 40
+    robot = make(n)
+    rng = np.random.default_rng(7)
+    pose = rng.normal(size=(n, 3)) * 4.0
+    dR = rng.normal(size=3 * n)
+    dR[[5, 31, 62]] = [np.nan, np.inf, -np.inf]  # non-finite velocities command 0
+    model = "holonomic" if isinstance(robot, HolonomicRobot) else "diff_drive"
+    fast = robot.command(pose, dR)  # float64 arrays: the compiled loop where numba is
+    if robots._command_kernel(model):
+        assert robots._compiled_command(n, pose, dR, fast.shape[1], model,
+                                        *(() if model == "holonomic" else (0.4,))) is not None
+    reference = robot.command(pose.tolist(), dR.tolist())  # lists: the numpy path
+    assert fast.shape == reference.shape == (n, 3 if model == "holonomic" else 2)
+    assert np.isfinite(fast).all()
+    np.testing.assert_allclose(fast, reference, rtol=1e-13, atol=1e-13)
+    with pytest.raises(ValueError, match="pose"):  # a non-finite pose is refused by name
+        robot.command(np.full((n, 3), np.nan), dR)
+
+
 def test_holonomic_tracks_world_velocity_while_turning():
     robot = HolonomicRobot(1, max_step=1e-3)
     s = robot.initial_state([0, 0, 0])
