@@ -1211,17 +1211,23 @@ def _fused_correct_yaw(S, i, z, ref_yaw, r, tm, prm):
 def _fused_remember(S, H, i, history_s):
     """One history record of robot ``i`` at its filter time, in its ring ``H[:, i]`` (slots of
     ``(t, x, y, yaw)``); records older than the window are dropped."""
+    # (slots wrap by a subtraction, not %: 0 <= head < cap and 0 <= cnt <= cap, and an
+    # integer remainder per robot and tick was a tenth of the update's time)
     cap = H.shape[0]
     t = S[i, _T]
     head, cnt = int(S[i, _HEAD]), int(S[i, _COUNT])
-    last = (head + cnt - 1) % cap
+    last = head + cnt - 1
+    if last >= cap:
+        last -= cap
     if cnt > 0 and H[last, i, 0] >= t:
         k = last  # same time as the latest record: keep the new (corrected) state only
     else:
         if cnt == cap:  # (never: the update keeps two slots free, see _fused_update_kernel)
-            head = (head + 1) % cap
+            head = head + 1 if head + 1 < cap else 0
             cnt -= 1
-        k = (head + cnt) % cap
+        k = head + cnt
+        if k >= cap:
+            k -= cap
         cnt += 1
     H[k, i, 0] = t
     H[k, i, 1] = S[i, _X]
@@ -1230,7 +1236,7 @@ def _fused_remember(S, H, i, history_s):
     prune = t - history_s
     S[i, _PRUNE] = prune
     while cnt > 0 and H[head, i, 0] < prune:
-        head = (head + 1) % cap
+        head = head + 1 if head + 1 < cap else 0
         cnt -= 1
     S[i, _HEAD] = head
     S[i, _COUNT] = cnt
