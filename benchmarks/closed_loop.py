@@ -11,7 +11,9 @@ session are wrapped in timers, so each tick is split into its stages:
   limits) and the robot adapter,
 - ``plant``: ``plant.actuate`` and ``plant.advance`` (integration at the 5 ms internal step
   and sampling every sensor at its own rate),
-- ``tick``: the whole ``Session.step`` (including the record it returns).
+- ``tick``: the whole ``Session.step`` (including the record it returns),
+- ``tick_cpu``: the same tick's CPU time (``time.thread_time``): on a shared machine the
+  wall time includes the time other processes held the core, the CPU time does not.
 
 Usage::
 
@@ -38,6 +40,9 @@ from clusterspace.scenario.schema import Scenario
 from clusterspace.sim import build_session
 
 _perf = time.perf_counter
+# CPU time of the measuring thread: on a shared machine the wall time of a tick includes the
+# time other processes held the core, its CPU time does not
+_cpu = time.thread_time
 
 
 def planar_scenario(n: int) -> Scenario:
@@ -116,14 +121,16 @@ def measure(n: int, ticks: int, warmup: int) -> dict:
     build_s = _perf() - t_build
     for _ in range(warmup):
         s.step()
-    rows = {k: [] for k in (*st, "tick")}
+    rows = {k: [] for k in (*st, "tick", "tick_cpu")}
     held = 0
     for _ in range(ticks):
         for k in st:
             st[k] = 0.0
+        c0 = _cpu()
         t0 = _perf()
         rec = s.step()
         rows["tick"].append(_perf() - t0)
+        rows["tick_cpu"].append(_cpu() - c0)
         held += bool(rec.held)
         for k, v in st.items():
             rows[k].append(v)
@@ -208,7 +215,7 @@ def main() -> None:
         warmup = min(args.warmup, max(1, budget - ticks))
         r = measure(n, ticks, warmup)
         results.append(r)
-        for k in ("sense", "estimate", "controller", "plant", "tick"):
+        for k in ("sense", "estimate", "controller", "plant", "tick", "tick_cpu"):
             print(f"{n:>6} {k:>10} {r[k]['median_ms']:>10.3f} {r[k]['p90_ms']:>9.3f}")
         print(f"{'':>6} ({r['ticks']} ticks after {r['warmup']} warm-up, "
               f"{r['held_ticks']} held)")
@@ -218,6 +225,8 @@ def main() -> None:
         summary["tick_10000_over_100"] = by_n[10000] / by_n[100]
     if 1000 in by_n:
         summary["tick_1000_ms"] = by_n[1000]
+        summary["tick_cpu_1000_ms"] = next(r["tick_cpu"]["median_ms"] for r in results
+                                           if r["n"] == 1000)
     if summary:
         print("summary:", {k: round(v, 2) for k, v in summary.items()})
     out = Path(args.out)
