@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.base import wrap_angle, wrap_angle_float
-from clusterspace.models.rollout import family_backend
+from clusterspace.models.rollout import family_backend, inline_when_compiled
 from clusterspace.models.sensors import (
     _PACKED_KINDS,
     CompassReading,
@@ -1071,6 +1071,7 @@ _WIDTH = {kind: width for kind, (_, width) in _PACKED_KINDS.items()}
  _ODO_TIMEOUT, _HISTORY_S, _GATE2, _COAST_VAR_V, _COAST_AFTER, _REACQUIRE) = range(15)
 
 
+@inline_when_compiled
 def _fused_predict(S, F, i, t, prm):
     """FusedEstimator._predict of robot ``i`` to time ``t``."""
     t_old = S[i, _T]
@@ -1207,20 +1208,27 @@ def _fused_correct_yaw(S, i, z, ref_yaw, r, tm, prm):
     return True
 
 
+@inline_when_compiled
 def _fused_remember(S, H, i, history_s):
     """One history record of robot ``i`` at its filter time, in its ring ``H[:, i]`` (slots of
     ``(t, x, y, yaw)``); records older than the window are dropped."""
+    # (slots wrap by a subtraction, not %: 0 <= head < cap and 0 <= cnt <= cap, and an
+    # integer remainder per robot and tick was a tenth of the update's time)
     cap = H.shape[0]
     t = S[i, _T]
     head, cnt = int(S[i, _HEAD]), int(S[i, _COUNT])
-    last = (head + cnt - 1) % cap
+    last = head + cnt - 1
+    if last >= cap:
+        last -= cap
     if cnt > 0 and H[last, i, 0] >= t:
         k = last  # same time as the latest record: keep the new (corrected) state only
     else:
         if cnt == cap:  # (never: the update keeps two slots free, see _fused_update_kernel)
-            head = (head + 1) % cap
+            head = head + 1 if head + 1 < cap else 0
             cnt -= 1
-        k = (head + cnt) % cap
+        k = head + cnt
+        if k >= cap:
+            k -= cap
         cnt += 1
     H[k, i, 0] = t
     H[k, i, 1] = S[i, _X]
@@ -1229,7 +1237,7 @@ def _fused_remember(S, H, i, history_s):
     prune = t - history_s
     S[i, _PRUNE] = prune
     while cnt > 0 and H[head, i, 0] < prune:
-        head = (head + 1) % cap
+        head = head + 1 if head + 1 < cap else 0
         cnt -= 1
     S[i, _HEAD] = head
     S[i, _COUNT] = cnt
@@ -1420,7 +1428,8 @@ def _fused_command_kernel(S, F, t, V, prm):
     """FusedEstimator.command: predict every robot to ``t``, then hold the commands ``V``
     (n, 3), non-finite entries as zero."""
     for i in range(S.shape[0]):
-        _fused_predict(S, F, i, t, prm)
+        if t > S[i, _T]:  # (the servo loop's update has predicted every robot to t already)
+            _fused_predict(S, F, i, t, prm)
         for j in range(3):
             S[i, _UCMD + j] = V[i, j] if math.isfinite(V[i, j]) else 0.0
         F[i, _HAS_CMD] = True
