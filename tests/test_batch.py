@@ -116,6 +116,26 @@ def test_unsupported_point_falls_back_to_the_per_run_engine_with_its_reason(caps
         run_sweep("paper-fig7", [0], engine="gpu")
 
 
+def test_a_redundant_cluster_sweeps_on_the_per_run_engine_saying_why():
+    """A redundant shape cluster is not the batched engine's: the sweep runs it one simulate
+    a run (the same rows), its note naming the cluster; ``engine="batched"`` refuses it."""
+    sets = {"cluster": ["triangle3_redundant"], "duration": [3.0]}
+    sc = sweep_points("triangle-through-singularity", sets)[0].scenario
+    why = batch_support(sc)
+    assert why.startswith("cluster triangle3_redundant: redundant (12 cluster variables for 9")
+    assert "square clusters" in why
+    res = run_sweep("triangle-through-singularity", [0, 1], sets, workers=1)
+    assert res.engines[0] == f"per-run: batched engine: {why}"
+    assert [r["error"] for r in res.rows] == ["", ""]
+    for r in res.rows:
+        ref = simulate(sc, seed=r["seed"])[1]
+        for v, m in ref["variables"].items():
+            assert r[f"variables.{v}.mse_true"] == pytest.approx(m["mse_true"], rel=1e-9)
+    with pytest.raises(ValueError, match="--engine batched: batched engine: cluster "
+                                         "triangle3_redundant: redundant"):
+        run_sweep("triangle-through-singularity", [0], sets, workers=1, engine="batched")
+
+
 def test_bad_seeds_are_refused_naming_the_seed():
     with pytest.raises(ValueError, match=r"seeds: expected integers in 0 \.\. 2\*\*32 - 1"):
         simulate_batch("paper-fig6", [1, -3])

@@ -367,9 +367,70 @@ def test_singularity_guard_compiled_equals_numpy():
 def test_control_tick_source_is_the_documented_step_order():
     """The fused tick composes the law kernels by name (each law written once)."""
     code = control_tick.__code__.co_names
-    for name in ("cluster_law", "cluster_rate_limit", "inverse_jacobian1", "condition_number",
-                 "singularity_guard", "robot_limits_and_windup"):
+    for name in ("cluster_law_into", "cluster_rate_limit_into", "inverse_jacobian1",
+                 "condition_number", "singularity_guard_into", "robot_limits_and_windup_into"):
         assert name in code
+
+
+@pytest.mark.parametrize("name", ["triangle3", "line2", "cross4"])
+def test_law_kernels_into_given_arrays_equal_the_reference_kernels(name):
+    """The fused tick's allocation-free forms (compiled and plain) give the reference numpy
+    kernels' numbers bit for bit: no input, saturation, overflow, guard and windup reached."""
+    plain, fast = law_kernels("numpy"), law_kernels("numba")
+    rng = np.random.default_rng(sum(map(ord, name)) + 7)
+    cl = cs.cluster(name)
+    N = cl.size
+    seen = {"no input": 0, "cut": 0, "scaled": 0, "frozen": 0, "guard": 0, "overflow": 0}
+    for _ in range(300):
+        ctrl = random_fusable_controller(np.random.default_rng(int(rng.integers(1 << 30))),
+                                         cl, "numpy")
+        law = ctrl.law
+        C_hat, C_des = rng.normal(0, 4, N), rng.normal(0, 4, N)
+        if rng.random() < 0.05:
+            C_des[int(rng.integers(N))] = np.inf
+        args = (law, C_hat, C_des, rng.normal(0, 1, N), rng.normal(0, 4, N),
+                rng.normal(0, 1, N), rng.normal(0, 1, N), float(rng.uniform(0.01, 0.2)),
+                float(rng.choice([0.0, 0.3])), bool(rng.random() < 0.8))
+        ok, e, u, de_f, i_next = plain.cluster_law(*args)
+        for k in (plain, fast):
+            got = np.full((4, N), np.nan)
+            assert k.cluster_law_into(*args, *got) == ok
+            for a, b in zip((e, u, de_f, i_next), got, strict=True):
+                np.testing.assert_array_equal(a, b)
+        seen["no input"] += not ok
+        if not ok:
+            continue
+        u_sat, cut = plain.cluster_rate_limit(law, u)
+        seen["cut"] += cut
+        for k in (plain, fast):
+            got = np.empty(N)
+            assert k.cluster_rate_limit_into(law, u, got) == cut
+            np.testing.assert_array_equal(got, u_sat)
+        dR = rng.normal(0, 2, N) * (1e300 if rng.random() < 0.05 else 1.0)
+        if rng.random() < 0.05:
+            dR[0] = np.nan
+        g = (bool(rng.random() < 0.9), float(10 ** rng.uniform(0, 4)),
+             float(rng.choice([50.0, math.inf])))
+        dRg, guard, reason, scale = plain.singularity_guard(dR, *g)
+        seen["guard"] += guard
+        for k in (plain, fast):
+            got = dR.copy()
+            assert k.singularity_guard_into(got, *g) == (guard, reason, scale)
+            np.testing.assert_array_equal(got, dRg)
+        lim = (ctrl._layout, float(rng.choice([0.5, np.inf])), float(rng.choice([0.3, np.inf])),
+               scale, cut, guard)
+        ref = plain.robot_limits_and_windup(law, dRg, u_sat, u, e, args[6], i_next, *lim)
+        seen["scaled"] += ref[3] < scale
+        seen["frozen"] += bool((ref[2] != i_next).any())
+        seen["overflow"] += bool(np.isfinite(dRg).all() and (np.abs(dRg) > 1e200).any())
+        for k in (plain, fast):
+            dR_got, i_got, dC_got = dRg.copy(), i_next.copy(), np.empty(N)
+            rest = k.robot_limits_and_windup_into(law, dR_got, u_sat, u, e, args[6], i_got,
+                                                  *lim, dC_got)
+            assert rest == (ref[3], ref[4], ref[5])
+            for a, b in zip((ref[0], ref[1], ref[2]), (dR_got, dC_got, i_got), strict=True):
+                np.testing.assert_array_equal(a, b)
+    assert all(v > 0 for v in seen.values()), seen
 
 
 # ----------------------------------------------------------------------------- KIN

@@ -893,6 +893,167 @@ def singularity_guard(
     return dR, False, OK, 1.0
 
 
+# ----------------------------------------------------------------------------- into forms
+# The law kernels above again, writing into arrays the caller gives (no array made per call):
+# the forms compiled into the fused tick, where a 3-robot tick's arithmetic costs less than
+# numba's allocation of the dozen small arrays the forms above make. The same operations on
+# each element in the same order, so the values are the same; tests compare them.
+def cluster_law_into(
+    law: NDArray[np.float64],
+    C_hat: NDArray[np.float64],
+    C_des: NDArray[np.float64],
+    dC_des: NDArray[np.float64],
+    e_prev: NDArray[np.float64],
+    de_prev: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    dt: float,
+    d_filter_s: float,
+    has_prev: bool,
+    e: NDArray[np.float64],
+    u: NDArray[np.float64],
+    de_f: NDArray[np.float64],
+    i_next: NDArray[np.float64],
+) -> bool:
+    """:func:`cluster_law` into ``e``, ``u``, ``de_f``, ``i_next`` (zero when it returns
+    False: no input); returns its ``ok``."""
+    N = C_hat.size
+    for k in range(N):
+        if not (math.isfinite(C_hat[k]) and math.isfinite(C_des[k])):
+            for j in range(N):
+                e[j] = 0.0
+                u[j] = 0.0
+                de_f[j] = 0.0
+                i_next[j] = 0.0
+            return False
+    alpha = dt / (d_filter_s + dt) if d_filter_s > 0.0 else 1.0
+    for k in range(N):
+        angle = law[ANGLE, k] > 0.0
+        ek = C_des[k] - C_hat[k]
+        if angle:
+            ek = wrap_angle_float(ek)
+        ek = ek * law[CONTROLLED, k]
+        if has_prev:
+            dek = ek - e_prev[k]
+            if angle:
+                dek = wrap_angle_float(dek)
+            dfk = de_prev[k] + alpha * (dek / dt - de_prev[k])
+        else:
+            dfk = 0.0
+        u[k] = (law[FEEDFORWARD, k] * dC_des[k] + law[KP, k] * ek + law[KD, k] * dfk
+                + law[KI, k] * integral[k])
+        if law[KI, k] > 0.0:
+            bound = law[I_BOUND, k]
+            i_next[k] = np.minimum(np.maximum(integral[k] + ek * dt, -bound), bound)
+        else:
+            i_next[k] = 0.0
+        e[k] = ek
+        de_f[k] = dfk
+    return True
+
+
+def cluster_rate_limit_into(
+    law: NDArray[np.float64], u: NDArray[np.float64], u_sat: NDArray[np.float64]
+) -> bool:
+    """:func:`cluster_rate_limit` into ``u_sat``; returns whether it cut any."""
+    cut = False
+    for k in range(u.size):
+        rate = law[RATE, k]
+        u_sat[k] = np.minimum(np.maximum(u[k], -rate), rate)
+        cut = cut or u_sat[k] != u[k]
+    return cut
+
+
+def singularity_guard_into(
+    dR: NDArray[np.float64], usable: bool, kappa: float, condition_limit: float
+) -> tuple[bool, int, float]:
+    """:func:`singularity_guard` on ``dR`` in place; returns ``(guard, reason, scale)``."""
+    if not usable:
+        for k in range(dR.size):
+            dR[k] = 0.0
+        return True, SINGULAR, 0.0
+    if kappa > condition_limit:
+        scale = condition_limit / kappa
+        for k in range(dR.size):
+            dR[k] = dR[k] * scale
+        return True, ILL_CONDITIONED, scale
+    return False, OK, 1.0
+
+
+def robot_limits_and_windup_into(
+    law: NDArray[np.float64],
+    dR: NDArray[np.float64],
+    u_sat: NDArray[np.float64],
+    u_raw: NDArray[np.float64],
+    e: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    i_next: NDArray[np.float64],
+    layout: NDArray[np.int64],
+    speed: float,
+    turn_rate: float,
+    scale: float,
+    saturated: bool,
+    guard: bool,
+    dC_cmd: NDArray[np.float64],
+) -> tuple[float, bool, bool]:
+    """:func:`robot_limits_and_windup` with ``dR`` and ``i_next`` updated in place and the
+    commanded cluster rates written into ``dC_cmd``; returns ``(scale, saturated, finite)``."""
+    finite = True
+    for k in range(dR.size):
+        if not math.isfinite(dR[k]):
+            finite = False
+    s = 1.0
+    L = layout.size
+    n = dR.size // L
+    if not finite:
+        for k in range(dR.size):
+            dR[k] = 0.0
+        s = 0.0
+    else:
+        v2max = -math.inf
+        wmax = -math.inf
+        for i in range(n):
+            v2 = 0.0
+            w = 0.0
+            for k in range(L):
+                x = dR[i * L + k]
+                if layout[k] == 1:
+                    v2 = v2 + x * x
+                else:
+                    w = np.maximum(w, abs(x))
+            v2max = max(v2max, v2)
+            wmax = max(wmax, w)
+        if v2max > speed * speed:
+            if v2max == math.inf:  # a square overflowed: the same norm, scaled first
+                big = 0.0
+                for k in range(dR.size):
+                    big = max(big, abs(dR[k]))
+                v2max = 0.0
+                for i in range(n):
+                    acc = 0.0
+                    for k in range(L):
+                        if layout[k] == 1:
+                            acc += (dR[i * L + k] / big) ** 2
+                    v2max = max(v2max, acc)
+                s = speed / (big * np.sqrt(v2max))
+            else:
+                s = speed / np.sqrt(v2max)
+        if wmax * s > turn_rate:
+            s = turn_rate / wmax
+        if s < 1.0:
+            for k in range(dR.size):
+                dR[k] = dR[k] * s
+            saturated = True
+    scale = scale * s
+    for k in range(u_sat.size):
+        dC_cmd[k] = u_sat[k] * scale
+    if saturated or guard or not finite:
+        # conditional integration (robot_limits_and_windup)
+        for k in range(u_sat.size):
+            if (abs(dC_cmd[k]) < abs(u_raw[k]) - 1e-12) and np.sign(e[k]) == np.sign(u_raw[k]):
+                i_next[k] = integral[k]
+    return float(scale), saturated, finite
+
+
 # Entries of ClusterController's tick constants (``_config``), for the fused tick.
 D_FILTER, SPEED, TURN_RATE, CONDITION_LIMIT = range(4)
 
@@ -925,15 +1086,20 @@ def control_tick(
     """
     N = C_hat.size
     # 1. input check: NaN/inf in dC_des means no feed-forward (in C_hat or C_des: no input)
-    if not np.isfinite(dC_des).all():
-        dC_des = np.zeros(N)
-    # 2-3. wrapped error, PID law with feed-forward
-    ok, e, u, de_f, i_next = cluster_law(law, C_hat, C_des, dC_des, e_prev, de_prev, integral,
-                                         dt, config[D_FILTER], has_prev)
-    if not ok:
+    for k in range(N):
+        if not math.isfinite(dC_des[k]):
+            dC_des = np.zeros(N)
+            break
+    # 2-3. wrapped error, PID law with feed-forward: e, de_f and the integral into their rows
+    # of out; the raw and the rate-limited command into one work array
+    work = np.empty((2, N))
+    u, u_sat = work[0], work[1]
+    e, de_f, i_next = out[2], out[3], out[4]
+    if not cluster_law_into(law, C_hat, C_des, dC_des, e_prev, de_prev, integral, dt,
+                            config[D_FILTER], has_prev, e, u, de_f, i_next):
         return NO_INPUT, math.inf, 0.0, False, False
     # 5. cluster-rate saturation
-    u_sat, saturated = cluster_rate_limit(law, u)
+    saturated = cluster_rate_limit_into(law, u, u_sat)
     # 6. J^-1 and its condition number, or the held ones (dual rate)
     if evaluate:
         Ji = out[5:]
@@ -944,22 +1110,23 @@ def control_tick(
         kappa = condition_number(Ji)
     else:
         Ji, kappa = Ji_held, kappa_held
-    # 7. singularity guard
-    dR, guard, reason, scale = singularity_guard(Ji @ u_sat, math.isfinite(kappa), kappa,
-                                                 config[CONDITION_LIMIT])
+    # 7. dR = J^-1 u_sat (a loop: BLAS's call costs more than 81 products), singularity guard
+    dR = out[0]
+    for i in range(N):
+        acc = 0.0
+        for j in range(N):
+            acc += Ji[i, j] * u_sat[j]
+        dR[i] = acc
+    guard, reason, scale = singularity_guard_into(dR, math.isfinite(kappa), kappa,
+                                                  config[CONDITION_LIMIT])
     # 9-10. robot speed and turn-rate limits (one factor), anti-windup
-    dR, dC_cmd, i_new, scale, saturated, finite = robot_limits_and_windup(
+    scale, saturated, finite = robot_limits_and_windup_into(
         law, dR, u_sat, u, e, integral, i_next, layout, config[SPEED], config[TURN_RATE], scale,
-        saturated, guard)
+        saturated, guard, out[1])
     if not finite:  # never NaN or inf
         guard = True
         if reason == OK:
             reason = SINGULAR
-    out[0] = dR
-    out[1] = dC_cmd
-    out[2] = e
-    out[3] = de_f
-    out[4] = i_new
     return reason, kappa, scale, saturated, guard
 
 
@@ -1010,7 +1177,8 @@ def compiled_tick(cluster: Cluster) -> Any | None:
 
 
 LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "singularity_guard",
-               "robot_limits_and_windup")
+               "robot_limits_and_windup", "cluster_law_into", "cluster_rate_limit_into",
+               "singularity_guard_into", "robot_limits_and_windup_into")
 BACKENDS = ("auto", "numba", "numpy")
 _COMPILED: dict[str, SimpleNamespace | None] = {}
 
@@ -1069,7 +1237,8 @@ def _compile_kernels() -> SimpleNamespace | None:
 
     # the kernels call select and wrap_selected: compiled code calls their loop forms
     choose = jit(select_loop)
-    g = {**wrap_selected_loop.__globals__, "wrap_angle_float": jit(wrap_angle_float)}
+    wrap_float = jit(wrap_angle_float)
+    g = {**wrap_selected_loop.__globals__, "wrap_angle_float": wrap_float}
     clone = types.FunctionType(wrap_selected_loop.__code__, g, "wrap_selected_loop")
     clone.__qualname__ = f"wrap_selected_loop_{kernel_digest(wrap_selected_loop)}"
     clone.__module__ = wrap_selected_loop.__module__
@@ -1077,7 +1246,8 @@ def _compile_kernels() -> SimpleNamespace | None:
     out = {"select": choose, "wrap_selected": wrap}
     for name in LAW_KERNELS:
         fn = globals()[name]
-        g = {**fn.__globals__, "wrap_selected": wrap, "select": choose}
+        g = {**fn.__globals__, "wrap_selected": wrap, "select": choose,
+             "wrap_angle_float": wrap_float}
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         # named by its code and its helpers' (numba's cache sees only this file)
         clone.__qualname__ = f"{fn.__qualname__}_{kernel_digest(fn, g)}"

@@ -37,7 +37,8 @@ Supported scenarios
 drive robots on the vectorised plant; GPS and compass sensors without latency, dropout,
 outages, correlated error or compass deviation (a constant bias is fine); no odometry; the
 raw or the fused estimator; the plain cluster-space controller on its compiled tick (no
-obstacles, avoidance, templates or shape policy); a cluster with a compiled KIN. Anything
+obstacles, avoidance, templates or shape policy); a square cluster (not a redundant one) with
+a compiled KIN. Anything
 else runs on the per-run path (:func:`clusterspace.sim.sweep.run_sweep` says which engine
 it used). A run whose state leaves what the kernel handles (a fused estimator's history ring
 full, the normal stream exhausted: neither happens in the bundled scenarios) is run again on
@@ -114,6 +115,11 @@ def batch_support(scenario: Scenario | str, session: Any = None) -> str | None:
         finally:
             session.close()
     plant, est, ctrl, cl = session.plant, session.estimator, session.controller, session.cluster
+    if cl.redundant or cl.cluster_size != cl.size:
+        # (the kernel's cluster vector is the robot vector's size: a square J^-1)
+        return (f"cluster {cl.name}: redundant ({cl.cluster_size} cluster variables for "
+                f"{cl.size} robot variables); the batched engine runs square clusters with a "
+                "compiled KIN and J^-1 (e.g. triangle3, line2)")
     if type(plant) is not SimulatedPlant or not plant.vectorised:
         return "plant: only the vectorised simulated plant"
     if type(plant.robot) is not DifferentialDriveRobot:
@@ -539,7 +545,8 @@ def _batch_loop(nxt0, Z, pose0, t_tick, t_adv, t_start, h_poll, steps, roll, v_m
                 m_steps = steps[k]
                 if m_steps == 0:
                     continue
-                rout = np.empty((2, m_steps, n, 3))
+                if rout.shape[1] != m_steps:  # (a fixed servo rate: made once a run)
+                    rout = np.empty((2, m_steps, n, 3))
                 _diff_drive_kernel(pose, vel, cmd, rout, roll[k, 0], m_steps, roll[k, 1],
                                    roll[k, 2], roll[k, 3], v_max, w_max)
                 first, last, h, ts = 1, m_steps, h_poll[k], t_start[k]
