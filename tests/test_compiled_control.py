@@ -477,6 +477,10 @@ def test_reduced_condition_of_the_fused_tick_equals_the_svd(name):
     cl = cs.cluster(name)
     structure = heading_structure(cl)
     assert structure is not None and structure["PHI"].size == cl.n
+    # the centroid's columns are orthogonal to the rest (J J^-1 = I): left out of the rotations
+    centroid = [cl.index(v) for v in cl.cluster_vars[:2]]
+    assert set(centroid) <= set(structure["REST"]) - set(structure["KEEP"])
+    assert structure["ORTHO"].size == structure["REST"].size - structure["KEEP"].size
     fast = compiled_condition(cl)
     full = law_kernels("numba").jacobi_condition
     assert fast is not full

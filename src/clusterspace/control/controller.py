@@ -488,7 +488,8 @@ def jacobi_condition(M: NDArray[np.float64]) -> float:
 
 
 def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float]:
-    """``(sigma_max, sigma_min)`` of a square matrix by one-sided Jacobi rotations (Hestenes).
+    """``(sigma_max, sigma_min)`` of a square (or tall: rows >= columns) matrix by one-sided
+    Jacobi rotations (Hestenes).
 
     LAPACK's SVD costs tens of microseconds on a 9 x 9 matrix in call overhead alone; these
     plain loops, compiled, take a few. The columns of a copy of ``M`` are rotated pairwise
@@ -498,10 +499,10 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
     small singular values to high relative accuracy, at least as accurately as the SVD.
     Non-finite ``M`` gives ``(inf, 0)``.
     """
-    n = M.shape[0]
-    U = np.empty((n, n))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
+    m, n = M.shape  # m >= n
+    U = np.empty((n, m))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
     d = np.zeros(n)
-    for i in range(n):
+    for i in range(m):
         for j in range(n):
             v = M[i, j]
             if not math.isfinite(v):
@@ -516,7 +517,7 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
                 if a == 0.0 or b == 0.0:
                     continue
                 g = 0.0
-                for k in range(n):
+                for k in range(m):
                     g += U[i, k] * U[j, k]
                 cos = abs(g) / (math.sqrt(a) * math.sqrt(b))
                 if cos <= 1e-15:
@@ -526,14 +527,14 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
                 t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
                 sn = c * t
-                for k in range(n):
+                for k in range(m):
                     x, y = U[i, k], U[j, k]
                     U[i, k] = c * x - sn * y
                     U[j, k] = sn * x + c * y
                 d[i], d[j] = max(a - t * g, 0.0), b + t * g  # (a rounding step below 0)
         for i in range(n):  # the norms afresh (no drift from the updates)
             acc = 0.0
-            for k in range(n):
+            for k in range(m):
                 acc += U[i, k] * U[i, k]
             d[i] = acc
         # Convergence is quadratic: after a sweep whose columns were all within 1e-8 of
@@ -549,52 +550,54 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
 def heading_reduced_condition(M: NDArray[np.float64]) -> float:
     """:func:`condition_number` of a J^-1 whose robot headings are ``theta_i = w C + phi_i``
     (the same ``w`` for every robot, ``phi_i`` a cluster variable moving heading i only),
-    from a smaller matrix: exact, and about half the work of :func:`jacobi_condition`.
+    from a smaller matrix: exact, and a fraction of the work of :func:`jacobi_condition`.
 
     With the rows split into positions ``P`` and headings, the columns into the ``phi`` and
     the rest, ``J^-1 = [[A, 0], [1 w, I]]``. An orthogonal change of the ``phi`` (and heading)
     coordinates whose first axis is ``1 / sqrt(n)`` turns it into
     ``diag([[A, 0], [sqrt(n) w, 1]], I_(n-1))``: the singular values are ``n - 1`` ones and
-    those of the ``(N - n + 1)``-square block. The index arrays ``POS``, ``HEAD``, ``PHI``,
-    ``REST`` are globals set per cluster in the compiled copy (:func:`heading_structure`).
+    those of the ``(N - n + 1)``-square block. A column of that block that is orthogonal to
+    all the others (``ORTHO``: constant columns such as the centroid's, see
+    :func:`heading_structure`) is a singular value by itself, its norm; the rotations run on
+    the other columns only (``KEEP``). The index arrays ``POS``, ``HEAD``, ``KEEP`` and the
+    norms ``ORTHO`` are globals set per cluster in the compiled copy.
     """
-    n_rest = REST.size  # noqa: F821 (globals of the compiled copy)
-    k = n_rest + 1
-    B = np.empty((k, k))
-    for r in range(n_rest):
-        for c in range(n_rest):
-            B[r, c] = M[POS[r], REST[c]]  # noqa: F821
-        B[r, n_rest] = 0.0
+    n_pos = POS.size  # noqa: F821 (globals of the compiled copy)
+    for i in range(M.shape[0]):  # (a NaN in a left-out column must show too)
+        for j in range(M.shape[1]):
+            if not math.isfinite(M[i, j]):
+                return math.inf
+    k = KEEP.size + 1  # noqa: F821
+    B = np.empty((n_pos + 1, k))
+    for r in range(n_pos):
+        for c in range(k - 1):
+            B[r, c] = M[POS[r], KEEP[c]]  # noqa: F821
+        B[r, k - 1] = 0.0
     root = math.sqrt(HEAD.size)  # noqa: F821
-    for c in range(n_rest):
-        B[n_rest, c] = root * M[HEAD[0], REST[c]]  # noqa: F821
-    B[n_rest, n_rest] = 1.0
+    for c in range(k - 1):
+        B[n_pos, c] = root * M[HEAD[0], KEEP[c]]  # noqa: F821
+    B[n_pos, k - 1] = 1.0
     hi, lo = jacobi_extreme_singular_values(B)
     hi, lo = max(hi, 1.0), min(lo, 1.0)
+    for c in range(ORTHO.size):  # noqa: F821
+        hi, lo = max(hi, ORTHO[c]), min(lo, ORTHO[c])  # noqa: F821
     kappa = hi / lo if lo > 0.0 else math.inf
     return kappa if math.isfinite(kappa) else math.inf
 
 
-def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
-    """The index arrays of :func:`heading_reduced_condition` for ``cluster``, read off the
-    constant entries of its generated J^-1 kernel (its source), or None where the structure
-    does not hold or the source is not available (then the full Jacobi runs).
-
-    Requires: each heading row is ``e_phi_i`` on the ``phi`` columns and the same constants
-    on the others; positions do not depend on the ``phi`` (constant 0).
-    """
+def _constant_entries(kernel: Any, N: int) -> NDArray[np.float64] | None:
+    """The ``N x N`` matrix a generated scalar kernel returns, its constant entries as
+    numbers and NaN where an entry is an expression; None without the source."""
     import ast
     import inspect
 
-    k1 = getattr(cluster, "_inverse_jacobian1", None)
     try:
-        tree = ast.parse(inspect.getsource(k1))
+        tree = ast.parse(inspect.getsource(kernel))
     except (OSError, TypeError):
         return None
     ret = [node for node in ast.walk(tree) if isinstance(node, ast.Return)]
     if len(ret) != 1 or not isinstance(ret[0].value, ast.List):
         return None
-    N = cluster.size
     if len(ret[0].value.elts) != N * N:
         return None
     const = np.full((N, N), np.nan)  # NaN: an expression, not a constant
@@ -603,6 +606,24 @@ def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
             const[k // N, k % N] = float(ast.literal_eval(elt))
         except (ValueError, TypeError, SyntaxError):
             pass
+    return const
+
+
+def heading_structure(cluster: Cluster) -> dict[str, NDArray[Any]] | None:
+    """The index arrays of :func:`heading_reduced_condition` for ``cluster``, read off the
+    constant entries of its generated J^-1 and J kernels (their source), or None where the
+    structure does not hold or the source is not available (then the full Jacobi runs).
+
+    Requires: each heading row is ``e_phi_i`` on the ``phi`` columns and the same constants
+    on the others; positions do not depend on the ``phi`` (constant 0). A column ``c`` of
+    the rest is left out of the rotations (``ORTHO``: its norm) where it is constant and row
+    ``c`` of J is a constant multiple of it: then ``J J^-1 = I`` makes it orthogonal to every
+    other column of J^-1 (the centroid's ``xc``, ``yc`` of every built-in).
+    """
+    N = cluster.size
+    const = _constant_entries(getattr(cluster, "_inverse_jacobian1", None), N)
+    if const is None:
+        return None
     head = np.flatnonzero(cluster.robot_angle_mask)
     pos = np.flatnonzero(~cluster.robot_angle_mask)
     if head.size < 2:
@@ -617,7 +638,20 @@ def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
     shared = const[np.ix_(head, rest)]
     if np.isnan(shared).any() or not (shared == shared[0]).all() or rest.size != pos.size:
         return None
-    return {"POS": pos, "HEAD": head, "PHI": np.array(phi), "REST": rest}
+    J = _constant_entries(getattr(cluster, "_jacobian1", None), N)
+    keep, ortho = [], []
+    for c in rest:
+        col = const[:, c]
+        row = J[c] if J is not None else np.full(N, np.nan)
+        big = np.flatnonzero(col)
+        if (not np.isnan(col).any() and not np.isnan(row).any() and big.size
+                and row[big[0]] != 0.0
+                and np.allclose(row, row[big[0]] / col[big[0]] * col, rtol=1e-14, atol=0)):
+            ortho.append(float(np.sqrt(np.sum(col * col))))
+        else:
+            keep.append(int(c))
+    return {"POS": pos, "HEAD": head, "PHI": np.array(phi), "REST": rest,
+            "KEEP": np.array(keep, dtype=np.int64), "ORTHO": np.array(ortho, dtype=float)}
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
