@@ -488,7 +488,8 @@ def jacobi_condition(M: NDArray[np.float64]) -> float:
 
 
 def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float]:
-    """``(sigma_max, sigma_min)`` of a square matrix by one-sided Jacobi rotations (Hestenes).
+    """``(sigma_max, sigma_min)`` of a square (or tall: rows >= columns) matrix by one-sided
+    Jacobi rotations (Hestenes).
 
     LAPACK's SVD costs tens of microseconds on a 9 x 9 matrix in call overhead alone; these
     plain loops, compiled, take a few. The columns of a copy of ``M`` are rotated pairwise
@@ -498,10 +499,10 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
     small singular values to high relative accuracy, at least as accurately as the SVD.
     Non-finite ``M`` gives ``(inf, 0)``.
     """
-    n = M.shape[0]
-    U = np.empty((n, n))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
+    m, n = M.shape  # m >= n
+    U = np.empty((n, m))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
     d = np.zeros(n)
-    for i in range(n):
+    for i in range(m):
         for j in range(n):
             v = M[i, j]
             if not math.isfinite(v):
@@ -516,7 +517,7 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
                 if a == 0.0 or b == 0.0:
                     continue
                 g = 0.0
-                for k in range(n):
+                for k in range(m):
                     g += U[i, k] * U[j, k]
                 cos = abs(g) / (math.sqrt(a) * math.sqrt(b))
                 if cos <= 1e-15:
@@ -526,14 +527,14 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
                 t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
                 sn = c * t
-                for k in range(n):
+                for k in range(m):
                     x, y = U[i, k], U[j, k]
                     U[i, k] = c * x - sn * y
                     U[j, k] = sn * x + c * y
                 d[i], d[j] = max(a - t * g, 0.0), b + t * g  # (a rounding step below 0)
         for i in range(n):  # the norms afresh (no drift from the updates)
             acc = 0.0
-            for k in range(n):
+            for k in range(m):
                 acc += U[i, k] * U[i, k]
             d[i] = acc
         # Convergence is quadratic: after a sweep whose columns were all within 1e-8 of
@@ -549,52 +550,54 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
 def heading_reduced_condition(M: NDArray[np.float64]) -> float:
     """:func:`condition_number` of a J^-1 whose robot headings are ``theta_i = w C + phi_i``
     (the same ``w`` for every robot, ``phi_i`` a cluster variable moving heading i only),
-    from a smaller matrix: exact, and about half the work of :func:`jacobi_condition`.
+    from a smaller matrix: exact, and a fraction of the work of :func:`jacobi_condition`.
 
     With the rows split into positions ``P`` and headings, the columns into the ``phi`` and
     the rest, ``J^-1 = [[A, 0], [1 w, I]]``. An orthogonal change of the ``phi`` (and heading)
     coordinates whose first axis is ``1 / sqrt(n)`` turns it into
     ``diag([[A, 0], [sqrt(n) w, 1]], I_(n-1))``: the singular values are ``n - 1`` ones and
-    those of the ``(N - n + 1)``-square block. The index arrays ``POS``, ``HEAD``, ``PHI``,
-    ``REST`` are globals set per cluster in the compiled copy (:func:`heading_structure`).
+    those of the ``(N - n + 1)``-square block. A column of that block that is orthogonal to
+    all the others (``ORTHO``: constant columns such as the centroid's, see
+    :func:`heading_structure`) is a singular value by itself, its norm; the rotations run on
+    the other columns only (``KEEP``). The index arrays ``POS``, ``HEAD``, ``KEEP`` and the
+    norms ``ORTHO`` are globals set per cluster in the compiled copy.
     """
-    n_rest = REST.size  # noqa: F821 (globals of the compiled copy)
-    k = n_rest + 1
-    B = np.empty((k, k))
-    for r in range(n_rest):
-        for c in range(n_rest):
-            B[r, c] = M[POS[r], REST[c]]  # noqa: F821
-        B[r, n_rest] = 0.0
+    n_pos = POS.size  # noqa: F821 (globals of the compiled copy)
+    for i in range(M.shape[0]):  # (a NaN in a left-out column must show too)
+        for j in range(M.shape[1]):
+            if not math.isfinite(M[i, j]):
+                return math.inf
+    k = KEEP.size + 1  # noqa: F821
+    B = np.empty((n_pos + 1, k))
+    for r in range(n_pos):
+        for c in range(k - 1):
+            B[r, c] = M[POS[r], KEEP[c]]  # noqa: F821
+        B[r, k - 1] = 0.0
     root = math.sqrt(HEAD.size)  # noqa: F821
-    for c in range(n_rest):
-        B[n_rest, c] = root * M[HEAD[0], REST[c]]  # noqa: F821
-    B[n_rest, n_rest] = 1.0
+    for c in range(k - 1):
+        B[n_pos, c] = root * M[HEAD[0], KEEP[c]]  # noqa: F821
+    B[n_pos, k - 1] = 1.0
     hi, lo = jacobi_extreme_singular_values(B)
     hi, lo = max(hi, 1.0), min(lo, 1.0)
+    for c in range(ORTHO.size):  # noqa: F821
+        hi, lo = max(hi, ORTHO[c]), min(lo, ORTHO[c])  # noqa: F821
     kappa = hi / lo if lo > 0.0 else math.inf
     return kappa if math.isfinite(kappa) else math.inf
 
 
-def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
-    """The index arrays of :func:`heading_reduced_condition` for ``cluster``, read off the
-    constant entries of its generated J^-1 kernel (its source), or None where the structure
-    does not hold or the source is not available (then the full Jacobi runs).
-
-    Requires: each heading row is ``e_phi_i`` on the ``phi`` columns and the same constants
-    on the others; positions do not depend on the ``phi`` (constant 0).
-    """
+def _constant_entries(kernel: Any, N: int) -> NDArray[np.float64] | None:
+    """The ``N x N`` matrix a generated scalar kernel returns, its constant entries as
+    numbers and NaN where an entry is an expression; None without the source."""
     import ast
     import inspect
 
-    k1 = getattr(cluster, "_inverse_jacobian1", None)
     try:
-        tree = ast.parse(inspect.getsource(k1))
+        tree = ast.parse(inspect.getsource(kernel))
     except (OSError, TypeError):
         return None
     ret = [node for node in ast.walk(tree) if isinstance(node, ast.Return)]
     if len(ret) != 1 or not isinstance(ret[0].value, ast.List):
         return None
-    N = cluster.size
     if len(ret[0].value.elts) != N * N:
         return None
     const = np.full((N, N), np.nan)  # NaN: an expression, not a constant
@@ -603,6 +606,24 @@ def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
             const[k // N, k % N] = float(ast.literal_eval(elt))
         except (ValueError, TypeError, SyntaxError):
             pass
+    return const
+
+
+def heading_structure(cluster: Cluster) -> dict[str, NDArray[Any]] | None:
+    """The index arrays of :func:`heading_reduced_condition` for ``cluster``, read off the
+    constant entries of its generated J^-1 and J kernels (their source), or None where the
+    structure does not hold or the source is not available (then the full Jacobi runs).
+
+    Requires: each heading row is ``e_phi_i`` on the ``phi`` columns and the same constants
+    on the others; positions do not depend on the ``phi`` (constant 0). A column ``c`` of
+    the rest is left out of the rotations (``ORTHO``: its norm) where it is constant and row
+    ``c`` of J is a constant multiple of it: then ``J J^-1 = I`` makes it orthogonal to every
+    other column of J^-1 (the centroid's ``xc``, ``yc`` of every built-in).
+    """
+    N = cluster.size
+    const = _constant_entries(getattr(cluster, "_inverse_jacobian1", None), N)
+    if const is None:
+        return None
     head = np.flatnonzero(cluster.robot_angle_mask)
     pos = np.flatnonzero(~cluster.robot_angle_mask)
     if head.size < 2:
@@ -617,7 +638,20 @@ def heading_structure(cluster: Cluster) -> dict[str, NDArray[np.int64]] | None:
     shared = const[np.ix_(head, rest)]
     if np.isnan(shared).any() or not (shared == shared[0]).all() or rest.size != pos.size:
         return None
-    return {"POS": pos, "HEAD": head, "PHI": np.array(phi), "REST": rest}
+    J = _constant_entries(getattr(cluster, "_jacobian1", None), N)
+    keep, ortho = [], []
+    for c in rest:
+        col = const[:, c]
+        row = J[c] if J is not None else np.full(N, np.nan)
+        big = np.flatnonzero(col)
+        if (not np.isnan(col).any() and not np.isnan(row).any() and big.size
+                and row[big[0]] != 0.0
+                and np.allclose(row, row[big[0]] / col[big[0]] * col, rtol=1e-14, atol=0)):
+            ortho.append(float(np.sqrt(np.sum(col * col))))
+        else:
+            keep.append(int(c))
+    return {"POS": pos, "HEAD": head, "PHI": np.array(phi), "REST": rest,
+            "KEEP": np.array(keep, dtype=np.int64), "ORTHO": np.array(ortho, dtype=float)}
 
 
 INVERSE_STRATEGIES: dict[str, Callable[[], InverseStrategy]] = {"exact": ExactInverse}
@@ -893,6 +927,167 @@ def singularity_guard(
     return dR, False, OK, 1.0
 
 
+# ----------------------------------------------------------------------------- into forms
+# The law kernels above again, writing into arrays the caller gives (no array made per call):
+# the forms compiled into the fused tick, where a 3-robot tick's arithmetic costs less than
+# numba's allocation of the dozen small arrays the forms above make. The same operations on
+# each element in the same order, so the values are the same; tests compare them.
+def cluster_law_into(
+    law: NDArray[np.float64],
+    C_hat: NDArray[np.float64],
+    C_des: NDArray[np.float64],
+    dC_des: NDArray[np.float64],
+    e_prev: NDArray[np.float64],
+    de_prev: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    dt: float,
+    d_filter_s: float,
+    has_prev: bool,
+    e: NDArray[np.float64],
+    u: NDArray[np.float64],
+    de_f: NDArray[np.float64],
+    i_next: NDArray[np.float64],
+) -> bool:
+    """:func:`cluster_law` into ``e``, ``u``, ``de_f``, ``i_next`` (zero when it returns
+    False: no input); returns its ``ok``."""
+    N = C_hat.size
+    for k in range(N):
+        if not (math.isfinite(C_hat[k]) and math.isfinite(C_des[k])):
+            for j in range(N):
+                e[j] = 0.0
+                u[j] = 0.0
+                de_f[j] = 0.0
+                i_next[j] = 0.0
+            return False
+    alpha = dt / (d_filter_s + dt) if d_filter_s > 0.0 else 1.0
+    for k in range(N):
+        angle = law[ANGLE, k] > 0.0
+        ek = C_des[k] - C_hat[k]
+        if angle:
+            ek = wrap_angle_float(ek)
+        ek = ek * law[CONTROLLED, k]
+        if has_prev:
+            dek = ek - e_prev[k]
+            if angle:
+                dek = wrap_angle_float(dek)
+            dfk = de_prev[k] + alpha * (dek / dt - de_prev[k])
+        else:
+            dfk = 0.0
+        u[k] = (law[FEEDFORWARD, k] * dC_des[k] + law[KP, k] * ek + law[KD, k] * dfk
+                + law[KI, k] * integral[k])
+        if law[KI, k] > 0.0:
+            bound = law[I_BOUND, k]
+            i_next[k] = np.minimum(np.maximum(integral[k] + ek * dt, -bound), bound)
+        else:
+            i_next[k] = 0.0
+        e[k] = ek
+        de_f[k] = dfk
+    return True
+
+
+def cluster_rate_limit_into(
+    law: NDArray[np.float64], u: NDArray[np.float64], u_sat: NDArray[np.float64]
+) -> bool:
+    """:func:`cluster_rate_limit` into ``u_sat``; returns whether it cut any."""
+    cut = False
+    for k in range(u.size):
+        rate = law[RATE, k]
+        u_sat[k] = np.minimum(np.maximum(u[k], -rate), rate)
+        cut = cut or u_sat[k] != u[k]
+    return cut
+
+
+def singularity_guard_into(
+    dR: NDArray[np.float64], usable: bool, kappa: float, condition_limit: float
+) -> tuple[bool, int, float]:
+    """:func:`singularity_guard` on ``dR`` in place; returns ``(guard, reason, scale)``."""
+    if not usable:
+        for k in range(dR.size):
+            dR[k] = 0.0
+        return True, SINGULAR, 0.0
+    if kappa > condition_limit:
+        scale = condition_limit / kappa
+        for k in range(dR.size):
+            dR[k] = dR[k] * scale
+        return True, ILL_CONDITIONED, scale
+    return False, OK, 1.0
+
+
+def robot_limits_and_windup_into(
+    law: NDArray[np.float64],
+    dR: NDArray[np.float64],
+    u_sat: NDArray[np.float64],
+    u_raw: NDArray[np.float64],
+    e: NDArray[np.float64],
+    integral: NDArray[np.float64],
+    i_next: NDArray[np.float64],
+    layout: NDArray[np.int64],
+    speed: float,
+    turn_rate: float,
+    scale: float,
+    saturated: bool,
+    guard: bool,
+    dC_cmd: NDArray[np.float64],
+) -> tuple[float, bool, bool]:
+    """:func:`robot_limits_and_windup` with ``dR`` and ``i_next`` updated in place and the
+    commanded cluster rates written into ``dC_cmd``; returns ``(scale, saturated, finite)``."""
+    finite = True
+    for k in range(dR.size):
+        if not math.isfinite(dR[k]):
+            finite = False
+    s = 1.0
+    L = layout.size
+    n = dR.size // L
+    if not finite:
+        for k in range(dR.size):
+            dR[k] = 0.0
+        s = 0.0
+    else:
+        v2max = -math.inf
+        wmax = -math.inf
+        for i in range(n):
+            v2 = 0.0
+            w = 0.0
+            for k in range(L):
+                x = dR[i * L + k]
+                if layout[k] == 1:
+                    v2 = v2 + x * x
+                else:
+                    w = np.maximum(w, abs(x))
+            v2max = max(v2max, v2)
+            wmax = max(wmax, w)
+        if v2max > speed * speed:
+            if v2max == math.inf:  # a square overflowed: the same norm, scaled first
+                big = 0.0
+                for k in range(dR.size):
+                    big = max(big, abs(dR[k]))
+                v2max = 0.0
+                for i in range(n):
+                    acc = 0.0
+                    for k in range(L):
+                        if layout[k] == 1:
+                            acc += (dR[i * L + k] / big) ** 2
+                    v2max = max(v2max, acc)
+                s = speed / (big * np.sqrt(v2max))
+            else:
+                s = speed / np.sqrt(v2max)
+        if wmax * s > turn_rate:
+            s = turn_rate / wmax
+        if s < 1.0:
+            for k in range(dR.size):
+                dR[k] = dR[k] * s
+            saturated = True
+    scale = scale * s
+    for k in range(u_sat.size):
+        dC_cmd[k] = u_sat[k] * scale
+    if saturated or guard or not finite:
+        # conditional integration (robot_limits_and_windup)
+        for k in range(u_sat.size):
+            if (abs(dC_cmd[k]) < abs(u_raw[k]) - 1e-12) and np.sign(e[k]) == np.sign(u_raw[k]):
+                i_next[k] = integral[k]
+    return float(scale), saturated, finite
+
+
 # Entries of ClusterController's tick constants (``_config``), for the fused tick.
 D_FILTER, SPEED, TURN_RATE, CONDITION_LIMIT = range(4)
 
@@ -925,15 +1120,20 @@ def control_tick(
     """
     N = C_hat.size
     # 1. input check: NaN/inf in dC_des means no feed-forward (in C_hat or C_des: no input)
-    if not np.isfinite(dC_des).all():
-        dC_des = np.zeros(N)
-    # 2-3. wrapped error, PID law with feed-forward
-    ok, e, u, de_f, i_next = cluster_law(law, C_hat, C_des, dC_des, e_prev, de_prev, integral,
-                                         dt, config[D_FILTER], has_prev)
-    if not ok:
+    for k in range(N):
+        if not math.isfinite(dC_des[k]):
+            dC_des = np.zeros(N)
+            break
+    # 2-3. wrapped error, PID law with feed-forward: e, de_f and the integral into their rows
+    # of out; the raw and the rate-limited command into one work array
+    work = np.empty((2, N))
+    u, u_sat = work[0], work[1]
+    e, de_f, i_next = out[2], out[3], out[4]
+    if not cluster_law_into(law, C_hat, C_des, dC_des, e_prev, de_prev, integral, dt,
+                            config[D_FILTER], has_prev, e, u, de_f, i_next):
         return NO_INPUT, math.inf, 0.0, False, False
     # 5. cluster-rate saturation
-    u_sat, saturated = cluster_rate_limit(law, u)
+    saturated = cluster_rate_limit_into(law, u, u_sat)
     # 6. J^-1 and its condition number, or the held ones (dual rate)
     if evaluate:
         Ji = out[5:]
@@ -944,22 +1144,23 @@ def control_tick(
         kappa = condition_number(Ji)
     else:
         Ji, kappa = Ji_held, kappa_held
-    # 7. singularity guard
-    dR, guard, reason, scale = singularity_guard(Ji @ u_sat, math.isfinite(kappa), kappa,
-                                                 config[CONDITION_LIMIT])
+    # 7. dR = J^-1 u_sat (a loop: BLAS's call costs more than 81 products), singularity guard
+    dR = out[0]
+    for i in range(N):
+        acc = 0.0
+        for j in range(N):
+            acc += Ji[i, j] * u_sat[j]
+        dR[i] = acc
+    guard, reason, scale = singularity_guard_into(dR, math.isfinite(kappa), kappa,
+                                                  config[CONDITION_LIMIT])
     # 9-10. robot speed and turn-rate limits (one factor), anti-windup
-    dR, dC_cmd, i_new, scale, saturated, finite = robot_limits_and_windup(
+    scale, saturated, finite = robot_limits_and_windup_into(
         law, dR, u_sat, u, e, integral, i_next, layout, config[SPEED], config[TURN_RATE], scale,
-        saturated, guard)
+        saturated, guard, out[1])
     if not finite:  # never NaN or inf
         guard = True
         if reason == OK:
             reason = SINGULAR
-    out[0] = dR
-    out[1] = dC_cmd
-    out[2] = e
-    out[3] = de_f
-    out[4] = i_new
     return reason, kappa, scale, saturated, guard
 
 
@@ -1010,7 +1211,8 @@ def compiled_tick(cluster: Cluster) -> Any | None:
 
 
 LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "singularity_guard",
-               "robot_limits_and_windup")
+               "robot_limits_and_windup", "cluster_law_into", "cluster_rate_limit_into",
+               "singularity_guard_into", "robot_limits_and_windup_into")
 BACKENDS = ("auto", "numba", "numpy")
 _COMPILED: dict[str, SimpleNamespace | None] = {}
 
@@ -1069,7 +1271,8 @@ def _compile_kernels() -> SimpleNamespace | None:
 
     # the kernels call select and wrap_selected: compiled code calls their loop forms
     choose = jit(select_loop)
-    g = {**wrap_selected_loop.__globals__, "wrap_angle_float": jit(wrap_angle_float)}
+    wrap_float = jit(wrap_angle_float)
+    g = {**wrap_selected_loop.__globals__, "wrap_angle_float": wrap_float}
     clone = types.FunctionType(wrap_selected_loop.__code__, g, "wrap_selected_loop")
     clone.__qualname__ = f"wrap_selected_loop_{kernel_digest(wrap_selected_loop)}"
     clone.__module__ = wrap_selected_loop.__module__
@@ -1077,7 +1280,8 @@ def _compile_kernels() -> SimpleNamespace | None:
     out = {"select": choose, "wrap_selected": wrap}
     for name in LAW_KERNELS:
         fn = globals()[name]
-        g = {**fn.__globals__, "wrap_selected": wrap, "select": choose}
+        g = {**fn.__globals__, "wrap_selected": wrap, "select": choose,
+             "wrap_angle_float": wrap_float}
         clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__)
         # named by its code and its helpers' (numba's cache sees only this file)
         clone.__qualname__ = f"{fn.__qualname__}_{kernel_digest(fn, g)}"
