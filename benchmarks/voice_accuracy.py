@@ -20,6 +20,7 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
         [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
+        [--set dev]
 """
 
 from __future__ import annotations
@@ -44,8 +45,23 @@ COMMANDS = [
     "follow the circle", "hold", "hold position", "pause", "resume", "yes", "cancel",
 ]
 STOPS = ["stop", "emergency stop"]
-VOICES = ["en-us", "en+f3", "en-us+m3"]
+VOICES = ["en-us", "en+f3"]
 SPEEDS = [150, 190]
+#: The development set: other voices, speeds and sentences, for choosing and tuning changes
+#: (and the only speech the acoustic model is adapted on); the set above is the test set,
+#: decoded only to report a change chosen here.
+DEV_COMMANDS = [
+    "move south four meters", "go west six meters", "move east one point five meters",
+    "go forward ten meters", "move backward two meters", "go left three meters",
+    "turn heading one hundred eighty", "change heading to minus ninety",
+    "turn to heading thirty", "turn right forty five degrees", "turn left ninety degrees",
+    "set q to eighty", "stretch q to nine", "set p to fourteen", "change beta to seventy",
+    "set beta to minus forty", "make the cluster bigger", "make the triangle narrower",
+    "form line", "form a triangle", "follow the path", "hold here", "pause", "resume",
+    "confirm", "no",
+]
+DEV_VOICES = ["en-us+m3", "en-gb", "en-us+f4"]
+DEV_SPEEDS = [140, 175]
 NOISE = ["clean", "20", "10", "5"]  # SNR in dB
 #: Seconds of noise alone per noise-only clip.
 NOISE_ONLY_SECONDS = 3.0
@@ -73,6 +89,8 @@ def main() -> None:
                     help="noise levels: 'clean' or an SNR in dB, comma separated")
     ap.add_argument("--noise-only", type=int, default=5,
                     help="clips of noise alone per noisy level (false stops from noise)")
+    ap.add_argument("--set", choices=["test", "dev"], default="test",
+                    help="the test set (reported) or the development set (for tuning)")
     ap.add_argument("--denoise", action="store_true",
                     help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
     args = ap.parse_args()
@@ -82,9 +100,15 @@ def main() -> None:
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
     commands = COMMANDS
+    if args.set == "dev":
+        voices = DEV_VOICES if args.voices == ",".join(VOICES) else voices
+        speeds = DEV_SPEEDS if args.speeds == ",".join(map(str, SPEEDS)) else speeds
+        commands = DEV_COMMANDS
     if args.quick:
         voices, speeds, commands = ["en-us"], [160], COMMANDS[::4]
-    rng = np.random.default_rng([args.seed, *(0 if x is None else int(x) for x in levels)])
+    # The development set's noise comes from another seed than the test set's.
+    seed = args.seed + (1000 if args.set == "dev" else 0)
+    rng = np.random.default_rng([seed, *(0 if x is None else int(x) for x in levels)])
     clips = [(text, v, s, synthesize(text, v, s)) for v in voices for s in speeds
              for text in [*commands, *STOPS]]
     rows = []
@@ -143,7 +167,8 @@ def main() -> None:
     print(f"voices {voices}, speeds {speeds} wpm, {len(commands)} commands + {len(STOPS)} stop "
           f"phrases; {audio_seconds:.0f} s of audio decoded in {wall:.0f} s "
           f"({audio_seconds / wall:.1f}x real time)")
-    out = {"cluster": cluster.name, "front_end": "spectral subtraction" if args.denoise else "raw",
+    out = {"set": args.set, "cluster": cluster.name,
+           "front_end": "spectral subtraction" if args.denoise else "raw",
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,11 +24,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
-__all__ = ["SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer", "add_noise", "resample",
+__all__ = ["DECODER_OPTIONS", "PRONUNCIATIONS", "SAMPLE_RATE", "SpeechRecognizer",
+           "StreamingRecognizer", "add_noise", "load_pronunciations", "resample",
            "spectral_subtraction", "synthesize", "write_wav"]
 
 #: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
 SAMPLE_RATE = 16000
+#: Alternate pronunciations of the grammar's words (as espeak-ng says them, in CMU phones),
+#: written by ``scripts/voice_pronunciations.py``.
+PRONUNCIATIONS = Path(__file__).with_name("pronunciations.txt")
+#: PocketSphinx's settings. Dither: a faint seeded noise added before the features, so that
+#: digital silence (exact zeros: a synthesized or gated stream) does not give the log
+#: spectrum of nothing (chosen on the development set, see docs/voice.md).
+DECODER_OPTIONS: dict[str, Any] = {"loglevel": "FATAL", "lm": None, "samprate": SAMPLE_RATE,
+                                   "dither": True, "seed": 1}
 #: An utterance longer than this is cut and decoded (no command takes this long to say), s.
 MAX_UTTERANCE = 8.0
 
@@ -66,6 +76,16 @@ def spectral_subtraction(pcm: ArrayLike, over: float = 2.0, floor: float = 0.05
     return np.clip(np.round(out), -32768, 32767).astype(np.int16)
 
 
+def load_pronunciations(path: Any = PRONUNCIATIONS) -> dict[str, list[str]]:
+    """Alternate pronunciations from a ``word PHONES`` file (``#`` starts a comment line)."""
+    out: dict[str, list[str]] = {}
+    for line in Path(path).read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            word, phones = line.split(None, 1)
+            out.setdefault(word, []).append(phones.strip())
+    return out
+
+
 def resample(pcm: ArrayLike, rate: int) -> NDArray[np.int16]:
     """Mono PCM at ``rate`` Hz as 16-bit samples at :data:`SAMPLE_RATE`."""
     from math import gcd
@@ -97,7 +117,10 @@ class SpeechRecognizer:
         The JSGF text in use (words the dictionary lacks are left out of it).
     """
 
-    def __init__(self, cluster: Any, denoise: bool = False) -> None:
+    def __init__(self, cluster: Any, denoise: bool = False,
+                 options: dict[str, Any] | None = None,
+                 pronunciations: Mapping[str, list[str]] | None = None,
+                 endpointer: dict[str, Any] | None = None) -> None:
         from pocketsphinx import Decoder, Endpointer
 
         self.cluster = cluster
@@ -105,12 +128,19 @@ class SpeechRecognizer:
         self._speech: list[bytes] = []
         self._recent = b""  # the last second of audio fed, for the noise before an utterance
         self._context = b""
-        self.decoder = Decoder(loglevel="FATAL", lm=None, samprate=SAMPLE_RATE)
+        self.decoder = Decoder(**{**DECODER_OPTIONS, **(options or {})})
+        if pronunciations is None:
+            pronunciations = load_pronunciations()
+        for word, prons in pronunciations.items():
+            if self.decoder.lookup_word(word) is None:
+                continue
+            for i, phones in enumerate(prons):
+                self.decoder.add_word(f"{word}({10 + i})", phones, False)
         self.grammar = jsgf_grammar(
             cluster, known=lambda w: self.decoder.lookup_word(w) is not None)
         self.decoder.add_jsgf_string("command", self.grammar)
         self.decoder.activate_search("command")
-        self.endpointer = Endpointer(sample_rate=SAMPLE_RATE)
+        self.endpointer = Endpointer(sample_rate=SAMPLE_RATE, **(endpointer or {}))
         self._buf = b""
         self._frames = 0
         self._in_utt = False
