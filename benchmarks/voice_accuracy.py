@@ -20,7 +20,7 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
         [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
-        [--set dev]
+        [--set dev] [--previous]
 """
 
 from __future__ import annotations
@@ -89,13 +89,19 @@ def main() -> None:
                     help="noise levels: 'clean' or an SNR in dB, comma separated")
     ap.add_argument("--noise-only", type=int, default=5,
                     help="clips of noise alone per noisy level (false stops from noise)")
+    ap.add_argument("--previous", action="store_true",
+                    help="the previous recognizer: CMUdict's pronunciations only, no dither")
     ap.add_argument("--set", choices=["test", "dev"], default="test",
                     help="the test set (reported) or the development set (for tuning)")
     ap.add_argument("--denoise", action="store_true",
                     help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
-    rec = SpeechRecognizer(cluster, denoise=args.denoise)
+    if args.previous:  # the recognizer as it was before espeak's pronunciations and dither
+        rec = SpeechRecognizer(cluster, denoise=args.denoise, options={"dither": False},
+                               pronunciations={})
+    else:
+        rec = SpeechRecognizer(cluster, denoise=args.denoise)
     voices = args.voices.split(",")
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
@@ -117,7 +123,7 @@ def main() -> None:
     audio_seconds = 0.0
     for snr in levels:
         label = "clean" if snr is None else f"{snr:g} dB"
-        ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = 0
+        ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = nothing = 0
         for text, v, s, pcm in clips:
             x = add_noise(pcm, snr, rng)
             audio_seconds += len(x) / 16000
@@ -134,6 +140,7 @@ def main() -> None:
                 false_stop += heard_stop
             n_cmd += 1
             ok += good
+            nothing += not heard
             if not good:
                 misses.append({"noise": label, "voice": v, "speed": s, "said": text,
                                "heard": heard})
@@ -151,16 +158,20 @@ def main() -> None:
         rows.append({
             "noise": label, "snr_db": snr, "clips": n_cmd,
             "command_accuracy": ok / n_cmd,
+            # A wrong command proposed (read back) vs no whole command heard at all.
+            "misheard_rate": (n_cmd - ok - nothing) / n_cmd, "nothing_heard_rate": nothing / n_cmd,
             "stop_recall": stop_hit / n_stop, "missed_stop_rate": 1 - stop_hit / n_stop,
             "false_stop_rate": false_stop / n_nonstop, "stop_clips": n_stop,
             "noise_only_clips": n_noise,
             "noise_only_false_stops": noise_false,
         })
     wall = time.perf_counter() - t0
-    print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'stop recall':>12} "
+    print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'misheard':>9} {'nothing':>8} "
+          f"{'stop recall':>12} "
           f"{'missed stop':>12} {'false stop':>11} {'noise-only stops':>17}")
     for r in rows:
         print(f"{r['noise']:>8} {r['clips']:>6} {r['command_accuracy']:>12.1%} "
+              f"{r['misheard_rate']:>9.1%} {r['nothing_heard_rate']:>8.1%} "
               f"{r['stop_recall']:>12.1%} {r['missed_stop_rate']:>12.1%} "
               f"{r['false_stop_rate']:>11.1%} "
               f"{r['noise_only_false_stops']:>8}/{r['noise_only_clips']}")
@@ -169,6 +180,7 @@ def main() -> None:
           f"({audio_seconds / wall:.1f}x real time)")
     out = {"set": args.set, "cluster": cluster.name,
            "front_end": "spectral subtraction" if args.denoise else "raw",
+           "recognizer": "previous" if args.previous else "current",
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}

@@ -139,6 +139,37 @@ def test_the_jsgf_grammar_is_accepted_by_pocketsphinx_with_every_word_known():
 
 
 
+def test_espeak_pronunciations_are_alternates_in_the_dictionary_and_can_be_left_out():
+    from clusterspace.pilot.speech import (
+        DECODER_OPTIONS,
+        PRONUNCIATIONS,
+        SpeechRecognizer,
+        load_pronunciations,
+    )
+
+    extra = load_pronunciations()
+    # British espeak-ng voices drop the r after a vowel: CMUdict alone lacks these.
+    assert "M IY T AH Z" in extra["meters"]
+    assert "F AO" in extra["four"]
+    assert all(not line.strip() or line.startswith("#") or len(line.split()) >= 2
+               for line in PRONUNCIATIONS.read_text().splitlines())
+    rec = SpeechRecognizer(TRIANGLE)
+    assert rec.decoder.lookup_word("meters") == "M IY T ER Z"  # CMUdict's own stays first
+    alternates = {rec.decoder.lookup_word(f"meters({10 + i})")
+                  for i in range(len(extra["meters"]))}
+    assert alternates == set(extra["meters"])
+    assert rec.decoder.config["dither"] is DECODER_OPTIONS["dither"] is True
+    plain = SpeechRecognizer(TRIANGLE, pronunciations={})
+    assert plain.decoder.lookup_word("meters(10)") is None
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_pronunciations import cmu_phones  # the script that wrote the file
+
+    assert cmu_phones("nˈaɪnti") == "N AY N T IY"
+    assert cmu_phones("mˈiːtəz") == "M IY T AH Z"
+    with pytest.raises(ValueError, match="no CMU phone for '§'"):
+        cmu_phones("nˈaɪ§ti")
+
+
 @pytest.fixture(scope="module")
 def recognizer():
     from clusterspace.pilot.speech import SpeechRecognizer
