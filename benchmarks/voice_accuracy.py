@@ -111,7 +111,7 @@ def main() -> None:
         speeds = DEV_SPEEDS if args.speeds == ",".join(map(str, SPEEDS)) else speeds
         commands = DEV_COMMANDS
     if args.quick:
-        voices, speeds, commands = ["en-us"], [160], COMMANDS[::4]
+        voices, speeds, commands = voices[:1], [160], commands[::4]
     # The development set's noise comes from another seed than the test set's.
     seed = args.seed + (1000 if args.set == "dev" else 0)
     rng = np.random.default_rng([seed, *(0 if x is None else int(x) for x in levels)])
