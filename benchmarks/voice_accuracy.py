@@ -20,7 +20,7 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
         [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
-        [--set dev] [--previous]
+        [--set dev] [--espeak-variant]
 """
 
 from __future__ import annotations
@@ -34,7 +34,13 @@ import numpy as np
 
 import clusterspace as cs
 from clusterspace.pilot.language import parse_command
-from clusterspace.pilot.speech import SpeechRecognizer, add_noise, synthesize
+from clusterspace.pilot.speech import (
+    ESPEAK_VARIANT_OPTIONS,
+    SpeechRecognizer,
+    add_noise,
+    load_pronunciations,
+    synthesize,
+)
 
 COMMANDS = [
     "move north five meters", "move west twelve meters", "go east two point five meters",
@@ -89,17 +95,17 @@ def main() -> None:
                     help="noise levels: 'clean' or an SNR in dB, comma separated")
     ap.add_argument("--noise-only", type=int, default=5,
                     help="clips of noise alone per noisy level (false stops from noise)")
-    ap.add_argument("--previous", action="store_true",
-                    help="the previous recognizer: CMUdict's pronunciations only, no dither")
+    ap.add_argument("--espeak-variant", action="store_true",
+                    help="espeak-ng's pronunciations as alternates and seeded dither")
     ap.add_argument("--set", choices=["test", "dev"], default="test",
                     help="the test set (reported) or the development set (for tuning)")
     ap.add_argument("--denoise", action="store_true",
                     help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
-    if args.previous:  # the recognizer as it was before espeak's pronunciations and dither
-        rec = SpeechRecognizer(cluster, denoise=args.denoise, options={"dither": False},
-                               pronunciations={})
+    if args.espeak_variant:  # the variant tried and not adopted (docs/voice.md)
+        rec = SpeechRecognizer(cluster, denoise=args.denoise, options=ESPEAK_VARIANT_OPTIONS,
+                               pronunciations=load_pronunciations())
     else:
         rec = SpeechRecognizer(cluster, denoise=args.denoise)
     voices = args.voices.split(",")
@@ -180,7 +186,7 @@ def main() -> None:
           f"({audio_seconds / wall:.1f}x real time)")
     out = {"set": args.set, "cluster": cluster.name,
            "front_end": "spectral subtraction" if args.denoise else "raw",
-           "recognizer": "previous" if args.previous else "current",
+           "recognizer": "espeak variant" if args.espeak_variant else "default",
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}

@@ -139,9 +139,10 @@ def test_the_jsgf_grammar_is_accepted_by_pocketsphinx_with_every_word_known():
 
 
 
-def test_espeak_pronunciations_are_alternates_in_the_dictionary_and_can_be_left_out():
+def test_espeak_pronunciations_are_added_as_alternates_only_when_asked():
     from clusterspace.pilot.speech import (
         DECODER_OPTIONS,
+        ESPEAK_VARIANT_OPTIONS,
         PRONUNCIATIONS,
         SpeechRecognizer,
         load_pronunciations,
@@ -153,14 +154,16 @@ def test_espeak_pronunciations_are_alternates_in_the_dictionary_and_can_be_left_
     assert "F AO" in extra["four"]
     assert all(not line.strip() or line.startswith("#") or len(line.split()) >= 2
                for line in PRONUNCIATIONS.read_text().splitlines())
-    rec = SpeechRecognizer(TRIANGLE)
+    rec = SpeechRecognizer(TRIANGLE, options=ESPEAK_VARIANT_OPTIONS, pronunciations=extra)
     assert rec.decoder.lookup_word("meters") == "M IY T ER Z"  # CMUdict's own stays first
     alternates = {rec.decoder.lookup_word(f"meters({10 + i})")
                   for i in range(len(extra["meters"]))}
     assert alternates == set(extra["meters"])
-    assert rec.decoder.config["dither"] is DECODER_OPTIONS["dither"] is True
-    plain = SpeechRecognizer(TRIANGLE, pronunciations={})
+    assert rec.decoder.config["dither"] is True
+    plain = SpeechRecognizer(TRIANGLE)  # the default: CMUdict alone, PocketSphinx's front end
     assert plain.decoder.lookup_word("meters(10)") is None
+    assert plain.decoder.config["dither"] is False
+    assert "dither" not in DECODER_OPTIONS
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from voice_pronunciations import cmu_phones  # the script that wrote the file
 

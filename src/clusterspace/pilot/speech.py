@@ -24,20 +24,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
-__all__ = ["DECODER_OPTIONS", "PRONUNCIATIONS", "SAMPLE_RATE", "SpeechRecognizer",
-           "StreamingRecognizer", "add_noise", "load_pronunciations", "resample",
-           "spectral_subtraction", "synthesize", "write_wav"]
+__all__ = ["DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS", "PRONUNCIATIONS", "SAMPLE_RATE",
+           "SpeechRecognizer", "StreamingRecognizer", "add_noise", "load_pronunciations",
+           "resample", "spectral_subtraction", "synthesize", "write_wav"]
 
 #: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
 SAMPLE_RATE = 16000
 #: Alternate pronunciations of the grammar's words (as espeak-ng says them, in CMU phones),
 #: written by ``scripts/voice_pronunciations.py``.
 PRONUNCIATIONS = Path(__file__).with_name("pronunciations.txt")
-#: PocketSphinx's settings. Dither: a faint seeded noise added before the features, so that
-#: digital silence (exact zeros: a synthesized or gated stream) does not give the log
-#: spectrum of nothing (chosen on the development set, see docs/voice.md).
-DECODER_OPTIONS: dict[str, Any] = {"loglevel": "FATAL", "lm": None, "samprate": SAMPLE_RATE,
-                                   "dither": True, "seed": 1}
+#: PocketSphinx's settings (its defaults, no language model: the grammar is the search).
+DECODER_OPTIONS: dict[str, Any] = {"loglevel": "FATAL", "lm": None, "samprate": SAMPLE_RATE}
+#: The trial variant measured in docs/voice.md and not adopted (it lost a clean "stop" on both
+#: the development and the test set): seeded dither, with :data:`PRONUNCIATIONS` added.
+ESPEAK_VARIANT_OPTIONS: dict[str, Any] = {"dither": True, "seed": 1}
 #: An utterance longer than this is cut and decoded (no command takes this long to say), s.
 MAX_UTTERANCE = 8.0
 
@@ -129,9 +129,7 @@ class SpeechRecognizer:
         self._recent = b""  # the last second of audio fed, for the noise before an utterance
         self._context = b""
         self.decoder = Decoder(**{**DECODER_OPTIONS, **(options or {})})
-        if pronunciations is None:
-            pronunciations = load_pronunciations()
-        for word, prons in pronunciations.items():
+        for word, prons in (pronunciations or {}).items():
             if self.decoder.lookup_word(word) is None:
                 continue
             for i, phones in enumerate(prons):
