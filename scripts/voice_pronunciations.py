@@ -5,8 +5,10 @@ voices drop the r after vowels ("meter" M IY T AH, "four" F AO) and its American
 t ("eighty" EY D IY). Each word of every built-in cluster's command grammar is phonemized by
 espeak-ng (``--ipa``) with an American and a British voice, mapped to the CMU phone set, and
 every spelling the dictionary lacks is written to ``src/clusterspace/pilot/pronunciations.txt``
-(``word PHONES``, one a line), which :class:`clusterspace.pilot.speech.SpeechRecognizer` adds
-as alternate pronunciations. Needs espeak-ng (Debian package) and the ``voice`` extra.
+(``word PHONES``, one a line), which
+``SpeechRecognizer(cluster, pronunciations=load_pronunciations())`` adds as alternate
+pronunciations (not by default: docs/voice.md says why).
+Needs espeak-ng (Debian package) and the ``voice`` extra.
 
     PYTHONPATH=src python scripts/voice_pronunciations.py
 """
