@@ -20,6 +20,7 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
         [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
+        [--set dev] [--espeak-variant]
 """
 
 from __future__ import annotations
@@ -33,7 +34,13 @@ import numpy as np
 
 import clusterspace as cs
 from clusterspace.pilot.language import parse_command
-from clusterspace.pilot.speech import SpeechRecognizer, add_noise, synthesize
+from clusterspace.pilot.speech import (
+    ESPEAK_VARIANT_OPTIONS,
+    SpeechRecognizer,
+    add_noise,
+    load_pronunciations,
+    synthesize,
+)
 
 COMMANDS = [
     "move north five meters", "move west twelve meters", "go east two point five meters",
@@ -44,8 +51,23 @@ COMMANDS = [
     "follow the circle", "hold", "hold position", "pause", "resume", "yes", "cancel",
 ]
 STOPS = ["stop", "emergency stop"]
-VOICES = ["en-us", "en+f3", "en-us+m3"]
+VOICES = ["en-us", "en+f3"]
 SPEEDS = [150, 190]
+#: The development set: other voices, speeds and sentences, for choosing and tuning changes
+#: (and the only speech the acoustic model is adapted on); the set above is the test set,
+#: decoded only to report a change chosen here.
+DEV_COMMANDS = [
+    "move south four meters", "go west six meters", "move east one point five meters",
+    "go forward ten meters", "move backward two meters", "go left three meters",
+    "turn heading one hundred eighty", "change heading to minus ninety",
+    "turn to heading thirty", "turn right forty five degrees", "turn left ninety degrees",
+    "set q to eighty", "stretch q to nine", "set p to fourteen", "change beta to seventy",
+    "set beta to minus forty", "make the cluster bigger", "make the triangle narrower",
+    "form line", "form a triangle", "follow the path", "hold here", "pause", "resume",
+    "confirm", "no",
+]
+DEV_VOICES = ["en-us+m3", "en-gb", "en-us+f4"]
+DEV_SPEEDS = [140, 175]
 NOISE = ["clean", "20", "10", "5"]  # SNR in dB
 #: Seconds of noise alone per noise-only clip.
 NOISE_ONLY_SECONDS = 3.0
@@ -73,18 +95,32 @@ def main() -> None:
                     help="noise levels: 'clean' or an SNR in dB, comma separated")
     ap.add_argument("--noise-only", type=int, default=5,
                     help="clips of noise alone per noisy level (false stops from noise)")
+    ap.add_argument("--espeak-variant", action="store_true",
+                    help="espeak-ng's pronunciations as alternates and seeded dither")
+    ap.add_argument("--set", choices=["test", "dev"], default="test",
+                    help="the test set (reported) or the development set (for tuning)")
     ap.add_argument("--denoise", action="store_true",
                     help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
-    rec = SpeechRecognizer(cluster, denoise=args.denoise)
+    if args.espeak_variant:  # the variant tried and not adopted (docs/voice.md)
+        rec = SpeechRecognizer(cluster, denoise=args.denoise, options=ESPEAK_VARIANT_OPTIONS,
+                               pronunciations=load_pronunciations())
+    else:
+        rec = SpeechRecognizer(cluster, denoise=args.denoise)
     voices = args.voices.split(",")
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
     commands = COMMANDS
+    if args.set == "dev":
+        voices = DEV_VOICES if args.voices == ",".join(VOICES) else voices
+        speeds = DEV_SPEEDS if args.speeds == ",".join(map(str, SPEEDS)) else speeds
+        commands = DEV_COMMANDS
     if args.quick:
-        voices, speeds, commands = ["en-us"], [160], COMMANDS[::4]
-    rng = np.random.default_rng([args.seed, *(0 if x is None else int(x) for x in levels)])
+        voices, speeds, commands = voices[:1], [160], commands[::4]
+    # The development set's noise comes from another seed than the test set's.
+    seed = args.seed + (1000 if args.set == "dev" else 0)
+    rng = np.random.default_rng([seed, *(0 if x is None else int(x) for x in levels)])
     clips = [(text, v, s, synthesize(text, v, s)) for v in voices for s in speeds
              for text in [*commands, *STOPS]]
     rows = []
@@ -93,7 +129,7 @@ def main() -> None:
     audio_seconds = 0.0
     for snr in levels:
         label = "clean" if snr is None else f"{snr:g} dB"
-        ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = 0
+        ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = nothing = 0
         for text, v, s, pcm in clips:
             x = add_noise(pcm, snr, rng)
             audio_seconds += len(x) / 16000
@@ -110,6 +146,7 @@ def main() -> None:
                 false_stop += heard_stop
             n_cmd += 1
             ok += good
+            nothing += not heard
             if not good:
                 misses.append({"noise": label, "voice": v, "speed": s, "said": text,
                                "heard": heard})
@@ -127,23 +164,29 @@ def main() -> None:
         rows.append({
             "noise": label, "snr_db": snr, "clips": n_cmd,
             "command_accuracy": ok / n_cmd,
+            # A wrong command proposed (read back) vs no whole command heard at all.
+            "misheard_rate": (n_cmd - ok - nothing) / n_cmd, "nothing_heard_rate": nothing / n_cmd,
             "stop_recall": stop_hit / n_stop, "missed_stop_rate": 1 - stop_hit / n_stop,
             "false_stop_rate": false_stop / n_nonstop, "stop_clips": n_stop,
             "noise_only_clips": n_noise,
             "noise_only_false_stops": noise_false,
         })
     wall = time.perf_counter() - t0
-    print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'stop recall':>12} "
+    print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'misheard':>9} {'nothing':>8} "
+          f"{'stop recall':>12} "
           f"{'missed stop':>12} {'false stop':>11} {'noise-only stops':>17}")
     for r in rows:
         print(f"{r['noise']:>8} {r['clips']:>6} {r['command_accuracy']:>12.1%} "
+              f"{r['misheard_rate']:>9.1%} {r['nothing_heard_rate']:>8.1%} "
               f"{r['stop_recall']:>12.1%} {r['missed_stop_rate']:>12.1%} "
               f"{r['false_stop_rate']:>11.1%} "
               f"{r['noise_only_false_stops']:>8}/{r['noise_only_clips']}")
     print(f"voices {voices}, speeds {speeds} wpm, {len(commands)} commands + {len(STOPS)} stop "
           f"phrases; {audio_seconds:.0f} s of audio decoded in {wall:.0f} s "
           f"({audio_seconds / wall:.1f}x real time)")
-    out = {"cluster": cluster.name, "front_end": "spectral subtraction" if args.denoise else "raw",
+    out = {"set": args.set, "cluster": cluster.name,
+           "front_end": "spectral subtraction" if args.denoise else "raw",
+           "recognizer": "espeak variant" if args.espeak_variant else "default",
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}
