@@ -367,7 +367,7 @@ def test_singularity_guard_compiled_equals_numpy():
 def test_control_tick_source_is_the_documented_step_order():
     """The fused tick composes the law kernels by name (each law written once)."""
     code = control_tick.__code__.co_names
-    for name in ("cluster_law_into", "cluster_rate_limit_into", "inverse_jacobian1",
+    for name in ("cluster_law_into", "cluster_rate_limit_into", "inverse_jacobian1_into",
                  "condition_number", "singularity_guard_into", "robot_limits_and_windup_into"):
         assert name in code
 

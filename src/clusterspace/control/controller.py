@@ -1110,8 +1110,8 @@ def control_tick(
     out: NDArray[np.float64],
 ) -> tuple[int, float, float, bool, bool]:
     """Steps 1-10 of a tick (module docstring, paper Fig. 2) in one compiled call: the law
-    kernels composed with a cluster's generated closed-form J^-1 (``inverse_jacobian1``, a
-    global replaced per cluster in the compiled copy, see :func:`compiled_tick`) and its
+    kernels composed with a cluster's generated closed-form J^-1 (``inverse_jacobian1_into``,
+    a global replaced per cluster in the compiled copy, see :func:`compiled_tick`) and its
     condition number. For the ``"exact"`` strategy on a dense J^-1, without extra terms.
 
     ``out`` (fresh each tick, shape ``(5 + N, N)``, or ``(5, N)`` when J^-1 is held) receives
@@ -1137,10 +1137,8 @@ def control_tick(
     # 6. J^-1 and its condition number, or the held ones (dual rate)
     if evaluate:
         Ji = out[5:]
-        values = inverse_jacobian1(C_hat)  # noqa: F821 (the cluster's generated kernel)
-        flat = Ji.reshape(N * N)  # a view: Ji is contiguous
-        for k in range(N * N):
-            flat[k] = values[k]
+        # the cluster's generated kernel, straight into its rows of out (a view: contiguous)
+        inverse_jacobian1_into(C_hat, Ji.reshape(N * N))  # noqa: F821
         kappa = condition_number(Ji)
     else:
         Ji, kappa = Ji_held, kappa_held
@@ -1204,10 +1202,30 @@ def compiled_tick(cluster: Cluster) -> Any | None:
         replace = {name: getattr(kernels, name) for name in LAW_KERNELS}
         replace["condition_number"] = compiled_condition(cluster)
         cache = _has_source_file(k1)
-        replace["inverse_jacobian1"] = jit_kernel(k1, error_model="numpy", cache=cache)
+        replace["inverse_jacobian1_into"] = _compiled_inverse_jacobian_into(k1, key, cache)
         _COMPILED_TICKS[key] = jit_kernel(control_tick, replace=replace, variant=key,
                                           error_model="numpy", cache=cache)
     return _COMPILED_TICKS[key]
+
+
+def _list_into(C: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """A generated J^-1 kernel that returns a list (``inverse_jacobian1``, a global replaced
+    in the compiled copy) written into ``out``: for kernels generated before the emitter
+    wrote ``inverse_jacobian1_into``."""
+    values = inverse_jacobian1(C)  # noqa: F821
+    for k in range(out.size):
+        out[k] = values[k]
+
+
+def _compiled_inverse_jacobian_into(k1: Callable[..., Any], key: str, cache: bool) -> Any:
+    """The ``_into`` form of the generated J^-1 kernel ``k1`` (``inverse_jacobian1_into``
+    beside it in its module) compiled, or :func:`_list_into` on ``k1`` where there is none."""
+    into = k1.__globals__.get(k1.__name__ + "_into")
+    if into is not None:
+        return jit_kernel(into, error_model="numpy", cache=cache)
+    return jit_kernel(_list_into, variant=key, error_model="numpy", cache=cache,
+                      replace={"inverse_jacobian1": jit_kernel(k1, error_model="numpy",
+                                                               cache=cache)})
 
 
 LAW_KERNELS = ("cluster_law", "cluster_rate_limit", "singularity_guard",

@@ -215,7 +215,8 @@ def _emit(
     optimizations: str | None = "basic",
 ) -> list[str]:
     """Python source for one kernel, scalar (``fname1``) and batched (``fnamen``) forms, and
-    for a vector kernel the scalar form writing into ``out`` (``fname1_into``)."""
+    the scalar form writing into ``out`` (``fname1_into``; a matrix kernel's entries row by
+    row into a flat ``out`` of ``size * size``)."""
     import sympy as sp
 
     flat = [sp.sympify(e) for e in exprs]
@@ -236,18 +237,18 @@ def _emit(
         lines.append(f"        {float(e)!r}," if e.is_Number else f"        {py.doprint(e)},")
     lines.append("    ]")
     lines.append("")
-    if not matrix:
-        # the scalar form into a given array: what compiled callers use (numba allocates a
-        # list per call of the form above, which costs more than a small kernel's arithmetic)
-        lines.append(f"def {fname}1_into({', '.join(arg_names)}, out):")
-        for a, syms in args:
-            lines.append(f"    {', '.join(str(s) for s in syms)}, = {a}")
-        for s, e in repl:
-            lines.append(f"    {s} = {py.doprint(e)}")
-        for k, e in enumerate(reduced):
-            lines.append(f"    out[{k}] = {float(e)!r}" if e.is_Number
-                         else f"    out[{k}] = {py.doprint(e)}")
-        lines.append("")
+    # the scalar form into a given array (a matrix's entries row by row into a flat one):
+    # what compiled callers use (numba allocates a list per call of the form above, which
+    # costs more than a small kernel's arithmetic)
+    lines.append(f"def {fname}1_into({', '.join(arg_names)}, out):")
+    for a, syms in args:
+        lines.append(f"    {', '.join(str(s) for s in syms)}, = {a}")
+    for s, e in repl:
+        lines.append(f"    {s} = {py.doprint(e)}")
+    for k, e in enumerate(reduced):
+        lines.append(f"    out[{k}] = {float(e)!r}" if e.is_Number
+                     else f"    out[{k}] = {py.doprint(e)}")
+    lines.append("")
     # batched form: arrays with leading dimensions, numpy
     lines.append(f"def {fname}n({', '.join(arg_names)}):")
     for a, syms in args:
@@ -299,7 +300,8 @@ def generate_source(
     -------
     str
         Python source defining ``<kernel>1`` and ``<kernel>n`` functions for every kernel that
-        has a closed form (and ``<kernel>1_into(..., out)`` for the vector ones).
+        has a closed form, and ``<kernel>1_into(..., out)`` for each (a matrix's entries row by
+        row into a flat ``out``).
     """
     import sympy as sp
 

@@ -106,6 +106,56 @@ def jacobian1(R):
         0.0,
     ]
 
+def jacobian1_into(R, out):
+    r0, r1, r2, r3, r4, r5, = R
+    _t0 = r1 - r4
+    _t1 = r0 - r3
+    _t2 = _t0**2 + _t1**2
+    _t3 = 1/_t2
+    _t4 = _t0*_t3
+    _t5 = -_t4
+    _t6 = _t1*_t3
+    _t7 = -_t6
+    _t8 = (1/2)/sqrt(_t2)
+    _t9 = _t1*_t8
+    _t10 = _t0*_t8
+    out[0] = 0.5
+    out[1] = 0.0
+    out[2] = 0.0
+    out[3] = 0.5
+    out[4] = 0.0
+    out[5] = 0.0
+    out[6] = 0.0
+    out[7] = 0.5
+    out[8] = 0.0
+    out[9] = 0.0
+    out[10] = 0.5
+    out[11] = 0.0
+    out[12] = _t5
+    out[13] = _t6
+    out[14] = 0.0
+    out[15] = _t4
+    out[16] = _t7
+    out[17] = 0.0
+    out[18] = _t4
+    out[19] = _t7
+    out[20] = 1.0
+    out[21] = _t5
+    out[22] = _t6
+    out[23] = 0.0
+    out[24] = _t4
+    out[25] = _t7
+    out[26] = 0.0
+    out[27] = _t5
+    out[28] = _t6
+    out[29] = 1.0
+    out[30] = _t9
+    out[31] = _t10
+    out[32] = 0.0
+    out[33] = -_t9
+    out[34] = -_t10
+    out[35] = 0.0
+
 def jacobiann(R):
     r0 = R[..., 0]
     r1 = R[..., 1]
@@ -300,6 +350,49 @@ def inverse_jacobian1(C):
         1.0,
         0.0,
     ]
+
+def inverse_jacobian1_into(C, out):
+    c0, c1, c2, c3, c4, c5, = C
+    _t0 = sin(c2)
+    _t1 = _t0*c5
+    _t2 = cos(c2)
+    _t3 = _t2*c5
+    out[0] = 1.0
+    out[1] = 0.0
+    out[2] = -_t1
+    out[3] = 0.0
+    out[4] = 0.0
+    out[5] = _t2
+    out[6] = 0.0
+    out[7] = 1.0
+    out[8] = _t3
+    out[9] = 0.0
+    out[10] = 0.0
+    out[11] = _t0
+    out[12] = 0.0
+    out[13] = 0.0
+    out[14] = 1.0
+    out[15] = 1.0
+    out[16] = 0.0
+    out[17] = 0.0
+    out[18] = 1.0
+    out[19] = 0.0
+    out[20] = _t1
+    out[21] = 0.0
+    out[22] = 0.0
+    out[23] = -_t2
+    out[24] = 0.0
+    out[25] = 1.0
+    out[26] = -_t3
+    out[27] = 0.0
+    out[28] = 0.0
+    out[29] = -_t0
+    out[30] = 0.0
+    out[31] = 0.0
+    out[32] = 1.0
+    out[33] = 0.0
+    out[34] = 1.0
+    out[35] = 0.0
 
 def inverse_jacobiann(C):
     c0 = C[..., 0]

@@ -54,6 +54,52 @@ def inverse_jacobian_rate1(C, dC):
         0.0,
     ]
 
+def inverse_jacobian_rate1_into(C, dC, out):
+    c0, c1, c2, c3, c4, c5, = C
+    dc0, dc1, dc2, dc3, dc4, dc5, = dC
+    _t0 = sin(c2)
+    _t1 = cos(c2)
+    _t2 = _t1*dc2
+    _t3 = _t0*dc5 + _t2*c5
+    _t4 = _t0*dc2
+    _t5 = -_t1*dc5 + _t4*c5
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = -_t3
+    out[3] = 0.0
+    out[4] = 0.0
+    out[5] = -_t4
+    out[6] = 0.0
+    out[7] = 0.0
+    out[8] = -_t5
+    out[9] = 0.0
+    out[10] = 0.0
+    out[11] = _t2
+    out[12] = 0.0
+    out[13] = 0.0
+    out[14] = 0.0
+    out[15] = 0.0
+    out[16] = 0.0
+    out[17] = 0.0
+    out[18] = 0.0
+    out[19] = 0.0
+    out[20] = _t3
+    out[21] = 0.0
+    out[22] = 0.0
+    out[23] = _t4
+    out[24] = 0.0
+    out[25] = 0.0
+    out[26] = _t5
+    out[27] = 0.0
+    out[28] = 0.0
+    out[29] = -_t2
+    out[30] = 0.0
+    out[31] = 0.0
+    out[32] = 0.0
+    out[33] = 0.0
+    out[34] = 0.0
+    out[35] = 0.0
+
 def inverse_jacobian_raten(C, dC):
     c0 = C[..., 0]
     c1 = C[..., 1]
