@@ -521,3 +521,27 @@ def test_compiled_select_equals_numpy_where():
         a, b = rng.normal(size=n), rng.normal(size=n)
         a[0], b[-1] = np.nan, -np.inf
         np.testing.assert_array_equal(fast(mask, a, b), np.where(mask, a, b))
+
+
+@pytest.mark.parametrize("name", GENERATED + ["triangle3_4dof"])
+def test_the_generated_inverse_jacobian_into_an_array_equals_its_list_form(name):
+    """The ``_into`` form of a generated J^-1 (what the fused tick calls) and the list
+    form (what its ``_list_into`` fallback copies) give the list form's numbers bit for bit,
+    compiled, entries row by row."""
+    from clusterspace.control.controller import _compiled_inverse_jacobian_into
+
+    cl = cs.cluster(name)
+    k1 = cl._inverse_jacobian1
+    N = cl.size
+    into = _compiled_inverse_jacobian_into(k1, "test", cache=False)
+    bare = type(k1)(k1.__code__, {**k1.__globals__}, k1.__name__)  # no _into beside it
+    del bare.__globals__[k1.__name__ + "_into"]
+    fallback = _compiled_inverse_jacobian_into(bare, "test_fallback", cache=False)
+    rng = np.random.default_rng(N)
+    for _ in range(20):
+        C = rng.normal(0.0, 3.0, N)
+        ref = np.array(k1(C), dtype=float)
+        for f in (into, fallback):
+            out = np.full(N * N, np.nan)
+            f(C, out)
+            assert np.array_equal(out, ref, equal_nan=True)

@@ -246,3 +246,30 @@ def test_the_packed_form_of_a_batch_is_its_kind_stamp_robots_and_values():
     many = MeasurementBatch(GPSFix, 1.0, np.arange(20), np.arange(40.0).reshape(20, 2))
     assert many.packed.tolist() == [0.0, 1.0, 20.0, *range(20), *np.arange(40.0)]
     assert MeasurementBatch(GPSFix, 1.0, np.array([0.0]), np.ones((1, 2))).packed is None
+
+
+def test_the_stream_of_a_tick_is_its_batches_packed_forms_one_after_the_other():
+    """``_stream`` joins the packed forms' bytes: the same floats as their concatenation,
+    float64 whatever the values' dtype (integers too), read-only; None when a batch has no
+    packed form."""
+    from clusterspace.models.estimators import _stream
+
+    batches = [
+        MeasurementBatch(GPSFix, 1.0, np.array([0, 2]), np.array([[1.5, -2.0], [3.0, 4.0]])),
+        MeasurementBatch(CompassReading, 1.0, np.array([1]), np.array([[7]])),  # integer
+        MeasurementBatch(GPSFix, 1.5, np.arange(12), np.arange(24).reshape(12, 2)),
+    ]
+    got = _stream(batches)
+    want = np.concatenate([b.packed for b in batches])
+    assert got.dtype == np.float64 and not got.flags.writeable
+    assert np.array_equal(got, want) and got.size == 9 + 5 + 39
+    assert _stream([]).size == 0 and not _stream([]).flags.writeable
+    bad = MeasurementBatch(GPSFix, 1.0, np.array([0.0]), np.ones((1, 2)))  # float robot index
+    assert _stream([batches[0], bad]) is None
+    est = RawEstimator(3)
+    est.update(1.5, batches[:2])
+    R = est._R.reshape(3, 3)
+    assert R[0, :2].tolist() == [1.5, -2.0] and R[2, :2].tolist() == [3.0, 4.0]
+    from clusterspace.base import wrap_angle_float
+
+    assert R[1, 2] == wrap_angle_float(7.0)  # the integer heading, read as a float, wrapped

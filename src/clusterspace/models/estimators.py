@@ -1565,13 +1565,16 @@ _CODE_WIDTH = {kind: (float(code), _WIDTH[kind]) for kind, code in _KIND_CODE.it
 
 
 _NO_STREAM = np.zeros(0)
+_NO_STREAM.setflags(write=False)  # (read-only as every stream: one compiled type for all)
 
 
 def _stream(measurements: Measurements) -> NDArray[np.float64] | None:
     """The batches' packed forms (:attr:`~clusterspace.models.sensors.MeasurementBatch.packed`,
-    made where each batch was made) one after the other: what :func:`_raw_update_stream`
-    reads. A list of batches (what the simulated plant delivers each tick) costs one
-    concatenation; per-robot records are batched first
+    made where each batch was made) one after the other, read-only: what
+    :func:`_raw_update_stream` reads. A list of batches (what the simulated plant delivers each
+    tick) costs one join of their bytes (half of what ``numpy.concatenate`` costs on a few
+    small arrays; every packed form is a contiguous float64 array, see
+    :func:`~clusterspace.models.sensors._packed_batch`); per-robot records are batched first
     (:func:`~clusterspace.models.sensors.batches_of`). None if a batch has no packed form
     (:func:`_check_batches` then says why)."""
     if type(measurements) is list:
@@ -1584,8 +1587,8 @@ def _stream(measurements: Measurements) -> NDArray[np.float64] | None:
     if not pieces:
         return _NO_STREAM
     try:
-        return np.concatenate(pieces)
-    except ValueError:  # (a None among them: numpy refuses it as a zero-dimensional array)
+        return np.frombuffer(b"".join(pieces))
+    except TypeError:  # (a None among them)
         return None
 
 

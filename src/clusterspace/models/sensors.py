@@ -278,7 +278,9 @@ def _packed_batch(kind: type, t: float, robot: NDArray, values: NDArray
             return None
         # (one list for a few robots, the sensors' common case, is cheaper than array copies)
         if m <= 8:
-            return np.array([code[0], t, m, *robot.tolist(), *values.ravel().tolist()])
+            # (float64 always: readers join these arrays' bytes, _stream)
+            return np.array([code[0], t, m, *robot.tolist(), *values.ravel().tolist()],
+                            dtype=np.float64)
         out = np.empty(3 + m * (1 + code[1]))
         out[:3] = (code[0], t, m)
         out[3:3 + m] = robot
