@@ -7,7 +7,7 @@ KIN and the controller's step (PID law with feed-forward, cluster-rate limit, J^
 ``"exact"`` strategy with its condition-number monitor and guard, robot speed limits,
 anti-windup), on the measurement batches a real paper-fig7 run saw, tick by tick. Each batch
 carries its packed form, made where the batch was made (``MeasurementBatch.packed``, in the
-sensors), so the tick hands its batches over with one concatenation; that packing is timed on
+sensors), so the tick hands its batches over as one join of their bytes; that packing is timed on
 its own and printed beside the figures (it is the sensors' work, not the tick's).
 
 **Naive**, written plainly here as one would from the paper: the latest GPS and compass fix of
