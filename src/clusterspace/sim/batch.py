@@ -75,6 +75,7 @@ __all__ = ["BatchPlan", "batch_support"]
 _OK, _NO_FRESH, _SINGULAR_ESTIMATE, _CTRL_NO_INPUT, _CTRL_SINGULAR = range(5)
 _REASON_TEXT = ("", "no fresh input", "singular estimate", "controller: no input",
                 "controller: singular")
+_REASON_ARRAY = np.array(_REASON_TEXT, dtype=object)  # (texts of a whole batch by lookup)
 # run status (kernel result per run): 0 done; else the run is redone on the per-run path
 _DONE, _BAD_BATCH, _HISTORY_FULL, _NORMALS_EXHAUSTED = 0, 1, 2, 3
 _STATUS_TEXT = ("", "a measurement batch named no robot", "fused history ring full",
@@ -333,23 +334,26 @@ class BatchPlan:
         ``status`` says it must be redone on the per-run path)."""
         from clusterspace.loop.record import Recording, _true_cluster
 
-        B, T = out["R_true"].shape[:2]
+        R = out["R_true"]
+        B, T = R.shape[:2]
         # the compute time of a tick: the batch's wall time shared over its runs' ticks
         ct = np.full(T, out["wall_s"] / max(1, B * T))
-        recs = []
-        for b in range(B):
-            if out["status"][b]:
-                recs.append(None)
-                continue
-            reason = out["reason"][b]
-            R_true = out["R_true"][b]
-            recs.append(Recording(
-                t=self.args["t_tick"], R_true=R_true, R_hat=out["R_hat"][b],
-                C_true=_true_cluster(R_true, self.cluster), C_hat=out["C_hat"][b],
+        done = np.flatnonzero(out["status"] == _DONE)
+        # KIN of the finished runs' true poses in one call over all their ticks (row by row
+        # the same numbers as one run's call), and their hold reasons' texts by lookup
+        C_true = _true_cluster(R[done].reshape(done.size * T, R.shape[2]), self.cluster)
+        C_true = C_true.reshape(done.size, T, C_true.shape[1])
+        held = out["reason"] != _OK
+        reasons = _REASON_ARRAY[out["reason"]].tolist()
+        recs: list[Any] = [None] * B
+        for k, b in enumerate(done.tolist()):
+            recs[b] = Recording(
+                t=self.args["t_tick"], R_true=R[b], R_hat=out["R_hat"][b],
+                C_true=C_true[k], C_hat=out["C_hat"][b],
                 C_des=self.args["C_des"], dC_des=self.args["dC_des"], dR_cmd=out["dR"][b],
                 commands=out["commands"][b], condition=out["condition"][b],
-                held=reason != _OK, reasons=[_REASON_TEXT[r] for r in reason.tolist()],
-                compute_time=ct, saturated=out["saturated"][b]))
+                held=held[b], reasons=reasons[b], compute_time=ct,
+                saturated=out["saturated"][b])
         return recs
 
 

@@ -699,14 +699,14 @@ def write_sweep(result: SweepResult, folder: str | Path) -> None:
 def _start_plots(result: SweepResult, plots: list[tuple[Callable[..., None], Path]]
                  ) -> list[Any]:
     """Each plot drawn in a process forked from this one (they share ``result`` and the
-    imported matplotlib), while this one writes the tables: on two cores the plots take
-    the time of the longer one, not of both."""
+    imported matplotlib: its figure module, not pyplot, which a file's plot does not need),
+    while this one writes the tables: on two cores the plots take the time of the longer
+    one, not of both."""
     import multiprocessing
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot
+    # (imported once here, not in each plot's process)
+    import matplotlib.figure
+    import matplotlib.ticker  # noqa: F401
 
     ctx = multiprocessing.get_context("fork")
     procs = [ctx.Process(target=_draw, args=(plot, result, path), daemon=True,
@@ -788,22 +788,28 @@ def _plain_log_labels(axis: Any) -> None:
     axis.set_minor_formatter(PlainLog(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
 
 
+def _margins(fig: Any) -> None:
+    """Fixed margins in inches around a figure's grid of axes (room for the tick labels, axis
+    labels and title at the plots' font sizes) instead of ``tight_layout``, which measures
+    every label's text, two-thirds of the time of drawing a sweep's plot."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=0.8 / w, right=1 - 0.15 / w, bottom=0.5 / h, top=1 - 0.6 / h,
+                        wspace=0.35, hspace=0.6)
+
+
 def _plot_sweep(result: SweepResult, path: Path) -> None:
     """Each variable's true MSE against each swept numeric parameter: every run, and the seed
     mean (with its quartile band when nothing else is swept) of each combination of the other
     swept values, one line each; with nothing numeric swept, against the seed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     variables = _variables(result)
     params = [p for p in result.parameters  # numeric and swept over more than one value
               if all(isinstance(pt.values[p], int | float) and not isinstance(pt.values[p], bool)
                      for pt in result.points)
               and len({pt.values[p] for pt in result.points}) > 1] or ["seed"]
-    fig, axes = plt.subplots(len(variables) or 1, len(params), squeeze=False,
-                             figsize=(4.6 * len(params), 2.4 * max(1, len(variables))))
+    fig = Figure(figsize=(4.6 * len(params), 2.4 * max(1, len(variables))))
+    axes = fig.subplots(len(variables) or 1, len(params), squeeze=False)
     for i, v in enumerate(variables):
         for j, p in enumerate(params):
             ax = axes[i][j]
@@ -847,22 +853,19 @@ def _plot_sweep(result: SweepResult, path: Path) -> None:
         for j in range(len(params)):
             axes[0][j].legend(fontsize=6)
     fig.suptitle(f"sweep of {result.scenario.name}: {len(result.rows)} runs")
-    fig.tight_layout()
+    _margins(fig)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def _plot_distributions(result: SweepResult, path: Path) -> None:
     """Each variable's true MSE over the runs, a histogram per grid point."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     variables = _variables(result)
     cols = min(3, max(1, len(variables)))
     rows = max(1, math.ceil(len(variables) / cols))
-    fig, axes = plt.subplots(rows, cols, squeeze=False, figsize=(4.2 * cols, 2.6 * rows))
+    fig = Figure(figsize=(4.2 * cols, 2.6 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for k, v in enumerate(variables):
         ax = axes[k // cols][k % cols]
         for p in result.points[:8]:  # (more than 8 overlaid histograms read as noise)
@@ -881,6 +884,5 @@ def _plot_distributions(result: SweepResult, path: Path) -> None:
     if variables:
         axes[0][0].legend(fontsize=7)
     fig.suptitle(f"{result.scenario.name}: distribution over {len(result.seeds)} seeds")
-    fig.tight_layout()
+    _margins(fig)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
