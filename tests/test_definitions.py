@@ -217,22 +217,25 @@ def test_stored_kernels_are_what_the_sympy_definition_generates(name):
 @through_the_user_path
 @pytest.mark.parametrize("name", builtins.BUILTINS)
 def test_generated_into_kernels_write_what_the_scalar_kernels_return(name):
-    """Each vector kernel's ``<kernel>1_into(..., out)`` (what compiled callers use) fills
-    ``out`` with exactly the values its ``<kernel>1`` returns, and only its first SIZE."""
+    """Each kernel's ``<kernel>1_into(..., out)`` (what compiled callers use) fills ``out``
+    with exactly the values its ``<kernel>1`` returns (a matrix's entries row by row), and
+    only as many as it returns."""
     mod = importlib.import_module(f"clusterspace.kinematics._generated.{name}")
     rng = np.random.default_rng(5)
     into = [k for k in dir(mod) if k.endswith("1_into")]
-    assert {"forward1_into", "cluster_velocity1_into"} <= set(into)
-    assert not {"jacobian1_into", "inverse_jacobian1_into"} & set(into)  # matrices: no
+    assert {"forward1_into", "cluster_velocity1_into", "jacobian1_into",
+            "inverse_jacobian1_into"} <= set(into)
     for k in into:
         plain = getattr(mod, k[: -len("_into")])
         nargs = len(inspect.signature(plain).parameters)
         for _ in range(5):
             args = [rng.uniform(-10, 10, mod.SIZE) for _ in range(nargs)]
-            out = np.full(mod.SIZE + 2, 7.0)
+            want = np.array(plain(*args), dtype=float).ravel()
+            assert want.size in (mod.SIZE, mod.SIZE**2), (k, want.size)
+            out = np.full(want.size + 2, 7.0)
             getattr(mod, k)(*args, out)
-            np.testing.assert_array_equal(out[: mod.SIZE], np.array(plain(*args)))
-            np.testing.assert_array_equal(out[mod.SIZE:], 7.0)
+            np.testing.assert_array_equal(out[: want.size], want)
+            np.testing.assert_array_equal(out[want.size:], 7.0)
 
 
 @pytest.mark.parametrize("name", builtins.BUILTINS)
