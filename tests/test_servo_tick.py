@@ -273,3 +273,14 @@ def test_the_stream_of_a_tick_is_its_batches_packed_forms_one_after_the_other():
     from clusterspace.base import wrap_angle_float
 
     assert R[1, 2] == wrap_angle_float(7.0)  # the integer heading, read as a float, wrapped
+
+
+def test_a_batch_whose_time_is_not_a_number_is_refused_naming_it():
+    est = RawEstimator(2)
+    good = MeasurementBatch(GPSFix, 0.0, np.array([0, 1]), np.zeros((2, 2)))
+    est.update(0.0, [good])
+    before = est.update(0.0, [])
+    bad = MeasurementBatch(GPSFix, "x", np.array([0]), np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="measurement t: expected a number, got 'x'"):
+        est.update(0.1, [bad])
+    np.testing.assert_array_equal(est.update(0.1, []), before)  # nothing was changed

@@ -580,3 +580,15 @@ def test_listen_refuses_a_bad_wav_and_an_unreachable_station(tmp_path):
     assert r.returncode == 2 and "cannot talk to the station" in r.stderr
     r = listen("--station", "ftp://x")
     assert r.returncode == 2 and "--station: expected http://HOST:PORT/" in r.stderr
+
+
+def test_a_pronunciation_file_line_without_phones_is_refused_naming_file_and_line(tmp_path):
+    from clusterspace.pilot.speech import load_pronunciations
+
+    good = tmp_path / "good.txt"
+    good.write_text("# comment\n\n  # indented comment\nstop S T AA P\nstop S T AO P\n")
+    assert load_pronunciations(good) == {"stop": ["S T AA P", "S T AO P"]}
+    bad = tmp_path / "bad.txt"
+    bad.write_text("stop S T AA P\nmeters\n")
+    with pytest.raises(ValueError, match=r"bad\.txt:2: expected 'word PHONES'"):
+        load_pronunciations(bad)

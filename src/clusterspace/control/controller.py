@@ -1114,7 +1114,8 @@ def control_tick(
     a global replaced per cluster in the compiled copy, see :func:`compiled_tick`) and its
     condition number. For the ``"exact"`` strategy on a dense J^-1, without extra terms.
 
-    ``out`` (fresh each tick, shape ``(5 + N, N)``, or ``(5, N)`` when J^-1 is held) receives
+    ``out`` (overwritten each tick: the servo passes its own reused array; shape
+    ``(5 + N, N)``, or ``(5, N)`` when J^-1 is held) receives
     the rows ``dR, dC_cmd, error, de_filtered, integral`` and, when ``evaluate``, J^-1.
     Returns ``(reason, kappa, scale, saturated, guard)``; ``reason`` indexes :data:`REASONS`.
     """

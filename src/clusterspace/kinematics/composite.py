@@ -936,8 +936,9 @@ def composite_forward_robot_velocity_into(R: NDArray[np.float64], dC: NDArray[np
                                           model: NDArray[np.int64],
                                           work: NDArray[np.float64]) -> bool:
     """KIN of ``R`` into ``C``, then ``J^-1(C) dC`` into ``dR``: a tick's two maps in one
-    compiled call (the same kernels, so the values of the two calls bit for bit). Returns
-    whether both are defined."""
+    compiled call (the same kernels, so the values of the two calls bit for bit). ``model``
+    and ``work`` are as for :func:`composite_forward_into` (the cluster's compiled program and
+    a work array of ``composite_work_size`` floats). Returns whether both are defined."""
     if not composite_forward_into(R, C, model, work):
         return False
     return composite_robot_velocity_into(C, dC, dR, model, work)

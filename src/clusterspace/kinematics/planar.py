@@ -854,6 +854,10 @@ class OneConfiguration:
         ``robot_velocity(C, dC, out, *extra)``, each returning whether the result is valid.
     extra : tuple
         Further arguments of every kernel (a composite's model and work arrays).
+    forward_robot_velocity : numba kernel or None
+        ``forward_robot_velocity(R, dC, C, dR, *extra)``: KIN, then J^-1 dC at the
+        configuration found, in one call (:meth:`forward_robot_velocity`); None: the two
+        kernels one after the other.
 
     Attributes
     ----------

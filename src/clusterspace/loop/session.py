@@ -408,7 +408,9 @@ class Session:
             if why in ("no input", "singular"):
                 reason = f"controller: {why}"
             else:
-                dR = out[sv.CONTROL]
+                # a copy: the servo tick overwrites its output next tick, and the adapter and
+                # plant may keep what they are handed
+                dR = out[sv.CONTROL].copy()
         return R_hat, C_hat, C_des, dC_des, reason, dR, condition, saturated
 
     def _parts(self, t: float, measurements: Any) -> tuple:

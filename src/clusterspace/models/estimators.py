@@ -119,6 +119,10 @@ def _check_batches(batches: list[MeasurementBatch], n: int) -> None:
     """Each batch's robot indices in ``[0, n)`` and its values one row of the kind's fields
     per robot, else ``ValueError``."""
     for b in batches:
+        try:
+            float(b.t)
+        except (TypeError, ValueError):
+            raise ValueError(f"measurement t: expected a number, got {b.t!r}") from None
         r = b.robot
         if r.size and not (r.dtype.kind in "iu" and 0 <= r.min() and r.max() < n):
             bad = r[(r < 0) | (r >= n)] if r.dtype.kind in "iu" else r
@@ -230,7 +234,8 @@ class RawEstimator:
         stream = _stream(measurements)
         if stream is None or self._kernels["_raw_update_stream"](self._R3, self._tp, stream):
             _check_batches(batches_of(measurements, _WIDTH), self.n)  # raises, saying which
-            raise AssertionError("unreachable: the batches passed their checks")
+            raise ValueError("measurement batches: not usable (their t, robot or values are not "
+                             "as MeasurementBatch documents them)")
         return self._R.copy()
 
     def _update_reference(self, measurements: Measurements) -> NDArray[np.float64]:
@@ -846,7 +851,8 @@ class FusedEstimator:
             else:
                 # raises, saying which (nothing was changed)
                 _check_batches(batches_of(measurements, _WIDTH), self.n)
-                raise AssertionError("unreachable: the batches passed their checks")
+                raise ValueError("measurement batches: not usable (their t, robot or values "
+                                 "are not as MeasurementBatch documents them)")
         return out
 
     def _update_reference(self, t: float, measurements: Measurements) -> NDArray[np.float64]:

@@ -226,8 +226,8 @@ class MeasurementBatch:
         (``(x, y)``, ``(yaw,)``, ``(v, omega, vy)`` or ``(x, y, yaw)``).
     packed : ndarray or None
         The batch as the estimators' compiled kernels read it, made once where the batch is
-        made (so that a servo tick hands its batches over with one concatenation, whatever
-        their number): one float row ``(kind code, t, m, robot indices, values row by
+        made (so that a servo tick hands its batches over as one row, a join of their bytes,
+        whatever their number): one float row ``(kind code, t, m, robot indices, values row by
         row)``; empty for an empty batch or a kind the estimators do not read (a
         :class:`FieldSample`); None when ``robot`` is not one integer index per row of
         ``values`` of the kind's width (the estimators then say what is wrong).

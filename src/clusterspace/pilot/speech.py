@@ -77,12 +77,34 @@ def spectral_subtraction(pcm: ArrayLike, over: float = 2.0, floor: float = 0.05
 
 
 def load_pronunciations(path: Any = PRONUNCIATIONS) -> dict[str, list[str]]:
-    """Alternate pronunciations from a ``word PHONES`` file (``#`` starts a comment line)."""
+    """Alternate pronunciations from a ``word PHONES`` file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A text file of lines ``word PH1 PH2 ...`` (CMU phones); blank lines and lines whose
+        first character other than a space is ``#`` are skipped. Default: the bundled
+        :data:`PRONUNCIATIONS`, espeak-ng's pronunciations of the grammar's words.
+
+    Returns
+    -------
+    dict of str to list of str
+        Each word's pronunciations, in file order.
+
+    Raises
+    ------
+    ValueError
+        A line with a word and no phones, naming the file and the line.
+    """
     out: dict[str, list[str]] = {}
-    for line in Path(path).read_text().splitlines():
-        if line.strip() and not line.startswith("#"):
-            word, phones = line.split(None, 1)
-            out.setdefault(word, []).append(phones.strip())
+    for n, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split(None, 1)
+        if len(parts) < 2:
+            raise ValueError(f"{path}:{n}: expected 'word PHONES', got {line!r}")
+        out.setdefault(parts[0], []).append(parts[1].strip())
     return out
 
 
@@ -110,6 +132,14 @@ class SpeechRecognizer:
         Take stationary noise out of each utterance (:func:`spectral_subtraction`, with the
         noise measured on it and the second of audio before it) and decode it whole when it
         ends; False (the default) decodes the raw audio as it streams in.
+    options : dict, optional
+        PocketSphinx decoder settings laid over :data:`DECODER_OPTIONS` (for example
+        :data:`ESPEAK_VARIANT_OPTIONS`).
+    pronunciations : mapping of str to list of str, optional
+        Alternate pronunciations (CMU phones) added for words the dictionary has; others are
+        skipped (:func:`load_pronunciations` reads them from a file).
+    endpointer : dict, optional
+        Keyword arguments of ``pocketsphinx.Endpointer`` (the utterance detector).
 
     Attributes
     ----------
