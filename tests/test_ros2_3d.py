@@ -312,7 +312,7 @@ def test_3d_fleet_and_controller_over_dds_converge(tmp_path, procs, text, state)
     domain = fresh_domain()
     logs, out = tmp_path / "logs", tmp_path / "out"
     clog = tmp_path / "control.log"
-    fleet = procs.start(["-m", "clusterspace", "fleet", str(scenario), "--duration", "200",
+    fleet = procs.start(["-m", "clusterspace", "fleet", str(scenario), "--duration", "600",
                          "--domain-id", str(domain), "--log-dir", str(logs)],
                         tmp_path / "fleet.log")
     ctrl = procs.start(["-m", "clusterspace", "control", str(scenario), "--transport", "ros2",
@@ -337,7 +337,9 @@ def test_3d_fleet_and_controller_over_dds_converge(tmp_path, procs, text, state)
             e[v] < (math.radians(2.0) if cl.angle_mask[k] else 0.1)
             for k, v in enumerate(cl.cluster_vars))
 
-    assert wait_for(converged, 90, interval=0.25), (errors(), clog.read_text())
+    # generous: on a loaded machine with numba's cache cold the controller compiles its
+    # kernels after the robots are present (the fleet outlives this by its --duration)
+    assert wait_for(converged, 240, interval=0.25), (errors(), clog.read_text())
     print(f"converged {time.monotonic() - t_start:.1f} s after the start:",
           {k: round(float(v), 4) for k, v in errors().items()})
     ctrl.send_signal(signal.SIGTERM)  # the operator ends the run: results are written
