@@ -40,7 +40,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _sweep(args: argparse.Namespace) -> int:
     from clusterspace.results.folder import results_folder
-    from clusterspace.sim.sweep import parse_seeds, parse_set, run_sweep, write_sweep
+    from clusterspace.sim.sweep import Painter, parse_seeds, parse_set, run_sweep, write_sweep
 
     seeds = parse_seeds(args.seeds) if args.seeds is not None else None
     sets = [parse_set(s) for s in args.set]
@@ -53,10 +53,17 @@ def _sweep(args: argparse.Namespace) -> int:
         from clusterspace.sim.ray_engine import resolve_address
 
         resolve_address(args.ray_address)
-    with results_folder(args.out, args.force, label="--out", tool="clusterspace sweep") as tmp:
-        result = run_sweep(sc, seeds, sets, workers=args.workers, progress=not args.quiet,
-                           engine=args.engine, ray_address=args.ray_address)
-        write_sweep(result, tmp)
+    # the plots' process, started now: it imports their libraries while the runs start
+    painter = Painter.start()
+    try:
+        with results_folder(args.out, args.force, label="--out",
+                            tool="clusterspace sweep") as tmp:
+            result = run_sweep(sc, seeds, sets, workers=args.workers, progress=not args.quiet,
+                               engine=args.engine, ray_address=args.ray_address)
+            write_sweep(result, tmp, painter=painter)
+    finally:
+        if painter is not None:
+            painter.close()
     failed = sum(1 for r in result.rows if r["error"])
     rate = len(result.rows) / result.wall_s if result.wall_s > 0 else float("inf")
     print(f"{len(result.rows)} runs ({failed} failed) in {result.wall_s:.1f} s "

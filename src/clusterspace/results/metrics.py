@@ -41,7 +41,7 @@ import numpy as np
 from clusterspace.base import wrap_angle
 from clusterspace.loop.record import Recording
 
-__all__ = ["compute_metrics", "step_changes"]
+__all__ = ["batch_metrics", "compute_metrics", "step_changes"]
 
 
 def _err(a: np.ndarray, b: np.ndarray, is_angle: bool) -> np.ndarray:
@@ -55,15 +55,38 @@ def step_changes(C_des: np.ndarray, t: np.ndarray, j: int, is_angle: bool) -> li
     return [int(i) + 1 for i in np.flatnonzero(d > 1e-9)]
 
 
-def _final(e: np.ndarray) -> float | None:
-    """The last finite value of an error series (the end of the run), or None."""
-    ok = np.flatnonzero(np.isfinite(e))
-    return float(e[ok[-1]]) if ok.size else None
+def _final(e: np.ndarray) -> list[float | None]:
+    """The last finite value of each row of error series ``(runs, ticks)`` (the end of each
+    run), or None."""
+    if not e.shape[1]:
+        return [None] * len(e)
+    ok = np.isfinite(e)
+    last = e.shape[1] - 1 - np.argmax(ok[:, ::-1], axis=1)
+    have = ok.any(axis=1)
+    vals = e[np.arange(len(e)), last].tolist()
+    return [v if h else None for v, h in zip(vals, have.tolist(), strict=True)]
 
 
-def _mse(e: np.ndarray) -> float | None:
-    e = e[np.isfinite(e)]
-    return float(np.mean(e**2)) if e.size else None
+def _mse(e: np.ndarray) -> list[float | None]:
+    """The mean of the squares of each row's finite values of ``e`` ``(runs, ticks)``, or
+    None for a row without one.
+
+    Each row is summed as one contiguous row of its finite values (those of a row with a gap
+    packed to its front, in order, and rows of one count reduced together): the numbers of a
+    row do not depend on the other rows of the batch, a run's metrics being the same alone or
+    in a sweep."""
+    B, W = e.shape
+    ok = np.isfinite(e)
+    count = ok.sum(axis=1)
+    out = np.full(B, np.nan)
+    if W and count.min() == W:  # (every value finite: the usual case, no packing)
+        out = np.mean(np.ascontiguousarray(e) ** 2, axis=1)
+    else:
+        packed = np.take_along_axis(e, np.argsort(~ok, axis=1, kind="stable"), axis=1)
+        for k in np.unique(count[count > 0]).tolist():
+            rows = count == k
+            out[rows] = np.mean(np.ascontiguousarray(packed[rows, :k]) ** 2, axis=1)
+    return [v if k else None for v, k in zip(out.tolist(), count.tolist(), strict=True)]
 
 
 def compute_metrics(
@@ -93,63 +116,126 @@ def compute_metrics(
         Settle band per variable in SI (m or rad); default 5% of the step, at least 0.05 m or
         2 deg.
     """
+    return batch_metrics(rec.t, rec.C_true[None], rec.C_hat[None], rec.C_des, rec.dR_cmd[None],
+                         rec.held[None], rec.compute_time, cluster, controlled, window,
+                         stepped=stepped, settle_band=settle_band)[0]
+
+
+def batch_metrics(
+    t: np.ndarray,
+    C_true: np.ndarray,
+    C_hat: np.ndarray,
+    C_des: np.ndarray,
+    dR_cmd: np.ndarray,
+    held: np.ndarray,
+    compute_time: np.ndarray,
+    cluster: Any,
+    controlled: tuple[str, ...],
+    window: tuple[float, float],
+    *,
+    stepped: bool = False,
+    settle_band: dict[str, float] | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`compute_metrics` of a batch of runs of one scenario at once: one metrics dict
+    per run, each equal to the run's own :func:`compute_metrics` (the batch of one that
+    function is), in numpy operations over the whole batch.
+
+    Parameters
+    ----------
+    t : ndarray, shape (ticks,)
+        The ticks' times, shared by the runs.
+    C_true, C_hat : ndarray, shape (runs, ticks, cluster variables)
+        True and estimated cluster states.
+    C_des : ndarray, shape (ticks, cluster variables)
+        The desired cluster state, shared by the runs.
+    dR_cmd : ndarray, shape (runs, ticks, robot variables)
+        Commanded robot velocities.
+    held : ndarray of bool, shape (runs, ticks)
+    compute_time : ndarray, shape (ticks,) or (runs, ticks)
+        Per-tick compute time, s (shared by the runs, or each run's own).
+    cluster, controlled, window, stepped, settle_band
+        As :func:`compute_metrics`.
+
+    Returns
+    -------
+    list of dict
+        The runs' metrics, in batch order.
+    """
     settle_band = settle_band or {}
-    t = rec.t
+    B = len(C_true)
     in_win = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
-    out: dict[str, Any] = {"variables": {}}
+    outs: list[dict[str, Any]] = [{"variables": {}} for _ in range(B)]
     for name in controlled:
         j = cluster.index(name)
         ang = bool(cluster.angle_mask[j])
-        e_true = _err(rec.C_true[:, j], rec.C_des[:, j], ang)
-        e_hat = _err(rec.C_hat[:, j], rec.C_des[:, j], ang)
-        v: dict[str, Any] = {
-            "unit": "rad" if ang else "m",
-            "mse_true": _mse(e_true[in_win]),
-            "mse_estimated": _mse(e_hat[in_win]),
+        e_true = _err(C_true[:, :, j], C_des[:, j], ang)
+        e_hat = _err(C_hat[:, :, j], C_des[:, j], ang)
+        cols: dict[str, list[Any]] = {
+            "mse_true": _mse(e_true[:, in_win]),
+            "mse_estimated": _mse(e_hat[:, in_win]),
             "final_error": _final(e_true),
         }
-        steps = step_changes(rec.C_des, t, j, ang) if stepped else []
+        steps = step_changes(C_des, t, j, ang) if stepped else []
+        extra: dict[str, Any] = {}
         if steps:
             k0 = steps[-1]
-            seg = slice(k0, len(t))
-            size = abs(float(_err(rec.C_des[k0, j], rec.C_des[k0 - 1, j], ang)))
+            size = abs(float(_err(C_des[k0, j], C_des[k0 - 1, j], ang)))
             band = settle_band.get(name, max(0.05 * size, math.radians(2.0) if ang else 0.05))
-            et = e_true[seg]
-            outside = np.flatnonzero(~(np.abs(et) <= band))
-            if outside.size == 0:
-                settle = 0.0
-            elif outside[-1] == len(et) - 1:
-                settle = None
-            else:
-                settle = float(t[k0 + outside[-1] + 1] - t[k0])
-            q = max(1, len(et) // 4)
-            v.update(
-                step_time=float(t[k0]),
-                settle_band=band,
-                settling_time=settle,
-                steady_state_error=float(np.nanmean(et[-q:])),
-                steady_state_error_estimated=float(np.nanmean(e_hat[seg][-q:])),
-            )
-        out["variables"][name] = v
+            et = e_true[:, k0:]
+            L = et.shape[1]
+            outside = ~(np.abs(et) <= band)
+            last = L - 1 - np.argmax(outside[:, ::-1], axis=1)  # (the last tick outside)
+            settle: list[float | None] = []
+            for any_out, k in zip(outside.any(axis=1).tolist(), last.tolist(), strict=True):
+                if not any_out:
+                    settle.append(0.0)
+                elif k == L - 1:
+                    settle.append(None)
+                else:
+                    settle.append(float(t[k0 + k + 1] - t[k0]))
+            q = max(1, L // 4)
+            extra = dict(step_time=float(t[k0]), settle_band=band)
+            cols["settling_time"] = settle
+            cols["steady_state_error"] = np.nanmean(et[:, -q:], axis=1).tolist()
+            cols["steady_state_error_estimated"] = np.nanmean(e_hat[:, k0:][:, -q:],
+                                                              axis=1).tolist()
+        unit = "rad" if ang else "m"
+        order = ("mse_true", "mse_estimated", "final_error", "step_time", "settle_band",
+                 "settling_time", "steady_state_error", "steady_state_error_estimated")
+        for b, out in enumerate(outs):
+            v: dict[str, Any] = {"unit": unit}
+            for key in order:
+                if key in cols:
+                    v[key] = cols[key][b]
+                elif key in extra:
+                    v[key] = extra[key]
+            out["variables"][name] = v
     n = cluster.n
     if cluster.p == 2:
-        speeds = np.hypot(rec.dR_cmd[:, 0::3][:, :n], rec.dR_cmd[:, 1::3][:, :n])
+        speeds = np.hypot(dR_cmd[:, :, 0::3][:, :, :n], dR_cmd[:, :, 1::3][:, :, :n])
     else:  # 3-D robots: the norm of (xdot, ydot, zdot), the first three of each block
-        blocks = rec.dR_cmd.reshape(len(rec.dR_cmd), n, cluster.m)
-        speeds = np.linalg.norm(blocks[:, :, :3], axis=2)
-    ct = rec.compute_time[np.isfinite(rec.compute_time)]
-    out.update(
-        scoring_window=[float(window[0]), float(window[1])],
-        ticks=len(t),
-        held_ticks=int(rec.held.sum()),
-        max_robot_speed_commanded=float(np.nanmax(speeds)) if speeds.size else 0.0,
-        compute_time={
-            "median": float(np.median(ct)) if ct.size else None,
-            "p99": float(np.percentile(ct, 99)) if ct.size else None,
-            "unit": "s",
-        },
-    )
-    return out
+        blocks = dR_cmd.reshape(B, dR_cmd.shape[1], n, cluster.m)
+        speeds = np.linalg.norm(blocks[:, :, :, :3], axis=3)
+    fastest = (np.nanmax(speeds.reshape(B, -1), axis=1).tolist() if speeds[0].size
+               else [0.0] * B)
+    held_ticks = held.sum(axis=1).tolist()
+    cts = [compute_time] * B if compute_time.ndim == 1 else list(compute_time)
+    times: dict[int, dict[str, Any]] = {}
+    for b, out in enumerate(outs):
+        key = id(cts[b])  # (a compute time shared by the runs: its statistics once)
+        if key not in times:
+            ct = cts[b][np.isfinite(cts[b])]
+            times[key] = {"median": float(np.median(ct)) if ct.size else None,
+                          "p99": float(np.percentile(ct, 99)) if ct.size else None,
+                          "unit": "s"}
+        out.update(
+            scoring_window=[float(window[0]), float(window[1])],
+            ticks=len(t),
+            held_ticks=int(held_ticks[b]),
+            max_robot_speed_commanded=float(fastest[b]),
+            compute_time=dict(times[key]),
+        )
+    return outs
 
 
 def membership_metrics(rec: Recording, cluster: Any, membership: Any,

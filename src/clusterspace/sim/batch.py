@@ -305,10 +305,19 @@ class BatchPlan:
     def run(self, seeds: list[int]) -> dict[str, Any]:
         """Run the batch of ``seeds``; the recordings' arrays, shape ``(B, ticks, ...)``, and
         each run's ``status`` (0: done; else why it must be redone on the per-run path)."""
-        a = self.args
         seeds = _check_seeds(seeds)
-        B, T, N, n = len(seeds), self.n_ticks, self.cluster.size, self.cluster.n
-        nxt0, Z = self.streams(seeds)
+        return self._call(*self.streams(seeds))
+
+    def load(self) -> None:
+        """Load the batch loop's machine code (from numba's cache, or compiled) by running it
+        on no runs: what a process that forks workers does once, so that none of them loads
+        it again."""
+        n, ns = self.cluster.n, len(self.sensors)
+        self._call(np.empty((0, ns, n)), np.empty((0, self.normals)))
+
+    def _call(self, nxt0: NDArray, Z: NDArray) -> dict[str, Any]:
+        a = self.args
+        B, T, N, n = len(nxt0), self.n_ticks, self.cluster.size, self.cluster.n
         out = dict(
             R_true=np.full((B, T, N), np.nan), R_hat=np.full((B, T, N), np.nan),
             C_hat=np.full((B, T, N), np.nan), dR=np.zeros((B, T, N)),
@@ -329,32 +338,71 @@ class BatchPlan:
         out["wall_s"] = time.perf_counter() - c0
         return out
 
+    def true_cluster(self, out: dict[str, Any]) -> NDArray:
+        """KIN of the batch's true poses, ``(B, ticks, N)``: what each run's
+        :class:`~clusterspace.loop.Recording` holds as ``C_true`` (NaN for a run whose
+        ``status`` says it must be redone); kept in ``out`` once computed."""
+        if "C_true" not in out:
+            from clusterspace.loop.record import _true_cluster
+
+            R = out["R_true"]
+            B, T = R.shape[:2]
+            done = np.flatnonzero(out["status"] == _DONE)
+            C = np.full((B, T, self.cluster.size), np.nan)
+            # one call over all the finished runs' ticks (row by row the same numbers as one
+            # run's call)
+            c = _true_cluster(R[done].reshape(done.size * T, R.shape[2]), self.cluster)
+            C[done] = c.reshape(done.size, T, c.shape[1])
+            out["C_true"] = C
+        return out["C_true"]
+
+    def compute_time(self, out: dict[str, Any]) -> NDArray:
+        """The compute time of a tick, ``(ticks,)``, shared by the batch's runs: the batch's
+        wall time shared over its runs' ticks."""
+        if "compute_time" not in out:
+            B, T = out["R_true"].shape[:2]
+            out["compute_time"] = np.full(T, out["wall_s"] / max(1, B * T))
+        return out["compute_time"]
+
+    def recording(self, out: dict[str, Any], b: int) -> Any:
+        """Run ``b`` of the batch as a :class:`~clusterspace.loop.Recording` (None when its
+        ``status`` says it must be redone on the per-run path)."""
+        from clusterspace.loop.record import Recording
+
+        if out["status"][b] != _DONE:
+            return None
+        return Recording(
+            t=self.args["t_tick"], R_true=out["R_true"][b], R_hat=out["R_hat"][b],
+            C_true=self.true_cluster(out)[b], C_hat=out["C_hat"][b],
+            C_des=self.args["C_des"], dC_des=self.args["dC_des"], dR_cmd=out["dR"][b],
+            commands=out["commands"][b], condition=out["condition"][b],
+            held=out["reason"][b] != _OK, reasons=_REASON_ARRAY[out["reason"][b]].tolist(),
+            compute_time=self.compute_time(out), saturated=out["saturated"][b])
+
     def recordings(self, out: dict[str, Any]) -> list[Any]:
         """The batch's runs as :class:`~clusterspace.loop.Recording` s (None for a run whose
         ``status`` says it must be redone on the per-run path)."""
-        from clusterspace.loop.record import Recording, _true_cluster
+        return [self.recording(out, b) for b in range(len(out["status"]))]
 
-        R = out["R_true"]
-        B, T = R.shape[:2]
-        # the compute time of a tick: the batch's wall time shared over its runs' ticks
-        ct = np.full(T, out["wall_s"] / max(1, B * T))
+    def metrics(self, out: dict[str, Any], window: tuple[float, float],
+                stepped: bool, settle_band: dict[str, float]) -> list[dict[str, Any] | None]:
+        """:func:`~clusterspace.results.metrics.compute_metrics` of every finished run of
+        the batch at once (:func:`~clusterspace.results.metrics.batch_metrics`; None for a
+        run to redo), with the scoring window and settle bands given."""
+        from clusterspace.results.metrics import batch_metrics
+
         done = np.flatnonzero(out["status"] == _DONE)
-        # KIN of the finished runs' true poses in one call over all their ticks (row by row
-        # the same numbers as one run's call), and their hold reasons' texts by lookup
-        C_true = _true_cluster(R[done].reshape(done.size * T, R.shape[2]), self.cluster)
-        C_true = C_true.reshape(done.size, T, C_true.shape[1])
-        held = out["reason"] != _OK
-        reasons = _REASON_ARRAY[out["reason"]].tolist()
-        recs: list[Any] = [None] * B
-        for k, b in enumerate(done.tolist()):
-            recs[b] = Recording(
-                t=self.args["t_tick"], R_true=R[b], R_hat=out["R_hat"][b],
-                C_true=C_true[k], C_hat=out["C_hat"][b],
-                C_des=self.args["C_des"], dC_des=self.args["dC_des"], dR_cmd=out["dR"][b],
-                commands=out["commands"][b], condition=out["condition"][b],
-                held=held[b], reasons=reasons[b], compute_time=ct,
-                saturated=out["saturated"][b])
-        return recs
+        res: list[dict[str, Any] | None] = [None] * len(out["status"])
+        if not done.size:
+            return res
+        got = batch_metrics(
+            self.args["t_tick"], self.true_cluster(out)[done], out["C_hat"][done],
+            self.args["C_des"], out["dR"][done], out["reason"][done] != _OK,
+            self.compute_time(out), self.cluster, self.scenario.controlled, window,
+            stepped=stepped, settle_band=settle_band)
+        for b, m in zip(done.tolist(), got, strict=True):
+            res[b] = m
+        return res
 
 
 def _check_seeds(seeds: Any) -> list[int]:

@@ -363,11 +363,40 @@ def simulate_batch(
     plan = plan or BatchPlan.build(scenario)
     out = plan.run(seeds)
     ns = SimpleNamespace(cluster=plan.cluster)
-    results = []
-    for seed, rec in zip(seeds, plan.recordings(out), strict=True):
-        sc = plan.scenario.model_copy(update={"seed": seed})
-        if rec is None:
-            results.append(simulate(sc)[1])
-        else:
-            results.append(score(sc, rec, ns)[1])
-    return results
+    scenarios = [plan.scenario.model_copy(update={"seed": seed}) for seed in seeds]
+    results: list[dict[str, Any] | None] = [None] * len(seeds)
+    done = [b for b, st in enumerate(out["status"].tolist()) if st == 0]
+    if done:
+        # the first finished run scored as simulate scores it; the others' metrics in one
+        # pass over the batch with the scoring window and settle bands that score took
+        first = done[0]
+        results[first] = score(scenarios[first], plan.recording(out, first), ns)[1]
+        rest = _batch_scores(plan, out, results[first])
+        for b in done[1:]:
+            results[b] = ({**results[first], "seed": seeds[b], **rest[b]} if rest is not None
+                          else score(scenarios[b], plan.recording(out, b), ns)[1])
+    for b, sc in enumerate(scenarios):
+        if results[b] is None:  # (a run the kernel could not finish)
+            results[b] = simulate(sc)[1]
+    return results  # type: ignore[return-value]
+
+
+def _batch_scores(plan: BatchPlan, out: dict[str, Any], first: dict[str, Any]
+                  ) -> list[dict[str, Any] | None] | None:
+    """The metrics part of :func:`~clusterspace.results.run.score` of every finished run of
+    a batch at once, with the scoring arguments read off ``first`` (a finished run's
+    ``score``: its scoring window, and the settle band of each variable with a step); None
+    when ``first`` holds sections the batch does not compute, or the batch's metrics of
+    that run differ from its own (then each run is scored alone)."""
+    variables = first.get("variables", {})
+    bands = {k: v["settle_band"] for k, v in variables.items() if "step_time" in v}
+    window = tuple(first.get("scoring_window", ()))
+    if len(window) != 2:
+        return None
+    rest = plan.metrics(out, window, bool(bands), bands)
+    b0 = next(b for b, m in enumerate(rest) if m is not None)
+    body = rest[b0]
+    if (any(k not in body and isinstance(v, dict | list) for k, v in first.items())
+            or json.dumps(body) != json.dumps({k: first.get(k) for k in body})):
+        return None
+    return rest

@@ -44,7 +44,7 @@ import numpy as np
 from clusterspace.scenario.build import as_scenario
 from clusterspace.scenario.schema import Scenario, ScenarioError, parse_scenario
 
-__all__ = ["SweepPoint", "SweepResult", "parse_seeds", "parse_set", "run_sweep",
+__all__ = ["Painter", "SweepPoint", "SweepResult", "parse_seeds", "parse_set", "run_sweep",
            "sweep_points", "write_sweep"]
 
 #: Quantiles in ``summary.json``.
@@ -541,13 +541,16 @@ def _fork_ok() -> bool:
 
 def _warm(tasks: list[tuple[SweepPoint, list[int]]], engine: str) -> None:
     """Load in this process what every forked worker needs: the modules of both engines and
-    the first grid point's batched plan (numba's compiled kernels load once here, not once
-    per worker; the other points' plans are built by the workers, in parallel)."""
+    the first grid point's batched plan with its batch loop's machine code (numba's compiled
+    kernels load once here, not once per worker; the other points' plans are built by the
+    workers, in parallel)."""
     import clusterspace.sim.runner  # noqa: F401 (the per-run engine's modules)
 
     if engine in ("auto", "batched") and tasks:
         p = tasks[0][0]
-        _plan(p.scenario.model_dump_json(), p.scenario)
+        plan, _ = _plan(p.scenario.model_dump_json(), p.scenario)
+        if plan is not None:
+            plan.load()  # (its machine code: loaded at its first call, else in each worker)
 
 
 class _Workers:
@@ -669,13 +672,24 @@ def _ignore_interrupts() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (now ignored, not held)
 
 
-def write_sweep(result: SweepResult, folder: str | Path) -> None:
+def write_sweep(result: SweepResult, folder: str | Path, painter: Painter | None = None
+                ) -> None:
     """Write a sweep's ``runs.csv`` (and ``runs.parquet`` with pyarrow), ``summary.json``,
     ``sweep.png`` and ``distributions.png`` into ``folder`` (which must exist).
 
-    The plots are drawn in forked processes while the tables are written, where forking is
-    safe (:func:`_fork_ok`); else one after the other, here."""
+    With a ``painter`` (:class:`Painter`, started before the sweep ran), its process writes
+    the plots and ``runs.parquet`` while this one writes the rest; else the plots are drawn
+    in processes forked here, where forking is safe (:func:`_fork_ok`), or one after the
+    other, here."""
     folder = Path(folder)
+    if painter is not None:
+        painter.draw(result, folder)
+        try:
+            _write_tables(result, folder, parquet=False)
+            painter.wait()
+        finally:
+            painter.close()
+        return
     plots = [(_plot_sweep, folder / "sweep.png"),
              (_plot_distributions, folder / "distributions.png")]
     painters = _start_plots(result, plots) if _fork_ok() else []
@@ -694,6 +708,97 @@ def write_sweep(result: SweepResult, folder: str | Path) -> None:
             if proc.is_alive():
                 proc.terminate()
                 proc.join()
+
+
+class Painter:
+    """A process, forked before a sweep runs, that draws its plots and writes its
+    ``runs.parquet`` once given the result (:func:`write_sweep`).
+
+    It imports matplotlib and pyarrow (a second or more) on the core that this process
+    leaves idle while it loads the engines, instead of after the runs; given the result, it
+    draws ``distributions.png`` in a process forked from it (sharing those imports) and
+    ``sweep.png`` and ``runs.parquet`` itself, while this process writes the other tables.
+    Use :meth:`start` (None where forking is not safe: :func:`_fork_ok`) and always
+    :meth:`close` (a ``try``/``finally``), which ends the process if it still runs.
+    """
+
+    def __init__(self) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        self._conn, theirs = ctx.Pipe()
+        # (not a daemon: a daemon may not start the process of its second plot; ended by
+        # close, or by the end of its pipe when this process dies)
+        self.proc = ctx.Process(target=_paint, args=(theirs,), daemon=False,
+                                name="clusterspace-sweep-plots")
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # (as the workers: see there)
+        try:
+            self.proc.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+            theirs.close()
+
+    @classmethod
+    def start(cls) -> Painter | None:
+        """A painter, or None where forking is not safe here (then :func:`write_sweep` draws
+        the plots itself)."""
+        return cls() if _fork_ok() else None
+
+    def draw(self, result: SweepResult, folder: Path) -> None:
+        """Send the result and the folder to draw into."""
+        self._conn.send((result, str(folder)))
+
+    def wait(self) -> None:
+        """Wait until the plots and ``runs.parquet`` are written; ``RuntimeError`` if they
+        failed (their error is above, on stderr)."""
+        self.proc.join()
+        if self.proc.exitcode:
+            raise RuntimeError("sweep: drawing its plots failed (their process ended with exit "
+                               f"code {self.proc.exitcode}; its error is above)")
+
+    def close(self) -> None:
+        """End the process if it still runs, and close its pipe."""
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self._conn.close()
+
+
+def _paint(conn: Any) -> None:
+    """The painter's process (:class:`Painter`)."""
+    import multiprocessing
+
+    _ignore_interrupts()
+    # (imported here, while the sweep's process loads the engines)
+    import matplotlib.figure
+    import matplotlib.ticker  # noqa: F401
+
+    try:
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        pass
+    try:
+        got = conn.recv()
+    except EOFError:  # (the sweep ended before its result)
+        return
+    result, folder = got
+    folder = Path(folder)
+    ctx = multiprocessing.get_context("fork")
+    other = ctx.Process(target=_draw, args=(_plot_distributions, result,
+                                            folder / "distributions.png"), daemon=True,
+                        name="clusterspace-sweep-distributions")
+    other.start()
+    try:
+        _plot_sweep(result, folder / "sweep.png")
+        _write_parquet(result, folder)
+    finally:
+        other.join()
+    if other.exitcode:
+        raise RuntimeError(f"sweep: drawing distributions.png failed (exit code "
+                           f"{other.exitcode}; its error is above)")
 
 
 def _start_plots(result: SweepResult, plots: list[tuple[Callable[..., None], Path]]
@@ -726,26 +831,37 @@ def _draw(plot: Callable[..., None], result: SweepResult, path: Path) -> None:
     plot(result, path)
 
 
-def _write_tables(result: SweepResult, folder: Path) -> None:
-    """``runs.csv`` (and ``runs.parquet``), ``summary.json`` and ``scenario.json``."""
+def _columns(result: SweepResult) -> list[str]:
+    """The tables' columns: point, seed, the swept fields, error, then every metric."""
     head = ["point", "seed", *result.parameters, "error"]
-    metrics = sorted({k for r in result.rows for k in r} - set(head))
-    cols = head + metrics
+    return head + sorted({k for r in result.rows for k in r} - set(head))
+
+
+def _write_tables(result: SweepResult, folder: Path, parquet: bool = True) -> None:
+    """``runs.csv`` (and ``runs.parquet``, with ``parquet``), ``summary.json`` and
+    ``scenario.json``."""
+    cols = _columns(result)
     with open(folder / "runs.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for r in result.rows:
             w.writerow([_cell(r.get(c, "")) for c in cols])
+    if parquet:
+        _write_parquet(result, folder)
+    (folder / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
+    (folder / "scenario.json").write_text(result.scenario.model_dump_json(indent=2))
+
+
+def _write_parquet(result: SweepResult, folder: Path) -> None:
+    """``runs.parquet``, the rows of ``runs.csv``, where pyarrow is installed."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:
-        pass
-    else:
-        table = pa.table({c: [_cell(r.get(c)) for r in result.rows] for c in cols})
-        pq.write_table(table, folder / "runs.parquet")
-    (folder / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
-    (folder / "scenario.json").write_text(result.scenario.model_dump_json(indent=2))
+        return
+    cols = _columns(result)
+    table = pa.table({c: [_cell(r.get(c)) for r in result.rows] for c in cols})
+    pq.write_table(table, folder / "runs.parquet")
 
 
 def _cell(v: Any) -> Any:
