@@ -141,3 +141,55 @@ def test_bad_seeds_are_refused_naming_the_seed():
         simulate_batch("paper-fig6", [1, -3])
     with pytest.raises(ValueError, match="seeds: expected at least one seed"):
         simulate_batch("paper-fig6", [])
+
+
+def _same(a, b) -> bool:
+    """Equal values, NaN equal to NaN, dicts key by key in the same order."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_same, a, b))
+    if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.filterwarnings("ignore:Mean of empty slice")  # (the run with no estimate)
+@pytest.mark.parametrize(("name", "duration"), [("paper-fig7", 12.0), ("paper-fig6", 60.0)])
+def test_batch_metrics_of_a_batch_equal_each_runs_own_metrics_exactly(name, duration):
+    from clusterspace.results.metrics import compute_metrics
+    from clusterspace.scenario.schema import RegulationConfig
+
+    plan = BatchPlan.build(_point(name, duration=duration))
+    sc = plan.scenario
+    out = plan.run([0, 1, 2, 3])
+    # gaps in one run's estimate (its finite values are averaged alone), none at all in
+    # another's: rows of other counts than the rest
+    out["C_hat"][1, 40:200:3] = np.nan
+    var = sc.controlled[0]
+    out["C_hat"][2, :, plan.cluster.index(var)] = np.nan
+    stepped = isinstance(sc.desired, RegulationConfig) and bool(sc.desired.steps)
+    window = (sc.scoring.start, float(plan.args["t_tick"][-1]))
+    bands = {v: 0.5 for v in sc.controlled[:1]}  # (one given band, the others' default)
+    got = plan.metrics(out, window, stepped, bands)
+    for b, rec in enumerate(plan.recordings(out)):
+        own = compute_metrics(rec, plan.cluster, sc.controlled, window, stepped=stepped,
+                              settle_band=bands)
+        assert _same(got[b], own), b
+    assert got[2]["variables"][var]["mse_estimated"] is None
+    assert got[0]["variables"] != got[1]["variables"]
+    if stepped:
+        assert any("settling_time" in v for v in got[0]["variables"].values())
+    # a run to redo has no metrics here; the others are the same
+    out["status"][3] = 2
+    again = plan.metrics(out, window, stepped, bands)
+    assert again[3] is None and all(_same(again[b], got[b]) for b in range(3))
+
+
+def test_loading_the_batch_loop_gives_the_runs_own_machine_code():
+    plan = BatchPlan.build(_point("paper-fig7", duration=8.0))
+    plan.load()
+    loaded = list(plan.kernel.overloads)
+    assert len(loaded) == 1
+    plan.run([0, 1])
+    assert list(plan.kernel.overloads) == loaded  # (no second signature compiled)

@@ -150,6 +150,45 @@ def test_forked_and_spawned_workers_give_the_same_rows(monkeypatch):
     assert run_sweep("paper-fig7", [0], sets, workers=1).start_method == ""
 
 
+def test_chunks_cover_every_run_once_and_shrink_towards_the_end():
+    from clusterspace.sim.sweep import _tasks
+
+    pts = sweep_points("paper-fig7", {"duration": [6.0, 8.0]})
+    seeds = list(range(7, 307))
+    tasks = _tasks(pts, seeds, 2, 50)
+    assert [(p.index, s) for p, c in tasks for s in c] == [(p.index, s) for p in pts
+                                                           for s in seeds]
+    sizes = [len(c) for _, c in tasks]
+    assert max(sizes) == 50 and sizes[-1] <= 4 and sizes[-8:] == sorted(sizes[-8:], reverse=True)
+    # a small sweep: one run a chunk, every worker busy
+    assert [len(c) for _, c in _tasks(pts[:1], [0, 1, 2], 2, 50)] == [1, 1, 1]
+
+
+def test_a_painter_started_before_the_runs_writes_the_same_folder(tmp_path):
+    from plot_checks import assert_real_picture
+
+    # (in a fresh process of one thread: the painter is forked from it)
+    script = ("import sys; from clusterspace.sim.sweep import Painter, run_sweep, write_sweep; "
+              "p = Painter.start(); assert p is not None; "
+              "r = run_sweep('paper-fig7', [0, 1], {'duration': [6.0], "
+              "'controller.kp.beta': [0.25, 0.75]}, workers=1); "
+              f"write_sweep(r, {str(tmp_path / 'painted')!r}, painter=p); "
+              f"write_sweep(r, {str(tmp_path / 'here')!r})")
+    (tmp_path / "painted").mkdir()
+    (tmp_path / "here").mkdir()
+    done = subprocess.run([sys.executable, "-c", script], env=_env(), capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    a, b = tmp_path / "painted", tmp_path / "here"
+    assert {p.name for p in a.iterdir()} == {p.name for p in b.iterdir()}
+    for name in ("runs.csv", "summary.json", "scenario.json"):
+        assert (a / name).read_text() == (b / name).read_text(), name
+    import pyarrow.parquet as pq
+    assert pq.read_table(a / "runs.parquet").equals(pq.read_table(b / "runs.parquet"))
+    for name in ("sweep.png", "distributions.png"):
+        assert_real_picture(a / name)
+
+
 def test_a_failed_run_is_recorded_and_the_sweep_goes_on(monkeypatch, tmp_path):
     import clusterspace.sim.runner as runner
 

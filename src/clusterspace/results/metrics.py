@@ -163,16 +163,18 @@ def batch_metrics(
     """
     settle_band = settle_band or {}
     B = len(C_true)
-    in_win = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    in_win: slice | np.ndarray = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    ticks = np.flatnonzero(in_win)
+    if ticks.size and ticks[-1] - ticks[0] + 1 == ticks.size:  # (as a slice: no copies)
+        in_win = slice(int(ticks[0]), int(ticks[-1]) + 1)
     outs: list[dict[str, Any]] = [{"variables": {}} for _ in range(B)]
     for name in controlled:
         j = cluster.index(name)
         ang = bool(cluster.angle_mask[j])
         e_true = _err(C_true[:, :, j], C_des[:, j], ang)
-        e_hat = _err(C_hat[:, :, j], C_des[:, j], ang)
         cols: dict[str, list[Any]] = {
             "mse_true": _mse(e_true[:, in_win]),
-            "mse_estimated": _mse(e_hat[:, in_win]),
+            "mse_estimated": _mse(_err(C_hat[:, in_win, j], C_des[in_win, j], ang)),
             "final_error": _final(e_true),
         }
         steps = step_changes(C_des, t, j, ang) if stepped else []
@@ -197,8 +199,8 @@ def batch_metrics(
             extra = dict(step_time=float(t[k0]), settle_band=band)
             cols["settling_time"] = settle
             cols["steady_state_error"] = np.nanmean(et[:, -q:], axis=1).tolist()
-            cols["steady_state_error_estimated"] = np.nanmean(e_hat[:, k0:][:, -q:],
-                                                              axis=1).tolist()
+            e_hat = _err(C_hat[:, k0:, j], C_des[k0:, j], ang)
+            cols["steady_state_error_estimated"] = np.nanmean(e_hat[:, -q:], axis=1).tolist()
         unit = "rad" if ang else "m"
         order = ("mse_true", "mse_estimated", "final_error", "step_time", "settle_band",
                  "settling_time", "steady_state_error", "steady_state_error_estimated")

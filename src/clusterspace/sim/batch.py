@@ -348,12 +348,16 @@ class BatchPlan:
             R = out["R_true"]
             B, T = R.shape[:2]
             done = np.flatnonzero(out["status"] == _DONE)
-            C = np.full((B, T, self.cluster.size), np.nan)
             # one call over all the finished runs' ticks (row by row the same numbers as one
-            # run's call)
-            c = _true_cluster(R[done].reshape(done.size * T, R.shape[2]), self.cluster)
-            C[done] = c.reshape(done.size, T, c.shape[1])
-            out["C_true"] = C
+            # run's call); no copies when every run finished
+            every = done.size == B
+            c = _true_cluster((R if every else R[done]).reshape(done.size * T, R.shape[2]),
+                              self.cluster).reshape(done.size, T, -1)
+            if not every:
+                C = np.full((B, T, c.shape[2]), np.nan)
+                C[done] = c
+                c = C
+            out["C_true"] = c
         return out["C_true"]
 
     def compute_time(self, out: dict[str, Any]) -> NDArray:
@@ -395,9 +399,10 @@ class BatchPlan:
         res: list[dict[str, Any] | None] = [None] * len(out["status"])
         if not done.size:
             return res
+        rows = slice(None) if done.size == len(res) else done  # (all: views, no copies)
         got = batch_metrics(
-            self.args["t_tick"], self.true_cluster(out)[done], out["C_hat"][done],
-            self.args["C_des"], out["dR"][done], out["reason"][done] != _OK,
+            self.args["t_tick"], self.true_cluster(out)[rows], out["C_hat"][rows],
+            self.args["C_des"], out["dR"][rows], out["reason"][rows] != _OK,
             self.compute_time(out), self.cluster, self.scenario.controlled, window,
             stepped=stepped, settle_band=settle_band)
         for b, m in zip(done.tolist(), got, strict=True):

@@ -228,6 +228,8 @@ ENGINES = ("auto", "batched", "per-run", "ray")
 
 #: Batched plans built in this process, by scenario JSON (a worker builds each point's once).
 _PLANS: dict[str, Any] = {}
+#: Grid points' scenarios parsed in this process, by scenario JSON.
+_SCENARIOS: dict[str, Scenario] = {}
 
 
 def _plan(scenario_json: str, sc: Scenario) -> tuple[Any, str]:
@@ -248,7 +250,9 @@ def _run_chunk(scenario_json: str, point: int, seeds: Sequence[int], engine: str
     engine that ran them (``"batched"``, or ``"per-run"`` with why, after a colon)."""
     from clusterspace.sim.runner import simulate
 
-    sc = parse_scenario(json.loads(scenario_json), "<sweep>")
+    sc = _SCENARIOS.get(scenario_json)
+    if sc is None:  # (validated once a process, not once a chunk)
+        sc = _SCENARIOS[scenario_json] = parse_scenario(json.loads(scenario_json), "<sweep>")
     used = "per-run"
     if engine in ("auto", "batched"):
         plan, why = _plan(scenario_json, sc)
@@ -358,8 +362,23 @@ def _seed_text(seeds: list[int]) -> str | list[int]:
     return seeds
 
 
-def _chunks(seeds: list[int], size: int) -> list[list[int]]:
-    return [seeds[i:i + size] for i in range(0, len(seeds), size)]
+def _tasks(points: list[SweepPoint], seeds: list[int], workers: int, most: int
+           ) -> list[tuple[SweepPoint, list[int]]]:
+    """The sweep's chunks of runs, ``(point, seeds)`` in order: each a quarter of the runs
+    left per worker, at most ``most`` and at least a few, so that they shrink towards the
+    end and the workers finish together (the last chunks a few runs, not one worker's last
+    ``most`` runs while the others wait)."""
+    left = len(points) * len(seeds)
+    least = min(4, math.ceil(left / (4 * workers)))  # (a few runs: a chunk's own cost)
+    tasks = []
+    for p in points:
+        i = 0
+        while i < len(seeds):
+            size = max(least, min(most, math.ceil(left / (4 * workers))))
+            tasks.append((p, seeds[i:i + size]))
+            i += size
+            left -= len(tasks[-1][1])
+    return tasks
 
 
 def run_sweep(
@@ -458,8 +477,7 @@ def _sweep(sc: Scenario, points: list[SweepPoint], seeds: list[int], n_runs: int
     if workers < 1:
         raise ValueError(f"workers: expected at least 1, got {workers}")
     # (a batched chunk of 50 paper-fig7 runs takes about a second: the bar still moves)
-    size = max(1, min(25 if engine == "per-run" else 50, math.ceil(n_runs / (4 * workers))))
-    tasks = [(p, chunk) for p in points for chunk in _chunks(seeds, size)]
+    tasks = _tasks(points, seeds, workers, 25 if engine == "per-run" else 50)
     workers = min(workers, len(tasks))
     result = SweepResult(sc, points, seeds, workers=workers, ray_address=ray_address or "")
     t0 = time.perf_counter()
@@ -890,11 +908,14 @@ def _label(path: str) -> str:
     return " + ".join(fields)
 
 
-def _plain_log_labels(axis: Any) -> None:
+def _plain_log_labels(axis: Any, values: np.ndarray) -> None:
     """A log axis labelled in plain numbers (``0.02``, ``1e-05``) rather than matplotlib's
     default ``10^k`` mathtext: the same ticks, without the mathtext parser, which took most
-    of the time of writing a sweep's plots (seconds per plot)."""
-    from matplotlib.ticker import LogFormatter
+    of the time of writing a sweep's plots (seconds per plot). Over ``values`` spanning a
+    decade or more, minor ticks at 2 and 5 times each power of ten only, not at every digit:
+    each tick is its own line and text, and they were most of the time of drawing a plot of
+    many runs."""
+    from matplotlib.ticker import LogFormatter, LogLocator
 
     class PlainLog(LogFormatter):  # LogFormatter's choice of ticks to label, written %.3g
         def __call__(self, x: float, pos: int | None = None) -> str:
@@ -902,6 +923,9 @@ def _plain_log_labels(axis: Any) -> None:
 
     axis.set_major_formatter(PlainLog(labelOnlyBase=False))
     axis.set_minor_formatter(PlainLog(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
+    v = values[np.isfinite(values) & (values > 0)]
+    if v.size and v.max() >= 10 * v.min():
+        axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
 
 
 def _margins(fig: Any) -> None:
@@ -958,10 +982,10 @@ def _plot_sweep(result: SweepResult, path: Path) -> None:
                 xv = x[np.isfinite(x)]
                 if xv.size and xv.min() > 0 and xv.max() / xv.min() >= 10:
                     ax.set_xscale("log")  # (values spread over decades, as gains and noises)
-                    _plain_log_labels(ax.xaxis)
+                    _plain_log_labels(ax.xaxis, xv)
             if np.nanmin(y, initial=np.inf) > 0:
                 ax.set_yscale("log")
-                _plain_log_labels(ax.yaxis)
+                _plain_log_labels(ax.yaxis, y)
             ax.set_xlabel(_label(p))
             ax.set_ylabel(f"{v} MSE true")
             ax.grid(alpha=0.3)
