@@ -17,7 +17,8 @@ Usage::
 
 ``--profile`` also prints where a batched tick's time goes: the batch loop's CPU time per
 tick against the kernels it calls, each timed alone in a compiled loop, and the Python per
-run around it (random streams, recordings, metrics).
+run around it (random streams, KIN of the true poses, the batch's metrics, and all of
+``simulate_batch`` but the loop).
 
 On a machine shared with other work both wall times stretch; the CPU-time ratio (this
 process's CPU time per baseline run against the command's, its workers included) is the
@@ -161,7 +162,8 @@ def main() -> None:
 
 def profile(scenario: str, runs: int = 100) -> dict:
     """Where a batched run's time goes: the batch loop per tick against its parts' kernels
-    timed alone in compiled loops, and the Python around it (streams, recordings, metrics).
+    timed alone in compiled loops, and the Python around it (streams, KIN of the true poses,
+    the batch's metrics, all of ``simulate_batch`` but the loop).
     CPU seconds of this process; the parts are timed at one configuration of the run."""
     import math as m
 
@@ -174,6 +176,7 @@ def profile(scenario: str, runs: int = 100) -> dict:
     from clusterspace.results.run import score
     from clusterspace.sim import build_session
     from clusterspace.sim.batch import BatchPlan
+    from clusterspace.sim.runner import _batch_scores, simulate_batch
 
     def cpu(fn, reps: int = 1) -> float:
         c = time.process_time()
@@ -187,11 +190,13 @@ def profile(scenario: str, runs: int = 100) -> dict:
     streams = cpu(lambda: plan.streams(seeds), runs)
     box = {}
     loop = cpu(lambda: box.update(out=plan.run(seeds)), runs) - streams
-    recs = []
-    rec_s = cpu(lambda: recs.extend(plan.recordings(box["out"])), runs)
+    out = box["out"]
+    kin_s = cpu(lambda: plan.true_cluster(out), runs)
     ns = type("S", (), {"cluster": plan.cluster})
     sc = plan.scenario
-    score_s = cpu(lambda: [score(sc, r, ns) for r in recs], runs)
+    first = score(sc, plan.recording(out, 0), ns)[1]
+    metrics_s = cpu(lambda: _batch_scores(plan, out, first), runs)
+    chunk_s = cpu(lambda: simulate_batch(sc, seeds, plan=plan), runs)
     # the parts alone, at the session's state after 30 ticks
     s = build_session(scenario)
     for _ in range(30):
@@ -253,8 +258,9 @@ def profile(scenario: str, runs: int = 100) -> dict:
         parts[name] = cpu(lambda fn=fn, a=a: fn(reps, *a), reps)
     s.close()
     return {"per_tick_batch_loop_s": loop / T, "parts_per_tick_s": parts,
-            "per_run_python_s": {"random streams": streams, "recordings": rec_s,
-                                 "metrics (score)": score_s}}
+            "per_run_python_s": {"random streams": streams, "true poses' KIN": kin_s,
+                                 "metrics (batch)": metrics_s,
+                                 "the whole batch less the loop": chunk_s - loop}}
 
 
 def _robots(sc) -> int:
