@@ -746,8 +746,8 @@ class Painter:
         ctx = multiprocessing.get_context("fork")
         self._conn, theirs = ctx.Pipe()
         # (not a daemon: a daemon may not start the process of its second plot; ended by
-        # close, or by the end of its pipe when this process dies)
-        self.proc = ctx.Process(target=_paint, args=(theirs,), daemon=False,
+        # close, or on its own when this process dies)
+        self.proc = ctx.Process(target=_paint, args=(theirs, os.getpid()), daemon=False,
                                 name="clusterspace-sweep-plots")
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # (as the workers: see there)
         try:
@@ -785,8 +785,8 @@ class Painter:
         self._conn.close()
 
 
-def _paint(conn: Any) -> None:
-    """The painter's process (:class:`Painter`)."""
+def _paint(conn: Any, parent: int) -> None:
+    """The painter's process (:class:`Painter`) of the sweep's process ``parent``."""
     import multiprocessing
 
     _ignore_interrupts()
@@ -799,6 +799,9 @@ def _paint(conn: Any) -> None:
     except ImportError:
         pass
     try:
+        while not conn.poll(0.5):
+            if os.getppid() != parent:  # (the sweep's process died: no result will come)
+                return
         got = conn.recv()
     except EOFError:  # (the sweep ended before its result)
         return
