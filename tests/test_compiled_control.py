@@ -31,9 +31,10 @@ from clusterspace.control.controller import (
 GENERATED = ["line2", "line3", "triangle3", "triangle3_skew", "cross4"]
 
 
-def random_fusable_controller(rng: np.random.Generator, cl, backend: str) -> ClusterController:
-    """A controller without extra terms (so the fused tick applies on numba) reaching every
-    branch of the law."""
+def random_fusable_controller(rng: np.random.Generator, cl, backend: str,
+                              inverse: str = "exact") -> ClusterController:
+    """A controller without extra terms (so the fused tick applies on numba for the exact
+    inverse) reaching every branch of the law."""
     names = cl.cluster_vars
 
     def pick() -> dict[str, float]:
@@ -57,7 +58,7 @@ def random_fusable_controller(rng: np.random.Generator, cl, backend: str) -> Clu
         condition_limit=float(rng.choice([1e3, 20.0, 5.0])),
         jacobian_every=int(rng.choice([1, 1, 3])),
         uncontrolled=[nm for nm in names if rng.random() < 0.2 and nm not in kp],
-        backend=backend,
+        inverse=inverse, backend=backend,
     )
 
 
@@ -291,6 +292,56 @@ def test_extra_terms_other_strategies_and_planar_take_the_step_by_step_path():
     dR, state, info = ctrl.step(ctrl.initial_state(), C, C + 0.5, None, 0.1)
     assert np.isfinite(dR).all() and math.isfinite(info.condition)
     assert not isinstance(state.inverse_jacobian, np.ndarray)  # the O(n) operator, no matrix
+
+
+@pytest.mark.parametrize(("name", "inverse"), [("planar", "exact"), ("planar", "dls"),
+                                             ("triangle3", "dls"), ("line3", "dls")])
+def test_step_by_step_compiled_tick_equals_the_numpy_controller_bit_for_bit(name, inverse):
+    """A tick that is not one compiled call (a planar cluster's operator J^-1, another
+    strategy) runs the compiled ``_into`` law kernels step by step: whole ticks equal the
+    numpy controller's bit for bit, with random gains, limits, dual rate, NaN and inf inputs;
+    states and infos handed out earlier stay unchanged."""
+    rng = np.random.default_rng(sum(map(ord, name + inverse)))
+    cl = cs.cluster(name, n=7) if name == "planar" else cs.cluster(name)
+    N = cl.size
+    seen = dict.fromkeys(REASONS, 0) | {"saturated": 0, "held": 0}
+    for _ in range(20):
+        seed = int(rng.integers(1 << 30))
+        a = random_fusable_controller(np.random.default_rng(seed), cl, "numba", inverse)
+        b = random_fusable_controller(np.random.default_rng(seed), cl, "numpy", inverse)
+        assert not a.fused and a._into and not b._into
+        sa, sb = a.initial_state(), b.initial_state()
+        C = cl.forward(random_robots(rng, cl))
+        kept = []
+        for _ in range(8):
+            C_hat = C + rng.normal(0, 0.05, N) * (rng.random() < 0.7)
+            C_des = C + rng.normal(0, 2.0, N)
+            dC = rng.normal(0, 0.5, N) if rng.random() < 0.8 else None
+            if rng.random() < 0.05:
+                C_hat[int(rng.integers(N))] = np.nan
+            if rng.random() < 0.03:
+                C_des[int(rng.integers(N))] = -np.inf
+            if dC is not None and rng.random() < 0.05:
+                dC[1] = np.inf
+            dt = float(rng.uniform(0.01, 0.2))
+            held = sa.inverse_jacobian
+            (dRa, sa, ia), (dRb, sb, ib) = a.step(sa, C_hat, C_des, dC, dt), b.step(
+                sb, C_hat, C_des, dC, dt)
+            assert (ia.reason, ia.saturated, ia.guard_active, ia.scale, ia.condition) == (
+                ib.reason, ib.saturated, ib.guard_active, ib.scale, ib.condition)
+            for x, y in ((dRa, dRb), (ia.dC_cmd, ib.dC_cmd), (ia.error, ib.error),
+                         (sa.integral, sb.integral), (sa.de_filtered, sb.de_filtered)):
+                np.testing.assert_array_equal(x, y)
+            assert sa.tick == sb.tick and (sa.e_prev is None) == (sb.e_prev is None)
+            kept.append([x.copy() for x in (dRa, ia.dC_cmd, sa.integral, sa.de_filtered)])
+            kept[-1].append((dRa, ia.dC_cmd, sa.integral, sa.de_filtered))
+            seen["held"] += held is not None and sa.inverse_jacobian is held
+            seen[ia.reason] += 1
+            seen["saturated"] += ia.saturated
+        for *copies, arrays in kept:
+            for x, y in zip(copies, arrays, strict=True):
+                np.testing.assert_array_equal(x, y)
+    assert all(v > 0 for k, v in seen.items() if k not in ("singular", "ill-conditioned")), seen
 
 
 def test_a_user_defined_cluster_gets_the_fused_tick():

@@ -1482,6 +1482,9 @@ class ClusterController:
         self._zero_dR = np.zeros(cluster.size)
         # a redundant cluster's setpoints go onto its consistent shapes before the law
         self._project = getattr(cluster, "project_setpoint", None)
+        # without extra terms, a tick that is not one compiled call runs the compiled _into
+        # law kernels step by step (_step_into)
+        self._into = self.backend == "numba" and not terms and self._tick is None
         if self.backend == "numba":
             self._warm_up()
 
@@ -1499,6 +1502,16 @@ class ClusterController:
         k.singularity_guard(u, True, 1.0, 1.0)
         k.robot_limits_and_windup(self.law, np.zeros(self.cluster.size), u, u, e, z, i_next,
                                   self._layout, 1.0, 1.0, 1.0, False, False)
+        if self._into:
+            C = np.ones(self._shape[0])
+            rows = np.empty((6, C.size))
+            z = self._zeros_in
+            k.cluster_law_into(self.law, C, C, z, z, z, z, 0.1, 0.0, True, *rows[:4])
+            k.cluster_rate_limit_into(self.law, rows[1], rows[4])
+            dR = np.zeros(self.cluster.size)
+            k.singularity_guard_into(dR, True, 1.0, 1.0)
+            k.robot_limits_and_windup_into(self.law, dR, rows[4], rows[1], rows[0], z, rows[3],
+                                           self._layout, 1.0, 1.0, 1.0, False, False, rows[5])
         if self._tick is not None:
             state = self.initial_state()
             C = np.ones(self.cluster.size)
@@ -1571,6 +1584,10 @@ class ClusterController:
                 and 0 < dt < math.inf):
             # the servo loop's case: (N,) float64 arrays in, everything else in one call
             return self._step_fused(state, C_hat, C_des, dC_des, dt)
+        if self._into:
+            into = self._step_into(state, C_hat, C_des, dC_des, dt)
+            if into is not None:
+                return into
         k = self._kernels
         # 1. input check (a controller that loses its inputs commands zero velocity)
         C_hat, C_des = self._check(C_hat, "C_hat"), self._check(C_des, "C_des")
@@ -1680,6 +1697,91 @@ class ClusterController:
         info.__dict__.update(dC_cmd=row(1), error=e, condition=kappa, saturated=saturated,
                              guard_active=guard, scale=scale, reason=REASONS[reason])
         self._last_fused = new
+        return dR, new, info
+
+    def _step_into(
+        self,
+        state: ControllerState,
+        C_hat: Any,
+        C_des: Any,
+        dC_des: Any,
+        dt: float,
+    ) -> tuple[NDArray[np.float64], ControllerState, StepInfo] | None:
+        """:meth:`step` without extra terms on the compiled ``_into`` law kernels (a large
+        cluster's tick, where J^-1 is an operator): the steps of the reference path in its
+        order, each writing into rows of one array made per tick instead of the dozen arrays
+        the reference kernels make (the same operations on each element, so the same values).
+
+        None where the inputs are not the servo loop's (``(N,)`` float64 contiguous writable
+        arrays, a positive finite ``dt``): the reference path then checks and runs them.
+        """
+        shape = self._shape
+        e_prev, de_prev, integral = state.e_prev, state.de_filtered, state.integral
+        has_prev = e_prev is not None
+        if not has_prev:
+            e_prev = self._zeros_in
+        if dC_des is None:
+            dC_des = self._zeros_in
+        for a in (C_hat, C_des, dC_des, e_prev, de_prev, integral):
+            # numba compiles one specialisation per layout and writability: only the one type
+            # here (anything else takes the reference path, which converts it)
+            if not (type(a) is np.ndarray and a.shape == shape and (a.dtype is _F64 or _f64(a))
+                    and a.flags.c_contiguous and a.flags.writeable):
+                return None
+        if not (0 < dt < math.inf):
+            return None
+        k = self._kernels
+        if self._project is not None:
+            C_des, dC_des = (np.ascontiguousarray(a, dtype=float)
+                             for a in self._project(C_des, dC_des))
+            if not (C_des.flags.writeable and dC_des.flags.writeable):
+                C_des, dC_des = C_des.copy(), dC_des.copy()
+        tick = state.tick + 1
+        # NaN or inf makes the sum non-finite (a finite sum that overflows is checked in full)
+        if not math.isfinite(dC_des.sum()) and not np.isfinite(dC_des).all():
+            dC_des = self._zeros_in
+        N = shape[0]
+        # rows: e, u, de_filtered, integral, the rate-limited u, dC_cmd (made fresh each tick:
+        # the states and infos handed out earlier never change)
+        rows = np.empty((6, N))
+        e, u, de_f, i_next, u_sat, dC_cmd = rows
+        # 1-3. input check, wrapped error, PID law with feed-forward
+        if not k.cluster_law_into(self.law, C_hat, C_des, dC_des, e_prev, de_prev, integral,
+                                  dt, self.gains.d_filter_s, has_prev, e, u, de_f, i_next):
+            return self._no_input(state, tick)
+        # 5. cluster-rate saturation
+        saturated = False
+        if self._rate_limited:
+            saturated = k.cluster_rate_limit_into(self.law, u, u_sat)
+        else:
+            u_sat = u
+        # 6. J^-1 through the inverse strategy, held for jacobian_every ticks (dual rate)
+        Ji, kappa = state.inverse_jacobian, state.condition
+        if Ji is None or (tick - 1) % self.jacobian_every == 0:
+            Ji, kappa = self.inverse.evaluate(self.cluster, C_hat)
+        # 7. singularity guard, in place on a copy of J^-1 u (an operator may hand out a
+        # buffer of its own)
+        dR = np.empty(self.cluster.size)
+        usable = False
+        if Ji is not None:
+            try:
+                dR[:] = Ji @ u_sat
+                usable = True
+            except SingularConfigurationError:
+                pass
+        limit = math.inf if getattr(self.inverse, "bounded", False) else self.condition_limit
+        guard, reason, scale = k.singularity_guard_into(dR, usable, float(kappa), limit)
+        # 9-10. robot speed and turn-rate limits (one factor), anti-windup
+        scale, saturated, finite = k.robot_limits_and_windup_into(
+            self.law, dR, u_sat, u, e, integral, i_next, self._layout, self._speed,
+            self._turn_rate, scale, saturated, guard, dC_cmd)
+        if not finite:  # never NaN or inf (overflow in J^-1 u)
+            guard = True
+            if reason == OK:
+                reason = SINGULAR
+        new = _frozen(ControllerState, _STATE_FIELDS, tick, i_next, e, de_f, Ji, kappa)
+        info = _frozen(StepInfo, _INFO_FIELDS, dC_cmd, e, kappa, saturated, guard, scale,
+                       REASONS[reason])
         return dR, new, info
 
     def _no_input(self, state: ControllerState, tick: int) -> tuple:
