@@ -96,3 +96,27 @@ def test_backend_choice(jit_on, jit_off):
     assert Rollout(robot, 0.005, 4).backend == "numpy"
     with pytest.raises(ValueError, match="numba"):
         Rollout(robot, 0.005, 4, backend="numba")
+
+
+def test_holonomic_kernel_gives_the_same_bits_over_many_steps_as_one_step_at_a_time(jit_on):
+    """The compiled holonomic rollout keeps the mid-step heading's cosine and sine while the
+    heading holds: robots that do not turn (a zero or a -0.0 heading among them) and robots
+    that do, over 12 steps in one call, end bit for bit where 12 one-step calls (each
+    evaluating its trigonometry afresh) take them."""
+    robot = HolonomicRobot(6, tau=0.2, max_speed=1.0, max_turn_rate=1.0, max_accel=0.8,
+                           max_step=0.005)
+    pose = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, -0.0], [3.0, -1.0, 2.5], [-2.0, 1.0, -3.0],
+                     [0.5, 0.5, 1.0], [4.0, 4.0, -1.2]])
+    state = robot.initial_state(pose)
+    cmd = np.array([[0.5, 0.2, 0.0], [0.3, -0.4, 0.0], [0.8, 0.1, 0.0], [-0.6, 0.6, 0.7],
+                    [0.2, 0.9, -0.4], [0.0, 0.0, 0.0]])
+    many = Rollout(robot, 0.005, 12, backend="numba")
+    one = Rollout(robot, 0.005, 1, backend="numba")
+    poses, vels, final = many(state, cmd)
+    s = state
+    for j in range(12):
+        p, v, s = one(s, cmd)
+        assert np.array_equal(p[0], poses[j]) and np.array_equal(v[0], vels[j])
+    assert np.array_equal(s.pose, final.pose) and np.array_equal(s.velocity, final.velocity)
+    assert (final.pose[[0, 1, 2, 5], 2] == pose[[0, 1, 2, 5], 2]).all()  # headings held
+    assert (final.pose[[3, 4], 2] != pose[[3, 4], 2]).all()  # and turned

@@ -328,6 +328,10 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
         cw = min(max(cw, -w_max), w_max)
         x, y, th = pose0[i, 0], pose0[i, 1], pose0[i, 2]
         vx, vy, w = vel0[i, 0], vel0[i, 1], vel0[i, 2]
+        # the mid-step heading's cosine and sine, kept while the heading holds (a robot that
+        # does not turn: the trigonometry was most of the step's time); NaN never equals
+        thm_last = math.nan
+        c = s = 0.0
         for j in range(k):
             dx, dy, dw = (cx - vx) * g, (cy - vy) * g, (cw - w) * g
             if not dx * dx + dy * dy < a2:
@@ -343,7 +347,11 @@ def _holonomic_kernel(pose0, vel0, cmd, out, h, k, g, a, v_max, w_max):
                     vy *= v_max / sp
             w = min(max(w, -w_max), w_max)
             thm = th + 0.5 * h * w
-            c, s = math.cos(thm), math.sin(thm)
+            if thm != thm_last:
+                c, s = math.cos(thm), math.sin(thm)
+                thm_last = thm
+            elif thm == 0.0:
+                s = thm  # 0.0 == -0.0: sin keeps the sign of a zero (cos is 1 for both)
             x += h * (c * vx - s * vy)
             y += h * (s * vx + c * vy)
             th = wrap_angle_float(th + h * w)
