@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from clusterspace.models import FusedEstimator, RawEstimator
+from clusterspace.models.estimators import _THM
 from clusterspace.models.sensors import (
     CompassReading,
     GPSFix,
@@ -108,6 +109,34 @@ def test_fused_kernels_equal_the_numpy_reference(n, settings):
             ref.command(t, cmd)
             _same(fast._S[:, :23], ref._S[:, :23])
     assert ref.ready and len(faults) > 2  # several verdicts, not one
+
+
+def test_fused_kernels_kept_heading_trigonometry_gives_the_same_bits():
+    """The compiled filter keeps each robot's last mid-step heading with its cosine and sine
+    (a robot that does not turn predicts along one heading): update by update it gives the
+    same bits as a filter whose kept values are cleared before every call (each prediction
+    evaluating its trigonometry afresh); robots that turn and robots at a zero heading
+    included."""
+    n = 12
+    kept = FusedEstimator(n, backend="numba")
+    fresh = FusedEstimator(n, backend="numba")
+    hits = 0
+    for k, (t, items, cmd) in enumerate(_stream(n, 120, seed=9, kinds=(GPSFix, CompassReading))):
+        if k == 40:  # headings exactly zero (and -0.0) from here for robots 0 and 1
+            items = [*items, CompassReading(0, t, 0.0), CompassReading(1, t, -0.0)]
+        before = kept._S[:, _THM].copy()
+        fresh._S[:, _THM] = np.nan
+        a, b = kept.update(t, items), fresh.update(t, items)
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(kept._S[:, :_THM], fresh._S[:, :_THM])
+        hits += int((kept._S[:, _THM] == before).sum())
+        if cmd is not None:
+            cmd[: n // 2, 2] = 0.0  # half the robots do not turn
+            fresh._S[:, _THM] = np.nan
+            kept.command(t, cmd)
+            fresh.command(t, cmd)
+            np.testing.assert_array_equal(kept._S[:, :_THM], fresh._S[:, :_THM])
+    assert hits > 100  # the kept values were used
 
 
 def test_fused_kernels_history_grows_for_fast_updates():

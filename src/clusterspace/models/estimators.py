@@ -526,6 +526,7 @@ class FusedEstimator:
         F = np.zeros((n, _NF), dtype=bool)
         S[:, [_T, _TFIX, _UT, _TPOS, _TYAW, _PRUNE]] = -math.inf
         S[:, [_REJ_POS, _REJ_YAW]] = math.inf  # no run of gated measurements
+        S[:, _THM] = math.nan  # no heading's cosine and sine kept
         self._bind_state(S, F)
         self._all = np.arange(n)
         # The compiled path's history: a ring of (t, x, y, yaw) records per robot (its oldest
@@ -548,7 +549,7 @@ class FusedEstimator:
         self._seen_all = False
 
     def _bind_state(self, S: NDArray[np.float64], F: NDArray[np.bool_]) -> None:
-        """Make ``S`` (n, 27) and ``F`` (n, 5) the packed state and flags (what the compiled
+        """Make ``S`` (n, 30) and ``F`` (n, 5) the packed state and flags (what the compiled
         kernels take), with the named column views the reference methods and :meth:`fault`
         read. The batched simulator binds each run's rows here to judge its state."""
         self._S, self._F = S, F
@@ -1064,7 +1065,9 @@ _X, _PC, _T, _TFIX, _U, _UT, _UCMD, _TPOS, _TYAW, _PEND_YAW, _PEND_T, _PRUNE = (
     0, 3, 9, 10, 11, 14, 15, 18, 19, 20, 21, 22)
 _HEAD, _COUNT = 23, 24  # the robot's history ring: its oldest slot, its number of records
 _REJ_POS, _REJ_YAW = 25, 26  # first stamp of the current run of gated fixes, headings (or inf)
-_NS = 27
+# the last prediction's mid-step heading (NaN: none) and its cosine and sine, kept for the next
+_THM, _COS, _SIN = 27, 28, 29
+_NS = 30
 _HAS_X, _HAS_YAW, _HAS_POS, _HAS_CMD, _HAS_PEND = 0, 1, 2, 3, 4
 _NF = 5
 # measurement kinds as codes; value widths (those of the batches' packed form)
@@ -1094,7 +1097,16 @@ def _fused_predict(S, F, i, t, prm):
     known = odo or F[i, _HAS_CMD]
     th = S[i, _X + 2]
     thm = th + 0.5 * w * h
-    c, s = math.cos(thm), math.sin(thm)
+    # a robot that does not turn predicts along one heading until a correction moves it: its
+    # cosine and sine are kept (the same values; NaN never equals)
+    if thm != S[i, _THM]:
+        c, s = math.cos(thm), math.sin(thm)
+        S[i, _THM] = thm
+        S[i, _COS] = c
+        S[i, _SIN] = s
+    else:
+        c = S[i, _COS]
+        s = thm if thm == 0.0 else S[i, _SIN]  # (0.0 == -0.0: sin keeps a zero's sign)
     dx = (v * c - vy * s) * h
     dy = (v * s + vy * c) * h
     a, b = -dy, dx
