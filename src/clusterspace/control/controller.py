@@ -1485,6 +1485,7 @@ class ClusterController:
         # without extra terms, a tick that is not one compiled call runs the compiled _into
         # law kernels step by step (_step_into)
         self._into = self.backend == "numba" and not terms and self._tick is None
+        self._work = np.empty((2, N))  # its raw and rate-limited command (work rows)
         if self.backend == "numba":
             self._warm_up()
 
@@ -1709,8 +1710,9 @@ class ClusterController:
     ) -> tuple[NDArray[np.float64], ControllerState, StepInfo] | None:
         """:meth:`step` without extra terms on the compiled ``_into`` law kernels (a large
         cluster's tick, where J^-1 is an operator): the steps of the reference path in its
-        order, each writing into rows of one array made per tick instead of the dozen arrays
-        the reference kernels make (the same operations on each element, so the same values).
+        order, each writing into rows of one array made per tick (and two work rows of the
+        controller's) instead of the dozen arrays the reference kernels make (the same
+        operations on each element, so the same values).
 
         None where the inputs are not the servo loop's (``(N,)`` float64 contiguous writable
         arrays, a positive finite ``dt``): the reference path then checks and runs them.
@@ -1740,11 +1742,11 @@ class ClusterController:
         # NaN or inf makes the sum non-finite (a finite sum that overflows is checked in full)
         if not math.isfinite(dC_des.sum()) and not np.isfinite(dC_des).all():
             dC_des = self._zeros_in
-        N = shape[0]
-        # rows: e, u, de_filtered, integral, the rate-limited u, dC_cmd (made fresh each tick:
-        # the states and infos handed out earlier never change)
-        rows = np.empty((6, N))
-        e, u, de_f, i_next, u_sat, dC_cmd = rows
+        # rows: e, de_filtered, integral, dC_cmd (made fresh each tick: the states and infos
+        # handed out earlier never change); the raw and the rate-limited command, handed out
+        # to no one, in the controller's own work rows
+        e, de_f, i_next, dC_cmd = np.empty((4, shape[0]))
+        u, u_sat = self._work
         # 1-3. input check, wrapped error, PID law with feed-forward
         if not k.cluster_law_into(self.law, C_hat, C_des, dC_des, e_prev, de_prev, integral,
                                   dt, self.gains.d_filter_s, has_prev, e, u, de_f, i_next):
