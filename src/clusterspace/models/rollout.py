@@ -268,12 +268,26 @@ class Rollout:
 # uncompiled they are a slow pure-Python reference; compiled they are the fast backend.
 
 
+#: Below this half-step turn |w h / 2| (rad) the arc's sin and cos are their Taylor series to
+#: the x^9 / x^8 term: the first term left out is under 1e-19 of the sum, so the series are the
+#: functions to rounding, at a fraction of a libm call.
+_SERIES_HALF_TURN = 0.05
+_S3, _S5, _S7, _S9 = 1.0 / 6.0, 1.0 / 120.0, 1.0 / 5040.0, 1.0 / 362880.0
+_C2, _C4, _C6, _C8 = 0.5, 1.0 / 24.0, 1.0 / 720.0, 1.0 / 40320.0
+
+
 def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
     """``k`` steps of the differential drive's recursion (DifferentialDriveRobot.step).
 
     Writes poses to ``out[0]`` and velocities to ``out[1]``, shape (kk, n, 3) each: the last
     ``kk <= k`` steps (all of them for a rollout, the final one for a step; filled in place:
     returning arrays from compiled code costs more than computing them here).
+
+    The heading's cosine and sine are carried from step to step by the rotation through the
+    step's turn (two half-turns: to the mid-step heading the chord follows, then to the next
+    heading), from ``cos`` and ``sin`` of the start heading: the same arc as the model's, to
+    rounding (the rotations' error grows by about an ulp a step, over the ``k`` steps of one
+    call). The heading itself is summed and wrapped as the model does, bit for bit.
     """
     n = pose0.shape[0]
     poses = out[0]
@@ -286,15 +300,27 @@ def _diff_drive_kernel(pose0, vel0, cmd, out, h, k, g, a_v, a_w, v_max, w_max):
         tw = min(max(tw, -w_max), w_max)
         x, y, th = pose0[i, 0], pose0[i, 1], pose0[i, 2]
         v, w = vel0[i, 0], vel0[i, 2]
+        c, s = math.cos(th), math.sin(th)
         for j in range(k):
             v = min(max(v + min(max((tv - v) * g, -a_v), a_v), -v_max), v_max)
             w = min(max(w + min(max((tw - w) * g, -a_w), a_w), -w_max), w_max)
             # exact arc for constant (v, w) over h: the chord along the mid-step heading
             half = 0.5 * h * w
-            chord = h * v * (math.sin(half) / half) if half != 0.0 else h * v
-            thm = th + half
-            x += chord * math.cos(thm)
-            y += chord * math.sin(thm)
+            if abs(half) < _SERIES_HALF_TURN:
+                q = half * half
+                sinc = 1.0 - q * (_S3 - q * (_S5 - q * (_S7 - q * _S9)))  # sin(half) / half
+                sh = half * sinc
+                ch = 1.0 - q * (_C2 - q * (_C4 - q * (_C6 - q * _C8)))
+            else:
+                sh, ch = math.sin(half), math.cos(half)
+                sinc = sh / half
+            chord = h * v * sinc
+            cm = c * ch - s * sh  # cos and sin of the mid-step heading th + half
+            sm = s * ch + c * sh
+            x += chord * cm
+            y += chord * sm
+            c = cm * ch - sm * sh  # and of the next heading th + h w
+            s = sm * ch + cm * sh
             th = wrap_angle_float(th + h * w)
             if j >= skip:
                 poses[j - skip, i, 0] = x
