@@ -110,6 +110,7 @@ __all__ = [
     "control_tick",
     "heading_reduced_condition",
     "heading_structure",
+    "jacobi_column_extremes",
     "jacobi_condition",
     "jacobi_extreme_singular_values",
     "law_kernels",
@@ -495,9 +496,9 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
     plain loops, compiled, take a few. The columns of a copy of ``M`` are rotated pairwise
     until all are orthogonal (a sweep that finds no pair further than ``1e-8`` from
     orthogonal ends it: convergence is quadratic, so the last rotations moved the norms by
-    rounding only); the singular values are then their norms. One-sided Jacobi computes
-    small singular values to high relative accuracy, at least as accurately as the SVD.
-    Non-finite ``M`` gives ``(inf, 0)``.
+    rounding only); the singular values are then their norms
+    (:func:`jacobi_column_extremes`). One-sided Jacobi computes small singular values to high
+    relative accuracy, at least as accurately as the SVD. Non-finite ``M`` gives ``(inf, 0)``.
     """
     m, n = M.shape  # m >= n
     U = np.empty((n, m))  # U[j] is column j of M (rows are contiguous), d[j] its squared norm
@@ -509,6 +510,14 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
                 return math.inf, 0.0
             U[j, i] = v
             d[j] += v * v
+    return jacobi_column_extremes(U, d)
+
+
+def jacobi_column_extremes(U: NDArray[np.float64], d: NDArray[np.float64]) -> tuple[float, float]:
+    """The rotations of :func:`jacobi_extreme_singular_values` on the columns ``U[j]`` of a
+    finite matrix (stored as the rows of ``U``, ``(n, m)``) whose squared norms are ``d[j]``;
+    both are overwritten. Returns ``(sigma_max, sigma_min)``."""
+    n, m = U.shape
     for _sweep in range(80):
         off = 0.0  # largest |cos| of the angle between two columns in this sweep
         for i in range(n - 1):
@@ -523,8 +532,16 @@ def jacobi_extreme_singular_values(M: NDArray[np.float64]) -> tuple[float, float
                 if cos <= 1e-15:
                     continue
                 off = max(off, cos)
-                zeta = (b - a) / (2.0 * g)
-                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                # t = tan of the rotation: the smaller root of t^2 + 2 zeta t - 1 with
+                # zeta = (b - a) / (2 g), as 2 g / (|b - a| + sqrt((b - a)^2 + 4 g^2)) signed
+                # by b - a (one division and one root on the sweep's chain, not two each)
+                ba = b - a
+                root = math.sqrt(ba * ba + 4.0 * g * g)
+                if root < math.inf:
+                    t = (2.0 * g if ba >= 0.0 else -2.0 * g) / (abs(ba) + root)
+                else:  # (the squares overflowed: zeta's form)
+                    zeta = ba / (2.0 * g)
+                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
                 sn = c * t
                 for k in range(m):
@@ -568,16 +585,24 @@ def heading_reduced_condition(M: NDArray[np.float64]) -> float:
             if not math.isfinite(M[i, j]):
                 return math.inf
     k = KEEP.size + 1  # noqa: F821
-    B = np.empty((n_pos + 1, k))
-    for r in range(n_pos):
-        for c in range(k - 1):
-            B[r, c] = M[POS[r], KEEP[c]]  # noqa: F821
-        B[r, k - 1] = 0.0
+    # the block's columns, as the rows of U (jacobi_column_extremes), and their squared norms
+    U = np.empty((k, n_pos + 1))
+    d = np.zeros(k)
     root = math.sqrt(HEAD.size)  # noqa: F821
     for c in range(k - 1):
-        B[n_pos, c] = root * M[HEAD[0], KEEP[c]]  # noqa: F821
-    B[n_pos, k - 1] = 1.0
-    hi, lo = jacobi_extreme_singular_values(B)
+        acc = 0.0
+        for r in range(n_pos):
+            v = M[POS[r], KEEP[c]]  # noqa: F821
+            U[c, r] = v
+            acc += v * v
+        v = root * M[HEAD[0], KEEP[c]]  # noqa: F821
+        U[c, n_pos] = v
+        d[c] = acc + v * v
+    for r in range(n_pos):
+        U[k - 1, r] = 0.0
+    U[k - 1, n_pos] = 1.0
+    d[k - 1] = 1.0
+    hi, lo = jacobi_column_extremes(U, d)
     hi, lo = max(hi, 1.0), min(lo, 1.0)
     for c in range(ORTHO.size):  # noqa: F821
         hi, lo = max(hi, ORTHO[c]), min(lo, ORTHO[c])  # noqa: F821
@@ -1176,8 +1201,8 @@ def compiled_condition(cluster: Cluster) -> Any:
         return kernels.jacobi_condition
     key = code_digest(cluster._inverse_jacobian1)
     return jit_kernel(heading_reduced_condition, variant=key, error_model="numpy",
-                      replace={**structure, "jacobi_extreme_singular_values":
-                               kernels.jacobi_extreme_singular_values},
+                      replace={**structure,
+                               "jacobi_column_extremes": kernels.jacobi_column_extremes},
                       cache=_has_source_file(cluster._inverse_jacobian1))
 
 
@@ -1306,7 +1331,15 @@ def _compile_kernels() -> SimpleNamespace | None:
         clone.__qualname__ = f"{fn.__qualname__}_{kernel_digest(fn, g)}"
         clone.__module__ = fn.__module__
         out[name] = jit(clone)
-    svals = jit(jacobi_extreme_singular_values)
+    columns = jit(jacobi_column_extremes)
+    out["jacobi_column_extremes"] = columns
+    g = {**jacobi_extreme_singular_values.__globals__, "jacobi_column_extremes": columns}
+    clone = types.FunctionType(jacobi_extreme_singular_values.__code__, g,
+                               "jacobi_extreme_singular_values")
+    clone.__qualname__ = ("jacobi_extreme_singular_values_"
+                          f"{kernel_digest(jacobi_extreme_singular_values, g)}")
+    clone.__module__ = jacobi_extreme_singular_values.__module__
+    svals = jit(clone)
     out["jacobi_extreme_singular_values"] = svals
     g = {**jacobi_condition.__globals__, "jacobi_extreme_singular_values": svals}
     clone = types.FunctionType(jacobi_condition.__code__, g, "jacobi_condition")

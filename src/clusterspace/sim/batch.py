@@ -559,6 +559,11 @@ def _batch_loop(nxt0, Z, pose0, t_tick, t_adv, t_start, h_poll, steps, roll, v_m
             for q in range(first, last + 1):
                 tq = ts + q * h
                 if k >= 0:
+                    polled = False  # (most internal steps poll no sensor)
+                    for j in range(ns):
+                        polled = polled or tq + 1e-9 >= due[j]
+                    if not polled:
+                        continue
                     P = rout[0, q - 1]
                 else:
                     P = pose
