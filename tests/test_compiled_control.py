@@ -324,6 +324,8 @@ def test_jacobi_condition_equals_the_svd_condition_number():
         V, _ = np.linalg.qr(rng.normal(size=(n, n)))
         mats.append(U @ np.diag(np.logspace(0, -8, n)) @ V.T)  # kappa 1e8, known
         mats.append(np.eye(n))
+        for scale in (1e-150, 1e-100, 1e100, 1e150):  # the rotations' squares out of range
+            mats.append(rng.normal(size=(n, n)) * scale)
     for name in GENERATED:
         cl = cs.cluster(name)
         for _ in range(40):

@@ -44,6 +44,30 @@ def test_rollout_matches_stepping_the_model(make, backend, jit_on):
     assert worst < 1e-12
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_fast_turns_follow_the_model_on_both_arc_forms(backend, jit_on):
+    """Turn rates whose half-step turn is above and below the kernel's series bound (its sin
+    and cos from libm, or from their Taylor series), and a zero one, against the model."""
+    bound = 2.0 * rollout_module._SERIES_HALF_TURN / 0.005  # rad/s
+    robot = DifferentialDriveRobot(3, tau=0.05, max_accel=None, max_turn_rate=4.0 * bound,
+                                   max_step=0.005)
+    state = robot.initial_state(np.array([[0.0, 0.0, 3.0], [1.0, -2.0, -0.5], [2.0, 1.0, 0.0]]))
+    roll = Rollout(robot, 0.005, 20, backend=backend)
+    worst = 0.0
+    for w in (3.0 * bound, 1.01 * bound, 0.99 * bound, -2.0 * bound, 0.0):
+        cmd = np.array([[0.8, w], [0.5, -w], [1.0, 0.5 * w]])
+        poses, vels, final = roll(state, cmd)
+        s = state
+        for j in range(20):
+            s = robot.step(s, cmd, 0.005)
+            worst = max(worst, np.abs(s.pose - poses[j]).max(), np.abs(s.velocity - vels[j]).max())
+        assert np.abs(vels[-1, 0, 2]) > bound or abs(w) < bound  # (the libm form ran)
+        state = final
+    # (the numpy closed form sums these fast arcs' steps in another order: the kernel before
+    # the series form was 1.1e-11 from it here too; a wrong arc is off by millimetres)
+    assert worst < 1e-10
+
+
 def test_rollout_refuses_steps_longer_than_the_model_step():
     with pytest.raises(ValueError, match="max_step"):
         Rollout(DifferentialDriveRobot(2, max_step=0.01), 0.02, 5)

@@ -534,12 +534,13 @@ def jacobi_column_extremes(U: NDArray[np.float64], d: NDArray[np.float64]) -> tu
                 off = max(off, cos)
                 # t = tan of the rotation: the smaller root of t^2 + 2 zeta t - 1 with
                 # zeta = (b - a) / (2 g), as 2 g / (|b - a| + sqrt((b - a)^2 + 4 g^2)) signed
-                # by b - a (one division and one root on the sweep's chain, not two each)
+                # by b - a (one division and one root on the sweep's chain, not two each);
+                # zeta's form where those squares would overflow or lose digits to underflow
                 ba = b - a
-                root = math.sqrt(ba * ba + 4.0 * g * g)
-                if root < math.inf:
+                if 1e-145 < max(abs(ba), 2.0 * abs(g)) < 1e150:
+                    root = math.sqrt(ba * ba + 4.0 * g * g)
                     t = (2.0 * g if ba >= 0.0 else -2.0 * g) / (abs(ba) + root)
-                else:  # (the squares overflowed: zeta's form)
+                else:
                     zeta = ba / (2.0 * g)
                     t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
@@ -548,7 +549,7 @@ def jacobi_column_extremes(U: NDArray[np.float64], d: NDArray[np.float64]) -> tu
                     x, y = U[i, k], U[j, k]
                     U[i, k] = c * x - sn * y
                     U[j, k] = sn * x + c * y
-                d[i], d[j] = max(a - t * g, 0.0), b + t * g  # (a rounding step below 0)
+                d[i], d[j] = max(a - t * g, 0.0), max(b + t * g, 0.0)  # (rounding below 0)
         for i in range(n):  # the norms afresh (no drift from the updates)
             acc = 0.0
             for k in range(m):

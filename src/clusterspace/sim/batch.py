@@ -510,7 +510,7 @@ def _batch_loop(nxt0, Z, pose0, t_tick, t_adv, t_start, h_poll, steps, roll, v_m
                     else:
                         if evaluate:
                             have_Ji = kappa < math.inf
-                            if have_Ji:
+                            if have_Ji and every > 1:  # (held for the next ticks)
                                 Ji[:, :] = outbuf[5:]
                         kappa_held = kappa
                         e_prev[:] = outbuf[2]
