@@ -20,7 +20,11 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
         [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
-        [--set dev] [--espeak-variant]
+        [--set dev] [--espeak-variant] [--model stock|adapted] [--model-dir DIR]
+
+``--model adapted`` decodes with the acoustic model ``scripts/voice_adapt.py`` builds (MAP
+adaptation on espeak-ng voices other than the test and held-out ones, in noise), from
+``--model-dir`` (default: the script's output directory).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import numpy as np
 import clusterspace as cs
 from clusterspace.pilot.language import parse_command
 from clusterspace.pilot.speech import (
+    ADAPTED_MODEL,
     ESPEAK_VARIANT_OPTIONS,
     SpeechRecognizer,
     add_noise,
@@ -101,13 +106,21 @@ def main() -> None:
                     help="the test set (reported) or the development set (for tuning)")
     ap.add_argument("--denoise", action="store_true",
                     help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
+    ap.add_argument("--model", choices=["stock", "adapted"], default="stock",
+                    help="PocketSphinx's English acoustic model, or the one adapted to "
+                         "espeak-ng speech by scripts/voice_adapt.py")
+    ap.add_argument("--model-dir", default=None,
+                    help="the adapted model's directory (default: voice_adapt.py's output)")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
+    model = None
+    if args.model == "adapted":
+        model = args.model_dir or str(ADAPTED_MODEL)
     if args.espeak_variant:  # the variant tried and not adopted (docs/voice.md)
         rec = SpeechRecognizer(cluster, denoise=args.denoise, options=ESPEAK_VARIANT_OPTIONS,
-                               pronunciations=load_pronunciations())
+                               pronunciations=load_pronunciations(), acoustic_model=model)
     else:
-        rec = SpeechRecognizer(cluster, denoise=args.denoise)
+        rec = SpeechRecognizer(cluster, denoise=args.denoise, acoustic_model=model)
     voices = args.voices.split(",")
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
@@ -130,6 +143,7 @@ def main() -> None:
     for snr in levels:
         label = "clean" if snr is None else f"{snr:g} dB"
         ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = nothing = 0
+        by_voice: dict[str, list[int]] = {v: [0, 0] for v in voices}
         for text, v, s, pcm in clips:
             x = add_noise(pcm, snr, rng)
             audio_seconds += len(x) / 16000
@@ -146,6 +160,8 @@ def main() -> None:
                 false_stop += heard_stop
             n_cmd += 1
             ok += good
+            by_voice[v][0] += good
+            by_voice[v][1] += 1
             nothing += not heard
             if not good:
                 misses.append({"noise": label, "voice": v, "speed": s, "said": text,
@@ -170,6 +186,7 @@ def main() -> None:
             "false_stop_rate": false_stop / n_nonstop, "stop_clips": n_stop,
             "noise_only_clips": n_noise,
             "noise_only_false_stops": noise_false,
+            "accuracy_by_voice": {v: a / n for v, (a, n) in by_voice.items()},
         })
     wall = time.perf_counter() - t0
     print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'misheard':>9} {'nothing':>8} "
@@ -184,9 +201,13 @@ def main() -> None:
     print(f"voices {voices}, speeds {speeds} wpm, {len(commands)} commands + {len(STOPS)} stop "
           f"phrases; {audio_seconds:.0f} s of audio decoded in {wall:.0f} s "
           f"({audio_seconds / wall:.1f}x real time)")
+    for r in rows:
+        print(f"{r['noise']:>8} accuracy by voice: " + ", ".join(
+            f"{v} {a:.1%}" for v, a in r["accuracy_by_voice"].items()))
     out = {"set": args.set, "cluster": cluster.name,
            "front_end": "spectral subtraction" if args.denoise else "raw",
            "recognizer": "espeak variant" if args.espeak_variant else "default",
+           "acoustic_model": model or "stock",
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}

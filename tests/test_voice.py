@@ -592,3 +592,38 @@ def test_a_pronunciation_file_line_without_phones_is_refused_naming_file_and_lin
     bad.write_text("stop S T AA P\nmeters\n")
     with pytest.raises(ValueError, match=r"bad\.txt:2: expected 'word PHONES'"):
         load_pronunciations(bad)
+
+
+def test_mixture_weights_are_recovered_from_the_senone_dump_up_to_its_quantization():
+    # The adaptation script (scripts/voice_adapt.py) needs the float mixture weights that
+    # PocketSphinx's package ships only quantized: one byte of -log_1.0001(w) >> 10 each.
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_adapt import read_sendump, stock_model
+
+    w = read_sendump(stock_model() / "sendump")
+    assert w.shape == (5126, 3, 128)  # senones, feature streams, densities of the ptm model
+    np.testing.assert_allclose(w.sum(axis=2), 1.0, rtol=1e-9)
+    raw = (stock_model() / "sendump").read_bytes()
+    q = np.frombuffer(raw[-w.size:], dtype=np.uint8).reshape(3, 128, 5126).transpose(2, 0, 1)
+    # Each senone's weights are the dump's up to one scale per feature stream (normalization).
+    level = -np.log(w) / np.log(1.0001) / 1024.0 - q
+    np.testing.assert_allclose(level, level[:, :, :1].repeat(128, axis=2), atol=1e-6)
+    assert np.all((level > -1.0) & (level <= 0.0))
+
+
+@needs_speech
+def test_an_acoustic_model_directory_is_loaded_and_a_bad_one_refused_by_name(tmp_path):
+    from clusterspace.pilot.speech import SpeechRecognizer, synthesize
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_adapt import stock_model
+
+    model = tmp_path / "model"
+    shutil.copytree(stock_model(), model)
+    rec = SpeechRecognizer(TRIANGLE, acoustic_model=model)
+    assert Path(rec.decoder.config["hmm"]) == model
+    assert _same(rec.transcribe(synthesize("stretch p to twelve", "en-us", 160)),
+                 "stretch p to twelve")
+    (model / "means").unlink()
+    with pytest.raises(ValueError, match=r"acoustic_model .*missing means"):
+        SpeechRecognizer(TRIANGLE, acoustic_model=model)

@@ -24,15 +24,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
-__all__ = ["DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS", "PRONUNCIATIONS", "SAMPLE_RATE",
-           "SpeechRecognizer", "StreamingRecognizer", "add_noise", "load_pronunciations",
-           "resample", "spectral_subtraction", "synthesize", "write_wav"]
+__all__ = ["ADAPTED_MODEL", "DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS", "PRONUNCIATIONS",
+           "SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer", "add_noise",
+           "load_pronunciations", "resample", "spectral_subtraction", "synthesize", "write_wav"]
 
 #: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
 SAMPLE_RATE = 16000
 #: Alternate pronunciations of the grammar's words (as espeak-ng says them, in CMU phones),
 #: written by ``scripts/voice_pronunciations.py``.
 PRONUNCIATIONS = Path(__file__).with_name("pronunciations.txt")
+#: Where ``scripts/voice_adapt.py`` writes the acoustic model adapted to espeak-ng speech.
+ADAPTED_MODEL = Path.home() / ".cache" / "clusterspace" / "voice" / "adapted"
 #: PocketSphinx's settings (its defaults, no language model: the grammar is the search).
 DECODER_OPTIONS: dict[str, Any] = {"loglevel": "FATAL", "lm": None, "samprate": SAMPLE_RATE}
 #: The trial variant measured in docs/voice.md and not adopted (it lost a clean "stop" on both
@@ -140,6 +142,10 @@ class SpeechRecognizer:
         skipped (:func:`load_pronunciations` reads them from a file).
     endpointer : dict, optional
         Keyword arguments of ``pocketsphinx.Endpointer`` (the utterance detector).
+    acoustic_model : str or Path, optional
+        An acoustic model directory (PocketSphinx's ``hmm``: ``means``, ``variances``,
+        ``sendump``, ``mdef``, ...), e.g. one adapted by ``scripts/voice_adapt.py``; default
+        PocketSphinx's bundled English model.
 
     Attributes
     ----------
@@ -150,15 +156,26 @@ class SpeechRecognizer:
     def __init__(self, cluster: Any, denoise: bool = False,
                  options: dict[str, Any] | None = None,
                  pronunciations: Mapping[str, list[str]] | None = None,
-                 endpointer: dict[str, Any] | None = None) -> None:
+                 endpointer: dict[str, Any] | None = None,
+                 acoustic_model: str | Path | None = None) -> None:
         from pocketsphinx import Decoder, Endpointer
+
+        extra: dict[str, Any] = {}
+        if acoustic_model is not None:
+            hmm = Path(acoustic_model).expanduser()
+            missing = [f for f in ("mdef", "means", "variances", "transition_matrices")
+                       if not (hmm / f).is_file()]
+            if missing:
+                raise ValueError(f"acoustic_model {str(hmm)!r}: expected an acoustic model "
+                                 f"directory, missing {', '.join(missing)}")
+            extra["hmm"] = str(hmm)
 
         self.cluster = cluster
         self.denoise = denoise
         self._speech: list[bytes] = []
         self._recent = b""  # the last second of audio fed, for the noise before an utterance
         self._context = b""
-        self.decoder = Decoder(**{**DECODER_OPTIONS, **(options or {})})
+        self.decoder = Decoder(**{**DECODER_OPTIONS, **extra, **(options or {})})
         for word, prons in (pronunciations or {}).items():
             if self.decoder.lookup_word(word) is None:
                 continue
