@@ -23,8 +23,9 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
         [--set dev] [--espeak-variant] [--model stock|adapted] [--model-dir DIR]
 
 ``--model adapted`` decodes with the acoustic model ``scripts/voice_adapt.py`` builds (MAP
-adaptation on espeak-ng voices other than the test and held-out ones, in noise), from
-``--model-dir`` (default: the script's output directory).
+adaptation on espeak-ng voices other than the test and held-out ones, in noise; bundled as
+``clusterspace.pilot.speech.ADAPTED_MODEL``, or ``--model-dir``) and the recognizer settings
+chosen for it (``ADAPTED_SETTINGS``: ``--lead`` 0.3 s, ``--endpointer-ratio`` 0.5).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import numpy as np
 import clusterspace as cs
 from clusterspace.pilot.language import parse_command
 from clusterspace.pilot.speech import (
-    ADAPTED_MODEL,
+    ADAPTED_SETTINGS,
     ESPEAK_VARIANT_OPTIONS,
     SpeechRecognizer,
     add_noise,
@@ -111,16 +112,30 @@ def main() -> None:
                          "espeak-ng speech by scripts/voice_adapt.py")
     ap.add_argument("--model-dir", default=None,
                     help="the adapted model's directory (default: voice_adapt.py's output)")
+    ap.add_argument("--lead", type=float, default=None,
+                    help="seconds of audio before the endpointer's start decoded with each "
+                         "utterance (SpeechRecognizer(lead=...); default 0, or the adapted "
+                         "recognizer's)")
+    ap.add_argument("--endpointer-ratio", type=float, default=None,
+                    help="fraction of the endpointer's window that must be voiced to open "
+                         "(PocketSphinx's default 0.9, or the adapted recognizer's)")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
-    model = None
-    if args.model == "adapted":
-        model = args.model_dir or str(ADAPTED_MODEL)
+    # --model adapted: the adapted model with the recognizer settings chosen for it.
+    common = {**ADAPTED_SETTINGS} if args.model == "adapted" else {}
+    if args.model == "adapted" and args.model_dir:
+        common["acoustic_model"] = args.model_dir
+    if args.lead is not None:
+        common["lead"] = args.lead
+    if args.endpointer_ratio is not None:
+        common["endpointer"] = {"ratio": args.endpointer_ratio}
+    common["denoise"] = args.denoise
+    model = common.get("acoustic_model")
     if args.espeak_variant:  # the variant tried and not adopted (docs/voice.md)
-        rec = SpeechRecognizer(cluster, denoise=args.denoise, options=ESPEAK_VARIANT_OPTIONS,
-                               pronunciations=load_pronunciations(), acoustic_model=model)
+        rec = SpeechRecognizer(cluster, options=ESPEAK_VARIANT_OPTIONS,
+                               pronunciations=load_pronunciations(), **common)
     else:
-        rec = SpeechRecognizer(cluster, denoise=args.denoise, acoustic_model=model)
+        rec = SpeechRecognizer(cluster, **common)
     voices = args.voices.split(",")
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
@@ -207,7 +222,8 @@ def main() -> None:
     out = {"set": args.set, "cluster": cluster.name,
            "front_end": "spectral subtraction" if args.denoise else "raw",
            "recognizer": "espeak variant" if args.espeak_variant else "default",
-           "acoustic_model": model or "stock",
+           "acoustic_model": str(model or "stock"), "lead_seconds": common.get("lead", 0.0),
+           "endpointer": common.get("endpointer"),
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}

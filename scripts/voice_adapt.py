@@ -19,9 +19,12 @@ Steps: the stock model is copied, its mixture weights recovered from PocketSphin
 ``sendump`` (its Python package ships no ``mixture_weights``, which ``bw`` needs), features
 computed with ``sphinx_fe`` (the model's front-end settings), Baum-Welch counts collected with
 ``bw``, ``map_adapt`` writes the adapted parameters and ``mk_s2sendump`` the adapted mixture
-weights in PocketSphinx's form. The result is a whole model directory that
-``SpeechRecognizer(cluster, acoustic_model=PATH)`` loads (``benchmarks/voice_accuracy.py --model
-adapted``). Deterministic: the same arguments give the same clips, noise and model.
+weights in PocketSphinx's form. The adapted parameters (``means``, ``variances``,
+``transition_matrices``, ``sendump``) are written to ``--out``, by default the bundled
+``src/clusterspace/pilot/acoustic_espeak`` (:data:`clusterspace.pilot.speech.ADAPTED_MODEL`);
+``SpeechRecognizer(cluster, acoustic_model=PATH)`` loads them with the rest of the stock model
+(``benchmarks/voice_accuracy.py --model adapted [--model-dir PATH]``). Deterministic: the same
+arguments give the same clips, noise and model.
 
 For an operator's own voice: record a few hundred commands (16 kHz mono WAV) with their
 transcripts and run the same steps on them (``--recordings DIR``: ``*.wav`` each beside a
@@ -31,8 +34,7 @@ Needs Debian's ``sphinxtrain``, ``sphinxbase-utils`` and ``pocketsphinx`` packag
 (``apt-get install sphinxtrain sphinxbase-utils pocketsphinx espeak-ng``) and the ``voice``
 extra.
 
-    PYTHONPATH=src python scripts/voice_adapt.py [--out ~/.cache/clusterspace/voice/adapted]
-        [--clips 2000] [--seed 7]
+    PYTHONPATH=src python scripts/voice_adapt.py [--out DIR] [--clips 2400] [--seed 7]
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import shutil
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -57,6 +60,8 @@ TRAIN_VOICES = [
     "en-us+m7", "en+f1", "en+f2", "en+f5", "en-us+f1", "en-us+f2", "en-us+f5", "en-gb+klatt",
     "en-us+klatt2", "en-029+m2", "en-gb-scotland+f2",
 ]
+#: The files written (the parameters MAP changes).
+ADAPTED_FILES = ("means", "variances", "transition_matrices", "sendump")
 TRAIN_SPEEDS = [130, 145, 165, 180, 205]
 #: The model's front end (its ``feat.params``), for ``sphinx_fe``.
 FRONT_END = ["-samprate", "16000", "-lowerf", "130", "-upperf", "6800", "-nfilt", "25",
@@ -182,7 +187,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ADAPTED_MODEL,
                     help="the adapted model directory")
-    ap.add_argument("--clips", type=int, default=2000, help="synthesized training clips")
+    ap.add_argument("--clips", type=int, default=2400, help="synthesized training clips")
     ap.add_argument("--seed", type=int, default=7, help="clips, voices and noise (not the "
                     "benchmark's seeds 1 and 1001)")
     ap.add_argument("--recordings", type=Path, default=None,
@@ -199,7 +204,7 @@ def main() -> None:
         raise SystemExit(f"{SPHINXTRAIN / 'bw'} not found: apt-get install sphinxtrain")
     t0 = time.perf_counter()
     out: Path = args.out.expanduser()
-    work = out.parent / (out.name + ".work")
+    work = Path(tempfile.gettempdir()) / f"clusterspace-voice-adapt-{out.name}"
     shutil.rmtree(work, ignore_errors=True)
     (work / "wav").mkdir(parents=True)
     log = work / "log.txt"
@@ -266,13 +271,14 @@ def main() -> None:
     run([SPHINXTRAIN / "mk_s2sendump", "-pocketsphinx", "yes", "-mwfloor", "1e-8",
          "-moddeffn", base / "mdef.txt",
          "-mixwfn", new / "mixture_weights", "-sendumpfn", new / "sendump"], log)
-    # PocketSphinx reads the sendump; the text mdef and float weights are only for training.
-    for f in ("mixture_weights", "mdef.txt"):
-        (new / f).unlink()
-    shutil.rmtree(out, ignore_errors=True)
-    shutil.copytree(new, out)
-    print(f"adapted model in {out} ({sum(f.stat().st_size for f in out.iterdir()) / 1e6:.1f} "
-          f"MB), {time.perf_counter() - t0:.0f} s; work files in {work}")
+    # Only the adapted parameters are kept: the model definition, front end and fillers stay
+    # the bundled model's (clusterspace.pilot.speech.acoustic_model_options).
+    out.mkdir(parents=True, exist_ok=True)
+    for f in ADAPTED_FILES:
+        shutil.copy(new / f, out / f)
+    size = sum((out / f).stat().st_size for f in ADAPTED_FILES)
+    print(f"adapted model in {out} ({size / 1e6:.1f} MB), {time.perf_counter() - t0:.0f} s; "
+          f"work files in {work}")
 
 
 if __name__ == "__main__":

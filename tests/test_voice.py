@@ -613,17 +613,56 @@ def test_mixture_weights_are_recovered_from_the_senone_dump_up_to_its_quantizati
 
 @needs_speech
 def test_an_acoustic_model_directory_is_loaded_and_a_bad_one_refused_by_name(tmp_path):
-    from clusterspace.pilot.speech import SpeechRecognizer, synthesize
+    from clusterspace.pilot.speech import SpeechRecognizer, acoustic_model_options, synthesize
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from voice_adapt import stock_model
+    from voice_adapt import ADAPTED_FILES, stock_model
 
-    model = tmp_path / "model"
-    shutil.copytree(stock_model(), model)
-    rec = SpeechRecognizer(TRIANGLE, acoustic_model=model)
-    assert Path(rec.decoder.config["hmm"]) == model
+    whole = tmp_path / "whole"
+    shutil.copytree(stock_model(), whole)
+    rec = SpeechRecognizer(TRIANGLE, acoustic_model=whole)
+    assert Path(rec.decoder.config["hmm"]) == whole
     assert _same(rec.transcribe(synthesize("stretch p to twelve", "en-us", 160)),
                  "stretch p to twelve")
-    (model / "means").unlink()
+    # The adapted parameters alone: the rest comes from the stock model.
+    part = tmp_path / "part"
+    part.mkdir()
+    for f in ADAPTED_FILES:
+        shutil.copy(stock_model() / f, part / f)
+    opts = acoustic_model_options(part)
+    assert Path(opts["hmm"]) == stock_model() and Path(opts["mean"]) == part / "means"
+    assert Path(opts["sendump"]) == part / "sendump"
+    rec = SpeechRecognizer(TRIANGLE, acoustic_model=part)
+    assert Path(rec.decoder.config["mean"]) == part / "means"
+    (whole / "means").unlink()
     with pytest.raises(ValueError, match=r"acoustic_model .*missing means"):
-        SpeechRecognizer(TRIANGLE, acoustic_model=model)
+        SpeechRecognizer(TRIANGLE, acoustic_model=whole)
+    (part / "sendump").unlink()
+    with pytest.raises(ValueError, match=r"acoustic_model .*missing sendump"):
+        SpeechRecognizer(TRIANGLE, acoustic_model=part)
+    with pytest.raises(ValueError, match=r"lead: expected seconds >= 0"):
+        SpeechRecognizer(TRIANGLE, lead=-0.1)
+
+
+@needs_speech
+def test_the_adapted_model_hears_commands_and_stops_of_a_voice_it_was_not_adapted_on():
+    # en-us+f4 is the development voice held out of the adaptation (scripts/voice_adapt.py).
+    from clusterspace.pilot.speech import ADAPTED_SETTINGS, SpeechRecognizer, synthesize
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_adapt import TRAIN_VOICES
+
+    assert not any(v.endswith("+f4") or v in ("en-us", "en+f3") for v in TRAIN_VOICES)
+    rec = SpeechRecognizer(TRIANGLE, **ADAPTED_SETTINGS)
+    rng = np.random.default_rng(11)
+    wrong = []
+    # Clean speech: stop recall in noise falls short of the target (docs/voice.md's table).
+    for text in ("stop", "emergency stop", "set p to twelve", "turn left ninety degrees",
+                 "hold position"):
+        for speed in (145, 185):
+            heard = rec.transcribe(synthesize(text, "en-us+f4", speed))
+            if not _same(heard, text):
+                wrong.append((text, speed, heard))
+    assert wrong == []
+    noise = np.clip(rng.normal(0, 600, 3 * 16000), -32768, 32767).astype(np.int16)
+    assert not any(parse_command(h, TRIANGLE).kind == "stop" for h in rec.transcribe(noise))

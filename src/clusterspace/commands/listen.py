@@ -105,8 +105,25 @@ def _open_device(device: str | None, put: Any) -> Any:
     return stream
 
 
+def recognizer_settings(acoustic_model: str) -> dict[str, Any]:
+    """``SpeechRecognizer`` keyword arguments for ``--acoustic-model``.
+
+    ``stock`` is PocketSphinx's English model with its defaults; ``adapted`` the bundled model
+    adapted to espeak-ng speech with the settings measured for it (``ADAPTED_SETTINGS``); any
+    other value is a directory of a model (e.g. one ``scripts/voice_adapt.py --recordings``
+    adapted to the operator's own voice), used with those settings.
+    """
+    from clusterspace.pilot.speech import ADAPTED_SETTINGS
+
+    if acoustic_model == "stock":
+        return {}
+    if acoustic_model == "adapted":
+        return dict(ADAPTED_SETTINGS)
+    return {**ADAPTED_SETTINGS, "acoustic_model": acoustic_model}
+
+
 def _recognize(cluster_name: str, device: str | None, audio: Any, words: Any,
-               max_backlog: int) -> None:
+               max_backlog: int, acoustic_model: str = "stock") -> None:
     """The recognizer process: utterances heard to ``words``.
 
     Audio comes from the audio ``device`` (opened here) or, without one, as 16 kHz PCM chunks
@@ -143,7 +160,7 @@ def _recognize(cluster_name: str, device: str | None, audio: Any, words: Any,
 
     stream = None
     try:
-        rec = SpeechRecognizer(cs.cluster(cluster_name))
+        rec = SpeechRecognizer(cs.cluster(cluster_name), **recognizer_settings(acoustic_model))
         if device is not None:
             stream = _open_device(None if device == "" else device, put)
     except (ValueError, OSError) as exc:
@@ -168,7 +185,7 @@ class _Recognizer:
     message)`` if it cannot start, called on a thread of this process."""
 
     def __init__(self, cluster_name: str, device: str | None, heard: Any, failed: Any,
-                 max_backlog: int = 64) -> None:
+                 max_backlog: int = 64, acoustic_model: str = "stock") -> None:
         import multiprocessing
         import threading
 
@@ -176,7 +193,7 @@ class _Recognizer:
         self._audio = ctx.Queue()
         self._words = ctx.Queue()
         self._proc = ctx.Process(target=_recognize, daemon=True, args=(
-            cluster_name, device, self._audio, self._words, max_backlog))
+            cluster_name, device, self._audio, self._words, max_backlog, acoustic_model))
         self._proc.start()
         self._heard, self._failed = heard, failed
         self._thread = threading.Thread(target=self._relay, daemon=True)
@@ -273,7 +290,8 @@ async def _listen(args: argparse.Namespace) -> int:
                 await ws.send_json({"type": "take_control"})
             recognizer = _Recognizer(
                 cluster.name, None if args.wav is not None else (args.device or ""),
-                lambda words: post("heard", words), lambda message: post("failed", message))
+                lambda words: post("heard", words), lambda message: post("failed", message),
+                acoustic_model=args.acoustic_model)
 
             async def heartbeat() -> None:
                 seq = 0
@@ -403,4 +421,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(without it, commands are only checked; 'stop' works either way)")
     p.add_argument("--wait", type=float, default=10.0,
                    help="with --wav: seconds to keep listening after the file ends (default 10)")
+    p.add_argument("--acoustic-model", default="stock",
+                   help="stock (PocketSphinx's English model, the default), adapted (adapted to "
+                        "espeak-ng's synthetic voices: docs/voice.md) or a model directory, "
+                        "e.g. one adapted to your voice by scripts/voice_adapt.py --recordings")
     p.set_defaults(func=_run)

@@ -24,17 +24,24 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
-__all__ = ["ADAPTED_MODEL", "DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS", "PRONUNCIATIONS",
-           "SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer", "add_noise",
-           "load_pronunciations", "resample", "spectral_subtraction", "synthesize", "write_wav"]
+__all__ = ["ADAPTED_MODEL", "ADAPTED_SETTINGS", "DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS",
+           "PRONUNCIATIONS", "SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer",
+           "acoustic_model_options", "add_noise", "load_pronunciations", "resample",
+           "spectral_subtraction", "synthesize", "write_wav"]
 
 #: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
 SAMPLE_RATE = 16000
 #: Alternate pronunciations of the grammar's words (as espeak-ng says them, in CMU phones),
 #: written by ``scripts/voice_pronunciations.py``.
 PRONUNCIATIONS = Path(__file__).with_name("pronunciations.txt")
-#: Where ``scripts/voice_adapt.py`` writes the acoustic model adapted to espeak-ng speech.
-ADAPTED_MODEL = Path.home() / ".cache" / "clusterspace" / "voice" / "adapted"
+#: PocketSphinx's English model MAP-adapted to espeak-ng speech (many voices, speeds and noise
+#: levels, none of the benchmark's test voices) by ``scripts/voice_adapt.py``: its adapted
+#: parameters only, the rest is the bundled model's (:func:`acoustic_model_options`).
+ADAPTED_MODEL = Path(__file__).with_name("acoustic_espeak")
+#: The recognizer settings measured with :data:`ADAPTED_MODEL` (docs/voice.md):
+#: ``SpeechRecognizer(cluster, **ADAPTED_SETTINGS)``.
+ADAPTED_SETTINGS: dict[str, Any] = {"acoustic_model": ADAPTED_MODEL, "lead": 0.3,
+                                    "endpointer": {"ratio": 0.5}}
 #: PocketSphinx's settings (its defaults, no language model: the grammar is the search).
 DECODER_OPTIONS: dict[str, Any] = {"loglevel": "FATAL", "lm": None, "samprate": SAMPLE_RATE}
 #: The trial variant measured in docs/voice.md and not adopted (it lost a clean "stop" on both
@@ -123,6 +130,39 @@ def resample(pcm: ArrayLike, rate: int) -> NDArray[np.int16]:
     return np.clip(np.round(x), -32768, 32767).astype(np.int16)
 
 
+def acoustic_model_options(path: str | Path) -> dict[str, str]:
+    """PocketSphinx settings that load the acoustic model in directory ``path``.
+
+    A whole model directory (with its ``mdef``) is PocketSphinx's ``hmm``. A directory of
+    adapted parameters only (``means``, ``variances``, ``transition_matrices`` and ``sendump``
+    or ``mixture_weights``, as :data:`ADAPTED_MODEL`) takes the rest (model definition, front
+    end, fillers) from the bundled English model it was adapted from.
+
+    Raises
+    ------
+    ValueError
+        ``path`` lacks one of the parameter files (named).
+    """
+    from pocketsphinx import get_model_path
+
+    hmm = Path(path).expanduser()
+    missing = [f for f in ("means", "variances", "transition_matrices") if not (hmm / f).is_file()]
+    if not (hmm / "sendump").is_file() and not (hmm / "mixture_weights").is_file():
+        missing.append("sendump")
+    if missing:
+        raise ValueError(f"acoustic_model {str(hmm)!r}: expected an acoustic model directory, "
+                         f"missing {', '.join(missing)}")
+    if (hmm / "mdef").is_file():
+        return {"hmm": str(hmm)}
+    out = {"hmm": str(Path(get_model_path()) / "en-us" / "en-us"), "mean": str(hmm / "means"),
+           "var": str(hmm / "variances"), "tmat": str(hmm / "transition_matrices")}
+    if (hmm / "sendump").is_file():
+        out["sendump"] = str(hmm / "sendump")
+    else:
+        out["mixw"] = str(hmm / "mixture_weights")
+    return out
+
+
 class SpeechRecognizer:
     """PocketSphinx with the command grammar of one cluster.
 
@@ -143,9 +183,13 @@ class SpeechRecognizer:
     endpointer : dict, optional
         Keyword arguments of ``pocketsphinx.Endpointer`` (the utterance detector).
     acoustic_model : str or Path, optional
-        An acoustic model directory (PocketSphinx's ``hmm``: ``means``, ``variances``,
-        ``sendump``, ``mdef``, ...), e.g. one adapted by ``scripts/voice_adapt.py``; default
-        PocketSphinx's bundled English model.
+        An acoustic model directory (:func:`acoustic_model_options`), e.g.
+        :data:`ADAPTED_MODEL`; default PocketSphinx's bundled English model.
+    lead : float
+        Seconds of audio from before the endpointer's start of speech decoded with each
+        utterance. The endpointer opens only once most of its 0.3 s window is voiced, so a
+        word's unvoiced start (the "s" of "stop", masked further by noise) falls before it;
+        0 decodes only what the endpointer marks.
 
     Attributes
     ----------
@@ -157,18 +201,10 @@ class SpeechRecognizer:
                  options: dict[str, Any] | None = None,
                  pronunciations: Mapping[str, list[str]] | None = None,
                  endpointer: dict[str, Any] | None = None,
-                 acoustic_model: str | Path | None = None) -> None:
+                 acoustic_model: str | Path | None = None, lead: float = 0.0) -> None:
         from pocketsphinx import Decoder, Endpointer
 
-        extra: dict[str, Any] = {}
-        if acoustic_model is not None:
-            hmm = Path(acoustic_model).expanduser()
-            missing = [f for f in ("mdef", "means", "variances", "transition_matrices")
-                       if not (hmm / f).is_file()]
-            if missing:
-                raise ValueError(f"acoustic_model {str(hmm)!r}: expected an acoustic model "
-                                 f"directory, missing {', '.join(missing)}")
-            extra["hmm"] = str(hmm)
+        extra = {} if acoustic_model is None else acoustic_model_options(acoustic_model)
 
         self.cluster = cluster
         self.denoise = denoise
@@ -189,6 +225,11 @@ class SpeechRecognizer:
         self._buf = b""
         self._frames = 0
         self._in_utt = False
+        if lead < 0:
+            raise ValueError(f"lead: expected seconds >= 0, got {lead!r}")
+        self.lead = float(lead)
+        self._history = b""  # the last frames fed to the endpointer, for the lead
+        self._fed = 0  # frames fed to the endpointer
 
     def _words(self, hyp: Any) -> str | None:
         """A hypothesis's words if they are a whole command, else None.
@@ -226,14 +267,20 @@ class SpeechRecognizer:
             self._recent = (self._recent + data)[-2 * SAMPLE_RATE:]
         n = ep.frame_bytes
         max_frames = int(MAX_UTTERANCE / ep.frame_length)
+        keep = 2 * round((self.lead + 1.0) * SAMPLE_RATE)
         while len(self._buf) >= n:
             frame, self._buf = self._buf[:n], self._buf[n:]
             was = ep.in_speech
             speech = ep.process(frame)
+            self._fed += 1
+            if self.lead:
+                self._history = (self._history + frame)[-keep:]
             if speech is None:
                 continue
             if not was or not self._in_utt:
                 self._start()
+                if self.lead:
+                    self._process(self._before(ep.speech_start))
             self._process(speech)
             self._frames += 1
             if not ep.in_speech or self._frames >= max_frames:
@@ -241,6 +288,14 @@ class SpeechRecognizer:
                 if words is not None:
                     out.append(words)
         return out
+
+    def _before(self, start: float) -> bytes:
+        """The :attr:`lead` seconds of audio fed before time ``start`` (s into the stream)."""
+        end_t = self._fed * self.endpointer.frame_length  # where the history ends
+        begin_t = end_t - len(self._history) / (2 * SAMPLE_RATE)
+        b = 2 * round((start - begin_t) * SAMPLE_RATE)
+        a = max(0, b - 2 * round(self.lead * SAMPLE_RATE))
+        return self._history[a:max(a, b)]
 
     def _start(self) -> None:
         self._in_utt, self._frames, self._speech = True, 0, []
