@@ -664,5 +664,7 @@ def test_the_adapted_model_hears_commands_and_stops_of_a_voice_it_was_not_adapte
             if not _same(heard, text):
                 wrong.append((text, speed, heard))
     assert wrong == []
+    # Speech from the stream's first sample: no audio before it to lead with.
+    assert _same(rec.transcribe(synthesize("stop", "en-us+f4", 160, pad=0.0)), "stop")
     noise = np.clip(rng.normal(0, 600, 3 * 16000), -32768, 32767).astype(np.int16)
     assert not any(parse_command(h, TRIANGLE).kind == "stop" for h in rec.transcribe(noise))

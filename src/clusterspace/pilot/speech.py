@@ -279,8 +279,9 @@ class SpeechRecognizer:
                 continue
             if not was or not self._in_utt:
                 self._start()
-                if self.lead:
-                    self._process(self._before(ep.speech_start))
+                lead = self._before(ep.speech_start) if self.lead else b""
+                if lead:  # (none at the very start of a stream)
+                    self._process(lead)
             self._process(speech)
             self._frames += 1
             if not ep.in_speech or self._frames >= max_frames:
@@ -365,11 +366,15 @@ class StreamingRecognizer:
     max_backlog : int
         Chunks queued beyond this are dropped (the recognizer fell behind); counted in
         :attr:`dropped`.
+    settings : dict, optional
+        Keyword arguments of :class:`SpeechRecognizer` (e.g. :data:`ADAPTED_SETTINGS`);
+        default its own defaults (the stock model).
     """
 
-    def __init__(self, cluster: Any, heard: Callable[[str], None], max_backlog: int = 64
-                 ) -> None:
+    def __init__(self, cluster: Any, heard: Callable[[str], None], max_backlog: int = 64,
+                 settings: Mapping[str, Any] | None = None) -> None:
         self.cluster = cluster
+        self.settings = dict(settings or {})
         self.recognizer: SpeechRecognizer | None = None  # built on the worker thread
         self.heard = heard
         self.dropped = 0
@@ -399,7 +404,7 @@ class StreamingRecognizer:
         # Loading the acoustic model takes a second or more: never on the caller's thread
         # (the station's event loop); audio that arrives meanwhile waits in the queue.
         try:
-            self.recognizer = rec = SpeechRecognizer(self.cluster)
+            self.recognizer = rec = SpeechRecognizer(self.cluster, **self.settings)
         except Exception:
             logging.getLogger("clusterspace.pilot").exception("speech recognizer failed to load")
             return
