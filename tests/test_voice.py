@@ -642,6 +642,14 @@ def test_an_acoustic_model_directory_is_loaded_and_a_bad_one_refused_by_name(tmp
         SpeechRecognizer(TRIANGLE, acoustic_model=part)
     with pytest.raises(ValueError, match=r"lead: expected seconds >= 0"):
         SpeechRecognizer(TRIANGLE, lead=-0.1)
+    # clusterspace listen --acoustic-model stock | adapted | DIR
+    from clusterspace.commands.listen import recognizer_settings
+    from clusterspace.pilot.speech import ADAPTED_MODEL, ADAPTED_SETTINGS
+
+    assert recognizer_settings("stock") == {}
+    assert recognizer_settings("adapted") == ADAPTED_SETTINGS
+    assert ADAPTED_SETTINGS["acoustic_model"] == ADAPTED_MODEL
+    assert recognizer_settings(str(whole)) == {**ADAPTED_SETTINGS, "acoustic_model": str(whole)}
 
 
 @needs_speech
