@@ -20,7 +20,12 @@ Baseline in the same run: the clean condition. Prints a table and writes ``voice
 
     PYTHONPATH=src python benchmarks/voice_accuracy.py [--out voice_accuracy.json] [--quick]
         [--voices en-us,en+f3] [--speeds 150,190] [--noise clean,20,10,5] [--denoise]
-        [--set dev] [--espeak-variant]
+        [--set dev] [--espeak-variant] [--model stock|adapted] [--model-dir DIR]
+
+``--model adapted`` decodes with the acoustic model ``scripts/voice_adapt.py`` builds (MAP
+adaptation on espeak-ng voices other than the test and held-out ones, in noise; bundled as
+``clusterspace.pilot.speech.ADAPTED_MODEL``, or ``--model-dir``) and the recognizer settings
+chosen for it (``ADAPTED_SETTINGS``: ``--lead`` 0.3 s, ``--endpointer-ratio`` 0.5).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ import numpy as np
 import clusterspace as cs
 from clusterspace.pilot.language import parse_command
 from clusterspace.pilot.speech import (
+    ADAPTED_SETTINGS,
     ESPEAK_VARIANT_OPTIONS,
     SpeechRecognizer,
     add_noise,
@@ -101,13 +107,35 @@ def main() -> None:
                     help="the test set (reported) or the development set (for tuning)")
     ap.add_argument("--denoise", action="store_true",
                     help="spectral subtraction before decoding (SpeechRecognizer(denoise=True))")
+    ap.add_argument("--model", choices=["stock", "adapted"], default="stock",
+                    help="PocketSphinx's English acoustic model, or the one adapted to "
+                         "espeak-ng speech by scripts/voice_adapt.py")
+    ap.add_argument("--model-dir", default=None,
+                    help="the adapted model's directory (default: voice_adapt.py's output)")
+    ap.add_argument("--lead", type=float, default=None,
+                    help="seconds of audio before the endpointer's start decoded with each "
+                         "utterance (SpeechRecognizer(lead=...); default 0, or the adapted "
+                         "recognizer's)")
+    ap.add_argument("--endpointer-ratio", type=float, default=None,
+                    help="fraction of the endpointer's window that must be voiced to open "
+                         "(PocketSphinx's default 0.9, or the adapted recognizer's)")
     args = ap.parse_args()
     cluster = cs.cluster("triangle3")
+    # --model adapted: the adapted model with the recognizer settings chosen for it.
+    common = {**ADAPTED_SETTINGS} if args.model == "adapted" else {}
+    if args.model == "adapted" and args.model_dir:
+        common["acoustic_model"] = args.model_dir
+    if args.lead is not None:
+        common["lead"] = args.lead
+    if args.endpointer_ratio is not None:
+        common["endpointer"] = {"ratio": args.endpointer_ratio}
+    common["denoise"] = args.denoise
+    model = common.get("acoustic_model")
     if args.espeak_variant:  # the variant tried and not adopted (docs/voice.md)
-        rec = SpeechRecognizer(cluster, denoise=args.denoise, options=ESPEAK_VARIANT_OPTIONS,
-                               pronunciations=load_pronunciations())
+        rec = SpeechRecognizer(cluster, options=ESPEAK_VARIANT_OPTIONS,
+                               pronunciations=load_pronunciations(), **common)
     else:
-        rec = SpeechRecognizer(cluster, denoise=args.denoise)
+        rec = SpeechRecognizer(cluster, **common)
     voices = args.voices.split(",")
     speeds = [int(x) for x in args.speeds.split(",")]
     levels = [None if x == "clean" else float(x) for x in args.noise.split(",")]
@@ -130,6 +158,7 @@ def main() -> None:
     for snr in levels:
         label = "clean" if snr is None else f"{snr:g} dB"
         ok = n_cmd = stop_hit = n_stop = false_stop = n_nonstop = nothing = 0
+        by_voice: dict[str, list[int]] = {v: [0, 0] for v in voices}
         for text, v, s, pcm in clips:
             x = add_noise(pcm, snr, rng)
             audio_seconds += len(x) / 16000
@@ -146,6 +175,8 @@ def main() -> None:
                 false_stop += heard_stop
             n_cmd += 1
             ok += good
+            by_voice[v][0] += good
+            by_voice[v][1] += 1
             nothing += not heard
             if not good:
                 misses.append({"noise": label, "voice": v, "speed": s, "said": text,
@@ -170,6 +201,7 @@ def main() -> None:
             "false_stop_rate": false_stop / n_nonstop, "stop_clips": n_stop,
             "noise_only_clips": n_noise,
             "noise_only_false_stops": noise_false,
+            "accuracy_by_voice": {v: a / n for v, (a, n) in by_voice.items()},
         })
     wall = time.perf_counter() - t0
     print(f"{'noise':>8} {'clips':>6} {'command acc':>12} {'misheard':>9} {'nothing':>8} "
@@ -184,9 +216,14 @@ def main() -> None:
     print(f"voices {voices}, speeds {speeds} wpm, {len(commands)} commands + {len(STOPS)} stop "
           f"phrases; {audio_seconds:.0f} s of audio decoded in {wall:.0f} s "
           f"({audio_seconds / wall:.1f}x real time)")
+    for r in rows:
+        print(f"{r['noise']:>8} accuracy by voice: " + ", ".join(
+            f"{v} {a:.1%}" for v, a in r["accuracy_by_voice"].items()))
     out = {"set": args.set, "cluster": cluster.name,
            "front_end": "spectral subtraction" if args.denoise else "raw",
            "recognizer": "espeak variant" if args.espeak_variant else "default",
+           "acoustic_model": str(model or "stock"), "lead_seconds": common.get("lead", 0.0),
+           "endpointer": common.get("endpointer"),
            "voices": voices, "speeds_wpm": speeds,
            "commands": commands, "stops": STOPS, "seed": args.seed, "conditions": rows,
            "audio_seconds": audio_seconds, "wall_seconds": wall, "misses": misses}

@@ -592,3 +592,87 @@ def test_a_pronunciation_file_line_without_phones_is_refused_naming_file_and_lin
     bad.write_text("stop S T AA P\nmeters\n")
     with pytest.raises(ValueError, match=r"bad\.txt:2: expected 'word PHONES'"):
         load_pronunciations(bad)
+
+
+def test_mixture_weights_are_recovered_from_the_senone_dump_up_to_its_quantization():
+    # The adaptation script (scripts/voice_adapt.py) needs the float mixture weights that
+    # PocketSphinx's package ships only quantized: one byte of -log_1.0001(w) >> 10 each.
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_adapt import read_sendump, stock_model
+
+    w = read_sendump(stock_model() / "sendump")
+    assert w.shape == (5126, 3, 128)  # senones, feature streams, densities of the ptm model
+    np.testing.assert_allclose(w.sum(axis=2), 1.0, rtol=1e-9)
+    raw = (stock_model() / "sendump").read_bytes()
+    q = np.frombuffer(raw[-w.size:], dtype=np.uint8).reshape(3, 128, 5126).transpose(2, 0, 1)
+    # Each senone's weights are the dump's up to one scale per feature stream (normalization).
+    level = -np.log(w) / np.log(1.0001) / 1024.0 - q
+    np.testing.assert_allclose(level, level[:, :, :1].repeat(128, axis=2), atol=1e-6)
+    assert np.all((level > -1.0) & (level <= 0.0))
+
+
+@needs_speech
+def test_an_acoustic_model_directory_is_loaded_and_a_bad_one_refused_by_name(tmp_path):
+    from clusterspace.pilot.speech import SpeechRecognizer, acoustic_model_options, synthesize
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_adapt import ADAPTED_FILES, stock_model
+
+    whole = tmp_path / "whole"
+    shutil.copytree(stock_model(), whole)
+    rec = SpeechRecognizer(TRIANGLE, acoustic_model=whole)
+    assert Path(rec.decoder.config["hmm"]) == whole
+    assert _same(rec.transcribe(synthesize("stretch p to twelve", "en-us", 160)),
+                 "stretch p to twelve")
+    # The adapted parameters alone: the rest comes from the stock model.
+    part = tmp_path / "part"
+    part.mkdir()
+    for f in ADAPTED_FILES:
+        shutil.copy(stock_model() / f, part / f)
+    opts = acoustic_model_options(part)
+    assert Path(opts["hmm"]) == stock_model() and Path(opts["mean"]) == part / "means"
+    assert Path(opts["sendump"]) == part / "sendump"
+    rec = SpeechRecognizer(TRIANGLE, acoustic_model=part)
+    assert Path(rec.decoder.config["mean"]) == part / "means"
+    (whole / "means").unlink()
+    with pytest.raises(ValueError, match=r"acoustic_model .*missing means"):
+        SpeechRecognizer(TRIANGLE, acoustic_model=whole)
+    (part / "sendump").unlink()
+    with pytest.raises(ValueError, match=r"acoustic_model .*missing sendump"):
+        SpeechRecognizer(TRIANGLE, acoustic_model=part)
+    with pytest.raises(ValueError, match=r"lead: expected seconds >= 0"):
+        SpeechRecognizer(TRIANGLE, lead=-0.1)
+    # clusterspace listen --acoustic-model stock | adapted | DIR
+    from clusterspace.commands.listen import recognizer_settings
+    from clusterspace.pilot.speech import ADAPTED_MODEL, ADAPTED_SETTINGS
+
+    assert recognizer_settings("stock") == {}
+    assert recognizer_settings("adapted") == ADAPTED_SETTINGS
+    assert ADAPTED_SETTINGS["acoustic_model"] == ADAPTED_MODEL
+    assert recognizer_settings(str(whole)) == {**ADAPTED_SETTINGS, "acoustic_model": str(whole)}
+
+
+@needs_speech
+def test_the_adapted_model_hears_commands_and_stops_of_a_voice_it_was_not_adapted_on():
+    # en-us+f4 is the development voice held out of the adaptation (scripts/voice_adapt.py).
+    from clusterspace.pilot.speech import ADAPTED_SETTINGS, SpeechRecognizer, synthesize
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from voice_adapt import TRAIN_VOICES
+
+    assert not any(v.endswith("+f4") or v in ("en-us", "en+f3") for v in TRAIN_VOICES)
+    rec = SpeechRecognizer(TRIANGLE, **ADAPTED_SETTINGS)
+    rng = np.random.default_rng(11)
+    wrong = []
+    # Clean speech: stop recall in noise falls short of the target (docs/voice.md's table).
+    for text in ("stop", "emergency stop", "set p to twelve", "turn left ninety degrees",
+                 "hold position"):
+        for speed in (145, 185):
+            heard = rec.transcribe(synthesize(text, "en-us+f4", speed))
+            if not _same(heard, text):
+                wrong.append((text, speed, heard))
+    assert wrong == []
+    # Speech from the stream's first sample: no audio before it to lead with.
+    assert _same(rec.transcribe(synthesize("stop", "en-us+f4", 160, pad=0.0)), "stop")
+    noise = np.clip(rng.normal(0, 600, 3 * 16000), -32768, 32767).astype(np.int16)
+    assert not any(parse_command(h, TRIANGLE).kind == "stop" for h in rec.transcribe(noise))

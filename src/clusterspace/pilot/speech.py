@@ -24,15 +24,24 @@ from numpy.typing import ArrayLike, NDArray
 
 from clusterspace.pilot.language import CommandError, jsgf_grammar, parse_command
 
-__all__ = ["DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS", "PRONUNCIATIONS", "SAMPLE_RATE",
-           "SpeechRecognizer", "StreamingRecognizer", "add_noise", "load_pronunciations",
-           "resample", "spectral_subtraction", "synthesize", "write_wav"]
+__all__ = ["ADAPTED_MODEL", "ADAPTED_SETTINGS", "DECODER_OPTIONS", "ESPEAK_VARIANT_OPTIONS",
+           "PRONUNCIATIONS", "SAMPLE_RATE", "SpeechRecognizer", "StreamingRecognizer",
+           "acoustic_model_options", "add_noise", "load_pronunciations", "resample",
+           "spectral_subtraction", "synthesize", "write_wav"]
 
 #: The recognizer's sample rate, Hz (PocketSphinx's English model is trained at 16 kHz).
 SAMPLE_RATE = 16000
 #: Alternate pronunciations of the grammar's words (as espeak-ng says them, in CMU phones),
 #: written by ``scripts/voice_pronunciations.py``.
 PRONUNCIATIONS = Path(__file__).with_name("pronunciations.txt")
+#: PocketSphinx's English model MAP-adapted to espeak-ng speech (many voices, speeds and noise
+#: levels, none of the benchmark's test voices) by ``scripts/voice_adapt.py``: its adapted
+#: parameters only, the rest is the bundled model's (:func:`acoustic_model_options`).
+ADAPTED_MODEL = Path(__file__).with_name("acoustic_espeak")
+#: The recognizer settings measured with :data:`ADAPTED_MODEL` (docs/voice.md):
+#: ``SpeechRecognizer(cluster, **ADAPTED_SETTINGS)``.
+ADAPTED_SETTINGS: dict[str, Any] = {"acoustic_model": ADAPTED_MODEL, "lead": 0.3,
+                                    "endpointer": {"ratio": 0.5}}
 #: PocketSphinx's settings (its defaults, no language model: the grammar is the search).
 DECODER_OPTIONS: dict[str, Any] = {"loglevel": "FATAL", "lm": None, "samprate": SAMPLE_RATE}
 #: The trial variant measured in docs/voice.md and not adopted (it lost a clean "stop" on both
@@ -121,6 +130,39 @@ def resample(pcm: ArrayLike, rate: int) -> NDArray[np.int16]:
     return np.clip(np.round(x), -32768, 32767).astype(np.int16)
 
 
+def acoustic_model_options(path: str | Path) -> dict[str, str]:
+    """PocketSphinx settings that load the acoustic model in directory ``path``.
+
+    A whole model directory (with its ``mdef``) is PocketSphinx's ``hmm``. A directory of
+    adapted parameters only (``means``, ``variances``, ``transition_matrices`` and ``sendump``
+    or ``mixture_weights``, as :data:`ADAPTED_MODEL`) takes the rest (model definition, front
+    end, fillers) from the bundled English model it was adapted from.
+
+    Raises
+    ------
+    ValueError
+        ``path`` lacks one of the parameter files (named).
+    """
+    from pocketsphinx import get_model_path
+
+    hmm = Path(path).expanduser()
+    missing = [f for f in ("means", "variances", "transition_matrices") if not (hmm / f).is_file()]
+    if not (hmm / "sendump").is_file() and not (hmm / "mixture_weights").is_file():
+        missing.append("sendump")
+    if missing:
+        raise ValueError(f"acoustic_model {str(hmm)!r}: expected an acoustic model directory, "
+                         f"missing {', '.join(missing)}")
+    if (hmm / "mdef").is_file():
+        return {"hmm": str(hmm)}
+    out = {"hmm": str(Path(get_model_path()) / "en-us" / "en-us"), "mean": str(hmm / "means"),
+           "var": str(hmm / "variances"), "tmat": str(hmm / "transition_matrices")}
+    if (hmm / "sendump").is_file():
+        out["sendump"] = str(hmm / "sendump")
+    else:
+        out["mixw"] = str(hmm / "mixture_weights")
+    return out
+
+
 class SpeechRecognizer:
     """PocketSphinx with the command grammar of one cluster.
 
@@ -140,6 +182,14 @@ class SpeechRecognizer:
         skipped (:func:`load_pronunciations` reads them from a file).
     endpointer : dict, optional
         Keyword arguments of ``pocketsphinx.Endpointer`` (the utterance detector).
+    acoustic_model : str or Path, optional
+        An acoustic model directory (:func:`acoustic_model_options`), e.g.
+        :data:`ADAPTED_MODEL`; default PocketSphinx's bundled English model.
+    lead : float
+        Seconds of audio from before the endpointer's start of speech decoded with each
+        utterance. The endpointer opens only once most of its 0.3 s window is voiced, so a
+        word's unvoiced start (the "s" of "stop", masked further by noise) falls before it;
+        0 decodes only what the endpointer marks.
 
     Attributes
     ----------
@@ -150,15 +200,18 @@ class SpeechRecognizer:
     def __init__(self, cluster: Any, denoise: bool = False,
                  options: dict[str, Any] | None = None,
                  pronunciations: Mapping[str, list[str]] | None = None,
-                 endpointer: dict[str, Any] | None = None) -> None:
+                 endpointer: dict[str, Any] | None = None,
+                 acoustic_model: str | Path | None = None, lead: float = 0.0) -> None:
         from pocketsphinx import Decoder, Endpointer
+
+        extra = {} if acoustic_model is None else acoustic_model_options(acoustic_model)
 
         self.cluster = cluster
         self.denoise = denoise
         self._speech: list[bytes] = []
         self._recent = b""  # the last second of audio fed, for the noise before an utterance
         self._context = b""
-        self.decoder = Decoder(**{**DECODER_OPTIONS, **(options or {})})
+        self.decoder = Decoder(**{**DECODER_OPTIONS, **extra, **(options or {})})
         for word, prons in (pronunciations or {}).items():
             if self.decoder.lookup_word(word) is None:
                 continue
@@ -172,6 +225,11 @@ class SpeechRecognizer:
         self._buf = b""
         self._frames = 0
         self._in_utt = False
+        if lead < 0:
+            raise ValueError(f"lead: expected seconds >= 0, got {lead!r}")
+        self.lead = float(lead)
+        self._history = b""  # the last frames fed to the endpointer, for the lead
+        self._fed = 0  # frames fed to the endpointer
 
     def _words(self, hyp: Any) -> str | None:
         """A hypothesis's words if they are a whole command, else None.
@@ -209,14 +267,21 @@ class SpeechRecognizer:
             self._recent = (self._recent + data)[-2 * SAMPLE_RATE:]
         n = ep.frame_bytes
         max_frames = int(MAX_UTTERANCE / ep.frame_length)
+        keep = 2 * round((self.lead + 1.0) * SAMPLE_RATE)
         while len(self._buf) >= n:
             frame, self._buf = self._buf[:n], self._buf[n:]
             was = ep.in_speech
             speech = ep.process(frame)
+            self._fed += 1
+            if self.lead:
+                self._history = (self._history + frame)[-keep:]
             if speech is None:
                 continue
             if not was or not self._in_utt:
                 self._start()
+                lead = self._before(ep.speech_start) if self.lead else b""
+                if lead:  # (none at the very start of a stream)
+                    self._process(lead)
             self._process(speech)
             self._frames += 1
             if not ep.in_speech or self._frames >= max_frames:
@@ -224,6 +289,14 @@ class SpeechRecognizer:
                 if words is not None:
                     out.append(words)
         return out
+
+    def _before(self, start: float) -> bytes:
+        """The :attr:`lead` seconds of audio fed before time ``start`` (s into the stream)."""
+        end_t = self._fed * self.endpointer.frame_length  # where the history ends
+        begin_t = end_t - len(self._history) / (2 * SAMPLE_RATE)
+        b = 2 * round((start - begin_t) * SAMPLE_RATE)
+        a = max(0, b - 2 * round(self.lead * SAMPLE_RATE))
+        return self._history[a:max(a, b)]
 
     def _start(self) -> None:
         self._in_utt, self._frames, self._speech = True, 0, []
@@ -293,11 +366,15 @@ class StreamingRecognizer:
     max_backlog : int
         Chunks queued beyond this are dropped (the recognizer fell behind); counted in
         :attr:`dropped`.
+    settings : dict, optional
+        Keyword arguments of :class:`SpeechRecognizer` (e.g. :data:`ADAPTED_SETTINGS`);
+        default its own defaults (the stock model).
     """
 
-    def __init__(self, cluster: Any, heard: Callable[[str], None], max_backlog: int = 64
-                 ) -> None:
+    def __init__(self, cluster: Any, heard: Callable[[str], None], max_backlog: int = 64,
+                 settings: Mapping[str, Any] | None = None) -> None:
         self.cluster = cluster
+        self.settings = dict(settings or {})
         self.recognizer: SpeechRecognizer | None = None  # built on the worker thread
         self.heard = heard
         self.dropped = 0
@@ -327,7 +404,7 @@ class StreamingRecognizer:
         # Loading the acoustic model takes a second or more: never on the caller's thread
         # (the station's event loop); audio that arrives meanwhile waits in the queue.
         try:
-            self.recognizer = rec = SpeechRecognizer(self.cluster)
+            self.recognizer = rec = SpeechRecognizer(self.cluster, **self.settings)
         except Exception:
             logging.getLogger("clusterspace.pilot").exception("speech recognizer failed to load")
             return
