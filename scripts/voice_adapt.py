@@ -147,11 +147,27 @@ def random_sentence(rules: dict, rng: np.random.Generator) -> str:
     return " ".join(go(rules["command"]))
 
 
-def training_set(n: int, seed: int) -> list[tuple[str, str, int, float | None]]:
-    """``n`` clips (sentence, voice, speed, SNR in dB or None for clean), drawn from ``seed``."""
+#: Number words the adapted model confused (docs/voice.md): sentences with them are drawn
+#: more often by the ``lowsnr`` mix.
+CONFUSABLE_NUMBERS = {"thirteen", "thirty", "fourteen", "forty", "fifteen", "fifty", "sixteen",
+                      "sixty", "seventeen", "seventy", "eighteen", "eighty", "nineteen",
+                      "ninety", "seven", "twelve", "twenty"}
+#: Training mixes: ``wide`` (a third fixed sentences, a third clean, else 0 to 25 dB) and
+#: ``lowsnr`` (more stops, more confusable numbers, half the noisy clips at 0 to 8 dB).
+MIXES = ("wide", "lowsnr")
+
+
+def training_set(n: int, seed: int, mix: str = "wide"
+                 ) -> list[tuple[str, str, int, float | None]]:
+    """``n`` clips (sentence, voice, speed, SNR in dB or None for clean), drawn from ``seed``.
+
+    ``mix`` is one of :data:`MIXES`.
+    """
     import clusterspace as cs
     from clusterspace.pilot.language import command_grammar
 
+    if mix not in MIXES:
+        raise ValueError(f"mix {mix!r}: expected one of {', '.join(MIXES)}")
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from voice_accuracy import COMMANDS, DEV_COMMANDS, STOPS
 
@@ -159,17 +175,29 @@ def training_set(n: int, seed: int) -> list[tuple[str, str, int, float | None]]:
     rng = np.random.default_rng([seed, 71])
     test = set(COMMANDS)
     fixed = [*DEV_COMMANDS, *STOPS, *STOPS]  # stops twice: they matter most
+
+    def drawn(numbers: bool) -> str:
+        text = random_sentence(rules, rng)
+        while text in test or (numbers and not CONFUSABLE_NUMBERS & set(text.split())):
+            text = random_sentence(rules, rng)
+        return text
+
     out = []
     for i in range(n):
-        if i % 3 == 0:
-            text = fixed[(i // 3) % len(fixed)]
-        else:
-            text = random_sentence(rules, rng)
-            while text in test:
-                text = random_sentence(rules, rng)
+        if mix == "wide":
+            text = fixed[(i // 3) % len(fixed)] if i % 3 == 0 else drawn(False)
+        else:  # a quarter each: fixed sentences, stops, confusable numbers, any sentence
+            k = i % 4
+            text = (fixed[(i // 4) % len(fixed)] if k == 0 else STOPS[(i // 4) % len(STOPS)]
+                    if k == 1 else drawn(k == 2))
         voice = TRAIN_VOICES[rng.integers(len(TRAIN_VOICES))]
         speed = int(TRAIN_SPEEDS[rng.integers(len(TRAIN_SPEEDS))])
-        snr = None if rng.random() < 1 / 3 else float(rng.uniform(0.0, 25.0))
+        if mix == "wide":
+            snr = None if rng.random() < 1 / 3 else float(rng.uniform(0.0, 25.0))
+        else:
+            u = rng.random()
+            snr = (None if u < 0.25 else float(rng.uniform(0.0, 8.0)) if u < 0.625
+                   else float(rng.uniform(8.0, 25.0)))
         out.append((text, voice, speed, snr))
     return out
 
@@ -193,6 +221,8 @@ def main() -> None:
     ap.add_argument("--recordings", type=Path, default=None,
                     help="adapt on these recordings instead (DIR of NAME.wav + NAME.txt)")
     ap.add_argument("--mllr", action="store_true", help="MLLR transform of the means first")
+    ap.add_argument("--mix", choices=MIXES, default="wide", help="the training set's mix of "
+                    "sentences and noise levels (training_set)")
     args = ap.parse_args()
 
     from clusterspace.pilot.speech import SAMPLE_RATE, add_noise, synthesize, write_wav
@@ -226,7 +256,7 @@ def main() -> None:
         if not ids:
             raise SystemExit(f"{args.recordings}: no .wav files")
     else:
-        clips = training_set(args.clips, args.seed)
+        clips = training_set(args.clips, args.seed, args.mix)
         rng = np.random.default_rng([args.seed, 97])
         for i, (text, voice, speed, snr) in enumerate(clips):
             name = f"c{i:05d}"

@@ -676,3 +676,31 @@ def test_the_adapted_model_hears_commands_and_stops_of_a_voice_it_was_not_adapte
     assert _same(rec.transcribe(synthesize("stop", "en-us+f4", 160, pad=0.0)), "stop")
     noise = np.clip(rng.normal(0, 600, 3 * 16000), -32768, 32767).astype(np.int16)
     assert not any(parse_command(h, TRIANGLE).kind == "stop" for h in rec.transcribe(noise))
+
+
+def test_the_training_mixes_hold_out_the_test_sentences_and_weight_stops_and_low_snr():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from voice_adapt import CONFUSABLE_NUMBERS, training_set
+
+    from voice_accuracy import COMMANDS, DEV_COMMANDS, STOPS
+
+    wide, low = training_set(600, 7, "wide"), training_set(600, 7, "lowsnr")
+    assert training_set(600, 7, "lowsnr") == low  # deterministic
+
+    def counts(clips):
+        stops = sum(text in STOPS for text, *_ in clips)
+        under_8 = sum(snr is not None and snr < 8.0 for *_, snr in clips)
+        numbers = sum(bool(CONFUSABLE_NUMBERS & set(text.split())) for text, *_ in clips)
+        return stops, under_8, numbers
+
+    for clips in (wide, low):
+        # Drawn sentences are never a test command; the fixed ones are the development set's
+        # (three of which, "pause", "resume", "form a triangle", the test set shares).
+        test_only = set(COMMANDS) - set(STOPS) - set(DEV_COMMANDS)
+        assert not any(text in test_only for text, *_ in clips)
+        assert all(snr is None or 0.0 <= snr <= 25.0 for *_, snr in clips)
+    (ws, w8, wn), (ls, l8, ln) = counts(wide), counts(low)
+    assert ls > 2 * ws and l8 > 1.5 * w8 and ln > 1.2 * wn
+    with pytest.raises(ValueError, match=r"mix 'loud': expected one of wide, lowsnr"):
+        training_set(10, 7, "loud")
