@@ -10,10 +10,14 @@ synthesized here from nothing:
   (``en-us+f4``: no ``+f4`` variant at all);
 - speeds :data:`TRAIN_SPEEDS` words per minute (not the test's 150/190 nor the development
   set's 140/175);
-- sentences: the development set's commands and the stop phrases, and sentences drawn at random
-  from the command grammar (:func:`random_sentence`), never one of the test set's 24 commands;
-- white noise at a random SNR (clean for a third of the clips, else 0 to 25 dB), from seeds
-  other than the benchmark's.
+- sentences (the ``lowsnr`` mix, default): a quarter the development set's commands and the stop
+  phrases, a quarter the stop phrases, a quarter sentences drawn at random from the command
+  grammar (:func:`random_sentence`) that hold a number the model confused (fifteen / fifty,
+  seven / seventy, ...: :data:`CONFUSABLE_NUMBERS`), a quarter any drawn sentence; a drawn
+  sentence is never one of the test set's 24 commands;
+- white noise at a random SNR (clean for a quarter of the clips, 0 to 8 dB for three eighths,
+  else 8 to 25 dB), from seeds other than the benchmark's. ``--mix wide`` is the previous
+  round's set (a third fixed sentences, a third clean, else 0 to 25 dB).
 
 Steps: the stock model is copied, its mixture weights recovered from PocketSphinx's quantized
 ``sendump`` (its Python package ships no ``mixture_weights``, which ``bw`` needs), features
@@ -221,7 +225,7 @@ def main() -> None:
     ap.add_argument("--recordings", type=Path, default=None,
                     help="adapt on these recordings instead (DIR of NAME.wav + NAME.txt)")
     ap.add_argument("--mllr", action="store_true", help="MLLR transform of the means first")
-    ap.add_argument("--mix", choices=MIXES, default="wide", help="the training set's mix of "
+    ap.add_argument("--mix", choices=MIXES, default="lowsnr", help="the training set's mix of "
                     "sentences and noise levels (training_set)")
     args = ap.parse_args()
 
