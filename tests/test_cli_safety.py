@@ -325,6 +325,7 @@ def test_a_bundled_name_is_not_hidden_by_a_local_folder(tmp_path, monkeypatch):
     (["fleet", "mydata"], "'mydata': is a directory"),
     (["pilot", "nosuch", "--port", "0"], "'nosuch'"),
     (["pilot", "--port", "99999"], "--port"),
+    (["pilot", "--port", "0", "--acoustic-model", "mydata"], "--acoustic-model"),
 ])
 def test_user_errors_are_one_line_naming_the_flag_or_file(tmp_path, cli_here, args, names):
     user_files(tmp_path)

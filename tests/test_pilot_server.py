@@ -297,6 +297,7 @@ def test_cli_help_documents_every_option():
     out = subprocess.run([sys.executable, "-m", "clusterspace", "pilot", "--help"], env=env,
                          capture_output=True, text=True, timeout=30, check=True).stdout
     for opt in ("SCENARIO", "--host", "--port", "--token", "--speed", "--out", "--limit",
+                "--acoustic-model",
                 "127.0.0.1",
                 "Space"):
         assert opt in out
@@ -393,3 +394,38 @@ def test_pilot_layer_holds_no_control_math_and_imports_light():
     for p in static.iterdir():
         text = p.read_text()
         assert "http://" not in text and "https://" not in text and "//cdn" not in text, p.name
+
+
+def test_each_page_s_recognizer_takes_the_station_s_acoustic_model_settings():
+    """``PilotServer(recognizer=...)`` (``clusterspace pilot --acoustic-model``): the recognizer
+    a page starts by turning its microphone on has those settings; without them, the stock
+    model's defaults."""
+    import aiohttp
+
+    from clusterspace.commands.pilot import pilot_recognizer
+    from clusterspace.pilot.speech import ADAPTED_SETTINGS
+
+    async def start_voice(server):
+        url = server.url
+        async with aiohttp.ClientSession() as s, s.ws_connect(
+                url.replace("http", "ws", 1).split("?")[0] + "ws",
+                headers={"Origin": url.split("?")[0].rstrip("/")}) as ws:
+            while (await asyncio.wait_for(ws.receive_json(), 60))["type"] != "init":
+                pass
+            await ws.send_json({"type": "voice", "action": "start", "rate": 16000})
+            while True:
+                m = await asyncio.wait_for(ws.receive_json(), 60)
+                if m["type"] in ("voice", "error"):
+                    break
+            voices = [link.voice for link in server._clients.values()]
+            await ws.send_json({"type": "voice", "action": "stop"})
+            return m, voices
+
+    assert pilot_recognizer("stock") == {}
+    assert pilot_recognizer("adapted") == dict(ADAPTED_SETTINGS)
+    for given, want in (({}, {}), (pilot_recognizer("adapted"), dict(ADAPTED_SETTINGS))):
+        with running_server(recognizer=given) as server:
+            reply, voices = asyncio.run(start_voice(server))
+        assert reply == {"type": "voice", "listening": True, "rate": 16000}, reply
+        assert len(voices) == 1 and voices[0] is not None
+        assert voices[0].settings == want

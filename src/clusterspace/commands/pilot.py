@@ -27,12 +27,14 @@ def _pilot(args: argparse.Namespace) -> int:
         # station creates the folder when it starts.
         check_output(out, False, label="--out")
         limits = pilot_limits(args.limit)
+        recognizer = pilot_recognizer(args.acoustic_model)
         live = live_session(build_session(args.scenario))
     except (ValueError, OSError) as exc:
         print(f"clusterspace pilot: error: {exc}", file=sys.stderr)
         return 2
     server = PilotServer(live, host=args.host, port=args.port, token=args.token,
-                         speed=args.speed, out=out, foxglove=args.foxglove, limits=limits)
+                         speed=args.speed, out=out, foxglove=args.foxglove, limits=limits,
+                         recognizer=recognizer)
 
     async def main() -> None:
         import signal
@@ -130,6 +132,33 @@ def pilot_limits(items: list[str]) -> Any:
         raise ValueError(f"--limit: {exc}") from None
 
 
+def pilot_recognizer(acoustic_model: str) -> dict[str, Any]:
+    """The pages' speech-recognizer settings for ``--acoustic-model`` (``stock``, ``adapted``
+    or a model directory: :func:`clusterspace.commands.listen.recognizer_settings`); a
+    directory is checked here, so a bad one is refused before the station starts rather than
+    when a page first turns its microphone on.
+
+    Raises
+    ------
+    ValueError
+        A directory that is not an acoustic model (the missing files named).
+    """
+    from clusterspace.commands.listen import recognizer_settings
+
+    settings = recognizer_settings(acoustic_model)
+    if "acoustic_model" in settings:
+        from clusterspace.pilot.speech import acoustic_model_options
+
+        try:
+            acoustic_model_options(settings["acoustic_model"])
+        except ImportError as exc:
+            raise ValueError("--acoustic-model: speech recognition needs PocketSphinx (pip "
+                             "install 'clusterspace[voice]')") from exc
+        except ValueError as exc:
+            raise ValueError(f"--acoustic-model: {exc}") from exc
+    return settings
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``pilot`` subcommand."""
     p = sub.add_parser(
@@ -179,4 +208,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "with angles in rad, e.g. --limit min_altitude=-30 for robots under "
                         "water or --limit speed=0.3; the names are PilotLimits' fields "
                         "(docs/pilot-safety.md)")
+    p.add_argument("--acoustic-model", default="stock", metavar="MODEL",
+                   help="the speech recognizer's model for spoken commands: stock "
+                        "(PocketSphinx's English model, the default), adapted (adapted to "
+                        "espeak-ng's synthetic voices: docs/voice.md) or a model directory, "
+                        "e.g. one adapted to your voice by scripts/voice_adapt.py --recordings")
     p.set_defaults(func=_pilot)

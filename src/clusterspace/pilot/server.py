@@ -241,6 +241,11 @@ class PilotServer:
         :mod:`clusterspace.pilot.audit`); must be new or empty. None records nothing to disk.
     ping_interval : float
         Seconds between WebSocket pings to a silent client (see :data:`PING_INTERVAL`).
+    recognizer : dict, optional
+        Settings of each page's speech recognizer
+        (:class:`~clusterspace.pilot.speech.StreamingRecognizer`'s ``settings``, e.g.
+        :data:`~clusterspace.pilot.speech.ADAPTED_SETTINGS`); default PocketSphinx's stock
+        English model with its defaults.
     station_kwargs
         Passed to :class:`~clusterspace.pilot.station.PilotStation` (limits, heartbeat timeout).
     """
@@ -248,7 +253,7 @@ class PilotServer:
     def __init__(self, live: LiveSession, *, host: str = "127.0.0.1", port: int = 0,
                  token: str | None = None, speed: float = 1.0, out: Path | str | None = None,
                  ping_interval: float = PING_INTERVAL, foxglove: int | None = None,
-                 **station_kwargs: Any):
+                 recognizer: dict[str, Any] | None = None, **station_kwargs: Any):
         if not (ping_interval > 0 and ping_interval <= 10):
             raise ValueError(f"ping_interval: expected seconds in (0, 10], got {ping_interval!r}")
         if not (speed > 0 and speed < 1e3):
@@ -269,6 +274,8 @@ class PilotServer:
         self.out = None if out is None else Path(out)
         self.recorder: Any = None  # the AuditRecorder once started with an output folder
         self.foxglove_port = foxglove  # serve a live Foxglove view on this loopback port
+        #: Settings of each page's speech recognizer (empty: the stock model's defaults).
+        self.recognizer = dict(recognizer or {})
         self.live_view: Any = None  # the LiveView once started
         self._clients: dict[int, ClientLink] = {}
         self._ids = itertools.count(1)
@@ -516,7 +523,8 @@ class PilotServer:
             loop = asyncio.get_running_loop()
             link.voice = StreamingRecognizer(
                 self.station.cluster,
-                lambda words: loop.call_soon_threadsafe(self._heard, link, words))
+                lambda words: loop.call_soon_threadsafe(self._heard, link, words),
+                settings=self.recognizer)
             self.station.record_event("voice", client=link.cid, listening=True)
         return {"type": "voice", "listening": True, "rate": SAMPLE_RATE}
 
