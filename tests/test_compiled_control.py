@@ -103,6 +103,23 @@ def assert_same_tick(a, b, rtol: float = 1e-9, atol: float = 1e-11) -> None:
     assert np.isfinite(dRa).all()
 
 
+def random_tick_inputs(rng: np.random.Generator, C: np.ndarray) -> tuple:
+    """A tick's estimate, setpoint, feed-forward and period near cluster pose ``C``: noisy,
+    sometimes without feed-forward, now and then with a NaN estimate or an infinite
+    setpoint or rate (the paths that hold)."""
+    N = C.size
+    C_hat = C + rng.normal(0, 0.05, N) * (rng.random() < 0.7)
+    C_des = C + rng.normal(0, 2.0, N)
+    dC = rng.normal(0, 0.5, N) if rng.random() < 0.8 else None
+    if rng.random() < 0.05:
+        C_hat[int(rng.integers(N))] = np.nan
+    if rng.random() < 0.03:
+        C_des[int(rng.integers(N))] = -np.inf
+    if dC is not None and rng.random() < 0.05:
+        dC[1] = np.inf
+    return C_hat, C_des, dC, float(rng.uniform(0.01, 0.2))
+
+
 @pytest.mark.parametrize("name", GENERATED)
 def test_fused_tick_equals_the_numpy_controller_on_random_ticks(name):
     """Whole ticks, fused and compiled against the numpy controller step by step: random
@@ -110,7 +127,6 @@ def test_fused_tick_equals_the_numpy_controller_on_random_ticks(name):
     NaN and inf inputs."""
     rng = np.random.default_rng(sum(map(ord, name)))
     cl = cs.cluster(name)
-    N = cl.size
     seen = dict.fromkeys(REASONS, 0) | {"saturated": 0, "held": 0}
     for _ in range(25):
         seed = int(rng.integers(1 << 30))
@@ -120,16 +136,7 @@ def test_fused_tick_equals_the_numpy_controller_on_random_ticks(name):
         sa, sb = a.initial_state(), b.initial_state()
         C = cl.forward(random_robots(rng, cl))
         for _ in range(10):
-            C_hat = C + rng.normal(0, 0.05, N) * (rng.random() < 0.7)
-            C_des = C + rng.normal(0, 2.0, N)
-            dC = rng.normal(0, 0.5, N) if rng.random() < 0.8 else None
-            if rng.random() < 0.05:
-                C_hat[int(rng.integers(N))] = np.nan
-            if rng.random() < 0.03:
-                C_des[int(rng.integers(N))] = -np.inf
-            if dC is not None and rng.random() < 0.05:
-                dC[1] = np.inf
-            dt = float(rng.uniform(0.01, 0.2))
+            C_hat, C_des, dC, dt = random_tick_inputs(rng, C)
             held = sa.inverse_jacobian
             ra = a.step(sa, C_hat, C_des, dC, dt)
             rb = b.step(sb, C_hat, C_des, dC, dt)
@@ -303,7 +310,6 @@ def test_step_by_step_compiled_tick_equals_the_numpy_controller_bit_for_bit(name
     states and infos handed out earlier stay unchanged."""
     rng = np.random.default_rng(sum(map(ord, name + inverse)))
     cl = cs.cluster(name, n=7) if name == "planar" else cs.cluster(name)
-    N = cl.size
     seen = dict.fromkeys(REASONS, 0) | {"saturated": 0, "held": 0}
     for _ in range(20):
         seed = int(rng.integers(1 << 30))
@@ -314,16 +320,7 @@ def test_step_by_step_compiled_tick_equals_the_numpy_controller_bit_for_bit(name
         C = cl.forward(random_robots(rng, cl))
         kept = []
         for _ in range(8):
-            C_hat = C + rng.normal(0, 0.05, N) * (rng.random() < 0.7)
-            C_des = C + rng.normal(0, 2.0, N)
-            dC = rng.normal(0, 0.5, N) if rng.random() < 0.8 else None
-            if rng.random() < 0.05:
-                C_hat[int(rng.integers(N))] = np.nan
-            if rng.random() < 0.03:
-                C_des[int(rng.integers(N))] = -np.inf
-            if dC is not None and rng.random() < 0.05:
-                dC[1] = np.inf
-            dt = float(rng.uniform(0.01, 0.2))
+            C_hat, C_des, dC, dt = random_tick_inputs(rng, C)
             held = sa.inverse_jacobian
             (dRa, sa, ia), (dRb, sb, ib) = a.step(sa, C_hat, C_des, dC, dt), b.step(
                 sb, C_hat, C_des, dC, dt)
