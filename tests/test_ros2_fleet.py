@@ -165,8 +165,10 @@ def test_killing_a_robot_stops_every_robot_reports_it_and_resumes_on_operator(tm
         # plus the watchdog's 20 ms poll and scheduling slack on a loaded machine.
         assert zero[0][0] - t_kill <= TIMEOUT + 0.5, (r, zero[0][0] - t_kill)
         print(f"{r}: first zero command {zero[0][0] - t_kill:.3f} s after the kill")
-        # ...and nothing but zeros after that.
-        assert all(c[1:] == (0.0, 0.0, 0.0) for c in cmds if c[0] >= zero[0][0]), r
+        # ...and nothing but zeros after that, in the order the robot received them (two
+        # commands drained in one pass of its loop share a wall time, the older one first).
+        first = next(k for k, c in enumerate(cmds) if c[1:] == (0.0, 0.0, 0.0))
+        assert all(c[1:] == (0.0, 0.0, 0.0) for c in cmds[first:]), (r, cmds[first:][:5])
 
     # Robot 2 comes back (a new driver process): still stopped until the operator allows.
     t_back = time.time()
